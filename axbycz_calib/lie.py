@@ -1,0 +1,131 @@
+"""Rigid-motion helpers on SO(3) / SE(3), vectorized over leading axes.
+
+Conventions: rotation vectors in rad, translations in m, quaternions in ROS order
+[x, y, z, w] at every boundary (the paper's [q0, q1, q2, q3] = [w, x, y, z] is used only
+inside `closed_form`). A pose array is (..., 4, 4) float64, T_parent_child.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "skew",
+    "exp_so3",
+    "log_so3",
+    "rotation_angle",
+    "make_pose",
+    "invert",
+    "pose_from_pq",
+    "pq_from_pose",
+    "quat_xyzw_from_matrix",
+    "matrix_from_quat_xyzw",
+    "project_to_so3",
+]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]^ of eq. (22): (..., 3) -> (..., 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def exp_so3(r: np.ndarray) -> np.ndarray:
+    """Exponential map of eq. (21) (Rodrigues), (..., 3) -> (..., 3, 3); exact near 0."""
+    r = np.asarray(r, dtype=float)
+    th2 = np.einsum("...i,...i->...", r, r)
+    th = np.sqrt(th2)
+    small = th < 1e-6
+    safe = np.where(small, 1.0, th)
+    # Taylor series below 1e-6 rad keeps full precision where sin(t)/t loses it.
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    K = skew(r)
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of R, (..., 3, 3) -> (..., 3); robust near 0 and near pi."""
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    flat = R.reshape(-1, 3, 3)
+    rv = Rotation.from_matrix(flat).as_rotvec()
+    return rv.reshape(shape + (3,))
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """theta(R) of eq. (69)/(72) in rad, (..., 3, 3) -> (...); accurate at small angles."""
+    R = np.asarray(R, dtype=float)
+    # atan2(|skew part|, trace part) is accurate over the whole range, unlike acos.
+    s = 0.5 * np.linalg.norm(
+        np.stack(
+            [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+            axis=-1,
+        ),
+        axis=-1,
+    )
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    return np.arctan2(s, c)
+
+
+def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Stack rotation (..., 3, 3) and translation (..., 3) into (..., 4, 4)."""
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms (..., 4, 4), exact (R^T, -R^T t)."""
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion [x, y, z, w] (w >= 0) of rotation matrices (..., 3, 3)."""
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
+    q = np.where(q[:, 3:4] < 0, -q, q)
+    return q.reshape(shape + (4,))
+
+
+def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of quaternions [x, y, z, w] (normalized here), (..., 4) -> (..., 3, 3)."""
+    q = np.asarray(q, dtype=float)
+    shape = q.shape[:-1]
+    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(shape + (3, 3))
+
+
+def pose_from_pq(p: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
+    """Pose (..., 4, 4) from position (..., 3) in m and quaternion (..., 4) [x, y, z, w]."""
+    return make_pose(matrix_from_quat_xyzw(q_xyzw), p)
+
+
+def pq_from_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (..., 3) and quaternion [x, y, z, w] (..., 4) of poses (..., 4, 4)."""
+    T = np.asarray(T, dtype=float)
+    return T[..., :3, 3].copy(), quat_xyzw_from_matrix(T[..., :3, :3])
+
+
+def project_to_so3(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation (Frobenius) to each (..., 3, 3) matrix, via SVD with det = +1."""
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.ones(M.shape[:-2] + (3,))
+    D[..., 2] = d
+    return (U * D[..., None, :]) @ Vt

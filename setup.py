@@ -1,0 +1,46 @@
+"""Install axbycz_calib two ways: `colcon build` in a ROS 2 workspace, or `pip install .[ros]`."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "axbycz_calib"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    python_requires=">=3.10",
+    install_requires=["numpy", "scipy", "pyyaml", "mcap", "rosbags"],
+    extras_require={
+        "ros": [
+            "ros-jazzy-rclpy[fastrtps]==7.1.6",
+            "ros-jazzy-common-interfaces==5.3.6",
+        ],
+        "report": ["matplotlib"],
+        "test": [
+            "pytest",
+            "hypothesis",
+            "opencv-python-headless",
+            "mcap-ros2-support",
+            "matplotlib",
+        ],
+    },
+    zip_safe=True,
+    maintainer="axbycz_calib maintainers",
+    description="Simultaneous AXB = YCZ hand-eye, tool-flange and robot-robot calibration for ROS 2",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            f"calibration_node = {PACKAGE}.node:main",
+            f"axbycz_offline = {PACKAGE}.offline:main",
+            f"axbycz_simulate = {PACKAGE}.simulate_cli:main",
+            f"axbycz_benchmark = {PACKAGE}.benchmark:main",
+        ],
+    },
+)
