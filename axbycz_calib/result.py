@@ -1,0 +1,556 @@
+"""The calibration result file: its YAML schema (shared by the node, the offline replay and
+the simulator's ground truth), reading and writing it, and the two ways a user pastes a
+result into a robot setup (a `static_transform_publisher` line, a URDF fixed joint).
+
+Schema (version 1), documented for users in docs/OFFLINE.md::
+
+    schema: axbycz_calib/result
+    schema_version: 1
+    source: offline | live | simulation truth
+    package_version: 0.1.0
+    created: 2025-01-01T12:00:00Z         # UTC, ISO 8601
+    method: joint                         # solver method (null for a truth file)
+    init: hybrid
+    robust: ransac | null
+    input_bags: [recording/]              # offline: the replayed bags
+    samples: {used: 40, inliers: 38}
+    residuals: {rotation_rms_deg, rotation_median_deg, rotation_max_deg,
+                translation_rms_mm, translation_median_mm, translation_max_mm}
+    observability: {...}                  # singular values / condition numbers
+    convention_warning: null | "the tracker pose B looks inverted: ..."
+    warnings: []
+    transforms:
+      X:                                  # hand-eye, T_sensor_hand_eye
+        description: hand-eye
+        parent_frame: sensor_hand
+        child_frame: eye
+        translation: [x, y, z]            # m
+        quaternion: [x, y, z, w]
+        rpy_deg: [roll, pitch, yaw]       # fixed axes X, Y, Z (ROS / URDF convention)
+        sigma: {rotation_deg: 0.05, translation_mm: 0.3}   # 1-sigma, or null
+        covariance: 6x6 | null            # [rx, ry, rz, tx, ty, tz], rad and m
+      Y: ...                              # robot-robot, T_sensor_base_marker_base
+      Z: ...                              # tool-flange, T_marker_flange_tool
+
+Inside the program everything is SI (m, rad); mm and deg appear only in the file's
+human-facing fields whose names say so (``*_deg``, ``*_mm``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+
+from .errors import InputError
+from .lie import invert, matrix_from_quat_xyzw, pose_from_pq, pq_from_pose, rotation_angle
+
+__all__ = [
+    "SCHEMA",
+    "SCHEMA_VERSION",
+    "KEYS",
+    "DESCRIPTIONS",
+    "DEFAULT_FRAMES",
+    "TransformRecord",
+    "ResultRecord",
+    "Movement",
+    "frame_names",
+    "from_calibration",
+    "from_transforms",
+    "to_dict",
+    "from_dict",
+    "write_result",
+    "read_result",
+    "rpy_deg",
+    "static_transform_publisher_command",
+    "urdf_joint_snippet",
+    "compare",
+    "format_comparison",
+    "package_version",
+]
+
+SCHEMA = "axbycz_calib/result"
+SCHEMA_VERSION = 1
+KEYS = ("X", "Y", "Z")
+DESCRIPTIONS = {"X": "hand-eye", "Y": "robot-robot", "Z": "tool-flange"}
+
+# Parameter names of the frames (params.py / config/calibration.yaml) and a fallback value
+# used only when the settings object lacks one.
+DEFAULT_FRAMES = {
+    "sensor_base_frame": "sensor_base",
+    "sensor_hand_frame": "sensor_hand",
+    "eye_frame": "eye",
+    "marker_base_frame": "marker_base",
+    "marker_flange_frame": "marker_flange",
+    "tool_frame": "tool",
+}
+# Which frames each unknown connects: T_parent_child (child coords -> parent coords).
+_FRAME_PAIRS = {
+    "X": ("sensor_hand_frame", "eye_frame"),
+    "Y": ("sensor_base_frame", "marker_base_frame"),
+    "Z": ("marker_flange_frame", "tool_frame"),
+}
+# Block index of each unknown in CalibrationResult.covariance ([rX, tX, rY, tY, rZ, tZ]).
+_COV_BLOCK = {"X": 0, "Y": 6, "Z": 12}
+
+
+def package_version() -> str:
+    """Installed version of axbycz_calib, or "unknown" when run from a bare checkout."""
+    try:
+        from importlib.metadata import version
+
+        return version("axbycz_calib")
+    except Exception:  # noqa: BLE001 - metadata missing is not an error for a result file
+        return "unknown"
+
+
+@dataclass
+class TransformRecord:
+    """One calibrated rigid transform T_parent_child with its 1-sigma."""
+
+    key: str
+    parent: str
+    child: str
+    matrix: np.ndarray
+    sigma_rotation: float | None = None  # rad, scalar RMS per axis
+    sigma_translation: float | None = None  # m, scalar RMS per axis
+    covariance: np.ndarray | None = None  # (6, 6) [r, t], rad and m
+
+    @property
+    def description(self) -> str:
+        return DESCRIPTIONS.get(self.key, self.key)
+
+    @property
+    def translation(self) -> np.ndarray:
+        return self.matrix[:3, 3].copy()
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return pq_from_pose(self.matrix)[1]
+
+
+@dataclass
+class ResultRecord:
+    """Everything a result file holds, in SI units."""
+
+    transforms: dict[str, TransformRecord]
+    source: str = "offline"
+    method: str | None = None
+    init: str | None = None
+    robust: str | None = None
+    samples_used: int | None = None
+    inliers: int | None = None
+    residuals: dict[str, float] = field(default_factory=dict)  # rad and m, see _RESIDUAL_FIELDS
+    observability: dict[str, Any] | None = None
+    convention_warning: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    input_bags: list[str] = field(default_factory=list)
+    package_version: str = field(default_factory=package_version)
+    created: str = field(
+        default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    )
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+# residuals dict key (SI) -> (file key, factor to the file's unit)
+_RESIDUAL_FIELDS = {
+    "rotation_rms": ("rotation_rms_deg", 180.0 / math.pi),
+    "rotation_median": ("rotation_median_deg", 180.0 / math.pi),
+    "rotation_max": ("rotation_max_deg", 180.0 / math.pi),
+    "translation_rms": ("translation_rms_mm", 1000.0),
+    "translation_median": ("translation_median_mm", 1000.0),
+    "translation_max": ("translation_max_mm", 1000.0),
+}
+
+
+def frame_names(settings: Any = None) -> dict[str, str]:
+    """The six frame names from a Settings object, a mapping, or None (defaults)."""
+    out = dict(DEFAULT_FRAMES)
+    if settings is None:
+        return out
+    for name in DEFAULT_FRAMES:
+        if isinstance(settings, Mapping):
+            value = settings.get(name)
+        else:
+            value = getattr(settings, name, None)
+        if isinstance(value, str) and value:
+            out[name] = value
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars/arrays and tuples -> plain Python for yaml.safe_dump."""
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return float(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.bool_,)):
+        return bool(value)
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if hasattr(value, "__dataclass_fields__"):
+        return {k: _plain(getattr(value, k)) for k in value.__dataclass_fields__}
+    return value
+
+
+def _transforms(
+    X: np.ndarray, Y: np.ndarray, Z: np.ndarray, frames: Mapping[str, str]
+) -> dict[str, TransformRecord]:
+    out = {}
+    for key, T in zip(KEYS, (X, Y, Z)):
+        parent, child = _FRAME_PAIRS[key]
+        out[key] = TransformRecord(key, frames[parent], frames[child], np.array(T, dtype=float))
+    return out
+
+
+def from_transforms(
+    X: np.ndarray,
+    Y: np.ndarray,
+    Z: np.ndarray,
+    settings: Any = None,
+    *,
+    source: str = "simulation truth",
+    **fields: Any,
+) -> ResultRecord:
+    """A record of given X, Y, Z without uncertainty (e.g. the simulator's ground truth)."""
+    return ResultRecord(_transforms(X, Y, Z, frame_names(settings)), source=source, **fields)
+
+
+def from_calibration(
+    result: Any,
+    settings: Any = None,
+    *,
+    source: str = "offline",
+    input_bags: Sequence[str] = (),
+    convention_warning: str | None = None,
+    robust: str | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> ResultRecord:
+    """Record of a solver CalibrationResult, with frame names from the params' Settings."""
+    transforms = _transforms(result.X, result.Y, result.Z, frame_names(settings))
+    sigma = getattr(result, "sigma", None) or {}
+    cov = getattr(result, "covariance", None)
+    for key, rec in transforms.items():
+        if key in sigma and sigma[key] is not None:
+            rec.sigma_rotation = float(sigma[key][0])
+            rec.sigma_translation = float(sigma[key][1])
+        if cov is not None:
+            cov = np.asarray(cov, dtype=float)
+            if cov.shape == (18, 18):
+                i = _COV_BLOCK[key]
+                rec.covariance = cov[i : i + 6, i : i + 6].copy()
+    rot = np.asarray(result.rotation_residuals, dtype=float)
+    trans = np.asarray(result.translation_residuals, dtype=float)
+    inl = np.asarray(getattr(result, "inliers", np.ones(rot.shape, bool)), dtype=bool)
+    residuals = {
+        "rotation_rms": float(result.rms_rotation),
+        "rotation_median": float(result.median_rotation),
+        "translation_rms": float(result.rms_translation),
+        "translation_median": float(result.median_translation),
+    }
+    if inl.any():
+        residuals["rotation_max"] = float(rot[inl].max())
+        residuals["translation_max"] = float(trans[inl].max())
+    obs = getattr(result, "observability", None)
+    return ResultRecord(
+        transforms=transforms,
+        source=source,
+        method=getattr(result, "method", None),
+        init=getattr(result, "init", None),
+        robust=robust,
+        samples_used=int(rot.shape[0]),
+        inliers=int(inl.sum()),
+        residuals=residuals,
+        observability=_plain(obs) if obs is not None else None,
+        convention_warning=convention_warning,
+        warnings=[str(w) for w in (getattr(result, "warnings", None) or [])],
+        input_bags=[str(b) for b in input_bags],
+        extra=dict(extra or {}),
+    )
+
+
+def rpy_deg(R: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw in deg about fixed X, Y, Z (R = Rz(yaw) Ry(pitch) Rx(roll)), as URDF."""
+    return Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3]).as_euler("xyz", degrees=True)
+
+
+def _transform_dict(rec: TransformRecord) -> dict[str, Any]:
+    p, q = pq_from_pose(rec.matrix)
+    sigma = None
+    if rec.sigma_rotation is not None and rec.sigma_translation is not None:
+        sigma = {
+            "rotation_deg": math.degrees(rec.sigma_rotation),
+            "translation_mm": rec.sigma_translation * 1000.0,
+        }
+    return {
+        "description": rec.description,
+        "parent_frame": rec.parent,
+        "child_frame": rec.child,
+        "translation": _plain(p),
+        "quaternion": _plain(q),
+        "rpy_deg": _plain(rpy_deg(rec.matrix)),
+        "sigma": sigma,
+        "covariance": _plain(rec.covariance) if rec.covariance is not None else None,
+    }
+
+
+def to_dict(record: ResultRecord) -> dict[str, Any]:
+    """The YAML document of a record (plain Python types, file units)."""
+    residuals = {
+        fkey: record.residuals[key] * factor
+        for key, (fkey, factor) in _RESIDUAL_FIELDS.items()
+        if key in record.residuals
+    }
+    doc: dict[str, Any] = {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "source": record.source,
+        "package_version": record.package_version,
+        "created": record.created,
+        "method": record.method,
+        "init": record.init,
+        "robust": record.robust,
+        "input_bags": list(record.input_bags),
+        "samples": {"used": record.samples_used, "inliers": record.inliers},
+        "residuals": _plain(residuals),
+        "observability": record.observability,
+        "convention_warning": record.convention_warning,
+        "warnings": list(record.warnings),
+        "transforms": {k: _transform_dict(record.transforms[k]) for k in KEYS},
+    }
+    if record.extra:
+        doc["extra"] = _plain(record.extra)
+    return doc
+
+
+def _vector(where: str, value: Any, n: int) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: expected {n} numbers, got {value!r}") from None
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise InputError(f"{where}: expected {n} finite numbers, got {value!r}")
+    return v
+
+
+def from_dict(doc: Any, where: str = "result") -> ResultRecord:
+    """Parse a result document; InputError naming the field when it is malformed."""
+    if not isinstance(doc, Mapping):
+        raise InputError(f"{where}: not a result file (expected a YAML mapping)")
+    if doc.get("schema") != SCHEMA:
+        raise InputError(f"{where}: not a result file (schema is {doc.get('schema')!r}, expected {SCHEMA!r})")
+    version = doc.get("schema_version")
+    if not isinstance(version, int) or version > SCHEMA_VERSION:
+        raise InputError(f"{where}: unsupported schema_version {version!r} (this version reads <= {SCHEMA_VERSION})")
+    tdoc = doc.get("transforms")
+    if not isinstance(tdoc, Mapping):
+        raise InputError(f"{where}: missing 'transforms'")
+    transforms = {}
+    for key in KEYS:
+        t = tdoc.get(key)
+        if not isinstance(t, Mapping):
+            raise InputError(f"{where}: missing transforms.{key}")
+        p = _vector(f"{where}: transforms.{key}.translation", t.get("translation"), 3)
+        q = _vector(f"{where}: transforms.{key}.quaternion", t.get("quaternion"), 4)
+        norm = float(np.linalg.norm(q))
+        if abs(norm - 1.0) > 1e-3:
+            raise InputError(f"{where}: transforms.{key}.quaternion has norm {norm:.6f}, expected 1")
+        rec = TransformRecord(key, str(t.get("parent_frame", "")), str(t.get("child_frame", "")), pose_from_pq(p, q / norm))
+        sigma = t.get("sigma")
+        if isinstance(sigma, Mapping):
+            try:
+                rec.sigma_rotation = math.radians(float(sigma["rotation_deg"]))
+                rec.sigma_translation = float(sigma["translation_mm"]) / 1000.0
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{where}: transforms.{key}.sigma needs rotation_deg and translation_mm") from None
+        cov = t.get("covariance")
+        if cov is not None:
+            c = np.asarray(cov, dtype=float)
+            if c.shape != (6, 6):
+                raise InputError(f"{where}: transforms.{key}.covariance must be 6x6")
+            rec.covariance = c
+        transforms[key] = rec
+    residuals = {}
+    for key, (fkey, factor) in _RESIDUAL_FIELDS.items():
+        value = (doc.get("residuals") or {}).get(fkey)
+        if value is not None:
+            residuals[key] = float(value) / factor
+    samples = doc.get("samples") or {}
+    return ResultRecord(
+        transforms=transforms,
+        source=str(doc.get("source", "")),
+        method=doc.get("method"),
+        init=doc.get("init"),
+        robust=doc.get("robust"),
+        samples_used=samples.get("used"),
+        inliers=samples.get("inliers"),
+        residuals=residuals,
+        observability=doc.get("observability"),
+        convention_warning=doc.get("convention_warning"),
+        warnings=list(doc.get("warnings") or []),
+        input_bags=list(doc.get("input_bags") or []),
+        package_version=str(doc.get("package_version", "unknown")),
+        created=str(doc.get("created", "")),
+        extra=dict(doc.get("extra") or {}),
+    )
+
+
+def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
+    """Write the YAML atomically (temp file + rename) so a reader never sees half a file."""
+    path = Path(path)
+    text = "# axbycz_calib calibration result; schema: docs/OFFLINE.md\n" + yaml.safe_dump(
+        to_dict(record), sort_keys=False, default_flow_style=None, width=100
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def read_result(path: str | os.PathLike[str]) -> ResultRecord:
+    """Read a result file; InputError (one line, naming the file) when unreadable."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise InputError(f"{path}: cannot read result file: {err.strerror or err}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(f"{path}: not valid YAML{where}") from None
+    return from_dict(doc, str(path))
+
+
+def _num(x: float) -> str:
+    """Shortest repr that round-trips (no loss pasting the line into a launch file)."""
+    s = repr(float(x))
+    return "0.0" if s == "-0.0" else s
+
+
+def static_transform_publisher_command(rec: TransformRecord) -> str:
+    """The `ros2 run tf2_ros static_transform_publisher` line publishing this transform."""
+    p, q = pq_from_pose(rec.matrix)
+    return (
+        "ros2 run tf2_ros static_transform_publisher"
+        f" --x {_num(p[0])} --y {_num(p[1])} --z {_num(p[2])}"
+        f" --qx {_num(q[0])} --qy {_num(q[1])} --qz {_num(q[2])} --qw {_num(q[3])}"
+        f" --frame-id {rec.parent} --child-frame-id {rec.child}"
+    )
+
+
+def urdf_joint_snippet(rec: TransformRecord, name: str | None = None) -> str:
+    """A URDF fixed joint placing the child frame in the parent frame (rpy in rad)."""
+    p = rec.matrix[:3, 3]
+    rpy = np.radians(rpy_deg(rec.matrix))
+    name = name or f"{rec.parent}_to_{rec.child}"
+    xyz = " ".join(_num(v) for v in p)
+    rpy_s = " ".join(_num(v) for v in rpy)
+    return (
+        f'<joint name="{name}" type="fixed">\n'
+        f'  <parent link="{rec.parent}"/>\n'
+        f'  <child link="{rec.child}"/>\n'
+        f'  <origin xyz="{xyz}" rpy="{rpy_s}"/>\n'
+        f"</joint>"
+    )
+
+
+@dataclass
+class Movement:
+    """How far one transform moved between a previous and the current result."""
+
+    key: str
+    rotation: float  # rad, angle of R_new R_old^T
+    translation: float  # m, |t_new - t_old|
+    sigma_rotation: float | None  # rad, 1-sigma of the rotation difference (norm)
+    sigma_translation: float | None  # m, 1-sigma of the translation difference (norm)
+    frames_changed: str | None = None
+
+    @property
+    def rotation_sigmas(self) -> float | None:
+        return self.rotation / self.sigma_rotation if self.sigma_rotation else None
+
+    @property
+    def translation_sigmas(self) -> float | None:
+        return self.translation / self.sigma_translation if self.sigma_translation else None
+
+
+def _diff_sigma(a: float | None, b: float | None) -> float | None:
+    """1-sigma of |difference| of two 3-vectors with per-axis RMS sigmas a and b.
+
+    The difference has per-axis variance a^2 + b^2 (independent estimates; a missing one
+    counts as exact), so its norm has RMS sqrt(3 (a^2 + b^2)).
+    """
+    if a is None and b is None:
+        return None
+    var = (a or 0.0) ** 2 + (b or 0.0) ** 2
+    return math.sqrt(3.0 * var) if var > 0 else None
+
+
+def compare(previous: ResultRecord, current: ResultRecord) -> list[Movement]:
+    """Movement of each of X, Y, Z since `previous`, with the 1-sigma of that difference."""
+    out = []
+    for key in KEYS:
+        old, new = previous.transforms[key], current.transforms[key]
+        D = new.matrix @ invert(old.matrix)
+        changed = None
+        if (old.parent, old.child) != (new.parent, new.child):
+            changed = f"frames changed: {old.parent} -> {old.child} before, {new.parent} -> {new.child} now"
+        out.append(
+            Movement(
+                key=key,
+                rotation=float(rotation_angle(D[:3, :3])),
+                translation=float(np.linalg.norm(new.matrix[:3, 3] - old.matrix[:3, 3])),
+                sigma_rotation=_diff_sigma(old.sigma_rotation, new.sigma_rotation),
+                sigma_translation=_diff_sigma(old.sigma_translation, new.sigma_translation),
+                frames_changed=changed,
+            )
+        )
+    return out
+
+
+def format_comparison(movements: Sequence[Movement], previous_name: str = "previous") -> list[str]:
+    """Human lines: 'X (hand-eye) moved 0.42 mm (0.8 sigma), 0.031 deg (0.5 sigma)'."""
+    lines = [f"Change since {previous_name}:"]
+    for m in movements:
+        def part(value: str, n: float | None) -> str:
+            return f"{value} ({n:.1f} sigma)" if n is not None else f"{value} (no sigma)"
+
+        flag = ""
+        ns = [s for s in (m.rotation_sigmas, m.translation_sigmas) if s is not None]
+        if ns and max(ns) > 3.0:
+            flag = "  <- more than 3 sigma: the setup changed or one of the results is off"
+        lines.append(
+            f"  {m.key} ({DESCRIPTIONS[m.key]}) moved "
+            + part(f"{m.translation * 1000:.3f} mm", m.translation_sigmas)
+            + ", "
+            + part(f"{math.degrees(m.rotation):.4f} deg", m.rotation_sigmas)
+            + flag
+        )
+        if m.frames_changed:
+            lines.append(f"    note: {m.frames_changed}")
+    return lines
