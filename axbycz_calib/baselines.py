@@ -260,8 +260,17 @@ def robot_world_axyb(
                 "AX = YB: the rotations do not determine R_X and R_Y",
                 advice="add samples rotated about another axis",
             )
-        RX = _normalize_rotation(x[:9].reshape(3, 3))
-        RY = _normalize_rotation(x[9:18].reshape(3, 3))
+        RX, RY = x[:9].reshape(3, 3), x[9:18].reshape(3, 3)
+        if not min(abs(np.linalg.det(RX)), abs(np.linalg.det(RY))) > 1e-3:
+            # The rotation rows are homogeneous: only the translation rows fix the scale of
+            # vec(R), and when t_B barely varies (e.g. a robot that only turns its wrist)
+            # least squares shrinks R towards 0 instead.
+            raise DegenerateDataError(
+                "AX = YB (Li): the linear solution's rotation collapsed towards zero because "
+                "the translations of B barely vary; use method='shah'",
+                advice="move the robot's flange to different positions, not only orientations",
+            )
+        RX, RY = _normalize_rotation(RX), _normalize_rotation(RY)
         X, Y = make_pose(RX, x[18:21]), make_pose(RY, x[21:24])
     else:
         raise InputError(f"robot_world_axyb: method must be 'shah' or 'li', got {method!r}")
