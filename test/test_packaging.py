@@ -1,0 +1,279 @@
+"""Packaging tests: the ROS side of the install, for real.
+
+Owns two checks that the unit tests cannot make:
+- `colcon build` (colcon from PyPI) of this package in a scratch workspace puts every
+  console script where `ros2 run` looks (install/axbycz_calib/lib/axbycz_calib/), registers
+  the package in the ament index, and installs package.xml and config/calibration.yaml
+  where `ament_index_python.get_package_share_directory` finds them;
+- tf2_msgs/msg/TFMessage (a real ROS install's, or the overlay tools/build_tf2_msgs.sh
+  builds for a pip venv) imports in a fresh process, has Jazzy's type hash, and goes over
+  real DDS from one process to another on a transient-local topic, as /tf_static does.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+PACKAGE = "axbycz_calib"
+# setup.py's console_scripts: name -> module that must provide main().
+CONSOLE_SCRIPTS = {
+    "calibration_node": "axbycz_calib.node",
+    "axbycz_offline": "axbycz_calib.offline",
+    "axbycz_simulate": "axbycz_calib.simulate_cli",
+    "axbycz_benchmark": "axbycz_calib.benchmark",
+}
+# `ros2 topic info -v /tf` on ROS 2 Jazzy: the hash a real tf2_ros peer announces.
+JAZZY_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+# Bounds for waiting on other processes; never asserted as timings.
+PROCESS_TIMEOUT_S = 120.0
+
+
+def _colcon() -> list[str]:
+    exe = Path(sys.executable).parent / "colcon"
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("colcon")
+    if found is None:
+        pytest.fail("colcon not found next to the test's Python nor on PATH "
+                    "(make venv installs colcon-common-extensions)")
+    return [found]
+
+
+@pytest.fixture(scope="module")
+def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
+    """colcon-build a copy of the package in a scratch workspace; return its install base."""
+    ws = tmp_path_factory.mktemp("colcon_ws")
+    pkg = ws / "src" / PACKAGE
+    # A copy, not a symlink: setup.py writes egg-info and build files next to itself.
+    ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "*.pyc")
+    pkg.mkdir(parents=True)
+    for name in ("setup.py", "setup.cfg", "package.xml"):
+        shutil.copy2(repo_root / name, pkg / name)
+    for name in ("resource", "config", PACKAGE):
+        shutil.copytree(repo_root / name, pkg / name, ignore=ignore)
+    if not (pkg / "config" / "calibration.yaml").exists():
+        # Written by the node's owner; until it exists, check the install path with a
+        # stand-in that lives only in this scratch copy.
+        (pkg / "config" / "calibration.yaml").write_text(
+            "axbycz_calibration:\n  ros__parameters:\n    min_samples: 10\n")
+    cmd = _colcon() + [
+        "--log-base", str(ws / "log"),
+        "build",
+        "--base-paths", str(ws / "src"),
+        "--build-base", str(ws / "build"),
+        "--install-base", str(ws / "install"),
+        "--event-handlers", "console_direct-",
+    ]
+    proc = subprocess.run(cmd, cwd=ws, capture_output=True, text=True,
+                          timeout=PROCESS_TIMEOUT_S, env=dict(os.environ))
+    assert proc.returncode == 0, (
+        f"colcon build failed (exit {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return ws / "install"
+
+
+def test_console_scripts_installed_where_ros2_run_looks(colcon_install: Path) -> None:
+    libexec = colcon_install / PACKAGE / "lib" / PACKAGE
+    assert libexec.is_dir(), f"{libexec} missing: setup.cfg's install_scripts not honoured"
+    present = sorted(p.name for p in libexec.iterdir() if p.is_file())
+    missing = sorted(set(CONSOLE_SCRIPTS) - set(present))
+    assert missing == [], f"console scripts missing from {libexec}: {missing} (found {present})"
+    for name in CONSOLE_SCRIPTS:
+        script = libexec / name
+        assert os.access(script, os.X_OK), f"{script} is not executable"
+        first_line = script.read_text().splitlines()[0]
+        assert first_line.startswith("#!"), f"{script}: no shebang"
+        interpreter = first_line[2:].split()[0]
+        assert Path(interpreter).exists(), f"{script}: interpreter {interpreter} does not exist"
+        assert f"'{name}'" in script.read_text(), f"{script} does not load entry point {name}"
+
+
+def test_entry_points_resolve_to_the_colcon_install(colcon_install: Path) -> None:
+    """Each entry point names module:main; for the modules that exist, it must load from
+    the colcon install tree (not from the source checkout or the editable venv install)."""
+    site = next((colcon_install / PACKAGE / "lib").glob("python3*/site-packages"))
+    code = textwrap.dedent("""
+        import json, sys
+        from importlib.metadata import distribution
+        dist = distribution("axbycz_calib")
+        eps = {ep.name: ep.value for ep in dist.entry_points if ep.group == "console_scripts"}
+        loaded = {}
+        for name in json.loads(sys.argv[1]):
+            fn = dist.entry_points[name].load()
+            loaded[name] = [sys.modules[fn.__module__].__file__, callable(fn)]
+        print(json.dumps({"eps": eps, "loaded": loaded}))
+    """)
+    src = colcon_install.parent / "src" / PACKAGE   # the copy that was built
+    existing = [name for name, mod in CONSOLE_SCRIPTS.items()
+                if (src / (mod.replace(".", "/") + ".py")).exists()]
+    env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    # cwd outside the repo so the checkout's axbycz_calib/ cannot shadow the install.
+    proc = subprocess.run([sys.executable, "-c", code, json.dumps(existing)], cwd=colcon_install,
+                          env=env, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    assert proc.returncode == 0, f"loading entry points failed:\n{proc.stderr[-3000:]}"
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["eps"] == {name: f"{mod}:main" for name, mod in CONSOLE_SCRIPTS.items()}
+    for name, (module_file, is_callable) in out["loaded"].items():
+        assert Path(module_file).resolve().is_relative_to(site.resolve()), (
+            f"{name} loaded {module_file}, outside the colcon install {site}")
+        assert is_callable, f"{name}: entry point is not callable"
+
+
+def test_ament_index_finds_package_share(colcon_install: Path) -> None:
+    prefix = colcon_install / PACKAGE
+    marker = prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE
+    assert marker.is_file(), f"ament index marker {marker} not installed"
+    code = textwrap.dedent("""
+        import json, os
+        import xml.etree.ElementTree as ET
+        import yaml
+        from ament_index_python.packages import get_package_prefix, get_package_share_directory
+        share = get_package_share_directory("axbycz_calib")
+        cfg = os.path.join(share, "config", "calibration.yaml")
+        with open(cfg) as f:
+            params = yaml.safe_load(f)
+        print(json.dumps({
+            "prefix": get_package_prefix("axbycz_calib"),
+            "share": share,
+            "name": ET.parse(os.path.join(share, "package.xml")).getroot().findtext("name"),
+            "build_type": ET.parse(os.path.join(share, "package.xml")).getroot()
+                .findtext("export/build_type"),
+            "config_is_mapping": isinstance(params, dict),
+        }))
+    """)
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(prefix))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=colcon_install, env=env,
+                          capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    assert proc.returncode == 0, f"ament_index lookup failed:\n{proc.stderr[-3000:]}"
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert Path(out["prefix"]) == prefix
+    assert Path(out["share"]) == prefix / "share" / PACKAGE
+    assert out["name"] == PACKAGE
+    assert out["build_type"] == "ament_python"
+    assert out["config_is_mapping"] is True
+
+
+# --- tf2_msgs over real DDS -------------------------------------------------------------
+
+_PUBLISHER = textwrap.dedent("""
+    import sys
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    rclpy.init()
+    node = rclpy.create_node("axbycz_test_tf_publisher")
+    qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(TFMessage, sys.argv[1], qos)
+    msg = TFMessage()
+    for i, (parent, child) in enumerate([("sensor_base", "marker_base"), ("sensor_hand", "eye")]):
+        t = TransformStamped()
+        t.header.frame_id, t.child_frame_id = parent, child
+        t.header.stamp.sec = 1700000000 + i
+        t.transform.translation.x = 0.125 * (i + 1)
+        t.transform.translation.z = -0.5
+        t.transform.rotation.z, t.transform.rotation.w = 0.6, 0.8
+        msg.transforms.append(t)
+    pub.publish(msg)
+    print("published", flush=True)
+    sys.stdin.read()   # stay up (latched sample held) until the test closes stdin
+    node.destroy_node()
+    rclpy.shutdown()
+""")
+
+_SUBSCRIBER = textwrap.dedent("""
+    import json, sys, time
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from tf2_msgs.msg import TFMessage
+
+    topic, deadline = sys.argv[1], time.monotonic() + float(sys.argv[2])
+    rclpy.init()
+    node = rclpy.create_node("axbycz_test_tf_late_joiner")
+    qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    got = []
+    node.create_subscription(TFMessage, topic, got.append, qos)
+    while not got and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    infos = node.get_publishers_info_by_topic(topic)
+    out = {
+        "received": len(got),
+        "transforms": [
+            {"parent": t.header.frame_id, "child": t.child_frame_id,
+             "sec": t.header.stamp.sec, "x": t.transform.translation.x,
+             "z": t.transform.translation.z, "qz": t.transform.rotation.z,
+             "qw": t.transform.rotation.w}
+            for t in (got[0].transforms if got else [])
+        ],
+        "publisher_types": [i.topic_type for i in infos],
+        "publisher_hashes": [str(i.topic_type_hash) for i in infos],
+    }
+    print(json.dumps(out), flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+""")
+
+
+@pytest.mark.ros
+def test_tf2_msgs_importable_in_fresh_process(ros_env: dict[str, str]) -> None:
+    """A fresh process (environment of tools/env.sh, as `make test` runs) imports TFMessage
+    and loads its C type support (what publishing needs)."""
+    code = textwrap.dedent("""
+        import json
+        import tf2_msgs
+        from tf2_msgs.msg import TFMessage
+        TFMessage.__class__.__import_type_support__()
+        print(json.dumps({"file": tf2_msgs.__file__, "fields": TFMessage.get_fields_and_field_types()}))
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], env=ros_env, capture_output=True,
+                          text=True, timeout=PROCESS_TIMEOUT_S)
+    assert proc.returncode == 0, (
+        "tf2_msgs not importable in a fresh process (make overlay builds it; tools/env.sh "
+        f"puts it on the paths):\n{proc.stderr[-3000:]}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["fields"] == {"transforms": "sequence<geometry_msgs/TransformStamped>"}
+
+
+@pytest.mark.ros
+def test_tfmessage_transient_local_between_processes(ros_env: dict[str, str]) -> None:
+    """Publisher process latches one TFMessage; a subscriber process started afterwards
+    (a late joiner, like a tf listener) receives it over DDS, field for field."""
+    topic = f"/axbycz_test/tf_static_{os.getpid()}"
+    pub = subprocess.Popen([sys.executable, "-c", _PUBLISHER, topic], env=ros_env,
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        line = pub.stdout.readline()
+        assert line.strip() == "published", (
+            f"publisher did not start: {line!r}\n{pub.stderr.read() if pub.poll() is not None else ''}")
+        sub = subprocess.run([sys.executable, "-c", _SUBSCRIBER, topic, str(PROCESS_TIMEOUT_S / 2)],
+                             env=ros_env, capture_output=True, text=True,
+                             timeout=PROCESS_TIMEOUT_S)
+    finally:
+        pub.stdin.close()
+        try:
+            pub.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            pub.kill()
+            pub.wait()
+    assert sub.returncode == 0, f"subscriber failed:\n{sub.stderr[-3000:]}"
+    out = json.loads(sub.stdout.strip().splitlines()[-1])
+    assert out["received"] == 1, f"late joiner got {out['received']} messages on {topic}"
+    assert out["transforms"] == [
+        {"parent": "sensor_base", "child": "marker_base", "sec": 1700000000,
+         "x": 0.125, "z": -0.5, "qz": 0.6, "qw": 0.8},
+        {"parent": "sensor_hand", "child": "eye", "sec": 1700000001,
+         "x": 0.25, "z": -0.5, "qz": 0.6, "qw": 0.8},
+    ]
+    assert out["publisher_types"] == ["tf2_msgs/msg/TFMessage"]
+    assert out["publisher_hashes"] == [JAZZY_TFMESSAGE_HASH]
+    assert pub.returncode == 0, f"publisher exited {pub.returncode}: {pub.stderr.read()[-3000:]}"
