@@ -1,0 +1,691 @@
+"""Bag input and output for the offline replay, through `rosbags`.
+
+Owns: streaming the geometry_msgs/msg/PoseStamped messages of the three pose topics out of
+rosbag2 bags (MCAP or sqlite3 .db3; a folder with metadata.yaml, a bare .mcap / .db3 file,
+or a folder whose recording was never closed), one message at a time in log-time order,
+so memory stays flat whatever the bag size; the one-line errors for bad input (missing
+topic, wrong type, empty bag, unreadable or damaged file); replaying a truncated MCAP up
+to the damage; and writing the calibrated X, Y, Z as /tf_static into an MCAP file.
+
+Messages come out as objects with PoseStamped's attribute layout (``header.stamp.sec``,
+``pose.orientation.w``...), either rosbags' own deserialized messages or, on the hot path,
+a struct-decoded twin with bit-identical values (checked against rosbags on the first
+message of every connection). Both go through `msgs.pose_input_from_msg` like the live
+node's rclpy messages do.
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+import os
+import struct
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+
+from .errors import InputError
+
+__all__ = [
+    "POSE_STAMPED",
+    "TF_MESSAGE",
+    "BagError",
+    "BagSummary",
+    "PoseBagReader",
+    "PoseBagWriter",
+    "decode_pose_stamped",
+    "encode_pose_stamped",
+    "write_tf_static",
+]
+
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+_STORAGE_SUFFIXES = (".mcap", ".db3")
+# A record bigger than this in a damaged MCAP is garbage, not data: stop there.
+_RECOVERY_RECORD_LIMIT = 256 * 2**20
+
+
+class BagError(InputError):
+    """A bag cannot be used: unreadable, empty, or missing / mistyped topics (exit code 2)."""
+
+
+@functools.lru_cache(maxsize=1)
+def _typestore() -> Any:
+    """The ROS 2 Jazzy typestore (built once: it takes ~0.1 s)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+# ---------------------------------------------------------------------------------------
+# Fast PoseStamped CDR codec. Layout (CDR, alignment counted from the end of the 4-byte
+# encapsulation header): int32 sec, uint32 nanosec, uint32 len, len bytes of frame_id
+# including its NUL, padding to 8, then 7 float64 (position x y z, orientation x y z w).
+
+
+class _Obj:
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
+        return f"{type(self).__name__}({inner})"
+
+
+class Time(_Obj):
+    __slots__ = ("sec", "nanosec")
+
+    def __init__(self, sec: int, nanosec: int) -> None:
+        self.sec, self.nanosec = sec, nanosec
+
+
+class Header(_Obj):
+    __slots__ = ("stamp", "frame_id")
+
+    def __init__(self, stamp: Time, frame_id: str) -> None:
+        self.stamp, self.frame_id = stamp, frame_id
+
+
+class Point(_Obj):
+    __slots__ = ("x", "y", "z")
+
+    def __init__(self, x: float, y: float, z: float) -> None:
+        self.x, self.y, self.z = x, y, z
+
+
+class Quaternion(_Obj):
+    __slots__ = ("x", "y", "z", "w")
+
+    def __init__(self, x: float, y: float, z: float, w: float) -> None:
+        self.x, self.y, self.z, self.w = x, y, z, w
+
+
+class Pose(_Obj):
+    __slots__ = ("position", "orientation")
+
+    def __init__(self, position: Point, orientation: Quaternion) -> None:
+        self.position, self.orientation = position, orientation
+
+
+class PoseStamped(_Obj):
+    """Attribute twin of geometry_msgs/msg/PoseStamped (what decode_pose_stamped returns)."""
+
+    __slots__ = ("header", "pose")
+
+    def __init__(self, header: Header, pose: Pose) -> None:
+        self.header, self.pose = header, pose
+
+
+_HEAD = {b"\x00\x01": struct.Struct("<iII"), b"\x00\x00": struct.Struct(">iII")}
+_BODY = {b"\x00\x01": struct.Struct("<7d"), b"\x00\x00": struct.Struct(">7d")}
+
+
+def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
+    """Decode a CDR PoseStamped, or None when the bytes are not the plain layout."""
+    kind = bytes(raw[0:2])
+    head = _HEAD.get(kind)
+    if head is None or len(raw) < 16:
+        return None
+    sec, nanosec, n = head.unpack_from(raw, 4)
+    end = 16 + n
+    if n == 0 or end > len(raw) or raw[end - 1] != 0:
+        return None
+    pos = 12 + n
+    pos += (-pos) % 8
+    if 4 + pos + 56 > len(raw):
+        return None
+    px, py, pz, qx, qy, qz, qw = _BODY[kind].unpack_from(raw, 4 + pos)
+    try:
+        frame_id = bytes(raw[16 : end - 1]).decode()
+    except UnicodeDecodeError:
+        return None
+    return PoseStamped(
+        Header(Time(sec, nanosec), frame_id),
+        Pose(Point(px, py, pz), Quaternion(qx, qy, qz, qw)),
+    )
+
+
+def encode_pose_stamped(
+    sec: int, nanosec: int, frame_id: str, position: Sequence[float], quaternion: Sequence[float]
+) -> bytes:
+    """CDR little-endian bytes of a PoseStamped (what rosbags' serialize_cdr produces)."""
+    name = frame_id.encode() + b"\x00"
+    pos = 12 + len(name)
+    pad = (-pos) % 8
+    return b"".join(
+        (
+            b"\x00\x01\x00\x00",
+            struct.pack("<iII", sec, nanosec, len(name)),
+            name,
+            b"\x00" * pad,
+            struct.pack("<7d", *position, *quaternion),
+        )
+    )
+
+
+def _same_pose(a: Any, b: Any) -> bool:
+    """Field-by-field equality of two PoseStamped-like objects (NaN equals NaN)."""
+
+    def eq(x: float, y: float) -> bool:
+        return x == y or (x != x and y != y)
+
+    p, q = a.pose, b.pose
+    return (
+        a.header.stamp.sec == b.header.stamp.sec
+        and a.header.stamp.nanosec == b.header.stamp.nanosec
+        and a.header.frame_id == b.header.frame_id
+        and all(eq(getattr(p.position, k), getattr(q.position, k)) for k in "xyz")
+        and all(eq(getattr(p.orientation, k), getattr(q.orientation, k)) for k in "xyzw")
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# Reading
+
+
+@dataclass
+class BagSummary:
+    """What one storage source holds (filled at open)."""
+
+    path: Path
+    topics: dict[str, tuple[str, int]] = field(default_factory=dict)  # name -> (type, count)
+    message_count: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    recovering: bool = False  # index unreadable: read sequentially up to the damage
+
+
+def _describe_topics(topics: Mapping[str, tuple[str, int]]) -> str:
+    if not topics:
+        return "no topics"
+    return ", ".join(f"{name} [{typ}, {count} msgs]" for name, (typ, count) in sorted(topics.items()))
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) < 300 else text[:297] + "..."
+
+
+def _storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
+    """The rosbags-readable paths behind one BAG argument."""
+    if not path.exists():
+        raise BagError(f"{path}: no such file or directory")
+    if path.is_dir():
+        if (path / "metadata.yaml").exists():
+            return [path]
+        files = sorted(p for p in path.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
+        if not files:
+            raise BagError(
+                f"{path}: not a rosbag2 bag (no metadata.yaml and no .mcap or .db3 file in it)"
+            )
+        warn(
+            f"{path}: no metadata.yaml (the recording was not closed?); reading "
+            + ", ".join(p.name for p in files)
+            + " directly"
+        )
+        return files
+    if path.name == "metadata.yaml":
+        return [path.parent]
+    if path.suffix in _STORAGE_SUFFIXES:
+        return [path]
+    raise BagError(f"{path}: not a rosbag2 bag (expected a bag folder, a .mcap or a .db3 file)")
+
+
+def _mcap_files(source: Path) -> list[Path]:
+    if source.is_dir():
+        return sorted(p for p in source.iterdir() if p.suffix == ".mcap" and p.is_file())
+    return [source] if source.suffix == ".mcap" else []
+
+
+class PoseBagReader:
+    """Streams the PoseStamped messages of a few topics from one or more bags.
+
+    ``topics`` maps a stream key ("A", "B", "C") to its topic name; ``labels`` optionally
+    maps the key to the parameter that names it (used in error messages). Several bags are
+    merged by log time, as ``ros2 bag play`` does. ``start`` / ``end`` are seconds from
+    the first message of all bags together (log time). Iterating yields
+    ``(key, message, log_time_ns)``. Problems that do not stop the replay (a damaged tail,
+    an undecodable message) go to ``warn`` and ``warnings``.
+    """
+
+    def __init__(
+        self,
+        paths: Sequence[str | os.PathLike[str]],
+        topics: Mapping[str, str],
+        *,
+        labels: Mapping[str, str] | None = None,
+        start: float | None = None,
+        end: float | None = None,
+        warn: Callable[[str], None] | None = None,
+        fast_decode: bool = True,
+    ) -> None:
+        if not paths:
+            raise BagError("no bag given")
+        self.paths = [Path(p) for p in paths]
+        self.topics = dict(topics)
+        self.labels = dict(labels or {})
+        self.start = start
+        self.end = end
+        self.fast_decode = fast_decode
+        self.warnings: list[str] = []
+        self._warn_cb = warn
+        self.bags: list[BagSummary] = []
+        self.counts: dict[str, int] = {k: 0 for k in self.topics}
+        self.undecodable: dict[str, int] = {k: 0 for k in self.topics}
+        self.seen_topics: dict[str, str] = {}  # recovered sources: topic -> type seen so far
+        self._readers: list[Any] = []  # AnyReader per source, None when recovering
+        self._by_topic = {t: k for k, t in self.topics.items()}
+        self.start_ns: int | None = None
+        self.window: tuple[int | None, int | None] = (None, None)
+
+    # -- helpers -----------------------------------------------------------------------
+    def _warn(self, text: str) -> None:
+        self.warnings.append(text)
+        if self._warn_cb is not None:
+            self._warn_cb(text)
+
+    def _label(self, key: str) -> str:
+        topic = self.topics[key]
+        label = self.labels.get(key)
+        return f"{topic} ({label})" if label else topic
+
+    def _where(self) -> str:
+        return ", ".join(str(p) for p in self.paths)
+
+    # -- open / validate ---------------------------------------------------------------
+    def __enter__(self) -> "PoseBagReader":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Open every bag and check it has the topics, right types and messages."""
+        from rosbags.highlevel import AnyReader
+
+        default_store = _typestore()
+        try:
+            sources = [s for p in self.paths for s in _storage_sources(p, self._warn)]
+            for source in sources:
+                summary = BagSummary(source)
+                try:
+                    reader = AnyReader([source], default_typestore=default_store)
+                    reader.open()
+                except Exception as err:  # noqa: BLE001 - rosbags raises many types
+                    mcaps = _mcap_files(source)
+                    if not mcaps:
+                        hint = ""
+                        if "malformed" in str(err) or "not a database" in str(err):
+                            hint = " (truncated or corrupted sqlite file?)"
+                        raise BagError(f"{source}: cannot read bag: {_one_line(err)}{hint}") from None
+                    self._warn(
+                        f"{source}: MCAP index unreadable ({_one_line(err)}); "
+                        "reading the file sequentially up to the damage"
+                    )
+                    summary.recovering = True
+                    self.bags.append(summary)
+                    self._readers.append(None)
+                    continue
+                self._readers.append(reader)
+                summary.topics = {
+                    name: (info.msgtype or "mixed types", info.msgcount)
+                    for name, info in reader.topics.items()
+                }
+                summary.message_count = reader.message_count
+                if summary.message_count:
+                    summary.start_ns, summary.end_ns = reader.start_time, reader.end_time
+                self.bags.append(summary)
+            self._validate()
+        except BaseException:
+            self.close()
+            raise
+        starts = [b.start_ns for b in self.bags if b.start_ns is not None]
+        self.start_ns = min(starts) if starts else None
+        lo = hi = None
+        if self.start_ns is not None:
+            if self.start is not None:
+                lo = self.start_ns + int(round(self.start * 1e9))
+            if self.end is not None:
+                hi = self.start_ns + int(round(self.end * 1e9))
+        self.window = (lo, hi)
+
+    def _validate(self) -> None:
+        indexed = [b for b in self.bags if not b.recovering]
+        if indexed and not any(b.recovering for b in self.bags):
+            if all(b.message_count == 0 for b in indexed):
+                what = "the bag is empty" if len(indexed) == 1 else "every bag is empty"
+                raise BagError(f"{self._where()}: {what} (no messages)")
+        for b in indexed:
+            for key, topic in self.topics.items():
+                if topic in b.topics and b.topics[topic][0] != POSE_STAMPED:
+                    raise BagError(
+                        f"{b.path}: topic {self._label(key)} has type {b.topics[topic][0]}, "
+                        f"expected {POSE_STAMPED}"
+                    )
+        if any(b.recovering for b in self.bags):
+            return  # topics of a damaged file are only known while reading it
+        for key, topic in self.topics.items():
+            if not any(topic in b.topics for b in indexed):
+                have = _describe_topics({n: v for b in indexed for n, v in b.topics.items()})
+                raise BagError(
+                    f"{self._where()}: no topic {self._label(key)} in the bag; it has: {have}"
+                )
+        for key, topic in self.topics.items():
+            if sum(b.topics.get(topic, ("", 0))[1] for b in indexed) == 0:
+                raise BagError(f"{self._where()}: topic {self._label(key)} has no messages")
+        full = [b for b in indexed if all(t in b.topics for t in self.topics.values())]
+        for i, a in enumerate(full):
+            for b in full[i + 1 :]:
+                if a.start_ns is not None and b.start_ns is not None:
+                    if a.start_ns < b.end_ns and b.start_ns < a.end_ns:
+                        self._warn(
+                            f"{a.path} and {b.path} overlap in time and both carry all three "
+                            "pose topics; they are merged by log time as `ros2 bag play` would"
+                        )
+
+    @property
+    def expected_count(self) -> int | None:
+        """Messages on the selected topics per the bags' indexes (None when unknown)."""
+        if any(b.recovering for b in self.bags):
+            return None
+        return sum(b.topics.get(t, ("", 0))[1] for b in self.bags for t in self.topics.values())
+
+    def close(self) -> None:
+        for reader in self._readers:
+            if reader is not None:
+                try:
+                    reader.close()
+                except Exception:  # noqa: BLE001 - closing a failed reader must not mask
+                    pass
+        self._readers = []
+
+    def check_complete(self) -> None:
+        """After iterating: BagError when a topic never appeared (damaged sources only)."""
+        if not any(b.recovering for b in self.bags):
+            return
+        known = dict(self.seen_topics)
+        for b in self.bags:
+            known.update({n: t for n, (t, _) in b.topics.items()})
+        for key, topic in self.topics.items():
+            if topic not in known:
+                have = ", ".join(f"{n} [{t}]" for n, t in sorted(known.items())) or "no topics"
+                raise BagError(
+                    f"{self._where()}: no topic {self._label(key)} in the readable part of "
+                    f"the bag; it has: {have}"
+                )
+        if sum(self.counts.values()) == 0:
+            raise BagError(f"{self._where()}: no readable messages on the pose topics")
+
+    # -- iterate -----------------------------------------------------------------------
+    def __iter__(self) -> Iterator[tuple[str, Any, int]]:
+        gens = []
+        for summary, reader in zip(self.bags, self._readers):
+            if reader is None:
+                gens.extend(self._recover(p) for p in _mcap_files(summary.path))
+            else:
+                gens.append(self._indexed(summary, reader))
+        if len(gens) == 1:
+            yield from gens[0]
+        else:
+            yield from heapq.merge(*gens, key=lambda item: item[2])
+
+    def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
+        """Fast decoder when the bag's PoseStamped is the standard one, else rosbags'."""
+        store = reader.typestore if reader is not None else _typestore()
+        slow = store.deserialize_cdr
+        if not self.fast_decode:
+            return lambda raw, topic: slow(raw, POSE_STAMPED)
+        try:
+            standard = _typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
+        except Exception:  # noqa: BLE001 - a type missing from the store: no fast path
+            standard = False
+        if not standard:
+            return lambda raw, topic: slow(raw, POSE_STAMPED)
+        verified: set[str] = set()
+
+        def decode(raw: bytes, topic: str) -> Any:
+            msg = decode_pose_stamped(raw)
+            if msg is None:
+                return slow(raw, POSE_STAMPED)
+            if topic not in verified:
+                # One check per topic that the fast path gives exactly rosbags' values.
+                ref = slow(raw, POSE_STAMPED)
+                if not _same_pose(msg, ref):
+                    return ref
+                verified.add(topic)
+            return msg
+
+        return decode
+
+    def _indexed(self, summary: BagSummary, reader: Any) -> Iterator[tuple[str, Any, int]]:
+        conns = [c for c in reader.connections if c.topic in self._by_topic]
+        if not conns:
+            return
+        decode = self._decoder(reader)
+        by_topic = self._by_topic
+        counts, bad = self.counts, self.undecodable
+        lo, hi = self.window
+        it = reader.messages(connections=conns, start=lo, stop=hi)
+        last_ns = None
+        while True:
+            try:
+                conn, t_ns, raw = next(it)
+            except StopIteration:
+                return
+            except Exception as err:  # noqa: BLE001 - damage found mid-file
+                where = f"after log time {last_ns / 1e9:.3f} s" if last_ns is not None else "at the start"
+                self._warn(
+                    f"{summary.path}: read stopped {where} ({sum(counts.values())} pose messages "
+                    f"read so far): {_one_line(err)}"
+                )
+                return
+            key = by_topic[conn.topic]
+            try:
+                msg = decode(raw, conn.topic)
+            except Exception as err:  # noqa: BLE001 - one bad message is dropped, counted
+                bad[key] += 1
+                if bad[key] == 1:
+                    self._warn(
+                        f"{summary.path}: undecodable message on {conn.topic} at log time "
+                        f"{t_ns / 1e9:.3f} s dropped ({_one_line(err)}); further ones are counted"
+                    )
+                continue
+            counts[key] += 1
+            last_ns = t_ns
+            yield key, msg, t_ns
+
+    def _recover(self, path: Path) -> Iterator[tuple[str, Any, int]]:
+        """Sequential MCAP read (no index needed), stopping with a warning at the damage."""
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        decode = self._decoder(None)
+        size = path.stat().st_size
+        channels: dict[int, str] = {}
+        schemas: dict[int, str] = {}
+        lo, hi = self.window
+        n = 0
+        good_pos = 0
+        last_ns = None
+        with path.open("rb") as f:
+            records = StreamReader(f, record_size_limit=_RECOVERY_RECORD_LIMIT).records
+            while True:
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    break
+                except Exception as err:  # noqa: BLE001 - this is the damage we look for
+                    reason = _one_line(err) if str(err) else type(err).__name__
+                    if type(err).__name__ == "EndOfFile":
+                        reason = "file ends in the middle of a record (truncated)"
+                    when = f", last message at log time {last_ns / 1e9:.3f} s" if last_ns else ""
+                    self._warn(
+                        f"{path}: stopped at byte {good_pos} of {size}: {reason}; replayed the "
+                        f"{n} pose messages before that point{when}"
+                    )
+                    break
+                good_pos = f.tell()
+                if isinstance(rec, Message):
+                    key = channels.get(rec.channel_id)
+                    if key is None:
+                        continue
+                    t_ns = rec.log_time
+                    if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
+                        continue
+                    try:
+                        msg = decode(rec.data, self.topics[key])
+                    except Exception:  # noqa: BLE001 - counted like in the indexed path
+                        self.undecodable[key] += 1
+                        continue
+                    self.counts[key] += 1
+                    n += 1
+                    last_ns = t_ns
+                    yield key, msg, t_ns
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    typ = schemas.get(rec.schema_id, "unknown type")
+                    self.seen_topics[rec.topic] = typ
+                    key = self._by_topic.get(rec.topic)
+                    if key is not None:
+                        if typ != POSE_STAMPED:
+                            raise BagError(
+                                f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}"
+                            )
+                        channels[rec.id] = key
+
+
+# ---------------------------------------------------------------------------------------
+# Writing
+
+
+def _qos_static() -> list[Any]:
+    """QoS tf2_ros' StaticTransformBroadcaster offers: reliable, transient local, depth 1."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    infinite = QosTime(sec=9223372036, nsec=854775807)
+    return [
+        Qos(
+            history=QosHistory.KEEP_LAST,
+            depth=1,
+            reliability=QosReliability.RELIABLE,
+            durability=QosDurability.TRANSIENT_LOCAL,
+            deadline=infinite,
+            lifespan=infinite,
+            liveliness=QosLiveliness.AUTOMATIC,
+            liveliness_lease_duration=infinite,
+            avoid_ros_namespace_conventions=False,
+        )
+    ]
+
+
+class PoseBagWriter:
+    """Writes PoseStamped messages into a rosbag2 bag folder (MCAP or sqlite3) via rosbags.
+
+    Used by the tests and the replay benchmark to make real bags from arrays;
+    ``add`` serializes with the fast CDR encoder (byte-identical to rosbags').
+    """
+
+    def __init__(self, path: str | os.PathLike[str], storage: str = "mcap") -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+        self.path = Path(path)
+        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+        self._store = _typestore()
+        self._conns: dict[str, Any] = {}
+
+    def __enter__(self) -> "PoseBagWriter":
+        self._writer.open()
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is None:
+            self._writer.close()
+        else:
+            self._writer.abort()
+
+    def connection(self, topic: str, msgtype: str = POSE_STAMPED) -> Any:
+        if topic not in self._conns:
+            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+        return self._conns[topic]
+
+    def add(
+        self,
+        topic: str,
+        stamp_ns: int,
+        frame_id: str,
+        position: Sequence[float],
+        quaternion: Sequence[float],
+        log_time_ns: int | None = None,
+    ) -> None:
+        raw = encode_pose_stamped(
+            stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000, frame_id, position, quaternion
+        )
+        self._writer.write(self.connection(topic), stamp_ns if log_time_ns is None else log_time_ns, raw)
+
+    def add_raw(self, topic: str, msgtype: str, log_time_ns: int, raw: bytes) -> None:
+        self._writer.write(self.connection(topic, msgtype), log_time_ns, raw)
+
+    def add_message(self, topic: str, msgtype: str, log_time_ns: int, msg: Any) -> None:
+        self.add_raw(topic, msgtype, log_time_ns, self._store.serialize_cdr(msg, msgtype))
+
+
+def write_tf_static(
+    path: str | os.PathLike[str],
+    transforms: Iterable[Any],
+    stamp_ns: int,
+) -> Path:
+    """Write one /tf_static tf2_msgs/msg/TFMessage holding ``transforms`` as a bare MCAP file.
+
+    ``transforms`` are result.TransformRecord-like (``parent``, ``child``, ``matrix``); the
+    message is stamped (header and log time) at ``stamp_ns`` — the start of the replayed
+    bag — so that played beside it the frames exist from its first message on. An
+    existing file is replaced.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from .lie import pq_from_pose
+
+    path = Path(path)
+    store = _typestore()
+    T = store.types
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    items = []
+    for rec in transforms:
+        p, q = pq_from_pose(rec.matrix)
+        items.append(
+            T["geometry_msgs/msg/TransformStamped"](
+                header=T["std_msgs/msg/Header"](
+                    stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
+                    frame_id=rec.parent,
+                ),
+                child_frame_id=rec.child,
+                transform=T["geometry_msgs/msg/Transform"](
+                    translation=T["geometry_msgs/msg/Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                    rotation=T["geometry_msgs/msg/Quaternion"](
+                        x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+                    ),
+                ),
+            )
+        )
+    msg = T[TF_MESSAGE](transforms=items)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".tfbag-", dir=path.parent) as tmp:
+        bagdir = Path(tmp) / "tf_static"
+        with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+            conn = writer.add_connection(
+                "/tf_static", TF_MESSAGE, typestore=store, offered_qos_profiles=_qos_static()
+            )
+            writer.write(conn, int(stamp_ns), store.serialize_cdr(msg, TF_MESSAGE))
+        (mcap,) = bagdir.glob("*.mcap")
+        os.replace(mcap, path)
+    return path
