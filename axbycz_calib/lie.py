@@ -53,12 +53,35 @@ def exp_so3(r: np.ndarray) -> np.ndarray:
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of R, (..., 3, 3) -> (..., 3); robust near 0 and near pi."""
+    """Rotation vector of R, (..., 3, 3) -> (..., 3); accurate near 0 and near pi.
+
+    Pure numpy (no per-call validation) because it sits on the solver's hot path.
+    """
     R = np.asarray(R, dtype=float)
-    shape = R.shape[:-2]
-    flat = R.reshape(-1, 3, 3)
-    rv = Rotation.from_matrix(flat).as_rotvec()
-    return rv.reshape(shape + (3,))
+    v = 0.5 * np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+        axis=-1,
+    )
+    s = np.linalg.norm(v, axis=-1)
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    th = np.arctan2(s, c)
+    small = s < 1e-8
+    scale = np.where(small, 1.0 + th * th / 6.0, th / np.where(small, 1.0, s))
+    out = v * scale[..., None]
+    near_pi = (c < 0) & (s < 1e-3)
+    if np.any(near_pi):
+        # Near a half turn the skew part vanishes: take the axis from (R + R^T)/2 - cos I
+        # = (1 - cos) a a^T, its sign from the skew part.
+        Rp = R[near_pi]
+        cp = c[near_pi]
+        Bm = 0.5 * (Rp + np.swapaxes(Rp, -1, -2)) - cp[:, None, None] * np.eye(3)
+        k = np.argmax(np.diagonal(Bm, axis1=-2, axis2=-1), axis=-1)
+        col = np.take_along_axis(Bm, k[:, None, None], axis=2)[..., 0]
+        axis = col / np.linalg.norm(col, axis=-1, keepdims=True)
+        vp = v[near_pi]
+        sign = np.where(np.einsum("ni,ni->n", axis, vp) < 0, -1.0, 1.0)
+        out[near_pi] = axis * (sign * th[near_pi])[:, None]
+    return out
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
@@ -96,12 +119,30 @@ def invert(T: np.ndarray) -> np.ndarray:
 
 
 def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion [x, y, z, w] (w >= 0) of rotation matrices (..., 3, 3)."""
+    """Unit quaternion [x, y, z, w] (w >= 0) of rotation matrices (..., 3, 3).
+
+    Shepperd's method, vectorized: each quaternion is computed from the largest of
+    (trace, R00, R11, R22), which keeps the division well-conditioned.
+    """
     R = np.asarray(R, dtype=float)
-    shape = R.shape[:-2]
-    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
-    q = np.where(q[:, 3:4] < 0, -q, q)
-    return q.reshape(shape + (4,))
+    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = r00 + r11 + r22
+    d = np.stack([r00, r11, r22, tr], axis=-1)
+    k = np.argmax(d, axis=-1)
+    q = np.empty(R.shape[:-2] + (4,))
+    # One candidate quaternion per pivot; pick the pivot's row.
+    c = np.stack(
+        [
+            np.stack([1 + 2 * r00 - tr, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 2, 1] - R[..., 1, 2]], -1),
+            np.stack([R[..., 0, 1] + R[..., 1, 0], 1 + 2 * r11 - tr, R[..., 1, 2] + R[..., 2, 1], R[..., 0, 2] - R[..., 2, 0]], -1),
+            np.stack([R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 + 2 * r22 - tr, R[..., 1, 0] - R[..., 0, 1]], -1),
+            np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1], 1 + tr], -1),
+        ],
+        axis=-2,
+    )
+    q = np.take_along_axis(c, k[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0, -q, q)
 
 
 def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:

@@ -1,0 +1,40 @@
+"""axbycz_calib: simultaneous hand-eye, tool-flange and robot-robot calibration.
+
+Solves A_i X B_i = Y C_i Z (Wu et al., IEEE T-RO 2016) for X = T_hand_eye,
+Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
+
+    from axbycz_calib import calibrate, cross_validate, CalibrationError
+"""
+
+from .errors import (
+    CalibrationError,
+    ConvergenceError,
+    DegenerateDataError,
+    InputError,
+    NotEnoughSamplesError,
+)
+from .solver import DEFAULT_NOISE, CalibrationResult, NoiseModel, calibrate
+
+__version__ = "0.1.0"
+
+
+def cross_validate(*args, **kwargs):
+    """Section IV-C k-fold cross-validation; see `axbycz_calib.crossval.cross_validate`."""
+    from .crossval import cross_validate as _cv
+
+    return _cv(*args, **kwargs)
+
+
+__all__ = [
+    "calibrate",
+    "cross_validate",
+    "CalibrationResult",
+    "NoiseModel",
+    "DEFAULT_NOISE",
+    "CalibrationError",
+    "InputError",
+    "NotEnoughSamplesError",
+    "DegenerateDataError",
+    "ConvergenceError",
+    "__version__",
+]

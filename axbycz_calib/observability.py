@@ -1,0 +1,216 @@
+"""Can the data determine X, Y, Z? Section II-D (Lemmas 1-5) turned into checks.
+
+Two layers:
+
+* `check_motion` (before solving): the relative rotations of each measured pose stream,
+  seen from both ends (R_i0^T R_i: hand frame, Lemma 1; R_i R_i0^T: base frame, Lemmas 2
+  and 3), must not all be about one axis, and each robot must rotate at all. By (57)-(58)
+  the same holds for the tracker's view B and for the marker robot C (Lemma 4).
+* `observability` (at the solution): singular values of the stacked rotation Jacobian
+  F~ (9m x 9, eq. 32-34) and translation matrix J~ (3m x 9, eq. 39, 43). A near-zero
+  singular value means a direction of X, Y, Z the data do not see; `check_observability`
+  names the unknown it moves and, for J~, tests Lemma 5 (the two robots' relative
+  rotations coaxial seen from the sensor base).
+
+Each failure raises `DegenerateDataError` whose `advice` is a sentence for the user.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DegenerateDataError
+from .lie import log_so3, skew
+
+__all__ = [
+    "Observability",
+    "check_motion",
+    "observability",
+    "check_observability",
+    "stacked_F",
+    "stacked_J",
+    "AXIS_TOLERANCE",
+    "STILL_TOLERANCE",
+    "CONDITION_TOLERANCE",
+]
+
+#: Relative rotations count as "about one axis" when the second singular value of their
+#: stacked rotation vectors is below this fraction of the first.
+AXIS_TOLERANCE = 0.02
+#: A stream whose largest relative rotation is below this (rad, 0.5 deg) did not rotate.
+STILL_TOLERANCE = np.radians(0.5)
+#: F~ or J~ with sigma_min / sigma_max below this is treated as rank-deficient.
+CONDITION_TOLERANCE = 1e-3
+
+_STREAMS = {
+    "A": ("the sensor robot", "its hand", "its base", "the sensor robot's hand"),
+    "C": ("the marker robot", "its flange", "its base", "the marker robot's flange"),
+    "B": ("the marker seen by the tracker", "the marker", "the tracker", "the marker"),
+}
+
+
+@dataclass(frozen=True)
+class Observability:
+    """Singular values (descending) and condition numbers of F~ and J~ at the solution."""
+
+    rotation_singular_values: np.ndarray
+    translation_singular_values: np.ndarray
+
+    @property
+    def rotation_condition(self) -> float:
+        s = self.rotation_singular_values
+        return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+    @property
+    def translation_condition(self) -> float:
+        s = self.translation_singular_values
+        return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+    def as_dict(self) -> dict:
+        return {
+            "rotation_singular_values": [float(v) for v in self.rotation_singular_values],
+            "translation_singular_values": [float(v) for v in self.translation_singular_values],
+            "rotation_condition": self.rotation_condition,
+            "translation_condition": self.translation_condition,
+        }
+
+
+def _axis_spread(rv: np.ndarray) -> tuple[float, float]:
+    """(largest rotation angle, s2/s1 of the stacked rotation vectors)."""
+    angles = np.linalg.norm(rv, axis=1)
+    s = np.linalg.svd(rv, compute_uv=False)
+    return float(angles.max(initial=0.0)), float(s[1] / s[0]) if s[0] > 0 else 0.0
+
+
+def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
+    """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
+    for name, T in (("A", A), ("C", C), ("B", B)):
+        who, body, base, _ = _STREAMS[name]
+        R = T[:, :3, :3]
+        R0t = np.swapaxes(R[:1], 1, 2)
+        in_body = log_so3(R0t @ R[1:])  # axes of R_0^T R_i (Lemma 1)
+        in_base = log_so3(R[1:] @ R0t)  # axes of R_i R_0^T (Lemmas 2-4)
+        biggest, spread_body = _axis_spread(in_body)
+        if biggest < STILL_TOLERANCE:
+            advice = (
+                f"{who} ({name}) did not rotate between samples (largest change "
+                f"{np.degrees(biggest):.2f} deg): X, Y and Z cannot be separated; "
+                f"rotate {who} by tens of degrees about different axes between samples"
+            )
+            raise DegenerateDataError(f"degenerate data: {advice}", advice)
+        _, spread_base = _axis_spread(in_base)
+        for spread, frame, lemma in ((spread_body, body, "1"), (spread_base, base, "2/3/4")):
+            if spread < AXIS_TOLERANCE:
+                advice = (
+                    f"{who}'s rotations between samples ({name}) are all about one axis "
+                    f"(seen from {frame}): add samples rotated about another axis"
+                )
+                raise DegenerateDataError(
+                    f"degenerate data (Lemma {lemma} of Wu et al.): {advice}", advice
+                )
+
+
+def stacked_F(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample F_i (m, 9, 9) of eq. (32) and c_i (m, 9) of eq. (31)."""
+    RA, RB, RC = A[:, :3, :3], B[:, :3, :3], C[:, :3, :3]
+    XB = RX @ RB
+    YCZ = RY @ RC @ RZ
+    YC = RY @ RC
+    m = RA.shape[0]
+    F = np.empty((m, 9, 9))
+    for k in range(3):  # the three columns of eq. (27), not a loop over samples
+        rows = slice(3 * k, 3 * k + 3)
+        F[:, rows, 0:3] = -RA @ skew(XB[:, :, k])
+        F[:, rows, 3:6] = skew(YCZ[:, :, k])
+        F[:, rows, 6:9] = YC @ skew(RZ[:, k])
+    D = -RA @ XB + YCZ
+    c = np.swapaxes(D, 1, 2).reshape(m, 9)  # columns stacked, eq. (31)
+    return F, c
+
+
+def stacked_J(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample J_i (m, 3, 9) of eq. (39) and p_i (m, 3) of eq. (41).
+
+    Eq. (41) as printed reads R_A R_X R_B; from eq. (3) it is R_A R_X t_B.
+    """
+    RA, RC = A[:, :3, :3], C[:, :3, :3]
+    tA, tB, tC = A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
+    m = RA.shape[0]
+    J = np.empty((m, 3, 9))
+    J[:, :, 0:3] = RA
+    J[:, :, 3:6] = -np.eye(3)
+    J[:, :, 6:9] = -RY @ RC
+    p = -tA - np.einsum("mij,mj->mi", RA @ RX, tB) + np.einsum("ij,mj->mi", RY, tC)
+    return J, p
+
+
+def _singular_values(M: np.ndarray) -> np.ndarray:
+    """Singular values of a stacked (m, r, 9) matrix via its 9x9 normal matrix."""
+    flat = M.reshape(-1, M.shape[-1])
+    ev = np.linalg.eigvalsh(flat.T @ flat)[::-1]
+    return np.sqrt(np.clip(ev, 0.0, None))
+
+
+def observability(A, B, C, X, Y, Z) -> Observability:
+    """Singular values of F~ and J~ at (X, Y, Z)."""
+    RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
+    F, _ = stacked_F(A, B, C, RX, RY, RZ)
+    J, _ = stacked_J(A, B, C, RX, RY)
+    return Observability(_singular_values(F), _singular_values(J))
+
+
+_UNKNOWNS = ("X (hand-eye)", "Y (robot-robot)", "Z (tool-flange)")
+
+
+def _weakest_unknown(M: np.ndarray) -> str:
+    flat = M.reshape(-1, 9)
+    _, vecs = np.linalg.eigh(flat.T @ flat)
+    v = vecs[:, 0].reshape(3, 3)
+    return _UNKNOWNS[int(np.argmax(np.linalg.norm(v, axis=1)))]
+
+
+def check_observability(A, B, C, X, Y, Z, obs: Observability) -> None:
+    """Raise DegenerateDataError when F~ or J~ is numerically rank-deficient."""
+    RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
+    s = obs.rotation_singular_values
+    if s[-1] < CONDITION_TOLERANCE * s[0]:
+        F, _ = stacked_F(A, B, C, RX, RY, RZ)
+        who = _weakest_unknown(F)
+        advice = (
+            f"the rotations in the data do not determine the rotation of {who}: "
+            "move both robots to orientations differing by tens of degrees about "
+            "different axes"
+        )
+        raise DegenerateDataError(
+            f"degenerate data: rotation part rank-deficient (condition {obs.rotation_condition:.3g}): "
+            f"{advice}",
+            advice,
+        )
+    s = obs.translation_singular_values
+    if s[-1] < CONDITION_TOLERANCE * s[0]:
+        J, _ = stacked_J(A, B, C, RX, RY)
+        who = _weakest_unknown(J)
+        RA, RC = A[:, :3, :3], C[:, :3, :3]
+        a = log_so3(RA[1:] @ np.swapaxes(RA[:1], 1, 2))
+        c = log_so3(RY @ RC[1:] @ np.swapaxes(RC[:1], 1, 2) @ RY.T)
+        cosang = np.abs(np.einsum("mi,mi->m", a, c)) / (
+            np.linalg.norm(a, axis=1) * np.linalg.norm(c, axis=1) + 1e-300
+        )
+        if np.all(cosang > 0.999):
+            advice = (
+                "seen from the sensor robot's base, the sensor and marker robots rotated "
+                "about the same axes between samples (Lemma 5): rotate the robots about "
+                "different axes from each other"
+            )
+        else:
+            advice = (
+                f"the motions in the data do not determine the translation of {who}: "
+                "rotate both robots about different axes between samples"
+            )
+        raise DegenerateDataError(
+            f"degenerate data: translation part rank-deficient (condition "
+            f"{obs.translation_condition:.3g}): {advice}",
+            advice,
+        )

@@ -1,0 +1,521 @@
+"""AXB = YCZ solver: `calibrate` and the model it fits.
+
+Methods
+-------
+``method="paper"`` — Wu et al. 2016, Section II-C, step by step: closed-form rotations
+from quaternions (eq. 4-18, Appendix A sign enumeration; see `closed_form`), iterative
+rotation refinement F~ dr = c~ (eq. 25-37, stop at |dr| < 1e-10 or 100 iterations, as the
+authors' code), then translations by linear least squares (eq. 38-45). One deliberate
+fix: q_Y, q_Z are recovered from q_YZ by a rank-1 SVD (see `closed_form`).
+
+``method="joint"`` (default) — beyond the paper: X, Y, Z refined together on SE(3) by
+Levenberg-Marquardt with an analytic Jacobian, each sample's 6-vector residual
+r_i = [log(R_L R_R^T); t_L - t_R] (L = A_i X B_i, R = Y C_i Z, eq. 2-3) weighted by the
+inverse of its own 6x6 covariance propagated from the noise of A, B and C (rotation-
+translation cross terms included), re-evaluated at each accepted step: a first-order
+maximum-likelihood (Gauss-Helmert) estimate. Its covariance is returned; with
+``noise=None`` the default `NoiseModel` sets relative weights and the covariance is
+scaled by the a-posteriori variance factor of the residuals.
+
+Perturbations: a pose estimate T = (R, t) is perturbed as (Exp(phi) R, t + rho); the
+18-vector order is [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z]. Measurement noise is
+R_meas = R Exp(eps), t_meas = t + eta (as in the paper's eq. 67-68), isotropic per stream.
+
+Initial values (``init``): ``"enumerate"`` (the paper's, on a well-spread subset of <= 10
+samples), ``"kron"``, ``"hybrid"`` (see `closed_form`), ``"auto"``, or a tuple (X0, Y0, Z0)
+of 3x3 rotations or 4x4 poses. ``"auto"``: ``method="paper"`` uses ``"enumerate"``;
+``method="joint"`` uses ``"hybrid"`` from 30 samples on (faster, and more accurate there)
+and ``"enumerate"`` below.
+
+Minimum sample counts (Section II-D): 3 for refinement from a given initial value (9
+rotation unknowns, 3 independent equations per sample); 5 for the quaternion
+initializer (with m <= 4, W~^T W~ (20x20) has rank <= 16 and its null space holds
+several candidates); 10 for the Kronecker initializer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from . import closed_form, observability as obs_mod
+from .errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
+from .lie import exp_so3, invert, log_so3, make_pose, project_to_so3, rotation_angle, skew
+from .validate import check_poses
+
+__all__ = [
+    "NoiseModel",
+    "DEFAULT_NOISE",
+    "CalibrationResult",
+    "calibrate",
+    "residuals",
+    "residual_vectors",
+    "residual_covariances",
+    "mahalanobis",
+    "quick_fit",
+    "fisher_covariance",
+    "METHODS",
+    "INITS",
+]
+
+METHODS = ("joint", "paper")
+INITS = ("auto", "enumerate", "kron", "hybrid")
+_ENUMERATE_SAMPLES = 10  # the paper's "first ten sets of data" (Section III-B)
+_HYBRID_FROM = 30
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Per-axis 1-sigma of the measurement noise: rotation (rad) and translation (m).
+
+    Rotation noise is a right perturbation R Exp(eps), eps ~ N(0, rot^2 I); translation
+    noise is additive, eta ~ N(0, trans^2 I) (the paper's eq. 67-68 with Gaussian noise).
+    """
+
+    rot_a: float
+    trans_a: float
+    rot_b: float
+    trans_b: float
+    rot_c: float
+    trans_c: float
+
+    def __post_init__(self) -> None:
+        for name in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise InputError(f"noise.{name} = {v!r}: must be a finite sigma >= 0")
+        if self.rot_a + self.rot_b + self.rot_c <= 0 or self.trans_a + self.trans_b + self.trans_c <= 0:
+            raise InputError("noise: at least one rotation and one translation sigma must be > 0")
+
+
+#: Used when ``noise=None``: only the ratios matter then (the covariance is rescaled by
+#: the residuals). Robots: 0.05 deg, 0.3 mm; tracker: 0.1 deg, 0.5 mm per axis.
+DEFAULT_NOISE = NoiseModel(
+    rot_a=np.radians(0.05), trans_a=0.0003, rot_b=np.radians(0.1), trans_b=0.0005,
+    rot_c=np.radians(0.05), trans_c=0.0003,
+)
+
+
+@dataclass
+class CalibrationResult:
+    """What `calibrate` returns. Residuals are of E_i = (A_i X B_i)(Y C_i Z)^-1 (eq. 71-73)."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    Z: np.ndarray
+    method: str
+    init: str
+    iterations: int
+    converged: bool
+    rotation_residuals: np.ndarray
+    translation_residuals: np.ndarray
+    inliers: np.ndarray
+    observability: obs_mod.Observability
+    covariance: np.ndarray | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.inliers.size)
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+    @property
+    def rms_rotation(self) -> float:
+        return float(np.sqrt(np.mean(self.rotation_residuals[self.inliers] ** 2)))
+
+    @property
+    def rms_translation(self) -> float:
+        return float(np.sqrt(np.mean(self.translation_residuals[self.inliers] ** 2)))
+
+    @property
+    def median_rotation(self) -> float:
+        return float(np.median(self.rotation_residuals[self.inliers]))
+
+    @property
+    def median_translation(self) -> float:
+        return float(np.median(self.translation_residuals[self.inliers]))
+
+    @property
+    def sigma(self) -> dict[str, tuple[float, float]] | None:
+        """1-sigma per unknown: (rotation rad, translation m), each the RMS of the error
+        vector's norm (sqrt of the trace of its 3x3 covariance block); None if unknown."""
+        if self.covariance is None:
+            return None
+        d = np.diag(self.covariance)
+        return {
+            k: (float(np.sqrt(d[6 * j : 6 * j + 3].sum())), float(np.sqrt(d[6 * j + 3 : 6 * j + 6].sum())))
+            for j, k in enumerate("XYZ")
+        }
+
+
+# --------------------------------------------------------------------------- model
+
+def _split(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return T[..., :3, :3], T[..., :3, 3]
+
+
+def residuals(A, B, C, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation angle (rad) and translation norm (m) of E_i = (A_i X B_i)(Y C_i Z)^-1."""
+    E = (A @ X @ B) @ invert(Y @ C @ Z)
+    return rotation_angle(E[:, :3, :3]), np.linalg.norm(E[:, :3, 3], axis=1)
+
+
+def residual_vectors(A, B, C, X, Y, Z) -> np.ndarray:
+    """r_i = [log(R_L R_R^T); t_L - t_R], (m, 6), L = A_i X B_i, R = Y C_i Z (eq. 2-3)."""
+    L = A @ X @ B
+    R = Y @ C @ Z
+    r = np.empty((A.shape[0], 6))
+    r[:, :3] = log_so3(L[:, :3, :3] @ np.swapaxes(R[:, :3, :3], 1, 2))
+    r[:, 3:] = L[:, :3, 3] - R[:, :3, 3]
+    return r
+
+
+def residual_covariances(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
+    """First-order covariance (m, 6, 6) of r_i from the noise on A_i, B_i, C_i.
+
+    With R_A -> R_A Exp(eps_A): dr = [R_A eps_A; -[a]^ R_A eps_A] where a = R_A (R_X t_B +
+    t_X) is the lever arm from the hand to the marker; R_C -> R_C Exp(eps_C) gives
+    dr = [-R_Y R_C eps_C; [c]^ R_Y R_C eps_C] with c = R_Y R_C t_Z; R_B's noise enters the
+    rotation only; translation noises add to the translation block. Hence
+        S_rr = (sA^2 + sB^2 + sC^2) I,  S_rt = sA^2 [a]^ + sC^2 [c]^,
+        S_tt = sA^2 (|a|^2 I - a a^T) + sC^2 (|c|^2 I - c c^T) + (tA^2 + tB^2 + tC^2) I.
+    """
+    RA, _ = _split(A)
+    RC, _ = _split(C)
+    RX, tX = _split(X)
+    RY, _ = _split(Y)
+    _, tZ = _split(Z)
+    tB = B[:, :3, 3]
+    a = np.einsum("mij,mj->mi", RA, tB @ RX.T + tX)
+    c = (RY @ RC) @ tZ
+    sa, sc = noise.rot_a**2, noise.rot_c**2
+    eye = np.eye(3)
+    S = np.zeros((A.shape[0], 6, 6))
+    S[:, :3, :3] = (sa + noise.rot_b**2 + sc) * eye
+    cross = sa * skew(a) + sc * skew(c)
+    S[:, :3, 3:] = cross
+    S[:, 3:, :3] = np.swapaxes(cross, 1, 2)
+    aa = np.einsum("mi,mi->m", a, a)[:, None, None] * eye - a[:, :, None] * a[:, None, :]
+    cc = np.einsum("mi,mi->m", c, c)[:, None, None] * eye - c[:, :, None] * c[:, None, :]
+    S[:, 3:, 3:] = sa * aa + sc * cc + (noise.trans_a**2 + noise.trans_b**2 + noise.trans_c**2) * eye
+    return S
+
+
+def _inv_left_jacobian(rho: np.ndarray) -> np.ndarray:
+    """J_l^-1(rho) of SO(3): log(Exp(d) Exp(rho)) = rho + J_l^-1(rho) d + O(d^2)."""
+    th2 = np.einsum("mi,mi->m", rho, rho)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    safe = np.where(small, 1.0, th)
+    coef = np.where(
+        small, 1.0 / 12.0 + th2 / 720.0,
+        1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)),
+    )
+    K = skew(rho)
+    return np.eye(3) - 0.5 * K + coef[:, None, None] * (K @ K)
+
+
+def _jacobian(A, B, C, X, Y, Z, r: np.ndarray | None = None) -> np.ndarray:
+    """d r_i / d [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z], (m, 6, 18).
+
+    Exact first derivatives (the rotation rows carry J_l^-1 of the residual and R_E),
+    so Gauss-Newton's fixed point is the stationary point of the weighted cost; with
+    ``r=None`` the rotation rows are taken at r_i = 0 (R_E = I).
+    """
+    RA, _ = _split(A)
+    RC, tC = _split(C)
+    RX, _ = _split(X)
+    RY, _ = _split(Y)
+    _, tZ = _split(Z)
+    tB = B[:, :3, 3]
+    m = A.shape[0]
+    YC = RY @ RC
+    J = np.zeros((m, 6, 18))
+    J[:, :3, 0:3] = RA
+    J[:, :3, 6:9] = -np.eye(3)
+    J[:, :3, 12:15] = -YC
+    J[:, 3:, 0:3] = -RA @ skew(tB @ RX.T)
+    J[:, 3:, 3:6] = RA
+    J[:, 3:, 6:9] = skew(YC @ tZ + tC @ RY.T)
+    J[:, 3:, 9:12] = -np.eye(3)
+    J[:, 3:, 15:18] = -YC
+    if r is not None:
+        RE = exp_so3(r[:, :3])
+        Jinv = _inv_left_jacobian(r[:, :3])
+        # Y and Z perturb R_E on the right: R_E Exp(-v) = Exp(-R_E v) R_E.
+        J[:, :3, 6:9] = -RE
+        J[:, :3, 12:15] = -RE @ YC
+        J[:, :3, :] = Jinv @ J[:, :3, :]
+    return J
+
+
+def _whiten(S: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
+    """L^-1 applied to each array, S = L L^T per sample (one batched solve)."""
+    L = np.linalg.cholesky(S)
+    widths = [a.shape[-1] if a.ndim == 3 else 1 for a in arrays]
+    stacked = np.concatenate([a if a.ndim == 3 else a[..., None] for a in arrays], axis=2)
+    out = np.linalg.solve(L, stacked)
+    parts, k = [], 0
+    for a, w in zip(arrays, widths):
+        part = out[:, :, k : k + w]
+        parts.append(part if a.ndim == 3 else part[..., 0])
+        k += w
+    return parts
+
+
+def mahalanobis(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
+    """r_i^T S_i^-1 r_i per sample: chi-square with 6 degrees of freedom for inliers."""
+    r = residual_vectors(A, B, C, X, Y, Z)
+    (rw,) = _whiten(residual_covariances(A, B, C, X, Y, Z, noise), r)
+    return np.einsum("mi,mi->m", rw, rw)
+
+
+def fisher_covariance(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
+    """Cramér-Rao bound (18x18) for X, Y, Z with Gaussian noise on A, B, C, evaluated at
+    the true poses: (sum_i J_i^T S_i^-1 J_i)^-1 (Gauss-Helmert Fisher information, the
+    true A_i, C_i eliminated as nuisance parameters)."""
+    J = _jacobian(A, B, C, X, Y, Z)
+    (Jw,) = _whiten(residual_covariances(A, B, C, X, Y, Z, noise), J)
+    flat = Jw.reshape(-1, 18)
+    return np.linalg.inv(flat.T @ flat)
+
+
+def _update(X, Y, Z, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    out = []
+    for j, T in enumerate((X, Y, Z)):
+        phi, rho = d[6 * j : 6 * j + 3], d[6 * j + 3 : 6 * j + 6]
+        out.append(make_pose(exp_so3(phi) @ T[:3, :3], T[:3, 3] + rho))
+    return out[0], out[1], out[2]
+
+
+# ------------------------------------------------------------------ paper, Sec. II-C
+
+def _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-10, max_iter=100):
+    """Eq. (25)-(37): Gauss-Newton on the linearized rotation equation."""
+    it = 0
+    converged = False
+    while it < max_iter:
+        F, c = obs_mod.stacked_F(A, B, C, RX, RY, RZ)
+        Ff = F.reshape(-1, 9)
+        dr = np.linalg.solve(Ff.T @ Ff, Ff.T @ c.reshape(-1))  # eq. (36)
+        RX = exp_so3(dr[0:3]) @ RX  # eq. (37)
+        RY = exp_so3(dr[3:6]) @ RY
+        RZ = exp_so3(dr[6:9]) @ RZ
+        it += 1
+        if not np.all(np.isfinite(dr)):
+            raise ConvergenceError("rotation refinement produced non-finite values")
+        if np.linalg.norm(dr) < tol:
+            converged = True
+            break
+    return RX, RY, RZ, it, converged
+
+
+def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. (38)-(45): t = (J~^T J~)^-1 J~^T p~."""
+    J, p = obs_mod.stacked_J(A, B, C, RX, RY)
+    Jf = J.reshape(-1, 9)
+    t = np.linalg.solve(Jf.T @ Jf, Jf.T @ p.reshape(-1))
+    return make_pose(RX, t[0:3]), make_pose(RY, t[3:6]), make_pose(RZ, t[6:9])
+
+
+# ------------------------------------------------------------------------ joint LM
+
+def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
+    """Levenberg-Marquardt on the covariance-weighted residuals (see module docstring).
+
+    A step is judged with the weights of the point it starts from; the weights are then
+    re-evaluated at the accepted point. The fixed point satisfies
+    sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
+    """
+    r = residual_vectors(A, B, C, X, Y, Z)
+    L = np.linalg.cholesky(residual_covariances(A, B, C, X, Y, Z, noise))
+    lam = 1e-6
+    converged = False
+    it = 0
+    H = None
+    while it < max_iter:
+        it += 1
+        J = _jacobian(A, B, C, X, Y, Z, r)
+        W = np.linalg.solve(L, np.concatenate([J, r[:, :, None]], axis=2))
+        Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
+        cost = float(rw @ rw)
+        H = Jw.T @ Jw
+        g = Jw.T @ rw
+        Hd = np.diag(np.diag(H))
+        while True:
+            step = np.linalg.solve(H + lam * Hd, -g)
+            if not np.all(np.isfinite(step)):
+                raise ConvergenceError("joint refinement produced non-finite values")
+            if np.abs(step).max() < 1e-12:
+                break
+            Xn, Yn, Zn = _update(X, Y, Z, step)
+            rn = residual_vectors(A, B, C, Xn, Yn, Zn)
+            rwn = np.linalg.solve(L, rn[:, :, None])[:, :, 0]
+            cost_n = float(np.einsum("mi,mi->", rwn, rwn))
+            # A rejected step of 1e-9 is rounding noise in the cost, not a worse point.
+            if cost_n <= cost or lam > 1e8 or np.abs(step).max() < 1e-9:
+                break
+            lam *= 10.0
+        if np.abs(step).max() < 1e-12 or cost_n > cost:
+            converged = np.abs(step).max() < 1e-9  # at the minimum to machine precision
+            break
+        X, Y, Z, r = Xn, Yn, Zn, rn
+        L = np.linalg.cholesky(residual_covariances(A, B, C, X, Y, Z, noise))
+        lam = max(lam * 0.1, 1e-12)
+        if np.abs(step).max() < 1e-12:
+            converged = True
+            break
+    (rw,) = _whiten(L @ np.swapaxes(L, 1, 2), r)
+    return X, Y, Z, it, converged, H, float(np.einsum("mi,mi->", rw, rw))
+
+
+# ------------------------------------------------------------------------- public
+
+def _as_initial(init) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        mats = [np.asarray(M, dtype=float) for M in init]
+    except (TypeError, ValueError):
+        raise InputError("init must be 'auto', 'enumerate', 'kron', 'hybrid' or (X0, Y0, Z0)") from None
+    if len(mats) != 3:
+        raise InputError(f"init tuple must hold three matrices (X0, Y0, Z0), got {len(mats)}")
+    out = []
+    for name, M in zip("XYZ", mats):
+        if M.shape not in ((3, 3), (4, 4)) or not np.all(np.isfinite(M)):
+            raise InputError(f"init {name}0 must be a finite 3x3 rotation or 4x4 pose, got shape {M.shape}")
+        R = M[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
+            raise InputError(f"init {name}0 rotation block is not a rotation")
+        out.append(project_to_so3(R))
+    return out[0], out[1], out[2]
+
+
+def _initial_rotations(A, B, C, method: str, init) -> tuple[tuple, str]:
+    m = A.shape[0]
+    RA, RB, RC = A[:, :3, :3], B[:, :3, :3], C[:, :3, :3]
+    if not isinstance(init, str):
+        return _as_initial(init), "given"
+    if init not in INITS:
+        raise InputError(f"init={init!r}: expected one of {', '.join(INITS)} or (X0, Y0, Z0)")
+    if init == "auto":
+        init = "enumerate" if method == "paper" or m < _HYBRID_FROM else "hybrid"
+    if init == "enumerate":
+        if m < 5:
+            raise NotEnoughSamplesError(
+                f"{m} samples: the closed-form initial value needs at least 5 (Section II-D: "
+                "with m <= 4, W~^T W~ has rank <= 16 and its null space holds several "
+                "candidates); give init=(X0, Y0, Z0) to refine from 3 samples"
+            )
+        idx = closed_form.spread_subset(RA, RC, _ENUMERATE_SAMPLES)
+        return closed_form.paper_initial(RA[idx], RB[idx], RC[idx]), init
+    if m < 10:
+        raise NotEnoughSamplesError(
+            f"{m} samples: init={init!r} needs at least 10 (the Kronecker form's "
+            "sum vec(R_C) vec(R_C)^T must have full rank 9); use init='enumerate'"
+        )
+    fn = closed_form.kronecker_initial if init == "kron" else closed_form.hybrid_initial
+    return fn(RA, RB, RC), init
+
+
+def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
+    """Solve on the given samples; returns (X, Y, Z, iterations, converged, cov, init)."""
+    (RX, RY, RZ), init_used = _initial_rotations(A, B, C, method, init)
+    if method == "paper":
+        RX, RY, RZ, it, conv = _refine_rotations(A, B, C, RX, RY, RZ)
+        X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
+        return X, Y, Z, it, conv, None, init_used
+    X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
+    model = noise if noise is not None else DEFAULT_NOISE
+    X, Y, Z, it, conv, H, cost = _joint_refine(A, B, C, X, Y, Z, model)
+    try:
+        cov = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        cov = None
+    if cov is not None and noise is None:
+        dof = 6 * A.shape[0] - 18
+        cov = cov * (cost / dof) if dof > 0 else None
+    return X, Y, Z, it, conv, cov, init_used
+
+
+def quick_fit(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fast fit for minimal samples (RANSAC): paper initializer, rotation refinement
+    capped at 20 iterations, translations. No input checks, no degeneracy checks."""
+    RX, RY, RZ = closed_form.paper_initial(A[:, :3, :3], B[:, :3, :3], C[:, :3, :3])
+    RX, RY, RZ, _, _ = _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-9, max_iter=20)
+    return _solve_translations(A, B, C, RX, RY, RZ)
+
+
+def calibrate(
+    A: Sequence | np.ndarray,
+    B: Sequence | np.ndarray,
+    C: Sequence | np.ndarray,
+    *,
+    method: str = "joint",
+    init: str | tuple = "auto",
+    robust: str | None = None,
+    noise: NoiseModel | None = None,
+    seed: int | None = None,
+    ransac_options: dict | None = None,
+) -> CalibrationResult:
+    """Solve A_i X B_i = Y C_i Z for X (hand-eye), Y (robot-robot), Z (tool-flange).
+
+    A: (m, 4, 4) sensor robot base -> hand; B: (m, 4, 4) tracker -> marker; C: (m, 4, 4)
+    marker robot base -> flange; metres. ``method``: "joint" (default) or "paper"; see the
+    module docstring for ``init``. ``robust="ransac"`` runs Section IV-B RANSAC
+    (`axbycz_calib.ransac.ransac`, options in ``ransac_options``, deterministic for a
+    given ``seed``) and fits the inliers. ``noise``: `NoiseModel` of A, B, C.
+
+    Raises `InputError` for malformed poses, `NotEnoughSamplesError`,
+    `DegenerateDataError` (its ``advice`` says what to change), `ConvergenceError`.
+    """
+    if method not in METHODS:
+        raise InputError(f"method={method!r}: expected one of {', '.join(METHODS)}")
+    if robust not in (None, "none", "ransac"):
+        raise InputError(f"robust={robust!r}: expected None or 'ransac'")
+    if noise is not None and not isinstance(noise, NoiseModel):
+        raise InputError("noise must be a NoiseModel (per-axis sigmas in rad and m) or None")
+    A, B, C = check_poses(A, B, C)
+    m = A.shape[0]
+    if m < 3:
+        raise NotEnoughSamplesError(
+            f"{m} samples: at least 3 are needed (Section II-D: 9 rotation unknowns, each "
+            "sample gives 3 independent equations)"
+        )
+    obs_mod.check_motion(A, B, C)
+    inliers = np.ones(m, dtype=bool)
+    warnings: list[str] = []
+    if robust == "ransac":
+        from .ransac import ransac  # local import: ransac builds on this module
+
+        opts = dict(ransac_options or {})
+        outcome = ransac(A, B, C, noise=noise if noise is not None else DEFAULT_NOISE, seed=seed, **opts)
+        inliers = np.asarray(outcome.inliers, dtype=bool)
+        if inliers.sum() < max(3, min(m, 6)):
+            raise CalibrationError(
+                f"RANSAC kept only {int(inliers.sum())} of {m} samples: the data disagree with "
+                "any single X, Y, Z (check the pose directions and time synchronization)"
+            )
+        if not inliers.all():
+            warnings.append(f"RANSAC rejected {m - int(inliers.sum())} of {m} samples as outliers")
+    Ai, Bi, Ci = A[inliers], B[inliers], C[inliers]
+    with np.errstate(all="raise"):
+        try:
+            X, Y, Z, it, conv, cov, init_used = _fit(Ai, Bi, Ci, method, init, noise)
+        except (FloatingPointError, np.linalg.LinAlgError) as exc:
+            raise ConvergenceError(f"the solve failed numerically ({exc}): the data are likely degenerate") from None
+    if not all(np.all(np.isfinite(T)) for T in (X, Y, Z)):
+        raise ConvergenceError("the solve produced non-finite values: the data are likely degenerate")
+    obs = obs_mod.observability(Ai, Bi, Ci, X, Y, Z)
+    obs_mod.check_observability(Ai, Bi, Ci, X, Y, Z, obs)
+    rot, trans = residuals(A, B, C, X, Y, Z)
+    if not conv:
+        warnings.append(f"{method} refinement stopped after {it} iterations without meeting its tolerance")
+    return CalibrationResult(
+        X=X, Y=Y, Z=Z, method=method, init=init_used, iterations=it, converged=conv,
+        rotation_residuals=rot, translation_residuals=trans, inliers=inliers,
+        observability=obs, covariance=cov, warnings=warnings,
+    )

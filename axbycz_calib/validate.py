@@ -1,0 +1,64 @@
+"""Input checks for pose arrays: the one place that turns bad input into a one-line error.
+
+`check_poses` accepts A, B, C as array-likes of shape (m, 4, 4), rejects what is not a
+rigid transform (naming the array and sample index), and re-orthonormalizes rotation
+blocks whose drift from SO(3) is tiny (float32 round trips, quaternion round-off).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+from .lie import project_to_so3
+
+__all__ = ["ROTATION_TOLERANCE", "check_poses", "check_pose_array"]
+
+#: Largest accepted max|R^T R - I| (and |det R - 1|) before a block is refused; smaller
+#: drift is projected back onto SO(3). 1e-3 admits float32-rounded and slightly
+#: non-unit-quaternion data, and refuses scaled or sheared matrices.
+ROTATION_TOLERANCE = 1e-3
+_BOTTOM_TOLERANCE = 1e-9
+
+
+def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
+    """Return `T` as a float64 (m, 4, 4) array of rigid transforms or raise InputError."""
+    try:
+        arr = np.asarray(T, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} is not a numeric array of 4x4 poses ({exc})") from None
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise InputError(f"{name} has shape {arr.shape}, expected (m, 4, 4)")
+    if m is not None and arr.shape[0] != m:
+        raise InputError(f"{name} has {arr.shape[0]} samples but A has {m}: A, B, C must pair up")
+    bad = ~np.isfinite(arr).all(axis=(1, 2))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(f"{name}[{i}] contains NaN or inf")
+    bottom = np.abs(arr[:, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
+    if (bottom > _BOTTOM_TOLERANCE).any():
+        i = int(np.argmax(bottom > _BOTTOM_TOLERANCE))
+        row = np.array2string(arr[i, 3], precision=6, separator=", ")
+        raise InputError(f"{name}[{i}] bottom row is {row}, expected [0, 0, 0, 1]")
+    R = arr[:, :3, :3]
+    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    err = np.maximum(orth, np.abs(det - 1.0))
+    if (err > ROTATION_TOLERANCE).any():
+        i = int(np.argmax(err > ROTATION_TOLERANCE))
+        raise InputError(
+            f"{name}[{i}] rotation block is not a rotation (max|R^T R - I| = {orth[i]:.3g}, "
+            f"det = {det[i]:.6g}; tolerance {ROTATION_TOLERANCE:g})"
+        )
+    drift = err > 1e-12
+    if drift.any():
+        arr = arr.copy()
+        arr[drift, :3, :3] = project_to_so3(R[drift])
+    return arr
+
+
+def check_poses(A: object, B: object, C: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate the three pose arrays of AXB = YCZ together (same length, rigid transforms)."""
+    A = check_pose_array(A, "A")
+    m = A.shape[0]
+    return A, check_pose_array(B, "B", m), check_pose_array(C, "C", m)
