@@ -40,9 +40,11 @@ $(PY):
 # Reinstall only when the install inputs change (a second `make test` installs nothing).
 $(STAMP): $(PY) setup.py setup.cfg tools/overlay/requirements.txt
 	@echo "== installing into $(AXBYCZ_VENV) (first time: about a minute)"
-	$(PIP) install --progress-bar off -q --upgrade pip
-	$(PIP) install --progress-bar off -q -e ".[ros,test]" $(DEV_TOOLS) -r tools/overlay/requirements.txt
-	$(PY) -c 'import rclpy, numpy, scipy, pytest, colcon_core, catkin_pkg; print("venv ok")'
+	start=$$(date +%s); \
+	  $(PIP) install --progress-bar off -q --upgrade pip; \
+	  $(PIP) install --progress-bar off -q -e ".[ros,test]" $(DEV_TOOLS) -r tools/overlay/requirements.txt; \
+	  $(PY) -c 'import rclpy, numpy, scipy, pytest, colcon_core, catkin_pkg'; \
+	  echo "== venv ready in $$(( $$(date +%s) - start )) s"
 	touch $@
 
 overlay: venv

@@ -57,7 +57,9 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) ->
     for name in ("setup.py", "setup.cfg", "package.xml"):
         shutil.copy2(repo_root / name, pkg / name)
     for name in ("resource", "config", PACKAGE):
-        shutil.copytree(repo_root / name, pkg / name, ignore=ignore)
+        if (repo_root / name).is_dir():  # git keeps no empty folder: config/ may be absent
+            shutil.copytree(repo_root / name, pkg / name, ignore=ignore)
+    (pkg / "config").mkdir(exist_ok=True)
     if not (pkg / "config" / "calibration.yaml").exists():
         # Written by the node's owner; until it exists, check the install path with a
         # stand-in that lives only in this scratch copy.
