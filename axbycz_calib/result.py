@@ -27,7 +27,7 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
         translation: [x, y, z]            # m
         quaternion: [x, y, z, w]
         rpy_deg: [roll, pitch, yaw]       # fixed axes X, Y, Z (ROS / URDF convention)
-        sigma: {rotation_deg: 0.05, translation_mm: 0.3}   # 1-sigma, or null
+        sigma: {rotation_deg: 0.05, translation_mm: 0.3}   # 1-sigma of the error norm, or null
         covariance: 6x6 | null            # [rx, ry, rz, tx, ty, tz], rad and m
       Y: ...                              # robot-robot, T_sensor_base_marker_base
       Z: ...                              # tool-flange, T_marker_flange_tool
@@ -119,8 +119,10 @@ class TransformRecord:
     parent: str
     child: str
     matrix: np.ndarray
-    sigma_rotation: float | None = None  # rad, scalar RMS per axis
-    sigma_translation: float | None = None  # m, scalar RMS per axis
+    # 1-sigma as the solver gives it: RMS of the norm of the error vector (sqrt of the
+    # trace of its 3x3 covariance block), rad and m.
+    sigma_rotation: float | None = None
+    sigma_translation: float | None = None
     covariance: np.ndarray | None = None  # (6, 6) [r, t], rad and m
 
     @property
@@ -272,12 +274,20 @@ def from_calibration(
         samples_used=int(rot.shape[0]),
         inliers=int(inl.sum()),
         residuals=residuals,
-        observability=_plain(obs) if obs is not None else None,
+        observability=_observability(obs),
         convention_warning=convention_warning,
         warnings=[str(w) for w in (getattr(result, "warnings", None) or [])],
         input_bags=[str(b) for b in input_bags],
         extra=dict(extra or {}),
     )
+
+
+def _observability(obs: Any) -> dict[str, Any] | None:
+    if obs is None:
+        return None
+    if hasattr(obs, "as_dict"):
+        return _plain(obs.as_dict())
+    return _plain(obs)
 
 
 def rpy_deg(R: np.ndarray) -> np.ndarray:
@@ -406,11 +416,23 @@ def from_dict(doc: Any, where: str = "result") -> ResultRecord:
     )
 
 
+class _Dumper(yaml.SafeDumper):
+    """Block mappings, but lists of numbers on one line ([x, y, z]) as a person writes them."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+    flat = all(isinstance(v, (int, float)) or v is None for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flat and bool(data))
+
+
+_Dumper.add_representer(list, _represent_list)
+
+
 def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
     """Write the YAML atomically (temp file + rename) so a reader never sees half a file."""
     path = Path(path)
-    text = "# axbycz_calib calibration result; schema: docs/OFFLINE.md\n" + yaml.safe_dump(
-        to_dict(record), sort_keys=False, default_flow_style=None, width=100
+    text = "# axbycz_calib calibration result; schema: docs/OFFLINE.md\n" + yaml.dump(
+        to_dict(record), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     # A plain open (not mkstemp) so the file gets the user's umask, like any other output.
@@ -500,15 +522,12 @@ class Movement:
 
 
 def _diff_sigma(a: float | None, b: float | None) -> float | None:
-    """1-sigma of |difference| of two 3-vectors with per-axis RMS sigmas a and b.
-
-    The difference has per-axis variance a^2 + b^2 (independent estimates; a missing one
-    counts as exact), so its norm has RMS sqrt(3 (a^2 + b^2)).
-    """
+    """RMS norm of the difference of two independent estimates whose error norms have RMS
+    a and b (a missing one counts as exact): sqrt(a^2 + b^2)."""
     if a is None and b is None:
         return None
     var = (a or 0.0) ** 2 + (b or 0.0) ** 2
-    return math.sqrt(3.0 * var) if var > 0 else None
+    return math.sqrt(var) if var > 0 else None
 
 
 def compare(previous: ResultRecord, current: ResultRecord) -> list[Movement]:
