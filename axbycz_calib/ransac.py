@@ -1,0 +1,245 @@
+"""RANSAC outlier rejection for AXB = YCZ (Section IV-B), used by calibrate(robust="ransac").
+
+Owns the consensus search only; the final fit on the inliers is `solver.calibrate`'s job.
+
+Per draw: a minimal sample of `sample_size` (6, as the paper) distinct samples, a fit with
+`solver.quick_fit`, and one vectorized evaluation of every sample against it. Draws whose
+fit raises or is not finite are skipped (they still count as draws, so the loop ends).
+The number of draws adapts as the paper says: with false-alarm rate eps = 1 - confidence
+(0.01) and the best inlier ratio w so far, N = log(eps) / log(1 - w^s), capped by
+`max_iterations`. The best consensus has the most inliers, ties broken by the smaller sum
+of the inliers' normalized residuals. After the loop the best consensus is refitted once
+(`solver.calibrate(method="joint")` on its inliers, without robust) and every sample is
+classified again against that fit; the new set is kept when it is at least as large (a
+6-sample fit is much noisier than the data, so good samples near the threshold are often
+misjudged by it). `calibrate(robust="ransac")` then does the final fit on the inliers.
+
+Inlier tests:
+* threshold="chi2" (default): the noise-aware test, d_i^2 = `solver.mahalanobis` (E_i's
+  error against its own covariance propagated from the noise of A, B, C) below the
+  chi-square(6) `chi2_quantile`. Fixed thresholds misjudge long lever arms; this does not.
+  With noise=None (or estimate_scale=True) the shape of the covariance is
+  `solver.DEFAULT_NOISE` (or the given noise) and its unknown scale is estimated robustly: the first 50 draws are scored by the median of
+  d^2 only (least median of squares, valid below 50% outliers); the smallest median fixes
+  s^2 = median / median(chi2(6)) times Rousseeuw's small-sample factor (1 + 5/(m - 6))^2,
+  those draws are then scored like all later ones, and after the refit s^2 is estimated
+  again from the median d^2 of the consensus (an adaptive count never goes below 50 here:
+  a contaminated first hypothesis would otherwise inflate the scale and stop the search).
+* threshold="fixed": the paper's rule, rotation angle of E_i <= rot_threshold (1.5 deg)
+  and translation norm <= trans_threshold (6 mm).
+
+Deterministic for a given seed: all randomness comes from one numpy Generator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from scipy.stats import chi2
+
+from .errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
+
+__all__ = ["RansacOutcome", "ransac"]
+
+_CHI2_MEDIAN_6 = float(chi2.ppf(0.5, 6))
+# Draws spent on the least-median-of-squares scale estimate when the noise is unknown:
+# with 30% outliers all 50 miss a clean minimal sample with probability 0.2%.
+_SCALE_PROBE = 50
+
+
+@dataclass(frozen=True)
+class RansacOutcome:
+    """Result of `ransac`.
+
+    inliers: (m,) bool mask of the consensus set. iterations: minimal samples drawn.
+    fit: (X, Y, Z) the inliers were last classified against. statistic: (m,) normalized
+    residual of every sample against `fit` (inlier iff <= 1). scale: the noise scale
+    factor used (1.0 unless it was estimated, noise=None with threshold="chi2").
+    """
+
+    inliers: np.ndarray
+    iterations: int
+    fit: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    statistic: np.ndarray | None = field(default=None, repr=False)
+    scale: float = 1.0
+
+
+def _required_draws(w: float, s: int, eps: float) -> float:
+    """Draws needed so that P(no all-inlier sample) <= eps, inlier ratio w: log eps / log(1 - w^s)."""
+    ws = w**s
+    if ws >= 1.0:
+        return 0.0
+    if ws <= 0.0:
+        return math.inf
+    return math.log(eps) / math.log1p(-ws)
+
+
+def ransac(
+    A: np.ndarray,
+    B: np.ndarray,
+    C: np.ndarray,
+    *,
+    noise: Any = None,
+    threshold: str = "chi2",
+    rot_threshold: float = math.radians(1.5),
+    trans_threshold: float = 0.006,
+    chi2_quantile: float = 0.999,
+    confidence: float = 0.99,
+    sample_size: int = 6,
+    seed: int | np.random.Generator | None = None,
+    max_iterations: int = 2000,
+    estimate_scale: bool | None = None,
+) -> RansacOutcome:
+    """Section IV-B RANSAC on validated pose arrays A, B, C (m, 4, 4); see the module doc.
+
+    noise: a `solver.NoiseModel` (per-axis 1-sigma of A, B, C) for the chi-square test, or
+    None to estimate its scale. estimate_scale: None (default) estimates the scale exactly
+    when noise is None; True takes `noise` as the shape only (its ratios) and estimates
+    the scale anyway -- for noise sigmas that are a guess, e.g. `solver.DEFAULT_NOISE`. Raises NotEnoughSamplesError when m < sample_size and
+    DegenerateDataError when no minimal sample gives a finite fit.
+    """
+    from . import solver  # late: solver imports this module for robust="ransac"
+
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    m = A.shape[0]
+    s = int(sample_size)
+    if threshold not in ("chi2", "fixed"):
+        raise InputError(f"ransac: threshold must be 'chi2' or 'fixed', got {threshold!r}")
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"ransac: confidence must be in (0, 1), got {confidence!r}")
+    if not 0.0 < chi2_quantile < 1.0:
+        raise InputError(f"ransac: chi2_quantile must be in (0, 1), got {chi2_quantile!r}")
+    if s < 3:
+        raise InputError(f"ransac: sample_size must be >= 3, got {sample_size!r}")
+    if not (rot_threshold > 0 and trans_threshold > 0):
+        raise InputError("ransac: rot_threshold and trans_threshold must be positive")
+    if max_iterations < 1:
+        raise InputError(f"ransac: max_iterations must be >= 1, got {max_iterations!r}")
+    if m < s:
+        raise NotEnoughSamplesError(
+            f"ransac: {m} samples, the minimal sample alone needs {s}"
+        )
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    eps = 1.0 - confidence
+
+    if estimate_scale is None:
+        estimate_scale = noise is None
+    estimate_scale = bool(estimate_scale) and threshold == "chi2"
+    if threshold == "chi2":
+        model = solver.DEFAULT_NOISE if noise is None else noise
+        q = float(chi2.ppf(chi2_quantile, 6))
+
+        def statistic(X, Y, Z) -> np.ndarray:
+            # d^2 / q: inlier iff <= 1 (times the scale factor when it is estimated)
+            return solver.mahalanobis(A, B, C, X, Y, Z, model) / q
+    else:
+        model = None
+        q = 1.0
+
+        def statistic(X, Y, Z) -> np.ndarray:
+            rot, trans = solver.residuals(A, B, C, X, Y, Z)
+            return np.maximum(rot / rot_threshold, trans / trans_threshold)
+
+    def fit(idx: np.ndarray):
+        try:
+            with np.errstate(all="ignore"):
+                X, Y, Z = solver.quick_fit(A[idx], B[idx], C[idx])
+        except (CalibrationError, np.linalg.LinAlgError, ValueError, FloatingPointError):
+            return None
+        if not (np.isfinite(X).all() and np.isfinite(Y).all() and np.isfinite(Z).all()):
+            return None
+        return X, Y, Z
+
+    def refit(mask: np.ndarray):
+        # The consensus is refitted by the full solver (joint, covariance-weighted; the
+        # noise scale does not change its estimate), not by quick_fit: that one is for
+        # minimal samples only.
+        try:
+            with np.errstate(all="ignore"):
+                res = solver.calibrate(
+                    A[mask], B[mask], C[mask], method="joint",
+                    noise=model,
+                )
+        except CalibrationError:
+            return None
+        return res.X, res.Y, res.Z
+
+    # With an unknown scale, the first `probe` draws only look for the least median of
+    # squares; their best median fixes the scale, then the search goes on as usual.
+    probe = min(max_iterations, _SCALE_PROBE) if estimate_scale else 0
+    probed: list[tuple[tuple, np.ndarray]] = []
+    best_med = math.inf
+    scale2 = 1.0
+    best_key = (-1, math.inf)  # (inlier count, sum of inliers' statistic)
+    best_fit = None
+    best_stat = None
+    needed = float(max_iterations)
+
+    def consider(hyp, st) -> None:
+        nonlocal best_key, best_fit, best_stat, needed
+        inl = st <= 1.0
+        key = (int(inl.sum()), float(st[inl].sum()))
+        if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] < best_key[1]):
+            best_key, best_fit, best_stat = key, hyp, st
+            needed = min(needed, max(_required_draws(key[0] / m, s, eps), probe))
+
+    draws = 0
+    while draws < needed and draws < max_iterations:
+        draws += 1
+        idx = rng.choice(m, size=s, replace=False)
+        hyp = fit(idx)
+        if hyp is not None:
+            with np.errstate(all="ignore"):
+                st = statistic(*hyp)
+            st = np.where(np.isfinite(st), st, np.inf)
+            if np.isfinite(st).any():
+                if draws <= probe:
+                    probed.append((hyp, st))
+                    best_med = min(best_med, float(np.median(st)))
+                else:
+                    consider(hyp, st / scale2)
+        if draws == probe and probed:
+            # d^2 was divided by q; the median of chi2(6) in those units is CHI2_MEDIAN_6 / q
+            scale2 = max(best_med / (_CHI2_MEDIAN_6 / q) * _scale_factor(m, s) ** 2, 1e-300)
+            for hyp, st in probed:
+                consider(hyp, st / scale2)
+
+    if best_fit is None:
+        raise DegenerateDataError(
+            f"ransac: none of {draws} minimal samples of {s} gave a finite fit",
+            advice="the samples do not determine X, Y, Z: vary both robots' orientations about several axes",
+        )
+    inliers = best_stat <= 1.0
+
+    # One refit on the consensus and a second classification (see the module doc); with
+    # an estimated scale, the scale is estimated again from the refit's inliers.
+    if inliers.sum() >= s:
+        hyp = refit(inliers)
+        if hyp is not None:
+            with np.errstate(all="ignore"):
+                raw = statistic(*hyp)
+            raw = np.where(np.isfinite(raw), raw, np.inf)
+            new2 = scale2
+            if estimate_scale and np.isfinite(raw[inliers]).all():
+                new2 = max(float(np.median(raw[inliers])) / (_CHI2_MEDIAN_6 / q), 1e-300)
+            st = raw / new2
+            if (st <= 1.0).sum() >= inliers.sum() or estimate_scale:
+                best_fit, best_stat, inliers, scale2 = hyp, st, st <= 1.0, new2
+
+    return RansacOutcome(
+        inliers=inliers,
+        iterations=draws,
+        fit=best_fit,
+        statistic=best_stat,
+        scale=float(math.sqrt(scale2)),
+    )
+
+
+def _scale_factor(m: int, s: int) -> float:
+    """Rousseeuw & Leroy's small-sample correction of the LMedS scale, 1 + 5 / (m - s)."""
+    return 1.0 + 5.0 / max(m - s, 1)
