@@ -1,0 +1,455 @@
+"""`axbycz_offline`: calibrate from recorded rosbag2 bags, through the live node's Pipeline.
+
+    axbycz_offline BAG [BAG ...] [--params config/calibration.yaml] [--output result.yaml]
+                   [--report report.png] [--tf-bag tf.mcap] [--method joint|paper]
+                   [--robust none|ransac] [--start S] [--end S] [--previous old.yaml]
+
+Owns the command line only: the bags are streamed by `bag.PoseBagReader`, every message
+goes through `msgs.pose_input_from_msg` into `pipeline.Pipeline` exactly as the node's
+subscriptions feed it (so identical messages give identical samples and the same X, Y,
+Z), and the answer is written with `result`, `report` and `bag.write_tf_static`.
+
+Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
+result, output paths); 3 not enough or degenerate data (the solver's advice is printed);
+1 an internal error (a bug: set AXBYCZ_DEBUG=1 for the traceback); 130 interrupted.
+Every error is one line on stderr, ``axbycz_offline: error: ...``. docs/OFFLINE.md has
+the user documentation and the result file schema.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence, TextIO
+
+import numpy as np
+
+from .errors import CalibrationError, InputError
+
+__all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
+
+PROG = "axbycz_offline"
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_USAGE = 2
+EXIT_DATA = 3
+
+_LABELS = {"A": "sensor_robot_pose_topic", "B": "tracker_pose_topic", "C": "marker_robot_pose_topic"}
+_STREAM_NAMES = {"A": "A sensor robot", "B": "B tracker", "C": "C marker robot"}
+_MAX_PIPELINE_WARNINGS = 20
+
+
+class UsageError(Exception):
+    """Bad command line or unusable input/output path: exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description=(
+            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three PoseStamped streams "
+            "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
+            "robot-robot Y and tool-flange Z transforms."
+        ),
+        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data. "
+        "See docs/OFFLINE.md.",
+    )
+    p.add_argument("bags", nargs="+", metavar="BAG",
+                   help="rosbag2 folder (with metadata.yaml), .mcap or .db3 file; several are merged by log time")
+    p.add_argument("--params", metavar="YAML",
+                   help="the node's ROS params file (axbycz_calibration: ros__parameters:): topics, "
+                   "frames, pipeline and solver settings; defaults without it")
+    p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
+    p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
+    p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
+    p.add_argument("--samples", metavar="JSONL",
+                   help="also write the captured samples to this samples file (the node's format)")
+    p.add_argument("--previous", metavar="YAML",
+                   help="a previous result file: report how far X, Y, Z moved since, against their 1-sigma")
+    p.add_argument("--method", choices=("joint", "paper"), help="solver method (overrides the params file)")
+    p.add_argument("--robust", choices=("none", "ransac"), help="outlier rejection (overrides the params file)")
+    p.add_argument("--capture-mode", choices=("auto", "continuous"),
+                   help="which moments become samples (overrides the params file)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override any parameter, e.g. --set min_samples=20 (YAML value syntax; repeatable)")
+    p.add_argument("--start", type=float, metavar="S",
+                   help="skip the first S seconds (log time, from the first message of all bags)")
+    p.add_argument("--end", type=float, metavar="S",
+                   help="stop at S seconds (log time, from the first message of all bags)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
+    p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
+    return p
+
+
+class _Console:
+    """stderr messages that do not tear a progress bar; warnings deduplicated and capped."""
+
+    def __init__(self, quiet: bool, verbose: bool) -> None:
+        self.quiet = quiet
+        self.verbose = verbose
+        self.bar: Any = None
+        self.pipeline_warnings = 0
+        self.suppressed = 0
+
+    def err(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def warn(self, text: str) -> None:
+        self.err(f"{PROG}: warning: {text}")
+
+    def pipeline_log(self, level: str, text: str) -> None:
+        if level in ("warn", "warning", "error"):
+            self.pipeline_warnings += 1
+            if self.pipeline_warnings <= _MAX_PIPELINE_WARNINGS:
+                self.warn(text)
+            else:
+                self.suppressed += 1
+        elif self.verbose and not self.quiet:
+            self.err(f"{PROG}: {text}")
+
+
+def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise UsageError(f"--set {item!r}: expected NAME=VALUE")
+        try:
+            out[name.strip()] = yaml.safe_load(value) if value.strip() else ""
+        except yaml.YAMLError:
+            raise UsageError(f"--set {item!r}: value is not valid YAML") from None
+    return out
+
+
+def _settings(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    from .params import Settings, load_params_file
+
+    params: dict[str, Any] = {}
+    if args.params:
+        params.update(load_params_file(args.params))
+    overrides = _parse_sets(args.set)
+    for name, value in (("method", args.method), ("robust", args.robust), ("capture_mode", args.capture_mode)):
+        if value is not None:
+            overrides[name] = value
+    settings = Settings.from_params(params, source=args.params or "parameters")
+    if overrides:
+        merged = settings.as_params()
+        merged.update(overrides)
+        settings = Settings.from_params(merged, source="command line")
+    if settings.capture_mode == "manual":
+        raise UsageError("capture_mode 'manual' needs the node's ~/capture service; use auto or continuous offline")
+    return settings, overrides
+
+
+def _check_output(path: str | None, what: str) -> Path | None:
+    if not path:
+        return None
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise UsageError(f"{what} {p}: is a directory, expected a file name")
+    if not parent.is_dir():
+        raise UsageError(f"{what} {p}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"{what} {p}: folder {parent} is not writable")
+    return p
+
+
+def _fmt_counts(counts: dict[str, int]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in counts.items() if v) or "none"
+
+
+def _drop_lines(counters: dict[str, int], undecodable: dict[str, int]) -> list[str]:
+    from .pipeline import DROP_REASONS
+
+    lines = []
+    for key in "ABC":
+        reasons = {r: counters.get(f"dropped.{key}.{r}", 0) for r in DROP_REASONS}
+        if undecodable.get(key):
+            reasons["undecodable"] = undecodable[key]
+        text = _fmt_counts(reasons)
+        lines.append(f"  {_STREAM_NAMES[key]:<16} {text}")
+    return lines
+
+
+def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapsed: float) -> list[str]:
+    total = sum(reader.counts.values())
+    rate = total / elapsed if elapsed > 0 else float("inf")
+    lines = [f"Replayed {len(reader.paths)} bag(s): {total} pose messages in {elapsed:.1f} s ({rate:,.0f} msg/s)"]
+    lines.append("Messages per topic:")
+    for key in "ABC":
+        lines.append(f"  {_STREAM_NAMES[key]:<16} {settings.topics[key]:<32} {reader.counts[key]}")
+    lines.append("Dropped per reason:")
+    lines += _drop_lines(counters, reader.undecodable)
+    missing = ", ".join(
+        f"no {k} {counters[f'triplets.missing.{k}']}" for k in "ABC" if counters.get(f"triplets.missing.{k}")
+    )
+    lines.append(
+        f"Triplets: {counters.get('triplets.formed', 0)} synchronized, "
+        f"{counters.get('triplets.dropped', 0)} dropped" + (f" ({missing})" if missing else "")
+        + (f"; {counters['time_jumps']} backward time jump(s)" if counters.get("time_jumps") else "")
+    )
+    lines.append(
+        f"Samples captured: {counters.get('samples.captured', 0)} (capture_mode {settings.capture_mode})"
+        + (f", {counters['samples.refused_full']} refused (max_samples)" if counters.get("samples.refused_full") else "")
+    )
+    return lines
+
+
+def _result_lines(outcome: Any, record: Any) -> list[str]:
+    from .report import observability_lines
+    from .result import rpy_deg
+
+    res = outcome.result
+    lines = [
+        f"Solver: method {res.method}, init {res.init}"
+        + (f", robust {record.robust}" if record.robust else "")
+        + f", {res.iterations} iterations" + ("" if res.converged else " (NOT converged)"),
+        f"Inliers: {record.inliers} of {record.samples_used} samples",
+        "Residual RMS (inliers): "
+        f"{math.degrees(res.rms_rotation):.4f} deg, {res.rms_translation * 1000:.3f} mm "
+        f"(median {math.degrees(res.median_rotation):.4f} deg, {res.median_translation * 1000:.3f} mm)",
+    ]
+    for key in ("X", "Y", "Z"):
+        t = record.transforms[key]
+        p = t.matrix[:3, 3] * 1000
+        r = rpy_deg(t.matrix)
+        sig_t = f" +- {t.sigma_translation * 1000:.3f} mm" if t.sigma_translation is not None else ""
+        sig_r = f" +- {math.degrees(t.sigma_rotation):.4f} deg" if t.sigma_rotation is not None else ""
+        lines.append(f"{key} {t.description} ({t.parent} -> {t.child}):")
+        lines.append(f"    translation [mm]  {p[0]:10.3f} {p[1]:10.3f} {p[2]:10.3f}{sig_t}")
+        lines.append(f"    rpy [deg]         {r[0]:10.4f} {r[1]:10.4f} {r[2]:10.4f}{sig_r}")
+    if res.sigma is None:
+        lines.append("(no 1-sigma: this method gives no covariance)")
+    obs = getattr(res, "observability", None)
+    if obs is not None:
+        rc = getattr(obs, "rotation_condition", None)
+        tc = getattr(obs, "translation_condition", None)
+        if rc is not None and tc is not None:
+            sv_r = float(np.min(obs.rotation_singular_values))
+            sv_t = float(np.min(obs.translation_singular_values))
+            lines.append(
+                f"Observability: condition number rotation {rc:.3g}, translation {tc:.3g} "
+                f"(smallest singular value {sv_r:.3g}, {sv_t:.3g})"
+            )
+        else:
+            lines += observability_lines(obs)
+    for w in record.warnings:
+        lines.append(f"Solver warning: {w}")
+    if outcome.convention_warning:
+        lines.append(f"WARNING (conventions): {outcome.convention_warning}")
+    return lines
+
+
+def _paste_lines(record: Any) -> list[str]:
+    from .result import static_transform_publisher_command, urdf_joint_snippet
+
+    lines = ["", "static_transform_publisher:"]
+    for key in ("Y", "X", "Z"):
+        lines.append("  " + static_transform_publisher_command(record.transforms[key]))
+    lines += ["", "URDF:"]
+    for key in ("Y", "X", "Z"):
+        lines += ["  " + ln for ln in urdf_joint_snippet(record.transforms[key]).splitlines()]
+    return lines
+
+
+def _progress(console: _Console, total: int | None, quiet: bool) -> Any:
+    if quiet or not sys.stderr.isatty():
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is optional: no bar, same output otherwise
+        return None
+    return tqdm(total=total, unit="msg", unit_scale=True, file=sys.stderr, dynamic_ncols=True,
+                desc="replay", leave=False)
+
+
+def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
+    from .msgs import pose_input_from_msg
+
+    bar = _progress(console, reader.expected_count, quiet)
+    console.bar = bar
+    add = pipeline.add_pose
+    conv = pose_input_from_msg
+    try:
+        if bar is None:
+            for key, msg, _ in reader:
+                add(key, conv(msg))
+        else:
+            n = 0
+            for key, msg, _ in reader:
+                add(key, conv(msg))
+                n += 1
+                if n == 2000:  # batch the bar updates: tqdm per message costs ~1 us
+                    bar.update(n)
+                    n = 0
+            bar.update(n)
+    finally:
+        if bar is not None:
+            bar.close()
+        console.bar = None
+
+
+def _run(args: argparse.Namespace, out: TextIO) -> int:
+    from . import result as result_mod
+    from .bag import PoseBagReader, write_tf_static
+    from .errors import ConvergenceError, DegenerateDataError, NotEnoughSamplesError
+    from .pipeline import Pipeline
+
+    console = _Console(args.quiet, args.verbose)
+
+    # --- everything that can be checked before a long replay ----------------------------
+    if args.start is not None and (not math.isfinite(args.start) or args.start < 0):
+        raise UsageError(f"--start {args.start}: must be a number of seconds >= 0")
+    if args.end is not None and not math.isfinite(args.end):
+        raise UsageError(f"--end {args.end}: must be a number of seconds")
+    if args.start is not None and args.end is not None and args.end <= args.start:
+        raise UsageError(f"--end {args.end} must be after --start {args.start}")
+    settings, _ = _settings(args)
+    output = _check_output(args.output, "--output")
+    report_path = _check_output(args.report, "--report")
+    tf_path = _check_output(args.tf_bag, "--tf-bag")
+    samples_path = _check_output(args.samples, "--samples")
+    for a, b, what in ((output, report_path, "--output and --report"), (output, tf_path, "--output and --tf-bag"),
+                       (report_path, tf_path, "--report and --tf-bag")):
+        if a is not None and b is not None and a.resolve() == b.resolve():
+            raise UsageError(f"{what} name the same file {a}")
+    if report_path is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')") from None
+    previous = result_mod.read_result(args.previous) if args.previous else None
+
+    # --- replay ---------------------------------------------------------------------------------
+    store = None
+    if samples_path is not None:
+        from .store import SampleStore
+
+        store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
+    pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
+    t0 = time.perf_counter()
+    with PoseBagReader(args.bags, settings.topics, labels=_LABELS, start=args.start, end=args.end,
+                       warn=console.warn) as reader:
+        _replay(reader, pipeline, console, args.quiet)
+        reader.check_complete()
+    elapsed = time.perf_counter() - t0
+    if console.suppressed:
+        console.warn(f"{console.suppressed} more pipeline warnings not shown")
+    counters = pipeline.counters()
+    samples = pipeline.samples()
+    if store is not None:
+        store.close()
+
+    def say(lines: Sequence[str]) -> None:
+        if not args.quiet:
+            print("\n".join(lines), file=out, flush=True)
+
+    say(_intake_summary(reader, settings, counters, elapsed))
+
+    # --- solve ---------------------------------------------------------------------------------
+    try:
+        outcome = pipeline.solve()
+    except (NotEnoughSamplesError, DegenerateDataError, ConvergenceError) as exc:
+        advice = getattr(exc, "advice", "")
+        msg = str(exc)
+        if advice and advice not in msg:
+            msg = f"{msg}: {advice}"
+        print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)
+        return EXIT_DATA
+    except InputError as exc:  # the pipeline let a malformed sample through: a data problem
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_DATA
+
+    robust = None if settings.robust == "none" else settings.robust
+    extra = {
+        "replay": {
+            "params_file": str(args.params) if args.params else None,
+            "overrides": _parse_sets(args.set) or None,
+            "window_s": [args.start, args.end],
+            "topics": dict(settings.topics),
+            "messages": {k: int(v) for k, v in reader.counts.items()},
+            "dropped": {k: int(v) for k, v in counters.items() if k.startswith("dropped.") and v},
+            "undecodable": {k: int(v) for k, v in reader.undecodable.items() if v},
+            "capture_mode": settings.capture_mode,
+            "bag_warnings": list(reader.warnings),
+        }
+    }
+    record = result_mod.from_calibration(
+        outcome.result, settings, source="offline", input_bags=[str(b) for b in args.bags],
+        convention_warning=outcome.convention_warning, robust=robust, extra=extra,
+    )
+    say(_result_lines(outcome, record))
+    if outcome.convention_warning and args.quiet:
+        console.warn(outcome.convention_warning)
+
+    if previous is not None:
+        say([""] + result_mod.format_comparison(result_mod.compare(previous, record), str(args.previous)))
+    say(_paste_lines(record))
+
+    # --- outputs --------------------------------------------------------------------------------
+    written = []
+    try:
+        if output is not None:
+            result_mod.write_result(output, record)
+            written.append(f"result {output}")
+        if report_path is not None:
+            from .report import write_report
+
+            title = "AXB = YCZ calibration: " + ", ".join(Path(b).name for b in args.bags)
+            write_report(report_path, samples.A, samples.B, samples.C, outcome.result, record=record, title=title)
+            written.append(f"report {report_path}")
+        if tf_path is not None:
+            stamp = reader.start_ns or 0
+            write_tf_static(tf_path, [record.transforms[k] for k in ("Y", "X", "Z")], stamp)
+            written.append(f"tf bag {tf_path}")
+        if samples_path is not None:
+            written.append(f"samples {samples_path}")
+    except OSError as exc:
+        raise UsageError(f"cannot write {exc.filename or 'output'}: {exc.strerror or exc}") from None
+    if written:
+        say(["", "Written: " + "; ".join(written)])
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script entry point; returns the exit code (see the module docstring)."""
+    args = build_parser().parse_args(argv)  # exits 2 itself on bad usage, as promised
+    try:
+        return _run(args, sys.stdout)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
+    except CalibrationError as exc:  # bags, params file, previous result: all input problems
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except BrokenPipeError:  # `axbycz_offline ... | head`
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return EXIT_OK
+    except Exception as exc:  # noqa: BLE001 - one line, never a traceback (unless asked)
+        if os.environ.get("AXBYCZ_DEBUG"):
+            raise
+        print(
+            f"{PROG}: internal error: {type(exc).__name__}: {exc} (set AXBYCZ_DEBUG=1 for the traceback; please report it)",
+            file=sys.stderr, flush=True,
+        )
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())
