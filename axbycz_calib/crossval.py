@@ -74,8 +74,6 @@ def cross_validate(
     from . import solver  # late: solver is the heavier module and may import this one
     from .validate import check_poses
 
-    if "seed" in calibrate_kwargs:
-        raise InputError("cross_validate: pass seed= to cross_validate, not to calibrate")
     if not isinstance(folds, (int, np.integer)) or isinstance(folds, bool) or folds < 2:
         raise InputError(f"cross_validate: folds must be an integer >= 2, got {folds!r}")
     if not isinstance(repeats, (int, np.integer)) or isinstance(repeats, bool) or repeats < 1:
