@@ -739,6 +739,7 @@ def write_bag(
     limit = s.max_messages
     rec = BagRecorder(path, s, storage, overwrite)
     written = 0
+    truncated = False
     last_true = 0.0
     totals = dict(tracker_samples=0, lost_dropout=0, lost_out_of_view=0, spikes=0, outlier_messages=0)
     # A tracker message published after the next block's start (time offset) is carried
@@ -763,6 +764,7 @@ def write_bag(
             sizes = [len(data[i]) // max(len(emit[k]), 1) for i, k in enumerate(STREAMS)]
             log, sid, idx = merge_order(emit)
             if limit is not None and written + log.size > limit:
+                truncated = True
                 cut = limit - written
                 log, sid, idx = log[:cut], sid[:cut], idx[:cut]
             log_abs = (log + start_ns).tolist()
@@ -776,8 +778,8 @@ def write_bag(
             if progress is not None:
                 progress(b + 1, nblocks)
             if limit is not None and written >= limit:
+                truncated = truncated or b < nblocks - 1
                 break
-        truncated = limit is not None and written >= limit and (b < nblocks - 1 or carry is not None)
         out = rec.close()
     except BaseException:
         rec.abort()
