@@ -44,10 +44,17 @@ STILL_TOLERANCE = np.radians(0.5)
 #: F~ or J~ with sigma_min / sigma_max below this is treated as rank-deficient.
 CONDITION_TOLERANCE = 1e-3
 
+# Per stream: who moves, the frames seen from, and which unknowns a still stream mixes
+# (A constant: X and Y; C constant: Y and Z; B constant: X and Z).
 _STREAMS = {
-    "A": ("the sensor robot", "its hand", "its base", "the sensor robot's hand"),
-    "C": ("the marker robot", "its flange", "its base", "the marker robot's flange"),
-    "B": ("the marker seen by the tracker", "the marker", "the tracker", "the marker"),
+    "A": ("the sensor robot", "its hand", "its base", "the hand-eye X and the robot-robot Y",
+          "rotate the sensor robot's hand by tens of degrees about different axes between samples"),
+    "C": ("the marker robot", "its flange", "its base", "the robot-robot Y and the tool-flange Z",
+          "rotate the marker robot's flange by tens of degrees about different axes between samples"),
+    "B": ("the marker seen by the tracker", "the marker", "the tracker",
+          "the hand-eye X and the tool-flange Z",
+          "move the robots so that the marker's orientation seen by the tracker changes by "
+          "tens of degrees about different axes"),
 }
 
 
@@ -87,7 +94,7 @@ def _axis_spread(rv: np.ndarray) -> tuple[float, float]:
 def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
     for name, T in (("A", A), ("C", C), ("B", B)):
-        who, body, base, _ = _STREAMS[name]
+        who, body, base, mixed, remedy = _STREAMS[name]
         R = T[:, :3, :3]
         R0t = np.swapaxes(R[:1], 1, 2)
         in_body = log_so3(R0t @ R[1:])  # axes of R_0^T R_i (Lemma 1)
@@ -96,19 +103,18 @@ def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
         if biggest < STILL_TOLERANCE:
             advice = (
                 f"{who} ({name}) did not rotate between samples (largest change "
-                f"{np.degrees(biggest):.2f} deg): X, Y and Z cannot be separated; "
-                f"rotate {who} by tens of degrees about different axes between samples"
+                f"{np.degrees(biggest):.2f} deg), so {mixed} cannot be separated: {remedy}"
             )
             raise DegenerateDataError(f"degenerate data: {advice}", advice)
         _, spread_base = _axis_spread(in_base)
-        for spread, frame, lemma in ((spread_body, body, "1"), (spread_base, base, "2/3/4")):
+        for spread, frame, lemma in ((spread_body, body, "1"), (spread_base, base, "2-4")):
             if spread < AXIS_TOLERANCE:
                 advice = (
                     f"{who}'s rotations between samples ({name}) are all about one axis "
                     f"(seen from {frame}): add samples rotated about another axis"
                 )
                 raise DegenerateDataError(
-                    f"degenerate data (Lemma {lemma} of Wu et al.): {advice}", advice
+                    f"degenerate data (Lemma {lemma} of Wu et al. 2016): {advice}", advice
                 )
 
 

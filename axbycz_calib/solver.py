@@ -175,6 +175,17 @@ def residual_vectors(A, B, C, X, Y, Z) -> np.ndarray:
     return r
 
 
+def _lever_arms(A, B, C, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
+    """a = R_A (R_X t_B + t_X) (hand -> marker) and c = R_Y R_C t_Z (flange -> tool), in
+    the sensor base frame: the lever arms that turn A's and C's rotation noise into
+    position error."""
+    RA = A[:, :3, :3]
+    tB = B[:, :3, 3]
+    a = np.einsum("mij,mj->mi", RA, tB @ X[:3, :3].T + X[:3, 3])
+    c = np.einsum("mij,j->mi", C[:, :3, :3], Z[:3, 3]) @ Y[:3, :3].T
+    return a, c
+
+
 def residual_covariances(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
     """First-order covariance (m, 6, 6) of r_i from the noise on A_i, B_i, C_i.
 
@@ -182,28 +193,74 @@ def residual_covariances(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
     t_X) is the lever arm from the hand to the marker; R_C -> R_C Exp(eps_C) gives
     dr = [-R_Y R_C eps_C; [c]^ R_Y R_C eps_C] with c = R_Y R_C t_Z; R_B's noise enters the
     rotation only; translation noises add to the translation block. Hence
-        S_rr = (sA^2 + sB^2 + sC^2) I,  S_rt = sA^2 [a]^ + sC^2 [c]^,
+        S_rr = (sA^2 + sB^2 + sC^2) I,  S_rt = [b]^ with b = sA^2 a + sC^2 c,
         S_tt = sA^2 (|a|^2 I - a a^T) + sC^2 (|c|^2 I - c c^T) + (tA^2 + tB^2 + tC^2) I.
     """
-    RA, _ = _split(A)
-    RC, _ = _split(C)
-    RX, tX = _split(X)
-    RY, _ = _split(Y)
-    _, tZ = _split(Z)
-    tB = B[:, :3, 3]
-    a = np.einsum("mij,mj->mi", RA, tB @ RX.T + tX)
-    c = (RY @ RC) @ tZ
-    sa, sc = noise.rot_a**2, noise.rot_c**2
-    eye = np.eye(3)
+    a, c = _lever_arms(A, B, C, X, Y, Z)
+    w = _Whitener(a, c, noise)
     S = np.zeros((A.shape[0], 6, 6))
-    S[:, :3, :3] = (sa + noise.rot_b**2 + sc) * eye
-    cross = sa * skew(a) + sc * skew(c)
-    S[:, :3, 3:] = cross
-    S[:, 3:, :3] = np.swapaxes(cross, 1, 2)
-    aa = np.einsum("mi,mi->m", a, a)[:, None, None] * eye - a[:, :, None] * a[:, None, :]
-    cc = np.einsum("mi,mi->m", c, c)[:, None, None] * eye - c[:, :, None] * c[:, None, :]
-    S[:, 3:, 3:] = sa * aa + sc * cc + (noise.trans_a**2 + noise.trans_b**2 + noise.trans_c**2) * eye
+    S[:, :3, :3] = w.s_r * np.eye(3)
+    S[:, :3, 3:] = skew(w.b)
+    S[:, 3:, :3] = -skew(w.b)
+    S[:, 3:, 3:] = w.S_tt
     return S
+
+
+class _Whitener:
+    """Applies L_i^-1 for S_i = L_i L_i^T of `residual_covariances`, in closed form.
+
+    Block LDL^T: the rotation block is s_r I; the translation part is decorrelated by
+    t' = t - [b]^T rho / s_r (= t - rho x b / s_r) and whitened by the 3x3 Cholesky
+    factor of the Schur complement S_tt - (|b|^2 I - b b^T) / s_r, all element-wise
+    over samples (batched LAPACK calls on 6x6 blocks cost 20x more).
+    """
+
+    def __init__(self, a: np.ndarray, c: np.ndarray, noise: NoiseModel) -> None:
+        sa, sc = noise.rot_a**2, noise.rot_c**2
+        self.s_r = sa + noise.rot_b**2 + sc
+        st = noise.trans_a**2 + noise.trans_b**2 + noise.trans_c**2
+        self.b = sa * a + sc * c
+        eye = np.eye(3)
+        aa = np.einsum("mi,mi->m", a, a)[:, None, None] * eye - a[:, :, None] * a[:, None, :]
+        cc = np.einsum("mi,mi->m", c, c)[:, None, None] * eye - c[:, :, None] * c[:, None, :]
+        self.S_tt = sa * aa + sc * cc + st * eye
+        b = self.b
+        bb = np.einsum("mi,mi->m", b, b)[:, None, None] * eye - b[:, :, None] * b[:, None, :]
+        M = self.S_tt - bb / self.s_r
+        l11 = np.sqrt(M[:, 0, 0])
+        l21 = M[:, 1, 0] / l11
+        l31 = M[:, 2, 0] / l11
+        l22 = np.sqrt(M[:, 1, 1] - l21 * l21)
+        l32 = (M[:, 2, 1] - l31 * l21) / l22
+        l33 = np.sqrt(M[:, 2, 2] - l31 * l31 - l32 * l32)
+        self._l = (l11, l21, l31, l22, l32, l33)
+
+    def apply(self, V: np.ndarray) -> np.ndarray:
+        """L^-1 V for V of shape (m, 6) or (m, 6, k)."""
+        vec = V.ndim == 2
+        if vec:
+            V = V[:, :, None]
+        rho, t = V[:, :3], V[:, 3:]
+        b = self.b[:, :, None]
+        # t' = t - rho x b / s_r, column by column (b broadcast over the k columns).
+        cx = np.stack(
+            [rho[:, 1] * b[:, 2] - rho[:, 2] * b[:, 1],
+             rho[:, 2] * b[:, 0] - rho[:, 0] * b[:, 2],
+             rho[:, 0] * b[:, 1] - rho[:, 1] * b[:, 0]],
+            axis=1,
+        )
+        tp = t - cx / self.s_r
+        l11, l21, l31, l22, l32, l33 = (x[:, None] for x in self._l)
+        y1 = tp[:, 0] / l11
+        y2 = (tp[:, 1] - l21 * y1) / l22
+        y3 = (tp[:, 2] - l31 * y1 - l32 * y2) / l33
+        out = np.concatenate([rho / np.sqrt(self.s_r), y1[:, None], y2[:, None], y3[:, None]], axis=1)
+        return out[:, :, 0] if vec else out
+
+
+def _whitener(A, B, C, X, Y, Z, noise: NoiseModel) -> _Whitener:
+    a, c = _lever_arms(A, B, C, X, Y, Z)
+    return _Whitener(a, c, noise)
 
 
 def _inv_left_jacobian(rho: np.ndarray) -> np.ndarray:
@@ -227,51 +284,37 @@ def _jacobian(A, B, C, X, Y, Z, r: np.ndarray | None = None) -> np.ndarray:
     so Gauss-Newton's fixed point is the stationary point of the weighted cost; with
     ``r=None`` the rotation rows are taken at r_i = 0 (R_E = I).
     """
-    RA, _ = _split(A)
-    RC, tC = _split(C)
-    RX, _ = _split(X)
-    RY, _ = _split(Y)
-    _, tZ = _split(Z)
+    RA = A[:, :3, :3]
+    RC, tC = C[:, :3, :3], C[:, :3, 3]
+    RX, RY, tZ = X[:3, :3], Y[:3, :3], Z[:3, 3]
     tB = B[:, :3, 3]
     m = A.shape[0]
     YC = RY @ RC
     J = np.zeros((m, 6, 18))
-    J[:, :3, 0:3] = RA
-    J[:, :3, 6:9] = -np.eye(3)
-    J[:, :3, 12:15] = -YC
-    J[:, 3:, 0:3] = -RA @ skew(tB @ RX.T)
+    # Block by block: batched (m,3,3) products only (numpy's stacked matmul with wide
+    # right operands is far slower).
+    if r is None:
+        J[:, :3, 0:3] = RA
+        J[:, :3, 6:9] = -np.eye(3)
+        J[:, :3, 12:15] = -YC
+    else:
+        Jinv = _inv_left_jacobian(r[:, :3])
+        # Y and Z perturb R_E on the right: R_E Exp(-v) = Exp(-R_E v) R_E.
+        JRE = Jinv @ exp_so3(r[:, :3])
+        J[:, :3, 0:3] = Jinv @ RA
+        J[:, :3, 6:9] = -JRE
+        J[:, :3, 12:15] = -(JRE @ YC)
+    J[:, 3:, 0:3] = -(RA @ skew(tB @ RX.T))
     J[:, 3:, 3:6] = RA
     J[:, 3:, 6:9] = skew(YC @ tZ + tC @ RY.T)
     J[:, 3:, 9:12] = -np.eye(3)
     J[:, 3:, 15:18] = -YC
-    if r is not None:
-        RE = exp_so3(r[:, :3])
-        Jinv = _inv_left_jacobian(r[:, :3])
-        # Y and Z perturb R_E on the right: R_E Exp(-v) = Exp(-R_E v) R_E.
-        J[:, :3, 6:9] = -RE
-        J[:, :3, 12:15] = -RE @ YC
-        J[:, :3, :] = Jinv @ J[:, :3, :]
     return J
-
-
-def _whiten(S: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
-    """L^-1 applied to each array, S = L L^T per sample (one batched solve)."""
-    L = np.linalg.cholesky(S)
-    widths = [a.shape[-1] if a.ndim == 3 else 1 for a in arrays]
-    stacked = np.concatenate([a if a.ndim == 3 else a[..., None] for a in arrays], axis=2)
-    out = np.linalg.solve(L, stacked)
-    parts, k = [], 0
-    for a, w in zip(arrays, widths):
-        part = out[:, :, k : k + w]
-        parts.append(part if a.ndim == 3 else part[..., 0])
-        k += w
-    return parts
 
 
 def mahalanobis(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
     """r_i^T S_i^-1 r_i per sample: chi-square with 6 degrees of freedom for inliers."""
-    r = residual_vectors(A, B, C, X, Y, Z)
-    (rw,) = _whiten(residual_covariances(A, B, C, X, Y, Z, noise), r)
+    rw = _whitener(A, B, C, X, Y, Z, noise).apply(residual_vectors(A, B, C, X, Y, Z))
     return np.einsum("mi,mi->m", rw, rw)
 
 
@@ -279,8 +322,7 @@ def fisher_covariance(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
     """Cramér-Rao bound (18x18) for X, Y, Z with Gaussian noise on A, B, C, evaluated at
     the true poses: (sum_i J_i^T S_i^-1 J_i)^-1 (Gauss-Helmert Fisher information, the
     true A_i, C_i eliminated as nuisance parameters)."""
-    J = _jacobian(A, B, C, X, Y, Z)
-    (Jw,) = _whiten(residual_covariances(A, B, C, X, Y, Z, noise), J)
+    Jw = _whitener(A, B, C, X, Y, Z, noise).apply(_jacobian(A, B, C, X, Y, Z))
     flat = Jw.reshape(-1, 18)
     return np.linalg.inv(flat.T @ flat)
 
@@ -302,7 +344,8 @@ def _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-10, max_iter=100):
     while it < max_iter:
         F, c = obs_mod.stacked_F(A, B, C, RX, RY, RZ)
         Ff = F.reshape(-1, 9)
-        dr = np.linalg.solve(Ff.T @ Ff, Ff.T @ c.reshape(-1))  # eq. (36)
+        # eq. (36); lstsq so that rank-deficient data reach the observability check
+        dr = np.linalg.lstsq(Ff.T @ Ff, Ff.T @ c.reshape(-1), rcond=None)[0]
         RX = exp_so3(dr[0:3]) @ RX  # eq. (37)
         RY = exp_so3(dr[3:6]) @ RY
         RZ = exp_so3(dr[6:9]) @ RZ
@@ -319,7 +362,7 @@ def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np
     """Eq. (38)-(45): t = (J~^T J~)^-1 J~^T p~."""
     J, p = obs_mod.stacked_J(A, B, C, RX, RY)
     Jf = J.reshape(-1, 9)
-    t = np.linalg.solve(Jf.T @ Jf, Jf.T @ p.reshape(-1))
+    t = np.linalg.lstsq(Jf.T @ Jf, Jf.T @ p.reshape(-1), rcond=None)[0]
     return make_pose(RX, t[0:3]), make_pose(RY, t[3:6]), make_pose(RZ, t[6:9])
 
 
@@ -333,7 +376,7 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
     """
     r = residual_vectors(A, B, C, X, Y, Z)
-    L = np.linalg.cholesky(residual_covariances(A, B, C, X, Y, Z, noise))
+    wh = _whitener(A, B, C, X, Y, Z, noise)
     lam = 1e-6
     converged = False
     it = 0
@@ -341,8 +384,8 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     while it < max_iter:
         it += 1
         J = _jacobian(A, B, C, X, Y, Z, r)
-        W = np.linalg.solve(L, np.concatenate([J, r[:, :, None]], axis=2))
-        Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
+        Jw = wh.apply(J).reshape(-1, 18)
+        rw = wh.apply(r).reshape(-1)
         cost = float(rw @ rw)
         H = Jw.T @ Jw
         g = Jw.T @ rw
@@ -355,7 +398,7 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
                 break
             Xn, Yn, Zn = _update(X, Y, Z, step)
             rn = residual_vectors(A, B, C, Xn, Yn, Zn)
-            rwn = np.linalg.solve(L, rn[:, :, None])[:, :, 0]
+            rwn = wh.apply(rn)
             cost_n = float(np.einsum("mi,mi->", rwn, rwn))
             # A rejected step of 1e-9 is rounding noise in the cost, not a worse point.
             if cost_n <= cost or lam > 1e8 or np.abs(step).max() < 1e-9:
@@ -365,12 +408,12 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
             converged = np.abs(step).max() < 1e-9  # at the minimum to machine precision
             break
         X, Y, Z, r = Xn, Yn, Zn, rn
-        L = np.linalg.cholesky(residual_covariances(A, B, C, X, Y, Z, noise))
+        wh = _whitener(A, B, C, X, Y, Z, noise)
         lam = max(lam * 0.1, 1e-12)
         if np.abs(step).max() < 1e-12:
             converged = True
             break
-    (rw,) = _whiten(L @ np.swapaxes(L, 1, 2), r)
+    rw = wh.apply(r)
     return X, Y, Z, it, converged, H, float(np.einsum("mi,mi->", rw, rw))
 
 
@@ -502,7 +545,7 @@ def calibrate(
         if not inliers.all():
             warnings.append(f"RANSAC rejected {m - int(inliers.sum())} of {m} samples as outliers")
     Ai, Bi, Ci = A[inliers], B[inliers], C[inliers]
-    with np.errstate(all="raise"):
+    with np.errstate(divide="raise", invalid="raise", over="raise"):
         try:
             X, Y, Z, it, conv, cov, init_used = _fit(Ai, Bi, Ci, method, init, noise)
         except (FloatingPointError, np.linalg.LinAlgError) as exc:
