@@ -31,8 +31,10 @@ die() { echo "[build_tf2_msgs] error: $*" >&2; exit 1; }
 
 [ -x "$py" ] || die "no Python at $py (run 'make venv' first, or set PYTHON)"
 
-# A fingerprint of the overlay sources, so an edited TFMessage.msg triggers a rebuild.
-src_hash="$(cd "$src" && find . -type f | LC_ALL=C sort | xargs sha256sum | sha256sum | cut -d' ' -f1)"
+# A fingerprint of the overlay sources and of this script (its build flags), so an edited
+# TFMessage.msg or build step triggers a rebuild.
+src_hash="$( (cd "$src" && find . -type f | LC_ALL=C sort | xargs sha256sum; sha256sum <"$here/$(basename "$0")") |
+  sha256sum | cut -d' ' -f1)"
 
 # --- 1. Already importable? ---------------------------------------------------------
 # Import the class and load its C type support (what publishing needs), not only the module.
