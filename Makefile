@@ -38,12 +38,14 @@ $(PY):
 	$(PYTHON) -m venv $(AXBYCZ_VENV)
 
 # Reinstall only when the install inputs change (a second `make test` installs nothing).
-$(STAMP): $(PY) setup.py setup.cfg tools/overlay/requirements.txt
+# (The editable install maps the package folders found at install time: a new
+# axbycz_calib/__init__.py needs a reinstall, hence that prerequisite.)
+$(STAMP): $(PY) setup.py setup.cfg tools/overlay/requirements.txt $(wildcard axbycz_calib/__init__.py)
 	@echo "== installing into $(AXBYCZ_VENV) (first time: about a minute)"
 	start=$$(date +%s); \
 	  $(PIP) install --progress-bar off -q --upgrade pip; \
 	  $(PIP) install --progress-bar off -q -e ".[ros,test]" $(DEV_TOOLS) -r tools/overlay/requirements.txt; \
-	  $(PY) -c 'import rclpy, numpy, scipy, pytest, colcon_core, catkin_pkg'; \
+	  (cd / && $(PY) -c 'import axbycz_calib, rclpy, numpy, scipy, pytest, colcon_core, catkin_pkg'); \
 	  echo "== venv ready in $$(( $$(date +%s) - start )) s"
 	touch $@
 
