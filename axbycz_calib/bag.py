@@ -132,7 +132,7 @@ def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
         return None
     pos = 12 + n
     pos += (-pos) % 8
-    if 4 + pos + 56 > len(raw):
+    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):  # rosbags' size rule: padding only
         return None
     px, py, pz, qx, qy, qz, qw = _BODY[kind].unpack_from(raw, 4 + pos)
     try:
@@ -289,6 +289,12 @@ class PoseBagReader:
         label = self.labels.get(key)
         return f"{topic} ({label})" if label else topic
 
+    def _rel(self, t_ns: int) -> str:
+        """A log time as seconds since the first message (and absolute, to find it)."""
+        if self.start_ns is None:
+            return f"at log time {t_ns / 1e9:.3f} s"
+        return f"{(t_ns - self.start_ns) / 1e9:.3f} s (log time {t_ns / 1e9:.3f})"
+
     def _where(self) -> str:
         return ", ".join(str(p) for p in self.paths)
 
@@ -341,13 +347,17 @@ class PoseBagReader:
             self.close()
             raise
         starts = [b.start_ns for b in self.bags if b.start_ns is not None]
-        self.start_ns = min(starts) if starts else None
+        self._set_start(min(starts) if starts else None)
+
+    def _set_start(self, start_ns: int | None) -> None:
+        """The first log time, and the --start/--end window in log time from it."""
+        self.start_ns = start_ns
         lo = hi = None
-        if self.start_ns is not None:
+        if start_ns is not None:
             if self.start is not None:
-                lo = self.start_ns + int(round(self.start * 1e9))
+                lo = start_ns + int(round(self.start * 1e9))
             if self.end is not None:
-                hi = self.start_ns + int(round(self.end * 1e9))
+                hi = start_ns + int(round(self.end * 1e9))
         self.window = (lo, hi)
 
     def _validate(self) -> None:
@@ -407,6 +417,8 @@ class PoseBagReader:
         known = dict(self.seen_topics)
         for b in self.bags:
             known.update({n: t for n, (t, _) in b.topics.items()})
+        if not known:
+            raise BagError(f"{self._where()}: damaged before its first complete record: nothing to replay")
         for key, topic in self.topics.items():
             if topic not in known:
                 have = ", ".join(f"{n} [{t}]" for n, t in sorted(known.items())) or "no topics"
@@ -474,7 +486,7 @@ class PoseBagReader:
             except StopIteration:
                 return
             except Exception as err:  # noqa: BLE001 - damage found mid-file
-                where = f"after log time {last_ns / 1e9:.3f} s" if last_ns is not None else "at the start"
+                where = f"after {self._rel(last_ns)} of the recording" if last_ns is not None else "at the start"
                 self._warn(
                     f"{summary.path}: read stopped {where} ({sum(counts.values())} pose messages "
                     f"read so far): {_one_line(err)}"
@@ -487,8 +499,8 @@ class PoseBagReader:
                 bad[key] += 1
                 if bad[key] == 1:
                     self._warn(
-                        f"{summary.path}: undecodable message on {conn.topic} at log time "
-                        f"{t_ns / 1e9:.3f} s dropped ({_one_line(err)}); further ones are counted"
+                        f"{summary.path}: undecodable message on {conn.topic} {self._rel(t_ns)} into "
+                        f"the recording dropped ({_one_line(err)}); further ones are counted"
                     )
                 continue
             counts[key] += 1
@@ -519,7 +531,7 @@ class PoseBagReader:
                     reason = _one_line(err) if str(err) else type(err).__name__
                     if type(err).__name__ == "EndOfFile":
                         reason = "file ends in the middle of a record (truncated)"
-                    when = f", last message at log time {last_ns / 1e9:.3f} s" if last_ns else ""
+                    when = f", the last one {self._rel(last_ns)} into the recording" if last_ns else ""
                     self._warn(
                         f"{path}: stopped at byte {good_pos} of {size}: {reason}; replayed the "
                         f"{n} pose messages before that point{when}"
@@ -531,6 +543,10 @@ class PoseBagReader:
                     if key is None:
                         continue
                     t_ns = rec.log_time
+                    if self.start_ns is None:
+                        # No index: the first message met defines the start of the recording.
+                        self._set_start(t_ns)
+                        lo, hi = self.window
                     if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
                         continue
                     try:

@@ -3,7 +3,7 @@
 Panels: per-sample rotation and translation residuals of E_i (eq. 71-73) with outliers
 marked, their histograms, a text summary (X, Y, Z with 1-sigma, RMS, observability), and
 the spread of the relative rotation axes of each robot on an equal-area projection of the
-axis hemisphere. Coaxial relative rotations make the problem unsolvable (Lemmas 1-4,
+axis hemisphere, and the angles between the two robots' motion axes (Lemma 5). Coaxial relative rotations make the problem unsolvable (Lemmas 1-4,
 Remark 1): a cloud of axes spread over the disc means well-conditioned data, axes on one
 spot mean the robot only turned about one axis.
 """
@@ -19,7 +19,7 @@ import numpy as np
 
 from .lie import invert, log_so3
 
-__all__ = ["relative_axes", "axis_spread", "observability_lines", "write_report"]
+__all__ = ["relative_axes", "axis_spread", "lemma5_angles", "observability_lines", "write_report"]
 
 _INLIER = "#1f77b4"
 _OUTLIER = "#d62728"
@@ -115,8 +115,39 @@ def _axis_top(values: np.ndarray, inliers: np.ndarray) -> float:
         return 1.0
     if inliers.any():
         top = 1.5 * float(values[inliers].max())
-        return max(top, 1e-12) if float(values.max()) > top else float(values.max()) * 1.05 + 1e-12
-    return float(values.max()) * 1.05 + 1e-12
+        return max(top, 1e-12) if float(values.max()) > top else float(values.max()) * 1.3 + 1e-12
+    return float(values.max()) * 1.3 + 1e-12
+
+
+def lemma5_angles(A: np.ndarray, C: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Angle (rad, folded to [0, pi/2]) between the axis of R_Ai R_A0^T and that of
+    R_Ci R_C0^T rotated into the sensor base by R_Y, per sample i >= 1 where both turned
+    more than 0.5 deg. Near 0 for every sample means Lemma 5's degenerate case."""
+    RA = np.asarray(A, dtype=float)[:, :3, :3]
+    RC = np.asarray(C, dtype=float)[:, :3, :3]
+    if RA.shape[0] < 2:
+        return np.zeros(0)
+    ra = log_so3(RA[1:] @ RA[0].T)
+    rc = log_so3(RC[1:] @ RC[0].T) @ np.asarray(Y, dtype=float)[:3, :3].T
+    na, nc = np.linalg.norm(ra, axis=1), np.linalg.norm(rc, axis=1)
+    keep = (na > math.radians(0.5)) & (nc > math.radians(0.5))
+    cos = np.abs(np.einsum("ki,ki->k", ra[keep], rc[keep])) / (na[keep] * nc[keep])
+    return np.arccos(np.clip(cos, 0.0, 1.0))
+
+
+def _lemma5_panel(ax: Any, A: np.ndarray, C: np.ndarray, Y: np.ndarray) -> None:
+    ang = np.degrees(lemma5_angles(A, C, Y))
+    ax.hist(ang, bins=np.linspace(0, 90, 19), color="#2ca02c", alpha=0.85)
+    ax.set_xlim(0, 90)
+    ax.set_xlabel("angle between the two axes [deg] (0 = coaxial)")
+    ax.set_ylabel("samples")
+    ax.set_title("sensor vs marker robot motion axes\n(A_i A_0^-1 vs R_Y C_i C_0^-1 R_Y^T, Lemma 5)", fontsize=10)
+    if len(ang):
+        frac = float(np.mean(ang < 5.0))
+        verdict = "degenerate (Lemma 5)" if frac > 0.9 else ("good" if frac < 0.3 else "weak")
+        ax.text(0.5, -0.28, f"{len(ang)} samples, {100 * frac:.0f}% within 5 deg of coaxial: {verdict}",
+                transform=ax.transAxes, ha="center", va="top", fontsize=8)
+    ax.grid(alpha=0.3)
 
 
 def _residual_panel(ax: Any, values: np.ndarray, inliers: np.ndarray, unit: str, title: str) -> None:
@@ -261,7 +292,7 @@ def write_report(
 
     _axes_panel(fig.add_subplot(gs[2, 0]), np.asarray(A), "sensor robot: axes of A_i A_0^-1 (base)", "base")
     _axes_panel(fig.add_subplot(gs[2, 1]), np.asarray(C), "marker robot: axes of C_i C_0^-1 (base)", "base")
-    _axes_panel(fig.add_subplot(gs[2, 2]), np.asarray(A), "sensor robot: axes of A_0^-1 A_i (hand)", "hand")
+    _lemma5_panel(fig.add_subplot(gs[2, 2]), np.asarray(A), np.asarray(C), np.asarray(result.Y))
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
