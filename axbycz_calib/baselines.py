@@ -84,18 +84,35 @@ def _pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def relative_motions(
-    G: np.ndarray, H: np.ndarray, pairs: str = "all"
+    G: np.ndarray, H: np.ndarray, pairs: str = "all", groups: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Relative motions of a constant loop G_i X H_i = K, for AX = XB.
 
     G_i X H_i = G_j X H_j gives (G_j^-1 G_i) X = X (H_j H_i^-1). Returns (A_rel, B_rel),
     each (k, 4, 4), over the pairs (i, j) chosen by `pairs`: "all" (i < j, OpenCV's
-    choice), "consecutive" (j = i + 1) or "reference" ((0, j) for j >= 1).
+    choice), "consecutive" (j = i + 1) or "reference" ((0, j) for j >= 1). `groups`
+    (n,) labels acquisitions with different constants K (the still robot moved between
+    them): pairs are then formed within each group only (a loop over groups, not samples).
     """
     G = _poses(G, "G", 2)
     H = _poses(H, "H", 2)
     _same_length("relative_motions", G, H)
-    i, j = _pair_indices(G.shape[0], pairs)
+    if groups is None:
+        i, j = _pair_indices(G.shape[0], pairs)
+    else:
+        groups = np.asarray(groups)
+        if groups.shape != (G.shape[0],):
+            raise InputError(f"groups: expected shape ({G.shape[0]},), got {groups.shape}")
+        ii, jj = [], []
+        for g in np.unique(groups):
+            members = np.flatnonzero(groups == g)
+            if members.size >= 2:
+                a, b = _pair_indices(members.size, pairs)
+                ii.append(members[a])
+                jj.append(members[b])
+        if not ii:
+            raise NotEnoughSamplesError("relative_motions: no group holds two samples")
+        i, j = np.concatenate(ii), np.concatenate(jj)
     A_rel = invert(G[j]) @ G[i]
     B_rel = H[j] @ invert(H[i])
     return A_rel, B_rel
@@ -382,6 +399,7 @@ def two_step(
     axyb: str = "shah",
     refine: bool = False,
     pairs: str = "all",
+    groups1: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper's two-step pipeline (Section II-B-2, III-B); returns (X, Y, Z).
 
@@ -389,10 +407,12 @@ def two_step(
     (A_j^-1 A_i) X = X (B_j B_i^-1): X from AX = XB. Step 2, set 2 (sensor robot A still):
     (A_i X B_i) Z^-1 = Y C_i is AX = YB in (Z^-1, Y). The paper used Horaud & Dornaika and
     Li et al. (axxb="horaud", axyb="li"); the defaults are Park & Martin and Shah.
+    `groups1` labels set 1's samples by acquisition when the still robot stood at a
+    different pose in each (see `relative_motions`); step 2 needs no grouping.
     """
     A1, B1, _ = _split(set1, "set1")
     A2, B2, C2 = _split(set2, "set2")
-    X = hand_eye_axxb(*relative_motions(A1, B1, pairs), method=axxb)
+    X = hand_eye_axxb(*relative_motions(A1, B1, pairs, groups1), method=axxb)
     W, Y = robot_world_axyb(A2 @ X @ B2, C2, method=axyb, refine=refine)
     return X, Y, invert(W)
 
@@ -403,6 +423,8 @@ def three_step(
     *,
     axxb: str = "park",
     pairs: str = "all",
+    groups1: np.ndarray | None = None,
+    groups2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper's three-step pipeline (Section II-B-1, III-B); returns (X, Y, Z).
 
@@ -411,11 +433,12 @@ def three_step(
     AX = XB. Step 3: Y by least squares over all
     samples of both sets: R_Y = argmax tr(R_Y^T sum_i R_Ai R_X R_Bi R_Z^T R_Ci^T) (the
     SO(3) projection of that sum), then t_Y = mean_i (t of A_i X B_i Z^-1 - R_Y t_Ci).
+    `groups1`, `groups2`: acquisition labels of each set's samples (see `two_step`).
     """
     A1, B1, C1 = _split(set1, "set1")
     A2, B2, C2 = _split(set2, "set2")
-    X = hand_eye_axxb(*relative_motions(A1, B1, pairs), method=axxb)
-    Z = hand_eye_axxb(*relative_motions(C2, invert(B2), pairs), method=axxb)
+    X = hand_eye_axxb(*relative_motions(A1, B1, pairs, groups1), method=axxb)
+    Z = hand_eye_axxb(*relative_motions(C2, invert(B2), pairs, groups2), method=axxb)
     A, B, C = np.concatenate([A1, A2]), np.concatenate([B1, B2]), np.concatenate([C1, C2])
     P = A @ X @ B @ invert(Z)  # = Y C_i
     RY = project_to_so3(np.einsum("nij,nkj->ik", P[:, :3, :3], C[:, :3, :3]))

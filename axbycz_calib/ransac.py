@@ -18,8 +18,9 @@ Inlier tests:
 * threshold="chi2" (default): the noise-aware test, d_i^2 = `solver.mahalanobis` (E_i's
   error against its own covariance propagated from the noise of A, B, C) below the
   chi-square(6) `chi2_quantile`. Fixed thresholds misjudge long lever arms; this does not.
-  With noise=None (or estimate_scale=True) the shape of the covariance is
-  `solver.DEFAULT_NOISE` (or the given noise) and its unknown scale is estimated robustly: the first 50 draws are scored by the median of
+  With noise=None or solver.DEFAULT_NOISE (or estimate_scale=True) the shape of the
+  covariance is `solver.DEFAULT_NOISE` (or the given noise) and its unknown scale is
+  estimated robustly: the first 50 draws are scored by the median of
   d^2 only (least median of squares, valid below 50% outliers); the smallest median fixes
   s^2 = median / median(chi2(6)) times Rousseeuw's small-sample factor (1 + 5/(m - 6))^2,
   those draws are then scored like all later ones, and after the refit s^2 is estimated
@@ -96,9 +97,10 @@ def ransac(
     """Section IV-B RANSAC on validated pose arrays A, B, C (m, 4, 4); see the module doc.
 
     noise: a `solver.NoiseModel` (per-axis 1-sigma of A, B, C) for the chi-square test, or
-    None to estimate its scale. estimate_scale: None (default) estimates the scale exactly
-    when noise is None; True takes `noise` as the shape only (its ratios) and estimates
-    the scale anyway -- for noise sigmas that are a guess, e.g. `solver.DEFAULT_NOISE`. Raises NotEnoughSamplesError when m < sample_size and
+    None to estimate its scale. estimate_scale: None (default) estimates the scale when
+    noise is None or is `solver.DEFAULT_NOISE` itself (what calibrate passes when the user
+    gave no noise: only its ratios are meant); True takes any `noise` as the shape only
+    and estimates the scale anyway; False trusts the given sigmas as they are. Raises NotEnoughSamplesError when m < sample_size and
     DegenerateDataError when no minimal sample gives a finite fit.
     """
     from . import solver  # late: solver imports this module for robust="ransac"
@@ -128,7 +130,9 @@ def ransac(
     eps = 1.0 - confidence
 
     if estimate_scale is None:
-        estimate_scale = noise is None
+        # calibrate(noise=None) passes DEFAULT_NOISE, which by its own definition only sets
+        # the relative weights: its absolute sigmas are a guess, so the scale is estimated.
+        estimate_scale = noise is None or noise is solver.DEFAULT_NOISE
     estimate_scale = bool(estimate_scale) and threshold == "chi2"
     if threshold == "chi2":
         model = solver.DEFAULT_NOISE if noise is None else noise

@@ -184,3 +184,32 @@ def test_bad_input_messages(scene):
         bl.hand_eye_axxb(A1, B1, method="tsai")
     with pytest.raises(InputError, match="pairs"):
         bl.relative_motions(A1, B1, pairs="some")
+
+
+def test_groups_keep_pairs_within_each_acquisition(scene):
+    """Two set-1 acquisitions with the marker robot still at different poses."""
+    rng = np.random.default_rng(8)
+    X, Y, Z = scene["X"], scene["Y"], scene["Z"]
+    A1, B1, C1 = scene["set1"]
+    C1b = np.repeat(_random_poses(rng)[None], 15, axis=0)
+    A1b = _random_poses(rng, 15)
+    B1b = invert(A1b @ X) @ Y @ C1b @ Z
+    set1 = (np.concatenate([A1, A1b]), np.concatenate([B1, B1b]), np.concatenate([C1, C1b]))
+    groups = np.r_[np.zeros(len(A1), int), np.ones(15, int)]
+    Xg, Yg, Zg = bl.two_step(set1, scene["set2"], groups1=groups)
+    assert max(_err(Xg, X)) < 1e-9 and max(_err(Zg, Z)) < 1e-9
+    Xa, _, _ = bl.two_step(set1, scene["set2"])  # pairs across acquisitions are wrong
+    assert max(_err(Xa, X)) > 1e-3
+    Xt, Yt, Zt = bl.three_step(set1, scene["set2"], groups1=groups, pairs="consecutive")
+    assert max(_err(Yt, Y)) < 1e-9
+
+
+def test_li_reports_collapse_on_orientation_only_motion():
+    """The authors' protocol holds the flange position: Li's joint linear system collapses."""
+    from axbycz_calib import simulate
+
+    s1, s2 = simulate.paper_nonsimultaneous(np.random.default_rng(0), 30, "high")
+    with pytest.raises(DegenerateDataError, match="shah"):
+        bl.two_step(s1, s2, axyb="li")
+    X, Y, Z = bl.two_step(s1, s2)
+    assert _err(Y, s1.Y)[0] < np.radians(0.5)
