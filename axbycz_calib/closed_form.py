@@ -179,11 +179,22 @@ def paper_initial(
     return RX[j], RY[j], RZ[j]
 
 
-def _solve_signed(RA, RB, RC, signs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Eq. (13)-(18) for one known sign per sample, over all samples."""
-    W_AB, W_C = _w_blocks(RA, RB, RC)
-    W = np.concatenate([signs[:, None, None] * W_AB, -W_C], axis=2).reshape(-1, 20)
-    evals, evecs = np.linalg.eigh(W.T @ W)
+def _solve_signed(W_AB: np.ndarray, W_C: np.ndarray, signs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. (13)-(18) for one known sign per sample, over all samples.
+
+    W~^T W~ is assembled block by block (W_AB^T W_AB, the signed cross block and
+    W_C^T W_C) with matrix products over all samples at once.
+    """
+    m = W_AB.shape[0]
+    a = W_AB.reshape(4 * m, 4)
+    c = W_C.reshape(4 * m, 16)
+    M = np.empty((20, 20))
+    M[:4, :4] = a.T @ a
+    M[4:, 4:] = c.T @ c
+    cross = -((signs[:, None, None] * W_AB).reshape(4 * m, 4).T @ c)
+    M[:4, 4:] = cross
+    M[4:, :4] = cross.T
+    _, evecs = np.linalg.eigh(M)
     return _rotations_from_eigvec(evecs[:, 0])
 
 
@@ -227,4 +238,4 @@ def hybrid_initial(
     lhs = W_AB @ qX
     rhs = W_C @ np.kron(qY, qZ)
     signs = np.where(np.einsum("mk,mk->m", lhs, rhs) >= 0, 1.0, -1.0)
-    return _solve_signed(RA, RB, RC, signs)
+    return _solve_signed(W_AB, W_C, signs)

@@ -125,24 +125,31 @@ def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
     (trace, R00, R11, R22), which keeps the division well-conditioned.
     """
     R = np.asarray(R, dtype=float)
-    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    shape = R.shape[:-2]
+    R = R.reshape(-1, 3, 3)
+    r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
     tr = r00 + r11 + r22
-    d = np.stack([r00, r11, r22, tr], axis=-1)
-    k = np.argmax(d, axis=-1)
-    q = np.empty(R.shape[:-2] + (4,))
-    # One candidate quaternion per pivot; pick the pivot's row.
-    c = np.stack(
-        [
-            np.stack([1 + 2 * r00 - tr, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 2, 1] - R[..., 1, 2]], -1),
-            np.stack([R[..., 0, 1] + R[..., 1, 0], 1 + 2 * r11 - tr, R[..., 1, 2] + R[..., 2, 1], R[..., 0, 2] - R[..., 2, 0]], -1),
-            np.stack([R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 + 2 * r22 - tr, R[..., 1, 0] - R[..., 0, 1]], -1),
-            np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1], 1 + tr], -1),
-        ],
-        axis=-2,
-    )
-    q = np.take_along_axis(c, k[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:4] < 0, -q, q)
+    k = np.argmax(np.stack([r00, r11, r22, tr], axis=1), axis=1)
+    q = np.empty((R.shape[0], 4))
+    for p in range(4):  # the four pivots, each on its own subset of the samples
+        idx = np.nonzero(k == p)[0]
+        if idx.size == 0:
+            continue
+        M = R[idx]
+        if p == 3:
+            cols = (M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1], 1 + tr[idx])
+        else:
+            i, j, l = p, (p + 1) % 3, (p + 2) % 3
+            v = np.empty((idx.size, 4))
+            v[:, i] = 1 + 2 * M[:, i, i] - tr[idx]
+            v[:, j] = M[:, i, j] + M[:, j, i]
+            v[:, l] = M[:, i, l] + M[:, l, i]
+            v[:, 3] = M[:, l, j] - M[:, j, l]
+            cols = (v[:, 0], v[:, 1], v[:, 2], v[:, 3])
+        q[idx] = np.stack(cols, axis=1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q.reshape(shape + (4,))
 
 
 def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:

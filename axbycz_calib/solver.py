@@ -368,53 +368,81 @@ def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np
 
 # ------------------------------------------------------------------------ joint LM
 
+_CHUNK = 4096  # samples per block: keeps the (k, 6, 19) work arrays in cache
+
+
+def _blocks(m: int) -> list[slice]:
+    return [slice(i, min(i + _CHUNK, m)) for i in range(0, m, _CHUNK)]
+
+
+def _normal_equations(A, B, C, X, Y, Z, noise: NoiseModel):
+    """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z)."""
+    H = np.zeros((18, 18))
+    g = np.zeros(18)
+    cost = 0.0
+    for sl in _blocks(A.shape[0]):
+        a, b, c = A[sl], B[sl], C[sl]
+        r = residual_vectors(a, b, c, X, Y, Z)
+        W = _whitener(a, b, c, X, Y, Z, noise).apply(
+            np.concatenate([_jacobian(a, b, c, X, Y, Z, r), r[:, :, None]], axis=2)
+        )
+        Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
+        H += Jw.T @ Jw
+        g += Jw.T @ rw
+        cost += float(rw @ rw)
+    return H, g, cost
+
+
+def _cost_at(A, B, C, weights_at, X, Y, Z, noise: NoiseModel) -> float:
+    """Weighted cost of the residuals at (X, Y, Z) with the covariances at ``weights_at``."""
+    cost = 0.0
+    for sl in _blocks(A.shape[0]):
+        a, b, c = A[sl], B[sl], C[sl]
+        rw = _whitener(a, b, c, *weights_at, noise).apply(residual_vectors(a, b, c, X, Y, Z))
+        cost += float(np.einsum("mi,mi->", rw, rw))
+    return cost
+
+
 def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     """Levenberg-Marquardt on the covariance-weighted residuals (see module docstring).
 
     A step is judged with the weights of the point it starts from; the weights are then
     re-evaluated at the accepted point. The fixed point satisfies
     sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
+    Gauss-Newton converges quadratically here (exact Jacobian), so an accepted step
+    below 1e-9 (rad or m) leaves an error of order 1e-15: that is the stopping rule.
     """
-    r = residual_vectors(A, B, C, X, Y, Z)
-    wh = _whitener(A, B, C, X, Y, Z, noise)
     lam = 1e-6
     converged = False
     it = 0
-    H = None
     while it < max_iter:
         it += 1
-        J = _jacobian(A, B, C, X, Y, Z, r)
-        Jw = wh.apply(J).reshape(-1, 18)
-        rw = wh.apply(r).reshape(-1)
-        cost = float(rw @ rw)
-        H = Jw.T @ Jw
-        g = Jw.T @ rw
+        H, g, cost = _normal_equations(A, B, C, X, Y, Z, noise)
         Hd = np.diag(np.diag(H))
         while True:
             step = np.linalg.solve(H + lam * Hd, -g)
             if not np.all(np.isfinite(step)):
                 raise ConvergenceError("joint refinement produced non-finite values")
-            if np.abs(step).max() < 1e-12:
+            size = np.abs(step).max()
+            if size < 1e-12:
                 break
             Xn, Yn, Zn = _update(X, Y, Z, step)
-            rn = residual_vectors(A, B, C, Xn, Yn, Zn)
-            rwn = wh.apply(rn)
-            cost_n = float(np.einsum("mi,mi->", rwn, rwn))
+            cost_n = _cost_at(A, B, C, (X, Y, Z), Xn, Yn, Zn, noise)
             # A rejected step of 1e-9 is rounding noise in the cost, not a worse point.
-            if cost_n <= cost or lam > 1e8 or np.abs(step).max() < 1e-9:
+            if cost_n <= cost or lam > 1e8 or size < 1e-9:
                 break
             lam *= 10.0
-        if np.abs(step).max() < 1e-12 or cost_n > cost:
-            converged = np.abs(step).max() < 1e-9  # at the minimum to machine precision
-            break
-        X, Y, Z, r = Xn, Yn, Zn, rn
-        wh = _whitener(A, B, C, X, Y, Z, noise)
-        lam = max(lam * 0.1, 1e-12)
-        if np.abs(step).max() < 1e-12:
+        if size < 1e-12:
             converged = True
             break
-    rw = wh.apply(r)
-    return X, Y, Z, it, converged, H, float(np.einsum("mi,mi->", rw, rw))
+        if cost_n > cost and size >= 1e-9:
+            break  # no descent direction found: not converged
+        X, Y, Z = Xn, Yn, Zn
+        lam = max(lam * 0.1, 1e-12)
+        if size < 1e-9:
+            converged = True
+            break
+    return X, Y, Z, it, converged, H, cost
 
 
 # ------------------------------------------------------------------------- public

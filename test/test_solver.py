@@ -64,7 +64,7 @@ def test_sign_ambiguity_exercised(clean):
     W_AB, W_C = closed_form._w_blocks(RA, RB, RC)
     signs = np.sign(np.einsum("mk,mk->m", W_AB @ qX, W_C @ np.kron(qY, qZ)))
     assert (signs > 0).any() and (signs < 0).any(), "data set does not exercise both signs"
-    RXw, _, _ = closed_form._solve_signed(RA, RB, RC, np.ones(10))
+    RXw, _, _ = closed_form._solve_signed(W_AB, W_C, np.ones(10))
     assert rotation_angle(RXw @ TRUTH[0][:3, :3].T) > 1e-3  # all-plus is wrong here
     RX, RY, RZ = closed_form.paper_initial(RA, RB, RC)
     assert rotation_angle(RX @ TRUTH[0][:3, :3].T) < 1e-9
