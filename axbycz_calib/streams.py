@@ -687,6 +687,98 @@ class BagRecorder:
         self.writer.write(self.connections[sid], log_ns, data)
         self.counts[STREAMS[sid]] += 1
 
+    def _bulk_target(self) -> Any:
+        """rosbags' MCAP storage writer when its chunk layout is the one `write_many`
+        reproduces (uncompressed MCAP), else None (then messages go one by one)."""
+        try:
+            from rosbags.rosbag2.enums import CompressionMode
+            from rosbags.rosbag2.storage_mcap import McapWriter
+        except ImportError:  # pragma: no cover - another rosbags layout
+            return None
+        storage = getattr(self.writer, "storage", None)
+        if not isinstance(storage, McapWriter) or self.writer.compression_mode != CompressionMode.NONE:
+            return None
+        chunk = getattr(storage, "chunk", None)
+        if not all(hasattr(chunk, a) for a in ("bio", "msgs", "message_start_time", "message_end_time")):
+            return None
+        if storage.compression != "" or not hasattr(storage, "close_chunk"):
+            return None
+        if not getattr(storage, "_axbycz_fast_close", False):
+            import types
+
+            storage.close_chunk = types.MethodType(_fast_close_chunk, storage)
+            storage._axbycz_fast_close = True
+        return storage
+
+    def write_many(self, log_ns: np.ndarray, sid: np.ndarray, idx: np.ndarray,
+                   payloads: Sequence[np.ndarray], bulk: bool = True) -> None:
+        """Write messages (log time ns, stream id, row of that stream's (n, size) payload
+        array) in the given order.
+
+        With rosbags' uncompressed MCAP storage the message records are built with numpy
+        and appended to the pending chunk exactly as ``Writer.write`` would append them one
+        by one (same bytes, same chunk boundaries, same indexes: a test compares the
+        files); otherwise, or with ``bulk=False``, each goes through ``Writer.write``.
+        """
+        storage = self._bulk_target() if bulk else None
+        if storage is None:
+            rows = [p.tobytes() for p in payloads]
+            sizes = [p.shape[1] for p in payloads]
+            for ln, si, ix in zip(log_ns.tolist(), sid.tolist(), idx.tolist()):
+                sz = sizes[si]
+                self.write(si, ln, rows[si][ix * sz:(ix + 1) * sz])
+            return
+        n = int(log_ns.size)
+        cids = [c.id for c in self.connections]
+        L = np.array([p.shape[1] for p in payloads], dtype=np.int64)
+        R = 31 + L  # opcode 1 + length 8 + channel 2 + sequence 4 + log time 8 + publish time 8
+        limit = 2**20  # rosbags closes a chunk once it grows past 1 MiB
+        i = 0
+        while i < n:
+            chunk = storage.chunk
+            pos0 = chunk.bio.tell()
+            sizes = R[sid[i:]]
+            ends = pos0 + np.cumsum(sizes)
+            k = int(np.searchsorted(ends, limit, side="right"))  # first message ending past the limit
+            take = min(k + 1, n - i)
+            psid, pidx, plog = sid[i:i + take], idx[i:i + take], log_ns[i:i + take]
+            offs = pos0 + np.concatenate([[0], np.cumsum(sizes[:take])[:-1]])
+            buf = np.empty(int(ends[take - 1] - pos0), dtype=np.uint8)
+            # Streams in order of first appearance: chunk.msgs (a dict) then lists channels
+            # in the order Writer.write would have created them.
+            present, first = np.unique(psid, return_index=True)
+            for s_ in present[np.argsort(first)].tolist():
+                m = psid == s_
+                cnt = int(m.sum())
+                if not cnt:
+                    continue
+                rs = int(R[s_])
+                rec = np.empty((cnt, rs), dtype=np.uint8)
+                rec[:, 0] = 0x05
+                rec[:, 1:9] = np.frombuffer(np.array([rs - 9], "<u8").tobytes(), np.uint8)
+                rec[:, 9:11] = np.frombuffer(np.array([cids[s_]], "<u2").tobytes(), np.uint8)
+                rec[:, 11:15] = 0
+                tsb = np.ascontiguousarray(plog[m], dtype="<u8").view(np.uint8).reshape(cnt, 8)
+                rec[:, 15:23] = tsb
+                rec[:, 23:31] = tsb
+                rec[:, 31:] = payloads[s_][pidx[m]]
+                buf[(offs[m] - pos0)[:, None] + np.arange(rs)] = rec
+                chunk.msgs[cids[s_]].extend(zip(plog[m].tolist(), offs[m].tolist()))
+                storage.channel_stats[cids[s_]] += cnt
+                self.writer.counts[cids[s_]] += cnt
+                self.counts[STREAMS[s_]] += cnt
+            chunk.bio.write(buf.data)
+            lo, hi = int(plog.min()), int(plog.max())
+            chunk.message_start_time = min(chunk.message_start_time, lo)
+            chunk.message_end_time = max(chunk.message_end_time, hi)
+            storage.message_start_time = min(storage.message_start_time, lo)
+            storage.message_end_time = max(storage.message_end_time, hi)
+            self.writer.min_timestamp = min(self.writer.min_timestamp, lo)
+            self.writer.max_timestamp = max(self.writer.max_timestamp, hi)
+            if chunk.bio.tell() > limit:
+                storage.close_chunk()
+            i += take
+
     def close(self) -> Path:
         """Finish the bag and move it to its final name; returns that path."""
         if self._closed:
@@ -716,6 +808,53 @@ class BagRecorder:
         shutil.rmtree(self.tmpdir, ignore_errors=True)
 
 
+def _fast_close_chunk(self: Any) -> None:
+    """rosbags' ``McapWriter.close_chunk`` (uncompressed) with the message index records
+    built by numpy instead of two ``write_uint64`` calls per message; same bytes."""
+    from collections import defaultdict
+    from io import BytesIO
+
+    from rosbags.rosbag2.storage_mcap import (PendingChunk, write_record, write_string, write_uint16,
+                                              write_uint32, write_uint64)
+
+    chunk = self.chunk
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk.bio.tell())
+    write_uint32(rec, 0)
+    compressed = self.compressor(chunk.bio.getvalue())
+    write_string(rec, self.compression)
+    write_uint64(rec, len(compressed))
+    rec.write(compressed)
+    chunk_start = self.bio.tell()
+    write_record(self.bio, 0x06, rec)
+    chunk_end = self.bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, self.bio.tell()))
+        rec = BytesIO()
+        write_uint16(rec, cid)
+        write_uint32(rec, len(msgs) * 16)
+        rec.write(np.asarray(msgs, dtype="<u8").reshape(-1, 2).tobytes())
+        write_record(self.bio, 0x07, rec)
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk_start)
+    write_uint64(rec, chunk_end - chunk_start)
+    write_uint32(rec, len(offsets) * 10)
+    for cid, offset in offsets:
+        write_uint16(rec, cid)
+        write_uint64(rec, offset)
+    write_uint64(rec, self.bio.tell() - chunk_end)
+    write_string(rec, self.compression)
+    write_uint64(rec, len(compressed))
+    write_uint64(rec, chunk.bio.tell())
+    self.chunks.append(rec)
+    self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
 def _serialize(streams: Mapping[str, StreamArrays], settings: StreamSettings,
                start_ns: int) -> list[bytes]:
     """One contiguous bytes object per stream (fixed record size each)."""
@@ -729,10 +868,13 @@ def write_bag(
     storage: str | None = None,
     overwrite: bool = False,
     progress: Any = None,
+    bulk: bool = True,
 ) -> tuple[Plan, BagSummary]:
     """Simulate and write the recording to ``path`` (``.mcap`` file, ``.db3`` file, or a
     rosbag2 directory), block by block so memory stays flat. ``progress(done, total)`` is
-    called per block. Stops after ``settings.max_messages`` messages when set."""
+    called per block. Stops after ``settings.max_messages`` messages when set.
+    ``bulk=False`` sends every message through rosbags' ``Writer.write`` (the reference
+    path `BagRecorder.write_many` must reproduce byte for byte)."""
     plan = settings if isinstance(settings, Plan) else make_plan(settings)
     s = plan.settings
     start_ns = int(round(s.start_time * 1e9))
@@ -760,18 +902,14 @@ def write_bag(
                 nxt = _to_ns(np.array([plan.seg_start[(b + 1) * _BLOCK_CONFIGS]]))[0]
                 emit = {k: _take(v, v.log_ns < nxt) for k, v in streams.items()}
                 carry = {k: _take(v, v.log_ns >= nxt) for k, v in streams.items()}
-            data = _serialize(emit, s, start_ns)
-            sizes = [len(data[i]) // max(len(emit[k]), 1) for i, k in enumerate(STREAMS)]
+            payloads = [pose_stamped_cdr(emit[k].stamp_ns + start_ns, s.frame_id(k), emit[k].position,
+                                         emit[k].quaternion) for k in STREAMS]
             log, sid, idx = merge_order(emit)
             if limit is not None and written + log.size > limit:
                 truncated = True
                 cut = limit - written
                 log, sid, idx = log[:cut], sid[:cut], idx[:cut]
-            log_abs = (log + start_ns).tolist()
-            write = rec.write
-            for ln, si, ix in zip(log_abs, sid.tolist(), idx.tolist()):
-                sz = sizes[si]
-                write(si, ln, data[si][ix * sz:(ix + 1) * sz])
+            rec.write_many(log + start_ns, sid, idx, payloads, bulk=bulk)
             written += log.size
             if log.size:
                 last_true = max(last_true, float(emit[STREAMS[int(sid[-1])]].true_time[int(idx[-1])]))
@@ -809,7 +947,7 @@ def _size(path: Path) -> int:
 # ---------------------------------------------------------------------------------------
 
 #: Per-configuration records are written up to this many configurations (YAML size).
-MAX_CONFIG_RECORDS = 5000
+MAX_CONFIG_RECORDS = 1000
 
 
 def truth_path_for(bag: str | os.PathLike[str]) -> Path:

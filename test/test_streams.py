@@ -363,3 +363,14 @@ def test_view_rejection_and_unreachable_view():
     with pytest.raises(InputError, match="view"):
         st.sample_joint_pairs(np.random.default_rng(0), 5, TRUTH_TABLE_I,
                               st.ViewLimits(fov_deg=1.0, min_range=2.9, max_range=2.9001), max_draws=4096)
+
+
+def test_bulk_writer_reproduces_rosbags_writer_byte_for_byte(tmp_path):
+    # Several MCAP chunks (1 MiB each) and two blocks with carried-over tracker messages.
+    s = st.StreamSettings(configurations=40, seed=12, robot_rate=500.0, dropout=0.3, time_offset=0.05, **FAST)
+    (tmp_path / "bulk").mkdir()
+    (tmp_path / "ref").mkdir()
+    _, a = st.write_bag(tmp_path / "bulk" / "sim.mcap", s, bulk=True)
+    _, b = st.write_bag(tmp_path / "ref" / "sim.mcap", s, bulk=False)
+    assert a.bytes > 4 * 2**20
+    assert (tmp_path / "bulk" / "sim.mcap").read_bytes() == (tmp_path / "ref" / "sim.mcap").read_bytes()
