@@ -513,9 +513,10 @@ def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
 
 
 def quick_fit(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fast fit for minimal samples (RANSAC): paper initializer, rotation refinement
-    capped at 20 iterations, translations. No input checks, no degeneracy checks."""
-    RX, RY, RZ = closed_form.paper_initial(A[:, :3, :3], B[:, :3, :3], C[:, :3, :3])
+    """Fast fit without input or degeneracy checks, for RANSAC's minimal samples and the
+    conventions check: closed-form rotations (the paper's enumeration below 30 samples,
+    the hybrid from 30 on), rotation refinement capped at 20 iterations, translations."""
+    (RX, RY, RZ), _ = _initial_rotations(A, B, C, "joint", "auto")
     RX, RY, RZ, _, _ = _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-9, max_iter=20)
     return _solve_translations(A, B, C, RX, RY, RZ)
 
