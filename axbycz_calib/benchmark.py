@@ -54,6 +54,7 @@ class Config:
     """Sizes of every section; `Config.full()` is the paper's setting, `quick()` < 1 min."""
 
     trials: int = 500  # Table V, CRB trials
+    table5_paper_trials: int = 5000  # the paper method alone, for its population mean
     curve_trials: int = 500  # per (m, level) of Figs. 3-5
     curve_ms: tuple[int, ...] = tuple(range(10, 101, 10))
     conv_trials: int = 500
@@ -75,13 +76,14 @@ class Config:
     @classmethod
     def full(cls, trials: int | None = None, seed: int = 0) -> "Config":
         t = 500 if trials is None else trials
-        return cls(trials=t, curve_trials=t, conv_trials=t, seed=seed)
+        return cls(trials=t, table5_paper_trials=10 * t, curve_trials=t, conv_trials=t, seed=seed)
 
     @classmethod
     def quick_config(cls, trials: int | None = None, seed: int = 0) -> "Config":
         t = 10 if trials is None else trials
         return cls(
             trials=t,
+            table5_paper_trials=0,
             curve_trials=max(2, t // 2),
             curve_ms=(10, 50, 100),
             conv_trials=max(2, t // 2),
@@ -351,8 +353,25 @@ def section_table5(cfg: Config, cache: dict) -> tuple[dict, str]:
     for name in ("paper", "joint"):
         if name in res["methods"]:
             s = res["methods"][name]["mean"]
-            rows.append([f"{name}: relative difference"] + [f"{100 * (s[k] / PAPER_TABLE_V[k] - 1):+.1f}%" for k in KEYS])
+            sd, n = res["methods"][name]["std"], max(res["methods"][name]["n"], 1)
+            # The standard error says how far a finite-trial mean can fall from its
+            # population value: at 500 trials it is about 2% of each mean here.
+            rows.append(
+                [f"{name}: relative difference ± 1 s.e."]
+                + [f"{100 * (s[k] / PAPER_TABLE_V[k] - 1):+.1f}% ± {100 * sd[k] / math.sqrt(n) / PAPER_TABLE_V[k]:.1f}%" for k in KEYS]
+            )
     md.append(_md_table(["", *KEYS], rows))
+    if cfg.table5_paper_trials > cfg.trials and "paper" in res["methods"]:
+        # The paper method alone (5 ms a solve) on many more trials: its population mean,
+        # against which a 500-trial mean scatters by about 2% (the s.e. above).
+        big = run_trials(cfg, "table5", 100, "high", cfg.table5_paper_trials, methods=("paper",))
+        sb = big["methods"]["paper"]
+        res["paper_many_trials"] = sb
+        rows.append(
+            [f"paper, {cfg.table5_paper_trials} trials (first {cfg.trials} as above) ± 1 s.e."]
+            + [f"{100 * (sb['mean'][k] / PAPER_TABLE_V[k] - 1):+.1f}% ± {100 * sb['std'][k] / math.sqrt(max(sb['n'], 1)) / PAPER_TABLE_V[k]:.1f}%" for k in KEYS]
+        )
+        md[-1] = _md_table(["", *KEYS], rows)
     if "paper" in res["methods"]:
         s = res["methods"]["paper"]["mean"]
         checks["paper_within_5pct"] = {k: bool(abs(s[k] / PAPER_TABLE_V[k] - 1) <= 0.05) for k in KEYS}
@@ -568,7 +587,16 @@ def section_timing(cfg: Config, out: Path) -> tuple[dict, str]:
             rows.append([label, m, 1e3 * med, n])
             _log(f"  {label} m={m}: {1e3 * med:.3f} ms (median of {n})")
         result[label] = ts
-    md = ["## Time per solve (median wall time, this machine)", "", _md_table(["method", "m", "ms", "repeats"], rows)]
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    result["loadavg_1_5_15"] = list(load)
+    md = [
+        "## Time per solve (median wall time, this machine)",
+        "",
+        f"Load average at the end of this section: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} "
+        f"(1/5/15 min) on {os.cpu_count()} cores: timings from a busy machine are inflated.",
+        "",
+        _md_table(["method", "m", "ms", "repeats"], rows),
+    ]
     targets = []
     ms = list(cfg.timing_ms)
     if 100 in ms:
@@ -652,7 +680,10 @@ def section_ransac(cfg: Config) -> tuple[dict, str]:
         )
     if first_error:
         result["first_error"] = first_error
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    result["loadavg_1_5_15"] = list(load)
     md = [f"## RANSAC: m = {m}, {100 * frac:.0f}% gross outliers on B, high noise, {cfg.ransac_repeats} runs", ""]
+    md += [f"Load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}; noise-aware (chi2) inlier test with the true noise model.", ""]
     if times:
         md.append(
             _md_table(
