@@ -677,7 +677,7 @@ def write_tf_static(
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     items = []
     for rec in transforms:
-        p, q = pq_from_pose(rec.matrix)
+        p, q = rec.pose_pq() if hasattr(rec, "pose_pq") else pq_from_pose(rec.matrix)
         items.append(
             T["geometry_msgs/msg/TransformStamped"](
                 header=T["std_msgs/msg/Header"](

@@ -124,18 +124,33 @@ class TransformRecord:
     sigma_rotation: float | None = None
     sigma_translation: float | None = None
     covariance: np.ndarray | None = None  # (6, 6) [r, t], rad and m
+    # The exact translation and quaternion a file gave (matrix -> quaternion is not
+    # bit-exact, so a re-written or pasted result keeps the file's digits). Cleared
+    # whenever `matrix` is assigned.
+    pq: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "matrix":
+            object.__setattr__(self, "pq", None)
+        object.__setattr__(self, name, value)
 
     @property
     def description(self) -> str:
         return DESCRIPTIONS.get(self.key, self.key)
 
+    def pose_pq(self) -> tuple[np.ndarray, np.ndarray]:
+        """Translation (3,) m and quaternion [x, y, z, w] (4,) of this transform."""
+        if self.pq is not None:
+            return self.pq[0].copy(), self.pq[1].copy()
+        return pq_from_pose(self.matrix)
+
     @property
     def translation(self) -> np.ndarray:
-        return self.matrix[:3, 3].copy()
+        return self.pose_pq()[0]
 
     @property
     def quaternion(self) -> np.ndarray:
-        return pq_from_pose(self.matrix)[1]
+        return self.pose_pq()[1]
 
 
 @dataclass
@@ -296,7 +311,7 @@ def rpy_deg(R: np.ndarray) -> np.ndarray:
 
 
 def _transform_dict(rec: TransformRecord) -> dict[str, Any]:
-    p, q = pq_from_pose(rec.matrix)
+    p, q = rec.pose_pq()
     sigma = None
     if rec.sigma_rotation is not None and rec.sigma_translation is not None:
         sigma = {
@@ -376,7 +391,9 @@ def from_dict(doc: Any, where: str = "result") -> ResultRecord:
         norm = float(np.linalg.norm(q))
         if abs(norm - 1.0) > 1e-3:
             raise InputError(f"{where}: transforms.{key}.quaternion has norm {norm:.6f}, expected 1")
-        rec = TransformRecord(key, str(t.get("parent_frame", "")), str(t.get("child_frame", "")), pose_from_pq(p, q / norm))
+        q = q / norm if abs(norm - 1.0) > 1e-12 else q  # keep the file's digits when already unit
+        rec = TransformRecord(key, str(t.get("parent_frame", "")), str(t.get("child_frame", "")), pose_from_pq(p, q))
+        rec.pq = (p, q)
         sigma = t.get("sigma")
         if isinstance(sigma, Mapping):
             try:
@@ -476,7 +493,7 @@ def _num(x: float) -> str:
 
 def static_transform_publisher_command(rec: TransformRecord) -> str:
     """The `ros2 run tf2_ros static_transform_publisher` line publishing this transform."""
-    p, q = pq_from_pose(rec.matrix)
+    p, q = rec.pose_pq()
     return (
         "ros2 run tf2_ros static_transform_publisher"
         f" --x {_num(p[0])} --y {_num(p[1])} --z {_num(p[2])}"

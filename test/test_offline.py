@@ -1,0 +1,352 @@
+"""`axbycz_offline` as a user runs it (a subprocess) on real bags: a simulated recording
+gives back the simulator's truth within the accuracy expected for its noise and sample
+count; the same messages written by another writer or stored in sqlite3 give the same
+samples and the same X, Y, Z; every bad input gives its one-line error and exit code."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from axbycz_calib import result as result_mod
+from axbycz_calib import streams
+from axbycz_calib.bag import PoseBagReader, PoseBagWriter
+from axbycz_calib.lie import exp_so3, invert, make_pose, pq_from_pose, rotation_angle
+from axbycz_calib.msgs import pose_input_from_msg
+from axbycz_calib.params import Settings
+from axbycz_calib.pipeline import Pipeline
+from axbycz_calib.simulate import TRUTH_TABLE_I, noise_model
+from axbycz_calib.solver import fisher_covariance
+
+TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
+CONFIGS = 16
+SEED = 5
+
+
+def run_cli(*args, cwd=None, timeout=300):
+    """The CLI as a user runs it; returns (exit code, stdout, stderr)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("AXBYCZ_DEBUG", None)
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.offline", *map(str, args)], capture_output=True,
+                       text=True, cwd=cwd, env=env, timeout=timeout)
+    return p.returncode, p.stdout, p.stderr
+
+
+def error_line(stderr: str) -> str:
+    """The single error line (and no traceback) the CLI promises."""
+    assert "Traceback" not in stderr, stderr
+    errors = [ln for ln in stderr.splitlines() if ln.startswith("axbycz_offline: error:")]
+    assert len(errors) == 1, stderr
+    return errors[0]
+
+
+def _samples_file(path: Path) -> list[dict]:
+    lines = path.read_text().splitlines()
+    assert json.loads(lines[0])["format"] == "axbycz_calib.samples"
+    return [json.loads(ln) for ln in lines[1:]]
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    """A simulated recording (medium Table II noise) and the CLI's answer on it."""
+    d = tmp_path_factory.mktemp("sim")
+    settings = streams.StreamSettings(configurations=CONFIGS, seed=SEED, dwell_time=1.5, move_time=1.5)
+    plan, summary = streams.write_bag(d / "sim.mcap", settings)
+    truth = d / "sim_truth.yaml"
+    streams.write_truth(truth, plan, None)
+    out = {k: d / n for k, n in (("result", "result.yaml"), ("report", "report.png"), ("tf", "tf.mcap"),
+                                 ("samples", "samples.jsonl"))}
+    code, stdout, stderr = run_cli(d / "sim.mcap", "--output", out["result"], "--report", out["report"],
+                                   "--tf-bag", out["tf"], "--samples", out["samples"], "--previous", truth)
+    return dict(dir=d, bag=d / "sim.mcap", truth=truth, summary=summary, code=code, stdout=stdout,
+                stderr=stderr, **out)
+
+
+def test_simulated_bag_recovers_the_truth(sim):
+    assert sim["code"] == 0, sim["stderr"]
+    rec = result_mod.read_result(sim["result"])
+    samples = _samples_file(sim["samples"])
+    m = len(samples)
+    # One sample per dwell (auto capture), all inliers, none of them invented.
+    assert CONFIGS - 2 <= m <= CONFIGS
+    assert rec.samples_used == m and rec.inliers == m
+    A = np.array([s["A"] for s in samples])
+    B = np.array([s["B"] for s in samples])
+    C = np.array([s["C"] for s in samples])
+    X, Y, Z = TRUTH_TABLE_I
+    # The accuracy expected for this noise and sample count: the Cramér-Rao bound of the
+    # medium Table II noise at these very configurations (the captured sample is the mean
+    # of a still window, so its error is the per-configuration error the bound assumes).
+    crb = fisher_covariance(A, B, C, X, Y, Z, noise_model("medium"))
+    for j, (key, T) in enumerate(zip("XYZ", (X, Y, Z))):
+        est = rec.transforms[key]
+        rot_err = float(rotation_angle(est.matrix[:3, :3] @ T[:3, :3].T))
+        trans_err = float(np.linalg.norm(est.matrix[:3, 3] - T[:3, 3]))
+        crb_rot = math.sqrt(np.trace(crb[6 * j : 6 * j + 3, 6 * j : 6 * j + 3]))
+        crb_trans = math.sqrt(np.trace(crb[6 * j + 3 : 6 * j + 6, 6 * j + 3 : 6 * j + 6]))
+        # RMS-of-norm sigmas: 3 of them is a 1e-5 tail for a 3-D Gaussian error.
+        assert rot_err < 3 * crb_rot, (key, math.degrees(rot_err), math.degrees(crb_rot))
+        assert trans_err < 3 * crb_trans, (key, trans_err * 1e3, crb_trans * 1e3)
+        # ... and the reported 1-sigma is that accuracy, not wishful thinking.
+        assert 0.5 * crb_rot < est.sigma_rotation < 2.0 * crb_rot, key
+        assert 0.5 * crb_trans < est.sigma_translation < 2.0 * crb_trans, key
+
+
+def test_summary_names_every_required_figure(sim):
+    out = sim["stdout"]
+    n_msgs = sim["summary"].messages
+    for key, topic in TOPICS.items():
+        assert f"{topic:<32} {n_msgs[key]}" in out
+    assert "Dropped per reason:" in out and "Samples captured:" in out and "Inliers:" in out
+    assert "Residual RMS (inliers):" in out and "Observability: condition number" in out
+    rec = result_mod.read_result(sim["result"])
+    for key in "XYZ":
+        t = rec.transforms[key]
+        assert f"+- {t.sigma_translation * 1000:.3f} mm" in out
+        assert result_mod.static_transform_publisher_command(t) in out
+        assert f'<joint name="{t.parent}_to_{t.child}" type="fixed">' in out
+    # --previous against the truth: the movement is the estimation error, in sigmas.
+    assert f"Change since {sim['truth']}:" in out
+    moves = {mv.key: mv for mv in result_mod.compare(result_mod.read_result(sim["truth"]), rec)}
+    assert f"X (hand-eye) moved {moves['X'].translation * 1000:.3f} mm" in out
+    assert f"Written: result {sim['result']}; report {sim['report']}; tf bag {sim['tf']}" in out
+
+
+def test_result_file_schema(sim):
+    doc = yaml.safe_load(sim["result"].read_text())
+    assert doc["schema"] == "axbycz_calib/result" and doc["source"] == "offline"
+    assert doc["input_bags"] == [str(sim["bag"])]
+    assert doc["method"] == "joint" and doc["package_version"]
+    tx = doc["transforms"]["X"]
+    assert (tx["parent_frame"], tx["child_frame"]) == ("sensor_hand", "tracker")
+    assert (doc["transforms"]["Y"]["parent_frame"], doc["transforms"]["Y"]["child_frame"]) == ("sensor_base", "marker_base")
+    assert (doc["transforms"]["Z"]["parent_frame"], doc["transforms"]["Z"]["child_frame"]) == ("marker_flange", "marker")
+    assert doc["extra"]["replay"]["messages"] == {k: int(v) for k, v in sim["summary"].messages.items()}
+    assert set(doc["residuals"]) >= {"rotation_rms_deg", "translation_rms_mm"}
+
+
+def test_tf_bag_holds_the_result(sim):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    rec = result_mod.read_result(sim["result"])
+    with open(sim["tf"], "rb") as f:
+        decoded = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
+    assert len(decoded) == 1
+    schema, channel, message, msg = decoded[0]
+    assert channel.topic == "/tf_static" and schema.name == "tf2_msgs/msg/TFMessage"
+    with PoseBagReader([sim["bag"]], TOPICS) as r:
+        assert message.log_time == r.start_ns  # at the start of the replayed bag
+    by_child = {t.child_frame_id: t for t in msg.transforms}
+    assert len(by_child) == 3
+    for key in "XYZ":
+        t = rec.transforms[key]
+        tf = by_child[t.child]
+        assert tf.header.frame_id == t.parent
+        p, q = pq_from_pose(t.matrix)
+        assert np.allclose([tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z], p,
+                           rtol=0, atol=1e-15)
+        assert np.allclose([tf.transform.rotation.x, tf.transform.rotation.y, tf.transform.rotation.z,
+                            tf.transform.rotation.w], q, rtol=0, atol=1e-15)
+
+
+def test_report_png(sim):
+    data = sim["report"].read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = struct.unpack(">II", data[16:24])
+    assert (width, height) == (1500, 1250)
+    assert len(data) > 50_000  # six populated panels, not an empty canvas
+
+
+# --- the same messages through other writers and storage -------------------------------
+
+def _rewrite(src: Path, dst: Path, how: str) -> Path:
+    """Every message of `src` re-written by mcap_ros2's writer (how="mcap_ros2") or by
+    rosbags into sqlite3 (how="db3"), same topics, stamps, values and log times."""
+    from rosbags.highlevel import AnyReader
+
+    rows = []
+    with AnyReader([src]) as r:
+        for conn, t, raw in r.messages(r.connections):
+            rows.append((conn.topic, t, r.deserialize(raw, conn.msgtype)))
+    if how == "db3":
+        with PoseBagWriter(dst, storage="sqlite3") as w:
+            for topic, t, m in rows:
+                p, o = m.pose.position, m.pose.orientation
+                w.add(topic, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id,
+                      (p.x, p.y, p.z), (o.x, o.y, o.z, o.w), t)
+        return dst
+    import test_bag  # the independent writer lives there, with its hand-typed msg definition
+
+    msgs = []
+    key_of = {v: k for k, v in TOPICS.items()}
+    for topic, t, m in rows:
+        p, o = m.pose.position, m.pose.orientation
+        stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        msgs.append((key_of[topic], stamp, t, m.header.frame_id, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w)))
+    return test_bag.write_mcap_ros2(dst, msgs)
+
+
+@pytest.mark.parametrize("how", ["mcap_ros2", "db3"])
+def test_other_writer_and_storage_give_identical_samples_and_result(sim, tmp_path, how):
+    sys.path.insert(0, str(Path(__file__).parent))
+    bag = _rewrite(sim["bag"], tmp_path / ("other.mcap" if how == "mcap_ros2" else "other_db3"), how)
+    code, _, stderr = run_cli(bag, "--output", tmp_path / "r.yaml", "--samples", tmp_path / "s.jsonl", "-q")
+    assert code == 0, stderr
+    assert _samples_file(tmp_path / "s.jsonl") == _samples_file(sim["samples"])  # bit for bit
+    a = yaml.safe_load((tmp_path / "r.yaml").read_text())["transforms"]
+    b = yaml.safe_load(sim["result"].read_text())["transforms"]
+    for key in "XYZ":
+        assert a[key]["translation"] == b[key]["translation"]
+        assert a[key]["quaternion"] == b[key]["quaternion"]
+
+
+def test_fast_decoder_feeds_the_pipeline_exactly_like_rosbags_messages(sim):
+    got = []
+    for fast in (True, False):
+        pipe = Pipeline(Settings.from_params({}))
+        with PoseBagReader([sim["bag"]], TOPICS, fast_decode=fast) as r:
+            for key, msg, _ in r:
+                pipe.add_pose(key, pose_input_from_msg(msg))
+        got.append(pipe.samples())
+    assert len(got[0].A) >= CONFIGS - 2
+    for name in ("A", "B", "C", "stamps"):
+        assert np.array_equal(getattr(got[0], name), getattr(got[1], name))
+
+
+# --- bad input: one line, the documented exit code --------------------------------------
+
+def test_missing_topic(sim):
+    code, _, err = run_cli(sim["bag"], "--set", "tracker_pose_topic=/camera/marker")
+    line = error_line(err)
+    assert code == 2
+    assert "no topic /camera/marker (tracker_pose_topic) in the bag; it has:" in line
+    for topic in TOPICS.values():
+        assert f"{topic} [geometry_msgs/msg/PoseStamped" in line
+
+
+def test_wrong_message_type(tmp_path):
+    path = tmp_path / "wrong"
+    with PoseBagWriter(path) as w:
+        w.add(TOPICS["A"], 10**18, "sensor_base", (0, 0, 0), (0, 0, 0, 1))
+        w.add(TOPICS["C"], 10**18, "marker_base", (0, 0, 0), (0, 0, 0, 1))
+        w.add_raw(TOPICS["B"], "geometry_msgs/msg/TransformStamped", 10**18, b"")
+    code, _, err = run_cli(path)
+    assert code == 2
+    assert (f"topic {TOPICS['B']} (tracker_pose_topic) has type geometry_msgs/msg/TransformStamped, "
+            "expected geometry_msgs/msg/PoseStamped") in error_line(err)
+
+
+def test_empty_bag(tmp_path):
+    path = tmp_path / "empty"
+    with PoseBagWriter(path) as w:
+        for topic in TOPICS.values():
+            w.connection(topic)
+    code, _, err = run_cli(path)
+    assert code == 2 and f"{path}: the bag is empty (no messages)" in error_line(err)
+
+
+def test_mcap_cut_at_half_replays_up_to_the_damage(sim, tmp_path):
+    cut = tmp_path / "cut.mcap"
+    data = sim["bag"].read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    code, out, err = run_cli(cut, "--set", "min_samples=4", "--samples", tmp_path / "s.jsonl")
+    assert "Traceback" not in err
+    assert code == 0, err
+    warn = [ln for ln in err.splitlines() if "stopped at byte" in ln]
+    assert len(warn) == 1 and str(cut) in warn[0] and f"of {len(data) // 2}" in warn[0]
+    half = _samples_file(tmp_path / "s.jsonl")
+    full = _samples_file(sim["samples"])
+    # What was replayed is the start of the recording: the same first samples.
+    assert 4 <= len(half) < len(full)
+    assert [s["A"] for s in half[:-1]] == [s["A"] for s in full[: len(half) - 1]]
+
+
+def test_db3_cut_at_half_fails_naming_the_file(sim, tmp_path):
+    bag = _rewrite(sim["bag"], tmp_path / "db", "db3")
+    db = next(bag.glob("*.db3"))
+    with open(db, "r+b") as f:
+        f.truncate(db.stat().st_size // 2)
+    code, _, err = run_cli(bag)
+    line = error_line(err)
+    assert code == 2 and str(db) in line and "truncated or corrupted" in line
+
+
+@pytest.mark.parametrize(
+    "args, pattern",
+    [
+        (["/nonexistent/bag.mcap"], r"/nonexistent/bag\.mcap: no such file or directory"),
+        (["BAG", "--start", "20", "--end", "10"], r"--end 10\.0 must be after --start 20\.0"),
+        (["BAG", "--output", "/nonexistent/dir/r.yaml"], r"--output /nonexistent/dir/r\.yaml: folder /nonexistent/dir does not exist"),
+        (["BAG", "--set", "min_samples=two"], r"parameter 'min_samples' must be an integer"),
+        (["BAG", "--set", "capture_mode=manual"], r"capture_mode 'manual' needs the node's ~/capture service"),
+        (["BAG", "--previous", "PREV"], r"not valid YAML"),
+        (["BAG", "--params", "PARAMS"], r"params\.yaml: unknown parameter 'sync_tolerence' \(did you mean 'sync_tolerance'\?\)"),
+    ],
+)
+def test_bad_usage_exits_2_with_one_line(sim, tmp_path, args, pattern):
+    import re
+
+    (tmp_path / "prev.yaml").write_text("[broken")
+    (tmp_path / "params.yaml").write_text("axbycz_calibration:\n  ros__parameters:\n    sync_tolerence: 0.02\n")
+    subst = {"BAG": sim["bag"], "PREV": tmp_path / "prev.yaml", "PARAMS": tmp_path / "params.yaml"}
+    code, _, err = run_cli(*[subst.get(a, a) for a in args])
+    assert code == 2
+    assert re.search(pattern, error_line(err)), err
+
+
+def test_argparse_usage_errors_exit_2():
+    code, _, err = run_cli()
+    assert code == 2 and "the following arguments are required: BAG" in err and "Traceback" not in err
+
+
+def test_not_enough_samples_exits_3(sim):
+    code, out, err = run_cli(sim["bag"], "--end", "8")
+    assert code == 3
+    line = error_line(err)
+    assert "samples captured, at least 10 needed (min_samples)" in line
+    assert "Samples captured:" in out  # the intake summary still says what was seen
+
+
+def _dwell_bag(path: Path, A, B, C, dwell=1.4, robot_rate=100.0, tracker_rate=30.0) -> Path:
+    """Poses held still for `dwell` s at each configuration (jumps between them)."""
+    t0 = 1_700_000_000 * 10**9
+    rows = []
+    for i in range(len(A)):
+        start = t0 + int(i * (dwell + 0.3) * 1e9)
+        for key, T, rate, frame in (("A", A[i], robot_rate, "sensor_base"), ("C", C[i], robot_rate, "marker_base"),
+                                    ("B", B[i], tracker_rate, "tracker")):
+            p, q = pq_from_pose(T)
+            for k in range(int(dwell * rate)):
+                rows.append((start + int(k * 1e9 / rate) + (7 if key == "B" else 0), key, frame, p, q))
+    rows.sort(key=lambda r: r[0])
+    with PoseBagWriter(path) as w:
+        for t, key, frame, p, q in rows:
+            w.add(TOPICS[key], t, frame, p, q)
+    return path
+
+
+def test_degenerate_data_exits_3_with_the_advice(tmp_path):
+    rng = np.random.default_rng(2)
+    X, Y, Z = TRUTH_TABLE_I
+    m = 12
+    A = make_pose(exp_so3(rng.normal(size=(m, 3))), rng.normal(size=(m, 3)) * 0.3)
+    # The marker robot only ever turns about its flange's z axis (Lemma 1 for C).
+    angles = np.linspace(-2.0, 2.0, m)
+    C = make_pose(exp_so3(np.c_[np.zeros(m), np.zeros(m), angles]), rng.normal(size=(m, 3)) * 0.3)
+    B = invert(X) @ invert(A) @ Y @ C @ Z
+    bag = _dwell_bag(tmp_path / "degenerate", A, B, C)
+    code, out, err = run_cli(bag)
+    line = error_line(err)
+    assert code == 3, err
+    assert "degenerate" in line and "marker robot" in line and "one axis" in line
+    assert f"Samples captured: {m}" in out
