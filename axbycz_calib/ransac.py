@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
@@ -100,8 +100,9 @@ def ransac(
     None to estimate its scale. estimate_scale: None (default) estimates the scale when
     noise is None or is `solver.DEFAULT_NOISE` itself (what calibrate passes when the user
     gave no noise: only its ratios are meant); True takes any `noise` as the shape only
-    and estimates the scale anyway; False trusts the given sigmas as they are. Raises NotEnoughSamplesError when m < sample_size and
-    DegenerateDataError when no minimal sample gives a finite fit.
+    and estimates the scale anyway; False trusts the given sigmas as they are.
+    Raises NotEnoughSamplesError when m < sample_size, DegenerateDataError when no
+    minimal sample gives a finite fit, InputError for bad options.
     """
     from . import solver  # late: solver imports this module for robust="ransac"
 
@@ -177,6 +178,7 @@ def ransac(
     # squares; their best median fixes the scale, then the search goes on as usual.
     probe = min(max_iterations, _SCALE_PROBE) if estimate_scale else 0
     probed: list[tuple[tuple, np.ndarray]] = []
+    scale_known = not estimate_scale
     best_med = math.inf
     scale2 = 1.0
     best_key = (-1, math.inf)  # (inlier count, sum of inliers' statistic)
@@ -202,14 +204,15 @@ def ransac(
                 st = statistic(*hyp)
             st = np.where(np.isfinite(st), st, np.inf)
             if np.isfinite(st).any():
-                if draws <= probe:
+                if scale_known:
+                    consider(hyp, st / scale2)
+                else:
                     probed.append((hyp, st))
                     best_med = min(best_med, float(np.median(st)))
-                else:
-                    consider(hyp, st / scale2)
-        if draws == probe and probed:
+        if not scale_known and draws >= probe and probed:
             # d^2 was divided by q; the median of chi2(6) in those units is CHI2_MEDIAN_6 / q
             scale2 = max(best_med / (_CHI2_MEDIAN_6 / q) * _scale_factor(m, s) ** 2, 1e-300)
+            scale_known = True
             for hyp, st in probed:
                 consider(hyp, st / scale2)
 
