@@ -539,29 +539,38 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
         count_pub = [0] * 3
         passes = 0
         clock_step_ns = 10_000_000  # 100 Hz of simulated time
+        pass_wall = period_sim_ns / 1e9 / args.rate
+        clock_msg = None
+        if clock_pub is not None:
+            from rosgraph_msgs.msg import Clock
+
+            clock_msg = Clock()
+        next_clock = 0  # ns of simulated time since start_epoch_ns
+
+        def clock_tick(now_wall: float) -> float:
+            """Publish /clock when due; returns the wall seconds until the next tick."""
+            nonlocal next_clock
+            if clock_pub is None:
+                return math.inf
+            sim_ns = int((now_wall - t0) * args.rate * 1e9)
+            if sim_ns >= next_clock:
+                clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(start_epoch_ns + sim_ns, 1_000_000_000)
+                clock_pub.publish(clock_msg)
+                next_clock = (sim_ns // clock_step_ns + 1) * clock_step_ns
+            return max(t0 + next_clock / 1e9 / args.rate - now_wall, 0.0)
+
         while not stop:
             start_ns = start_epoch_ns + passes * period_sim_ns
-            t_pass = t0 + passes * period_sim_ns / 1e9 / args.rate
+            t_pass = t0 + passes * pass_wall
             data = _serialize(streams, settings, start_ns)
             sizes = [len(data[i]) // max(len(streams[k]), 1) for i, k in enumerate(STREAMS)]
-            next_clock = 0
             i = 0
             while i < n_msgs and not stop:
-                now = time.monotonic() - t_pass
-                if clock_pub is not None:
-                    sim_ns = int(now * args.rate * 1e9)
-                    if sim_ns >= next_clock:
-                        from rosgraph_msgs.msg import Clock
-
-                        c = Clock()
-                        c.clock.sec, c.clock.nanosec = divmod(start_ns + max(sim_ns, 0), 1_000_000_000)
-                        clock_pub.publish(c)
-                        next_clock = (sim_ns // clock_step_ns + 1) * clock_step_ns
+                mono = time.monotonic()
+                to_clock = clock_tick(mono)
+                now = mono - t_pass
                 if due[i] > now:
-                    wait = due[i] - now
-                    if clock_pub is not None:
-                        wait = min(wait, max((next_clock / 1e9 / args.rate) - now, 0.0))
-                    stop.sleep(min(wait, 0.05))
+                    stop.sleep(min(due[i] - now, to_clock, 0.05))
                     continue
                 j = int(np.searchsorted(due, now, side="right"))
                 for m in range(i, j):
@@ -569,13 +578,12 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
                     sz = sizes[si]
                     raw = data[si][ix * sz:(ix + 1) * sz]
                     pubs[si].publish(raw)
-                    tp = time.monotonic() - t_pass
                     if passes == 0:
+                        tp = time.monotonic() - t_pass
                         late[m] = tp - due[m]
-                    if first_pub[si] == math.inf:
-                        first_pub[si] = tp + passes * period_sim_ns / 1e9 / args.rate
-                    last_pub[si] = tp + passes * period_sim_ns / 1e9 / args.rate
-                    count_pub[si] += 1
+                        first_pub[si] = min(first_pub[si], tp)
+                        last_pub[si] = tp
+                        count_pub[si] += 1
                     if recorder is not None:
                         recorder.write(si, time.time_ns(), raw)
                 published += j - i
@@ -583,7 +591,13 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
             passes += 1
             if not args.loop:
                 break
-            stop.sleep(max(t0 + passes * period_sim_ns / 1e9 / args.rate - time.monotonic(), 0.0))
+            # The pause before the next pass (stamps keep increasing; /clock keeps ticking).
+            while not stop:
+                mono = time.monotonic()
+                left = t0 + passes * pass_wall - mono
+                if left <= 0:
+                    break
+                stop.sleep(min(left, clock_tick(mono), 0.05))
 
         if not stop:
             for pb in pubs:
@@ -600,7 +614,7 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
         for key, si in (("A", 0), ("C", 2), ("B", 1)):
             span = last_pub[si] - first_pub[si]
             hz = (count_pub[si] - 1) / span if count_pub[si] > 1 and span > 0 else float("nan")
-            rates.append(f"{settings.topics[key]} {hz:.1f} Hz")
+            rates.append(f"{settings.topics[key]} {hz:.1f} Hz")  # first pass
         why = " (interrupted)" if stop else ""
         print(f"{PROG}: published {published} messages in {passes} pass(es){why}; "
               f"publish lateness mean {lat.mean() if lat.size else 0:.2f} ms, "

@@ -200,6 +200,10 @@ _SUBSCRIBER = textwrap.dedent("""\
     def make(t):
         return lambda raw: got[t].append((time.monotonic(), raw))
     subs = [node.create_subscription(PoseStamped, t, make(t), qos, raw=True) for t in topics]
+    from rosgraph_msgs.msg import Clock
+    clock = []
+    subs.append(node.create_subscription(
+        Clock, "/clock", lambda m: clock.append(m.clock.sec * 1_000_000_000 + m.clock.nanosec), 100))
     print("ready", flush=True)
     start, last, n_last = time.monotonic(), None, 0
     while rclpy.ok():
@@ -209,6 +213,7 @@ _SUBSCRIBER = textwrap.dedent("""\
             n_last, last = n, now
         if (last is not None and now - last > 3.0) or now - start > 120.0:
             break
+    got["/clock"] = clock
     with open(out, "wb") as f:
         pickle.dump(got, f)
     node.destroy_node()
@@ -261,7 +266,7 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
         sim = subprocess.run(
             CLI + ["--live", "--rate", str(rate), "--configurations", "3", "--seed", "2", "--noise", "high",
                    "--dropout", "0.3", "--time-offset", "0.02", "--record", str(rec),
-                   "--wait-subscribers", "1", "--wait-timeout", "30"] + FAST,
+                   "--wait-subscribers", "1", "--wait-timeout", "30", "--clock"] + FAST,
             env=live_env, capture_output=True, text=True, timeout=120)
         assert sim.returncode == 0, sim.stderr
         assert "Traceback" not in sim.stderr
@@ -303,6 +308,10 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
     start_ns = doc["streams"]["start_time_ns"]
     first = ts.deserialize_cdr(recorded[topics[0]][0][1], "geometry_msgs/msg/PoseStamped")
     assert abs(first.header.stamp.sec * 1e9 + first.header.stamp.nanosec - start_ns) < 1e6
+    # /clock (--clock) runs on the stamps' time line at 100 Hz of simulated time.
+    clock = np.array(got["/clock"], dtype=np.int64)
+    assert len(clock) > 0.5 * 100 * span_sim and np.all(np.diff(clock) > 0)
+    assert start_ns <= clock[0] and clock[-1] <= start_ns + (span_sim + 0.1) * 1e9
     # The recorded poses satisfy A X B = Y C Z at the dwell of configuration 1 (high noise:
     # within the sum of Table II amplitudes).
     X, Y, Z = TRUTH_TABLE_I
