@@ -42,6 +42,19 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+class _Help(argparse.HelpFormatter):
+    """Appends '(default: X)' where a default exists and the help does not state one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        value = action.default
+        if "[default" in text or value is None or value is False or value == argparse.SUPPRESS:
+            return text
+        if isinstance(value, float):
+            value = f"{value:.0f}" if value.is_integer() else f"{value:.6g}"
+        return f"{text} (default: {value})"
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -126,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = ViewLimits()
     p = _Parser(
         prog=PROG,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_Help,
         description=(
             "Simulate a two-robot AXB = YCZ recording: two PUMA 560 arms (tracker on the sensor "
             "arm, marker on the marker arm) move, settle and dwell at random joint configurations "
@@ -242,9 +255,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"topic of C [default: {DEFAULT_TOPICS['C']}]")
     g.add_argument("--tracker-topic", default=None, metavar="TOPIC",
                    help=f"topic of B [default: {DEFAULT_TOPICS['B']}]")
+    frame_help = {
+        "sensor_base_frame": "sensor robot base: header.frame_id of A, parent of Y",
+        "sensor_hand_frame": "sensor robot hand: parent of X (the child of A)",
+        "eye_frame": "tracker: header.frame_id of B, child of X",
+        "marker_base_frame": "marker robot base: header.frame_id of C, child of Y",
+        "marker_flange_frame": "marker robot flange: parent of Z (the child of C)",
+        "tool_frame": "marker (tool): child of Z (the child of B)",
+    }
     for name, value in DEFAULT_FRAMES.items():
         g.add_argument("--" + name.replace("_", "-"), default=None, metavar="FRAME",
-                       help=f"[default: {value}]")
+                       help=f"{frame_help[name]} [default: {value}]")
     g.add_argument("--start-time", type=_nonneg, default=d.start_time, metavar="S",
                    help="bag mode: stamp of the first message, epoch seconds")
 
