@@ -1,0 +1,382 @@
+"""The data path from raw poses to a calibration, shared unchanged by the node and the replay.
+
+`Pipeline.add_pose` checks each pose (drops NaN/inf, zero or far-from-unit quaternions,
+wrong frame ids, counting each reason; normalizes slightly non-unit quaternions), feeds
+it to the `sync.Synchronizer`, hands the triplets to the `capture.CapturePolicy` and
+appends captured samples to the `store.SampleStore` (flushed to disk before they count).
+`Pipeline.solve` copies the samples under the lock, then outside it runs the
+conventions check and `calibrate`. Every public method is thread-safe (one lock), so the
+node may take messages on one thread while a solve runs on another.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Callable, NamedTuple
+
+from . import conventions
+from .capture import CapturePolicy
+from .errors import CalibrationError, NotEnoughSamplesError
+from .msgs import PoseInput
+from .params import Settings, solver_kwargs, ransac_kwargs
+from .store import Sample, SampleStore, Samples
+from .sync import MAX_WINDOW, Synchronizer
+
+__all__ = ["Pipeline", "Outcome", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
+
+#: A quaternion whose norm is off 1 by more than this is refused, not normalized. Float32
+#: storage and sloppy drivers give 1e-7 .. 1e-4; a wrong field order or a scaled vector
+#: gives far more.
+QUAT_NORM_TOLERANCE = 0.01
+
+#: Reasons a single pose is dropped (per stream, in counters as "dropped.<S>.<reason>").
+DROP_REASONS = ("malformed", "non_finite", "zero_quaternion", "non_unit_quaternion", "frame_id", "duplicate", "late")
+
+_INDEX = {"A": 0, "B": 1, "C": 2}
+_STREAM_WORDS = {"A": "sensor robot A", "B": "tracker B", "C": "marker robot C"}
+_LO2 = (1.0 - QUAT_NORM_TOLERANCE) ** 2
+_HI2 = (1.0 + QUAT_NORM_TOLERANCE) ** 2
+_UNIT_LO, _UNIT_HI = 1.0 - 1e-12, 1.0 + 1e-12
+
+
+class Outcome(NamedTuple):
+    """What `Pipeline.solve` returns: the solver's CalibrationResult, and the conventions
+    check's sentence when A, B or C look inverted (else None)."""
+
+    result: Any
+    convention_warning: str | None
+
+
+def _calibrate():
+    from . import solver  # late: the data path must import without the solver
+
+    return solver.calibrate
+
+
+class Pipeline:
+    """Raw poses in, samples and a calibration out. See the module docstring."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        store: SampleStore | None = None,
+        log: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self._lock = threading.Lock()
+        self._log = log
+        self.settings = settings
+        self.store = store if store is not None else SampleStore(None, settings.max_samples)
+        self._policy = CapturePolicy(log=log, **self._policy_args(settings))
+        # A time jump clears the sync windows; the motion history is then meaningless too.
+        self._sync = Synchronizer(
+            settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance,
+            log=log, on_clear=self._policy.reset_motion,
+        )
+        self._sync_add = self._sync.add
+        self._policy.set_last(self.store.last())
+        self._frames = [settings.sensor_robot_frame_id, settings.tracker_frame_id, settings.marker_robot_frame_id]
+        self._zero_counters()
+        self._full_warned = False
+
+    @staticmethod
+    def _policy_args(s: Settings) -> dict[str, Any]:
+        return dict(
+            mode=s.capture_mode, still_rot=s.still_rot_rad_s, still_trans=s.still_trans_m_s,
+            velocity_window=s.velocity_window, settle_time=s.settle_time,
+            min_rotation=s.min_rotation_rad, min_translation=s.min_translation_m,
+        )
+
+    def _zero_counters(self) -> None:
+        self._msgs = [0, 0, 0]
+        self._drops = [{r: 0 for r in DROP_REASONS} for _ in range(3)]
+        self._captured = 0
+        self._refused_full = 0
+        self._write_errors = 0
+        s = self._sync
+        s.duplicates = [0, 0, 0]
+        s.late = [0, 0, 0]
+        s.out_of_order = [0, 0, 0]
+        s.missing = [0, 0, 0]
+        s.triplets = 0
+        s.dropped_triplets = 0
+        s.time_jumps = 0
+
+    def _emit(self, level: str, msg: str) -> None:
+        if self._log is not None:
+            self._log(level, msg)
+
+    # --- intake ------------------------------------------------------------------------------
+    def add_pose(self, stream: str, pose: PoseInput) -> None:
+        """Take one pose of stream "A", "B" or "C" (thread-safe; bad poses are counted)."""
+        i = _INDEX.get(stream)
+        if i is None:
+            raise CalibrationError(f"unknown stream {stream!r}: use 'A', 'B' or 'C'")
+        try:
+            stamp, frame_id, (x, y, z), (qx, qy, qz, qw) = pose
+        except (TypeError, ValueError):
+            self._malformed(i)
+            return
+        self._add(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
+
+    def add_msg(self, stream: str, msg: Any) -> None:
+        """Take a PoseStamped-like message directly (rclpy or rosbags); the same as
+        ``add_pose(stream, pose_input_from_msg(msg))``, bit for bit and counter for counter,
+        but faster: this is the replay's per-message hot loop."""
+        i = _INDEX.get(stream)
+        if i is None:
+            raise CalibrationError(f"unknown stream {stream!r}: use 'A', 'B' or 'C'")
+        try:
+            h = msg.header
+            st = h.stamp
+            pose = msg.pose
+            p = pose.position
+            o = pose.orientation
+            stamp = st.sec + st.nanosec * 1e-9  # the expression of msgs.pose_input_from_msg
+            frame_id = h.frame_id
+            x, y, z, qx, qy, qz, qw = p.x, p.y, p.z, o.x, o.y, o.z, o.w
+        except (AttributeError, TypeError):
+            self._malformed(i)
+            return
+        lock = self._lock
+        lock.acquire()
+        try:
+            # Fast path for the common case (8 messages of 9 at 250/250/60 Hz): a good pose
+            # of a non-reference stream, in order, that completes no triplet. It does
+            # exactly what `_add_locked` + `Synchronizer.add` do for that case, and
+            # anything else goes the general way.
+            sync = self._sync
+            if i != sync.ref:
+                ts = sync._t[i]
+                try:
+                    total = stamp + x + y + z + qx + qy + qz + qw
+                    n2 = qx * qx + qy * qy + qz * qz + qw * qw
+                    fast = (
+                        (not ts or stamp > ts[-1])
+                        and total - total == 0.0
+                        and _UNIT_LO <= n2 <= _UNIT_HI
+                        and len(ts) < MAX_WINDOW
+                    )
+                except TypeError:
+                    fast = False
+                if fast:
+                    want = self._frames[i]
+                    pt = sync._pending_t
+                    if (not want or frame_id == want) and (not pt or stamp < pt[0]):
+                        self._msgs[i] += 1
+                        ts.append(stamp)
+                        sync._p[i].append((x, y, z, qx, qy, qz, qw))
+                        return
+            self._add_locked(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
+        finally:
+            lock.release()
+
+    def _malformed(self, i: int) -> None:
+        with self._lock:
+            self._msgs[i] += 1
+            self._drops[i]["malformed"] += 1
+
+    def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
+        with self._lock:
+            self._add_locked(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
+
+    def _add_locked(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
+        # Runs once per message: plain float arithmetic, no numpy (its per-call overhead
+        # would cost more than all of this).
+        self._msgs[i] += 1
+        try:
+            # One sum is NaN or inf exactly when some term is (or the sum overflows,
+            # which only absurd values do): a cheap all-finite test.
+            total = stamp + x + y + z + qx + qy + qz + qw
+            n2 = qx * qx + qy * qy + qz * qz + qw * qw
+        except TypeError:
+            self._drops[i]["malformed"] += 1
+            return
+        if total - total != 0.0:
+            self._drops[i]["non_finite"] += 1
+            return
+        if n2 > _HI2 or n2 < _LO2:
+            self._drops[i]["zero_quaternion" if n2 < 1e-12 else "non_unit_quaternion"] += 1
+            return
+        want = self._frames[i]
+        if want and frame_id != want:
+            self._drops[i]["frame_id"] += 1
+            return
+        if n2 > _UNIT_HI or n2 < _UNIT_LO:
+            # Only real drift is normalized; a few ulps off 1 (any float unit
+            # quaternion) is left as it is: every consumer renormalizes anyway.
+            n = math.sqrt(n2)
+            qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+        trips = self._sync_add(i, stamp, (x, y, z, qx, qy, qz, qw))
+        if trips:
+            for tr in trips:
+                sample = self._policy.add(tr)
+                if sample is not None:
+                    self._keep(sample)
+
+    def _keep(self, sample: Sample) -> bool:
+        """Store a captured sample (under the lock). True when it counts."""
+        try:
+            idx = self.store.append(sample)
+        except CalibrationError as exc:
+            self._write_errors += 1
+            self._emit("error", str(exc))
+            return False
+        if idx is None:
+            self._refused_full += 1
+            if not self._full_warned:
+                self._full_warned = True
+                self._emit("warn", f"max_samples ({self.store.max_samples}) reached: further captures are refused")
+            return False
+        self._captured += 1
+        self._emit("info", f"sample {idx} captured at t = {sample.stamp:.3f} s ({len(self.store)} in total)")
+        return True
+
+    def flush(self) -> None:
+        """Decide the reference poses still waiting for the other streams (end of a bag).
+
+        The live node never does this, so a replay that must equal the live node's
+        samples should not either; it matters only for the last WAIT s of data.
+        """
+        with self._lock:
+            for tr in self._sync.flush():
+                sample = self._policy.add(tr)
+                if sample is not None:
+                    self._keep(sample)
+
+    def capture(self) -> bool:
+        """Capture now (manual mode; works in every mode). False when there is nothing to take."""
+        with self._lock:
+            latest = self._policy.latest
+            if latest is None:
+                self._emit("warn", "capture refused: no synchronized triplet yet")
+                return False
+            if self._sync.latest - latest.stamp > 1.0:
+                self._emit(
+                    "warn",
+                    f"capture refused: the newest synchronized triplet is {self._sync.latest - latest.stamp:.1f} s "
+                    "old (is one stream missing?)",
+                )
+                return False
+            sample = self._policy.capture_now()
+            return sample is not None and self._keep(sample)
+
+    # --- views ---------------------------------------------------------------------------------
+    def samples(self) -> Samples:
+        """Every captured sample (copies)."""
+        with self._lock:
+            return self.store.samples()
+
+    def __len__(self) -> int:
+        return len(self.store)
+
+    def counters(self) -> dict[str, int]:
+        """Messages, drops per stream and reason, triplets, samples (flat name -> int)."""
+        with self._lock:
+            s = self._sync
+            out: dict[str, int] = {}
+            for k, name in enumerate("ABC"):
+                out[f"messages.{name}"] = self._msgs[k]
+            for k, name in enumerate("ABC"):
+                d = self._drops[k]
+                d["duplicate"] = s.duplicates[k]
+                d["late"] = s.late[k]
+                for r in DROP_REASONS:
+                    out[f"dropped.{name}.{r}"] = d[r]
+            for k, name in enumerate("ABC"):
+                out[f"out_of_order.{name}"] = s.out_of_order[k]
+            out["triplets.formed"] = s.triplets
+            out["triplets.dropped"] = s.dropped_triplets
+            for k, name in enumerate("ABC"):
+                if k != s.ref:
+                    out[f"triplets.missing.{name}"] = s.missing[k]
+            out["time_jumps"] = s.time_jumps
+            out["samples.captured"] = self._captured
+            out["samples.stored"] = len(self.store)
+            out["samples.refused_full"] = self._refused_full
+            out["samples.write_errors"] = self._write_errors
+            return out
+
+    def status(self) -> dict[str, Any]:
+        """Capture state for diagnostics: mode, whether still and for how long."""
+        with self._lock:
+            p = self._policy
+            return {
+                "capture_mode": p.mode,
+                "still": not p.moving,
+                "still_for": p.still_for,
+                "latest_stamp": self._sync.latest,
+                "pending": self._sync.pending(),
+            }
+
+    # --- control -----------------------------------------------------------------------------
+    def update_settings(self, settings: Settings) -> None:
+        """Apply run-time changes (the dynamic parameters); state is kept where it stays valid."""
+        with self._lock:
+            self.settings = settings
+            self._sync.configure(settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance)
+            self._policy.configure(**self._policy_args(settings))
+            self._frames = [settings.sensor_robot_frame_id, settings.tracker_frame_id, settings.marker_robot_frame_id]
+
+    def reset(self) -> None:
+        """Forget every sample (the file is moved to .bak), window and counter."""
+        with self._lock:
+            self.store.clear()
+            self._sync.reset()
+            self._policy.reset()
+            self._zero_counters()
+            self._full_warned = False
+
+    def solve(self) -> Outcome:
+        """Calibrate from the samples so far.
+
+        Raises NotEnoughSamplesError below `min_samples`, and whatever `calibrate` raises
+        (DegenerateDataError, ConvergenceError, ...); when the conventions check found a
+        stream that looks inverted its sentence is appended to that error's message.
+        """
+        with self._lock:
+            smp = self.store.samples()
+            s = self.settings
+        m = len(smp)
+        if m < s.min_samples:
+            hint = ""
+            if s.capture_mode == "auto":
+                hint = (
+                    f": move the robots to a new configuration (at least {s.min_rotation_deg:g} deg or "
+                    f"{s.min_translation_mm:g} mm away) and hold both still for {s.settle_time:g} s per sample"
+                )
+            elif s.capture_mode == "manual":
+                hint = ": call ~/capture with the robots still at each new configuration"
+            raise NotEnoughSamplesError(f"{m} samples captured, at least {s.min_samples} needed (min_samples){hint}")
+        kwargs = solver_kwargs(s)
+        warning = None
+        if s.check_conventions:
+            try:
+                warning = conventions.check(smp.A, smp.B, smp.C, seed=kwargs["seed"])
+            except CalibrationError as exc:  # never let the hint break the solve
+                self._emit("warn", f"conventions check skipped: {exc}")
+            if warning:
+                self._emit("warn", warning)
+        calibrate = _calibrate()
+        extra = _ransac_extra(calibrate, s) if kwargs["robust"] else {}
+        try:
+            result = calibrate(smp.A, smp.B, smp.C, **kwargs, **extra)
+        except CalibrationError as exc:
+            if warning:
+                exc.args = (f"{exc.args[0] if exc.args else exc}; also, {warning}",) + tuple(exc.args[1:])
+                exc.convention_warning = warning  # type: ignore[attr-defined]
+            raise
+        return Outcome(result, warning)
+
+
+def _ransac_extra(calibrate: Callable, s: Settings) -> dict[str, Any]:
+    """RANSAC thresholds, passed only if `calibrate` takes them (`ransac_options=`)."""
+    import inspect
+
+    try:
+        params = inspect.signature(calibrate).parameters
+    except (TypeError, ValueError):
+        return {}
+    if "ransac_options" in params:
+        return {"ransac_options": ransac_kwargs(s)}
+    return {}

@@ -1,0 +1,344 @@
+"""The crash-safe samples file and the in-memory sample list.
+
+`SampleStore.append` writes one JSON line per sample, flushes and fsyncs it before the
+sample counts, so a crash or ``kill -9`` loses nothing that was reported captured. A torn
+last line (the process died mid-write) is skipped with a warning when the file is read
+back, and cut off before appending resumes. Floats are written with Python's shortest
+round-trip repr, so a reload gives the same float64 values bit for bit.
+
+File format (docs/PIPELINE.md), UTF-8 JSON lines::
+
+    {"format": "axbycz_calib.samples", "version": 1, "created": "...", "layout": "..."}
+    {"index": 0, "stamp": 12.345, "A": [[r00, r01, r02, tx], [...], [...], [0.0, 0.0, 0.0, 1.0]], "B": ..., "C": ...}
+    ...
+
+A, B, C are the 4x4 row-major homogeneous transforms T_parent_child (metres): A sensor
+base -> hand, B tracker -> marker, C marker base -> flange; stamp in s.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import os
+from typing import Callable, Iterable, NamedTuple
+
+import numpy as np
+
+from .errors import CalibrationError
+
+__all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "FORMAT", "VERSION"]
+
+FORMAT = "axbycz_calib.samples"
+VERSION = 1
+_LAYOUT = "A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B tracker->marker, C marker_base->flange); stamp: s"
+
+
+class Sample(NamedTuple):
+    """One calibration sample: the three poses (4x4 float64) and its time (s)."""
+
+    stamp: float
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+
+class Samples(NamedTuple):
+    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,). Copies, safe to keep."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    stamps: np.ndarray
+
+    def __len__(self) -> int:  # type: ignore[override]
+        return int(self.stamps.shape[0])
+
+
+def _record_line(index: int, s: Sample) -> bytes:
+    # tolist() yields Python floats; json writes them with repr: exact round trip.
+    rec = {
+        "index": index,
+        "stamp": float(s.stamp),
+        "A": np.asarray(s.A, dtype=np.float64).tolist(),
+        "B": np.asarray(s.B, dtype=np.float64).tolist(),
+        "C": np.asarray(s.C, dtype=np.float64).tolist(),
+    }
+    return (json.dumps(rec, allow_nan=False, separators=(", ", ": ")) + "\n").encode("utf-8")
+
+
+def _parse_record(line: bytes, where: str) -> Sample:
+    try:
+        rec = json.loads(line)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{where}: not a JSON record ({exc})") from None
+    if not isinstance(rec, dict):
+        raise CalibrationError(f"{where}: not a samples record (a JSON object expected)")
+    stamp = rec.get("stamp")
+    if not isinstance(stamp, (int, float)) or isinstance(stamp, bool) or not math.isfinite(stamp):
+        raise CalibrationError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
+    mats = []
+    for key in ("A", "B", "C"):
+        if key not in rec:
+            raise CalibrationError(f"{where}: record has no '{key}'")
+        try:
+            M = np.array(rec[key], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise CalibrationError(f"{where}: '{key}' is not a 4x4 array of numbers") from None
+        if M.shape != (4, 4):
+            raise CalibrationError(f"{where}: '{key}' has shape {M.shape}, expected (4, 4)")
+        if not np.isfinite(M).all():
+            raise CalibrationError(f"{where}: '{key}' contains NaN or inf")
+        mats.append(M)
+    return Sample(float(stamp), mats[0], mats[1], mats[2])
+
+
+def _read(path: str) -> tuple[list[Sample], int, list[str]]:
+    """(samples, byte length of the good part, warnings) of a samples file."""
+    with open(path, "rb") as f:
+        data = f.read()
+    warnings: list[str] = []
+    samples: list[Sample] = []
+    if not data:
+        return samples, 0, warnings
+    lines = data.split(b"\n")
+    # Everything after the last newline is an incomplete (torn) final record, if any.
+    tail = lines.pop()
+    good = len(data) - len(tail)
+    offset = 0
+    for n, line in enumerate(lines):
+        where = f"{path}: line {n + 1} (byte {offset})"
+        if n == 0:
+            try:
+                head = json.loads(line)
+            except (ValueError, UnicodeDecodeError):
+                head = None
+            if not isinstance(head, dict) or head.get("format") != FORMAT:
+                raise CalibrationError(f"{where}: not an axbycz samples file (no '{FORMAT}' header)")
+            if head.get("version") != VERSION:
+                raise CalibrationError(f"{where}: samples file version {head.get('version')!r}, this reader knows {VERSION}")
+        elif line.strip():
+            try:
+                samples.append(_parse_record(line, where))
+            except CalibrationError:
+                if n == len(lines) - 1 and not tail.strip(b"\x00 \t\r"):
+                    # Complete line but garbled, and the last one: written during the crash
+                    # (e.g. zero-filled blocks after a power loss). Same as a torn record.
+                    warnings.append(f"{where}: damaged last record skipped")
+                    good = offset
+                    break
+                raise
+        offset += len(line) + 1
+    if tail.strip(b"\x00 \t\r\n"):
+        warnings.append(
+            f"{path}: torn last record at byte {len(data) - len(tail)} ({len(tail)} bytes) skipped "
+            "(the writer stopped mid-record)"
+        )
+    elif tail:
+        warnings.append(f"{path}: {len(tail)} stray bytes at the end skipped")
+    if len(lines) == 0:
+        # Only a torn header: treat as an empty file.
+        good = 0
+    return samples, good, warnings
+
+
+def read_samples_file(path: str | os.PathLike, log: Callable[[str, str], None] | None = None) -> Samples:
+    """Every sample of a samples file (read only); torn-record warnings go to `log`."""
+    path = os.fspath(path)
+    try:
+        samples, _, warnings = _read(path)
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
+    for w in warnings:
+        if log is not None:
+            log("warn", w)
+    return _stack(samples)
+
+
+def _stack(samples: Iterable[Sample]) -> Samples:
+    samples = list(samples)
+    if not samples:
+        e = np.zeros((0, 4, 4))
+        return Samples(e, e.copy(), e.copy(), np.zeros(0))
+    return Samples(
+        np.stack([s.A for s in samples]),
+        np.stack([s.B for s in samples]),
+        np.stack([s.C for s in samples]),
+        np.array([s.stamp for s in samples], dtype=np.float64),
+    )
+
+
+class SampleStore:
+    """Captured samples in memory and, when `path` is given, in a samples file.
+
+    `resume=True` reloads an existing file and appends to it; `resume=False` starts
+    empty and moves an existing file aside to ``<path>.bak`` rather than destroying it.
+    At most `max_samples` are kept; `append` refuses more (returns None).
+    Not thread-safe by itself: the pipeline holds its lock around it.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike | None,
+        max_samples: int,
+        *,
+        resume: bool = False,
+        log: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.path = os.path.expanduser(os.fspath(path)) if path else None
+        self.max_samples = int(max_samples)
+        self._log = log
+        self.warnings: list[str] = []
+        self._A = np.zeros((0, 4, 4))
+        self._B = np.zeros((0, 4, 4))
+        self._C = np.zeros((0, 4, 4))
+        self._stamps = np.zeros(0)
+        self._n = 0
+        self._f = None
+        if self.path is None:
+            return
+        loaded: list[Sample] = []
+        good = 0
+        exists = os.path.exists(self.path) and os.path.getsize(self.path) > 0
+        if exists and resume:
+            try:
+                loaded, good, self.warnings = _read(self.path)
+            except OSError as exc:
+                raise CalibrationError(f"{self.path}: cannot read samples file: {exc.strerror or exc}") from None
+            for w in self.warnings:
+                self._warn(w)
+            if len(loaded) > self.max_samples:
+                self._warn(
+                    f"{self.path}: holds {len(loaded)} samples, max_samples is {self.max_samples}: "
+                    f"the last {len(loaded) - self.max_samples} are ignored"
+                )
+                loaded = loaded[: self.max_samples]
+        elif exists:
+            bak = self.path + ".bak"
+            os.replace(self.path, bak)
+            self._warn(f"{self.path}: existing samples file moved to {bak} (resume is false)")
+        try:
+            self._open(good if exists and resume else 0)
+        except OSError as exc:
+            raise CalibrationError(f"{self.path}: cannot write samples file: {exc.strerror or exc}") from None
+        for s in loaded:
+            self._put(s)
+
+    # --- file ------------------------------------------------------------------------
+    def _open(self, good: int) -> None:
+        assert self.path is not None
+        d = os.path.dirname(os.path.abspath(self.path))
+        os.makedirs(d, exist_ok=True)
+        new = not os.path.exists(self.path)
+        f = open(self.path, "r+b" if not new else "w+b")
+        if good:
+            f.truncate(good)  # cut a torn tail so the next record starts on its own line
+            f.seek(good)
+        else:
+            f.truncate(0)
+            head = {
+                "format": FORMAT,
+                "version": VERSION,
+                "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "layout": _LAYOUT,
+            }
+            f.write((json.dumps(head) + "\n").encode("utf-8"))
+        f.flush()
+        os.fsync(f.fileno())
+        if new:
+            # The new directory entry must be durable too, or a crash can lose the whole file.
+            try:
+                dfd = os.open(d, os.O_RDONLY)
+                try:
+                    os.fsync(dfd)
+                finally:
+                    os.close(dfd)
+            except OSError:
+                pass
+        self._f = f
+
+    def _warn(self, msg: str) -> None:
+        if self._log is not None:
+            self._log("warn", msg)
+
+    # --- memory ---------------------------------------------------------------------------
+    def _put(self, s: Sample) -> None:
+        n = self._n
+        if n == self._A.shape[0]:
+            cap = max(16, 2 * n)
+            for name in ("_A", "_B", "_C"):
+                old = getattr(self, name)
+                new = np.zeros((cap, 4, 4))
+                new[:n] = old[:n]
+                setattr(self, name, new)
+            st = np.zeros(cap)
+            st[:n] = self._stamps[:n]
+            self._stamps = st
+        self._A[n] = s.A
+        self._B[n] = s.B
+        self._C[n] = s.C
+        self._stamps[n] = s.stamp
+        self._n = n + 1
+
+    # --- public -------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def full(self) -> bool:
+        return self._n >= self.max_samples
+
+    def append(self, sample: Sample) -> int | None:
+        """Persist then keep `sample`; its index, or None when max_samples is reached.
+
+        Raises CalibrationError when the file cannot be written (the sample then does
+        not count).
+        """
+        if self.full:
+            return None
+        index = self._n
+        if self._f is not None:
+            line = _record_line(index, sample)
+            try:
+                self._f.write(line)
+                self._f.flush()
+                os.fsync(self._f.fileno())
+            except OSError as exc:
+                raise CalibrationError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
+        self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float), np.asarray(sample.C, float)))
+        return index
+
+    def last(self) -> Sample | None:
+        """The newest sample (copies), or None."""
+        if not self._n:
+            return None
+        i = self._n - 1
+        return Sample(float(self._stamps[i]), self._A[i].copy(), self._B[i].copy(), self._C[i].copy())
+
+    def samples(self) -> Samples:
+        """Every sample, copied."""
+        n = self._n
+        return Samples(self._A[:n].copy(), self._B[:n].copy(), self._C[:n].copy(), self._stamps[:n].copy())
+
+    def clear(self) -> None:
+        """Forget every sample; the file is moved to <path>.bak and started afresh."""
+        self._n = 0
+        if self.path is not None:
+            if self._f is not None:
+                self._f.close()
+                self._f = None
+            if os.path.exists(self.path) and os.path.getsize(self.path) > 0:
+                os.replace(self.path, self.path + ".bak")
+            self._open(0)
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self) -> "SampleStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,299 @@
+"""Synchronization of the three pose streams into triplets (A, B, C) at one time.
+
+Per stream a time-ordered window of recent poses. Every pose of the reference stream
+(the tracker B by default) at stamp t becomes a triplet once the other two streams have
+data up to t: each of them is interpolated at t (slerp for the rotation, linear for the
+translation) when two of its samples bracket t at most `max_interpolation_gap` apart,
+else its nearest sample is taken when within `sync_tolerance` of t, else the triplet is
+dropped and counted against the stream that was missing. Triplets come out in stamp
+order, and which triplets form depends only on the stamps, not on the order in which
+the three streams' messages were interleaved on arrival (the live node and a bag replay
+see different interleavings of the same messages and must form the same triplets).
+
+Duplicate stamps are dropped, out-of-order ones inserted where they belong, a stamp more
+than `JUMP_BACK` s behind its stream's newest (a bag looping, a simulation reset) clears
+every window with a warning. Memory is bounded: windows keep `HORIZON` s and at most
+`MAX_WINDOW` poses each; at most `MAX_PENDING` reference poses wait for the others.
+
+A pose is a 7-tuple (x, y, z, qx, qy, qz, qw) of floats: this module runs per message, in
+pure Python, because numpy's per-call overhead would cost more than the arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left, insort
+from collections import deque
+from typing import Callable, NamedTuple, Sequence
+
+__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "JUMP_BACK", "HORIZON"]
+
+Pose7 = tuple  # (x, y, z, qx, qy, qz, qw)
+
+#: A stamp this far (s) behind its stream's newest is a time jump, not jitter.
+JUMP_BACK = 1.0
+#: Poses older than this (s) behind their stream's newest are forgotten.
+HORIZON = 3.0
+#: A reference pose waits at most this long (s of the newest stamp seen on any stream)
+#: for the other streams to reach its stamp; then it is decided with what is there.
+WAIT = 1.0
+MAX_WINDOW = 8192
+MAX_PENDING = 4096
+
+_NAMES = ("A", "B", "C")
+_EMPTY: tuple = ()
+
+
+class Triplet(NamedTuple):
+    """Poses of the three streams at one time `stamp` (s); each a 7-tuple x y z qx qy qz qw."""
+
+    stamp: float
+    A: Pose7
+    B: Pose7
+    C: Pose7
+
+
+def interpolate_pose(u: float, p0: Sequence[float], p1: Sequence[float]) -> Pose7:
+    """Pose at fraction u in [0, 1] from p0 to p1: linear translation, slerp rotation."""
+    x0, y0, z0, a0, b0, c0, d0 = p0
+    x1, y1, z1, a1, b1, c1, d1 = p1
+    if a0 * a1 + b0 * b1 + c0 * c1 + d0 * d1 < 0.0:  # q and -q are one rotation: take the short arc
+        a1, b1, c1, d1 = -a1, -b1, -c1, -d1
+    # Half the angle between the unit quaternions from chord lengths: accurate at any angle,
+    # unlike acos(dot) near 0.
+    da, db, dc, dd = a1 - a0, b1 - b0, c1 - c0, d1 - d0
+    sa, sb, sc, sd = a1 + a0, b1 + b0, c1 + c0, d1 + d0
+    th = 2.0 * math.atan2(math.sqrt(da * da + db * db + dc * dc + dd * dd),
+                          math.sqrt(sa * sa + sb * sb + sc * sc + sd * sd))
+    if th < 1e-9:
+        w0, w1 = 1.0 - u, u  # the slerp weights' limit; error O(th^2)
+    else:
+        s = math.sin(th)
+        w0 = math.sin((1.0 - u) * th) / s
+        w1 = math.sin(u * th) / s
+    qa = w0 * a0 + w1 * a1
+    qb = w0 * b0 + w1 * b1
+    qc = w0 * c0 + w1 * c1
+    qd = w0 * d0 + w1 * d1
+    n = math.sqrt(qa * qa + qb * qb + qc * qc + qd * qd)
+    return (
+        x0 + u * (x1 - x0), y0 + u * (y1 - y0), z0 + u * (z1 - z0),
+        qa / n, qb / n, qc / n, qd / n,
+    )
+
+
+class Synchronizer:
+    """Forms triplets from three streams; see the module docstring for the rules.
+
+    `add(i, stamp, pose)` with i = 0, 1, 2 for A, B, C returns the triplets that became
+    complete (usually none). Not thread-safe: the pipeline holds its lock around it.
+    Counters (ints, attributes): `duplicates[i]`, `late[i]`, `out_of_order[i]`,
+    `missing[i]` (reference poses dropped because stream i had nothing near),
+    `triplets`, `dropped_triplets`, `time_jumps`. `on_clear()` is called whenever the
+    windows are cleared (time jump, reset, new reference stream).
+    """
+
+    def __init__(
+        self,
+        reference: str = "B",
+        max_interpolation_gap: float = 0.05,
+        sync_tolerance: float = 0.01,
+        log: Callable[[str, str], None] | None = None,
+        on_clear: Callable[[], None] | None = None,
+    ) -> None:
+        self._on_clear = None
+        self.ref = _NAMES.index(reference)
+        self.others = tuple(i for i in range(3) if i != self.ref)
+        self.max_gap = float(max_interpolation_gap)
+        self.tol = float(sync_tolerance)
+        self._log = log
+        self.duplicates = [0, 0, 0]
+        self.late = [0, 0, 0]
+        self.out_of_order = [0, 0, 0]
+        self.missing = [0, 0, 0]
+        self.triplets = 0
+        self.dropped_triplets = 0
+        self.time_jumps = 0
+        self._clear()
+        self._on_clear = on_clear
+
+    # --- state -------------------------------------------------------------------------
+    def _clear(self) -> None:
+        # Emptied in place, never rebound: the pipeline's fast path holds these lists.
+        if not hasattr(self, "_t"):
+            self._t: list[list[float]] = [[], [], []]  # per stream: sorted stamps
+            self._p: list[list[Pose7]] = [[], [], []]  # per stream: poses of those stamps
+            self._pending_t: list[float] = []  # sorted stamps of reference poses waiting
+            self._pending_p: dict[float, Pose7] = {}
+        for lst in self._t + self._p:
+            lst.clear()
+        self._pending_t.clear()
+        self._pending_p.clear()
+        self.last_emitted = -math.inf  # stamp of the newest triplet decided (formed or dropped)
+        if self._on_clear is not None:
+            self._on_clear()
+
+    def reset(self) -> None:
+        """Forget every window and waiting pose (counters are kept)."""
+        self._clear()
+
+    def configure(self, reference: str, max_interpolation_gap: float, sync_tolerance: float) -> None:
+        """New settings; a new reference stream starts from empty windows."""
+        ref = _NAMES.index(reference)
+        self.max_gap = float(max_interpolation_gap)
+        self.tol = float(sync_tolerance)
+        if ref != self.ref:
+            self.ref = ref
+            self.others = tuple(i for i in range(3) if i != ref)
+            self._clear()
+
+    @property
+    def latest(self) -> float:
+        """Newest stamp seen on any stream since the last clear (-inf before the first).
+
+        Windows are sorted and trimmed only at the old end, so that is the largest last
+        element (computed when needed rather than tracked per message).
+        """
+        a, b, c = self._t
+        m = -math.inf
+        if a and a[-1] > m:
+            m = a[-1]
+        if b and b[-1] > m:
+            m = b[-1]
+        if c and c[-1] > m:
+            m = c[-1]
+        return m
+
+    def pending(self) -> int:
+        return len(self._pending_t)
+
+    # --- intake -------------------------------------------------------------------------
+    def add(self, i: int, stamp: float, pose: Pose7) -> Sequence[Triplet]:
+        """Add a pose of stream i; returns the triplets it completed (often empty)."""
+        ts = self._t[i]
+        if i != self.ref and (not ts or stamp > ts[-1]):
+            # The hot path (8 of 9 messages with robots at 250 Hz, tracker at 60 Hz): an
+            # in-order pose of a non-reference stream. Keep it short.
+            ts.append(stamp)
+            self._p[i].append(pose)
+            if len(ts) > MAX_WINDOW:
+                self._trim(i)
+            pt = self._pending_t
+            if not pt or stamp < pt[0]:
+                # Nothing waits for a stamp this stream has just reached. (A time-out
+                # cannot have started either: stamp < pt[0] < pt[0] + WAIT.)
+                return _EMPTY
+            return self._resolve(False)
+        if ts and stamp <= ts[-1]:
+            last = ts[-1]
+            if stamp == last:
+                self.duplicates[i] += 1
+                return _EMPTY
+            if stamp < last - JUMP_BACK:
+                self.time_jumps += 1
+                if self._log is not None:
+                    self._log(
+                        "warn",
+                        f"time jumped back {last - stamp:.3f} s on stream {_NAMES[i]} "
+                        f"(from {last:.3f} to {stamp:.3f} s): synchronization windows cleared",
+                    )
+                self._clear()
+                ts = self._t[i]
+                ts.append(stamp)
+                self._p[i].append(pose)
+            else:
+                k = bisect_left(ts, stamp)
+                if ts[k] == stamp:
+                    self.duplicates[i] += 1
+                    return _EMPTY
+                if i == self.ref and stamp <= self.last_emitted:
+                    self.late[i] += 1  # its moment has been decided already
+                    return _EMPTY
+                self.out_of_order[i] += 1
+                ts.insert(k, stamp)
+                self._p[i].insert(k, pose)
+        else:
+            if i == self.ref and stamp <= self.last_emitted:
+                # Only possible right after a window trim or clear: still late.
+                self.late[i] += 1
+                return _EMPTY
+            ts.append(stamp)
+            self._p[i].append(pose)
+            if len(ts) > MAX_WINDOW:
+                self._trim(i)
+        if i == self.ref:
+            pt = self._pending_t
+            if not pt or stamp > pt[-1]:
+                pt.append(stamp)
+            else:
+                insort(pt, stamp)
+            self._pending_p[stamp] = pose
+        if not self._pending_t:
+            return _EMPTY
+        return self._resolve(False)
+
+    def flush(self) -> list[Triplet]:
+        """Decide every waiting reference pose with the data there is (end of a bag)."""
+        return list(self._resolve(True))
+
+    def _trim(self, i: int) -> None:
+        ts, ps = self._t[i], self._p[i]
+        cut = bisect_left(ts, ts[-1] - HORIZON)
+        cut = max(cut, len(ts) - MAX_WINDOW // 2)  # a flood: keep the newest half
+        del ts[:cut]
+        del ps[:cut]
+
+    def _resolve(self, force: bool) -> Sequence[Triplet]:
+        out: list[Triplet] | tuple = _EMPTY
+        pt = self._pending_t
+        t_ = self._t
+        while pt:
+            t = pt[0]
+            if not force and len(pt) <= MAX_PENDING:
+                # Wait until every other stream has reached t (the bracket is then final),
+                # or for WAIT s of newer data elsewhere (a stream stopped or lags).
+                o1, o2 = self.others
+                t1, t2 = t_[o1], t_[o2]
+                if (not t1 or t1[-1] < t or not t2 or t2[-1] < t) and self.latest < t + WAIT:
+                    break
+            del pt[0]
+            pose = self._pending_p.pop(t)
+            self.last_emitted = t
+            got = [None, None, None]
+            got[self.ref] = pose
+            ok = True
+            for j in self.others:
+                q = self._lookup(j, t)
+                if q is None:
+                    self.missing[j] += 1
+                    ok = False
+                got[j] = q
+            if not ok:
+                self.dropped_triplets += 1
+                continue
+            self.triplets += 1
+            if out is _EMPTY:
+                out = []
+            out.append(Triplet(t, got[0], got[1], got[2]))
+        return out
+
+    def _lookup(self, j: int, t: float) -> Pose7 | None:
+        ts = self._t[j]
+        n = len(ts)
+        k = bisect_left(ts, t)  # ts[k-1] < t <= ts[k]
+        ps = self._p[j]
+        if k < n:
+            t1 = ts[k]
+            if t1 == t:
+                return ps[k]
+            if k > 0:
+                t0 = ts[k - 1]
+                if t1 - t0 <= self.max_gap:
+                    return interpolate_pose((t - t0) / (t1 - t0), ps[k - 1], ps[k])
+                # No bracket close enough: the nearest sample, if close enough.
+                if t - t0 <= t1 - t:
+                    return ps[k - 1] if t - t0 <= self.tol else None
+            return ps[k] if t1 - t <= self.tol else None
+        if k > 0 and t - ts[k - 1] <= self.tol:
+            return ps[k - 1]
+        return None

@@ -1,0 +1,114 @@
+# Parameters of node axbycz_calibration (generated from axbycz_calib/params.py; a test
+# checks this file lists exactly those parameters with their defaults).
+# Used by the live node:  ros2 run axbycz_calib calibration_node --ros-args --params-file config/calibration.yaml
+# and by the replay:      axbycz_offline BAG --params config/calibration.yaml
+# Doubles must be written with a decimal point (10.0, not 10): ROS refuses an integer for a double.
+# [dyn] = may be changed at run time with `ros2 param set`.
+axbycz_calibration:
+  ros__parameters:
+
+    # --- Input topics (geometry_msgs/PoseStamped; header.frame_id is the parent frame)
+    # A: pose of the sensor robot's hand (flange) in its base, T_sensorbase_hand
+    sensor_robot_pose_topic: "/sensor_robot/flange_pose"
+    # C: pose of the marker robot's flange in its base, T_markerbase_flange
+    marker_robot_pose_topic: "/marker_robot/flange_pose"
+    # B: pose of the marker (tool) seen by the tracker (eye), T_tracker_marker
+    tracker_pose_topic: "/tracker/marker_pose"
+    # [dyn] expected header.frame_id of A messages; others are dropped ('' = not checked)
+    sensor_robot_frame_id: ""
+    # [dyn] expected header.frame_id of C messages; others are dropped ('' = not checked)
+    marker_robot_frame_id: ""
+    # [dyn] expected header.frame_id of B messages; others are dropped ('' = not checked)
+    tracker_frame_id: ""
+
+    # --- Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool)
+    # base frame of the sensor robot (parent of Y)
+    sensor_base_frame: "sensor_base"
+    # hand / flange frame of the sensor robot (parent of X)
+    sensor_hand_frame: "sensor_hand"
+    # frame of the tracker mounted on the sensor hand (child of X)
+    eye_frame: "tracker"
+    # base frame of the marker robot (child of Y)
+    marker_base_frame: "marker_base"
+    # flange frame of the marker robot (parent of Z)
+    marker_flange_frame: "marker_flange"
+    # frame of the marker (tool) on the marker flange (child of Z)
+    tool_frame: "marker"
+
+    # --- Subscription QoS
+    # reliability of the three subscriptions; best_effort is needed for publishers using the sensor-data QoS profile (one of reliable | best_effort)
+    qos_reliability: "reliable"
+    # history depth of the three subscriptions (messages) (range [1, 100000])
+    qos_depth: 100
+
+    # --- Synchronization of the three streams
+    # [dyn] stream whose stamps define the triplet times; the other two are interpolated there (one of tracker | sensor_robot | marker_robot)
+    sync_reference: "tracker"
+    # [dyn] [s] interpolate (slerp + linear) only between two samples at most this far apart (range [0, 10])
+    max_interpolation_gap: 0.05
+    # [dyn] [s] otherwise take the nearest sample if within this of the triplet time, else drop (range [0, 10])
+    sync_tolerance: 0.01
+
+    # --- Capture policy (which moments become samples)
+    # [dyn] auto: one averaged sample per still dwell; continuous: every synchronized triplet (thinned by the minimum change); manual: only on the ~/capture service (one of auto | continuous | manual)
+    capture_mode: "auto"
+    # [dyn] [deg/s] a stream is still while its angular speed stays below this (range [1e-06, 1000])
+    still_rot_deg_s: 1.0
+    # [dyn] [mm/s] a stream is still while its linear speed stays below this (range [1e-06, 100000])
+    still_trans_mm_s: 5.0
+    # [dyn] [s] speeds are measured over this time lag (longer: less sensitive to jitter; also the longest tracker time offset the stillness test absorbs) (range [0.001, 10])
+    velocity_window: 0.25
+    # [dyn] [s] auto: capture after all three streams were still this long; the sample is the average over that still window (range [0, 600])
+    settle_time: 1.0
+    # [dyn] [deg] capture again only after A or C rotated this much since the last sample ... (range [0, 180])
+    min_rotation_deg: 10.0
+    # [dyn] [mm] ... or A or C moved this far since the last sample (range [0, 1e+06])
+    min_translation_mm: 50.0
+
+    # --- Solver
+    # [dyn] joint: SE(3) maximum-likelihood refinement (default); paper: Wu et al. 2016 Section II-C (one of joint | paper)
+    method: "joint"
+    # [dyn] initial value of the iterative solver (auto chooses by sample count) (one of auto | paper | kronecker | hybrid)
+    init: "auto"
+    # [dyn] outlier rejection: none, or ransac (paper Section IV-B) (one of none | ransac)
+    robust: "none"
+    # [dyn] RANSAC inlier test: chi2 (each residual against its own propagated covariance) or fixed (the two thresholds below) (one of chi2 | fixed)
+    ransac_threshold: "chi2"
+    # [dyn] [deg] fixed RANSAC threshold on the rotation of E_i (range [1e-06, 180])
+    ransac_rot_threshold_deg: 1.5
+    # [dyn] [mm] fixed RANSAC threshold on the translation of E_i (range [1e-06, 1e+06])
+    ransac_trans_threshold_mm: 6.0
+    # [dyn] before solving, try A, B, C inverted and say so when that fits far better
+    check_conventions: true
+    # [dyn] random seed of RANSAC and subset choices (-1 = not reproducible) (range [-1, 2.14748e+09])
+    seed: 0
+
+    # --- Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults scaled by the a-posteriori variance factor)
+    # [dyn] [deg] rotation noise of A (sensor robot) (range [0, 90])
+    noise_rot_a_deg: 0.0
+    # [dyn] [mm] translation noise of A (range [0, 10000])
+    noise_trans_a_mm: 0.0
+    # [dyn] [deg] rotation noise of B (tracker) (range [0, 90])
+    noise_rot_b_deg: 0.0
+    # [dyn] [mm] translation noise of B (range [0, 10000])
+    noise_trans_b_mm: 0.0
+    # [dyn] [deg] rotation noise of C (marker robot) (range [0, 90])
+    noise_rot_c_deg: 0.0
+    # [dyn] [mm] translation noise of C (range [0, 10000])
+    noise_trans_c_mm: 0.0
+
+    # --- Samples, output, housekeeping
+    # [dyn] ~/calibrate refuses with fewer captured samples (range [3, 1e+06])
+    min_samples: 10
+    # captures beyond this many samples are refused (counted) (range [3, 1e+06])
+    max_samples: 2000
+    # every captured sample is appended (and fsync'ed) here; '' = keep them in memory only
+    samples_file: "axbycz_samples.jsonl"
+    # true: reload samples_file at start and keep appending; false: start empty (an existing file is moved to <samples_file>.bak)
+    resume: false
+    # [dyn] result YAML written after each successful calibration
+    output_file: "axbycz_result.yaml"
+    # [dyn] publish X, Y, Z on /tf_static after a successful calibration
+    publish_tf: true
+    # [s] period of /diagnostics (range [0.01, 3600])
+    diagnostics_period: 1.0
