@@ -654,6 +654,10 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
         rclpy.try_shutdown()
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``axbycz_simulate``; returns the exit code."""
     parser = build_parser()
@@ -669,7 +673,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise InputError("--messages is for bag mode, not --live")
         settings = settings_from_args(args)
         if args.live:
+            try:
+                import rclpy  # noqa: F401
+            except Exception as err:  # ImportError, or a missing shared library (OSError)
+                raise InputError(f"--live needs rclpy (ROS 2 Jazzy), which cannot be imported: "
+                                 f"{type(err).__name__}: {err}") from None
             return run_live(args, settings)
+        # SIGTERM like Ctrl-C: the partial bag is removed, not left behind.
+        signal.signal(signal.SIGTERM, _raise_interrupt)
         return run_bag(args, settings)
     except (CalibrationError, OSError) as err:
         msg = str(err) if isinstance(err, CalibrationError) else (

@@ -355,3 +355,15 @@ def test_live_ctrl_c_is_clean_and_keeps_the_recording(live_env, tmp_path):
     published = int(out.split("published ")[1].split()[0])
     recorded = _raw_by_topic(rec)
     assert published > 0 and sum(len(v) for v in recorded.values()) == published
+
+
+def test_sigterm_in_bag_mode_leaves_nothing(tmp_path):
+    # 3 M messages take several seconds: the signal arrives mid-way.
+    proc = subprocess.Popen(CLI + ["--out", str(tmp_path / "big.mcap"), "--messages", "3000000", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip() == "axbycz_simulate: interrupted, nothing written"
+    assert list(tmp_path.iterdir()) == []
