@@ -487,7 +487,7 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
     truth = _truth_target(args, record)
     _check_outputs(args, record, truth)
 
-    from .streams import (STREAMS, BagRecorder, _serialize, generate, merge_order, write_truth)
+    from .streams import STREAMS, BagRecorder, generate, merge_order, serialize_streams, write_truth
 
     plan, streams, counts = generate(settings)
     log_ns, sid, idx = merge_order(streams)
@@ -583,7 +583,7 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
         while not stop:
             start_ns = start_epoch_ns + passes * period_sim_ns
             t_pass = t0 + passes * pass_wall
-            data = _serialize(streams, settings, start_ns)
+            data = serialize_streams(streams, settings, start_ns)
             sizes = [len(data[i]) // max(len(streams[k]), 1) for i, k in enumerate(STREAMS)]
             i = 0
             while i < n_msgs and not stop:

@@ -39,7 +39,7 @@ import math
 import os
 import shutil
 import tempfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
@@ -67,6 +67,8 @@ __all__ = [
     "generate",
     "merge_order",
     "pose_stamped_cdr",
+    "serialize_streams",
+    "BagRecorder",
     "write_bag",
     "truth_record",
     "write_truth",
@@ -855,9 +857,10 @@ def _fast_close_chunk(self: Any) -> None:
     self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
-def _serialize(streams: Mapping[str, StreamArrays], settings: StreamSettings,
+def serialize_streams(streams: Mapping[str, StreamArrays], settings: StreamSettings,
                start_ns: int) -> list[bytes]:
-    """One contiguous bytes object per stream (fixed record size each)."""
+    """CDR payloads as one contiguous bytes object per stream in STREAMS order (each
+    message is a fixed-size slice of it); stamps get ``start_ns`` added."""
     return [pose_stamped_cdr(streams[k].stamp_ns + start_ns, settings.frame_id(k),
                              streams[k].position, streams[k].quaternion).tobytes() for k in STREAMS]
 
@@ -1058,8 +1061,3 @@ def load_truth(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np
 
     rec = result.read_result(path)
     return tuple(rec.transforms[k].matrix.copy() for k in ("X", "Y", "Z"))  # type: ignore[return-value]
-
-
-def with_updates(settings: StreamSettings, **changes: Any) -> StreamSettings:
-    """``dataclasses.replace`` re-exported for callers that build settings incrementally."""
-    return replace(settings, **changes)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import fcntl
 import math
-import os
 import pickle
 import random
 import signal
@@ -292,7 +291,6 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
         assert len(recorded[topic]) == per_pass[key]
     # Stamps run at the nominal rates in simulated time; the wall clock ran `rate` times
     # faster: the whole pass cannot have been published faster than duration / rate.
-    from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_JAZZY)
