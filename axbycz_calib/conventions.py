@@ -126,7 +126,8 @@ def check(
     got = [_WORDS[n][2] for n in streams]
     verb = "looks" if len(streams) == 1 else "look"
     it = "it" if len(streams) == 1 else "them"
-    better = "far" if not math.isfinite(s_given) else f"{s_given / s_best:.0f}x"
+    r = s_given / s_best
+    better = f"{r:.0f}x" if r < 1000 else "over 1000x"
     given_txt = (
         "the data as given does not fit at all" if not math.isfinite(s_given)
         else f"{math.degrees(given[0]):.3g} deg / {given[1] * 1e3:.3g} mm as given"

@@ -39,11 +39,10 @@ __all__ = [
 
 NODE_NAME = "axbycz_calibration"
 
-#: Solver choices offered as parameters. Kept here (not imported from the solver) so the
-#: parameter list loads without numpy-heavy imports; `calibrate` refuses what it does not
-#: implement with its own message.
+#: Solver choices offered as parameters: copies of `solver.METHODS` / `solver.INITS` (a
+#: test keeps them equal), so the parameter list loads without the numerical modules.
 METHODS = ("joint", "paper")
-INITS = ("auto", "paper", "kronecker", "hybrid")
+INITS = ("auto", "enumerate", "kron", "hybrid")
 
 _INT_MAX = 2**31 - 1
 
@@ -158,8 +157,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("method", "joint", str,
        "joint: SE(3) maximum-likelihood refinement (default); paper: Wu et al. 2016 Section II-C",
        choices=METHODS, group=_SOLVER),
-    _p("init", "auto", str, "initial value of the iterative solver (auto chooses by sample count)",
-       choices=INITS, group=_SOLVER),
+    _p("init", "auto", str,
+       "closed-form initial value: enumerate (the paper's sign enumeration), kron (Kronecker "
+       "form), hybrid (Kronecker fixes the signs, then the paper's system); auto chooses by "
+       "sample count", choices=INITS, group=_SOLVER),
     _p("robust", "none", str, "outlier rejection: none, or ransac (paper Section IV-B)",
        choices=("none", "ransac"), group=_SOLVER),
     _p("ransac_threshold", "chi2", str,

@@ -68,7 +68,7 @@ axbycz_calibration:
     # --- Solver
     # [dyn] joint: SE(3) maximum-likelihood refinement (default); paper: Wu et al. 2016 Section II-C (one of joint | paper)
     method: "joint"
-    # [dyn] initial value of the iterative solver (auto chooses by sample count) (one of auto | paper | kronecker | hybrid)
+    # [dyn] closed-form initial value: enumerate (the paper's sign enumeration), kron (Kronecker form), hybrid (Kronecker fixes the signs, then the paper's system); auto chooses by sample count (one of auto | enumerate | kron | hybrid)
     init: "auto"
     # [dyn] outlier rejection: none, or ransac (paper Section IV-B) (one of none | ransac)
     robust: "none"

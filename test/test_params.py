@@ -1,0 +1,174 @@
+"""params: the parameter list, Settings validation, params files, config/calibration.yaml."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from axbycz_calib import params as P
+from axbycz_calib.errors import CalibrationError
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "config" / "calibration.yaml"
+
+
+def test_config_file_lists_exactly_params_with_defaults():
+    doc = yaml.safe_load(CONFIG.read_text())
+    values = doc[P.NODE_NAME]["ros__parameters"]
+    assert list(values) == [p.name for p in P.PARAMS]
+    for p in P.PARAMS:
+        v = values[p.name]
+        assert type(v) is p.type, (p.name, v)  # 10.0 not 10: ROS refuses an int for a double
+        assert v == p.default, p.name
+    # Generated text and file agree to the character (comments = the descriptions).
+    assert CONFIG.read_text() == P.params_yaml()
+
+
+def test_every_param_documented_and_valid_default():
+    text = CONFIG.read_text().splitlines()
+    for p in P.PARAMS:
+        assert p.description and p.type in (str, int, float, bool)
+        k = next(i for i, line in enumerate(text) if line.strip().startswith(p.name + ":"))
+        assert text[k - 1].strip().startswith("#"), p.name
+        assert P.validate_param(p.name, p.default) is None, p.name
+        if p.choices:
+            assert p.default in p.choices
+    # the issue's named defaults
+    s = P.Settings.from_params({})
+    assert (s.sensor_robot_pose_topic, s.marker_robot_pose_topic, s.tracker_pose_topic) == (
+        "/sensor_robot/flange_pose", "/marker_robot/flange_pose", "/tracker/marker_pose")
+    assert (s.min_rotation_deg, s.sync_tolerance, s.max_interpolation_gap) == (10.0, 0.01, 0.05)
+    assert (s.ransac_rot_threshold_deg, s.ransac_trans_threshold_mm, s.capture_mode) == (1.5, 6.0, "auto")
+    assert s.reference_stream == "B"
+
+
+def test_settings_fields_are_the_params():
+    import dataclasses
+
+    assert [f.name for f in dataclasses.fields(P.Settings)] == [p.name for p in P.PARAMS]
+
+
+def test_solver_choices_match_solver():
+    from axbycz_calib import solver
+
+    assert P.METHODS == solver.METHODS
+    assert P.INITS == solver.INITS
+
+
+@pytest.mark.parametrize(
+    "name, value, words",
+    [
+        ("min_rotation_deg", -1.0, "[0, 180]"),
+        ("capture_mode", "sometimes", "auto, continuous, manual"),
+        ("qos_depth", 1.5, "an integer"),
+        ("publish_tf", 1, "boolean"),
+        ("still_trans_mm_s", float("nan"), "finite"),
+        ("tracker_pose_topic", "", "empty"),
+        ("no_such_param", 1, "unknown parameter"),
+        ("robust", "lmeds", "none, ransac"),
+    ],
+)
+def test_validate_param_refusals(name, value, words):
+    reason = P.validate_param(name, value)
+    assert reason is not None and words in reason
+    assert "\n" not in reason
+
+
+def test_validate_param_accepts():
+    assert P.validate_param("min_rotation_deg", 5) is None  # an int is fine for a double
+    assert P.validate_param("seed", -1) is None
+    assert P.validate_param("qos_reliability", "best_effort") is None
+
+
+def test_settings_from_params_and_si_views():
+    s = P.Settings.from_params({"min_rotation_deg": 20, "still_trans_mm_s": 3.0, "seed": -1})
+    assert isinstance(s.min_rotation_deg, float) and s.min_rotation_deg == 20.0
+    assert s.min_rotation_rad == pytest.approx(math.radians(20))
+    assert s.still_trans_m_s == pytest.approx(0.003)
+    with pytest.raises(CalibrationError, match=r"unknown parameter 'min_rotation'.*did you mean 'min_rotation_deg'"):
+        P.Settings.from_params({"min_rotation": 3.0})
+    with pytest.raises(CalibrationError, match="noise sigmas must be given all six or none"):
+        P.Settings.from_params({"noise_rot_a_deg": 0.1})
+    r = s.replace(capture_mode="manual")
+    assert r.capture_mode == "manual" and s.capture_mode == "auto"
+    with pytest.raises(CalibrationError, match="capture_mode"):
+        s.replace(capture_mode="x")
+
+
+def test_solver_kwargs_and_noise_model():
+    s = P.Settings.from_params({})
+    kw = P.solver_kwargs(s)
+    assert kw == {"method": "joint", "init": "auto", "robust": None, "noise": None, "seed": 0}
+    noisy = P.Settings.from_params({
+        "robust": "ransac", "seed": -1,
+        "noise_rot_a_deg": 0.1, "noise_trans_a_mm": 0.5, "noise_rot_b_deg": 0.2,
+        "noise_trans_b_mm": 1.0, "noise_rot_c_deg": 0.3, "noise_trans_c_mm": 2.0,
+    })
+    kw = P.solver_kwargs(noisy)
+    assert kw["robust"] == "ransac" and kw["seed"] is None
+    n = kw["noise"]
+    assert n.rot_a == pytest.approx(math.radians(0.1)) and n.trans_c == pytest.approx(0.002)
+    assert n.rot_b == pytest.approx(math.radians(0.2)) and n.trans_b == pytest.approx(0.001)
+    rk = P.ransac_kwargs(noisy)
+    assert rk == {"threshold": "chi2", "rot_threshold": pytest.approx(math.radians(1.5)), "trans_threshold": pytest.approx(0.006)}
+
+
+def _write(tmp_path, text, name="p.yaml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def test_load_params_file_sections(tmp_path):
+    f = _write(tmp_path, """
+/**:
+  ros__parameters:
+    use_sim_time: true
+    min_samples: 20
+    capture_mode: continuous
+other_node:
+  ros__parameters:
+    whatever: 1
+axbycz_calibration:
+  ros__parameters:
+    capture_mode: manual
+    sync_tolerance: 0.02
+""")
+    d = P.load_params_file(f)
+    assert d == {"min_samples": 20, "capture_mode": "manual", "sync_tolerance": 0.02}
+    s = P.Settings.from_params(d)
+    assert (s.min_samples, s.capture_mode, s.sync_tolerance) == (20, "manual", 0.02)
+    # the shipped file loads to the defaults
+    assert P.Settings.from_params(P.load_params_file(CONFIG)) == P.Settings.from_params({})
+    # a namespaced node name matches too
+    g = _write(tmp_path, "/robots/axbycz_calibration:\n  ros__parameters:\n    qos_depth: 7\n", "g.yaml")
+    assert P.load_params_file(g) == {"qos_depth": 7}
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("axbycz_calibration:\n  ros__parameters:\n    min_rotation: 3.0\n", "unknown parameter 'min_rotation'"),
+        ("axbycz_calibration:\n  ros__parameters:\n    qos_depth: many\n", "parameter 'qos_depth' must be an integer"),
+        ("axbycz_calibration:\n  ros__parameters:\n    capture_mode: [auto\n", "not valid YAML at line"),
+        ("some_node:\n  ros__parameters:\n    a: 1\n", "no 'axbycz_calibration:' or '/**:' section"),
+        ("axbycz_calibration:\n  min_samples: 3\n", "has no 'ros__parameters:'"),
+        ("- 1\n- 2\n", "expected a mapping"),
+        ("axbycz_calibration:\n  ros__parameters:\n    noise_rot_a_deg: 0.1\n", "all six or none"),
+    ],
+)
+def test_load_params_file_errors_name_file_key_reason(tmp_path, text, words):
+    f = _write(tmp_path, text)
+    with pytest.raises(CalibrationError) as ei:
+        P.load_params_file(f)
+    msg = str(ei.value)
+    assert str(f) in msg and words in msg, msg
+    assert "\n" not in msg
+
+
+def test_load_params_file_missing(tmp_path):
+    with pytest.raises(CalibrationError, match="cannot read params file"):
+        P.load_params_file(tmp_path / "nope.yaml")
