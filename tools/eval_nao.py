@@ -17,6 +17,11 @@ times: held-out E_i errors (eq. 71-73) pooled over folds and repeats, their medi
 overall and per trial set. Reference: the authors' code, measured here on the same
 protocol, gave median 0.674 deg and 5.11 mm.
 
+Measured here (seed 0, 5 x 20): joint 0.671 deg / 5.07 mm, paper 0.675 / 5.11,
+joint + RANSAC (chi2, scale estimated) 0.669 / 5.07, joint + RANSAC with the paper's fixed
+1.5 deg / 6 mm 0.682 / 5.23, two-step 0.922 / 7.43, three-step 0.941 / 7.81; trial set
+C still 2 (198-247) is the worst, about 1.19 deg / 6.3 mm, for every simultaneous method.
+
 Usage: python tools/eval_nao.py [--data DIR] [--folds 5] [--repeats 20] [--seed 0]
 """
 
