@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from axbycz_calib import calibrate, simulate
+from axbycz_calib import DEFAULT_NOISE, calibrate, simulate
 from axbycz_calib.errors import InputError, NotEnoughSamplesError
 from axbycz_calib.lie import exp_so3, make_pose, rotation_angle
 from axbycz_calib.ransac import RansacOutcome, ransac
@@ -69,15 +69,12 @@ def test_fixed_thresholds_and_unknown_scale(contaminated, kw):
 
 def test_unknown_scale_estimates_the_noise_scale(contaminated):
     d, B, _ = contaminated
-    from axbycz_calib.solver import DEFAULT_NOISE
-
     true = simulate.noise_model("low")
     out = ransac(d.A, B, d.C, noise=true, estimate_scale=True, seed=2)
     assert 0.6 < out.scale < 1.6  # the true sigmas were given as the shape: scale ~ 1
     out_default = ransac(d.A, B, d.C, noise=None, seed=2)
     assert out_default.scale < 1.0  # low noise is below DEFAULT_NOISE
     assert out_default.scale != pytest.approx(out.scale)
-    assert DEFAULT_NOISE is not None
 
 
 def test_same_seed_same_result(contaminated):
@@ -109,3 +106,14 @@ def test_bad_arguments(contaminated):
         ransac(d.A, B, d.C, noise=nm, threshold="huber")
     with pytest.raises(InputError, match="confidence"):
         ransac(d.A, B, d.C, noise=nm, confidence=1.0)
+
+
+def test_calibrate_without_noise_estimates_the_scale():
+    """calibrate(noise=None) hands DEFAULT_NOISE to RANSAC as a shape: at high noise (well
+    above DEFAULT_NOISE's sigmas) good samples must not be rejected for its small sigmas."""
+    d, B, bad = _with_outliers(202, 60, "high", 0.25)
+    res = calibrate(d.A, B, d.C, robust="ransac", seed=0)
+    assert (~res.inliers[bad]).mean() >= 0.95
+    assert res.inliers[~bad].mean() >= 0.9
+    trusted = ransac(d.A, B, d.C, noise=DEFAULT_NOISE, estimate_scale=False, seed=0, max_iterations=60)
+    assert trusted.inliers[~bad].mean() < res.inliers[~bad].mean()  # taken literally, it rejects good data
