@@ -171,18 +171,18 @@ def test_backward_jump_clears_windows():
 
 
 def test_bounded_memory_and_timeout():
-    m = Motion(1)
+    p0 = Motion(1).pose(0.0)
     s = Synchronizer()
     for k in range(3 * MAX_WINDOW):
-        s.add(A, k * 1e-4, m.pose(0.0))  # 10 kHz flood of A only
+        s.add(A, k * 1e-4, p0)  # 10 kHz flood of A only
     assert len(s._t[A]) <= MAX_WINDOW
     # B without any C: each waits WAIT s of newer data, then is dropped as missing C
     s2 = Synchronizer()
     n = 600
     for k in range(n):
         t = k / 60.0
-        s2.add(A, t, m.pose(t))
-        s2.add(B, t + 0.001, m.pose(t))
+        s2.add(A, t, p0)
+        s2.add(B, t + 0.001, p0)
     waiting = s2.pending()
     assert waiting <= int(WAIT * 60) + 2
     assert s2.missing[C] == s2.dropped_triplets == n - waiting
@@ -190,7 +190,7 @@ def test_bounded_memory_and_timeout():
     # pending is bounded even when nothing ever resolves (no newer data on other streams)
     s3 = Synchronizer()
     for k in range(MAX_PENDING + 100):
-        s3.add(B, 1000.0 + k * 1e-6, m.pose(0.0))  # 1 MHz burst within WAIT
+        s3.add(B, 1000.0 + k * 1e-6, p0)  # 1 MHz burst within WAIT
     assert s3.pending() <= MAX_PENDING
 
 
