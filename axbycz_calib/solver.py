@@ -512,12 +512,13 @@ def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
     return X, Y, Z, it, conv, cov, init_used
 
 
-def quick_fit(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def quick_fit(A, B, C, iterations: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fast fit without input or degeneracy checks, for RANSAC's minimal samples and the
     conventions check: closed-form rotations (the paper's enumeration below 30 samples,
-    the hybrid from 30 on), rotation refinement capped at 20 iterations, translations."""
+    the hybrid from 30 on), ``iterations`` steps of the rotation refinement (eq. 36-37),
+    translations (eq. 45). Two steps give hypotheses as good as full convergence."""
     (RX, RY, RZ), _ = _initial_rotations(A, B, C, "joint", "auto")
-    RX, RY, RZ, _, _ = _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-9, max_iter=20)
+    RX, RY, RZ, _, _ = _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-9, max_iter=iterations)
     return _solve_translations(A, B, C, RX, RY, RZ)
 
 
@@ -564,7 +565,8 @@ def calibrate(
         from .ransac import ransac  # local import: ransac builds on this module
 
         opts = dict(ransac_options or {})
-        outcome = ransac(A, B, C, noise=noise if noise is not None else DEFAULT_NOISE, seed=seed, **opts)
+        # noise=None: RANSAC estimates the noise scale itself (robust median residual).
+        outcome = ransac(A, B, C, noise=noise, seed=seed, **opts)
         inliers = np.asarray(outcome.inliers, dtype=bool)
         if inliers.sum() < max(3, min(m, 6)):
             raise CalibrationError(
