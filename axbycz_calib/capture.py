@@ -5,8 +5,12 @@
   Once all three have been still for `settle_time` s the sample is the average of that
   still window: chordal L2 mean of the rotations (the dominant eigenvector of
   sum q q^T, Markley et al. 2007 — equal to projecting the mean rotation matrix onto
-  SO(3)) and the mean translation. Averaging a still window removes what a moving robot
-  makes of latency and tracker time offsets, and averages the per-message noise down.
+  SO(3)) and the mean translation, after leaving out poses far from the window's median.
+  Averaging a still window removes what a moving robot makes of latency and tracker time
+  offsets (up to `velocity_window`), and averages the per-message noise down.
+  A tracker pose that jumps while both robots are still is a gross outlier of the
+  tracker, not motion: it is left out of the window (counted in `outliers_skipped`)
+  unless the jump lasts `velocity_window` s, which is motion.
 - ``continuous``: every synchronized triplet, as it is.
 - ``manual``: only on `capture_now()` (the node's ~/capture service): the average of the
   current still window when there is one, else the newest triplet.
