@@ -14,7 +14,7 @@ from axbycz_calib.conventions import check, spread_subset
 from axbycz_calib.lie import exp_so3, invert, make_pose
 
 
-def data(m=60, seed=0, rot_noise=0.0, trans_noise=0.0):
+def data(m=60, seed=0, rot_noise=0.0, trans_noise=0.0, hold_a=0):
     rng = np.random.default_rng(seed)
 
     def rp(n, ts):
@@ -22,6 +22,7 @@ def data(m=60, seed=0, rot_noise=0.0, trans_noise=0.0):
 
     X, Y, Z = rp(1, 0.1)[0], rp(1, 1.0)[0], rp(1, 0.1)[0]
     A, C = rp(m, 0.5), rp(m, 0.5)
+    A[:hold_a] = A[0]  # the sensor robot held still for the first hold_a samples
     B = invert(X) @ invert(A) @ Y @ C @ Z
 
     def noisy(T):
@@ -68,8 +69,7 @@ def test_too_few_samples_no_verdict():
 
 
 def test_spread_subset_prefers_spread():
-    A, B, C = data(m=200)
-    A[:150] = A[0]  # the first 150 samples hold the sensor robot still
+    A, B, C = data(m=200, hold_a=150)
     idx = spread_subset(A, C, 50, seed=0)
     assert len(idx) == 50 and len(set(idx.tolist())) == 50
     assert (idx >= 150).sum() >= 30  # most picks come from where A moves (the first 50 would hold none)
