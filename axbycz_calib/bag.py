@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 from .errors import InputError
+from .msgs import PoseInput as _PoseInput
 
 __all__ = [
     "POSE_STAMPED",
@@ -35,6 +36,7 @@ __all__ = [
     "PoseBagReader",
     "PoseBagWriter",
     "decode_pose_stamped",
+    "pose_input_from_cdr",
     "encode_pose_stamped",
     "write_tf_static",
 ]
@@ -116,16 +118,15 @@ class PoseStamped(_Obj):
         self.header, self.pose = header, pose
 
 
-_HEAD = {b"\x00\x01": struct.Struct("<iII"), b"\x00\x00": struct.Struct(">iII")}
-_BODY = {b"\x00\x01": struct.Struct("<7d"), b"\x00\x00": struct.Struct(">7d")}
+_HEAD_LE, _HEAD_BE = struct.Struct("<iII"), struct.Struct(">iII")
+_BODY_LE, _BODY_BE = struct.Struct("<7d"), struct.Struct(">7d")
 
 
-def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
-    """Decode a CDR PoseStamped, or None when the bytes are not the plain layout."""
-    kind = bytes(raw[0:2])
-    head = _HEAD.get(kind)
-    if head is None or len(raw) < 16:
+def _parse(raw: bytes | memoryview) -> tuple | None:
+    """(sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw) of a plain CDR PoseStamped."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
         return None
+    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
     sec, nanosec, n = head.unpack_from(raw, 4)
     end = 16 + n
     if n == 0 or end > len(raw) or raw[end - 1] != 0:
@@ -134,15 +135,50 @@ def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
     pos += (-pos) % 8
     if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):  # rosbags' size rule: padding only
         return None
-    px, py, pz, qx, qy, qz, qw = _BODY[kind].unpack_from(raw, 4 + pos)
     try:
         frame_id = bytes(raw[16 : end - 1]).decode()
     except UnicodeDecodeError:
         return None
+    return (sec, nanosec, frame_id) + body.unpack_from(raw, 4 + pos)
+
+
+def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
+    """Decode a CDR PoseStamped, or None when the bytes are not the plain layout."""
+    v = _parse(raw)
+    if v is None:
+        return None
+    sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw = v
     return PoseStamped(
         Header(Time(sec, nanosec), frame_id),
         Pose(Point(px, py, pz), Quaternion(qx, qy, qz, qw)),
     )
+
+
+def pose_input_from_cdr(raw: bytes | memoryview) -> Any:
+    """`msgs.PoseInput` straight from CDR bytes (None when not the plain layout).
+
+    The replay's hot path: it skips building a message object only to read it back. It
+    computes exactly what `msgs.pose_input_from_msg` computes from the decoded message
+    (the reader checks that on the first message of every topic and falls back to the
+    message path if it ever differs), so live and offline still see the same PoseInput.
+    """
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+        return None
+    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
+    sec, nanosec, n = head.unpack_from(raw, 4)
+    end = 16 + n
+    if n == 0 or end > len(raw) or raw[end - 1] != 0:
+        return None
+    pos = 12 + n
+    pos += (-pos) % 8
+    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):
+        return None
+    try:
+        frame_id = bytes(raw[16 : end - 1]).decode()
+    except UnicodeDecodeError:
+        return None
+    px, py, pz, qx, qy, qz, qw = body.unpack_from(raw, 4 + pos)
+    return _PoseInput(sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw))
 
 
 def encode_pose_stamped(
@@ -161,6 +197,13 @@ def encode_pose_stamped(
             struct.pack("<7d", *position, *quaternion),
         )
     )
+
+
+def _same_input(a: Any, b: Any) -> bool:
+    """Exact equality of two PoseInputs (NaN equals NaN)."""
+    x = (a[0], *a[2], *a[3])
+    y = (b[0], *b[2], *b[3])
+    return a[1] == b[1] and all(u == v or (u != u and v != v) for u, v in zip(x, y))
 
 
 def _same_pose(a: Any, b: Any) -> bool:
@@ -244,7 +287,8 @@ class PoseBagReader:
     maps the key to the parameter that names it (used in error messages). Several bags are
     merged by log time, as ``ros2 bag play`` does. ``start`` / ``end`` are seconds from
     the first message of all bags together (log time). Iterating yields
-    ``(key, message, log_time_ns)``. Problems that do not stop the replay (a damaged tail,
+    ``(key, message, log_time_ns)``, or ``(key, msgs.PoseInput, log_time_ns)`` with
+    ``poses=True`` (the replay's hot path, same PoseInput as `msgs.pose_input_from_msg`). Problems that do not stop the replay (a damaged tail,
     an undecodable message) go to ``warn`` and ``warnings``.
     """
 
@@ -258,6 +302,7 @@ class PoseBagReader:
         end: float | None = None,
         warn: Callable[[str], None] | None = None,
         fast_decode: bool = True,
+        poses: bool = False,
     ) -> None:
         if not paths:
             raise BagError("no bag given")
@@ -267,6 +312,7 @@ class PoseBagReader:
         self.start = start
         self.end = end
         self.fast_decode = fast_decode
+        self.poses = poses
         self.warnings: list[str] = []
         self._warn_cb = warn
         self.bags: list[BagSummary] = []
@@ -443,30 +489,43 @@ class PoseBagReader:
             yield from heapq.merge(*gens, key=lambda item: item[2])
 
     def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
-        """Fast decoder when the bag's PoseStamped is the standard one, else rosbags'."""
+        """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
+        bag's PoseStamped is the standard one, else rosbags' deserializer."""
+        from .msgs import pose_input_from_msg
+
         store = reader.typestore if reader is not None else _typestore()
         slow = store.deserialize_cdr
+        if self.poses:
+            def reference(raw: bytes, topic: str) -> Any:
+                return pose_input_from_msg(slow(raw, POSE_STAMPED))
+
+            fast, same = pose_input_from_cdr, _same_input
+        else:
+            def reference(raw: bytes, topic: str) -> Any:
+                return slow(raw, POSE_STAMPED)
+
+            fast, same = decode_pose_stamped, _same_pose
         if not self.fast_decode:
-            return lambda raw, topic: slow(raw, POSE_STAMPED)
+            return reference
         try:
             standard = _typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
         except Exception:  # noqa: BLE001 - a type missing from the store: no fast path
             standard = False
         if not standard:
-            return lambda raw, topic: slow(raw, POSE_STAMPED)
+            return reference
         verified: set[str] = set()
 
         def decode(raw: bytes, topic: str) -> Any:
-            msg = decode_pose_stamped(raw)
-            if msg is None:
-                return slow(raw, POSE_STAMPED)
+            item = fast(raw)
+            if item is None:
+                return reference(raw, topic)
             if topic not in verified:
-                # One check per topic that the fast path gives exactly rosbags' values.
-                ref = slow(raw, POSE_STAMPED)
-                if not _same_pose(msg, ref):
+                # Once per topic: the fast path must give exactly what rosbags + msgs give.
+                ref = reference(raw, topic)
+                if not same(item, ref):
                     return ref
                 verified.add(topic)
-            return msg
+            return item
 
         return decode
 

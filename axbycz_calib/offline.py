@@ -5,9 +5,10 @@
                    [--robust none|ransac] [--start S] [--end S] [--previous old.yaml]
 
 Owns the command line only: the bags are streamed by `bag.PoseBagReader`, every message
-goes through `msgs.pose_input_from_msg` into `pipeline.Pipeline` exactly as the node's
-subscriptions feed it (so identical messages give identical samples and the same X, Y,
-Z), and the answer is written with `result`, `report` and `bag.write_tf_static`.
+becomes the same `msgs.PoseInput` the node's subscriptions make of it (the reader checks
+its fast path against `msgs.pose_input_from_msg`) and goes into `pipeline.Pipeline` one
+by one, so identical messages give identical samples and the same X, Y, Z; the answer
+is written with `result`, `report` and `bag.write_tf_static`.
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
 result, output paths); 3 not enough or degenerate data (the solver's advice is printed);
@@ -274,20 +275,18 @@ def _progress(console: _Console, total: int | None, quiet: bool) -> Any:
 
 
 def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
-    from .msgs import pose_input_from_msg
-
+    """Every message into the pipeline, one by one, as the node's subscriptions do."""
     bar = _progress(console, reader.expected_count, quiet)
     console.bar = bar
     add = pipeline.add_pose
-    conv = pose_input_from_msg
     try:
         if bar is None:
-            for key, msg, _ in reader:
-                add(key, conv(msg))
+            for key, pose, _ in reader:
+                add(key, pose)
         else:
             n = 0
-            for key, msg, _ in reader:
-                add(key, conv(msg))
+            for key, pose, _ in reader:
+                add(key, pose)
                 n += 1
                 if n == 2000:  # batch the bar updates: tqdm per message costs ~1 us
                     bar.update(n)
@@ -339,7 +338,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
     t0 = time.perf_counter()
     with PoseBagReader(args.bags, settings.topics, labels=_LABELS, start=args.start, end=args.end,
-                       warn=console.warn) as reader:
+                       warn=console.warn, poses=True) as reader:
         _replay(reader, pipeline, console, args.quiet)
         reader.check_complete()
     elapsed = time.perf_counter() - t0

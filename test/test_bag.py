@@ -181,6 +181,19 @@ def test_codec_matches_rosbags_bit_for_bit(frame):
         assert got == struct.pack("<7d", *p, *q)  # bit-identical, NaN and -0.0 included
 
 
+@pytest.mark.parametrize("frame", ["", "base", "x" * 13])
+def test_pose_input_fast_path_equals_msgs_conversion(frame):
+    from axbycz_calib.bag import pose_input_from_cdr
+    from axbycz_calib.msgs import pose_input_from_msg
+
+    ts = _typestore()
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        sec, nsec = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9))
+        raw = encode_pose_stamped(sec, nsec, frame, rng.normal(size=3), rng.normal(size=4))
+        assert pose_input_from_cdr(raw) == pose_input_from_msg(ts.deserialize_cdr(raw, POSE_STAMPED))
+
+
 def test_codec_refuses_what_is_not_plain_pose_stamped():
     raw = encode_pose_stamped(1, 2, "base", [1, 2, 3], [0, 0, 0, 1])
     assert decode_pose_stamped(raw[:-8]) is None  # short
@@ -198,6 +211,9 @@ def test_three_writers_read_back_to_the_same_messages(bags, messages):
         assert rows == want, name
         slow, _ = read_all(path, fast_decode=False)  # rosbags' own deserializer
         assert slow == want, name
+        with PoseBagReader([path], TOPICS, poses=True) as r:
+            poses = [(k, p.stamp, p.frame_id, *p.position, *p.quaternion, t) for k, p, t in r]
+        assert poses == [(k, s + ns * 1e-9, f, *rest) for k, s, ns, f, *rest in want], name
 
 
 def test_expected_count_and_counts(bags, messages):

@@ -210,17 +210,22 @@ def test_other_writer_and_storage_give_identical_samples_and_result(sim, tmp_pat
         assert a[key]["quaternion"] == b[key]["quaternion"]
 
 
-def test_fast_decoder_feeds_the_pipeline_exactly_like_rosbags_messages(sim):
-    got = []
-    for fast in (True, False):
+def test_fast_path_feeds_the_pipeline_exactly_like_rosbags_messages(sim):
+    """The replay's struct decoder (bytes -> PoseInput) against rosbags' messages through
+    msgs.pose_input_from_msg, as the node converts its rclpy messages: same samples."""
+    def replay(**kw):
         pipe = Pipeline(Settings.from_params({}))
-        with PoseBagReader([sim["bag"]], TOPICS, fast_decode=fast) as r:
-            for key, msg, _ in r:
-                pipe.add_pose(key, pose_input_from_msg(msg))
-        got.append(pipe.samples())
-    assert len(got[0].A) >= CONFIGS - 2
-    for name in ("A", "B", "C", "stamps"):
-        assert np.array_equal(getattr(got[0], name), getattr(got[1], name))
+        with PoseBagReader([sim["bag"]], TOPICS, **kw) as r:
+            for key, item, _ in r:
+                pipe.add_pose(key, item if kw.get("poses") else pose_input_from_msg(item))
+        return pipe.samples()
+
+    ref = replay(fast_decode=False)
+    assert len(ref.A) >= CONFIGS - 2
+    for kw in ({"poses": True}, {"poses": True, "fast_decode": False}, {"fast_decode": True}):
+        got = replay(**kw)
+        for name in ("A", "B", "C", "stamps"):
+            assert np.array_equal(getattr(got, name), getattr(ref, name)), (kw, name)
 
 
 # --- bad input: one line, the documented exit code --------------------------------------

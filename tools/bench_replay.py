@@ -1,0 +1,217 @@
+#!/usr/bin/env python3
+"""Replay benchmark of `axbycz_offline` (printed, never asserted).
+
+1. Throughput on a simulated 300 000-message MCAP bag, all measured in this one run on
+   the same file: rosbags reading the raw messages; rosbags reading and deserializing
+   them (the reference the issue compares against); bag.PoseBagReader alone; the full
+   replay (reader -> msgs.PoseInput -> pipeline.Pipeline.add_pose), once with bag.py's
+   struct decoder (what axbycz_offline does) and once with rosbags' deserializer plus
+   msgs.pose_input_from_msg; the Pipeline alone; and the CLI end to end (process start,
+   replay, solve, summary). Target: the full replay adds under 30% on
+   top of rosbags' read-and-deserialize time.
+2. Peak memory (max RSS of the `axbycz_offline` process) replaying a small bag and a
+   ~1 GB one: memory must stay flat (target: under 300 MB for the 1 GB bag).
+
+    python tools/bench_replay.py [--messages 300000] [--gb 1.0] [--skip-big] [--workdir DIR]
+
+Bags are written with the simulator (`axbycz_calib.streams`) into --workdir (default: a
+temporary folder, removed afterwards unless --keep).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _settings_for(messages: int, seed: int = 1):
+    from axbycz_calib import streams
+
+    base = streams.StreamSettings(seed=seed)
+    per = streams.messages_per_configuration(base)
+    configs = int(messages / per * 1.15) + 2  # out-of-view time makes a little less
+    return streams.StreamSettings(configurations=configs, seed=seed, max_messages=messages)
+
+
+def make_bag(path: Path, messages: int) -> Path:
+    from axbycz_calib import streams
+
+    t = time.perf_counter()
+    _, summary = streams.write_bag(path, _settings_for(messages))
+    dt = time.perf_counter() - t
+    print(f"  wrote {path.name}: {summary.total:,} messages, {summary.bytes / 1e6:,.1f} MB in {dt:.1f} s")
+    return path
+
+
+def measure(rows, repeats: int) -> dict[str, tuple[float, float]]:
+    """Best (CPU s, wall s) of each row, the rows taken in turn in every round so that a
+    load change on this shared machine hits them all alike. CPU time of this process is
+    the figure to compare: other processes' load inflates wall time, not it."""
+    best: dict[str, tuple[float, float]] = {}
+    for _ in range(repeats):
+        for name, fn in rows:
+            c, w = time.process_time(), time.perf_counter()
+            fn()
+            c, w = time.process_time() - c, time.perf_counter() - w
+            old = best.get(name)
+            best[name] = (min(c, old[0]), min(w, old[1])) if old else (c, w)
+    return best
+
+
+def throughput(bag: Path, repeats: int) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from axbycz_calib.bag import PoseBagReader, _typestore
+    from axbycz_calib.params import Settings
+    from axbycz_calib.pipeline import Pipeline
+
+    settings = Settings.from_params({"max_samples": 1_000_000})
+    topics = settings.topics
+    _typestore()  # built once; not part of any timing
+    counted = {}
+
+    def rosbags_raw():
+        n = 0
+        with AnyReader([bag]) as r:
+            conns = [c for c in r.connections if c.topic in topics.values()]
+            for _ in r.messages(connections=conns):
+                n += 1
+        counted["raw"] = n
+
+    def rosbags_deser():
+        n = 0
+        with AnyReader([bag]) as r:
+            conns = [c for c in r.connections if c.topic in topics.values()]
+            deser = r.typestore.deserialize_cdr
+            for conn, _, raw in r.messages(connections=conns):
+                deser(raw, conn.msgtype)
+                n += 1
+        counted["deser"] = n
+
+    def reader_only(fast: bool):
+        def run():
+            n = 0
+            with PoseBagReader([bag], topics, fast_decode=fast, poses=True) as r:
+                for _ in r:
+                    n += 1
+            counted["reader"] = n
+        return run
+
+    def replay(fast: bool):
+        # fast: what axbycz_offline does (PoseInput straight from the bytes, checked);
+        # else: rosbags' message objects through msgs.pose_input_from_msg.
+        def run():
+            pipe = Pipeline(settings)
+            add = pipe.add_pose
+            with PoseBagReader([bag], topics, fast_decode=fast, poses=True) as r:
+                for key, pose, _ in r:
+                    add(key, pose)
+            counted["samples"] = len(pipe)
+        return run
+
+    def pipeline_only():
+        pipe = Pipeline(settings)
+        add = pipe.add_pose
+        for key, pose in poses:
+            add(key, pose)
+
+    rows = [
+        ("rosbags: read raw messages", rosbags_raw),
+        ("rosbags: read + deserialize (reference)", rosbags_deser),
+        ("PoseBagReader -> PoseInput, struct decoder", reader_only(True)),
+        ("PoseBagReader -> PoseInput, rosbags deserializer", reader_only(False)),
+        ("full replay (reader + Pipeline), struct decoder", replay(True)),
+        ("full replay (reader + Pipeline), rosbags deserializer", replay(False)),
+        ("Pipeline.add_pose alone (PoseInputs in memory)", pipeline_only),
+    ]
+    with PoseBagReader([bag], topics, poses=True) as r:
+        poses = [(key, pose) for key, pose, _ in r]
+    load0 = os.getloadavg()[0]
+    times = measure(rows, repeats)
+    n = counted["deser"]
+    ref = times["rosbags: read + deserialize (reference)"][0]
+    print(f"\nThroughput on {bag.name} ({n:,} messages, best of {repeats} interleaved rounds; load average "
+          f"{load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores). msg/s of CPU time (wall time):")
+    for name, _ in rows:
+        c, w = times[name]
+        print(f"  {name:<56} {n / c:>9,.0f} msg/s  ({n / w:>9,.0f} wall)  {c:5.2f} s CPU"
+              f"  {100 * (c / ref - 1):+5.0f}% vs reference")
+    print(f"  ({counted['samples']} samples captured by the pipeline)")
+
+    # The CLI end to end, as a user runs it: process start, replay, solve, summary.
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "axbycz_calib.offline", str(bag), "-q", "--set", "max_samples=1000000"],
+                   check=True)
+    dt = time.perf_counter() - t
+    print(f"  {'axbycz_offline end to end (start, replay, solve)':<56} {n / dt:>10,.0f} msg/s  {dt:6.2f} s")
+
+
+_RSS_PROBE = """
+import os, subprocess, sys, time
+t = time.perf_counter()
+p = subprocess.Popen(sys.argv[1:])
+_, status, usage = os.wait4(p.pid, 0)
+print(os.waitstatus_to_exitcode(status), usage.ru_maxrss, time.perf_counter() - t)
+"""
+
+
+def peak_rss(bag: Path) -> tuple[float, float]:
+    """(max RSS in MB, wall time in s) of one `axbycz_offline` process on `bag`.
+
+    Started from a small probe process: a child forked from this (big) benchmark process
+    would count the parent's pages it shares until it execs in its max RSS.
+    """
+    cmd = [sys.executable, "-m", "axbycz_calib.offline", str(bag), "-q",
+           "--set", "max_samples=1000000", "--set", "min_samples=3"]
+    out = subprocess.run([sys.executable, "-c", _RSS_PROBE, *cmd], capture_output=True, text=True, check=True)
+    code, kib, dt = out.stdout.split()[-3:]
+    if code != "0":
+        print(f"  (axbycz_offline exited with {code})")
+    return int(kib) / 1024.0, float(dt)  # Linux: ru_maxrss in KiB
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--messages", type=int, default=300_000, help="messages of the throughput bag")
+    ap.add_argument("--gb", type=float, default=1.0, help="size of the memory bag in GB")
+    ap.add_argument("--skip-big", action="store_true", help="skip the ~1 GB memory run")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--workdir", type=Path)
+    ap.add_argument("--keep", action="store_true", help="keep the bags")
+    args = ap.parse_args(argv)
+
+    work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_replay."))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        print("Writing bags (simulator, medium noise):")
+        small = work / f"replay_{args.messages}.mcap"
+        if not small.exists():
+            make_bag(small, args.messages)
+        throughput(small, args.repeats)
+
+        print("\nPeak memory (max RSS of the axbycz_offline process):")
+        rss, dt = peak_rss(small)
+        print(f"  {small.name:<28} {small.stat().st_size / 1e6:8,.0f} MB bag: {rss:6.0f} MB RSS ({dt:.1f} s)")
+        if not args.skip_big:
+            # ~131 bytes per message in rosbags' uncompressed MCAP (record + index).
+            n_big = int(args.gb * 1e9 / (small.stat().st_size / args.messages))
+            big = work / f"replay_{args.gb:g}GB.mcap"
+            if not big.exists():
+                make_bag(big, n_big)
+            rss_big, dt_big = peak_rss(big)
+            print(f"  {big.name:<28} {big.stat().st_size / 1e6:8,.0f} MB bag: {rss_big:6.0f} MB RSS "
+                  f"({dt_big:.1f} s, {n_big / dt_big:,.0f} msg/s)   target < 300 MB")
+    finally:
+        if not args.keep and args.workdir is None:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
