@@ -30,6 +30,7 @@ __all__ = [
     "validate_param",
     "load_params_file",
     "params_yaml",
+    "params_markdown",
     "solver_kwargs",
     "ransac_kwargs",
     "noise_model",
@@ -532,3 +533,24 @@ def params_yaml() -> str:
         lines.append(f"    # {tag}{p.description}" + (f" ({'; '.join(extra)})" if extra else ""))
         lines.append(f"    {p.name}: {_yaml_scalar(p.default)}")
     return "\n".join(lines) + "\n"
+
+
+def params_markdown() -> str:
+    """The parameters table of docs/PIPELINE.md (a test keeps the two equal)."""
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    rows = ["| parameter | type | default | allowed | run time | description |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for p in PARAMS:
+        allowed = " \\| ".join(p.choices) if p.choices else (
+            f"[{p.range[0]:g}, {p.range[1]:g}]" if p.range is not None else "")
+        default = _yaml_scalar(p.default)
+        rows.append(
+            f"| `{p.name}` | {_TYPE_NAME[p.type]} | `{default}` | {allowed} | "
+            f"{'yes' if p.dynamic else 'no'} | {cell(p.description)} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+_TYPE_NAME = {str: "string", int: "integer", float: "double", bool: "bool"}

@@ -172,3 +172,9 @@ def test_load_params_file_errors_name_file_key_reason(tmp_path, text, words):
 def test_load_params_file_missing(tmp_path):
     with pytest.raises(CalibrationError, match="cannot read params file"):
         P.load_params_file(tmp_path / "nope.yaml")
+
+
+def test_pipeline_doc_table_is_params():
+    doc = (REPO / "docs" / "PIPELINE.md").read_text()
+    assert P.params_markdown() in doc
+    assert doc.count("\n| `") >= len(P.PARAMS)
