@@ -57,18 +57,22 @@ def _samples_file(path: Path) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    """A simulated recording (medium Table II noise) and the CLI's answer on it."""
+    """simulate -> bag -> axbycz_offline, both as a user runs them: a simulated recording
+    (medium Table II noise) by `axbycz_simulate`, and the replay's answer on it."""
     d = tmp_path_factory.mktemp("sim")
-    settings = streams.StreamSettings(configurations=CONFIGS, seed=SEED, dwell_time=1.5, move_time=1.5)
-    plan, summary = streams.write_bag(d / "sim.mcap", settings)
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.simulate_cli", "--out", str(d / "sim.mcap"),
+                        "--configurations", str(CONFIGS), "--seed", str(SEED), "--dwell-time", "1.5",
+                        "--move-time", "1.5", "--noise", "medium", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
     truth = d / "sim_truth.yaml"
-    streams.write_truth(truth, plan, None)
+    counts = yaml.safe_load(truth.read_text())["extra"]["streams"]["messages"]
     out = {k: d / n for k, n in (("result", "result.yaml"), ("report", "report.png"), ("tf", "tf.mcap"),
                                  ("samples", "samples.jsonl"))}
     code, stdout, stderr = run_cli(d / "sim.mcap", "--output", out["result"], "--report", out["report"],
                                    "--tf-bag", out["tf"], "--samples", out["samples"], "--previous", truth)
-    return dict(dir=d, bag=d / "sim.mcap", truth=truth, summary=summary, code=code, stdout=stdout,
-                stderr=stderr, **out)
+    return dict(dir=d, bag=d / "sim.mcap", truth=truth, counts=counts, code=code, stdout=stdout,
+                stderr=stderr, rewritten={}, **out)
 
 
 def test_simulated_bag_recovers_the_truth(sim):
@@ -82,7 +86,8 @@ def test_simulated_bag_recovers_the_truth(sim):
     A = np.array([s["A"] for s in samples])
     B = np.array([s["B"] for s in samples])
     C = np.array([s["C"] for s in samples])
-    X, Y, Z = TRUTH_TABLE_I
+    X, Y, Z = (result_mod.read_result(sim["truth"]).transforms[k].matrix for k in "XYZ")
+    assert np.allclose(X, TRUTH_TABLE_I[0], atol=1e-12)  # the simulator's default truth
     # The accuracy expected for this noise and sample count: the Cramér-Rao bound of the
     # medium Table II noise at these very configurations (the captured sample is the mean
     # of a still window, so its error is the per-configuration error the bound assumes).
@@ -103,7 +108,7 @@ def test_simulated_bag_recovers_the_truth(sim):
 
 def test_summary_names_every_required_figure(sim):
     out = sim["stdout"]
-    n_msgs = sim["summary"].messages
+    n_msgs = sim["counts"]
     for key, topic in TOPICS.items():
         assert f"{topic:<32} {n_msgs[key]}" in out
     assert "Dropped per reason:" in out and "Samples captured:" in out and "Inliers:" in out
@@ -130,7 +135,7 @@ def test_result_file_schema(sim):
     assert (tx["parent_frame"], tx["child_frame"]) == ("sensor_hand", "tracker")
     assert (doc["transforms"]["Y"]["parent_frame"], doc["transforms"]["Y"]["child_frame"]) == ("sensor_base", "marker_base")
     assert (doc["transforms"]["Z"]["parent_frame"], doc["transforms"]["Z"]["child_frame"]) == ("marker_flange", "marker")
-    assert doc["extra"]["replay"]["messages"] == {k: int(v) for k, v in sim["summary"].messages.items()}
+    assert doc["extra"]["replay"]["messages"] == sim["counts"]
     assert set(doc["residuals"]) >= {"rotation_rms_deg", "translation_rms_mm"}
 
 
@@ -169,6 +174,13 @@ def test_report_png(sim):
 
 # --- the same messages through other writers and storage -------------------------------
 
+def _rewritten(sim, how: str) -> Path:
+    """The simulated bag re-written by `how`, made once per module."""
+    if how not in sim["rewritten"]:
+        sim["rewritten"][how] = _rewrite(sim["bag"], sim["dir"] / ("other.mcap" if how == "mcap_ros2" else "other_db3"), how)
+    return sim["rewritten"][how]
+
+
 def _rewrite(src: Path, dst: Path, how: str) -> Path:
     """Every message of `src` re-written by mcap_ros2's writer (how="mcap_ros2") or by
     rosbags into sqlite3 (how="db3"), same topics, stamps, values and log times."""
@@ -185,6 +197,7 @@ def _rewrite(src: Path, dst: Path, how: str) -> Path:
                 w.add(topic, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id,
                       (p.x, p.y, p.z), (o.x, o.y, o.z, o.w), t)
         return dst
+    sys.path.insert(0, str(Path(__file__).parent))
     import test_bag  # the independent writer lives there, with its hand-typed msg definition
 
     msgs = []
@@ -198,8 +211,7 @@ def _rewrite(src: Path, dst: Path, how: str) -> Path:
 
 @pytest.mark.parametrize("how", ["mcap_ros2", "db3"])
 def test_other_writer_and_storage_give_identical_samples_and_result(sim, tmp_path, how):
-    sys.path.insert(0, str(Path(__file__).parent))
-    bag = _rewrite(sim["bag"], tmp_path / ("other.mcap" if how == "mcap_ros2" else "other_db3"), how)
+    bag = _rewritten(sim, how)
     code, _, stderr = run_cli(bag, "--output", tmp_path / "r.yaml", "--samples", tmp_path / "s.jsonl", "-q")
     assert code == 0, stderr
     assert _samples_file(tmp_path / "s.jsonl") == _samples_file(sim["samples"])  # bit for bit
@@ -277,7 +289,11 @@ def test_mcap_cut_at_half_replays_up_to_the_damage(sim, tmp_path):
 
 
 def test_db3_cut_at_half_fails_naming_the_file(sim, tmp_path):
-    bag = _rewrite(sim["bag"], tmp_path / "db", "db3")
+    src = _rewritten(sim, "db3")
+    bag = tmp_path / "db"
+    bag.mkdir()
+    for f in src.iterdir():
+        (bag / f.name).write_bytes(f.read_bytes())
     db = next(bag.glob("*.db3"))
     with open(db, "r+b") as f:
         f.truncate(db.stat().st_size // 2)
