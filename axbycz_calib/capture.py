@@ -98,11 +98,17 @@ def changed_enough(
     min_rot: float, min_trans: float,
 ) -> bool:
     """True when A or C rotated >= min_rot (rad) or moved >= min_trans (m)."""
+    return _changed(a_now, c_now, a_last, c_last, math.cos(0.5 * min_rot), min_trans * min_trans)
+
+
+def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bool:
+    # Per still triplet: squared distances and |q . q_last| <= cos(min_rot / 2) (the same
+    # test as angle >= min_rot) keep sqrt and atan2 out of it.
     for now, last in ((a_now, a_last), (c_now, c_last)):
         dx, dy, dz = now[0] - last[0], now[1] - last[1], now[2] - last[2]
-        if dx * dx + dy * dy + dz * dz >= min_trans * min_trans:
+        if dx * dx + dy * dy + dz * dz >= trans2:
             return True
-        if _rot_angle(now, last) >= min_rot:
+        if abs(now[3] * last[3] + now[4] * last[4] + now[5] * last[5] + now[6] * last[6]) <= cos_half:
             return True
     return False
 
@@ -152,6 +158,8 @@ class CapturePolicy:
         self.settle = float(settle_time)
         self.min_rot = float(min_rotation)
         self.min_trans = float(min_translation)
+        self._cos_half = math.cos(0.5 * self.min_rot)
+        self._trans2 = self.min_trans * self.min_trans
         # A gap in the triplets longer than this ends a still window: the robots may have
         # moved while the tracker did not see the marker.
         self.max_gap = max(self.settle, 2.0 * self.window)
@@ -237,7 +245,7 @@ class CapturePolicy:
         """Feed one triplet (in stamp order); a Sample when one is captured."""
         if self.mode == "continuous":
             self.latest = tr
-            if self._last is None or changed_enough(tr.A, tr.C, self._last[0], self._last[1], self.min_rot, self.min_trans):
+            if self._last is None or _changed(tr.A, tr.C, self._last[0], self._last[1], self._cos_half, self._trans2):
                 return self._take_triplet(tr)
             return None
         state = self._motion(tr)
@@ -260,7 +268,7 @@ class CapturePolicy:
             return None
         if tr.stamp - self._still_start < self.settle:
             return None
-        if self._last is not None and not changed_enough(tr.A, tr.C, self._last[0], self._last[1], self.min_rot, self.min_trans):
+        if self._last is not None and not _changed(tr.A, tr.C, self._last[0], self._last[1], self._cos_half, self._trans2):
             self._trim_still(tr.stamp)  # same configuration as the last sample: keep waiting
             return None
         sample = self._take_window()

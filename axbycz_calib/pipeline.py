@@ -162,7 +162,7 @@ class Pipeline:
                 if fast:
                     want = self._frames[i]
                     pt = sync._pending_t
-                    if (not want or frame_id == want) and (not pt or stamp < pt[0]):
+                    if (not want or frame_id == want) and (not pt or stamp < pt[0] or not sync._reached(i, stamp)):
                         self._msgs[i] += 1
                         ts.append(stamp)
                         sync._p[i].append((x, y, z, qx, qy, qz, qw))

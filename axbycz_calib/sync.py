@@ -41,6 +41,7 @@ MAX_WINDOW = 8192
 MAX_PENDING = 4096
 
 _NAMES = ("A", "B", "C")
+_new_triplet = tuple.__new__
 _EMPTY: tuple = ()
 
 
@@ -183,6 +184,8 @@ class Synchronizer:
                 # Nothing waits for a stamp this stream has just reached. (A time-out
                 # cannot have started either: stamp < pt[0] < pt[0] + WAIT.)
                 return _EMPTY
+            if not self._reached(i, stamp):
+                return _EMPTY
             return self._resolve(False)
         if ts and stamp <= ts[-1]:
             last = ts[-1]
@@ -232,6 +235,17 @@ class Synchronizer:
             return _EMPTY
         return self._resolve(False)
 
+    def _reached(self, i: int, stamp: float) -> bool:
+        """Can a pose of non-reference stream i at `stamp` decide the oldest waiting one?
+
+        Only if the third stream has reached it too, or this stamp starts its time-out
+        (a time-out started by any other stream was acted on when that pose came in).
+        """
+        pt = self._pending_t
+        t0 = pt[0]
+        other = self._t[3 - i - self.ref]
+        return (bool(other) and other[-1] >= t0) or stamp >= t0 + WAIT or len(pt) > MAX_PENDING
+
     def flush(self) -> list[Triplet]:
         """Decide every waiting reference pose with the data there is (end of a bag)."""
         return list(self._resolve(True))
@@ -259,22 +273,29 @@ class Synchronizer:
             del pt[0]
             pose = self._pending_p.pop(t)
             self.last_emitted = t
-            got = [None, None, None]
-            got[self.ref] = pose
-            ok = True
-            for j in self.others:
-                q = self._lookup(j, t)
-                if q is None:
-                    self.missing[j] += 1
-                    ok = False
-                got[j] = q
-            if not ok:
+            o1, o2 = self.others
+            q1 = self._lookup(o1, t)
+            q2 = self._lookup(o2, t)
+            if q1 is None or q2 is None:
+                if q1 is None:
+                    self.missing[o1] += 1
+                if q2 is None:
+                    self.missing[o2] += 1
                 self.dropped_triplets += 1
                 continue
             self.triplets += 1
+            ref = self.ref
+            # tuple.__new__ directly: a NamedTuple's own __new__ is a slow Python function
+            if ref == 1:
+                tr = _new_triplet(Triplet, (t, q1, pose, q2))
+            elif ref == 0:
+                tr = _new_triplet(Triplet, (t, pose, q1, q2))
+            else:
+                tr = _new_triplet(Triplet, (t, q1, q2, pose))
             if out is _EMPTY:
-                out = []
-            out.append(Triplet(t, got[0], got[1], got[2]))
+                out = [tr]
+            else:
+                out.append(tr)
         return out
 
     def _lookup(self, j: int, t: float) -> Pose7 | None:
