@@ -371,3 +371,71 @@ def test_degenerate_data_exits_3_with_the_advice(tmp_path):
     assert code == 3, err
     assert "degenerate" in line and "marker robot" in line and "one axis" in line
     assert f"Samples captured: {m}" in out
+
+
+# --- the capture policy and RANSAC, end to end (issue 3, section 4) ---------------------
+
+def _simulate(path: Path, *flags: str, configurations: int = 24, seed: int = 11) -> Path:
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.simulate_cli", "--out", str(path),
+                        "--configurations", str(configurations), "--seed", str(seed), "--dwell-time", "1.5",
+                        "--move-time", "1.5", "--noise", "medium", "--quiet", *flags],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    return path
+
+
+def _errors(result_file: Path, truth_file: Path) -> tuple[float, float]:
+    """RMS over X, Y, Z of the rotation (deg) and translation (mm) errors against the truth."""
+    est, truth = result_mod.read_result(result_file), result_mod.read_result(truth_file)
+    rot, trans = [], []
+    for key in "XYZ":
+        a, b = est.transforms[key].matrix, truth.transforms[key].matrix
+        rot.append(math.degrees(float(rotation_angle(a[:3, :3] @ b[:3, :3].T))))
+        trans.append(1000 * float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
+    return float(np.sqrt(np.mean(np.square(rot)))), float(np.sqrt(np.mean(np.square(trans))))
+
+
+@pytest.fixture(scope="module")
+def clean24(tmp_path_factory):
+    d = tmp_path_factory.mktemp("clean24")
+    bag = _simulate(d / "clean.mcap")
+    code, _, err = run_cli(bag, "-q", "-o", d / "r.yaml")
+    assert code == 0, err
+    return bag, _errors(d / "r.yaml", d / "clean_truth.yaml")
+
+
+def test_time_offset_auto_stays_put_continuous_does_not(tmp_path, clean24):
+    """A 50 ms tracker time offset: auto capture averages still windows, where the offset
+    does not matter; continuous capture takes triplets during motion, where it does."""
+    _, clean = clean24
+    bag = _simulate(tmp_path / "offset.mcap", "--time-offset", "0.05")
+    errs = {}
+    for mode in ("auto", "continuous"):
+        code, _, err = run_cli(bag, "-q", "-o", tmp_path / f"{mode}.yaml", "--capture-mode", mode)
+        assert code == 0, err
+        errs[mode] = _errors(tmp_path / f"{mode}.yaml", tmp_path / "offset_truth.yaml")
+    print(f"50 ms offset: rot/trans RMS error [deg, mm] clean auto {clean}, auto {errs['auto']}, "
+          f"continuous {errs['continuous']}")
+    for i in (0, 1):
+        assert errs["auto"][i] <= 1.2 * clean[i]
+        assert errs["continuous"][i] > 5 * errs["auto"][i]
+
+
+def test_dropouts_and_outliers_with_ransac_stay_near_clean(tmp_path, clean24):
+    """50% tracker dropouts and 20% gross-outlier configurations: --robust ransac stays
+    within 1.5x of the clean recording's error; without it the answer is far off."""
+    _, clean = clean24
+    bag = _simulate(tmp_path / "dirty.mcap", "--dropout", "0.5", "--outliers", "0.2")
+    code, _, err = run_cli(bag, "-q", "-o", tmp_path / "ransac.yaml", "--robust", "ransac")
+    assert code == 0, err
+    code, _, err = run_cli(bag, "-q", "-o", tmp_path / "plain.yaml", "--robust", "none")
+    assert code == 0, err
+    robust = _errors(tmp_path / "ransac.yaml", tmp_path / "dirty_truth.yaml")
+    plain = _errors(tmp_path / "plain.yaml", tmp_path / "dirty_truth.yaml")
+    rec = result_mod.read_result(tmp_path / "ransac.yaml")
+    print(f"50% dropouts + 20% outliers: rot/trans RMS error [deg, mm] clean {clean}, ransac {robust} "
+          f"({rec.inliers}/{rec.samples_used} inliers), no ransac {plain}")
+    assert rec.inliers < rec.samples_used
+    for i in (0, 1):
+        assert robust[i] <= 1.5 * clean[i]
+        assert plain[i] > 3 * clean[i]
