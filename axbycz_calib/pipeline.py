@@ -122,7 +122,7 @@ class Pipeline:
     def add_msg(self, stream: str, msg: Any) -> None:
         """Take a PoseStamped-like message directly (rclpy or rosbags); the same as
         ``add_pose(stream, pose_input_from_msg(msg))``, bit for bit and counter for counter,
-        but faster: this is the replay's per-message hot loop."""
+        minus building the PoseInput (~0.5 us a message): use it in hot loops."""
         i = _INDEX.get(stream)
         if i is None:
             raise CalibrationError(f"unknown stream {stream!r}: use 'A', 'B' or 'C'")
@@ -138,6 +138,14 @@ class Pipeline:
         except (AttributeError, TypeError):
             self._malformed(i)
             return
+        self._add(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
+
+    def _malformed(self, i: int) -> None:
+        with self._lock:
+            self._msgs[i] += 1
+            self._drops[i]["malformed"] += 1
+
+    def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
         lock = self._lock
         lock.acquire()
         try:
@@ -170,15 +178,6 @@ class Pipeline:
             self._add_locked(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
         finally:
             lock.release()
-
-    def _malformed(self, i: int) -> None:
-        with self._lock:
-            self._msgs[i] += 1
-            self._drops[i]["malformed"] += 1
-
-    def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
-        with self._lock:
-            self._add_locked(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
 
     def _add_locked(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
         # Runs once per message: plain float arithmetic, no numpy (its per-call overhead
