@@ -211,11 +211,22 @@ class Proc:
 
 
 def start_node(tmp: Path, params: dict[str, Any], env: dict[str, str] | None = None, *,
-               name: str = "node", extra_args: Sequence[str] = ()) -> Proc:
-    """The node as a subprocess (cwd tmp) with a params file written from `params`."""
-    pfile = write_params(tmp / f"{name}_params.yaml", params)
-    args = [sys.executable, "-m", "axbycz_calib.node", *extra_args, "--ros-args", "--params-file", str(pfile)]
+               name: str = "node", namespace: str | None = None, extra_args: Sequence[str] = ()) -> Proc:
+    """The node as a subprocess (cwd tmp) with a params file written from `params`, in
+    `namespace` when given (the params file then says '/**/axbycz_calibration:', which
+    matches the node in any namespace)."""
+    key = "/**/axbycz_calibration" if namespace else "axbycz_calibration"
+    pfile = write_params(tmp / f"{name}_params.yaml", params, node=key)
+    ros = ["--ros-args"] + (["-r", f"__ns:=/{namespace.strip('/')}"] if namespace else [])
+    args = [sys.executable, "-m", "axbycz_calib.node", *extra_args, *ros, "--params-file", str(pfile)]
     return Proc(args, tmp / f"{name}.log", env, cwd=tmp)
+
+
+def latched_qos(depth: int = 1):
+    """Transient local, reliable: what /tf_static and the node's result topics use."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=depth, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def start_publisher(tmp: Path, plan: Plan, env: dict[str, str] | None = None, *, name: str = "pub",
@@ -294,11 +305,30 @@ class RosClient:
             self.executor.spin_once(timeout_sec=0.05)
         return future.result()
 
-    def call(self, service: str, timeout: float = 60.0) -> tuple[bool, str]:
-        """(success, message) of a std_srvs/Trigger call."""
+    def call(self, service: str, timeout: float = 60.0, retry_after: float = 3.0) -> tuple[bool, str]:
+        """(success, message) of a std_srvs/Trigger call.
+
+        A request sent before discovery has matched the server's endpoints both ways (or
+        to a server SIGKILLed moments ago, whose ghost DDS still lists) is lost without an
+        error; so after `retry_after` s without an answer the request is sent again. A
+        "busy" answer to a retry means the first request is being served: keep waiting."""
         self.wait_for_service(service, timeout)
-        r = self.wait_future(self.call_async(service), timeout)
-        return bool(r.success), str(r.message)
+        end = time.monotonic() + timeout
+        futures = [self.call_async(service)]
+        last_send = time.monotonic()
+        while time.monotonic() < end:
+            for f in futures:
+                if f.done():
+                    r = f.result()
+                    if len(futures) > 1 and not r.success and r.message.startswith("busy"):
+                        futures.remove(f)
+                        break
+                    return bool(r.success), str(r.message)
+            if time.monotonic() - last_send > retry_after:
+                futures.append(self.call_async(service))
+                last_send = time.monotonic()
+            self.executor.spin_once(timeout_sec=0.05)
+        raise AssertionError(f"{service}: no answer within {timeout} s")
 
     def latched(self, msg_type: Any, topic: str, timeout: float = 10.0, count: int = 1) -> list:
         """Messages of a transient-local topic, subscribing now (late joiner)."""
@@ -351,7 +381,7 @@ def publish_main(argv: Sequence[str]) -> int:
     ap.add_argument("plan")
     ap.add_argument("--wait-subscribers", type=int, default=1)
     ap.add_argument("--wait-timeout", type=float, default=30.0)
-    ap.add_argument("--depth", type=int, default=1000)
+    ap.add_argument("--depth", type=int, default=20000)
     a = ap.parse_args(argv)
     plan = read_plan(Path(a.plan))
 
