@@ -12,8 +12,9 @@ see different interleavings of the same messages and must form the same triplets
 
 Duplicate stamps are dropped, out-of-order ones inserted where they belong, a stamp more
 than `JUMP_BACK` s behind its stream's newest (a bag looping, a simulation reset) clears
-every window with a warning. Memory is bounded: windows keep `HORIZON` s and at most
-`MAX_WINDOW` poses each; at most `MAX_PENDING` reference poses wait for the others.
+every window with a warning. Memory is bounded: a window that exceeds `MAX_WINDOW`
+poses is trimmed to its last `HORIZON` s (its newest half in a flood); at most
+`MAX_PENDING` reference poses wait for the others.
 
 A pose is a 7-tuple (x, y, z, qx, qy, qz, qw) of floats: this module runs per message, in
 pure Python, because numpy's per-call overhead would cost more than the arithmetic.
