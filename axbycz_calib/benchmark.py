@@ -509,8 +509,13 @@ def _plot_convergence(cfg: Config, result: dict) -> None:
     for key, v in result.items():
         if not isinstance(v, dict) or "rate" not in v:
             continue
-        a1.plot(result["m"], 100 * np.array(v["rate"]), "o-", label=key)
-        a2.plot(result["m"], v["mean_iterations"], "s-", label=key)
+        # Colour by initial value, line and marker by method: the two closed-form curves
+        # coincide at 100% and must both stay visible.
+        method, init = key.split("/")
+        style = dict(color="C0" if init == "closed-form" else "C3", ls="-" if method == "paper" else "--",
+                     marker="o" if method == "paper" else "s", mfc="none" if method == "joint" else None, ms=7 if method == "joint" else 5)
+        a1.plot(result["m"], 100 * np.array(v["rate"]), label=key, **style)
+        a2.plot(result["m"], v["mean_iterations"], label=key, **style)
     a1.set_xlabel("m"), a1.set_ylabel("convergence rate [%]"), a1.set_ylim(0, 105), a1.grid(alpha=0.3)
     a2.set_xlabel("m"), a2.set_ylabel("mean iterations (converged)"), a2.grid(alpha=0.3)
     a1.legend(fontsize=8)
