@@ -355,16 +355,43 @@ def test_mcap_cut_before_its_first_chunk_says_nothing_to_replay(tmp_path, bags):
     assert "nothing to replay" in _bag_error(cut)
 
 
-def test_db3_cut_at_half_fails_naming_the_file(tmp_path, bags):
-    src = bags["rosbags_db3"]
-    dst = tmp_path / "cut_db3"
+@pytest.fixture(scope="module")
+def big_db3(tmp_path_factory, big):
+    messages, _ = big
+    return messages, write_rosbags(tmp_path_factory.mktemp("bigdb") / "rb_db3", messages, "sqlite3")
+
+
+def _copy_dir(src: Path, dst: Path) -> Path:
     dst.mkdir()
     for f in src.iterdir():
         (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def test_db3_cut_at_half_replays_up_to_the_damage(tmp_path, big_db3):
+    messages, src = big_db3
+    dst = _copy_dir(src, tmp_path / "cut_db3")
     db = next(dst.glob("*.db3"))
     _cut_half(db)
+    rows, warnings = read_all(dst)
+    want = expected_rows(messages)
+    # The rows of the surviving pages, in recording order: an ordered subset of the bag
+    # (the lost pages are the newest ones, plus whichever old page a B-tree split moved).
+    assert len(want) // 3 < len(rows) < len(want)
+    position = {r: i for i, r in enumerate(want)}
+    idx = [position[r] for r in rows]
+    assert idx == sorted(idx)
+    assert any("sqlite database damaged" in w for w in warnings)
+    done = [w for w in warnings if "damaged sqlite file: replayed the" in w]
+    assert len(done) == 1 and str(db) in done[0] and f"replayed the {len(rows)} intact pose messages" in done[0]
+
+
+def test_db3_damaged_beyond_repair_fails_naming_the_file(tmp_path, bags):
+    dst = _copy_dir(bags["rosbags_db3"], tmp_path / "hopeless")
+    db = next(dst.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:1000])  # not even the first page
     text = _bag_error(dst)
-    assert str(db) in text and "truncated or corrupted" in text
+    assert str(db) in text and "truncated or corrupted sqlite file" in text
 
 
 def test_corrupted_chunk_stops_with_a_warning(tmp_path, big):

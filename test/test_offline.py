@@ -288,7 +288,7 @@ def test_mcap_cut_at_half_replays_up_to_the_damage(sim, tmp_path):
     assert [s["A"] for s in half[:-1]] == [s["A"] for s in full[: len(half) - 1]]
 
 
-def test_db3_cut_at_half_fails_naming_the_file(sim, tmp_path):
+def test_db3_cut_at_half_replays_the_intact_part(sim, tmp_path):
     src = _rewritten(sim, "db3")
     bag = tmp_path / "db"
     bag.mkdir()
@@ -297,9 +297,28 @@ def test_db3_cut_at_half_fails_naming_the_file(sim, tmp_path):
     db = next(bag.glob("*.db3"))
     with open(db, "r+b") as f:
         f.truncate(db.stat().st_size // 2)
+    code, _, err = run_cli(bag, "--set", "min_samples=4", "--samples", tmp_path / "s.jsonl")
+    assert "Traceback" not in err
+    assert code == 0, err
+    warn = [ln for ln in err.splitlines() if "damaged sqlite file: replayed the" in ln]
+    assert len(warn) == 1 and str(db) in warn[0]
+    half = _samples_file(tmp_path / "s.jsonl")
+    full = _samples_file(sim["samples"])
+    assert 4 <= len(half) < len(full)
+    # The replayed part is the recording's first half: its samples are the full run's.
+    assert [s["A"] for s in half[:-1]] == [s["A"] for s in full[: len(half) - 1]]
+
+
+def test_db3_damaged_beyond_repair_fails_naming_the_file(sim, tmp_path):
+    src = _rewritten(sim, "db3")
+    bag = tmp_path / "db"
+    bag.mkdir()
+    for f in src.iterdir():
+        (bag / f.name).write_bytes(f.read_bytes()[:1000] if f.suffix == ".db3" else f.read_bytes())
+    db = next(bag.glob("*.db3"))
     code, _, err = run_cli(bag)
     line = error_line(err)
-    assert code == 2 and str(db) in line and "truncated or corrupted" in line
+    assert code == 2 and str(db) in line and "truncated or corrupted sqlite file" in line
 
 
 @pytest.mark.parametrize(
