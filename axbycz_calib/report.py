@@ -17,7 +17,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .lie import invert, log_so3
+from .lie import log_so3
 
 __all__ = ["relative_axes", "axis_spread", "lemma5_angles", "observability_lines", "write_report"]
 

@@ -50,7 +50,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from .errors import InputError
-from .lie import invert, matrix_from_quat_xyzw, pose_from_pq, pq_from_pose, rotation_angle
+from .lie import invert, pose_from_pq, pq_from_pose, rotation_angle
 
 __all__ = [
     "SCHEMA",

@@ -18,7 +18,6 @@ import pytest
 import yaml
 
 from axbycz_calib import result as result_mod
-from axbycz_calib import streams
 from axbycz_calib.bag import PoseBagReader, PoseBagWriter
 from axbycz_calib.lie import exp_so3, invert, make_pose, pq_from_pose, rotation_angle
 from axbycz_calib.msgs import pose_input_from_msg

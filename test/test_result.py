@@ -4,7 +4,6 @@ fields, the paste-able lines reproduce the transform, and --previous reports mov
 from __future__ import annotations
 
 import math
-import re
 import shlex
 import xml.etree.ElementTree as ET
 
