@@ -457,3 +457,22 @@ def test_dropouts_and_outliers_with_ransac_stay_near_clean(tmp_path, clean24):
     for i in (0, 1):
         assert robust[i] <= 1.5 * clean[i]
         assert plain[i] > 3 * clean[i]
+
+
+def test_inverted_tracker_pose_is_called_out(tmp_path):
+    """B recorded as marker -> tracker: the summary and the result file say so."""
+    rng = np.random.default_rng(8)
+    X, Y, Z = TRUTH_TABLE_I
+    m = 14
+    A = make_pose(exp_so3(rng.normal(size=(m, 3))), rng.normal(size=(m, 3)) * 0.3)
+    C = make_pose(exp_so3(rng.normal(size=(m, 3))), rng.normal(size=(m, 3)) * 0.3)
+    B = invert(X) @ invert(A) @ Y @ C @ Z
+    bag = _dwell_bag(tmp_path / "inverted", A, invert(B), C)
+    code, out, err = run_cli(bag, "-o", tmp_path / "r.yaml")
+    assert code == 0 and "Traceback" not in err, err
+    warn = [ln for ln in out.splitlines() if ln.startswith("WARNING (conventions):")]
+    assert len(warn) == 1 and "tracker pose B looks inverted" in warn[0], out + err
+    doc = yaml.safe_load((tmp_path / "r.yaml").read_text())
+    assert "tracker pose B looks inverted" in doc["convention_warning"]
+    # The fit of the data as given is visibly bad: residuals far above noise-free zero.
+    assert doc["residuals"]["translation_rms_mm"] > 10
