@@ -15,7 +15,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
     python_requires=">=3.10",
-    install_requires=["numpy", "scipy", "pyyaml", "mcap", "rosbags"],
+    install_requires=["numpy", "scipy", "pyyaml", "mcap", "rosbags", "tqdm", "matplotlib"],
     extras_require={
         "ros": [
             "ros-jazzy-rclpy[fastrtps]==7.1.6",
