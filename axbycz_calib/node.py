@@ -2,8 +2,9 @@
 
 Owns only the wiring to ROS -- no math: parameters (declared from `params.PARAMS` with
 ParameterDescriptors, run-time sets validated by `params.validate_param` and
-`Settings.replace`), the three PoseStamped subscriptions feeding `Pipeline.add_msg`
-(the very call the offline replay makes, so identical messages give identical samples),
+`Settings.replace`), the three PoseStamped subscriptions feeding `Pipeline.add_pose` with
+`bag.pose_input_from_cdr` of the raw CDR bytes (the very decoder and call of the offline
+replay, so identical messages give identical samples),
 the Trigger services ``~/calibrate``, ``~/capture``, ``~/reset``, ``~/save``, the outputs of
 a successful calibration (``/tf_static``, the latched PoseWithCovarianceStamped topics
 ``~/robot_robot``, ``~/hand_eye``, ``~/tool_flange``, the result YAML) and ``/diagnostics``.
@@ -269,10 +270,13 @@ def build_node_class():
                 reliability=ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable"
                 else ReliabilityPolicy.BEST_EFFORT,
             )
-            add = self._pipeline.add_msg
+            # Raw subscriptions: the CDR bytes are decoded by bag.pose_input_from_cdr, the
+            # offline replay's own decoder (same PoseInput bit for bit as from the message),
+            # which costs less than rclpy building a message object (~20 % of the node's CPU
+            # at 1 kHz); anything but the plain layout goes through the message path.
             self._subs = [
-                self.create_subscription(PoseStamped, s.topics[stream], (lambda m, st=stream: add(st, m)), qos,
-                                         callback_group=self._intake_group)
+                self.create_subscription(PoseStamped, s.topics[stream], self._intake(stream), qos,
+                                         callback_group=self._intake_group, raw=True)
                 for stream in ("A", "B", "C")
             ]
 
@@ -318,6 +322,27 @@ def build_node_class():
                 f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
                 f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save"
             )
+
+        def _intake(self, stream: str) -> Callable[[bytes], None]:
+            from rclpy.serialization import deserialize_message
+
+            from .bag import pose_input_from_cdr
+
+            add_pose, add_msg = self._pipeline.add_pose, self._pipeline.add_msg
+
+            def on_raw(raw: bytes) -> None:
+                pose = pose_input_from_cdr(raw)
+                if pose is not None:
+                    add_pose(stream, pose)
+                    return
+                try:
+                    msg = deserialize_message(raw, PoseStamped)
+                except Exception:  # noqa: BLE001 - undecodable bytes: counted as malformed
+                    add_pose(stream, None)
+                    return
+                add_msg(stream, msg)
+
+            return on_raw
 
         # --- parameters ----------------------------------------------------------------
         def _declare(self) -> None:

@@ -1,0 +1,274 @@
+#!/usr/bin/env python3
+"""Benchmark of the live node (issue 4, section 4): prints figures, asserts nothing.
+
+1. Intake: ``axbycz_simulate --live`` publishes the robots at 500 Hz and the tracker at
+   100 Hz for --duration s (real time); the node's CPU use (utime + stime of its process
+   over the streaming window, from /proc) and what was lost: messages published but not
+   received, poses dropped by reason, triplets dropped (targets: < 50 % of one core, none
+   dropped).
+2. ``~/calibrate`` latency (service round trip, measured by the caller) with 1 000 stored
+   samples (a samples file reloaded with resume: true), robust none and ransac
+   (target < 200 ms), next to the in-process solve time of the same samples.
+
+Usage: tools/bench_node.py [--duration 60] [--executor single|multi|both] [--samples 1000]
+(with tools/env.sh sourced so /tf_static can be published; the bench works without too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+NODE = "axbycz_calibration"
+CLK = os.sysconf("SC_CLK_TCK")
+
+
+def claim_domain() -> tuple[int, object]:
+    ids = list(range(102, 150))
+    random.SystemRandom().shuffle(ids)
+    for d in ids:
+        f = open(f"/tmp/axbycz_ros_domain_{d}.lock", "a")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return d, f
+        except OSError:
+            f.close()
+    return ids[0], None
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process, s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK
+
+
+def write_params(path: Path, values: dict) -> Path:
+    lines = [f"{NODE}:", "  ros__parameters:"]
+    for k, v in values.items():
+        if isinstance(v, bool):
+            v = "true" if v else "false"
+        elif isinstance(v, str):
+            v = f'"{v}"'
+        lines.append(f"    {k}: {v}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+class Client:
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        rclpy.init()
+        self.node = rclpy.create_node("axbycz_bench_client")
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown()
+
+    def spin(self, s: float) -> None:
+        end = time.monotonic() + s
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def call(self, service: str, timeout: float = 60.0) -> tuple[bool, str, float]:
+        from std_srvs.srv import Trigger
+
+        cl = self.node.create_client(Trigger, service)
+        end = time.monotonic() + timeout
+        while not cl.service_is_ready():
+            if time.monotonic() > end:
+                raise TimeoutError(service)
+            self.ex.spin_once(timeout_sec=0.05)
+        # One warm-up round trip would hide discovery effects from the first figure:
+        # the caller measures each call separately instead.
+        t = time.perf_counter()
+        fut = cl.call_async(Trigger.Request())
+        while not fut.done():
+            if time.monotonic() > end:
+                raise TimeoutError(service)
+            self.ex.spin_once(timeout_sec=0.001)
+        dt = time.perf_counter() - t
+        self.node.destroy_client(cl)
+        r = fut.result()
+        return bool(r.success), r.message, dt
+
+    def diagnostics(self, seconds: float = 2.5) -> dict[str, str]:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        got: list = []
+        sub = self.node.create_subscription(DiagnosticArray, "/diagnostics", got.append, 10)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not [a for a in got if a.status and a.status[0].name.startswith(NODE)]:
+            self.ex.spin_once(timeout_sec=0.05)
+        self.node.destroy_subscription(sub)
+        for a in reversed(got):
+            for st in a.status:
+                if st.name.startswith(NODE):
+                    return {kv.key: kv.value for kv in st.values}
+        return {}
+
+    def set_param(self, name: str, value) -> bool:
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        cl = self.node.create_client(SetParameters, f"/{NODE}/set_parameters")
+        cl.wait_for_service(10)
+        fut = cl.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        while not fut.done():
+            self.ex.spin_once(timeout_sec=0.05)
+        self.node.destroy_client(cl)
+        return fut.result().results[0].successful
+
+
+def start_node(tmp: Path, params: dict, env: dict, executor: str, name: str) -> subprocess.Popen:
+    pfile = write_params(tmp / f"{name}.yaml", params)
+    log = open(tmp / f"{name}.log", "wb")
+    return subprocess.Popen([sys.executable, "-m", "axbycz_calib.node", "--executor", executor,
+                             "--ros-args", "--params-file", str(pfile)],
+                            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=tmp)
+
+
+def stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: float) -> None:
+    conf = max(2, int(round(duration / 4.6)))  # ~4.6 s per configuration with these flags
+    node = start_node(tmp, {"samples_file": "", "output_file": "", "qos_depth": 1000}, env, executor,
+                      f"intake_{executor}")
+    try:
+        client.call(f"/{NODE}/reset")  # wait until it serves
+        sim_log = tmp / f"sim_{executor}.log"
+        sim = subprocess.Popen([sys.executable, "-m", "axbycz_calib.simulate_cli", "--live", "--rate", "1",
+                                "--robot-rate", "500", "--tracker-rate", "100", "--configurations", str(conf),
+                                "--noise", "medium", "--move-time", "2.0", "--settle-time", "0.5",
+                                "--dwell-time", "2.0", "--seed", "3", "--wait-subscribers", "1", "--quiet"],
+                               stdout=open(sim_log, "wb"), stderr=subprocess.STDOUT, env=env, cwd=tmp)
+        # Measure from the first message to the last (the simulator waits for the node).
+        while client.diagnostics(1.5).get("messages.A", "0") == "0":
+            if sim.poll() is not None:
+                raise RuntimeError(sim_log.read_text())
+        c0, t0 = cpu_seconds(node.pid), time.monotonic()
+        sim_cpu0 = cpu_seconds(sim.pid)
+        peak = 0.0
+        last_c, last_t = c0, t0
+        while sim.poll() is None:
+            time.sleep(1.0)
+            try:
+                c, t = cpu_seconds(node.pid), time.monotonic()
+                s_cpu = cpu_seconds(sim.pid)
+            except FileNotFoundError:
+                break
+            peak = max(peak, (c - last_c) / (t - last_t))
+            last_c, last_t = c, t
+            sim_last = s_cpu
+        c1, t1 = last_c, last_t
+        client.spin(1.0)
+        d = client.diagnostics()
+    finally:
+        stop(node)
+    text = sim_log.read_text()
+    published = None
+    for line in text.splitlines():
+        if "published" in line and "messages" in line:
+            try:
+                published = int(line.split("published", 1)[1].split("messages")[0])
+            except ValueError:
+                pass
+    received = sum(int(d.get(f"messages.{s}", 0)) for s in "ABC")
+    dropped = {k: v for k, v in d.items() if k.startswith("dropped.") and v != "0"}
+    cpu = (c1 - c0) / (t1 - t0)
+    print(f"intake, {executor} executor: robots 500 Hz x 2 + tracker 100 Hz for {t1 - t0:.0f} s "
+          f"({received / (t1 - t0):.0f} msg/s)")
+    print(f"  node CPU: {100 * cpu:.1f} % of one core on average, {100 * peak:.1f} % peak (1 s windows); "
+          f"simulator CPU {100 * (sim_last - sim_cpu0) / (t1 - t0):.1f} %")
+    print(f"  messages: published {published}, received {received}"
+          + (f" (lost {published - received})" if published is not None else ""))
+    print(f"  triplets formed {d.get('triplets.formed')}, dropped {d.get('triplets.dropped')} "
+          f"(missing A {d.get('triplets.missing.A')}, C {d.get('triplets.missing.C')}); "
+          f"poses dropped: {dropped or 'none'}; samples captured {d.get('samples.captured')}")
+
+
+def bench_calibrate(tmp: Path, env: dict, client: Client, m: int, repeats: int) -> None:
+    from axbycz_calib import calibrate
+    from axbycz_calib.simulate import paper_samples
+    from axbycz_calib.store import Sample, SampleStore
+
+    d = paper_samples(np.random.default_rng(1), m, "medium")
+    path = tmp / "bench_samples.jsonl"
+    with SampleStore(str(path), m) as st:
+        for i in range(m):
+            st.append(Sample(float(i), d.A[i], d.B[i], d.C[i]))
+    node = start_node(tmp, {"samples_file": str(path), "resume": True, "max_samples": m + 10,
+                            "output_file": str(tmp / "bench_result.yaml")}, env, "single", "calibrate")
+    try:
+        for robust in ("none", "ransac"):
+            if robust != "none":
+                assert client.set_param("robust", robust)
+            times, msg = [], ""
+            for _ in range(repeats):
+                ok, msg, dt = client.call(f"/{NODE}/calibrate")
+                if not ok:
+                    raise RuntimeError(msg)
+                times.append(dt)
+            t = time.perf_counter()
+            calibrate(d.A, d.B, d.C, robust=None if robust == "none" else robust, seed=0)
+            direct = time.perf_counter() - t
+            inl = msg.split("inliers ")[1].split(";")[0]
+            print(f"~/calibrate with {m} stored samples, robust={robust}: round trip median "
+                  f"{1000 * statistics.median(times):.0f} ms (min {1000 * min(times):.0f}, "
+                  f"max {1000 * max(times):.0f}, {repeats} calls; inliers {inl}); "
+                  f"calibrate() in-process {1000 * direct:.0f} ms")
+    finally:
+        stop(node)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="intake streaming time, s (default 60)")
+    ap.add_argument("--executor", choices=("single", "multi", "both"), default="single")
+    ap.add_argument("--samples", type=int, default=1000, help="stored samples for the latency figure")
+    ap.add_argument("--repeats", type=int, default=5, help="~/calibrate calls per setting")
+    ap.add_argument("--skip-intake", action="store_true")
+    a = ap.parse_args()
+    domain, _lock = claim_domain()
+    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    print(f"bench_node: ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs, {sys.executable}")
+    with tempfile.TemporaryDirectory(prefix="axbycz_bench_node_") as tmpdir:
+        tmp = Path(tmpdir)
+        client = Client()
+        try:
+            if not a.skip_intake:
+                for ex in (("single", "multi") if a.executor == "both" else (a.executor,)):
+                    bench_intake(tmp, env, client, ex, a.duration)
+            bench_calibrate(tmp, env, client, a.samples, a.repeats)
+        finally:
+            client.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
