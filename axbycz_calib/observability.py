@@ -2,9 +2,10 @@
 
 Two layers:
 
-* `check_motion` (before solving): the relative rotations of each measured pose stream,
-  seen from both ends (R_i0^T R_i: hand frame, Lemma 1; R_i R_i0^T: base frame, Lemmas 2
-  and 3), must not all be about one axis, and each robot must rotate at all. By (57)-(58)
+* `check_motion` (before solving): the relative rotations of each measured pose stream
+  (R_0^T R_i in the hand frame, Lemma 1; R_i R_0^T in the base frame, Lemmas 2 and 3 —
+  the same axes, rotated by R_0) must not all be about one axis, and each robot must
+  rotate at all. By (57)-(58)
   the same holds for the tracker's view B and for the marker robot C (Lemma 4).
 * `observability` (at the solution): singular values of the stacked rotation Jacobian
   F~ (9m x 9, eq. 32-34) and translation matrix J~ (3m x 9, eq. 39, 43). A near-zero
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._batch import blocks
 from .errors import DegenerateDataError
 from .lie import log_so3, skew
 
@@ -85,10 +87,10 @@ class Observability:
 
 
 def _axis_spread(rv: np.ndarray) -> tuple[float, float]:
-    """(largest rotation angle, s2/s1 of the stacked rotation vectors)."""
-    angles = np.linalg.norm(rv, axis=1)
-    s = np.linalg.svd(rv, compute_uv=False)
-    return float(angles.max(initial=0.0)), float(s[1] / s[0]) if s[0] > 0 else 0.0
+    """(largest rotation angle, s2/s1 of the stacked rotation vectors), via their 3x3 Gram."""
+    angles = np.sqrt(np.einsum("mi,mi->m", rv, rv))
+    ev = np.clip(np.linalg.eigvalsh(rv.T @ rv), 0.0, None)
+    return float(angles.max(initial=0.0)), float(np.sqrt(ev[1] / ev[2])) if ev[2] > 0 else 0.0
 
 
 def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
@@ -96,26 +98,22 @@ def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     for name, T in (("A", A), ("C", C), ("B", B)):
         who, body, base, mixed, remedy = _STREAMS[name]
         R = T[:, :3, :3]
-        R0t = np.swapaxes(R[:1], 1, 2)
-        in_body = log_so3(R0t @ R[1:])  # axes of R_0^T R_i (Lemma 1)
-        in_base = log_so3(R[1:] @ R0t)  # axes of R_i R_0^T (Lemmas 2-4)
-        biggest, spread_body = _axis_spread(in_body)
+        # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas
+        # 2-4) are the same vectors rotated by R_0, so one test covers both.
+        rv = log_so3(np.swapaxes(R[:1], 1, 2) @ R[1:])
+        biggest, spread = _axis_spread(rv)
         if biggest < STILL_TOLERANCE:
             advice = (
                 f"{who} ({name}) did not rotate between samples (largest change "
                 f"{np.degrees(biggest):.2f} deg), so {mixed} cannot be separated: {remedy}"
             )
             raise DegenerateDataError(f"degenerate data: {advice}", advice)
-        _, spread_base = _axis_spread(in_base)
-        for spread, frame, lemma in ((spread_body, body, "1"), (spread_base, base, "2-4")):
-            if spread < AXIS_TOLERANCE:
-                advice = (
-                    f"{who}'s rotations between samples ({name}) are all about one axis "
-                    f"(seen from {frame}): add samples rotated about another axis"
-                )
-                raise DegenerateDataError(
-                    f"degenerate data (Lemma {lemma} of Wu et al. 2016): {advice}", advice
-                )
+        if spread < AXIS_TOLERANCE:
+            advice = (
+                f"{who}'s rotations between samples ({name}) are all about one axis "
+                f"(fixed in {body}, and so in {base}): add samples rotated about another axis"
+            )
+            raise DegenerateDataError(f"degenerate data (Lemmas 1-4 of Wu et al. 2016): {advice}", advice)
 
 
 def stacked_F(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
@@ -152,27 +150,39 @@ def stacked_J(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
     return J, p
 
 
-def _singular_values(M: np.ndarray) -> np.ndarray:
-    """Singular values of a stacked (m, r, 9) matrix via its 9x9 normal matrix."""
-    flat = M.reshape(-1, M.shape[-1])
-    ev = np.linalg.eigvalsh(flat.T @ flat)[::-1]
+def normal_matrices(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """F~^T F~, F~^T c~ (eq. 33-36) and J~^T J~, J~^T p~ (eq. 42-45), summed block-wise."""
+    FF, Fc = np.zeros((9, 9)), np.zeros(9)
+    JJ, Jp = np.zeros((9, 9)), np.zeros(9)
+    for sl in blocks(A.shape[0]):
+        F, c = stacked_F(A[sl], B[sl], C[sl], RX, RY, RZ)
+        F, c = F.reshape(-1, 9), c.reshape(-1)
+        FF += F.T @ F
+        Fc += F.T @ c
+        J, p = stacked_J(A[sl], B[sl], C[sl], RX, RY)
+        J, p = J.reshape(-1, 9), p.reshape(-1)
+        JJ += J.T @ J
+        Jp += J.T @ p
+    return FF, Fc, JJ, Jp
+
+
+def _singular_values(N: np.ndarray) -> np.ndarray:
+    """Singular values of a stacked matrix from its 9x9 normal matrix N = M^T M."""
+    ev = np.linalg.eigvalsh(N)[::-1]
     return np.sqrt(np.clip(ev, 0.0, None))
 
 
 def observability(A, B, C, X, Y, Z) -> Observability:
     """Singular values of F~ and J~ at (X, Y, Z)."""
-    RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
-    F, _ = stacked_F(A, B, C, RX, RY, RZ)
-    J, _ = stacked_J(A, B, C, RX, RY)
-    return Observability(_singular_values(F), _singular_values(J))
+    FF, _, JJ, _ = normal_matrices(A, B, C, X[:3, :3], Y[:3, :3], Z[:3, :3])
+    return Observability(_singular_values(FF), _singular_values(JJ))
 
 
 _UNKNOWNS = ("X (hand-eye)", "Y (robot-robot)", "Z (tool-flange)")
 
 
-def _weakest_unknown(M: np.ndarray) -> str:
-    flat = M.reshape(-1, 9)
-    _, vecs = np.linalg.eigh(flat.T @ flat)
+def _weakest_unknown(N: np.ndarray) -> str:
+    _, vecs = np.linalg.eigh(N)
     v = vecs[:, 0].reshape(3, 3)
     return _UNKNOWNS[int(np.argmax(np.linalg.norm(v, axis=1)))]
 
@@ -181,9 +191,12 @@ def check_observability(A, B, C, X, Y, Z, obs: Observability) -> None:
     """Raise DegenerateDataError when F~ or J~ is numerically rank-deficient."""
     RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
     s = obs.rotation_singular_values
+    t = obs.translation_singular_values
+    if s[-1] >= CONDITION_TOLERANCE * s[0] and t[-1] >= CONDITION_TOLERANCE * t[0]:
+        return
+    FF, _, JJ, _ = normal_matrices(A, B, C, RX, RY, RZ)
     if s[-1] < CONDITION_TOLERANCE * s[0]:
-        F, _ = stacked_F(A, B, C, RX, RY, RZ)
-        who = _weakest_unknown(F)
+        who = _weakest_unknown(FF)
         advice = (
             f"the rotations in the data do not determine the rotation of {who}: "
             "move both robots to orientations differing by tens of degrees about "
@@ -194,10 +207,8 @@ def check_observability(A, B, C, X, Y, Z, obs: Observability) -> None:
             f"{advice}",
             advice,
         )
-    s = obs.translation_singular_values
-    if s[-1] < CONDITION_TOLERANCE * s[0]:
-        J, _ = stacked_J(A, B, C, RX, RY)
-        who = _weakest_unknown(J)
+    if t[-1] < CONDITION_TOLERANCE * t[0]:
+        who = _weakest_unknown(JJ)
         RA, RC = A[:, :3, :3], C[:, :3, :3]
         a = log_so3(RA[1:] @ np.swapaxes(RA[:1], 1, 2))
         c = log_so3(RY @ RC[1:] @ np.swapaxes(RC[:1], 1, 2) @ RY.T)

@@ -41,6 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from . import closed_form, observability as obs_mod
+from ._batch import blocks
 from .errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
 from .lie import exp_so3, invert, log_so3, make_pose, project_to_so3, rotation_angle, skew
 from .validate import check_poses
@@ -64,6 +65,7 @@ METHODS = ("joint", "paper")
 INITS = ("auto", "enumerate", "kron", "hybrid")
 _ENUMERATE_SAMPLES = 10  # the paper's "first ten sets of data" (Section III-B)
 _HYBRID_FROM = 30
+_PREFIT_SAMPLES = 2000  # above this, the closed form runs on a subset of this size
 
 
 @dataclass(frozen=True)
@@ -342,10 +344,9 @@ def _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-10, max_iter=100):
     it = 0
     converged = False
     while it < max_iter:
-        F, c = obs_mod.stacked_F(A, B, C, RX, RY, RZ)
-        Ff = F.reshape(-1, 9)
+        FF, Fc, _, _ = obs_mod.normal_matrices(A, B, C, RX, RY, RZ)
         # eq. (36); lstsq so that rank-deficient data reach the observability check
-        dr = np.linalg.lstsq(Ff.T @ Ff, Ff.T @ c.reshape(-1), rcond=None)[0]
+        dr = np.linalg.lstsq(FF, Fc, rcond=None)[0]
         RX = exp_so3(dr[0:3]) @ RX  # eq. (37)
         RY = exp_so3(dr[3:6]) @ RY
         RZ = exp_so3(dr[6:9]) @ RZ
@@ -360,27 +361,19 @@ def _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-10, max_iter=100):
 
 def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eq. (38)-(45): t = (J~^T J~)^-1 J~^T p~."""
-    J, p = obs_mod.stacked_J(A, B, C, RX, RY)
-    Jf = J.reshape(-1, 9)
-    t = np.linalg.lstsq(Jf.T @ Jf, Jf.T @ p.reshape(-1), rcond=None)[0]
+    _, _, JJ, Jp = obs_mod.normal_matrices(A, B, C, RX, RY, RZ)
+    t = np.linalg.lstsq(JJ, Jp, rcond=None)[0]
     return make_pose(RX, t[0:3]), make_pose(RY, t[3:6]), make_pose(RZ, t[6:9])
 
 
 # ------------------------------------------------------------------------ joint LM
-
-_CHUNK = 4096  # samples per block: keeps the (k, 6, 19) work arrays in cache
-
-
-def _blocks(m: int) -> list[slice]:
-    return [slice(i, min(i + _CHUNK, m)) for i in range(0, m, _CHUNK)]
-
 
 def _normal_equations(A, B, C, X, Y, Z, noise: NoiseModel):
     """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z)."""
     H = np.zeros((18, 18))
     g = np.zeros(18)
     cost = 0.0
-    for sl in _blocks(A.shape[0]):
+    for sl in blocks(A.shape[0]):
         a, b, c = A[sl], B[sl], C[sl]
         r = residual_vectors(a, b, c, X, Y, Z)
         W = _whitener(a, b, c, X, Y, Z, noise).apply(
@@ -396,7 +389,7 @@ def _normal_equations(A, B, C, X, Y, Z, noise: NoiseModel):
 def _cost_at(A, B, C, weights_at, X, Y, Z, noise: NoiseModel) -> float:
     """Weighted cost of the residuals at (X, Y, Z) with the covariances at ``weights_at``."""
     cost = 0.0
-    for sl in _blocks(A.shape[0]):
+    for sl in blocks(A.shape[0]):
         a, b, c = A[sl], B[sl], C[sl]
         rw = _whitener(a, b, c, *weights_at, noise).apply(residual_vectors(a, b, c, X, Y, Z))
         cost += float(np.einsum("mi,mi->", rw, rw))
@@ -409,8 +402,9 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     A step is judged with the weights of the point it starts from; the weights are then
     re-evaluated at the accepted point. The fixed point satisfies
     sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
-    Gauss-Newton converges quadratically here (exact Jacobian), so an accepted step
-    below 1e-9 (rad or m) leaves an error of order 1e-15: that is the stopping rule.
+    With the exact Jacobian and small residuals each step shrinks the error by a factor
+    of order 1e-3 or better, so an accepted step below 1e-8 (rad or m) leaves an error
+    below about 1e-11: that is the stopping rule.
     """
     lam = 1e-6
     converged = False
@@ -427,20 +421,24 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
             if size < 1e-12:
                 break
             Xn, Yn, Zn = _update(X, Y, Z, step)
+            if size < 1e-8 and lam <= 1e-4:
+                # The last, rounding-level Gauss-Newton step (not one shrunk by damping):
+                # the cost cannot tell it from zero.
+                cost_n = cost
+                break
             cost_n = _cost_at(A, B, C, (X, Y, Z), Xn, Yn, Zn, noise)
-            # A rejected step of 1e-9 is rounding noise in the cost, not a worse point.
-            if cost_n <= cost or lam > 1e8 or size < 1e-9:
+            if cost_n <= cost or lam > 1e8:
                 break
             lam *= 10.0
         if size < 1e-12:
             converged = True
             break
-        if cost_n > cost and size >= 1e-9:
+        if cost_n > cost:
             break  # no descent direction found: not converged
         X, Y, Z = Xn, Yn, Zn
+        converged = size < 1e-8 and lam <= 1e-4
         lam = max(lam * 0.1, 1e-12)
-        if size < 1e-9:
-            converged = True
+        if converged:
             break
     return X, Y, Z, it, converged, H, cost
 
@@ -489,6 +487,9 @@ def _initial_rotations(A, B, C, method: str, init) -> tuple[tuple, str]:
             "sum vec(R_C) vec(R_C)^T must have full rank 9); use init='enumerate'"
         )
     fn = closed_form.kronecker_initial if init == "kron" else closed_form.hybrid_initial
+    if m > _PREFIT_SAMPLES:  # an initial value needs no more; refinement uses all samples
+        sub = np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+        RA, RB, RC = RA[sub], RB[sub], RC[sub]
     return fn(RA, RB, RC), init
 
 
@@ -499,8 +500,17 @@ def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
         RX, RY, RZ, it, conv = _refine_rotations(A, B, C, RX, RY, RZ)
         X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
         return X, Y, Z, it, conv, None, init_used
-    X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
     model = noise if noise is not None else DEFAULT_NOISE
+    m = A.shape[0]
+    if m > _PREFIT_SAMPLES:
+        # Large m: converge on an evenly spaced subset first, so the full-data passes start
+        # a few 1e-5 rad away and Gauss-Newton needs about two of them. The answer is the
+        # full-data fixed point whatever the start, so it does not depend on the order.
+        sub = np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+        X, Y, Z = _solve_translations(A[sub], B[sub], C[sub], RX, RY, RZ)
+        X, Y, Z = _joint_refine(A[sub], B[sub], C[sub], X, Y, Z, model)[:3]
+    else:
+        X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
     X, Y, Z, it, conv, H, cost = _joint_refine(A, B, C, X, Y, Z, model)
     try:
         cov = np.linalg.inv(H)

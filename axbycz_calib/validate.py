@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._batch import blocks
 from .errors import InputError
 from .lie import project_to_so3
 
@@ -41,8 +42,13 @@ def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
         row = np.array2string(arr[i, 3], precision=6, separator=", ")
         raise InputError(f"{name}[{i}] bottom row is {row}, expected [0, 0, 0, 1]")
     R = arr[:, :3, :3]
-    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
+    orth = np.empty(R.shape[0])
+    det = np.empty(R.shape[0])
+    for sl in blocks(R.shape[0]):
+        Rb = R[sl]
+        orth[sl] = np.abs(np.swapaxes(Rb, 1, 2) @ Rb - np.eye(3)).max(axis=(1, 2))
+        # det of a 3x3 as the triple product: cheaper than LAPACK per sample
+        det[sl] = np.einsum("mi,mi->m", Rb[:, 0], np.cross(Rb[:, 1], Rb[:, 2]))
     err = np.maximum(orth, np.abs(det - 1.0))
     if (err > ROTATION_TOLERANCE).any():
         i = int(np.argmax(err > ROTATION_TOLERANCE))
