@@ -369,29 +369,30 @@ def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np
 # ------------------------------------------------------------------------ joint LM
 
 def _normal_equations(A, B, C, X, Y, Z, noise: NoiseModel):
-    """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z)."""
+    """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z),
+    with the per-block whiteners (reused to judge the step from this point)."""
     H = np.zeros((18, 18))
     g = np.zeros(18)
     cost = 0.0
+    whiteners = []
     for sl in blocks(A.shape[0]):
         a, b, c = A[sl], B[sl], C[sl]
         r = residual_vectors(a, b, c, X, Y, Z)
-        W = _whitener(a, b, c, X, Y, Z, noise).apply(
-            np.concatenate([_jacobian(a, b, c, X, Y, Z, r), r[:, :, None]], axis=2)
-        )
+        wh = _whitener(a, b, c, X, Y, Z, noise)
+        whiteners.append(wh)
+        W = wh.apply(np.concatenate([_jacobian(a, b, c, X, Y, Z, r), r[:, :, None]], axis=2))
         Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
         H += Jw.T @ Jw
         g += Jw.T @ rw
         cost += float(rw @ rw)
-    return H, g, cost
+    return H, g, cost, whiteners
 
 
-def _cost_at(A, B, C, weights_at, X, Y, Z, noise: NoiseModel) -> float:
-    """Weighted cost of the residuals at (X, Y, Z) with the covariances at ``weights_at``."""
+def _cost_at(A, B, C, whiteners: list, X, Y, Z) -> float:
+    """Weighted cost of the residuals at (X, Y, Z) with given per-block whiteners."""
     cost = 0.0
-    for sl in blocks(A.shape[0]):
-        a, b, c = A[sl], B[sl], C[sl]
-        rw = _whitener(a, b, c, *weights_at, noise).apply(residual_vectors(a, b, c, X, Y, Z))
+    for sl, wh in zip(blocks(A.shape[0]), whiteners):
+        rw = wh.apply(residual_vectors(A[sl], B[sl], C[sl], X, Y, Z))
         cost += float(np.einsum("mi,mi->", rw, rw))
     return cost
 
@@ -411,7 +412,7 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     it = 0
     while it < max_iter:
         it += 1
-        H, g, cost = _normal_equations(A, B, C, X, Y, Z, noise)
+        H, g, cost, whiteners = _normal_equations(A, B, C, X, Y, Z, noise)
         Hd = np.diag(np.diag(H))
         while True:
             step = np.linalg.solve(H + lam * Hd, -g)
@@ -426,7 +427,7 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
                 # the cost cannot tell it from zero.
                 cost_n = cost
                 break
-            cost_n = _cost_at(A, B, C, (X, Y, Z), Xn, Yn, Zn, noise)
+            cost_n = _cost_at(A, B, C, whiteners, Xn, Yn, Zn)
             if cost_n <= cost or lam > 1e8:
                 break
             lam *= 10.0
