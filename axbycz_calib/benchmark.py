@@ -560,18 +560,23 @@ def section_crb(cfg: Config) -> tuple[dict, str]:
     return res, "\n".join(md)
 
 
-def _time_call(fn: Callable[[], Any], budget: float) -> tuple[float, int]:
-    """Median wall time of fn over repeats chosen to fit `budget` seconds (3..200 repeats)."""
+def _time_call(fn: Callable[[], Any], budget: float) -> tuple[float, float, int]:
+    """Median wall and CPU time of fn over repeats chosen to fit `budget` s (3..200 repeats).
+
+    The CPU time (process_time, one thread) is what the solve itself costs; the wall time
+    also holds waiting for the CPU when other work shares the machine.
+    """
     t = time.perf_counter()
     fn()  # warm-up, also sizes the repeat count
     one = time.perf_counter() - t
     n = int(min(200, max(3, budget / max(one, 1e-6))))
-    ts = []
+    wall, cpu = [], []
     for _ in range(n):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts)), n
+        cpu.append(time.process_time() - c)
+        wall.append(time.perf_counter() - t)
+    return float(np.median(wall)), float(np.median(cpu)), n
 
 
 def section_timing(cfg: Config, out: Path) -> tuple[dict, str]:
@@ -580,18 +585,20 @@ def section_timing(cfg: Config, out: Path) -> tuple[dict, str]:
     result: dict[str, Any] = {"m": list(cfg.timing_ms)}
     rows = []
     for label, kw in (("default", {}), ("paper", {"method": "paper"})):
-        ts = []
+        ts, cs = [], []
         for m in cfg.timing_ms:
             d = sim.paper_samples(_rng(cfg, "timing", m), m, "high")
             try:
-                med, n = _time_call(lambda: calibrate(d.A, d.B, d.C, **kw), cfg.timing_budget_s)
+                med, cpu, n = _time_call(lambda: calibrate(d.A, d.B, d.C, **kw), cfg.timing_budget_s)
             except Exception as exc:
                 _log(f"  {label} m={m}: failed: {type(exc).__name__}: {exc}")
-                med, n = float("nan"), 0
+                med, cpu, n = float("nan"), float("nan"), 0
             ts.append(med)
-            rows.append([label, m, 1e3 * med, n])
-            _log(f"  {label} m={m}: {1e3 * med:.3f} ms (median of {n})")
+            cs.append(cpu)
+            rows.append([label, m, 1e3 * med, 1e3 * cpu, n])
+            _log(f"  {label} m={m}: {1e3 * med:.3f} ms wall, {1e3 * cpu:.3f} ms CPU (median of {n})")
         result[label] = ts
+        result[f"{label}_cpu"] = cs
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     result["loadavg_1_5_15"] = list(load)
     md = [
@@ -600,17 +607,17 @@ def section_timing(cfg: Config, out: Path) -> tuple[dict, str]:
         f"Load average at the end of this section: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} "
         f"(1/5/15 min) on {os.cpu_count()} cores: timings from a busy machine are inflated.",
         "",
-        _md_table(["method", "m", "ms", "repeats"], rows),
+        _md_table(["method", "m", "wall ms", "CPU ms", "repeats"], rows),
     ]
     targets = []
     ms = list(cfg.timing_ms)
     if 100 in ms:
         i = ms.index(100)
-        targets.append(f"- default at m = 100: {1e3 * result['default'][i]:.2f} ms (target <= 3 ms)")
-        targets.append(f"- paper at m = 100: {1e3 * result['paper'][i]:.2f} ms (target <= 5 ms)")
+        targets.append(f"- default at m = 100: {1e3 * result['default'][i]:.2f} ms wall, {1e3 * result['default_cpu'][i]:.2f} ms CPU (target <= 3 ms)")
+        targets.append(f"- paper at m = 100: {1e3 * result['paper'][i]:.2f} ms wall, {1e3 * result['paper_cpu'][i]:.2f} ms CPU (target <= 5 ms)")
     if 100_000 in ms:
         i = ms.index(100_000)
-        targets.append(f"- default at m = 100 000: {result['default'][i]:.3f} s (target <= 1 s)")
+        targets.append(f"- default at m = 100 000: {result['default'][i]:.3f} s wall, {result['default_cpu'][i]:.3f} s CPU (target <= 1 s)")
     md += ["", *targets]
     _plot_timing(out / "timing.png", result)
     return result, "\n".join(md)
@@ -656,19 +663,20 @@ def section_ransac(cfg: Config) -> tuple[dict, str]:
     _log(f"[ransac] m = {m}, {100 * frac:.0f}% gross outliers, {cfg.ransac_repeats} runs")
     calibrate = _calibrate()
     nm = sim.noise_model("high")
-    times, recall, false_in, errs = [], [], [], []
+    times, cpus, recall, false_in, errs = [], [], [], [], []
     first_error = ""
     for k in range(cfg.ransac_repeats):
         rng = _rng(cfg, "ransac", k)
         d = sim.paper_samples(rng, m, "high")
         bad = gross_outliers(rng, d, frac)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             res = calibrate(d.A, d.B, d.C, robust="ransac", noise=nm, seed=k)
         except Exception as exc:
             first_error = first_error or f"{type(exc).__name__}: {exc}"
             continue
         times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         inl = np.asarray(res.inliers, dtype=bool)
         recall.append(float(inl[~bad].mean()))  # good samples kept
         false_in.append(float(inl[bad].mean()))  # outliers wrongly kept
@@ -678,6 +686,7 @@ def section_ransac(cfg: Config) -> tuple[dict, str]:
         e = np.array(errs)
         result.update(
             median_ms=1e3 * float(np.median(times)),
+            median_cpu_ms=1e3 * float(np.median(cpus)),
             max_ms=1e3 * float(np.max(times)),
             inlier_recall=float(np.mean(recall)),
             outliers_accepted=float(np.mean(false_in)),
@@ -692,12 +701,12 @@ def section_ransac(cfg: Config) -> tuple[dict, str]:
     if times:
         md.append(
             _md_table(
-                ["median time [ms]", "max time [ms]", "good samples kept", "outliers accepted", *KEYS],
-                [[result["median_ms"], result["max_ms"], result["inlier_recall"], result["outliers_accepted"], *[result["mean_errors"][k] for k in KEYS]]],
+                ["median wall [ms]", "median CPU [ms]", "max wall [ms]", "good samples kept", "outliers accepted", *KEYS],
+                [[result["median_ms"], result["median_cpu_ms"], result["max_ms"], result["inlier_recall"], result["outliers_accepted"], *[result["mean_errors"][k] for k in KEYS]]],
             )
         )
         md.append("")
-        md.append(f"- target: median <= 100 ms; measured {result['median_ms']:.1f} ms")
+        md.append(f"- target: median <= 100 ms; measured {result['median_ms']:.1f} ms wall, {result['median_cpu_ms']:.1f} ms CPU")
     else:
         md.append(f"RANSAC did not run: {first_error}")
     _log(f"  ransac: {result.get('median_ms', float('nan')):.1f} ms median")
