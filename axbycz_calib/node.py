@@ -351,11 +351,12 @@ def build_node_class():
                     self.declare_parameter(spec.name, spec.default, _descriptor(spec))
                 except InvalidParameterTypeException:
                     raise StartupError(
-                        f"parameter '{spec.name}' must be {_TYPE_NAMES[spec.type]} "
-                        f"(check the params file / --ros-args -p)"
+                        f"parameter '{spec.name}' must be {_TYPE_NAMES[spec.type]}"
                     ) from None
                 except InvalidParameterValueException as exc:
-                    raise StartupError(f"parameter '{spec.name}': {exc}") from None
+                    given = getattr(self, "_parameter_overrides", {}).get(spec.name)
+                    reason = P.validate_param(spec.name, given.value) if given is not None else None
+                    raise StartupError(f"parameter '{spec.name}' {reason or exc}") from None
             # Anything else in the node's params-file section is a typo: say so.
             overrides = getattr(self, "_parameter_overrides", {}) or {}
             unknown = [n for n in overrides if n not in P.PARAMS_BY_NAME and n not in P.ROS_BUILTIN_PARAMS
@@ -723,7 +724,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             node = CalibrationNode()
         except StartupError as exc:
-            print(f"calibration_node: error: {exc}", file=sys.stderr)
+            files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
+            where = f"{', '.join(files)}: " if files else ""
+            print(f"calibration_node: error: {where}{exc}", file=sys.stderr)
             return 2
         executor = (MultiThreadedExecutor(num_threads=args.threads) if args.executor == "multi"
                     else SingleThreadedExecutor())

@@ -450,7 +450,30 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
         assert "'sensor_hand' -> 'tracker' would close a loop" in msg3, msg3
         for p in pubs:
             client.node.destroy_publisher(p)
+        node2.signal(signal.SIGTERM)  # a clean stop: flush, exit 0
+        rc = node2.wait(20)
     finally:
-        rc = node2.stop()
+        node2.stop()
     assert rc == 0
-    assert "resume: 10 samples reloaded" in node2.log()
+    log = node2.log()
+    assert "resume: 10 samples reloaded" in log and "stopped: 10 samples kept in" in log
+    assert "Traceback" not in log
+
+
+# --------------------------------------------------------------------------- 5. start-up errors
+
+@pytest.mark.parametrize("line, needle", [
+    ("settle_time: 10", "parameter 'settle_time' must be a double (write 10.0, not 10)"),
+    ("settle_time: -1.0", "parameter 'settle_time' must be in [0, 600], got -1.0"),
+    ("settle_tme: 1.0", "unknown parameter(s): 'settle_tme' (did you mean 'settle_time'?)"),
+    ("capture_mode: sometimes", "parameter 'capture_mode' must be one of auto, continuous, manual; got 'sometimes'"),
+])
+def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle):
+    pfile = tmp_path / "bad.yaml"
+    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    {line}\n")
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.node", "--ros-args", "--params-file", str(pfile)],
+                       capture_output=True, text=True, env=ros_env, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2
+    err = r.stderr.strip()
+    assert err == f"calibration_node: error: {pfile}: {needle}", err
+    assert not (tmp_path / "axbycz_samples.jsonl").exists()  # nothing started
