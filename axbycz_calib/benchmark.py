@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from . import simulate as sim
-from .lie import exp_so3, invert, make_pose, rotation_angle
+from .lie import exp_so3, make_pose, rotation_angle
 
 __all__ = ["Config", "run", "main", "xyz_errors", "PAPER_TABLE_V", "CRB_REFERENCE"]
 
