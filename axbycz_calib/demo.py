@@ -80,7 +80,8 @@ class _Proc:
         return self.p.returncode
 
 
-def _call(node: Any, executor: Any, service: str, timeout: float, retry: float = 3.0) -> tuple[bool, str]:
+def _call(node: Any, executor: Any, service: str, timeout: float, retry: float = 3.0,
+          alive: "_Proc | None" = None) -> tuple[bool, str]:
     """A std_srvs/Trigger call; re-sent after `retry` s without an answer (a request sent
     before discovery has matched both directions is lost), a 'busy' reply to a re-send
     meaning the first is being served."""
@@ -89,6 +90,8 @@ def _call(node: Any, executor: Any, service: str, timeout: float, retry: float =
     cl = node.create_client(Trigger, service)
     end = time.monotonic() + timeout
     while not cl.service_is_ready():
+        if alive is not None and alive.p.poll() is not None:
+            raise TimeoutError(f"the {alive.name} exited with code {alive.p.returncode}:\n{alive.tail()}")
         if time.monotonic() > end:
             raise TimeoutError(f"{service} did not appear within {timeout:.0f} s")
         executor.spin_once(timeout_sec=0.1)
@@ -160,6 +163,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
 
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
+    out = out.resolve()  # the child processes run in `out`: every path they get is absolute
     for name in ("live.mcap", "truth.yaml", "samples.jsonl", "samples.jsonl.bak", "result.yaml", "report.png",
                  "offline_result.yaml", "offline_samples.jsonl", "offline_tf.mcap"):
         (out / name).unlink(missing_ok=True)
@@ -195,7 +199,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(client)
         try:
-            ok, msg = _call(client, executor, f"/{NODE}/calibrate", 30)
+            ok, msg = _call(client, executor, f"/{NODE}/calibrate", 30, alive=node)
             _say(f"   ~/calibrate before any data answers: success={ok}: {msg}")
             n_conf = sim_flags[sim_flags.index("--configurations") + 1]
             _say(f"2. starting the live simulator: two PUMA 560 arms, {n_conf} configurations, Table II high noise, "

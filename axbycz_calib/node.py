@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 import threading
 import time
@@ -715,9 +716,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--executor", choices=("single", "multi"), default="single",
                         help="rclpy executor: single (default, 4x cheaper per message) or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
-    args = parser.parse_args(remove_ros_args(argv)[1:])
-
-    rclpy.init(args=argv)  # installs SIGINT and SIGTERM handlers that shut the context down
+    try:
+        args = parser.parse_args(remove_ros_args(argv)[1:])
+        rclpy.init(args=argv)  # installs SIGINT and SIGTERM handlers that shut the context down
+    except Exception as exc:  # rcl's RCLInvalidROSArgsError: a missing or unparsable params file, a bad -p
+        # rcl appends ", at /project/src/....c:NNN" source locations: not for users.
+        text = re.sub(r",? at /\S+:\d+", "", str(exc)).strip()
+        print(f"calibration_node: error: {text}", file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:

@@ -181,6 +181,14 @@ class Proc:
             self._f.flush()
         return self.log_path.read_text(errors="replace")
 
+    def wait_for_line(self, text: str, timeout: float = 60.0) -> None:
+        """Until `text` appears in the output (or the process ends)."""
+        end = time.monotonic() + timeout
+        while text not in self.log():
+            if self.p.poll() is not None or time.monotonic() > end:
+                raise AssertionError(f"{text!r} not printed; log:\n{self.log()[-3000:]}")
+            time.sleep(0.02)
+
     def wait(self, timeout: float) -> int:
         try:
             return self.p.wait(timeout)
@@ -419,6 +427,7 @@ def publish_main(argv: Sequence[str]) -> int:
     streams = plan.stream.tolist()
     wall = plan.wall.tolist()
     t0 = time.monotonic()
+    print("publisher: started", flush=True)
     for i, m in enumerate(msgs):
         due = t0 + wall[i]
         now = time.monotonic()

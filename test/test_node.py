@@ -351,8 +351,9 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
         pub = H.start_publisher(tmp_path, plan, ros_env, name="pub_bad")
-        # Wait into the flood (the publisher starts within ~1 s), then ask for a calibration.
-        client.spin(flood_start + 1.5)
+        # Wait into the flood (1 s of its 2.4 s), then ask for a calibration.
+        pub.wait_for_line("publisher: started")
+        client.spin(flood_start + 1.0)
         flooding = pub.p.poll() is None
         t = time.monotonic()
         ok, msg = client.call(_svc(ns, "calibrate"), timeout=30)
@@ -477,3 +478,11 @@ def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle)
     err = r.stderr.strip()
     assert err == f"calibration_node: error: {pfile}: {needle}", err
     assert not (tmp_path / "axbycz_samples.jsonl").exists()  # nothing started
+
+
+def test_missing_params_file_is_one_line_and_exit_2(tmp_path, ros_env):
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.node", "--ros-args", "--params-file",
+                        str(tmp_path / "nothere.yaml")], capture_output=True, text=True, env=ros_env, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"calibration_node: error: Failed to parse ROS arguments: Couldn't parse params "
+                                f"file: '--params-file {tmp_path / 'nothere.yaml'}'. Error: Error opening YAML file")
