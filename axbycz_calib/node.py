@@ -12,9 +12,9 @@ a successful calibration (``/tf_static``, the latched PoseWithCovarianceStamped 
 Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in a
 worker thread and ``~/calibrate`` is a coroutine awaiting it, so message intake and the
 other services keep running while a solve is in progress, and a second ``~/calibrate``
-answers "busy" at once. (rclpy Jazzy's MultiThreadedExecutor costs about four times the
-CPU per message and lost 40-90 % of a 1 100 msg/s stream on this 2-core machine, see
-docs/ROS.md; ``--executor multi`` selects it anyway, with the same callback groups.)
+answers "busy" at once. (rclpy Jazzy's MultiThreadedExecutor took twice the CPU and lost
+half of a 1 078 msg/s stream on this 2-core machine, see docs/ROS.md; ``--executor multi``
+selects it anyway, with the same callback groups.)
 
 Usage::
 
@@ -621,16 +621,21 @@ def build_node_class():
             c = self._pipeline.counters()
             status = self._pipeline.status()
             s = self._settings
-            rates = {}
+            rates, new_drops = {}, {}
             if self._diag_prev is not None and now > self._diag_prev[0]:
-                dt = now - self._diag_prev[0]
+                dt, old = now - self._diag_prev[0], self._diag_prev[1]
                 for k in "ABC":
-                    rates[k] = (c[f"messages.{k}"] - self._diag_prev[1][f"messages.{k}"]) / dt
+                    rates[k] = (c[f"messages.{k}"] - old[f"messages.{k}"]) / dt
+                new_drops = {k[len("dropped."):]: v - old.get(k, 0) for k, v in c.items()
+                             if k.startswith("dropped.") and v > old.get(k, 0)}
             self._diag_prev = (now, c)
             n = c["samples.stored"]
-            drops = {k: v for k, v in c.items() if k.startswith("dropped.") and v}
             level = DiagnosticStatus.OK
             problems = []
+            if new_drops:
+                level = DiagnosticStatus.WARN
+                problems.append("poses dropped since the last report: "
+                                + ", ".join(f"{k} {v}" for k, v in sorted(new_drops.items())))
             silent = [k for k in "ABC" if rates and rates.get(k, 0.0) == 0.0]
             if silent:
                 level = DiagnosticStatus.WARN

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -303,7 +304,7 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
 # --------------------------------------------------------------------------- 3. bad live input
 
 def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_env):
-    from diagnostic_msgs.msg import DiagnosticArray
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     ns = "t_bad"
     params = dict(H.FAST_CAPTURE, min_samples=5, qos_depth=5000, samples_file=str(tmp_path / "s.jsonl"),
@@ -350,6 +351,8 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
     flood_start = slow.wall[-1] + 0.3
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
+        reports: list = []  # every /diagnostics while it runs
+        diag_sub = client.node.create_subscription(DiagnosticArray, "/diagnostics", reports.append, 100)
         pub = H.start_publisher(tmp_path, plan, ros_env, name="pub_bad")
         # Wait into the flood (1 s of its 2.4 s), then ask for a calibration.
         pub.wait_for_line("publisher: started")
@@ -362,14 +365,22 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
         assert ok, msg
         assert pub.wait(60) == 0, pub.log()
         client.spin(0.5)
-        arrays = client.collect(DiagnosticArray, "/diagnostics", 2.5)
+        client.spin(2.5)
+        client.node.destroy_subscription(diag_sub)
+        arrays = [a for a in reports if H.diagnostics_values(a)]
         assert node.p.poll() is None, node.log()[-3000:]
         ok, msg = client.call(_svc(ns, "calibrate"), timeout=30)
         assert ok, msg
     finally:
         rc = node.stop()
     assert rc == 0
-    values = H.diagnostics_values([a for a in arrays if H.diagnostics_values(a)][-1])
+    values = H.diagnostics_values(arrays[-1])
+    # The status went WARN when the drops happened, naming them; summed over the reports
+    # they are the injected counts.
+    said = " ".join(a.status[0].message for a in arrays if a.status[0].level == DiagnosticStatus.WARN)
+    told = {key: sum(int(n) for n in re.findall(re.escape(key) + r" (\d+)", said))
+            for key in ("A.non_finite", "B.non_finite", "C.frame_id", "C.zero_quaternion")}
+    assert told == {"A.non_finite": 4, "B.non_finite": 2, "C.frame_id": 3, "C.zero_quaternion": 2}, said
     assert values["dropped.A.non_finite"] == "4" and values["dropped.B.non_finite"] == "2"
     assert values["dropped.C.frame_id"] == "3" and values["dropped.B.frame_id"] == "1"
     assert values["dropped.C.zero_quaternion"] == "2"
