@@ -69,6 +69,13 @@ def quat_wxyz(R: np.ndarray) -> np.ndarray:
 def _rot_from_wxyz(q: np.ndarray) -> np.ndarray:
     """Rotation matrices of (not necessarily unit) quaternions [w, x, y, z], (..., 4)."""
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    if q.ndim == 1:  # one quaternion: plain floats beat numpy's per-call cost
+        w, x, y, z = q.tolist()
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [
@@ -204,19 +211,23 @@ def kronecker_initial(
     """Linear initializer from vec(R_A R_X R_B) = (R_Z^T (x) R_Y) vec(R_C); m >= 10."""
     m = RA.shape[0]
     # kron(R_B^T, R_A)[3i+k, 3j+l] = R_B[j, i] R_A[k, l] (column-major vec convention).
-    Kb = np.einsum("mji,mkl->mikjl", RB, RA).reshape(m, 9, 9)
+    Kb = (RB.transpose(0, 2, 1)[:, :, None, :, None] * RA[:, None, :, None, :]).reshape(m, 9, 9)
     c = np.swapaxes(RC, 1, 2).reshape(m, 9)  # column-major vec(R_C)
     # Normal equations of [Kb_i, -(c_i^T (x) I_9)] [x; w] = 0. Kb_i is orthogonal, so the
     # x-block is m I; the w-block is (sum c c^T) (x) I_9 and is eliminated in closed form.
-    T = np.einsum("mj,mkr->rjk", c, Kb)  # (9, 9, 9): -N_xw reshaped [x-row, j, k]
+    # T[r, j, k] = sum_i c_i[j] Kb_i[k, r]: -N_xw reshaped [x-row, j, k] (matrix products,
+    # not multi-operand einsum: this runs on every default solve).
+    T = (c.T @ Kb.reshape(m, 81)).reshape(9, 9, 9).transpose(2, 0, 1)
     Cinv = np.linalg.pinv(c.T @ c)
-    S = m * np.eye(9) - np.einsum("rjk,jl,slk->rs", T, Cinv, T)
+    Tj = T.transpose(1, 0, 2).reshape(9, 81)  # [j, (r, k)]
+    CT = (Cinv @ Tj).reshape(9, 9, 9)  # [l, r, k]
+    S = m * np.eye(9) - np.tensordot(CT, Tj.reshape(9, 9, 9), axes=([0, 2], [0, 2]))
     _, vecs = np.linalg.eigh(S)
     x = vecs[:, 0]
     if np.linalg.det(x.reshape(3, 3).T) < 0:
         x = -x
     RX = project_to_so3(x.reshape(3, 3).T)
-    w = Cinv @ np.einsum("rjk,r->jk", T, x)  # w[j, k] = vec(K)[9j + k] = K[k, j]
+    w = Cinv @ np.tensordot(x, T, axes=(0, 0))  # w[j, k] = vec(K)[9j + k] = K[k, j]
     Kmat = w.T
     # Rearrange K = R_Z^T (x) R_Y into vec(R_Z^T) vec(R_Y)^T (row-major) and split it.
     Rr = Kmat.reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)

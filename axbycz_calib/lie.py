@@ -7,6 +7,8 @@ inside `closed_form`). A pose array is (..., 4, 4) float64, T_parent_child.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -41,6 +43,8 @@ def skew(v: np.ndarray) -> np.ndarray:
 def exp_so3(r: np.ndarray) -> np.ndarray:
     """Exponential map of eq. (21) (Rodrigues), (..., 3) -> (..., 3, 3); exact near 0."""
     r = np.asarray(r, dtype=float)
+    if r.shape == (3,):
+        return _exp_single(r)
     th2 = np.einsum("...i,...i->...", r, r)
     th = np.sqrt(th2)
     small = th < 1e-6
@@ -50,6 +54,22 @@ def exp_so3(r: np.ndarray) -> np.ndarray:
     b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
     K = skew(r)
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def _exp_single(r: np.ndarray) -> np.ndarray:
+    """`exp_so3` of one vector in plain floats (the solver's per-step updates)."""
+    x, y, z = r.tolist()
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-12:
+        a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return np.array([
+        [1 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
+        [a * z + b * x * y, 1 - b * (x * x + z * z), -a * x + b * y * z],
+        [-a * y + b * x * z, a * x + b * y * z, 1 - b * (x * x + y * y)],
+    ])
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
@@ -125,6 +145,8 @@ def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
     (trace, R00, R11, R22), which keeps the division well-conditioned.
     """
     R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3):
+        return _quat_single(R)
     shape = R.shape[:-2]
     R = R.reshape(-1, 3, 3)
     r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
@@ -150,6 +172,26 @@ def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0] *= -1.0
     return q.reshape(shape + (4,))
+
+
+def _quat_single(R: np.ndarray) -> np.ndarray:
+    """`quat_xyzw_from_matrix` for one matrix in plain floats (numpy's per-call cost
+    dominates for a single 3x3)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    tr = r00 + r11 + r22
+    k = max(range(4), key=(r00, r11, r22, tr).__getitem__)
+    if k == 3:
+        q = [r21 - r12, r02 - r20, r10 - r01, 1 + tr]
+    elif k == 0:
+        q = [1 + 2 * r00 - tr, r01 + r10, r02 + r20, r21 - r12]
+    elif k == 1:
+        q = [r01 + r10, 1 + 2 * r11 - tr, r12 + r21, r02 - r20]
+    else:
+        q = [r02 + r20, r12 + r21, 1 + 2 * r22 - tr, r10 - r01]
+    n = math.sqrt(sum(v * v for v in q))
+    if q[3] < 0:
+        n = -n
+    return np.array([v / n for v in q])
 
 
 def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
