@@ -86,29 +86,26 @@ class Observability:
         }
 
 
-def _axis_spread(rv: np.ndarray) -> tuple[float, float]:
-    """(largest rotation angle, s2/s1 of the stacked rotation vectors), via their 3x3 Gram."""
-    angles = np.sqrt(np.einsum("mi,mi->m", rv, rv))
-    ev = np.clip(np.linalg.eigvalsh(rv.T @ rv), 0.0, None)
-    return float(angles.max(initial=0.0)), float(np.sqrt(ev[1] / ev[2])) if ev[2] > 0 else 0.0
-
-
 def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
-    for name, T in (("A", A), ("C", C), ("B", B)):
+    if A.shape[0] < 2:
+        return
+    R = np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]])  # the three streams at once
+    # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas 2-4)
+    # are the same vectors rotated by R_0, so one test covers both.
+    rv = log_so3(np.swapaxes(R[:, :1], 2, 3) @ R[:, 1:])
+    biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv)).max(axis=1)
+    ev = np.clip(np.linalg.eigvalsh(np.einsum("smi,smj->sij", rv, rv)), 0.0, None)
+    spread = np.sqrt(ev[:, 1] / np.where(ev[:, 2] > 0, ev[:, 2], 1.0))
+    for s, name in enumerate("ACB"):
         who, body, base, mixed, remedy = _STREAMS[name]
-        R = T[:, :3, :3]
-        # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas
-        # 2-4) are the same vectors rotated by R_0, so one test covers both.
-        rv = log_so3(np.swapaxes(R[:1], 1, 2) @ R[1:])
-        biggest, spread = _axis_spread(rv)
-        if biggest < STILL_TOLERANCE:
+        if biggest[s] < STILL_TOLERANCE:
             advice = (
                 f"{who} ({name}) did not rotate between samples (largest change "
-                f"{np.degrees(biggest):.2f} deg), so {mixed} cannot be separated: {remedy}"
+                f"{np.degrees(biggest[s]):.2f} deg), so {mixed} cannot be separated: {remedy}"
             )
             raise DegenerateDataError(f"degenerate data: {advice}", advice)
-        if spread < AXIS_TOLERANCE:
+        if spread[s] < AXIS_TOLERANCE:
             advice = (
                 f"{who}'s rotations between samples ({name}) are all about one axis "
                 f"(fixed in {body}, and so in {base}): add samples rotated about another axis"

@@ -22,8 +22,7 @@ ROTATION_TOLERANCE = 1e-3
 _BOTTOM_TOLERANCE = 1e-9
 
 
-def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
-    """Return `T` as a float64 (m, 4, 4) array of rigid transforms or raise InputError."""
+def _as_pose_array(T: object, name: str, m: int | None) -> np.ndarray:
     try:
         arr = np.asarray(T, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -32,16 +31,26 @@ def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
         raise InputError(f"{name} has shape {arr.shape}, expected (m, 4, 4)")
     if m is not None and arr.shape[0] != m:
         raise InputError(f"{name} has {arr.shape[0]} samples but A has {m}: A, B, C must pair up")
-    bad = ~np.isfinite(arr).all(axis=(1, 2))
+    return arr
+
+
+def _check_values(arr: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """Numeric checks of stacked pose arrays (n, m, 4, 4), the first failure (in array
+    order, then sample order) raised; tiny rotation drift re-orthonormalized."""
+    def first(bad: np.ndarray) -> tuple[str, int]:
+        j, i = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        return names[j], int(i)
+
+    bad = ~np.isfinite(arr).all(axis=(2, 3))
     if bad.any():
-        i = int(np.argmax(bad))
+        name, i = first(bad)
         raise InputError(f"{name}[{i}] contains NaN or inf")
-    bottom = np.abs(arr[:, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
-    if (bottom > _BOTTOM_TOLERANCE).any():
-        i = int(np.argmax(bottom > _BOTTOM_TOLERANCE))
-        row = np.array2string(arr[i, 3], precision=6, separator=", ")
+    bottom = np.abs(arr[:, :, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=2) > _BOTTOM_TOLERANCE
+    if bottom.any():
+        name, i = first(bottom)
+        row = np.array2string(arr[names.index(name), i, 3], precision=6, separator=", ")
         raise InputError(f"{name}[{i}] bottom row is {row}, expected [0, 0, 0, 1]")
-    R = arr[:, :3, :3]
+    R = arr[:, :, :3, :3].reshape(-1, 3, 3)
     orth = np.empty(R.shape[0])
     det = np.empty(R.shape[0])
     for sl in blocks(R.shape[0]):
@@ -49,22 +58,30 @@ def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
         orth[sl] = np.abs(np.swapaxes(Rb, 1, 2) @ Rb - np.eye(3)).max(axis=(1, 2))
         # det of a 3x3 as the triple product: cheaper than LAPACK per sample
         det[sl] = np.einsum("mi,mi->m", Rb[:, 0], np.cross(Rb[:, 1], Rb[:, 2]))
-    err = np.maximum(orth, np.abs(det - 1.0))
+    err = np.maximum(orth, np.abs(det - 1.0)).reshape(arr.shape[:2])
     if (err > ROTATION_TOLERANCE).any():
-        i = int(np.argmax(err > ROTATION_TOLERANCE))
+        name, i = first(err > ROTATION_TOLERANCE)
+        k = names.index(name) * arr.shape[1] + i
         raise InputError(
-            f"{name}[{i}] rotation block is not a rotation (max|R^T R - I| = {orth[i]:.3g}, "
-            f"det = {det[i]:.6g}; tolerance {ROTATION_TOLERANCE:g})"
+            f"{name}[{i}] rotation block is not a rotation (max|R^T R - I| = {orth[k]:.3g}, "
+            f"det = {det[k]:.6g}; tolerance {ROTATION_TOLERANCE:g})"
         )
     drift = err > 1e-12
     if drift.any():
         arr = arr.copy()
-        arr[drift, :3, :3] = project_to_so3(R[drift])
+        arr[drift, :3, :3] = project_to_so3(arr[drift, :3, :3])
     return arr
+
+
+def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
+    """Return `T` as a float64 (m, 4, 4) array of rigid transforms or raise InputError."""
+    return _check_values(_as_pose_array(T, name, m)[None], (name,))[0]
 
 
 def check_poses(A: object, B: object, C: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate the three pose arrays of AXB = YCZ together (same length, rigid transforms)."""
-    A = check_pose_array(A, "A")
+    A = _as_pose_array(A, "A", None)
     m = A.shape[0]
-    return A, check_pose_array(B, "B", m), check_pose_array(C, "C", m)
+    stacked = np.stack([A, _as_pose_array(B, "B", m), _as_pose_array(C, "C", m)])
+    checked = _check_values(stacked, ("A", "B", "C"))
+    return checked[0], checked[1], checked[2]
