@@ -225,6 +225,7 @@ def build_node_class():
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.task import Future
     from rcl_interfaces.msg import SetParametersResult
@@ -291,20 +292,27 @@ def build_node_class():
             self.create_service(Trigger, "~/reset", self._on_reset, callback_group=self._service_group)
             self.create_service(Trigger, "~/save", self._on_save, callback_group=self._service_group)
 
+            # rclpy adds two QoS-event waitables to every publisher and subscription, and its
+            # executor rebuilds the wait set from all of them for every message taken (the
+            # largest cost of intake, by profile). The inputs keep theirs (they warn about a
+            # publisher with incompatible QoS); the outputs and the tf listener do without.
+            quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
+            quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
             self._pose_pubs = {
-                key: self.create_publisher(PoseWithCovarianceStamped, f"~/{name}", latched)
+                key: self.create_publisher(PoseWithCovarianceStamped, f"~/{name}", latched,
+                                           event_callbacks=quiet_pub)
                 for key, name in RESULT_TOPICS.items()
             }
-            self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub)
             self._tf = TfTree()
             self._tf_pub = None
             if self._tf_type is not None:
-                self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", latched)
+                self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", latched, event_callbacks=quiet_pub)
                 self.create_subscription(self._tf_type, "/tf", lambda m: self._tf.add(m.transforms, "/tf"),
-                                         tf_qos, callback_group=self._tf_group)
+                                         tf_qos, callback_group=self._tf_group, event_callbacks=quiet_sub)
                 self.create_subscription(self._tf_type, "/tf_static",
                                          lambda m: self._tf.add(m.transforms, "/tf_static"),
-                                         tf_static_qos, callback_group=self._tf_group)
+                                         tf_static_qos, callback_group=self._tf_group, event_callbacks=quiet_sub)
             elif s.publish_tf:
                 self.get_logger().warning(
                     f"tf2_msgs is not importable ({self._tf_missing}): X, Y, Z will NOT be published on "
