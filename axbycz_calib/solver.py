@@ -533,6 +533,25 @@ def quick_fit(A, B, C, iterations: int = 2) -> tuple[np.ndarray, np.ndarray, np.
     return _solve_translations(A, B, C, RX, RY, RZ)
 
 
+def _check_given_init(A, B, C, method: str, noise, rot: np.ndarray) -> list[str]:
+    """A user's initial value may lead to a local minimum (the paper's Fig. 9: about half
+    of random starts do): compare with the closed-form start and say so if it fits better."""
+    try:
+        with np.errstate(divide="raise", invalid="raise", over="raise"):
+            X, Y, Z = _fit(A, B, C, method, "auto", noise)[:3]
+    except (CalibrationError, FloatingPointError, np.linalg.LinAlgError):
+        return []
+    alt = residuals(A, B, C, X, Y, Z)[0]
+    given_rms, alt_rms = float(np.sqrt(np.mean(rot**2))), float(np.sqrt(np.mean(alt**2)))
+    if alt_rms < 0.5 * given_rms:
+        return [
+            f"the given initial value led to a local minimum: the closed-form start fits "
+            f"{given_rms / max(alt_rms, 1e-300):.3g}x better (rotation residual RMS "
+            f"{np.degrees(alt_rms):.3g} deg against {np.degrees(given_rms):.3g} deg); use init='auto'"
+        ]
+    return []
+
+
 def calibrate(
     A: Sequence | np.ndarray,
     B: Sequence | np.ndarray,
@@ -599,6 +618,8 @@ def calibrate(
     rot, trans = residuals(A, B, C, X, Y, Z)
     if not conv:
         warnings.append(f"{method} refinement stopped after {it} iterations without meeting its tolerance")
+    if init_used == "given" and Ai.shape[0] >= 5:
+        warnings.extend(_check_given_init(Ai, Bi, Ci, method, noise, rot[inliers]))
     return CalibrationResult(
         X=X, Y=Y, Z=Z, method=method, init=init_used, iterations=it, converged=conv,
         rotation_residuals=rot, translation_residuals=trans, inliers=inliers,

@@ -217,6 +217,19 @@ def test_lemma5_translation_unsolvable():
     assert "condition" in str(e.value)
 
 
+def test_bad_given_init_is_flagged(noisy):
+    far = tuple(make_pose(exp_so3(np.array(v)) @ T[:3, :3], T[:3, 3]) for v, T in zip(
+        ([2.5, 0.0, 0.0], [0.0, 2.8, 0.0], [0.0, 0.0, -2.6]), TRUTH))
+    r = calibrate(noisy.A, noisy.B, noisy.C, init=far)
+    good = calibrate(noisy.A, noisy.B, noisy.C)
+    # This start ends about a half turn off (a local minimum): the result must say so.
+    assert _errors(r, (noisy.X, noisy.Y, noisy.Z))[0] > np.radians(90)
+    assert any("local minimum" in w and "init='auto'" in w for w in r.warnings)
+    near = calibrate(noisy.A, noisy.B, noisy.C, init=(good.X, good.Y, good.Z))
+    assert not near.warnings
+    assert np.abs(near.X - good.X).max() < 1e-9
+
+
 def test_three_samples_from_given_init(clean):
     r = calibrate(clean.A[:3], clean.B[:3], clean.C[:3], init=TRUTH)
     assert _errors(r)[0] < 1e-9
