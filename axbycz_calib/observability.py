@@ -147,20 +147,26 @@ def stacked_J(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
     return J, p
 
 
-def normal_matrices(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """F~^T F~, F~^T c~ (eq. 33-36) and J~^T J~, J~^T p~ (eq. 42-45), summed block-wise."""
+def rotation_normal(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
+    """F~^T F~ and F~^T c~ of eq. (33)-(36), summed block-wise."""
     FF, Fc = np.zeros((9, 9)), np.zeros(9)
-    JJ, Jp = np.zeros((9, 9)), np.zeros(9)
     for sl in blocks(A.shape[0]):
         F, c = stacked_F(A[sl], B[sl], C[sl], RX, RY, RZ)
         F, c = F.reshape(-1, 9), c.reshape(-1)
         FF += F.T @ F
         Fc += F.T @ c
+    return FF, Fc
+
+
+def translation_normal(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
+    """J~^T J~ and J~^T p~ of eq. (42)-(45), summed block-wise."""
+    JJ, Jp = np.zeros((9, 9)), np.zeros(9)
+    for sl in blocks(A.shape[0]):
         J, p = stacked_J(A[sl], B[sl], C[sl], RX, RY)
         J, p = J.reshape(-1, 9), p.reshape(-1)
         JJ += J.T @ J
         Jp += J.T @ p
-    return FF, Fc, JJ, Jp
+    return JJ, Jp
 
 
 def _singular_values(N: np.ndarray) -> np.ndarray:
@@ -171,7 +177,8 @@ def _singular_values(N: np.ndarray) -> np.ndarray:
 
 def observability(A, B, C, X, Y, Z) -> Observability:
     """Singular values of F~ and J~ at (X, Y, Z)."""
-    FF, _, JJ, _ = normal_matrices(A, B, C, X[:3, :3], Y[:3, :3], Z[:3, :3])
+    FF, _ = rotation_normal(A, B, C, X[:3, :3], Y[:3, :3], Z[:3, :3])
+    JJ, _ = translation_normal(A, B, C, X[:3, :3], Y[:3, :3])
     return Observability(_singular_values(FF), _singular_values(JJ))
 
 
@@ -191,7 +198,8 @@ def check_observability(A, B, C, X, Y, Z, obs: Observability) -> None:
     t = obs.translation_singular_values
     if s[-1] >= CONDITION_TOLERANCE * s[0] and t[-1] >= CONDITION_TOLERANCE * t[0]:
         return
-    FF, _, JJ, _ = normal_matrices(A, B, C, RX, RY, RZ)
+    FF, _ = rotation_normal(A, B, C, RX, RY, RZ)
+    JJ, _ = translation_normal(A, B, C, RX, RY)
     if s[-1] < CONDITION_TOLERANCE * s[0]:
         who = _weakest_unknown(FF)
         advice = (

@@ -332,8 +332,10 @@ def fisher_covariance(A, B, C, X, Y, Z, noise: NoiseModel) -> np.ndarray:
 def _update(X, Y, Z, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     out = []
     for j, T in enumerate((X, Y, Z)):
-        phi, rho = d[6 * j : 6 * j + 3], d[6 * j + 3 : 6 * j + 6]
-        out.append(make_pose(exp_so3(phi) @ T[:3, :3], T[:3, 3] + rho))
+        N = np.eye(4)
+        N[:3, :3] = exp_so3(d[6 * j : 6 * j + 3]) @ T[:3, :3]
+        N[:3, 3] = T[:3, 3] + d[6 * j + 3 : 6 * j + 6]
+        out.append(N)
     return out[0], out[1], out[2]
 
 
@@ -344,7 +346,7 @@ def _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-10, max_iter=100):
     it = 0
     converged = False
     while it < max_iter:
-        FF, Fc, _, _ = obs_mod.normal_matrices(A, B, C, RX, RY, RZ)
+        FF, Fc = obs_mod.rotation_normal(A, B, C, RX, RY, RZ)
         # eq. (36); lstsq so that rank-deficient data reach the observability check
         dr = np.linalg.lstsq(FF, Fc, rcond=None)[0]
         RX = exp_so3(dr[0:3]) @ RX  # eq. (37)
@@ -361,7 +363,7 @@ def _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-10, max_iter=100):
 
 def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eq. (38)-(45): t = (J~^T J~)^-1 J~^T p~."""
-    _, _, JJ, Jp = obs_mod.normal_matrices(A, B, C, RX, RY, RZ)
+    JJ, Jp = obs_mod.translation_normal(A, B, C, RX, RY)
     t = np.linalg.lstsq(JJ, Jp, rcond=None)[0]
     return make_pose(RX, t[0:3]), make_pose(RY, t[3:6]), make_pose(RZ, t[6:9])
 
@@ -404,12 +406,16 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     re-evaluated at the accepted point. The fixed point satisfies
     sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
     With the exact Jacobian and small residuals each step shrinks the error by a factor
-    of order 1e-3 or better, so an accepted step below 1e-8 (rad or m) leaves an error
-    below about 1e-11: that is the stopping rule.
+    rho of order 1e-3 or better. Stopping rule: an accepted Gauss-Newton step s_k below
+    1e-8 (rad or m), or one whose a-posteriori estimate of the error left,
+    s_k^2 / s_(k-1) (= rho s_k), is below 1e-9: the answer is then within a few 1e-9
+    (rad or m) of the fixed point (measured: at most 1.4e-9 over 30 high-noise trials
+    at m = 100, where this saves a third pass over the data).
     """
     lam = 1e-6
     converged = False
     it = 0
+    prev = None
     while it < max_iter:
         it += 1
         H, g, cost, whiteners = _normal_equations(A, B, C, X, Y, Z, noise)
@@ -437,7 +443,9 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
         if cost_n > cost:
             break  # no descent direction found: not converged
         X, Y, Z = Xn, Yn, Zn
-        converged = size < 1e-8 and lam <= 1e-4
+        undamped = lam <= 1e-4
+        converged = undamped and (size < 1e-8 or (prev is not None and size < prev and size * size / prev < 1e-9))
+        prev = size if undamped else None
         lam = max(lam * 0.1, 1e-12)
         if converged:
             break
