@@ -28,13 +28,14 @@ OpenCV correspondences (checked in test/test_baselines.py):
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from .errors import DegenerateDataError, InputError, NotEnoughSamplesError
 from .lie import exp_so3, invert, log_so3, make_pose, matrix_from_quat_xyzw, project_to_so3
 from .lie import quat_xyzw_from_matrix, skew
+from .validate import check_pose_array
 
 __all__ = [
     "relative_motions",
@@ -50,16 +51,8 @@ _DEGENERATE_RATIO = 1e-12
 
 
 def _poses(T: Any, name: str, minimum: int) -> np.ndarray:
-    """(n, 4, 4) finite float64 array or a one-line InputError / NotEnoughSamplesError."""
-    try:
-        T = np.asarray(T, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name}: not a numeric array of poses ({exc})") from None
-    if T.ndim != 3 or T.shape[1:] != (4, 4):
-        raise InputError(f"{name}: expected shape (n, 4, 4), got {T.shape}")
-    bad = ~np.isfinite(T).all(axis=(1, 2))
-    if bad.any():
-        raise InputError(f"{name}: non-finite values in sample {int(np.argmax(bad))}")
+    """(n, 4, 4) rigid transforms (`validate.check_pose_array`) with at least `minimum`."""
+    T = check_pose_array(T, name)
     if T.shape[0] < minimum:
         raise NotEnoughSamplesError(
             f"{name}: {T.shape[0]} samples, at least {minimum} are needed"

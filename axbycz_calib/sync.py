@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, insort
-from collections import deque
 from typing import Callable, NamedTuple, Sequence
 
 __all__ = ["Triplet", "Synchronizer", "interpolate_pose", "JUMP_BACK", "HORIZON"]

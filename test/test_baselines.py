@@ -170,11 +170,11 @@ def test_axyb_one_axis_is_degenerate(method):
 
 def test_bad_input_messages(scene):
     A1, B1, C1 = scene["set1"]
-    with pytest.raises(InputError, match=r"shape \(n, 4, 4\)"):
+    with pytest.raises(InputError, match=r"shape \(\d+, 3, 4\), expected \(m, 4, 4\)"):
         bl.hand_eye_axxb(A1[:, :3], B1)
     bad = A1.copy()
     bad[4, 0, 3] = np.nan
-    with pytest.raises(InputError, match="sample 4"):
+    with pytest.raises(InputError, match=r"A\[4\] contains NaN or inf"):
         bl.two_step((bad, B1, C1), scene["set2"])
     with pytest.raises(NotEnoughSamplesError, match="at least 3"):
         bl.robot_world_axyb(A1[:2], B1[:2])

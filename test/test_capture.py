@@ -9,7 +9,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from axbycz_calib.capture import CapturePolicy, average_poses

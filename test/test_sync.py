@@ -3,10 +3,8 @@ out-of-order stamps, backward time jumps, bounded memory."""
 
 from __future__ import annotations
 
-import random
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from axbycz_calib.sync import MAX_PENDING, MAX_WINDOW, WAIT, Synchronizer, interpolate_pose
@@ -197,7 +195,7 @@ def test_bounded_memory_and_timeout():
 def test_flush_decides_the_tail():
     msgs, _ = three_streams(duration=2.0)
     s = Synchronizer()
-    trips = feed(s, msgs)
+    feed(s, msgs)
     left = s.pending()
     tail = s.flush()
     assert s.pending() == 0 and len(tail) + s.dropped_triplets >= left
