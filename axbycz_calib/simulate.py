@@ -14,6 +14,10 @@ three ways of drawing samples the benchmark and the tests use:
   only pairs in which the marker lies inside the tracker's field of view and range (the
   Section III-B text); vectorized rejection sampling.
 
+The tracker's measuring volume (``ViewLimits``, ``in_view``) and that rejection sampler
+(``sample_joint_pairs``, joint angles) live here once; ``puma_samples`` turns its draws into
+poses and ``streams`` uses the joint angles to plan moves (and ``in_view`` per message).
+
 Units are SI (m, rad) throughout; poses are (m, 4, 4) float64, T_parent_child:
 A = T_sensorbase_hand, X = T_hand_tracker, B = T_tracker_marker, Y = T_sensorbase_markerbase,
 C = T_markerbase_flange, Z = T_flange_marker.
@@ -21,8 +25,9 @@ C = T_markerbase_flange, Z = T_flange_marker.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING, Sequence, Union
 
 import numpy as np
 
@@ -41,6 +46,7 @@ __all__ = [
     "PAPER_NOISE",
     "NoiseLevel",
     "SimData",
+    "ViewLimits",
     "puma560_fk",
     "rot_x",
     "rot_y",
@@ -50,6 +56,8 @@ __all__ = [
     "add_noise",
     "paper_samples",
     "paper_nonsimultaneous",
+    "in_view",
+    "sample_joint_pairs",
     "puma_samples",
 ]
 
@@ -437,6 +445,94 @@ def paper_nonsimultaneous(
     return set1, set2
 
 
+@dataclass(frozen=True)
+class ViewLimits:
+    """The tracker's measuring volume: the marker position p in the tracker frame lies
+    within a cone of full angle ``fov_deg`` about +z and ``min_range <= |p| <= max_range``
+    [m]; with ``marker_fov_deg`` the marker's +z must also face the tracker within half
+    that angle."""
+
+    fov_deg: float = 90.0
+    min_range: float = 0.2
+    max_range: float = 3.0
+    marker_fov_deg: float | None = None
+
+
+def in_view(B: np.ndarray, view: ViewLimits) -> np.ndarray:
+    """(n,) bool: marker pose B = T_eye_marker (n, 4, 4) inside the tracker's view.
+
+    The acceptance test of the rejection sampler below; ``streams`` also applies it to
+    every tracker message while the robots move.
+    """
+    p = B[..., :3, 3]
+    r = np.linalg.norm(p, axis=-1)
+    cos_half = math.cos(math.radians(view.fov_deg) / 2.0)
+    ok = (r >= view.min_range) & (r <= view.max_range) & (p[..., 2] >= cos_half * r)
+    if view.marker_fov_deg is not None:
+        # Marker +z in tracker coordinates is B's third column; it faces the tracker
+        # when it points back along -p.
+        cos_mark = math.cos(math.radians(view.marker_fov_deg) / 2.0)
+        ok &= -np.einsum("...i,...i->...", B[..., :3, 2], p) >= cos_mark * r
+    return ok
+
+
+def _draw_in_view(
+    rng: np.random.Generator,
+    n: int,
+    truth: Sequence[np.ndarray],
+    view: ViewLimits,
+    qlim: np.ndarray,
+    max_draws: int,
+    min_batch: int,
+    where: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rejection sampler: (q_sensor, q_marker, A, C) of n in-view pairs.
+
+    Draw order per batch of max(min_batch, 8 n) candidates: sensor arm's joints (batch, 6),
+    then the marker arm's. The poses are returned too so callers need not redo the FK.
+    """
+    X, Y, Z = (np.asarray(T, dtype=float) for T in truth)
+    qlim = np.asarray(qlim, dtype=float)
+    lo, span = qlim[:, 0], qlim[:, 1] - qlim[:, 0]
+    keep: list[tuple[np.ndarray, ...]] = []
+    found = drawn = 0
+    batch = max(min_batch, 8 * n)
+    while found < n:
+        if drawn >= max_draws:
+            raise InputError(
+                f"{where}: only {found} of {n} joint configurations out of {drawn} random draws put "
+                f"the marker inside the tracker's view (fov {view.fov_deg} deg, range {view.min_range}-"
+                f"{view.max_range} m): widen the field of view or the range"
+            )
+        qa = lo + span * rng.random((batch, 6))
+        qc = lo + span * rng.random((batch, 6))
+        A, C = puma560_fk(qa), puma560_fk(qc)
+        ok = in_view(_b_from(A, C, X, Y, Z), view)
+        keep.append((qa[ok], qc[ok], A[ok], C[ok]))
+        found += int(ok.sum())
+        drawn += batch
+    qa, qc, A, C = (np.concatenate(parts)[:n] for parts in zip(*keep))
+    return qa, qc, A, C
+
+
+def sample_joint_pairs(
+    rng: np.random.Generator,
+    n: int,
+    truth: Sequence[np.ndarray] = TRUTH_TABLE_I,
+    view: ViewLimits = ViewLimits(),
+    qlim: np.ndarray = PUMA560_QLIM,
+    max_draws: int = 5_000_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """n joint configuration pairs (q_sensor, q_marker), each (n, 6) rad, uniform within
+    ``qlim`` and kept only when the marker is in view (rejection sampling, vectorized).
+
+    The streams simulator needs the joint angles to interpolate moves in joint space;
+    ``puma_samples`` uses the same sampler for poses.
+    """
+    qa, qc, _, _ = _draw_in_view(rng, n, truth, view, qlim, max_draws, 512, "simulator")
+    return qa, qc
+
+
 def puma_samples(
     rng: np.random.Generator | int | None,
     m: int,
@@ -454,45 +550,18 @@ def puma_samples(
 
     Both arms draw joint angles uniformly within ``qlim``; the tracker sits on the sensor
     arm's hand (frame hand * X), the marker on the marker arm's flange (flange * Z). A pair
-    is kept only when the marker is inside the tracker's view: its position in the tracker
-    frame, p = t_B, lies within ``fov_deg`` (full cone angle) of the tracker's +z axis and
-    ``min_range <= |p| <= max_range`` [m]. With ``marker_fov_deg`` the marker must also face
-    the tracker: the angle between the marker's +z axis and the direction back to the
-    tracker is at most marker_fov_deg / 2. Candidates are drawn in vectorized batches.
+    is kept only when the marker is inside the tracker's view (``in_view``): its position in
+    the tracker frame, p = t_B, lies within ``fov_deg`` (full cone angle) of the tracker's
+    +z axis and ``min_range <= |p| <= max_range`` [m]. With ``marker_fov_deg`` the marker
+    must also face the tracker: the angle between the marker's +z axis and the direction
+    back to the tracker is at most marker_fov_deg / 2. Candidates are drawn in vectorized
+    batches (the sampler of ``sample_joint_pairs``, batches of at least 256), then noise as
+    in ``paper_samples``.
     """
     rng = _rng(rng)
     m = _check_m(m, "puma_samples")
     lv = resolve_level(level)
     X, Y, Z = (np.array(T, dtype=float) for T in truth)
-    qlim = np.asarray(qlim, dtype=float)
-    cos_half = np.cos(np.deg2rad(fov_deg) / 2.0)
-    cos_mark = None if marker_fov_deg is None else np.cos(np.deg2rad(marker_fov_deg) / 2.0)
-    keep_A: list[np.ndarray] = []
-    keep_C: list[np.ndarray] = []
-    found = drawn = 0
-    batch = max(256, 8 * m)
-    while found < m:
-        if drawn >= max_draws:
-            raise InputError(
-                f"puma_samples: only {found} of {m} configurations out of {drawn} random draws put "
-                f"the marker inside the tracker's view (fov {fov_deg} deg, range {min_range}-{max_range} m): "
-                "widen the field of view or the range"
-            )
-        qa = qlim[:, 0] + (qlim[:, 1] - qlim[:, 0]) * rng.random((batch, 6))
-        qc = qlim[:, 0] + (qlim[:, 1] - qlim[:, 0]) * rng.random((batch, 6))
-        A, C = puma560_fk(qa), puma560_fk(qc)
-        B = _b_from(A, C, X, Y, Z)
-        p = B[:, :3, 3]
-        r = np.linalg.norm(p, axis=1)
-        ok = (r >= min_range) & (r <= max_range) & (p[:, 2] >= cos_half * r)
-        if cos_mark is not None:
-            # Marker +z in tracker coordinates is B's third column; it faces the tracker
-            # when it points back along -p.
-            ok &= -np.einsum("ni,ni->n", B[:, :3, 2], p) >= cos_mark * r
-        keep_A.append(A[ok])
-        keep_C.append(C[ok])
-        found += int(ok.sum())
-        drawn += batch
-    A_true = np.concatenate(keep_A)[:m]
-    C_true = np.concatenate(keep_C)[:m]
+    view = ViewLimits(fov_deg, min_range, max_range, marker_fov_deg)
+    _, _, A_true, C_true = _draw_in_view(rng, m, (X, Y, Z), view, qlim, max_draws, 256, "puma_samples")
     return _finish(rng, A_true, C_true, (X, Y, Z), lv, gaussian)

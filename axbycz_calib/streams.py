@@ -7,7 +7,8 @@ per-message jitter, tracker dropouts, gross outliers, a time offset and jitter o
 tracker stamps), the serialization of ``geometry_msgs/msg/PoseStamped`` as CDR bytes
 (vectorized, byte-identical to rosbags' serializer), and writing them to a rosbag2 bag
 (MCAP by default) with ``rosbags`` plus the ground-truth YAML (schema of ``result.py``).
-The kinematics, Table I truth and Table II noise come from ``simulate``; no rclpy here.
+The kinematics, Table I truth, Table II noise, the tracker's view test and the in-view
+joint-pair sampler come from ``simulate``; no rclpy here.
 
 Streams (T_parent_child, header.frame_id = parent):
   A  /sensor_robot/flange_pose  T_sensorbase_hand   = fk(q_sensor(t))
@@ -46,8 +47,20 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 
 from .errors import InputError
-from .lie import exp_so3, invert, log_so3, quat_xyzw_from_matrix
-from .simulate import PAPER_NOISE, PUMA560_QLIM, TRUTH_TABLE_I, NoiseLevel, add_noise, puma560_fk
+from .lie import exp_so3, log_so3, quat_xyzw_from_matrix
+# ViewLimits, in_view and sample_joint_pairs live in simulate (one rejection sampler for
+# puma_samples and the streams) and are re-exported here, where callers have used them.
+from .simulate import (
+    PAPER_NOISE,
+    TRUTH_TABLE_I,
+    NoiseLevel,
+    ViewLimits,
+    _b_from,
+    add_noise,
+    in_view,
+    puma560_fk,
+    sample_joint_pairs,
+)
 
 __all__ = [
     "STREAMS",
@@ -127,19 +140,6 @@ DEFAULT_FRAMES: dict[str, str] = {
 }
 #: header.frame_id of each stream = the parent frame of its pose.
 _PARENT = {"A": "sensor_base_frame", "B": "eye_frame", "C": "marker_base_frame"}
-
-
-@dataclass(frozen=True)
-class ViewLimits:
-    """The tracker's measuring volume (as ``simulate.puma_samples``): the marker position p
-    in the tracker frame lies within a cone of full angle ``fov_deg`` about +z and
-    ``min_range <= |p| <= max_range`` [m]; with ``marker_fov_deg`` the marker's +z must
-    also face the tracker within half that angle."""
-
-    fov_deg: float = 90.0
-    min_range: float = 0.2
-    max_range: float = 3.0
-    marker_fov_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -230,62 +230,8 @@ class StreamSettings:
         return self
 
 
-def in_view(B: np.ndarray, view: ViewLimits) -> np.ndarray:
-    """(n,) bool: marker pose B = T_eye_marker (n, 4, 4) inside the tracker's view.
-
-    The same acceptance test as ``simulate.puma_samples`` (its code has it inline), also
-    applied here to every tracker message while the robots move.
-    """
-    p = B[..., :3, 3]
-    r = np.linalg.norm(p, axis=-1)
-    cos_half = math.cos(math.radians(view.fov_deg) / 2.0)
-    ok = (r >= view.min_range) & (r <= view.max_range) & (p[..., 2] >= cos_half * r)
-    if view.marker_fov_deg is not None:
-        cos_mark = math.cos(math.radians(view.marker_fov_deg) / 2.0)
-        ok &= -np.einsum("...i,...i->...", B[..., :3, 2], p) >= cos_mark * r
-    return ok
-
-
 def _b_true(A: np.ndarray, C: np.ndarray, truth: Sequence[np.ndarray]) -> np.ndarray:
-    X, Y, Z = truth
-    return invert(X) @ invert(A) @ (Y @ C @ Z)  # eq. (1) solved for B
-
-
-def sample_joint_pairs(
-    rng: np.random.Generator,
-    n: int,
-    truth: Sequence[np.ndarray] = TRUTH_TABLE_I,
-    view: ViewLimits = ViewLimits(),
-    qlim: np.ndarray = PUMA560_QLIM,
-    max_draws: int = 5_000_000,
-) -> tuple[np.ndarray, np.ndarray]:
-    """n joint configuration pairs (q_sensor, q_marker), each (n, 6) rad, uniform within
-    ``qlim`` and kept only when the marker is in view (rejection sampling, vectorized).
-
-    ``simulate.puma_samples`` draws the same way but returns poses only; the streams need
-    the joint angles to interpolate moves in joint space.
-    """
-    truth = [np.asarray(T, dtype=float) for T in truth]
-    lo, span = qlim[:, 0], qlim[:, 1] - qlim[:, 0]
-    qa_keep: list[np.ndarray] = []
-    qc_keep: list[np.ndarray] = []
-    found = drawn = 0
-    batch = max(512, 8 * n)
-    while found < n:
-        if drawn >= max_draws:
-            raise InputError(
-                f"simulator: only {found} of {n} joint configurations out of {drawn} draws put the "
-                f"marker in the tracker's view (fov {view.fov_deg} deg, range {view.min_range}-"
-                f"{view.max_range} m): widen the view"
-            )
-        qa = lo + span * rng.random((batch, 6))
-        qc = lo + span * rng.random((batch, 6))
-        ok = in_view(_b_true(puma560_fk(qa), puma560_fk(qc), truth), view)
-        qa_keep.append(qa[ok])
-        qc_keep.append(qc[ok])
-        found += int(ok.sum())
-        drawn += batch
-    return np.concatenate(qa_keep)[:n], np.concatenate(qc_keep)[:n]
+    return _b_from(A, C, *truth)  # eq. (1) solved for B
 
 
 @dataclass
