@@ -36,6 +36,8 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from . import params as P
+from .result import summary_line
+from .tftree import TfTree
 from .errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
 
 __all__ = ["CalibrationNode", "main", "NODE_NAME", "TfTree", "summary_line"]
@@ -50,120 +52,6 @@ RESULT_TOPICS = {"Y": "robot_robot", "X": "hand_eye", "Z": "tool_flange"}
 #: (both are perturbations in the parent frame: R -> Exp(phi) R, t -> t + rho), so the
 #: message covariance is the block with its two halves swapped.
 _ROS_COV_ORDER = (3, 4, 5, 0, 1, 2)
-
-
-# --------------------------------------------------------------------------- summary text
-
-def _fmt3(values: Sequence[float], fmt: str) -> str:
-    return "[" + ", ".join(format(float(v), fmt) for v in values) + "]"
-
-
-def summary_line(record: Any) -> str:
-    """The one-line answer of a successful ``~/calibrate``: X, Y, Z in mm and deg (rpy),
-    residual RMS, inliers n/m, 1-sigma."""
-    from .result import rpy_deg
-
-    parts = []
-    for key in ("X", "Y", "Z"):
-        tr = record.transforms[key]
-        t_mm = tr.matrix[:3, 3] * 1000.0
-        rpy = rpy_deg(tr.matrix)
-        sig = ""
-        if tr.sigma_rotation is not None and tr.sigma_translation is not None:
-            sig = f" (1-sigma {tr.sigma_translation * 1000:.2f} mm, {math.degrees(tr.sigma_rotation):.3f} deg)"
-        parts.append(
-            f"{key} {tr.description} {tr.parent}->{tr.child}: t {_fmt3(t_mm, '.2f')} mm, "
-            f"rpy {_fmt3(rpy, '.3f')} deg{sig}"
-        )
-    res = record.residuals
-    rms = (
-        f"residual RMS {math.degrees(res.get('rotation_rms', float('nan'))):.3f} deg, "
-        f"{res.get('translation_rms', float('nan')) * 1000:.2f} mm"
-    )
-    return (
-        f"calibrated: {'; '.join(parts)}; {rms}; inliers {record.inliers}/{record.samples_used}"
-    )
-
-
-# --------------------------------------------------------------------------- tf tree bookkeeping
-
-class TfTree:
-    """Parent of every child frame seen on /tf and /tf_static (from other publishers), to
-    refuse a publication that would give a frame a second parent or close a loop.
-
-    Plain bookkeeping, thread-safe. Our own transforms come back to us over DDS; they are
-    recognised by value (frames, translation and rotation exactly as we sent them: DDS
-    carries float64 bit for bit) and left out.
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._parents: dict[str, tuple[str, str]] = {}  # child -> (parent, topic)
-        self._own: set[tuple] = set()
-
-    @staticmethod
-    def _key(t: Any) -> tuple:
-        tr, q = t.transform.translation, t.transform.rotation
-        return (t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/"),
-                tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w)
-
-    def mark_own(self, transforms: Sequence[Any]) -> None:
-        with self._lock:
-            for t in transforms:
-                self._own.add(self._key(t))
-
-    def add(self, transforms: Sequence[Any], topic: str) -> None:
-        with self._lock:
-            for t in transforms:
-                key = self._key(t)
-                if key in self._own:
-                    continue
-                parent, child = key[0], key[1]
-                if child:
-                    self._parents[child] = (parent, topic)
-
-    def conflicts(self, edges: Sequence[tuple[str, str]]) -> list[str]:
-        """Why adding these (parent, child) edges would break the tree (empty list: fine)."""
-        with self._lock:
-            parents = {c: p for c, (p, _) in self._parents.items()}
-            where = {c: topic for c, (_, topic) in self._parents.items()}
-        problems = []
-        for parent, child in edges:
-            if parent == child:
-                problems.append(f"'{child}' would be its own parent")
-                continue
-            old = parents.get(child)
-            if old is not None and old != parent:
-                problems.append(
-                    f"frame '{child}' already has parent '{old}' on {where.get(child, 'this node')}: "
-                    f"publishing '{parent}' -> '{child}' would give it a second parent"
-                )
-                continue
-            # A loop: the child is already an ancestor of the parent.
-            node, seen = parent, set()
-            while node in parents and node not in seen:
-                seen.add(node)
-                node = parents[node]
-                if node == child:
-                    chain = [parent]
-                    n = parent
-                    while n != child:
-                        n = parents[n]
-                        chain.append(n)
-                    problems.append(
-                        f"'{parent}' -> '{child}' would close a loop ('{child}' is already an ancestor "
-                        f"of '{parent}': {' <- '.join(chain)})"
-                    )
-                    break
-            else:
-                parents[child] = parent
-                where.setdefault(child, "this node")
-                continue
-        return problems
-
-    def known_frames(self) -> int:
-        with self._lock:
-            return len(self._parents)
 
 
 # --------------------------------------------------------------------------- the node

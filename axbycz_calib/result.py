@@ -69,6 +69,7 @@ __all__ = [
     "write_result",
     "read_result",
     "rpy_deg",
+    "summary_line",
     "static_transform_publisher_command",
     "urdf_joint_snippet",
     "compare",
@@ -590,3 +591,34 @@ def format_comparison(movements: Sequence[Movement], previous_name: str = "previ
         if m.frames_changed:
             lines.append(f"    note: {m.frames_changed}")
     return lines
+
+
+# ------------------------------------------------------------ one-line summary
+
+def _fmt3(values: Sequence[float], fmt: str) -> str:
+    return "[" + ", ".join(format(float(v), fmt) for v in values) + "]"
+
+
+def summary_line(record: Any) -> str:
+    """The one-line answer of a successful ``~/calibrate``: X, Y, Z in mm and deg (rpy),
+    residual RMS, inliers n/m, 1-sigma."""
+    parts = []
+    for key in ("X", "Y", "Z"):
+        tr = record.transforms[key]
+        t_mm = tr.matrix[:3, 3] * 1000.0
+        rpy = rpy_deg(tr.matrix)
+        sig = ""
+        if tr.sigma_rotation is not None and tr.sigma_translation is not None:
+            sig = f" (1-sigma {tr.sigma_translation * 1000:.2f} mm, {math.degrees(tr.sigma_rotation):.3f} deg)"
+        parts.append(
+            f"{key} {tr.description} {tr.parent}->{tr.child}: t {_fmt3(t_mm, '.2f')} mm, "
+            f"rpy {_fmt3(rpy, '.3f')} deg{sig}"
+        )
+    res = record.residuals
+    rms = (
+        f"residual RMS {math.degrees(res.get('rotation_rms', float('nan'))):.3f} deg, "
+        f"{res.get('translation_rms', float('nan')) * 1000:.2f} mm"
+    )
+    return (
+        f"calibrated: {'; '.join(parts)}; {rms}; inliers {record.inliers}/{record.samples_used}"
+    )

@@ -1,0 +1,91 @@
+"""Bookkeeping of the tf tree seen on /tf and /tf_static: refuse a second parent or a loop.
+
+Plain Python (the node feeds it the TransformStamped messages it receives), so the rules
+are testable without ROS.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any, Sequence
+
+__all__ = ["TfTree"]
+
+
+class TfTree:
+    """Parent of every child frame seen on /tf and /tf_static (from other publishers), to
+    refuse a publication that would give a frame a second parent or close a loop.
+
+    Plain bookkeeping, thread-safe. Our own transforms come back to us over DDS; they are
+    recognised by value (frames, translation and rotation exactly as we sent them: DDS
+    carries float64 bit for bit) and left out.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._parents: dict[str, tuple[str, str]] = {}  # child -> (parent, topic)
+        self._own: set[tuple] = set()
+
+    @staticmethod
+    def _key(t: Any) -> tuple:
+        tr, q = t.transform.translation, t.transform.rotation
+        return (t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/"),
+                tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w)
+
+    def mark_own(self, transforms: Sequence[Any]) -> None:
+        with self._lock:
+            for t in transforms:
+                self._own.add(self._key(t))
+
+    def add(self, transforms: Sequence[Any], topic: str) -> None:
+        with self._lock:
+            for t in transforms:
+                key = self._key(t)
+                if key in self._own:
+                    continue
+                parent, child = key[0], key[1]
+                if child:
+                    self._parents[child] = (parent, topic)
+
+    def conflicts(self, edges: Sequence[tuple[str, str]]) -> list[str]:
+        """Why adding these (parent, child) edges would break the tree (empty list: fine)."""
+        with self._lock:
+            parents = {c: p for c, (p, _) in self._parents.items()}
+            where = {c: topic for c, (_, topic) in self._parents.items()}
+        problems = []
+        for parent, child in edges:
+            if parent == child:
+                problems.append(f"'{child}' would be its own parent")
+                continue
+            old = parents.get(child)
+            if old is not None and old != parent:
+                problems.append(
+                    f"frame '{child}' already has parent '{old}' on {where.get(child, 'this node')}: "
+                    f"publishing '{parent}' -> '{child}' would give it a second parent"
+                )
+                continue
+            # A loop: the child is already an ancestor of the parent.
+            node, seen = parent, set()
+            while node in parents and node not in seen:
+                seen.add(node)
+                node = parents[node]
+                if node == child:
+                    chain = [parent]
+                    n = parent
+                    while n != child:
+                        n = parents[n]
+                        chain.append(n)
+                    problems.append(
+                        f"'{parent}' -> '{child}' would close a loop ('{child}' is already an ancestor "
+                        f"of '{parent}': {' <- '.join(chain)})"
+                    )
+                    break
+            else:
+                parents[child] = parent
+                where.setdefault(child, "this node")
+                continue
+        return problems
+
+    def known_frames(self) -> int:
+        with self._lock:
+            return len(self._parents)
