@@ -472,6 +472,11 @@ def _as_initial(init) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return out[0], out[1], out[2]
 
 
+def _prefit_subset(m: int) -> np.ndarray:
+    """Evenly spaced indices of _PREFIT_SAMPLES of m samples (large-m start values)."""
+    return np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+
+
 def _initial_rotations(A, B, C, method: str, init) -> tuple[tuple, str]:
     m = A.shape[0]
     RA, RB, RC = A[:, :3, :3], B[:, :3, :3], C[:, :3, :3]
@@ -497,7 +502,7 @@ def _initial_rotations(A, B, C, method: str, init) -> tuple[tuple, str]:
         )
     fn = closed_form.kronecker_initial if init == "kron" else closed_form.hybrid_initial
     if m > _PREFIT_SAMPLES:  # an initial value needs no more; refinement uses all samples
-        sub = np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+        sub = _prefit_subset(m)
         RA, RB, RC = RA[sub], RB[sub], RC[sub]
     return fn(RA, RB, RC), init
 
@@ -515,7 +520,7 @@ def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
         # Large m: converge on an evenly spaced subset first, so the full-data passes start
         # a few 1e-5 rad away and Gauss-Newton needs about two of them. The answer is the
         # full-data fixed point whatever the start, so it does not depend on the order.
-        sub = np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+        sub = _prefit_subset(m)
         X, Y, Z = _solve_translations(A[sub], B[sub], C[sub], RX, RY, RZ)
         X, Y, Z = _joint_refine(A[sub], B[sub], C[sub], X, Y, Z, model)[:3]
     else:
