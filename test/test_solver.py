@@ -304,3 +304,17 @@ def test_fuzz_only_documented_errors(m, data):
     for T in (r.X, r.Y, r.Z):
         assert np.all(np.isfinite(T))
     assert np.all(np.isfinite(r.rotation_residuals))
+
+
+def test_large_m_path_subset_start():
+    """Above 2000 samples the start values come from a subset; the answer must not."""
+    d = paper_samples(np.random.default_rng(21), 2500, None)
+    r = calibrate(d.A, d.B, d.C)
+    assert max(_errors(r)) < 1e-9
+    n = paper_samples(np.random.default_rng(22), 2500, "high")
+    nm = noise_model("high")
+    perm = np.random.default_rng(0).permutation(2500)
+    r1 = calibrate(n.A, n.B, n.C, noise=nm)
+    r2 = calibrate(n.A[perm], n.B[perm], n.C[perm], noise=nm)
+    assert max(np.abs(a - b).max() for a, b in zip((r1.X, r1.Y, r1.Z), (r2.X, r2.Y, r2.Z))) < 1e-9
+    assert r1.converged
