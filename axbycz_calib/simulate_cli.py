@@ -531,7 +531,11 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
                           f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})", file=sys.stderr)
                     return 1
                 stop.sleep(0.05)
-            stop.sleep(0.2)  # let the subscribers' side of the match settle too
+            # The publisher has matched; let the subscribers' side of discovery finish
+            # too, or the first messages (the first dwell: the stream starts still) are
+            # lost and a live node's first sample differs from the recording's replay
+            # (seen once in CI with 0.2 s).
+            stop.sleep(1.0)
 
         if record:
             recorder = BagRecorder(record, settings, args.storage, overwrite=args.force)

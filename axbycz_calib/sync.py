@@ -36,7 +36,10 @@ JUMP_BACK = 1.0
 HORIZON = 3.0
 #: A reference pose waits at most this long (s of the newest stamp seen on any stream)
 #: for the other streams to reach its stamp; then it is decided with what is there.
-WAIT = 1.0
+#: Only a lag longer than this makes live triplets depend on the arrival interleaving
+#: (a replay has none), so it is generous: a 0.3 s stall of a simulator played 8x fast
+#: is 2.4 s of stamps (seen in CI with 1.0). A stopped stream is reported this late.
+WAIT = 5.0
 MAX_WINDOW = 8192
 MAX_PENDING = 4096
 

@@ -407,7 +407,7 @@ def publish_main(argv: Sequence[str]) -> int:
             print("publisher: no subscribers", flush=True)
             return 1
         time.sleep(0.05)
-    time.sleep(0.3)  # let discovery of the reverse direction settle (reliable handshake)
+    time.sleep(1.0)  # let discovery of the reverse direction settle (reliable handshake)
     msgs = []
     sec = np.floor(plan.stamp).astype(np.int64)
     nsec = np.round((plan.stamp - sec) * 1e9).astype(np.int64)
