@@ -34,7 +34,6 @@ setup(
     maintainer="axbycz_calib maintainers",
     description="Simultaneous AXB = YCZ hand-eye, tool-flange and robot-robot calibration for ROS 2",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             f"calibration_node = {PACKAGE}.node:main",
