@@ -66,6 +66,10 @@ INITS = ("auto", "enumerate", "kron", "hybrid")
 _ENUMERATE_SAMPLES = 10  # the paper's "first ten sets of data" (Section III-B)
 _HYBRID_FROM = 30
 _PREFIT_SAMPLES = 2000  # above this, the closed form runs on a subset of this size
+# scipy.stats.chi2.ppf(0.5, 6) and chi2.ppf(0.999, 6): constants, as scipy.stats costs
+# 0.1 s to import and 0.1 ms per call.
+_CHI2_6_MEDIAN = 5.348120627447116
+_CHI2_6_Q999 = 22.457744484825326
 
 
 @dataclass(frozen=True)
@@ -372,11 +376,13 @@ def _solve_translations(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray, np
 
 def _normal_equations(A, B, C, X, Y, Z, noise: NoiseModel):
     """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z),
-    with the per-block whiteners (reused to judge the step from this point)."""
+    with the per-block whiteners (reused to judge the step from this point) and the
+    per-sample r_i^T S_i^-1 r_i."""
     H = np.zeros((18, 18))
     g = np.zeros(18)
     cost = 0.0
     whiteners = []
+    d2 = np.empty(A.shape[0])
     for sl in blocks(A.shape[0]):
         a, b, c = A[sl], B[sl], C[sl]
         r = residual_vectors(a, b, c, X, Y, Z)
@@ -386,8 +392,9 @@ def _normal_equations(A, B, C, X, Y, Z, noise: NoiseModel):
         Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
         H += Jw.T @ Jw
         g += Jw.T @ rw
-        cost += float(rw @ rw)
-    return H, g, cost, whiteners
+        d2[sl] = np.einsum("mi,mi->m", W[:, :, 18], W[:, :, 18])
+        cost += float(d2[sl].sum())
+    return H, g, cost, whiteners, d2
 
 
 def _cost_at(A, B, C, whiteners: list, X, Y, Z) -> float:
@@ -418,7 +425,7 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
     prev = None
     while it < max_iter:
         it += 1
-        H, g, cost, whiteners = _normal_equations(A, B, C, X, Y, Z, noise)
+        H, g, cost, whiteners, d2 = _normal_equations(A, B, C, X, Y, Z, noise)
         Hd = np.diag(np.diag(H))
         while True:
             step = np.linalg.solve(H + lam * Hd, -g)
@@ -449,7 +456,7 @@ def _joint_refine(A, B, C, X, Y, Z, noise: NoiseModel, max_iter=50):
         lam = max(lam * 0.1, 1e-12)
         if converged:
             break
-    return X, Y, Z, it, converged, H, cost
+    return X, Y, Z, it, converged, H, cost, d2
 
 
 # ------------------------------------------------------------------------- public
@@ -508,12 +515,14 @@ def _initial_rotations(A, B, C, method: str, init) -> tuple[tuple, str]:
 
 
 def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
-    """Solve on the given samples; returns (X, Y, Z, iterations, converged, cov, init)."""
+    """Solve on the given samples; returns (X, Y, Z, iterations, converged, cov, init, d2)
+    with d2 the per-sample chi-square statistic r_i^T S_i^-1 r_i."""
     (RX, RY, RZ), init_used = _initial_rotations(A, B, C, method, init)
     if method == "paper":
         RX, RY, RZ, it, conv = _refine_rotations(A, B, C, RX, RY, RZ)
         X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
-        return X, Y, Z, it, conv, None, init_used
+        d2 = mahalanobis(A, B, C, X, Y, Z, noise if noise is not None else DEFAULT_NOISE)
+        return X, Y, Z, it, conv, None, init_used, d2
     model = noise if noise is not None else DEFAULT_NOISE
     m = A.shape[0]
     if m > _PREFIT_SAMPLES:
@@ -525,7 +534,8 @@ def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
         X, Y, Z = _joint_refine(A[sub], B[sub], C[sub], X, Y, Z, model)[:3]
     else:
         X, Y, Z = _solve_translations(A, B, C, RX, RY, RZ)
-    X, Y, Z, it, conv, H, cost = _joint_refine(A, B, C, X, Y, Z, model)
+    # d2: r_i^T S_i^-1 r_i at the last point before the final (rounding-level) step
+    X, Y, Z, it, conv, H, cost, d2 = _joint_refine(A, B, C, X, Y, Z, model)
     try:
         cov = np.linalg.inv(H)
     except np.linalg.LinAlgError:
@@ -533,7 +543,7 @@ def _fit(A, B, C, method: str, init, noise: NoiseModel | None):
     if cov is not None and noise is None:
         dof = 6 * A.shape[0] - 18
         cov = cov * (cost / dof) if dof > 0 else None
-    return X, Y, Z, it, conv, cov, init_used
+    return X, Y, Z, it, conv, cov, init_used, d2
 
 
 def quick_fit(A, B, C, iterations: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -544,6 +554,36 @@ def quick_fit(A, B, C, iterations: int = 2) -> tuple[np.ndarray, np.ndarray, np.
     (RX, RY, RZ), _ = _initial_rotations(A, B, C, "joint", "auto")
     RX, RY, RZ, _, _ = _refine_rotations(A, B, C, RX, RY, RZ, tol=1e-9, max_iter=iterations)
     return _solve_translations(A, B, C, RX, RY, RZ)
+
+
+def _check_consistency(d2: np.ndarray, index: np.ndarray, noise_given: bool, robust: bool) -> list[str]:
+    """Say so when the residuals disagree with the noise model: samples that are outliers
+    at the 99.9 % level of chi-square(6) (suggest RANSAC), and, when the noise was given,
+    residuals far larger than it predicts (sigmas too small, or data not as described).
+    ``d2``: r_i^T S_i^-1 r_i of the fitted samples, ``index``: their sample indices."""
+    m = d2.size
+    if m <= 6:
+        return []
+    out = []
+    if noise_given:
+        factor = float(np.mean(d2) / 6.0)
+        if factor > 4.0:
+            out.append(
+                f"residuals are {np.sqrt(factor):.2g}x the given noise model (mean chi-square "
+                f"{np.mean(d2):.3g} for 6 expected): the noise sigmas are too small, or the "
+                "data hold outliers or a wrong pose direction"
+            )
+        scale = max(factor, 1.0)
+    else:
+        scale = float(np.median(d2) / _CHI2_6_MEDIAN)  # the data's own noise level
+    bad = index[d2 > scale * _CHI2_6_Q999]
+    if not robust and bad.size > max(1, m // 100):
+        shown = ", ".join(str(int(i)) for i in bad[:8]) + (", ..." if bad.size > 8 else "")
+        out.append(
+            f"{bad.size} of {m} samples are outliers at the 99.9 % level (indices {shown}): "
+            "consider robust='ransac'"
+        )
+    return out
 
 
 def _check_given_init(A, B, C, method: str, noise, rot: np.ndarray) -> list[str]:
@@ -621,7 +661,7 @@ def calibrate(
     Ai, Bi, Ci = A[inliers], B[inliers], C[inliers]
     with np.errstate(divide="raise", invalid="raise", over="raise"):
         try:
-            X, Y, Z, it, conv, cov, init_used = _fit(Ai, Bi, Ci, method, init, noise)
+            X, Y, Z, it, conv, cov, init_used, d2 = _fit(Ai, Bi, Ci, method, init, noise)
         except (FloatingPointError, np.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"the solve failed numerically ({exc}): the data are likely degenerate") from None
     if not all(np.all(np.isfinite(T)) for T in (X, Y, Z)):
@@ -633,6 +673,7 @@ def calibrate(
         warnings.append(f"{method} refinement stopped after {it} iterations without meeting its tolerance")
     if init_used == "given" and Ai.shape[0] >= 5:
         warnings.extend(_check_given_init(Ai, Bi, Ci, method, noise, rot[inliers]))
+    warnings.extend(_check_consistency(d2, np.nonzero(inliers)[0], noise is not None, robust == "ransac"))
     return CalibrationResult(
         X=X, Y=Y, Z=Z, method=method, init=init_used, iterations=it, converged=conv,
         rotation_residuals=rot, translation_residuals=trans, inliers=inliers,

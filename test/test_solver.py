@@ -318,3 +318,17 @@ def test_large_m_path_subset_start():
     r2 = calibrate(n.A[perm], n.B[perm], n.C[perm], noise=nm)
     assert max(np.abs(a - b).max() for a, b in zip((r1.X, r1.Y, r1.Z), (r2.X, r2.Y, r2.Z))) < 1e-9
     assert r1.converged
+
+
+def test_inconsistent_residuals_are_reported(noisy):
+    nm = noise_model("high")
+    assert calibrate(noisy.A, noisy.B, noisy.C, noise=nm).warnings == []
+    B = noisy.B.copy()
+    B[[5, 17, 40], :3, 3] += 0.05  # three gross tracker errors of 5 cm
+    w = calibrate(noisy.A, B, noisy.C).warnings
+    assert any("3 of 60 samples are outliers" in x and "5, 17, 40" in x and "ransac" in x for x in w), w
+    w = calibrate(noisy.A, noisy.B, noisy.C, noise=noise_model("low")).warnings
+    assert any("the given noise model" in x for x in w), w
+    r = calibrate(noisy.A, B, noisy.C, robust="ransac", seed=0)
+    assert not any("outliers at the 99.9" in x for x in r.warnings)
+    assert set(np.nonzero(~r.inliers)[0]) >= {5, 17, 40}
