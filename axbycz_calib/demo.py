@@ -13,10 +13,8 @@ result. Every ROS part is a separate process on a domain id of its own
 from __future__ import annotations
 
 import argparse
-import fcntl
 import math
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -25,6 +23,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+
+from .ros_domain import claim_domain
 
 PROG = "axbycz_calib.demo"
 NODE = "axbycz_calibration"
@@ -39,22 +39,6 @@ NODE_PARAMS = {"min_samples": 10}
 
 def _say(text: str = "") -> None:
     print(text, flush=True)
-
-
-def _claim_domain(forced: int | None) -> tuple[int, Any]:
-    """A ROS_DOMAIN_ID no other demo/test session on this machine holds (flock in /tmp)."""
-    if forced is not None:
-        return forced, None
-    ids = list(range(1, 102))
-    random.SystemRandom().shuffle(ids)
-    for d in ids:
-        f = open(f"/tmp/axbycz_ros_domain_{d}.lock", "a")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return d, f
-        except OSError:
-            f.close()
-    return ids[0], None
 
 
 class _Proc:
@@ -167,7 +151,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     for name in ("live.mcap", "truth.yaml", "samples.jsonl", "samples.jsonl.bak", "result.yaml", "report.png",
                  "offline_result.yaml", "offline_samples.jsonl", "offline_tf.mcap"):
         (out / name).unlink(missing_ok=True)
-    domain_id, _lock = _claim_domain(domain)
+    domain_id, _lock = claim_domain(forced=domain)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

@@ -11,42 +11,19 @@ in `make test` nothing may be skipped for want of ROS.
 """
 from __future__ import annotations
 
-import fcntl
 import os
-import random
 from pathlib import Path
 
 import pytest
 
+from axbycz_calib.ros_domain import claim_domain
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _DOMAIN_RANGE = range(1, 102)  # 1..101: valid with Fast DDS' default port mapping on Linux
-_LOCK_DIR = Path(os.environ.get("AXBYCZ_DOMAIN_LOCK_DIR", "/tmp"))
 
 
-def _claim_domain_id() -> tuple[int, object]:
-    """Pick a random free domain id and hold its lock file for the life of this process.
-
-    The lock (flock) is released by the kernel when pytest exits, even on SIGKILL.
-    AXBYCZ_TEST_DOMAIN_ID forces a given id (no lock taken).
-    """
-    forced = os.environ.get("AXBYCZ_TEST_DOMAIN_ID")
-    if forced:
-        return int(forced), None
-    candidates = list(_DOMAIN_RANGE)
-    random.SystemRandom().shuffle(candidates)
-    for domain in candidates:
-        handle = open(_LOCK_DIR / f"axbycz_ros_domain_{domain}.lock", "a")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        return domain, handle
-    # Every id locked (101 concurrent sessions): fall back to an unlocked random one.
-    return candidates[0], None
-
-
-ROS_DOMAIN_ID, _domain_lock = _claim_domain_id()
+_forced = os.environ.get("AXBYCZ_TEST_DOMAIN_ID")  # a given id, no lock taken
+ROS_DOMAIN_ID, _domain_lock = claim_domain(_DOMAIN_RANGE, int(_forced) if _forced else None)
 os.environ["ROS_DOMAIN_ID"] = str(ROS_DOMAIN_ID)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 

@@ -7,10 +7,8 @@ conftest.py's session domain in 1..101) and localhost-only discovery.
 
 from __future__ import annotations
 
-import fcntl
 import math
 import pickle
-import random
 import signal
 import subprocess
 import sys
@@ -23,6 +21,7 @@ import pytest
 
 from axbycz_calib import simulate_cli, streams as st
 from axbycz_calib.lie import pose_from_pq
+from axbycz_calib.ros_domain import claim_domain
 from axbycz_calib.simulate import TRUTH_TABLE_I
 
 FAST = ["--move-time", "0.6", "--settle-time", "0.3", "--dwell-time", "0.6", "--max-joint-speed", "1000"]
@@ -223,21 +222,13 @@ _SUBSCRIBER = textwrap.dedent("""\
 @pytest.fixture
 def live_env(ros_env):
     """ros_env with a ROS_DOMAIN_ID of this test's own in 150..200 (lock-file held)."""
-    ids = list(range(150, 201))
-    random.SystemRandom().shuffle(ids)
-    for domain in ids:
-        handle = open(f"/tmp/axbycz_ros_domain_{domain}.lock", "a")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        env = dict(ros_env)
-        env["ROS_DOMAIN_ID"] = str(domain)
-        yield env
-        handle.close()
-        return
-    pytest.fail("no free ROS_DOMAIN_ID in 150..200")
+    domain, handle = claim_domain(range(150, 201))
+    if handle is None:
+        pytest.fail("no free ROS_DOMAIN_ID in 150..200")
+    env = dict(ros_env)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    yield env
+    handle.close()
 
 
 def _raw_by_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:

@@ -17,9 +17,7 @@ Usage: tools/bench_node.py [--duration 60] [--executor single|multi|both] [--sam
 from __future__ import annotations
 
 import argparse
-import fcntl
 import os
-import random
 import signal
 import statistics
 import subprocess
@@ -30,21 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from axbycz_calib.ros_domain import claim_domain
+
 NODE = "axbycz_calibration"
 CLK = os.sysconf("SC_CLK_TCK")
-
-
-def claim_domain() -> tuple[int, object]:
-    ids = list(range(102, 150))
-    random.SystemRandom().shuffle(ids)
-    for d in ids:
-        f = open(f"/tmp/axbycz_ros_domain_{d}.lock", "a")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return d, f
-        except OSError:
-            f.close()
-    return ids[0], None
 
 
 def cpu_seconds(pid: int) -> float:
@@ -253,7 +240,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5, help="~/calibrate calls per setting")
     ap.add_argument("--skip-intake", action="store_true")
     a = ap.parse_args()
-    domain, _lock = claim_domain()
+    domain, _lock = claim_domain(range(102, 150))
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     print(f"bench_node: ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs, {sys.executable}")
