@@ -642,6 +642,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except Exception:  # noqa: BLE001
+            # SIGTERM/SIGINT shut the context down from the signal handler; a spin caught
+            # between its ok-check and building the wait set raises rcl's "context is not
+            # valid" instead of ExternalShutdownException (seen once in CI). Shutting down
+            # is what was asked for: only an error while the context is still valid is one.
+            if rclpy.ok():
+                raise
         finally:
             executor.shutdown(timeout_sec=0.5)
     finally:
