@@ -93,14 +93,7 @@ class Pipeline:
         self._captured = 0
         self._refused_full = 0
         self._write_errors = 0
-        s = self._sync
-        s.duplicates = [0, 0, 0]
-        s.late = [0, 0, 0]
-        s.out_of_order = [0, 0, 0]
-        s.missing = [0, 0, 0]
-        s.triplets = 0
-        s.dropped_triplets = 0
-        s.time_jumps = 0
+        self._sync.reset_counters()
 
     def _emit(self, level: str, msg: str) -> None:
         if self._log is not None:

@@ -18,6 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .lie import log_so3
+from .result import rpy_deg
 
 __all__ = ["relative_axes", "axis_spread", "lemma5_angles", "observability_lines", "write_report"]
 
@@ -208,8 +209,6 @@ def _summary_lines(record: Any, extra: Sequence[str]) -> list[str]:
         lines.append("")
         for key in ("X", "Y", "Z"):
             t = record.transforms[key]
-            from .result import rpy_deg
-
             p = t.matrix[:3, 3] * 1000
             rpy = rpy_deg(t.matrix)
             sig = ""

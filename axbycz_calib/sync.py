@@ -111,13 +111,7 @@ class Synchronizer:
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
         self._log = log
-        self.duplicates = [0, 0, 0]
-        self.late = [0, 0, 0]
-        self.out_of_order = [0, 0, 0]
-        self.missing = [0, 0, 0]
-        self.triplets = 0
-        self.dropped_triplets = 0
-        self.time_jumps = 0
+        self.reset_counters()
         self._clear()
         self._on_clear = on_clear
 
@@ -136,6 +130,16 @@ class Synchronizer:
         self.last_emitted = -math.inf  # stamp of the newest triplet decided (formed or dropped)
         if self._on_clear is not None:
             self._on_clear()
+
+    def reset_counters(self) -> None:
+        """Zero every counter (the windows and waiting poses are kept)."""
+        self.duplicates = [0, 0, 0]
+        self.late = [0, 0, 0]
+        self.out_of_order = [0, 0, 0]
+        self.missing = [0, 0, 0]
+        self.triplets = 0
+        self.dropped_triplets = 0
+        self.time_jumps = 0
 
     def reset(self) -> None:
         """Forget every window and waiting pose (counters are kept)."""
