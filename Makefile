@@ -5,7 +5,7 @@
 #   make venv      .venv with the package (editable) + ROS, test, colcon and overlay-build deps
 #   make overlay   build tf2_msgs (TFMessage) into .venv/tf2_msgs_overlay, unless importable
 #   make test      venv + overlay, then pytest on test/  (TESTS=test/test_x.py PYTEST_ARGS="-x -k foo")
-#   make demo      venv + overlay, then python -m axbycz_calib.demo --out demo_out
+#   make demo      venv + overlay, then python -m axbycz_calib.apps.demo --out demo_out
 #   make bench     venv + overlay, then axbycz_benchmark --out bench_out  (BENCH_ARGS=--quick)
 #   make clean     remove everything generated, .venv included (back to a fresh clone)
 
@@ -60,7 +60,7 @@ test: venv overlay
 	  exit $$rc
 
 demo: venv overlay
-	. tools/env.sh; $(PY) -m axbycz_calib.demo --out demo_out
+	. tools/env.sh; $(PY) -m axbycz_calib.apps.demo --out demo_out
 
 bench: venv overlay
 	. tools/env.sh; $(AXBYCZ_VENV)/bin/axbycz_benchmark --out bench_out $(BENCH_ARGS)

@@ -36,10 +36,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            f"calibration_node = {PACKAGE}.node:main",
-            f"axbycz_offline = {PACKAGE}.offline:main",
-            f"axbycz_simulate = {PACKAGE}.simulate_cli:main",
-            f"axbycz_benchmark = {PACKAGE}.benchmark:main",
+            f"calibration_node = {PACKAGE}.ros.node:main",
+            f"axbycz_offline = {PACKAGE}.apps.offline:main",
+            f"axbycz_simulate = {PACKAGE}.apps.simulate:main",
+            f"axbycz_benchmark = {PACKAGE}.apps.benchmark:main",
         ],
     },
 )

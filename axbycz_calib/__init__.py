@@ -6,21 +6,21 @@ Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
     from axbycz_calib import calibrate, cross_validate, CalibrationError
 """
 
-from .errors import (
+from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
     DegenerateDataError,
     InputError,
     NotEnoughSamplesError,
 )
-from .solver import DEFAULT_NOISE, CalibrationResult, NoiseModel, calibrate
+from axbycz_calib.core.solver import DEFAULT_NOISE, CalibrationResult, NoiseModel, calibrate
 
 __version__ = "0.1.0"
 
 
 def cross_validate(*args, **kwargs):
-    """Section IV-C k-fold cross-validation; see `axbycz_calib.crossval.cross_validate`."""
-    from .crossval import cross_validate as _cv
+    """Section IV-C k-fold cross-validation; see `axbycz_calib.core.crossval.cross_validate`."""
+    from axbycz_calib.core.crossval import cross_validate as _cv
 
     return _cv(*args, **kwargs)
 

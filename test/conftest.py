@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from axbycz_calib.ros_domain import claim_domain
+from axbycz_calib.ros.domain import claim_domain
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _DOMAIN_RANGE = range(1, 102)  # 1..101: valid with Fast DDS' default port mapping on Linux

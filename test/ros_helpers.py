@@ -96,7 +96,7 @@ class Plan:
 
 def pose7(T: np.ndarray) -> np.ndarray:
     """(m, 4, 4) -> (m, 7) [x y z qx qy qz qw]."""
-    from axbycz_calib.lie import pq_from_pose
+    from axbycz_calib.core.lie import pq_from_pose
 
     p, q = pq_from_pose(np.asarray(T, float))
     return np.concatenate([p, q], axis=-1)
@@ -226,7 +226,7 @@ def start_node(tmp: Path, params: dict[str, Any], env: dict[str, str] | None = N
     key = "/**/axbycz_calibration" if namespace else "axbycz_calibration"
     pfile = write_params(tmp / f"{name}_params.yaml", params, node=key)
     ros = ["--ros-args"] + (["-r", f"__ns:=/{namespace.strip('/')}"] if namespace else [])
-    args = [sys.executable, "-m", "axbycz_calib.node", *extra_args, *ros, "--params-file", str(pfile)]
+    args = [sys.executable, "-m", "axbycz_calib.ros.node", *extra_args, *ros, "--params-file", str(pfile)]
     return Proc(args, tmp / f"{name}.log", env, cwd=tmp)
 
 
@@ -374,7 +374,7 @@ def diagnostics_values(arr: Any) -> dict[str, str]:
 
 
 def matrix_of(position: Any, orientation: Any) -> np.ndarray:
-    from axbycz_calib.lie import pose_from_pq
+    from axbycz_calib.core.lie import pose_from_pq
 
     return pose_from_pq(np.array([position.x, position.y, position.z]),
                         np.array([orientation.x, orientation.y, orientation.z, orientation.w]))

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib.bag import (
+from axbycz_calib.io.bag import (
     POSE_STAMPED,
     BagError,
     PoseBagReader,
@@ -21,7 +21,7 @@ from axbycz_calib.bag import (
     encode_pose_stamped,
     write_tf_static,
 )
-from axbycz_calib.lie import exp_so3, make_pose, pq_from_pose
+from axbycz_calib.core.lie import exp_so3, make_pose, pq_from_pose
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
 FRAMES = {"A": "sensor_base", "B": "tracker", "C": "marker_base"}
@@ -183,8 +183,8 @@ def test_codec_matches_rosbags_bit_for_bit(frame):
 
 @pytest.mark.parametrize("frame", ["", "base", "x" * 13])
 def test_pose_input_fast_path_equals_msgs_conversion(frame):
-    from axbycz_calib.bag import pose_input_from_cdr
-    from axbycz_calib.msgs import pose_input_from_msg
+    from axbycz_calib.io.bag import pose_input_from_cdr
+    from axbycz_calib.data.msgs import pose_input_from_msg
 
     ts = _typestore()
     rng = np.random.default_rng(3)
@@ -413,7 +413,7 @@ def test_tf_static_is_readable_by_an_independent_reader(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from axbycz_calib.result import TransformRecord
+    from axbycz_calib.io.result import TransformRecord
 
     def read_ros2_messages(name):
         with open(name, "rb") as f:

@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from axbycz_calib import baselines as bl
-from axbycz_calib.errors import DegenerateDataError, InputError, NotEnoughSamplesError
-from axbycz_calib.lie import exp_so3, invert, make_pose, rotation_angle
+from axbycz_calib.core import baselines as bl
+from axbycz_calib.core.errors import DegenerateDataError, InputError, NotEnoughSamplesError
+from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
 
 
 def _random_poses(rng, n=None, rot=1.5, trans=0.5):
@@ -24,7 +24,8 @@ def _perturb(rng, T, rot=1e-3, trans=1e-3):
 
 
 def _err(P, Q):
-    return float(rotation_angle(P[:3, :3] @ Q[:3, :3].T)), float(np.linalg.norm(P[:3, 3] - Q[:3, 3]))
+    rot, trans = pose_error(P, Q)
+    return float(rot), float(trans)
 
 
 @pytest.fixture(scope="module")
@@ -206,7 +207,7 @@ def test_groups_keep_pairs_within_each_acquisition(scene):
 
 def test_li_reports_collapse_on_orientation_only_motion():
     """The authors' protocol holds the flange position: Li's joint linear system collapses."""
-    from axbycz_calib import simulate
+    from axbycz_calib.sim import paper as simulate
 
     s1, s2 = simulate.paper_nonsimultaneous(np.random.default_rng(0), 30, "high")
     with pytest.raises(DegenerateDataError, match="shah"):

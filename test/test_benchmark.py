@@ -1,4 +1,4 @@
-"""Tests of axbycz_calib.benchmark: a tiny --quick run writes finite tables, JSON and plots.
+"""Tests of axbycz_calib.apps.benchmark: a tiny --quick run writes finite tables, JSON and plots.
 
 Timing numbers are only checked to be finite and positive, never against a limit.
 """
@@ -13,9 +13,9 @@ import sys
 import numpy as np
 import pytest
 
-from axbycz_calib import benchmark as bm
-from axbycz_calib import simulate as sim
-from axbycz_calib.lie import exp_so3, make_pose
+from axbycz_calib.apps import benchmark as bm
+from axbycz_calib.sim import paper as sim
+from axbycz_calib.core.lie import exp_so3, make_pose
 
 
 def _finite_numbers(obj) -> list[float]:
@@ -94,7 +94,7 @@ def test_missing_nao_folder_is_skipped_with_a_note(tmp_path):
 
 def test_cli_rejects_unknown_section(tmp_path):
     p = subprocess.run(
-        [sys.executable, "-m", "axbycz_calib.benchmark", "--out", str(tmp_path), "--sections", "tabel5"],
+        [sys.executable, "-m", "axbycz_calib.apps.benchmark", "--out", str(tmp_path), "--sections", "tabel5"],
         capture_output=True,
         text=True,
     )

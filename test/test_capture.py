@@ -11,12 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from axbycz_calib.capture import CapturePolicy, average_poses
-from axbycz_calib.lie import invert, make_pose, pq_from_pose, rotation_angle
-from axbycz_calib.msgs import PoseInput
-from axbycz_calib.params import Settings
-from axbycz_calib.pipeline import Pipeline
-from axbycz_calib.store import Sample
+from axbycz_calib.data.capture import CapturePolicy, average_poses
+from axbycz_calib.core.lie import invert, make_pose, pq_from_pose, rotation_angle
+from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.store import Sample
 
 
 def rand_pose(rng, tscale):

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from axbycz_calib import cross_validate, simulate
-from axbycz_calib.errors import InputError, NotEnoughSamplesError
-from axbycz_calib.lie import exp_so3, make_pose
-from axbycz_calib.solver import residuals
+from axbycz_calib import cross_validate
+
+from axbycz_calib.sim import paper as simulate
+from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
+from axbycz_calib.core.lie import exp_so3, make_pose
+from axbycz_calib.core.solver import residuals
 
 
 @pytest.fixture(scope="module")

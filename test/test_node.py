@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib import result as R
-from axbycz_calib.node import RESULT_TOPICS
-from axbycz_calib.lie import exp_so3, invert, make_pose, rotation_angle
-from axbycz_calib.simulate import paper_samples
-from axbycz_calib.solver import residuals as solver_residuals
-from axbycz_calib.store import read_samples_file
+from axbycz_calib.io import result as R
+from axbycz_calib.ros.node import RESULT_TOPICS
+from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error
+from axbycz_calib.sim.paper import paper_samples
+from axbycz_calib.core.solver import residuals as solver_residuals
+from axbycz_calib.data.store import read_samples_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ros_helpers as H  # noqa: E402
@@ -54,7 +54,8 @@ def _start(tmp: Path, ns: str, params: dict, env: dict, name: str = "node", **kw
 
 def _errors(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     """(rotation error rad, translation error m)."""
-    return float(rotation_angle(T[:3, :3] @ T_true[:3, :3].T)), float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
+    rot, trans = pose_error(T, T_true)
+    return float(rot), float(trans)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def sim_run(tmp_path_factory, client):
     out = {"tmp": tmp}
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
-        sim = H.Proc([sys.executable, "-m", "axbycz_calib.simulate_cli", "--live", "--rate", "8", "--clock",
+        sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock",
                       "--configurations", "12", "--noise", "medium", "--seed", "7",
                       "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6",
                       "--max-joint-speed", "1000", "--settle-time", "0.3", "--dwell-time", "1.2",
@@ -112,7 +113,7 @@ def sim_run(tmp_path_factory, client):
     finally:
         out["node_rc"] = node.stop()
         out["node_log"] = node.log()
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.offline", str(tmp / "live.mcap"), "--quiet",
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp / "live.mcap"), "--quiet",
                         "--params", str(tmp / "node_params.yaml"), "--samples", str(tmp / "offline_samples.jsonl"),
                         "--output", str(tmp / "offline_result.yaml")],
                        capture_output=True, text=True, env=env, timeout=300)
@@ -483,7 +484,7 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
 def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle):
     pfile = tmp_path / "bad.yaml"
     pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    {line}\n")
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.node", "--ros-args", "--params-file", str(pfile)],
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros.node", "--ros-args", "--params-file", str(pfile)],
                        capture_output=True, text=True, env=ros_env, cwd=tmp_path, timeout=60)
     assert r.returncode == 2
     err = r.stderr.strip()
@@ -492,7 +493,7 @@ def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle)
 
 
 def test_missing_params_file_is_one_line_and_exit_2(tmp_path, ros_env):
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.node", "--ros-args", "--params-file",
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros.node", "--ros-args", "--params-file",
                         str(tmp_path / "nothere.yaml")], capture_output=True, text=True, env=ros_env, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip() == (f"calibration_node: error: Failed to parse ROS arguments: Couldn't parse params "

@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 import yaml
 
-from axbycz_calib import result as result_mod
-from axbycz_calib.bag import PoseBagReader, PoseBagWriter
-from axbycz_calib.lie import exp_so3, invert, make_pose, pq_from_pose, rotation_angle
-from axbycz_calib.msgs import pose_input_from_msg
-from axbycz_calib.params import Settings
-from axbycz_calib.pipeline import Pipeline
-from axbycz_calib.simulate import TRUTH_TABLE_I, noise_model
-from axbycz_calib.solver import fisher_covariance
+from axbycz_calib.io import result as result_mod
+from axbycz_calib.io.bag import PoseBagReader, PoseBagWriter
+from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, pq_from_pose
+from axbycz_calib.data.msgs import pose_input_from_msg
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
+from axbycz_calib.core.solver import fisher_covariance
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
 CONFIGS = 16
@@ -35,7 +35,7 @@ def run_cli(*args, cwd=None, timeout=300):
     """The CLI as a user runs it; returns (exit code, stdout, stderr)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("AXBYCZ_DEBUG", None)
-    p = subprocess.run([sys.executable, "-m", "axbycz_calib.offline", *map(str, args)], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", *map(str, args)], capture_output=True,
                        text=True, cwd=cwd, env=env, timeout=timeout)
     return p.returncode, p.stdout, p.stderr
 
@@ -59,7 +59,7 @@ def sim(tmp_path_factory):
     """simulate -> bag -> axbycz_offline, both as a user runs them: a simulated recording
     (medium Table II noise) by `axbycz_simulate`, and the replay's answer on it."""
     d = tmp_path_factory.mktemp("sim")
-    p = subprocess.run([sys.executable, "-m", "axbycz_calib.simulate_cli", "--out", str(d / "sim.mcap"),
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--out", str(d / "sim.mcap"),
                         "--configurations", str(CONFIGS), "--seed", str(SEED), "--dwell-time", "1.5",
                         "--move-time", "1.5", "--noise", "medium", "--quiet"],
                        capture_output=True, text=True, timeout=300)
@@ -93,8 +93,7 @@ def test_simulated_bag_recovers_the_truth(sim):
     crb = fisher_covariance(A, B, C, X, Y, Z, noise_model("medium"))
     for j, (key, T) in enumerate(zip("XYZ", (X, Y, Z))):
         est = rec.transforms[key]
-        rot_err = float(rotation_angle(est.matrix[:3, :3] @ T[:3, :3].T))
-        trans_err = float(np.linalg.norm(est.matrix[:3, 3] - T[:3, 3]))
+        rot_err, trans_err = (float(e) for e in pose_error(est.matrix, T))
         crb_rot = math.sqrt(np.trace(crb[6 * j : 6 * j + 3, 6 * j : 6 * j + 3]))
         crb_trans = math.sqrt(np.trace(crb[6 * j + 3 : 6 * j + 6, 6 * j + 3 : 6 * j + 6]))
         # RMS-of-norm sigmas: 3 of them is a 1e-5 tail for a 3-D Gaussian error.
@@ -394,7 +393,7 @@ def test_degenerate_data_exits_3_with_the_advice(tmp_path):
 # --- the capture policy and RANSAC, end to end (issue 3, section 4) ---------------------
 
 def _simulate(path: Path, *flags: str, configurations: int = 24, seed: int = 11) -> Path:
-    p = subprocess.run([sys.executable, "-m", "axbycz_calib.simulate_cli", "--out", str(path),
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--out", str(path),
                         "--configurations", str(configurations), "--seed", str(seed), "--dwell-time", "1.5",
                         "--move-time", "1.5", "--noise", "medium", "--quiet", *flags],
                        capture_output=True, text=True, timeout=300)
@@ -405,12 +404,8 @@ def _simulate(path: Path, *flags: str, configurations: int = 24, seed: int = 11)
 def _errors(result_file: Path, truth_file: Path) -> tuple[float, float]:
     """RMS over X, Y, Z of the rotation (deg) and translation (mm) errors against the truth."""
     est, truth = result_mod.read_result(result_file), result_mod.read_result(truth_file)
-    rot, trans = [], []
-    for key in "XYZ":
-        a, b = est.transforms[key].matrix, truth.transforms[key].matrix
-        rot.append(math.degrees(float(rotation_angle(a[:3, :3] @ b[:3, :3].T))))
-        trans.append(1000 * float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
-    return float(np.sqrt(np.mean(np.square(rot)))), float(np.sqrt(np.mean(np.square(trans))))
+    rot, trans = pose_error(*(np.stack([r.transforms[k].matrix for k in "XYZ"]) for r in (est, truth)))
+    return math.degrees(float(np.sqrt(np.mean(rot**2)))), 1000 * float(np.sqrt(np.mean(trans**2)))
 
 
 @pytest.fixture(scope="module")

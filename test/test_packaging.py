@@ -24,10 +24,10 @@ import pytest
 PACKAGE = "axbycz_calib"
 # setup.py's console_scripts: name -> module that must provide main().
 CONSOLE_SCRIPTS = {
-    "calibration_node": "axbycz_calib.node",
-    "axbycz_offline": "axbycz_calib.offline",
-    "axbycz_simulate": "axbycz_calib.simulate_cli",
-    "axbycz_benchmark": "axbycz_calib.benchmark",
+    "calibration_node": "axbycz_calib.ros.node",
+    "axbycz_offline": "axbycz_calib.apps.offline",
+    "axbycz_simulate": "axbycz_calib.apps.simulate",
+    "axbycz_benchmark": "axbycz_calib.apps.benchmark",
 }
 # `ros2 topic info -v /tf` on ROS 2 Jazzy: the hash a real tf2_ros peer announces.
 JAZZY_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from axbycz_calib import params as P
-from axbycz_calib.errors import CalibrationError
+from axbycz_calib.data import params as P
+from axbycz_calib.core.errors import CalibrationError
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config" / "calibration.yaml"
@@ -52,7 +52,7 @@ def test_settings_fields_are_the_params():
 
 
 def test_solver_choices_match_solver():
-    from axbycz_calib import solver
+    from axbycz_calib.core import solver
 
     assert P.METHODS == solver.METHODS
     assert P.INITS == solver.INITS

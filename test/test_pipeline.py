@@ -10,12 +10,12 @@ import threading
 import numpy as np
 import pytest
 
-from axbycz_calib.errors import CalibrationError, NotEnoughSamplesError
-from axbycz_calib.lie import invert, pq_from_pose
-from axbycz_calib.msgs import PoseInput, pose_input_from_msg
-from axbycz_calib.params import Settings
-from axbycz_calib.pipeline import DROP_REASONS, Pipeline
-from axbycz_calib.store import SampleStore
+from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
+from axbycz_calib.core.lie import invert, pq_from_pose
+from axbycz_calib.data.msgs import PoseInput, pose_input_from_msg
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
+from axbycz_calib.data.store import SampleStore
 
 from test_capture import run, scenario  # the synthetic dwell-and-move streams
 
@@ -172,7 +172,7 @@ def test_solve_says_tracker_inverted():
 
 
 def _pose_matrix(p: PoseInput):
-    from axbycz_calib.lie import pose_from_pq
+    from axbycz_calib.core.lie import pose_from_pq
 
     return pose_from_pq(np.array(p.position), np.array(p.quaternion))
 

@@ -7,10 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from axbycz_calib import DEFAULT_NOISE, calibrate, simulate
-from axbycz_calib.errors import InputError, NotEnoughSamplesError
-from axbycz_calib.lie import exp_so3, make_pose, rotation_angle
-from axbycz_calib.ransac import RansacOutcome, ransac
+from axbycz_calib import DEFAULT_NOISE, calibrate
+
+from axbycz_calib.sim import paper as simulate
+from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
+from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
+from axbycz_calib.core.ransac import RansacOutcome, ransac
 
 
 def _with_outliers(seed: int, m: int, level: str, fraction: float):
@@ -26,10 +28,8 @@ def _with_outliers(seed: int, m: int, level: str, fraction: float):
 
 
 def _errors(est, true):
-    return (
-        math.degrees(float(rotation_angle(est[:3, :3] @ true[:3, :3].T))),
-        1e3 * float(np.linalg.norm(est[:3, 3] - true[:3, 3])),
-    )
+    rot, trans = pose_error(est, true)
+    return math.degrees(float(rot)), 1e3 * float(trans)
 
 
 @pytest.fixture(scope="module")

@@ -1,13 +1,13 @@
-"""Tests of axbycz_calib.simulate: PUMA 560 kinematics, the paper's protocol, noise statistics."""
+"""Tests of axbycz_calib.sim.paper: PUMA 560 kinematics, the paper's protocol, noise statistics."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from axbycz_calib import simulate as sim
-from axbycz_calib.errors import InputError
-from axbycz_calib.lie import log_so3, rotation_angle
+from axbycz_calib.sim import paper as sim
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.lie import log_so3, rotation_angle
 
 
 def _closure(d: sim.SimData, noisy: bool = False) -> float:
@@ -116,7 +116,7 @@ def test_noise_statistics_match_documented_sigma(gaussian):
 
 
 def test_noise_model_values():
-    pytest.importorskip("axbycz_calib.solver")
+    pytest.importorskip("axbycz_calib.core.solver")
     nm = sim.noise_model("high")
     assert nm.rot_b == pytest.approx(np.deg2rad(0.5) / 3)
     assert nm.trans_a == pytest.approx(1e-3 / 3)

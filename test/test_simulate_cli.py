@@ -19,13 +19,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib import simulate_cli, streams as st
-from axbycz_calib.lie import pose_from_pq
-from axbycz_calib.ros_domain import claim_domain
-from axbycz_calib.simulate import TRUTH_TABLE_I
+from axbycz_calib.apps import simulate as simulate_cli
+
+from axbycz_calib.sim import streams as st
+from axbycz_calib.core.lie import pose_from_pq
+from axbycz_calib.ros.domain import claim_domain
+from axbycz_calib.sim.paper import TRUTH_TABLE_I
 
 FAST = ["--move-time", "0.6", "--settle-time", "0.3", "--dwell-time", "0.6", "--max-joint-speed", "1000"]
-CLI = [sys.executable, "-m", "axbycz_calib.simulate_cli"]
+CLI = [sys.executable, "-m", "axbycz_calib.apps.simulate"]
 
 
 def _err_line(capsys) -> str:
@@ -95,7 +97,7 @@ def test_bag_and_truth_beside_it(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "messages/s" in text and str(out) in text
     truth = tmp_path / "sim_truth.yaml"
-    from axbycz_calib import result
+    from axbycz_calib.io import result
 
     rec = result.read_result(truth)
     for k, T in zip("XYZ", TRUTH_TABLE_I):
@@ -121,7 +123,7 @@ def test_custom_truth_flags_and_truth_file_round_trip(tmp_path):
                               "--truth-x", "10,-20,150,1,2,90", "--truth-out", str(tmp_path / "a.yaml")] + FAST) == 0
     X, Y, Z = st.load_truth(tmp_path / "a.yaml")
     np.testing.assert_allclose(X[:3, 3], [0.010, -0.020, 0.150], atol=1e-15)
-    from axbycz_calib.result import rpy_deg
+    from axbycz_calib.io.result import rpy_deg
 
     np.testing.assert_allclose(rpy_deg(X), [1, 2, 90], atol=1e-9)
     assert np.abs(Y - TRUTH_TABLE_I[1]).max() < 1e-15
@@ -270,7 +272,7 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
     recorded = _raw_by_topic(rec)
     truth = st.load_truth(tmp_path / "live_truth.yaml")
     assert all(np.abs(a - b).max() < 1e-12 for a, b in zip(truth, TRUTH_TABLE_I))
-    from axbycz_calib import result
+    from axbycz_calib.io import result
 
     doc = result.read_result(tmp_path / "live_truth.yaml").extra
     per_pass = doc["streams"]["messages_per_pass"]
@@ -317,7 +319,7 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
                 p, o = m.pose.position, m.pose.orientation
                 picked[key] = pose_from_pq(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]))
                 break
-    from axbycz_calib.lie import invert, rotation_angle
+    from axbycz_calib.core.lie import invert, rotation_angle
 
     E = invert(picked["A"] @ X @ picked["B"]) @ (Y @ picked["C"] @ Z)
     assert rotation_angle(E[:3, :3]) < math.radians(0.25 + 0.5 + 0.25 + 0.1)

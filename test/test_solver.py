@@ -15,18 +15,17 @@ from axbycz_calib import (
     NotEnoughSamplesError,
     calibrate,
 )
-from axbycz_calib import closed_form
-from axbycz_calib.lie import exp_so3, invert, make_pose, rotation_angle
-from axbycz_calib.simulate import TRUTH_TABLE_I, noise_model, paper_samples
-from axbycz_calib.solver import fisher_covariance, mahalanobis, residual_covariances
+from axbycz_calib.core import closed_form
+from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
+from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
+from axbycz_calib.core.solver import fisher_covariance, mahalanobis, residual_covariances
 
 TRUTH = TRUTH_TABLE_I
 
 
 def _errors(result, truth=TRUTH):
-    rot = [float(rotation_angle(T[:3, :3] @ G[:3, :3].T)) for T, G in zip((result.X, result.Y, result.Z), truth)]
-    tr = [float(np.linalg.norm(T[:3, 3] - G[:3, 3])) for T, G in zip((result.X, result.Y, result.Z), truth)]
-    return max(rot), max(tr)
+    rot, tr = pose_error(np.stack((result.X, result.Y, result.Z)), np.stack(truth))
+    return float(rot.max()), float(tr.max())
 
 
 @pytest.fixture(scope="module")

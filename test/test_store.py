@@ -13,13 +13,13 @@ import time
 import numpy as np
 import pytest
 
-from axbycz_calib.errors import CalibrationError
-from axbycz_calib.store import FORMAT, Sample, SampleStore, read_samples_file
+from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.data.store import FORMAT, Sample, SampleStore, read_samples_file
 
 # Deterministic sample i, shared verbatim by this test and the child process it kills.
 GEN = '''
 import numpy as np
-from axbycz_calib.lie import exp_so3, make_pose
+from axbycz_calib.core.lie import exp_so3, make_pose
 def gen(i):
     rng = np.random.default_rng(1000 + i)
     T = [make_pose(exp_so3(rng.normal(size=3)), rng.normal(size=3) * 10.0 ** rng.integers(-3, 3)) for _ in range(3)]
@@ -129,7 +129,7 @@ def test_max_samples_resume_false_backup_and_clear(tmp_path):
 
 CHILD = GEN + r'''
 import sys
-from axbycz_calib.store import Sample, SampleStore
+from axbycz_calib.data.store import Sample, SampleStore
 st = SampleStore(sys.argv[1], 1000000)
 i = 0
 while True:

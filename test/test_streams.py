@@ -1,4 +1,4 @@
-"""Tests of axbycz_calib.streams: the time-series simulator and its MCAP output.
+"""Tests of axbycz_calib.sim.streams: the time-series simulator and its MCAP output.
 
 Real bags written by rosbags and read back by rosbags' AnyReader (and the independent
 ``mcap`` reader for the on-disk message order); no fakes.
@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib import streams as st
-from axbycz_calib.errors import InputError
-from axbycz_calib.lie import invert, pose_from_pq, rotation_angle
-from axbycz_calib.simulate import PAPER_NOISE, TRUTH_TABLE_I
+from axbycz_calib.sim import streams as st
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.lie import invert, pose_from_pq, rotation_angle
+from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I
 
 IDEAL = dict(noise=None, robot_jitter_rot=0.0, robot_jitter_trans=0.0,
              tracker_jitter_rot=0.0, tracker_jitter_trans=0.0)
@@ -133,7 +133,7 @@ def test_noise_free_dwell_poses_close_the_loop(ideal_bag):
 
 
 def test_truth_file_round_trip_and_configurations(ideal_bag, tmp_path):
-    from axbycz_calib import result
+    from axbycz_calib.io import result
 
     path, plan, summary, msgs = ideal_bag
     truth = tmp_path / "t.yaml"
@@ -202,7 +202,7 @@ def test_noise_is_per_configuration_and_at_the_injected_level():
             T1 = pose_from_pq(noisy[key].position[m1], noisy[key].quaternion[m1])
             # Error in the paper's form: R_noisy = R Exp(w) (eq. 67), t_noisy = t + v (eq. 68).
             Rerr = np.swapaxes(T0[:, :3, :3], 1, 2) @ T1[:, :3, :3]
-            from axbycz_calib.lie import log_so3
+            from axbycz_calib.core.lie import log_so3
 
             w = log_so3(Rerr)
             v = T1[:, :3, 3] - T0[:, :3, 3]
@@ -353,7 +353,7 @@ def test_existing_output_refused_and_nothing_left_on_error(tmp_path):
 def test_view_rejection_and_unreachable_view():
     s = st.StreamSettings(configurations=10, seed=1, **IDEAL, **FAST)
     plan = st.make_plan(s)
-    from axbycz_calib.simulate import puma560_fk
+    from axbycz_calib.sim.paper import puma560_fk
 
     B = st._b_true(puma560_fk(plan.q["A"]), puma560_fk(plan.q["C"]), TRUTH_TABLE_I)
     assert st.in_view(B, s.view).all()

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from axbycz_calib.sync import MAX_PENDING, MAX_WINDOW, WAIT, Synchronizer, interpolate_pose
+from axbycz_calib.data.sync import MAX_PENDING, MAX_WINDOW, WAIT, Synchronizer, interpolate_pose
 
 A, B, C = 0, 1, 2
 

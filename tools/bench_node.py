@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from axbycz_calib.ros_domain import claim_domain
+from axbycz_calib.ros.domain import claim_domain
 
 NODE = "axbycz_calibration"
 CLK = os.sysconf("SC_CLK_TCK")
@@ -126,7 +126,7 @@ class Client:
 def start_node(tmp: Path, params: dict, env: dict, executor: str, name: str) -> subprocess.Popen:
     pfile = write_params(tmp / f"{name}.yaml", params)
     log = open(tmp / f"{name}.log", "wb")
-    return subprocess.Popen([sys.executable, "-m", "axbycz_calib.node", "--executor", executor,
+    return subprocess.Popen([sys.executable, "-m", "axbycz_calib.ros.node", "--executor", executor,
                              "--ros-args", "--params-file", str(pfile)],
                             stdout=log, stderr=subprocess.STDOUT, env=env, cwd=tmp)
 
@@ -148,7 +148,7 @@ def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: 
     try:
         client.call(f"/{NODE}/reset")  # wait until it serves
         sim_log = tmp / f"sim_{executor}.log"
-        sim = subprocess.Popen([sys.executable, "-m", "axbycz_calib.simulate_cli", "--live", "--rate", "1",
+        sim = subprocess.Popen([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "1",
                                 "--robot-rate", "500", "--tracker-rate", "100", "--configurations", str(conf),
                                 "--noise", "medium", "--move-time", "2.0", "--settle-time", "0.5",
                                 "--dwell-time", "2.0", "--seed", "3", "--wait-subscribers", "1", "--quiet"],
@@ -200,8 +200,8 @@ def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: 
 
 def bench_calibrate(tmp: Path, env: dict, client: Client, m: int, repeats: int) -> None:
     from axbycz_calib import calibrate
-    from axbycz_calib.simulate import paper_samples
-    from axbycz_calib.store import Sample, SampleStore
+    from axbycz_calib.sim.paper import paper_samples
+    from axbycz_calib.data.store import Sample, SampleStore
 
     d = paper_samples(np.random.default_rng(1), m, "medium")
     path = tmp / "bench_samples.jsonl"

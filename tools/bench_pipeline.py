@@ -71,9 +71,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="best of R runs of each timing")
     args = ap.parse_args()
 
-    from axbycz_calib.msgs import pose_input_from_msg
-    from axbycz_calib.params import Settings
-    from axbycz_calib.pipeline import Pipeline
+    from axbycz_calib.data.msgs import pose_input_from_msg
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.pipeline import Pipeline
 
     t0 = time.perf_counter()
     raws, ts = _messages(args.messages)

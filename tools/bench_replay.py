@@ -14,7 +14,7 @@
 
     python tools/bench_replay.py [--messages 300000] [--gb 1.0] [--skip-big] [--workdir DIR]
 
-Bags are written with the simulator (`axbycz_calib.streams`) into --workdir (default: a
+Bags are written with the simulator (`axbycz_calib.sim.streams`) into --workdir (default: a
 temporary folder, removed afterwards unless --keep).
 """
 
@@ -31,7 +31,7 @@ from pathlib import Path
 
 
 def _settings_for(messages: int, seed: int = 1):
-    from axbycz_calib import streams
+    from axbycz_calib.sim import streams
 
     base = streams.StreamSettings(seed=seed)
     per = streams.messages_per_configuration(base)
@@ -40,7 +40,7 @@ def _settings_for(messages: int, seed: int = 1):
 
 
 def make_bag(path: Path, messages: int) -> Path:
-    from axbycz_calib import streams
+    from axbycz_calib.sim import streams
 
     t = time.perf_counter()
     _, summary = streams.write_bag(path, _settings_for(messages))
@@ -67,9 +67,9 @@ def measure(rows, repeats: int) -> dict[str, tuple[float, float]]:
 def throughput(bag: Path, repeats: int) -> None:
     from rosbags.highlevel import AnyReader
 
-    from axbycz_calib.bag import PoseBagReader, _typestore
-    from axbycz_calib.params import Settings
-    from axbycz_calib.pipeline import Pipeline
+    from axbycz_calib.io.bag import PoseBagReader, _typestore
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.pipeline import Pipeline
 
     settings = Settings.from_params({"max_samples": 1_000_000})
     topics = settings.topics
@@ -146,7 +146,7 @@ def throughput(bag: Path, repeats: int) -> None:
 
     # The CLI end to end, as a user runs it: process start, replay, solve, summary.
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "axbycz_calib.offline", str(bag), "-q", "--set", "max_samples=1000000"],
+    subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "-q", "--set", "max_samples=1000000"],
                    check=True)
     dt = time.perf_counter() - t
     print(f"  {'axbycz_offline end to end (start, replay, solve)':<56} {n / dt:>10,.0f} msg/s  {dt:6.2f} s")
@@ -167,7 +167,7 @@ def peak_rss(bag: Path) -> tuple[float, float]:
     Started from a small probe process: a child forked from this (big) benchmark process
     would count the parent's pages it shares until it execs in its max RSS.
     """
-    cmd = [sys.executable, "-m", "axbycz_calib.offline", str(bag), "-q",
+    cmd = [sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "-q",
            "--set", "max_samples=1000000", "--set", "min_samples=3"]
     out = subprocess.run([sys.executable, "-c", _RSS_PROBE, *cmd], capture_output=True, text=True, check=True)
     code, kib, dt = out.stdout.split()[-3:]

@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from axbycz_calib import baselines
-from axbycz_calib.crossval import cross_validate
-from axbycz_calib.errors import CalibrationError
-from axbycz_calib.solver import residuals
+from axbycz_calib.core import baselines
+from axbycz_calib.core.crossval import cross_validate
+from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.core.solver import residuals
 
 REFERENCE = (0.674, 5.11)  # deg, mm: the authors' code on this protocol, measured here
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "nao"

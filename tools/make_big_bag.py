@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     sim_argv = ["--out", args.out, "--messages", str(n), "--seed", str(args.seed), "--quiet"]
     if args.force:
         sim_argv.append("--force")
-    from axbycz_calib.simulate_cli import main as simulate
+    from axbycz_calib.apps.simulate import main as simulate
 
     t0 = time.perf_counter()
     rc = simulate(sim_argv + extra)

@@ -26,7 +26,7 @@ from typing import Callable, Iterable, NamedTuple
 
 import numpy as np
 
-from .errors import CalibrationError
+from axbycz_calib.core.errors import CalibrationError
 
 __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "FORMAT", "VERSION"]
 

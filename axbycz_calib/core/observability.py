@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._batch import blocks
-from .errors import DegenerateDataError
-from .lie import log_so3, skew
+from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.errors import DegenerateDataError
+from axbycz_calib.core.lie import log_so3, skew
 
 __all__ = [
     "Observability",

@@ -49,8 +49,8 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from .errors import InputError
-from .lie import invert, pose_from_pq, pq_from_pose, rotation_angle
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.lie import pose_error, pose_from_pq, pq_from_pose
 
 __all__ = [
     "SCHEMA",
@@ -553,15 +553,15 @@ def compare(previous: ResultRecord, current: ResultRecord) -> list[Movement]:
     out = []
     for key in KEYS:
         old, new = previous.transforms[key], current.transforms[key]
-        D = new.matrix @ invert(old.matrix)
+        rot, trans = pose_error(new.matrix, old.matrix)
         changed = None
         if (old.parent, old.child) != (new.parent, new.child):
             changed = f"frames changed: {old.parent} -> {old.child} before, {new.parent} -> {new.child} now"
         out.append(
             Movement(
                 key=key,
-                rotation=float(rotation_angle(D[:3, :3])),
-                translation=float(np.linalg.norm(new.matrix[:3, 3] - old.matrix[:3, 3])),
+                rotation=float(rot),
+                translation=float(trans),
                 sigma_rotation=_diff_sigma(old.sigma_rotation, new.sigma_rotation),
                 sigma_translation=_diff_sigma(old.sigma_translation, new.sigma_translation),
                 frames_changed=changed,

@@ -16,8 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import CalibrationError
-from .lie import invert, log_so3
+from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.core.lie import invert, log_so3
 
 __all__ = ["check", "spread_subset", "fit_scores"]
 
@@ -54,7 +54,7 @@ def spread_subset(A: np.ndarray, C: np.ndarray, k: int, seed: int | None = 0) ->
 
 
 def _default_fit() -> tuple[Callable, Callable]:
-    from . import solver
+    from axbycz_calib.core import solver
 
     fit = getattr(solver, "quick_fit", None)
     if fit is None:  # older solver: a full solve does it too, only slower

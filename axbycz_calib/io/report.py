@@ -17,8 +17,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .lie import log_so3
-from .result import rpy_deg
+from axbycz_calib.core.lie import log_so3
+from axbycz_calib.io.result import rpy_deg
 
 __all__ = ["relative_axes", "axis_spread", "lemma5_angles", "observability_lines", "write_report"]
 

@@ -1,11 +1,11 @@
 """The paper benchmark: Table V, Figs. 3-5 and 9, the Cramér-Rao bound, timing, real data.
 
-Console script ``axbycz_benchmark`` (also ``python -m axbycz_calib.benchmark``)::
+Console script ``axbycz_benchmark`` (also ``python -m axbycz_calib.apps.benchmark``)::
 
     axbycz_benchmark --out DIR [--quick] [--trials N] [--seed S] [--sections a,b,...]
 
 writes DIR/benchmark.md (markdown tables), DIR/benchmark.json (every number) and PNG plots.
-All simulated data come from `axbycz_calib.simulate` (the authors' protocol of Section III:
+All simulated data come from `axbycz_calib.sim.paper` (the authors' protocol of Section III:
 PUMA 560 poses, Table I truth, Table II noise); errors are eq. (69)-(70):
 theta(R_hat R_true^-1) in deg and |t_hat - t_true| in mm. Timing is printed and recorded,
 never asserted. Each trial draws its data from its own seed (seed, section, m, level,
@@ -30,8 +30,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from . import simulate as sim
-from .lie import exp_so3, make_pose, rotation_angle
+from axbycz_calib.sim import paper as sim
+from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 
 __all__ = ["Config", "run", "main", "xyz_errors", "PAPER_TABLE_V", "CRB_REFERENCE"]
 
@@ -111,17 +111,15 @@ def _rng(cfg: Config, section: str, *ints: int) -> np.random.Generator:
 
 def xyz_errors(X: np.ndarray, Y: np.ndarray, Z: np.ndarray, truth: Sequence[np.ndarray]) -> np.ndarray:
     """Errors of eq. (69)-(70): [R_X, R_Y, R_Z] in deg, [t_X, t_Y, t_Z] in mm, shape (6,)."""
-    est = (X, Y, Z)
-    rot = [math.degrees(float(rotation_angle(e[:3, :3] @ t[:3, :3].T))) for e, t in zip(est, truth)]
-    tra = [1e3 * float(np.linalg.norm(e[:3, 3] - t[:3, 3])) for e, t in zip(est, truth)]
-    return np.array(rot + tra)
+    rot, tra = pose_error(np.stack((X, Y, Z)), np.stack(truth))
+    return np.concatenate([np.degrees(rot), 1e3 * tra])
 
 
 def _calibrate() -> Callable[..., Any]:
     try:
-        from . import calibrate  # type: ignore[attr-defined]
+        from axbycz_calib import calibrate  # type: ignore[attr-defined]
     except ImportError:
-        from .solver import calibrate
+        from axbycz_calib.core.solver import calibrate
     return calibrate
 
 
@@ -250,7 +248,7 @@ def run_trials(
     for name in baselines or {}:
         runs[name] = _MethodRuns()
     if with_init:
-        from .closed_form import paper_initial
+        from axbycz_calib.core.closed_form import paper_initial
 
         runs["paper init (first 10)"] = _MethodRuns()
     crb_trace = []
@@ -316,7 +314,7 @@ def run_trials(
 
 def _crb_trial(d: sim.SimData, nm: Any, rng: np.random.Generator, draws: int = 4000) -> tuple[np.ndarray, np.ndarray]:
     """Cramér-Rao bound of one trial's geometry: (E|e|^2 (6,), E|e| (6,)) in deg^2 / mm^2, deg / mm."""
-    from .solver import fisher_covariance
+    from axbycz_calib.core.solver import fisher_covariance
 
     cov = np.asarray(fisher_covariance(d.A_true, d.B_true, d.C_true, d.X, d.Y, d.Z, nm), dtype=float)
     # Order [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z] with the solver's documented
@@ -739,7 +737,7 @@ def section_nao(cfg: Config) -> tuple[dict, str]:
     A, B, C = data
     _log(f"[nao] {len(A)} triplets, {cfg.nao_folds}-fold cross-validation x {cfg.nao_repeats}")
     try:
-        from . import cross_validate
+        from axbycz_calib import cross_validate
     except ImportError as exc:
         msg = f"axbycz_calib.cross_validate is not available ({exc}): real-data section skipped"
         _log(f"  note: {msg}")

@@ -29,7 +29,7 @@ from typing import Any, Sequence, TextIO
 
 import numpy as np
 
-from .errors import CalibrationError, InputError
+from axbycz_calib.core.errors import CalibrationError, InputError
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -132,7 +132,7 @@ def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _settings(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
-    from .params import Settings, load_params_file
+    from axbycz_calib.data.params import Settings, load_params_file
 
     params: dict[str, Any] = {}
     if args.params:
@@ -170,7 +170,7 @@ def _fmt_counts(counts: dict[str, int]) -> str:
 
 
 def _drop_lines(counters: dict[str, int], undecodable: dict[str, int]) -> list[str]:
-    from .pipeline import DROP_REASONS
+    from axbycz_calib.data.pipeline import DROP_REASONS
 
     lines = []
     for key in "ABC":
@@ -207,8 +207,8 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
 
 
 def _result_lines(outcome: Any, record: Any) -> list[str]:
-    from .report import observability_lines
-    from .result import rpy_deg
+    from axbycz_calib.io.report import observability_lines
+    from axbycz_calib.io.result import rpy_deg
 
     res = outcome.result
     lines = [
@@ -252,7 +252,7 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
 
 
 def _paste_lines(record: Any) -> list[str]:
-    from .result import static_transform_publisher_command, urdf_joint_snippet
+    from axbycz_calib.io.result import static_transform_publisher_command, urdf_joint_snippet
 
     lines = ["", "static_transform_publisher:"]
     for key in ("Y", "X", "Z"):
@@ -299,10 +299,10 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
 
 
 def _run(args: argparse.Namespace, out: TextIO) -> int:
-    from . import result as result_mod
-    from .bag import PoseBagReader, write_tf_static
-    from .errors import ConvergenceError, DegenerateDataError, NotEnoughSamplesError
-    from .pipeline import Pipeline
+    from axbycz_calib.io import result as result_mod
+    from axbycz_calib.io.bag import PoseBagReader, write_tf_static
+    from axbycz_calib.core.errors import ConvergenceError, DegenerateDataError, NotEnoughSamplesError
+    from axbycz_calib.data.pipeline import Pipeline
 
     console = _Console(args.quiet, args.verbose)
 
@@ -332,7 +332,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     # --- replay ---------------------------------------------------------------------------------
     store = None
     if samples_path is not None:
-        from .store import SampleStore
+        from axbycz_calib.data.store import SampleStore
 
         store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
     pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
@@ -402,7 +402,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             result_mod.write_result(output, record)
             written.append(f"result {output}")
         if report_path is not None:
-            from .report import write_report
+            from axbycz_calib.io.report import write_report
 
             title = "AXB = YCZ calibration: " + ", ".join(Path(b).name for b in args.bags)
             write_report(report_path, samples.A, samples.B, samples.C, outcome.result, record=record, title=title)

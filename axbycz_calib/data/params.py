@@ -19,7 +19,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from .errors import CalibrationError
+from axbycz_calib.core.errors import CalibrationError
 
 __all__ = [
     "NODE_NAME",
@@ -396,7 +396,7 @@ def noise_model(settings: Settings):
     vals = [getattr(settings, n) for n in _NOISE_NAMES]
     if not any(vals):
         return None
-    from .solver import NoiseModel  # imported late: the parameter list must not need the solver
+    from axbycz_calib.core.solver import NoiseModel  # imported late: the parameter list must not need the solver
 
     r = math.radians
     return NoiseModel(
@@ -418,7 +418,7 @@ def solver_kwargs(settings: Settings) -> dict[str, Any]:
 
 
 def ransac_kwargs(settings: Settings) -> dict[str, Any]:
-    """Keyword arguments of `axbycz_calib.ransac.ransac` (threshold kind and values, SI)."""
+    """Keyword arguments of `axbycz_calib.core.ransac.ransac` (threshold kind and values, SI)."""
     return {
         "threshold": settings.ransac_threshold,
         "rot_threshold": math.radians(settings.ransac_rot_threshold_deg),

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-from .errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
 
 __all__ = ["RansacOutcome", "ransac"]
 
@@ -104,7 +104,7 @@ def ransac(
     Raises NotEnoughSamplesError when m < sample_size, DegenerateDataError when no
     minimal sample gives a finite fit, InputError for bad options.
     """
-    from . import solver  # late: solver imports this module for robust="ransac"
+    from axbycz_calib.core import solver  # late: solver imports this module for robust="ransac"
 
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-from .errors import InputError
-from .msgs import PoseInput as _PoseInput
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.data.msgs import PoseInput as _PoseInput
 
 __all__ = [
     "POSE_STAMPED",
@@ -652,7 +652,7 @@ class PoseBagReader:
     def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
         """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
         bag's PoseStamped is the standard one, else rosbags' deserializer."""
-        from .msgs import pose_input_from_msg
+        from axbycz_calib.data.msgs import pose_input_from_msg
 
         store = reader.typestore if reader is not None else _typestore()
         slow = store.deserialize_cdr
@@ -937,7 +937,7 @@ def write_tf_static(
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from .lie import pq_from_pose
+    from axbycz_calib.core.lie import pq_from_pose
 
     path = Path(path)
     store = _typestore()

@@ -1,4 +1,4 @@
-"""The end-to-end demo (``make demo`` = ``python -m axbycz_calib.demo --out demo_out``).
+"""The end-to-end demo (``make demo`` = ``python -m axbycz_calib.apps.demo --out demo_out``).
 
 Owns the story, not the parts: it starts the live node (``calibration_node``) and the live
 simulator (``axbycz_simulate --live``: two PUMA 560 arms, a tracker on one, a marker on
@@ -24,9 +24,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .ros_domain import claim_domain
+from axbycz_calib.core.lie import pose_error
+from axbycz_calib.ros.domain import claim_domain
 
-PROG = "axbycz_calib.demo"
+PROG = "axbycz_calib.apps.demo"
 NODE = "axbycz_calibration"
 
 #: Simulator flags of the story: 30 configurations, the default 250 Hz robots and 60 Hz
@@ -109,14 +110,12 @@ def _latched(node: Any, executor: Any, msg_type: Any, topic: str, timeout: float
 
 
 def _err(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
-    from .lie import rotation_angle
-
-    return (float(np.degrees(rotation_angle(T[:3, :3] @ T_true[:3, :3].T))),
-            float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0))
+    rot, trans = pose_error(T, T_true)
+    return float(np.degrees(rot)), float(trans) * 1000.0
 
 
 def _table(live: Any, truth: Any) -> list[str]:
-    from .result import rpy_deg
+    from axbycz_calib.io.result import rpy_deg
 
     lines = [f"{'':22} {'':12} {'x':>9} {'y':>9} {'z':>9}   {'error':>9}  {'1-sigma':>9}"]
     worst = 0.0
@@ -142,8 +141,8 @@ def _table(live: Any, truth: Any) -> list[str]:
 
 
 def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
-    from . import result as R
-    from .params import load_params_file
+    from axbycz_calib.io import result as R
+    from axbycz_calib.data.params import load_params_file
 
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
@@ -171,7 +170,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     _say("== axbycz_calib demo: AXB = YCZ calibration of two robots, live over ROS 2, then replayed offline")
     _say(f"   ROS_DOMAIN_ID={domain_id} (localhost only); everything goes to {out}/")
     _say(f"1. starting the node:  calibration_node --ros-args --params-file {params}")
-    node = _Proc("node", [sys.executable, "-m", "axbycz_calib.node", "--ros-args", "--params-file", str(params)],
+    node = _Proc("node", [sys.executable, "-m", "axbycz_calib.ros.node", "--ros-args", "--params-file", str(params)],
                  out / "node.log", env, out)
     procs = [node]
     try:
@@ -189,7 +188,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
             _say(f"2. starting the live simulator: two PUMA 560 arms, {n_conf} configurations, Table II high noise, "
                  f"30 % tracker dropouts,\n   robots 250 Hz, tracker 60 Hz, played {rate:g}x real time, recorded to "
                  f"{out / 'live.mcap'}")
-            sim = _Proc("simulator", [sys.executable, "-m", "axbycz_calib.simulate_cli", "--live", "--rate", str(rate),
+            sim = _Proc("simulator", [sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", str(rate),
                                       *sim_flags, "--record", str(out / "live.mcap"),
                                       "--truth-out", str(out / "truth.yaml"), "--params", str(params),
                                       "--wait-subscribers", "1", "--quiet"],
@@ -252,16 +251,16 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
         _say("   " + ln)
 
     # The report PNG from the node's own samples, through the same Pipeline.solve the node ran.
-    from .params import Settings
-    from .pipeline import Pipeline
-    from .report import write_report
-    from .store import SampleStore, read_samples_file
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.pipeline import Pipeline
+    from axbycz_calib.io.report import write_report
+    from axbycz_calib.data.store import SampleStore, read_samples_file
 
     settings = Settings.from_params(settings_values)
     live_samples = read_samples_file(out / "samples.jsonl")
     pipe = Pipeline(settings, SampleStore(None, settings.max_samples))
     for i in range(len(live_samples)):
-        from .store import Sample
+        from axbycz_calib.data.store import Sample
 
         pipe.store.append(Sample(float(live_samples.stamps[i]), live_samples.A[i], live_samples.B[i],
                                  live_samples.C[i]))
@@ -276,7 +275,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     _say("")
     _say(f"5. offline replay of the recording:  axbycz_offline {out / 'live.mcap'} --params {params}")
     t = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.offline", str(out / "live.mcap"), "--params", str(params),
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(out / "live.mcap"), "--params", str(params),
                         "--output", str(out / "offline_result.yaml"), "--samples", str(out / "offline_samples.jsonl"),
                         "--tf-bag", str(out / "offline_tf.mcap"), "--quiet"],
                        capture_output=True, text=True, env=env, timeout=300)

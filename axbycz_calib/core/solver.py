@@ -40,11 +40,13 @@ from typing import Sequence
 
 import numpy as np
 
-from . import closed_form, observability as obs_mod
-from ._batch import blocks
-from .errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
-from .lie import exp_so3, invert, log_so3, make_pose, project_to_so3, rotation_angle, skew
-from .validate import check_poses
+from axbycz_calib.core import closed_form
+
+from axbycz_calib.core import observability as obs_mod
+from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
+from axbycz_calib.core.lie import exp_so3, invert, log_so3, make_pose, project_to_so3, rotation_angle, skew
+from axbycz_calib.core.validate import check_poses
 
 __all__ = [
     "NoiseModel",
@@ -622,7 +624,7 @@ def calibrate(
     A: (m, 4, 4) sensor robot base -> hand; B: (m, 4, 4) tracker -> marker; C: (m, 4, 4)
     marker robot base -> flange; metres. ``method``: "joint" (default) or "paper"; see the
     module docstring for ``init``. ``robust="ransac"`` runs Section IV-B RANSAC
-    (`axbycz_calib.ransac.ransac`, options in ``ransac_options``, deterministic for a
+    (`axbycz_calib.core.ransac.ransac`, options in ``ransac_options``, deterministic for a
     given ``seed``) and fits the inliers. ``noise``: `NoiseModel` of A, B, C.
 
     Raises `InputError` for malformed poses, `NotEnoughSamplesError`,
@@ -645,7 +647,7 @@ def calibrate(
     inliers = np.ones(m, dtype=bool)
     warnings: list[str] = []
     if robust == "ransac":
-        from .ransac import ransac  # local import: ransac builds on this module
+        from axbycz_calib.core.ransac import ransac  # local import: ransac builds on this module
 
         opts = dict(ransac_options or {})
         # noise=None: RANSAC estimates the noise scale itself (robust median residual).

@@ -46,11 +46,11 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from .errors import InputError
-from .lie import exp_so3, log_so3, quat_xyzw_from_matrix
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.lie import exp_so3, log_so3, quat_xyzw_from_matrix
 # ViewLimits, in_view and sample_joint_pairs live in simulate (one rejection sampler for
 # puma_samples and the streams) and are re-exported here, where callers have used them.
-from .simulate import (
+from axbycz_calib.sim.paper import (
     PAPER_NOISE,
     TRUTH_TABLE_I,
     NoiseLevel,
@@ -114,7 +114,7 @@ _SETTLE_DECAY = 0.25
 def _param_default(name: str, fallback: str) -> str:
     # The node's parameter defaults, so a simulated bag matches config/calibration.yaml.
     try:
-        from .params import PARAMS_BY_NAME
+        from axbycz_calib.data.params import PARAMS_BY_NAME
 
         return str(PARAMS_BY_NAME[name].default)
     except Exception:  # noqa: BLE001 - params not importable: the documented fallback
@@ -908,7 +908,7 @@ def truth_path_for(bag: str | os.PathLike[str]) -> Path:
 
 
 def _pq(T: np.ndarray) -> list[list[float]]:
-    from .lie import pq_from_pose
+    from axbycz_calib.core.lie import pq_from_pose
 
     p, q = pq_from_pose(T)
     return np.concatenate([p, q], axis=-1).tolist()
@@ -964,7 +964,7 @@ def truth_record(plan: Plan, summary: Mapping[str, Any] | None = None, source_ba
     with the configured frames, and in ``extra`` the simulator settings, the stream counts
     and, per configuration, its dwell window and the true A, B, C ([x, y, z, qx, qy, qz, qw],
     m) there, plus whether it is a gross outlier."""
-    from . import result
+    from axbycz_calib.io import result
 
     s = plan.settings
     X, Y, Z = (np.asarray(T, dtype=float) for T in s.truth)
@@ -995,7 +995,7 @@ def truth_record(plan: Plan, summary: Mapping[str, Any] | None = None, source_ba
 def write_truth(path: str | os.PathLike[str], plan: Plan, summary: Mapping[str, Any] | None = None,
                 source_bag: str | None = None) -> Path:
     """Write the ground-truth YAML (atomic, via ``result.write_result``)."""
-    from . import result
+    from axbycz_calib.io import result
 
     return result.write_result(path, truth_record(plan, summary, source_bag))
 
@@ -1003,7 +1003,7 @@ def write_truth(path: str | os.PathLike[str], plan: Plan, summary: Mapping[str, 
 def load_truth(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """X, Y, Z (4x4, m) of a result-schema YAML or JSON file (a truth file this module
     wrote, or any calibration result); InputError naming the file otherwise."""
-    from . import result
+    from axbycz_calib.io import result
 
     rec = result.read_result(path)
     return tuple(rec.transforms[k].matrix.copy() for k in ("X", "Y", "Z"))  # type: ignore[return-value]

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 
+class UsageError(Exception):
+    """A mistake in how a program was started: a command-line flag, a parameter or a params
+    file. Programs print it as one line (naming the flag, parameter or file) and exit 2."""
+
+
 class CalibrationError(ValueError):
     """Base class: input that cannot be calibrated, or a solve that failed.
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._batch import blocks
-from .errors import InputError
-from .lie import project_to_so3
+from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.lie import project_to_so3
 
 __all__ = ["ROTATION_TOLERANCE", "check_poses", "check_pose_array"]
 

@@ -27,7 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .errors import CalibrationError, InputError
+from axbycz_calib.core.errors import CalibrationError, InputError
 
 PROG = "axbycz_simulate"
 _DEG = math.pi / 180.0
@@ -117,7 +117,7 @@ def _pose6(text: str) -> np.ndarray:
     """'x,y,z,roll,pitch,yaw' in mm and deg -> 4x4 pose (m)."""
     from scipy.spatial.transform import Rotation
 
-    from .lie import make_pose
+    from axbycz_calib.core.lie import make_pose
 
     parts = [p for p in text.replace(",", " ").split() if p]
     try:
@@ -133,7 +133,7 @@ def _pose6(text: str) -> np.ndarray:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every flag documents its unit and default."""
-    from .streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits
+    from axbycz_calib.sim.streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits
 
     d = StreamSettings()
     v = ViewLimits()
@@ -293,8 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def settings_from_args(args: argparse.Namespace):
     """Flags -> validated `StreamSettings` (InputError / CalibrationError on bad input)."""
-    from .simulate import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel
-    from .streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits, load_truth
+    from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel
+    from axbycz_calib.sim.streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits, load_truth
 
     sigma_flags = [args.sigma_deg, args.sigma_mm, args.tracker_sigma_deg, args.tracker_sigma_mm]
     if args.ideal and (args.noise not in (None, "none") or any(x is not None for x in sigma_flags)):
@@ -327,7 +327,7 @@ def settings_from_args(args: argparse.Namespace):
     topics = dict(DEFAULT_TOPICS)
     frames = dict(DEFAULT_FRAMES)
     if args.params:
-        from .params import load_params_file
+        from axbycz_calib.data.params import load_params_file
 
         values = load_params_file(args.params)
         for key, name in (("A", "sensor_robot_pose_topic"), ("B", "tracker_pose_topic"),
@@ -379,7 +379,7 @@ def settings_from_args(args: argparse.Namespace):
         max_messages=args.messages,
     )
     if args.messages is not None:
-        from .streams import messages_per_configuration
+        from axbycz_calib.sim.streams import messages_per_configuration
 
         # ~15% margin: moves longer than --move-time add messages, out-of-view spans remove some.
         need = math.ceil(args.messages / messages_per_configuration(s) * 1.15) + 1
@@ -409,7 +409,7 @@ def _summary_dict(summary: Any, **more: Any) -> dict[str, Any]:
 
 
 def _truth_target(args: argparse.Namespace, bag: str | None) -> Path | None:
-    from .streams import truth_path_for
+    from axbycz_calib.sim.streams import truth_path_for
 
     if args.truth_out:
         return Path(args.truth_out)
@@ -424,7 +424,7 @@ def _check_outputs(args: argparse.Namespace, bag: str | None, truth: Path | None
 
 def run_bag(args: argparse.Namespace, settings: Any) -> int:
     """Write the bag and its truth file; print a summary."""
-    from .streams import write_bag, write_truth
+    from axbycz_calib.sim.streams import write_bag, write_truth
 
     bag = args.out
     truth = _truth_target(args, bag)
@@ -487,7 +487,7 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
     truth = _truth_target(args, record)
     _check_outputs(args, record, truth)
 
-    from .streams import STREAMS, BagRecorder, generate, merge_order, serialize_streams, write_truth
+    from axbycz_calib.sim.streams import STREAMS, BagRecorder, generate, merge_order, serialize_streams, write_truth
 
     plan, streams, counts = generate(settings)
     log_ns, sid, idx = merge_order(streams)

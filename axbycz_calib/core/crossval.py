@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
 
 __all__ = ["CrossValidation", "cross_validate"]
 
@@ -71,8 +71,8 @@ def cross_validate(
     set per fold from this function's generator. A fold whose calibration fails raises
     the same error type with the repeat and fold named.
     """
-    from . import solver  # late: solver is the heavier module and may import this one
-    from .validate import check_poses
+    from axbycz_calib.core import solver  # late: solver is the heavier module and may import this one
+    from axbycz_calib.core.validate import check_poses
 
     if not isinstance(folds, (int, np.integer)) or isinstance(folds, bool) or folds < 2:
         raise InputError(f"cross_validate: folds must be an integer >= 2, got {folds!r}")

@@ -17,6 +17,7 @@ __all__ = [
     "exp_so3",
     "log_so3",
     "rotation_angle",
+    "pose_error",
     "make_pose",
     "invert",
     "pose_from_pq",
@@ -117,6 +118,15 @@ def rotation_angle(R: np.ndarray) -> np.ndarray:
     )
     c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
     return np.arctan2(s, c)
+
+
+def pose_error(T: np.ndarray, T_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Errors of eq. (69)-(70) between poses (..., 4, 4): the rotation angle of
+    R R_ref^T in rad and the translation distance |t - t_ref| in m, each (...)."""
+    T = np.asarray(T, dtype=float)
+    T_ref = np.asarray(T_ref, dtype=float)
+    rot = rotation_angle(T[..., :3, :3] @ np.swapaxes(T_ref[..., :3, :3], -1, -2))
+    return rot, np.linalg.norm(T[..., :3, 3] - T_ref[..., :3, 3], axis=-1)
 
 
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -15,13 +15,13 @@ import math
 import threading
 from typing import Any, Callable, NamedTuple
 
-from . import conventions
-from .capture import CapturePolicy
-from .errors import CalibrationError, NotEnoughSamplesError
-from .msgs import PoseInput
-from .params import Settings, solver_kwargs, ransac_kwargs
-from .store import Sample, SampleStore, Samples
-from .sync import MAX_WINDOW, Synchronizer
+from axbycz_calib.data import conventions
+from axbycz_calib.data.capture import CapturePolicy
+from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
+from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.params import Settings, solver_kwargs, ransac_kwargs
+from axbycz_calib.data.store import Sample, SampleStore, Samples
+from axbycz_calib.data.sync import MAX_WINDOW, Synchronizer
 
 __all__ = ["Pipeline", "Outcome", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
 
@@ -49,7 +49,7 @@ class Outcome(NamedTuple):
 
 
 def _calibrate():
-    from . import solver  # late: the data path must import without the solver
+    from axbycz_calib.core import solver  # late: the data path must import without the solver
 
     return solver.calibrate
 

@@ -35,10 +35,10 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from . import params as P
-from .result import summary_line
-from .tftree import TfTree
-from .errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
+from axbycz_calib.data import params as P
+from axbycz_calib.io.result import summary_line
+from axbycz_calib.ros.tftree import TfTree
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
 
 __all__ = ["CalibrationNode", "main", "NODE_NAME", "TfTree", "summary_line"]
 
@@ -107,7 +107,7 @@ class StartupError(Exception):
 
 
 def build_node_class():
-    """The Node subclass (defined lazily so `import axbycz_calib.node` needs no rclpy)."""
+    """The Node subclass (defined lazily so `import axbycz_calib.ros.node` needs no rclpy)."""
     rclpy, Node = _import_rclpy()
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
@@ -119,8 +119,8 @@ def build_node_class():
     from rcl_interfaces.msg import SetParametersResult
     from std_srvs.srv import Trigger
 
-    from .pipeline import Pipeline
-    from .store import SampleStore
+    from axbycz_calib.data.pipeline import Pipeline
+    from axbycz_calib.data.store import SampleStore
 
     latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
@@ -223,7 +223,7 @@ def build_node_class():
         def _intake(self, stream: str) -> Callable[[bytes], None]:
             from rclpy.serialization import deserialize_message
 
-            from .bag import pose_input_from_cdr
+            from axbycz_calib.io.bag import pose_input_from_cdr
 
             add_pose, add_msg = self._pipeline.add_pose, self._pipeline.add_msg
 
@@ -365,7 +365,7 @@ def build_node_class():
             self._log("info" if answer[0] else "warn", f"~/calibrate: {answer[1]}")
 
         def _calibrate_now(self) -> tuple[bool, str]:
-            from . import result as R
+            from axbycz_calib.io import result as R
 
             s = self._settings
             try:
@@ -477,7 +477,7 @@ def build_node_class():
             return response
 
         def _on_save(self, request: Any, response: Any) -> Any:
-            from . import result as R
+            from axbycz_calib.io import result as R
 
             s = self._settings
             notes, ok = [], True
@@ -585,7 +585,7 @@ def build_node_class():
 
 
 def _sample(smp: Any, i: int) -> Any:
-    from .store import Sample
+    from axbycz_calib.data.store import Sample
 
     return Sample(float(smp.stamps[i]), smp.A[i], smp.B[i], smp.C[i])
 
