@@ -14,9 +14,10 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class Plan:
     def __len__(self) -> int:
         return int(self.wall.shape[0])
 
-    def concat(self, other: "Plan", gap: float = 0.0) -> "Plan":
+    def concat(self, other: Plan, gap: float = 0.0) -> Plan:
         """This plan followed by `other` (its wall times shifted to start `gap` after ours)."""
         frames = list(self.frames)
         remap = []
@@ -211,7 +212,7 @@ class Proc:
         self._f.close()
         return self.p.returncode
 
-    def __enter__(self) -> "Proc":
+    def __enter__(self) -> Proc:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -271,7 +272,7 @@ class RosClient:
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
 
-    def __enter__(self) -> "RosClient":
+    def __enter__(self) -> RosClient:
         return self
 
     def __exit__(self, *exc: object) -> None:

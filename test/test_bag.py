@@ -12,16 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from axbycz_calib.core.lie import exp_so3, make_pose, pq_from_pose
 from axbycz_calib.io.bag import (
     POSE_STAMPED,
     BagError,
     PoseBagReader,
     PoseBagWriter,
-    decode_pose_stamped,
-    encode_pose_stamped,
     write_tf_static,
 )
-from axbycz_calib.core.lie import exp_so3, make_pose, pq_from_pose
+from axbycz_calib.io.cdr import decode_pose_stamped, encode_pose_stamped
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
 FRAMES = {"A": "sensor_base", "B": "tracker", "C": "marker_base"}
@@ -183,8 +182,8 @@ def test_codec_matches_rosbags_bit_for_bit(frame):
 
 @pytest.mark.parametrize("frame", ["", "base", "x" * 13])
 def test_pose_input_fast_path_equals_msgs_conversion(frame):
-    from axbycz_calib.io.bag import pose_input_from_cdr
     from axbycz_calib.data.msgs import pose_input_from_msg
+    from axbycz_calib.io.cdr import pose_input_from_cdr
 
     ts = _typestore()
     rng = np.random.default_rng(3)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from axbycz_calib.apps import benchmark as bm
-from axbycz_calib.sim import paper as sim
 from axbycz_calib.core.lie import exp_so3, make_pose
+from axbycz_calib.sim import paper as sim
 
 
 def _finite_numbers(obj) -> list[float]:

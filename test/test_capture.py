@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from axbycz_calib.data.capture import CapturePolicy, average_poses
 from axbycz_calib.core.lie import invert, make_pose, pq_from_pose, rotation_angle
+from axbycz_calib.data.capture import CapturePolicy, average_poses
 from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from axbycz_calib.data.conventions import check, spread_subset
 from axbycz_calib.core.lie import exp_so3, invert, make_pose
+from axbycz_calib.data.conventions import check, spread_subset
 
 
 def data(m=60, seed=0, rot_noise=0.0, trans_noise=0.0, hold_a=0):

@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib.io import result as R
-from axbycz_calib.ros.node import RESULT_TOPICS
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error
-from axbycz_calib.sim.paper import paper_samples
 from axbycz_calib.core.solver import residuals as solver_residuals
 from axbycz_calib.data.store import read_samples_file
+from axbycz_calib.io import result as R
+from axbycz_calib.ros.node import RESULT_TOPICS
+from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ros_helpers as H  # noqa: E402
@@ -404,8 +404,8 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
 # --------------------------------------------------------------------------- 4. SIGKILL, resume, tf tree
 
 def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client, ros_env):
-    from tf2_msgs.msg import TFMessage
     from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
 
     ns = "t_kill"
     params = dict(H.FAST_CAPTURE, min_samples=8, samples_file=str(tmp_path / "s.jsonl"),

@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 import yaml
 
-from axbycz_calib.io import result as result_mod
-from axbycz_calib.io.bag import PoseBagReader, PoseBagWriter
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, pq_from_pose
+from axbycz_calib.core.solver import fisher_covariance
 from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.io import result as result_mod
+from axbycz_calib.io.bag import PoseBagReader, PoseBagWriter
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
-from axbycz_calib.core.solver import fisher_covariance
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
 CONFIGS = 16

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from axbycz_calib.data import params as P
 from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.data import params as P
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config" / "calibration.yaml"

@@ -9,6 +9,7 @@ import threading
 
 import numpy as np
 import pytest
+from test_capture import run, scenario  # the synthetic dwell-and-move streams
 
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.core.lie import invert, pq_from_pose
@@ -16,8 +17,6 @@ from axbycz_calib.data.msgs import PoseInput, pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore
-
-from test_capture import run, scenario  # the synthetic dwell-and-move streams
 
 
 def settings(**kw) -> Settings:

@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 
 from axbycz_calib import DEFAULT_NOISE, calibrate
-
-from axbycz_calib.sim import paper as simulate
 from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 from axbycz_calib.core.ransac import RansacOutcome, ransac
+from axbycz_calib.sim import paper as simulate
 
 
 def _with_outliers(seed: int, m: int, level: str, fraction: float):

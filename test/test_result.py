@@ -12,11 +12,10 @@ import pytest
 import yaml
 
 from axbycz_calib import calibrate
-
-from axbycz_calib.io import result
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_from_pq, rotation_angle
 from axbycz_calib.data.params import Settings
+from axbycz_calib.io import result
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 
 

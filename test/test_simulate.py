@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from axbycz_calib.sim import paper as sim
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import log_so3, rotation_angle
+from axbycz_calib.sim import paper as sim
 
 
 def _closure(d: sim.SimData, noisy: bool = False) -> float:

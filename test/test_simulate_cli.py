@@ -20,10 +20,9 @@ import numpy as np
 import pytest
 
 from axbycz_calib.apps import simulate as simulate_cli
-
-from axbycz_calib.sim import streams as st
 from axbycz_calib.core.lie import pose_from_pq
 from axbycz_calib.ros.domain import claim_domain
+from axbycz_calib.sim import streams as st
 from axbycz_calib.sim.paper import TRUTH_TABLE_I
 
 FAST = ["--move-time", "0.6", "--settle-time", "0.3", "--dwell-time", "0.6", "--max-joint-speed", "1000"]

@@ -17,8 +17,8 @@ from axbycz_calib import (
 )
 from axbycz_calib.core import closed_form
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
-from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 from axbycz_calib.core.solver import fisher_covariance, mahalanobis, residual_covariances
+from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 
 TRUTH = TRUTH_TABLE_I
 

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib.sim import streams as st
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import invert, pose_from_pq, rotation_angle
+from axbycz_calib.sim import streams as st
 from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I
 
 IDEAL = dict(noise=None, robot_jitter_rot=0.0, robot_jitter_trans=0.0,

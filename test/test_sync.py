@@ -3,7 +3,6 @@ out-of-order stamps, backward time jumps, bounded memory."""
 
 from __future__ import annotations
 
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -83,7 +82,7 @@ def test_triplets_interpolated_to_1e9():
     print(f"interpolation: {len(trips)} triplets, max position error {errs[:, [0, 2]].max():.2e} m, "
           f"max quaternion error {errs[:, [1, 3]].max():.2e}")
     assert errs.max() < 1e-9
-    assert all(tr.B == mB.pose(tr.stamp) or pose_err(tr.B, mB.pose(tr.stamp))[0] == 0 for tr in trips[:5])
+    assert all(mB.pose(tr.stamp) == tr.B or pose_err(tr.B, mB.pose(tr.stamp))[0] == 0 for tr in trips[:5])
 
 
 def test_nearest_within_tolerance_else_dropped():
@@ -104,7 +103,7 @@ def test_nearest_within_tolerance_else_dropped():
     # the nearest sample is taken as it is (not interpolated)
     for tr in trips:
         k = int(round((tr.stamp) / 0.1))
-        assert tr.A == m.pose(ta[k])
+        assert m.pose(ta[k]) == tr.A
 
 
 def test_interleaving_does_not_change_triplets():

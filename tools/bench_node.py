@@ -200,8 +200,8 @@ def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: 
 
 def bench_calibrate(tmp: Path, env: dict, client: Client, m: int, repeats: int) -> None:
     from axbycz_calib import calibrate
-    from axbycz_calib.sim.paper import paper_samples
     from axbycz_calib.data.store import Sample, SampleStore
+    from axbycz_calib.sim.paper import paper_samples
 
     d = paper_samples(np.random.default_rng(1), m, "medium")
     path = tmp / "bench_samples.jsonl"

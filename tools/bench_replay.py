@@ -67,13 +67,14 @@ def measure(rows, repeats: int) -> dict[str, tuple[float, float]]:
 def throughput(bag: Path, repeats: int) -> None:
     from rosbags.highlevel import AnyReader
 
-    from axbycz_calib.io.bag import PoseBagReader, _typestore
     from axbycz_calib.data.params import Settings
     from axbycz_calib.data.pipeline import Pipeline
+    from axbycz_calib.io.bag import PoseBagReader
+    from axbycz_calib.io.cdr import typestore
 
     settings = Settings.from_params({"max_samples": 1_000_000})
     topics = settings.topics
-    _typestore()  # built once; not part of any timing
+    typestore()  # built once; not part of any timing
     counted = {}
 
     def rosbags_raw():

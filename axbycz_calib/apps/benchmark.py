@@ -24,14 +24,15 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
-from axbycz_calib.sim import paper as sim
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
+from axbycz_calib.sim import paper as sim
 
 __all__ = ["Config", "run", "main", "xyz_errors", "PAPER_TABLE_V", "CRB_REFERENCE"]
 
@@ -74,12 +75,12 @@ class Config:
     sections: tuple[str, ...] = SECTIONS
 
     @classmethod
-    def full(cls, trials: int | None = None, seed: int = 0) -> "Config":
+    def full(cls, trials: int | None = None, seed: int = 0) -> Config:
         t = 500 if trials is None else trials
         return cls(trials=t, table5_paper_trials=10 * t, curve_trials=t, conv_trials=t, seed=seed)
 
     @classmethod
-    def quick_config(cls, trials: int | None = None, seed: int = 0) -> "Config":
+    def quick_config(cls, trials: int | None = None, seed: int = 0) -> Config:
         t = 10 if trials is None else trials
         return cls(
             trials=t,

@@ -19,8 +19,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,7 @@ class _Proc:
 
 
 def _call(node: Any, executor: Any, service: str, timeout: float, retry: float = 3.0,
-          alive: "_Proc | None" = None) -> tuple[bool, str]:
+          alive: _Proc | None = None) -> tuple[bool, str]:
     """A std_srvs/Trigger call; re-sent after `retry` s without an answer (a request sent
     before discovery has matched both directions is lost), a 'busy' reply to a re-send
     meaning the first is being served."""
@@ -141,8 +142,8 @@ def _table(live: Any, truth: Any) -> list[str]:
 
 
 def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
-    from axbycz_calib.io import result as R
     from axbycz_calib.data.params import load_params_file
+    from axbycz_calib.io import result as R
 
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
@@ -253,8 +254,8 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     # The report PNG from the node's own samples, through the same Pipeline.solve the node ran.
     from axbycz_calib.data.params import Settings
     from axbycz_calib.data.pipeline import Pipeline
-    from axbycz_calib.io.report import write_report
     from axbycz_calib.data.store import SampleStore, read_samples_file
+    from axbycz_calib.io.report import write_report
 
     settings = Settings.from_params(settings_values)
     live_samples = read_samples_file(out / "samples.jsonl")

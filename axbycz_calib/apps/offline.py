@@ -24,12 +24,13 @@ import math
 import os
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
-from axbycz_calib.core.errors import CalibrationError, InputError
+from axbycz_calib.core.errors import CalibrationError, InputError, UsageError
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -42,10 +43,6 @@ EXIT_DATA = 3
 _LABELS = {"A": "sensor_robot_pose_topic", "B": "tracker_pose_topic", "C": "marker_robot_pose_topic"}
 _STREAM_NAMES = {"A": "A sensor robot", "B": "B tracker", "C": "C marker robot"}
 _MAX_PIPELINE_WARNINGS = 20
-
-
-class UsageError(Exception):
-    """Bad command line or unusable input/output path: exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -299,10 +296,10 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
 
 
 def _run(args: argparse.Namespace, out: TextIO) -> int:
-    from axbycz_calib.io import result as result_mod
-    from axbycz_calib.io.bag import PoseBagReader, write_tf_static
     from axbycz_calib.core.errors import ConvergenceError, DegenerateDataError, NotEnoughSamplesError
     from axbycz_calib.data.pipeline import Pipeline
+    from axbycz_calib.io import result as result_mod
+    from axbycz_calib.io.bag import PoseBagReader, write_tf_static
 
     console = _Console(args.quiet, args.verbose)
 

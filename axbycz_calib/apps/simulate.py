@@ -21,13 +21,14 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from axbycz_calib.core.errors import CalibrationError, InputError
+from axbycz_calib.core.errors import CalibrationError, UsageError
 
 PROG = "axbycz_simulate"
 _DEG = math.pi / 180.0
@@ -292,19 +293,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def settings_from_args(args: argparse.Namespace):
-    """Flags -> validated `StreamSettings` (InputError / CalibrationError on bad input)."""
+    """Flags -> validated `StreamSettings` (UsageError / CalibrationError on bad input)."""
     from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel
     from axbycz_calib.sim.streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits, load_truth
 
     sigma_flags = [args.sigma_deg, args.sigma_mm, args.tracker_sigma_deg, args.tracker_sigma_mm]
     if args.ideal and (args.noise not in (None, "none") or any(x is not None for x in sigma_flags)):
-        raise InputError("--ideal is noise-free: do not combine it with --noise or --sigma-*")
+        raise UsageError("--ideal is noise-free: do not combine it with --noise or --sigma-*")
     gaussian = args.gaussian
     if any(x is not None for x in sigma_flags):
         if args.noise is not None:
-            raise InputError("give either --noise LEVEL or --sigma-deg/--sigma-mm, not both")
+            raise UsageError("give either --noise LEVEL or --sigma-deg/--sigma-mm, not both")
         if args.sigma_deg is None and args.sigma_mm is None:
-            raise InputError("--tracker-sigma-* needs --sigma-deg and/or --sigma-mm for the robots")
+            raise UsageError("--tracker-sigma-* needs --sigma-deg and/or --sigma-mm for the robots")
         rd = (args.sigma_deg or 0.0) * _DEG
         tm = (args.sigma_mm or 0.0) * _MM
         rb = args.tracker_sigma_deg * _DEG if args.tracker_sigma_deg is not None else 2 * rd
@@ -419,7 +420,7 @@ def _truth_target(args: argparse.Namespace, bag: str | None) -> Path | None:
 def _check_outputs(args: argparse.Namespace, bag: str | None, truth: Path | None) -> None:
     for path in (bag, truth):
         if path is not None and Path(path).exists() and not args.force:
-            raise InputError(f"{path}: exists already (use --force to overwrite)")
+            raise UsageError(f"{path}: exists already (use --force to overwrite)")
 
 
 def run_bag(args: argparse.Namespace, settings: Any) -> int:
@@ -668,26 +669,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if not args.live and not args.out:
-            raise InputError("give --out PATH (or --live)")
+            raise UsageError("give --out PATH (or --live)")
         if args.record and not args.live:
-            raise InputError("--record is for --live mode; use --out PATH to write a bag")
+            raise UsageError("--record is for --live mode; use --out PATH to write a bag")
         if args.live and args.record and args.out:
-            raise InputError("in --live mode give --record or --out, not both")
+            raise UsageError("in --live mode give --record or --out, not both")
         if args.live and args.messages is not None:
-            raise InputError("--messages is for bag mode, not --live")
+            raise UsageError("--messages is for bag mode, not --live")
         settings = settings_from_args(args)
         if args.live:
             try:
                 import rclpy  # noqa: F401
             except Exception as err:  # ImportError, or a missing shared library (OSError)
-                raise InputError(f"--live needs rclpy (ROS 2 Jazzy), which cannot be imported: "
+                raise UsageError(f"--live needs rclpy (ROS 2 Jazzy), which cannot be imported: "
                                  f"{type(err).__name__}: {err}") from None
             return run_live(args, settings)
         # SIGTERM like Ctrl-C: the partial bag is removed, not left behind.
         signal.signal(signal.SIGTERM, _raise_interrupt)
         return run_bag(args, settings)
-    except (CalibrationError, OSError) as err:
-        msg = str(err) if isinstance(err, CalibrationError) else (
+    except (UsageError, CalibrationError, OSError) as err:
+        msg = str(err) if isinstance(err, (UsageError, CalibrationError)) else (
             f"{getattr(err, 'filename', '') or ''}: {err.strerror or err}".lstrip(": "))
         print(f"{PROG}: error: {msg}", file=sys.stderr)
         return 2

@@ -33,8 +33,16 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.core.errors import DegenerateDataError, InputError, NotEnoughSamplesError
-from axbycz_calib.core.lie import exp_so3, invert, log_so3, make_pose, matrix_from_quat_xyzw, project_to_so3
-from axbycz_calib.core.lie import quat_xyzw_from_matrix, skew
+from axbycz_calib.core.lie import (
+    exp_so3,
+    invert,
+    log_so3,
+    make_pose,
+    matrix_from_quat_xyzw,
+    project_to_so3,
+    quat_xyzw_from_matrix,
+    skew,
+)
 from axbycz_calib.core.validate import check_pose_array
 
 __all__ = [

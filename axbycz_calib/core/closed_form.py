@@ -29,6 +29,7 @@ import functools
 import itertools
 
 import numpy as np
+
 from axbycz_calib.core.lie import project_to_so3, quat_xyzw_from_matrix, rotation_angle
 
 __all__ = [

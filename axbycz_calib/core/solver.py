@@ -35,13 +35,12 @@ several candidates); 10 for the Kronecker initializer.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from axbycz_calib.core import closed_form
-
 from axbycz_calib.core import observability as obs_mod
 from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError

@@ -10,7 +10,8 @@ per-call overhead would dominate.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 __all__ = ["PoseInput", "pose_input_from_msg", "stamp_to_sec"]
 

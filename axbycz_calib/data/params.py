@@ -16,8 +16,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from axbycz_calib.core.errors import CalibrationError
 
@@ -310,7 +311,7 @@ class Settings:
     diagnostics_period: float
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters") -> "Settings":
+    def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters") -> Settings:
         """Defaults overridden by `params`; raises CalibrationError naming key and reason.
 
         `source` (a file name, "parameters") prefixes the message.
@@ -335,7 +336,7 @@ class Settings:
             )
         return cls(**values)
 
-    def replace(self, **changes: Any) -> "Settings":
+    def replace(self, **changes: Any) -> Settings:
         """A copy with `changes` applied and validated (the node's run-time sets)."""
         merged = dataclasses.asdict(self)
         merged.update(changes)
@@ -450,7 +451,7 @@ def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
 
     path = os.fspath(path)
     try:
-        with open(path, "r", encoding="utf-8") as f:
+        with open(path, encoding="utf-8") as f:
             text = f.read()
     except OSError as exc:
         raise CalibrationError(f"{path}: cannot read params file: {exc.strerror or exc}") from None

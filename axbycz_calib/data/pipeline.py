@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
+from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.data import conventions
 from axbycz_calib.data.capture import CapturePolicy
-from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.data.msgs import PoseInput
-from axbycz_calib.data.params import Settings, solver_kwargs, ransac_kwargs
-from axbycz_calib.data.store import Sample, SampleStore, Samples
+from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
+from axbycz_calib.data.store import Sample, Samples, SampleStore
 from axbycz_calib.data.sync import MAX_WINDOW, Synchronizer
 
 __all__ = ["Pipeline", "Outcome", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
@@ -89,7 +90,7 @@ class Pipeline:
 
     def _zero_counters(self) -> None:
         self._msgs = [0, 0, 0]
-        self._drops = [{r: 0 for r in DROP_REASONS} for _ in range(3)]
+        self._drops = [dict.fromkeys(DROP_REASONS, 0) for _ in range(3)]
         self._captured = 0
         self._refused_full = 0
         self._write_errors = 0

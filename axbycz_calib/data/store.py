@@ -22,7 +22,8 @@ import datetime
 import json
 import math
 import os
-from typing import Callable, Iterable, NamedTuple
+from collections.abc import Callable, Iterable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -337,7 +338,7 @@ class SampleStore:
             self._f.close()
             self._f = None
 
-    def __enter__(self) -> "SampleStore":
+    def __enter__(self) -> SampleStore:
         return self
 
     def __exit__(self, *exc: object) -> None:

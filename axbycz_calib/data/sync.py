@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, insort
-from typing import Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 __all__ = ["Triplet", "Synchronizer", "interpolate_pose", "JUMP_BACK", "HORIZON"]
 

@@ -17,17 +17,25 @@ checked against rosbags + msgs on the first message of every topic.
 
 from __future__ import annotations
 
-import functools
 import heapq
 import os
 import struct
 import tempfile
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any
 
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.data.msgs import PoseInput as _PoseInput
+from axbycz_calib.io.cdr import (
+    POSE_STAMPED,
+    decode_pose_stamped,
+    encode_pose_stamped,
+    pose_input_from_cdr,
+    same_input,
+    same_pose,
+    typestore,
+)
 
 __all__ = [
     "POSE_STAMPED",
@@ -36,13 +44,9 @@ __all__ = [
     "BagSummary",
     "PoseBagReader",
     "PoseBagWriter",
-    "decode_pose_stamped",
-    "pose_input_from_cdr",
-    "encode_pose_stamped",
     "write_tf_static",
 ]
 
-POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 _STORAGE_SUFFIXES = (".mcap", ".db3")
 # A record bigger than this in a damaged MCAP is garbage, not data: stop there.
@@ -51,176 +55,6 @@ _RECOVERY_RECORD_LIMIT = 256 * 2**20
 
 class BagError(InputError):
     """A bag cannot be used: unreadable, empty, or missing / mistyped topics (exit code 2)."""
-
-
-@functools.lru_cache(maxsize=1)
-def _typestore() -> Any:
-    """The ROS 2 Jazzy typestore (built once: it takes ~0.1 s)."""
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-# ---------------------------------------------------------------------------------------
-# Fast PoseStamped CDR codec. Layout (CDR, alignment counted from the end of the 4-byte
-# encapsulation header): int32 sec, uint32 nanosec, uint32 len, len bytes of frame_id
-# including its NUL, padding to 8, then 7 float64 (position x y z, orientation x y z w).
-
-
-class _Obj:
-    __slots__ = ()
-
-    def __repr__(self) -> str:
-        inner = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
-        return f"{type(self).__name__}({inner})"
-
-
-class Time(_Obj):
-    __slots__ = ("sec", "nanosec")
-
-    def __init__(self, sec: int, nanosec: int) -> None:
-        self.sec, self.nanosec = sec, nanosec
-
-
-class Header(_Obj):
-    __slots__ = ("stamp", "frame_id")
-
-    def __init__(self, stamp: Time, frame_id: str) -> None:
-        self.stamp, self.frame_id = stamp, frame_id
-
-
-class Point(_Obj):
-    __slots__ = ("x", "y", "z")
-
-    def __init__(self, x: float, y: float, z: float) -> None:
-        self.x, self.y, self.z = x, y, z
-
-
-class Quaternion(_Obj):
-    __slots__ = ("x", "y", "z", "w")
-
-    def __init__(self, x: float, y: float, z: float, w: float) -> None:
-        self.x, self.y, self.z, self.w = x, y, z, w
-
-
-class Pose(_Obj):
-    __slots__ = ("position", "orientation")
-
-    def __init__(self, position: Point, orientation: Quaternion) -> None:
-        self.position, self.orientation = position, orientation
-
-
-class PoseStamped(_Obj):
-    """Attribute twin of geometry_msgs/msg/PoseStamped (what decode_pose_stamped returns)."""
-
-    __slots__ = ("header", "pose")
-
-    def __init__(self, header: Header, pose: Pose) -> None:
-        self.header, self.pose = header, pose
-
-
-_HEAD_LE, _HEAD_BE = struct.Struct("<iII"), struct.Struct(">iII")
-_BODY_LE, _BODY_BE = struct.Struct("<7d"), struct.Struct(">7d")
-
-
-def _parse(raw: bytes | memoryview) -> tuple | None:
-    """(sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw) of a plain CDR PoseStamped."""
-    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
-        return None
-    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
-    sec, nanosec, n = head.unpack_from(raw, 4)
-    end = 16 + n
-    if n == 0 or end > len(raw) or raw[end - 1] != 0:
-        return None
-    pos = 12 + n
-    pos += (-pos) % 8
-    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):  # rosbags' size rule: padding only
-        return None
-    try:
-        frame_id = bytes(raw[16 : end - 1]).decode()
-    except UnicodeDecodeError:
-        return None
-    return (sec, nanosec, frame_id) + body.unpack_from(raw, 4 + pos)
-
-
-def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
-    """Decode a CDR PoseStamped, or None when the bytes are not the plain layout."""
-    v = _parse(raw)
-    if v is None:
-        return None
-    sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw = v
-    return PoseStamped(
-        Header(Time(sec, nanosec), frame_id),
-        Pose(Point(px, py, pz), Quaternion(qx, qy, qz, qw)),
-    )
-
-
-def pose_input_from_cdr(raw: bytes | memoryview) -> Any:
-    """`msgs.PoseInput` straight from CDR bytes (None when not the plain layout).
-
-    The replay's hot path: it skips building a message object only to read it back. It
-    computes exactly what `msgs.pose_input_from_msg` computes from the decoded message
-    (the reader checks that on the first message of every topic and falls back to the
-    message path if it ever differs), so live and offline still see the same PoseInput.
-    """
-    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
-        return None
-    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
-    sec, nanosec, n = head.unpack_from(raw, 4)
-    end = 16 + n
-    if n == 0 or end > len(raw) or raw[end - 1] != 0:
-        return None
-    pos = 12 + n
-    pos += (-pos) % 8
-    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):
-        return None
-    try:
-        frame_id = bytes(raw[16 : end - 1]).decode()
-    except UnicodeDecodeError:
-        return None
-    px, py, pz, qx, qy, qz, qw = body.unpack_from(raw, 4 + pos)
-    return _PoseInput(sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw))
-
-
-def encode_pose_stamped(
-    sec: int, nanosec: int, frame_id: str, position: Sequence[float], quaternion: Sequence[float]
-) -> bytes:
-    """CDR little-endian bytes of a PoseStamped (what rosbags' serialize_cdr produces)."""
-    name = frame_id.encode() + b"\x00"
-    pos = 12 + len(name)
-    pad = (-pos) % 8
-    return b"".join(
-        (
-            b"\x00\x01\x00\x00",
-            struct.pack("<iII", sec, nanosec, len(name)),
-            name,
-            b"\x00" * pad,
-            struct.pack("<7d", *position, *quaternion),
-        )
-    )
-
-
-def _same_input(a: Any, b: Any) -> bool:
-    """Exact equality of two PoseInputs (NaN equals NaN)."""
-    x = (a[0], *a[2], *a[3])
-    y = (b[0], *b[2], *b[3])
-    return a[1] == b[1] and all(u == v or (u != u and v != v) for u, v in zip(x, y))
-
-
-def _same_pose(a: Any, b: Any) -> bool:
-    """Field-by-field equality of two PoseStamped-like objects (NaN equals NaN)."""
-
-    def eq(x: float, y: float) -> bool:
-        return x == y or (x != x and y != y)
-
-    p, q = a.pose, b.pose
-    return (
-        a.header.stamp.sec == b.header.stamp.sec
-        and a.header.stamp.nanosec == b.header.stamp.nanosec
-        and a.header.frame_id == b.header.frame_id
-        and all(eq(getattr(p.position, k), getattr(q.position, k)) for k in "xyz")
-        and all(eq(getattr(p.orientation, k), getattr(q.orientation, k)) for k in "xyzw")
-    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -467,8 +301,8 @@ class PoseBagReader:
         self.warnings: list[str] = []
         self._warn_cb = warn
         self.bags: list[BagSummary] = []
-        self.counts: dict[str, int] = {k: 0 for k in self.topics}
-        self.undecodable: dict[str, int] = {k: 0 for k in self.topics}
+        self.counts: dict[str, int] = dict.fromkeys(self.topics, 0)
+        self.undecodable: dict[str, int] = dict.fromkeys(self.topics, 0)
         self.seen_topics: dict[str, str] = {}  # recovered sources: topic -> type seen so far
         self._readers: list[Any] = []  # AnyReader per source, None when recovering
         self._by_topic = {t: k for k, t in self.topics.items()}
@@ -496,7 +330,7 @@ class PoseBagReader:
         return ", ".join(str(p) for p in self.paths)
 
     # -- open / validate ---------------------------------------------------------------
-    def __enter__(self) -> "PoseBagReader":
+    def __enter__(self) -> PoseBagReader:
         self.open()
         return self
 
@@ -507,7 +341,7 @@ class PoseBagReader:
         """Open every bag and check it has the topics, right types and messages."""
         from rosbags.highlevel import AnyReader
 
-        default_store = _typestore()
+        default_store = typestore()
         try:
             sources = [s for p in self.paths for s in _storage_sources(p, self._warn)]
             for source in sources:
@@ -654,22 +488,22 @@ class PoseBagReader:
         bag's PoseStamped is the standard one, else rosbags' deserializer."""
         from axbycz_calib.data.msgs import pose_input_from_msg
 
-        store = reader.typestore if reader is not None else _typestore()
+        store = reader.typestore if reader is not None else typestore()
         slow = store.deserialize_cdr
         if self.poses:
             def reference(raw: bytes, topic: str) -> Any:
                 return pose_input_from_msg(slow(raw, POSE_STAMPED))
 
-            fast, same = pose_input_from_cdr, _same_input
+            fast, same = pose_input_from_cdr, same_input
         else:
             def reference(raw: bytes, topic: str) -> Any:
                 return slow(raw, POSE_STAMPED)
 
-            fast, same = decode_pose_stamped, _same_pose
+            fast, same = decode_pose_stamped, same_pose
         if not self.fast_decode:
             return reference
         try:
-            standard = _typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
+            standard = typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
         except Exception:  # noqa: BLE001 - a type missing from the store: no fast path
             standard = False
         if not standard:
@@ -884,10 +718,10 @@ class PoseBagWriter:
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
         self.path = Path(path)
         self._writer = Writer(self.path, version=9, storage_plugin=plugin)
-        self._store = _typestore()
+        self._store = typestore()
         self._conns: dict[str, Any] = {}
 
-    def __enter__(self) -> "PoseBagWriter":
+    def __enter__(self) -> PoseBagWriter:
         self._writer.open()
         return self
 
@@ -940,7 +774,7 @@ def write_tf_static(
     from axbycz_calib.core.lie import pq_from_pose
 
     path = Path(path)
-    store = _typestore()
+    store = typestore()
     T = store.types
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     items = []

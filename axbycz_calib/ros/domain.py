@@ -11,8 +11,9 @@ from __future__ import annotations
 import fcntl
 import os
 import random
+from collections.abc import Iterable
 from pathlib import Path
-from typing import IO, Iterable
+from typing import IO
 
 __all__ = ["claim_domain"]
 

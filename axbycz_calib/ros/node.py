@@ -32,13 +32,14 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
 from axbycz_calib.data import params as P
 from axbycz_calib.io.result import summary_line
 from axbycz_calib.ros.tftree import TfTree
-from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
 
 __all__ = ["CalibrationNode", "main", "NODE_NAME", "TfTree", "summary_line"]
 
@@ -111,12 +112,12 @@ def build_node_class():
     rclpy, Node = _import_rclpy()
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+    from rcl_interfaces.msg import SetParametersResult
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.task import Future
-    from rcl_interfaces.msg import SetParametersResult
     from std_srvs.srv import Trigger
 
     from axbycz_calib.data.pipeline import Pipeline
@@ -223,7 +224,7 @@ def build_node_class():
         def _intake(self, stream: str) -> Callable[[bytes], None]:
             from rclpy.serialization import deserialize_message
 
-            from axbycz_calib.io.bag import pose_input_from_cdr
+            from axbycz_calib.io.cdr import pose_input_from_cdr
 
             add_pose, add_msg = self._pipeline.add_pose, self._pipeline.add_msg
 

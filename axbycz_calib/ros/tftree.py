@@ -7,7 +7,8 @@ are testable without ROS.
 from __future__ import annotations
 
 import threading
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 __all__ = ["TfTree"]
 

@@ -26,8 +26,9 @@ C = T_markerbase_flange, Z = T_flange_marker.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence, Union
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
@@ -193,7 +194,7 @@ class NoiseLevel:
     trans_c: float
     name: str = ""
 
-    def scaled(self, factor: float) -> "NoiseLevel":
+    def scaled(self, factor: float) -> NoiseLevel:
         """Every amplitude multiplied by ``factor`` (e.g. 0 for noise-free data)."""
         return NoiseLevel(
             self.rot_a * factor,
@@ -230,7 +231,7 @@ def resolve_level(level: LevelLike) -> NoiseLevel | None:
     )
 
 
-def noise_model(level: LevelLike) -> "NoiseModel":
+def noise_model(level: LevelLike) -> NoiseModel:
     """Per-axis 1-sigma of a noise level, as the solver's ``NoiseModel`` (rad and m).
 
     The paper's rotation noise is angle ~ U(0, s) about a random unit axis a, so the
@@ -274,7 +275,7 @@ class SimData:
     def __len__(self) -> int:
         return int(self.A.shape[0])
 
-    def subset(self, idx: np.ndarray | slice) -> "SimData":
+    def subset(self, idx: np.ndarray | slice) -> SimData:
         """The samples at ``idx`` (same truth)."""
         return SimData(
             self.A[idx], self.B[idx], self.C[idx],

@@ -40,14 +40,16 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, log_so3, quat_xyzw_from_matrix
+
 # ViewLimits, in_view and sample_joint_pairs live in simulate (one rejection sampler for
 # puma_samples and the streams) and are re-exported here, where callers have used them.
 from axbycz_calib.sim.paper import (
@@ -178,7 +180,7 @@ class StreamSettings:
     def frame_id(self, stream: str) -> str:
         return self.frames[_PARENT[stream]]
 
-    def check(self) -> "StreamSettings":
+    def check(self) -> StreamSettings:
         """Raise InputError (one line naming the setting) for values that cannot work."""
 
         def bad(name: str, value: Any, want: str) -> None:
@@ -402,7 +404,7 @@ class StreamArrays:
         return int(self.stamp_ns.shape[0])
 
     @staticmethod
-    def concatenate(parts: Sequence["StreamArrays"]) -> "StreamArrays":
+    def concatenate(parts: Sequence[StreamArrays]) -> StreamArrays:
         return StreamArrays(*(np.concatenate([getattr(p, f) for p in parts])
                               for f in ("stamp_ns", "log_ns", "position", "quaternion", "true_time")))
 
@@ -762,8 +764,14 @@ def _fast_close_chunk(self: Any) -> None:
     from collections import defaultdict
     from io import BytesIO
 
-    from rosbags.rosbag2.storage_mcap import (PendingChunk, write_record, write_string, write_uint16,
-                                              write_uint32, write_uint64)
+    from rosbags.rosbag2.storage_mcap import (
+        PendingChunk,
+        write_record,
+        write_string,
+        write_uint16,
+        write_uint32,
+        write_uint64,
+    )
 
     chunk = self.chunk
     rec = BytesIO()

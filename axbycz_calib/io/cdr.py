@@ -1,0 +1,196 @@
+"""The geometry_msgs/msg/PoseStamped CDR codec: one decoder and one encoder, shared by the
+live node (raw subscriptions), the bag reader and the bag writers.
+
+Layout (CDR, alignment counted from the end of the 4-byte encapsulation header): int32 sec,
+uint32 nanosec, uint32 len, len bytes of frame_id including its NUL, padding to 8, then 7
+float64 (position x y z, orientation x y z w). Anything else (another layout, a bad string)
+decodes to None, and the caller takes the slow, general path (rosbags or rclpy).
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from collections.abc import Sequence
+from typing import Any
+
+from rosbags.typesys import Stores, get_typestore
+
+from axbycz_calib.data.msgs import PoseInput
+
+__all__ = [
+    "POSE_STAMPED",
+    "PoseStamped",
+    "typestore",
+    "decode_pose_stamped",
+    "pose_input_from_cdr",
+    "encode_pose_stamped",
+    "same_input",
+    "same_pose",
+]
+
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+
+
+@functools.lru_cache(maxsize=1)
+def typestore() -> Any:
+    """The ROS 2 Jazzy typestore (built once: it takes ~0.1 s)."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+
+
+class _Obj:
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
+        return f"{type(self).__name__}({inner})"
+
+
+class Time(_Obj):
+    __slots__ = ("sec", "nanosec")
+
+    def __init__(self, sec: int, nanosec: int) -> None:
+        self.sec, self.nanosec = sec, nanosec
+
+
+class Header(_Obj):
+    __slots__ = ("stamp", "frame_id")
+
+    def __init__(self, stamp: Time, frame_id: str) -> None:
+        self.stamp, self.frame_id = stamp, frame_id
+
+
+class Point(_Obj):
+    __slots__ = ("x", "y", "z")
+
+    def __init__(self, x: float, y: float, z: float) -> None:
+        self.x, self.y, self.z = x, y, z
+
+
+class Quaternion(_Obj):
+    __slots__ = ("x", "y", "z", "w")
+
+    def __init__(self, x: float, y: float, z: float, w: float) -> None:
+        self.x, self.y, self.z, self.w = x, y, z, w
+
+
+class Pose(_Obj):
+    __slots__ = ("position", "orientation")
+
+    def __init__(self, position: Point, orientation: Quaternion) -> None:
+        self.position, self.orientation = position, orientation
+
+
+class PoseStamped(_Obj):
+    """Attribute twin of geometry_msgs/msg/PoseStamped (what decode_pose_stamped returns)."""
+
+    __slots__ = ("header", "pose")
+
+    def __init__(self, header: Header, pose: Pose) -> None:
+        self.header, self.pose = header, pose
+
+
+_HEAD_LE, _HEAD_BE = struct.Struct("<iII"), struct.Struct(">iII")
+_BODY_LE, _BODY_BE = struct.Struct("<7d"), struct.Struct(">7d")
+
+
+def _parse(raw: bytes | memoryview) -> tuple | None:
+    """(sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw) of a plain CDR PoseStamped."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+        return None
+    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
+    sec, nanosec, n = head.unpack_from(raw, 4)
+    end = 16 + n
+    if n == 0 or end > len(raw) or raw[end - 1] != 0:
+        return None
+    pos = 12 + n
+    pos += (-pos) % 8
+    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):  # rosbags' size rule: padding only
+        return None
+    try:
+        frame_id = bytes(raw[16 : end - 1]).decode()
+    except UnicodeDecodeError:
+        return None
+    return (sec, nanosec, frame_id) + body.unpack_from(raw, 4 + pos)
+
+
+def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
+    """Decode a CDR PoseStamped, or None when the bytes are not the plain layout."""
+    v = _parse(raw)
+    if v is None:
+        return None
+    sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw = v
+    return PoseStamped(
+        Header(Time(sec, nanosec), frame_id),
+        Pose(Point(px, py, pz), Quaternion(qx, qy, qz, qw)),
+    )
+
+
+def pose_input_from_cdr(raw: bytes | memoryview) -> Any:
+    """`msgs.PoseInput` straight from CDR bytes (None when not the plain layout).
+
+    The replay's hot path: it skips building a message object only to read it back. It
+    computes exactly what `msgs.pose_input_from_msg` computes from the decoded message
+    (the reader checks that on the first message of every topic and falls back to the
+    message path if it ever differs), so live and offline still see the same PoseInput.
+    """
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+        return None
+    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
+    sec, nanosec, n = head.unpack_from(raw, 4)
+    end = 16 + n
+    if n == 0 or end > len(raw) or raw[end - 1] != 0:
+        return None
+    pos = 12 + n
+    pos += (-pos) % 8
+    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):
+        return None
+    try:
+        frame_id = bytes(raw[16 : end - 1]).decode()
+    except UnicodeDecodeError:
+        return None
+    px, py, pz, qx, qy, qz, qw = body.unpack_from(raw, 4 + pos)
+    return PoseInput(sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw))
+
+
+def encode_pose_stamped(
+    sec: int, nanosec: int, frame_id: str, position: Sequence[float], quaternion: Sequence[float]
+) -> bytes:
+    """CDR little-endian bytes of a PoseStamped (what rosbags' serialize_cdr produces)."""
+    name = frame_id.encode() + b"\x00"
+    pos = 12 + len(name)
+    pad = (-pos) % 8
+    return b"".join(
+        (
+            b"\x00\x01\x00\x00",
+            struct.pack("<iII", sec, nanosec, len(name)),
+            name,
+            b"\x00" * pad,
+            struct.pack("<7d", *position, *quaternion),
+        )
+    )
+
+
+def same_input(a: Any, b: Any) -> bool:
+    """Exact equality of two PoseInputs (NaN equals NaN)."""
+    x = (a[0], *a[2], *a[3])
+    y = (b[0], *b[2], *b[3])
+    return a[1] == b[1] and all(u == v or (u != u and v != v) for u, v in zip(x, y))
+
+
+def same_pose(a: Any, b: Any) -> bool:
+    """Field-by-field equality of two PoseStamped-like objects (NaN equals NaN)."""
+
+    def eq(x: float, y: float) -> bool:
+        return x == y or (x != x and y != y)
+
+    p, q = a.pose, b.pose
+    return (
+        a.header.stamp.sec == b.header.stamp.sec
+        and a.header.stamp.nanosec == b.header.stamp.nanosec
+        and a.header.frame_id == b.header.frame_id
+        and all(eq(getattr(p.position, k), getattr(q.position, k)) for k in "xyz")
+        and all(eq(getattr(p.orientation, k), getattr(q.orientation, k)) for k in "xyzw")
+    )
