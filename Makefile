@@ -4,7 +4,9 @@
 #
 #   make venv      .venv with the package (editable) + ROS, test, colcon and overlay-build deps
 #   make overlay   build tf2_msgs (TFMessage) into .venv/tf2_msgs_overlay, unless importable
-#   make test      venv + overlay, then pytest on test/  (TESTS=test/test_x.py PYTEST_ARGS="-x -k foo")
+#   make test      venv + overlay, then ruff, mypy (strict, core layer) and pytest on test/
+#                  (TESTS=test/test_x.py PYTEST_ARGS="-x -k foo"; LINT=0 skips ruff and mypy)
+#   make lint      ruff check over the package, tests and tools; mypy --strict over axbycz_calib/core
 #   make demo      venv + overlay, then python -m axbycz_calib.apps.demo --out demo_out
 #   make bench     venv + overlay, then axbycz_benchmark --out bench_out  (BENCH_ARGS=--quick)
 #   make clean     remove everything generated, .venv included (back to a fresh clone)
@@ -22,14 +24,14 @@ PY := $(AXBYCZ_VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check
 STAMP := $(AXBYCZ_VENV)/.installed
 # Developer tools on top of the package's own extras (setup.py: ros, test).
-DEV_TOOLS := tqdm colcon-common-extensions colcon-ros
+DEV_TOOLS := tqdm colcon-common-extensions colcon-ros ruff==0.17.7 mypy==2.4.1
 TESTS ?= test/
 PYTEST_ARGS ?=
 BENCH_ARGS ?=
 # pytest's exit code of the last `make test`, for .ci/run (make itself can only say 2).
 PYTEST_RC_FILE := $(AXBYCZ_VENV)/pytest.rc
 
-.PHONY: venv overlay test demo bench clean
+.PHONY: venv overlay lint test demo bench clean
 
 venv: $(STAMP)
 
@@ -40,7 +42,7 @@ $(PY):
 # Reinstall only when the install inputs change (a second `make test` installs nothing).
 # (The editable install maps the package folders found at install time: a new
 # axbycz_calib/__init__.py needs a reinstall, hence that prerequisite.)
-$(STAMP): $(PY) setup.py setup.cfg tools/overlay/requirements.txt $(wildcard axbycz_calib/__init__.py)
+$(STAMP): $(PY) Makefile setup.py setup.cfg tools/overlay/requirements.txt $(wildcard axbycz_calib/__init__.py)
 	@echo "== installing into $(AXBYCZ_VENV) (first time: about a minute)"
 	start=$$(date +%s); \
 	  $(PIP) install --progress-bar off -q --upgrade pip; \
@@ -52,7 +54,13 @@ $(STAMP): $(PY) setup.py setup.cfg tools/overlay/requirements.txt $(wildcard axb
 overlay: venv
 	tools/build_tf2_msgs.sh
 
-test: venv overlay
+LINT ?= 1
+
+lint: venv
+	$(AXBYCZ_VENV)/bin/ruff check axbycz_calib test tools
+	$(AXBYCZ_VENV)/bin/mypy axbycz_calib/core
+
+test: venv overlay $(if $(filter 1,$(LINT)),lint)
 	@rm -f $(PYTEST_RC_FILE)
 	. tools/env.sh; rc=0; AXBYCZ_REQUIRE_ROS=1 $(PY) -m pytest -ra $(PYTEST_ARGS) $(TESTS) || rc=$$?; \
 	  echo $$rc > $(PYTEST_RC_FILE); \

@@ -13,6 +13,9 @@ import sys
 import numpy as np
 import pytest
 
+from pathlib import Path
+
+from axbycz_calib.apps import bench_practice, bench_trials
 from axbycz_calib.apps import benchmark as bm
 from axbycz_calib.core.lie import exp_so3, make_pose
 from axbycz_calib.sim import paper as sim
@@ -30,9 +33,9 @@ def _finite_numbers(obj) -> list[float]:
 
 def test_xyz_errors_units():
     X, Y, Z = sim.TRUTH_TABLE_I
-    assert np.all(bm.xyz_errors(X, Y, Z, (X, Y, Z)) == 0.0)
+    assert np.all(bench_trials.xyz_errors(X, Y, Z, (X, Y, Z)) == 0.0)
     Xe = make_pose(exp_so3(np.array([0.0, np.radians(0.5), 0.0])) @ X[:3, :3], X[:3, 3] + [0.001, 0, 0])
-    e = bm.xyz_errors(Xe, Y, Z, (X, Y, Z))
+    e = bench_trials.xyz_errors(Xe, Y, Z, (X, Y, Z))
     assert e[0] == pytest.approx(0.5, abs=1e-9)  # deg
     assert e[3] == pytest.approx(1.0, abs=1e-9)  # mm
     assert np.all(e[[1, 2, 4, 5]] == 0.0)
@@ -41,7 +44,7 @@ def test_xyz_errors_units():
 def test_gross_outliers_corrupt_the_requested_fraction():
     d = sim.paper_samples(0, 40, None)
     B0 = d.B.copy()
-    mask = bm.gross_outliers(np.random.default_rng(1), d, 0.25)
+    mask = bench_practice.gross_outliers(np.random.default_rng(1), d, 0.25)
     assert mask.sum() == 10
     changed = np.abs(d.B - B0).reshape(40, -1).max(axis=1) > 0.04  # >= 5 cm or 5 deg
     assert np.array_equal(changed, mask)
@@ -58,17 +61,18 @@ def test_quick_run_writes_finite_results(tmp_path):
         assert heading in md
     res = json.loads((out / "benchmark.json").read_text())
     # Table V: the simultaneous methods ran on every trial with finite, small errors.
-    for name in ("paper", "joint"):
+    # ... and so did the sequential baselines the paper compares against (Section II-B).
+    for name in ("paper", "joint", "two-step", "three-step"):
         s = res["table5"]["methods"][name]
         assert s["n"] == 3 and s["failures"] == 0
-        vals = [s["mean"][k] for k in bm.KEYS]
+        vals = [s["mean"][k] for k in bench_trials.KEYS]
         assert all(math.isfinite(v) and 0 < v < 5.0 for v in vals), (name, vals)
     # Curves, convergence, CRB, timing, RANSAC: finite numbers where expected.
     assert res["curves"]["high"]["m"] == [10, 20]
     assert all(math.isfinite(v) for v in res["curves"]["high"]["mean"]["joint"]["t_Y"])
     assert res["convergence"]["paper/closed-form"]["rate"][-1] == 1.0
     crb = res["crb"]["crb"]
-    assert all(0 < crb["rms"][k] < 5 for k in bm.KEYS)
+    assert all(0 < crb["rms"][k] < 5 for k in bench_trials.KEYS)
     assert all(t > 0 for t in res["timing"]["default"] + res["timing"]["paper"])
     assert res["ransac"]["runs"] == 3 and res["ransac"]["median_ms"] > 0
     assert res["ransac"]["outliers_accepted"] < 0.05
@@ -77,14 +81,19 @@ def test_quick_run_writes_finite_results(tmp_path):
     for png in ("fig3_low.png", "fig4_medium.png", "fig5_high.png", "fig9_convergence.png", "timing.png"):
         p = out / png
         assert p.is_file() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    if bm.load_nao(bm.NAO_DIR) is not None:
+    # The data sit beside the checkout (../shared/data/nao) here and in CI: the section must find them.
+    shared_nao = Path(__file__).resolve().parents[2] / "shared" / "data" / "nao"
+    if shared_nao.is_dir():
+        assert bench_trials.NAO_DIR.resolve() == shared_nao
+        assert bench_practice.load_nao(bench_trials.NAO_DIR) is not None
+    if bench_practice.load_nao(bench_trials.NAO_DIR) is not None:
         r = res["nao"]["joint"]
         assert 0.1 < r["median_rotation_deg"] < 3.0 and 1.0 < r["median_translation_mm"] < 20.0
         assert len(r["per_trial_set"]) == 6
 
 
 def test_missing_nao_folder_is_skipped_with_a_note(tmp_path):
-    cfg = bm.Config.quick_config(2)
+    cfg = bench_trials.Config.quick_config(2)
     cfg.sections = ("nao",)
     cfg.nao_dir = str(tmp_path / "nowhere")
     res = bm.run(cfg, tmp_path / "out")

@@ -20,6 +20,8 @@ the user documentation and the result file schema.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import math
 import os
 import sys
@@ -29,8 +31,24 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import yaml
+from tqdm import tqdm
 
-from axbycz_calib.core.errors import CalibrationError, InputError, UsageError
+from axbycz_calib.core.errors import (
+    CalibrationError,
+    ConvergenceError,
+    DegenerateDataError,
+    InputError,
+    NotEnoughSamplesError,
+    UsageError,
+)
+from axbycz_calib.data.params import Settings, load_params_file
+from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
+from axbycz_calib.data.store import SampleStore
+from axbycz_calib.io import result as result_mod
+from axbycz_calib.io.bag import PoseBagReader, write_tf_static
+from axbycz_calib.io.report import observability_lines, write_report
+from axbycz_calib.io.result import rpy_deg, static_transform_publisher_command, urdf_joint_snippet
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -114,7 +132,6 @@ class _Console:
 
 
 def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
-    import yaml
 
     out: dict[str, Any] = {}
     for item in items:
@@ -129,7 +146,6 @@ def _parse_sets(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _settings(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
-    from axbycz_calib.data.params import Settings, load_params_file
 
     params: dict[str, Any] = {}
     if args.params:
@@ -167,7 +183,6 @@ def _fmt_counts(counts: dict[str, int]) -> str:
 
 
 def _drop_lines(counters: dict[str, int], undecodable: dict[str, int]) -> list[str]:
-    from axbycz_calib.data.pipeline import DROP_REASONS
 
     lines = []
     for key in "ABC":
@@ -198,14 +213,13 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
     )
     lines.append(
         f"Samples captured: {counters.get('samples.captured', 0)} (capture_mode {settings.capture_mode})"
-        + (f", {counters['samples.refused_full']} refused (max_samples)" if counters.get("samples.refused_full") else "")
+        + (f", {counters['samples.refused_full']} refused (max_samples)"
+           if counters.get("samples.refused_full") else "")
     )
     return lines
 
 
 def _result_lines(outcome: Any, record: Any) -> list[str]:
-    from axbycz_calib.io.report import observability_lines
-    from axbycz_calib.io.result import rpy_deg
 
     res = outcome.result
     lines = [
@@ -249,8 +263,6 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
 
 
 def _paste_lines(record: Any) -> list[str]:
-    from axbycz_calib.io.result import static_transform_publisher_command, urdf_joint_snippet
-
     lines = ["", "static_transform_publisher:"]
     for key in ("Y", "X", "Z"):
         lines.append("  " + static_transform_publisher_command(record.transforms[key]))
@@ -262,10 +274,6 @@ def _paste_lines(record: Any) -> list[str]:
 
 def _progress(console: _Console, total: int | None, quiet: bool) -> Any:
     if quiet or not sys.stderr.isatty():
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # tqdm is optional: no bar, same output otherwise
         return None
     return tqdm(total=total, unit="msg", unit_scale=True, file=sys.stderr, dynamic_ncols=True,
                 desc="replay", leave=False)
@@ -296,10 +304,6 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
 
 
 def _run(args: argparse.Namespace, out: TextIO) -> int:
-    from axbycz_calib.core.errors import ConvergenceError, DegenerateDataError, NotEnoughSamplesError
-    from axbycz_calib.data.pipeline import Pipeline
-    from axbycz_calib.io import result as result_mod
-    from axbycz_calib.io.bag import PoseBagReader, write_tf_static
 
     console = _Console(args.quiet, args.verbose)
 
@@ -319,18 +323,13 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
                        (report_path, tf_path, "--report and --tf-bag")):
         if a is not None and b is not None and a.resolve() == b.resolve():
             raise UsageError(f"{what} name the same file {a}")
-    if report_path is not None:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')") from None
+    if report_path is not None and importlib.util.find_spec("matplotlib") is None:
+        raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')")
     previous = result_mod.read_result(args.previous) if args.previous else None
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
     if samples_path is not None:
-        from axbycz_calib.data.store import SampleStore
-
         store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
     pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
     t0 = time.perf_counter()
@@ -399,7 +398,6 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             result_mod.write_result(output, record)
             written.append(f"result {output}")
         if report_path is not None:
-            from axbycz_calib.io.report import write_report
 
             title = "AXB = YCZ calibration: " + ", ".join(Path(b).name for b in args.bags)
             write_report(report_path, samples.A, samples.B, samples.C, outcome.result, record=record, title=title)
@@ -432,16 +430,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: interrupted", file=sys.stderr, flush=True)
         return 130
     except BrokenPipeError:  # `axbycz_offline ... | head`
-        try:
-            sys.stdout = open(os.devnull, "w")
-        except OSError:
-            pass
+        with contextlib.suppress(OSError):  # stdout is replaced for the rest of the process, never closed
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115
         return EXIT_OK
-    except Exception as exc:  # noqa: BLE001 - one line, never a traceback (unless asked)
+    except Exception as exc:  # one line, never a traceback (unless asked)
         if os.environ.get("AXBYCZ_DEBUG"):
             raise
         print(
-            f"{PROG}: internal error: {type(exc).__name__}: {exc} (set AXBYCZ_DEBUG=1 for the traceback; please report it)",
+            f"{PROG}: internal error: {type(exc).__name__}: {exc} "
+            "(set AXBYCZ_DEBUG=1 for the traceback; please report it)",
             file=sys.stderr, flush=True,
         )
         return EXIT_INTERNAL

@@ -31,7 +31,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from axbycz_calib.core.lie import pose_from_pq
+from axbycz_calib.core.lie import pose_from_pq, quat_xyzw_from_matrix
 from axbycz_calib.data.store import Sample
 from axbycz_calib.data.sync import Triplet
 
@@ -114,8 +114,6 @@ def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bo
 
 
 def _pose7_of_matrix(T: np.ndarray) -> tuple:
-    from axbycz_calib.core.lie import quat_xyzw_from_matrix
-
     q = quat_xyzw_from_matrix(np.asarray(T)[:3, :3])
     return (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 

@@ -1,0 +1,120 @@
+"""The package's layers, read from its source: imports flow one way, and a function-level
+import is only ever one of an optional heavy dependency.
+
+    core  <  data  <  io  <  ros, sim  <  apps
+
+A module may import its own layer and the layers below it; `ros` and `sim` are siblings
+that never import each other. Nothing here imports the modules: the source is parsed, so a
+wrong import is found even where it sits in a function that no test calls.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent / "axbycz_calib"
+RANK = {"core": 0, "data": 1, "io": 2, "ros": 3, "sim": 3, "apps": 4}
+LAYERS = tuple(RANK)
+# What a function may import lazily: optional or heavy dependencies that the code must be
+# importable without (rclpy and the ROS message packages exist only where ROS does).
+OPTIONAL_TOP = {
+    "rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
+    "builtin_interfaces", "std_msgs", "matplotlib", "mcap", "mcap_ros2", "apsw",
+}
+
+
+def _modules() -> list[Path]:
+    return sorted(p for p in PACKAGE.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def _layer(path: Path) -> str | None:
+    rel = path.relative_to(PACKAGE).parts
+    return rel[0] if len(rel) > 1 else None
+
+
+def _package_imports(tree: ast.AST, path: Path) -> list[tuple[int, str]]:
+    """(line, imported axbycz_calib module path) of every import in the file."""
+    out = []
+    here = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names if a.name.split(".")[0] == "axbycz_calib"]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against this module's package
+                base = list(here[: len(here) - node.level])
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if mod.split(".")[0] != "axbycz_calib":
+                continue
+            if mod == "axbycz_calib" or mod.count(".") == 1 and mod.split(".")[1] in LAYERS:
+                # `from axbycz_calib.io import result`: the names are modules of that package
+                out += [(node.lineno, f"{mod}.{a.name}") for a in node.names]
+            else:
+                out.append((node.lineno, mod))
+    return out
+
+
+def test_the_package_is_layered():
+    """Every module but the package's own __init__ sits in one of the layers."""
+    flat = [p.name for p in _modules() if _layer(p) is None and p.name != "__init__.py"]
+    assert flat == []
+    assert {p.relative_to(PACKAGE).parts[0] for p in _modules() if _layer(p)} == set(LAYERS)
+
+
+@pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_imports_flow_down_the_layers(path):
+    layer = _layer(path)
+    tree = ast.parse(path.read_text(), str(path))
+    wrong = []
+    for line, mod in _package_imports(tree, path):
+        parts = mod.split(".")
+        if layer is None:  # the package __init__: the public API, from the core layer only
+            if len(parts) < 2 or parts[1] != "core":
+                wrong.append(f"line {line}: {mod}")
+            continue
+        if len(parts) < 2 or parts[1] not in RANK:
+            wrong.append(f"line {line}: {mod} (not a layer: import from a layer's module)")
+            continue
+        target = parts[1]
+        if target != layer and RANK[target] >= RANK[layer]:
+            wrong.append(f"line {line}: {layer} imports {mod}")
+    assert wrong == [], f"{path.relative_to(PACKAGE)}: " + "; ".join(wrong)
+
+
+def _lazy_imports(tree: ast.AST) -> list[str]:
+    """'line N: module' of every import inside a function that is not an optional dependency."""
+    lazy = set()
+    for fn in ast.walk(tree):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = ["." if node.level else (node.module or "")]
+            else:
+                continue
+            lazy.update(f"line {node.lineno}: {n}" for n in names if n.split(".")[0] not in OPTIONAL_TOP)
+    return sorted(lazy)
+
+
+@pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_function_level_imports_are_optional_dependencies_only(path):
+    lazy = _lazy_imports(ast.parse(path.read_text(), str(path)))
+    assert lazy == [], f"{path.relative_to(PACKAGE)} imports inside functions: " + "; ".join(lazy)
+
+
+def test_the_checker_sees_a_wrong_import():
+    """The walker itself: an upward import and a lazy one are both caught."""
+    src = "from axbycz_calib.apps.demo import run\n\ndef f():\n    import yaml\n"
+    tree = ast.parse(src)
+    fake = PACKAGE / "core" / "fake.py"
+    assert _package_imports(tree, fake) == [(1, "axbycz_calib.apps.demo")]
+    assert _lazy_imports(tree) == ["line 4: yaml"]
+    assert _lazy_imports(ast.parse("def f():\n    import rclpy\n    from matplotlib import pyplot\n")) == []
+    rel = ast.parse("from ..io import result\nfrom . import lie\n")
+    assert _package_imports(rel, fake) == [(1, "axbycz_calib.io.result"), (2, "axbycz_calib.core.lie")]
