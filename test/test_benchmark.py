@@ -9,11 +9,10 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
-
-from pathlib import Path
 
 from axbycz_calib.apps import bench_practice, bench_trials
 from axbycz_calib.apps import benchmark as bm

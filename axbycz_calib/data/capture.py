@@ -266,7 +266,8 @@ class CapturePolicy:
             return None
         if tr.stamp - self._still_start < self.settle:
             return None
-        if self._last is not None and not _changed(tr.A, tr.C, self._last[0], self._last[1], self._cos_half, self._trans2):
+        last = self._last
+        if last is not None and not _changed(tr.A, tr.C, last[0], last[1], self._cos_half, self._trans2):
             self._trim_still(tr.stamp)  # same configuration as the last sample: keep waiting
             return None
         sample = self._take_window()
