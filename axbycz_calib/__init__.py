@@ -6,6 +6,7 @@ Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
     from axbycz_calib import calibrate, cross_validate, CalibrationError
 """
 
+from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -13,16 +14,10 @@ from axbycz_calib.core.errors import (
     InputError,
     NotEnoughSamplesError,
 )
-from axbycz_calib.core.solver import DEFAULT_NOISE, CalibrationResult, NoiseModel, calibrate
+from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel
+from axbycz_calib.core.solver import CalibrationResult, calibrate
 
 __version__ = "0.1.0"
-
-
-def cross_validate(*args, **kwargs):
-    """Section IV-C k-fold cross-validation; see `axbycz_calib.core.crossval.cross_validate`."""
-    from axbycz_calib.core.crossval import cross_validate as _cv
-
-    return _cv(*args, **kwargs)
 
 
 __all__ = [

@@ -40,7 +40,7 @@ def scene():
     A2 = np.repeat(_random_poses(rng)[None], m, axis=0)  # sensor robot still
     C2 = _random_poses(rng, m)
     B2 = invert(A2 @ X) @ Y @ C2 @ Z
-    return dict(X=X, Y=Y, Z=Z, set1=(A1, B1, C1), set2=(A2, B2, C2), rng=rng)
+    return {"X": X, "Y": Y, "Z": Z, "set1": (A1, B1, C1), "set2": (A2, B2, C2), "rng": rng}
 
 
 @pytest.mark.parametrize("method", ["park", "horaud"])

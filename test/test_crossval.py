@@ -8,7 +8,7 @@ import pytest
 from axbycz_calib import cross_validate
 from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, make_pose
-from axbycz_calib.core.solver import residuals
+from axbycz_calib.core.residuals import residuals
 from axbycz_calib.sim import paper as simulate
 
 

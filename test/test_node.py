@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error
-from axbycz_calib.core.solver import residuals as solver_residuals
+from axbycz_calib.core.residuals import residuals as solver_residuals
 from axbycz_calib.data.store import read_samples_file
 from axbycz_calib.io import result as R
 from axbycz_calib.ros.node import RESULT_TOPICS

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, pq_from_pose
-from axbycz_calib.core.solver import fisher_covariance
+from axbycz_calib.core.residuals import fisher_covariance
 from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline

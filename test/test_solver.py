@@ -17,7 +17,7 @@ from axbycz_calib import (
 )
 from axbycz_calib.core import closed_form
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
-from axbycz_calib.core.solver import fisher_covariance, mahalanobis, residual_covariances
+from axbycz_calib.core.residuals import fisher_covariance, mahalanobis, residual_covariances
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 
 TRUTH = TRUTH_TABLE_I
@@ -234,7 +234,9 @@ def test_three_samples_from_given_init(clean):
     assert _errors(r)[0] < 1e-9
 
 
-@pytest.mark.parametrize("m, init, needle", [(2, "auto", "at least 3"), (4, "auto", "at least 5"), (8, "kron", "at least 10")])
+@pytest.mark.parametrize(
+    "m, init, needle", [(2, "auto", "at least 3"), (4, "auto", "at least 5"), (8, "kron", "at least 10")]
+)
 def test_not_enough_samples(clean, m, init, needle):
     with pytest.raises(NotEnoughSamplesError, match=needle):
         calibrate(clean.A[:m], clean.B[:m], clean.C[:m], init=init)

@@ -37,7 +37,7 @@ import numpy as np
 from axbycz_calib.core import baselines
 from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.errors import CalibrationError
-from axbycz_calib.core.solver import residuals
+from axbycz_calib.core.residuals import residuals
 
 REFERENCE = (0.674, 5.11)  # deg, mm: the authors' code on this protocol, measured here
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "nao"
@@ -155,7 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
     for name, rot, trans, dt in rows:
         per = " | ".join(
-            f"{np.degrees(np.median(rot[:, a:b])):>10.3f} / {1e3 * np.median(trans[:, a:b]):5.2f}".rjust(len(f"{lab} {a}-{b - 1}: deg / mm"))
+            f"{np.degrees(np.median(rot[:, a:b])):>10.3f} / {1e3 * np.median(trans[:, a:b]):5.2f}".rjust(
+                len(f"{lab} {a}-{b - 1}: deg / mm")
+            )
             for lab, a, b in sets
         )
         print(f"| {name:38s} | {np.degrees(np.median(rot)):10.3f} | {1e3 * np.median(trans):9.2f} | "

@@ -315,7 +315,7 @@ def run_trials(
 
 def _crb_trial(d: sim.SimData, nm: Any, rng: np.random.Generator, draws: int = 4000) -> tuple[np.ndarray, np.ndarray]:
     """Cramér-Rao bound of one trial's geometry: (E|e|^2 (6,), E|e| (6,)) in deg^2 / mm^2, deg / mm."""
-    from axbycz_calib.core.solver import fisher_covariance
+    from axbycz_calib.core.residuals import fisher_covariance
 
     cov = np.asarray(fisher_covariance(d.A_true, d.B_true, d.C_true, d.X, d.Y, d.Z, nm), dtype=float)
     # Order [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z] with the solver's documented

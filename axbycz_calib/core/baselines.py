@@ -28,9 +28,10 @@ OpenCV correspondences (checked in test/test_baselines.py):
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from axbycz_calib.core.errors import DegenerateDataError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import (
@@ -43,6 +44,7 @@ from axbycz_calib.core.lie import (
     quat_xyzw_from_matrix,
     skew,
 )
+from axbycz_calib.core.types import FloatArray, IntArray
 from axbycz_calib.core.validate import check_pose_array
 
 __all__ = [
@@ -58,23 +60,23 @@ __all__ = [
 _DEGENERATE_RATIO = 1e-12
 
 
-def _poses(T: Any, name: str, minimum: int) -> np.ndarray:
+def _poses(T: object, name: str, minimum: int) -> FloatArray:
     """(n, 4, 4) rigid transforms (`validate.check_pose_array`) with at least `minimum`."""
-    T = check_pose_array(T, name)
-    if T.shape[0] < minimum:
+    P = check_pose_array(T, name)
+    if P.shape[0] < minimum:
         raise NotEnoughSamplesError(
-            f"{name}: {T.shape[0]} samples, at least {minimum} are needed"
+            f"{name}: {P.shape[0]} samples, at least {minimum} are needed"
         )
-    return T
+    return P
 
 
-def _same_length(name: str, *arrays: np.ndarray) -> None:
+def _same_length(name: str, *arrays: FloatArray) -> None:
     n = {a.shape[0] for a in arrays}
     if len(n) != 1:
         raise InputError(f"{name}: arrays have different lengths {[a.shape[0] for a in arrays]}")
 
 
-def _pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
+def _pair_indices(n: int, pairs: str) -> tuple[IntArray, IntArray]:
     if pairs == "all":
         return np.triu_indices(n, k=1)
     if pairs == "consecutive":
@@ -85,8 +87,8 @@ def _pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def relative_motions(
-    G: np.ndarray, H: np.ndarray, pairs: str = "all", groups: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+    G: ArrayLike, H: ArrayLike, pairs: str = "all", groups: ArrayLike | None = None
+) -> tuple[FloatArray, FloatArray]:
     """Relative motions of a constant loop G_i X H_i = K, for AX = XB.
 
     G_i X H_i = G_j X H_j gives (G_j^-1 G_i) X = X (H_j H_i^-1). Returns (A_rel, B_rel),
@@ -95,18 +97,18 @@ def relative_motions(
     (n,) labels acquisitions with different constants K (the still robot moved between
     them): pairs are then formed within each group only (a loop over groups, not samples).
     """
-    G = _poses(G, "G", 2)
-    H = _poses(H, "H", 2)
-    _same_length("relative_motions", G, H)
+    Gp = _poses(G, "G", 2)
+    Hp = _poses(H, "H", 2)
+    _same_length("relative_motions", Gp, Hp)
     if groups is None:
-        i, j = _pair_indices(G.shape[0], pairs)
+        i, j = _pair_indices(Gp.shape[0], pairs)
     else:
-        groups = np.asarray(groups)
-        if groups.shape != (G.shape[0],):
-            raise InputError(f"groups: expected shape ({G.shape[0]},), got {groups.shape}")
+        labels = np.asarray(groups)
+        if labels.shape != (Gp.shape[0],):
+            raise InputError(f"groups: expected shape ({Gp.shape[0]},), got {labels.shape}")
         ii, jj = [], []
-        for g in np.unique(groups):
-            members = np.flatnonzero(groups == g)
+        for g in np.unique(labels):
+            members = np.flatnonzero(labels == g)
             if members.size >= 2:
                 a, b = _pair_indices(members.size, pairs)
                 ii.append(members[a])
@@ -114,20 +116,20 @@ def relative_motions(
         if not ii:
             raise NotEnoughSamplesError("relative_motions: no group holds two samples")
         i, j = np.concatenate(ii), np.concatenate(jj)
-    A_rel = invert(G[j]) @ G[i]
-    B_rel = H[j] @ invert(H[i])
+    A_rel = invert(Gp[j]) @ Gp[i]
+    B_rel = Hp[j] @ invert(Hp[i])
     return A_rel, B_rel
 
 
-def _translation_axxb(A: np.ndarray, B: np.ndarray, R: np.ndarray) -> np.ndarray:
+def _translation_axxb(A: FloatArray, B: FloatArray, R: FloatArray) -> FloatArray:
     """t_X from (I - R_A) t_X = t_A - R_X t_B stacked over all motions (least squares)."""
     M = (np.eye(3) - A[:, :3, :3]).reshape(-1, 3)
     d = (A[:, :3, 3] - B[:, :3, 3] @ R.T).reshape(-1)
-    t, *_ = np.linalg.lstsq(M, d, rcond=None)
+    t: FloatArray = np.linalg.lstsq(M, d, rcond=None)[0]
     return t
 
 
-def _check_axes(S: np.ndarray, what: str) -> None:
+def _check_axes(S: FloatArray, what: str) -> None:
     # Rank 2 is enough (the det = +1 polar factor is then still unique); rank <= 1 means
     # every rotation axis is parallel and the rotation about that axis is free.
     ev = np.linalg.eigvalsh(S)
@@ -138,7 +140,7 @@ def _check_axes(S: np.ndarray, what: str) -> None:
         )
 
 
-def hand_eye_axxb(A: np.ndarray, B: np.ndarray, method: str = "park") -> np.ndarray:
+def hand_eye_axxb(A: ArrayLike, B: ArrayLike, method: str = "park") -> FloatArray:
     """Solve A_k X = X B_k from relative motions A, B (k, 4, 4); returns X (4, 4).
 
     method="park" (Park & Martin 1994): alpha_k = log R_Ak, beta_k = log R_Bk satisfy
@@ -149,18 +151,18 @@ def hand_eye_axxb(A: np.ndarray, B: np.ndarray, method: str = "park") -> np.ndar
     Then t_X by least squares from (I - R_Ak) t_X = t_Ak - R_X t_Bk. Needs two motions with
     non-parallel rotation axes.
     """
-    A = _poses(A, "A (relative motions)", 2)
-    B = _poses(B, "B (relative motions)", 2)
-    _same_length("hand_eye_axxb", A, B)
+    Ap = _poses(A, "A (relative motions)", 2)
+    Bp = _poses(B, "B (relative motions)", 2)
+    _same_length("hand_eye_axxb", Ap, Bp)
     if method == "park":
-        alpha = log_so3(A[:, :3, :3])
-        beta = log_so3(B[:, :3, :3])
+        alpha = log_so3(Ap[:, :3, :3])
+        beta = log_so3(Bp[:, :3, :3])
         M = beta.T @ alpha  # sum_k beta_k alpha_k^T
         _check_axes(M.T @ M, "AX = XB")
         R = project_to_so3(M.T)  # U diag(1, 1, det) V^T: = U V^T whenever that is a rotation
     elif method == "horaud":
-        qa = quat_xyzw_from_matrix(A[:, :3, :3])  # w >= 0: A_k and B_k have the same angle,
-        qb = quat_xyzw_from_matrix(B[:, :3, :3])  # so equal scalar parts fix the signs
+        qa = quat_xyzw_from_matrix(Ap[:, :3, :3])  # w >= 0: A_k and B_k have the same angle,
+        qb = quat_xyzw_from_matrix(Bp[:, :3, :3])  # so equal scalar parts fix the signs
         D = _quat_left(qa) - _quat_right(qb)  # q_A q_X - q_X q_B = (Q(q_A) - W(q_B)) q_X
         S = np.einsum("kji,kjl->il", D, D)
         w, V = np.linalg.eigh(S)
@@ -172,10 +174,10 @@ def hand_eye_axxb(A: np.ndarray, B: np.ndarray, method: str = "park") -> np.ndar
         R = matrix_from_quat_xyzw(V[:, 0])
     else:
         raise InputError(f"hand_eye_axxb: method must be 'park' or 'horaud', got {method!r}")
-    return make_pose(R, _translation_axxb(A, B, R))
+    return make_pose(R, _translation_axxb(Ap, Bp, R))
 
 
-def _quat_left(q: np.ndarray) -> np.ndarray:
+def _quat_left(q: FloatArray) -> FloatArray:
     """Matrix of p -> q p for quaternions [x, y, z, w] (vectors in the same order)."""
     x, y, z, w = np.moveaxis(q, -1, 0)
     return np.stack(
@@ -189,7 +191,7 @@ def _quat_left(q: np.ndarray) -> np.ndarray:
     )
 
 
-def _quat_right(q: np.ndarray) -> np.ndarray:
+def _quat_right(q: FloatArray) -> FloatArray:
     """Matrix of p -> p q for quaternions [x, y, z, w]."""
     x, y, z, w = np.moveaxis(q, -1, 0)
     return np.stack(
@@ -203,7 +205,7 @@ def _quat_right(q: np.ndarray) -> np.ndarray:
     )
 
 
-def _normalize_rotation(M: np.ndarray) -> np.ndarray:
+def _normalize_rotation(M: FloatArray) -> FloatArray:
     """Nearest rotation to a scaled rotation estimate whose overall sign is unknown."""
     det = np.linalg.det(M)
     if not abs(det) > 1e-12:
@@ -215,14 +217,14 @@ def _normalize_rotation(M: np.ndarray) -> np.ndarray:
 
 
 def robot_world_axyb(
-    A: np.ndarray,
-    B: np.ndarray,
+    A: ArrayLike,
+    B: ArrayLike,
     method: str = "shah",
     *,
     refine: bool = False,
     sigma: tuple[float, float] = (1e-3, 1e-3),
     max_iterations: int = 50,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[FloatArray, FloatArray]:
     """Solve A_i X = Y B_i from absolute poses A, B (n, 4, 4); returns (X, Y).
 
     method="shah" (Shah 2013): A X B^T = Y gives vec(R_Y) = (R_B ⊗ R_A) vec(R_X) (column-
@@ -272,7 +274,8 @@ def robot_world_axyb(
         M[:, 9:, 21:24] = I3
         d = np.zeros((n, 12))
         d[:, 9:] = tA
-        x, _, _, sv = np.linalg.lstsq(M.reshape(-1, 24), d.reshape(-1), rcond=None)
+        solution, _, _, sv = np.linalg.lstsq(M.reshape(-1, 24), d.reshape(-1), rcond=None)
+        x = cast(FloatArray, solution)
         if not sv[-1] > 1e-10 * sv[0]:
             raise DegenerateDataError(
                 "AX = YB: the rotations do not determine R_X and R_Y",
@@ -297,7 +300,7 @@ def robot_world_axyb(
     return X, Y
 
 
-def _jl_inv(phi: np.ndarray) -> np.ndarray:
+def _jl_inv(phi: FloatArray) -> FloatArray:
     """Inverse left Jacobian of SO(3), (n, 3) -> (n, 3, 3): d log(Exp(w) R) = J_l^-1 w."""
     th = np.linalg.norm(phi, axis=-1)
     K = skew(phi)
@@ -308,16 +311,22 @@ def _jl_inv(phi: np.ndarray) -> np.ndarray:
         1.0 / 12.0 + th**2 / 720.0,
         1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)),
     )
-    return np.eye(3) - 0.5 * K + c[:, None, None] * (K @ K)
+    J: FloatArray = np.eye(3) - 0.5 * K + c[:, None, None] * (K @ K)
+    return J
 
 
-def _axyb_residual(A, B, X, Y, w):
+def _axyb_residual(
+    A: FloatArray, B: FloatArray, X: FloatArray, Y: FloatArray, w: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """E_i = A_i X (Y B_i)^-1, its rotation vector and the weighted 6-vector residual."""
     E = A @ X @ invert(Y @ B)
     phi = log_so3(E[:, :3, :3])
     return E, phi, np.concatenate([phi * w[0], E[:, :3, 3] * w[1]], axis=1)
 
 
-def _refine_axyb(A, B, X, Y, sigma, max_iterations):
+def _refine_axyb(
+    A: FloatArray, B: FloatArray, X: FloatArray, Y: FloatArray, sigma: tuple[float, float], max_iterations: int
+) -> tuple[FloatArray, FloatArray]:
     """Gauss-Newton (with step halving) on left perturbations X <- Exp(dx) X, Y <- Exp(dy) Y.
 
     E_i(d) = A_i Exp(dx) X B_i^-1 Y^-1 Exp(-dy) = Exp(Ad_Ai dx - Ad_Ei dy) E_i to first
@@ -354,7 +363,7 @@ def _refine_axyb(A, B, X, Y, sigma, max_iterations):
     return X, Y
 
 
-def _adjoint(T: np.ndarray) -> np.ndarray:
+def _adjoint(T: FloatArray) -> FloatArray:
     """Ad_T for eps = [w; v]: T Exp(eps) T^-1 = Exp(Ad_T eps); (..., 4, 4) -> (..., 6, 6)."""
     R, t = T[..., :3, :3], T[..., :3, 3]
     Ad = np.zeros(T.shape[:-2] + (6, 6))
@@ -364,7 +373,7 @@ def _adjoint(T: np.ndarray) -> np.ndarray:
     return Ad
 
 
-def _exp_se3(eps: np.ndarray) -> np.ndarray:
+def _exp_se3(eps: FloatArray) -> FloatArray:
     """Exp of eps = [w; v] (first-order translation is enough for a GN step)."""
     R = exp_so3(eps[:3])
     th = np.linalg.norm(eps[:3])
@@ -376,7 +385,7 @@ def _exp_se3(eps: np.ndarray) -> np.ndarray:
     return make_pose(R, V @ eps[3:])
 
 
-def _split(data: Any, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _split(data: Any, name: str) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(A, B, C) from a 3-sequence or an object with .A, .B, .C (e.g. simulate.SimData)."""
     if all(hasattr(data, k) for k in ("A", "B", "C")):
         A, B, C = data.A, data.B, data.C
@@ -400,8 +409,8 @@ def two_step(
     axyb: str = "shah",
     refine: bool = False,
     pairs: str = "all",
-    groups1: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    groups1: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The paper's two-step pipeline (Section II-B-2, III-B); returns (X, Y, Z).
 
     Step 1, set 1 (marker robot C still): A_i X B_i = Y C Z is constant, so
@@ -424,9 +433,9 @@ def three_step(
     *,
     axxb: str = "park",
     pairs: str = "all",
-    groups1: np.ndarray | None = None,
-    groups2: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    groups1: ArrayLike | None = None,
+    groups2: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The paper's three-step pipeline (Section II-B-1, III-B); returns (X, Y, Z).
 
     Step 1: X from AX = XB on set 1, as in `two_step`. Step 2, set 2 (A still):

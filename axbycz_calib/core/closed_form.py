@@ -31,6 +31,7 @@ import itertools
 import numpy as np
 
 from axbycz_calib.core.lie import project_to_so3, quat_xyzw_from_matrix, rotation_angle
+from axbycz_calib.core.types import FloatArray, IntArray
 
 __all__ = [
     "paper_initial",
@@ -41,7 +42,7 @@ __all__ = [
 ]
 
 
-def _product_tensor() -> np.ndarray:
+def _product_tensor() -> FloatArray:
     """P[k, i, j] with (a o b)_k = sum_ij P[k, i, j] a_i b_j, quaternions [w, x, y, z]."""
     P = np.zeros((4, 4, 4))
     for i, j in itertools.product(range(4), range(4)):
@@ -62,12 +63,12 @@ _T_C = np.einsum("klj,lin->kijn", _P, _P)  # [k, i(Y), j(Z), n(C)]
 _T_C_MAT = _T_C.transpose(3, 0, 1, 2).reshape(4, 64)  # rows n, columns (k, i, j)
 
 
-def quat_wxyz(R: np.ndarray) -> np.ndarray:
+def quat_wxyz(R: FloatArray) -> FloatArray:
     """Unit quaternions [w, x, y, z] of rotations (..., 3, 3)."""
     return quat_xyzw_from_matrix(R)[..., [3, 0, 1, 2]]
 
 
-def _rot_from_wxyz(q: np.ndarray) -> np.ndarray:
+def _rot_from_wxyz(q: FloatArray) -> FloatArray:
     """Rotation matrices of (not necessarily unit) quaternions [w, x, y, z], (..., 4)."""
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     if q.ndim == 1:  # one quaternion: plain floats beat numpy's per-call cost
@@ -88,7 +89,7 @@ def _rot_from_wxyz(q: np.ndarray) -> np.ndarray:
     )
 
 
-def _w_blocks(RA: np.ndarray, RB: np.ndarray, RC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _w_blocks(RA: FloatArray, RB: FloatArray, RC: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Per-sample W_AB (m, 4, 4) and W_C (m, 4, 16) of eq. (5)-(9)."""
     qA, qB, qC = quat_wxyz(RA), quat_wxyz(RB), quat_wxyz(RC)
     # Plain matrix products rather than multi-operand einsum: this is on the hot path.
@@ -98,7 +99,7 @@ def _w_blocks(RA: np.ndarray, RB: np.ndarray, RC: np.ndarray) -> tuple[np.ndarra
     return W_AB, W_C
 
 
-def _rotations_from_eigvec(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rotations_from_eigvec(v: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(R_X, R_Y, R_Z) from eigenvectors v (..., 20) = [q_X; q_YZ] (eq. 16-18)."""
     qX = v[..., :4]
     Q = v[..., 4:].reshape(v.shape[:-1] + (4, 4))  # q_Y q_Z^T, row index Y, column Z (eq. 8)
@@ -106,14 +107,17 @@ def _rotations_from_eigvec(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return _rot_from_wxyz(qX), _rot_from_wxyz(U[..., :, 0]), _rot_from_wxyz(Vt[..., 0, :])
 
 
-def _rotation_cost(RA, RB, RC, RX, RY, RZ) -> np.ndarray:
+def _rotation_cost(
+    RA: FloatArray, RB: FloatArray, RC: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray
+) -> FloatArray:
     """Sum over samples of theta(R_A R_X R_B (R_Y R_C R_Z)^T), for candidates (..., 3, 3)."""
     L = RA @ RX[..., None, :, :] @ RB
     R = RY[..., None, :, :] @ RC @ RZ[..., None, :, :]
-    return rotation_angle(L @ np.swapaxes(R, -1, -2)).sum(axis=-1)
+    cost: FloatArray = rotation_angle(L @ np.swapaxes(R, -1, -2)).sum(axis=-1)
+    return cost
 
 
-def spread_subset(RA: np.ndarray, RC: np.ndarray, k: int) -> np.ndarray:
+def spread_subset(RA: FloatArray, RC: FloatArray, k: int) -> IntArray:
     """Indices of k samples spread over the joint (R_A, R_C) configurations.
 
     Greedy farthest-point selection in the chordal metric, started from the sample
@@ -136,7 +140,7 @@ def spread_subset(RA: np.ndarray, RC: np.ndarray, k: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
-def _sign_patterns(k: int) -> np.ndarray:
+def _sign_patterns(k: int) -> FloatArray:
     """The 2^(k-1) sign patterns of Appendix A, first sample's sign fixed to +1."""
     rest = np.array(list(itertools.product([1.0, -1.0], repeat=k - 1))).reshape(-1, k - 1)
     out = np.concatenate([np.ones((rest.shape[0], 1)), rest], axis=1)
@@ -145,8 +149,8 @@ def _sign_patterns(k: int) -> np.ndarray:
 
 
 def paper_initial(
-    RA: np.ndarray, RB: np.ndarray, RC: np.ndarray, keep: int = 5, shortlist: int = 16
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    RA: FloatArray, RB: FloatArray, RC: FloatArray, keep: int = 5, shortlist: int = 16
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Section II-C1 with the Appendix A enumeration over all given samples (k <= 10).
 
     All 2^(k-1) sign patterns (the first sample's sign is fixed: -q is the same rotation)
@@ -187,7 +191,7 @@ def paper_initial(
     return RX[j], RY[j], RZ[j]
 
 
-def _solve_signed(W_AB: np.ndarray, W_C: np.ndarray, signs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _solve_signed(W_AB: FloatArray, W_C: FloatArray, signs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Eq. (13)-(18) for one known sign per sample, over all samples.
 
     W~^T W~ is assembled block by block (W_AB^T W_AB, the signed cross block and
@@ -207,8 +211,8 @@ def _solve_signed(W_AB: np.ndarray, W_C: np.ndarray, signs: np.ndarray) -> tuple
 
 
 def kronecker_initial(
-    RA: np.ndarray, RB: np.ndarray, RC: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    RA: FloatArray, RB: FloatArray, RC: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Linear initializer from vec(R_A R_X R_B) = (R_Z^T (x) R_Y) vec(R_C); m >= 10."""
     m = RA.shape[0]
     # kron(R_B^T, R_A)[3i+k, 3j+l] = R_B[j, i] R_A[k, l] (column-major vec convention).
@@ -241,8 +245,8 @@ def kronecker_initial(
 
 
 def hybrid_initial(
-    RA: np.ndarray, RB: np.ndarray, RC: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    RA: FloatArray, RB: FloatArray, RC: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Kronecker estimate -> one quaternion sign per sample -> eq. (13) once over all m."""
     RX, RY, RZ = kronecker_initial(RA, RB, RC)
     qX, qY, qZ = quat_wxyz(RX), quat_wxyz(RY), quat_wxyz(RZ)

@@ -21,6 +21,10 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
+from axbycz_calib.core.residuals import residuals
+from axbycz_calib.core.solver import calibrate
+from axbycz_calib.core.types import FloatArray, IntArray
+from axbycz_calib.core.validate import check_poses
 
 __all__ = ["CrossValidation", "cross_validate"]
 
@@ -35,17 +39,17 @@ class CrossValidation:
     per repeat. fold_of: (repeats, m) the fold each sample was held out in.
     """
 
-    rotation: np.ndarray
-    translation: np.ndarray
+    rotation: FloatArray
+    translation: FloatArray
     median_rotation: float
     median_translation: float
     mean_rotation: float
     mean_translation: float
-    repeat_median_rotation: np.ndarray
-    repeat_median_translation: np.ndarray
+    repeat_median_rotation: FloatArray
+    repeat_median_translation: FloatArray
     folds: int
     repeats: int
-    fold_of: np.ndarray = field(repr=False)
+    fold_of: IntArray = field(repr=False)
 
     def summary(self) -> str:
         """One human-facing line (deg, mm)."""
@@ -57,9 +61,9 @@ class CrossValidation:
 
 
 def cross_validate(
-    A: np.ndarray,
-    B: np.ndarray,
-    C: np.ndarray,
+    A: object,
+    B: object,
+    C: object,
     folds: int = 5,
     repeats: int = 20,
     seed: int | np.random.Generator | None = None,
@@ -71,9 +75,6 @@ def cross_validate(
     set per fold from this function's generator. A fold whose calibration fails raises
     the same error type with the repeat and fold named.
     """
-    from axbycz_calib.core import solver  # late: solver is the heavier module and may import this one
-    from axbycz_calib.core.validate import check_poses
-
     if not isinstance(folds, (int, np.integer)) or isinstance(folds, bool) or folds < 2:
         raise InputError(f"cross_validate: folds must be an integer >= 2, got {folds!r}")
     if not isinstance(repeats, (int, np.integer)) or isinstance(repeats, bool) or repeats < 1:
@@ -95,7 +96,7 @@ def cross_validate(
             train = np.ones(m, dtype=bool)
             train[test] = False
             try:
-                res = solver.calibrate(
+                res = calibrate(
                     A[train], B[train], C[train],
                     seed=int(rng.integers(2**63 - 1)),
                     **calibrate_kwargs,
@@ -106,7 +107,7 @@ def cross_validate(
                 ) from None
             except CalibrationError as exc:
                 raise type(exc)(f"cross_validate repeat {r} fold {k}: {exc}") from None
-            er, et = solver.residuals(A[test], B[test], C[test], res.X, res.Y, res.Z)
+            er, et = residuals(A[test], B[test], C[test], res.X, res.Y, res.Z)
             rot[r, test] = er
             trans[r, test] = et
             fold_of[r, test] = k

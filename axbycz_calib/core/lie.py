@@ -10,7 +10,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
+
+from axbycz_calib.core.types import FloatArray
 
 __all__ = [
     "skew",
@@ -28,7 +31,7 @@ __all__ = [
 ]
 
 
-def skew(v: np.ndarray) -> np.ndarray:
+def skew(v: ArrayLike) -> FloatArray:
     """[v]^ of eq. (22): (..., 3) -> (..., 3, 3)."""
     v = np.asarray(v, dtype=float)
     out = np.zeros(v.shape[:-1] + (3, 3))
@@ -41,7 +44,7 @@ def skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def exp_so3(r: np.ndarray) -> np.ndarray:
+def exp_so3(r: ArrayLike) -> FloatArray:
     """Exponential map of eq. (21) (Rodrigues), (..., 3) -> (..., 3, 3); exact near 0."""
     r = np.asarray(r, dtype=float)
     if r.shape == (3,):
@@ -54,10 +57,11 @@ def exp_so3(r: np.ndarray) -> np.ndarray:
     a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
     K = skew(r)
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    R: FloatArray = np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return R
 
 
-def _exp_single(r: np.ndarray) -> np.ndarray:
+def _exp_single(r: FloatArray) -> FloatArray:
     """`exp_so3` of one vector in plain floats (the solver's per-step updates)."""
     x, y, z = r.tolist()
     th2 = x * x + y * y + z * z
@@ -73,7 +77,7 @@ def _exp_single(r: np.ndarray) -> np.ndarray:
     ])
 
 
-def log_so3(R: np.ndarray) -> np.ndarray:
+def log_so3(R: ArrayLike) -> FloatArray:
     """Rotation vector of R, (..., 3, 3) -> (..., 3); accurate near 0 and near pi.
 
     Pure numpy (no per-call validation) because it sits on the solver's hot path.
@@ -88,7 +92,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     th = np.arctan2(s, c)
     small = s < 1e-8
     scale = np.where(small, 1.0 + th * th / 6.0, th / np.where(small, 1.0, s))
-    out = v * scale[..., None]
+    out: FloatArray = v * scale[..., None]
     near_pi = (c < 0) & (s < 1e-3)
     if np.any(near_pi):
         # Near a half turn the skew part vanishes: take the axis from (R + R^T)/2 - cos I
@@ -105,7 +109,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     return out
 
 
-def rotation_angle(R: np.ndarray) -> np.ndarray:
+def rotation_angle(R: ArrayLike) -> FloatArray:
     """theta(R) of eq. (69)/(72) in rad, (..., 3, 3) -> (...); accurate at small angles."""
     R = np.asarray(R, dtype=float)
     # atan2(|skew part|, trace part) is accurate over the whole range, unlike acos.
@@ -117,19 +121,21 @@ def rotation_angle(R: np.ndarray) -> np.ndarray:
         axis=-1,
     )
     c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
-    return np.arctan2(s, c)
+    theta: FloatArray = np.arctan2(s, c)
+    return theta
 
 
-def pose_error(T: np.ndarray, T_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pose_error(T: ArrayLike, T_ref: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Errors of eq. (69)-(70) between poses (..., 4, 4): the rotation angle of
     R R_ref^T in rad and the translation distance |t - t_ref| in m, each (...)."""
     T = np.asarray(T, dtype=float)
     T_ref = np.asarray(T_ref, dtype=float)
     rot = rotation_angle(T[..., :3, :3] @ np.swapaxes(T_ref[..., :3, :3], -1, -2))
-    return rot, np.linalg.norm(T[..., :3, 3] - T_ref[..., :3, 3], axis=-1)
+    trans: FloatArray = np.linalg.norm(T[..., :3, 3] - T_ref[..., :3, 3], axis=-1)
+    return rot, trans
 
 
-def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def make_pose(R: ArrayLike, t: ArrayLike) -> FloatArray:
     """Stack rotation (..., 3, 3) and translation (..., 3) into (..., 4, 4)."""
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
@@ -141,14 +147,14 @@ def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
-def invert(T: np.ndarray) -> np.ndarray:
+def invert(T: ArrayLike) -> FloatArray:
     """Inverse of rigid transforms (..., 4, 4), exact (R^T, -R^T t)."""
     T = np.asarray(T, dtype=float)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
 
-def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
+def quat_xyzw_from_matrix(R: ArrayLike) -> FloatArray:
     """Unit quaternion [x, y, z, w] (w >= 0) of rotation matrices (..., 3, 3).
 
     Shepperd's method, vectorized: each quaternion is computed from the largest of
@@ -171,12 +177,12 @@ def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
         if p == 3:
             cols = (M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1], 1 + tr[idx])
         else:
-            i, j, l = p, (p + 1) % 3, (p + 2) % 3
+            i, j, h = p, (p + 1) % 3, (p + 2) % 3
             v = np.empty((idx.size, 4))
             v[:, i] = 1 + 2 * M[:, i, i] - tr[idx]
             v[:, j] = M[:, i, j] + M[:, j, i]
-            v[:, l] = M[:, i, l] + M[:, l, i]
-            v[:, 3] = M[:, l, j] - M[:, j, l]
+            v[:, h] = M[:, i, h] + M[:, h, i]
+            v[:, 3] = M[:, h, j] - M[:, j, h]
             cols = (v[:, 0], v[:, 1], v[:, 2], v[:, 3])
         q[idx] = np.stack(cols, axis=1)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
@@ -184,7 +190,7 @@ def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
     return q.reshape(shape + (4,))
 
 
-def _quat_single(R: np.ndarray) -> np.ndarray:
+def _quat_single(R: FloatArray) -> FloatArray:
     """`quat_xyzw_from_matrix` for one matrix in plain floats (numpy's per-call cost
     dominates for a single 3x3)."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
@@ -204,28 +210,30 @@ def _quat_single(R: np.ndarray) -> np.ndarray:
     return np.array([v / n for v in q])
 
 
-def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
+def matrix_from_quat_xyzw(q: ArrayLike) -> FloatArray:
     """Rotation matrices of quaternions [x, y, z, w] (normalized here), (..., 4) -> (..., 3, 3)."""
     q = np.asarray(q, dtype=float)
     shape = q.shape[:-1]
-    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(shape + (3, 3))
+    R: FloatArray = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(shape + (3, 3))
+    return R
 
 
-def pose_from_pq(p: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
+def pose_from_pq(p: ArrayLike, q_xyzw: ArrayLike) -> FloatArray:
     """Pose (..., 4, 4) from position (..., 3) in m and quaternion (..., 4) [x, y, z, w]."""
     return make_pose(matrix_from_quat_xyzw(q_xyzw), p)
 
 
-def pq_from_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pq_from_pose(T: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Position (..., 3) and quaternion [x, y, z, w] (..., 4) of poses (..., 4, 4)."""
     T = np.asarray(T, dtype=float)
     return T[..., :3, 3].copy(), quat_xyzw_from_matrix(T[..., :3, :3])
 
 
-def project_to_so3(M: np.ndarray) -> np.ndarray:
+def project_to_so3(M: FloatArray) -> FloatArray:
     """Nearest rotation (Frobenius) to each (..., 3, 3) matrix, via SVD with det = +1."""
     U, _, Vt = np.linalg.svd(M)
     d = np.sign(np.linalg.det(U @ Vt))
     D = np.ones(M.shape[:-2] + (3,))
     D[..., 2] = d
-    return (U * D[..., None, :]) @ Vt
+    R: FloatArray = (U * D[..., None, :]) @ Vt
+    return R

@@ -19,12 +19,14 @@ Each failure raises `DegenerateDataError` whose `advice` is a sentence for the u
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import DegenerateDataError
 from axbycz_calib.core.lie import log_so3, skew
+from axbycz_calib.core.types import FloatArray
 
 __all__ = [
     "Observability",
@@ -64,8 +66,8 @@ _STREAMS = {
 class Observability:
     """Singular values (descending) and condition numbers of F~ and J~ at the solution."""
 
-    rotation_singular_values: np.ndarray
-    translation_singular_values: np.ndarray
+    rotation_singular_values: FloatArray
+    translation_singular_values: FloatArray
 
     @property
     def rotation_condition(self) -> float:
@@ -77,7 +79,7 @@ class Observability:
         s = self.translation_singular_values
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "rotation_singular_values": [float(v) for v in self.rotation_singular_values],
             "translation_singular_values": [float(v) for v in self.translation_singular_values],
@@ -86,7 +88,7 @@ class Observability:
         }
 
 
-def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
+def check_motion(A: FloatArray, B: FloatArray, C: FloatArray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
     if A.shape[0] < 2:
         return
@@ -113,7 +115,9 @@ def check_motion(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
             raise DegenerateDataError(f"degenerate data (Lemmas 1-4 of Wu et al. 2016): {advice}", advice)
 
 
-def stacked_F(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
+def stacked_F(  # noqa: N802 - the paper's F_i
+    A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Per-sample F_i (m, 9, 9) of eq. (32) and c_i (m, 9) of eq. (31)."""
     RA, RB, RC = A[:, :3, :3], B[:, :3, :3], C[:, :3, :3]
     XB = RX @ RB
@@ -131,7 +135,9 @@ def stacked_F(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
     return F, c
 
 
-def stacked_J(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
+def stacked_J(  # noqa: N802 - the paper's J_i
+    A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Per-sample J_i (m, 3, 9) of eq. (39) and p_i (m, 3) of eq. (41).
 
     Eq. (41) as printed reads R_A R_X R_B; from eq. (3) it is R_A R_X t_B.
@@ -143,11 +149,13 @@ def stacked_J(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
     J[:, :, 0:3] = RA
     J[:, :, 3:6] = -np.eye(3)
     J[:, :, 6:9] = -RY @ RC
-    p = -tA - np.einsum("mij,mj->mi", RA @ RX, tB) + np.einsum("ij,mj->mi", RY, tC)
+    p: FloatArray = -tA - np.einsum("mij,mj->mi", RA @ RX, tB) + np.einsum("ij,mj->mi", RY, tC)
     return J, p
 
 
-def rotation_normal(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
+def rotation_normal(
+    A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """F~^T F~ and F~^T c~ of eq. (33)-(36), summed block-wise."""
     FF, Fc = np.zeros((9, 9)), np.zeros(9)
     for sl in blocks(A.shape[0]):
@@ -158,7 +166,9 @@ def rotation_normal(A, B, C, RX, RY, RZ) -> tuple[np.ndarray, np.ndarray]:
     return FF, Fc
 
 
-def translation_normal(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
+def translation_normal(
+    A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """J~^T J~ and J~^T p~ of eq. (42)-(45), summed block-wise."""
     JJ, Jp = np.zeros((9, 9)), np.zeros(9)
     for sl in blocks(A.shape[0]):
@@ -169,13 +179,16 @@ def translation_normal(A, B, C, RX, RY) -> tuple[np.ndarray, np.ndarray]:
     return JJ, Jp
 
 
-def _singular_values(N: np.ndarray) -> np.ndarray:
+def _singular_values(N: FloatArray) -> FloatArray:
     """Singular values of a stacked matrix from its 9x9 normal matrix N = M^T M."""
     ev = np.linalg.eigvalsh(N)[::-1]
-    return np.sqrt(np.clip(ev, 0.0, None))
+    sv: FloatArray = np.sqrt(np.clip(ev, 0.0, None))
+    return sv
 
 
-def observability(A, B, C, X, Y, Z) -> Observability:
+def observability(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray
+) -> Observability:
     """Singular values of F~ and J~ at (X, Y, Z)."""
     FF, _ = rotation_normal(A, B, C, X[:3, :3], Y[:3, :3], Z[:3, :3])
     JJ, _ = translation_normal(A, B, C, X[:3, :3], Y[:3, :3])
@@ -185,13 +198,15 @@ def observability(A, B, C, X, Y, Z) -> Observability:
 _UNKNOWNS = ("X (hand-eye)", "Y (robot-robot)", "Z (tool-flange)")
 
 
-def _weakest_unknown(N: np.ndarray) -> str:
+def _weakest_unknown(N: FloatArray) -> str:
     _, vecs = np.linalg.eigh(N)
     v = vecs[:, 0].reshape(3, 3)
     return _UNKNOWNS[int(np.argmax(np.linalg.norm(v, axis=1)))]
 
 
-def check_observability(A, B, C, X, Y, Z, obs: Observability) -> None:
+def check_observability(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, obs: Observability
+) -> None:
     """Raise DegenerateDataError when F~ or J~ is numerically rank-deficient."""
     RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
     s = obs.rotation_singular_values

@@ -3,23 +3,24 @@
 Owns the consensus search only; the final fit on the inliers is `solver.calibrate`'s job.
 
 Per draw: a minimal sample of `sample_size` (6, as the paper) distinct samples, a fit with
-`solver.quick_fit`, and one vectorized evaluation of every sample against it. Draws whose
+`fit.quick_fit`, and one vectorized evaluation of every sample against it. Draws whose
 fit raises or is not finite are skipped (they still count as draws, so the loop ends).
 The number of draws adapts as the paper says: with false-alarm rate eps = 1 - confidence
 (0.01) and the best inlier ratio w so far, N = log(eps) / log(1 - w^s), capped by
 `max_iterations`. The best consensus has the most inliers, ties broken by the smaller sum
 of the inliers' normalized residuals. After the loop the best consensus is refitted once
-(`solver.calibrate(method="joint")` on its inliers, without robust) and every sample is
+(`fit.checked_fit(method="joint")` on its inliers, checked as `calibrate` checks its input)
+and every sample is
 classified again against that fit; the new set is kept when it is at least as large (a
 6-sample fit is much noisier than the data, so good samples near the threshold are often
 misjudged by it). `calibrate(robust="ransac")` then does the final fit on the inliers.
 
 Inlier tests:
-* threshold="chi2" (default): the noise-aware test, d_i^2 = `solver.mahalanobis` (E_i's
+* threshold="chi2" (default): the noise-aware test, d_i^2 = `residuals.mahalanobis` (E_i's
   error against its own covariance propagated from the noise of A, B, C) below the
   chi-square(6) `chi2_quantile`. Fixed thresholds misjudge long lever arms; this does not.
-  With noise=None or solver.DEFAULT_NOISE (or estimate_scale=True) the shape of the
-  covariance is `solver.DEFAULT_NOISE` (or the given noise) and its unknown scale is
+  With noise=None or residuals.DEFAULT_NOISE (or estimate_scale=True) the shape of the
+  covariance is `residuals.DEFAULT_NOISE` (or the given noise) and its unknown scale is
   estimated robustly: the first 50 draws are scored by the median of
   d^2 only (least median of squares, valid below 50% outliers); the smallest median fixes
   s^2 = median / median(chi2(6)) times Rousseeuw's small-sample factor (1 + 5/(m - 6))^2,
@@ -36,16 +37,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
+from axbycz_calib.core.fit import check_samples, checked_fit, quick_fit
+from axbycz_calib.core.residuals import (
+    CHI2_6_MEDIAN,
+    DEFAULT_NOISE,
+    NoiseModel,
+    chi2_6_quantile,
+    mahalanobis,
+    residuals,
+)
+from axbycz_calib.core.types import BoolArray, FloatArray, IntArray, Poses
 
 __all__ = ["RansacOutcome", "ransac"]
 
-_CHI2_MEDIAN_6 = float(chi2.ppf(0.5, 6))
 # Draws spent on the least-median-of-squares scale estimate when the noise is unknown:
 # with 30% outliers all 50 miss a clean minimal sample with probability 0.2%.
 _SCALE_PROBE = 50
@@ -61,10 +69,10 @@ class RansacOutcome:
     factor used (1.0 unless it was estimated, noise=None with threshold="chi2").
     """
 
-    inliers: np.ndarray
+    inliers: BoolArray
     iterations: int
-    fit: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
-    statistic: np.ndarray | None = field(default=None, repr=False)
+    fit: Poses | None = field(default=None, repr=False)
+    statistic: FloatArray | None = field(default=None, repr=False)
     scale: float = 1.0
 
 
@@ -79,11 +87,11 @@ def _required_draws(w: float, s: int, eps: float) -> float:
 
 
 def ransac(
-    A: np.ndarray,
-    B: np.ndarray,
-    C: np.ndarray,
+    A: FloatArray,
+    B: FloatArray,
+    C: FloatArray,
     *,
-    noise: Any = None,
+    noise: NoiseModel | None = None,
     threshold: str = "chi2",
     rot_threshold: float = math.radians(1.5),
     trans_threshold: float = 0.006,
@@ -96,16 +104,14 @@ def ransac(
 ) -> RansacOutcome:
     """Section IV-B RANSAC on validated pose arrays A, B, C (m, 4, 4); see the module doc.
 
-    noise: a `solver.NoiseModel` (per-axis 1-sigma of A, B, C) for the chi-square test, or
+    noise: a `residuals.NoiseModel` (per-axis 1-sigma of A, B, C) for the chi-square test, or
     None to estimate its scale. estimate_scale: None (default) estimates the scale when
-    noise is None or is `solver.DEFAULT_NOISE` itself (what calibrate passes when the user
+    noise is None or is `residuals.DEFAULT_NOISE` itself (what calibrate passes when the user
     gave no noise: only its ratios are meant); True takes any `noise` as the shape only
     and estimates the scale anyway; False trusts the given sigmas as they are.
     Raises NotEnoughSamplesError when m < sample_size, DegenerateDataError when no
     minimal sample gives a finite fit, InputError for bad options.
     """
-    from axbycz_calib.core import solver  # late: solver imports this module for robust="ransac"
-
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     C = np.asarray(C, dtype=float)
@@ -133,60 +139,58 @@ def ransac(
     if estimate_scale is None:
         # calibrate(noise=None) passes DEFAULT_NOISE, which by its own definition only sets
         # the relative weights: its absolute sigmas are a guess, so the scale is estimated.
-        estimate_scale = noise is None or noise is solver.DEFAULT_NOISE
+        estimate_scale = noise is None or noise is DEFAULT_NOISE
     estimate_scale = bool(estimate_scale) and threshold == "chi2"
     if threshold == "chi2":
-        model = solver.DEFAULT_NOISE if noise is None else noise
-        q = float(chi2.ppf(chi2_quantile, 6))
+        model = DEFAULT_NOISE if noise is None else noise
+        q = chi2_6_quantile(chi2_quantile)
 
-        def statistic(X, Y, Z) -> np.ndarray:
+        def statistic(X: FloatArray, Y: FloatArray, Z: FloatArray) -> FloatArray:
             # d^2 / q: inlier iff <= 1 (times the scale factor when it is estimated)
-            return solver.mahalanobis(A, B, C, X, Y, Z, model) / q
+            d2 = mahalanobis(A, B, C, X, Y, Z, model)
+            return d2 / q
     else:
         model = None
         q = 1.0
 
-        def statistic(X, Y, Z) -> np.ndarray:
-            rot, trans = solver.residuals(A, B, C, X, Y, Z)
+        def statistic(X: FloatArray, Y: FloatArray, Z: FloatArray) -> FloatArray:
+            rot, trans = residuals(A, B, C, X, Y, Z)
             return np.maximum(rot / rot_threshold, trans / trans_threshold)
 
-    def fit(idx: np.ndarray):
+    def fit(idx: IntArray) -> Poses | None:
         try:
             with np.errstate(all="ignore"):
-                X, Y, Z = solver.quick_fit(A[idx], B[idx], C[idx])
+                X, Y, Z = quick_fit(A[idx], B[idx], C[idx])
         except (CalibrationError, np.linalg.LinAlgError, ValueError, FloatingPointError):
             return None
         if not (np.isfinite(X).all() and np.isfinite(Y).all() and np.isfinite(Z).all()):
             return None
         return X, Y, Z
 
-    def refit(mask: np.ndarray):
+    def refit(mask: BoolArray) -> Poses | None:
         # The consensus is refitted by the full solver (joint, covariance-weighted; the
         # noise scale does not change its estimate), not by quick_fit: that one is for
         # minimal samples only.
         try:
             with np.errstate(all="ignore"):
-                res = solver.calibrate(
-                    A[mask], B[mask], C[mask], method="joint",
-                    noise=model,
-                )
+                f = checked_fit(*check_samples(A[mask], B[mask], C[mask]), "joint", "auto", model)[0]
         except CalibrationError:
             return None
-        return res.X, res.Y, res.Z
+        return f.X, f.Y, f.Z
 
     # With an unknown scale, the first `probe` draws only look for the least median of
     # squares; their best median fixes the scale, then the search goes on as usual.
     probe = min(max_iterations, _SCALE_PROBE) if estimate_scale else 0
-    probed: list[tuple[tuple, np.ndarray]] = []
+    probed: list[tuple[Poses, FloatArray]] = []
     scale_known = not estimate_scale
     best_med = math.inf
     scale2 = 1.0
     best_key = (-1, math.inf)  # (inlier count, sum of inliers' statistic)
-    best_fit = None
-    best_stat = None
+    best_fit: Poses | None = None
+    best_stat: FloatArray | None = None
     needed = float(max_iterations)
 
-    def consider(hyp, st) -> None:
+    def consider(hyp: Poses, st: FloatArray) -> None:
         nonlocal best_key, best_fit, best_stat, needed
         inl = st <= 1.0
         key = (int(inl.sum()), float(st[inl].sum()))
@@ -210,18 +214,18 @@ def ransac(
                     probed.append((hyp, st))
                     best_med = min(best_med, float(np.median(st)))
         if not scale_known and draws >= probe and probed:
-            # d^2 was divided by q; the median of chi2(6) in those units is CHI2_MEDIAN_6 / q
-            scale2 = max(best_med / (_CHI2_MEDIAN_6 / q) * _scale_factor(m, s) ** 2, 1e-300)
+            # d^2 was divided by q; the median of chi2(6) in those units is CHI2_6_MEDIAN / q
+            scale2 = max(best_med / (CHI2_6_MEDIAN / q) * _scale_factor(m, s) ** 2, 1e-300)
             scale_known = True
             for hyp, st in probed:
                 consider(hyp, st / scale2)
 
-    if best_fit is None:
+    if best_fit is None or best_stat is None:
         raise DegenerateDataError(
             f"ransac: none of {draws} minimal samples of {s} gave a finite fit",
             advice="the samples do not determine X, Y, Z: vary both robots' orientations about several axes",
         )
-    inliers = best_stat <= 1.0
+    inliers: BoolArray = best_stat <= 1.0
 
     # One refit on the consensus and a second classification (see the module doc); with
     # an estimated scale, the scale is estimated again from the refit's inliers.
@@ -233,7 +237,7 @@ def ransac(
             raw = np.where(np.isfinite(raw), raw, np.inf)
             new2 = scale2
             if estimate_scale and np.isfinite(raw[inliers]).all():
-                new2 = max(float(np.median(raw[inliers])) / (_CHI2_MEDIAN_6 / q), 1e-300)
+                new2 = max(float(np.median(raw[inliers])) / (CHI2_6_MEDIAN / q), 1e-300)
             st = raw / new2
             if (st <= 1.0).sum() >= inliers.sum() or estimate_scale:
                 best_fit, best_stat, inliers, scale2 = hyp, st, st <= 1.0, new2

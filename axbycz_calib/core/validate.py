@@ -12,6 +12,7 @@ import numpy as np
 from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import project_to_so3
+from axbycz_calib.core.types import BoolArray, FloatArray
 
 __all__ = ["ROTATION_TOLERANCE", "check_poses", "check_pose_array"]
 
@@ -22,7 +23,7 @@ ROTATION_TOLERANCE = 1e-3
 _BOTTOM_TOLERANCE = 1e-9
 
 
-def _as_pose_array(T: object, name: str, m: int | None) -> np.ndarray:
+def _as_pose_array(T: object, name: str, m: int | None) -> FloatArray:
     try:
         arr = np.asarray(T, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -34,10 +35,10 @@ def _as_pose_array(T: object, name: str, m: int | None) -> np.ndarray:
     return arr
 
 
-def _check_values(arr: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+def _check_values(arr: FloatArray, names: tuple[str, ...]) -> FloatArray:
     """Numeric checks of stacked pose arrays (n, m, 4, 4), the first failure (in array
     order, then sample order) raised; tiny rotation drift re-orthonormalized."""
-    def first(bad: np.ndarray) -> tuple[str, int]:
+    def first(bad: BoolArray | np.bool_) -> tuple[str, int]:
         j, i = np.unravel_index(int(np.argmax(bad)), bad.shape)
         return names[j], int(i)
 
@@ -73,12 +74,13 @@ def _check_values(arr: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
     return arr
 
 
-def check_pose_array(T: object, name: str, m: int | None = None) -> np.ndarray:
+def check_pose_array(T: object, name: str, m: int | None = None) -> FloatArray:
     """Return `T` as a float64 (m, 4, 4) array of rigid transforms or raise InputError."""
-    return _check_values(_as_pose_array(T, name, m)[None], (name,))[0]
+    checked: FloatArray = _check_values(_as_pose_array(T, name, m)[None], (name,))[0]
+    return checked
 
 
-def check_poses(A: object, B: object, C: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def check_poses(A: object, B: object, C: object) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Validate the three pose arrays of AXB = YCZ together (same length, rigid transforms)."""
     A = _as_pose_array(A, "A", None)
     m = A.shape[0]

@@ -5,7 +5,7 @@ direction (T_child_parent for T_parent_child). Before solving, fit A X B = Y C Z
 well-spread subset (<= 50 samples) of the data as given and of the 7 combinations with
 A, B and/or C inverted; when one combination's residuals are more than `ratio` times
 smaller than those of the data as given, say so in a plain sentence. Cheap: eight
-closed-form fits on 50 samples, no iterative refinement.
+`fit.quick_fit` fits (closed form and two rotation refinement steps) on 50 samples.
 """
 
 from __future__ import annotations
@@ -17,7 +17,10 @@ from collections.abc import Callable
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.core.fit import quick_fit
 from axbycz_calib.core.lie import invert, log_so3
+from axbycz_calib.core.residuals import residuals as default_residuals
+from axbycz_calib.core.types import FloatArray, IntArray, Poses
 
 __all__ = ["check", "spread_subset", "fit_scores"]
 
@@ -31,7 +34,14 @@ _ROT_SCALE = math.radians(1.0)
 _TRANS_SCALE = 1e-3
 
 
-def spread_subset(A: np.ndarray, C: np.ndarray, k: int, seed: int | None = 0) -> np.ndarray:
+#: fit(A, B, C) -> (X, Y, Z), and residuals(A, B, C, X, Y, Z) -> (rotation rad, translation m).
+FitFn = Callable[[FloatArray, FloatArray, FloatArray], Poses]
+ResidualFn = Callable[
+    [FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray]
+]
+
+
+def spread_subset(A: FloatArray, C: FloatArray, k: int, seed: int | None = 0) -> IntArray:
     """Indices of <= k samples spread over the configurations (greedy farthest point).
 
     Features: rotation vectors (rad) and translations (in units of 0.1 m) of A and C, so
@@ -53,31 +63,19 @@ def spread_subset(A: np.ndarray, C: np.ndarray, k: int, seed: int | None = 0) ->
     return np.array(sorted(idx))
 
 
-def _default_fit() -> tuple[Callable, Callable]:
-    from axbycz_calib.core import solver
-
-    fit = getattr(solver, "quick_fit", None)
-    if fit is None:  # older solver: a full solve does it too, only slower
-        def fit(A, B, C):
-            r = solver.calibrate(A, B, C)
-            return r.X, r.Y, r.Z
-    return fit, solver.residuals
-
-
 def fit_scores(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, *, fit: Callable | None = None, residuals: Callable | None = None,
+    A: FloatArray, B: FloatArray, C: FloatArray, *, fit: FitFn | None = None, residuals: ResidualFn | None = None,
 ) -> dict[tuple[bool, bool, bool], tuple[float, float]]:
     """(invert A?, invert B?, invert C?) -> (rotation RMS rad, translation RMS m) of a quick fit.
 
     A combination whose fit fails scores (inf, inf).
     """
-    if fit is None or residuals is None:
-        f, r = _default_fit()
-        fit = fit or f
-        residuals = residuals or r
+    fit = fit or quick_fit
+    residuals = residuals or default_residuals
     inv = {"A": invert(A), "B": invert(B), "C": invert(C)}
-    out = {}
-    for combo in itertools.product((False, True), repeat=3):
+    out: dict[tuple[bool, bool, bool], tuple[float, float]] = {}
+    flags = (False, True)
+    for combo in itertools.product(flags, flags, flags):
         a = inv["A"] if combo[0] else A
         b = inv["B"] if combo[1] else B
         c = inv["C"] if combo[2] else C
@@ -104,8 +102,8 @@ def _join(words: list[str]) -> str:
 
 
 def check(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, *, ratio: float = 10.0, max_subset: int = 50,
-    seed: int | None = 0, fit: Callable | None = None, residuals: Callable | None = None,
+    A: FloatArray, B: FloatArray, C: FloatArray, *, ratio: float = 10.0, max_subset: int = 50,
+    seed: int | None = 0, fit: FitFn | None = None, residuals: ResidualFn | None = None,
 ) -> str | None:
     """A sentence naming the stream(s) that look inverted, or None when the data fits as given."""
     A = np.asarray(A, dtype=float)

@@ -397,7 +397,7 @@ def noise_model(settings: Settings):
     vals = [getattr(settings, n) for n in _NOISE_NAMES]
     if not any(vals):
         return None
-    from axbycz_calib.core.solver import NoiseModel  # imported late: the parameter list must not need the solver
+    from axbycz_calib.core.residuals import NoiseModel  # imported late: the parameter list must not need the solver
 
     r = math.radians
     return NoiseModel(

@@ -36,7 +36,7 @@ from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose
 
 if TYPE_CHECKING:  # pragma: no cover - import only for the type checker
-    from axbycz_calib.core.solver import NoiseModel
+    from axbycz_calib.core.residuals import NoiseModel
 
 __all__ = [
     "PUMA560_DH",
@@ -242,7 +242,7 @@ def noise_model(level: LevelLike) -> NoiseModel:
     (R_true Exp(w), the measured frame's own axes); translation noise is added in the
     parent frame (eq. 67-68).
     """
-    from axbycz_calib.core.solver import NoiseModel  # solver imports numpy/scipy only; kept lazy for import order
+    from axbycz_calib.core.residuals import NoiseModel  # solver imports numpy/scipy only; kept lazy for import order
 
     lv = resolve_level(level)
     if lv is None:

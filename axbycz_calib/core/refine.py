@@ -1,0 +1,184 @@
+"""Iterative refinement of X, Y, Z from initial rotations: the paper's and the joint one.
+
+The paper's (Wu et al. 2016, Section II-C): Gauss-Newton on the linearized rotation
+equation F~ dr = c~ (eq. 25-37, stop at |dr| < 1e-10 or 100 iterations, as the authors'
+code), then the translations by linear least squares (eq. 38-45).
+
+The joint one (beyond the paper): X, Y, Z refined together on SE(3) by Levenberg-Marquardt
+with the analytic Jacobian of `residuals.jacobian`, each sample's 6-vector residual
+r_i = [log(R_L R_R^T); t_L - t_R] (L = A_i X B_i, R = Y C_i Z, eq. 2-3) weighted by the
+inverse of its own 6x6 covariance propagated from the noise of A, B and C (rotation-
+translation cross terms included), re-evaluated at each accepted step: a first-order
+maximum-likelihood (Gauss-Helmert) estimate. Perturbations as in `residuals`:
+(Exp(phi) R, t + rho), the 18-vector ordered [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z].
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, cast
+
+import numpy as np
+
+from axbycz_calib.core import observability as obs_mod
+from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.errors import ConvergenceError
+from axbycz_calib.core.lie import exp_so3, make_pose
+from axbycz_calib.core.residuals import NoiseModel, Whitener, jacobian, residual_vectors, whitener
+from axbycz_calib.core.types import FloatArray, Poses
+
+__all__ = ["refine_rotations", "solve_translations", "joint_refine", "JointRefinement"]
+
+
+# ------------------------------------------------------------------ paper, Sec. II-C
+
+def refine_rotations(
+    A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray,
+    tol: float = 1e-10, max_iter: int = 100,
+) -> tuple[FloatArray, FloatArray, FloatArray, int, bool]:
+    """Eq. (25)-(37): Gauss-Newton on the linearized rotation equation; returns
+    (R_X, R_Y, R_Z, iterations, converged)."""
+    it = 0
+    converged = False
+    while it < max_iter:
+        FF, Fc = obs_mod.rotation_normal(A, B, C, RX, RY, RZ)
+        # eq. (36); lstsq so that rank-deficient data reach the observability check
+        dr = np.linalg.lstsq(FF, Fc, rcond=None)[0]
+        RX = exp_so3(dr[0:3]) @ RX  # eq. (37)
+        RY = exp_so3(dr[3:6]) @ RY
+        RZ = exp_so3(dr[6:9]) @ RZ
+        it += 1
+        if not np.all(np.isfinite(dr)):
+            raise ConvergenceError("rotation refinement produced non-finite values")
+        if np.linalg.norm(dr) < tol:
+            converged = True
+            break
+    return RX, RY, RZ, it, converged
+
+
+def solve_translations(
+    A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray
+) -> Poses:
+    """Eq. (38)-(45): t = (J~^T J~)^-1 J~^T p~; returns the poses (X, Y, Z)."""
+    JJ, Jp = obs_mod.translation_normal(A, B, C, RX, RY)
+    t = np.linalg.lstsq(JJ, Jp, rcond=None)[0]
+    return make_pose(RX, t[0:3]), make_pose(RY, t[3:6]), make_pose(RZ, t[6:9])
+
+
+# ------------------------------------------------------------------------ joint LM
+
+def _update(X: FloatArray, Y: FloatArray, Z: FloatArray, d: FloatArray) -> Poses:
+    """(Exp(phi) R, t + rho) for each of X, Y, Z, with d = [phi_X, rho_X, ..., rho_Z]."""
+    out = []
+    for j, T in enumerate((X, Y, Z)):
+        N = np.eye(4)
+        N[:3, :3] = exp_so3(d[6 * j : 6 * j + 3]) @ T[:3, :3]
+        N[:3, 3] = T[:3, 3] + d[6 * j + 3 : 6 * j + 6]
+        out.append(N)
+    return out[0], out[1], out[2]
+
+
+def _normal_equations(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
+) -> tuple[FloatArray, FloatArray, float, list[Whitener], FloatArray]:
+    """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z),
+    with the per-block whiteners (reused to judge the step from this point) and the
+    per-sample r_i^T S_i^-1 r_i."""
+    H = np.zeros((18, 18))
+    g = np.zeros(18)
+    cost = 0.0
+    whiteners = []
+    d2 = np.empty(A.shape[0])
+    for sl in blocks(A.shape[0]):
+        a, b, c = A[sl], B[sl], C[sl]
+        r = residual_vectors(a, b, c, X, Y, Z)
+        wh = whitener(a, b, c, X, Y, Z, noise)
+        whiteners.append(wh)
+        W = wh.apply(np.concatenate([jacobian(a, b, c, X, Y, Z, r), r[:, :, None]], axis=2))
+        Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
+        H += Jw.T @ Jw
+        g += Jw.T @ rw
+        d2[sl] = np.einsum("mi,mi->m", W[:, :, 18], W[:, :, 18])
+        cost += float(d2[sl].sum())
+    return H, g, cost, whiteners, d2
+
+
+def _cost_at(
+    A: FloatArray, B: FloatArray, C: FloatArray, whiteners: list[Whitener], X: FloatArray, Y: FloatArray, Z: FloatArray
+) -> float:
+    """Weighted cost of the residuals at (X, Y, Z) with given per-block whiteners."""
+    cost = 0.0
+    for sl, wh in zip(blocks(A.shape[0]), whiteners):
+        rw = wh.apply(residual_vectors(A[sl], B[sl], C[sl], X, Y, Z))
+        cost += float(np.einsum("mi,mi->", rw, rw))
+    return cost
+
+
+class JointRefinement(NamedTuple):
+    """What `joint_refine` returns: the poses, the iterations and whether the stopping rule
+    was met, and at the last point where the normal equations were built, H = sum J_i^T
+    S_i^-1 J_i (18x18), the weighted cost and the per-sample r_i^T S_i^-1 r_i."""
+
+    X: FloatArray
+    Y: FloatArray
+    Z: FloatArray
+    iterations: int
+    converged: bool
+    H: FloatArray
+    cost: float
+    d2: FloatArray
+
+
+def joint_refine(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray,
+    noise: NoiseModel, max_iter: int = 50,
+) -> JointRefinement:
+    """Levenberg-Marquardt on the covariance-weighted residuals (see the module docstring).
+
+    A step is judged with the weights of the point it starts from; the weights are then
+    re-evaluated at the accepted point. The fixed point satisfies
+    sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
+    With the exact Jacobian and small residuals each step shrinks the error by a factor
+    rho of order 1e-3 or better. Stopping rule: an accepted Gauss-Newton step s_k below
+    1e-8 (rad or m), or one whose a-posteriori estimate of the error left,
+    s_k^2 / s_(k-1) (= rho s_k), is below 1e-9: the answer is then within a few 1e-9
+    (rad or m) of the fixed point (measured: at most 1.4e-9 over 30 high-noise trials
+    at m = 100, where this saves a third pass over the data).
+    """
+    lam = 1e-6
+    converged = False
+    it = 0
+    prev: float | None = None
+    while it < max_iter:
+        it += 1
+        H, g, cost, whiteners, d2 = _normal_equations(A, B, C, X, Y, Z, noise)
+        Hd = np.diag(np.diag(H))
+        while True:
+            step = cast(FloatArray, np.linalg.solve(H + lam * Hd, -g))
+            if not np.all(np.isfinite(step)):
+                raise ConvergenceError("joint refinement produced non-finite values")
+            size = float(np.abs(step).max())
+            if size < 1e-12:
+                break
+            Xn, Yn, Zn = _update(X, Y, Z, step)
+            if size < 1e-8 and lam <= 1e-4:
+                # The last, rounding-level Gauss-Newton step (not one shrunk by damping):
+                # the cost cannot tell it from zero.
+                cost_n = cost
+                break
+            cost_n = _cost_at(A, B, C, whiteners, Xn, Yn, Zn)
+            if cost_n <= cost or lam > 1e8:
+                break
+            lam *= 10.0
+        if size < 1e-12:
+            converged = True
+            break
+        if cost_n > cost:
+            break  # no descent direction found: not converged
+        X, Y, Z = Xn, Yn, Zn
+        undamped = lam <= 1e-4
+        converged = undamped and (size < 1e-8 or (prev is not None and size < prev and size * size / prev < 1e-9))
+        prev = size if undamped else None
+        lam = max(lam * 0.1, 1e-12)
+        if converged:
+            break
+    return JointRefinement(X, Y, Z, it, converged, H, cost, d2)
