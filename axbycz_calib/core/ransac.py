@@ -9,11 +9,10 @@ The number of draws adapts as the paper says: with false-alarm rate eps = 1 - co
 (0.01) and the best inlier ratio w so far, N = log(eps) / log(1 - w^s), capped by
 `max_iterations`. The best consensus has the most inliers, ties broken by the smaller sum
 of the inliers' normalized residuals. After the loop the best consensus is refitted once
-(`fit.checked_fit(method="joint")` on its inliers, checked as `calibrate` checks its input)
-and every sample is
-classified again against that fit; the new set is kept when it is at least as large (a
-6-sample fit is much noisier than the data, so good samples near the threshold are often
-misjudged by it). `calibrate(robust="ransac")` then does the final fit on the inliers.
+(`fit.checked_fit(method="joint")` on its inliers, after the input checks `calibrate`
+makes) and every sample is classified again against that fit; the new set is kept when
+it is at least as large (a 6-sample fit is much noisier than the data, so good samples
+near the threshold are often misjudged by it). `calibrate(robust="ransac")` then does the final fit on the inliers.
 
 Inlier tests:
 * threshold="chi2" (default): the noise-aware test, d_i^2 = `residuals.mahalanobis` (E_i's
@@ -39,6 +38,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.fit import check_samples, checked_fit, quick_fit
@@ -87,9 +87,9 @@ def _required_draws(w: float, s: int, eps: float) -> float:
 
 
 def ransac(
-    A: FloatArray,
-    B: FloatArray,
-    C: FloatArray,
+    A: ArrayLike,
+    B: ArrayLike,
+    C: ArrayLike,
     *,
     noise: NoiseModel | None = None,
     threshold: str = "chi2",
@@ -147,8 +147,7 @@ def ransac(
 
         def statistic(X: FloatArray, Y: FloatArray, Z: FloatArray) -> FloatArray:
             # d^2 / q: inlier iff <= 1 (times the scale factor when it is estimated)
-            d2 = mahalanobis(A, B, C, X, Y, Z, model)
-            return d2 / q
+            return mahalanobis(A, B, C, X, Y, Z, model) / q
     else:
         model = None
         q = 1.0
