@@ -12,7 +12,8 @@ of the inliers' normalized residuals. After the loop the best consensus is refit
 (`fit.checked_fit(method="joint")` on its inliers, after the input checks `calibrate`
 makes) and every sample is classified again against that fit; the new set is kept when
 it is at least as large (a 6-sample fit is much noisier than the data, so good samples
-near the threshold are often misjudged by it). `calibrate(robust="ransac")` then does the final fit on the inliers.
+near the threshold are often misjudged by it). `calibrate(robust="ransac")` then does
+the final fit on the inliers.
 
 Inlier tests:
 * threshold="chi2" (default): the noise-aware test, d_i^2 = `residuals.mahalanobis` (E_i's
