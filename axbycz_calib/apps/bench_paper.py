@@ -266,7 +266,7 @@ def section_crb(cfg: Config) -> tuple[dict, str]:
     md = [
         f"## Optimality: Cramér-Rao bound vs measured errors (Gaussian noise, m = 100, {cfg.trials} trials)",
         "",
-        "Bound: `solver.fisher_covariance` at each trial's true poses; RMS = sqrt(mean over trials of the "
+        "Bound: `core.residuals.fisher_covariance` at each trial's true poses; RMS = sqrt(mean over trials of the "
         "trace of the 3x3 block); expected mean error of the 3-D Gaussian by sampling its covariance. "
         "`± ` is one standard error of the measured RMS (finite trials).",
         "",

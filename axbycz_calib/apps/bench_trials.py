@@ -17,7 +17,8 @@ import numpy as np
 from axbycz_calib.core import baselines as bl
 from axbycz_calib.core.closed_form import paper_initial
 from axbycz_calib.core.lie import make_pose, pose_error
-from axbycz_calib.core.solver import calibrate, fisher_covariance
+from axbycz_calib.core.residuals import fisher_covariance
+from axbycz_calib.core.solver import calibrate
 from axbycz_calib.sim import paper as sim
 
 __all__ = [
