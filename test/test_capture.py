@@ -44,8 +44,8 @@ class Scenario:
     X: np.ndarray
     Y: np.ndarray
     Z: np.ndarray
-    cA: list
-    cC: list
+    cA: list  # noqa: N815 - configurations of A and C, the paper's letters
+    cC: list  # noqa: N815
     dwell: float
     move: float
     msgs: list  # (stream, PoseInput) in arrival order
@@ -131,7 +131,8 @@ def test_time_offset_barely_changes_auto_but_corrupts_continuous():
             sc = scenario(n=6, b_offset=off, jitter=1e-4, seed=3)
             smp = run(sc, capture_mode=mode).samples()
             figs[mode, off] = (len(smp), fit_error(sc, smp))
-    print("fit error RMS [mm] (samples):", {f"{m} {o * 1e3:.0f} ms": f"{e * 1e3:.4f} ({n})" for (m, o), (n, e) in figs.items()})
+    print("fit error RMS [mm] (samples):",
+          {f"{m} {o * 1e3:.0f} ms": f"{e * 1e3:.4f} ({n})" for (m, o), (n, e) in figs.items()})
     assert figs["auto", 0.0][0] == figs["auto", 0.05][0] == 6
     assert figs["auto", 0.05][1] <= 1.2 * figs["auto", 0.0][1]
     assert figs["continuous", 0.05][1] > 10 * figs["auto", 0.05][1]
@@ -142,7 +143,8 @@ def test_offset_noise_free_auto_samples_identical():
     a = run(scenario(n=5, seed=4)).samples()
     b = run(scenario(n=5, seed=4, b_offset=0.05)).samples()
     assert len(a) == len(b) == 5
-    print(f"50 ms offset, noise-free: auto samples differ by {np.abs(a.B - b.B).max():.1e} (B), {np.abs(a.A - b.A).max():.1e} (A)")
+    print(f"50 ms offset, noise-free: auto samples differ by {np.abs(a.B - b.B).max():.1e} (B), "
+          f"{np.abs(a.A - b.A).max():.1e} (A)")
     assert np.abs(a.A - b.A).max() < 1e-12 and np.abs(a.B - b.B).max() < 1e-12
 
 
@@ -201,7 +203,7 @@ def test_continuous_thinned_by_minimum_change():
 def test_manual_mode():
     sc = scenario(n=3, seed=9)
     pl = Pipeline(Settings.from_params({"samples_file": "", "capture_mode": "manual"}))
-    assert pl.capture() is False  # nothing yet
+    assert pl.capture().ok is False  # nothing yet
     period = sc.dwell + sc.move
     taken = []
     for stream, pose in sc.msgs:
@@ -209,7 +211,7 @@ def test_manual_mode():
         k = sc.dwell_of(pose.stamp)
         # press the button 2.5 s into each dwell
         if stream == "B" and k not in taken and pose.stamp - k * period >= 2.5:
-            assert pl.capture() is True
+            assert pl.capture().ok is True
             taken.append(k)
     smp = pl.samples()
     assert len(smp) == 3
@@ -221,7 +223,7 @@ def test_manual_mode():
         t = last + j / 250.0
         pl.add_pose("A", PoseInput(t, "", sc.msgs[0][1].position, sc.msgs[0][1].quaternion))
         pl.add_pose("C", PoseInput(t, "", sc.msgs[1][1].position, sc.msgs[1][1].quaternion))
-    assert pl.capture() is False and len(pl.samples()) == 3
+    assert pl.capture().ok is False and len(pl.samples()) == 3
 
 
 def test_set_last_after_resume():

@@ -113,7 +113,8 @@ def test_solver_kwargs_and_noise_model():
     assert n.rot_a == pytest.approx(math.radians(0.1)) and n.trans_c == pytest.approx(0.002)
     assert n.rot_b == pytest.approx(math.radians(0.2)) and n.trans_b == pytest.approx(0.001)
     rk = P.ransac_kwargs(noisy)
-    assert rk == {"threshold": "chi2", "rot_threshold": pytest.approx(math.radians(1.5)), "trans_threshold": pytest.approx(0.006)}
+    assert rk == {"threshold": "chi2", "rot_threshold": pytest.approx(math.radians(1.5)),
+                  "trans_threshold": pytest.approx(0.006)}
 
 
 def _write(tmp_path, text, name="p.yaml"):
@@ -178,3 +179,31 @@ def test_pipeline_doc_table_is_params():
     doc = (REPO / "docs" / "PIPELINE.md").read_text()
     assert P.params_markdown() in doc
     assert doc.count("\n| `") >= len(P.PARAMS)
+
+
+def test_write_params_file_round_trip(tmp_path):
+    values = {
+        "min_samples": 12, "settle_time": 10.0, "still_rot_deg_s": 1e-05, "sync_tolerance": 0.02,
+        "check_conventions": False, "capture_mode": "manual", "seed": -1,
+        "samples_file": str(tmp_path / 'dir with "quotes" and \\ back' / "s.jsonl"), "output_file": "",
+    }
+    f = P.write_params_file(tmp_path / "p.yaml", values)
+    back = P.load_params_file(f)
+    assert back == values
+    assert all(type(back[k]) is type(v) for k, v in values.items())  # 10.0 stays a double
+    assert "settle_time: 10.0" in f.read_text() and "still_rot_deg_s: 1.0e-05" in f.read_text()
+    # Built-ins pass through; a section key for any namespace matches the node too.
+    g = P.write_params_file(tmp_path / "g.yaml", {"use_sim_time": True, "qos_depth": 7}, node="/**/axbycz_calibration")
+    assert g.read_text().startswith("/**/axbycz_calibration:\n  ros__parameters:\n")
+    assert P.load_params_file(g) == {"qos_depth": 7}
+    # Every default written and read back gives the default settings.
+    defaults = P.Settings.from_params({}).as_params()
+    assert P.Settings.from_params(P.load_params_file(P.write_params_file(tmp_path / "d.yaml", defaults))) == \
+        P.Settings.from_params({})
+    with pytest.raises(TypeError, match="parameter 'seed'"):
+        P.write_params_file(tmp_path / "bad.yaml", {"seed": [1, 2]})
+
+
+def test_suggest_names_the_closest_parameter():
+    assert P.suggest("settle_tme") == " (did you mean 'settle_time'?)"
+    assert P.suggest("zzzzzz") == ""

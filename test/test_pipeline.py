@@ -5,6 +5,7 @@ warning, thread safety, reset, run-time settings, resume from the samples file."
 from __future__ import annotations
 
 import math
+import os
 import threading
 
 import numpy as np
@@ -147,7 +148,8 @@ def test_solve_recovers_truth_and_refuses_too_few():
     print(f"solve on 12 auto-captured noise-free samples: max |X, Y, Z - truth| = {err:.1e}")
     assert err < 1e-8 and out.convention_warning is None
     few = run(scenario(n=4, seed=25))
-    with pytest.raises(NotEnoughSamplesError, match=r"4 samples captured, at least 10 needed \(min_samples\): move the robots"):
+    with pytest.raises(NotEnoughSamplesError,
+                       match=r"4 samples captured, at least 10 needed \(min_samples\): move the robots"):
         few.solve()
 
 
@@ -260,3 +262,47 @@ def test_resume_from_samples_file(tmp_path):
     # the dwell being captured at the restart is not captured twice
     assert len(pl2.samples()) == len(full) == 5
     assert np.abs(pl2.samples().A - full.A).max() < 1e-12
+
+
+def test_capture_says_why_it_refuses(tmp_path):
+    sc = scenario(n=2, seed=31)
+    logs = []
+    pl = Pipeline(settings(capture_mode="manual", max_samples=3), log=lambda lvl, m: logs.append((lvl, m)))
+    got = pl.capture()
+    assert not got and got.ok is False and got.index is None
+    assert got.reason == "capture refused: no synchronized triplet yet"
+    assert logs[-1] == ("warn", got.reason)  # the log says it too
+    for s, p in sc.msgs:
+        pl.add_pose(s, p)
+    taken = [pl.capture() for _ in range(3)]
+    assert [(c.ok, c.index, c.reason) for c in taken] == [(True, 0, ""), (True, 1, ""), (True, 2, "")]
+    full = pl.capture()
+    assert not full and full.reason == "max_samples (3) reached: further captures are refused"
+    assert pl.capture().reason == full.reason  # every time, though the log warns once
+    assert [m for _, m in logs].count(full.reason) == 1
+    # The tracker stops, the robots go on: the newest triplet ages.
+    pl = Pipeline(settings(capture_mode="manual"))
+    for s, p in sc.msgs:
+        pl.add_pose(s, p)
+    last = sc.msgs[-1][1].stamp
+    for j in range(1, 400):
+        for stream, k in (("A", 0), ("C", 1)):
+            pl.add_pose(stream, PoseInput(last + j / 250.0, "", sc.msgs[k][1].position, sc.msgs[k][1].quaternion))
+    stale = pl.capture()
+    assert not stale and stale.reason.startswith("capture refused: the newest synchronized triplet is "), stale
+    assert stale.reason.endswith(" s old (is one stream missing?)")
+
+
+def test_capture_reports_a_write_error(tmp_path, monkeypatch):
+    sc = scenario(n=1, seed=32)
+    pl = Pipeline(settings(capture_mode="manual"), store=SampleStore(tmp_path / "s.jsonl", 10))
+    for s, p in sc.msgs:
+        pl.add_pose(s, p)
+
+    def disk_full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)
+    got = pl.capture()
+    assert not got and got.reason.endswith("cannot append sample 0: No space left on device"), got
+    assert pl.counters()["samples.write_errors"] == 1 and len(pl) == 0

@@ -1,5 +1,6 @@
 """store: bit-exact round trip, torn last record, bad files, max_samples, resume/backup,
-and a writer killed with SIGKILL mid-run losing nothing it reported captured."""
+a writer killed with SIGKILL mid-run losing nothing it reported captured, and the export of
+in-memory samples (the node's ~/save)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from axbycz_calib.core.errors import CalibrationError
-from axbycz_calib.data.store import FORMAT, Sample, SampleStore, read_samples_file
+from axbycz_calib.data.store import FORMAT, Sample, SampleStore, read_samples_file, write_samples_file
 
 # Deterministic sample i, shared verbatim by this test and the child process it kills.
 GEN = '''
@@ -168,3 +169,36 @@ def test_sigkill_loses_nothing_reported(tmp_path):
     for i in range(len(got)):
         t, a, b, c = gen(i)
         assert got.stamps[i] == t and same_bits(got.A[i], a) and same_bits(got.B[i], b) and same_bits(got.C[i], c)
+
+
+def test_write_samples_file_exports_what_is_in_memory(tmp_path):
+    mem = SampleStore(None, 10)
+    for i in range(4):
+        mem.append(Sample(*gen(i)))
+    path = tmp_path / "export.jsonl"
+    path.write_text("an older file\n")
+    written = write_samples_file(path, mem.samples())
+    assert written == path
+    assert (tmp_path / "export.jsonl.bak").read_text() == "an older file\n"  # moved aside, not lost
+    back = read_samples_file(path)
+    assert len(back) == 4
+    for name in ("A", "B", "C", "stamps"):
+        assert getattr(back, name).tobytes() == getattr(mem.samples(), name).tobytes()
+    # No samples at all: a valid file with the header only.
+    empty = write_samples_file(tmp_path / "empty.jsonl", SampleStore(None, 3).samples())
+    assert len(read_samples_file(empty)) == 0
+    # A folder that cannot be made (a file is in the way): one CalibrationError.
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(CalibrationError, match="cannot write samples file"):
+        write_samples_file(tmp_path / "a_file" / "x.jsonl", mem.samples())
+
+
+def test_extend_stops_at_max_samples(tmp_path):
+    src = SampleStore(None, 10)
+    for i in range(5):
+        src.append(Sample(*gen(i)))
+    dst = SampleStore(tmp_path / "s.jsonl", 3)
+    assert dst.extend(src.samples()) == 3 and len(dst) == 3
+    assert dst.samples().A.tobytes() == src.samples().A[:3].tobytes()
+    s2 = src.samples().sample(2)
+    assert s2.stamp == src.samples().stamps[2] and np.array_equal(s2.C, src.samples().C[2])

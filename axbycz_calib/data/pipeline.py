@@ -4,6 +4,7 @@
 wrong frame ids, counting each reason; normalizes slightly non-unit quaternions), feeds
 it to the `sync.Synchronizer`, hands the triplets to the `capture.CapturePolicy` and
 appends captured samples to the `store.SampleStore` (flushed to disk before they count).
+`Pipeline.capture` takes a sample on request and says why not when it cannot (`Capture`).
 `Pipeline.solve` copies the samples under the lock, then outside it runs the
 conventions check and `calibrate`. Every public method is thread-safe (one lock), so the
 node may take messages on one thread while a solve runs on another.
@@ -14,9 +15,11 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
+from axbycz_calib.core.solver import calibrate
 from axbycz_calib.data import conventions
 from axbycz_calib.data.capture import CapturePolicy
 from axbycz_calib.data.msgs import PoseInput
@@ -24,7 +27,7 @@ from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
 from axbycz_calib.data.store import Sample, Samples, SampleStore
 from axbycz_calib.data.sync import MAX_WINDOW, Synchronizer
 
-__all__ = ["Pipeline", "Outcome", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
+__all__ = ["Pipeline", "Outcome", "Capture", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
 
 #: A quaternion whose norm is off 1 by more than this is refused, not normalized. Float32
 #: storage and sloppy drivers give 1e-7 .. 1e-4; a wrong field order or a scaled vector
@@ -49,10 +52,17 @@ class Outcome(NamedTuple):
     convention_warning: str | None
 
 
-def _calibrate():
-    from axbycz_calib.core import solver  # late: the data path must import without the solver
+@dataclass(frozen=True)
+class Capture:
+    """What `Pipeline.capture` did: `ok` (also the truth value), the new sample's `index`,
+    and when nothing was kept the one-line `reason` (it is logged too)."""
 
-    return solver.calibrate
+    ok: bool
+    index: int | None = None
+    reason: str = ""
+
+    def __bool__(self) -> bool:
+        return self.ok
 
 
 class Pipeline:
@@ -82,11 +92,11 @@ class Pipeline:
 
     @staticmethod
     def _policy_args(s: Settings) -> dict[str, Any]:
-        return dict(
-            mode=s.capture_mode, still_rot=s.still_rot_rad_s, still_trans=s.still_trans_m_s,
-            velocity_window=s.velocity_window, settle_time=s.settle_time,
-            min_rotation=s.min_rotation_rad, min_translation=s.min_translation_m,
-        )
+        return {
+            "mode": s.capture_mode, "still_rot": s.still_rot_rad_s, "still_trans": s.still_trans_m_s,
+            "velocity_window": s.velocity_window, "settle_time": s.settle_time,
+            "min_rotation": s.min_rotation_rad, "min_translation": s.min_translation_m,
+        }
 
     def _zero_counters(self) -> None:
         self._msgs = [0, 0, 0]
@@ -207,23 +217,24 @@ class Pipeline:
                 if sample is not None:
                     self._keep(sample)
 
-    def _keep(self, sample: Sample) -> bool:
-        """Store a captured sample (under the lock). True when it counts."""
+    def _keep(self, sample: Sample) -> Capture:
+        """Store a captured sample (under the lock); `ok` when it counts."""
         try:
             idx = self.store.append(sample)
         except CalibrationError as exc:
             self._write_errors += 1
             self._emit("error", str(exc))
-            return False
+            return Capture(False, reason=str(exc))
         if idx is None:
             self._refused_full += 1
+            reason = f"max_samples ({self.store.max_samples}) reached: further captures are refused"
             if not self._full_warned:
                 self._full_warned = True
-                self._emit("warn", f"max_samples ({self.store.max_samples}) reached: further captures are refused")
-            return False
+                self._emit("warn", reason)
+            return Capture(False, reason=reason)
         self._captured += 1
         self._emit("info", f"sample {idx} captured at t = {sample.stamp:.3f} s ({len(self.store)} in total)")
-        return True
+        return Capture(True, index=idx)
 
     def flush(self) -> None:
         """Decide the reference poses still waiting for the other streams (end of a bag).
@@ -237,22 +248,21 @@ class Pipeline:
                 if sample is not None:
                     self._keep(sample)
 
-    def capture(self) -> bool:
-        """Capture now (manual mode; works in every mode). False when there is nothing to take."""
+    def capture(self) -> Capture:
+        """Capture now (manual mode; works in every mode). Not `ok`, with the reason, when
+        there is nothing to take or the sample cannot be kept."""
         with self._lock:
             latest = self._policy.latest
             if latest is None:
-                self._emit("warn", "capture refused: no synchronized triplet yet")
-                return False
-            if self._sync.latest - latest.stamp > 1.0:
-                self._emit(
-                    "warn",
-                    f"capture refused: the newest synchronized triplet is {self._sync.latest - latest.stamp:.1f} s "
-                    "old (is one stream missing?)",
-                )
-                return False
-            sample = self._policy.capture_now()
-            return sample is not None and self._keep(sample)
+                reason = "capture refused: no synchronized triplet yet"
+            elif self._sync.latest - latest.stamp > 1.0:
+                reason = (f"capture refused: the newest synchronized triplet is "
+                          f"{self._sync.latest - latest.stamp:.1f} s old (is one stream missing?)")
+            else:
+                sample = self._policy.capture_now()
+                return self._keep(sample) if sample is not None else Capture(False, reason="nothing to capture")
+            self._emit("warn", reason)
+            return Capture(False, reason=reason)
 
     # --- views ---------------------------------------------------------------------------------
     def samples(self) -> Samples:
@@ -350,10 +360,9 @@ class Pipeline:
                 self._emit("warn", f"conventions check skipped: {exc}")
             if warning:
                 self._emit("warn", warning)
-        calibrate = _calibrate()
-        extra = _ransac_extra(calibrate, s) if kwargs["robust"] else {}
+        ransac_options = ransac_kwargs(s) if kwargs["robust"] else None
         try:
-            result = calibrate(smp.A, smp.B, smp.C, **kwargs, **extra)
+            result = calibrate(smp.A, smp.B, smp.C, **kwargs, ransac_options=ransac_options)
         except CalibrationError as exc:
             if warning:
                 exc.args = (f"{exc.args[0] if exc.args else exc}; also, {warning}",) + tuple(exc.args[1:])
@@ -361,15 +370,3 @@ class Pipeline:
             raise
         return Outcome(result, warning)
 
-
-def _ransac_extra(calibrate: Callable, s: Settings) -> dict[str, Any]:
-    """RANSAC thresholds, passed only if `calibrate` takes them (`ransac_options=`)."""
-    import inspect
-
-    try:
-        params = inspect.signature(calibrate).parameters
-    except (TypeError, ValueError):
-        return {}
-    if "ransac_options" in params:
-        return {"ransac_options": ransac_kwargs(s)}
-    return {}

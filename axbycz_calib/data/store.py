@@ -23,17 +23,19 @@ import json
 import math
 import os
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError
 
-__all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "FORMAT", "VERSION"]
+__all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "FORMAT", "VERSION"]
 
 FORMAT = "axbycz_calib.samples"
 VERSION = 1
-_LAYOUT = "A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B tracker->marker, C marker_base->flange); stamp: s"
+_LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B tracker->marker, "
+           "C marker_base->flange); stamp: s")
 
 
 class Sample(NamedTuple):
@@ -55,6 +57,10 @@ class Samples(NamedTuple):
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.stamps.shape[0])
+
+    def sample(self, i: int) -> Sample:
+        """Sample `i` (views of the arrays)."""
+        return Sample(float(self.stamps[i]), self.A[i], self.B[i], self.C[i])
 
 
 def _record_line(index: int, s: Sample) -> bytes:
@@ -118,7 +124,8 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
             if not isinstance(head, dict) or head.get("format") != FORMAT:
                 raise CalibrationError(f"{where}: not an axbycz samples file (no '{FORMAT}' header)")
             if head.get("version") != VERSION:
-                raise CalibrationError(f"{where}: samples file version {head.get('version')!r}, this reader knows {VERSION}")
+                raise CalibrationError(
+                    f"{where}: samples file version {head.get('version')!r}, this reader knows {VERSION}")
         elif line.strip():
             try:
                 samples.append(_parse_record(line, where))
@@ -232,7 +239,7 @@ class SampleStore:
         d = os.path.dirname(os.path.abspath(self.path))
         os.makedirs(d, exist_ok=True)
         new = not os.path.exists(self.path)
-        f = open(self.path, "r+b" if not new else "w+b")
+        f = open(self.path, "r+b" if not new else "w+b")  # noqa: SIM115 - open until close()
         if good:
             f.truncate(good)  # cut a torn tail so the next record starts on its own line
             f.seek(good)
@@ -307,8 +314,18 @@ class SampleStore:
                 os.fsync(self._f.fileno())
             except OSError as exc:
                 raise CalibrationError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
-        self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float), np.asarray(sample.C, float)))
+        self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float),
+                         np.asarray(sample.C, float)))
         return index
+
+    def extend(self, samples: Samples) -> int:
+        """`append` every sample of `samples` in order; how many were kept (max_samples)."""
+        kept = 0
+        for i in range(len(samples)):
+            if self.append(samples.sample(i)) is None:
+                break
+            kept += 1
+        return kept
 
     def last(self) -> Sample | None:
         """The newest sample (copies), or None."""
@@ -343,3 +360,16 @@ class SampleStore:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def write_samples_file(path: str | os.PathLike, samples: Samples) -> Path:
+    """A new samples file at `path` holding `samples` (an existing file there is moved to
+    ``<path>.bak`` first, as a fresh `SampleStore` does); the path written.
+
+    Raises CalibrationError when it cannot be written (OSError when `path` cannot be moved
+    aside).
+    """
+    with SampleStore(path, max(len(samples), 1)) as out:
+        out.extend(samples)
+        assert out.path is not None
+        return Path(out.path)

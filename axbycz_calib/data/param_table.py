@@ -1,0 +1,324 @@
+"""The table of every ROS parameter of node ``axbycz_calibration`` and the checks of one value.
+
+`PARAMS` holds a `ParamSpec` per parameter (name, default, type, description, range or
+choices, whether it may change at run time): the one list the node declares, the offline
+replay reads, and ``config/calibration.yaml`` (`params_yaml`) and the table of
+docs/PIPELINE.md (`params_markdown`) are generated from. `check_value` / `validate_param`
+judge one value of one parameter; `suggest` names the parameter a misspelt key probably
+meant. Cross-parameter rules, the typed `Settings` and the params files are in
+`axbycz_calib.data.params`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from axbycz_calib.core.solver import INITS, METHODS
+
+__all__ = [
+    "NODE_NAME",
+    "ParamSpec",
+    "PARAMS",
+    "PARAMS_BY_NAME",
+    "ROS_BUILTIN_PARAMS",
+    "METHODS",
+    "INITS",
+    "check_value",
+    "validate_param",
+    "suggest",
+    "yaml_scalar",
+    "params_yaml",
+    "params_markdown",
+]
+
+NODE_NAME = "axbycz_calibration"
+
+_INT_MAX = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter.
+
+    ``type`` is the Python type of the value (str, int, float or bool: ROS STRING,
+    INTEGER, DOUBLE, BOOL). ``range`` is an inclusive (low, high) for numbers;
+    ``choices`` the allowed strings. ``dynamic`` parameters may be changed at run time;
+    the others are read only once the node runs. ``group`` only orders the YAML and docs.
+    """
+
+    name: str
+    default: Any
+    type: type
+    description: str
+    range: tuple[float, float] | None = None
+    choices: tuple[str, ...] | None = None
+    dynamic: bool = True
+    group: str = ""
+
+
+def _p(name, default, typ, description, *, range=None, choices=None, dynamic=True, group=""):
+    return ParamSpec(name, default, typ, description, range, choices, dynamic, group)
+
+
+_TOPICS = "Input topics (geometry_msgs/PoseStamped; header.frame_id is the parent frame)"
+_FRAMES = "Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool)"
+_QOS = "Subscription QoS"
+_SYNC = "Synchronization of the three streams"
+_CAPTURE = "Capture policy (which moments become samples)"
+_SOLVER = "Solver"
+_NOISE = ("Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults scaled by the a-posteriori "
+          "variance factor)")
+_SAMPLES = "Samples, output, housekeeping"
+
+PARAMS: tuple[ParamSpec, ...] = (
+    # --- topics -------------------------------------------------------------------
+    _p("sensor_robot_pose_topic", "/sensor_robot/flange_pose", str,
+       "A: pose of the sensor robot's hand (flange) in its base, T_sensorbase_hand",
+       dynamic=False, group=_TOPICS),
+    _p("marker_robot_pose_topic", "/marker_robot/flange_pose", str,
+       "C: pose of the marker robot's flange in its base, T_markerbase_flange",
+       dynamic=False, group=_TOPICS),
+    _p("tracker_pose_topic", "/tracker/marker_pose", str,
+       "B: pose of the marker (tool) seen by the tracker (eye), T_tracker_marker",
+       dynamic=False, group=_TOPICS),
+    _p("sensor_robot_frame_id", "", str,
+       "expected header.frame_id of A messages; others are dropped ('' = not checked)",
+       group=_TOPICS),
+    _p("marker_robot_frame_id", "", str,
+       "expected header.frame_id of C messages; others are dropped ('' = not checked)",
+       group=_TOPICS),
+    _p("tracker_frame_id", "", str,
+       "expected header.frame_id of B messages; others are dropped ('' = not checked)",
+       group=_TOPICS),
+    # --- output frames ----------------------------------------------------------------
+    _p("sensor_base_frame", "sensor_base", str, "base frame of the sensor robot (parent of Y)",
+       dynamic=False, group=_FRAMES),
+    _p("sensor_hand_frame", "sensor_hand", str, "hand / flange frame of the sensor robot (parent of X)",
+       dynamic=False, group=_FRAMES),
+    _p("eye_frame", "tracker", str, "frame of the tracker mounted on the sensor hand (child of X)",
+       dynamic=False, group=_FRAMES),
+    _p("marker_base_frame", "marker_base", str, "base frame of the marker robot (child of Y)",
+       dynamic=False, group=_FRAMES),
+    _p("marker_flange_frame", "marker_flange", str, "flange frame of the marker robot (parent of Z)",
+       dynamic=False, group=_FRAMES),
+    _p("tool_frame", "marker", str, "frame of the marker (tool) on the marker flange (child of Z)",
+       dynamic=False, group=_FRAMES),
+    # --- QoS ------------------------------------------------------------------------------
+    _p("qos_reliability", "reliable", str,
+       "reliability of the three subscriptions; best_effort is needed for publishers using "
+       "the sensor-data QoS profile", choices=("reliable", "best_effort"), dynamic=False, group=_QOS),
+    _p("qos_depth", 100, int, "history depth of the three subscriptions (messages)",
+       range=(1, 100000), dynamic=False, group=_QOS),
+    # --- sync -------------------------------------------------------------------------------
+    _p("sync_reference", "tracker", str,
+       "stream whose stamps define the triplet times; the other two are interpolated there",
+       choices=("tracker", "sensor_robot", "marker_robot"), group=_SYNC),
+    _p("max_interpolation_gap", 0.05, float,
+       "[s] interpolate (slerp + linear) only between two samples at most this far apart",
+       range=(0.0, 10.0), group=_SYNC),
+    _p("sync_tolerance", 0.01, float,
+       "[s] otherwise take the nearest sample if within this of the triplet time, else drop",
+       range=(0.0, 10.0), group=_SYNC),
+    # --- capture -------------------------------------------------------------------------
+    _p("capture_mode", "auto", str,
+       "auto: one averaged sample per still dwell; continuous: every synchronized triplet "
+       "(thinned by the minimum change); manual: only on the ~/capture service",
+       choices=("auto", "continuous", "manual"), group=_CAPTURE),
+    _p("still_rot_deg_s", 1.0, float,
+       "[deg/s] a stream is still while its angular speed stays below this",
+       range=(1e-6, 1000.0), group=_CAPTURE),
+    _p("still_trans_mm_s", 5.0, float,
+       "[mm/s] a stream is still while its linear speed stays below this",
+       range=(1e-6, 100000.0), group=_CAPTURE),
+    _p("velocity_window", 0.25, float,
+       "[s] speeds are measured over this time lag (longer: less sensitive to jitter; "
+       "also the longest tracker time offset the stillness test absorbs)",
+       range=(0.001, 10.0), group=_CAPTURE),
+    _p("settle_time", 1.0, float,
+       "[s] auto: capture after all three streams were still this long; the sample is the "
+       "average over that still window", range=(0.0, 600.0), group=_CAPTURE),
+    _p("min_rotation_deg", 10.0, float,
+       "[deg] capture again only after A or C rotated this much since the last sample ...",
+       range=(0.0, 180.0), group=_CAPTURE),
+    _p("min_translation_mm", 50.0, float,
+       "[mm] ... or A or C moved this far since the last sample",
+       range=(0.0, 1e6), group=_CAPTURE),
+    # --- solver -----------------------------------------------------------------------------
+    _p("method", "joint", str,
+       "joint: SE(3) maximum-likelihood refinement (default); paper: Wu et al. 2016 Section II-C",
+       choices=METHODS, group=_SOLVER),
+    _p("init", "auto", str,
+       "closed-form initial value: enumerate (the paper's sign enumeration), kron (Kronecker "
+       "form), hybrid (Kronecker fixes the signs, then the paper's system); auto chooses by "
+       "sample count", choices=INITS, group=_SOLVER),
+    _p("robust", "none", str, "outlier rejection: none, or ransac (paper Section IV-B)",
+       choices=("none", "ransac"), group=_SOLVER),
+    _p("ransac_threshold", "chi2", str,
+       "RANSAC inlier test: chi2 (each residual against its own propagated covariance) or "
+       "fixed (the two thresholds below)", choices=("chi2", "fixed"), group=_SOLVER),
+    _p("ransac_rot_threshold_deg", 1.5, float, "[deg] fixed RANSAC threshold on the rotation of E_i",
+       range=(1e-6, 180.0), group=_SOLVER),
+    _p("ransac_trans_threshold_mm", 6.0, float, "[mm] fixed RANSAC threshold on the translation of E_i",
+       range=(1e-6, 1e6), group=_SOLVER),
+    _p("check_conventions", True, bool,
+       "before solving, try A, B, C inverted and say so when that fits far better", group=_SOLVER),
+    _p("seed", 0, int, "random seed of RANSAC and subset choices (-1 = not reproducible)",
+       range=(-1, _INT_MAX), group=_SOLVER),
+    _p("noise_rot_a_deg", 0.0, float, "[deg] rotation noise of A (sensor robot)", range=(0.0, 90.0), group=_NOISE),
+    _p("noise_trans_a_mm", 0.0, float, "[mm] translation noise of A", range=(0.0, 1e4), group=_NOISE),
+    _p("noise_rot_b_deg", 0.0, float, "[deg] rotation noise of B (tracker)", range=(0.0, 90.0), group=_NOISE),
+    _p("noise_trans_b_mm", 0.0, float, "[mm] translation noise of B", range=(0.0, 1e4), group=_NOISE),
+    _p("noise_rot_c_deg", 0.0, float, "[deg] rotation noise of C (marker robot)", range=(0.0, 90.0), group=_NOISE),
+    _p("noise_trans_c_mm", 0.0, float, "[mm] translation noise of C", range=(0.0, 1e4), group=_NOISE),
+    # --- samples, output ---------------------------------------------------------------
+    _p("min_samples", 10, int, "~/calibrate refuses with fewer captured samples",
+       range=(3, 1000000), group=_SAMPLES),
+    _p("max_samples", 2000, int, "captures beyond this many samples are refused (counted)",
+       range=(3, 1000000), dynamic=False, group=_SAMPLES),
+    _p("samples_file", "axbycz_samples.jsonl", str,
+       "every captured sample is appended (and fsync'ed) here; '' = keep them in memory only",
+       dynamic=False, group=_SAMPLES),
+    _p("resume", False, bool,
+       "true: reload samples_file at start and keep appending; false: start empty (an existing "
+       "file is moved to <samples_file>.bak)", dynamic=False, group=_SAMPLES),
+    _p("output_file", "axbycz_result.yaml", str, "result YAML written after each successful calibration",
+       group=_SAMPLES),
+    _p("publish_tf", True, bool, "publish X, Y, Z on /tf_static after a successful calibration",
+       group=_SAMPLES),
+    _p("diagnostics_period", 1.0, float, "[s] period of /diagnostics", range=(0.01, 3600.0),
+       dynamic=False, group=_SAMPLES),
+)
+
+PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
+
+_TYPE_WORD = {str: "a string", int: "an integer", float: "a number", bool: "a boolean (true/false)"}
+
+#: Parameters ROS itself declares on every node; accepted in params files and ignored here.
+ROS_BUILTIN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def _coerce(spec: ParamSpec, value: Any) -> tuple[Any, str | None]:
+    """Value converted to the spec's type, or (None, reason). Ints pass as doubles."""
+    t = spec.type
+    if t is bool:
+        if isinstance(value, bool):
+            return value, None
+    elif t is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value, None
+    elif t is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            v = float(value)
+            if not math.isfinite(v):
+                return None, f"must be finite, got {value!r}"
+            return v, None
+    elif t is str and isinstance(value, str):
+        return value, None
+    return None, f"must be {_TYPE_WORD[t]}, got {type(value).__name__} {value!r}"
+
+
+def check_value(spec: ParamSpec, value: Any) -> tuple[Any, str | None]:
+    """(value converted to the spec's type, None), or (None, the one-line reason it is refused)."""
+    v, reason = _coerce(spec, value)
+    if reason:
+        return None, reason
+    if spec.choices is not None and v not in spec.choices:
+        return None, f"must be one of {', '.join(spec.choices)}; got {v!r}"
+    if spec.range is not None:
+        lo, hi = spec.range
+        if not (lo <= v <= hi):
+            return None, f"must be in [{lo:g}, {hi:g}], got {v!r}"
+    if spec.name.endswith("_topic") and not v:
+        return None, "must not be empty"
+    if spec.name.endswith("_frame") and not v:
+        return None, "must not be empty"
+    return v, None
+
+
+def validate_param(name: str, value: Any) -> str | None:
+    """Why `value` is refused for parameter `name` (one line), or None when it is fine.
+
+    Checks only this parameter (type, range, choices, run-time changeability is the node's
+    business). Cross-parameter rules are checked by `Settings.from_params`.
+    """
+    spec = PARAMS_BY_NAME.get(name)
+    if spec is None:
+        return f"unknown parameter '{name}'"
+    _, reason = check_value(spec, value)
+    return reason
+
+
+def suggest(key: str) -> str:
+    """" (did you mean 'name'?)" for the parameter closest to a misspelt `key`, else ""."""
+    close = difflib.get_close_matches(key, PARAMS_BY_NAME, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def yaml_scalar(value: Any) -> str:
+    """`value` as a YAML scalar that both PyYAML and rcl read back as the same type and value."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        # ROS refuses 10 for a double, and YAML 1.1 (PyYAML) reads 1e-05 as a string: keep a '.'.
+        text = repr(value)
+        if math.isfinite(value) and "." not in text:
+            mantissa, _, exponent = text.partition("e")
+            text = f"{mantissa}.0" + (f"e{exponent}" if exponent else "")
+        return text
+    if isinstance(value, int):
+        return str(value)
+    return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def params_yaml() -> str:
+    """The text of config/calibration.yaml: every parameter, its default and its documentation."""
+    lines = [
+        "# Parameters of node axbycz_calibration (generated from axbycz_calib/params.py; a test",
+        "# checks this file lists exactly those parameters with their defaults).",
+        "# Used by the live node:  ros2 run axbycz_calib calibration_node --ros-args "
+        "--params-file config/calibration.yaml",
+        "# and by the replay:      axbycz_offline BAG --params config/calibration.yaml",
+        "# Doubles must be written with a decimal point (10.0, not 10): ROS refuses an integer for a double.",
+        "# [dyn] = may be changed at run time with `ros2 param set`.",
+        f"{NODE_NAME}:",
+        "  ros__parameters:",
+    ]
+    group = None
+    for p in PARAMS:
+        if p.group != group:
+            group = p.group
+            lines.append("")
+            lines.append(f"    # --- {group}")
+        extra = []
+        if p.choices:
+            extra.append("one of " + " | ".join(p.choices))
+        if p.range is not None and p.type is not bool:
+            extra.append(f"range [{p.range[0]:g}, {p.range[1]:g}]")
+        tag = "[dyn] " if p.dynamic else ""
+        lines.append(f"    # {tag}{p.description}" + (f" ({'; '.join(extra)})" if extra else ""))
+        lines.append(f"    {p.name}: {yaml_scalar(p.default)}")
+    return "\n".join(lines) + "\n"
+
+
+def params_markdown() -> str:
+    """The parameters table of docs/PIPELINE.md (a test keeps the two equal)."""
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    rows = ["| parameter | type | default | allowed | run time | description |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for p in PARAMS:
+        allowed = " \\| ".join(p.choices) if p.choices else (
+            f"[{p.range[0]:g}, {p.range[1]:g}]" if p.range is not None else "")
+        default = yaml_scalar(p.default)
+        rows.append(
+            f"| `{p.name}` | {_TYPE_NAME[p.type]} | `{default}` | {allowed} | "
+            f"{'yes' if p.dynamic else 'no'} | {cell(p.description)} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+_TYPE_NAME = {str: "string", int: "integer", float: "double", bool: "bool"}
