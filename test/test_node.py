@@ -29,7 +29,6 @@ from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error
 from axbycz_calib.core.solver import residuals as solver_residuals
 from axbycz_calib.data.store import read_samples_file
 from axbycz_calib.io import result as R
-from axbycz_calib.ros.node import RESULT_TOPICS
 from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -80,6 +79,8 @@ def sim_run(tmp_path_factory, client):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from tf2_msgs.msg import TFMessage
+
+    from axbycz_calib.ros.node import RESULT_TOPICS
 
     tmp = tmp_path_factory.mktemp("sim_run")
     ns = "t_sim"
@@ -208,7 +209,7 @@ def _ideal(m: int, seed: int):
 def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
     """Too few samples, degenerate motion, busy, run-time parameter sets; without tf2_msgs."""
     ns = "t_fail"
-    env = {k: v for k, v in ros_env.items()}
+    env = dict(ros_env)
     # No tf2_msgs in this node's environment: it must warn once and still publish the topics.
     for var in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH"):
         if var in env:
@@ -235,16 +236,8 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
         assert "marker robot" in msg and "about one axis" in msg and "add samples rotated about another axis" in msg
 
         # Run-time parameters: refused with the reason, accepted when valid.
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
         def set_param(name, value):
-            cl = client.node.create_client(SetParameters, f"/{ns}/axbycz_calibration/set_parameters")
-            assert cl.wait_for_service(10)
-            req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-            res = client.wait_future(cl.call_async(req), 10).results[0]
-            client.node.destroy_client(cl)
-            return res.successful, res.reason
+            return client.set_parameter(f"/{ns}/axbycz_calibration", name, value)
 
         ok, reason = set_param("capture_mode", "sometimes")
         assert not ok and "one of auto, continuous, manual" in reason, reason

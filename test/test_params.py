@@ -207,3 +207,16 @@ def test_write_params_file_round_trip(tmp_path):
 def test_suggest_names_the_closest_parameter():
     assert P.suggest("settle_tme") == " (did you mean 'settle_time'?)"
     assert P.suggest("zzzzzz") == ""
+
+
+def test_check_change_refuses_with_the_nodes_reasons():
+    s = P.Settings.from_params({})
+    assert P.check_change(s, {"robust": "ransac", "settle_time": 2.0, "use_sim_time": True}) is None
+    assert P.check_change(s, {"nope": 1}) == "unknown parameter 'nope'"
+    assert P.check_change(s, {"max_samples": 50}) == (
+        "'max_samples' cannot change while the node runs: set it in the params file and restart")
+    assert P.check_change(s, {"capture_mode": "sometimes"}) == (
+        "'capture_mode' must be one of auto, continuous, manual; got 'sometimes'")
+    assert "all six or none" in P.check_change(s, {"noise_rot_a_deg": 0.1})
+    # the first refusal in the order given
+    assert P.check_change(s, {"settle_time": 1.0, "nope": 1, "max_samples": 50}) == "unknown parameter 'nope'"

@@ -49,6 +49,7 @@ __all__ = [
     "ROS_BUILTIN_PARAMS",
     "Settings",
     "validate_param",
+    "check_change",
     "suggest",
     "load_params_file",
     "write_params_file",
@@ -185,6 +186,31 @@ _NOISE_NAMES = (
     "noise_rot_a_deg", "noise_trans_a_mm", "noise_rot_b_deg",
     "noise_trans_b_mm", "noise_rot_c_deg", "noise_trans_c_mm",
 )
+
+
+def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
+    """Why the node refuses a run-time set of `changes` (name -> value) to `settings`, in one
+    line, or None when it may be applied: a name that is not a parameter, one that is read
+    only while the node runs, a bad value, or a cross-parameter rule. ROS built-ins pass."""
+    ours = {}
+    for name, value in changes.items():
+        if name in ROS_BUILTIN_PARAMS:
+            continue
+        spec = PARAMS_BY_NAME.get(name)
+        if spec is None:
+            return f"unknown parameter '{name}'"
+        if not spec.dynamic:
+            return f"'{name}' cannot change while the node runs: set it in the params file and restart"
+        reason = validate_param(name, value)
+        if reason:
+            return f"'{name}' {reason}"
+        ours[name] = value
+    if ours:
+        try:
+            settings.replace(**ours)
+        except CalibrationError as exc:
+            return str(exc)
+    return None
 
 
 def noise_model(settings: Settings) -> NoiseModel | None:

@@ -27,7 +27,7 @@ def claim_domain(ids: Iterable[int] = range(1, 102), forced: int | None = None) 
     candidates = list(ids)
     random.SystemRandom().shuffle(candidates)
     for domain in candidates:
-        handle = open(lock_dir / f"axbycz_ros_domain_{domain}.lock", "a")
+        handle = open(lock_dir / f"axbycz_ros_domain_{domain}.lock", "a")  # noqa: SIM115 - held by the caller
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
