@@ -17,10 +17,9 @@ Usage: tools/bench_node.py [--duration 60] [--executor single|multi|both] [--sam
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
-import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,9 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
+from axbycz_calib import calibrate
+from axbycz_calib.data.params import NODE_NAME, write_params_file
+from axbycz_calib.data.store import Sample, SampleStore
+from axbycz_calib.ros import client as ros_client
+from axbycz_calib.ros.client import Proc, RosClient
 from axbycz_calib.ros.domain import claim_domain
+from axbycz_calib.sim.paper import paper_samples
 
-NODE = "axbycz_calibration"
+NODE = NODE_NAME
 CLK = os.sysconf("SC_CLK_TCK")
 
 
@@ -40,128 +45,41 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK
 
 
-def write_params(path: Path, values: dict) -> Path:
-    lines = [f"{NODE}:", "  ros__parameters:"]
-    for k, v in values.items():
-        if isinstance(v, bool):
-            v = "true" if v else "false"
-        elif isinstance(v, str):
-            v = f'"{v}"'
-        lines.append(f"    {k}: {v}")
-    path.write_text("\n".join(lines) + "\n")
-    return path
+def start_node(tmp: Path, params: dict, env: dict, executor: str, name: str) -> Proc:
+    pfile = write_params_file(tmp / f"{name}.yaml", params)
+    return ros_client.start_node(pfile, tmp / f"{name}.log", env, cwd=tmp, extra_args=["--executor", executor],
+                                 name=name)
 
 
-class Client:
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.rclpy = rclpy
-        rclpy.init()
-        self.node = rclpy.create_node("axbycz_bench_client")
-        self.ex = SingleThreadedExecutor()
-        self.ex.add_node(self.node)
-
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown()
-
-    def spin(self, s: float) -> None:
-        end = time.monotonic() + s
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.05)
-
-    def call(self, service: str, timeout: float = 60.0) -> tuple[bool, str, float]:
-        from std_srvs.srv import Trigger
-
-        cl = self.node.create_client(Trigger, service)
-        end = time.monotonic() + timeout
-        while not cl.service_is_ready():
-            if time.monotonic() > end:
-                raise TimeoutError(service)
-            self.ex.spin_once(timeout_sec=0.05)
-        # One warm-up round trip would hide discovery effects from the first figure:
-        # the caller measures each call separately instead.
-        t = time.perf_counter()
-        fut = cl.call_async(Trigger.Request())
-        while not fut.done():
-            if time.monotonic() > end:
-                raise TimeoutError(service)
-            self.ex.spin_once(timeout_sec=0.001)
-        dt = time.perf_counter() - t
-        self.node.destroy_client(cl)
-        r = fut.result()
-        return bool(r.success), r.message, dt
-
-    def diagnostics(self, seconds: float = 2.5) -> dict[str, str]:
-        from diagnostic_msgs.msg import DiagnosticArray
-
-        got: list = []
-        sub = self.node.create_subscription(DiagnosticArray, "/diagnostics", got.append, 10)
-        end = time.monotonic() + seconds
-        while time.monotonic() < end and not [a for a in got if a.status and a.status[0].name.startswith(NODE)]:
-            self.ex.spin_once(timeout_sec=0.05)
-        self.node.destroy_subscription(sub)
-        for a in reversed(got):
-            for st in a.status:
-                if st.name.startswith(NODE):
-                    return {kv.key: kv.value for kv in st.values}
-        return {}
-
-    def set_param(self, name: str, value) -> bool:
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        cl = self.node.create_client(SetParameters, f"/{NODE}/set_parameters")
-        cl.wait_for_service(10)
-        fut = cl.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        while not fut.done():
-            self.ex.spin_once(timeout_sec=0.05)
-        self.node.destroy_client(cl)
-        return fut.result().results[0].successful
+def timed_call(client: RosClient, service: str, timeout: float = 60.0) -> tuple[bool, str, float]:
+    """(success, message, round trip s) of one ~/calibrate-like call, discovery excluded."""
+    client.wait_for_service(service, timeout)
+    t = time.perf_counter()
+    ok, msg = client.call(service, timeout)
+    return ok, msg, time.perf_counter() - t
 
 
-def start_node(tmp: Path, params: dict, env: dict, executor: str, name: str) -> subprocess.Popen:
-    pfile = write_params(tmp / f"{name}.yaml", params)
-    log = open(tmp / f"{name}.log", "wb")
-    return subprocess.Popen([sys.executable, "-m", "axbycz_calib.ros.node", "--executor", executor,
-                             "--ros-args", "--params-file", str(pfile)],
-                            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=tmp)
-
-
-def stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
-def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: float) -> None:
+def bench_intake(tmp: Path, env: dict, client: RosClient, executor: str, duration: float) -> None:
     conf = max(2, int(round(duration / 4.6)))  # ~4.6 s per configuration with these flags
     node = start_node(tmp, {"samples_file": "", "output_file": "", "qos_depth": 1000}, env, executor,
                       f"intake_{executor}")
+    sim = None
     try:
         client.call(f"/{NODE}/reset")  # wait until it serves
-        sim_log = tmp / f"sim_{executor}.log"
-        sim = subprocess.Popen([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "1",
-                                "--robot-rate", "500", "--tracker-rate", "100", "--configurations", str(conf),
-                                "--noise", "medium", "--move-time", "2.0", "--settle-time", "0.5",
-                                "--dwell-time", "2.0", "--seed", "3", "--wait-subscribers", "1", "--quiet"],
-                               stdout=open(sim_log, "wb"), stderr=subprocess.STDOUT, env=env, cwd=tmp)
+        sim = Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "1",
+                    "--robot-rate", "500", "--tracker-rate", "100", "--configurations", str(conf),
+                    "--noise", "medium", "--move-time", "2.0", "--settle-time", "0.5",
+                    "--dwell-time", "2.0", "--seed", "3", "--wait-subscribers", "1", "--quiet"],
+                   tmp / f"sim_{executor}.log", env, cwd=tmp, name="simulator")
         # Measure from the first message to the last (the simulator waits for the node).
         while client.diagnostics(1.5).get("messages.A", "0") == "0":
-            if sim.poll() is not None:
-                raise RuntimeError(sim_log.read_text())
+            if sim.returncode is not None:
+                raise RuntimeError(sim.log())
         c0, t0 = cpu_seconds(node.pid), time.monotonic()
         sim_cpu0 = cpu_seconds(sim.pid)
         peak = 0.0
         last_c, last_t = c0, t0
-        while sim.poll() is None:
+        while sim.returncode is None:
             time.sleep(1.0)
             try:
                 c, t = cpu_seconds(node.pid), time.monotonic()
@@ -175,15 +93,14 @@ def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: 
         client.spin(1.0)
         d = client.diagnostics()
     finally:
-        stop(node)
-    text = sim_log.read_text()
+        node.stop(15)
+        if sim is not None:
+            sim.stop(15)
     published = None
-    for line in text.splitlines():
+    for line in sim.log().splitlines():
         if "published" in line and "messages" in line:
-            try:
+            with contextlib.suppress(ValueError):
                 published = int(line.split("published", 1)[1].split("messages")[0])
-            except ValueError:
-                pass
     received = sum(int(d.get(f"messages.{s}", 0)) for s in "ABC")
     dropped = {k: v for k, v in d.items() if k.startswith("dropped.") and v != "0"}
     cpu = (c1 - c0) / (t1 - t0)
@@ -198,11 +115,7 @@ def bench_intake(tmp: Path, env: dict, client: Client, executor: str, duration: 
           f"poses dropped: {dropped or 'none'}; samples captured {d.get('samples.captured')}")
 
 
-def bench_calibrate(tmp: Path, env: dict, client: Client, m: int, repeats: int) -> None:
-    from axbycz_calib import calibrate
-    from axbycz_calib.data.store import Sample, SampleStore
-    from axbycz_calib.sim.paper import paper_samples
-
+def bench_calibrate(tmp: Path, env: dict, client: RosClient, m: int, repeats: int) -> None:
     d = paper_samples(np.random.default_rng(1), m, "medium")
     path = tmp / "bench_samples.jsonl"
     with SampleStore(str(path), m) as st:
@@ -213,10 +126,11 @@ def bench_calibrate(tmp: Path, env: dict, client: Client, m: int, repeats: int) 
     try:
         for robust in ("none", "ransac"):
             if robust != "none":
-                assert client.set_param("robust", robust)
+                ok, reason = client.set_parameter(f"/{NODE}", "robust", robust)
+                assert ok, reason
             times, msg = [], ""
             for _ in range(repeats):
-                ok, msg, dt = client.call(f"/{NODE}/calibrate")
+                ok, msg, dt = timed_call(client, f"/{NODE}/calibrate")
                 if not ok:
                     raise RuntimeError(msg)
                 times.append(dt)
@@ -229,7 +143,7 @@ def bench_calibrate(tmp: Path, env: dict, client: Client, m: int, repeats: int) 
                   f"max {1000 * max(times):.0f}, {repeats} calls; inliers {inl}); "
                   f"calibrate() in-process {1000 * direct:.0f} ms")
     finally:
-        stop(node)
+        node.stop(15)
 
 
 def main() -> int:
@@ -246,7 +160,7 @@ def main() -> int:
     print(f"bench_node: ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs, {sys.executable}")
     with tempfile.TemporaryDirectory(prefix="axbycz_bench_node_") as tmpdir:
         tmp = Path(tmpdir)
-        client = Client()
+        client = RosClient("axbycz_bench_client")
         try:
             if not a.skip_intake:
                 for ex in (("single", "multi") if a.executor == "both" else (a.executor,)):

@@ -22,13 +22,16 @@ import math
 import time
 
 import numpy as np
+from rosbags.typesys import Stores, get_typestore
+from scipy.spatial.transform import Rotation
+
+from axbycz_calib.data.msgs import pose_input_from_msg
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
 
 
 def _messages(n: int):
     """(stream, serialized CDR) in time order, about n of them, plus the typestore."""
-    from rosbags.typesys import Stores, get_typestore
-    from scipy.spatial.transform import Rotation
-
     ts = get_typestore(Stores.ROS2_JAZZY)
     T = ts.types
     PoseStamped = T["geometry_msgs/msg/PoseStamped"]
@@ -71,10 +74,6 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="best of R runs of each timing")
     args = ap.parse_args()
 
-    from axbycz_calib.data.msgs import pose_input_from_msg
-    from axbycz_calib.data.params import Settings
-    from axbycz_calib.data.pipeline import Pipeline
-
     t0 = time.perf_counter()
     raws, ts = _messages(args.messages)
     n = len(raws)
@@ -88,7 +87,7 @@ def main() -> None:
     # Streaming, as a replay does: nothing is kept, so the garbage collector stays idle.
     def t_deser():
         t = clock()
-        for name, raw in raws:
+        for _name, raw in raws:
             des(raw, typename)
         return clock() - t, None
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -26,10 +25,16 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.core.lie import pose_error
+from axbycz_calib.data.params import NODE_NAME, Settings, load_params_file, write_params_file
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.store import SampleStore, read_samples_file
+from axbycz_calib.io import result as R
+from axbycz_calib.io.report import write_report
+from axbycz_calib.io.result import rpy_deg
+from axbycz_calib.ros.client import Proc, RosClient, start_node
 from axbycz_calib.ros.domain import claim_domain
 
 PROG = "axbycz_calib.apps.demo"
-NODE = "axbycz_calibration"
 
 #: Simulator flags of the story: 30 configurations, the default 250 Hz robots and 60 Hz
 #: tracker, Table II "high" noise, 30 % tracker dropouts in bursts, played 4x real time.
@@ -43,81 +48,12 @@ def _say(text: str = "") -> None:
     print(text, flush=True)
 
 
-class _Proc:
-    def __init__(self, name: str, args: Sequence[str], log: Path, env: dict[str, str], cwd: Path) -> None:
-        self.name, self.log_path = name, log
-        self._f = open(log, "wb")
-        self.p = subprocess.Popen(list(args), stdout=self._f, stderr=subprocess.STDOUT, env=env, cwd=str(cwd))
-
-    def tail(self, n: int = 15) -> str:
-        self._f.flush()
-        lines = self.log_path.read_text(errors="replace").splitlines()
-        return "\n".join("    " + ln for ln in lines[-n:])
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-            try:
-                self.p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        self._f.close()
-        return self.p.returncode
-
-
-def _call(node: Any, executor: Any, service: str, timeout: float, retry: float = 3.0,
-          alive: _Proc | None = None) -> tuple[bool, str]:
-    """A std_srvs/Trigger call; re-sent after `retry` s without an answer (a request sent
-    before discovery has matched both directions is lost), a 'busy' reply to a re-send
-    meaning the first is being served."""
-    from std_srvs.srv import Trigger
-
-    cl = node.create_client(Trigger, service)
-    end = time.monotonic() + timeout
-    while not cl.service_is_ready():
-        if alive is not None and alive.p.poll() is not None:
-            raise TimeoutError(f"the {alive.name} exited with code {alive.p.returncode}:\n{alive.tail()}")
-        if time.monotonic() > end:
-            raise TimeoutError(f"{service} did not appear within {timeout:.0f} s")
-        executor.spin_once(timeout_sec=0.1)
-    futures, sent = [cl.call_async(Trigger.Request())], time.monotonic()
-    while time.monotonic() < end:
-        for f in list(futures):
-            if f.done():
-                r = f.result()
-                if len(futures) > 1 and not r.success and r.message.startswith("busy"):
-                    futures.remove(f)
-                    continue
-                return bool(r.success), str(r.message)
-        if time.monotonic() - sent > retry:
-            futures.append(cl.call_async(Trigger.Request()))
-            sent = time.monotonic()
-        executor.spin_once(timeout_sec=0.05)
-    raise TimeoutError(f"{service}: no answer within {timeout:.0f} s")
-
-
-def _latched(node: Any, executor: Any, msg_type: Any, topic: str, timeout: float) -> Any:
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-    got: list = []
-    qos = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
-    sub = node.create_subscription(msg_type, topic, got.append, qos)
-    end = time.monotonic() + timeout
-    while not got and time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.05)
-    node.destroy_subscription(sub)
-    return got[-1] if got else None
-
-
 def _err(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     rot, trans = pose_error(T, T_true)
     return float(np.degrees(rot)), float(trans) * 1000.0
 
 
 def _table(live: Any, truth: Any) -> list[str]:
-    from axbycz_calib.io.result import rpy_deg
-
     lines = [f"{'':22} {'':12} {'x':>9} {'y':>9} {'z':>9}   {'error':>9}  {'1-sigma':>9}"]
     worst = 0.0
     for key in ("X", "Y", "Z"):
@@ -142,9 +78,6 @@ def _table(live: Any, truth: Any) -> list[str]:
 
 
 def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
-    from axbycz_calib.data.params import load_params_file
-    from axbycz_calib.io import result as R
-
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()  # the child processes run in `out`: every path they get is absolute
@@ -156,13 +89,8 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
                PYTHONUNBUFFERED="1")
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
 
-    params = out / "demo_params.yaml"
-    lines = [f"{NODE}:", "  ros__parameters:"]
-    values = dict(NODE_PARAMS, samples_file=str((out / "samples.jsonl").resolve()),
-                  output_file=str((out / "result.yaml").resolve()))
-    for k, v in values.items():
-        lines.append(f"    {k}: {v!r}" if not isinstance(v, str) else f'    {k}: "{v}"')
-    params.write_text("\n".join(lines) + "\n")
+    params = write_params_file(out / "demo_params.yaml", dict(
+        NODE_PARAMS, samples_file=str(out / "samples.jsonl"), output_file=str(out / "result.yaml")))
     settings_values = load_params_file(params)  # the very file both the node and the replay read
 
     sim_flags = list(SIM_FLAGS)
@@ -171,34 +99,25 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     _say("== axbycz_calib demo: AXB = YCZ calibration of two robots, live over ROS 2, then replayed offline")
     _say(f"   ROS_DOMAIN_ID={domain_id} (localhost only); everything goes to {out}/")
     _say(f"1. starting the node:  calibration_node --ros-args --params-file {params}")
-    node = _Proc("node", [sys.executable, "-m", "axbycz_calib.ros.node", "--ros-args", "--params-file", str(params)],
-                 out / "node.log", env, out)
+    node = start_node(params, out / "node.log", env, cwd=out)
     procs = [node]
     try:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        rclpy.init()
-        client = rclpy.create_node("axbycz_demo")
-        executor = SingleThreadedExecutor()
-        executor.add_node(client)
-        try:
-            ok, msg = _call(client, executor, f"/{NODE}/calibrate", 30, alive=node)
+        with RosClient("axbycz_demo") as client:
+            ok, msg = client.call(f"/{NODE_NAME}/calibrate", 30, proc=node)
             _say(f"   ~/calibrate before any data answers: success={ok}: {msg}")
             n_conf = sim_flags[sim_flags.index("--configurations") + 1]
             _say(f"2. starting the live simulator: two PUMA 560 arms, {n_conf} configurations, Table II high noise, "
                  f"30 % tracker dropouts,\n   robots 250 Hz, tracker 60 Hz, played {rate:g}x real time, recorded to "
                  f"{out / 'live.mcap'}")
-            sim = _Proc("simulator", [sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", str(rate),
-                                      *sim_flags, "--record", str(out / "live.mcap"),
-                                      "--truth-out", str(out / "truth.yaml"), "--params", str(params),
-                                      "--wait-subscribers", "1", "--quiet"],
-                        out / "simulator.log", env, out)
+            sim = Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", str(rate),
+                        *sim_flags, "--record", str(out / "live.mcap"), "--truth-out", str(out / "truth.yaml"),
+                        "--params", str(params), "--wait-subscribers", "1", "--quiet"],
+                       out / "simulator.log", env, cwd=out, name="simulator")
             procs.append(sim)
             seen, t_sim, tty = 0, time.monotonic(), sys.stdout.isatty()
             while sim.p.poll() is None:
-                executor.spin_once(timeout_sec=0.2)
-                n = node.log_path.read_text(errors="replace").count(" captured at t = ")
+                client.spin(0.2)
+                n = node.log().count(" captured at t = ")
                 if n != seen:
                     seen = n
                     progress = f"   samples captured by the node: {n:3d}   ({time.monotonic() - t_sim:4.0f} s)"
@@ -213,12 +132,12 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
             if sim.p.returncode != 0:
                 _say(f"   simulator failed (exit {sim.p.returncode}):\n{sim.tail()}")
                 return 1
-            summary = sim.log_path.read_text(errors="replace").strip().splitlines()[-1]
+            summary = sim.log().strip().splitlines()[-1]
             _say("   " + summary.replace("; ", ";\n     "))
 
             _say("3. ros2 service call /axbycz_calibration/calibrate std_srvs/srv/Trigger")
             t = time.monotonic()
-            ok, msg = _call(client, executor, f"/{NODE}/calibrate", 120)
+            ok, msg = client.call(f"/{NODE_NAME}/calibrate", 120)
             _say(f"   answered in {time.monotonic() - t:.2f} s, success={ok}:")
             for part in msg.split("; "):
                 _say(f"     {part}")
@@ -228,16 +147,12 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
             try:
                 from tf2_msgs.msg import TFMessage
 
-                tf = _latched(client, executor, TFMessage, "/tf_static", 10)
-                if tf is not None:
+                tf = client.latched(TFMessage, "/tf_static", 10)
+                if tf:
                     _say("   /tf_static (late joiner) holds: " + ", ".join(
-                        f"{t.header.frame_id} -> {t.child_frame_id}" for t in tf.transforms))
+                        f"{t.header.frame_id} -> {t.child_frame_id}" for t in tf[-1].transforms))
             except ImportError:
                 _say("   (tf2_msgs not importable here: /tf_static not checked)")
-        finally:
-            executor.shutdown()
-            client.destroy_node()
-            rclpy.shutdown()
     finally:
         codes = {p.name: p.stop() for p in reversed(procs)}
     if codes.get("node") not in (0, None):
@@ -252,19 +167,10 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
         _say("   " + ln)
 
     # The report PNG from the node's own samples, through the same Pipeline.solve the node ran.
-    from axbycz_calib.data.params import Settings
-    from axbycz_calib.data.pipeline import Pipeline
-    from axbycz_calib.data.store import SampleStore, read_samples_file
-    from axbycz_calib.io.report import write_report
-
     settings = Settings.from_params(settings_values)
     live_samples = read_samples_file(out / "samples.jsonl")
     pipe = Pipeline(settings, SampleStore(None, settings.max_samples))
-    for i in range(len(live_samples)):
-        from axbycz_calib.data.store import Sample
-
-        pipe.store.append(Sample(float(live_samples.stamps[i]), live_samples.A[i], live_samples.B[i],
-                                 live_samples.C[i]))
+    pipe.store.extend(live_samples)
     outcome = pipe.solve()
     rec = R.from_calibration(outcome.result, settings, source="live", convention_warning=outcome.convention_warning)
     same_as_node = max(float(np.abs(rec.transforms[k].matrix - live.transforms[k].matrix).max()) for k in "XYZ")
@@ -276,9 +182,10 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     _say("")
     _say(f"5. offline replay of the recording:  axbycz_offline {out / 'live.mcap'} --params {params}")
     t = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(out / "live.mcap"), "--params", str(params),
-                        "--output", str(out / "offline_result.yaml"), "--samples", str(out / "offline_samples.jsonl"),
-                        "--tf-bag", str(out / "offline_tf.mcap"), "--quiet"],
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(out / "live.mcap"),
+                        "--params", str(params), "--output", str(out / "offline_result.yaml"),
+                        "--samples", str(out / "offline_samples.jsonl"), "--tf-bag", str(out / "offline_tf.mcap"),
+                        "--quiet"],
                        capture_output=True, text=True, env=env, timeout=300)
     (out / "offline.log").write_text(r.stdout + r.stderr)
     if r.returncode != 0:
