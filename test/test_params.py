@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
 import pytest
 import yaml
 
+from axbycz_calib.core import solver
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.data import params as P
 
@@ -46,14 +48,10 @@ def test_every_param_documented_and_valid_default():
 
 
 def test_settings_fields_are_the_params():
-    import dataclasses
-
     assert [f.name for f in dataclasses.fields(P.Settings)] == [p.name for p in P.PARAMS]
 
 
 def test_solver_choices_match_solver():
-    from axbycz_calib.core import solver
-
     assert P.METHODS == solver.METHODS
     assert P.INITS == solver.INITS
 

@@ -10,10 +10,11 @@ import threading
 
 import numpy as np
 import pytest
+from rosbags.typesys import Stores, get_typestore
 from test_capture import run, scenario  # the synthetic dwell-and-move streams
 
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
-from axbycz_calib.core.lie import invert, pq_from_pose
+from axbycz_calib.core.lie import invert, pose_from_pq, pq_from_pose
 from axbycz_calib.data.msgs import PoseInput, pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
@@ -90,8 +91,6 @@ def test_slightly_non_unit_quaternions_normalized():
 
 
 def _rosbags_msgs(sc, bad):
-    from rosbags.typesys import Stores, get_typestore
-
     T = get_typestore(Stores.ROS2_JAZZY).types
     PS, H, Tm = T["geometry_msgs/msg/PoseStamped"], T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
     Po, Pt, Q = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
@@ -173,8 +172,6 @@ def test_solve_says_tracker_inverted():
 
 
 def _pose_matrix(p: PoseInput):
-    from axbycz_calib.core.lie import pose_from_pq
-
     return pose_from_pq(np.array(p.position), np.array(p.quaternion))
 
 
