@@ -34,10 +34,14 @@ class Snapshot(NamedTuple):
 class LastResult(Protocol):
     """What a report shows of the last calibration (an io.result.ResultRecord)."""
 
-    residuals: Mapping[str, float]
-    inliers: int | None
-    samples_used: int | None
-    observability: Mapping[str, Any] | None
+    @property
+    def residuals(self) -> Mapping[str, float]: ...
+    @property
+    def inliers(self) -> int | None: ...
+    @property
+    def samples_used(self) -> int | None: ...
+    @property
+    def observability(self) -> Mapping[str, Any] | None: ...
 
 
 @dataclass(frozen=True)

@@ -111,8 +111,9 @@ class Pipeline:
             self._log(level, msg)
 
     # --- intake ------------------------------------------------------------------------------
-    def add_pose(self, stream: str, pose: PoseInput) -> None:
-        """Take one pose of stream "A", "B" or "C" (thread-safe; bad poses are counted)."""
+    def add_pose(self, stream: str, pose: PoseInput | None) -> None:
+        """Take one pose of stream "A", "B" or "C" (thread-safe; bad poses, and None for an
+        undecodable message, are counted)."""
         i = _INDEX.get(stream)
         if i is None:
             raise CalibrationError(f"unknown stream {stream!r}: use 'A', 'B' or 'C'")
