@@ -36,7 +36,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            f"calibration_node = {PACKAGE}.ros.node:main",
+            f"calibration_node = {PACKAGE}.ros:main",
             f"axbycz_offline = {PACKAGE}.apps.offline:main",
             f"axbycz_simulate = {PACKAGE}.apps.simulate:main",
             f"axbycz_benchmark = {PACKAGE}.apps.benchmark:main",

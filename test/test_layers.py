@@ -24,6 +24,9 @@ OPTIONAL_TOP = {
     "rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
     "builtin_interfaces", "std_msgs", "matplotlib", "mcap", "mcap_ros2", "apsw",
 }
+# Package modules that stand for such a dependency: `ros.node` imports rclpy at its top, and
+# the console script loads it lazily to say in one line that rclpy is missing.
+OPTIONAL_MODULES = {"axbycz_calib.ros.node"}
 
 
 def _modules() -> list[Path]:
@@ -95,7 +98,8 @@ def _lazy_imports(tree: ast.AST) -> list[str]:
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
-                names = ["." if node.level else (node.module or "")]
+                base = "." if node.level else (node.module or "")
+                names = [base if f"{base}.{a.name}" not in OPTIONAL_MODULES else "rclpy" for a in node.names]
             else:
                 continue
             lazy.update(f"line {node.lineno}: {n}" for n in names if n.split(".")[0] not in OPTIONAL_TOP)
@@ -116,5 +120,8 @@ def test_the_checker_sees_a_wrong_import():
     assert _package_imports(tree, fake) == [(1, "axbycz_calib.apps.demo")]
     assert _lazy_imports(tree) == ["line 4: yaml"]
     assert _lazy_imports(ast.parse("def f():\n    import rclpy\n    from matplotlib import pyplot\n")) == []
+    assert _lazy_imports(ast.parse("def f():\n    from axbycz_calib.ros import node\n")) == []
+    lazy_client = ast.parse("def f():\n    from axbycz_calib.ros import client\n")
+    assert _lazy_imports(lazy_client) == ["line 2: axbycz_calib.ros"]
     rel = ast.parse("from ..io import result\nfrom . import lie\n")
     assert _package_imports(rel, fake) == [(1, "axbycz_calib.io.result"), (2, "axbycz_calib.core.lie")]

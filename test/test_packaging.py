@@ -24,7 +24,7 @@ import pytest
 PACKAGE = "axbycz_calib"
 # setup.py's console_scripts: name -> module that must provide main().
 CONSOLE_SCRIPTS = {
-    "calibration_node": "axbycz_calib.ros.node",
+    "calibration_node": "axbycz_calib.ros",
     "axbycz_offline": "axbycz_calib.apps.offline",
     "axbycz_simulate": "axbycz_calib.apps.simulate",
     "axbycz_benchmark": "axbycz_calib.apps.benchmark",
@@ -97,8 +97,8 @@ def test_console_scripts_installed_where_ros2_run_looks(colcon_install: Path) ->
 
 
 def test_entry_points_resolve_to_the_colcon_install(colcon_install: Path) -> None:
-    """Each entry point names module:main; for the modules that exist, it must load from
-    the colcon install tree (not from the source checkout or the editable venv install)."""
+    """Each entry point names module:main and loads from the colcon install tree (not from
+    the source checkout or the editable venv install)."""
     site = next((colcon_install / PACKAGE / "lib").glob("python3*/site-packages"))
     code = textwrap.dedent("""
         import json, sys
@@ -111,9 +111,7 @@ def test_entry_points_resolve_to_the_colcon_install(colcon_install: Path) -> Non
             loaded[name] = [sys.modules[fn.__module__].__file__, callable(fn)]
         print(json.dumps({"eps": eps, "loaded": loaded}))
     """)
-    src = colcon_install.parent / "src" / PACKAGE   # the copy that was built
-    existing = [name for name, mod in CONSOLE_SCRIPTS.items()
-                if (src / (mod.replace(".", "/") + ".py")).exists()]
+    existing = list(CONSOLE_SCRIPTS)
     env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     # cwd outside the repo so the checkout's axbycz_calib/ cannot shadow the install.
     proc = subprocess.run([sys.executable, "-c", code, json.dumps(existing)], cwd=colcon_install,
@@ -279,3 +277,13 @@ def test_tfmessage_transient_local_between_processes(ros_env: dict[str, str]) ->
     assert out["publisher_types"] == ["tf2_msgs/msg/TFMessage"]
     assert out["publisher_hashes"] == [JAZZY_TFMESSAGE_HASH]
     assert pub.returncode == 0, f"publisher exited {pub.returncode}: {pub.stderr.read()[-3000:]}"
+
+
+def test_calibration_node_without_rclpy_says_so_in_one_line() -> None:
+    """Where rclpy cannot be imported (a pip install without the [ros] extra), the console
+    script answers with one line and exit 2, not an import traceback."""
+    code = "import sys; sys.modules['rclpy'] = None; from axbycz_calib.ros import main; sys.exit(main())"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
+    assert proc.stderr.startswith("calibration_node: error: rclpy cannot be imported (ModuleNotFoundError")

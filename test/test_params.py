@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
+from axbycz_calib import calibrate
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.data import params as P
+from axbycz_calib.sim.paper import paper_samples
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config" / "calibration.yaml"
@@ -46,16 +50,17 @@ def test_every_param_documented_and_valid_default():
 
 
 def test_settings_fields_are_the_params():
-    import dataclasses
-
     assert [f.name for f in dataclasses.fields(P.Settings)] == [p.name for p in P.PARAMS]
 
 
-def test_solver_choices_match_solver():
-    from axbycz_calib.core import solver
-
-    assert P.METHODS == solver.METHODS
-    assert P.INITS == solver.INITS
+def test_every_method_and_init_choice_solves():
+    """The choices the params offer for method and init are what the solver takes: each solves."""
+    d = paper_samples(np.random.default_rng(3), 12, None)
+    for method in P.PARAMS_BY_NAME["method"].choices:
+        for init in P.PARAMS_BY_NAME["init"].choices:
+            kw = P.solver_kwargs(P.Settings.from_params({"method": method, "init": init}))
+            res = calibrate(d.A, d.B, d.C, **kw)
+            assert np.abs(res.X - d.X).max() < 1e-6, (method, init)
 
 
 @pytest.mark.parametrize(
@@ -113,7 +118,8 @@ def test_solver_kwargs_and_noise_model():
     assert n.rot_a == pytest.approx(math.radians(0.1)) and n.trans_c == pytest.approx(0.002)
     assert n.rot_b == pytest.approx(math.radians(0.2)) and n.trans_b == pytest.approx(0.001)
     rk = P.ransac_kwargs(noisy)
-    assert rk == {"threshold": "chi2", "rot_threshold": pytest.approx(math.radians(1.5)), "trans_threshold": pytest.approx(0.006)}
+    assert rk == {"threshold": "chi2", "rot_threshold": pytest.approx(math.radians(1.5)),
+                  "trans_threshold": pytest.approx(0.006)}
 
 
 def _write(tmp_path, text, name="p.yaml"):
@@ -178,3 +184,44 @@ def test_pipeline_doc_table_is_params():
     doc = (REPO / "docs" / "PIPELINE.md").read_text()
     assert P.params_markdown() in doc
     assert doc.count("\n| `") >= len(P.PARAMS)
+
+
+def test_write_params_file_round_trip(tmp_path):
+    values = {
+        "min_samples": 12, "settle_time": 10.0, "still_rot_deg_s": 1e-05, "sync_tolerance": 0.02,
+        "check_conventions": False, "capture_mode": "manual", "seed": -1,
+        "samples_file": str(tmp_path / 'dir with "quotes" and \\ back' / "s.jsonl"), "output_file": "",
+    }
+    f = P.write_params_file(tmp_path / "p.yaml", values)
+    back = P.load_params_file(f)
+    assert back == values
+    assert all(type(back[k]) is type(v) for k, v in values.items())  # 10.0 stays a double
+    assert "settle_time: 10.0" in f.read_text() and "still_rot_deg_s: 1.0e-05" in f.read_text()
+    # Built-ins pass through; a section key for any namespace matches the node too.
+    g = P.write_params_file(tmp_path / "g.yaml", {"use_sim_time": True, "qos_depth": 7}, node="/**/axbycz_calibration")
+    assert g.read_text().startswith("/**/axbycz_calibration:\n  ros__parameters:\n")
+    assert P.load_params_file(g) == {"qos_depth": 7}
+    # Every default written and read back gives the default settings.
+    defaults = P.Settings.from_params({}).as_params()
+    assert P.Settings.from_params(P.load_params_file(P.write_params_file(tmp_path / "d.yaml", defaults))) == \
+        P.Settings.from_params({})
+    with pytest.raises(TypeError, match="parameter 'seed'"):
+        P.write_params_file(tmp_path / "bad.yaml", {"seed": [1, 2]})
+
+
+def test_suggest_names_the_closest_parameter():
+    assert P.suggest("settle_tme") == " (did you mean 'settle_time'?)"
+    assert P.suggest("zzzzzz") == ""
+
+
+def test_check_change_refuses_with_the_nodes_reasons():
+    s = P.Settings.from_params({})
+    assert P.check_change(s, {"robust": "ransac", "settle_time": 2.0, "use_sim_time": True}) is None
+    assert P.check_change(s, {"nope": 1}) == "unknown parameter 'nope'"
+    assert P.check_change(s, {"max_samples": 50}) == (
+        "'max_samples' cannot change while the node runs: set it in the params file and restart")
+    assert P.check_change(s, {"capture_mode": "sometimes"}) == (
+        "'capture_mode' must be one of auto, continuous, manual; got 'sometimes'")
+    assert "all six or none" in P.check_change(s, {"noise_rot_a_deg": 0.1})
+    # the first refusal in the order given
+    assert P.check_change(s, {"settle_time": 1.0, "nope": 1, "max_samples": 50}) == "unknown parameter 'nope'"

@@ -37,12 +37,12 @@ from numpy.typing import ArrayLike
 
 from axbycz_calib.core import observability as obs_mod
 from axbycz_calib.core.errors import CalibrationError, InputError
-from axbycz_calib.core.fit import INITS, METHODS, Init, check_samples, checked_fit, fit
+from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit
 from axbycz_calib.core.ransac import ransac
 from axbycz_calib.core.residuals import CHI2_6_MEDIAN, NoiseModel, chi2_6_quantile, residuals
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["CalibrationResult", "calibrate", "METHODS", "INITS"]
+__all__ = ["CalibrationResult", "calibrate"]
 
 _CHI2_6_Q999 = chi2_6_quantile(0.999)
 
