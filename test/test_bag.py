@@ -13,13 +13,8 @@ import numpy as np
 import pytest
 
 from axbycz_calib.core.lie import exp_so3, make_pose, pq_from_pose
-from axbycz_calib.io.bag import (
-    POSE_STAMPED,
-    BagError,
-    PoseBagReader,
-    PoseBagWriter,
-    write_tf_static,
-)
+from axbycz_calib.io.bag import POSE_STAMPED, BagError, PoseBagReader
+from axbycz_calib.io.bag_writer import BagWriter, write_tf_static
 from axbycz_calib.io.cdr import decode_pose_stamped, encode_pose_stamped
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
@@ -272,7 +267,7 @@ def test_missing_topic_lists_what_the_bag_has(bags):
 
 def test_wrong_type_is_named(tmp_path, messages):
     path = tmp_path / "wrongtype"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         for key, stamp, log, frame, p, q in messages[:50]:
             if key != "B":
                 w.add(TOPICS[key], stamp, frame, p, q, log)
@@ -284,7 +279,7 @@ def test_wrong_type_is_named(tmp_path, messages):
 
 def test_empty_bag_says_so(tmp_path):
     path = tmp_path / "empty"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         for t in TOPICS.values():
             w.connection(t)
     assert "the bag is empty (no messages)" in _bag_error(path)
@@ -292,7 +287,7 @@ def test_empty_bag_says_so(tmp_path):
 
 def test_topic_without_messages_says_so(tmp_path, messages):
     path = tmp_path / "noB"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         w.connection(TOPICS["B"])
         for key, stamp, log, frame, p, q in messages[:100]:
             if key != "B":

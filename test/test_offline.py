@@ -23,7 +23,8 @@ from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io import result as result_mod
-from axbycz_calib.io.bag import PoseBagReader, PoseBagWriter
+from axbycz_calib.io.bag import PoseBagReader
+from axbycz_calib.io.bag_writer import BagWriter
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
@@ -189,7 +190,7 @@ def _rewrite(src: Path, dst: Path, how: str) -> Path:
         for conn, t, raw in r.messages(r.connections):
             rows.append((conn.topic, t, r.deserialize(raw, conn.msgtype)))
     if how == "db3":
-        with PoseBagWriter(dst, storage="sqlite3") as w:
+        with BagWriter(dst, storage="sqlite3") as w:
             for topic, t, m in rows:
                 p, o = m.pose.position, m.pose.orientation
                 w.add(topic, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id,
@@ -251,7 +252,7 @@ def test_missing_topic(sim):
 
 def test_wrong_message_type(tmp_path):
     path = tmp_path / "wrong"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         w.add(TOPICS["A"], 10**18, "sensor_base", (0, 0, 0), (0, 0, 0, 1))
         w.add(TOPICS["C"], 10**18, "marker_base", (0, 0, 0), (0, 0, 0, 1))
         w.add_raw(TOPICS["B"], "geometry_msgs/msg/TransformStamped", 10**18, b"")
@@ -263,7 +264,7 @@ def test_wrong_message_type(tmp_path):
 
 def test_empty_bag(tmp_path):
     path = tmp_path / "empty"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         for topic in TOPICS.values():
             w.connection(topic)
     code, _, err = run_cli(path)
@@ -367,7 +368,7 @@ def _dwell_bag(path: Path, A, B, C, dwell=1.4, robot_rate=100.0, tracker_rate=30
             for k in range(int(dwell * rate)):
                 rows.append((start + int(k * 1e9 / rate) + (7 if key == "B" else 0), key, frame, p, q))
     rows.sort(key=lambda r: r[0])
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         for t, key, frame, p, q in rows:
             w.add(TOPICS[key], t, frame, p, q)
     return path

@@ -22,7 +22,7 @@ import pytest
 from axbycz_calib.apps import simulate as simulate_cli
 from axbycz_calib.core.lie import pose_from_pq
 from axbycz_calib.ros.domain import claim_domain
-from axbycz_calib.sim import streams as st
+from axbycz_calib.sim.truth import load_truth
 from axbycz_calib.sim.paper import TRUTH_TABLE_I
 
 FAST = ["--move-time", "0.6", "--settle-time", "0.3", "--dwell-time", "0.6", "--max-joint-speed", "1000"]
@@ -120,7 +120,7 @@ def test_custom_truth_flags_and_truth_file_round_trip(tmp_path):
     out = tmp_path / "a.mcap"
     assert simulate_cli.main(["--out", str(out), "--configurations", "2", "--ideal", "--quiet",
                               "--truth-x", "10,-20,150,1,2,90", "--truth-out", str(tmp_path / "a.yaml")] + FAST) == 0
-    X, Y, Z = st.load_truth(tmp_path / "a.yaml")
+    X, Y, Z = load_truth(tmp_path / "a.yaml")
     np.testing.assert_allclose(X[:3, 3], [0.010, -0.020, 0.150], atol=1e-15)
     from axbycz_calib.io.result import rpy_deg
 
@@ -130,7 +130,7 @@ def test_custom_truth_flags_and_truth_file_round_trip(tmp_path):
     out2 = tmp_path / "b.mcap"
     assert simulate_cli.main(["--out", str(out2), "--configurations", "2", "--ideal", "--quiet",
                               "--truth", str(tmp_path / "a.yaml")] + FAST) == 0
-    X2, _, _ = st.load_truth(tmp_path / "b_truth.yaml")
+    X2, _, _ = load_truth(tmp_path / "b_truth.yaml")
     assert np.abs(X2 - X).max() < 1e-12
     from rosbags.highlevel import AnyReader
 
@@ -269,7 +269,7 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
     with open(got_file, "rb") as f:
         got = pickle.load(f)
     recorded = _raw_by_topic(rec)
-    truth = st.load_truth(tmp_path / "live_truth.yaml")
+    truth = load_truth(tmp_path / "live_truth.yaml")
     assert all(np.abs(a - b).max() < 1e-12 for a, b in zip(truth, TRUTH_TABLE_I))
     from axbycz_calib.io import result
 

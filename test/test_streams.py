@@ -1,4 +1,4 @@
-"""Tests of axbycz_calib.sim.streams: the time-series simulator and its MCAP output.
+"""Tests of the time-series simulator (sim.streams, sim.recording, sim.truth) and its MCAP output.
 
 Real bags written by rosbags and read back by rosbags' AnyReader (and the independent
 ``mcap`` reader for the on-disk message order); no fakes.
@@ -15,8 +15,12 @@ import pytest
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import invert, pose_from_pq, rotation_angle
+from axbycz_calib.io.cdr import encode_pose_stamped_array
 from axbycz_calib.sim import streams as st
-from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I
+from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, ViewLimits, in_view, sample_joint_pairs
+from axbycz_calib.sim.recording import write_bag
+from axbycz_calib.sim.settings import StreamSettings
+from axbycz_calib.sim.truth import load_truth, write_truth
 
 IDEAL = dict(noise=None, robot_jitter_rot=0.0, robot_jitter_trans=0.0,
              tracker_jitter_rot=0.0, tracker_jitter_trans=0.0)
@@ -57,8 +61,8 @@ def _in_dwell(rows: list, start_ns: int, window: tuple[float, float], offset: fl
 def ideal_bag(tmp_path_factory):
     """A noise-free bag (6 configurations) with its plan."""
     path = tmp_path_factory.mktemp("ideal") / "ideal.mcap"
-    s = st.StreamSettings(configurations=6, seed=3, **IDEAL, **FAST)
-    plan, summary = st.write_bag(path, s)
+    s = StreamSettings(configurations=6, seed=3, **IDEAL, **FAST)
+    plan, summary = write_bag(path, s)
     return path, plan, summary, _read(path)
 
 
@@ -73,7 +77,7 @@ def test_cdr_is_byte_identical_to_rosbags():
         stamps = rng.integers(0, 2**31 - 1, n) * 1_000_000_000 + rng.integers(0, 1_000_000_000, n)
         pos = rng.normal(size=(n, 3))
         quat = rng.normal(size=(n, 4))
-        buf = st.pose_stamped_cdr(stamps, fid, pos, quat)
+        buf = encode_pose_stamped_array(stamps, fid, pos, quat)
         for i in range(n):
             sec, nsec = divmod(int(stamps[i]), 1_000_000_000)
             msg = T["geometry_msgs/msg/PoseStamped"](
@@ -137,8 +141,8 @@ def test_truth_file_round_trip_and_configurations(ideal_bag, tmp_path):
 
     path, plan, summary, msgs = ideal_bag
     truth = tmp_path / "t.yaml"
-    st.write_truth(truth, plan, {"note": "x"}, source_bag=str(path))
-    X, Y, Z = st.load_truth(truth)
+    write_truth(truth, plan, {"note": "x"}, source_bag=str(path))
+    X, Y, Z = load_truth(truth)
     for got, want in zip((X, Y, Z), TRUTH_TABLE_I):
         assert np.abs(got - want).max() < 1e-12
     rec = result.read_result(truth)
@@ -163,21 +167,21 @@ def test_truth_file_round_trip_and_configurations(ideal_bag, tmp_path):
 def test_custom_truth_is_used(tmp_path):
     X = pose_from_pq(np.array([0.01, -0.02, 0.15]), np.array([0.1, 0.2, 0.3, 0.9]) / np.linalg.norm([0.1, 0.2, 0.3, 0.9]))
     truth = (X, TRUTH_TABLE_I[1], TRUTH_TABLE_I[2])
-    s = st.StreamSettings(configurations=2, seed=1, truth=truth, **IDEAL, **FAST)
+    s = StreamSettings(configurations=2, seed=1, truth=truth, **IDEAL, **FAST)
     plan, streams, _ = st.generate(s)
     d0, d1 = plan.dwell_window(1)
     pick = {k: (v.true_time >= d0) & (v.true_time < d1) for k, v in streams.items()}
     A, B, C = (pose_from_pq(streams[k].position[pick[k]][0], streams[k].quaternion[pick[k]][0]) for k in "ABC")
     assert np.abs(A @ X @ B - truth[1] @ C @ truth[2]).max() < 1e-9
     path = tmp_path / "t.json"
-    st.write_truth(tmp_path / "t.yaml", plan)
+    write_truth(tmp_path / "t.yaml", plan)
     # JSON is YAML: a truth file converted to JSON loads the same.
     import json
 
     import yaml
 
     path.write_text(json.dumps(yaml.safe_load((tmp_path / "t.yaml").read_text())))
-    assert np.abs(st.load_truth(path)[0] - X).max() < 1e-12
+    assert np.abs(load_truth(path)[0] - X).max() < 1e-12
 
 
 def test_noise_is_per_configuration_and_at_the_injected_level():
@@ -185,8 +189,8 @@ def test_noise_is_per_configuration_and_at_the_injected_level():
     # difference is exactly the injected error.
     base = dict(configurations=40, seed=11, **FAST)
     lv = PAPER_NOISE["high"]
-    plan0, clean, _ = st.generate(st.StreamSettings(**base, **IDEAL))
-    plan1, noisy, _ = st.generate(st.StreamSettings(**base, noise=lv))
+    plan0, clean, _ = st.generate(StreamSettings(**base, **IDEAL))
+    plan1, noisy, _ = st.generate(StreamSettings(**base, noise=lv))
     assert np.array_equal(plan0.q["A"], plan1.q["A"])
     s = plan1.settings
     d0, d1 = plan1.dwell_window(np.arange(plan1.n))
@@ -222,7 +226,7 @@ def test_noise_is_per_configuration_and_at_the_injected_level():
 
 def test_dwell_closure_residual_matches_noise_level():
     lv = PAPER_NOISE["medium"]
-    s = st.StreamSettings(configurations=20, seed=5, noise=lv, **FAST)
+    s = StreamSettings(configurations=20, seed=5, noise=lv, **FAST)
     plan, S, _ = st.generate(s)
     X, Y, Z = TRUTH_TABLE_I
     d0, d1 = plan.dwell_window(np.arange(plan.n))
@@ -241,7 +245,7 @@ def test_dwell_closure_residual_matches_noise_level():
 
 
 def test_time_offset_and_stamp_jitter(tmp_path):
-    s = st.StreamSettings(configurations=3, seed=2, time_offset=0.05, stamp_jitter=0.002, **IDEAL, **FAST)
+    s = StreamSettings(configurations=3, seed=2, time_offset=0.05, stamp_jitter=0.002, **IDEAL, **FAST)
     plan, S, _ = st.generate(s)
     B = S["B"]
     d = B.stamp_ns / 1e9 - B.true_time
@@ -258,10 +262,10 @@ def test_carry_over_keeps_log_order_across_blocks(tmp_path):
     from mcap.reader import make_reader
 
     # 70 configurations = 3 blocks; a 0.3 s offset publishes tracker messages after a block's end.
-    s = st.StreamSettings(configurations=70, seed=4, robot_rate=20.0, tracker_rate=15.0, time_offset=0.3,
+    s = StreamSettings(configurations=70, seed=4, robot_rate=20.0, tracker_rate=15.0, time_offset=0.3,
                           **IDEAL, **FAST)
     path = tmp_path / "o.mcap"
-    plan, summary = st.write_bag(path, s)
+    plan, summary = write_bag(path, s)
     _, S, counts = st.generate(s)
     assert summary.messages == {k: len(S[k]) for k in "ABC"}
     logs = []
@@ -273,7 +277,7 @@ def test_carry_over_keeps_log_order_across_blocks(tmp_path):
 
 
 def test_dropouts_independent_and_bursts():
-    s = st.StreamSettings(configurations=30, seed=6, dropout=0.4, **IDEAL, **FAST)
+    s = StreamSettings(configurations=30, seed=6, dropout=0.4, **IDEAL, **FAST)
     _, _, c = st.generate(s)
     visible = c["tracker_samples"] - c["lost_out_of_view"]
     assert abs(c["lost_dropout"] / visible - 0.4) < 0.03
@@ -291,8 +295,8 @@ def test_dropouts_independent_and_bursts():
 
 def test_outlier_configurations():
     base = dict(configurations=20, seed=8, **IDEAL, **FAST)
-    plan0, clean, _ = st.generate(st.StreamSettings(**base))
-    plan1, dirty, c = st.generate(st.StreamSettings(**base, outliers=0.25))
+    plan0, clean, _ = st.generate(StreamSettings(**base))
+    plan1, dirty, c = st.generate(StreamSettings(**base, outliers=0.25))
     assert plan1.outlier.sum() == 5
     d0, d1 = plan1.dwell_window(np.arange(plan1.n))
     for k in range(plan1.n):
@@ -311,11 +315,11 @@ def test_outlier_configurations():
 
 
 def test_deterministic_by_seed_and_blocks_match_generate(tmp_path):
-    s = st.StreamSettings(configurations=40, seed=9, dropout=0.2, spikes=0.01, **FAST)
+    s = StreamSettings(configurations=40, seed=9, dropout=0.2, spikes=0.01, **FAST)
     a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
-    st.write_bag(a, s)
-    st.write_bag(b, s)
-    st.write_bag(c, replace(s, seed=10))
+    write_bag(a, s)
+    write_bag(b, s)
+    write_bag(c, replace(s, seed=10))
     ra, rb, rc = _read(a), _read(b), _read(c)
     for topic in ra:
         assert [r[5] for r in ra[topic]] == [r[5] for r in rb[topic]]
@@ -326,13 +330,13 @@ def test_deterministic_by_seed_and_blocks_match_generate(tmp_path):
 
 
 def test_max_messages_and_other_storages(tmp_path):
-    s = st.StreamSettings(configurations=5, seed=1, max_messages=1234, **FAST)
-    plan, summary = st.write_bag(tmp_path / "m.mcap", s)
+    s = StreamSettings(configurations=5, seed=1, max_messages=1234, **FAST)
+    plan, summary = write_bag(tmp_path / "m.mcap", s)
     assert summary.total == 1234 and summary.truncated
     assert sum(len(v) for v in _read(tmp_path / "m.mcap").values()) == 1234
     s = replace(s, max_messages=None, configurations=2)
-    _, sd = st.write_bag(tmp_path / "s.db3", s)
-    _, dd = st.write_bag(tmp_path / "dirbag", s)
+    _, sd = write_bag(tmp_path / "s.db3", s)
+    _, dd = write_bag(tmp_path / "dirbag", s)
     assert (tmp_path / "dirbag" / "metadata.yaml").exists()
     a, b = _read(tmp_path / "s.db3"), _read(tmp_path / "dirbag")
     for topic in a:
@@ -341,36 +345,64 @@ def test_max_messages_and_other_storages(tmp_path):
 
 
 def test_existing_output_refused_and_nothing_left_on_error(tmp_path):
-    s = st.StreamSettings(configurations=2, seed=1, **FAST)
-    st.write_bag(tmp_path / "x.mcap", s)
+    s = StreamSettings(configurations=2, seed=1, **FAST)
+    write_bag(tmp_path / "x.mcap", s)
     with pytest.raises(InputError, match="exists already"):
-        st.write_bag(tmp_path / "x.mcap", s)
+        write_bag(tmp_path / "x.mcap", s)
     with pytest.raises(InputError, match="dropout"):
-        st.write_bag(tmp_path / "y.mcap", replace(s, dropout=1.0))
+        write_bag(tmp_path / "y.mcap", replace(s, dropout=1.0))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]
 
 
 def test_view_rejection_and_unreachable_view():
-    s = st.StreamSettings(configurations=10, seed=1, **IDEAL, **FAST)
+    s = StreamSettings(configurations=10, seed=1, **IDEAL, **FAST)
     plan = st.make_plan(s)
     from axbycz_calib.sim.paper import puma560_fk
 
     B = st._b_true(puma560_fk(plan.q["A"]), puma560_fk(plan.q["C"]), TRUTH_TABLE_I)
-    assert st.in_view(B, s.view).all()
+    assert in_view(B, s.view).all()
     p = B[:, :3, 3]
     r = np.linalg.norm(p, axis=1)
     assert np.all(np.degrees(np.arccos(p[:, 2] / r)) <= 45.0 + 1e-9)
     with pytest.raises(InputError, match="view"):
-        st.sample_joint_pairs(np.random.default_rng(0), 5, TRUTH_TABLE_I,
-                              st.ViewLimits(fov_deg=1.0, min_range=2.9, max_range=2.9001), max_draws=4096)
+        sample_joint_pairs(np.random.default_rng(0), 5, TRUTH_TABLE_I,
+                              ViewLimits(fov_deg=1.0, min_range=2.9, max_range=2.9001), max_draws=4096)
 
 
 def test_bulk_writer_reproduces_rosbags_writer_byte_for_byte(tmp_path):
     # Several MCAP chunks (1 MiB each) and two blocks with carried-over tracker messages.
-    s = st.StreamSettings(configurations=40, seed=12, robot_rate=500.0, dropout=0.3, time_offset=0.05, **FAST)
+    s = StreamSettings(configurations=40, seed=12, robot_rate=500.0, dropout=0.3, time_offset=0.05, **FAST)
     (tmp_path / "bulk").mkdir()
     (tmp_path / "ref").mkdir()
-    _, a = st.write_bag(tmp_path / "bulk" / "sim.mcap", s, bulk=True)
-    _, b = st.write_bag(tmp_path / "ref" / "sim.mcap", s, bulk=False)
+    _, a = write_bag(tmp_path / "bulk" / "sim.mcap", s, bulk=True)
+    _, b = write_bag(tmp_path / "ref" / "sim.mcap", s, bulk=False)
     assert a.bytes > 4 * 2**20
     assert (tmp_path / "bulk" / "sim.mcap").read_bytes() == (tmp_path / "ref" / "sim.mcap").read_bytes()
+
+
+def test_other_rosbags_version_falls_back_to_the_public_writer(tmp_path, monkeypatch):
+    # The fast path patches private rosbags internals: on any rosbags release but the one
+    # it was written against, every message goes through the public Writer.write instead.
+    from axbycz_calib.io import bag_writer
+
+    s = StreamSettings(configurations=40, seed=12, robot_rate=500.0, dropout=0.3, time_offset=0.05, **FAST)
+    if bag_writer.ROSBAGS_VERSION == bag_writer.FAST_PATH_ROSBAGS:
+        with bag_writer.BagWriter(tmp_path / "probe_fast.mcap") as w:
+            assert w.fast
+    _, fast = write_bag(tmp_path / "fast" / "sim.mcap", s)
+    monkeypatch.setattr(bag_writer, "ROSBAGS_VERSION", "0.12.0")
+    with bag_writer.BagWriter(tmp_path / "probe_public.mcap") as w:
+        assert not w.fast
+
+    def no_fast_path(*args, **kwargs):
+        raise AssertionError("fast path used on another rosbags version")
+
+    monkeypatch.setattr(bag_writer, "_fast_close_chunk", no_fast_path)
+    _, public = write_bag(tmp_path / "public" / "sim.mcap", s)
+    assert public.messages == fast.messages and fast.bytes > 2**20  # more than one chunk
+
+    def rows(path):
+        return {topic: [(log, stamp, frame, p.tolist(), q.tolist(), raw) for log, stamp, frame, p, q, raw in msgs]
+                for topic, msgs in _read(path).items()}
+
+    assert rows(public.path) == rows(fast.path)

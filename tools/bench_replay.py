@@ -14,7 +14,7 @@
 
     python tools/bench_replay.py [--messages 300000] [--gb 1.0] [--skip-big] [--workdir DIR]
 
-Bags are written with the simulator (`axbycz_calib.sim.streams`) into --workdir (default: a
+Bags are written with the simulator (`axbycz_calib.sim.recording`) into --workdir (default: a
 temporary folder, removed afterwards unless --keep).
 """
 
@@ -31,19 +31,19 @@ from pathlib import Path
 
 
 def _settings_for(messages: int, seed: int = 1):
-    from axbycz_calib.sim import streams
+    from axbycz_calib.sim.settings import StreamSettings, messages_per_configuration
 
-    base = streams.StreamSettings(seed=seed)
-    per = streams.messages_per_configuration(base)
+    base = StreamSettings(seed=seed)
+    per = messages_per_configuration(base)
     configs = int(messages / per * 1.15) + 2  # out-of-view time makes a little less
-    return streams.StreamSettings(configurations=configs, seed=seed, max_messages=messages)
+    return StreamSettings(configurations=configs, seed=seed, max_messages=messages)
 
 
 def make_bag(path: Path, messages: int) -> Path:
-    from axbycz_calib.sim import streams
+    from axbycz_calib.sim.recording import write_bag
 
     t = time.perf_counter()
-    _, summary = streams.write_bag(path, _settings_for(messages))
+    _, summary = write_bag(path, _settings_for(messages))
     dt = time.perf_counter() - t
     print(f"  wrote {path.name}: {summary.total:,} messages, {summary.bytes / 1e6:,.1f} MB in {dt:.1f} s")
     return path

@@ -299,7 +299,8 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     from axbycz_calib.core.errors import ConvergenceError, DegenerateDataError, NotEnoughSamplesError
     from axbycz_calib.data.pipeline import Pipeline
     from axbycz_calib.io import result as result_mod
-    from axbycz_calib.io.bag import PoseBagReader, write_tf_static
+    from axbycz_calib.io.bag import PoseBagReader
+    from axbycz_calib.io.bag_writer import write_tf_static
 
     console = _Console(args.quiet, args.verbose)
 

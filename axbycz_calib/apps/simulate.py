@@ -134,7 +134,8 @@ def _pose6(text: str) -> np.ndarray:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every flag documents its unit and default."""
-    from axbycz_calib.sim.streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits
+    from axbycz_calib.sim.paper import ViewLimits
+    from axbycz_calib.sim.settings import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings
 
     d = StreamSettings()
     v = ViewLimits()
@@ -294,8 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def settings_from_args(args: argparse.Namespace):
     """Flags -> validated `StreamSettings` (UsageError / CalibrationError on bad input)."""
-    from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel
-    from axbycz_calib.sim.streams import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, ViewLimits, load_truth
+    from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewLimits
+    from axbycz_calib.sim.settings import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings
+    from axbycz_calib.sim.truth import load_truth
 
     sigma_flags = [args.sigma_deg, args.sigma_mm, args.tracker_sigma_deg, args.tracker_sigma_mm]
     if args.ideal and (args.noise not in (None, "none") or any(x is not None for x in sigma_flags)):
@@ -380,7 +382,7 @@ def settings_from_args(args: argparse.Namespace):
         max_messages=args.messages,
     )
     if args.messages is not None:
-        from axbycz_calib.sim.streams import messages_per_configuration
+        from axbycz_calib.sim.settings import messages_per_configuration
 
         # ~15% margin: moves longer than --move-time add messages, out-of-view spans remove some.
         need = math.ceil(args.messages / messages_per_configuration(s) * 1.15) + 1
@@ -410,7 +412,7 @@ def _summary_dict(summary: Any, **more: Any) -> dict[str, Any]:
 
 
 def _truth_target(args: argparse.Namespace, bag: str | None) -> Path | None:
-    from axbycz_calib.sim.streams import truth_path_for
+    from axbycz_calib.sim.truth import truth_path_for
 
     if args.truth_out:
         return Path(args.truth_out)
@@ -425,7 +427,8 @@ def _check_outputs(args: argparse.Namespace, bag: str | None, truth: Path | None
 
 def run_bag(args: argparse.Namespace, settings: Any) -> int:
     """Write the bag and its truth file; print a summary."""
-    from axbycz_calib.sim.streams import write_bag, write_truth
+    from axbycz_calib.sim.recording import write_bag
+    from axbycz_calib.sim.truth import write_truth
 
     bag = args.out
     truth = _truth_target(args, bag)
@@ -488,7 +491,11 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
     truth = _truth_target(args, record)
     _check_outputs(args, record, truth)
 
-    from axbycz_calib.sim.streams import STREAMS, BagRecorder, generate, merge_order, serialize_streams, write_truth
+    from axbycz_calib.io.bag_writer import BagWriter
+    from axbycz_calib.sim.recording import serialize_streams
+    from axbycz_calib.sim.settings import STREAMS
+    from axbycz_calib.sim.streams import generate, merge_order
+    from axbycz_calib.sim.truth import write_truth
 
     plan, streams, counts = generate(settings)
     log_ns, sid, idx = merge_order(streams)
@@ -539,7 +546,8 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
             stop.sleep(1.0)
 
         if record:
-            recorder = BagRecorder(record, settings, args.storage, overwrite=args.force)
+            recorder = BagWriter(record, args.storage, overwrite=args.force)
+            rec_conns = [recorder.connection(settings.topics[k]) for k in STREAMS]
 
         lead = 0.1  # s: serialization happens before the first due time
         start_epoch_ns = time.time_ns() + int(lead * 1e9)
@@ -611,7 +619,7 @@ def run_live(args: argparse.Namespace, settings: Any) -> int:
                         last_pub[si] = tp
                         count_pub[si] += 1
                     if recorder is not None:
-                        recorder.write(si, time.time_ns(), raw)
+                        recorder.write(rec_conns[si], time.time_ns(), raw)
                 published += j - i
                 i = j
             passes += 1

@@ -20,8 +20,7 @@ from __future__ import annotations
 import heapq
 import os
 import struct
-import tempfile
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,6 @@ from axbycz_calib.core.errors import InputError
 from axbycz_calib.io.cdr import (
     POSE_STAMPED,
     decode_pose_stamped,
-    encode_pose_stamped,
     pose_input_from_cdr,
     same_input,
     same_pose,
@@ -39,15 +37,11 @@ from axbycz_calib.io.cdr import (
 
 __all__ = [
     "POSE_STAMPED",
-    "TF_MESSAGE",
     "BagError",
     "BagSummary",
     "PoseBagReader",
-    "PoseBagWriter",
-    "write_tf_static",
 ]
 
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 _STORAGE_SUFFIXES = (".mcap", ".db3")
 # A record bigger than this in a damaged MCAP is garbage, not data: stop there.
 _RECOVERY_RECORD_LIMIT = 256 * 2**20
@@ -672,138 +666,3 @@ class PoseBagReader:
                                 f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}"
                             )
                         channels[rec.id] = key
-
-
-# ---------------------------------------------------------------------------------------
-# Writing
-
-
-def _qos_static() -> list[Any]:
-    """QoS tf2_ros' StaticTransformBroadcaster offers: reliable, transient local, depth 1."""
-    from rosbags.interfaces import (
-        Qos,
-        QosDurability,
-        QosHistory,
-        QosLiveliness,
-        QosReliability,
-        QosTime,
-    )
-
-    infinite = QosTime(sec=9223372036, nsec=854775807)
-    return [
-        Qos(
-            history=QosHistory.KEEP_LAST,
-            depth=1,
-            reliability=QosReliability.RELIABLE,
-            durability=QosDurability.TRANSIENT_LOCAL,
-            deadline=infinite,
-            lifespan=infinite,
-            liveliness=QosLiveliness.AUTOMATIC,
-            liveliness_lease_duration=infinite,
-            avoid_ros_namespace_conventions=False,
-        )
-    ]
-
-
-class PoseBagWriter:
-    """Writes PoseStamped messages into a rosbag2 bag folder (MCAP or sqlite3) via rosbags.
-
-    Used by the tests and the replay benchmark to make real bags from arrays;
-    ``add`` serializes with the fast CDR encoder (byte-identical to rosbags').
-    """
-
-    def __init__(self, path: str | os.PathLike[str], storage: str = "mcap") -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
-        self.path = Path(path)
-        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
-        self._store = typestore()
-        self._conns: dict[str, Any] = {}
-
-    def __enter__(self) -> PoseBagWriter:
-        self._writer.open()
-        return self
-
-    def __exit__(self, exc_type: object, *rest: object) -> None:
-        if exc_type is None:
-            self._writer.close()
-        else:
-            self._writer.abort()
-
-    def connection(self, topic: str, msgtype: str = POSE_STAMPED) -> Any:
-        if topic not in self._conns:
-            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
-        return self._conns[topic]
-
-    def add(
-        self,
-        topic: str,
-        stamp_ns: int,
-        frame_id: str,
-        position: Sequence[float],
-        quaternion: Sequence[float],
-        log_time_ns: int | None = None,
-    ) -> None:
-        raw = encode_pose_stamped(
-            stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000, frame_id, position, quaternion
-        )
-        self._writer.write(self.connection(topic), stamp_ns if log_time_ns is None else log_time_ns, raw)
-
-    def add_raw(self, topic: str, msgtype: str, log_time_ns: int, raw: bytes) -> None:
-        self._writer.write(self.connection(topic, msgtype), log_time_ns, raw)
-
-    def add_message(self, topic: str, msgtype: str, log_time_ns: int, msg: Any) -> None:
-        self.add_raw(topic, msgtype, log_time_ns, self._store.serialize_cdr(msg, msgtype))
-
-
-def write_tf_static(
-    path: str | os.PathLike[str],
-    transforms: Iterable[Any],
-    stamp_ns: int,
-) -> Path:
-    """Write one /tf_static tf2_msgs/msg/TFMessage holding ``transforms`` as a bare MCAP file.
-
-    ``transforms`` are result.TransformRecord-like (``parent``, ``child``, ``matrix``); the
-    message is stamped (header and log time) at ``stamp_ns`` — the start of the replayed
-    bag — so that played beside it the frames exist from its first message on. An
-    existing file is replaced.
-    """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    from axbycz_calib.core.lie import pq_from_pose
-
-    path = Path(path)
-    store = typestore()
-    T = store.types
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    items = []
-    for rec in transforms:
-        p, q = rec.pose_pq() if hasattr(rec, "pose_pq") else pq_from_pose(rec.matrix)
-        items.append(
-            T["geometry_msgs/msg/TransformStamped"](
-                header=T["std_msgs/msg/Header"](
-                    stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
-                    frame_id=rec.parent,
-                ),
-                child_frame_id=rec.child,
-                transform=T["geometry_msgs/msg/Transform"](
-                    translation=T["geometry_msgs/msg/Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                    rotation=T["geometry_msgs/msg/Quaternion"](
-                        x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
-                    ),
-                ),
-            )
-        )
-    msg = T[TF_MESSAGE](transforms=items)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".tfbag-", dir=path.parent) as tmp:
-        bagdir = Path(tmp) / "tf_static"
-        with Writer(bagdir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-            conn = writer.add_connection(
-                "/tf_static", TF_MESSAGE, typestore=store, offered_qos_profiles=_qos_static()
-            )
-            writer.write(conn, int(stamp_ns), store.serialize_cdr(msg, TF_MESSAGE))
-        (mcap,) = bagdir.glob("*.mcap")
-        os.replace(mcap, path)
-    return path

@@ -1,5 +1,6 @@
-"""The geometry_msgs/msg/PoseStamped CDR codec: one decoder and one encoder, shared by the
-live node (raw subscriptions), the bag reader and the bag writers.
+"""The geometry_msgs/msg/PoseStamped CDR codec: one parser (to a message twin or straight to
+a `msgs.PoseInput`) and one encoder (one message, or n messages as a numpy array), shared
+by the live node (raw subscriptions), the bag reader, the bag writer and the simulator.
 
 Layout (CDR, alignment counted from the end of the 4-byte encapsulation header): int32 sec,
 uint32 nanosec, uint32 len, len bytes of frame_id including its NUL, padding to 8, then 7
@@ -14,6 +15,7 @@ import struct
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.data.msgs import PoseInput
@@ -25,6 +27,7 @@ __all__ = [
     "decode_pose_stamped",
     "pose_input_from_cdr",
     "encode_pose_stamped",
+    "encode_pose_stamped_array",
     "same_input",
     "same_pose",
 ]
@@ -36,8 +39,6 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 def typestore() -> Any:
     """The ROS 2 Jazzy typestore (built once: it takes ~0.1 s)."""
     return get_typestore(Stores.ROS2_JAZZY)
-
-
 
 
 class _Obj:
@@ -94,10 +95,13 @@ class PoseStamped(_Obj):
 
 _HEAD_LE, _HEAD_BE = struct.Struct("<iII"), struct.Struct(">iII")
 _BODY_LE, _BODY_BE = struct.Struct("<7d"), struct.Struct(">7d")
+_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little-endian
+_NS = 1_000_000_000
+_new_tuple = tuple.__new__
 
 
-def _parse(raw: bytes | memoryview) -> tuple | None:
-    """(sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw) of a plain CDR PoseStamped."""
+def _parse(raw: bytes | memoryview) -> tuple[int, int, str, tuple[float, ...]] | None:
+    """(sec, nanosec, frame_id, (px, py, pz, qx, qy, qz, qw)) of a plain CDR PoseStamped."""
     if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
         return None
     head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
@@ -113,7 +117,7 @@ def _parse(raw: bytes | memoryview) -> tuple | None:
         frame_id = bytes(raw[16 : end - 1]).decode()
     except UnicodeDecodeError:
         return None
-    return (sec, nanosec, frame_id) + body.unpack_from(raw, 4 + pos)
+    return sec, nanosec, frame_id, body.unpack_from(raw, 4 + pos)
 
 
 def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
@@ -121,56 +125,70 @@ def decode_pose_stamped(raw: bytes | memoryview) -> PoseStamped | None:
     v = _parse(raw)
     if v is None:
         return None
-    sec, nanosec, frame_id, px, py, pz, qx, qy, qz, qw = v
+    sec, nanosec, frame_id, (px, py, pz, qx, qy, qz, qw) = v
     return PoseStamped(
         Header(Time(sec, nanosec), frame_id),
         Pose(Point(px, py, pz), Quaternion(qx, qy, qz, qw)),
     )
 
 
-def pose_input_from_cdr(raw: bytes | memoryview) -> Any:
+def pose_input_from_cdr(raw: bytes | memoryview) -> PoseInput | None:
     """`msgs.PoseInput` straight from CDR bytes (None when not the plain layout).
 
-    The replay's hot path: it skips building a message object only to read it back. It
-    computes exactly what `msgs.pose_input_from_msg` computes from the decoded message
-    (the reader checks that on the first message of every topic and falls back to the
-    message path if it ever differs), so live and offline still see the same PoseInput.
+    The replay's and the live node's per-message hot path: it skips building a message
+    object only to read it back. It computes exactly what `msgs.pose_input_from_msg`
+    computes from the decoded message (the reader checks that on the first message of
+    every topic and falls back to the message path if it ever differs), so live and
+    offline see the same PoseInput. ``tuple.__new__`` builds the same PoseInput without
+    the named tuple's Python-level ``__new__``: that saving pays for the shared `_parse`.
     """
-    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+    v = _parse(raw)
+    if v is None:
         return None
-    head, body = (_HEAD_LE, _BODY_LE) if raw[1] else (_HEAD_BE, _BODY_BE)
-    sec, nanosec, n = head.unpack_from(raw, 4)
-    end = 16 + n
-    if n == 0 or end > len(raw) or raw[end - 1] != 0:
-        return None
-    pos = 12 + n
-    pos += (-pos) % 8
-    if not (4 + pos + 56 <= len(raw) <= 4 + pos + 56 + 3):
-        return None
-    try:
-        frame_id = bytes(raw[16 : end - 1]).decode()
-    except UnicodeDecodeError:
-        return None
-    px, py, pz, qx, qy, qz, qw = body.unpack_from(raw, 4 + pos)
-    return PoseInput(sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw))
+    sec, nanosec, frame_id, (px, py, pz, qx, qy, qz, qw) = v
+    return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw)))
+
+
+def _frame_id_field(frame_id: str) -> tuple[bytes, int]:
+    """The frame_id string as CDR stores it (UTF-8 + NUL) and the padding that follows it."""
+    name = frame_id.encode() + b"\x00"
+    return name, (-(12 + len(name))) % 8
 
 
 def encode_pose_stamped(
     sec: int, nanosec: int, frame_id: str, position: Sequence[float], quaternion: Sequence[float]
 ) -> bytes:
     """CDR little-endian bytes of a PoseStamped (what rosbags' serialize_cdr produces)."""
-    name = frame_id.encode() + b"\x00"
-    pos = 12 + len(name)
-    pad = (-pos) % 8
+    name, pad = _frame_id_field(frame_id)
     return b"".join(
         (
-            b"\x00\x01\x00\x00",
-            struct.pack("<iII", sec, nanosec, len(name)),
+            _CDR_LE,
+            _HEAD_LE.pack(sec, nanosec, len(name)),
             name,
             b"\x00" * pad,
-            struct.pack("<7d", *position, *quaternion),
+            _BODY_LE.pack(*position, *quaternion),
         )
     )
+
+
+def encode_pose_stamped_array(
+    stamp_ns: np.ndarray, frame_id: str, position: np.ndarray, quaternion: np.ndarray
+) -> np.ndarray:
+    """`encode_pose_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8,
+    row i the bytes of message i (stamps in ns, positions (n, 3), quaternions (n, 4))."""
+    name, pad = _frame_id_field(frame_id)
+    n = int(stamp_ns.shape[0])
+    off = 16 + len(name) + pad
+    buf = np.zeros((n, off + 56), dtype=np.uint8)
+    buf[:, :4] = np.frombuffer(_CDR_LE, np.uint8)
+    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
+    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    buf[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), np.uint8)
+    buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
+    vals = np.ascontiguousarray(np.concatenate([position, quaternion], axis=1), dtype="<f8")
+    buf[:, off:] = vals.view(np.uint8).reshape(n, 56)
+    return buf
 
 
 def same_input(a: Any, b: Any) -> bool:

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -217,7 +217,7 @@ PAPER_NOISE: dict[str, NoiseLevel] = {
     "high": NoiseLevel(0.25 * _DEG, 1.0 * _MM, 0.5 * _DEG, 2.0 * _MM, 0.25 * _DEG, 1.0 * _MM, "high"),
 }
 
-LevelLike = Union[str, NoiseLevel, None]
+LevelLike = str | NoiseLevel | None
 
 
 def resolve_level(level: LevelLike) -> NoiseLevel | None:

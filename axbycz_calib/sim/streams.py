@@ -2,13 +2,12 @@
 
 Owns the timeline (move -> settle -> dwell at each joint configuration of two PUMA 560
 arms), the message streams sampled from it (robots at 250 Hz, tracker at 60 Hz by
-default), their imperfections (a per-configuration measurement error as in Table II, a
+default) and their imperfections (a per-configuration measurement error as in Table II, a
 per-message jitter, tracker dropouts, gross outliers, a time offset and jitter on the
-tracker stamps), the serialization of ``geometry_msgs/msg/PoseStamped`` as CDR bytes
-(vectorized, byte-identical to rosbags' serializer), and writing them to a rosbag2 bag
-(MCAP by default) with ``rosbags`` plus the ground-truth YAML (schema of ``result.py``).
-The kinematics, Table I truth, Table II noise, the tracker's view test and the in-view
-joint-pair sampler come from ``simulate``; no rclpy here.
+tracker stamps), as numpy arrays. What defines a recording is `settings.StreamSettings`;
+writing it to a bag is `recording`, its ground-truth file `truth`. The kinematics, Table I
+truth, Table II noise, the tracker's view test and the in-view joint-pair sampler come
+from `paper`; no rclpy here.
 
 Streams (T_parent_child, header.frame_id = parent):
   A  /sensor_robot/flange_pose  T_sensorbase_hand   = fk(q_sensor(t))
@@ -23,7 +22,7 @@ limits and kept only if the marker is in the tracker's view (Section III-B); dur
 the marker may leave the view, and the tracker then publishes nothing.
 
 Noise: per configuration one error draw per stream (Table II level through
-``simulate.add_noise``, eq. 67-68: R Exp(w), t + v), constant over that configuration's
+``paper.add_noise``, eq. 67-68: R Exp(w), t + v), constant over that configuration's
 settle and dwell -- a robot's kinematic error does not average out over a still window --
 and blended (same minimum-jerk weight) during the move between two configurations. On
 top, each message gets a small Gaussian jitter of its own setting. Gross outliers are
@@ -37,71 +36,33 @@ for multi-gigabyte bags); deterministic for a given seed, whatever the output.
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
-from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, log_so3, quat_xyzw_from_matrix
-
-# ViewLimits, in_view and sample_joint_pairs live in simulate (one rejection sampler for
-# puma_samples and the streams) and are re-exported here, where callers have used them.
-from axbycz_calib.sim.paper import (
-    PAPER_NOISE,
-    TRUTH_TABLE_I,
-    NoiseLevel,
-    ViewLimits,
-    _b_from,
-    add_noise,
-    in_view,
-    puma560_fk,
-    sample_joint_pairs,
-)
+from axbycz_calib.sim.paper import _b_from, add_noise, in_view, puma560_fk, sample_joint_pairs
+from axbycz_calib.sim.settings import STREAMS, StreamSettings
 
 __all__ = [
-    "STREAMS",
-    "DEFAULT_TOPICS",
-    "DEFAULT_FRAMES",
-    "ViewLimits",
-    "StreamSettings",
+    "BLOCK_CONFIGS",
     "Plan",
     "Block",
     "StreamArrays",
-    "BagSummary",
-    "in_view",
-    "sample_joint_pairs",
     "make_plan",
     "joint_state",
     "iter_blocks",
     "generate",
     "merge_order",
-    "pose_stamped_cdr",
-    "serialize_streams",
-    "BagRecorder",
-    "write_bag",
-    "truth_record",
-    "write_truth",
-    "load_truth",
-    "truth_path_for",
-    "messages_per_configuration",
+    "to_ns",
 ]
-
-#: Stream keys in a fixed order (index = stream id in merged arrays).
-STREAMS = ("A", "B", "C")
-MSGTYPE = "geometry_msgs/msg/PoseStamped"
 
 _DEG = math.pi / 180.0
 _MM = 1e-3
-_NS = 1_000_000_000
 
-#: Messages per block of configurations; fixed (not an option) so output depends on the seed only.
-_BLOCK_CONFIGS = 32
+#: Configurations per block; fixed (not an option) so output depends on the seed only.
+BLOCK_CONFIGS = 32
 #: Phase of each stream's sample clock, as a fraction of its period (the two robot
 #: controllers and the tracker are not synchronized; half a period keeps A and C apart).
 _PHASE = {"A": 0.0, "C": 0.5, "B": 0.25}
@@ -111,125 +72,6 @@ OUTLIER_ROT_RANGE = (3.0 * _DEG, 10.0 * _DEG)
 OUTLIER_TRANS_RANGE = (15.0 * _MM, 60.0 * _MM)
 #: Settle vibration: decay time constant as a fraction of settle_time.
 _SETTLE_DECAY = 0.25
-
-
-def _param_default(name: str, fallback: str) -> str:
-    # The node's parameter defaults, so a simulated bag matches config/calibration.yaml.
-    try:
-        from axbycz_calib.data.params import PARAMS_BY_NAME
-
-        return str(PARAMS_BY_NAME[name].default)
-    except Exception:  # noqa: BLE001 - params not importable: the documented fallback
-        return fallback
-
-
-DEFAULT_TOPICS: dict[str, str] = {
-    "A": _param_default("sensor_robot_pose_topic", "/sensor_robot/flange_pose"),
-    "B": _param_default("tracker_pose_topic", "/tracker/marker_pose"),
-    "C": _param_default("marker_robot_pose_topic", "/marker_robot/flange_pose"),
-}
-#: The six frame names, keyed by their ROS parameter names (as result.py expects).
-DEFAULT_FRAMES: dict[str, str] = {
-    name: _param_default(name, fallback)
-    for name, fallback in (
-        ("sensor_base_frame", "sensor_base"),
-        ("sensor_hand_frame", "sensor_hand"),
-        ("eye_frame", "tracker"),
-        ("marker_base_frame", "marker_base"),
-        ("marker_flange_frame", "marker_flange"),
-        ("tool_frame", "marker"),
-    )
-}
-#: header.frame_id of each stream = the parent frame of its pose.
-_PARENT = {"A": "sensor_base_frame", "B": "eye_frame", "C": "marker_base_frame"}
-
-
-@dataclass(frozen=True)
-class StreamSettings:
-    """Everything that defines a simulated recording. SI units (s, Hz, rad, m)."""
-
-    configurations: int = 40
-    robot_rate: float = 250.0  # Hz, both robots
-    tracker_rate: float = 60.0  # Hz
-    move_time: float = 2.0  # s, minimum duration of a move
-    max_joint_speed: float = math.pi  # rad/s, peak joint speed; longer moves when exceeded
-    settle_time: float = 0.5  # s, decaying vibration after arrival
-    dwell_time: float = 2.0  # s, perfectly still
-    settle_amplitude: float = 0.05 * _DEG  # rad, joint vibration amplitude at arrival
-    settle_frequency: float = 6.0  # Hz
-    noise: NoiseLevel | None = PAPER_NOISE["medium"]  # per-configuration error, Table II
-    gaussian: bool = False  # Gaussian of the same covariance instead of Table II's uniform
-    robot_jitter_rot: float = 0.001 * _DEG  # rad, per-axis 1-sigma per message
-    robot_jitter_trans: float = 0.002 * _MM  # m
-    tracker_jitter_rot: float = 0.01 * _DEG  # rad
-    tracker_jitter_trans: float = 0.05 * _MM  # m
-    dropout: float = 0.0  # fraction of tracker messages lost (besides out-of-view)
-    dropout_burst: float = 0.0  # s, mean length of a dropout burst; 0 = independent losses
-    outliers: float = 0.0  # fraction of configurations with a gross tracker error
-    spikes: float = 0.0  # fraction of tracker messages replaced by a gross error
-    time_offset: float = 0.0  # s, added to every tracker stamp (stamp = true time + offset)
-    stamp_jitter: float = 0.0  # s, 1-sigma of tracker stamp jitter (clipped to +-0.45 period)
-    start_time: float = 1_700_000_000.0  # s, stamp of t = 0 (epoch seconds)
-    seed: int | None = 0
-    truth: tuple[np.ndarray, np.ndarray, np.ndarray] = TRUTH_TABLE_I
-    view: ViewLimits = field(default_factory=ViewLimits)
-    topics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_TOPICS))
-    frames: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_FRAMES))
-    max_messages: int | None = None  # stop after this many messages in total
-
-    def frame_id(self, stream: str) -> str:
-        return self.frames[_PARENT[stream]]
-
-    def check(self) -> StreamSettings:
-        """Raise InputError (one line naming the setting) for values that cannot work."""
-
-        def bad(name: str, value: Any, want: str) -> None:
-            raise InputError(f"simulator setting {name} = {value!r}: {want}")
-
-        if not isinstance(self.configurations, (int, np.integer)) or self.configurations < 1:
-            bad("configurations", self.configurations, "must be an integer >= 1")
-        for name in ("robot_rate", "tracker_rate"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and 0.0 < v <= 100_000.0):
-                bad(name, v, "must be a rate in Hz in (0, 100000]")
-        for name in ("move_time", "settle_time", "dwell_time", "settle_amplitude", "settle_frequency",
-                     "robot_jitter_rot", "robot_jitter_trans", "tracker_jitter_rot",
-                     "tracker_jitter_trans", "dropout_burst", "stamp_jitter"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                bad(name, v, "must be finite and >= 0")
-        if not (math.isfinite(self.max_joint_speed) and self.max_joint_speed > 0):
-            bad("max_joint_speed", self.max_joint_speed, "must be > 0")
-        if self.dwell_time <= 0.0:
-            bad("dwell_time", self.dwell_time, "must be > 0 (the still window the calibration uses)")
-        if not 0.0 <= self.dropout < 1.0:
-            bad("dropout", self.dropout, "must be a ratio in [0, 1)")
-        for name in ("outliers", "spikes"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                bad(name, v, "must be a ratio in [0, 1]")
-        if not math.isfinite(self.time_offset) or abs(self.time_offset) > 3600.0:
-            bad("time_offset", self.time_offset, "must be finite, |offset| <= 3600 s")
-        if not (math.isfinite(self.start_time) and 0.0 <= self.start_time < 2**31 - 7200):
-            bad("start_time", self.start_time, "must be epoch seconds in [0, 2^31)")
-        if self.max_messages is not None and self.max_messages < 1:
-            bad("max_messages", self.max_messages, "must be >= 1")
-        v = self.view
-        if not (0.0 < v.fov_deg <= 360.0):
-            bad("fov_deg", v.fov_deg, "must be in (0, 360]")
-        if not (0.0 <= v.min_range < v.max_range):
-            bad("min_range/max_range", (v.min_range, v.max_range), "need 0 <= min_range < max_range")
-        for key in STREAMS:
-            if not self.topics.get(key, "").startswith("/"):
-                bad(f"topic of {key}", self.topics.get(key), "must be an absolute topic name")
-        for name, value in self.frames.items():
-            if not value:
-                bad(name, value, "must not be empty")
-        for i, T in enumerate(self.truth):
-            T = np.asarray(T, dtype=float)
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                bad("truth", "XYZ"[i], "must be a finite 4x4 pose")
-        return self
 
 
 def _b_true(A: np.ndarray, C: np.ndarray, truth: Sequence[np.ndarray]) -> np.ndarray:
@@ -267,7 +109,7 @@ class Plan:
 
 
 def _error_draw(rng: np.random.Generator, n: int, rot_amp: float, trans_amp: float, gaussian: bool):
-    # simulate.add_noise on identity poses gives exactly Table II's error (eq. 67-68) as
+    # paper.add_noise on identity poses gives exactly Table II's error (eq. 67-68) as
     # (rotation vector, translation), which can then be blended along a move.
     E = add_noise(rng, np.broadcast_to(np.eye(4), (n, 4, 4)), rot_amp, trans_amp, gaussian)
     return log_so3(E[:, :3, :3]), E[:, :3, 3].copy()
@@ -428,7 +270,7 @@ def _sample_times(t0: float, t1: float, rate: float, phase: float) -> np.ndarray
     return (np.arange(i0, i1, dtype=np.float64) + phase) / rate
 
 
-def _to_ns(t: np.ndarray) -> np.ndarray:
+def to_ns(t: np.ndarray) -> np.ndarray:
     return np.rint(t * 1e9).astype(np.int64)
 
 
@@ -438,8 +280,8 @@ def _jitter(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
 
 def _block(plan: Plan, b: int) -> Block:
     s = plan.settings
-    k0 = b * _BLOCK_CONFIGS
-    k1 = min(plan.n, k0 + _BLOCK_CONFIGS)
+    k0 = b * BLOCK_CONFIGS
+    k1 = min(plan.n, k0 + BLOCK_CONFIGS)
     t0 = float(plan.seg_start[k0])
     t1 = plan.duration if k1 >= plan.n else float(plan.seg_start[k1])
     rng = np.random.default_rng([plan.seed, 1, b])
@@ -454,7 +296,7 @@ def _block(plan: Plan, b: int) -> Block:
         w = w + _jitter(rng, t.size, s.robot_jitter_rot)
         v = v + _jitter(rng, t.size, s.robot_jitter_trans)
         p, qu = _apply(T, w, v)
-        ns = _to_ns(t)
+        ns = to_ns(t)
         out[key] = StreamArrays(ns, ns.copy(), p, qu, t)
         return t, T
 
@@ -500,14 +342,14 @@ def _block(plan: Plan, b: int) -> Block:
     # A tracker message cannot be published before its stamp (positive offset = latency)
     # nor before the measurement.
     log = np.maximum(t, stamp)
-    out["B"] = StreamArrays(_to_ns(stamp)[keep], _to_ns(log)[keep], p[keep], qu[keep], t[keep])
+    out["B"] = StreamArrays(to_ns(stamp)[keep], to_ns(log)[keep], p[keep], qu[keep], t[keep])
     return Block(out, n, int((lost & visible).sum()), int((~visible).sum()),
                  int((spike & keep).sum()), int((gross & keep).sum()))
 
 
 def iter_blocks(plan: Plan) -> Iterator[Block]:
     """The recording, block by block of configurations, in time order."""
-    for b in range(math.ceil(plan.n / _BLOCK_CONFIGS)):
+    for b in range(math.ceil(plan.n / BLOCK_CONFIGS)):
         yield _block(plan, b)
 
 
@@ -536,482 +378,3 @@ def merge_order(streams: Mapping[str, StreamArrays]) -> tuple[np.ndarray, np.nda
     idx = np.concatenate([np.arange(len(x), dtype=np.int64) for x in logs])
     order = np.argsort(log, kind="stable")
     return log[order], sid[order], idx[order]
-
-
-def pose_stamped_cdr(stamp_ns: np.ndarray, frame_id: str, position: np.ndarray,
-                     quaternion: np.ndarray) -> np.ndarray:
-    """CDR (little-endian, ROS 2) serialization of PoseStamped messages, (n, size) uint8.
-
-    Layout: 4-byte encapsulation header, int32 sec, uint32 nanosec, uint32 string length
-    (with NUL), frame_id bytes + NUL, padding to 8, 7 float64 (position, orientation).
-    Byte-identical to rosbags' ``serialize_cdr`` (a test checks it).
-    """
-    fid = frame_id.encode("utf-8") + b"\0"
-    n = int(stamp_ns.shape[0])
-    head = 12 + len(fid)
-    pad = (-head) % 8
-    off = 4 + head + pad
-    buf = np.zeros((n, off + 56), dtype=np.uint8)
-    buf[:, 1] = 1  # CDR_LE encapsulation: 00 01 00 00
-    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
-    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
-    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
-    buf[:, 12:16] = np.frombuffer(np.array([len(fid)], "<u4").tobytes(), np.uint8)
-    buf[:, 16:16 + len(fid)] = np.frombuffer(fid, np.uint8)
-    vals = np.ascontiguousarray(np.concatenate([position, quaternion], axis=1), dtype="<f8")
-    buf[:, off:] = vals.view(np.uint8).reshape(n, 56)
-    return buf
-
-
-def messages_per_configuration(settings: StreamSettings) -> float:
-    """Expected messages per configuration (move at its minimum time, tracker fully visible
-    minus dropouts): for choosing ``configurations`` from a wanted message count."""
-    s = settings
-    seg = s.move_time + s.settle_time + s.dwell_time
-    return seg * (2.0 * s.robot_rate + s.tracker_rate * (1.0 - s.dropout))
-
-
-@dataclass
-class BagSummary:
-    """What `write_bag` wrote."""
-
-    path: Path
-    messages: dict[str, int]  # per stream key
-    duration: float  # s, timeline time covered by the written messages
-    configurations_completed: int  # configurations whose dwell ended within that time
-    tracker_samples: int
-    lost_dropout: int
-    lost_out_of_view: int
-    spikes: int
-    outlier_messages: int
-    bytes: int = 0
-    truncated: bool = False
-
-    @property
-    def total(self) -> int:
-        return sum(self.messages.values())
-
-
-def _storage_for(path: Path, storage: str | None) -> tuple[str, bool]:
-    """(storage plugin name, single_file) from the output path."""
-    suffix = path.suffix.lower()
-    if storage is None:
-        storage = "sqlite3" if suffix == ".db3" else "mcap"
-    if storage not in ("mcap", "sqlite3"):
-        raise InputError(f"storage {storage!r}: use mcap or sqlite3")
-    single = suffix in (".mcap", ".db3")
-    if single and suffix != {"mcap": ".mcap", "sqlite3": ".db3"}[storage]:
-        raise InputError(f"{path}: a {storage} bag file must end in "
-                         f"{'.mcap' if storage == 'mcap' else '.db3'}")
-    return storage, single
-
-
-class BagRecorder:
-    """A rosbag2 writer for the three streams (rosbags), to a single ``.mcap`` / ``.db3``
-    file or to a bag directory. Written to a temporary name and renamed on close, so an
-    output that exists is complete; `abort` removes the partial output."""
-
-    def __init__(self, path: str | os.PathLike[str], settings: StreamSettings,
-                 storage: str | None = None, overwrite: bool = False) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
-
-        self.path = Path(path)
-        storage, self.single = _storage_for(self.path, storage)
-        if self.path.exists() and not overwrite:
-            raise InputError(f"{self.path}: exists already (use --force to overwrite)")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
-        self.bagdir = self.tmpdir / (self.path.stem if self.single else self.path.name)
-        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        self.writer = Writer(self.bagdir, version=9, storage_plugin=plugin)
-        self.writer.open()
-        ts = get_typestore(Stores.ROS2_JAZZY)
-        self.connections = [self.writer.add_connection(settings.topics[k], MSGTYPE, typestore=ts)
-                            for k in STREAMS]
-        self.counts = dict.fromkeys(STREAMS, 0)
-        self.overwrite = overwrite
-        self._closed = False
-
-    def write(self, sid: int, log_ns: int, data: bytes) -> None:
-        self.writer.write(self.connections[sid], log_ns, data)
-        self.counts[STREAMS[sid]] += 1
-
-    def _bulk_target(self) -> Any:
-        """rosbags' MCAP storage writer when its chunk layout is the one `write_many`
-        reproduces (uncompressed MCAP), else None (then messages go one by one)."""
-        try:
-            from rosbags.rosbag2.enums import CompressionMode
-            from rosbags.rosbag2.storage_mcap import McapWriter
-        except ImportError:  # pragma: no cover - another rosbags layout
-            return None
-        storage = getattr(self.writer, "storage", None)
-        if not isinstance(storage, McapWriter) or self.writer.compression_mode != CompressionMode.NONE:
-            return None
-        chunk = getattr(storage, "chunk", None)
-        if not all(hasattr(chunk, a) for a in ("bio", "msgs", "message_start_time", "message_end_time")):
-            return None
-        if storage.compression != "" or not hasattr(storage, "close_chunk"):
-            return None
-        if not getattr(storage, "_axbycz_fast_close", False):
-            import types
-
-            storage.close_chunk = types.MethodType(_fast_close_chunk, storage)
-            storage._axbycz_fast_close = True
-        return storage
-
-    def write_many(self, log_ns: np.ndarray, sid: np.ndarray, idx: np.ndarray,
-                   payloads: Sequence[np.ndarray], bulk: bool = True) -> None:
-        """Write messages (log time ns, stream id, row of that stream's (n, size) payload
-        array) in the given order.
-
-        With rosbags' uncompressed MCAP storage the message records are built with numpy
-        and appended to the pending chunk exactly as ``Writer.write`` would append them one
-        by one (same bytes, same chunk boundaries, same indexes: a test compares the
-        files); otherwise, or with ``bulk=False``, each goes through ``Writer.write``.
-        """
-        storage = self._bulk_target() if bulk else None
-        if storage is None:
-            rows = [p.tobytes() for p in payloads]
-            sizes = [p.shape[1] for p in payloads]
-            for ln, si, ix in zip(log_ns.tolist(), sid.tolist(), idx.tolist()):
-                sz = sizes[si]
-                self.write(si, ln, rows[si][ix * sz:(ix + 1) * sz])
-            return
-        n = int(log_ns.size)
-        cids = [c.id for c in self.connections]
-        L = np.array([p.shape[1] for p in payloads], dtype=np.int64)
-        R = 31 + L  # opcode 1 + length 8 + channel 2 + sequence 4 + log time 8 + publish time 8
-        limit = 2**20  # rosbags closes a chunk once it grows past 1 MiB
-        i = 0
-        while i < n:
-            chunk = storage.chunk
-            pos0 = chunk.bio.tell()
-            sizes = R[sid[i:]]
-            ends = pos0 + np.cumsum(sizes)
-            k = int(np.searchsorted(ends, limit, side="right"))  # first message ending past the limit
-            take = min(k + 1, n - i)
-            psid, pidx, plog = sid[i:i + take], idx[i:i + take], log_ns[i:i + take]
-            offs = pos0 + np.concatenate([[0], np.cumsum(sizes[:take])[:-1]])
-            buf = np.empty(int(ends[take - 1] - pos0), dtype=np.uint8)
-            # Streams in order of first appearance: chunk.msgs (a dict) then lists channels
-            # in the order Writer.write would have created them.
-            present, first = np.unique(psid, return_index=True)
-            for s_ in present[np.argsort(first)].tolist():
-                m = psid == s_
-                cnt = int(m.sum())
-                if not cnt:
-                    continue
-                rs = int(R[s_])
-                rec = np.empty((cnt, rs), dtype=np.uint8)
-                rec[:, 0] = 0x05
-                rec[:, 1:9] = np.frombuffer(np.array([rs - 9], "<u8").tobytes(), np.uint8)
-                rec[:, 9:11] = np.frombuffer(np.array([cids[s_]], "<u2").tobytes(), np.uint8)
-                rec[:, 11:15] = 0
-                tsb = np.ascontiguousarray(plog[m], dtype="<u8").view(np.uint8).reshape(cnt, 8)
-                rec[:, 15:23] = tsb
-                rec[:, 23:31] = tsb
-                rec[:, 31:] = payloads[s_][pidx[m]]
-                buf[(offs[m] - pos0)[:, None] + np.arange(rs)] = rec
-                chunk.msgs[cids[s_]].extend(zip(plog[m].tolist(), offs[m].tolist()))
-                storage.channel_stats[cids[s_]] += cnt
-                self.writer.counts[cids[s_]] += cnt
-                self.counts[STREAMS[s_]] += cnt
-            chunk.bio.write(buf.data)
-            lo, hi = int(plog.min()), int(plog.max())
-            chunk.message_start_time = min(chunk.message_start_time, lo)
-            chunk.message_end_time = max(chunk.message_end_time, hi)
-            storage.message_start_time = min(storage.message_start_time, lo)
-            storage.message_end_time = max(storage.message_end_time, hi)
-            self.writer.min_timestamp = min(self.writer.min_timestamp, lo)
-            self.writer.max_timestamp = max(self.writer.max_timestamp, hi)
-            if chunk.bio.tell() > limit:
-                storage.close_chunk()
-            i += take
-
-    def close(self) -> Path:
-        """Finish the bag and move it to its final name; returns that path."""
-        if self._closed:
-            return self.path
-        self.writer.close()
-        self._closed = True
-        if self.single:
-            src = next(p for p in self.bagdir.iterdir() if p.suffix == self.path.suffix)
-        else:
-            src = self.bagdir
-        if self.path.exists() and self.overwrite:
-            if self.path.is_dir():
-                shutil.rmtree(self.path)
-            else:
-                self.path.unlink()
-        os.replace(src, self.path)
-        shutil.rmtree(self.tmpdir, ignore_errors=True)
-        return self.path
-
-    def abort(self) -> None:
-        if not self._closed:
-            self._closed = True
-            try:
-                self.writer.close()
-            except Exception:  # noqa: BLE001 - removing the partial output is all that matters
-                pass
-        shutil.rmtree(self.tmpdir, ignore_errors=True)
-
-
-def _fast_close_chunk(self: Any) -> None:
-    """rosbags' ``McapWriter.close_chunk`` (uncompressed) with the message index records
-    built by numpy instead of two ``write_uint64`` calls per message; same bytes."""
-    from collections import defaultdict
-    from io import BytesIO
-
-    from rosbags.rosbag2.storage_mcap import (
-        PendingChunk,
-        write_record,
-        write_string,
-        write_uint16,
-        write_uint32,
-        write_uint64,
-    )
-
-    chunk = self.chunk
-    rec = BytesIO()
-    write_uint64(rec, chunk.message_start_time)
-    write_uint64(rec, chunk.message_end_time)
-    write_uint64(rec, chunk.bio.tell())
-    write_uint32(rec, 0)
-    compressed = self.compressor(chunk.bio.getvalue())
-    write_string(rec, self.compression)
-    write_uint64(rec, len(compressed))
-    rec.write(compressed)
-    chunk_start = self.bio.tell()
-    write_record(self.bio, 0x06, rec)
-    chunk_end = self.bio.tell()
-    offsets: list[tuple[int, int]] = []
-    for cid, msgs in chunk.msgs.items():
-        offsets.append((cid, self.bio.tell()))
-        rec = BytesIO()
-        write_uint16(rec, cid)
-        write_uint32(rec, len(msgs) * 16)
-        rec.write(np.asarray(msgs, dtype="<u8").reshape(-1, 2).tobytes())
-        write_record(self.bio, 0x07, rec)
-    rec = BytesIO()
-    write_uint64(rec, chunk.message_start_time)
-    write_uint64(rec, chunk.message_end_time)
-    write_uint64(rec, chunk_start)
-    write_uint64(rec, chunk_end - chunk_start)
-    write_uint32(rec, len(offsets) * 10)
-    for cid, offset in offsets:
-        write_uint16(rec, cid)
-        write_uint64(rec, offset)
-    write_uint64(rec, self.bio.tell() - chunk_end)
-    write_string(rec, self.compression)
-    write_uint64(rec, len(compressed))
-    write_uint64(rec, chunk.bio.tell())
-    self.chunks.append(rec)
-    self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
-
-
-def serialize_streams(streams: Mapping[str, StreamArrays], settings: StreamSettings,
-               start_ns: int) -> list[bytes]:
-    """CDR payloads as one contiguous bytes object per stream in STREAMS order (each
-    message is a fixed-size slice of it); stamps get ``start_ns`` added."""
-    return [pose_stamped_cdr(streams[k].stamp_ns + start_ns, settings.frame_id(k),
-                             streams[k].position, streams[k].quaternion).tobytes() for k in STREAMS]
-
-
-def write_bag(
-    path: str | os.PathLike[str],
-    settings: StreamSettings | Plan,
-    storage: str | None = None,
-    overwrite: bool = False,
-    progress: Any = None,
-    bulk: bool = True,
-) -> tuple[Plan, BagSummary]:
-    """Simulate and write the recording to ``path`` (``.mcap`` file, ``.db3`` file, or a
-    rosbag2 directory), block by block so memory stays flat. ``progress(done, total)`` is
-    called per block. Stops after ``settings.max_messages`` messages when set.
-    ``bulk=False`` sends every message through rosbags' ``Writer.write`` (the reference
-    path `BagRecorder.write_many` must reproduce byte for byte)."""
-    plan = settings if isinstance(settings, Plan) else make_plan(settings)
-    s = plan.settings
-    start_ns = int(round(s.start_time * 1e9))
-    limit = s.max_messages
-    rec = BagRecorder(path, s, storage, overwrite)
-    written = 0
-    truncated = False
-    last_true = 0.0
-    totals = dict(tracker_samples=0, lost_dropout=0, lost_out_of_view=0, spikes=0, outlier_messages=0)
-    # A tracker message published after the next block's start (time offset) is carried
-    # over and merged with that block, so log times are written in order.
-    carry: dict[str, StreamArrays] | None = None
-    nblocks = math.ceil(plan.n / _BLOCK_CONFIGS)
-    try:
-        for b, block in enumerate(iter_blocks(plan)):
-            for key in totals:
-                totals[key] += getattr(block, key)
-            streams = block.streams
-            if carry is not None:
-                streams = {k: StreamArrays.concatenate([carry[k], streams[k]]) for k in STREAMS}
-            last = b == nblocks - 1
-            if last:
-                emit, carry = streams, None
-            else:
-                nxt = _to_ns(np.array([plan.seg_start[(b + 1) * _BLOCK_CONFIGS]]))[0]
-                emit = {k: _take(v, v.log_ns < nxt) for k, v in streams.items()}
-                carry = {k: _take(v, v.log_ns >= nxt) for k, v in streams.items()}
-            payloads = [pose_stamped_cdr(emit[k].stamp_ns + start_ns, s.frame_id(k), emit[k].position,
-                                         emit[k].quaternion) for k in STREAMS]
-            log, sid, idx = merge_order(emit)
-            if limit is not None and written + log.size > limit:
-                truncated = True
-                cut = limit - written
-                log, sid, idx = log[:cut], sid[:cut], idx[:cut]
-            rec.write_many(log + start_ns, sid, idx, payloads, bulk=bulk)
-            written += log.size
-            if log.size:
-                last_true = max(last_true, float(emit[STREAMS[int(sid[-1])]].true_time[int(idx[-1])]))
-            if progress is not None:
-                progress(b + 1, nblocks)
-            if limit is not None and written >= limit:
-                truncated = truncated or b < nblocks - 1
-                break
-        out = rec.close()
-    except BaseException:
-        rec.abort()
-        raise
-    duration = plan.duration if not truncated else last_true
-    _, dwell_end = plan.dwell_window(np.arange(plan.n))
-    summary = BagSummary(
-        path=out, messages=dict(rec.counts), duration=float(duration),
-        configurations_completed=int((dwell_end <= duration + 1e-9).sum()),
-        bytes=_size(out), truncated=bool(truncated), **totals,
-    )
-    return plan, summary
-
-
-def _take(v: StreamArrays, mask: np.ndarray) -> StreamArrays:
-    return StreamArrays(v.stamp_ns[mask], v.log_ns[mask], v.position[mask], v.quaternion[mask], v.true_time[mask])
-
-
-def _size(path: Path) -> int:
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return path.stat().st_size
-
-
-# ---------------------------------------------------------------------------------------
-# Ground truth file (result.py schema, source "simulation truth", simulator data in extra)
-# ---------------------------------------------------------------------------------------
-
-#: Per-configuration records are written up to this many configurations (YAML size).
-MAX_CONFIG_RECORDS = 1000
-
-
-def truth_path_for(bag: str | os.PathLike[str]) -> Path:
-    """``sim.mcap`` -> ``sim_truth.yaml`` (beside the bag; a directory bag ``sim/`` ->
-    ``sim_truth.yaml``)."""
-    p = Path(bag)
-    stem = p.stem if p.suffix.lower() in (".mcap", ".db3") else p.name
-    return p.with_name(f"{stem}_truth.yaml")
-
-
-def _pq(T: np.ndarray) -> list[list[float]]:
-    from axbycz_calib.core.lie import pq_from_pose
-
-    p, q = pq_from_pose(T)
-    return np.concatenate([p, q], axis=-1).tolist()
-
-
-def settings_dict(s: StreamSettings, seed: int) -> dict[str, Any]:
-    """The simulator settings in file units (the names say them)."""
-    lv = s.noise
-    noise: dict[str, Any] = {"level": (lv.name or "custom") if lv else "none",
-                             "distribution": "gaussian" if s.gaussian else "uniform (Table II)"}
-    if lv is not None:
-        noise["amplitude"] = {k: {"rotation_deg": math.degrees(r), "translation_mm": t * 1000}
-                              for k, r, t in (("A", lv.rot_a, lv.trans_a), ("B", lv.rot_b, lv.trans_b),
-                                              ("C", lv.rot_c, lv.trans_c))}
-        # Per-axis 1-sigma (simulate.noise_model): amplitude / 3 for both distributions.
-        noise["sigma_per_axis"] = {k: {"rotation_deg": math.degrees(r) / 3, "translation_mm": t * 1000 / 3}
-                                   for k, r, t in (("A", lv.rot_a, lv.trans_a), ("B", lv.rot_b, lv.trans_b),
-                                                   ("C", lv.rot_c, lv.trans_c))}
-    return {
-        "seed": int(seed),
-        "configurations": int(s.configurations),
-        "robot_rate_hz": s.robot_rate,
-        "tracker_rate_hz": s.tracker_rate,
-        "move_time_s": s.move_time,
-        "max_joint_speed_deg_s": math.degrees(s.max_joint_speed),
-        "settle_time_s": s.settle_time,
-        "dwell_time_s": s.dwell_time,
-        "settle_amplitude_deg": math.degrees(s.settle_amplitude),
-        "settle_frequency_hz": s.settle_frequency,
-        "noise": noise,
-        "jitter_per_axis": {
-            "robot_rotation_deg": math.degrees(s.robot_jitter_rot),
-            "robot_translation_mm": s.robot_jitter_trans * 1000,
-            "tracker_rotation_deg": math.degrees(s.tracker_jitter_rot),
-            "tracker_translation_mm": s.tracker_jitter_trans * 1000,
-        },
-        "dropout": s.dropout,
-        "dropout_burst_s": s.dropout_burst,
-        "outliers": s.outliers,
-        "spikes": s.spikes,
-        "time_offset_s": s.time_offset,
-        "stamp_jitter_s": s.stamp_jitter,
-        "start_time_s": s.start_time,
-        "view": {k: v for k, v in asdict(s.view).items()},
-        "topics": {k: s.topics[k] for k in STREAMS},
-        "frame_ids": {k: s.frame_id(k) for k in STREAMS},
-        "max_messages": s.max_messages,
-    }
-
-
-def truth_record(plan: Plan, summary: Mapping[str, Any] | None = None, source_bag: str | None = None):
-    """The ground truth as a ``result.ResultRecord`` (source "simulation truth"): X, Y, Z
-    with the configured frames, and in ``extra`` the simulator settings, the stream counts
-    and, per configuration, its dwell window and the true A, B, C ([x, y, z, qx, qy, qz, qw],
-    m) there, plus whether it is a gross outlier."""
-    from axbycz_calib.io import result
-
-    s = plan.settings
-    X, Y, Z = (np.asarray(T, dtype=float) for T in s.truth)
-    extra: dict[str, Any] = {"simulator": settings_dict(s, plan.seed)}
-    if summary is not None:
-        extra["streams"] = dict(summary)
-    n = plan.n
-    if n <= MAX_CONFIG_RECORDS:
-        A = puma560_fk(plan.q["A"])
-        C = puma560_fk(plan.q["C"])
-        B = _b_true(A, C, (X, Y, Z))
-        d0, d1 = plan.dwell_window(np.arange(n))
-        extra["configurations"] = {
-            "fields": "index, dwell [start, end] s since start_time, outlier, A_true, B_true, C_true "
-                      "as [x, y, z, qx, qy, qz, qw] (m), q_sensor, q_marker (rad)",
-            "dwell": np.stack([d0, d1], axis=1).tolist(),
-            "outlier": plan.outlier.tolist(),
-            "A_true": _pq(A),
-            "B_true": _pq(B),
-            "C_true": _pq(C),
-            "q_sensor": plan.q["A"].tolist(),
-            "q_marker": plan.q["C"].tolist(),
-        }
-    return result.from_transforms(X, Y, Z, dict(s.frames), source="simulation truth",
-                                  input_bags=[source_bag] if source_bag else [], extra=extra)
-
-
-def write_truth(path: str | os.PathLike[str], plan: Plan, summary: Mapping[str, Any] | None = None,
-                source_bag: str | None = None) -> Path:
-    """Write the ground-truth YAML (atomic, via ``result.write_result``)."""
-    from axbycz_calib.io import result
-
-    return result.write_result(path, truth_record(plan, summary, source_bag))
-
-
-def load_truth(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """X, Y, Z (4x4, m) of a result-schema YAML or JSON file (a truth file this module
-    wrote, or any calibration result); InputError naming the file otherwise."""
-    from axbycz_calib.io import result
-
-    rec = result.read_result(path)
-    return tuple(rec.transforms[k].matrix.copy() for k in ("X", "Y", "Z"))  # type: ignore[return-value]
