@@ -3,9 +3,10 @@
 Panels: per-sample rotation and translation residuals of E_i (eq. 71-73) with outliers
 marked, their histograms, a text summary (X, Y, Z with 1-sigma, RMS, observability), and
 the spread of the relative rotation axes of each robot on an equal-area projection of the
-axis hemisphere, and the angles between the two robots' motion axes (Lemma 5). Coaxial relative rotations make the problem unsolvable (Lemmas 1-4,
-Remark 1): a cloud of axes spread over the disc means well-conditioned data, axes on one
-spot mean the robot only turned about one axis.
+axis hemisphere, and the angles between the two robots' motion axes (Lemma 5). Coaxial
+relative rotations make the problem unsolvable (Lemmas 1-4, Remark 1): a cloud of axes
+spread over the disc means well-conditioned data, axes on one spot mean the robot only
+turned about one axis.
 """
 
 from __future__ import annotations

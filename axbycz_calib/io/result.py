@@ -38,11 +38,13 @@ human-facing fields whose names say so (``*_deg``, ``*_mm``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -106,8 +108,6 @@ _COV_BLOCK = {"X": 0, "Y": 6, "Z": 12}
 def package_version() -> str:
     """Installed version of axbycz_calib, or "unknown" when run from a bare checkout."""
     try:
-        from importlib.metadata import version
-
         return version("axbycz_calib")
     except Exception:  # noqa: BLE001 - metadata missing is not an error for a result file
         return "unknown"
@@ -463,10 +463,8 @@ def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
-        except OSError:
-            pass
         raise
     return path
 

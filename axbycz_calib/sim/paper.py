@@ -28,15 +28,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose
-
-if TYPE_CHECKING:  # pragma: no cover - import only for the type checker
-    from axbycz_calib.core.solver import NoiseModel
+from axbycz_calib.core.solver import NoiseModel
 
 __all__ = [
     "PUMA560_DH",
@@ -242,8 +239,6 @@ def noise_model(level: LevelLike) -> NoiseModel:
     (R_true Exp(w), the measured frame's own axes); translation noise is added in the
     parent frame (eq. 67-68).
     """
-    from axbycz_calib.core.solver import NoiseModel  # solver imports numpy/scipy only; kept lazy for import order
-
     lv = resolve_level(level)
     if lv is None:
         lv = PAPER_NOISE["high"].scaled(0.0)
