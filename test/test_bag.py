@@ -320,7 +320,8 @@ def big(tmp_path_factory):
     """~3.7 MB: several 1 MB chunks, so that half the file holds whole chunks."""
     d = tmp_path_factory.mktemp("big")
     msgs = make_messages(12000, seed=1)
-    return msgs, {"rosbags_mcap": write_rosbags(d / "rb_mcap", msgs), "mcap_ros2": write_mcap_ros2(d / "ind.mcap", msgs)}
+    return msgs, {"rosbags_mcap": write_rosbags(d / "rb_mcap", msgs),
+                  "mcap_ros2": write_mcap_ros2(d / "ind.mcap", msgs)}
 
 
 @pytest.mark.parametrize("writer", ["rosbags_mcap", "mcap_ros2"])

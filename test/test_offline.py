@@ -23,6 +23,7 @@ from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io import result as result_mod
+from axbycz_calib.io import result_text
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import BagWriter
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
@@ -116,7 +117,7 @@ def test_summary_names_every_required_figure(sim):
     for key in "XYZ":
         t = rec.transforms[key]
         assert f"+- {t.sigma_translation * 1000:.3f} mm" in out
-        assert result_mod.static_transform_publisher_command(t) in out
+        assert result_text.static_transform_publisher_command(t) in out
         assert f'<joint name="{t.parent}_to_{t.child}" type="fixed">' in out
     # --previous against the truth: the movement is the estimation error, in sigmas.
     assert f"Change since {sim['truth']}:" in out
@@ -132,8 +133,9 @@ def test_result_file_schema(sim):
     assert doc["method"] == "joint" and doc["package_version"]
     tx = doc["transforms"]["X"]
     assert (tx["parent_frame"], tx["child_frame"]) == ("sensor_hand", "tracker")
-    assert (doc["transforms"]["Y"]["parent_frame"], doc["transforms"]["Y"]["child_frame"]) == ("sensor_base", "marker_base")
-    assert (doc["transforms"]["Z"]["parent_frame"], doc["transforms"]["Z"]["child_frame"]) == ("marker_flange", "marker")
+    tf = doc["transforms"]
+    assert (tf["Y"]["parent_frame"], tf["Y"]["child_frame"]) == ("sensor_base", "marker_base")
+    assert (tf["Z"]["parent_frame"], tf["Z"]["child_frame"]) == ("marker_flange", "marker")
     assert doc["extra"]["replay"]["messages"] == sim["counts"]
     assert set(doc["residuals"]) >= {"rotation_rms_deg", "translation_rms_mm"}
 
@@ -176,7 +178,8 @@ def test_report_png(sim):
 def _rewritten(sim, how: str) -> Path:
     """The simulated bag re-written by `how`, made once per module."""
     if how not in sim["rewritten"]:
-        sim["rewritten"][how] = _rewrite(sim["bag"], sim["dir"] / ("other.mcap" if how == "mcap_ros2" else "other_db3"), how)
+        dst = sim["dir"] / ("other.mcap" if how == "mcap_ros2" else "other_db3")
+        sim["rewritten"][how] = _rewrite(sim["bag"], dst, how)
     return sim["rewritten"][how]
 
 
@@ -325,11 +328,13 @@ def test_db3_damaged_beyond_repair_fails_naming_the_file(sim, tmp_path):
     [
         (["/nonexistent/bag.mcap"], r"/nonexistent/bag\.mcap: no such file or directory"),
         (["BAG", "--start", "20", "--end", "10"], r"--end 10\.0 must be after --start 20\.0"),
-        (["BAG", "--output", "/nonexistent/dir/r.yaml"], r"--output /nonexistent/dir/r\.yaml: folder /nonexistent/dir does not exist"),
+        (["BAG", "--output", "/nonexistent/dir/r.yaml"],
+         r"--output /nonexistent/dir/r\.yaml: folder /nonexistent/dir does not exist"),
         (["BAG", "--set", "min_samples=two"], r"parameter 'min_samples' must be an integer"),
         (["BAG", "--set", "capture_mode=manual"], r"capture_mode 'manual' needs the node's ~/capture service"),
         (["BAG", "--previous", "PREV"], r"not valid YAML"),
-        (["BAG", "--params", "PARAMS"], r"params\.yaml: unknown parameter 'sync_tolerence' \(did you mean 'sync_tolerance'\?\)"),
+        (["BAG", "--params", "PARAMS"],
+         r"params\.yaml: unknown parameter 'sync_tolerence' \(did you mean 'sync_tolerance'\?\)"),
     ],
 )
 def test_bad_usage_exits_2_with_one_line(sim, tmp_path, args, pattern):

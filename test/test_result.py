@@ -15,7 +15,7 @@ from axbycz_calib import calibrate
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_from_pq, rotation_angle
 from axbycz_calib.data.params import Settings
-from axbycz_calib.io import result
+from axbycz_calib.io import result, result_text
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 
 
@@ -82,7 +82,7 @@ def test_static_transform_publisher_line_reproduces_the_transform():
     rng = np.random.default_rng(3)
     T = _random_pose(rng)
     rec = result.TransformRecord("Y", "sensor_base", "marker_base", T)
-    line = result.static_transform_publisher_command(rec)
+    line = result_text.static_transform_publisher_command(rec)
     argv = shlex.split(line)
     assert argv[:4] == ["ros2", "run", "tf2_ros", "static_transform_publisher"]
     opts = dict(zip(argv[4::2], argv[5::2]))
@@ -97,7 +97,7 @@ def test_urdf_joint_reproduces_the_transform():
     rng = np.random.default_rng(4)
     T = _random_pose(rng)
     rec = result.TransformRecord("X", "sensor_hand", "tracker", T)
-    joint = ET.fromstring(result.urdf_joint_snippet(rec))
+    joint = ET.fromstring(result_text.urdf_joint_snippet(rec))
     assert joint.tag == "joint" and joint.get("type") == "fixed"
     assert joint.find("parent").get("link") == "sensor_hand"
     assert joint.find("child").get("link") == "tracker"

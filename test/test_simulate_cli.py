@@ -22,8 +22,8 @@ import pytest
 from axbycz_calib.apps import simulate as simulate_cli
 from axbycz_calib.core.lie import pose_from_pq
 from axbycz_calib.ros.domain import claim_domain
-from axbycz_calib.sim.truth import load_truth
 from axbycz_calib.sim.paper import TRUTH_TABLE_I
+from axbycz_calib.sim.truth import load_truth
 
 FAST = ["--move-time", "0.6", "--settle-time", "0.3", "--dwell-time", "0.6", "--max-joint-speed", "1000"]
 CLI = [sys.executable, "-m", "axbycz_calib.apps.simulate"]

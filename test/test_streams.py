@@ -22,9 +22,9 @@ from axbycz_calib.sim.recording import write_bag
 from axbycz_calib.sim.settings import StreamSettings
 from axbycz_calib.sim.truth import load_truth, write_truth
 
-IDEAL = dict(noise=None, robot_jitter_rot=0.0, robot_jitter_trans=0.0,
-             tracker_jitter_rot=0.0, tracker_jitter_trans=0.0)
-FAST = dict(move_time=0.6, settle_time=0.3, dwell_time=0.6, max_joint_speed=20.0)
+IDEAL = {"noise": None, "robot_jitter_rot": 0.0, "robot_jitter_trans": 0.0,
+         "tracker_jitter_rot": 0.0, "tracker_jitter_trans": 0.0}
+FAST = {"move_time": 0.6, "settle_time": 0.3, "dwell_time": 0.6, "max_joint_speed": 20.0}
 
 
 def _read(path: Path) -> dict[str, list]:
@@ -165,7 +165,8 @@ def test_truth_file_round_trip_and_configurations(ideal_bag, tmp_path):
 
 
 def test_custom_truth_is_used(tmp_path):
-    X = pose_from_pq(np.array([0.01, -0.02, 0.15]), np.array([0.1, 0.2, 0.3, 0.9]) / np.linalg.norm([0.1, 0.2, 0.3, 0.9]))
+    q = np.array([0.1, 0.2, 0.3, 0.9])
+    X = pose_from_pq(np.array([0.01, -0.02, 0.15]), q / np.linalg.norm(q))
     truth = (X, TRUTH_TABLE_I[1], TRUTH_TABLE_I[2])
     s = StreamSettings(configurations=2, seed=1, truth=truth, **IDEAL, **FAST)
     plan, streams, _ = st.generate(s)

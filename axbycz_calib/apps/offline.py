@@ -249,7 +249,7 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
 
 
 def _paste_lines(record: Any) -> list[str]:
-    from axbycz_calib.io.result import static_transform_publisher_command, urdf_joint_snippet
+    from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 
     lines = ["", "static_transform_publisher:"]
     for key in ("Y", "X", "Z"):

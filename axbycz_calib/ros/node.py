@@ -38,7 +38,7 @@ from typing import Any
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
 from axbycz_calib.data import params as P
-from axbycz_calib.io.result import summary_line
+from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.ros.tftree import TfTree
 
 __all__ = ["CalibrationNode", "main", "NODE_NAME", "TfTree", "summary_line"]

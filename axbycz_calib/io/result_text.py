@@ -1,0 +1,78 @@
+"""A calibration result as text a person reads or pastes: the one-line summary of a
+successful ``~/calibrate``, the ``ros2 run tf2_ros static_transform_publisher`` line and
+the URDF fixed joint of a transform (the record itself is `result`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from axbycz_calib.io.result import TransformRecord, rpy_deg
+
+__all__ = ["static_transform_publisher_command", "summary_line", "urdf_joint_snippet"]
+
+
+def _num(x: float) -> str:
+    """Shortest repr that round-trips (no loss pasting the line into a launch file)."""
+    s = repr(float(x))
+    return "0.0" if s == "-0.0" else s
+
+
+def static_transform_publisher_command(rec: TransformRecord) -> str:
+    """The `ros2 run tf2_ros static_transform_publisher` line publishing this transform."""
+    p, q = rec.pose_pq()
+    return (
+        "ros2 run tf2_ros static_transform_publisher"
+        f" --x {_num(p[0])} --y {_num(p[1])} --z {_num(p[2])}"
+        f" --qx {_num(q[0])} --qy {_num(q[1])} --qz {_num(q[2])} --qw {_num(q[3])}"
+        f" --frame-id {rec.parent} --child-frame-id {rec.child}"
+    )
+
+
+def urdf_joint_snippet(rec: TransformRecord, name: str | None = None) -> str:
+    """A URDF fixed joint placing the child frame in the parent frame (rpy in rad)."""
+    p = rec.matrix[:3, 3]
+    rpy = np.radians(rpy_deg(rec.matrix))
+    name = name or f"{rec.parent}_to_{rec.child}"
+    xyz = " ".join(_num(v) for v in p)
+    rpy_s = " ".join(_num(v) for v in rpy)
+    return (
+        f'<joint name="{name}" type="fixed">\n'
+        f'  <parent link="{rec.parent}"/>\n'
+        f'  <child link="{rec.child}"/>\n'
+        f'  <origin xyz="{xyz}" rpy="{rpy_s}"/>\n'
+        f"</joint>"
+    )
+
+
+def _fmt3(values: Sequence[float], fmt: str) -> str:
+    return "[" + ", ".join(format(float(v), fmt) for v in values) + "]"
+
+
+def summary_line(record: Any) -> str:
+    """The one-line answer of a successful ``~/calibrate``: X, Y, Z in mm and deg (rpy),
+    residual RMS, inliers n/m, 1-sigma."""
+    parts = []
+    for key in ("X", "Y", "Z"):
+        tr = record.transforms[key]
+        t_mm = tr.matrix[:3, 3] * 1000.0
+        rpy = rpy_deg(tr.matrix)
+        sig = ""
+        if tr.sigma_rotation is not None and tr.sigma_translation is not None:
+            sig = f" (1-sigma {tr.sigma_translation * 1000:.2f} mm, {math.degrees(tr.sigma_rotation):.3f} deg)"
+        parts.append(
+            f"{key} {tr.description} {tr.parent}->{tr.child}: t {_fmt3(t_mm, '.2f')} mm, "
+            f"rpy {_fmt3(rpy, '.3f')} deg{sig}"
+        )
+    res = record.residuals
+    rms = (
+        f"residual RMS {math.degrees(res.get('rotation_rms', float('nan'))):.3f} deg, "
+        f"{res.get('translation_rms', float('nan')) * 1000:.2f} mm"
+    )
+    return (
+        f"calibrated: {'; '.join(parts)}; {rms}; inliers {record.inliers}/{record.samples_used}"
+    )
