@@ -12,11 +12,15 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- rosbags, apsw and mcap have no rosdep key: pip installs them from setup.py's
+       install_requires (rosbags>=0.11.9,<0.12, apsw, mcap). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -15,7 +15,22 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
     python_requires=">=3.10",
-    install_requires=["numpy", "scipy", "pyyaml", "mcap", "rosbags", "tqdm", "matplotlib"],
+    # Every package the code imports directly (rclpy and the ROS message packages: the "ros"
+    # extra, or a ROS 2 install). rosbags: the bag reader and writer, within the minor
+    # release tested (io/bag_writer.py's fast MCAP path further checks the exact version at
+    # run time and falls back to rosbags' public Writer on any other); apsw: the .db3
+    # salvage of a damaged bag (rosbags needs it too); mcap: reading a damaged MCAP file
+    # without its index; matplotlib: the report PNG; tqdm: the replay's progress bar.
+    install_requires=[
+        "numpy",
+        "scipy",
+        "pyyaml",
+        "rosbags>=0.11.9,<0.12",
+        "apsw",
+        "mcap",
+        "tqdm",
+        "matplotlib",
+    ],
     extras_require={
         "ros": [
             "ros-jazzy-rclpy[fastrtps]==7.1.6",
