@@ -11,11 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.core.lie import exp_so3, make_pose, pq_from_pose
+from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.io.bag import POSE_STAMPED, BagError, PoseBagReader
 from axbycz_calib.io.bag_writer import BagWriter, write_tf_static
-from axbycz_calib.io.cdr import decode_pose_stamped, encode_pose_stamped
+from axbycz_calib.io.cdr import decode_pose_stamped, encode_pose_stamped, pose_input_from_cdr
+from axbycz_calib.io.result import TransformRecord
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
 FRAMES = {"A": "sensor_base", "B": "tracker", "C": "marker_base"}
@@ -52,8 +57,6 @@ float64 w 1
 
 
 def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -75,8 +78,6 @@ def make_messages(n_per_robot=300, seed=0):
 
 def write_rosbags(path, messages, storage="mcap"):
     """rosbags' own Writer and serializer (not bag.py's encoder)."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
     ts = _typestore()
     T = ts.types
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
@@ -101,10 +102,10 @@ def write_rosbags(path, messages, storage="mcap"):
 
 def write_mcap_ros2(path, messages):
     """The independent writer: mcap + mcap_ros2.writer, messages as plain dicts."""
-    from mcap_ros2.writer import Writer
+    from mcap_ros2.writer import Writer as McapRos2Writer
 
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = McapRos2Writer(f)
         schema = w.register_msgdef(POSE_STAMPED, POSE_STAMPED_MSGDEF)
         for key, stamp, log, frame, p, q in messages:
             w.write_message(
@@ -177,9 +178,6 @@ def test_codec_matches_rosbags_bit_for_bit(frame):
 
 @pytest.mark.parametrize("frame", ["", "base", "x" * 13])
 def test_pose_input_fast_path_equals_msgs_conversion(frame):
-    from axbycz_calib.data.msgs import pose_input_from_msg
-    from axbycz_calib.io.cdr import pose_input_from_cdr
-
     ts = _typestore()
     rng = np.random.default_rng(3)
     for _ in range(200):
@@ -408,8 +406,6 @@ def test_tf_static_is_readable_by_an_independent_reader(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from axbycz_calib.io.result import TransformRecord
-
     def read_ros2_messages(name):
         with open(name, "rb") as f:
             return [
@@ -440,8 +436,6 @@ def test_tf_static_is_readable_by_an_independent_reader(tmp_path):
         assert [t.x, t.y, t.z] == p.tolist()
         assert [r.x, r.y, r.z, r.w] == q.tolist()
     # ... and by rosbags, as a bare MCAP file.
-    from rosbags.highlevel import AnyReader
-
     with AnyReader([path]) as r:
         assert {c.topic: c.msgtype for c in r.connections} == {"/tf_static": "tf2_msgs/msg/TFMessage"}
     # Writing again replaces the file.

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rosbags.highlevel import AnyReader
 
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, pq_from_pose
 from axbycz_calib.core.solver import fisher_covariance
@@ -186,8 +188,6 @@ def _rewritten(sim, how: str) -> Path:
 def _rewrite(src: Path, dst: Path, how: str) -> Path:
     """Every message of `src` re-written by mcap_ros2's writer (how="mcap_ros2") or by
     rosbags into sqlite3 (how="db3"), same topics, stamps, values and log times."""
-    from rosbags.highlevel import AnyReader
-
     rows = []
     with AnyReader([src]) as r:
         for conn, t, raw in r.messages(r.connections):
@@ -338,8 +338,6 @@ def test_db3_damaged_beyond_repair_fails_naming_the_file(sim, tmp_path):
     ],
 )
 def test_bad_usage_exits_2_with_one_line(sim, tmp_path, args, pattern):
-    import re
-
     (tmp_path / "prev.yaml").write_text("[broken")
     (tmp_path / "params.yaml").write_text("axbycz_calibration:\n  ros__parameters:\n    sync_tolerence: 0.02\n")
     subst = {"BAG": sim["bag"], "PREV": tmp_path / "prev.yaml", "PARAMS": tmp_path / "params.yaml"}

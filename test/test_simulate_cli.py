@@ -18,9 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.apps import simulate as simulate_cli
-from axbycz_calib.core.lie import pose_from_pq
+from axbycz_calib.core.lie import invert, pose_from_pq, rotation_angle
+from axbycz_calib.io import result
+from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.ros.domain import claim_domain
 from axbycz_calib.sim.paper import TRUTH_TABLE_I
 from axbycz_calib.sim.truth import load_truth
@@ -96,8 +100,6 @@ def test_bag_and_truth_beside_it(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "messages/s" in text and str(out) in text
     truth = tmp_path / "sim_truth.yaml"
-    from axbycz_calib.io import result
-
     rec = result.read_result(truth)
     for k, T in zip("XYZ", TRUTH_TABLE_I):
         assert np.abs(rec.transforms[k].matrix - T).max() < 1e-12
@@ -106,8 +108,6 @@ def test_bag_and_truth_beside_it(tmp_path, capsys):
     assert sum(rec.extra["configurations"]["outlier"]) == 1
     streams = rec.extra["streams"]
     assert streams["messages_total"] == sum(streams["messages"].values())
-    from rosbags.highlevel import AnyReader
-
     with AnyReader([out]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts == {sim["topics"][k]: streams["messages"][k] for k in "ABC"}
@@ -122,8 +122,6 @@ def test_custom_truth_flags_and_truth_file_round_trip(tmp_path):
                               "--truth-x", "10,-20,150,1,2,90", "--truth-out", str(tmp_path / "a.yaml")] + FAST) == 0
     X, Y, Z = load_truth(tmp_path / "a.yaml")
     np.testing.assert_allclose(X[:3, 3], [0.010, -0.020, 0.150], atol=1e-15)
-    from axbycz_calib.io.result import rpy_deg
-
     np.testing.assert_allclose(rpy_deg(X), [1, 2, 90], atol=1e-9)
     assert np.abs(Y - TRUTH_TABLE_I[1]).max() < 1e-15
     # --truth reads it back: the second bag is generated with exactly the same truth.
@@ -132,7 +130,6 @@ def test_custom_truth_flags_and_truth_file_round_trip(tmp_path):
                               "--truth", str(tmp_path / "a.yaml")] + FAST) == 0
     X2, _, _ = load_truth(tmp_path / "b_truth.yaml")
     assert np.abs(X2 - X).max() < 1e-12
-    from rosbags.highlevel import AnyReader
 
     def tracker(path):
         with AnyReader([path]) as r:
@@ -161,8 +158,6 @@ def test_params_file_and_name_flags(tmp_path):
     out = tmp_path / "p.mcap"
     assert simulate_cli.main(["--out", str(out), "--configurations", "1", "--quiet", "--params", str(params),
                               "--sensor-topic", "/left/pose", "--marker-base-frame", "right_base"] + FAST) == 0
-    from rosbags.highlevel import AnyReader
-
     with AnyReader([out]) as r:
         frames = {}
         for conn, _, raw in r.messages():
@@ -176,8 +171,6 @@ def test_messages_option_writes_exactly_n(tmp_path, capsys):
     assert simulate_cli.main(["--out", str(out), "--messages", "20000", "--quiet"]) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert "wrote 20000 messages" in line
-    from rosbags.highlevel import AnyReader
-
     with AnyReader([out]) as r:
         assert sum(c.msgcount for c in r.connections) == 20000
 
@@ -233,8 +226,6 @@ def live_env(ros_env):
 
 
 def _raw_by_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    from rosbags.highlevel import AnyReader
-
     out: dict[str, list] = {}
     with AnyReader([path]) as reader:
         for conn, log_ns, raw in reader.messages():
@@ -271,8 +262,6 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
     recorded = _raw_by_topic(rec)
     truth = load_truth(tmp_path / "live_truth.yaml")
     assert all(np.abs(a - b).max() < 1e-12 for a, b in zip(truth, TRUTH_TABLE_I))
-    from axbycz_calib.io import result
-
     doc = result.read_result(tmp_path / "live_truth.yaml").extra
     per_pass = doc["streams"]["messages_per_pass"]
     sim_s = doc["simulator"]
@@ -283,8 +272,6 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
         assert len(recorded[topic]) == per_pass[key]
     # Stamps run at the nominal rates in simulated time; the wall clock ran `rate` times
     # faster: the whole pass cannot have been published faster than duration / rate.
-    from rosbags.typesys import Stores, get_typestore
-
     ts = get_typestore(Stores.ROS2_JAZZY)
     for topic, hz in ((topics[0], sim_s["robot_rate_hz"]), (topics[1], sim_s["robot_rate_hz"])):
         stamps = np.array([(lambda m: m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)(
@@ -318,8 +305,6 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
                 p, o = m.pose.position, m.pose.orientation
                 picked[key] = pose_from_pq(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]))
                 break
-    from axbycz_calib.core.lie import invert, rotation_angle
-
     E = invert(picked["A"] @ X @ picked["B"]) @ (Y @ picked["C"] @ Z)
     assert rotation_angle(E[:3, :3]) < math.radians(0.25 + 0.5 + 0.25 + 0.1)
 

@@ -6,18 +6,23 @@ Real bags written by rosbags and read back by rosbags' AnyReader (and the indepe
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.lie import invert, pose_from_pq, rotation_angle
+from axbycz_calib.core.lie import invert, log_so3, pose_from_pq, rotation_angle
+from axbycz_calib.io import bag_writer, result
 from axbycz_calib.io.cdr import encode_pose_stamped_array
 from axbycz_calib.sim import streams as st
-from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, ViewLimits, in_view, sample_joint_pairs
+from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, ViewLimits, in_view, puma560_fk, sample_joint_pairs
 from axbycz_calib.sim.recording import write_bag
 from axbycz_calib.sim.settings import StreamSettings
 from axbycz_calib.sim.truth import load_truth, write_truth
@@ -29,9 +34,6 @@ FAST = {"move_time": 0.6, "settle_time": 0.3, "dwell_time": 0.6, "max_joint_spee
 
 def _read(path: Path) -> dict[str, list]:
     """topic -> list of (log_ns, stamp_ns, frame_id, position (3,), quaternion (4,), raw bytes)."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
     out: dict[str, list] = {}
     with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         for conn, log_ns, raw in reader.messages():
@@ -67,8 +69,6 @@ def ideal_bag(tmp_path_factory):
 
 
 def test_cdr_is_byte_identical_to_rosbags():
-    from rosbags.typesys import Stores, get_typestore
-
     ts = get_typestore(Stores.ROS2_JAZZY)
     T = ts.types
     rng = np.random.default_rng(0)
@@ -137,8 +137,6 @@ def test_noise_free_dwell_poses_close_the_loop(ideal_bag):
 
 
 def test_truth_file_round_trip_and_configurations(ideal_bag, tmp_path):
-    from axbycz_calib.io import result
-
     path, plan, summary, msgs = ideal_bag
     truth = tmp_path / "t.yaml"
     write_truth(truth, plan, {"note": "x"}, source_bag=str(path))
@@ -177,10 +175,6 @@ def test_custom_truth_is_used(tmp_path):
     path = tmp_path / "t.json"
     write_truth(tmp_path / "t.yaml", plan)
     # JSON is YAML: a truth file converted to JSON loads the same.
-    import json
-
-    import yaml
-
     path.write_text(json.dumps(yaml.safe_load((tmp_path / "t.yaml").read_text())))
     assert np.abs(load_truth(path)[0] - X).max() < 1e-12
 
@@ -207,8 +201,6 @@ def test_noise_is_per_configuration_and_at_the_injected_level():
             T1 = pose_from_pq(noisy[key].position[m1], noisy[key].quaternion[m1])
             # Error in the paper's form: R_noisy = R Exp(w) (eq. 67), t_noisy = t + v (eq. 68).
             Rerr = np.swapaxes(T0[:, :3, :3], 1, 2) @ T1[:, :3, :3]
-            from axbycz_calib.core.lie import log_so3
-
             w = log_so3(Rerr)
             v = T1[:, :3, 3] - T0[:, :3, 3]
             # The error of a still window averages to the configuration's error, not to zero.
@@ -358,8 +350,6 @@ def test_existing_output_refused_and_nothing_left_on_error(tmp_path):
 def test_view_rejection_and_unreachable_view():
     s = StreamSettings(configurations=10, seed=1, **IDEAL, **FAST)
     plan = st.make_plan(s)
-    from axbycz_calib.sim.paper import puma560_fk
-
     B = st._b_true(puma560_fk(plan.q["A"]), puma560_fk(plan.q["C"]), TRUTH_TABLE_I)
     assert in_view(B, s.view).all()
     p = B[:, :3, 3]
@@ -384,8 +374,6 @@ def test_bulk_writer_reproduces_rosbags_writer_byte_for_byte(tmp_path):
 def test_other_rosbags_version_falls_back_to_the_public_writer(tmp_path, monkeypatch):
     # The fast path patches private rosbags internals: on any rosbags release but the one
     # it was written against, every message goes through the public Writer.write instead.
-    from axbycz_calib.io import bag_writer
-
     s = StreamSettings(configurations=40, seed=12, robot_rate=500.0, dropout=0.3, time_offset=0.05, **FAST)
     if bag_writer.ROSBAGS_VERSION == bag_writer.FAST_PATH_ROSBAGS:
         with bag_writer.BagWriter(tmp_path / "probe_fast.mcap") as w:

@@ -29,10 +29,17 @@ import tempfile
 import time
 from pathlib import Path
 
+from rosbags.highlevel import AnyReader
+
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.io.bag import PoseBagReader
+from axbycz_calib.io.cdr import typestore
+from axbycz_calib.sim.recording import write_bag
+from axbycz_calib.sim.settings import StreamSettings, messages_per_configuration
+
 
 def _settings_for(messages: int, seed: int = 1):
-    from axbycz_calib.sim.settings import StreamSettings, messages_per_configuration
-
     base = StreamSettings(seed=seed)
     per = messages_per_configuration(base)
     configs = int(messages / per * 1.15) + 2  # out-of-view time makes a little less
@@ -40,8 +47,6 @@ def _settings_for(messages: int, seed: int = 1):
 
 
 def make_bag(path: Path, messages: int) -> Path:
-    from axbycz_calib.sim.recording import write_bag
-
     t = time.perf_counter()
     _, summary = write_bag(path, _settings_for(messages))
     dt = time.perf_counter() - t
@@ -65,13 +70,6 @@ def measure(rows, repeats: int) -> dict[str, tuple[float, float]]:
 
 
 def throughput(bag: Path, repeats: int) -> None:
-    from rosbags.highlevel import AnyReader
-
-    from axbycz_calib.data.params import Settings
-    from axbycz_calib.data.pipeline import Pipeline
-    from axbycz_calib.io.bag import PoseBagReader
-    from axbycz_calib.io.cdr import typestore
-
     settings = Settings.from_params({"max_samples": 1_000_000})
     topics = settings.topics
     typestore()  # built once; not part of any timing

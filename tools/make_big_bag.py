@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from axbycz_calib.apps.simulate import main as simulate
+
 #: Bytes per message in an uncompressed rosbags MCAP of the simulator's three topics
 #: (measured: 14 490 445 bytes / 110 565 messages; record + payload + chunk index).
 BYTES_PER_MESSAGE = 131.1
@@ -48,8 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     sim_argv = ["--out", args.out, "--messages", str(n), "--seed", str(args.seed), "--quiet"]
     if args.force:
         sim_argv.append("--force")
-    from axbycz_calib.apps.simulate import main as simulate
-
     t0 = time.perf_counter()
     rc = simulate(sim_argv + extra)
     if rc == 0:
