@@ -21,6 +21,9 @@ poses and ``streams`` uses the joint angles to plan moves (and ``in_view`` per m
 Units are SI (m, rad) throughout; poses are (m, 4, 4) float64, T_parent_child:
 A = T_sensorbase_hand, X = T_hand_tracker, B = T_tracker_marker, Y = T_sensorbase_markerbase,
 C = T_markerbase_flange, Z = T_flange_marker.
+
+About 570 lines, one idea: Section III's simulation, each piece next to the table or
+equation it reproduces (its names are imported across the tests and the benchmark).
 """
 
 from __future__ import annotations
