@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rosbags.highlevel import AnyReader
 
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, pq_from_pose
 from axbycz_calib.core.residuals import fisher_covariance
@@ -23,7 +25,9 @@ from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io import result as result_mod
-from axbycz_calib.io.bag import PoseBagReader, PoseBagWriter
+from axbycz_calib.io import result_text
+from axbycz_calib.io.bag import PoseBagReader
+from axbycz_calib.io.bag_writer import BagWriter
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
 
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
@@ -115,7 +119,7 @@ def test_summary_names_every_required_figure(sim):
     for key in "XYZ":
         t = rec.transforms[key]
         assert f"+- {t.sigma_translation * 1000:.3f} mm" in out
-        assert result_mod.static_transform_publisher_command(t) in out
+        assert result_text.static_transform_publisher_command(t) in out
         assert f'<joint name="{t.parent}_to_{t.child}" type="fixed">' in out
     # --previous against the truth: the movement is the estimation error, in sigmas.
     assert f"Change since {sim['truth']}:" in out
@@ -131,8 +135,9 @@ def test_result_file_schema(sim):
     assert doc["method"] == "joint" and doc["package_version"]
     tx = doc["transforms"]["X"]
     assert (tx["parent_frame"], tx["child_frame"]) == ("sensor_hand", "tracker")
-    assert (doc["transforms"]["Y"]["parent_frame"], doc["transforms"]["Y"]["child_frame"]) == ("sensor_base", "marker_base")
-    assert (doc["transforms"]["Z"]["parent_frame"], doc["transforms"]["Z"]["child_frame"]) == ("marker_flange", "marker")
+    tf = doc["transforms"]
+    assert (tf["Y"]["parent_frame"], tf["Y"]["child_frame"]) == ("sensor_base", "marker_base")
+    assert (tf["Z"]["parent_frame"], tf["Z"]["child_frame"]) == ("marker_flange", "marker")
     assert doc["extra"]["replay"]["messages"] == sim["counts"]
     assert set(doc["residuals"]) >= {"rotation_rms_deg", "translation_rms_mm"}
 
@@ -175,21 +180,20 @@ def test_report_png(sim):
 def _rewritten(sim, how: str) -> Path:
     """The simulated bag re-written by `how`, made once per module."""
     if how not in sim["rewritten"]:
-        sim["rewritten"][how] = _rewrite(sim["bag"], sim["dir"] / ("other.mcap" if how == "mcap_ros2" else "other_db3"), how)
+        dst = sim["dir"] / ("other.mcap" if how == "mcap_ros2" else "other_db3")
+        sim["rewritten"][how] = _rewrite(sim["bag"], dst, how)
     return sim["rewritten"][how]
 
 
 def _rewrite(src: Path, dst: Path, how: str) -> Path:
     """Every message of `src` re-written by mcap_ros2's writer (how="mcap_ros2") or by
     rosbags into sqlite3 (how="db3"), same topics, stamps, values and log times."""
-    from rosbags.highlevel import AnyReader
-
     rows = []
     with AnyReader([src]) as r:
         for conn, t, raw in r.messages(r.connections):
             rows.append((conn.topic, t, r.deserialize(raw, conn.msgtype)))
     if how == "db3":
-        with PoseBagWriter(dst, storage="sqlite3") as w:
+        with BagWriter(dst, storage="sqlite3") as w:
             for topic, t, m in rows:
                 p, o = m.pose.position, m.pose.orientation
                 w.add(topic, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id,
@@ -251,7 +255,7 @@ def test_missing_topic(sim):
 
 def test_wrong_message_type(tmp_path):
     path = tmp_path / "wrong"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         w.add(TOPICS["A"], 10**18, "sensor_base", (0, 0, 0), (0, 0, 0, 1))
         w.add(TOPICS["C"], 10**18, "marker_base", (0, 0, 0), (0, 0, 0, 1))
         w.add_raw(TOPICS["B"], "geometry_msgs/msg/TransformStamped", 10**18, b"")
@@ -263,7 +267,7 @@ def test_wrong_message_type(tmp_path):
 
 def test_empty_bag(tmp_path):
     path = tmp_path / "empty"
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         for topic in TOPICS.values():
             w.connection(topic)
     code, _, err = run_cli(path)
@@ -324,16 +328,16 @@ def test_db3_damaged_beyond_repair_fails_naming_the_file(sim, tmp_path):
     [
         (["/nonexistent/bag.mcap"], r"/nonexistent/bag\.mcap: no such file or directory"),
         (["BAG", "--start", "20", "--end", "10"], r"--end 10\.0 must be after --start 20\.0"),
-        (["BAG", "--output", "/nonexistent/dir/r.yaml"], r"--output /nonexistent/dir/r\.yaml: folder /nonexistent/dir does not exist"),
+        (["BAG", "--output", "/nonexistent/dir/r.yaml"],
+         r"--output /nonexistent/dir/r\.yaml: folder /nonexistent/dir does not exist"),
         (["BAG", "--set", "min_samples=two"], r"parameter 'min_samples' must be an integer"),
         (["BAG", "--set", "capture_mode=manual"], r"capture_mode 'manual' needs the node's ~/capture service"),
         (["BAG", "--previous", "PREV"], r"not valid YAML"),
-        (["BAG", "--params", "PARAMS"], r"params\.yaml: unknown parameter 'sync_tolerence' \(did you mean 'sync_tolerance'\?\)"),
+        (["BAG", "--params", "PARAMS"],
+         r"params\.yaml: unknown parameter 'sync_tolerence' \(did you mean 'sync_tolerance'\?\)"),
     ],
 )
 def test_bad_usage_exits_2_with_one_line(sim, tmp_path, args, pattern):
-    import re
-
     (tmp_path / "prev.yaml").write_text("[broken")
     (tmp_path / "params.yaml").write_text("axbycz_calibration:\n  ros__parameters:\n    sync_tolerence: 0.02\n")
     subst = {"BAG": sim["bag"], "PREV": tmp_path / "prev.yaml", "PARAMS": tmp_path / "params.yaml"}
@@ -367,7 +371,7 @@ def _dwell_bag(path: Path, A, B, C, dwell=1.4, robot_rate=100.0, tracker_rate=30
             for k in range(int(dwell * rate)):
                 rows.append((start + int(k * 1e9 / rate) + (7 if key == "B" else 0), key, frame, p, q))
     rows.sort(key=lambda r: r[0])
-    with PoseBagWriter(path) as w:
+    with BagWriter(path) as w:
         for t, key, frame, p, q in rows:
             w.add(TOPICS[key], t, frame, p, q)
     return path

@@ -46,9 +46,11 @@ from axbycz_calib.data.params import Settings, load_params_file
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io import result as result_mod
-from axbycz_calib.io.bag import PoseBagReader, write_tf_static
+from axbycz_calib.io.bag import PoseBagReader
+from axbycz_calib.io.bag_writer import write_tf_static
 from axbycz_calib.io.report import observability_lines, write_report
-from axbycz_calib.io.result import rpy_deg, static_transform_publisher_command, urdf_joint_snippet
+from axbycz_calib.io.result import rpy_deg
+from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 

@@ -1,6 +1,9 @@
 """The calibration result file: its YAML schema (shared by the node, the offline replay and
-the simulator's ground truth), reading and writing it, and the two ways a user pastes a
-result into a robot setup (a `static_transform_publisher` line, a URDF fixed joint).
+the simulator's ground truth), the record it holds, reading and writing it, and comparing
+two results (how far X, Y, Z moved, in sigmas). The forms a person reads or pastes -- the
+one-line summary, the `static_transform_publisher` line, the URDF joint -- are
+`result_text`. About 550 lines: the writer (`to_dict`) and the reader (`from_dict`) of the
+schema stay side by side so that they change together, field by field.
 
 Schema (version 1), documented for users in docs/OFFLINE.md::
 
@@ -38,11 +41,13 @@ human-facing fields whose names say so (``*_deg``, ``*_mm``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -70,9 +75,6 @@ __all__ = [
     "write_result",
     "read_result",
     "rpy_deg",
-    "summary_line",
-    "static_transform_publisher_command",
-    "urdf_joint_snippet",
     "compare",
     "format_comparison",
     "package_version",
@@ -106,8 +108,6 @@ _COV_BLOCK = {"X": 0, "Y": 6, "Z": 12}
 def package_version() -> str:
     """Installed version of axbycz_calib, or "unknown" when run from a bare checkout."""
     try:
-        from importlib.metadata import version
-
         return version("axbycz_calib")
     except Exception:  # noqa: BLE001 - metadata missing is not an error for a result file
         return "unknown"
@@ -463,10 +463,8 @@ def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
-        except OSError:
-            pass
         raise
     return path
 
@@ -485,39 +483,6 @@ def read_result(path: str | os.PathLike[str]) -> ResultRecord:
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise InputError(f"{path}: not valid YAML{where}") from None
     return from_dict(doc, str(path))
-
-
-def _num(x: float) -> str:
-    """Shortest repr that round-trips (no loss pasting the line into a launch file)."""
-    s = repr(float(x))
-    return "0.0" if s == "-0.0" else s
-
-
-def static_transform_publisher_command(rec: TransformRecord) -> str:
-    """The `ros2 run tf2_ros static_transform_publisher` line publishing this transform."""
-    p, q = rec.pose_pq()
-    return (
-        "ros2 run tf2_ros static_transform_publisher"
-        f" --x {_num(p[0])} --y {_num(p[1])} --z {_num(p[2])}"
-        f" --qx {_num(q[0])} --qy {_num(q[1])} --qz {_num(q[2])} --qw {_num(q[3])}"
-        f" --frame-id {rec.parent} --child-frame-id {rec.child}"
-    )
-
-
-def urdf_joint_snippet(rec: TransformRecord, name: str | None = None) -> str:
-    """A URDF fixed joint placing the child frame in the parent frame (rpy in rad)."""
-    p = rec.matrix[:3, 3]
-    rpy = np.radians(rpy_deg(rec.matrix))
-    name = name or f"{rec.parent}_to_{rec.child}"
-    xyz = " ".join(_num(v) for v in p)
-    rpy_s = " ".join(_num(v) for v in rpy)
-    return (
-        f'<joint name="{name}" type="fixed">\n'
-        f'  <parent link="{rec.parent}"/>\n'
-        f'  <child link="{rec.child}"/>\n'
-        f'  <origin xyz="{xyz}" rpy="{rpy_s}"/>\n'
-        f"</joint>"
-    )
 
 
 @dataclass
@@ -592,34 +557,3 @@ def format_comparison(movements: Sequence[Movement], previous_name: str = "previ
         if m.frames_changed:
             lines.append(f"    note: {m.frames_changed}")
     return lines
-
-
-# ------------------------------------------------------------ one-line summary
-
-def _fmt3(values: Sequence[float], fmt: str) -> str:
-    return "[" + ", ".join(format(float(v), fmt) for v in values) + "]"
-
-
-def summary_line(record: Any) -> str:
-    """The one-line answer of a successful ``~/calibrate``: X, Y, Z in mm and deg (rpy),
-    residual RMS, inliers n/m, 1-sigma."""
-    parts = []
-    for key in ("X", "Y", "Z"):
-        tr = record.transforms[key]
-        t_mm = tr.matrix[:3, 3] * 1000.0
-        rpy = rpy_deg(tr.matrix)
-        sig = ""
-        if tr.sigma_rotation is not None and tr.sigma_translation is not None:
-            sig = f" (1-sigma {tr.sigma_translation * 1000:.2f} mm, {math.degrees(tr.sigma_rotation):.3f} deg)"
-        parts.append(
-            f"{key} {tr.description} {tr.parent}->{tr.child}: t {_fmt3(t_mm, '.2f')} mm, "
-            f"rpy {_fmt3(rpy, '.3f')} deg{sig}"
-        )
-    res = record.residuals
-    rms = (
-        f"residual RMS {math.degrees(res.get('rotation_rms', float('nan'))):.3f} deg, "
-        f"{res.get('translation_rms', float('nan')) * 1000:.2f} mm"
-    )
-    return (
-        f"calibrated: {'; '.join(parts)}; {rms}; inliers {record.inliers}/{record.samples_used}"
-    )

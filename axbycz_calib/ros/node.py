@@ -64,7 +64,7 @@ from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore, write_samples_file
 from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
-from axbycz_calib.io.result import summary_line
+from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
 from axbycz_calib.ros.tftree import TfTree
 

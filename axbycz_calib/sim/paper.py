@@ -21,6 +21,9 @@ poses and ``streams`` uses the joint angles to plan moves (and ``in_view`` per m
 Units are SI (m, rad) throughout; poses are (m, 4, 4) float64, T_parent_child:
 A = T_sensorbase_hand, X = T_hand_tracker, B = T_tracker_marker, Y = T_sensorbase_markerbase,
 C = T_markerbase_flange, Z = T_flange_marker.
+
+About 570 lines, one idea: Section III's simulation, each piece next to the table or
+equation it reproduces (its names are imported across the tests and the benchmark).
 """
 
 from __future__ import annotations
@@ -28,15 +31,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose
-
-if TYPE_CHECKING:  # pragma: no cover - import only for the type checker
-    from axbycz_calib.core.residuals import NoiseModel
+from axbycz_calib.core.residuals import NoiseModel
 
 __all__ = [
     "PUMA560_DH",
@@ -217,7 +217,7 @@ PAPER_NOISE: dict[str, NoiseLevel] = {
     "high": NoiseLevel(0.25 * _DEG, 1.0 * _MM, 0.5 * _DEG, 2.0 * _MM, 0.25 * _DEG, 1.0 * _MM, "high"),
 }
 
-LevelLike = Union[str, NoiseLevel, None]
+LevelLike = str | NoiseLevel | None
 
 
 def resolve_level(level: LevelLike) -> NoiseLevel | None:
@@ -242,8 +242,6 @@ def noise_model(level: LevelLike) -> NoiseModel:
     (R_true Exp(w), the measured frame's own axes); translation noise is added in the
     parent frame (eq. 67-68).
     """
-    from axbycz_calib.core.residuals import NoiseModel  # solver imports numpy/scipy only; kept lazy for import order
-
     lv = resolve_level(level)
     if lv is None:
         lv = PAPER_NOISE["high"].scaled(0.0)
