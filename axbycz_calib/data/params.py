@@ -21,8 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.data.param_table import (
@@ -38,6 +36,7 @@ from axbycz_calib.data.param_table import (
     validate_param,
     yaml_scalar,
 )
+from axbycz_calib.data.yaml_file import read_yaml
 
 __all__ = [
     "NODE_NAME",
@@ -263,18 +262,7 @@ def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
     with `Settings.from_params`); ROS built-ins such as use_sim_time are left out.
     """
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            text = f.read()
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read params file: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "syntax error"
-        raise CalibrationError(f"{path}: not valid YAML{where}: {problem}") from None
+    doc = read_yaml(path, "params file")
     if not isinstance(doc, dict):
         raise CalibrationError(
             f"{path}: expected a mapping '{NODE_NAME}: ros__parameters: ...', got {type(doc).__name__}"

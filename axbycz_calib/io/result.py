@@ -57,6 +57,7 @@ from scipy.spatial.transform import Rotation
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import pose_error, pose_from_pq, pq_from_pose
+from axbycz_calib.data.yaml_file import read_yaml
 
 __all__ = [
     "SCHEMA",
@@ -471,17 +472,7 @@ def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
 
 def read_result(path: str | os.PathLike[str]) -> ResultRecord:
     """Read a result file; InputError (one line, naming the file) when unreadable."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise InputError(f"{path}: cannot read result file: {err.strerror or err}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"{path}: not valid YAML{where}") from None
+    doc = read_yaml(path, "result file", InputError)
     return from_dict(doc, str(path))
 
 
