@@ -1,5 +1,5 @@
-# Parameters of node axbycz_calibration (generated from axbycz_calib/params.py; a test
-# checks this file lists exactly those parameters with their defaults).
+# Parameters of node axbycz_calibration (generated from axbycz_calib/data/param_table.py; a
+# test checks this file lists exactly those parameters with their defaults).
 # Used by the live node:  ros2 run axbycz_calib calibration_node --ros-args --params-file config/calibration.yaml
 # and by the replay:      axbycz_offline BAG --params config/calibration.yaml
 # Doubles must be written with a decimal point (10.0, not 10): ROS refuses an integer for a double.

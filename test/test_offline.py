@@ -394,7 +394,7 @@ def test_degenerate_data_exits_3_with_the_advice(tmp_path):
     assert f"Samples captured: {m}" in out
 
 
-# --- the capture policy and RANSAC, end to end (issue 3, section 4) ---------------------
+# --- the capture policy and RANSAC, end to end ---------------------------------------
 
 def _simulate(path: Path, *flags: str, configurations: int = 24, seed: int = 11) -> Path:
     p = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--out", str(path),

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the live node (issue 4, section 4): prints figures, asserts nothing.
+"""Benchmark of the live node: prints figures, asserts nothing.
 
 1. Intake: ``axbycz_simulate --live`` publishes the robots at 500 Hz and the tracker at
    100 Hz for --duration s (real time); the node's CPU use (utime + stime of its process

@@ -274,8 +274,8 @@ def yaml_scalar(value: Any) -> str:
 def params_yaml() -> str:
     """The text of config/calibration.yaml: every parameter, its default and its documentation."""
     lines = [
-        "# Parameters of node axbycz_calibration (generated from axbycz_calib/params.py; a test",
-        "# checks this file lists exactly those parameters with their defaults).",
+        "# Parameters of node axbycz_calibration (generated from axbycz_calib/data/param_table.py; a",
+        "# test checks this file lists exactly those parameters with their defaults).",
         "# Used by the live node:  ros2 run axbycz_calib calibration_node --ros-args "
         "--params-file config/calibration.yaml",
         "# and by the replay:      axbycz_offline BAG --params config/calibration.yaml",
