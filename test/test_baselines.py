@@ -9,6 +9,7 @@ import pytest
 from axbycz_calib.core import baselines as bl
 from axbycz_calib.core.errors import DegenerateDataError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
+from axbycz_calib.core.residuals import b_from
 
 
 def _random_poses(rng, n=None, rot=1.5, trans=0.5):
@@ -36,10 +37,10 @@ def scene():
     m = 20
     A1 = _random_poses(rng, m)
     C1 = np.repeat(_random_poses(rng)[None], m, axis=0)  # marker robot still
-    B1 = invert(A1 @ X) @ Y @ C1 @ Z
+    B1 = b_from(A1, C1, X, Y, Z)
     A2 = np.repeat(_random_poses(rng)[None], m, axis=0)  # sensor robot still
     C2 = _random_poses(rng, m)
-    B2 = invert(A2 @ X) @ Y @ C2 @ Z
+    B2 = b_from(A2, C2, X, Y, Z)
     return {"X": X, "Y": Y, "Z": Z, "set1": (A1, B1, C1), "set2": (A2, B2, C2), "rng": rng}
 
 
@@ -194,7 +195,7 @@ def test_groups_keep_pairs_within_each_acquisition(scene):
     A1, B1, C1 = scene["set1"]
     C1b = np.repeat(_random_poses(rng)[None], 15, axis=0)
     A1b = _random_poses(rng, 15)
-    B1b = invert(A1b @ X) @ Y @ C1b @ Z
+    B1b = b_from(A1b, C1b, X, Y, Z)
     set1 = (np.concatenate([A1, A1b]), np.concatenate([B1, B1b]), np.concatenate([C1, C1b]))
     groups = np.r_[np.zeros(len(A1), int), np.ones(15, int)]
     Xg, Yg, Zg = bl.two_step(set1, scene["set2"], groups1=groups)

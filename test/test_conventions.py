@@ -11,6 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from axbycz_calib.core.lie import exp_so3, invert, make_pose
+from axbycz_calib.core.residuals import b_from
 from axbycz_calib.data.conventions import check, spread_subset
 
 
@@ -23,7 +24,7 @@ def data(m=60, seed=0, rot_noise=0.0, trans_noise=0.0, hold_a=0):
     X, Y, Z = rp(1, 0.1)[0], rp(1, 1.0)[0], rp(1, 0.1)[0]
     A, C = rp(m, 0.5), rp(m, 0.5)
     A[:hold_a] = A[0]  # the sensor robot held still for the first hold_a samples
-    B = invert(X) @ invert(A) @ Y @ C @ Z
+    B = b_from(A, C, X, Y, Z)
 
     def noisy(T):
         R = T[:, :3, :3] @ exp_so3(rng.normal(0.0, rot_noise, (m, 3)))

@@ -20,7 +20,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, pq_from_pose
-from axbycz_calib.core.residuals import fisher_covariance
+from axbycz_calib.core.residuals import b_from, fisher_covariance
 from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
@@ -385,7 +385,7 @@ def test_degenerate_data_exits_3_with_the_advice(tmp_path):
     # The marker robot only ever turns about its flange's z axis (Lemma 1 for C).
     angles = np.linspace(-2.0, 2.0, m)
     C = make_pose(exp_so3(np.c_[np.zeros(m), np.zeros(m), angles]), rng.normal(size=(m, 3)) * 0.3)
-    B = invert(X) @ invert(A) @ Y @ C @ Z
+    B = b_from(A, C, X, Y, Z)
     bag = _dwell_bag(tmp_path / "degenerate", A, B, C)
     code, out, err = run_cli(bag)
     line = error_line(err)
@@ -465,7 +465,7 @@ def test_inverted_tracker_pose_is_called_out(tmp_path):
     m = 14
     A = make_pose(exp_so3(rng.normal(size=(m, 3))), rng.normal(size=(m, 3)) * 0.3)
     C = make_pose(exp_so3(rng.normal(size=(m, 3))), rng.normal(size=(m, 3)) * 0.3)
-    B = invert(X) @ invert(A) @ Y @ C @ Z
+    B = b_from(A, C, X, Y, Z)
     bag = _dwell_bag(tmp_path / "inverted", A, invert(B), C)
     code, out, err = run_cli(bag, "-o", tmp_path / "r.yaml")
     assert code == 0 and "Traceback" not in err, err

@@ -8,6 +8,7 @@ import pytest
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import log_so3, rotation_angle
 from axbycz_calib.sim import paper as sim
+from axbycz_calib.sim import puma
 
 
 def _closure(d: sim.SimData, noisy: bool = False) -> float:
@@ -17,12 +18,12 @@ def _closure(d: sim.SimData, noisy: bool = False) -> float:
 
 def test_fk_known_poses():
     # Closed-form values of the standard-DH PUMA 560 (Corke): qz, qr and qn.
-    T = sim.puma560_fk(np.zeros(6))
+    T = puma.puma560_fk(np.zeros(6))
     np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-15)
     np.testing.assert_allclose(T[:3, 3], [0.4318 + 0.0203, -0.15005, 0.4318], atol=1e-15)
-    T = sim.puma560_fk([0, np.pi / 2, -np.pi / 2, 0, 0, 0])
+    T = puma.puma560_fk([0, np.pi / 2, -np.pi / 2, 0, 0, 0])
     np.testing.assert_allclose(T[:3, 3], [0.0203, -0.15005, 0.4318 + 0.4318], atol=1e-15)
-    T = sim.puma560_fk([0, np.pi / 4, np.pi, 0, np.pi / 4, 0])
+    T = puma.puma560_fk([0, np.pi / 4, np.pi, 0, np.pi / 4, 0])
     np.testing.assert_allclose(T[:3, :3], [[0, 0, 1], [0, 1, 0], [-1, 0, 0]], atol=1e-15)
     s2 = np.sqrt(0.5)
     # x = a2 cos(q2) - a3 cos(q2) + d4 sin(q2) with q3 = pi, z = a2 sin(q2) - a3 sin(q2) - d4 cos(q2)
@@ -36,11 +37,11 @@ def test_fk_known_poses():
 
 def test_fk_vectorized_matches_single_and_is_rigid():
     rng = np.random.default_rng(1)
-    q = rng.uniform(sim.PUMA560_QLIM[:, 0], sim.PUMA560_QLIM[:, 1], size=(50, 6))
-    T = sim.puma560_fk(q)
+    q = rng.uniform(puma.PUMA560_QLIM[:, 0], puma.PUMA560_QLIM[:, 1], size=(50, 6))
+    T = puma.puma560_fk(q)
     assert T.shape == (50, 4, 4)
     for i in (0, 17, 49):
-        np.testing.assert_allclose(T[i], sim.puma560_fk(q[i]), atol=1e-15)
+        np.testing.assert_allclose(T[i], puma.puma560_fk(q[i]), atol=1e-15)
     R = T[:, :3, :3]
     np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-13)
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-13)
@@ -51,7 +52,7 @@ def test_fk_vectorized_matches_single_and_is_rigid():
 
 def test_fk_rejects_bad_shape():
     with pytest.raises(InputError, match="shape"):
-        sim.puma560_fk(np.zeros((3, 5)))
+        puma.puma560_fk(np.zeros((3, 5)))
 
 
 def test_truth_table_i():
@@ -73,8 +74,8 @@ def test_noise_free_closure_all_protocols():
 
 def test_paper_protocol_geometry():
     d = sim.paper_samples(3, 200, "high")
-    TA = sim.puma560_fk(sim.Q_A_STANDARD)
-    TC = sim.puma560_fk(sim.Q_C_STANDARD)
+    TA = puma.puma560_fk(puma.Q_A_STANDARD)
+    TC = puma.puma560_fk(puma.Q_C_STANDARD)
     # Translations of the true A and C are held at the standard poses (main.m).
     np.testing.assert_allclose(d.A_true[:, :3, 3], np.broadcast_to(TA[:3, 3], (200, 3)), atol=1e-15)
     np.testing.assert_allclose(d.C_true[:, :3, 3], np.broadcast_to(TC[:3, 3], (200, 3)), atol=1e-15)
@@ -96,7 +97,7 @@ def test_noise_statistics_match_documented_sigma(gaussian):
     n = 20000
     rot_amp, trans_amp = np.deg2rad(0.5), 2e-3
     rng = np.random.default_rng(11)
-    T = sim.puma560_fk(rng.uniform(-1, 1, size=(n, 6)))
+    T = puma.puma560_fk(rng.uniform(-1, 1, size=(n, 6)))
     Tn = sim.add_noise(rng, T, rot_amp, trans_amp, gaussian=gaussian)
     w = log_so3(np.swapaxes(T[:, :3, :3], 1, 2) @ Tn[:, :3, :3])  # right-multiplied noise
     v = Tn[:, :3, 3] - T[:, :3, 3]

@@ -17,7 +17,7 @@ from axbycz_calib import (
 )
 from axbycz_calib.core import closed_form
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
-from axbycz_calib.core.residuals import fisher_covariance, mahalanobis, residual_covariances
+from axbycz_calib.core.residuals import b_from, fisher_covariance, mahalanobis, residual_covariances
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 
 TRUTH = TRUTH_TABLE_I
@@ -144,7 +144,7 @@ def _general(m, seed=0):
 
 def _with_B(A, C, truth=TRUTH):
     X, Y, Z = truth
-    return invert(A @ X) @ Y @ C @ Z
+    return b_from(A, C, X, Y, Z)
 
 
 def _about_axis(R0, axis, angles, body=True):

@@ -19,10 +19,12 @@ from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import invert, log_so3, pose_from_pq, rotation_angle
+from axbycz_calib.core.residuals import b_from
 from axbycz_calib.io import bag_writer, result
 from axbycz_calib.io.cdr import encode_pose_stamped_array
 from axbycz_calib.sim import streams as st
-from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, ViewLimits, in_view, puma560_fk, sample_joint_pairs
+from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, ViewLimits, in_view, sample_joint_pairs
+from axbycz_calib.sim.puma import puma560_fk
 from axbycz_calib.sim.recording import write_bag
 from axbycz_calib.sim.settings import StreamSettings
 from axbycz_calib.sim.truth import load_truth, write_truth
@@ -350,7 +352,7 @@ def test_existing_output_refused_and_nothing_left_on_error(tmp_path):
 def test_view_rejection_and_unreachable_view():
     s = StreamSettings(configurations=10, seed=1, **IDEAL, **FAST)
     plan = st.make_plan(s)
-    B = st._b_true(puma560_fk(plan.q["A"]), puma560_fk(plan.q["C"]), TRUTH_TABLE_I)
+    B = b_from(puma560_fk(plan.q["A"]), puma560_fk(plan.q["C"]), *TRUTH_TABLE_I)
     assert in_view(B, s.view).all()
     p = B[:, :3, 3]
     r = np.linalg.norm(p, axis=1)

@@ -27,6 +27,7 @@ __all__ = [
     "DEFAULT_NOISE",
     "CHI2_6_MEDIAN",
     "chi2_6_quantile",
+    "b_from",
     "residuals",
     "residual_vectors",
     "residual_covariances",
@@ -79,6 +80,12 @@ def chi2_6_quantile(p: float) -> float:
 
 #: The median of chi-square(6).
 CHI2_6_MEDIAN = chi2_6_quantile(0.5)
+
+
+def b_from(A: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray) -> FloatArray:
+    """The B that closes A X B = Y C Z (eq. 1 solved for B): X^-1 A^-1 Y C Z, (..., 4, 4)."""
+    B: FloatArray = invert(X) @ invert(A) @ (Y @ C @ Z)
+    return B
 
 
 def residuals(

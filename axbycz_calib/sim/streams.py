@@ -42,7 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from axbycz_calib.core.lie import exp_so3, log_so3, quat_xyzw_from_matrix
-from axbycz_calib.sim.paper import _b_from, add_noise, in_view, puma560_fk, sample_joint_pairs
+from axbycz_calib.core.residuals import b_from
+from axbycz_calib.sim.paper import add_noise, in_view, sample_joint_pairs
+from axbycz_calib.sim.puma import puma560_fk
 from axbycz_calib.sim.settings import STREAMS, StreamSettings
 
 __all__ = [
@@ -72,10 +74,6 @@ OUTLIER_ROT_RANGE = (3.0 * _DEG, 10.0 * _DEG)
 OUTLIER_TRANS_RANGE = (15.0 * _MM, 60.0 * _MM)
 #: Settle vibration: decay time constant as a fraction of settle_time.
 _SETTLE_DECAY = 0.25
-
-
-def _b_true(A: np.ndarray, C: np.ndarray, truth: Sequence[np.ndarray]) -> np.ndarray:
-    return _b_from(A, C, *truth)  # eq. (1) solved for B
 
 
 @dataclass
@@ -306,7 +304,7 @@ def _block(plan: Plan, b: int) -> Block:
     # Tracker: the true relative pose at its own instants, from the arms' actual joint state.
     t = _sample_times(t0, t1, s.tracker_rate, _PHASE["B"])
     n = t.size
-    B = _b_true(puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t)), truth)
+    B = b_from(puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t)), *truth)
     k, blend, _, arrived = _locate(plan, t)
     w, v = _error_at(plan, "B", k, blend)
     w = w + _jitter(rng, n, s.tracker_jitter_rot)

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.core.lie import pq_from_pose
+from axbycz_calib.core.residuals import b_from
 from axbycz_calib.io import result
-from axbycz_calib.sim.paper import _b_from, puma560_fk
+from axbycz_calib.sim.puma import puma560_fk
 from axbycz_calib.sim.settings import STREAMS, StreamSettings
 from axbycz_calib.sim.streams import Plan
 
@@ -106,7 +107,7 @@ def truth_record(plan: Plan, summary: Mapping[str, Any] | None = None, source_ba
     if n <= MAX_CONFIG_RECORDS:
         A = puma560_fk(plan.q["A"])
         C = puma560_fk(plan.q["C"])
-        B = _b_from(A, C, X, Y, Z)  # eq. (1) solved for B
+        B = b_from(A, C, X, Y, Z)
         d0, d1 = plan.dwell_window(np.arange(n))
         extra["configurations"] = {
             "fields": "index, dwell [start, end] s since start_time, outlier, A_true, B_true, C_true "
