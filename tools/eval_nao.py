@@ -33,14 +33,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.io import loadmat
 
+from axbycz_calib.apps.bench_practice import load_nao
+from axbycz_calib.apps.bench_trials import NAO_DIR, NAO_REFERENCE
 from axbycz_calib.core import baselines
 from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.residuals import residuals
 
-REFERENCE = (0.674, 5.11)  # deg, mm: the authors' code on this protocol, measured here
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "nao"
+REFERENCE = (NAO_REFERENCE["rotation_deg"], NAO_REFERENCE["translation_mm"])
 
 
 def _cells(cell_array) -> np.ndarray:
@@ -49,13 +51,10 @@ def _cells(cell_array) -> np.ndarray:
 
 def load(data_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[str, int, int]]]:
     """(A, B, C) of all 298 triplets and the trial sets [(label, start, stop)]."""
-    from scipy.io import loadmat
-
-    unified = data_dir / "transform_ABC_unified.mat"
-    if not unified.is_file():
-        sys.exit(f"eval_nao: {unified} not found (pass --data DIR)")
-    d = loadmat(unified)
-    A, B, C = _cells(d["headTf"]), _cells(d["tagTf"]), _cells(d["handTf"])
+    data = load_nao(data_dir)
+    if data is None:
+        sys.exit(f"eval_nao: {data_dir / 'transform_ABC_unified.mat'} not found (pass --data DIR)")
+    A, B, C = data
     sets: list[tuple[str, int, int]] = []
     for fname, var, still in (("fixA", "headTf1", "A"), ("fixC", "headTf2", "C")):
         f = data_dir / f"transform_ABC_unified_{fname}.mat"
@@ -99,7 +98,7 @@ def baseline_cv(A, B, C, sets, fold_of, pipeline) -> tuple[np.ndarray, np.ndarra
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the NAO .mat files")
+    p.add_argument("--data", type=Path, default=NAO_DIR, help="folder with the NAO .mat files")
     p.add_argument("--folds", type=int, default=5)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
