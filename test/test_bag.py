@@ -1,4 +1,4 @@
-"""bag.py on real files: bags written by rosbags (MCAP and sqlite3) and by a second,
+"""The bag reader and writer (io.bag, io.bag_writer, io.cdr) on real files: bags written by rosbags (MCAP and sqlite3) and by a second,
 independent writer (mcap + mcap_ros2.writer) read back to the same messages; every bad
 input gives its one-line error; a damaged file replays up to the damage with a warning;
 the /tf_static file is readable by an independent reader."""
@@ -15,6 +15,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, make_pose, pq_from_pose
 from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.io.bag import POSE_STAMPED, BagError, PoseBagReader
@@ -77,7 +78,7 @@ def make_messages(n_per_robot=300, seed=0):
 
 
 def write_rosbags(path, messages, storage="mcap"):
-    """rosbags' own Writer and serializer (not bag.py's encoder)."""
+    """rosbags' own Writer and serializer (not io.cdr's encoder)."""
     ts = _typestore()
     T = ts.types
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
@@ -441,3 +442,9 @@ def test_tf_static_is_readable_by_an_independent_reader(tmp_path):
     # Writing again replaces the file.
     write_tf_static(path, recs[:1], T0)
     assert len(list(read_ros2_messages(str(path)))[0].ros_msg.transforms) == 1
+    # A folder of that name is refused, never replaced by the file.
+    folder = tmp_path / "keep.mcap"
+    (folder / "inner").mkdir(parents=True)
+    with pytest.raises(InputError, match=r"keep\.mcap: is a folder, expected a file name ending in \.mcap"):
+        write_tf_static(folder, recs, T0)
+    assert (folder / "inner").is_dir()

@@ -10,6 +10,7 @@ from axbycz_calib.core import baselines as bl
 from axbycz_calib.core.errors import DegenerateDataError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, rotation_angle
 from axbycz_calib.core.residuals import b_from
+from axbycz_calib.sim.paper import paper_nonsimultaneous
 
 
 def _random_poses(rng, n=None, rot=1.5, trans=0.5):
@@ -208,9 +209,7 @@ def test_groups_keep_pairs_within_each_acquisition(scene):
 
 def test_li_reports_collapse_on_orientation_only_motion():
     """The authors' protocol holds the flange position: Li's joint linear system collapses."""
-    from axbycz_calib.sim import paper as simulate
-
-    s1, s2 = simulate.paper_nonsimultaneous(np.random.default_rng(0), 30, "high")
+    s1, s2 = paper_nonsimultaneous(np.random.default_rng(0), 30, "high")
     with pytest.raises(DegenerateDataError, match="shah"):
         bl.two_step(s1, s2, axyb="li")
     X, Y, Z = bl.two_step(s1, s2)

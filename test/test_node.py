@@ -32,7 +32,7 @@ from axbycz_calib.io import result as R
 from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import ros_helpers as H  # noqa: E402
+import ros_helpers as H
 
 pytestmark = pytest.mark.ros
 
@@ -477,7 +477,7 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
 def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle):
     pfile = tmp_path / "bad.yaml"
     pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    {line}\n")
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros.node", "--ros-args", "--params-file", str(pfile)],
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file", str(pfile)],
                        capture_output=True, text=True, env=ros_env, cwd=tmp_path, timeout=60)
     assert r.returncode == 2
     err = r.stderr.strip()
@@ -486,7 +486,7 @@ def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle)
 
 
 def test_missing_params_file_is_one_line_and_exit_2(tmp_path, ros_env):
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros.node", "--ros-args", "--params-file",
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file",
                         str(tmp_path / "nothere.yaml")], capture_output=True, text=True, env=ros_env, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip() == (f"calibration_node: error: Failed to parse ROS arguments: Couldn't parse params "

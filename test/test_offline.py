@@ -30,6 +30,9 @@ from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import BagWriter
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import test_bag  # the independent writer (mcap + mcap_ros2) and its hand-typed msg definition
+
 TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
 CONFIGS = 16
 SEED = 5
@@ -199,9 +202,6 @@ def _rewrite(src: Path, dst: Path, how: str) -> Path:
                 w.add(topic, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id,
                       (p.x, p.y, p.z), (o.x, o.y, o.z, o.w), t)
         return dst
-    sys.path.insert(0, str(Path(__file__).parent))
-    import test_bag  # the independent writer lives there, with its hand-typed msg definition
-
     msgs = []
     key_of = {v: k for k, v in TOPICS.items()}
     for topic, t, m in rows:

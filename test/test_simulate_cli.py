@@ -22,7 +22,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.apps import simulate as simulate_cli
-from axbycz_calib.core.lie import invert, pose_from_pq, rotation_angle
+from axbycz_calib.core.lie import pose_from_pq
+from axbycz_calib.core.residuals import residuals
 from axbycz_calib.io import result
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.ros.domain import claim_domain
@@ -305,8 +306,8 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
                 p, o = m.pose.position, m.pose.orientation
                 picked[key] = pose_from_pq(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]))
                 break
-    E = invert(picked["A"] @ X @ picked["B"]) @ (Y @ picked["C"] @ Z)
-    assert rotation_angle(E[:3, :3]) < math.radians(0.25 + 0.5 + 0.25 + 0.1)
+    rot, _ = residuals(*(picked[k][None] for k in "ABC"), X, Y, Z)
+    assert rot[0] < math.radians(0.25 + 0.5 + 0.25 + 0.1)
 
 
 @pytest.mark.ros

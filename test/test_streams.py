@@ -18,8 +18,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.lie import invert, log_so3, pose_from_pq, rotation_angle
-from axbycz_calib.core.residuals import b_from
+from axbycz_calib.core.lie import log_so3, pose_from_pq, rotation_angle
+from axbycz_calib.core.residuals import b_from, residuals
 from axbycz_calib.io import bag_writer, result
 from axbycz_calib.io.cdr import encode_pose_stamped_array
 from axbycz_calib.sim import streams as st
@@ -231,8 +231,7 @@ def test_dwell_closure_residual_matches_noise_level():
         for key in "ABC":
             m = (S[key].true_time >= d0[k]) & (S[key].true_time < d1[k])
             T[key] = pose_from_pq(S[key].position[m][0], S[key].quaternion[m][0])
-        E = invert(T["A"] @ X @ T["B"]) @ (Y @ T["C"] @ Z)
-        rot.append(float(rotation_angle(E[:3, :3])))
+        rot.append(float(residuals(T["A"][None], T["B"][None], T["C"][None], X, Y, Z)[0][0]))
     rot = np.array(rot)
     bound = lv.rot_a + lv.rot_b + lv.rot_c + 6 * (2 * s.robot_jitter_rot + s.tracker_jitter_rot)
     assert rot.max() <= bound

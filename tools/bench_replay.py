@@ -3,8 +3,8 @@
 
 1. Throughput on a simulated 300 000-message MCAP bag, all measured in this one run on
    the same file: rosbags reading the raw messages; rosbags reading and deserializing
-   them (the reference the issue compares against); bag.PoseBagReader alone; the full
-   replay (reader -> msgs.PoseInput -> pipeline.Pipeline.add_pose), once with bag.py's
+   them (the reference the replay is compared against); io.bag.PoseBagReader alone; the full
+   replay (reader -> msgs.PoseInput -> pipeline.Pipeline.add_pose), once with io.cdr's
    struct decoder (what axbycz_offline does) and once with rosbags' deserializer plus
    msgs.pose_input_from_msg; the Pipeline alone; and the CLI end to end (process start,
    replay, solve, summary). Target: the full replay adds under 30% on

@@ -8,7 +8,7 @@ Owns the command line only: the bags are streamed by `bag.PoseBagReader`, every 
 becomes the same `msgs.PoseInput` the node's subscriptions make of it (the reader checks
 its fast path against `msgs.pose_input_from_msg`) and goes into `pipeline.Pipeline` one
 by one, so identical messages give identical samples and the same X, Y, Z; the answer
-is written with `result`, `report` and `bag.write_tf_static`.
+is written with `io.result`, `io.result_text`, `io.report` and `io.bag_writer.write_tf_static`.
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
 result, output paths); 3 not enough or degenerate data (the solver's advice is printed);

@@ -222,7 +222,7 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
             # Interrupted or failed mid-way: keep what was published (a valid bag).
             try:
                 recorder.close()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 recorder.abort()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -35,7 +35,7 @@ from axbycz_calib.core.lie import pose_from_pq, quat_xyzw_from_matrix
 from axbycz_calib.data.store import Sample
 from axbycz_calib.data.sync import Triplet
 
-__all__ = ["CapturePolicy", "average_poses", "pose7_to_matrix", "changed_enough"]
+__all__ = ["CapturePolicy", "average_poses", "pose7_to_matrix"]
 
 #: Cap on the triplets kept for one still window (60 Hz x 10 min); the window's start
 #: time is remembered separately, so a longer dwell still counts as one.
@@ -84,21 +84,6 @@ def average_poses(P: np.ndarray, robust: bool = True) -> np.ndarray:
     t = T.mean(axis=0)
     _, V = np.linalg.eigh(Q.T @ Q)
     return pose_from_pq(t, V[:, -1])
-
-
-def _rot_angle(a: Sequence[float], b: Sequence[float]) -> float:
-    """Angle (rad) between the rotations of two pose 7-tuples."""
-    d = abs(a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6])
-    # 2 atan2(sin, cos) of the half angle; |q_a . q_b| = cos(theta / 2)
-    return 2.0 * math.atan2(math.sqrt(max(0.0, 1.0 - d * d)), d)
-
-
-def changed_enough(
-    a_now: Sequence[float], c_now: Sequence[float], a_last: Sequence[float], c_last: Sequence[float],
-    min_rot: float, min_trans: float,
-) -> bool:
-    """True when A or C rotated >= min_rot (rad) or moved >= min_trans (m)."""
-    return _changed(a_now, c_now, a_last, c_last, math.cos(0.5 * min_rot), min_trans * min_trans)
 
 
 def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bool:

@@ -38,7 +38,6 @@ QUAT_NORM_TOLERANCE = 0.01
 DROP_REASONS = ("malformed", "non_finite", "zero_quaternion", "non_unit_quaternion", "frame_id", "duplicate", "late")
 
 _INDEX = {"A": 0, "B": 1, "C": 2}
-_STREAM_WORDS = {"A": "sensor robot A", "B": "tracker B", "C": "marker robot C"}
 _LO2 = (1.0 - QUAT_NORM_TOLERANCE) ** 2
 _HI2 = (1.0 + QUAT_NORM_TOLERANCE) ** 2
 _UNIT_LO, _UNIT_HI = 1.0 - 1e-12, 1.0 + 1e-12

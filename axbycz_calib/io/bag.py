@@ -156,7 +156,7 @@ class PoseBagReader:
                 try:
                     reader = AnyReader([source], default_typestore=default_store)
                     reader.open()
-                except Exception as err:  # noqa: BLE001 - rosbags raises many types
+                except Exception as err:  # rosbags raises many types
                     files = storage_files(source)
                     damaged_db3 = "malformed" in str(err) or "not a database" in str(err)
                     if not files or (any(f.suffix == ".db3" for f in files) and not damaged_db3):
@@ -304,7 +304,7 @@ class PoseBagReader:
             return reference
         try:
             standard = typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
-        except Exception:  # noqa: BLE001 - a type missing from the store: no fast path
+        except Exception:  # a type missing from the store: no fast path
             standard = False
         if not standard:
             return reference
@@ -339,7 +339,7 @@ class PoseBagReader:
                 conn, t_ns, raw = next(it)
             except StopIteration:
                 return
-            except Exception as err:  # noqa: BLE001 - damage found mid-file
+            except Exception as err:  # damage found mid-file
                 where = f"after {self._rel(last_ns)} of the recording" if last_ns is not None else "at the start"
                 self._warn(
                     f"{summary.path}: read stopped {where} ({sum(counts.values())} pose messages "
@@ -349,7 +349,7 @@ class PoseBagReader:
             key = by_topic[conn.topic]
             try:
                 msg = decode(raw, conn.topic)
-            except Exception as err:  # noqa: BLE001 - one bad message is dropped, counted
+            except Exception as err:  # one bad message is dropped, counted
                 bad[key] += 1
                 if bad[key] == 1:
                     self._warn(
@@ -388,7 +388,7 @@ class PoseBagReader:
                 continue
             try:
                 item = decode(raw, topic)
-            except Exception:  # noqa: BLE001 - counted like in the indexed path
+            except Exception:  # counted like in the indexed path
                 self.undecodable[key] += 1
                 continue
             self.counts[key] += 1

@@ -248,7 +248,7 @@ class Db3Recovery:
                 tid, t_ns, raw = next(rows)
             except StopIteration:
                 return
-            except Exception as err:  # noqa: BLE001 - an unreadable page: the damage
+            except Exception as err:  # an unreadable page: the damage
                 self.error = err
                 return
             yield names[tid], t_ns, raw
@@ -284,7 +284,7 @@ class McapRecovery:
                     rec = next(records)
                 except StopIteration:
                     return
-                except Exception as err:  # noqa: BLE001 - this is the damage we look for
+                except Exception as err:  # this is the damage we look for
                     reason = one_line(err) if str(err) else type(err).__name__
                     if type(err).__name__ == "EndOfFile":
                         reason = "file ends in the middle of a record (truncated)"

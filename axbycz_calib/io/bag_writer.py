@@ -107,6 +107,8 @@ class BagWriter:
             self.storage, self.single = storage, True
         else:
             self.storage, self.single = storage_for(self.path, storage)
+        if self.single and self.path.is_dir():  # never replace a folder by a file
+            raise InputError(f"{self.path}: is a folder, expected a file name ending in {_SUFFIX[self.storage]}")
         if self.path.exists() and not overwrite:
             raise InputError(f"{self.path}: exists already (use --force to overwrite)")
         self.overwrite = overwrite
@@ -267,7 +269,7 @@ class BagWriter:
             src = next(p for p in self.bagdir.iterdir() if p.suffix == _SUFFIX[self.storage])
         else:
             src = self.bagdir
-        if self.path.is_dir() and self.overwrite:
+        if self.path.is_dir() and self.overwrite and not self.single:
             shutil.rmtree(self.path)
         elif self.path.exists() and self.overwrite and not self.single:
             self.path.unlink()

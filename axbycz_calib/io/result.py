@@ -86,7 +86,7 @@ SCHEMA_VERSION = 1
 KEYS = ("X", "Y", "Z")
 DESCRIPTIONS = {"X": "hand-eye", "Y": "robot-robot", "Z": "tool-flange"}
 
-# Parameter names of the frames (params.py / config/calibration.yaml) and a fallback value
+# Parameter names of the frames (data/param_table.py, config/calibration.yaml) and a fallback value
 # used only when the settings object lacks one.
 DEFAULT_FRAMES = {
     "sensor_base_frame": "sensor_base",
@@ -110,7 +110,7 @@ def package_version() -> str:
     """Installed version of axbycz_calib, or "unknown" when run from a bare checkout."""
     try:
         return version("axbycz_calib")
-    except Exception:  # noqa: BLE001 - metadata missing is not an error for a result file
+    except Exception:  # metadata missing is not an error for a result file
         return "unknown"
 
 

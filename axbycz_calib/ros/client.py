@@ -33,7 +33,7 @@ from axbycz_calib.data.params import NODE_NAME
 __all__ = ["NODE_MODULE", "Proc", "start_node", "RosClient", "diagnostics_values", "latched_qos"]
 
 #: What `start_node` runs: ``python -m axbycz_calib.ros.node`` (the console script's module).
-NODE_MODULE = "axbycz_calib.ros.node"
+NODE_MODULE = "axbycz_calib.ros"  # what `calibration_node` runs (ros/__main__.py)
 
 
 def _child_env(env: Mapping[str, str] | None) -> dict[str, str]:

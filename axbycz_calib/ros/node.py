@@ -68,12 +68,10 @@ from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
 from axbycz_calib.ros.tftree import TfTree
 
-__all__ = ["CalibrationNode", "main", "NODE_NAME", "SERVICES", "RESULT_TOPICS"]
+__all__ = ["CalibrationNode", "main", "NODE_NAME", "RESULT_TOPICS"]
 
 NODE_NAME = P.NODE_NAME
 
-#: Service names (relative to the node: /axbycz_calibration/<name>).
-SERVICES = ("calibrate", "capture", "reset", "save")
 #: Result topics (relative to the node) per unknown.
 RESULT_TOPICS = {"Y": "robot_robot", "X": "hand_eye", "Z": "tool_flange"}
 
@@ -199,7 +197,7 @@ class CalibrationNode(Node):
                 return
             try:
                 msg = deserialize_message(raw, PoseStamped)
-            except Exception:  # noqa: BLE001 - undecodable bytes: counted as malformed
+            except Exception:  # undecodable bytes: counted as malformed
                 add_pose(stream, None)
                 return
             add_msg(stream, msg)
@@ -476,7 +474,7 @@ def _spin(node: Node, options: argparse.Namespace) -> None:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:  # noqa: BLE001
+    except Exception:
         # SIGTERM/SIGINT shut the context down from the signal handler; a spin caught
         # between its ok-check and building the wait set raises rcl's "context is not
         # valid" instead of ExternalShutdownException (seen once in CI). Shutting down
@@ -493,7 +491,7 @@ def _shut_down(node: CalibrationNode | None) -> bool:
     if node is not None:
         try:
             node.close()
-        except Exception as exc:  # noqa: BLE001 - shutting down: report, do not mask
+        except Exception as exc:  # shutting down: report, do not mask
             print(f"calibration_node: error while closing: {exc}", file=sys.stderr)
             ok = False
         node.destroy_node()

@@ -1,4 +1,4 @@
-"""Simulated AXB = YCZ data: PUMA 560 kinematics and the paper's sample protocol.
+"""Simulated AXB = YCZ data: the paper's sample protocol on two PUMA 560 arms (Section III).
 
 Owns the simulation of Section III of Wu et al. (T-RO 2016): two PUMA 560 arms (Corke's
 standard-DH ``mdl_puma560``), the ground truth of Table I, the noise of Table II, and the
