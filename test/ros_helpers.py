@@ -24,6 +24,7 @@ from axbycz_calib.core.lie import pose_from_pq, pq_from_pose
 from axbycz_calib.data.params import write_params_file
 from axbycz_calib.ros import client
 from axbycz_calib.ros.client import Proc, RosClient, diagnostics_values, latched_qos
+from axbycz_calib.sim import settings as sim_settings
 
 __all__ = ["Proc", "RosClient", "diagnostics_values", "latched_qos", "FAST_CAPTURE", "Plan", "dwell_plan",
            "pose7", "start_node", "start_publisher", "matrix_of"]
@@ -31,7 +32,7 @@ __all__ = ["Proc", "RosClient", "diagnostics_values", "latched_qos", "FAST_CAPTU
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 STREAMS = ("A", "B", "C")
-DEFAULT_TOPICS = {"A": "/sensor_robot/flange_pose", "B": "/tracker/marker_pose", "C": "/marker_robot/flange_pose"}
+DEFAULT_TOPICS = dict(sim_settings.DEFAULT_TOPICS)  # the node's parameter defaults
 
 
 #: Pipeline settings that make a test dwell short: still 0.15 s after a jump, capture after

@@ -57,6 +57,7 @@ from scipy.spatial.transform import Rotation
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import pose_error, pose_from_pq, pq_from_pose
+from axbycz_calib.data.param_table import PARAMS_BY_NAME
 from axbycz_calib.data.yaml_file import read_yaml
 
 __all__ = [
@@ -86,15 +87,12 @@ SCHEMA_VERSION = 1
 KEYS = ("X", "Y", "Z")
 DESCRIPTIONS = {"X": "hand-eye", "Y": "robot-robot", "Z": "tool-flange"}
 
-# Parameter names of the frames (data/param_table.py, config/calibration.yaml) and a fallback value
-# used only when the settings object lacks one.
-DEFAULT_FRAMES = {
-    "sensor_base_frame": "sensor_base",
-    "sensor_hand_frame": "sensor_hand",
-    "eye_frame": "eye",
-    "marker_base_frame": "marker_base",
-    "marker_flange_frame": "marker_flange",
-    "tool_frame": "tool",
+#: The six frame names keyed by their parameter names, with the parameters' defaults
+#: (data/param_table.py, config/calibration.yaml): used where no settings name them.
+DEFAULT_FRAMES: dict[str, str] = {
+    name: str(PARAMS_BY_NAME[name].default)
+    for name in ("sensor_base_frame", "sensor_hand_frame", "eye_frame", "marker_base_frame",
+                 "marker_flange_frame", "tool_frame")
 }
 # Which frames each unknown connects: T_parent_child (child coords -> parent coords).
 _FRAME_PAIRS = {

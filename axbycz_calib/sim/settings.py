@@ -19,6 +19,7 @@ import numpy as np
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.data.params import PARAMS_BY_NAME
+from axbycz_calib.io.result import DEFAULT_FRAMES
 from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewLimits
 
 __all__ = [
@@ -44,12 +45,6 @@ DEFAULT_TOPICS: dict[str, str] = {
     "A": _param_default("sensor_robot_pose_topic"),
     "B": _param_default("tracker_pose_topic"),
     "C": _param_default("marker_robot_pose_topic"),
-}
-#: The six frame names, keyed by their ROS parameter names (as result.py expects).
-DEFAULT_FRAMES: dict[str, str] = {
-    name: _param_default(name)
-    for name in ("sensor_base_frame", "sensor_hand_frame", "eye_frame", "marker_base_frame",
-                 "marker_flange_frame", "tool_frame")
 }
 #: header.frame_id of each stream = the parent frame of its pose.
 _PARENT = {"A": "sensor_base_frame", "B": "eye_frame", "C": "marker_base_frame"}
