@@ -1,7 +1,8 @@
 """The bag reader and writer (io.bag, io.bag_writer, io.cdr) on real files: bags written
-by rosbags (MCAP and sqlite3) and by a second, independent writer (mcap + mcap_ros2.writer) read back to the same messages; every bad
-input gives its one-line error; a damaged file replays up to the damage with a warning;
-the /tf_static file is readable by an independent reader."""
+by rosbags (MCAP and sqlite3) and by a second, independent writer (mcap + mcap_ros2.writer)
+read back to the same messages; every bad input gives its one-line error; a damaged file
+replays up to the damage with a warning; the /tf_static file is readable by an
+independent reader."""
 
 from __future__ import annotations
 
