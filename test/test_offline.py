@@ -28,6 +28,7 @@ from axbycz_calib.io import result as result_mod
 from axbycz_calib.io import result_text
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import BagWriter
+from axbycz_calib.io.compare import compare
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -126,7 +127,7 @@ def test_summary_names_every_required_figure(sim):
         assert f'<joint name="{t.parent}_to_{t.child}" type="fixed">' in out
     # --previous against the truth: the movement is the estimation error, in sigmas.
     assert f"Change since {sim['truth']}:" in out
-    moves = {mv.key: mv for mv in result_mod.compare(result_mod.read_result(sim["truth"]), rec)}
+    moves = {mv.key: mv for mv in compare(result_mod.read_result(sim["truth"]), rec)}
     assert f"X (hand-eye) moved {moves['X'].translation * 1000:.3f} mm" in out
     assert f"Written: result {sim['result']}; report {sim['report']}; tf bag {sim['tf']}" in out
 

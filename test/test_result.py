@@ -16,6 +16,7 @@ from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_from_pq, rotation_angle
 from axbycz_calib.data.params import Settings
 from axbycz_calib.io import result, result_text
+from axbycz_calib.io.compare import compare, format_comparison
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model, paper_samples
 
 
@@ -117,7 +118,7 @@ def test_compare_reports_the_movement_against_sigma(solved):
     # Move Y by 2 mm along x and 0.1 deg about z; leave X and Z.
     D = make_pose(exp_so3(np.array([0.0, 0.0, math.radians(0.1)])), [0.002, 0.0, 0.0])
     new.transforms["Y"].matrix = D @ old.transforms["Y"].matrix
-    moves = {m.key: m for m in result.compare(old, new)}
+    moves = {m.key: m for m in compare(old, new)}
     assert moves["X"].translation == 0.0 and moves["X"].rotation < 1e-12
     my = moves["Y"]
     t_old = old.transforms["Y"].matrix[:3, 3]
@@ -127,7 +128,7 @@ def test_compare_reports_the_movement_against_sigma(solved):
     sr, st = res.sigma["Y"]
     assert my.sigma_translation == pytest.approx(math.sqrt(2) * st, rel=1e-12)
     assert my.translation_sigmas == pytest.approx(expected_dt / (math.sqrt(2) * st), rel=1e-9)
-    lines = result.format_comparison(list(moves.values()), "old.yaml")
+    lines = format_comparison(list(moves.values()), "old.yaml")
     assert lines[0] == "Change since old.yaml:"
     y_line = next(ln for ln in lines if ln.strip().startswith("Y"))
     assert f"{expected_dt * 1000:.3f} mm" in y_line and "0.1000 deg" in y_line
@@ -172,6 +173,6 @@ def test_inverse_is_not_silently_equal():
     T = _random_pose(rng)
     a = result.from_transforms(T, T, T)
     b = result.from_transforms(invert(T), T, T)
-    m = result.compare(a, b)[0]
+    m = compare(a, b)[0]
     assert m.rotation == pytest.approx(float(rotation_angle(invert(T)[:3, :3] @ T[:3, :3].T)), abs=1e-12)
     assert m.rotation > 0.1

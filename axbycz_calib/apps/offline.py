@@ -48,6 +48,7 @@ from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import write_tf_static
+from axbycz_calib.io.compare import compare, format_comparison
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
@@ -390,7 +391,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         console.warn(outcome.convention_warning)
 
     if previous is not None:
-        say([""] + result_mod.format_comparison(result_mod.compare(previous, record), str(args.previous)))
+        say([""] + format_comparison(compare(previous, record), str(args.previous)))
     say(_paste_lines(record))
 
     # --- outputs --------------------------------------------------------------------------------
