@@ -389,7 +389,7 @@ def test_db3_damaged_beyond_repair_fails_naming_the_file(tmp_path, bags):
     assert str(db) in text and "truncated or corrupted sqlite file" in text
 
 
-def test_corrupted_chunk_stops_with_a_warning(tmp_path, big):
+def test_corrupted_chunk_is_skipped_with_a_warning(tmp_path, big):
     # mcap_ros2's writer stores chunk CRCs: zeroing bytes mid-file is detected on read.
     messages, bags = big
     data = bytearray(bags["mcap_ros2"].read_bytes())
@@ -398,8 +398,12 @@ def test_corrupted_chunk_stops_with_a_warning(tmp_path, big):
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(bytes(data))
     rows, warnings = read_all(bad)
-    assert 0 < len(rows) < len(messages)
-    assert any(str(bad) in w and ("stopped" in w) for w in warnings), warnings
+    want = expected_rows(messages)
+    # Only the damaged chunk is skipped: the chunks after it are read, and it is said.
+    assert 0 < len(rows) < len(messages) and rows[-1] == want[-1] and set(rows) < set(want)
+    assert any(str(bad) in w and "damaged at byte" in w and "chunk" in w for w in warnings), warnings
+    assert any(f"read {len(rows)} of the {len(want)} pose messages the MCAP summary lists" in w
+               for w in warnings), warnings
 
 
 # --- /tf_static -----------------------------------------------------------------------------

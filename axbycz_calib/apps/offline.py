@@ -11,7 +11,8 @@ by one, so identical messages give identical samples and the same X, Y, Z; the a
 is written with `io.result`, `io.result_text`, `io.report` and `io.bag_writer.write_tf_static`.
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
-result, output paths); 3 not enough or degenerate data (the solver's advice is printed);
+result, output paths; also a calibration that fails on what a damaged bag left);
+3 not enough or degenerate data (the solver's advice is printed);
 1 an internal error (a bug: set AXBYCZ_DEBUG=1 for the traceback); 130 interrupted.
 Every error is one line on stderr, ``axbycz_offline: error: ...``. docs/OFFLINE.md has
 the user documentation and the result file schema.
@@ -201,6 +202,11 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
     total = sum(reader.counts.values())
     rate = total / elapsed if elapsed > 0 else float("inf")
     lines = [f"Replayed {len(reader.paths)} bag(s): {total} pose messages in {elapsed:.1f} s ({rate:,.0f} msg/s)"]
+    if reader.lost:
+        lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list "
+                     "(see the warnings)")
+    elif reader.damaged:
+        lines.append("Damaged parts of the bags were skipped (see the warnings)")
     lines.append("Messages per topic:")
     for key in "ABC":
         lines.append(f"  {_STREAM_NAMES[key]:<16} {settings.topics[key]:<32} {reader.counts[key]}")
@@ -220,6 +226,15 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
            if counters.get("samples.refused_full") else "")
     )
     return lines
+
+
+def _damage_cause(reader: Any) -> str:
+    """The input problem behind a failed calibration, for its error line."""
+    where = ", ".join(str(p) for p in reader.paths)
+    if reader.lost:
+        return (f"{where}: the bag is damaged ({reader.lost} of the {reader.expected_total} pose messages it lists "
+                "could not be read, see the warnings)")
+    return f"{where}: the bag is damaged (parts were skipped, see the warnings)"
 
 
 def _result_lines(outcome: Any, record: Any) -> list[str]:
@@ -362,6 +377,10 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         msg = str(exc)
         if advice and advice not in msg:
             msg = f"{msg}: {advice}"
+        if reader.lost or reader.damaged:  # the input is at fault, not the motion
+            print(f"{PROG}: error: {_damage_cause(reader)}; what could be read is not enough: {exc}",
+                  file=sys.stderr, flush=True)
+            return EXIT_USAGE
         print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)
         return EXIT_DATA
     except InputError as exc:  # the pipeline let a malformed sample through: a data problem

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import os
+import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,10 +33,11 @@ from axbycz_calib.io.bag_files import (
     BagError,
     Db3Recovery,
     Db3Salvage,
-    McapRecovery,
+    listed_counts,
     one_line,
     storage_files,
     storage_sources,
+    wal_copy,
 )
 from axbycz_calib.io.cdr import (
     POSE_STAMPED,
@@ -45,6 +47,10 @@ from axbycz_calib.io.cdr import (
     same_pose,
     typestore,
 )
+from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
+
+_ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+
 
 __all__ = [
     "POSE_STAMPED",
@@ -63,7 +69,12 @@ class BagSummary:
     message_count: int = 0
     start_ns: int | None = None
     end_ns: int | None = None
-    recovering: bool = False  # index unreadable: read sequentially up to the damage
+    recovering: bool = False  # index unreadable: topics only known while reading
+    source: Path | None = None  # what is opened: ``path``, or a checkpointed copy of it
+    mcaps: list[McapFile] = field(default_factory=list)  # MCAP files, read by `mcap_read`
+    counts_from: str = "the bag's index"  # where topics' counts come from (for warnings)
+    listed: bool = False  # topics' counts known although ``recovering``
+    read: dict[str, int] = field(default_factory=dict)  # messages found per pose topic, window aside
 
 
 def _describe_topics(topics: Mapping[str, tuple[str, int]]) -> str:
@@ -117,6 +128,12 @@ class PoseBagReader:
         self._by_topic = {t: k for k, t in self.topics.items()}
         self.start_ns: int | None = None
         self.window: tuple[int | None, int | None] = (None, None)
+        self.lost = 0  # messages the bags' indexes list on the pose topics that were not read
+        self.expected_total = 0
+        self.damaged = False  # some part of some file was skipped as damaged
+        self._first_bad: str | None = None
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self._zstd_warned = False
 
     # -- helpers -----------------------------------------------------------------------
     def _warn(self, text: str) -> None:
@@ -151,32 +168,16 @@ class PoseBagReader:
         default_store = typestore()
         try:
             sources = [s for p in self.paths for s in storage_sources(p, self._warn)]
-            for source in sources:
-                summary = BagSummary(source)
+            for display in sources:
+                source = wal_copy(display, self._workdir, self._warn)
+                summary = BagSummary(display, source=source)
                 try:
                     reader = AnyReader([source], default_typestore=default_store)
                     reader.open()
+                except PermissionError as err:
+                    raise BagError(f"{err.filename or display}: permission denied") from None
                 except Exception as err:  # rosbags raises many types
-                    files = storage_files(source)
-                    damaged_db3 = "malformed" in str(err) or "not a database" in str(err)
-                    if not files or (any(f.suffix == ".db3" for f in files) and not damaged_db3):
-                        raise BagError(f"{source}: cannot read bag: {one_line(err)}") from None
-                    for f in files:
-                        if f.suffix == ".db3":
-                            try:
-                                Db3Salvage(f)  # fails now, naming the file, if hopeless
-                            except BagError as bad:
-                                raise BagError(
-                                    f"{bad} (rosbags: {one_line(err)}; truncated or corrupted sqlite file?)"
-                                ) from None
-                    what = "MCAP index unreadable" if files[0].suffix == ".mcap" else "sqlite database damaged"
-                    self._warn(
-                        f"{source}: {what} ({one_line(err)}); reading what is intact, in recording "
-                        "order, up to the damage"
-                    )
-                    summary.recovering = True
-                    self.bags.append(summary)
-                    self._readers.append(None)
+                    self._open_without_rosbags(summary, err)
                     continue
                 self._readers.append(reader)
                 summary.topics = {
@@ -186,6 +187,8 @@ class PoseBagReader:
                 summary.message_count = reader.message_count
                 if summary.message_count:
                     summary.start_ns, summary.end_ns = reader.start_time, reader.end_time
+                summary.mcaps = [McapFile(f) for f in storage_files(source) if f.suffix == ".mcap"]
+                summary.counts_from = "metadata.yaml" if source.is_dir() else "the MCAP summary"
                 self.bags.append(summary)
             self._validate()
         except BaseException:
@@ -193,6 +196,62 @@ class PoseBagReader:
             raise
         starts = [b.start_ns for b in self.bags if b.start_ns is not None]
         self._set_start(min(starts) if starts else None)
+
+    def _workdir(self) -> Path:
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="axbycz_bag_")
+        return Path(self._tmp.name)
+
+    def _open_without_rosbags(self, summary: BagSummary, err: BaseException) -> None:
+        """rosbags cannot open a source: read its MCAP files directly, or salvage its .db3."""
+        source = summary.source or summary.path
+        files = storage_files(source)
+        if files and all(f.suffix == ".mcap" for f in files):
+            summary.mcaps = [McapFile(f) for f in files]  # "not an MCAP file" fails here
+            problems = [f"{m.path.name}: {m.summary_problem}" for m in summary.mcaps if m.counts is None]
+            if problems:
+                summary.recovering = True
+                self._warn(f"{summary.path}: MCAP index unreadable ({'; '.join(problems)}); reading the file "
+                           "record by record, skipping what is damaged")
+            else:
+                for m in summary.mcaps:
+                    assert m.counts is not None
+                    types = dict(reversed(m.channels.values()))  # the first channel's type of each topic
+                    for topic, typ in types.items():
+                        n = summary.topics.get(topic, (typ, 0))[1]
+                        summary.topics[topic] = (typ, n + m.counts.get(topic, 0))
+                    summary.message_count += sum(m.counts.values())
+                starts = [m.start_ns for m in summary.mcaps if m.start_ns is not None]
+                ends = [m.end_ns for m in summary.mcaps if m.end_ns is not None]
+                if starts:
+                    summary.start_ns, summary.end_ns = min(starts), max(ends)
+                summary.counts_from = "the MCAP summary"
+                self._warn(f"{summary.path}: rosbags cannot open it ({one_line(err)}); the MCAP data itself is "
+                           "intact and is read directly")
+            self.bags.append(summary)
+            self._readers.append(None)
+            return
+        damaged_db3 = "malformed" in str(err) or "not a database" in str(err)
+        if not files or not damaged_db3:
+            raise BagError(f"{summary.path}: cannot read bag: {one_line(err)}") from None
+        for f in files:
+            if f.suffix == ".db3":
+                try:
+                    Db3Salvage(f)  # fails now, naming the file, if hopeless
+                except BagError as bad:
+                    raise BagError(
+                        f"{bad} (rosbags: {one_line(err)}; truncated or corrupted sqlite file?)"
+                    ) from None
+        self._warn(
+            f"{summary.path}: sqlite database damaged ({one_line(err)}); reading what is intact, in "
+            "recording order"
+        )
+        summary.recovering = True
+        listed = listed_counts(source)
+        if listed:
+            summary.topics, summary.counts_from, summary.listed = listed, "metadata.yaml", True
+        self.bags.append(summary)
+        self._readers.append(None)
 
     def _set_start(self, start_ns: int | None) -> None:
         """The first log time, and the --start/--end window in log time from it."""
@@ -252,9 +311,20 @@ class PoseBagReader:
                 with contextlib.suppress(Exception):  # closing a failed reader must not mask
                     reader.close()
         self._readers = []
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     def check_complete(self) -> None:
-        """After iterating: BagError when a topic never appeared (damaged sources only)."""
+        """After iterating: warn about messages the indexes list but the read did not find;
+        BagError when a topic never appeared (damaged sources) or nothing decoded."""
+        self._check_shortfall()
+        undecodable = sum(self.undecodable.values())
+        if sum(self.counts.values()) == 0 and undecodable:
+            raise BagError(
+                f"{self._where()}: none of the {undecodable} messages on the pose topics decodes as "
+                f"{POSE_STAMPED} ({self._first_bad}); the input, not the motion, is at fault"
+            )
         if not any(b.recovering for b in self.bags):
             return
         known = dict(self.seen_topics)
@@ -272,18 +342,142 @@ class PoseBagReader:
         if sum(self.counts.values()) == 0:
             raise BagError(f"{self._where()}: no readable messages on the pose topics")
 
+    def _check_shortfall(self) -> None:
+        """Fewer messages read than the summary / metadata.yaml lists is never silent."""
+        if self.start is not None or self.end is not None:
+            return  # a window reads only part of the bag by design
+        for b in self.bags:
+            if b.recovering and not b.listed:
+                continue
+            want = {t: b.topics[t][1] for t in self.topics.values() if t in b.topics}
+            total = sum(want.values())
+            got = sum(b.read.get(t, 0) for t in want)
+            self.expected_total += total
+            if got >= total:
+                continue
+            self.lost += total - got
+            per = ", ".join(f"{t} {b.read.get(t, 0)} of {n}" for t, n in want.items() if b.read.get(t, 0) < n)
+            ranges = [(loss.start_ns, loss.end_ns) for m in b.mcaps for loss in m.losses
+                      if loss.start_ns is not None]
+            if ranges:
+                where = "; log time lost: " + ", ".join(
+                    f"{self._rel(lo)} to " + (self._rel(hi) if hi is not None else "the end")
+                    for lo, hi in ranges[:5]) + (f" and {len(ranges) - 5} more" if len(ranges) > 5 else "")
+            else:
+                where = ""
+            self._warn(
+                f"{b.path}: read {got} of the {total} pose messages {b.counts_from} lists: "
+                f"{total - got} lost ({per}){where}"
+            )
+
     # -- iterate -----------------------------------------------------------------------
     def __iter__(self) -> Iterator[tuple[str, Any, int]]:
         gens = []
         for summary, reader in zip(self.bags, self._readers):
-            if reader is None:
-                gens.extend(self._recovered(p) for p in storage_files(summary.path))
+            if summary.mcaps:
+                gens.extend(self._from_mcap(summary, m, reader) for m in summary.mcaps)
+            elif reader is None:
+                gens.extend(self._recovered(summary, p) for p in storage_files(summary.source or summary.path))
             else:
                 gens.append(self._indexed(summary, reader))
         if len(gens) == 1:
             yield from gens[0]
         else:
             yield from heapq.merge(*gens, key=lambda item: item[2])
+
+    def _wanted(self, path: Path) -> Callable[[str, str], bool]:
+        by_topic = self._by_topic
+
+        def wanted(topic: str, typ: str) -> bool:
+            self.seen_topics[topic] = typ
+            key = by_topic.get(topic)
+            if key is None:
+                return False
+            if typ != POSE_STAMPED:
+                raise BagError(f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}")
+            return True
+
+        return wanted
+
+    def _bad_message(self, path: Path, key: str, topic: str, t_ns: int, raw: bytes, err: BaseException,
+                     decode: Callable[[bytes, str], Any]) -> Any:
+        """A message that did not decode: a zstd-compressed one (message-mode compression
+        read without its metadata.yaml) is decompressed; else it is dropped and counted."""
+        if bytes(raw[:4]) == _ZSTD_MAGIC:
+            try:
+                item = decode(decompress_zstd(raw), topic)
+            except Exception:
+                pass
+            else:
+                if not self._zstd_warned:
+                    self._zstd_warned = True
+                    self._warn(f"{path}: messages on {topic} are zstd-compressed (message compression; "
+                               "metadata.yaml missing?): decompressed")
+                return item
+        self.undecodable[key] += 1
+        if self.undecodable[key] == 1:
+            if self._first_bad is None:
+                self._first_bad = f"first on {topic}: {one_line(err)}"
+            self._warn(
+                f"{path}: undecodable message on {topic} {self._rel(t_ns)} into "
+                f"the recording dropped ({one_line(err)}); further ones are counted"
+            )
+        return None
+
+    def _from_mcap(self, summary: BagSummary, mfile: McapFile, reader: Any) -> Iterator[tuple[str, Any, int]]:
+        """The pose messages of one MCAP file through `mcap_read` (damage skipped, reported)."""
+        decode = self._decoder(reader)
+        by_topic = self._by_topic
+        counts = self.counts
+        n, last_ns = 0, None
+        filter_here = self.start_ns is None  # no summary: the first message met starts the recording
+        if filter_here:
+            it = mfile.messages(self._wanted(mfile.path))
+        else:
+            lo, hi = self.window
+            it = mfile.messages(self._wanted(mfile.path), lo, hi)
+        for topic, t_ns, raw in it:
+            if filter_here:
+                if self.start_ns is None:
+                    self._set_start(t_ns)
+                lo, hi = self.window
+                if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
+                    continue
+            key = by_topic[topic]
+            try:
+                item = decode(raw, topic)
+            except Exception as err:
+                item = self._bad_message(mfile.path, key, topic, t_ns, raw, err, decode)
+                if item is None:
+                    continue
+            counts[key] += 1
+            n += 1
+            last_ns = t_ns
+            yield key, item, t_ns
+        for topic, k in mfile.read_counts.items():
+            summary.read[topic] = summary.read.get(topic, 0) + k
+        self._report_losses(mfile, n, last_ns)
+
+    def _report_losses(self, mfile: McapFile, n: int, last_ns: int | None) -> None:
+        if mfile.losses:
+            self.damaged = True
+        for loss in mfile.losses[:5]:
+            if loss.end_ns is None and loss is mfile.losses[-1] and loss.reason.endswith("(truncated)"):
+                when = f", the last one {self._rel(last_ns)} into the recording" if last_ns is not None else ""
+                self._warn(f"{mfile.path}: stopped at byte {loss.offset} of {mfile.size}: {loss.reason}; "
+                           f"replayed the {n} pose messages before that point{when}")
+                continue
+            span = ""
+            if loss.start_ns is not None:
+                span = f", log time {self._rel(loss.start_ns)} to " + (
+                    self._rel(loss.end_ns) if loss.end_ns is not None else "the end")
+            self._warn(f"{mfile.path}: damaged at byte {loss.offset} of {mfile.size}: {loss.reason}; "
+                       f"what is damaged there is skipped{span}")
+        if len(mfile.losses) > 5:
+            self._warn(f"{mfile.path}: {len(mfile.losses) - 5} more damaged parts skipped")
+        if mfile.disorder:
+            self._warn(f"{mfile.path}: {mfile.disorder} messages out of log-time order in a file without an "
+                       "index: replayed in file order")
 
     def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
         """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
@@ -325,12 +519,14 @@ class PoseBagReader:
         return decode
 
     def _indexed(self, summary: BagSummary, reader: Any) -> Iterator[tuple[str, Any, int]]:
+        """The pose messages of a .db3 source through rosbags; damage met mid-file hands
+        over to the page-by-page salvage for the rest of the recording."""
         conns = [c for c in reader.connections if c.topic in self._by_topic]
         if not conns:
             return
         decode = self._decoder(reader)
         by_topic = self._by_topic
-        counts, bad = self.counts, self.undecodable
+        counts, read = self.counts, summary.read
         lo, hi = self.window
         it = reader.messages(connections=conns, start=lo, stop=hi)
         last_ns = None
@@ -342,44 +538,40 @@ class PoseBagReader:
             except Exception as err:  # damage found mid-file
                 where = f"after {self._rel(last_ns)} of the recording" if last_ns is not None else "at the start"
                 self._warn(
-                    f"{summary.path}: read stopped {where} ({sum(counts.values())} pose messages "
-                    f"read so far): {one_line(err)}"
+                    f"{summary.path}: sqlite read failed {where} ({sum(counts.values())} pose messages "
+                    f"read so far): {one_line(err)}; reading the rest from the intact pages"
                 )
+                self.damaged = True
+                for p in storage_files(summary.source or summary.path):
+                    yield from self._recovered(summary, p, after=last_ns)
                 return
-            key = by_topic[conn.topic]
+            topic = conn.topic
+            key = by_topic[topic]
+            read[topic] = read.get(topic, 0) + 1
             try:
-                msg = decode(raw, conn.topic)
+                msg = decode(raw, topic)
             except Exception as err:  # one bad message is dropped, counted
-                bad[key] += 1
-                if bad[key] == 1:
-                    self._warn(
-                        f"{summary.path}: undecodable message on {conn.topic} {self._rel(t_ns)} into "
-                        f"the recording dropped ({one_line(err)}); further ones are counted"
-                    )
-                continue
+                msg = self._bad_message(summary.path, key, topic, t_ns, raw, err, decode)
+                if msg is None:
+                    continue
             counts[key] += 1
             last_ns = t_ns
             yield key, msg, t_ns
 
-    def _recovered(self, path: Path) -> Iterator[tuple[str, Any, int]]:
-        """The intact messages of a damaged file, ending with a warning saying where it stopped."""
-        source = McapRecovery(path) if path.suffix == ".mcap" else Db3Recovery(path)
+    def _recovered(self, summary: BagSummary, path: Path, after: int | None = None,
+                   ) -> Iterator[tuple[str, Any, int]]:
+        """The intact messages of a damaged .db3, ending with a warning saying what was read
+        (``after``: only those later than this log time, the rest was read already)."""
+        source = Db3Recovery(path)
         decode = self._decoder(None)
         by_topic = self._by_topic
         n = 0
         last_ns = None
-
-        def wanted(topic: str, typ: str) -> bool:
-            self.seen_topics[topic] = typ
-            key = by_topic.get(topic)
-            if key is None:
-                return False
-            if typ != POSE_STAMPED:
-                raise BagError(f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}")
-            return True
-
-        for topic, t_ns, raw in source.messages(wanted):
+        for topic, t_ns, raw in source.messages(self._wanted(path)):
+            if after is not None and t_ns <= after:
+                continue
             key = by_topic[topic]
+            summary.read[topic] = summary.read.get(topic, 0) + 1
             if self.start_ns is None:
                 # No index: the first message met defines the start of the recording.
                 self._set_start(t_ns)
@@ -388,9 +580,10 @@ class PoseBagReader:
                 continue
             try:
                 item = decode(raw, topic)
-            except Exception:  # counted like in the indexed path
-                self.undecodable[key] += 1
-                continue
+            except Exception as err:  # counted like in the indexed path
+                item = self._bad_message(path, key, topic, t_ns, raw, err, decode)
+                if item is None:
+                    continue
             self.counts[key] += 1
             n += 1
             last_ns = t_ns

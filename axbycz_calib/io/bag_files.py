@@ -2,21 +2,26 @@
 
 Owns: which rosbags-readable sources and .mcap / .db3 files one BAG argument means (a bag
 folder, a bare file, a folder whose recording was never closed); `BagError`, the one-line
-error of a bag that cannot be used; and the two recoveries the reader falls back to when
-rosbags cannot open a file -- `McapRecovery` (a sequential MCAP read that needs no index)
-and `Db3Recovery` (the intact rows of a truncated sqlite3 file, read page by page by
-`Db3Salvage` through apsw). Both yield raw (topic, log time, CDR bytes) in recording
-order up to the damage and say where they stopped; windowing, decoding and counting are
-the reader's (`bag.PoseBagReader`).
+error of a bag that cannot be used; the checks that refuse an unreadable or non-regular
+file at once; the checkpointed copy of a .db3 left with an un-checkpointed write-ahead log
+(`wal_copy`); and `Db3Recovery`, the intact rows of a damaged sqlite3 file read page by
+page by `Db3Salvage` through apsw, in recording order, saying what it read. Windowing,
+decoding and counting are the reader's (`bag.PoseBagReader`); damaged MCAP files are
+`mcap_read`'s.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import sqlite3
+import stat
 import struct
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 from axbycz_calib.core.errors import InputError
 
@@ -25,15 +30,15 @@ __all__ = [
     "BagError",
     "Db3Recovery",
     "Db3Salvage",
-    "McapRecovery",
+    "check_regular_file",
+    "listed_counts",
     "one_line",
     "storage_files",
     "storage_sources",
+    "wal_copy",
 ]
 
 STORAGE_SUFFIXES = (".mcap", ".db3")
-# A record bigger than this in a damaged MCAP is garbage, not data: stop there.
-_RECOVERY_RECORD_LIMIT = 256 * 2**20
 
 
 class BagError(InputError):
@@ -45,12 +50,35 @@ def one_line(err: BaseException) -> str:
     return text if len(text) < 300 else text[:297] + "..."
 
 
+def check_regular_file(path: Path) -> None:
+    """BagError unless ``path`` is a readable regular file (a FIFO would block forever)."""
+    try:
+        mode = path.stat().st_mode
+    except PermissionError:
+        raise BagError(f"{path}: permission denied") from None
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise BagError(f"{path}: not a regular file ({kind}); copy the recording to a file first")
+    if not os.access(path, os.R_OK):
+        raise BagError(f"{path}: permission denied (not readable by this user)")
+
+
 def storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
     """The rosbags-readable paths behind one BAG argument."""
-    if not path.exists():
+    try:
+        exists = path.exists()
+    except PermissionError:
+        exists = True
+    if not exists:
         raise BagError(f"{path}: no such file or directory")
     if path.is_dir():
+        if not os.access(path, os.R_OK | os.X_OK):
+            raise BagError(f"{path}: permission denied (folder not readable by this user)")
+        for f in storage_files(path):
+            check_regular_file(f)
         if (path / "metadata.yaml").exists():
+            if not os.access(path / "metadata.yaml", os.R_OK):
+                raise BagError(f"{path / 'metadata.yaml'}: permission denied (not readable by this user)")
             return [path]
         files = sorted(p for p in path.iterdir() if p.suffix in STORAGE_SUFFIXES and p.is_file())
         if not files:
@@ -64,10 +92,71 @@ def storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
         )
         return files
     if path.name == "metadata.yaml":
-        return [path.parent]
+        return storage_sources(path.parent, warn)
     if path.suffix in STORAGE_SUFFIXES:
+        check_regular_file(path)
         return [path]
+    if not os.access(path.parent, os.X_OK):
+        raise BagError(f"{path}: permission denied")
     raise BagError(f"{path}: not a rosbag2 bag (expected a bag folder, a .mcap or a .db3 file)")
+
+
+def listed_counts(source: Path) -> dict[str, tuple[str, int]]:
+    """topic -> (type, message count) per a bag folder's metadata.yaml ({} if unreadable)."""
+    meta = source / "metadata.yaml" if source.is_dir() else None
+    if meta is None or not meta.is_file():
+        return {}
+    try:
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+        out = {}
+        for item in doc["rosbag2_bagfile_information"]["topics_with_message_count"]:
+            md = item["topic_metadata"]
+            out[str(md["name"])] = (str(md["type"]), int(item["message_count"]))
+        return out
+    except Exception:  # a broken metadata.yaml: no counts to compare with
+        return {}
+
+
+def wal_copy(source: Path, workdir: Callable[[], Path], warn: Callable[[str], None]) -> Path:
+    """``source``, or a checkpointed copy of it when a .db3 of it has an un-checkpointed
+    ``-wal`` file (what a killed recorder leaves with the ``resilient`` preset): rosbags
+    opens sqlite files immutable, which ignores the WAL. The user's files are not touched:
+    the .db3 and its -wal are copied into ``workdir()`` and the copy is checkpointed."""
+    dbs = [f for f in storage_files(source) if f.suffix == ".db3"]
+    wals = [f for f in dbs if Path(f"{f}-wal").is_file() and Path(f"{f}-wal").stat().st_size > 0]
+    if not wals:
+        return source
+    dst_dir = workdir()
+    if source.is_dir():
+        dst = dst_dir / source.name
+        dst.mkdir()
+        for f in source.iterdir():
+            if f in wals:
+                shutil.copyfile(f, dst / f.name)
+            elif f.is_file() and not f.name.endswith(("-wal", "-shm")):
+                (dst / f.name).symlink_to(f.resolve())
+    else:
+        dst = dst_dir / source.name
+        shutil.copyfile(source, dst)
+    for f in wals:
+        copy = dst / f.name if source.is_dir() else dst
+        wal = Path(f"{f}-wal")
+        shutil.copyfile(wal, Path(f"{copy}-wal"))
+        try:
+            con = sqlite3.connect(copy)
+            try:
+                before = con.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+                con.execute("PRAGMA journal_mode=DELETE")
+            finally:
+                con.close()
+        except sqlite3.Error as err:
+            warn(f"{wal}: write-ahead log unreadable ({one_line(err)}); only the checkpointed part of {f.name} "
+                 "is read")
+            continue
+        frames = before[1] if before and before[1] >= 0 else "?"
+        warn(f"{f}: un-checkpointed write-ahead log {wal.name} ({wal.stat().st_size} bytes, {frames} pages; the "
+             "recorder was not closed?): read through a checkpointed copy, the original files are not modified")
+    return dst
 
 
 def storage_files(source: Path) -> list[Path]:
@@ -158,50 +247,57 @@ class Db3Salvage:
         ps, usable = self.page_size, self.usable
         max_local = usable - 35  # table-leaf payloads up to this size have no overflow page
         with self.path.open("rb") as f:
-            # Pass 1: the first rowid of every table-leaf page. Page order is not rowid
-            # order (a B-tree split moves the oldest rows to a new page at the end), so the
-            # pages are then read in the order of their first rowid: recording order.
+            # Pass 1: the smallest valid rowid of every table-leaf page. Page order is not
+            # rowid order (a B-tree split moves the oldest rows to a new page at the end),
+            # so the pages are then read in the order of that rowid: recording order. Only
+            # cells that parse as a messages row count: a torn page's garbage (a rowid
+            # parsing as 0) must not put that page first.
             order = []
             for pno in range(1, self.pages + 1):
                 f.seek((pno - 1) * ps)
-                head = f.read(min(ps, 512))
-                base = 100 if pno == 1 else 0
-                if len(head) < base + 10 or head[base] != 0x0D:
-                    continue
-                if struct.unpack_from(">H", head, base + 3)[0] == 0:
-                    continue
-                off = struct.unpack_from(">H", head, base + 8)[0]
-                if off + 18 > len(head):
-                    f.seek((pno - 1) * ps + off)
-                    cell, k = f.read(18), 0
-                else:
-                    cell, k = head, off
-                try:
-                    _, k = _varint(cell, k)
-                    rowid, _ = _varint(cell, k)
-                except IndexError:
-                    continue
-                order.append((rowid, pno))
+                page = f.read(ps)
+                first = min((r[0] for r in self._page_rows(page, pno, max_local)), default=None)
+                if first is not None:
+                    order.append((first, pno))
             order.sort()
+            last = 0
             for _, pno in order:
                 f.seek((pno - 1) * ps)
                 page = f.read(ps)
-                base = 100 if pno == 1 else 0
-                ncells = struct.unpack_from(">H", page, base + 3)[0]
-                for c in range(ncells):
-                    try:
-                        row = self._cell(page, struct.unpack_from(">H", page, base + 8 + 2 * c)[0], max_local)
-                    except (IndexError, struct.error):
-                        continue  # a torn cell: skip it
-                    if row is not None and row[0] in wanted:
+                for rowid, row in sorted(self._page_rows(page, pno, max_local)):
+                    if rowid <= last:
+                        continue  # a stale copy of rows already read (a freed page)
+                    last = rowid
+                    if row[0] in wanted:
                         yield row
 
+    def _page_rows(self, page: bytes, pno: int, max_local: int) -> list[tuple[int, tuple[int, int, bytes]]]:
+        """(rowid, row) of the valid messages rows of one table-leaf page (none otherwise)."""
+        base = 100 if pno == 1 else 0
+        if len(page) < base + 8 or page[base] != 0x0D:
+            return []
+        ncells = struct.unpack_from(">H", page, base + 3)[0]
+        if base + 8 + 2 * ncells > len(page):
+            return []
+        out = []
+        for c in range(ncells):
+            off = struct.unpack_from(">H", page, base + 8 + 2 * c)[0]
+            if off < base + 8 + 2 * ncells or off >= len(page):
+                continue
+            try:
+                rowid, row = self._cell(page, off, max_local)
+            except (IndexError, struct.error, ValueError):
+                continue  # a torn cell: skip it
+            if row is not None and rowid > 0 and row[1] > 0 and row[0] in self.topics:
+                out.append((rowid, row))
+        return out
+
     @staticmethod
-    def _cell(page: bytes, off: int, max_local: int) -> tuple[int, int, bytes] | None:
+    def _cell(page: bytes, off: int, max_local: int) -> tuple[int, tuple[int, int, bytes] | None]:
         size, i = _varint(page, off)
-        _, i = _varint(page, i)  # rowid
-        if size > max_local:
-            return None  # spills to overflow pages: not a pose message
+        rowid, i = _varint(page, i)
+        if size > max_local or i + size > len(page):
+            return rowid, None  # spills to overflow pages (not a pose message), or torn
         payload = page[i : i + size]
         hlen, j = _varint(payload, 0)
         types = []
@@ -210,9 +306,9 @@ class Db3Salvage:
             types.append(t)
         # messages(id INTEGER PRIMARY KEY -> NULL here, topic_id, timestamp, data BLOB)
         if len(types) != 4 or types[0] != 0 or types[1] not in _INT_SIZES or types[2] not in _INT_SIZES:
-            return None
+            return rowid, None
         if types[3] < 12 or types[3] % 2:
-            return None
+            return rowid, None
         pos = hlen
         vals = []
         for t in types[1:3]:
@@ -220,7 +316,9 @@ class Db3Salvage:
             vals.append(t - 8 if n == 0 else int.from_bytes(payload[pos : pos + n], "big", signed=True))
             pos += n
         blob = payload[pos : pos + (types[3] - 12) // 2]
-        return vals[0], vals[1], blob
+        if len(blob) != (types[3] - 12) // 2:
+            return rowid, None  # torn
+        return rowid, (vals[0], vals[1], blob)
 
     def close(self) -> None:
         pass
@@ -259,51 +357,3 @@ class Db3Recovery:
             return f"{self.path}: stopped after {n} pose messages: {one_line(self.error)}{when}"
         return (f"{self.path}: damaged sqlite file: replayed the {n} intact pose messages found in "
                 f"its {self.db.pages} whole pages of {self.db.page_size} bytes{when}")
-
-
-class McapRecovery:
-    """Sequential read of an MCAP file (no index needed), stopping at the damage."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.size = path.stat().st_size
-        self.damage: tuple[int, str] | None = None  # (last good byte, reason)
-
-    def messages(self, wanted: Wanted) -> Iterator[tuple[str, int, bytes]]:
-        """(topic, log time ns, raw CDR) of the wanted topics, in file order."""
-        from mcap.records import Channel, Message, Schema
-        from mcap.stream_reader import StreamReader
-
-        channels: dict[int, str] = {}
-        schemas: dict[int, str] = {}
-        good_pos = 0
-        with self.path.open("rb") as f:
-            records = StreamReader(f, record_size_limit=_RECOVERY_RECORD_LIMIT).records
-            while True:
-                try:
-                    rec = next(records)
-                except StopIteration:
-                    return
-                except Exception as err:  # this is the damage we look for
-                    reason = one_line(err) if str(err) else type(err).__name__
-                    if type(err).__name__ == "EndOfFile":
-                        reason = "file ends in the middle of a record (truncated)"
-                    self.damage = (good_pos, reason)
-                    return
-                good_pos = f.tell()
-                if isinstance(rec, Message):
-                    topic = channels.get(rec.channel_id)
-                    if topic is not None:
-                        yield topic, rec.log_time, rec.data
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel) and wanted(rec.topic, schemas.get(rec.schema_id, "unknown type")):
-                    channels[rec.id] = rec.topic
-
-    def end_warning(self, n: int, when: str) -> str | None:
-        """What the replay says once ``n`` messages of this file were used (None: no damage met)."""
-        if self.damage is None:
-            return None
-        good_pos, reason = self.damage
-        return (f"{self.path}: stopped at byte {good_pos} of {self.size}: {reason}; replayed the "
-                f"{n} pose messages before that point{when}")

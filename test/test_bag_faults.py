@@ -1,0 +1,239 @@
+"""The bag fault corpus, built at test time with real writers (mcap's Writer with its index
+and chunk options, rosbags' Writer, Python's sqlite3): valid files rosbags alone reads
+only in part (no message indexes, an un-checkpointed WAL) are read completely, damage in
+the middle of a file skips only the damaged part and says so with both message counts,
+and input faults end in a line naming the input (exit 2), never the robots' motion."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import shutil
+import sqlite3
+import struct
+import sys
+from pathlib import Path
+
+import pytest
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
+
+from axbycz_calib.io.bag import PoseBagReader
+from axbycz_calib.io.bag_files import BagError
+from axbycz_calib.io.cdr import encode_pose_stamped
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import test_bag
+from test_bag import POSE_STAMPED, POSE_STAMPED_MSGDEF, TOPICS, expected_rows, make_messages, read_all
+
+CHUNK = 16 * 1024
+
+
+def write_mcap(path: Path, messages, *, index_types=IndexType.ALL, compression=CompressionType.NONE,
+               use_chunking=True, msgdef: str = POSE_STAMPED_MSGDEF, profile: str = "ros2") -> Path:
+    """mcap's own Writer, CDR bytes by io.cdr (checked against rosbags in test_bag)."""
+    with open(path, "wb") as f:
+        w = McapWriter(f, chunk_size=CHUNK, compression=compression, index_types=index_types,
+                       use_chunking=use_chunking)
+        w.start(profile=profile, library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", msgdef.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for key, stamp, log, frame, p, q in messages:
+            data = encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q)
+            w.add_message(chans[key], log_time=log, data=data, publish_time=log)
+        w.finish()
+    return path
+
+
+@pytest.fixture(scope="module")
+def msgs():
+    return make_messages(2000, seed=3)  # 4500 messages, ~30 chunks of 16 KB
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory, msgs):
+    d = tmp_path_factory.mktemp("faults")
+    return write_mcap(d / "good.mcap", msgs)
+
+
+def _chunk_offsets(path: Path) -> list[int]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+
+
+def test_chunk_index_without_message_indexes_is_read_completely(tmp_path, msgs):
+    path = write_mcap(tmp_path / "nomsgidx.mcap", msgs, index_types=IndexType.CHUNK)
+    rows, warnings = read_all(path)
+    assert rows == expected_rows(msgs)
+    assert warnings == []
+
+
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.ZSTD])
+def test_zeroed_block_in_one_chunk_skips_only_that_part_and_says_how_much(tmp_path, msgs, compression):
+    path = write_mcap(tmp_path / "src.mcap", msgs, compression=compression)
+    offsets = _chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    target = offsets[len(offsets) // 2]
+    data[target + 200 : target + 200 + 4096] = bytes(4096)
+    bad = tmp_path / "zeroed.mcap"
+    bad.write_bytes(bytes(data))
+    rows, warnings = read_all(bad)
+    want = expected_rows(msgs)
+    assert len(want) // 2 < len(rows) < len(want)
+    assert rows[-1] == want[-1]  # the chunks after the damage are read
+    assert set(rows) <= set(want) and rows == sorted(rows, key=lambda r: r[-1])
+    lost = [re.search(rf"read (\d+) of the {len(want)} pose messages the MCAP summary lists: (\d+) lost", w)
+            for w in warnings]
+    lost = [m for m in lost if m]
+    assert len(lost) == 1, warnings
+    n_read, n_lost = map(int, lost[0].groups())
+    undecodable = sum("undecodable message" in w for w in warnings)  # a zeroed payload, framing intact
+    assert n_read - undecodable <= len(rows) <= n_read and n_lost == len(want) - n_read > 0
+    assert any("log time lost: " in w for w in warnings)
+    assert any(f"damaged at byte {target}" in w for w in warnings), warnings
+
+
+def test_sixteen_zeroed_bytes_fail_the_chunk_checksum_and_later_chunks_are_read(tmp_path, msgs):
+    path = write_mcap(tmp_path / "src.mcap", msgs, compression=CompressionType.ZSTD)
+    offsets = _chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    target = offsets[3]
+    data[target + 100 : target + 116] = bytes(16)
+    bad = tmp_path / "crc.mcap"
+    bad.write_bytes(bytes(data))
+    rows, warnings = read_all(bad)
+    want = expected_rows(msgs)
+    assert rows[-1] == want[-1] and rows[0] == want[0]
+    assert 0 < len(want) - len(rows) < len(want) // 5
+    assert any(f"damaged at byte {target}" in w for w in warnings), warnings
+
+
+def test_no_summary_and_damage_in_the_middle(tmp_path, msgs):
+    """Sequential reading: a corrupt record length re-synchronises on the next chunk."""
+    path = write_mcap(tmp_path / "src.mcap", msgs, compression=CompressionType.ZSTD)
+    offsets = _chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    cut = data[: offsets[-1]]  # no summary, no footer: a killed recorder
+    target = offsets[5]
+    cut[target + 1 : target + 9] = struct.pack("<Q", 2**40)  # absurd chunk length
+    bad = tmp_path / "nosummary.mcap"
+    bad.write_bytes(bytes(cut))
+    rows, warnings = read_all(bad)
+    want = expected_rows(msgs)
+    assert 0 < len(rows) < len(want) and rows[0] == want[0]
+    assert any(f"corrupt record length at byte {target}" in w for w in warnings), warnings
+    # Chunks after the damaged one are read: more than the first 5 chunks' worth.
+    assert len(rows) > len(want) * 6 // len(offsets)
+
+
+def test_unchunked_and_chunked_give_the_same_messages(tmp_path, msgs):
+    variants = {"plain": {}, "unchunked": {"use_chunking": False}, "lz4": {"compression": CompressionType.LZ4}}
+    for name, kw in variants.items():
+        rows, warnings = read_all(write_mcap(tmp_path / f"{name}.mcap", msgs, **kw))
+        assert rows == expected_rows(msgs), name
+        assert warnings == [], (name, warnings)
+
+
+def test_text_file_named_mcap_is_not_an_mcap_file(tmp_path):
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("just some notes\n")
+    with pytest.raises(BagError, match=r"notes\.mcap: not an MCAP file"):
+        read_all(bad)
+
+
+def test_fifo_is_refused_at_once(tmp_path):
+    import os
+
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(BagError, match=r"pipe\.mcap: not a regular file \(a FIFO\)"):
+        read_all(fifo)
+
+
+# --- sqlite3 ---------------------------------------------------------------------------------
+
+def _sha(folder: Path) -> dict[str, str]:
+    return {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(folder.iterdir())}
+
+
+def test_db3_with_uncheckpointed_wal_is_read_completely_without_touching_it(tmp_path, msgs):
+    first, second = msgs[: len(msgs) // 2], msgs[len(msgs) // 2 :]
+    src = test_bag.write_rosbags(tmp_path / "rec", first, "sqlite3")
+    db = next(src.glob("*.db3"))
+    con = sqlite3.connect(db)
+    con.execute("PRAGMA journal_mode=WAL")
+    con.execute("PRAGMA wal_autocheckpoint=0")
+    ids = dict(con.execute("SELECT name, id FROM topics"))
+    with con:
+        con.executemany(
+            "INSERT INTO messages (topic_id, timestamp, data) VALUES (?, ?, ?)",
+            [(ids[TOPICS[k]], log, encode_pose_stamped(s // 10**9, s % 10**9, fr, p, q))
+             for k, s, log, fr, p, q in second],
+        )
+    user = tmp_path / "killed"  # what a killed recorder leaves: db + wal, no metadata.yaml
+    user.mkdir()
+    shutil.copyfile(db, user / db.name)
+    shutil.copyfile(f"{db}-wal", user / f"{db.name}-wal")
+    con.close()
+    assert (user / f"{db.name}-wal").stat().st_size > 0
+    before = _sha(user)
+    rows, warnings = read_all(user)
+    assert rows == expected_rows(msgs)
+    assert any("un-checkpointed write-ahead log" in w and "not modified" in w for w in warnings), warnings
+    assert _sha(user) == before
+
+
+def _flip_cell_pointer(db: Path) -> int:
+    """Flip one bit of one cell pointer of a table-leaf page in the middle of the file (the
+    leaf headers stay valid, so sqlite opens the file and fails only when it reads that
+    cell); returns how many messages rows that page holds."""
+    data = bytearray(db.read_bytes())
+    ps = struct.unpack(">H", data[16:18])[0]
+    pages = len(data) // ps
+    for pno in range(pages // 2, pages + 1):
+        base = (pno - 1) * ps
+        ncells = struct.unpack_from(">H", data, base + 3)[0]
+        if data[base] == 0x0D and ncells > 4:
+            data[base + 8 + 2 * 2] ^= 0x0E  # third cell's pointer: into another cell
+            db.write_bytes(bytes(data))
+            return ncells
+    raise AssertionError("no leaf page")
+
+
+def test_db3_flipped_bit_replays_every_intact_row_in_order(tmp_path):
+    many = make_messages(6000, seed=4)
+    src = test_bag.write_rosbags(tmp_path / "big", many, "sqlite3")
+    db = next(src.glob("*.db3"))
+    _flip_cell_pointer(db)
+    rows, warnings = read_all(src)
+    want = expected_rows(many)
+    # Every row but the one behind the flipped pointer, each once, in recording order.
+    assert len(rows) == len(want) - 1 and set(rows) < set(want)
+    assert rows == sorted(rows, key=lambda r: r[-1])
+    assert any("damaged sqlite file: replayed the 13499 intact pose messages" in w for w in warnings), warnings
+    # metadata.yaml lists one more: the shortfall is said, with both numbers.
+    assert any(f"read {len(rows)} of the {len(want)} pose messages metadata.yaml lists: 1 lost" in w
+               for w in warnings), warnings
+
+
+def test_all_messages_undecodable_names_the_input(tmp_path, msgs):
+    path = tmp_path / "garbled.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f, chunk_size=CHUNK)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for key, _, log, *_ in msgs[:300]:
+            w.add_message(chans[key], log_time=log, data=b"\x00\x01\x00\x00garbage", publish_time=log)
+        w.finish()
+    with pytest.raises(BagError, match=r"none of the 300 messages on the pose topics decodes"):
+        read_all(path)
+
+
+def test_reader_counts_match_when_nothing_is_lost(good, msgs):
+    with PoseBagReader([good], TOPICS) as r:
+        n = sum(1 for _ in r)
+        r.check_complete()
+        assert n == len(msgs) and r.lost == 0 and r.expected_total == len(msgs)
