@@ -237,3 +237,98 @@ def test_reader_counts_match_when_nothing_is_lost(good, msgs):
         n = sum(1 for _ in r)
         r.check_complete()
         assert n == len(msgs) and r.lost == 0 and r.expected_total == len(msgs)
+
+
+# --- intact inputs rosbags alone refuses or misreads -------------------------------------------
+
+def _service_event_bag(path: Path, messages) -> Path:
+    """What `ros2 bag record --all` writes on Jazzy beside the topics: a service-event channel."""
+    with open(path, "wb") as f:
+        w = McapWriter(f, chunk_size=CHUNK)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        ev = w.register_schema("example_interfaces/srv/AddTwoInts_Event", "ros2msg",
+                               b"service_msgs/ServiceEventInfo info\n"
+                               b"example_interfaces/AddTwoInts_Request[<=1] request\n"
+                               b"example_interfaces/AddTwoInts_Response[<=1] response\n")
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        evc = w.register_channel("/add_two_ints/_service_event", "cdr", ev)
+        for key, stamp, log, frame, p, q in messages:
+            w.add_message(chans[key], log_time=log, publish_time=log,
+                          data=encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
+        w.add_message(evc, log_time=messages[0][2], publish_time=0, data=b"\x00\x01\x00\x00" + bytes(40))
+        w.finish()
+    return path
+
+
+def _shuffled_unindexed(path: Path, messages) -> Path:
+    import random
+
+    shuffled = list(messages)
+    random.Random(1).shuffle(shuffled)
+    with open(path, "wb") as f:
+        w = McapWriter(f, index_types=IndexType.NONE, use_statistics=False, use_summary_offsets=False,
+                       repeat_channels=False, repeat_schemas=False, chunk_size=4096)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for key, stamp, log, frame, p, q in shuffled:
+            w.add_message(chans[key], log_time=log, publish_time=log,
+                          data=encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
+        w.finish()
+    return path
+
+
+def _broken_metadata(path: Path, messages, storage: str) -> Path:
+    bag = test_bag.write_rosbags(path, messages, storage)
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: \n")
+    return bag
+
+
+def _metadata_v1(path: Path, messages) -> Path:
+    """metadata.yaml version 1 (topics_with_message_count entries without topic_metadata)."""
+    bag = test_bag.write_rosbags(path, messages, "sqlite3")
+    db = next(bag.glob("*.db3"))
+    (bag / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: 1\n  storage_identifier: sqlite3\n"
+        f"  relative_file_paths: [{db.name}]\n  duration: {{nanoseconds: 1}}\n"
+        "  starting_time: {nanoseconds_since_epoch: 1}\n  message_count: 1\n"
+        "  topics_with_message_count:\n    - {topic_name: /x, message_count: 1}\n")
+    return bag
+
+
+def _message_compressed_db3_without_metadata(path: Path, messages) -> Path:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    ts = test_bag._typestore()
+    w = Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
+    w.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    with w:
+        conns = {}
+        for key, stamp, log, frame, p, q in messages:
+            if key not in conns:
+                conns[key] = w.add_connection(TOPICS[key], POSE_STAMPED, typestore=ts)
+            w.write(conns[key], log, encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
+    (path / "metadata.yaml").unlink()
+    return path
+
+
+INTACT = {
+    "empty schema text": lambda d, m: write_mcap(d / "empty_schema.mcap", m, msgdef=""),
+    "profile ''": lambda d, m: write_mcap(d / "no_profile.mcap", m, profile=""),
+    "service-event channel": lambda d, m: _service_event_bag(d / "svc.mcap", m),
+    "shuffled, no index": lambda d, m: _shuffled_unindexed(d / "shuffled.mcap", m),
+    "broken metadata.yaml + mcap": lambda d, m: _broken_metadata(d / "bm_mcap", m, "mcap"),
+    "broken metadata.yaml + db3": lambda d, m: _broken_metadata(d / "bm_db3", m, "sqlite3"),
+    "metadata.yaml version 1": lambda d, m: _metadata_v1(d / "v1", m),
+    "message-compressed db3, no metadata.yaml": lambda d, m: _message_compressed_db3_without_metadata(d / "mc", m),
+}
+
+
+@pytest.mark.parametrize("case", list(INTACT))
+def test_intact_storage_is_read_completely_and_never_called_damaged(tmp_path, msgs, case):
+    few = msgs[:900]
+    rows, warnings = read_all(INTACT[case](tmp_path, few))
+    assert sorted(rows, key=lambda r: r[-1]) == expected_rows(few)
+    assert rows == sorted(rows, key=lambda r: r[-1])
+    assert not any("damaged" in w or "index unreadable" in w or "lost" in w for w in warnings), warnings

@@ -52,6 +52,14 @@ from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
 _ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 
 
+
+
+def _metadata_problem(err: BaseException) -> bool:
+    """Whether rosbags failed on a bag folder's metadata.yaml (not on its storage files)."""
+    text = str(err)
+    return "metadata" in text.lower() or "yaml" in text.lower()
+
+
 __all__ = [
     "POSE_STAMPED",
     "BagError",
@@ -134,6 +142,8 @@ class PoseBagReader:
         self._first_bad: str | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self._zstd_warned = False
+        self._builtin: Callable[[bytes, str], Any] | None = None  # decoder of the built-in type
+        self._builtin_topics: set[str] = set()
 
     # -- helpers -----------------------------------------------------------------------
     def _warn(self, text: str) -> None:
@@ -168,7 +178,8 @@ class PoseBagReader:
         default_store = typestore()
         try:
             sources = [s for p in self.paths for s in storage_sources(p, self._warn)]
-            for display in sources:
+            while sources:
+                display = sources.pop(0)
                 source = wal_copy(display, self._workdir, self._warn)
                 summary = BagSummary(display, source=source)
                 try:
@@ -177,6 +188,13 @@ class PoseBagReader:
                 except PermissionError as err:
                     raise BagError(f"{err.filename or display}: permission denied") from None
                 except Exception as err:  # rosbags raises many types
+                    files = storage_files(display)
+                    if display.is_dir() and _metadata_problem(err) and files:
+                        # A broken metadata.yaml beside intact storage files: read those.
+                        self._warn(f"{display / 'metadata.yaml'}: unusable ({one_line(err)}); reading "
+                                   + ", ".join(f.name for f in files) + " directly")
+                        sources[:0] = files
+                        continue
                     self._open_without_rosbags(summary, err)
                     continue
                 self._readers.append(reader)
@@ -413,6 +431,21 @@ class PoseBagReader:
                     self._zstd_warned = True
                     self._warn(f"{path}: messages on {topic} are zstd-compressed (message compression; "
                                "metadata.yaml missing?): decompressed")
+                return item
+        if self._builtin is None:
+            self._builtin = self._decoder(None)
+        if decode is not self._builtin:
+            # The bag's own definition of the type is unusable (an empty schema text, say):
+            # the built-in PoseStamped decodes it when the bytes are a standard one.
+            try:
+                item = self._builtin(raw, topic)
+            except Exception:
+                pass
+            else:
+                if topic not in self._builtin_topics:
+                    self._builtin_topics.add(topic)
+                    self._warn(f"{path}: the bag's definition of {POSE_STAMPED} on {topic} does not decode its "
+                               f"messages ({one_line(err)}); decoded with the built-in definition")
                 return item
         self.undecodable[key] += 1
         if self.undecodable[key] == 1:

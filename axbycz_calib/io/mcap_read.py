@@ -16,6 +16,7 @@ in time, merged lazily as rosbags does).
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import struct
 from binascii import crc32
@@ -138,6 +139,12 @@ class McapFile:
 
     # -- summary -----------------------------------------------------------------------
     def _read_summary(self) -> None:
+        with self.path.open("rb") as f:
+            f.seek(max(0, self.size - len(MCAP_MAGIC)))
+            tail = f.read()
+        if tail != MCAP_MAGIC:
+            self.summary_problem = "no MCAP footer at its end (cut short, or the recorder was killed)"
+            return
         try:
             with self.path.open("rb") as f:
                 summary = SeekingReader(f, record_size_limit=_RECORD_LIMIT).get_summary()
@@ -177,10 +184,68 @@ class McapFile:
                 keep[cid] = topic
         self.read_counts = dict.fromkeys(keep.values(), 0)
         with self.path.open("rb") as f:
+            if not self.indexed and self.counts is None:
+                self._scan(f, wanted, keep)  # no summary: build the chunk index ourselves
             if self.indexed:
                 yield from self._indexed(f, wanted, keep, lo, hi)
             else:
                 yield from self._sequential(f, wanted, keep, lo, hi)
+
+    def _scan(self, f: Any, wanted: Wanted, keep: dict[int, str]) -> None:
+        """Without a summary: the chunks' time ranges and offsets and the channels, in one
+        pass over the file (record framing only, plus the schema and channel records inside
+        the chunks). A file with messages outside chunks stays sequential."""
+        pos, size = len(MCAP_MAGIC), self.size
+        chunks = []
+        while pos + 9 <= size:
+            f.seek(pos)
+            op, length = _OP_HEAD.unpack(f.read(9))
+            if op in (0x0F, 0x02):  # data end / footer
+                break
+            if op not in _VALID_OPS or pos + 9 + length > size or length > _RECORD_LIMIT:
+                nxt = self._next_chunk(f, pos + 1)
+                if op not in _VALID_OPS:
+                    reason = f"invalid record (opcode 0x{op:02x}) at byte {pos}"
+                elif nxt is None and length <= _RECORD_LIMIT:
+                    reason = "file ends in the middle of a record (truncated)"
+                else:
+                    reason = f"corrupt record length at byte {pos}"
+                last = max((c[1] for c in chunks), default=None)
+                self.losses.append(Loss(pos, reason, last, None))
+                if nxt is None:
+                    break
+                pos = nxt
+                continue
+            if op == _OP_MESSAGE:
+                return  # messages outside chunks: read in file order
+            body = f.read(length)
+            if op == _OP_CHUNK and len(body) >= 40:
+                start, end = struct.unpack_from("<QQ", body, 0)
+                chunks.append((start, end, pos))
+                with contextlib.suppress(Exception):  # a damaged chunk is reported when read
+                    self._declare_all(body, wanted, keep)
+            elif op in (_OP_SCHEMA, _OP_CHANNEL):
+                with contextlib.suppress(struct.error, UnicodeDecodeError):
+                    self._declare(body, 0, op, keep, wanted)
+            pos += 9 + length
+        self.chunks = sorted(chunks)
+        self.indexed = True
+
+    def _declare_all(self, body: bytes, wanted: Wanted, keep: dict[int, str]) -> None:
+        """The schema and channel records of one chunk record's body."""
+        _, _, size, _ = _CHUNK_HEAD.unpack_from(body, 0)
+        compression, pos = _string(body, 28)
+        clen = _U64.unpack_from(body, pos)[0]
+        raw = _decompress(body[pos + 8 : pos + 8 + clen], compression, size)
+        unpack_op = _OP_HEAD.unpack_from
+        pos, n = 0, len(raw)
+        while pos + 9 <= n:
+            op, length = unpack_op(raw, pos)
+            if op in (_OP_SCHEMA, _OP_CHANNEL):
+                self._declare(raw, pos + 9, op, keep, wanted)
+            elif op not in _VALID_OPS:
+                return
+            pos += 9 + length
 
     def _indexed(self, f: Any, wanted: Wanted, keep: dict[int, str], lo: int | None, hi: int | None,
                  ) -> Iterator[tuple[str, int, bytes]]:
