@@ -9,6 +9,7 @@ import json
 import math
 import os
 import re
+import shutil
 import struct
 import subprocess
 import sys
@@ -476,3 +477,99 @@ def test_inverted_tracker_pose_is_called_out(tmp_path):
     assert "tracker pose B looks inverted" in doc["convention_warning"]
     # The fit of the data as given is visibly bad: residuals far above noise-free zero.
     assert doc["residuals"]["translation_rms_mm"] > 10
+
+
+# --- damaged or unreadable input: the line names the input, never the motion -------------------
+
+def _chunk_offsets(path: Path) -> list[int]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+
+
+def test_damaged_chunk_is_skipped_and_the_summary_says_how_much_was_lost(sim, tmp_path):
+    offsets = _chunk_offsets(sim["bag"])
+    data = bytearray(sim["bag"].read_bytes())
+    target = offsets[len(offsets) // 2]
+    data[target + 5000 : target + 5000 + 4096] = bytes(4096)  # 4 KB zeroed in one chunk
+    bad = tmp_path / "zeroed.mcap"
+    bad.write_bytes(bytes(data))
+    code, out, err = run_cli(bad, "--output", tmp_path / "r.yaml")
+    assert code == 0, err
+    total = sum(sim["counts"].values())
+    m = re.search(rf"Lost to damage: (\d+) of the {total} pose messages the bags list", out)
+    assert m and 0 < int(m.group(1)) < total // 4, out
+    assert any(f"damaged at byte {target}" in ln for ln in err.splitlines()), err
+    # The rest of the recording is replayed: X, Y, Z stay near the undamaged result.
+    moved = compare(result_mod.read_result(sim["result"]), result_mod.read_result(tmp_path / "r.yaml"))
+    for m in moved:
+        assert m.translation < 2e-3 and m.rotation < math.radians(0.2), moved
+
+
+def test_calibration_failing_on_what_a_damaged_bag_left_names_the_damage(sim, tmp_path):
+    offsets = _chunk_offsets(sim["bag"])
+    data = bytearray(sim["bag"].read_bytes())
+    for off, nxt in zip(offsets[1:-1], offsets[2:]):  # most chunks, whole: far too few samples remain
+        data[off + 100 : nxt - 100] = bytes(nxt - off - 200)
+    bad = tmp_path / "ruined.mcap"
+    bad.write_bytes(bytes(data))
+    code, _, err = run_cli(bad)
+    line = error_line(err)
+    assert code == 2, err
+    assert f"{bad}: the bag is damaged (" in line and "could not be read" in line
+    assert "samples captured" in line and "move the robots" not in line  # the gist, no motion advice
+
+
+def test_undecodable_messages_exit_2_naming_the_input(tmp_path):
+    from mcap.writer import Writer as McapWriter
+
+    path = tmp_path / "garbled.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("geometry_msgs/msg/PoseStamped", "ros2msg", test_bag.POSE_STAMPED_MSGDEF.encode())
+        chans = [w.register_channel(t, "cdr", sid) for t in TOPICS.values()]
+        for i in range(300):
+            w.add_message(chans[i % 3], log_time=10**18 + i * 10**7, publish_time=0, data=b"\x00\x01\x00\x00junk")
+        w.finish()
+    code, _, err = run_cli(path)
+    line = error_line(err)
+    assert code == 2 and f"{path}: none of the 300 messages on the pose topics decodes" in line
+
+
+def test_fifo_named_mcap_is_refused_at_once(tmp_path):
+    fifo = tmp_path / "live.mcap"
+    os.mkfifo(fifo)
+    code, _, err = run_cli(fifo, timeout=60)
+    assert code == 2 and f"{fifo}: not a regular file (a FIFO)" in error_line(err)
+
+
+@pytest.mark.skipif(not Path("/usr/bin/setpriv").exists(), reason="needs setpriv to run as another user")
+@pytest.mark.parametrize("what", ["file", "folder"])
+def test_permission_denied_is_bad_input(sim, tmp_path, what):
+    """Run as user nobody (root reads everything): exit 2, one line naming the path."""
+    import tempfile
+
+    base = Path(tempfile.mkdtemp(prefix="axbycz_perm_"))  # pytest's folders are private to root
+    base.chmod(0o755)
+    if what == "file":
+        target = base / "secret.mcap"
+        target.write_bytes(sim["bag"].read_bytes())
+        target.chmod(0o000)
+    else:
+        target = base / "bagdir"
+        target.mkdir()
+        (target / "b.mcap").write_bytes(sim["bag"].read_bytes())
+        target.chmod(0o000)
+    site = next(Path(sys.prefix).glob("lib/python3*/site-packages"))
+    root = Path(__file__).resolve().parents[1]
+    code = (f"import sys; sys.path[:0] = [{str(root)!r}, {str(site)!r}]; "
+            f"from axbycz_calib.apps.offline import main; sys.exit(main([{str(target)!r}]))")
+    # -S: no site hooks (the ROS wheels' start-up needs the owner's environment)
+    p = subprocess.run(["/usr/bin/setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable,
+                        "-S", "-c", code], capture_output=True, text=True, timeout=120, cwd="/tmp")
+    target.chmod(0o700)
+    shutil.rmtree(base)
+    line = error_line(p.stderr)
+    assert p.returncode == 2 and f"{target}: permission denied" in line, p.stderr

@@ -378,8 +378,9 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         if advice and advice not in msg:
             msg = f"{msg}: {advice}"
         if reader.lost or reader.damaged:  # the input is at fault, not the motion
-            print(f"{PROG}: error: {_damage_cause(reader)}; what could be read is not enough: {exc}",
-                  file=sys.stderr, flush=True)
+            gist = str(exc).split(": ", 1)[0]  # without the advice on the motion: not the cause
+            print(f"{PROG}: error: {_damage_cause(reader)}; what could be read is not enough to calibrate "
+                  f"({gist})", file=sys.stderr, flush=True)
             return EXIT_USAGE
         print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)
         return EXIT_DATA

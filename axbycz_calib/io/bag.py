@@ -209,6 +209,9 @@ class PoseBagReader:
                 summary.counts_from = "metadata.yaml" if source.is_dir() else "the MCAP summary"
                 self.bags.append(summary)
             self._validate()
+        except PermissionError as err:  # a folder on the way that cannot be entered
+            self.close()
+            raise BagError(f"{err.filename or self._where()}: permission denied") from None
         except BaseException:
             self.close()
             raise
