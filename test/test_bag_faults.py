@@ -313,7 +313,43 @@ def _message_compressed_db3_without_metadata(path: Path, messages) -> Path:
     return path
 
 
+def _zstd_file(path: Path, messages, storage: str) -> Path:
+    """A bare file of rosbag2's file compression: x.mcap.zstd / x.db3.zstd."""
+    from backports import zstd
+
+    bag = test_bag.write_rosbags(path, messages, storage)
+    inner = next(p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
+    out = path.parent / f"{inner.name}.zstd"
+    out.write_bytes(zstd.compress(inner.read_bytes()))
+    return out
+
+
+def _ros1_bag(path: Path, messages) -> Path:
+    """A ROS 1 bag written by rosbags' rosbag1 Writer (ROS 1 serialization, with header.seq)."""
+    from rosbags.rosbag1 import Writer as Ros1Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    with Ros1Writer(path) as w:
+        conns = {}
+        for i, (key, stamp, log, frame, p, q) in enumerate(messages):
+            if key not in conns:
+                conns[key] = w.add_connection(TOPICS[key], "geometry_msgs/msg/PoseStamped", typestore=ts)
+            msg = T["geometry_msgs/msg/PoseStamped"](
+                header=T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](
+                    sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=frame),
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+            w.write(conns[key], log, ts.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
+    return path
+
+
 INTACT = {
+    "bare .mcap.zstd": lambda d, m: _zstd_file(d / "z_mcap", m, "mcap"),
+    "bare .db3.zstd": lambda d, m: _zstd_file(d / "z_db3", m, "sqlite3"),
+    "ROS 1 .bag": lambda d, m: _ros1_bag(d / "ros1.bag", m),
     "empty schema text": lambda d, m: write_mcap(d / "empty_schema.mcap", m, msgdef=""),
     "profile ''": lambda d, m: write_mcap(d / "no_profile.mcap", m, profile=""),
     "service-event channel": lambda d, m: _service_event_bag(d / "svc.mcap", m),
@@ -332,3 +368,23 @@ def test_intact_storage_is_read_completely_and_never_called_damaged(tmp_path, ms
     assert sorted(rows, key=lambda r: r[-1]) == expected_rows(few)
     assert rows == sorted(rows, key=lambda r: r[-1])
     assert not any("damaged" in w or "index unreadable" in w or "lost" in w for w in warnings), warnings
+
+
+def test_every_mistyped_topic_is_named_and_tf_points_to_transforms(tmp_path, msgs):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = test_bag._typestore()
+    path = tmp_path / "typed"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        a = w.add_connection(TOPICS["A"], "tf2_msgs/msg/TFMessage", typestore=ts)
+        b = w.add_connection(TOPICS["B"], "geometry_msgs/msg/Point", typestore=ts)
+        w.add_connection(TOPICS["C"], POSE_STAMPED, typestore=ts)
+        w.write(a, 1, ts.serialize_cdr(ts.types["tf2_msgs/msg/TFMessage"](transforms=[]), "tf2_msgs/msg/TFMessage"))
+        point = ts.types["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0)
+        w.write(b, 2, ts.serialize_cdr(point, "geometry_msgs/msg/Point"))
+    with pytest.raises(BagError) as err:
+        read_all(path)
+    text = str(err.value)
+    assert f"topic {TOPICS['A']} has type tf2_msgs/msg/TFMessage" in text
+    assert f"topic {TOPICS['B']} has type geometry_msgs/msg/Point" in text
+    assert "a /tf stream of transforms" in text

@@ -33,6 +33,7 @@ from axbycz_calib.io.bag_files import (
     BagError,
     Db3Recovery,
     Db3Salvage,
+    decompressed_copy,
     listed_counts,
     one_line,
     storage_files,
@@ -180,7 +181,7 @@ class PoseBagReader:
             sources = [s for p in self.paths for s in storage_sources(p, self._warn)]
             while sources:
                 display = sources.pop(0)
-                source = wal_copy(display, self._workdir, self._warn)
+                source = wal_copy(decompressed_copy(display, self._workdir, self._warn), self._workdir, self._warn)
                 summary = BagSummary(display, source=source)
                 try:
                     reader = AnyReader([source], default_typestore=default_store)
@@ -292,12 +293,15 @@ class PoseBagReader:
             what = "the bag is empty" if len(indexed) == 1 else "every bag is empty"
             raise BagError(f"{self._where()}: {what} (no messages)")
         for b in indexed:
-            for key, topic in self.topics.items():
-                if topic in b.topics and b.topics[topic][0] != POSE_STAMPED:
-                    raise BagError(
-                        f"{b.path}: topic {self._label(key)} has type {b.topics[topic][0]}, "
-                        f"expected {POSE_STAMPED}"
-                    )
+            wrong = [(key, b.topics[topic][0]) for key, topic in self.topics.items()
+                     if topic in b.topics and b.topics[topic][0] != POSE_STAMPED]
+            if wrong:
+                text = "; ".join(f"topic {self._label(key)} has type {typ}" for key, typ in wrong)
+                hint = ""
+                if any(typ == "tf2_msgs/msg/TFMessage" for _, typ in wrong):
+                    hint = (" (tf2_msgs/msg/TFMessage is a /tf stream of transforms: this replay reads one "
+                            "PoseStamped topic per pose; record those, or name them in the params file)")
+                raise BagError(f"{b.path}: {text}, expected {POSE_STAMPED}{hint}")
         if any(b.recovering for b in self.bags):
             return  # topics of a damaged file are only known while reading it
         for key, topic in self.topics.items():
@@ -561,6 +565,12 @@ class PoseBagReader:
         if not conns:
             return
         decode = self._decoder(reader)
+        if not getattr(reader, "is2", True):  # a ROS 1 bag: ROS 1 serialization, rosbags decodes it
+            des, poses = reader.deserialize, self.poses
+
+            def decode(raw: bytes, topic: str) -> Any:
+                msg = des(raw, POSE_STAMPED)
+                return pose_input_from_msg(msg) if poses else msg
         by_topic = self._by_topic
         counts, read = self.counts, summary.read
         lo, hi = self.window

@@ -23,6 +23,11 @@ from typing import Any
 
 import yaml
 
+try:
+    from compression import zstd  # type: ignore[import-not-found]
+except ImportError:  # Python < 3.14: the backport rosbags uses
+    from backports import zstd  # type: ignore[import-not-found,no-redef]
+
 from axbycz_calib.core.errors import InputError
 
 __all__ = [
@@ -31,6 +36,7 @@ __all__ = [
     "Db3Recovery",
     "Db3Salvage",
     "check_regular_file",
+    "decompressed_copy",
     "listed_counts",
     "one_line",
     "storage_files",
@@ -39,6 +45,12 @@ __all__ = [
 ]
 
 STORAGE_SUFFIXES = (".mcap", ".db3")
+# rosbag2's file compression (`ros2 bag record --compression-mode file`): x.mcap.zstd, x.db3.zstd
+COMPRESSED_SUFFIXES = (".mcap.zstd", ".db3.zstd")
+
+
+def _is_storage_name(name: str) -> bool:
+    return name.endswith(STORAGE_SUFFIXES) or name.endswith(COMPRESSED_SUFFIXES)
 
 
 class BagError(InputError):
@@ -80,7 +92,7 @@ def storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
             if not os.access(path / "metadata.yaml", os.R_OK):
                 raise BagError(f"{path / 'metadata.yaml'}: permission denied (not readable by this user)")
             return [path]
-        files = sorted(p for p in path.iterdir() if p.suffix in STORAGE_SUFFIXES and p.is_file())
+        files = sorted(p for p in path.iterdir() if _is_storage_name(p.name) and p.is_file())
         if not files:
             raise BagError(
                 f"{path}: not a rosbag2 bag (no metadata.yaml and no .mcap or .db3 file in it)"
@@ -93,12 +105,27 @@ def storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
         return files
     if path.name == "metadata.yaml":
         return storage_sources(path.parent, warn)
-    if path.suffix in STORAGE_SUFFIXES:
+    if _is_storage_name(path.name) or path.suffix == ".bag":  # .bag: ROS 1, which rosbags reads too
         check_regular_file(path)
         return [path]
     if not os.access(path.parent, os.X_OK):
         raise BagError(f"{path}: permission denied")
-    raise BagError(f"{path}: not a rosbag2 bag (expected a bag folder, a .mcap or a .db3 file)")
+    raise BagError(f"{path}: not a rosbag2 bag (expected a bag folder, a .mcap or a .db3 file, or a ROS 1 .bag)")
+
+
+def decompressed_copy(path: Path, workdir: Callable[[], Path], warn: Callable[[str], None]) -> Path:
+    """``path``, or for a file of rosbag2's file compression (x.mcap.zstd) its decompressed
+    copy in ``workdir()`` (streamed: memory stays flat)."""
+    if not path.name.endswith(COMPRESSED_SUFFIXES):
+        return path
+    dst = workdir() / path.name[: -len(".zstd")]
+    try:
+        with zstd.open(path, "rb") as src, dst.open("wb") as out:
+            shutil.copyfileobj(src, out, 1 << 20)
+    except (zstd.ZstdError, EOFError) as err:
+        raise BagError(f"{path}: not a readable zstd file ({one_line(err)}); damaged or cut short?") from None
+    warn(f"{path}: zstd-compressed (rosbag2 file compression): read through a decompressed temporary copy")
+    return dst
 
 
 def listed_counts(source: Path) -> dict[str, tuple[str, int]]:
