@@ -388,3 +388,44 @@ def test_every_mistyped_topic_is_named_and_tf_points_to_transforms(tmp_path, msg
     assert f"topic {TOPICS['A']} has type tf2_msgs/msg/TFMessage" in text
     assert f"topic {TOPICS['B']} has type geometry_msgs/msg/Point" in text
     assert "a /tf stream of transforms" in text
+
+
+def _tear_first_cell(db: Path) -> None:
+    """A torn table-leaf page in the middle: its first cell's rowid reads as 0."""
+    data = bytearray(db.read_bytes())
+    ps = struct.unpack(">H", data[16:18])[0]
+    pages = len(data) // ps
+    for pno in range(pages // 2, pages + 1):
+        base = (pno - 1) * ps
+        if data[base] == 0x0D and struct.unpack_from(">H", data, base + 3)[0] > 4:
+            off = base + struct.unpack_from(">H", data, base + 8)[0]
+            while data[off] & 0x80:  # payload size varint
+                off += 1
+            off += 1
+            k = off
+            while data[k] & 0x80:  # the rowid varint, same length, value 0
+                data[k] = 0x80
+                k += 1
+            data[k] = 0x00
+            db.write_bytes(bytes(data))
+            return
+    raise AssertionError("no leaf page")
+
+
+def test_salvaged_rows_are_ordered_and_a_torn_page_does_not_come_first(tmp_path):
+    many = make_messages(6000, seed=5)
+    src = test_bag.write_rosbags(tmp_path / "torn", many, "sqlite3")
+    db = next(src.glob("*.db3"))
+    _tear_first_cell(db)
+    with open(db, "r+b") as f:  # cut short too: sqlite refuses it, the salvage reads it
+        f.truncate(db.stat().st_size * 9 // 10)
+    want = expected_rows(many)
+    rows, warnings = read_all(src)
+    logs = [r[-1] for r in rows]
+    assert rows[0] == want[0] and logs == sorted(logs) and set(rows) < set(want)
+    assert not any(" -0." in w for w in warnings), warnings  # "the last one -0.036 s" never again
+    # --start / --end select the right window of the recording.
+    t0 = want[0][-1]
+    win, _ = read_all(src, start=2.0, end=3.0)
+    assert win and all(t0 + 2e9 <= r[-1] < t0 + 3e9 for r in win)
+    assert win == [r for r in rows if t0 + 2e9 <= r[-1] < t0 + 3e9]
