@@ -368,6 +368,8 @@ def test_intact_storage_is_read_completely_and_never_called_damaged(tmp_path, ms
     assert sorted(rows, key=lambda r: r[-1]) == expected_rows(few)
     assert rows == sorted(rows, key=lambda r: r[-1])
     assert not any("damaged" in w or "index unreadable" in w or "lost" in w for w in warnings), warnings
+    if case == "metadata.yaml version 1":
+        assert any("metadata.yaml: version 1, which rosbags cannot read" in w for w in warnings), warnings
 
 
 def test_every_mistyped_topic_is_named_and_tf_points_to_transforms(tmp_path, msgs):

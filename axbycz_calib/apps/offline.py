@@ -398,6 +398,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             "messages": {k: int(v) for k, v in reader.counts.items()},
             "dropped": {k: int(v) for k, v in counters.items() if k.startswith("dropped.") and v},
             "undecodable": {k: int(v) for k, v in reader.undecodable.items() if v},
+            "messages_lost": int(reader.lost),
             "capture_mode": settings.capture_mode,
             "bag_warnings": list(reader.warnings),
         }

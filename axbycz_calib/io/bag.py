@@ -1,20 +1,21 @@
-"""Bag input for the offline replay, through `rosbags`: `PoseBagReader`.
+"""Bag input for the offline replay: `PoseBagReader`.
 
-Owns: streaming the geometry_msgs/msg/PoseStamped messages of the three pose topics out of
-rosbag2 bags (MCAP or sqlite3 .db3; a folder with metadata.yaml, a bare .mcap / .db3 file,
-or a folder whose recording was never closed), one message at a time in log-time order,
-so memory stays flat whatever the bag size; the one-line errors for bad input (missing
-topic, wrong type, empty bag, unreadable file); and replaying a damaged file (a truncated
-MCAP, a .db3 cut short) up to the damage, with a warning saying where it stopped (the
-damaged-file reading itself is `bag_files`). Writing bags is `bag_writer`.
+Owns: opening what a BAG argument names -- rosbag2 folders (metadata.yaml, MCAP or sqlite3
+storage, split or compressed), bare .mcap / .db3 / .mcap.zstd / .db3.zstd files, a folder
+whose recording was never closed, ROS 1 .bag files -- through rosbags, with the fallbacks
+when rosbags refuses an intact file (a broken metadata.yaml: its storage files are read;
+an MCAP rosbags cannot open: `mcap_read` reads it); validating the three pose topics (one
+line naming every missing or mistyped topic, empty bags, unreadable files); merging the
+per-file streams of `bag_stream` by log time (memory stays flat); and, after the read,
+the count shortfall: fewer messages read than the MCAP summary or metadata.yaml lists is
+warned with both numbers and the log time lost, and kept in ``lost`` / ``damaged`` for
+the caller's exit decision. Writing bags is `bag_writer`.
 
 Messages come out as objects with PoseStamped's attribute layout (``header.stamp.sec``,
 ``pose.orientation.w``...) -- rosbags' own deserialized messages or a struct-decoded twin
 with bit-identical values -- or, with ``poses=True`` (the replay's hot path), directly as
-the `msgs.PoseInput` that `msgs.pose_input_from_msg` makes of them. The struct decoder is
-checked against rosbags + msgs on the first message of every topic.
+the `msgs.PoseInput` that `msgs.pose_input_from_msg` makes of them.
 """
-
 from __future__ import annotations
 
 import contextlib
@@ -22,16 +23,14 @@ import heapq
 import os
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
 from rosbags.highlevel import AnyReader
 
-from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.io.bag_files import (
     BagError,
-    Db3Recovery,
     Db3Salvage,
     decompressed_copy,
     listed_counts,
@@ -40,25 +39,29 @@ from axbycz_calib.io.bag_files import (
     storage_sources,
     wal_copy,
 )
+from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
 from axbycz_calib.io.cdr import (
     POSE_STAMPED,
-    decode_pose_stamped,
-    pose_input_from_cdr,
-    same_input,
-    same_pose,
     typestore,
 )
-from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
-
-_ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
-
-
+from axbycz_calib.io.mcap_read import McapFile
 
 
 def _metadata_problem(err: BaseException) -> bool:
     """Whether rosbags failed on a bag folder's metadata.yaml (not on its storage files)."""
     text = str(err)
     return "metadata" in text.lower() or "yaml" in text.lower()
+
+
+def _metadata_words(folder: Path, err: BaseException) -> str:
+    """Why rosbags refused a metadata.yaml, in a user's words."""
+    try:
+        version = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["version"]
+    except Exception:
+        version = None
+    if isinstance(version, int) and version < 2:
+        return f"version {version}, which rosbags cannot read ({one_line(err)})"
+    return f"unusable ({one_line(err)})"
 
 
 __all__ = [
@@ -69,23 +72,6 @@ __all__ = [
 ]
 
 
-@dataclass
-class BagSummary:
-    """What one storage source holds (filled at open)."""
-
-    path: Path
-    topics: dict[str, tuple[str, int]] = field(default_factory=dict)  # name -> (type, count)
-    message_count: int = 0
-    start_ns: int | None = None
-    end_ns: int | None = None
-    recovering: bool = False  # index unreadable: topics only known while reading
-    source: Path | None = None  # what is opened: ``path``, or a checkpointed copy of it
-    mcaps: list[McapFile] = field(default_factory=list)  # MCAP files, read by `mcap_read`
-    counts_from: str = "the bag's index"  # where topics' counts come from (for warnings)
-    listed: bool = False  # topics' counts known although ``recovering``
-    read: dict[str, int] = field(default_factory=dict)  # messages found per pose topic, window aside
-
-
 def _describe_topics(topics: Mapping[str, tuple[str, int]]) -> str:
     if not topics:
         return "no topics"
@@ -93,7 +79,7 @@ def _describe_topics(topics: Mapping[str, tuple[str, int]]) -> str:
 
 
 
-class PoseBagReader:
+class PoseBagReader(PoseStreams):
     """Streams the PoseStamped messages of a few topics from one or more bags.
 
     ``topics`` maps a stream key ("A", "B", "C") to its topic name; ``labels`` optionally
@@ -192,7 +178,7 @@ class PoseBagReader:
                     files = storage_files(display)
                     if display.is_dir() and _metadata_problem(err) and files:
                         # A broken metadata.yaml beside intact storage files: read those.
-                        self._warn(f"{display / 'metadata.yaml'}: unusable ({one_line(err)}); reading "
+                        self._warn(f"{display / 'metadata.yaml'}: {_metadata_words(display, err)}; reading "
                                    + ", ".join(f.name for f in files) + " directly")
                         sources[:0] = files
                         continue
@@ -409,232 +395,3 @@ class PoseBagReader:
             yield from gens[0]
         else:
             yield from heapq.merge(*gens, key=lambda item: item[2])
-
-    def _wanted(self, path: Path) -> Callable[[str, str], bool]:
-        by_topic = self._by_topic
-
-        def wanted(topic: str, typ: str) -> bool:
-            self.seen_topics[topic] = typ
-            key = by_topic.get(topic)
-            if key is None:
-                return False
-            if typ != POSE_STAMPED:
-                raise BagError(f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}")
-            return True
-
-        return wanted
-
-    def _bad_message(self, path: Path, key: str, topic: str, t_ns: int, raw: bytes, err: BaseException,
-                     decode: Callable[[bytes, str], Any]) -> Any:
-        """A message that did not decode: a zstd-compressed one (message-mode compression
-        read without its metadata.yaml) is decompressed; else it is dropped and counted."""
-        if bytes(raw[:4]) == _ZSTD_MAGIC:
-            try:
-                item = decode(decompress_zstd(raw), topic)
-            except Exception:
-                pass
-            else:
-                if not self._zstd_warned:
-                    self._zstd_warned = True
-                    self._warn(f"{path}: messages on {topic} are zstd-compressed (message compression; "
-                               "metadata.yaml missing?): decompressed")
-                return item
-        if self._builtin is None:
-            self._builtin = self._decoder(None)
-        if decode is not self._builtin:
-            # The bag's own definition of the type is unusable (an empty schema text, say):
-            # the built-in PoseStamped decodes it when the bytes are a standard one.
-            try:
-                item = self._builtin(raw, topic)
-            except Exception:
-                pass
-            else:
-                if topic not in self._builtin_topics:
-                    self._builtin_topics.add(topic)
-                    self._warn(f"{path}: the bag's definition of {POSE_STAMPED} on {topic} does not decode its "
-                               f"messages ({one_line(err)}); decoded with the built-in definition")
-                return item
-        self.undecodable[key] += 1
-        if self.undecodable[key] == 1:
-            if self._first_bad is None:
-                self._first_bad = f"first on {topic}: {one_line(err)}"
-            self._warn(
-                f"{path}: undecodable message on {topic} {self._rel(t_ns)} into "
-                f"the recording dropped ({one_line(err)}); further ones are counted"
-            )
-        return None
-
-    def _from_mcap(self, summary: BagSummary, mfile: McapFile, reader: Any) -> Iterator[tuple[str, Any, int]]:
-        """The pose messages of one MCAP file through `mcap_read` (damage skipped, reported)."""
-        decode = self._decoder(reader)
-        by_topic = self._by_topic
-        counts = self.counts
-        n, last_ns = 0, None
-        filter_here = self.start_ns is None  # no summary: the first message met starts the recording
-        if filter_here:
-            it = mfile.messages(self._wanted(mfile.path))
-        else:
-            lo, hi = self.window
-            it = mfile.messages(self._wanted(mfile.path), lo, hi)
-        for topic, t_ns, raw in it:
-            if filter_here:
-                if self.start_ns is None:
-                    self._set_start(t_ns)
-                lo, hi = self.window
-                if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
-                    continue
-            key = by_topic[topic]
-            try:
-                item = decode(raw, topic)
-            except Exception as err:
-                item = self._bad_message(mfile.path, key, topic, t_ns, raw, err, decode)
-                if item is None:
-                    continue
-            counts[key] += 1
-            n += 1
-            last_ns = t_ns
-            yield key, item, t_ns
-        for topic, k in mfile.read_counts.items():
-            summary.read[topic] = summary.read.get(topic, 0) + k
-        self._report_losses(mfile, n, last_ns)
-
-    def _report_losses(self, mfile: McapFile, n: int, last_ns: int | None) -> None:
-        if mfile.losses:
-            self.damaged = True
-        for loss in mfile.losses[:5]:
-            if loss.end_ns is None and loss is mfile.losses[-1] and loss.reason.endswith("(truncated)"):
-                when = f", the last one {self._rel(last_ns)} into the recording" if last_ns is not None else ""
-                self._warn(f"{mfile.path}: stopped at byte {loss.offset} of {mfile.size}: {loss.reason}; "
-                           f"replayed the {n} pose messages before that point{when}")
-                continue
-            span = ""
-            if loss.start_ns is not None:
-                span = f", log time {self._rel(loss.start_ns)} to " + (
-                    self._rel(loss.end_ns) if loss.end_ns is not None else "the end")
-            self._warn(f"{mfile.path}: damaged at byte {loss.offset} of {mfile.size}: {loss.reason}; "
-                       f"what is damaged there is skipped{span}")
-        if len(mfile.losses) > 5:
-            self._warn(f"{mfile.path}: {len(mfile.losses) - 5} more damaged parts skipped")
-        if mfile.disorder:
-            self._warn(f"{mfile.path}: {mfile.disorder} messages out of log-time order in a file without an "
-                       "index: replayed in file order")
-
-    def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
-        """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
-        bag's PoseStamped is the standard one, else rosbags' deserializer."""
-        store = reader.typestore if reader is not None else typestore()
-        slow = store.deserialize_cdr
-        if self.poses:
-            def reference(raw: bytes, topic: str) -> Any:
-                return pose_input_from_msg(slow(raw, POSE_STAMPED))
-
-            fast, same = pose_input_from_cdr, same_input
-        else:
-            def reference(raw: bytes, topic: str) -> Any:
-                return slow(raw, POSE_STAMPED)
-
-            fast, same = decode_pose_stamped, same_pose
-        if not self.fast_decode:
-            return reference
-        try:
-            standard = typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
-        except Exception:  # a type missing from the store: no fast path
-            standard = False
-        if not standard:
-            return reference
-        verified: set[str] = set()
-
-        def decode(raw: bytes, topic: str) -> Any:
-            item = fast(raw)
-            if item is None:
-                return reference(raw, topic)
-            if topic not in verified:
-                # Once per topic: the fast path must give exactly what rosbags + msgs give.
-                ref = reference(raw, topic)
-                if not same(item, ref):
-                    return ref
-                verified.add(topic)
-            return item
-
-        return decode
-
-    def _indexed(self, summary: BagSummary, reader: Any) -> Iterator[tuple[str, Any, int]]:
-        """The pose messages of a .db3 source through rosbags; damage met mid-file hands
-        over to the page-by-page salvage for the rest of the recording."""
-        conns = [c for c in reader.connections if c.topic in self._by_topic]
-        if not conns:
-            return
-        decode = self._decoder(reader)
-        if not getattr(reader, "is2", True):  # a ROS 1 bag: ROS 1 serialization, rosbags decodes it
-            des, poses = reader.deserialize, self.poses
-
-            def decode(raw: bytes, topic: str) -> Any:
-                msg = des(raw, POSE_STAMPED)
-                return pose_input_from_msg(msg) if poses else msg
-        by_topic = self._by_topic
-        counts, read = self.counts, summary.read
-        lo, hi = self.window
-        it = reader.messages(connections=conns, start=lo, stop=hi)
-        last_ns = None
-        while True:
-            try:
-                conn, t_ns, raw = next(it)
-            except StopIteration:
-                return
-            except Exception as err:  # damage found mid-file
-                where = f"after {self._rel(last_ns)} of the recording" if last_ns is not None else "at the start"
-                self._warn(
-                    f"{summary.path}: sqlite read failed {where} ({sum(counts.values())} pose messages "
-                    f"read so far): {one_line(err)}; reading the rest from the intact pages"
-                )
-                self.damaged = True
-                for p in storage_files(summary.source or summary.path):
-                    yield from self._recovered(summary, p, after=last_ns)
-                return
-            topic = conn.topic
-            key = by_topic[topic]
-            read[topic] = read.get(topic, 0) + 1
-            try:
-                msg = decode(raw, topic)
-            except Exception as err:  # one bad message is dropped, counted
-                msg = self._bad_message(summary.path, key, topic, t_ns, raw, err, decode)
-                if msg is None:
-                    continue
-            counts[key] += 1
-            last_ns = t_ns
-            yield key, msg, t_ns
-
-    def _recovered(self, summary: BagSummary, path: Path, after: int | None = None,
-                   ) -> Iterator[tuple[str, Any, int]]:
-        """The intact messages of a damaged .db3, ending with a warning saying what was read
-        (``after``: only those later than this log time, the rest was read already)."""
-        source = Db3Recovery(path)
-        decode = self._decoder(None)
-        by_topic = self._by_topic
-        n = 0
-        last_ns = None
-        for topic, t_ns, raw in source.messages(self._wanted(path)):
-            if after is not None and t_ns <= after:
-                continue
-            key = by_topic[topic]
-            summary.read[topic] = summary.read.get(topic, 0) + 1
-            if self.start_ns is None:
-                # No index: the first message met defines the start of the recording.
-                self._set_start(t_ns)
-            lo, hi = self.window
-            if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
-                continue
-            try:
-                item = decode(raw, topic)
-            except Exception as err:  # counted like in the indexed path
-                item = self._bad_message(path, key, topic, t_ns, raw, err, decode)
-                if item is None:
-                    continue
-            self.counts[key] += 1
-            n += 1
-            last_ns = t_ns
-            yield key, item, t_ns
-        when = f", the last one {self._rel(last_ns)} into the recording" if last_ns else ""
-        warning = source.end_warning(n, when)
-        if warning is not None:
-            self._warn(warning)

@@ -1,0 +1,312 @@
+"""The per-file message streams of `bag.PoseBagReader`: `PoseStreams` and `BagSummary`.
+
+Owns: turning one storage file's raw messages into the reader's ``(key, message or
+PoseInput, log time)`` items -- an MCAP file through `mcap_read.McapFile`, a .db3 through
+rosbags (handing over to `bag_files.Db3Recovery` when damage is met mid-file), a damaged
+.db3 through the salvage alone -- with the decoder choice (io.cdr's struct decoder,
+checked against rosbags + msgs on the first message of every topic, else rosbags'), the
+built-in PoseStamped for a bag whose own definition is unusable, zstd-compressed message
+payloads, ROS 1 bags, and the warnings for undecodable messages and damaged parts.
+Opening, validating and the count shortfall are `bag.PoseBagReader`'s (a mixin: the
+split keeps each module under 500 lines).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from axbycz_calib.data.msgs import pose_input_from_msg
+from axbycz_calib.io.bag_files import BagError, Db3Recovery, one_line, storage_files
+from axbycz_calib.io.cdr import (
+    POSE_STAMPED,
+    decode_pose_stamped,
+    pose_input_from_cdr,
+    same_input,
+    same_pose,
+    typestore,
+)
+from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
+
+__all__ = ["BagSummary", "PoseStreams"]
+
+_ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+
+
+@dataclass
+class BagSummary:
+    """What one storage source holds (filled at open)."""
+
+    path: Path
+    topics: dict[str, tuple[str, int]] = field(default_factory=dict)  # name -> (type, count)
+    message_count: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    recovering: bool = False  # index unreadable: topics only known while reading
+    source: Path | None = None  # what is opened: ``path``, or a checkpointed copy of it
+    mcaps: list[McapFile] = field(default_factory=list)  # MCAP files, read by `mcap_read`
+    counts_from: str = "the bag's index"  # where topics' counts come from (for warnings)
+    listed: bool = False  # topics' counts known although ``recovering``
+    read: dict[str, int] = field(default_factory=dict)  # messages found per pose topic, window aside
+
+
+class PoseStreams:
+    """The message streams of `bag.PoseBagReader` (state set up by its ``__init__``)."""
+
+    topics: dict[str, str]
+    counts: dict[str, int]
+    undecodable: dict[str, int]
+    seen_topics: dict[str, str]
+    start_ns: int | None
+    window: tuple[int | None, int | None]
+    fast_decode: bool
+    poses: bool
+    damaged: bool
+    _by_topic: dict[str, str]
+    _first_bad: str | None
+    _zstd_warned: bool
+    _builtin: Callable[[bytes, str], Any] | None
+    _builtin_topics: set[str]
+
+    def _warn(self, text: str) -> None:
+        raise NotImplementedError
+
+    def _label(self, key: str) -> str:
+        raise NotImplementedError
+
+    def _rel(self, t_ns: int) -> str:
+        raise NotImplementedError
+
+    def _set_start(self, start_ns: int | None) -> None:
+        raise NotImplementedError
+
+    def _wanted(self, path: Path) -> Callable[[str, str], bool]:
+        by_topic = self._by_topic
+
+        def wanted(topic: str, typ: str) -> bool:
+            self.seen_topics[topic] = typ
+            key = by_topic.get(topic)
+            if key is None:
+                return False
+            if typ != POSE_STAMPED:
+                raise BagError(f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}")
+            return True
+
+        return wanted
+
+    def _bad_message(self, path: Path, key: str, topic: str, t_ns: int, raw: bytes, err: BaseException,
+                     decode: Callable[[bytes, str], Any]) -> Any:
+        """A message that did not decode: a zstd-compressed one (message-mode compression
+        read without its metadata.yaml) is decompressed; else it is dropped and counted."""
+        if bytes(raw[:4]) == _ZSTD_MAGIC:
+            try:
+                item = decode(decompress_zstd(raw), topic)
+            except Exception:
+                pass
+            else:
+                if not self._zstd_warned:
+                    self._zstd_warned = True
+                    self._warn(f"{path}: messages on {topic} are zstd-compressed (message compression; "
+                               "metadata.yaml missing?): decompressed")
+                return item
+        if self._builtin is None:
+            self._builtin = self._decoder(None)
+        if decode is not self._builtin:
+            # The bag's own definition of the type is unusable (an empty schema text, say):
+            # the built-in PoseStamped decodes it when the bytes are a standard one.
+            try:
+                item = self._builtin(raw, topic)
+            except Exception:
+                pass
+            else:
+                if topic not in self._builtin_topics:
+                    self._builtin_topics.add(topic)
+                    self._warn(f"{path}: the bag's definition of {POSE_STAMPED} on {topic} does not decode its "
+                               f"messages ({one_line(err)}); decoded with the built-in definition")
+                return item
+        self.undecodable[key] += 1
+        if self.undecodable[key] == 1:
+            if self._first_bad is None:
+                self._first_bad = f"first on {topic}: {one_line(err)}"
+            self._warn(
+                f"{path}: undecodable message on {topic} {self._rel(t_ns)} into "
+                f"the recording dropped ({one_line(err)}); further ones are counted"
+            )
+        return None
+
+    def _from_mcap(self, summary: BagSummary, mfile: McapFile, reader: Any) -> Iterator[tuple[str, Any, int]]:
+        """The pose messages of one MCAP file through `mcap_read` (damage skipped, reported)."""
+        decode = self._decoder(reader)
+        by_topic = self._by_topic
+        counts = self.counts
+        n, last_ns = 0, None
+        filter_here = self.start_ns is None  # no summary: the first message met starts the recording
+        if filter_here:
+            it = mfile.messages(self._wanted(mfile.path))
+        else:
+            lo, hi = self.window
+            it = mfile.messages(self._wanted(mfile.path), lo, hi)
+        for topic, t_ns, raw in it:
+            if filter_here:
+                if self.start_ns is None:
+                    self._set_start(t_ns)
+                lo, hi = self.window
+                if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
+                    continue
+            key = by_topic[topic]
+            try:
+                item = decode(raw, topic)
+            except Exception as err:
+                item = self._bad_message(mfile.path, key, topic, t_ns, raw, err, decode)
+                if item is None:
+                    continue
+            counts[key] += 1
+            n += 1
+            last_ns = t_ns
+            yield key, item, t_ns
+        for topic, k in mfile.read_counts.items():
+            summary.read[topic] = summary.read.get(topic, 0) + k
+        self._report_losses(mfile, n, last_ns)
+
+    def _report_losses(self, mfile: McapFile, n: int, last_ns: int | None) -> None:
+        if mfile.losses:
+            self.damaged = True
+        for loss in mfile.losses[:5]:
+            if loss.end_ns is None and loss is mfile.losses[-1] and loss.reason.endswith("(truncated)"):
+                when = f", the last one {self._rel(last_ns)} into the recording" if last_ns is not None else ""
+                self._warn(f"{mfile.path}: stopped at byte {loss.offset} of {mfile.size}: {loss.reason}; "
+                           f"replayed the {n} pose messages before that point{when}")
+                continue
+            span = ""
+            if loss.start_ns is not None:
+                span = f", log time {self._rel(loss.start_ns)} to " + (
+                    self._rel(loss.end_ns) if loss.end_ns is not None else "the end")
+            self._warn(f"{mfile.path}: damaged at byte {loss.offset} of {mfile.size}: {loss.reason}; "
+                       f"what is damaged there is skipped{span}")
+        if len(mfile.losses) > 5:
+            self._warn(f"{mfile.path}: {len(mfile.losses) - 5} more damaged parts skipped")
+        if mfile.disorder:
+            self._warn(f"{mfile.path}: {mfile.disorder} messages out of log-time order in a file without an "
+                       "index: replayed in file order")
+
+    def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
+        """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
+        bag's PoseStamped is the standard one, else rosbags' deserializer."""
+        store = reader.typestore if reader is not None else typestore()
+        slow = store.deserialize_cdr
+        if self.poses:
+            def reference(raw: bytes, topic: str) -> Any:
+                return pose_input_from_msg(slow(raw, POSE_STAMPED))
+
+            fast, same = pose_input_from_cdr, same_input
+        else:
+            def reference(raw: bytes, topic: str) -> Any:
+                return slow(raw, POSE_STAMPED)
+
+            fast, same = decode_pose_stamped, same_pose
+        if not self.fast_decode:
+            return reference
+        try:
+            standard = typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
+        except Exception:  # a type missing from the store: no fast path
+            standard = False
+        if not standard:
+            return reference
+        verified: set[str] = set()
+
+        def decode(raw: bytes, topic: str) -> Any:
+            item = fast(raw)
+            if item is None:
+                return reference(raw, topic)
+            if topic not in verified:
+                # Once per topic: the fast path must give exactly what rosbags + msgs give.
+                ref = reference(raw, topic)
+                if not same(item, ref):
+                    return ref
+                verified.add(topic)
+            return item
+
+        return decode
+
+    def _indexed(self, summary: BagSummary, reader: Any) -> Iterator[tuple[str, Any, int]]:
+        """The pose messages of a .db3 source through rosbags; damage met mid-file hands
+        over to the page-by-page salvage for the rest of the recording."""
+        conns = [c for c in reader.connections if c.topic in self._by_topic]
+        if not conns:
+            return
+        decode = self._decoder(reader)
+        if not getattr(reader, "is2", True):  # a ROS 1 bag: ROS 1 serialization, rosbags decodes it
+            des, poses = reader.deserialize, self.poses
+
+            def decode(raw: bytes, topic: str) -> Any:
+                msg = des(raw, POSE_STAMPED)
+                return pose_input_from_msg(msg) if poses else msg
+        by_topic = self._by_topic
+        counts, read = self.counts, summary.read
+        lo, hi = self.window
+        it = reader.messages(connections=conns, start=lo, stop=hi)
+        last_ns = None
+        while True:
+            try:
+                conn, t_ns, raw = next(it)
+            except StopIteration:
+                return
+            except Exception as err:  # damage found mid-file
+                where = f"after {self._rel(last_ns)} of the recording" if last_ns is not None else "at the start"
+                self._warn(
+                    f"{summary.path}: sqlite read failed {where} ({sum(counts.values())} pose messages "
+                    f"read so far): {one_line(err)}; reading the rest from the intact pages"
+                )
+                self.damaged = True
+                for p in storage_files(summary.source or summary.path):
+                    yield from self._recovered(summary, p, after=last_ns)
+                return
+            topic = conn.topic
+            key = by_topic[topic]
+            read[topic] = read.get(topic, 0) + 1
+            try:
+                msg = decode(raw, topic)
+            except Exception as err:  # one bad message is dropped, counted
+                msg = self._bad_message(summary.path, key, topic, t_ns, raw, err, decode)
+                if msg is None:
+                    continue
+            counts[key] += 1
+            last_ns = t_ns
+            yield key, msg, t_ns
+
+    def _recovered(self, summary: BagSummary, path: Path, after: int | None = None,
+                   ) -> Iterator[tuple[str, Any, int]]:
+        """The intact messages of a damaged .db3, ending with a warning saying what was read
+        (``after``: only those later than this log time, the rest was read already)."""
+        source = Db3Recovery(path)
+        decode = self._decoder(None)
+        by_topic = self._by_topic
+        n = 0
+        last_ns = None
+        for topic, t_ns, raw in source.messages(self._wanted(path)):
+            if after is not None and t_ns <= after:
+                continue
+            key = by_topic[topic]
+            summary.read[topic] = summary.read.get(topic, 0) + 1
+            if self.start_ns is None:
+                # No index: the first message met defines the start of the recording.
+                self._set_start(t_ns)
+            lo, hi = self.window
+            if (lo is not None and t_ns < lo) or (hi is not None and t_ns >= hi):
+                continue
+            try:
+                item = decode(raw, topic)
+            except Exception as err:  # counted like in the indexed path
+                item = self._bad_message(path, key, topic, t_ns, raw, err, decode)
+                if item is None:
+                    continue
+            self.counts[key] += 1
+            n += 1
+            last_ns = t_ns
+            yield key, item, t_ns
+        when = f", the last one {self._rel(last_ns)} into the recording" if last_ns else ""
+        warning = source.end_warning(n, when)
+        if warning is not None:
+            self._warn(warning)
