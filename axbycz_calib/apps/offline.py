@@ -234,7 +234,8 @@ def _damage_cause(reader: Any) -> str:
     if reader.lost:
         return (f"{where}: the bag is damaged ({reader.lost} of the {reader.expected_total} pose messages it lists "
                 "could not be read, see the warnings)")
-    return f"{where}: the bag is damaged (parts were skipped, see the warnings)"
+    note = getattr(reader, "damage_note", None)
+    return note or f"{where}: the bag is damaged (parts were skipped, see the warnings)"
 
 
 def _result_lines(outcome: Any, record: Any) -> list[str]:

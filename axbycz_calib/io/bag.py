@@ -126,6 +126,7 @@ class PoseBagReader(PoseStreams):
         self.lost = 0  # messages the bags' indexes list on the pose topics that were not read
         self.expected_total = 0
         self.damaged = False  # some part of some file was skipped as damaged
+        self.damage_note: str | None = None  # the first damage met, in one phrase
         self._first_bad: str | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self._zstd_warned = False
@@ -255,6 +256,8 @@ class PoseBagReader(PoseStreams):
             "recording order"
         )
         summary.recovering = True
+        self.damaged = True
+        self.damage_note = self.damage_note or f"{summary.path}: sqlite database damaged ({one_line(err)})"
         listed = listed_counts(source)
         if listed:
             summary.topics, summary.counts_from, summary.listed = listed, "metadata.yaml", True

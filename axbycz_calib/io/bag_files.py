@@ -172,7 +172,7 @@ def wal_copy(source: Path, workdir: Callable[[], Path], warn: Callable[[str], No
         try:
             con = sqlite3.connect(copy)
             try:
-                before = con.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+                con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
                 con.execute("PRAGMA journal_mode=DELETE")
             finally:
                 con.close()
@@ -180,9 +180,8 @@ def wal_copy(source: Path, workdir: Callable[[], Path], warn: Callable[[str], No
             warn(f"{wal}: write-ahead log unreadable ({one_line(err)}); only the checkpointed part of {f.name} "
                  "is read")
             continue
-        frames = before[1] if before and before[1] >= 0 else "?"
-        warn(f"{f}: un-checkpointed write-ahead log {wal.name} ({wal.stat().st_size} bytes, {frames} pages; the "
-             "recorder was not closed?): read through a checkpointed copy, the original files are not modified")
+        warn(f"{f}: un-checkpointed write-ahead log {wal.name} ({wal.stat().st_size} bytes; the recorder was "
+             "not closed?): read through a checkpointed copy, the original files are not modified")
     return dst
 
 

@@ -64,6 +64,7 @@ class PoseStreams:
     fast_decode: bool
     poses: bool
     damaged: bool
+    damage_note: str | None
     _by_topic: dict[str, str]
     _first_bad: str | None
     _zstd_warned: bool
@@ -173,6 +174,9 @@ class PoseStreams:
     def _report_losses(self, mfile: McapFile, n: int, last_ns: int | None) -> None:
         if mfile.losses:
             self.damaged = True
+            first = mfile.losses[0]
+            if self.damage_note is None:
+                self.damage_note = f"{mfile.path} is damaged at byte {first.offset} of {mfile.size}: {first.reason}"
         for loss in mfile.losses[:5]:
             if loss.end_ns is None and loss is mfile.losses[-1] and loss.reason.endswith("(truncated)"):
                 when = f", the last one {self._rel(last_ns)} into the recording" if last_ns is not None else ""
@@ -255,6 +259,7 @@ class PoseStreams:
                 return
             except Exception as err:  # damage found mid-file
                 where = f"after {self._rel(last_ns)} of the recording" if last_ns is not None else "at the start"
+                self.damage_note = self.damage_note or f"{summary.path}: sqlite read failed ({one_line(err)})"
                 self._warn(
                     f"{summary.path}: sqlite read failed {where} ({sum(counts.values())} pose messages "
                     f"read so far): {one_line(err)}; reading the rest from the intact pages"
