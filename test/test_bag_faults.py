@@ -431,3 +431,18 @@ def test_salvaged_rows_are_ordered_and_a_torn_page_does_not_come_first(tmp_path)
     win, _ = read_all(src, start=2.0, end=3.0)
     assert win and all(t0 + 2e9 <= r[-1] < t0 + 3e9 for r in win)
     assert win == [r for r in rows if t0 + 2e9 <= r[-1] < t0 + 3e9]
+
+
+def test_corrupt_summary_length_in_plain_words_and_everything_read(tmp_path, msgs):
+    path = write_mcap(tmp_path / "src.mcap", msgs[:600])
+    data = bytearray(path.read_bytes())
+    footer = len(data) - 8 - 29  # Footer record: opcode, length, summary start, ..., then the magic
+    start = struct.unpack_from("<Q", data, footer + 9)[0]
+    data[start + 1 : start + 9] = struct.pack("<Q", 2**62)  # absurd length of the summary's first record
+    bad = tmp_path / "badsummary.mcap"
+    bad.write_bytes(bytes(data))
+    rows, warnings = read_all(bad)
+    assert rows == expected_rows(msgs[:600])
+    text = " ".join(warnings)
+    assert "summary unreadable: corrupt record length" in text, warnings
+    assert "unpack requires" not in text and "ssize_t" not in text

@@ -235,8 +235,8 @@ class PoseBagReader(PoseStreams):
                 if starts:
                     summary.start_ns, summary.end_ns = min(starts), max(ends)
                 summary.counts_from = "the MCAP summary"
-                self._warn(f"{summary.path}: rosbags cannot open it ({one_line(err)}); the MCAP data itself is "
-                           "intact and is read directly")
+                self._warn(f"{summary.path}: rosbags cannot open it ({one_line(err)}); its chunk index is "
+                           "readable: read chunk by chunk directly")
             self.bags.append(summary)
             self._readers.append(None)
             return
