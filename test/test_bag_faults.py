@@ -446,3 +446,38 @@ def test_corrupt_summary_length_in_plain_words_and_everything_read(tmp_path, msg
     text = " ".join(warnings)
     assert "summary unreadable: corrupt record length" in text, warnings
     assert "unpack requires" not in text and "ssize_t" not in text
+
+
+def _garble_record_header(db: Path) -> None:
+    """One cell's record header in a middle table-leaf page made invalid: sqlite opens the
+    file (its count uses the timestamp index) and fails only when it reads that row."""
+    data = bytearray(db.read_bytes())
+    ps = struct.unpack(">H", data[16:18])[0]
+    pages = len(data) // ps
+    for pno in range(pages // 2, pages + 1):
+        base = (pno - 1) * ps
+        if data[base] == 0x0D and struct.unpack_from(">H", data, base + 3)[0] > 4:
+            k = base + struct.unpack_from(">H", data, base + 8 + 4)[0]
+            for _ in range(2):  # payload size and rowid varints
+                while data[k] & 0x80:
+                    k += 1
+                k += 1
+            data[k + 4] = 0x7F  # the data column's serial type: not a blob any more
+            db.write_bytes(bytes(data))
+            return
+    raise AssertionError("no leaf page")
+
+
+def test_db3_damage_met_mid_read_hands_over_to_the_page_reader(tmp_path):
+    many = make_messages(6000, seed=4)
+    src = test_bag.write_rosbags(tmp_path / "mid", many, "sqlite3")
+    _garble_record_header(next(src.glob("*.db3")))
+    rows, warnings = read_all(src)
+    want = expected_rows(many)
+    assert len(rows) == len(want) - 1 and set(rows) < set(want)
+    assert rows == sorted(rows, key=lambda r: r[-1])
+    handover = [w for w in warnings if "sqlite read failed after" in w and "reading the rest from the intact" in w]
+    assert len(handover) == 1, warnings
+    assert any("read the remaining" in w for w in warnings), warnings
+    assert any(f"read {len(rows)} of the {len(want)} pose messages metadata.yaml lists: 1 lost" in w
+               for w in warnings), warnings

@@ -262,7 +262,8 @@ class PoseStreams:
                 self.damage_note = self.damage_note or f"{summary.path}: sqlite read failed ({one_line(err)})"
                 self._warn(
                     f"{summary.path}: sqlite read failed {where} ({sum(counts.values())} pose messages "
-                    f"read so far): {one_line(err)}; reading the rest from the intact pages"
+                    f"read so far): {'a corrupt row' if isinstance(err, UnicodeDecodeError) else one_line(err)}; "
+                    "reading the rest from the intact pages"
                 )
                 self.damaged = True
                 for p in storage_files(summary.source or summary.path):
@@ -312,6 +313,9 @@ class PoseStreams:
             last_ns = t_ns
             yield key, item, t_ns
         when = f", the last one {self._rel(last_ns)} into the recording" if last_ns else ""
+        if after is not None and source.error is None:
+            self._warn(f"{path}: read the remaining {n} intact pose messages from its pages{when}")
+            return
         warning = source.end_warning(n, when)
         if warning is not None:
             self._warn(warning)
