@@ -203,15 +203,7 @@ class McapFile:
             if op in (0x0F, 0x02):  # data end / footer
                 break
             if op not in _VALID_OPS or pos + 9 + length > size or length > _RECORD_LIMIT:
-                nxt = self._next_chunk(f, pos + 1)
-                if op not in _VALID_OPS:
-                    reason = f"invalid record (opcode 0x{op:02x}) at byte {pos}"
-                elif nxt is None and length <= _RECORD_LIMIT:
-                    reason = "file ends in the middle of a record (truncated)"
-                else:
-                    reason = f"corrupt record length at byte {pos}"
-                last = max((c[1] for c in chunks), default=None)
-                self.losses.append(Loss(pos, reason, last, None))
+                nxt = self._framing_damage(f, pos, op, length, max((c[1] for c in chunks), default=None))
                 if nxt is None:
                     break
                 pos = nxt
@@ -414,14 +406,7 @@ class McapFile:
             if op == 0x0F or op == 0x02:  # data end / footer: the data section is over
                 return
             if op not in _VALID_OPS or pos + 9 + length > size or length > _RECORD_LIMIT:
-                nxt = self._next_chunk(f, pos + 1)
-                if op not in _VALID_OPS:
-                    reason = f"invalid record (opcode 0x{op:02x}) at byte {pos}"
-                elif nxt is None and length <= _RECORD_LIMIT:
-                    reason = "file ends in the middle of a record (truncated)"
-                else:
-                    reason = f"corrupt record length at byte {pos}"
-                self.losses.append(Loss(pos, reason, last if last > -(2**63) else None, None))
+                nxt = self._framing_damage(f, pos, op, length, last if last > -(2**63) else None)
                 if nxt is None:
                     return
                 pos = nxt
@@ -458,6 +443,19 @@ class McapFile:
                 except (struct.error, UnicodeDecodeError):
                     self.losses.append(Loss(pos, f"corrupt record at byte {pos}"))
             pos += 9 + length
+
+    def _framing_damage(self, f: Any, pos: int, op: int, length: int, last_ns: int | None) -> int | None:
+        """A record at ``pos`` whose opcode or length is impossible: the loss, in plain
+        words, and the offset of the next plausible chunk to go on from (None: the end)."""
+        nxt = self._next_chunk(f, pos + 1)
+        if op not in _VALID_OPS:
+            reason = f"invalid record (opcode 0x{op:02x}) at byte {pos}"
+        elif nxt is None and length <= _RECORD_LIMIT:
+            reason = "file ends in the middle of a record (truncated)"
+        else:
+            reason = f"corrupt record length at byte {pos}"
+        self.losses.append(Loss(pos, reason, last_ns, None))
+        return nxt
 
     def _next_chunk(self, f: Any, pos: int) -> int | None:
         """The offset of the next plausible chunk record after damage at ``pos``."""
