@@ -4,6 +4,8 @@
 #
 #   make venv      .venv with the package (editable) + ROS, test, colcon and overlay-build deps
 #   make overlay   build tf2_msgs (TFMessage) into .venv/tf2_msgs_overlay, unless importable
+#   make ros2-tools the real `ros2` CLI and `ros2 launch` into .venv/ros2_tools_overlay from
+#                  ../shared/ros2-tools (idempotent; `make test` runs it when that folder exists)
 #   make test      venv + overlay, then ruff, mypy (strict, core layer) and pytest on test/
 #                  (TESTS=test/test_x.py PYTEST_ARGS="-x -k foo"; LINT=0 skips ruff and mypy)
 #   make lint      ruff check over the package, tests and tools; mypy --strict over axbycz_calib/core
@@ -31,7 +33,12 @@ BENCH_ARGS ?=
 # pytest's exit code of the last `make test`, for .ci/run (make itself can only say 2).
 PYTEST_RC_FILE := $(AXBYCZ_VENV)/pytest.rc
 
-.PHONY: venv overlay lint test demo bench clean
+# The real ROS 2 command line and launch system (upstream sources, not on PyPI): beside the
+# checkout in this repository's CI; where absent, the tests needing them skip with a reason.
+ROS2_TOOLS ?= $(abspath ..)/shared/ros2-tools
+ROS2_TOOLS_PREFIX := $(AXBYCZ_VENV)/ros2_tools_overlay
+
+.PHONY: venv overlay ros2-tools lint test demo bench clean
 
 venv: $(STAMP)
 
@@ -54,13 +61,17 @@ $(STAMP): $(PY) Makefile setup.py setup.cfg tools/overlay/requirements.txt $(wil
 overlay: venv
 	tools/build_tf2_msgs.sh
 
+ros2-tools: venv
+	@if [ -f "$(ROS2_TOOLS)/install.sh" ]; then bash "$(ROS2_TOOLS)/install.sh" $(AXBYCZ_VENV) $(ROS2_TOOLS_PREFIX); \
+	  else echo "== $(ROS2_TOOLS) absent: the ros2 launch tests will skip"; fi
+
 LINT ?= 1
 
 lint: venv
 	$(AXBYCZ_VENV)/bin/ruff check axbycz_calib test tools
 	$(AXBYCZ_VENV)/bin/mypy axbycz_calib/core
 
-test: venv overlay $(if $(filter 1,$(LINT)),lint)
+test: venv overlay ros2-tools $(if $(filter 1,$(LINT)),lint)
 	@rm -f $(PYTEST_RC_FILE)
 	. tools/env.sh; rc=0; AXBYCZ_REQUIRE_ROS=1 $(PY) -m pytest -ra $(PYTEST_ARGS) $(TESTS) || rc=$$?; \
 	  echo $$rc > $(PYTEST_RC_FILE); \

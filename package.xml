@@ -20,8 +20,14 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- The launch files (launch/*.launch.py) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <!-- rosbags, apsw and mcap have no rosdep key: pip installs them from setup.py's
-       install_requires (rosbags>=0.11.9,<0.12, apsw, mcap). -->
+       install_requires (docs/ROS.md: on Ubuntu 24.04 into a venv, PEP 668), exactly these:
+       pip (no rosdep key): rosbags>=0.11.9,<0.12 apsw mcap
+  -->
 
   <test_depend>python3-pytest</test_depend>
 

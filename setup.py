@@ -13,6 +13,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     python_requires=">=3.10",
     # Every package the code imports directly (rclpy and the ROS message packages: the "ros"
@@ -52,6 +53,7 @@ setup(
     entry_points={
         "console_scripts": [
             f"calibration_node = {PACKAGE}.ros:main",
+            f"axbycz_publish = {PACKAGE}.ros:publish_main",
             f"axbycz_offline = {PACKAGE}.apps.offline:main",
             f"axbycz_simulate = {PACKAGE}.apps.simulate:main",
             f"axbycz_benchmark = {PACKAGE}.apps.benchmark:main",

@@ -112,3 +112,11 @@ axbycz_calibration:
     publish_tf: true
     # [s] period of /diagnostics (range [0.01, 3600])
     diagnostics_period: 1.0
+
+    # --- Deployment: named calibrations, the cell's URDF
+    # [dyn] also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)
+    calibration_name: ""
+    # [dyn] frame the cell's URDF places both robots in (e.g. world): at calibration time the node looks up y_parent_frame -> sensor_base_frame in tf and the result also carries T_yparent_markerbase = T_yparent_sensorbase * Y, with a xacro properties file and URDF origins ('' = the sensor base frame: Y only)
+    y_parent_frame: ""
+    # [dyn] T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in tf (the offline replay; the live node then uses it instead of the tf lookup) ('' = look it up)
+    y_parent_transform: ""

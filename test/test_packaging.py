@@ -21,10 +21,14 @@ from pathlib import Path
 
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import deploy_helpers as D
+
 PACKAGE = "axbycz_calib"
 # setup.py's console_scripts: name -> module that must provide main().
 CONSOLE_SCRIPTS = {
     "calibration_node": "axbycz_calib.ros",
+    "axbycz_publish": "axbycz_calib.ros",
     "axbycz_offline": "axbycz_calib.apps.offline",
     "axbycz_simulate": "axbycz_calib.apps.simulate",
     "axbycz_benchmark": "axbycz_calib.apps.benchmark",
@@ -47,37 +51,10 @@ def _colcon() -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
-    """colcon-build a copy of the package in a scratch workspace; return its install base."""
-    ws = tmp_path_factory.mktemp("colcon_ws")
-    pkg = ws / "src" / PACKAGE
-    # A copy, not a symlink: setup.py writes egg-info and build files next to itself.
-    ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "*.pyc")
-    pkg.mkdir(parents=True)
-    for name in ("setup.py", "setup.cfg", "package.xml"):
-        shutil.copy2(repo_root / name, pkg / name)
-    for name in ("resource", "config", PACKAGE):
-        if (repo_root / name).is_dir():  # git keeps no empty folder: config/ may be absent
-            shutil.copytree(repo_root / name, pkg / name, ignore=ignore)
-    (pkg / "config").mkdir(exist_ok=True)
-    if not (pkg / "config" / "calibration.yaml").exists():
-        # Written by the node's owner; until it exists, check the install path with a
-        # stand-in that lives only in this scratch copy.
-        (pkg / "config" / "calibration.yaml").write_text(
-            "axbycz_calibration:\n  ros__parameters:\n    min_samples: 10\n")
-    cmd = _colcon() + [
-        "--log-base", str(ws / "log"),
-        "build",
-        "--base-paths", str(ws / "src"),
-        "--build-base", str(ws / "build"),
-        "--install-base", str(ws / "install"),
-        "--event-handlers", "console_direct-",
-    ]
-    proc = subprocess.run(cmd, cwd=ws, capture_output=True, text=True,
-                          timeout=PROCESS_TIMEOUT_S, env=dict(os.environ))
-    assert proc.returncode == 0, (
-        f"colcon build failed (exit {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    return ws / "install"
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """colcon-build a copy of the package in a scratch workspace (once per session, shared
+    with the ros2 launch tests); return its install base."""
+    return D.colcon_build(tmp_path_factory)
 
 
 def test_console_scripts_installed_where_ros2_run_looks(colcon_install: Path) -> None:
@@ -118,7 +95,8 @@ def test_entry_points_resolve_to_the_colcon_install(colcon_install: Path) -> Non
                           env=env, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
     assert proc.returncode == 0, f"loading entry points failed:\n{proc.stderr[-3000:]}"
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert out["eps"] == {name: f"{mod}:main" for name, mod in CONSOLE_SCRIPTS.items()}
+    assert out["eps"] == {name: f"{mod}:{'publish_main' if name == 'axbycz_publish' else 'main'}"
+                          for name, mod in CONSOLE_SCRIPTS.items()}
     for name, (module_file, is_callable) in out["loaded"].items():
         assert Path(module_file).resolve().is_relative_to(site.resolve()), (
             f"{name} loaded {module_file}, outside the colcon install {site}")
@@ -157,6 +135,65 @@ def test_ament_index_finds_package_share(colcon_install: Path) -> None:
     assert out["name"] == PACKAGE
     assert out["build_type"] == "ament_python"
     assert out["config_is_mapping"] is True
+
+
+def test_launch_files_installed_in_share(colcon_install: Path) -> None:
+    """calibrate.launch.py and publish.launch.py where `ros2 launch axbycz_calib FILE` looks,
+    each with its documented arguments."""
+    share = colcon_install / PACKAGE / "share" / PACKAGE / "launch"
+    found = sorted(p.name for p in share.glob("*.launch.py"))
+    assert found == ["calibrate.launch.py", "publish.launch.py"], found
+    text = {name: (share / name).read_text() for name in found}
+    for arg in ("params_file", "namespace", "use_sim_time"):
+        assert f'DeclareLaunchArgument("{arg}"' in text["calibrate.launch.py"]
+    for arg in ("result", "publish", "namespace"):
+        assert f'DeclareLaunchArgument("{arg}"' in text["publish.launch.py"]
+    assert 'executable="axbycz_publish"' in text["publish.launch.py"]
+
+
+# --- dependencies: package.xml against setup.py --------------------------------------------
+
+#: pip name in setup.py's install_requires -> its rosdep key.
+ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "pyyaml": "python3-yaml",
+               "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm"}
+
+
+def _install_requires(repo_root: Path) -> list[str]:
+    import ast
+
+    tree = ast.parse((repo_root / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.keyword) and node.arg == "install_requires":
+            return [ast.literal_eval(e) for e in node.value.elts]  # type: ignore[attr-defined]
+    raise AssertionError("setup.py has no install_requires")
+
+
+def test_package_xml_and_setup_py_name_the_same_dependencies(repo_root: Path) -> None:
+    """Every install_requires entry is in package.xml: as an exec_depend rosdep key, or, for
+    the packages rosdep has no key for, in its "pip (no rosdep key):" comment with the same
+    version bounds; and package.xml names no python3-* key setup.py lacks."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    text = (repo_root / "package.xml").read_text()
+    root = ET.fromstring(text)
+    exec_keys = {e.text.strip() for e in root.iter("exec_depend") if e.text}
+    m = re.search(r"pip \(no rosdep key\):([^\n]*)", text)
+    assert m, "package.xml: no 'pip (no rosdep key): ...' comment"
+    keyless = set(m.group(1).split())
+    requires = _install_requires(repo_root)
+    names = {re.split(r"[<>=!~ ]", r, maxsplit=1)[0].lower(): r for r in requires}
+    for name, req in names.items():
+        if name in ROSDEP_KEYS:
+            assert ROSDEP_KEYS[name] in exec_keys, f"package.xml lacks <exec_depend>{ROSDEP_KEYS[name]}</exec_depend>"
+        else:
+            assert req in keyless, f"package.xml's pip comment lacks {req!r} (has {sorted(keyless)})"
+    py_keys = {k for k in exec_keys if k.startswith("python3-")}
+    assert py_keys == {ROSDEP_KEYS[n] for n in names if n in ROSDEP_KEYS}, py_keys
+    assert keyless == {names[n] for n in names if n not in ROSDEP_KEYS}
+    for ros_pkg in ("rclpy", "geometry_msgs", "std_srvs", "diagnostic_msgs", "tf2_msgs", "rcl_interfaces"):
+        assert ros_pkg in exec_keys, ros_pkg
+    assert "launch_ros" in exec_keys and "ros2launch" in exec_keys  # the launch files
 
 
 # --- tf2_msgs over real DDS -------------------------------------------------------------

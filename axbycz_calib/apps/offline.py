@@ -42,7 +42,7 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
-from axbycz_calib.data.params import Settings, load_params_file
+from axbycz_calib.data.params import Settings, load_params_file, parse_pose7
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io import result as result_mod
@@ -52,6 +52,7 @@ from axbycz_calib.io.compare import compare, format_comparison
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
+from axbycz_calib.io.urdf import pose7_matrix, with_y_parent, write_result_files
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -275,6 +276,26 @@ def _paste_lines(record: Any) -> list[str]:
     return lines
 
 
+def _add_y_parent(record: Any, settings: Any, console: _Console) -> None:
+    """With y_parent_frame set: T_yparent_markerbase added to the record, the sensor base
+    placement taken from the y_parent_transform parameter."""
+    frame, base = settings.y_parent_frame, record.transforms["Y"].parent
+    if not frame or frame == base:
+        return
+    if not settings.y_parent_transform:
+        console.warn(f"y_parent_frame '{frame}' is set but y_parent_transform ({frame} -> {base}) is not: "
+                      "the result carries Y only")
+        return
+    T = pose7_matrix(parse_pose7(settings.y_parent_transform))
+    with_y_parent(record, frame, T, "parameter y_parent_transform")
+
+
+def _write_result_files(output: Path, record: Any) -> str:
+    """The result YAML with its .xacro properties and .urdf origins; the latter two, said."""
+    paths = write_result_files(output, record)
+    return f"xacro properties {paths[1]}; URDF origins {paths[2]}"
+
+
 def _progress(console: _Console, total: int | None, quiet: bool) -> Any:
     if quiet or not sys.stderr.isatty():
         return None
@@ -386,6 +407,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         outcome.result, settings, source="offline", input_bags=[str(b) for b in args.bags],
         convention_warning=outcome.convention_warning, robust=robust, extra=extra,
     )
+    _add_y_parent(record, settings, console)
     say(_result_lines(outcome, record))
     if outcome.convention_warning and args.quiet:
         console.warn(outcome.convention_warning)
@@ -398,7 +420,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     written = []
     try:
         if output is not None:
-            result_mod.write_result(output, record)
+            exports = _write_result_files(output, record)
             written.append(f"result {output}")
         if report_path is not None:
 
@@ -411,6 +433,8 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             written.append(f"tf bag {tf_path}")
         if samples_path is not None:
             written.append(f"samples {samples_path}")
+        if output is not None:
+            written.append(exports)
     except OSError as exc:
         raise UsageError(f"cannot write {exc.filename or 'output'}: {exc.strerror or exc}") from None
     if written:

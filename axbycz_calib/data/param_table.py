@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,6 +31,7 @@ __all__ = [
     "yaml_scalar",
     "params_yaml",
     "params_markdown",
+    "parse_pose7",
 ]
 
 NODE_NAME = "axbycz_calibration"
@@ -70,6 +72,7 @@ _SOLVER = "Solver"
 _NOISE = ("Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults scaled by the a-posteriori "
           "variance factor)")
 _SAMPLES = "Samples, output, housekeeping"
+_DEPLOY = "Deployment: named calibrations, the cell's URDF"
 
 PARAMS: tuple[ParamSpec, ...] = (
     # --- topics -------------------------------------------------------------------
@@ -188,6 +191,20 @@ PARAMS: tuple[ParamSpec, ...] = (
        group=_SAMPLES),
     _p("diagnostics_period", 1.0, float, "[s] period of /diagnostics", range=(0.01, 3600.0),
        dynamic=False, group=_SAMPLES),
+    # --- deployment ----------------------------------------------------------------------
+    _p("calibration_name", "", str,
+       "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "
+       "defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), "
+       "which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)", group=_DEPLOY),
+    _p("y_parent_frame", "", str,
+       "frame the cell's URDF places both robots in (e.g. world): at calibration time the node "
+       "looks up y_parent_frame -> sensor_base_frame in tf and the result also carries "
+       "T_yparent_markerbase = T_yparent_sensorbase * Y, with a xacro properties file and URDF "
+       "origins ('' = the sensor base frame: Y only)", group=_DEPLOY),
+    _p("y_parent_transform", "", str,
+       "T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in "
+       "tf (the offline replay; the live node then uses it instead of the tf lookup) ('' = look "
+       "it up)", group=_DEPLOY),
 )
 
 PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
@@ -231,9 +248,40 @@ def check_value(spec: ParamSpec, value: Any) -> tuple[Any, str | None]:
             return None, f"must be in [{lo:g}, {hi:g}], got {v!r}"
     if spec.name.endswith("_topic") and not v:
         return None, "must not be empty"
-    if spec.name.endswith("_frame") and not v:
+    if spec.name.endswith("_frame") and not v and spec.name != "y_parent_frame":
         return None, "must not be empty"
+    if spec.name == "y_parent_transform" and v and _pose7(v) is None:
+        return None, _pose7_reason(v)
+    if spec.name == "calibration_name" and v and not _NAME.match(v):
+        return None, (f"must be letters, digits, '_', '-' and '.' (not starting with '.' or '-'), got {v!r}")
     return v, None
+
+
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+def _pose7(text: str) -> list[float] | None:
+    """The 7 numbers of a 'x y z qx qy qz qw' text (commas allowed), or None."""
+    try:
+        v = [float(t) for t in text.replace(",", " ").split()]
+    except ValueError:
+        return None
+    if len(v) != 7 or not all(math.isfinite(x) for x in v) or abs(math.sqrt(sum(x * x for x in v[3:])) - 1) > 1e-3:
+        return None
+    return v
+
+
+def _pose7_reason(text: str) -> str | None:
+    return None if _pose7(text) is not None else (
+        f"must be 'x y z qx qy qz qw' (7 finite numbers, a unit quaternion), got {text!r}")
+
+
+def parse_pose7(text: str) -> list[float]:
+    """[x, y, z, qx, qy, qz, qw] of a valid y_parent_transform value."""
+    v = _pose7(text)
+    if v is None:
+        raise ValueError(_pose7_reason(text))
+    return v
 
 
 def validate_param(name: str, value: Any) -> str | None:

@@ -32,6 +32,7 @@ from axbycz_calib.data.param_table import (
     check_value,
     params_markdown,
     params_yaml,
+    parse_pose7,
     suggest,
     validate_param,
     yaml_scalar,
@@ -55,6 +56,7 @@ __all__ = [
     "solver_kwargs",
     "ransac_kwargs",
     "noise_model",
+    "parse_pose7",
 ]
 
 
@@ -107,6 +109,9 @@ class Settings:
     output_file: str
     publish_tf: bool
     diagnostics_period: float
+    calibration_name: str
+    y_parent_frame: str
+    y_parent_transform: str
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters") -> Settings:

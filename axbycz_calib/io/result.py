@@ -32,6 +32,7 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
         covariance: 6x6 | null            # [rx, ry, rz, tx, ty, tz], rad and m
       Y: ...                              # robot-robot, T_sensor_base_marker_base
       Z: ...                              # tool-flange, T_marker_flange_tool
+      Y_parent: ...                       # only with y_parent_frame: T_yparent_marker_base
 
 Inside the program everything is SI (m, rad); mm and deg appear only in the file's
 human-facing fields whose names say so (``*_deg``, ``*_mm``).
@@ -62,6 +63,7 @@ __all__ = [
     "SCHEMA",
     "SCHEMA_VERSION",
     "KEYS",
+    "Y_PARENT",
     "DESCRIPTIONS",
     "DEFAULT_FRAMES",
     "TransformRecord",
@@ -72,6 +74,7 @@ __all__ = [
     "to_dict",
     "from_dict",
     "write_result",
+    "write_text_atomic",
     "read_result",
     "rpy_deg",
     "package_version",
@@ -80,7 +83,10 @@ __all__ = [
 SCHEMA = "axbycz_calib/result"
 SCHEMA_VERSION = 1
 KEYS = ("X", "Y", "Z")
-DESCRIPTIONS = {"X": "hand-eye", "Y": "robot-robot", "Z": "tool-flange"}
+#: Present only when y_parent_frame is set: T_yparent_markerbase = T_yparent_sensorbase * Y.
+Y_PARENT = "Y_parent"
+DESCRIPTIONS = {"X": "hand-eye", "Y": "robot-robot", "Z": "tool-flange",
+                Y_PARENT: "robot-robot in the cell frame"}
 
 #: The six frame names keyed by their parameter names, with the parameters' defaults
 #: (data/param_table.py, config/calibration.yaml): used where no settings name them.
@@ -348,7 +354,8 @@ def to_dict(record: ResultRecord) -> dict[str, Any]:
         "observability": record.observability,
         "convention_warning": record.convention_warning,
         "warnings": list(record.warnings),
-        "transforms": {k: _transform_dict(record.transforms[k]) for k in KEYS},
+        "transforms": {k: _transform_dict(record.transforms[k]) for k in (*KEYS, Y_PARENT)
+                       if k in record.transforms},
     }
     if record.extra:
         doc["extra"] = _plain(record.extra)
@@ -378,8 +385,10 @@ def from_dict(doc: Any, where: str = "result") -> ResultRecord:
     if not isinstance(tdoc, Mapping):
         raise InputError(f"{where}: missing 'transforms'")
     transforms = {}
-    for key in KEYS:
+    for key in (*KEYS, Y_PARENT):
         t = tdoc.get(key)
+        if key == Y_PARENT and t is None:
+            continue
         if not isinstance(t, Mapping):
             raise InputError(f"{where}: missing transforms.{key}")
         p = _vector(f"{where}: transforms.{key}.translation", t.get("translation"), 3)
@@ -447,6 +456,13 @@ def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
     text = "# axbycz_calib calibration result; schema: docs/OFFLINE.md\n" + yaml.dump(
         to_dict(record), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
     )
+    return write_text_atomic(path, text)
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Write `text` to `path` through a temp file, fsync and rename: a reader sees the old
+    file or the new one, never half of one."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # A plain open (not mkstemp) so the file gets the user's umask, like any other output.
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")

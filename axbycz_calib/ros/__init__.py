@@ -1,24 +1,43 @@
-"""ROS 2 wiring: the calibration node, the result messages, the tf-tree bookkeeping, the
-process and service client helpers, the ROS_DOMAIN_ID claimer. Imports `core`, `data` and
-`io`; never `sim` or `apps`.
+"""ROS 2 wiring: the calibration node, the publisher of a stored result (``axbycz_publish``),
+the result messages, the tf-tree bookkeeping, the program around a node and its clean stop,
+the process and service client helpers, the ROS_DOMAIN_ID claimer. Imports `core`, `data`
+and `io`; never `sim` or `apps`.
 
-`main` is the console script ``calibration_node``: it loads `ros.node` (which imports rclpy
-at its top) and says in one line, exit 2, when rclpy cannot be imported.
+`main` and `publish_main` are the console scripts ``calibration_node`` and
+``axbycz_publish``: each installs the clean-stop signal handlers first (`ros.signals`: a
+Ctrl-C while rclpy is still loading ends it with exit 0), then loads its module (which
+imports rclpy at its top) and says in one line, exit 2, when rclpy cannot be imported.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
 from collections.abc import Sequence
+
+from axbycz_calib.ros.signals import StopSignals
+
+
+def _run(prog: str, module: str, argv: Sequence[str] | None) -> int:
+    stop = StopSignals().install()
+    try:
+        mod = importlib.import_module(f"axbycz_calib.ros.{module}")
+    except (ImportError, OSError) as exc:  # no ROS 2 here, or its shared libraries not on the path
+        if isinstance(exc, ImportError) and (exc.name or "").startswith("axbycz_calib"):
+            raise
+        print(f"{prog}: error: rclpy cannot be imported ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
+    if stop.requested:  # stopped while rclpy was loading
+        stop.ignore()
+        return 0
+    return int(mod.main(argv, stop))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``calibration_node`` (see `axbycz_calib.ros.node.main`)."""
-    try:
-        from axbycz_calib.ros import node
-    except (ImportError, OSError) as exc:  # no ROS 2 here, or its shared libraries not on the path
-        if isinstance(exc, ImportError) and (exc.name or "").startswith("axbycz_calib"):
-            raise
-        print(f"calibration_node: error: rclpy cannot be imported ({type(exc).__name__}: {exc})", file=sys.stderr)
-        return 2
-    return node.main(argv)
+    return _run("calibration_node", "node", argv)
+
+
+def publish_main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``axbycz_publish`` (see `axbycz_calib.ros.publish.main`)."""
+    return _run("axbycz_publish", "publish", argv)

@@ -8,8 +8,9 @@ identical samples), the Trigger services ``~/calibrate``, ``~/capture``, ``~/res
 ``~/save``, the outputs of a successful calibration (``/tf_static``, the latched
 PoseWithCovarianceStamped topics ``~/robot_robot``, ``~/hand_eye``, ``~/tool_flange``, the
 result YAML) and ``/diagnostics``. The messages are built by `ros.messages`, the
-diagnostics content by `data.diagnostics.diagnose`. (A little over 500 lines: the one Node
-class and the program around it, every part that is not ROS wiring being elsewhere.)
+diagnostics content by `data.diagnostics.diagnose`; with ``calibration_name`` set each
+result is also stored under that name (`io.named`) for ``axbycz_publish``. The program
+around the node (start-up, spin, a clean stop under any number of signals) is `ros.run`.
 
 Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in a
 worker thread and ``~/calibrate`` is a coroutine awaiting it, so message intake and the
@@ -32,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 import threading
 import time
@@ -41,7 +41,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -49,12 +48,10 @@ from rcl_interfaces.srv import ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError, UsageError
@@ -62,13 +59,18 @@ from axbycz_calib.data import params as P
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore, write_samples_file
+from axbycz_calib.io import named
 from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
+from axbycz_calib.io.urdf import pose7_matrix, with_y_parent, write_result_files
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
+from axbycz_calib.ros.run import run
+from axbycz_calib.ros.signals import StopSignals
 from axbycz_calib.ros.tftree import TfTree
 
-__all__ = ["CalibrationNode", "main", "NODE_NAME", "RESULT_TOPICS"]
+__all__ = ["CalibrationNode", "main", "NODE_NAME", "RESULT_TOPICS", "LATCHED", "TF_QOS", "TF_STATIC_QOS",
+           "tf_message_type"]
 
 NODE_NAME = P.NODE_NAME
 
@@ -87,7 +89,7 @@ TF_STATIC_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durabilit
 _TYPE_NAMES = {str: "a string", int: "an integer", float: "a double (write 10.0, not 10)", bool: "a bool"}
 
 
-def _tf_message_type() -> tuple[Any, str | None]:
+def tf_message_type() -> tuple[Any, str | None]:
     """tf2_msgs/msg/TFMessage, or (None, reason) when the package is not importable."""
     try:
         from tf2_msgs.msg import TFMessage
@@ -108,7 +110,7 @@ class CalibrationNode(Node):
         self._declare()
         self._settings = self._read_settings()
         s = self._settings
-        self._tf_type, self._tf_missing = _tf_message_type()
+        self._tf_type, self._tf_missing = tf_message_type()
         try:
             store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume, log=self._log)
         except CalibrationError as exc:
@@ -142,6 +144,9 @@ class CalibrationNode(Node):
         self._solving = False
         self._solve_started = 0.0
         self._state_lock = threading.Lock()
+        # Held while a solve's outputs go out; `stop_outputs` takes it to end them for good.
+        self._out_lock = threading.Lock()
+        self._closing = False
         self._last_record: R.ResultRecord | None = None
         self._last_message = ""
         self.create_service(Trigger, "~/calibrate", self._on_calibrate, callback_group=self._solve_group)
@@ -294,19 +299,23 @@ class CalibrationNode(Node):
         return response
 
     def _solve_worker(self, future: Future) -> None:
-        answer = (False, "internal error: the solve thread ended without an answer")
         try:
             answer = self._calibrate_now()
         except Exception as exc:  # never leave the caller without an answer
+            if self._closing:  # shutting down under a running solve: nobody to answer
+                return
             self._log("error", "calibration crashed:\n" + traceback.format_exc())
             answer = (False, f"internal error: {type(exc).__name__}: {exc} (traceback in the node's log)")
-        finally:
+        with self._out_lock:
+            if self._closing:  # the executor is gone: no answer, no log line
+                return
             self._last_message = answer[1]
             future.set_result(answer)
         self._log("info" if answer[0] else "warn", f"~/calibrate: {answer[1]}")
 
     def _calibrate_now(self) -> tuple[bool, str]:
         s = self._settings
+        self._log("info", f"~/calibrate: solving with {len(self._pipeline)} samples ...")
         try:
             outcome = self._pipeline.solve()
         except NotEnoughSamplesError as exc:
@@ -324,10 +333,39 @@ class CalibrationNode(Node):
             extra={"node": self.get_fully_qualified_name(),
                    "samples_file": os.path.abspath(s.samples_file) if s.samples_file else None},
         )
+        y_note = self._add_y_parent(record, s)
+        with self._out_lock:
+            if self._closing:
+                return False, "shutting down: the result was not published"
+            ok, answer = self._put_out(record, outcome.convention_warning)
+            return ok, answer + (f"; {y_note}" if y_note else "")
+
+    def _add_y_parent(self, record: R.ResultRecord, s: P.Settings) -> str:
+        """With y_parent_frame set: T_yparent_markerbase added to the record (the sensor base
+        placement from y_parent_transform, else looked up in tf). A note for the answer."""
+        frame = s.y_parent_frame
+        base = record.transforms["Y"].parent
+        if not frame or frame == base:
+            return ""
+        if s.y_parent_transform:
+            T, source = pose7_matrix(P.parse_pose7(s.y_parent_transform)), "parameter y_parent_transform"
+        else:
+            T, source = self._tf.lookup(frame, base), "tf"
+        if T is None:
+            note = (f"WARNING: y_parent_frame '{frame}': no transform {frame} -> {base} heard on /tf or "
+                    "/tf_static (or set y_parent_transform); the result carries Y only")
+            self._log("warn", note)
+            return note
+        with_y_parent(record, frame, T, source)
+        return f"{frame} -> {record.transforms['Y'].child} composed with {frame} -> {base} from {source}"
+
+    def _put_out(self, record: R.ResultRecord, convention_warning: str | None) -> tuple[bool, str]:
+        """A new result to the topics, the file(s) and /tf_static: (ok, answer)."""
+        s = self._settings
         self._last_record = record
         notes = []
-        if outcome.convention_warning:
-            notes.append(f"WARNING: {outcome.convention_warning}")
+        if convention_warning:
+            notes.append(f"WARNING: {convention_warning}")
         for w in record.warnings:
             notes.append(f"note: {w}")
         ok = True
@@ -336,11 +374,19 @@ class CalibrationNode(Node):
             pub.publish(pose_with_covariance(record.transforms[key], stamp))
         if s.output_file:
             try:
-                path = R.write_result(s.output_file, record)
-                notes.append(f"result written to {os.path.abspath(path)}")
+                path = write_result_files(s.output_file, record)[0]
+                notes.append(f"result written to {os.path.abspath(path)} (with .xacro and .urdf)")
             except OSError as exc:
                 ok = False
                 notes.append(f"could NOT write {s.output_file}: {exc.strerror or exc}")
+        if s.calibration_name:
+            try:
+                path = named.store_named(s.calibration_name, record)
+                notes.append(f"stored as calibration '{s.calibration_name}' ({path})")
+            except (OSError, ValueError) as exc:
+                ok = False
+                why = getattr(exc, "strerror", None) or exc
+                notes.append(f"could NOT store calibration '{s.calibration_name}': {why}")
         if s.publish_tf:
             tf_note, tf_ok = self._publish_tf(record, stamp)
             notes.append(tf_note)
@@ -401,7 +447,8 @@ class CalibrationNode(Node):
             notes.append("no result yet (call ~/calibrate)")
         elif s.output_file:
             try:
-                notes.append(f"result written to {os.path.abspath(R.write_result(s.output_file, self._last_record))}")
+                path = write_result_files(s.output_file, self._last_record)[0]
+                notes.append(f"result written to {os.path.abspath(path)}")
             except OSError as exc:
                 ok = False
                 notes.append(f"result NOT written to {s.output_file}: {exc.strerror or exc}")
@@ -426,6 +473,12 @@ class CalibrationNode(Node):
         self._diag_pub.publish(arr)
 
     # --- shutdown ----------------------------------------------------------------------
+    def stop_outputs(self) -> None:
+        """From now on a solve still running publishes, writes and answers nothing (its
+        outputs, when under way, are finished first)."""
+        with self._out_lock:
+            self._closing = True
+
     def close(self) -> None:
         """Flush and close the samples file (every sample is fsync'ed when captured)."""
         store = self._pipeline.store
@@ -438,82 +491,20 @@ class CalibrationNode(Node):
 
 # --------------------------------------------------------------------------- the program
 
-def _start_ros(argv: list[str]) -> argparse.Namespace:
-    """The node's own flags, and rclpy initialised (its SIGINT and SIGTERM handlers shut
-    the context down). UsageError for a bad --ros-args part (rcl's message)."""
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="calibration_node",
         description="AXB = YCZ calibration node; parameters via --ros-args --params-file FILE (docs/ROS.md)")
     parser.add_argument("--executor", choices=("single", "multi"), default="single",
                         help="rclpy executor: single (default, 4x cheaper per message) or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
-    try:
-        options = parser.parse_args(remove_ros_args(argv)[1:])
-        rclpy.init(args=argv)
-    except Exception as exc:  # rcl's RCLInvalidROSArgsError: a missing or unparsable params file, a bad -p
-        # rcl appends ", at /project/src/....c:NNN" source locations: not for users.
-        raise UsageError(re.sub(r",? at /\S+:\d+", "", str(exc)).strip()) from None
-    return options
+    return parser
 
 
-def _create_node(argv: list[str]) -> CalibrationNode:
-    """The node; its UsageError then names the params file(s)."""
-    try:
-        return CalibrationNode()
-    except UsageError as exc:
-        files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
-        raise UsageError(f"{', '.join(files)}: {exc}" if files else str(exc)) from None
-
-
-def _spin(node: Node, options: argparse.Namespace) -> None:
-    """Until SIGINT or SIGTERM shut the context down."""
-    executor = (MultiThreadedExecutor(num_threads=options.threads) if options.executor == "multi"
-                else SingleThreadedExecutor())
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # SIGTERM/SIGINT shut the context down from the signal handler; a spin caught
-        # between its ok-check and building the wait set raises rcl's "context is not
-        # valid" instead of ExternalShutdownException (seen once in CI). Shutting down
-        # is what was asked for: only an error while the context is still valid is one.
-        if rclpy.ok():
-            raise
-    finally:
-        executor.shutdown(timeout_sec=0.5)
-
-
-def _shut_down(node: CalibrationNode | None) -> bool:
-    """Close and destroy the node, shut rclpy down. False when closing failed (reported)."""
-    ok = True
-    if node is not None:
-        try:
-            node.close()
-        except Exception as exc:  # shutting down: report, do not mask
-            print(f"calibration_node: error while closing: {exc}", file=sys.stderr)
-            ok = False
-        node.destroy_node()
-    if rclpy.ok():
-        rclpy.shutdown()
-    return ok
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Console script ``calibration_node``: spin until SIGINT/SIGTERM; exit 0, 2 on bad start-up."""
-    args = list(sys.argv if argv is None else argv)
-    node = None
-    try:
-        options = _start_ros(args)
-        node = _create_node(args)
-        _spin(node, options)
-    except UsageError as exc:
-        print(f"calibration_node: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        closed = _shut_down(node)
-    return 0 if closed else 1
+def main(argv: Sequence[str] | None = None, stop: StopSignals | None = None) -> int:
+    """Console script ``calibration_node``: spin until SIGINT/SIGTERM (however many, whenever:
+    `ros.run`); exit 0, 2 on bad start-up."""
+    return run("calibration_node", CalibrationNode, _parser(), argv, stop)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Bookkeeping of the tf tree seen on /tf and /tf_static: refuse a second parent or a loop.
 
 Plain Python (the node feeds it the TransformStamped messages it receives), so the rules
-are testable without ROS.
+are testable without ROS; `lookup` composes a transform along the tree heard (the node's
+y_parent_frame -> sensor base placement).
 """
 
 from __future__ import annotations
@@ -9,6 +10,10 @@ from __future__ import annotations
 import threading
 from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
+
+from axbycz_calib.core.lie import pose_from_pq
 
 __all__ = ["TfTree"]
 
@@ -26,6 +31,7 @@ class TfTree:
         self._lock = threading.Lock()
         self._parents: dict[str, tuple[str, str]] = {}  # child -> (parent, topic)
         self._own: set[tuple] = set()
+        self._edges: dict[str, tuple] = {}  # child -> (x, y, z, qx, qy, qz, qw) from its parent
 
     @staticmethod
     def _key(t: Any) -> tuple:
@@ -47,6 +53,7 @@ class TfTree:
                 parent, child = key[0], key[1]
                 if child:
                     self._parents[child] = (parent, topic)
+                    self._edges[child] = key[2:]
 
     def conflicts(self, edges: Sequence[tuple[str, str]]) -> list[str]:
         """Why adding these (parent, child) edges would break the tree (empty list: fine)."""
@@ -86,6 +93,23 @@ class TfTree:
                 where.setdefault(child, "this node")
                 continue
         return problems
+
+    def lookup(self, parent: str, child: str) -> np.ndarray | None:
+        """T_parent_child composed along the tree heard so far (our own transforms left
+        out), or None when `child` is not below `parent` in it."""
+        with self._lock:
+            parents = {c: p for c, (p, _) in self._parents.items()}
+            edges = dict(self._edges)
+        T = np.eye(4)
+        node, steps = child, 0
+        while node != parent:
+            if node not in parents or steps > len(parents):
+                return None
+            e = edges[node]
+            T = pose_from_pq(np.array(e[:3]), np.array(e[3:])) @ T
+            node = parents[node]
+            steps += 1
+        return T
 
     def known_frames(self) -> int:
         with self._lock:

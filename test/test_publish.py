@@ -1,0 +1,172 @@
+"""``axbycz_publish`` over real DDS: a stored calibration restored at boot.
+
+Covered: a missing, unreadable or wrong-schema result (or an unknown name) is one line and
+exit 2; a named calibration in $ROS_HOME/axbycz_calib is latched on /tf_static (only the
+unknowns ``publish`` names) and on the three result topics, for a subscriber joining later;
+a frame that already has another parent is refused; and the real ``ros2 launch
+publish.launch.py`` -- the time from starting it to a late-joining subscriber holding the
+transforms is printed (not asserted) -- stopped by Ctrl-C to the process group, exit 0.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from axbycz_calib.core.lie import exp_so3, make_pose
+from axbycz_calib.io import named
+from axbycz_calib.io import result as R
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import deploy_helpers as D
+import ros_helpers as H
+
+pytestmark = pytest.mark.ros
+
+X = make_pose(exp_so3(np.array([0.1, 0.2, 0.3])), np.array([0.01, 0.02, 0.15]))
+Y = make_pose(exp_so3(np.array([0.0, 0.0, 2.5])), np.array([1.4, -0.3, 0.05]))
+Z = make_pose(exp_so3(np.array([-0.2, 0.1, 0.0])), np.array([0.0, 0.0, 0.12]))
+
+
+@pytest.fixture(scope="module")
+def client():
+    with H.RosClient("axbycz_publish_client") as c:
+        yield c
+
+
+def _run_publish(args: list[str], env: dict, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", *args],
+                          capture_output=True, text=True, env=env, timeout=timeout)
+
+
+def test_bad_result_is_one_line_and_exit_2(tmp_path, ros_env):
+    ros_env["ROS_HOME"] = str(tmp_path / "home")
+    garbage = tmp_path / "garbage.yaml"
+    garbage.write_text("transforms: [1, 2\n")
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text("schema: something/else\n")
+    named.store_named("kept", R.from_transforms(X, Y, Z), ros_env)
+    cases = [
+        (str(tmp_path / "nothere.yaml"), f"result '{tmp_path / 'nothere.yaml'}': no file {tmp_path / 'nothere.yaml'}"),
+        ("cell_b", f"result 'cell_b': no file {tmp_path / 'home' / 'axbycz_calib' / 'cell_b.yaml'} "
+                   "(stored calibrations: kept)"),
+        (str(garbage), f"{garbage}"),
+        (str(wrong), f"{wrong}: not a result file (schema is 'something/else'"),
+    ]
+    for result, needle in cases:
+        r = _run_publish(["-p", f"result:={result}"], ros_env)
+        err = r.stderr.strip()
+        assert r.returncode == 2, (result, r.returncode, err)
+        assert len(err.splitlines()) == 1 and err.startswith(f"axbycz_publish: error: {needle}"), err
+    r = _run_publish(["-p", "result:=kept", "-p", "publish:=XW"], ros_env)
+    assert r.returncode == 2 and "parameter 'publish' must name each of X, Y, Z" in r.stderr, r.stderr
+
+
+def _latched_tf(client: H.RosClient, wanted: set, timeout: float = 20.0) -> dict:
+    """child frame -> TransformStamped from /tf_static, subscribing now, until `wanted` are in."""
+    from tf2_msgs.msg import TFMessage
+
+    got: dict = {}
+    end = time.monotonic() + timeout
+    sub = client.node.create_subscription(TFMessage, "/tf_static",
+                                          lambda m: got.update({t.child_frame_id: t for t in m.transforms}),
+                                          H.latched_qos(10))
+    try:
+        while not wanted <= set(got) and time.monotonic() < end:
+            client.executor.spin_once(timeout_sec=0.02)
+    finally:
+        client.node.destroy_subscription(sub)
+    return got
+
+
+def test_named_calibration_latched_for_a_late_joiner(tmp_path, client, ros_env):
+    from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    ros_env["ROS_HOME"] = str(tmp_path / "home")
+    frames = {"sensor_base_frame": "pb_sensor_base", "marker_base_frame": "pb_marker_base",
+              "sensor_hand_frame": "pb_hand", "eye_frame": "pb_eye", "marker_flange_frame": "pb_flange",
+              "tool_frame": "pb_tool"}
+    named.store_named("cell_a", R.from_transforms(X, Y, Z, frames), ros_env)
+    node = H.Proc([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", "-r", "__ns:=/pb",
+                   "-p", "result:=cell_a", "-p", "publish:=XZ", "-p", "tool_frame:=pb_marker"],
+                  tmp_path / "publish.log", ros_env)
+    try:
+        node.wait_for_line("published on /tf_static", 60)
+        got = _latched_tf(client, {"pb_eye", "pb_marker"})
+        poses = client.latched(PoseWithCovarianceStamped, "/pb/axbycz_publish/robot_robot", 10)
+        for child, T in (("pb_eye", X), ("pb_marker", Z)):
+            t = got[child]
+            np.testing.assert_allclose(H.matrix_of(t.transform.translation, t.transform.rotation), T, atol=1e-12)
+        assert got["pb_eye"].header.frame_id == "pb_hand" and got["pb_marker"].header.frame_id == "pb_flange"
+        assert "pb_marker_base" not in got  # Y kept out of tf (publish:=XZ)
+        assert poses and poses[0].header.frame_id == "pb_sensor_base"
+        np.testing.assert_allclose(H.matrix_of(poses[0].pose.pose.position, poses[0].pose.pose.orientation), Y,
+                                   atol=1e-12)
+
+        # Another publisher already gives the marker base a parent: a second publish refuses.
+        t = TransformStamped()
+        t.header.frame_id, t.child_frame_id = "pb_world", "pb_marker_base"
+        t.transform.rotation.w = 1.0
+        pub = client.node.create_publisher(TFMessage, "/tf_static", H.latched_qos())
+        pub.publish(TFMessage(transforms=[t]))
+        client.spin(0.5)
+        node2 = H.Proc([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", "-r", "__ns:=/pb2",
+                        "-p", "result:=cell_a", "-p", "tf_check_time:=6.0"], tmp_path / "publish2.log", ros_env)
+        try:
+            node2.wait_for_line("NOT published on /tf_static", 60)
+            assert "frame 'pb_marker_base' already has parent 'pb_world' on /tf_static" in node2.log()
+            rc2 = node2.stop()
+        finally:
+            node2.stop()
+            client.node.destroy_publisher(pub)
+        assert rc2 == 0
+        rc = node.stop()
+    finally:
+        node.stop()
+    assert rc == 0 and "Traceback" not in node.log(), node.tail(20)
+
+
+def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
+    env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = D.with_install(D.ros2_env(env, tmp_path), D.colcon_build(tmp_path_factory))
+    env["ROS_HOME"] = str(tmp_path / "home")
+    frames = {"sensor_base_frame": "pl_sensor_base", "marker_base_frame": "pl_marker_base",
+              "sensor_hand_frame": "pl_hand", "eye_frame": "pl_eye", "marker_flange_frame": "pl_flange",
+              "tool_frame": "pl_tool"}
+    named.store_named("boot", R.from_transforms(X, Y, Z, frames), env)
+    log_path = tmp_path / "launch.log"
+    t0 = time.monotonic()
+    with open(log_path, "wb") as out:
+        launch = subprocess.Popen([D.ros2(env), "launch", "axbycz_calib", "publish.launch.py", "result:=boot",
+                                   "namespace:=pl"], stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp_path,
+                                  start_new_session=True)
+    log = lambda: log_path.read_text(errors="replace")  # noqa: E731
+    try:
+        end = time.monotonic() + 60
+        while "published on /tf_static" not in log():
+            assert launch.poll() is None and time.monotonic() < end, log()[-3000:]
+            time.sleep(0.02)
+        t_published = time.monotonic()
+        got = _latched_tf(client, {"pl_eye", "pl_marker_base", "pl_tool"})
+        t_received = time.monotonic()
+        assert {"pl_eye", "pl_marker_base", "pl_tool"} <= set(got), sorted(got)
+        t = got["pl_marker_base"]
+        np.testing.assert_allclose(H.matrix_of(t.transform.translation, t.transform.rotation), Y, atol=1e-12)
+        print(f"ros2 launch publish.launch.py: published {t_published - t0:.2f} s after the start; "
+              f"a late-joining subscriber had X, Y, Z {t_received - t0:.2f} s after the start "
+              f"({t_received - t_published:.2f} s after joining)")
+        D.burst(launch.pid, [2], gap=0.0, group=True)  # Ctrl-C
+        rc = launch.wait(30)
+    finally:
+        if launch.poll() is None:
+            os.killpg(launch.pid, 9)
+            launch.wait(10)
+    assert rc == 0, log()[-3000:]
+    assert "process has finished cleanly" in log() and "Traceback" not in log(), log()[-3000:]

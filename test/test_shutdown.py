@@ -1,0 +1,168 @@
+"""A clean stop of the calibration node however many SIGINT/SIGTERM arrive and whenever: idle,
+capturing from a live stream, and with a solve running. Sent directly (six signals 2 ms
+apart), and through the real ``ros2 launch`` of the installed calibrate.launch.py with
+Ctrl-C as a terminal sends it (SIGINT to the whole process group, launch then signals the
+node again). Every run must exit 0 without a traceback, with the samples file complete
+(every line parses, as many samples as the node reported captured).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from axbycz_calib.data.params import write_params_file
+from axbycz_calib.data.store import Samples, read_samples_file, write_samples_file
+from axbycz_calib.sim.paper import paper_samples
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import deploy_helpers as D
+import ros_helpers as H
+
+pytestmark = pytest.mark.ros
+
+STATES = ("idle", "capturing", "solving")
+# Enough samples that a RANSAC solve takes most of a second here: the signals, sent as soon
+# as the node says it is solving, land inside it.
+SOLVE_SAMPLES = 6000
+
+
+@pytest.fixture(scope="module")
+def client():
+    with H.RosClient("axbycz_shutdown_client") as c:
+        yield c
+
+
+def _params(tmp: Path, state: str) -> dict:
+    params = dict(H.FAST_CAPTURE, samples_file=str(tmp / "s.jsonl"), output_file=str(tmp / "r.yaml"),
+                  min_samples=5)
+    if state == "solving":
+        d = paper_samples(np.random.default_rng(3), SOLVE_SAMPLES, "medium")
+        write_samples_file(tmp / "s.jsonl", Samples(d.A, d.B, d.C, np.arange(SOLVE_SAMPLES, dtype=float)))
+        params.update(resume=True, robust="ransac", max_samples=10000)
+    return params
+
+
+def _plan() -> H.Plan:
+    d = paper_samples(np.random.default_rng(5), 40, "medium")
+    return H.dwell_plan(d.A, d.B, d.C, dwell=0.5, robot_rate=50, tracker_rate=20, speedup=2.0)
+
+
+def _reach(state: str, log, client: H.RosClient, calibrate: str, tmp: Path, env: dict) -> list:
+    """Bring the node to `state`; the processes to stop afterwards."""
+    others = []
+    if state == "capturing":
+        others.append(H.start_publisher(tmp, _plan(), env, name="pub"))
+        end = time.monotonic() + 60
+        while log().count("captured at t") < 3 and time.monotonic() < end:
+            client.spin(0.1)
+        assert log().count("captured at t") >= 3, log()[-2000:]
+    elif state == "solving":
+        client.call_async(calibrate)
+        end = time.monotonic() + 30
+        while "~/calibrate: solving" not in log() and time.monotonic() < end:
+            client.spin(0.01)
+        assert "~/calibrate: solving" in log(), log()[-2000:]
+    return others
+
+
+def _check_stopped(tmp: Path, state: str, log: str) -> None:
+    assert "Traceback" not in log and "KeyboardInterrupt" not in log, log[-3000:]
+    assert "stopped:" in log, log[-2000:]
+    warnings: list[str] = []
+    samples = read_samples_file(tmp / "s.jsonl", log=lambda level, msg: warnings.append(msg))
+    assert warnings == []  # no torn line
+    expected = SOLVE_SAMPLES if state == "solving" else log.count("captured at t")
+    assert len(samples) == expected
+    assert f"stopped: {expected} samples kept in" in log
+    if state == "solving":  # stopped inside the solve: no answer, nothing published after
+        assert "~/calibrate: solving" in log and "~/calibrate: calibrated" not in log, log[-2000:]
+        assert "result written" not in log and "published on /tf_static" not in log
+    if state == "capturing":
+        assert expected >= 3
+
+
+@pytest.mark.parametrize("state", STATES)
+def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env, state):
+    ns = f"t_sig_{state}"
+    node = H.start_node(tmp_path, _params(tmp_path, state), ros_env, namespace=ns)
+    others = []
+    try:
+        client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate", proc=node)
+        others = _reach(state, node.log, client, f"/{ns}/axbycz_calibration/calibrate", tmp_path, ros_env)
+        sent = D.burst(node.pid)
+        rc = node.wait(20)
+    finally:
+        node.stop()
+        for p in others:
+            p.stop()
+    print(f"direct {state}: {sent} signals, exit {rc}")
+    assert sent >= 2
+    assert rc == 0, node.tail(30)
+    _check_stopped(tmp_path, state, node.log())
+
+
+# --------------------------------------------------------------------------- through ros2 launch
+
+@pytest.fixture(scope="module")
+def launch_env(tmp_path_factory, ros_env_module):
+    tmp = tmp_path_factory.mktemp("launch_env")
+    env = D.ros2_env(ros_env_module, tmp)
+    return D.with_install(env, D.colcon_build(tmp_path_factory))
+
+
+@pytest.fixture(scope="module")
+def ros_env_module():
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+# Per run: the state, and how many Ctrl-C the user presses (each reaches launch and the node).
+LAUNCH_RUNS = [("idle", 1), ("idle", 3), ("capturing", 1), ("capturing", 2), ("solving", 1), ("solving", 2)]
+
+
+@pytest.mark.parametrize("state, presses", LAUNCH_RUNS)
+def test_ctrl_c_on_ros2_launch_stops_the_node_cleanly(tmp_path, client, launch_env, state, presses):
+    ns = f"t_launch_{state}_{presses}"
+    pfile = write_params_file(tmp_path / "params.yaml", _params(tmp_path, state))
+    log_path = tmp_path / "launch.log"
+    with open(log_path, "wb") as out:
+        # Its own process group, as a terminal's foreground job: Ctrl-C signals the group.
+        launch = subprocess.Popen([D.ros2(launch_env), "launch", "axbycz_calib", "calibrate.launch.py",
+                                   f"params_file:={pfile}", f"namespace:={ns}"],
+                                  stdout=out, stderr=subprocess.STDOUT, env=launch_env, cwd=tmp_path,
+                                  start_new_session=True)
+    log = lambda: log_path.read_text(errors="replace")  # noqa: E731
+    others = []
+    try:
+        end = time.monotonic() + 60
+        while "ready:" not in log():
+            assert launch.poll() is None and time.monotonic() < end, log()[-3000:]
+            time.sleep(0.1)
+        client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate")
+        others = _reach(state, log, client, f"/{ns}/axbycz_calibration/calibrate", tmp_path, launch_env)
+        sent = 0
+        for _ in range(presses):
+            sent += D.burst(launch.pid, [2], gap=0.0, group=True)  # 2: SIGINT
+            time.sleep(0.05)
+        rc = launch.wait(30)
+    finally:
+        if launch.poll() is None:
+            os.killpg(launch.pid, 9)
+            launch.wait(10)
+        for p in others:
+            p.stop()
+    text = log()
+    print(f"ros2 launch {state}: {presses} Ctrl-C, exit {rc}")
+    assert rc == 0, text[-3000:]
+    assert "process has finished cleanly" in text, text[-3000:]
+    assert "process has died" not in text, text[-3000:]
+    _check_stopped(tmp_path, state, text)
