@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib.core.lie import exp_so3, make_pose
+from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
+from axbycz_calib.data.store import Samples, write_samples_file
 from axbycz_calib.io import named
 from axbycz_calib.io import result as R
+from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import deploy_helpers as D
@@ -170,3 +172,62 @@ def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
             launch.wait(10)
     assert rc == 0, log()[-3000:]
     assert "process has finished cleanly" in log() and "Traceback" not in log(), log()[-3000:]
+
+
+# --------------------------------------------------------------------------- the calibration node's side
+
+def test_node_stores_named_calibration_with_y_parent_from_tf(tmp_path, client, ros_env):
+    """calibration_name + y_parent_frame on the live node: world -> sensor_base heard on
+    /tf_static, each result stored atomically under the name (previous one kept), carrying
+    T_world_marker_base = T_world_sensor_base * Y, with its .xacro and .urdf."""
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    ros_env["ROS_HOME"] = str(tmp_path / "home")
+    d = paper_samples(np.random.default_rng(8), 40, "low")
+    write_samples_file(tmp_path / "s.jsonl", Samples(d.A, d.B, d.C, np.arange(40, dtype=float)))
+    ns = "t_named"
+    W = make_pose(exp_so3(np.array([0.0, 0.0, 0.4])), np.array([0.5, 1.5, 0.75]))
+    t = TransformStamped()
+    t.header.frame_id, t.child_frame_id = "nw_world", "nw_sensor_base"
+    p, q = R.TransformRecord("Y", "", "", W).pose_pq()
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (float(v) for v in p)
+    r = t.transform.rotation
+    r.x, r.y, r.z, r.w = (float(v) for v in q)
+    pub = client.node.create_publisher(TFMessage, "/tf_static", H.latched_qos())
+    pub.publish(TFMessage(transforms=[t]))
+    params = {"samples_file": str(tmp_path / "s.jsonl"), "resume": True, "output_file": str(tmp_path / "r.yaml"),
+              "calibration_name": "cell_n", "y_parent_frame": "nw_world", "sensor_base_frame": "nw_sensor_base",
+              "marker_base_frame": "nw_marker_base", "sensor_hand_frame": "nw_hand", "eye_frame": "nw_eye",
+              "marker_flange_frame": "nw_flange", "tool_frame": "nw_tool"}
+    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    try:
+        calibrate = f"/{ns}/axbycz_calibration/calibrate"
+        client.wait_for_service(calibrate, proc=node)
+        end = time.monotonic() + 30
+        ok1, msg1 = False, ""
+        while time.monotonic() < end:  # until the node has heard world -> sensor_base
+            ok1, msg1 = client.call(calibrate)
+            if "composed with nw_world -> nw_sensor_base from tf" in msg1:
+                break
+            client.spin(0.5)
+        assert ok1 and "composed with nw_world -> nw_sensor_base from tf" in msg1, msg1
+        ok2, msg2 = client.call(calibrate)
+        assert ok2, msg2
+        rc = node.stop()
+    finally:
+        node.stop()
+        client.node.destroy_publisher(pub)
+    assert rc == 0
+    store = tmp_path / "home" / "axbycz_calib"
+    assert "stored as calibration 'cell_n'" in msg2
+    assert sorted(p.name for p in store.iterdir()) == ["cell_n.prev.yaml", "cell_n.urdf", "cell_n.xacro",
+                                                       "cell_n.yaml"]
+    rec = R.read_result(store / "cell_n.yaml")
+    assert R.read_result(store / "cell_n.prev.yaml").transforms["Y"].matrix.shape == (4, 4)
+    yp = rec.transforms[R.Y_PARENT]
+    assert (yp.parent, yp.child) == ("nw_world", "nw_marker_base")
+    np.testing.assert_allclose(yp.matrix, W @ rec.transforms["Y"].matrix, atol=1e-9)
+    rot, trans = (float(v) for v in pose_error(yp.matrix, W @ d.Y))
+    assert rot < np.radians(0.05) and trans < 1e-3  # against the ground truth
+    assert (tmp_path / "r.xacro").exists() and (tmp_path / "r.urdf").exists()
