@@ -46,11 +46,13 @@ def _start_ros(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Nam
 
 
 def _spin(node: Any, options: argparse.Namespace, stop: StopSignals) -> None:
-    """Until SIGINT or SIGTERM shut the context down."""
+    """Until SIGINT or SIGTERM shut the context down (at once when one already did)."""
     multi = getattr(options, "executor", "single") == "multi"
-    executor = MultiThreadedExecutor(num_threads=options.threads) if multi else SingleThreadedExecutor()
-    executor.add_node(node)
+    executor = None
     try:
+        # Even creating the executor fails once a signal shut the context down.
+        executor = MultiThreadedExecutor(num_threads=options.threads) if multi else SingleThreadedExecutor()
+        executor.add_node(node)
         if not stop.requested:
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -64,7 +66,8 @@ def _spin(node: Any, options: argparse.Namespace, stop: StopSignals) -> None:
             raise
     finally:
         node.stop_outputs()
-        executor.shutdown(timeout_sec=0.5)
+        if executor is not None:
+            executor.shutdown(timeout_sec=0.5)
 
 
 def _shut_down(prog: str, node: ClosableNode | None) -> bool:
