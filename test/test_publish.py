@@ -231,3 +231,50 @@ def test_node_stores_named_calibration_with_y_parent_from_tf(tmp_path, client, r
     rot, trans = (float(v) for v in pose_error(yp.matrix, W @ d.Y))
     assert rot < np.radians(0.05) and trans < 1e-3  # against the ground truth
     assert (tmp_path / "r.xacro").exists() and (tmp_path / "r.urdf").exists()
+
+
+def test_ros2_cli_on_the_installed_package(tmp_path, tmp_path_factory):
+    """`ros2 launch calibrate.launch.py` with its arguments, then `ros2 param get`,
+    `ros2 service call` and `ros2 run ... axbycz_publish` against the colcon install."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = D.with_install(D.ros2_env(env, tmp_path), D.colcon_build(tmp_path_factory))
+    env["ROS_HOME"] = str(tmp_path / "home")
+    ros2 = D.ros2(env)
+    pfile = tmp_path / "p.yaml"
+    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    calibration_name: cli_cell\n"
+                     f"    samples_file: {tmp_path / 's.jsonl'}\n")
+    log_path = tmp_path / "launch.log"
+    with open(log_path, "wb") as out:
+        launch = subprocess.Popen([ros2, "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}",
+                                   "namespace:=cli", "use_sim_time:=true"], stdout=out, stderr=subprocess.STDOUT,
+                                  env=env, cwd=tmp_path, start_new_session=True)
+    try:
+        end = time.monotonic() + 60
+        while "ready:" not in log_path.read_text(errors="replace"):
+            assert launch.poll() is None and time.monotonic() < end, log_path.read_text()[-3000:]
+            time.sleep(0.1)
+
+        def cli(*args: str) -> str:
+            r = subprocess.run([ros2, *args], capture_output=True, text=True, env=env, timeout=60)
+            return r.stdout + r.stderr
+
+        node = "/cli/axbycz_calibration"
+        assert cli("param", "get", "--no-daemon", "--timeout", "5", node, "use_sim_time").strip() == \
+            "Boolean value is: True"
+        assert cli("param", "get", "--no-daemon", "--timeout", "5", node, "calibration_name").strip() == \
+            "String value is: cli_cell"
+        answer = cli("service", "call", f"{node}/calibrate", "std_srvs/srv/Trigger")
+        assert "success=False" in answer and "too few samples" in answer, answer
+        r = subprocess.run([ros2, "run", "axbycz_calib", "axbycz_publish", "--ros-args", "-p", "result:=cli_cell"],
+                           capture_output=True, text=True, env=env, timeout=60)
+        assert r.returncode == 2, r.stderr
+        missing = tmp_path / "home" / "axbycz_calib" / "cli_cell.yaml"
+        assert r.stderr.strip() == (f"axbycz_publish: error: result 'cli_cell': no file {missing} "
+                                    "(stored calibrations: none)")
+        D.burst(launch.pid, [2], gap=0.0, group=True)  # Ctrl-C
+        rc = launch.wait(30)
+    finally:
+        if launch.poll() is None:
+            os.killpg(launch.pid, 9)
+            launch.wait(10)
+    assert rc == 0 and "process has finished cleanly" in log_path.read_text(), log_path.read_text()[-3000:]
