@@ -135,6 +135,27 @@ def test_named_calibration_latched_for_a_late_joiner(tmp_path, client, ros_env):
     assert rc == 0 and "Traceback" not in node.log(), node.tail(20)
 
 
+_LATE_PROCESS = """
+import sys, time
+t0 = time.monotonic()
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from tf2_msgs.msg import TFMessage
+rclpy.init()
+node = rclpy.create_node("axbycz_late_tf_listener")
+t1 = time.monotonic()
+got = []
+qos = QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
+node.create_subscription(TFMessage, "/tf_static",
+                         lambda m: got.extend(t.child_frame_id for t in m.transforms), qos)
+while sys.argv[1] not in got and time.monotonic() - t1 < 30:
+    rclpy.spin_once(node, timeout_sec=0.01)
+t2 = time.monotonic()
+print(("received" if sys.argv[1] in got else "NOT received")
+      + f" {t2 - t1:.2f} s after subscribing ({t1 - t0:.2f} s to start rclpy)")
+"""
+
+
 def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
     env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env = D.with_install(D.ros2_env(env, tmp_path), D.colcon_build(tmp_path_factory))
@@ -161,9 +182,16 @@ def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
         assert {"pl_eye", "pl_marker_base", "pl_tool"} <= set(got), sorted(got)
         t = got["pl_marker_base"]
         np.testing.assert_allclose(H.matrix_of(t.transform.translation, t.transform.rotation), Y, atol=1e-12)
+        # And a tf listener started as a process of its own, later (DDS discovery included).
+        t_proc = time.monotonic()
+        r = subprocess.run([sys.executable, "-c", _LATE_PROCESS, "pl_marker_base"], capture_output=True, text=True,
+                           env=env, timeout=60)
+        t_proc_end = time.monotonic()
+        assert r.returncode == 0 and r.stdout.startswith("received"), r.stdout + r.stderr
         print(f"ros2 launch publish.launch.py: published {t_published - t0:.2f} s after the start; "
-              f"a late-joining subscriber had X, Y, Z {t_received - t0:.2f} s after the start "
-              f"({t_received - t_published:.2f} s after joining)")
+              f"a late-joining subscription (running process) had X, Y, Z {t_received - t0:.2f} s after the start "
+              f"({t_received - t_published:.2f} s after joining); a new late-joining process: {r.stdout.strip()} "
+              f"({t_proc_end - t_proc:.2f} s from its start to its exit)")
         D.burst(launch.pid, [2], gap=0.0, group=True)  # Ctrl-C
         rc = launch.wait(30)
     finally:
