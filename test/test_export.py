@@ -167,5 +167,5 @@ def test_offline_replay_takes_y_parent_from_the_parameter(solved):
     only_frame = R.from_transforms(d.X, d.Y, d.Z)
     _add_y_parent(only_frame, Settings.from_params({"y_parent_frame": "world"}), console)
     assert R.Y_PARENT not in only_frame.transforms
-    assert warned == ["y_parent_frame 'world' is set but y_parent_transform (world -> sensor_base) is not: "
+    assert warned == ["y_parent_frame 'world': no transform world -> sensor_base given: set y_parent_transform; "
                       "the result carries Y only"]

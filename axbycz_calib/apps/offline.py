@@ -42,7 +42,7 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
-from axbycz_calib.data.params import Settings, load_params_file, parse_pose7
+from axbycz_calib.data.params import Settings, load_params_file
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io import result as result_mod
@@ -52,7 +52,7 @@ from axbycz_calib.io.compare import compare, format_comparison
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
-from axbycz_calib.io.urdf import pose7_matrix, with_y_parent, write_result_files
+from axbycz_calib.io.urdf import add_y_parent, write_result_files
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -279,15 +279,9 @@ def _paste_lines(record: Any) -> list[str]:
 def _add_y_parent(record: Any, settings: Any, console: _Console) -> None:
     """With y_parent_frame set: T_yparent_markerbase added to the record, the sensor base
     placement taken from the y_parent_transform parameter."""
-    frame, base = settings.y_parent_frame, record.transforms["Y"].parent
-    if not frame or frame == base:
-        return
-    if not settings.y_parent_transform:
-        console.warn(f"y_parent_frame '{frame}' is set but y_parent_transform ({frame} -> {base}) is not: "
-                      "the result carries Y only")
-        return
-    T = pose7_matrix(parse_pose7(settings.y_parent_transform))
-    with_y_parent(record, frame, T, "parameter y_parent_transform")
+    added, note = add_y_parent(record, settings.y_parent_frame, settings.y_parent_transform)
+    if note and not added:
+        console.warn(note)
 
 
 def _write_result_files(output: Path, record: Any) -> str:

@@ -4,7 +4,8 @@ the two files that accompany every result file.
 Dual-arm cells keep both arms in one URDF under a frame such as ``world``; publishing
 ``sensor_base -> marker_base`` would give marker_base a second parent there. With
 ``y_parent_frame`` set, `with_y_parent` adds ``T_yparent_markerbase = T_yparent_sensorbase * Y``
-to the record (key ``Y_parent``). `write_result_files` writes the result YAML and next to it
+to the record (key ``Y_parent``; `add_y_parent` is the parameters' step around it, shared by
+the node and the replay). `write_result_files` writes the result YAML and next to it
 
 - ``<stem>.xacro``: ``<xacro:property>`` for the xyz (m) and rpy (rad, fixed X-Y-Z as URDF)
   of each transform, and its parent and child frames: ``axbycz_X_xyz``, ``axbycz_X_rpy``,
@@ -19,13 +20,14 @@ result's values (rpy through its rotation to ~1e-16).
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
 from axbycz_calib.core.lie import pose_from_pq
+from axbycz_calib.data.params import parse_pose7
 from axbycz_calib.io.result import (
     KEYS,
     Y_PARENT,
@@ -37,7 +39,7 @@ from axbycz_calib.io.result import (
 )
 from axbycz_calib.io.result_text import urdf_joint_snippet
 
-__all__ = ["XACRO_NS", "PREFIX", "with_y_parent", "pose7_matrix", "xacro_properties", "urdf_origins",
+__all__ = ["XACRO_NS", "PREFIX", "add_y_parent", "with_y_parent", "pose7_matrix", "xacro_properties", "urdf_origins",
            "export_paths", "write_result_files"]
 
 XACRO_NS = "http://www.ros.org/wiki/xacro"
@@ -62,6 +64,30 @@ def with_y_parent(record: ResultRecord, parent_frame: str, T_parent_sensorbase: 
                                 "T_parent_sensor_base": {"translation": [float(x) for x in p],
                                                          "rpy_deg": [float(x) for x in rpy_deg(T_parent_sensorbase)]}}
     return record
+
+
+def add_y_parent(record: ResultRecord, frame: str, transform_text: str,
+                 lookup: Callable[[str, str], np.ndarray | None] | None = None) -> tuple[bool, str]:
+    """The y_parent_frame step of the node and the replay: with `frame` set (and not Y's
+    parent), Y_parent added to `record`, the sensor base placement taken from
+    `transform_text` ('x y z qx qy qz qw', the y_parent_transform parameter), else from
+    `lookup(frame, sensor_base)` (the node's tf). (added, note): the note says what was
+    composed, or why nothing was ('' when there is nothing to do)."""
+    base = record.transforms["Y"].parent
+    if not frame or frame == base:
+        return False, ""
+    if transform_text:
+        T, source = pose7_matrix(parse_pose7(transform_text)), "parameter y_parent_transform"
+    elif lookup is not None:
+        T, source = lookup(frame, base), "tf"
+    else:
+        T, source = None, ""
+    if T is None:
+        where = "heard on /tf or /tf_static, and y_parent_transform is not set" if lookup else \
+            "given: set y_parent_transform"
+        return False, f"y_parent_frame '{frame}': no transform {frame} -> {base} {where}; the result carries Y only"
+    with_y_parent(record, frame, T, source)
+    return True, f"{frame} -> {record.transforms['Y'].child} composed with {frame} -> {base} from {source}"
 
 
 def _num(x: float) -> str:

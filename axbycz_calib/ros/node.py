@@ -63,7 +63,7 @@ from axbycz_calib.io import named
 from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
-from axbycz_calib.io.urdf import pose7_matrix, with_y_parent, write_result_files
+from axbycz_calib.io.urdf import add_y_parent, write_result_files
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
 from axbycz_calib.ros.run import run
 from axbycz_calib.ros.signals import StopSignals
@@ -341,23 +341,12 @@ class CalibrationNode(Node):
             return ok, answer + (f"; {y_note}" if y_note else "")
 
     def _add_y_parent(self, record: R.ResultRecord, s: P.Settings) -> str:
-        """With y_parent_frame set: T_yparent_markerbase added to the record (the sensor base
-        placement from y_parent_transform, else looked up in tf). A note for the answer."""
-        frame = s.y_parent_frame
-        base = record.transforms["Y"].parent
-        if not frame or frame == base:
-            return ""
-        if s.y_parent_transform:
-            T, source = pose7_matrix(P.parse_pose7(s.y_parent_transform)), "parameter y_parent_transform"
-        else:
-            T, source = self._tf.lookup(frame, base), "tf"
-        if T is None:
-            note = (f"WARNING: y_parent_frame '{frame}': no transform {frame} -> {base} heard on /tf or "
-                    "/tf_static (or set y_parent_transform); the result carries Y only")
+        """y_parent_frame: T_yparent_markerbase added (placement from tf or the parameter)."""
+        added, note = add_y_parent(record, s.y_parent_frame, s.y_parent_transform, self._tf.lookup)
+        if note and not added:
             self._log("warn", note)
-            return note
-        with_y_parent(record, frame, T, source)
-        return f"{frame} -> {record.transforms['Y'].child} composed with {frame} -> {base} from {source}"
+            return f"WARNING: {note}"
+        return note
 
     def _put_out(self, record: R.ResultRecord, convention_warning: str | None) -> tuple[bool, str]:
         """A new result to the topics, the file(s) and /tf_static: (ok, answer)."""
