@@ -24,9 +24,9 @@ OPTIONAL_TOP = {
     "rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
     "builtin_interfaces", "std_msgs", "matplotlib", "mcap", "mcap_ros2", "apsw",
 }
-# Package modules that stand for such a dependency: `ros.node` imports rclpy at its top, and
-# the console script loads it lazily to say in one line that rclpy is missing.
-OPTIONAL_MODULES = {"axbycz_calib.ros.node"}
+# Package modules that stand for such a dependency: `ros.node` and `ros.publish` import rclpy
+# at their top, and the console scripts load them lazily to say in one line that it is missing.
+OPTIONAL_MODULES = {"axbycz_calib.ros.node", "axbycz_calib.ros.publish"}
 
 
 def _modules() -> list[Path]:
@@ -125,3 +125,15 @@ def test_the_checker_sees_a_wrong_import():
     assert _lazy_imports(lazy_client) == ["line 2: axbycz_calib.ros"]
     rel = ast.parse("from ..io import result\nfrom . import lie\n")
     assert _package_imports(rel, fake) == [(1, "axbycz_calib.io.result"), (2, "axbycz_calib.core.lie")]
+
+
+@pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_no_import_by_name(path):
+    """`importlib.import_module` / `__import__` would hide an import from the checks above."""
+    tree = ast.parse(path.read_text(), str(path))
+    calls = [
+        node.lineno for node in ast.walk(tree)
+        if isinstance(node, ast.Call)
+        and (getattr(node.func, "attr", None) == "import_module" or getattr(node.func, "id", None) == "__import__")
+    ]
+    assert calls == [], f"{path.relative_to(PACKAGE)}: import by name at line(s) {calls}"

@@ -28,7 +28,7 @@ from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io import result as result_mod
 from axbycz_calib.io import result_text
 from axbycz_calib.io.bag import PoseBagReader
-from axbycz_calib.io.bag_writer import BagWriter
+from axbycz_calib.io.bag_writer import BagWriter, write_tf_static
 from axbycz_calib.io.compare import compare
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, noise_model
 
@@ -573,3 +573,29 @@ def test_permission_denied_is_bad_input(sim, tmp_path, what):
     shutil.rmtree(base)
     line = error_line(p.stderr)
     assert p.returncode == 2 and f"{target}: permission denied" in line, p.stderr
+
+
+def test_y_parent_frame_from_the_bags_tf_static(sim, tmp_path):
+    """y_parent_frame without y_parent_transform: the sensor base placement comes from the
+    /tf_static recorded with the bag (here a second bag, world -> mount -> sensor_base, two
+    hops), and the result carries T_world_markerbase = T_world_sensorbase Y."""
+    rng = np.random.default_rng(4)
+    T_wm = make_pose(exp_so3(rng.normal(size=3)), rng.normal(size=3))
+    T_ms = make_pose(exp_so3(rng.normal(size=3)), rng.normal(size=3))
+    recs = [result_mod.TransformRecord("W", "world", "mount", T_wm),
+            result_mod.TransformRecord("M", "mount", "sensor_base", T_ms)]
+    with PoseBagReader([sim["bag"]], TOPICS) as r:
+        start = r.start_ns
+    tf_bag = write_tf_static(tmp_path / "cell_tf.mcap", recs, start)
+    out = tmp_path / "r.yaml"
+    code, stdout, stderr = run_cli(sim["bag"], tf_bag, "--set", "y_parent_frame=world", "--output", out)
+    assert code == 0, stderr
+    rec = result_mod.read_result(out)
+    Y = rec.transforms["Y"].matrix
+    yp = rec.transforms[result_mod.Y_PARENT]
+    assert (yp.parent, yp.child) == ("world", "marker_base")
+    np.testing.assert_allclose(yp.matrix, T_wm @ T_ms @ Y, rtol=0, atol=1e-12)
+    # Without the tf bag there is nothing to compose with: said, and Y alone is kept.
+    code, _, stderr = run_cli(sim["bag"], "--set", "y_parent_frame=world", "--output", tmp_path / "r2.yaml")
+    assert code == 0 and "no transform world -> sensor_base" in stderr
+    assert result_mod.Y_PARENT not in result_mod.read_result(tmp_path / "r2.yaml").transforms

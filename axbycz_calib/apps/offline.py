@@ -54,6 +54,7 @@ from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
+from axbycz_calib.ros.tftree import TfTree
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -292,10 +293,14 @@ def _paste_lines(record: Any) -> list[str]:
     return lines
 
 
-def _add_y_parent(record: Any, settings: Any, console: _Console) -> None:
+def _add_y_parent(record: Any, settings: Any, console: _Console, tf_static: Sequence[Any] = ()) -> None:
     """With y_parent_frame set: T_yparent_markerbase added to the record, the sensor base
-    placement taken from the y_parent_transform parameter."""
-    added, note = add_y_parent(record, settings.y_parent_frame, settings.y_parent_transform)
+    placement taken from the y_parent_transform parameter, else from the bags' /tf_static
+    (`tf_static`: their TransformStamped messages, composed over as many hops as it takes)."""
+    tree = TfTree()
+    tree.add(tf_static, "/tf_static in the bag")
+    added, note = add_y_parent(record, settings.y_parent_frame, settings.y_parent_transform,
+                               tree.lookup if tf_static else None)
     if note and not added:
         console.warn(note)
 
@@ -371,6 +376,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
                        warn=console.warn, poses=True) as reader:
         _replay(reader, pipeline, console, args.quiet)
         reader.check_complete()
+        tf_static = reader.tf_static() if settings.y_parent_frame and not settings.y_parent_transform else []
     elapsed = time.perf_counter() - t0
     if console.suppressed:
         console.warn(f"{console.suppressed} more pipeline warnings not shown")
@@ -423,7 +429,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         outcome.result, settings, source="offline", input_bags=[str(b) for b in args.bags],
         convention_warning=outcome.convention_warning, robust=robust, extra=extra,
     )
-    _add_y_parent(record, settings, console)
+    _add_y_parent(record, settings, console, tf_static)
     say(_result_lines(outcome, record))
     if outcome.convention_warning and args.quiet:
         console.warn(outcome.convention_warning)

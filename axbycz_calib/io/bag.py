@@ -40,10 +40,7 @@ from axbycz_calib.io.bag_files import (
     wal_copy,
 )
 from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
-from axbycz_calib.io.cdr import (
-    POSE_STAMPED,
-    typestore,
-)
+from axbycz_calib.io.cdr import POSE_STAMPED, TF_MESSAGE, typestore
 from axbycz_calib.io.mcap_read import McapFile
 
 
@@ -318,6 +315,19 @@ class PoseBagReader(PoseStreams):
         if any(b.recovering for b in self.bags):
             return None
         return sum(b.topics.get(t, ("", 0))[1] for b in self.bags for t in self.topics.values())
+
+    def tf_static(self) -> list[Any]:
+        """Every TransformStamped recorded on /tf_static in the open bags, in log-time order
+        (a recorder has them once near the start: they are latched). Bags read by the damage
+        recovery contribute none."""
+        out: list[Any] = []
+        for reader in self._readers:
+            if reader is None:
+                continue
+            conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_MESSAGE]
+            for conn, _, raw in reader.messages(connections=conns) if conns else ():
+                out.extend(reader.deserialize(raw, conn.msgtype).transforms)
+        return out
 
     def close(self) -> None:
         for reader in self._readers:

@@ -37,7 +37,7 @@ from rosbags.rosbag2.enums import CompressionMode
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import pq_from_pose
-from axbycz_calib.io.cdr import POSE_STAMPED, encode_pose_stamped, typestore
+from axbycz_calib.io.cdr import POSE_STAMPED, TF_MESSAGE, encode_pose_stamped, typestore
 
 try:  # rosbags' private MCAP writer internals, for the fast path only
     from rosbags.rosbag2.storage_mcap import (
@@ -65,7 +65,6 @@ __all__ = [
 FAST_PATH_ROSBAGS = "0.11.9"
 #: The installed rosbags release (the fast path runs only when it is FAST_PATH_ROSBAGS).
 ROSBAGS_VERSION = version("rosbags")
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 _SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 _PLUGIN = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 #: rosbags closes an MCAP chunk once it grows past this many bytes.

@@ -22,6 +22,7 @@ from axbycz_calib.data.msgs import PoseInput
 
 __all__ = [
     "POSE_STAMPED",
+    "TF_MESSAGE",
     "PoseStamped",
     "typestore",
     "decode_pose_stamped",
@@ -33,6 +34,8 @@ __all__ = [
 ]
 
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+#: The type of /tf and /tf_static (written as the result's /tf_static, read for y_parent_frame).
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 
 @functools.lru_cache(maxsize=1)

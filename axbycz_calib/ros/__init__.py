@@ -11,17 +11,17 @@ imports rclpy at its top) and says in one line, exit 2, when rclpy cannot be imp
 
 from __future__ import annotations
 
-import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from types import ModuleType
 
 from axbycz_calib.ros.signals import StopSignals
 
 
-def _run(prog: str, module: str, argv: Sequence[str] | None) -> int:
+def _run(prog: str, load: Callable[[], ModuleType], argv: Sequence[str] | None) -> int:
     stop = StopSignals().install()
     try:
-        mod = importlib.import_module(f"axbycz_calib.ros.{module}")
+        mod = load()
     except (ImportError, OSError) as exc:  # no ROS 2 here, or its shared libraries not on the path
         if isinstance(exc, ImportError) and (exc.name or "").startswith("axbycz_calib"):
             raise
@@ -33,11 +33,23 @@ def _run(prog: str, module: str, argv: Sequence[str] | None) -> int:
     return int(mod.main(argv, stop))
 
 
+def _node() -> ModuleType:
+    from axbycz_calib.ros import node  # imports rclpy at its top
+
+    return node
+
+
+def _publish() -> ModuleType:
+    from axbycz_calib.ros import publish  # imports rclpy at its top
+
+    return publish
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``calibration_node`` (see `axbycz_calib.ros.node.main`)."""
-    return _run("calibration_node", "node", argv)
+    return _run("calibration_node", _node, argv)
 
 
 def publish_main(argv: Sequence[str] | None = None) -> int:
     """Console script ``axbycz_publish`` (see `axbycz_calib.ros.publish.main`)."""
-    return _run("axbycz_publish", "publish", argv)
+    return _run("axbycz_publish", _publish, argv)
