@@ -118,5 +118,5 @@ axbycz_calibration:
     calibration_name: ""
     # [dyn] frame the cell's URDF places both robots in (e.g. world): at calibration time the node looks up y_parent_frame -> sensor_base_frame in tf and the result also carries T_yparent_markerbase = T_yparent_sensorbase * Y, with a xacro properties file and URDF origins ('' = the sensor base frame: Y only)
     y_parent_frame: ""
-    # [dyn] T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in tf (the offline replay; the live node then uses it instead of the tf lookup) ('' = look it up)
+    # [dyn] T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in tf (live) or in the bags' /tf_static (offline); when set, it is used instead of that lookup ('' = look it up)
     y_parent_transform: ""

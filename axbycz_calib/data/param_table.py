@@ -203,8 +203,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        "origins ('' = the sensor base frame: Y only)", group=_DEPLOY),
     _p("y_parent_transform", "", str,
        "T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in "
-       "tf (the offline replay; the live node then uses it instead of the tf lookup) ('' = look "
-       "it up)", group=_DEPLOY),
+       "tf (live) or in the bags' /tf_static (offline); when set, it is used instead of that "
+       "lookup ('' = look it up)", group=_DEPLOY),
 )
 
 PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
