@@ -13,10 +13,10 @@ import numpy as np
 
 from axbycz_calib.io.result import TransformRecord, rpy_deg
 
-__all__ = ["static_transform_publisher_command", "summary_line", "urdf_joint_snippet"]
+__all__ = ["exact_number", "static_transform_publisher_command", "summary_line", "urdf_joint_snippet"]
 
 
-def _num(x: float) -> str:
+def exact_number(x: float) -> str:
     """Shortest repr that round-trips (no loss pasting the line into a launch file)."""
     s = repr(float(x))
     return "0.0" if s == "-0.0" else s
@@ -27,8 +27,8 @@ def static_transform_publisher_command(rec: TransformRecord) -> str:
     p, q = rec.pose_pq()
     return (
         "ros2 run tf2_ros static_transform_publisher"
-        f" --x {_num(p[0])} --y {_num(p[1])} --z {_num(p[2])}"
-        f" --qx {_num(q[0])} --qy {_num(q[1])} --qz {_num(q[2])} --qw {_num(q[3])}"
+        f" --x {exact_number(p[0])} --y {exact_number(p[1])} --z {exact_number(p[2])}"
+        f" --qx {exact_number(q[0])} --qy {exact_number(q[1])} --qz {exact_number(q[2])} --qw {exact_number(q[3])}"
         f" --frame-id {rec.parent} --child-frame-id {rec.child}"
     )
 
@@ -38,8 +38,8 @@ def urdf_joint_snippet(rec: TransformRecord, name: str | None = None) -> str:
     p = rec.matrix[:3, 3]
     rpy = np.radians(rpy_deg(rec.matrix))
     name = name or f"{rec.parent}_to_{rec.child}"
-    xyz = " ".join(_num(v) for v in p)
-    rpy_s = " ".join(_num(v) for v in rpy)
+    xyz = " ".join(exact_number(v) for v in p)
+    rpy_s = " ".join(exact_number(v) for v in rpy)
     return (
         f'<joint name="{name}" type="fixed">\n'
         f'  <parent link="{rec.parent}"/>\n'

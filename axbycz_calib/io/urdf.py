@@ -37,7 +37,7 @@ from axbycz_calib.io.result import (
     write_result,
     write_text_atomic,
 )
-from axbycz_calib.io.result_text import urdf_joint_snippet
+from axbycz_calib.io.result_text import exact_number, urdf_joint_snippet
 
 __all__ = ["XACRO_NS", "PREFIX", "add_y_parent", "with_y_parent", "pose7_matrix", "xacro_properties", "urdf_origins",
            "export_paths", "write_result_files"]
@@ -90,15 +90,10 @@ def add_y_parent(record: ResultRecord, frame: str, transform_text: str,
     return True, f"{frame} -> {record.transforms['Y'].child} composed with {frame} -> {base} from {source}"
 
 
-def _num(x: float) -> str:
-    s = repr(float(x))
-    return "0.0" if s == "-0.0" else s
-
-
 def _xyz_rpy(rec: TransformRecord) -> tuple[str, str]:
     p = rec.matrix[:3, 3]
     rpy = np.radians(rpy_deg(rec.matrix))
-    return " ".join(_num(v) for v in p), " ".join(_num(v) for v in rpy)
+    return " ".join(exact_number(v) for v in p), " ".join(exact_number(v) for v in rpy)
 
 
 def _keys(record: ResultRecord) -> list[str]:
