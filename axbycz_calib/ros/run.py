@@ -4,7 +4,7 @@ for a start-up mistake (UsageError). Shared by ``calibration_node`` and ``axbycz
 
 Shutdown is clean however many signals arrive and whenever (`ros.signals.StopSignals`):
 a signal before the node exists skips the spin, one during the spin ends it, any later one
-is counted and ignored; the node's ``stop_outputs`` (a solve still running publishes and
+is ignored; the node's ``stop_outputs`` (a solve still running publishes and
 answers nothing from then on) runs before the executor is shut down, its ``close`` (files
 flushed and closed) before it is destroyed.
 """

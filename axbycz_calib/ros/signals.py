@@ -4,13 +4,13 @@ A terminal's Ctrl-C reaches both ``ros2 launch`` and the node (one process group
 launch then sends the node a second SIGINT (and SIGTERM after its timeout). Python's default
 SIGINT handler raises KeyboardInterrupt wherever the main thread happens to be -- inside
 ``destroy_node``, half-way through writing a sample -- and rclpy chains to it. So before
-rclpy is initialised, `StopSignals.install` puts in handlers that only count the signal and
-set an event: rclpy's own handlers (installed by ``rclpy.init``) chain to these, shut the
-context down on the first signal (the executor's spin ends with ExternalShutdownException),
-and every later signal is counted and otherwise ignored while the program closes its files
-and exits 0. Once it is done, `ignore` sets SIG_IGN: Python's finalization resets every
-signal it handles to the default action (a SIGINT then would end the process with -2 after
-a clean shutdown), but leaves an ignored one ignored. Needs no rclpy.
+rclpy is initialised, `StopSignals.install` puts in handlers that only set an event:
+rclpy's own handlers (installed by ``rclpy.init``) chain to these, shut the context down on
+the first signal (the executor's spin ends with ExternalShutdownException), and every later
+signal is ignored while the program closes its files and exits 0. Once it is done,
+`ignore` sets SIG_IGN: Python's finalization resets every signal it handles to the default
+action (a SIGINT then would end the process with -2 after a clean shutdown), but leaves an
+ignored one ignored. Needs no rclpy.
 """
 
 from __future__ import annotations
@@ -25,11 +25,9 @@ _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class StopSignals:
-    """Counts SIGINT/SIGTERM once installed; `requested` once one arrived."""
+    """Catches SIGINT/SIGTERM once installed; `requested` once one arrived."""
 
     def __init__(self) -> None:
-        self.count = 0
-        self.first: str | None = None
         self.event = threading.Event()
 
     def install(self) -> StopSignals:
@@ -39,9 +37,6 @@ class StopSignals:
         return self
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        self.count += 1
-        if self.first is None:
-            self.first = signal.Signals(signum).name
         self.event.set()
 
     def ignore(self) -> None:
