@@ -387,12 +387,11 @@ class CalibrationNode(Node):
             return (f"NOT published on /tf_static: tf2_msgs is not importable ({self._tf_missing}); "
                     "use the result topics or the result file"), True
         transforms = result_transforms(record, stamp)
-        problems = self._tf.conflicts([(t.header.frame_id, t.child_frame_id) for t in transforms])
+        problems = self._tf.claim(transforms)
         if problems:
             return ("NOT published on /tf_static: " + "; ".join(problems)
                     + " -- rename the frame parameters (sensor_base_frame, ..., tool_frame), remove the other "
                     "publisher, or set publish_tf false; X, Y, Z are on the result topics and in the file"), False
-        self._tf.mark_own(transforms)
         self._tf_pub.publish(self._tf_type(transforms=transforms))
         return "published on /tf_static: " + ", ".join(
             f"{t.header.frame_id} -> {t.child_frame_id}" for t in transforms), True

@@ -142,14 +142,13 @@ class PublishNode(Node):
             self.destroy_timer(self._timer)
             self._timer = None
         transforms = result_transforms(self._record, self.get_clock().now().to_msg(), self._keys)
-        problems = self._tf.conflicts([(t.header.frame_id, t.child_frame_id) for t in transforms])
+        problems = self._tf.claim(transforms)
         if problems:
             self.get_logger().error("NOT published on /tf_static: " + "; ".join(problems)
                                     + " -- rename the frames (parameters sensor_base_frame, ..., tool_frame), "
                                     "leave the unknown out with the 'publish' parameter, or remove the other "
                                     "publisher")
             return
-        self._tf.mark_own(transforms)
         assert self._tf_pub is not None
         self._tf_pub.publish(self._tf_type(transforms=transforms))
         self.get_logger().info("published on /tf_static: " + ", ".join(

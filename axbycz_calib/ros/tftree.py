@@ -44,6 +44,15 @@ class TfTree:
             for t in transforms:
                 self._own.add(self._key(t))
 
+    def claim(self, transforms: Sequence[Any]) -> list[str]:
+        """Why publishing these TransformStamped would break the tree (`conflicts`); when
+        nothing would, they are marked as our own (never taken back as input) and the list
+        is empty."""
+        problems = self.conflicts([(t.header.frame_id, t.child_frame_id) for t in transforms])
+        if not problems:
+            self.mark_own(transforms)
+        return problems
+
     def add(self, transforms: Sequence[Any], topic: str) -> None:
         with self._lock:
             for t in transforms:
