@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
-from axbycz_calib.io.result import ResultRecord
+from axbycz_calib.io.result import ResultRecord, write_text_atomic
 from axbycz_calib.io.urdf import write_result_files
 
 __all__ = ["ros_home", "store_dir", "check_name", "named_path", "store_named", "resolve"]
@@ -56,10 +55,7 @@ def store_named(name: str, record: ResultRecord, env: Mapping[str, str] | None =
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists():
         # Copied, not moved: <name>.yaml exists at every moment (a boot in between finds it).
-        prev = path.with_name(f"{name}.prev.yaml")
-        tmp = path.with_name(f".{name}.prev.{os.getpid()}.tmp")
-        shutil.copy2(path, tmp)
-        os.replace(tmp, prev)
+        write_text_atomic(path.with_name(f"{name}.prev.yaml"), path.read_text(encoding="utf-8"))
     return write_result_files(path, record)[0]
 
 
