@@ -13,7 +13,7 @@ import numpy as np
 
 from axbycz_calib.io.result import TransformRecord, rpy_deg
 
-__all__ = ["exact_number", "static_transform_publisher_command", "summary_line", "urdf_joint_snippet"]
+__all__ = ["exact_number", "origin_xyz_rpy", "static_transform_publisher_command", "summary_line", "urdf_joint_snippet"]
 
 
 def exact_number(x: float) -> str:
@@ -33,13 +33,16 @@ def static_transform_publisher_command(rec: TransformRecord) -> str:
     )
 
 
+def origin_xyz_rpy(rec: TransformRecord) -> tuple[str, str]:
+    """The ``xyz`` (m) and ``rpy`` (rad, fixed X-Y-Z as URDF) texts of a transform's origin."""
+    rpy = np.radians(rpy_deg(rec.matrix))
+    return " ".join(exact_number(v) for v in rec.matrix[:3, 3]), " ".join(exact_number(v) for v in rpy)
+
+
 def urdf_joint_snippet(rec: TransformRecord, name: str | None = None) -> str:
     """A URDF fixed joint placing the child frame in the parent frame (rpy in rad)."""
-    p = rec.matrix[:3, 3]
-    rpy = np.radians(rpy_deg(rec.matrix))
     name = name or f"{rec.parent}_to_{rec.child}"
-    xyz = " ".join(exact_number(v) for v in p)
-    rpy_s = " ".join(exact_number(v) for v in rpy)
+    xyz, rpy_s = origin_xyz_rpy(rec)
     return (
         f'<joint name="{name}" type="fixed">\n'
         f'  <parent link="{rec.parent}"/>\n'

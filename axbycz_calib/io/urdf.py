@@ -37,7 +37,7 @@ from axbycz_calib.io.result import (
     write_result,
     write_text_atomic,
 )
-from axbycz_calib.io.result_text import exact_number, urdf_joint_snippet
+from axbycz_calib.io.result_text import origin_xyz_rpy, urdf_joint_snippet
 
 __all__ = ["XACRO_NS", "PREFIX", "add_y_parent", "with_y_parent", "pose7_matrix", "xacro_properties", "urdf_origins",
            "export_paths", "write_result_files"]
@@ -90,12 +90,6 @@ def add_y_parent(record: ResultRecord, frame: str, transform_text: str,
     return True, f"{frame} -> {record.transforms['Y'].child} composed with {frame} -> {base} from {source}"
 
 
-def _xyz_rpy(rec: TransformRecord) -> tuple[str, str]:
-    p = rec.matrix[:3, 3]
-    rpy = np.radians(rpy_deg(rec.matrix))
-    return " ".join(exact_number(v) for v in p), " ".join(exact_number(v) for v in rpy)
-
-
 def _keys(record: ResultRecord) -> list[str]:
     return [k for k in (*KEYS, Y_PARENT) if k in record.transforms]
 
@@ -109,7 +103,7 @@ def xacro_properties(record: ResultRecord, source: str = "") -> str:
              f'<robot xmlns:xacro="{XACRO_NS}">']
     for key in _keys(record):
         rec = record.transforms[key]
-        xyz, rpy = _xyz_rpy(rec)
+        xyz, rpy = origin_xyz_rpy(rec)
         lines.append(f"  <!-- {key} {rec.description}: T_{rec.parent}_{rec.child} -->")
         for name, value in (("xyz", xyz), ("rpy", rpy), ("parent", rec.parent), ("child", rec.child)):
             lines.append(f"  <xacro:property name={quoteattr(PREFIX + key + '_' + name)} value={quoteattr(value)}/>")
