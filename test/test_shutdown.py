@@ -94,6 +94,8 @@ def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env,
     node = H.start_node(tmp_path, _params(tmp_path, state), ros_env, namespace=ns)
     others = []
     try:
+        # Up: the service is seen while the node is still being built; "ready:" ends that.
+        node.wait_for_line("ready:")
         client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate", proc=node)
         others = _reach(state, node.log, client, f"/{ns}/axbycz_calibration/calibrate", tmp_path, ros_env)
         sent = D.burst(node.pid)
