@@ -11,12 +11,15 @@ signal is ignored while the program closes its files and exits 0. Once it is don
 `ignore` sets SIG_IGN: Python's finalization resets every signal it handles to the default
 action (a SIGINT then would end the process with -2 after a clean shutdown), but leaves an
 ignored one ignored. Needs no rclpy.
+
+The handler only assigns a flag: a ``threading.Event.set`` there takes a lock, and a second
+signal landing inside the first handler's ``set`` then waits forever for the lock its own
+thread holds (seen in CI: "stopped:" printed, the process never exited).
 """
 
 from __future__ import annotations
 
 import signal
-import threading
 from types import FrameType
 
 __all__ = ["StopSignals"]
@@ -28,7 +31,7 @@ class StopSignals:
     """Catches SIGINT/SIGTERM once installed; `requested` once one arrived."""
 
     def __init__(self) -> None:
-        self.event = threading.Event()
+        self._requested = False
 
     def install(self) -> StopSignals:
         """Replace the handlers of SIGINT and SIGTERM (call in the main thread, before rclpy.init)."""
@@ -37,7 +40,7 @@ class StopSignals:
         return self
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        self.event.set()
+        self._requested = True  # no lock: see the module docstring
 
     def ignore(self) -> None:
         """From now on SIGINT and SIGTERM are ignored (the program has shut down)."""
@@ -46,4 +49,4 @@ class StopSignals:
 
     @property
     def requested(self) -> bool:
-        return self.event.is_set()
+        return self._requested
