@@ -113,6 +113,14 @@ axbycz_calibration:
     # [s] period of /diagnostics (range [0.01, 3600])
     diagnostics_period: 1.0
 
+    # --- Guidance while collecting (issue 12): the predicted 1-sigma after every capture, the next-motion hint
+    # [dyn] [deg] target 1-sigma of the rotation of X, Y and Z: once every predicted sigma is below its target, the hint says enough samples (0 = no target) (range [0, 180])
+    target_sigma_deg: 0.0
+    # [dyn] [mm] target 1-sigma of the translation of X, Y and Z (0 = no target) (range [0, 1e+06])
+    target_sigma_mm: 0.0
+    # [dyn] calibrate by itself (as ~/calibrate) once every predicted sigma is below its target
+    auto_calibrate: false
+
     # --- Deployment: named calibrations, the cell's URDF
     # [dyn] also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)
     calibration_name: ""

@@ -31,6 +31,7 @@ from axbycz_calib.core.types import FloatArray
 __all__ = [
     "Observability",
     "check_motion",
+    "rotation_spread",
     "observability",
     "check_observability",
     "stacked_F",
@@ -88,17 +89,29 @@ class Observability:
         }
 
 
+def rotation_spread(R: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per stream of rotations R (s, m, 3, 3), m >= 2: the largest relative rotation (s,)
+    rad, the spread sigma_2 / sigma_1 (s,) of the relative rotation vectors and their
+    dominant axis (s, 3), unit, in the frame of the first rotation.
+
+    The axes are those of R_0^T R_i (hand frame, Lemma 1); those of R_i R_0^T (base frame,
+    Lemmas 2-4) are the same vectors rotated by R_0, so one test covers both. A spread
+    below `AXIS_TOLERANCE` means the rotations are all about one axis.
+    """
+    rv = log_so3(np.swapaxes(R[:, :1], 2, 3) @ R[:, 1:])
+    biggest: FloatArray = np.sqrt(np.einsum("smi,smi->sm", rv, rv)).max(axis=1)
+    ev, vec = np.linalg.eigh(np.einsum("smi,smj->sij", rv, rv))
+    ev = np.clip(ev, 0.0, None)
+    spread: FloatArray = np.sqrt(ev[:, 1] / np.where(ev[:, 2] > 0, ev[:, 2], 1.0))
+    axis: FloatArray = vec[:, :, 2]
+    return biggest, spread, axis
+
+
 def check_motion(A: FloatArray, B: FloatArray, C: FloatArray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
     if A.shape[0] < 2:
         return
-    R = np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]])  # the three streams at once
-    # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas 2-4)
-    # are the same vectors rotated by R_0, so one test covers both.
-    rv = log_so3(np.swapaxes(R[:, :1], 2, 3) @ R[:, 1:])
-    biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv)).max(axis=1)
-    ev = np.clip(np.linalg.eigvalsh(np.einsum("smi,smj->sij", rv, rv)), 0.0, None)
-    spread = np.sqrt(ev[:, 1] / np.where(ev[:, 2] > 0, ev[:, 2], 1.0))
+    biggest, spread, _ = rotation_spread(np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]]))
     for s, name in enumerate("ACB"):
         who, body, base, mixed, remedy = _STREAMS[name]
         if biggest[s] < STILL_TOLERANCE:

@@ -72,6 +72,7 @@ _SOLVER = "Solver"
 _NOISE = ("Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults scaled by the a-posteriori "
           "variance factor)")
 _SAMPLES = "Samples, output, housekeeping"
+_GUIDE = "Guidance while collecting (issue 12): the predicted 1-sigma after every capture, the next-motion hint"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
 
 PARAMS: tuple[ParamSpec, ...] = (
@@ -191,6 +192,14 @@ PARAMS: tuple[ParamSpec, ...] = (
        group=_SAMPLES),
     _p("diagnostics_period", 1.0, float, "[s] period of /diagnostics", range=(0.01, 3600.0),
        dynamic=False, group=_SAMPLES),
+    # --- issue 12: guidance while collecting ----------------------------------------------
+    _p("target_sigma_deg", 0.0, float,
+       "[deg] target 1-sigma of the rotation of X, Y and Z: once every predicted sigma is below its "
+       "target, the hint says enough samples (0 = no target)", range=(0.0, 180.0), group=_GUIDE),
+    _p("target_sigma_mm", 0.0, float,
+       "[mm] target 1-sigma of the translation of X, Y and Z (0 = no target)", range=(0.0, 1e6), group=_GUIDE),
+    _p("auto_calibrate", False, bool,
+       "calibrate by itself (as ~/calibrate) once every predicted sigma is below its target", group=_GUIDE),
     # --- deployment ----------------------------------------------------------------------
     _p("calibration_name", "", str,
        "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "

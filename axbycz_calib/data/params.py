@@ -109,6 +109,10 @@ class Settings:
     output_file: str
     publish_tf: bool
     diagnostics_period: float
+    # issue 12: guidance while collecting
+    target_sigma_deg: float
+    target_sigma_mm: float
+    auto_calibrate: bool
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str

@@ -1,0 +1,212 @@
+"""Guidance while collecting: what the samples so far determine, and which motion next.
+
+Owns the math of issue 12 on a growing sample set, given an estimate (X, Y, Z):
+
+* the Fisher information H = sum_i J_i^T S_i^-1 J_i of the samples (the Gauss-Helmert
+  information of `residuals.fisher_covariance`, kept as a sum so a candidate sample adds
+  its own term) and the predicted 1-sigma of X, Y, Z from (scale * H)^-1, per unknown the
+  RMS of the rotation and of the translation error (as `CalibrationResult.sigma`);
+* the candidate next samples: each robot's flange turned by about 30 deg about, or moved
+  about 100 mm along, each of its own axes (`Motion`, `candidate_motions`); the B they
+  would give is predicted by eq. (1) at the estimate (`residuals.b_from`);
+* `rank_candidates`: the candidate that most lowers the largest predicted sigma relative
+  to its target (the current sigma where there is no target);
+* before an estimate exists, the rotation state of each robot (Lemmas 1-4 through
+  `observability.rotation_spread`) and `rotation_motion`, the turn about the flange axis
+  that spreads a robot's rotations the most.
+
+Numpy only; the data layer (`data.guidance`) runs it after every capture.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from axbycz_calib.core.lie import exp_so3
+from axbycz_calib.core.observability import AXIS_TOLERANCE, STILL_TOLERANCE, rotation_spread
+from axbycz_calib.core.residuals import NoiseModel, b_from, jacobian, whitener
+from axbycz_calib.core.types import FloatArray
+
+__all__ = [
+    "STEP_ROTATION",
+    "STEP_TRANSLATION",
+    "ROBOT_NAMES",
+    "UNKNOWN_NAMES",
+    "Motion",
+    "candidate_motions",
+    "moved",
+    "sample_information",
+    "candidate_information",
+    "predicted_sigmas",
+    "rank_candidates",
+    "RotationState",
+    "rotation_state",
+    "rotation_motion",
+]
+
+#: The candidate turn about each flange axis (rad) and move along it (m).
+STEP_ROTATION = math.radians(30.0)
+STEP_TRANSLATION = 0.1
+#: Operator words per moving stream.
+ROBOT_NAMES = {"A": "the sensor robot", "C": "the marker robot"}
+#: Operator words per unknown.
+UNKNOWN_NAMES = ("X", "Y", "Z")
+_AXES = "xyz"
+#: A predicted sigma above this (rad or m) is reported as infinite: not determined.
+_UNDETERMINED = 1e3
+
+
+@dataclass(frozen=True)
+class Motion:
+    """One candidate motion of one robot's flange in its own frame: ``kind`` "rotate"
+    (``amount`` rad about flange axis ``axis``) or "move" (``amount`` m along it);
+    ``robot`` "A" (sensor robot) or "C" (marker robot). The new pose is T @ delta()."""
+
+    robot: str
+    kind: str
+    axis: int
+    amount: float
+
+    def delta(self) -> FloatArray:
+        """The 4x4 motion in the flange frame (right-multiplied)."""
+        D = np.eye(4)
+        e = np.zeros(3)
+        e[self.axis] = 1.0
+        if self.kind == "rotate":
+            D[:3, :3] = exp_so3(self.amount * e)
+        else:
+            D[:3, 3] = self.amount * e
+        return D
+
+    def sentence(self) -> str:
+        """What the operator does, e.g. "rotate the marker robot's flange about its own x
+        axis by about 30 deg"."""
+        who = f"{ROBOT_NAMES[self.robot]}'s flange"
+        if self.kind == "rotate":
+            return f"rotate {who} about its own {_AXES[self.axis]} axis by about {math.degrees(self.amount):.0f} deg"
+        return f"move {who} along its own {_AXES[self.axis]} axis by about {self.amount * 1000:.0f} mm"
+
+
+def candidate_motions(rotation: float = STEP_ROTATION, translation: float = STEP_TRANSLATION) -> tuple[Motion, ...]:
+    """The 12 candidates: each robot, each own axis, turned by `rotation` rad and moved by
+    `translation` m."""
+    out = []
+    for robot in ("A", "C"):
+        for kind, amount in (("rotate", rotation), ("move", translation)):
+            for axis in range(3):
+                out.append(Motion(robot, kind, axis, amount))
+    return tuple(out)
+
+
+def moved(A_last: FloatArray, C_last: FloatArray, motions: tuple[Motion, ...]) -> tuple[FloatArray, FloatArray]:
+    """(A, C) of each candidate (k, 4, 4): the moving robot's pose times the motion, the
+    other robot where it is."""
+    k = len(motions)
+    A = np.broadcast_to(A_last, (k, 4, 4)).copy()
+    C = np.broadcast_to(C_last, (k, 4, 4)).copy()
+    for j, mo in enumerate(motions):  # a loop over the 12 candidates, not over samples
+        if mo.robot == "A":
+            A[j] = A_last @ mo.delta()
+        else:
+            C[j] = C_last @ mo.delta()
+    return A, C
+
+
+def sample_information(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """Per-sample Fisher information J_i^T S_i^-1 J_i (m, 18, 18) at (X, Y, Z) (the terms
+    of `residuals.fisher_covariance`, rotation rows at r_i = 0)."""
+    Jw = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z))
+    info: FloatArray = np.einsum("mki,mkj->mij", Jw, Jw)
+    return info
+
+
+def candidate_information(
+    A_last: FloatArray, C_last: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray,
+    noise: NoiseModel, motions: tuple[Motion, ...],
+) -> FloatArray:
+    """The information (k, 18, 18) each candidate sample would add, its B predicted by
+    eq. (1) at the estimate."""
+    A, C = moved(A_last, C_last, motions)
+    return sample_information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise)
+
+
+def predicted_sigmas(H: FloatArray, scale: float = 1.0) -> FloatArray:
+    """1-sigma of X, Y, Z from information H (..., 18, 18) and the variance factor
+    `scale`: (..., 3, 2), rows X, Y, Z, columns rotation (rad) and translation (m), each the
+    RMS of the error vector's norm (sqrt of the trace of its 3x3 covariance block). A
+    direction H does not determine gives inf."""
+    w, V = np.linalg.eigh(H)
+    wmax = np.max(w, axis=-1, keepdims=True)
+    inv_w = np.where(w > 1e-12 * wmax, 1.0 / np.where(w > 0, w, 1.0), 1e30)
+    var = np.einsum("...ij,...j->...i", V * V, inv_w) * scale  # diag of V diag(1/w) V^T
+    s = np.sqrt(var.reshape(*var.shape[:-1], 3, 2, 3).sum(axis=-1))
+    out: FloatArray = np.where(s > _UNDETERMINED, np.inf, s)
+    return out
+
+
+def rank_candidates(
+    H: FloatArray, H_candidates: FloatArray, scale: float, targets: tuple[float, float]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(score (k,), sigma now (3, 2), sigma with each candidate (k, 3, 2)).
+
+    The score of a candidate is its largest predicted sigma relative to the target of its
+    kind (`targets` = (rad, m); 0 = no target: relative to the current sigma, 1 where that
+    is not determined); the best candidate has the lowest score.
+    """
+    now = predicted_sigmas(H, scale)
+    new = predicted_sigmas(H[None] + H_candidates, scale)
+    tgt = np.array(targets, dtype=float)[None, :]
+    ref = np.where(tgt > 0, tgt, np.where(np.isfinite(now), now, 1.0))
+    ref = np.where(ref > 0, ref, 1e-300)
+    ratio = new / ref
+    score: FloatArray = ratio.reshape(ratio.shape[0], -1).max(axis=1)
+    return score, now, new
+
+
+@dataclass(frozen=True)
+class RotationState:
+    """One robot's rotations so far (Lemmas 1-4): ``rotated`` (largest relative rotation
+    at least `STILL_TOLERANCE`), ``one_axis`` (all about one axis: spread below
+    `AXIS_TOLERANCE`), the dominant ``axis`` (unit, in the first sample's flange frame)
+    and the largest relative rotation ``biggest`` (rad)."""
+
+    rotated: bool
+    one_axis: bool
+    axis: FloatArray
+    biggest: float
+
+    @property
+    def degenerate(self) -> bool:
+        return not self.rotated or self.one_axis
+
+
+def rotation_state(R: FloatArray) -> RotationState:
+    """`RotationState` of rotations R (m, 3, 3) of one stream."""
+    if R.shape[0] < 2:
+        return RotationState(False, True, np.array([1.0, 0.0, 0.0]), 0.0)
+    biggest, spread, axis = rotation_spread(R[None])
+    rotated = bool(biggest[0] >= STILL_TOLERANCE)
+    return RotationState(rotated, bool(spread[0] < AXIS_TOLERANCE), axis[0], float(biggest[0]))
+
+
+def rotation_motion(R: FloatArray, robot: str, rotation: float = STEP_ROTATION) -> Motion:
+    """The turn of `robot`'s flange about one of its own axes (from the newest pose) that
+    spreads the rotations R (m, 3, 3) the most: for rotations so far about one axis, an
+    axis other than that one (Lemma 1); for none yet, the x axis."""
+    best, best_spread = 0, -1.0
+    for axis in range(3):
+        mo = Motion(robot, "rotate", axis, rotation)
+        Rn = np.concatenate([R, (R[-1] @ mo.delta()[:3, :3])[None]]) if R.shape[0] else mo.delta()[None, :3, :3]
+        if Rn.shape[0] < 3:
+            spread = 1.0 if Rn.shape[0] == 2 else 0.0  # one relative rotation: any axis will do
+            spread -= 1e-3 * axis  # prefer x, then y, then z
+        else:
+            spread = float(rotation_spread(Rn[None])[1][0])
+        if spread > best_spread + 1e-9:
+            best, best_spread = axis, spread
+    return Motion(robot, "rotate", best, rotation)

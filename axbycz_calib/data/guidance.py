@@ -1,0 +1,306 @@
+"""Guidance after every capture (issue 12): running estimate, newest residual, observability,
+predicted 1-sigma of X, Y, Z and the next-motion hint, as plain data and text.
+
+`Guide.update(samples, settings)` runs after each capture (the `Pipeline` calls it, live
+and offline alike) and returns a `Guidance`:
+
+* the running estimate, from 5 samples on and once every robot's rotations span two axes:
+  `core.fit.fit` (joint) started from the previous estimate (the closed form only for the
+  first one, or when the warm start fails);
+* the newest sample's residual (eq. 71-73) and chi-square(6) statistic, an outlier at the
+  99.9 % level (the scale as `solver.calibrate` judges its samples), the same for every
+  sample (``~/list_samples``, the RViz markers);
+* the observability in user words (which robot has not rotated, or rotated about one axis
+  only: Lemmas 1-4), and the predicted 1-sigma of X, Y, Z from the Fisher information at
+  the estimate (`core.guidance`) with the noise model: the given one, else the default
+  scaled by the a-posteriori variance factor from 10 samples on;
+* the hint: the turn that lifts a Lemma 1-4 degeneracy, else the candidate motion that
+  most lowers the largest sigma relative to its target, in an operator's sentence, or
+  "enough samples: call ~/calibrate" once every sigma is below its target.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from axbycz_calib.core import guidance as G
+from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.core.fit import fit
+from axbycz_calib.core.residuals import CHI2_6_MEDIAN, DEFAULT_NOISE, NoiseModel, chi2_6_quantile, residuals
+from axbycz_calib.data.params import Settings, noise_model
+from axbycz_calib.data.store import Samples
+
+__all__ = ["Guide", "Guidance", "ENOUGH", "MIN_ESTIMATE", "MIN_POSTERIORI", "OUTLIER_P", "WITHIN_1_SIGMA",
+           "sample_lines"]
+
+#: Samples for the first running estimate (the closed form's minimum, fit.py).
+MIN_ESTIMATE = 5
+#: Samples from which an unknown noise level is estimated a posteriori.
+MIN_POSTERIORI = 10
+#: The outlier level of a sample's chi-square(6) statistic.
+OUTLIER_P = 0.999
+_Q_OUT = chi2_6_quantile(OUTLIER_P)
+#: chi-square(6) quantile of 1 sigma (68.27 %): the "within 1 sigma" of the markers.
+WITHIN_1_SIGMA = chi2_6_quantile(math.erf(1.0 / math.sqrt(2.0)))
+#: The hint once every predicted sigma is below its target.
+ENOUGH = "enough samples: call ~/calibrate"
+_PARTS = ("rotation", "translation")
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """What the samples so far say (see the module docstring). Angles rad, lengths m.
+
+    ``rot_residuals``, ``trans_residuals``, ``d2`` (per sample, at the estimate) and
+    ``outliers`` are None before an estimate; ``d2_scale`` is the chi-square scale of the
+    outlier test (the noise level relative to the model). ``sigma`` (3, 2) rows X, Y, Z,
+    columns rotation, translation; None before an estimate. ``noise_source``: "given",
+    "a posteriori" or "default". ``motion`` is the recommended `core.guidance.Motion` (None
+    when enough or nothing to say), ``hint`` the sentence; ``enough`` when every sigma is
+    below its target; ``seconds`` the time this took."""
+
+    n: int
+    stamp: float | None
+    estimate: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    rot_residuals: np.ndarray | None
+    trans_residuals: np.ndarray | None
+    d2: np.ndarray | None
+    d2_scale: float
+    outliers: np.ndarray | None
+    sigma: np.ndarray | None
+    noise_source: str
+    observability: str
+    degenerate: bool
+    motion: G.Motion | None
+    hint: str
+    enough: bool
+    seconds: float = 0.0
+    predicted: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def newest_outlier(self) -> bool | None:
+        return None if self.outliers is None else bool(self.outliers[-1])
+
+    def status(self, i: int) -> str:
+        """"ok" (within 1 sigma), "high" (beyond 1 sigma), "outlier" or "n/a" for sample i."""
+        if self.d2 is None or self.outliers is None:
+            return "n/a"
+        if self.outliers[i]:
+            return "outlier"
+        return "ok" if self.d2[i] <= self.d2_scale * WITHIN_1_SIGMA else "high"
+
+    def sigma_text(self) -> str:
+        if self.sigma is None:
+            return "predicted 1-sigma n/a"
+        parts = [f"{k} {_deg(self.sigma[j, 0])}/{_mm(self.sigma[j, 1])}" for j, k in enumerate(G.UNKNOWN_NAMES)]
+        return f"predicted 1-sigma (deg/mm, noise {self.noise_source}) " + ", ".join(parts)
+
+    def residual_text(self) -> str:
+        if self.rot_residuals is None or self.d2 is None:
+            return "residual n/a (no estimate yet)"
+        flag = "OUTLIER (99.9 %)" if self.newest_outlier else "ok"
+        return (f"residual {math.degrees(self.rot_residuals[-1]):.3f} deg {self.trans_residuals[-1] * 1000:.2f} mm "
+                f"(chi2 {self.d2[-1] / self.d2_scale:.1f}, {flag})")
+
+    def log_text(self) -> str:
+        """The guidance part of the capture's log line."""
+        return "; ".join([self.residual_text(), self.sigma_text(), self.observability, f"next: {self.hint}"])
+
+    def values(self) -> list[tuple[str, str]]:
+        """The /diagnostics key/value pairs (``predicted_sigma.X_deg``, ... and ``hint``)."""
+        out = []
+        for j, k in enumerate(G.UNKNOWN_NAMES):
+            s = self.sigma[j] if self.sigma is not None else (None, None)
+            out.append((f"predicted_sigma.{k}_deg", _deg(s[0])))
+            out.append((f"predicted_sigma.{k}_mm", _mm(s[1])))
+        out += [
+            ("predicted_sigma.noise", self.noise_source),
+            ("observability", self.observability),
+            ("newest_residual", self.residual_text()),
+            ("hint", self.hint),
+            ("enough", str(self.enough)),
+            ("guidance_ms", f"{self.seconds * 1000:.1f}"),
+        ]
+        return out
+
+    def row(self) -> dict[str, Any]:
+        """One row of the offline per-capture table (plain numbers, rad and m)."""
+        return {
+            "index": self.n - 1, "stamp": self.stamp,
+            "rot": None if self.rot_residuals is None else float(self.rot_residuals[-1]),
+            "trans": None if self.trans_residuals is None else float(self.trans_residuals[-1]),
+            "outlier": self.newest_outlier,
+            "sigma": None if self.sigma is None else self.sigma.copy(),
+            "hint": self.hint,
+        }
+
+
+def _deg(v: float | None) -> str:
+    if v is None:
+        return "n/a"
+    return "inf" if not math.isfinite(v) else f"{math.degrees(v):.3g}"
+
+
+def _mm(v: float | None) -> str:
+    if v is None:
+        return "n/a"
+    return "inf" if not math.isfinite(v) else f"{v * 1000:.3g}"
+
+
+def _quantity(j: int, part: int, value: float) -> str:
+    unit = f"{_deg(value)} deg" if part == 0 else f"{_mm(value)} mm"
+    return unit
+
+
+def _sentence(motion: G.Motion, j: int, part: int, now: float, new: float) -> str:
+    what = f"{G.UNKNOWN_NAMES[j]}'s {_PARTS[part]}"
+    return (f"{motion.sentence()}: the predicted sigma of {what} drops from "
+            f"{_quantity(j, part, now)} to {_quantity(j, part, new)}")
+
+
+def _state_words(states: dict[str, G.RotationState]) -> str:
+    """The Lemma 1-4 state in user words."""
+    bad = []
+    for robot, st in states.items():
+        who = G.ROBOT_NAMES[robot]
+        if not st.rotated:
+            bad.append(f"{who} has not rotated yet")
+        elif st.one_axis:
+            a = st.axis
+            k = int(np.argmax(np.abs(a)))
+            about = (f"its own {'xyz'[k]} axis" if abs(a[k]) > 0.9
+                     else f"the axis [{a[0]:.2f}, {a[1]:.2f}, {a[2]:.2f}] of its flange")
+            bad.append(f"{who}'s rotations so far are all about one axis ({about}; Lemma 1-4)")
+    if not bad:
+        return "observability: both robots' rotations span more than one axis"
+    return "observability: " + "; ".join(bad)
+
+
+class Guide:
+    """Runs `update` after each capture, keeping the previous estimate as the next start."""
+
+    def __init__(self) -> None:
+        self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def update(self, samples: Samples, settings: Settings) -> Guidance:
+        """The guidance for `samples` (every sample so far, the newest last)."""
+        t0 = time.perf_counter()
+        g = self._assess(samples, settings)
+        return _with_time(g, time.perf_counter() - t0)
+
+    def _estimate(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, model: NoiseModel,
+                  noise_given: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """(X, Y, Z, d2) from the previous estimate, else the closed form; None when it fails."""
+        starts: list[Any] = ([self._previous] if self._previous is not None else []) + ["auto"]
+        for start in starts:
+            try:
+                with np.errstate(divide="raise", invalid="raise", over="raise"):
+                    f = fit(A, B, C, "joint", start, model if noise_given else None)
+            except (CalibrationError, FloatingPointError, np.linalg.LinAlgError):
+                continue
+            if all(np.all(np.isfinite(T)) for T in (f.X, f.Y, f.Z)):
+                self._previous = (f.X, f.Y, f.Z)
+                return f.X, f.Y, f.Z, f.d2
+        return None
+
+    def _assess(self, samples: Samples, s: Settings) -> Guidance:
+        m = len(samples)
+        A, B, C = samples.A, samples.B, samples.C
+        stamp = float(samples.stamps[-1]) if m else None
+        given = noise_model(s)
+        model = given if given is not None else DEFAULT_NOISE
+        targets = (math.radians(s.target_sigma_deg), s.target_sigma_mm * 1e-3)
+        states = {r: G.rotation_state(T[:, :3, :3]) for r, T in (("A", A), ("C", C))}
+        words = _state_words(states)
+        degenerate = any(st.degenerate for st in states.values())
+        source = "given" if given is not None else "default"
+        empty = Guidance(m, stamp, None, None, None, None, 1.0, None, None, source, words, degenerate, None, "", False)
+        if m == 0:
+            return _replace(empty, hint="capture a first sample", observability="observability: no samples yet")
+        if degenerate:
+            # Lemmas 1-4 first: the sensor robot, then the marker robot.
+            robot = next(r for r, st in states.items() if st.degenerate)
+            T = A if robot == "A" else C
+            motion = G.rotation_motion(T[:, :3, :3], robot)
+            why = ("it has not rotated yet" if not states[robot].rotated
+                   else "its rotations so far are all about one axis")
+            return _replace(empty, motion=motion, hint=f"{motion.sentence()} ({why}: Lemma 1-4)")
+        if m < MIN_ESTIMATE:
+            robot = "A" if m % 2 else "C"
+            T = A if robot == "A" else C
+            motion = G.rotation_motion(T[:, :3, :3], robot)
+            return _replace(empty, motion=motion,
+                            hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
+        est = self._estimate(A, B, C, model, given is not None)
+        if est is None:
+            robot = "C" if m % 2 else "A"
+            T = A if robot == "A" else C
+            motion = G.rotation_motion(T[:, :3, :3], robot)
+            return _replace(empty, motion=motion, hint=f"{motion.sentence()} (no estimate from these samples yet)")
+        X, Y, Z, d2 = est
+        rot, trans = residuals(A, B, C, X, Y, Z)
+        # The variance factor of the covariance, and the chi-square scale of the outlier test
+        # (as solver._check_consistency: the data's own level when the noise is unknown).
+        scale, d2_scale = 1.0, 1.0
+        if given is not None:
+            d2_scale = max(float(np.mean(d2)) / 6.0, 1.0) if m > 6 else 1.0
+        elif m >= MIN_POSTERIORI:
+            scale = float(np.sum(d2)) / (6 * m - 18)
+            d2_scale = max(float(np.median(d2)) / CHI2_6_MEDIAN, 1e-300)
+            source = "a posteriori"
+        outliers = d2 > d2_scale * _Q_OUT
+        H = G.sample_information(A, B, C, X, Y, Z, model).sum(axis=0)
+        motions = G.candidate_motions()
+        Hc = G.candidate_information(A[-1], C[-1], X, Y, Z, model, motions)
+        score, now, new = G.rank_candidates(H, Hc, scale, targets)
+        tgt = np.array(targets)[None, :]
+        has_target = tgt > 0
+        enough = bool(np.any(has_target)) and bool(np.all(np.where(has_target, now <= tgt, True)))
+        base = Guidance(m, stamp, (X, Y, Z), rot, trans, d2, d2_scale, outliers, now, source, words, False,
+                        None, ENOUGH, enough, predicted=new)
+        if enough:
+            return base
+        best = int(np.argmin(score))
+        if np.any(has_target):
+            # the quantity furthest above its target now
+            rel = np.where(has_target, now / np.where(has_target, tgt, 1.0), -np.inf)
+        else:
+            # no target: the quantity the best motion lowers the most, relatively
+            rel = 1.0 - new[best] / np.where(np.isfinite(now) & (now > 0), now, np.inf)
+        j, part = np.unravel_index(int(np.argmax(rel)), rel.shape)
+        hint = _sentence(motions[best], int(j), int(part), float(now[j, part]), float(new[best, j, part]))
+        return _replace(base, motion=motions[best], hint=hint)
+
+
+def _replace(g: Guidance, **changes: Any) -> Guidance:
+    return dataclasses.replace(g, **changes)
+
+
+def _with_time(g: Guidance, seconds: float) -> Guidance:
+    return _replace(g, seconds=seconds)
+
+
+def sample_lines(samples: Samples, guidance: Guidance | None) -> list[str]:
+    """``~/list_samples``: one line per sample, index, stamp, rotation / translation residual
+    at the running estimate and its status (ok: within 1 sigma, high, OUTLIER)."""
+    out = []
+    for i in range(len(samples)):
+        st = float(samples.stamps[i])
+        if guidance is None or guidance.rot_residuals is None or guidance.n != len(samples):
+            out.append(f"{i}: t = {st:.3f} s, residual n/a (no estimate yet)")
+            continue
+        status = guidance.status(i)
+        out.append(
+            f"{i}: t = {st:.3f} s, residual {math.degrees(guidance.rot_residuals[i]):.3f} deg "
+            f"{guidance.trans_residuals[i] * 1000:.2f} mm, {'OUTLIER' if status == 'outlier' else status}"
+        )
+    return out

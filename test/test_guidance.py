@@ -1,0 +1,155 @@
+"""Guidance while collecting (issue 12): Lemma hints, hint-following to full rank, the
+newest sample's outlier flag, the predicted sigma against the solver's own covariance."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from axbycz_calib.core import guidance as G
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError
+from axbycz_calib.core.fit import check_samples, checked_fit
+from axbycz_calib.core.lie import exp_so3
+from axbycz_calib.core.observability import check_motion
+from axbycz_calib.core.residuals import b_from
+from axbycz_calib.core.solver import calibrate
+from axbycz_calib.data.guidance import ENOUGH, Guide
+from axbycz_calib.data.params import Settings, noise_model
+from axbycz_calib.data.store import Samples
+from axbycz_calib.sim import paper
+from axbycz_calib.sim.puma import Q_A_STANDARD, Q_C_STANDARD, puma560_fk
+
+X, Y, Z = paper.TRUTH_TABLE_I
+NOISE = {"noise_rot_a_deg": 0.05, "noise_trans_a_mm": 0.3, "noise_rot_b_deg": 0.1, "noise_trans_b_mm": 0.5,
+         "noise_rot_c_deg": 0.05, "noise_trans_c_mm": 0.3}
+
+
+def _settings(**kw):
+    return Settings.from_params({"samples_file": "", **NOISE, **kw})
+
+
+def _samples(A, C, B=None):
+    A, C = np.array(A), np.array(C)
+    return Samples(A, b_from(A, C, X, Y, Z) if B is None else B, C, np.arange(len(A), dtype=float))
+
+
+def _follow(guide, settings, A, C, n):
+    """Follow the hints for n captures (noise-free): the guidance after each."""
+    A, C = list(A), list(C)
+    out = []
+    for _ in range(n):
+        g = guide.update(_samples(A, C), settings)
+        out.append(g)
+        mo = g.motion
+        if mo is None:
+            break
+        if mo.robot == "A":
+            A.append(A[-1] @ mo.delta())
+            C.append(C[-1])
+        else:
+            C.append(C[-1] @ mo.delta())
+            A.append(A[-1])
+    return out, np.array(A), np.array(C)
+
+
+def test_lemma1_hint_names_the_sensor_robot_and_another_axis():
+    # The sensor robot turns only about its own x axis (Lemma 1); the marker robot freely.
+    rng = np.random.default_rng(3)
+    A0 = puma560_fk(Q_A_STANDARD[None])[0]
+    C0 = puma560_fk(Q_C_STANDARD[None])[0]
+    A, C = [], []
+    for k in range(8):
+        D = np.eye(4)
+        D[:3, :3] = exp_so3(np.array([0.2 * k - 0.5, 0.0, 0.0]))
+        A.append(A0 @ D)
+        E = np.eye(4)
+        E[:3, :3] = exp_so3(rng.normal(0, 0.4, 3))
+        C.append(C0 @ E)
+    smp = _samples(A, C)
+    with pytest.raises(DegenerateDataError):  # the solver refuses these samples
+        check_motion(smp.A, smp.B, smp.C)
+    g = Guide().update(smp, _settings())
+    assert g.degenerate and g.sigma is None
+    assert "sensor robot" in g.hint and "marker robot" not in g.hint, g.hint
+    axis = re.search(r"about its own ([xyz]) axis", g.hint).group(1)
+    assert axis != "x", g.hint
+    assert "sensor robot's rotations so far are all about one axis (its own x axis" in g.observability
+    # Taking the hint lifts the degeneracy: the solver accepts the samples.
+    A.append(A[-1] @ g.motion.delta())
+    C.append(C[-1])
+    smp = _samples(A, C)
+    check_motion(smp.A, smp.B, smp.C)
+    assert not Guide().update(smp, _settings()).degenerate
+
+
+def test_following_hints_reaches_full_rank_in_the_fewest_samples():
+    # Each candidate moves one robot, and each robot needs two relative rotations about
+    # different axes (Lemmas 1-4): 4 moves after the first sample, 5 samples at least.
+    A0 = puma560_fk(Q_A_STANDARD[None])
+    C0 = puma560_fk(Q_C_STANDARD[None])
+    out, A, C = _follow(Guide(), _settings(), A0, C0, 6)
+    for m in range(1, 5):  # the solver refuses every prefix shorter than 5
+        smp = _samples(A[:m], C[:m])
+        with pytest.raises(CalibrationError):  # too few (m < 3) or degenerate (Lemmas 1-4)
+            check_samples(smp.A, smp.B, smp.C)
+        assert out[m - 1].degenerate and out[m - 1].sigma is None
+    smp = _samples(A[:5], C[:5])
+    f, obs = checked_fit(smp.A, smp.B, smp.C, "joint", "auto", noise_model(_settings()))  # full rank
+    assert obs.rotation_condition < 1e3 and obs.translation_condition < 1e3
+    assert np.abs(f.X - X).max() < 1e-6 and np.abs(f.Z - Z).max() < 1e-6
+    g5 = out[4]
+    assert not g5.degenerate and np.all(np.isfinite(g5.sigma))
+    assert g5.estimate is not None and np.abs(g5.estimate[1] - Y).max() < 1e-6
+
+
+def test_enough_samples_once_every_sigma_is_below_target():
+    A0 = puma560_fk(Q_A_STANDARD[None])
+    C0 = puma560_fk(Q_C_STANDARD[None])
+    s = _settings(target_sigma_deg=0.1, target_sigma_mm=1.0)
+    out, _, _ = _follow(Guide(), s, A0, C0, 60)
+    last = out[-1]
+    assert last.enough and last.hint == ENOUGH and last.motion is None
+    assert np.all(last.sigma[:, 0] <= math.radians(0.1)) and np.all(last.sigma[:, 1] <= 1e-3)
+    before = out[-2]
+    assert not before.enough and (np.any(before.sigma[:, 0] > math.radians(0.1)) or np.any(before.sigma[:, 1] > 1e-3))
+    # each hint names its quantity and says how far the predicted sigma drops
+    m = re.search(r"predicted sigma of ([XYZ])'s (rotation|translation) drops from ([\d.]+) (deg|mm) to ([\d.]+)",
+                  before.hint)
+    assert m and float(m.group(5)) < float(m.group(3)), before.hint
+
+
+def test_predicted_sigma_matches_the_solvers_covariance_and_flags_an_outlier():
+    rng = np.random.default_rng(7)
+    d = paper.paper_samples(rng, 40, "medium", gaussian=True)
+    s = Settings.from_params({"samples_file": ""})  # noise unknown: a posteriori
+    smp = Samples(d.A, d.B, d.C, np.arange(40.0))
+    g = Guide().update(smp, s)
+    assert g.noise_source == "a posteriori" and not g.newest_outlier
+    res = calibrate(d.A, d.B, d.C)
+    for j, k in enumerate("XYZ"):
+        rot, trans = res.sigma[k]
+        assert g.sigma[j, 0] == pytest.approx(rot, rel=0.05)
+        assert g.sigma[j, 1] == pytest.approx(trans, rel=0.05)
+    # a newest sample 5 mm off is an outlier at 99.9 %
+    B = d.B.copy()
+    B[-1, :3, 3] += [0.005, 0.0, 0.0]
+    g2 = Guide().update(Samples(d.A, B, d.C, np.arange(40.0)), s)
+    assert g2.newest_outlier and g2.status(39) == "outlier" and int(np.argmax(g2.d2)) == 39
+    assert "OUTLIER" in g2.log_text()
+
+
+def test_candidates_are_each_robots_own_axes():
+    ms = G.candidate_motions()
+    assert len(ms) == 12 and {(m.robot, m.kind, m.axis) for m in ms} == {
+        (r, k, a) for r in "AC" for k in ("rotate", "move") for a in range(3)}
+    T = puma560_fk(Q_A_STANDARD[None])[0]
+    A, C = G.moved(T, T, ms)
+    rot_x = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis) == ("C", "rotate", 0))
+    R = T[:3, :3].T @ C[rot_x, :3, :3]  # in the flange's own frame: about x by 30 deg
+    assert np.allclose(R[:, 0], [1, 0, 0]) and math.degrees(math.acos(R[1, 1])) == pytest.approx(30.0)
+    assert np.allclose(A[rot_x], T)
+    mv = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis) == ("A", "move", 2))
+    assert np.allclose(A[mv, :3, 3] - T[:3, 3], 0.1 * T[:3, 2])
