@@ -43,9 +43,10 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
+from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.params import Settings, load_params_file
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
-from axbycz_calib.data.store import SampleStore
+from axbycz_calib.data.store import SampleStore, read_samples_file
 from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import write_tf_static
@@ -81,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
         "See docs/OFFLINE.md.",
     )
     p.add_argument("bags", nargs="+", metavar="BAG",
-                   help="rosbag2 folder (with metadata.yaml), .mcap or .db3 file; several are merged by log time")
+                   help="rosbag2 folder (with metadata.yaml), .mcap or .db3 file; several are merged by log time; "
+                   "or the node's samples files (.jsonl, removal records applied), replayed sample by sample")
     p.add_argument("--params", metavar="YAML",
                    help="the node's ROS params file (axbycz_calibration: ros__parameters:): topics, "
                    "frames, pipeline and solver settings; defaults without it")
@@ -365,6 +367,9 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     if report_path is not None and importlib.util.find_spec("matplotlib") is None:
         raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')")
     previous = result_mod.read_result(args.previous) if args.previous else None
+    samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
+    if samples_in and len(samples_in) != len(args.bags):
+        raise UsageError("give either bags or samples files (.jsonl), not both")
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
@@ -372,11 +377,19 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
     pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
     t0 = time.perf_counter()
-    with PoseBagReader(args.bags, settings.topics, labels=_LABELS, start=args.start, end=args.end,
-                       warn=console.warn, poses=True) as reader:
-        _replay(reader, pipeline, console, args.quiet)
-        reader.check_complete()
-        tf_static = reader.tf_static() if settings.y_parent_frame and not settings.y_parent_transform else []
+    reader: Any = None
+    tf_static: list[Any] = []
+    if samples_in:  # the node's samples files, removals applied: the same captures again
+        for path in samples_in:
+            smp_in = read_samples_file(path, log=console.pipeline_log)
+            for i in range(len(smp_in)):
+                pipeline.add_sample(smp_in.sample(i))
+    else:
+        with PoseBagReader(args.bags, settings.topics, labels=_LABELS, start=args.start, end=args.end,
+                           warn=console.warn, poses=True) as reader:
+            _replay(reader, pipeline, console, args.quiet)
+            reader.check_complete()
+            tf_static = reader.tf_static() if settings.y_parent_frame and not settings.y_parent_transform else []
     elapsed = time.perf_counter() - t0
     if console.suppressed:
         console.warn(f"{console.suppressed} more pipeline warnings not shown")
@@ -389,7 +402,14 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         if not args.quiet:
             print("\n".join(lines), file=out, flush=True)
 
-    say(_intake_summary(reader, settings, counters, elapsed))
+    if reader is not None:
+        say(_intake_summary(reader, settings, counters, elapsed))
+    else:
+        say([f"Read {len(samples)} samples from {', '.join(str(p) for p in samples_in)} (removal records applied)"])
+    rows = pipeline.guidance_rows()
+    if rows:
+        say(["Guidance per capture (predicted 1-sigma of X, Y, Z; the hint for the next sample):"]
+            + ["  " + ln for ln in table_lines(rows)])
 
     # --- solve ---------------------------------------------------------------------------------
     try:
@@ -399,7 +419,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         msg = str(exc)
         if advice and advice not in msg:
             msg = f"{msg}: {advice}"
-        if reader.lost or reader.damaged:  # the input is at fault, not the motion
+        if reader is not None and (reader.lost or reader.damaged):  # the input is at fault, not the motion
             gist = str(exc).split(": ", 1)[0]  # without the advice on the motion: not the cause
             print(f"{PROG}: error: {_damage_cause(reader)}; what could be read is not enough to calibrate "
                   f"({gist})", file=sys.stderr, flush=True)
@@ -411,7 +431,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_DATA
 
     robust = None if settings.robust == "none" else settings.robust
-    extra = {
+    extra = {} if reader is None else {
         "replay": {
             "params_file": str(args.params) if args.params else None,
             "overrides": _parse_sets(args.set) or None,
@@ -450,7 +470,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             write_report(report_path, samples.A, samples.B, samples.C, outcome.result, record=record, title=title)
             written.append(f"report {report_path}")
         if tf_path is not None:
-            stamp = reader.start_ns or 0
+            stamp = (reader.start_ns or 0) if reader is not None else 0
             write_tf_static(tf_path, [record.transforms[k] for k in ("Y", "X", "Z")], stamp)
             written.append(f"tf bag {tf_path}")
         if samples_path is not None:

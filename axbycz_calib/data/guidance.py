@@ -37,7 +37,7 @@ from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 
 __all__ = ["Guide", "Guidance", "ENOUGH", "MIN_ESTIMATE", "MIN_POSTERIORI", "OUTLIER_P", "WITHIN_1_SIGMA",
-           "sample_lines"]
+           "sample_lines", "table_lines"]
 
 #: Samples for the first running estimate (the closed form's minimum, fit.py).
 MIN_ESTIMATE = 5
@@ -303,4 +303,24 @@ def sample_lines(samples: Samples, guidance: Guidance | None) -> list[str]:
             f"{i}: t = {st:.3f} s, residual {math.degrees(guidance.rot_residuals[i]):.3f} deg "
             f"{guidance.trans_residuals[i] * 1000:.2f} mm, {'OUTLIER' if status == 'outlier' else status}"
         )
+    return out
+
+
+def table_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The offline summary's per-capture table of `Guidance.row` rows: sample, stamp, the
+    newest sample's residual and outlier flag, the predicted 1-sigma of X, Y, Z, the hint."""
+    head = (f"{'sample':>6} {'t [s]':>10} {'res deg':>8} {'res mm':>8} {'outlier':>7} "
+            + " ".join(f"{k + ' deg':>7} {k + ' mm':>7}" for k in G.UNKNOWN_NAMES) + "  next")
+    out = [head]
+    for r in rows:
+        sig = r["sigma"]
+        cells = []
+        for j in range(3):
+            cells.append(f"{_deg(sig[j, 0]) if sig is not None else 'n/a':>7}")
+            cells.append(f"{_mm(sig[j, 1]) if sig is not None else 'n/a':>7}")
+        rot = f"{math.degrees(r['rot']):.3f}" if r["rot"] is not None else "n/a"
+        trans = f"{r['trans'] * 1000:.2f}" if r["trans"] is not None else "n/a"
+        flag = "n/a" if r["outlier"] is None else ("YES" if r["outlier"] else "no")
+        stamp = f"{r['stamp']:.3f}" if r["stamp"] is not None else "n/a"
+        out.append(f"{r['index']:>6} {stamp:>10} {rot:>8} {trans:>8} {flag:>7} " + " ".join(cells) + f"  {r['hint']}")
     return out

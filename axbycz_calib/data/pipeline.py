@@ -6,7 +6,9 @@ it to the `sync.Synchronizer`, hands the triplets to the `capture.CapturePolicy`
 appends captured samples to the `store.SampleStore` (flushed to disk before they count).
 `Pipeline.capture` takes a sample on request and says why not when it cannot (`Capture`).
 `Pipeline.solve` copies the samples under the lock, then outside it runs the
-conventions check and `calibrate`. Every public method is thread-safe (one lock), so the
+conventions check and `calibrate`. After every capture (and `remove_last`) the
+`guidance.Guide` runs outside the lock, and the capture's log line carries its result
+(issue 12: `guidance`, `guidance_rows`, `sample_lines`). Every public method is thread-safe (one lock), so the
 node may take messages on one thread while a solve runs on another.
 """
 
@@ -22,6 +24,7 @@ from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.core.solver import calibrate
 from axbycz_calib.data import conventions
 from axbycz_calib.data.capture import CapturePolicy
+from axbycz_calib.data.guidance import Guidance, Guide, sample_lines
 from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
 from axbycz_calib.data.store import Sample, Samples, SampleStore
@@ -88,6 +91,14 @@ class Pipeline:
         self._frames = [settings.sensor_robot_frame_id, settings.tracker_frame_id, settings.marker_robot_frame_id]
         self._zero_counters()
         self._full_warned = False
+        # issue 12: guidance after each capture, computed outside the lock
+        self._guide = Guide()
+        self._guide_lock = threading.Lock()
+        self._new: list[tuple[int, float]] = []  # captures not yet logged with their guidance
+        self._guidance: Guidance | None = None
+        self._guidance_rows: list[dict[str, Any]] = []
+        if len(self.store):  # resumed: the guidance of the reloaded samples
+            self._run_guide(self.store.samples(), settings)
 
     @staticmethod
     def _policy_args(s: Settings) -> dict[str, Any]:
@@ -182,6 +193,8 @@ class Pipeline:
             self._add_locked(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
         finally:
             lock.release()
+        if self._new:
+            self._after_capture()
 
     def _add_locked(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
         # Runs once per message: plain float arithmetic, no numpy (its per-call overhead
@@ -233,8 +246,44 @@ class Pipeline:
                 self._emit("warn", reason)
             return Capture(False, reason=reason)
         self._captured += 1
-        self._emit("info", f"sample {idx} captured at t = {sample.stamp:.3f} s ({len(self.store)} in total)")
+        self._new.append((idx, float(sample.stamp)))  # logged with its guidance by _after_capture
         return Capture(True, index=idx)
+
+    def _after_capture(self) -> None:
+        """The guidance of the samples so far (outside the lock), then the capture lines."""
+        with self._guide_lock:
+            with self._lock:
+                new, self._new = self._new, []
+                smp = self.store.samples()
+                s = self.settings
+            if not new:
+                return
+            g = self._run_guide(smp, s)
+            for k, (idx, stamp) in enumerate(new):
+                line = f"sample {idx} captured at t = {stamp:.3f} s ({len(smp)} in total)"
+                if g is not None and k == len(new) - 1:
+                    line += "; " + g.log_text()
+                self._emit("info", line)
+
+    def _run_guide(self, smp: Samples, s: Settings) -> Guidance | None:
+        try:
+            g = self._guide.update(smp, s)
+        except Exception as exc:  # never let the guidance break the intake
+            self._emit("warn", f"guidance failed: {type(exc).__name__}: {exc}")
+            return None
+        with self._lock:
+            self._guidance = g
+            self._guidance_rows.append(g.row())
+        return g
+
+    def add_sample(self, sample: Sample) -> Capture:
+        """Keep an already captured sample (a samples file replayed), as a capture: stored,
+        guided and logged the same way."""
+        with self._lock:
+            got = self._keep(sample)
+        if self._new:
+            self._after_capture()
+        return got
 
     def flush(self) -> None:
         """Decide the reference poses still waiting for the other streams (end of a bag).
@@ -247,10 +296,18 @@ class Pipeline:
                 sample = self._policy.add(tr)
                 if sample is not None:
                     self._keep(sample)
+        if self._new:
+            self._after_capture()
 
     def capture(self) -> Capture:
         """Capture now (manual mode; works in every mode). Not `ok`, with the reason, when
         there is nothing to take or the sample cannot be kept."""
+        got = self._capture()
+        if self._new:
+            self._after_capture()
+        return got
+
+    def _capture(self) -> Capture:
         with self._lock:
             latest = self._policy.latest
             if latest is None:
@@ -312,6 +369,47 @@ class Pipeline:
                 "pending": self._sync.pending(),
             }
 
+    # --- issue 12: guidance and sample management ----------------------------------------
+    def guidance(self) -> Guidance | None:
+        """The guidance after the newest capture or removal (None before the first)."""
+        with self._lock:
+            return self._guidance
+
+    def guidance_rows(self) -> list[dict[str, Any]]:
+        """One `Guidance.row` per capture or removal, in order (the offline table)."""
+        with self._lock:
+            return list(self._guidance_rows)
+
+    def sample_lines(self) -> list[str]:
+        """``~/list_samples``: one line per sample (`guidance.sample_lines`)."""
+        with self._lock:
+            smp = self.store.samples()
+            g = self._guidance
+        return sample_lines(smp, g)
+
+    def remove_last(self) -> str:
+        """Remove the newest sample (persisted as a removal record); one line saying what
+        was done. Raises CalibrationError when the samples file cannot be written."""
+        with self._guide_lock:
+            with self._lock:
+                n = len(self.store)
+                gone = self.store.remove_last()
+                if gone is None:
+                    return "no sample to remove"
+                self._policy.set_last(self.store.last())
+                smp = self.store.samples()
+                s = self.settings
+            g = self._run_guide(smp, s) if len(smp) else None
+            if not len(smp):
+                with self._lock:
+                    self._guidance = None
+                    self._guide.reset()
+        line = f"removed sample {n - 1} (t = {gone.stamp:.3f} s); {len(smp)} samples left"
+        if g is not None:
+            line += f"; {g.sigma_text()}; next: {g.hint}"
+        self._emit("info", line)
+        return line
+
     # --- control -----------------------------------------------------------------------------
     def update_settings(self, settings: Settings) -> None:
         """Apply run-time changes (the dynamic parameters); state is kept where it stays valid."""
@@ -329,6 +427,10 @@ class Pipeline:
             self._policy.reset()
             self._zero_counters()
             self._full_warned = False
+            self._guide.reset()
+            self._guidance = None
+            self._guidance_rows = []
+            self._new = []
 
     def solve(self) -> Outcome:
         """Calibrate from the samples so far.

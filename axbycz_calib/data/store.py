@@ -14,6 +14,14 @@ File format (docs/PIPELINE.md), UTF-8 JSON lines::
 
 A, B, C are the 4x4 row-major homogeneous transforms T_parent_child (metres): A sensor
 base -> hand, B tracker -> marker, C marker base -> flange; stamp in s.
+
+`SampleStore.remove_last` (the node's ``~/remove_last``) appends a removal record instead of
+rewriting the file, so a crash and a resume give exactly the sample set the node had::
+
+    {"remove": 7, "stamp": 12.345}
+
+It removes sample 7, which must be the newest at that point of the file; a sample appended
+afterwards takes index 7 again. Files without removal records read as before.
 """
 
 from __future__ import annotations
@@ -75,13 +83,23 @@ def _record_line(index: int, s: Sample) -> bytes:
     return (json.dumps(rec, allow_nan=False, separators=(", ", ": ")) + "\n").encode("utf-8")
 
 
-def _parse_record(line: bytes, where: str) -> Sample:
+def _removal_line(index: int, stamp: float) -> bytes:
+    return (json.dumps({"remove": index, "stamp": float(stamp)}, allow_nan=False) + "\n").encode("utf-8")
+
+
+def _parse_record(line: bytes, where: str) -> Sample | int:
+    """The sample of a record line, or the index a removal record removes."""
     try:
         rec = json.loads(line)
     except (ValueError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{where}: not a JSON record ({exc})") from None
     if not isinstance(rec, dict):
         raise CalibrationError(f"{where}: not a samples record (a JSON object expected)")
+    if "remove" in rec:
+        index = rec["remove"]
+        if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+            raise CalibrationError(f"{where}: 'remove' must be a sample index >= 0, got {index!r}")
+        return index
     stamp = rec.get("stamp")
     if not isinstance(stamp, (int, float)) or isinstance(stamp, bool) or not math.isfinite(stamp):
         raise CalibrationError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
@@ -128,7 +146,15 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
                     f"{where}: samples file version {head.get('version')!r}, this reader knows {VERSION}")
         elif line.strip():
             try:
-                samples.append(_parse_record(line, where))
+                rec = _parse_record(line, where)
+                if isinstance(rec, int):
+                    if rec != len(samples) - 1:
+                        raise CalibrationError(
+                            f"{where}: removal of sample {rec}, but the newest sample there is "
+                            f"{len(samples) - 1}")
+                    samples.pop()
+                else:
+                    samples.append(rec)
             except CalibrationError:
                 if n == len(lines) - 1 and not tail.strip(b"\x00 \t\r"):
                     # Complete line but garbled, and the last one: written during the crash
@@ -317,6 +343,26 @@ class SampleStore:
         self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float),
                          np.asarray(sample.C, float)))
         return index
+
+    def remove_last(self) -> Sample | None:
+        """Forget the newest sample (a removal record is appended and fsync'ed first); the
+        sample removed, or None when there is none.
+
+        Raises CalibrationError when the file cannot be written (the sample then stays).
+        """
+        last = self.last()
+        if last is None:
+            return None
+        index = self._n - 1
+        if self._f is not None:
+            try:
+                self._f.write(_removal_line(index, last.stamp))
+                self._f.flush()
+                os.fsync(self._f.fileno())
+            except OSError as exc:
+                raise CalibrationError(f"{self.path}: cannot remove sample {index}: {exc.strerror or exc}") from None
+        self._n = index
+        return last
 
     def extend(self, samples: Samples) -> int:
         """`append` every sample of `samples` in order; how many were kept (max_samples)."""
