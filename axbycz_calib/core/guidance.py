@@ -39,6 +39,7 @@ __all__ = [
     "candidate_motions",
     "moved",
     "sample_information",
+    "information",
     "candidate_information",
     "predicted_sigmas",
     "rank_candidates",
@@ -123,6 +124,16 @@ def sample_information(
     Jw = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z))
     info: FloatArray = np.einsum("mki,mkj->mij", Jw, Jw)
     return info
+
+
+def information(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """The Fisher information sum_i J_i^T S_i^-1 J_i (18, 18) of all samples at (X, Y, Z):
+    the inverse of `residuals.fisher_covariance`."""
+    Jw = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z)).reshape(-1, 18)
+    H: FloatArray = Jw.T @ Jw
+    return H
 
 
 def candidate_information(

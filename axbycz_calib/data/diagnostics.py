@@ -68,12 +68,14 @@ def diagnose(
     solving: bool = False,
     last: LastResult | None = None,
     last_answer: str = "",
+    guidance: Any = None,
 ) -> Report:
     """The report at time `now` (s) from `Pipeline.counters()` and `Pipeline.status()`.
 
     WARN when poses were dropped since `previous` or a stream sent nothing since then
     (needs a `previous` report earlier than `now`), or max_samples was reached; ERROR when
-    samples could not be written.
+    samples could not be written. `guidance` (a `data.guidance.Guidance`, issue 12) adds
+    ``predicted_sigma.X_deg``, ``predicted_sigma.X_mm``, ... and ``hint``.
     """
     c = counters
     rates: dict[str, float] = {}
@@ -112,6 +114,10 @@ def diagnose(
     for k in STREAMS:
         values.append((f"rate_hz.{k} {settings.topics[k]}", f"{rates[k]:.1f}" if k in rates else "n/a"))
     values += sorted(c.items())
+    if guidance is not None:  # issue 12
+        values += guidance.values()
+    else:
+        values.append(("hint", "capture a first sample" if n == 0 else "n/a"))
     if last is not None:
         r = last.residuals
         values += [

@@ -32,7 +32,14 @@ import numpy as np
 from axbycz_calib.core import guidance as G
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.fit import fit
-from axbycz_calib.core.residuals import CHI2_6_MEDIAN, DEFAULT_NOISE, NoiseModel, chi2_6_quantile, residuals
+from axbycz_calib.core.residuals import (
+    CHI2_6_MEDIAN,
+    DEFAULT_NOISE,
+    NoiseModel,
+    chi2_6_quantile,
+    mahalanobis,
+    residuals,
+)
 from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 
@@ -43,6 +50,11 @@ __all__ = ["Guide", "Guidance", "ENOUGH", "MIN_ESTIMATE", "MIN_POSTERIORI", "OUT
 MIN_ESTIMATE = 5
 #: Samples from which an unknown noise level is estimated a posteriori.
 MIN_POSTERIORI = 10
+#: Up to this many samples the estimate is refined after every capture; beyond, after
+#: every (m // REFIT_EVERY)-th, and in between the newest sample's information is added
+#: at the estimate kept (the cost per capture stays bounded for a long continuous run).
+FULL_UP_TO = 500
+REFIT_EVERY = 250
 #: The outlier level of a sample's chi-square(6) statistic.
 OUTLIER_P = 0.999
 _Q_OUT = chi2_6_quantile(OUTLIER_P)
@@ -187,9 +199,13 @@ class Guide:
 
     def __init__(self) -> None:
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # (m, noise model, X, Y, Z, H, rot, trans, d2) of the last estimate, for the
+        # incremental update beyond FULL_UP_TO samples
+        self._kept: tuple[Any, ...] | None = None
 
     def reset(self) -> None:
         self._previous = None
+        self._kept = None
 
     def update(self, samples: Samples, settings: Settings) -> Guidance:
         """The guidance for `samples` (every sample so far, the newest last)."""
@@ -240,14 +256,28 @@ class Guide:
             motion = G.rotation_motion(T[:, :3, :3], robot)
             return _replace(empty, motion=motion,
                             hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
-        est = self._estimate(A, B, C, model, given is not None)
-        if est is None:
-            robot = "C" if m % 2 else "A"
-            T = A if robot == "A" else C
-            motion = G.rotation_motion(T[:, :3, :3], robot)
-            return _replace(empty, motion=motion, hint=f"{motion.sentence()} (no estimate from these samples yet)")
-        X, Y, Z, d2 = est
-        rot, trans = residuals(A, B, C, X, Y, Z)
+        kept = self._kept
+        if (m > FULL_UP_TO and m % max(1, m // REFIT_EVERY) and kept is not None and kept[0] == m - 1
+                and kept[1] == model):
+            # between refits: the newest sample at the estimate kept (its information added)
+            X, Y, Z, H = kept[2], kept[3], kept[4], kept[5]
+            a, b, c = A[-1:], B[-1:], C[-1:]
+            r1, t1 = residuals(a, b, c, X, Y, Z)
+            rot, trans = np.r_[kept[6], r1], np.r_[kept[7], t1]
+            d2 = np.r_[kept[8], mahalanobis(a, b, c, X, Y, Z, model)]
+            H = H + G.information(a, b, c, X, Y, Z, model)
+        else:
+            est = self._estimate(A, B, C, model, given is not None)
+            if est is None:
+                self._kept = None
+                robot = "C" if m % 2 else "A"
+                T = A if robot == "A" else C
+                motion = G.rotation_motion(T[:, :3, :3], robot)
+                return _replace(empty, motion=motion, hint=f"{motion.sentence()} (no estimate from these samples yet)")
+            X, Y, Z, d2 = est
+            rot, trans = residuals(A, B, C, X, Y, Z)
+            H = G.information(A, B, C, X, Y, Z, model)
+        self._kept = (m, model, X, Y, Z, H, rot, trans, d2)
         # The variance factor of the covariance, and the chi-square scale of the outlier test
         # (as solver._check_consistency: the data's own level when the noise is unknown).
         scale, d2_scale = 1.0, 1.0
@@ -258,7 +288,6 @@ class Guide:
             d2_scale = max(float(np.median(d2)) / CHI2_6_MEDIAN, 1e-300)
             source = "a posteriori"
         outliers = d2 > d2_scale * _Q_OUT
-        H = G.sample_information(A, B, C, X, Y, Z, model).sum(axis=0)
         motions = G.candidate_motions()
         Hc = G.candidate_information(A[-1], C[-1], X, Y, Z, model, motions)
         score, now, new = G.rank_candidates(H, Hc, scale, targets)

@@ -5,7 +5,9 @@ ParameterDescriptors, run-time sets judged by `params.check_change`), the three
 PoseStamped subscriptions feeding `Pipeline.add_pose` with `cdr.pose_input_from_cdr` of the
 raw CDR bytes (the very decoder and call of the offline replay, so identical messages give
 identical samples), the Trigger services ``~/calibrate``, ``~/capture``, ``~/reset``,
-``~/save``, the outputs of a successful calibration (``/tf_static``, the latched
+``~/save``, the guidance services ``~/suggest``, ``~/list_samples``, ``~/remove_last`` and
+the latched ``~/samples_markers`` (issue 12: content from `data.guidance` and `data.markers`,
+``auto_calibrate``), the outputs of a successful calibration (``/tf_static``, the latched
 PoseWithCovarianceStamped topics ``~/robot_robot``, ``~/hand_eye``, ``~/tool_flange``, the
 result YAML) and ``/diagnostics``. The messages are built by `ros.messages`, the
 diagnostics content by `data.diagnostics.diagnose`; with ``calibration_name`` set each
@@ -53,6 +55,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError, UsageError
 from axbycz_calib.data import params as P
@@ -64,6 +67,7 @@ from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
+from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
 from axbycz_calib.ros.run import run
 from axbycz_calib.ros.signals import StopSignals
@@ -100,7 +104,7 @@ def tf_message_type() -> tuple[Any, str | None]:
         return None, f"{type(exc).__name__}: {exc}"
 
 
-class CalibrationNode(Node):
+class CalibrationNode(GuidanceServices, Node):
     """See the module docstring. Raises UsageError for bad parameters or samples file."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -153,6 +157,7 @@ class CalibrationNode(Node):
         self.create_service(Trigger, "~/capture", self._on_capture, callback_group=self._service_group)
         self.create_service(Trigger, "~/reset", self._on_reset, callback_group=self._service_group)
         self.create_service(Trigger, "~/save", self._on_save, callback_group=self._service_group)
+        self._setup_guidance()  # issue 12: ~/suggest, ~/list_samples, ~/remove_last
 
         # rclpy adds two QoS-event waitables to every publisher and subscription, and its
         # executor rebuilds the wait set from all of them for every message taken (the
@@ -165,6 +170,7 @@ class CalibrationNode(Node):
             for key, name in RESULT_TOPICS.items()
         }
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub)
+        self._markers_pub = self.create_publisher(MarkerArray, "~/samples_markers", LATCHED, event_callbacks=quiet_pub)
         self._tf = TfTree()
         self._tf_pub = None
         if self._tf_type is not None:
@@ -189,7 +195,8 @@ class CalibrationNode(Node):
         self.get_logger().info(
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
             f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
-            f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save"
+            f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save ~/suggest ~/list_samples "
+            "~/remove_last"
         )
 
     def _intake(self, stream: str) -> Callable[[bytes], None]:
@@ -450,8 +457,12 @@ class CalibrationNode(Node):
     def _on_diagnostics(self) -> None:
         now = self.get_clock().now().nanoseconds * 1e-9
         counters = self._pipeline.counters()
+        guidance = self._pipeline.guidance()
+        self._publish_markers()
+        self._auto_calibrate(guidance)
         report = diagnose(now, counters, self._pipeline.status(), self._settings, self._diag_prev,
-                          solving=self._solving, last=self._last_record, last_answer=self._last_message)
+                          solving=self._solving, last=self._last_record, last_answer=self._last_message,
+                          guidance=guidance)
         self._diag_prev = Snapshot(now, counters)
         st = DiagnosticStatus(level=bytes([report.level]), name=f"{NODE_NAME}: calibration data",
                               message=report.message, hardware_id=self.get_fully_qualified_name())
