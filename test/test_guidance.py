@@ -16,15 +16,21 @@ from axbycz_calib.core.lie import exp_so3
 from axbycz_calib.core.observability import check_motion
 from axbycz_calib.core.residuals import b_from
 from axbycz_calib.core.solver import calibrate
+from axbycz_calib.data.diagnostics import diagnose
 from axbycz_calib.data.guidance import ENOUGH, Guide
 from axbycz_calib.data.params import Settings, noise_model
-from axbycz_calib.data.store import Samples
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.store import Sample, Samples
 from axbycz_calib.sim import paper
 from axbycz_calib.sim.puma import Q_A_STANDARD, Q_C_STANDARD, puma560_fk
 
 X, Y, Z = paper.TRUTH_TABLE_I
 NOISE = {"noise_rot_a_deg": 0.05, "noise_trans_a_mm": 0.3, "noise_rot_b_deg": 0.1, "noise_trans_b_mm": 0.5,
          "noise_rot_c_deg": 0.05, "noise_trans_c_mm": 0.3}
+
+
+def paper_sample(d, i):
+    return Sample(float(i), d.A[i], d.B[i], d.C[i])
 
 
 def _settings(**kw):
@@ -153,3 +159,19 @@ def test_candidates_are_each_robots_own_axes():
     assert np.allclose(A[rot_x], T)
     mv = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis) == ("A", "move", 2))
     assert np.allclose(A[mv, :3, 3] - T[:3, 3], 0.1 * T[:3, 2])
+
+
+def test_diagnostics_carry_predicted_sigma_and_hint():
+    d = paper.paper_samples(np.random.default_rng(2), 12, "low", gaussian=True)
+    s = _settings(target_sigma_deg=0.01, target_sigma_mm=0.1)
+    p = Pipeline(s)
+    for i in range(12):
+        p.add_sample(paper_sample(d, i))
+    g = p.guidance()
+    r = diagnose(1.0, p.counters(), p.status(), s, guidance=g)
+    v = dict(r.values)
+    for j, k in enumerate("XYZ"):
+        assert float(v[f"predicted_sigma.{k}_deg"]) == pytest.approx(math.degrees(g.sigma[j, 0]), rel=1e-2)
+        assert float(v[f"predicted_sigma.{k}_mm"]) == pytest.approx(g.sigma[j, 1] * 1000, rel=1e-2)
+    assert v["hint"] == g.hint and v["hint"].startswith(("rotate ", "move "))
+    assert v["enough"] == "False"

@@ -93,4 +93,5 @@ def test_remove_last_on_empty_and_memory_only():
     p = Pipeline(Settings.from_params({"samples_file": ""}))
     assert p.remove_last() == "no sample to remove"
     p.add_sample(Sample(1.0, d.A[0], d.B[0], d.C[0]))
-    assert p.remove_last().startswith("removed sample 0") and len(p) == 0 and p.guidance() is None
+    assert p.remove_last().startswith("removed sample 0") and len(p) == 0
+    assert p.guidance().n == 0 and p.guidance().hint == "capture a first sample"

@@ -116,8 +116,6 @@ def diagnose(
     values += sorted(c.items())
     if guidance is not None:  # issue 12
         values += guidance.values()
-    else:
-        values.append(("hint", "capture a first sample" if n == 0 else "n/a"))
     if last is not None:
         r = last.residuals
         values += [

@@ -97,8 +97,7 @@ class Pipeline:
         self._new: list[tuple[int, float]] = []  # captures not yet logged with their guidance
         self._guidance: Guidance | None = None
         self._guidance_rows: list[dict[str, Any]] = []
-        if len(self.store):  # resumed: the guidance of the reloaded samples
-            self._run_guide(self.store.samples(), settings)
+        self._run_guide(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
 
     @staticmethod
     def _policy_args(s: Settings) -> dict[str, Any]:
@@ -265,7 +264,7 @@ class Pipeline:
                     line += "; " + g.log_text()
                 self._emit("info", line)
 
-    def _run_guide(self, smp: Samples, s: Settings) -> Guidance | None:
+    def _run_guide(self, smp: Samples, s: Settings, row: bool = True) -> Guidance | None:
         try:
             g = self._guide.update(smp, s)
         except Exception as exc:  # never let the guidance break the intake
@@ -273,7 +272,8 @@ class Pipeline:
             return None
         with self._lock:
             self._guidance = g
-            self._guidance_rows.append(g.row())
+            if row:
+                self._guidance_rows.append(g.row())
         return g
 
     def add_sample(self, sample: Sample) -> Capture:
@@ -399,13 +399,11 @@ class Pipeline:
                 self._policy.set_last(self.store.last())
                 smp = self.store.samples()
                 s = self.settings
-            g = self._run_guide(smp, s) if len(smp) else None
             if not len(smp):
-                with self._lock:
-                    self._guidance = None
-                    self._guide.reset()
+                self._guide.reset()
+            g = self._run_guide(smp, s)
         line = f"removed sample {n - 1} (t = {gone.stamp:.3f} s); {len(smp)} samples left"
-        if g is not None:
+        if g is not None and len(smp):
             line += f"; {g.sigma_text()}; next: {g.hint}"
         self._emit("info", line)
         return line
@@ -428,7 +426,7 @@ class Pipeline:
             self._zero_counters()
             self._full_warned = False
             self._guide.reset()
-            self._guidance = None
+            self._guidance = self._guide.update(self.store.samples(), self.settings)
             self._guidance_rows = []
             self._new = []
 
