@@ -1,0 +1,140 @@
+"""The guidance services of the live node over real DDS (issue 12): every service answers
+while a solve runs, ~/list_samples and ~/remove_last, the latched ~/samples_markers, the
+predicted sigmas and the hint in /diagnostics, auto_calibrate."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from axbycz_calib.data import markers as MK
+from axbycz_calib.data.store import FORMAT, VERSION, read_samples_file
+from axbycz_calib.sim.paper import paper_samples
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ros_helpers as H
+
+pytestmark = pytest.mark.ros
+
+
+def _svc(ns: str, name: str) -> str:
+    return f"/{ns}/axbycz_calibration/{name}"
+
+
+def _write_samples(path: Path, A, B, C) -> None:
+    """A samples file in the documented format, written in one go (no fsync per sample)."""
+    lines = [json.dumps({"format": FORMAT, "version": VERSION})]
+    for i in range(A.shape[0]):
+        lines.append(json.dumps({"index": i, "stamp": float(i), "A": A[i].tolist(), "B": B[i].tolist(),
+                                 "C": C[i].tolist()}))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture(scope="module")
+def client():
+    with H.RosClient() as c:
+        yield c
+
+
+def test_every_service_answers_while_a_solve_runs(tmp_path, client, ros_env):
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    m = 20000
+    rng = np.random.default_rng(4)
+    d = paper_samples(rng, m, "medium", gaussian=True)
+    bad = rng.random(m) < 0.4  # 40 % gross outliers: RANSAC has work to do
+    d.B[bad, :3, 3] += rng.normal(0.0, 0.05, (int(bad.sum()), 3))
+    path = tmp_path / "samples.jsonl"
+    _write_samples(path, d.A, d.B, d.C)
+    ns = "t_guide"
+    params = {"samples_file": str(path), "resume": True, "max_samples": 50000, "robust": "ransac",
+              "capture_mode": "manual", "output_file": str(tmp_path / "result.yaml"), "diagnostics_period": 0.5}
+    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    try:
+        client.wait_for_service(_svc(ns, "remove_last"), timeout=120, proc=node)
+        # the latched markers: the newest MAX_SHOWN samples' axes, as the samples file says
+        arr = client.latched(MarkerArray, f"/{ns}/axbycz_calibration/samples_markers", 30)
+        assert arr, node.tail()
+        mk = arr[-1].markers
+        assert mk[0].action == Marker.DELETEALL
+        hands = [x for x in mk if x.ns == "sensor_hand"]
+        flanges = [x for x in mk if x.ns == "marker_flange"]
+        assert [x.id for x in hands] == list(range(m - MK.MAX_SHOWN, m)) == [x.id for x in flanges]
+        last = hands[-1]
+        assert last.header.frame_id == "sensor_base" and flanges[-1].header.frame_id == "marker_base"
+        assert np.allclose([last.points[0].x, last.points[0].y, last.points[0].z], d.A[-1, :3, 3])
+        assert np.allclose([flanges[-1].points[1].x, flanges[-1].points[1].y, flanges[-1].points[1].z],
+                           d.C[-1, :3, 3] + MK.AXIS_LENGTH * d.C[-1, :3, 0])
+        diag = client.diagnostics(5.0)
+        for k in "XYZ":
+            assert float(diag[f"predicted_sigma.{k}_deg"]) > 0 and float(diag[f"predicted_sigma.{k}_mm"]) > 0, diag
+        assert diag["hint"].startswith(("rotate ", "move ")), diag["hint"]
+
+        # Every other service, each called while a ~/calibrate solve is in progress (a new
+        # solve when one ended before all had answered).
+        pending = ["suggest", "list_samples", "remove_last", "capture", "save"]
+        answers: dict[str, tuple[bool, str]] = {}
+        rounds = 0
+        while pending and rounds < 6:
+            rounds += 1
+            first = client.call_async(_svc(ns, "calibrate"))
+            end = time.monotonic() + 60
+            while node.log().count("~/calibrate: solving with") < rounds and time.monotonic() < end:
+                client.spin(0.02)
+            while pending and not first.done():
+                r = client.wait_future(client.call_async(_svc(ns, pending[0])), 60)
+                if first.done():
+                    break  # the solve may have ended before this answer: ask again in the next one
+                answers[pending.pop(0)] = (bool(r.success), str(r.message))
+            r1 = client.wait_future(first, 300)
+            assert r1.success, r1.message
+        assert not pending, f"not answered during a solve: {pending} ({rounds} solves)"
+        print(f"all five services answered during {rounds} solve(s) of {m} samples")
+        ok, msg = answers["suggest"]
+        assert ok and msg.startswith(("rotate the ", "move the ")), msg
+        ok, msg = answers["list_samples"]
+        lines = msg.splitlines()
+        assert ok and len(lines) == m and lines[0].startswith("0: t = 0.000 s, residual ")
+        assert sum(ln.endswith("OUTLIER") for ln in lines) > 0.3 * m
+        ok, msg = answers["remove_last"]
+        assert ok and msg.startswith(f"removed sample {m - 1} (t = {m - 1:.3f} s); {m - 1} samples left"), msg
+        ok, msg = answers["capture"]
+        assert not ok and msg.startswith("not captured: capture refused: no synchronized triplet yet"), msg
+        ok, msg = answers["save"]
+        assert ok and msg.startswith(f"{m - 1} samples in "), msg
+
+        # The removal is in the file and in the markers
+        assert len(read_samples_file(path)) == m - 1
+        arr = client.latched(MarkerArray, f"/{ns}/axbycz_calibration/samples_markers", 10)
+        assert max(x.id for x in arr[-1].markers if x.ns == "sensor_hand") == m - 2
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+
+
+def test_auto_calibrate_once_every_sigma_is_below_target(tmp_path, client, ros_env):
+    d = paper_samples(np.random.default_rng(6), 40, "low", gaussian=True)
+    path = tmp_path / "samples.jsonl"
+    _write_samples(path, d.A, d.B, d.C)
+    out = tmp_path / "result.yaml"
+    ns = "t_auto"
+    params = {"samples_file": str(path), "resume": True, "capture_mode": "manual", "output_file": str(out),
+              "target_sigma_deg": 1.0, "target_sigma_mm": 10.0, "auto_calibrate": True, "diagnostics_period": 0.2}
+    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    try:
+        node.wait_for_line("auto_calibrate: every predicted sigma is below its target with 40 samples", 60)
+        end = time.monotonic() + 60
+        while not out.exists() and time.monotonic() < end:
+            time.sleep(0.1)
+        assert out.exists(), node.tail()
+        ok, msg = client.call(_svc(ns, "suggest"))
+        assert ok and msg == "enough samples: call ~/calibrate", msg
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+    assert node.log().count("auto_calibrate: every predicted sigma") == 1  # once, not on every report
