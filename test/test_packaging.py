@@ -20,6 +20,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import deploy_helpers as D
@@ -149,6 +150,20 @@ def test_launch_files_installed_in_share(colcon_install: Path) -> None:
     for arg in ("result", "publish", "namespace"):
         assert f'DeclareLaunchArgument("{arg}"' in text["publish.launch.py"]
     assert 'executable="axbycz_publish"' in text["publish.launch.py"]
+
+
+def test_rviz_config_installed_in_share(colcon_install: Path) -> None:
+    """rviz/calibration.rviz in share/ (issue 12): TF, the samples markers and the three
+    latched result topics, all transient-local where the node latches them."""
+    path = colcon_install / PACKAGE / "share" / PACKAGE / "rviz" / "calibration.rviz"
+    assert path.is_file(), sorted(p.name for p in (colcon_install / PACKAGE / "share" / PACKAGE).iterdir())
+    doc = yaml.safe_load(path.read_text())
+    displays = doc["Visualization Manager"]["Displays"]
+    classes = [d["Class"] for d in displays]
+    assert "rviz_default_plugins/TF" in classes and "rviz_default_plugins/MarkerArray" in classes
+    topics = {d["Topic"]["Value"]: d["Topic"]["Durability Policy"] for d in displays if "Topic" in d}
+    assert topics == {f"/axbycz_calibration/{t}": "Transient Local"
+                      for t in ("samples_markers", "robot_robot", "hand_eye", "tool_flange")}
 
 
 # --- dependencies: package.xml against setup.py --------------------------------------------

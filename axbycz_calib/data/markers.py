@@ -40,8 +40,9 @@ COLORS = {
 #: Length of each sample's axes (m) and of the motion arrow (m).
 AXIS_LENGTH = 0.05
 ARROW_LENGTH = 0.15
-#: The newest this many samples are drawn.
-MAX_SHOWN = 1000
+#: The newest this many samples are drawn (building the message costs about 28 us per
+#: sample: 6 ms here for 200).
+MAX_SHOWN = 200
 
 
 @dataclass(frozen=True)

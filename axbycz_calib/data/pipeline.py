@@ -75,6 +75,8 @@ class Pipeline:
         settings: Settings,
         store: SampleStore | None = None,
         log: Callable[[str, str], None] | None = None,
+        *,
+        guide_thread: bool = False,
     ) -> None:
         self._lock = threading.Lock()
         self._log = log
@@ -97,6 +99,13 @@ class Pipeline:
         self._new: list[tuple[int, float]] = []  # captures not yet logged with their guidance
         self._guidance: Guidance | None = None
         self._guidance_rows: list[dict[str, Any]] = []
+        # The node runs the guidance in a thread of its own (intake never waits for it;
+        # captures arriving meanwhile are guided together); the replay runs it in line.
+        self._guide_wake: threading.Event | None = None
+        self._guide_stop = False
+        if guide_thread:
+            self._guide_wake = threading.Event()
+            threading.Thread(target=self._guide_loop, name="axbycz_guidance", daemon=True).start()
         self._run_guide(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
 
     @staticmethod
@@ -249,7 +258,30 @@ class Pipeline:
         return Capture(True, index=idx)
 
     def _after_capture(self) -> None:
-        """The guidance of the samples so far (outside the lock), then the capture lines."""
+        """The guidance of the samples so far (outside the lock), then the capture lines;
+        with the guidance thread, only wakes it."""
+        if self._guide_wake is not None:
+            self._guide_wake.set()
+            return
+        self._guide_new()
+
+    def _guide_loop(self) -> None:
+        wake = self._guide_wake
+        assert wake is not None
+        while True:
+            wake.wait()
+            wake.clear()
+            if self._guide_stop:
+                return
+            self._guide_new()
+
+    def stop_guidance(self) -> None:
+        """End the guidance thread (the node's shutdown)."""
+        self._guide_stop = True
+        if self._guide_wake is not None:
+            self._guide_wake.set()
+
+    def _guide_new(self) -> None:
         with self._guide_lock:
             with self._lock:
                 new, self._new = self._new, []

@@ -119,7 +119,7 @@ class CalibrationNode(GuidanceServices, Node):
             store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume, log=self._log)
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
-        self._pipeline = Pipeline(s, store, log=self._log)
+        self._pipeline = Pipeline(s, store, log=self._log, guide_thread=True)  # intake never waits for it
         if s.resume and s.samples_file:
             self.get_logger().info(f"resume: {len(store)} samples reloaded from {store.path}")
 
@@ -482,6 +482,7 @@ class CalibrationNode(GuidanceServices, Node):
         """Flush and close the samples file (every sample is fsync'ed when captured)."""
         store = self._pipeline.store
         n = len(store)
+        self._pipeline.stop_guidance()
         store.close()
         # print, not the node's logger: the context is shut down by now and rosout is gone.
         print(f"[INFO] [{NODE_NAME}]: stopped: {n} samples"
