@@ -149,8 +149,14 @@ def test_predicted_sigma_matches_the_solvers_covariance_and_flags_an_outlier():
 
 def test_candidates_are_each_robots_own_axes():
     ms = G.candidate_motions()
-    assert len(ms) == 12 and {(m.robot, m.kind, m.axis) for m in ms} == {
-        (r, k, a) for r in "AC" for k in ("rotate", "move") for a in range(3)}
+    single = [m for m in ms if m.also is None]
+    assert {(m.robot, m.kind, m.axis, round(math.degrees(m.amount)) if m.kind == "rotate" else m.amount)
+            for m in single} == {(r, "rotate", a, t) for r in "AC" for a in range(3) for t in (30, 90, 180)} | {
+            (r, "move", a, 0.1) for r in "AC" for a in range(3)}
+    pairs = [m for m in ms if m.also is not None]
+    assert len(single) == 24 and len(pairs) == 81 and all(m.robot == "A" and m.also.robot == "C" for m in pairs)
+    assert pairs[0].sentence() == ("rotate the sensor robot's flange about its own x axis by about 30 deg, and "
+                                   "rotate the marker robot's flange about its own x axis by about 30 deg")
     T = puma560_fk(Q_A_STANDARD[None])[0]
     A, C = G.moved(T, T, ms)
     rot_x = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis) == ("C", "rotate", 0))

@@ -40,14 +40,14 @@ def test_marker_content_matches_the_samples():
         assert axes[7].status == "outlier" and axes[7].color == MK.COLORS["outlier"]
         assert sum(s.status == "outlier" for s in axes) == int(g.outliers.sum())
         assert sum(s.status == "ok" for s in axes) >= 8  # about 68 % within 1 sigma
-    arrow = [s for s in specs if s.ns == "next_motion"]
-    mo = g.motion
-    assert len(arrow) == 1 and mo is not None
-    T = smp.A[-1] if mo.robot == "A" else smp.C[-1]
-    assert arrow[0].frame == ("sensor_base" if mo.robot == "A" else "marker_base")
-    assert np.allclose(arrow[0].points[0], T[:3, 3])
-    direction = arrow[0].points[1] - arrow[0].points[0]
-    assert np.allclose(direction / np.linalg.norm(direction), T[:3, mo.axis])
+    arrows = [s for s in specs if s.ns == "next_motion"]
+    assert g.motion is not None and len(arrows) == len(g.motion.parts())
+    for arrow, mo in zip(arrows, g.motion.parts()):
+        T = smp.A[-1] if mo.robot == "A" else smp.C[-1]
+        assert arrow.frame == ("sensor_base" if mo.robot == "A" else "marker_base")
+        assert np.allclose(arrow.points[0], T[:3, 3])
+        direction = arrow.points[1] - arrow.points[0]
+        assert np.allclose(direction / np.linalg.norm(direction), T[:3, mo.axis])
     # no guidance for these samples: grey, no arrow
     grey = MK.sample_markers(smp, None, "sensor_base", "marker_base")
     assert {s.status for s in grey[1:]} == {"n/a"} and not [s for s in grey if s.ns == "next_motion"]
@@ -63,7 +63,7 @@ def test_marker_array_messages():
     smp, g = _case()
     specs = MK.sample_markers(smp, g, "sensor_base", "marker_base")
     arr = marker_array(specs, Time(sec=5))
-    assert len(arr.markers) == len(specs) == 1 + 2 * 20 + 1
+    assert len(arr.markers) == len(specs) == 1 + 2 * 20 + len(g.motion.parts())
     assert arr.markers[0].action == Marker.DELETEALL
     for spec, msg in zip(specs[1:], arr.markers[1:]):
         assert (msg.ns, msg.id, msg.header.frame_id, msg.header.stamp.sec) == (spec.ns, spec.id, spec.frame, 5)

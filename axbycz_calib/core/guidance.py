@@ -51,6 +51,9 @@ __all__ = [
 #: The candidate turn about each flange axis (rad) and move along it (m).
 STEP_ROTATION = math.radians(30.0)
 STEP_TRANSLATION = 0.1
+#: The turns of the candidates (rad): about 30 deg, and the larger turns that spread the
+#: rotations over SO(3) (sum_i R_A,i -> 0 decorrelates X from Y, sum_i R_C,i Z from Y).
+TURNS = (math.radians(30.0), math.radians(90.0), math.radians(180.0))
 #: Operator words per moving stream.
 ROBOT_NAMES = {"A": "the sensor robot", "C": "the marker robot"}
 #: Operator words per unknown.
@@ -64,12 +67,14 @@ _UNDETERMINED = 1e3
 class Motion:
     """One candidate motion of one robot's flange in its own frame: ``kind`` "rotate"
     (``amount`` rad about flange axis ``axis``) or "move" (``amount`` m along it);
-    ``robot`` "A" (sensor robot) or "C" (marker robot). The new pose is T @ delta()."""
+    ``robot`` "A" (sensor robot) or "C" (marker robot). The new pose is T @ delta().
+    ``also``: the other robot's motion at the same time (a motion of both robots), or None."""
 
     robot: str
     kind: str
     axis: int
     amount: float
+    also: Motion | None = None
 
     def delta(self) -> FloatArray:
         """The 4x4 motion in the flange frame (right-multiplied)."""
@@ -87,18 +92,32 @@ class Motion:
         axis by about 30 deg"."""
         who = f"{ROBOT_NAMES[self.robot]}'s flange"
         if self.kind == "rotate":
-            return f"rotate {who} about its own {_AXES[self.axis]} axis by about {math.degrees(self.amount):.0f} deg"
-        return f"move {who} along its own {_AXES[self.axis]} axis by about {self.amount * 1000:.0f} mm"
+            text = f"rotate {who} about its own {_AXES[self.axis]} axis by about {math.degrees(self.amount):.0f} deg"
+        else:
+            text = f"move {who} along its own {_AXES[self.axis]} axis by about {self.amount * 1000:.0f} mm"
+        return text if self.also is None else f"{text}, and {self.also.sentence()}"
+
+    def parts(self) -> tuple[Motion, ...]:
+        """The single-robot motions this one is made of."""
+        return (self,) if self.also is None else (Motion(self.robot, self.kind, self.axis, self.amount), self.also)
 
 
-def candidate_motions(rotation: float = STEP_ROTATION, translation: float = STEP_TRANSLATION) -> tuple[Motion, ...]:
-    """The 12 candidates: each robot, each own axis, turned by `rotation` rad and moved by
-    `translation` m."""
+def candidate_motions(turns: tuple[float, ...] = TURNS, translation: float = STEP_TRANSLATION) -> tuple[Motion, ...]:
+    """The candidates: each robot, each own axis, turned by each of `turns` rad and moved by
+    `translation` m; and both robots turned at once, every pair of those turns (24 + 81
+    with the defaults)."""
     out = []
     for robot in ("A", "C"):
-        for kind, amount in (("rotate", rotation), ("move", translation)):
+        for amount in turns:
             for axis in range(3):
-                out.append(Motion(robot, kind, axis, amount))
+                out.append(Motion(robot, "rotate", axis, amount))
+        for axis in range(3):
+            out.append(Motion(robot, "move", axis, translation))
+    for a_amount in turns:
+        for a_axis in range(3):
+            for c_amount in turns:
+                for c_axis in range(3):
+                    out.append(Motion("A", "rotate", a_axis, a_amount, Motion("C", "rotate", c_axis, c_amount)))
     return tuple(out)
 
 
@@ -108,11 +127,12 @@ def moved(A_last: FloatArray, C_last: FloatArray, motions: tuple[Motion, ...]) -
     k = len(motions)
     A = np.broadcast_to(A_last, (k, 4, 4)).copy()
     C = np.broadcast_to(C_last, (k, 4, 4)).copy()
-    for j, mo in enumerate(motions):  # a loop over the 12 candidates, not over samples
-        if mo.robot == "A":
-            A[j] = A_last @ mo.delta()
-        else:
-            C[j] = C_last @ mo.delta()
+    for j, motion in enumerate(motions):  # a loop over the candidates, not over samples
+        for mo in motion.parts():
+            if mo.robot == "A":
+                A[j] = A_last @ mo.delta()
+            else:
+                C[j] = C_last @ mo.delta()
     return A, C
 
 

@@ -10,9 +10,9 @@
 * both coloured by the sample's residual at the running estimate: green within 1 sigma of
   the noise model (chi-square(6) at 68.27 %), yellow beyond, red an outlier (99.9 %), grey
   before there is an estimate;
-* namespace ``next_motion``, id 0: the recommended motion as an arrow at the robot's newest
-  pose: along the flange axis to turn about, or along the axis to move along (absent when
-  there is no recommendation).
+* namespace ``next_motion``, ids 0 (and 1): the recommended motion as an arrow at each
+  moving robot's newest pose: along the flange axis to turn about, or along the axis to
+  move along (absent when there is no recommendation).
 
 The array starts with a DELETEALL so a removed sample's axes disappear. At most the newest
 `MAX_SHOWN` samples are drawn (a long continuous run would make RViz crawl).
@@ -84,11 +84,11 @@ def sample_markers(samples: Samples, guidance: Guidance | None, sensor_base_fram
         for i in range(first, m):
             out.append(MarkerSpec(ns, i, "axes", frame, pts[i - first], COLORS[status[i]], status[i]))
     if fresh and guidance is not None and guidance.motion is not None and m:
-        mo = guidance.motion
-        T = samples.A[-1] if mo.robot == "A" else samples.C[-1]
-        frame = sensor_base_frame if mo.robot == "A" else marker_base_frame
-        start = T[:3, 3]
-        length = ARROW_LENGTH if mo.kind == "rotate" else mo.amount
-        end = start + length * T[:3, mo.axis]
-        out.append(MarkerSpec("next_motion", 0, "arrow", frame, np.stack([start, end]), COLORS["motion"], "motion"))
+        for k, mo in enumerate(guidance.motion.parts()):  # one arrow per robot that moves
+            T = samples.A[-1] if mo.robot == "A" else samples.C[-1]
+            frame = sensor_base_frame if mo.robot == "A" else marker_base_frame
+            start = T[:3, 3]
+            length = ARROW_LENGTH if mo.kind == "rotate" else mo.amount
+            end = start + length * T[:3, mo.axis]
+            out.append(MarkerSpec("next_motion", k, "arrow", frame, np.stack([start, end]), COLORS["motion"], "motion"))
     return out
