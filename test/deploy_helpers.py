@@ -79,7 +79,7 @@ def colcon_build(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pkg.mkdir(parents=True)
     for name in ("setup.py", "setup.cfg", "package.xml"):
         shutil.copy2(REPO / name, pkg / name)
-    for name in ("resource", "config", "launch", PACKAGE):
+    for name in ("resource", "config", "launch", "rviz", PACKAGE):
         if (REPO / name).is_dir():
             shutil.copytree(REPO / name, pkg / name, ignore=ignore)
     exe = Path(sys.executable).parent / "colcon"
