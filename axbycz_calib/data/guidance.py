@@ -165,15 +165,14 @@ def _mm(v: float | None) -> str:
     return "inf" if not math.isfinite(v) else f"{v * 1000:.3g}"
 
 
-def _quantity(j: int, part: int, value: float) -> str:
-    unit = f"{_deg(value)} deg" if part == 0 else f"{_mm(value)} mm"
-    return unit
+def _quantity(part: int, value: float) -> str:
+    return f"{_deg(value)} deg" if part == 0 else f"{_mm(value)} mm"
 
 
 def _sentence(motion: G.Motion, j: int, part: int, now: float, new: float) -> str:
     what = f"{G.UNKNOWN_NAMES[j]}'s {_PARTS[part]}"
     return (f"{motion.sentence()}: the predicted sigma of {what} drops from "
-            f"{_quantity(j, part, now)} to {_quantity(j, part, new)}")
+            f"{_quantity(part, now)} to {_quantity(part, new)}")
 
 
 def _state_words(states: dict[str, G.RotationState]) -> str:
