@@ -10,7 +10,7 @@ Prints the figures (nothing is asserted):
 * ``timing``: `data.guidance.Guide.update` after a capture for m = 100 .. 500 samples
   (paper protocol, Table II medium noise, the previous estimate kept as the start, as the
   pipeline runs it), median and max of 7 captures per m. Goal: <= 20 ms.
-* ``hints``: the PUMA 560 pair of `sim.paper` (random joint configurations within the
+* ``hints`` (``--reach ideal``: the hint taken exactly, no limits or view): the PUMA 560 pair of `sim.paper` (random joint configurations within the
   joint limits, the marker in the tracker's view, Table I truth) with the paper's high
   noise (Table II, drawn Gaussian with the model's covariance so the guidance is given the
   true noise model). From the same random first sample, each run adds samples until every
@@ -96,10 +96,13 @@ class _Run:
         self.A, self.B, self.C = [], [], []
         self.guide = Guide()
         self.followed = self.fallback = 0
-        self._measure(qa, qc)
+        self.At: list[np.ndarray] = []
+        self.Ct: list[np.ndarray] = []
+        self._measure(puma560_fk(qa[None]), puma560_fk(qc[None]))
 
-    def _measure(self, qa: np.ndarray, qc: np.ndarray) -> None:
-        At, Ct = puma560_fk(qa[None]), puma560_fk(qc[None])
+    def _measure(self, At: np.ndarray, Ct: np.ndarray) -> None:
+        self.At.append(At[0])
+        self.Ct.append(Ct[0])
         Bt = b_from(At, Ct, self.X, self.Y, self.Z)
         lv = self.level
         self.A.append(paper.add_noise(self.rng, At, lv.rot_a, lv.trans_a, True)[0])
@@ -109,7 +112,11 @@ class _Run:
     def add(self, qa: np.ndarray, qc: np.ndarray) -> None:
         self.qa.append(qa)
         self.qc.append(qc)
-        self._measure(qa, qc)
+        self._measure(puma560_fk(qa[None]), puma560_fk(qc[None]))
+
+    def add_poses(self, At: np.ndarray, Ct: np.ndarray) -> None:
+        """A sample at true poses At, Ct (4, 4), reachable or not (``--reach ideal``)."""
+        self._measure(At[None], Ct[None])
 
     def guidance(self) -> Any:
         n = len(self.A)
@@ -207,21 +214,32 @@ def _follow_hint(run: _Run, g: Any, targets: tuple[float, float]) -> None:
     run.fallback += 1
 
 
-def _count(run: _Run, strategy: str, targets: tuple[float, float], max_samples: int) -> int:
+def _count(run: _Run, strategy: str, targets: tuple[float, float], max_samples: int, reach: str) -> int:
     while True:
         g = run.guidance()
         n = len(run.A)
         if g.enough or n >= max_samples:
             return n
-        if strategy == "hint":
+        if strategy == "hint" and reach == "ideal":  # the motion exactly, no joint limits or view
+            At, Ct = run.At[-1], run.Ct[-1]
+            for mo in g.motion.parts():
+                if mo.robot == "A":
+                    At = At @ mo.delta()
+                else:
+                    Ct = Ct @ mo.delta()
+            run.add_poses(At, Ct)
+            run.followed += 1
+        elif strategy == "hint":
             _follow_hint(run, g, targets)
         else:
             qa, qc = paper.sample_joint_pairs(run.rng, 1)
             run.add(qa[0], qc[0])
 
 
-def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_samples: int) -> dict[str, Any]:
-    """Samples to reach the target, hint against random, `runs` runs."""
+def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_samples: int,
+                reach: str = "puma") -> dict[str, Any]:
+    """Samples to reach the target, hint against random, `runs` runs. ``reach="ideal"``:
+    the hint's motion is taken exactly (no joint limits, no view: the hints' own ceiling)."""
     level = paper.resolve_level("high")
     assert level is not None
     s = _settings("high", target_deg, target_mm)
@@ -234,12 +252,12 @@ def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_s
         qa, qc = paper.sample_joint_pairs(start, 1)
         for strategy in ("hint", "random"):
             run = _Run(np.random.default_rng([seed, r, 1 if strategy == "hint" else 2]), qa[0], qc[0], level, s)
-            counts[strategy].append(_count(run, strategy, targets, max_samples))
+            counts[strategy].append(_count(run, strategy, targets, max_samples, reach))
             followed, fallback = followed + run.followed, fallback + run.fallback
         print(f"  run {r + 1:3d}/{runs}: hint {counts['hint'][-1]:4d}, random {counts['random'][-1]:4d} samples "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
     med = {k: float(np.median(v)) for k, v in counts.items()}
-    out = {"runs": runs, "target_deg": target_deg, "target_mm": target_mm, "max_samples": max_samples,
+    out = {"runs": runs, "reach": reach, "target_deg": target_deg, "target_mm": target_mm, "max_samples": max_samples,
            "median_hint": med["hint"], "median_random": med["random"], "ratio": med["hint"] / med["random"],
            "counts": counts, "hints_followed": followed, "random_fallbacks": fallback,
            "capped": {k: int(sum(c >= max_samples for c in v)) for k, v in counts.items()}}
@@ -258,6 +276,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--target-deg", type=float, default=0.25, help="target 1-sigma of every rotation [deg]")
     p.add_argument("--target-mm", type=float, default=2.0, help="target 1-sigma of every translation [mm]")
     p.add_argument("--max-samples", type=int, default=150)
+    p.add_argument("--reach", choices=("puma", "ideal"), default="puma",
+                   help="hint poses: the closest reachable PUMA pose with the marker in view (default), or "
+                   "the recommended motion exactly (no joint limits, no view)")
     p.add_argument("--sections", default="timing,hints")
     p.add_argument("--json", help="also write the figures here")
     a = p.parse_args(argv)
@@ -267,8 +288,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("Guidance per capture (Guide.update), paper protocol, medium noise:", flush=True)
         out["timing"] = bench_timing([int(x) for x in a.ms.split(",")], a.seed)
     if "hints" in sections:
-        print(f"Samples to reach the target, PUMA 560 pair, high noise, {a.runs} runs:", flush=True)
-        out["hints"] = bench_hints(a.runs, a.seed, a.target_deg, a.target_mm, a.max_samples)
+        print(f"Samples to reach the target, PUMA 560 pair, high noise, {a.runs} runs, hint poses {a.reach}:",
+              flush=True)
+        out["hints"] = bench_hints(a.runs, a.seed, a.target_deg, a.target_mm, a.max_samples, a.reach)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)
