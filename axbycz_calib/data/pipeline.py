@@ -451,7 +451,7 @@ class Pipeline:
 
     def reset(self) -> None:
         """Forget every sample (the file is moved to .bak), window and counter."""
-        with self._lock:
+        with self._guide_lock, self._lock:  # the guidance thread's order: guide, then data
             self.store.clear()
             self._sync.reset()
             self._policy.reset()
