@@ -2,24 +2,26 @@
 how many samples following its hints saves against random poses.
 
     python -m axbycz_calib.apps.bench_guidance [--runs 50] [--seed 0] [--ms 100,200,300,400,500]
-                                               [--target-deg 0.25] [--target-mm 2.0] [--max-samples 150]
-                                               [--sections timing,hints] [--json out.json]
+                                               [--target-deg 0.1] [--target-mm 1.0] [--max-samples 200]
+                                               [--reach puma|ideal] [--sections timing,hints] [--json out.json]
 
 Prints the figures (nothing is asserted):
 
 * ``timing``: `data.guidance.Guide.update` after a capture for m = 100 .. 500 samples
   (paper protocol, Table II medium noise, the previous estimate kept as the start, as the
   pipeline runs it), median and max of 7 captures per m. Goal: <= 20 ms.
-* ``hints`` (``--reach ideal``: the hint taken exactly, no limits or view): the PUMA 560 pair of `sim.paper` (random joint configurations within the
+* ``hints``: the PUMA 560 pair of `sim.paper` (random joint configurations within the
   joint limits, the marker in the tracker's view, Table I truth) with the paper's high
   noise (Table II, drawn Gaussian with the model's covariance so the guidance is given the
   true noise model). From the same random first sample, each run adds samples until every
   predicted 1-sigma of X, Y, Z is below the target: (a) following the hint, the next pose
-  being the closest reachable pose (bounded least-squares inverse kinematics from the
-  current joints; the next-best candidate when the marker would leave the view) to the
-  recommended motion, (b) random reachable poses (`sim.paper.sample_joint_pairs`). The
-  median count over the runs, and the ratio (goal: <= 0.6). The run stops at
-  ``--max-samples`` (counted as that many).
+  being the closest reachable pose to the recommended motion (bounded least-squares
+  inverse kinematics from the current joints and two random starts, the marker kept in
+  view by a penalty; the next-best candidate when that fails, after three a random pose),
+  (b) random reachable poses (`sim.paper.sample_joint_pairs`). The median count over the
+  runs, and the ratio (goal: <= 0.6). A run stops at ``--max-samples`` (counted as that
+  many). ``--reach ideal`` takes the hint's motion exactly (no joint limits, no view):
+  the ceiling of the hints themselves.
 """
 
 from __future__ import annotations
@@ -273,9 +275,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ms", default="100,200,300,400,500", help="sample counts of the timing section")
-    p.add_argument("--target-deg", type=float, default=0.25, help="target 1-sigma of every rotation [deg]")
-    p.add_argument("--target-mm", type=float, default=2.0, help="target 1-sigma of every translation [mm]")
-    p.add_argument("--max-samples", type=int, default=150)
+    p.add_argument("--target-deg", type=float, default=0.1, help="target 1-sigma of every rotation [deg]")
+    p.add_argument("--target-mm", type=float, default=1.0, help="target 1-sigma of every translation [mm]")
+    p.add_argument("--max-samples", type=int, default=200)
     p.add_argument("--reach", choices=("puma", "ideal"), default="puma",
                    help="hint poses: the closest reachable PUMA pose with the marker in view (default), or "
                    "the recommended motion exactly (no joint limits, no view)")
