@@ -49,15 +49,16 @@ def _follow(guide, settings, A, C, n):
     for _ in range(n):
         g = guide.update(_samples(A, C), settings)
         out.append(g)
-        mo = g.motion
-        if mo is None:
+        if g.motion is None:
             break
-        if mo.robot == "A":
-            A.append(A[-1] @ mo.delta())
-            C.append(C[-1])
-        else:
-            C.append(C[-1] @ mo.delta())
-            A.append(A[-1])
+        a, c = A[-1], C[-1]
+        for mo in g.motion.parts():
+            if mo.robot == "A":
+                a = a @ mo.delta()
+            else:
+                c = c @ mo.delta()
+        A.append(a)
+        C.append(c)
     return out, np.array(A), np.array(C)
 
 
@@ -92,8 +93,9 @@ def test_lemma1_hint_names_the_sensor_robot_and_another_axis():
 
 
 def test_following_hints_reaches_full_rank_in_the_fewest_samples():
-    # Each candidate moves one robot, and each robot needs two relative rotations about
-    # different axes (Lemmas 1-4): 4 moves after the first sample, 5 samples at least.
+    # The first estimate needs the closed form's 5 samples (fit.py), and each robot two
+    # relative rotations about different axes (Lemmas 1-4): following the hints, the 5th
+    # sample gives full rank and the estimate, and no prefix before does.
     A0 = puma560_fk(Q_A_STANDARD[None])
     C0 = puma560_fk(Q_C_STANDARD[None])
     out, A, C = _follow(Guide(), _settings(), A0, C0, 6)

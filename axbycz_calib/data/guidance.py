@@ -236,17 +236,23 @@ class Guide:
         targets = (math.radians(s.target_sigma_deg), s.target_sigma_mm * 1e-3)
         states = {r: G.rotation_state(T[:, :3, :3]) for r, T in (("A", A), ("C", C))}
         words = _state_words(states)
-        degenerate = any(st.degenerate for st in states.values())
+        b_state = G.rotation_state(B[:, :3, :3])  # Lemma 4: the tracker's view must turn too
+        b_degenerate = m >= 2 and b_state.degenerate and not any(st.degenerate for st in states.values())
+        if b_degenerate:
+            words = ("observability: the marker's orientation seen by the tracker has "
+                     + ("not changed" if not b_state.rotated else "changed about one axis only") + " (Lemma 4)")
+        degenerate = any(st.degenerate for st in states.values()) or b_degenerate
         source = "given" if given is not None else "default"
         empty = Guidance(m, stamp, None, None, None, None, 1.0, None, None, source, words, degenerate, None, "", False)
         if m == 0:
             return _replace(empty, hint="capture a first sample", observability="observability: no samples yet")
         if degenerate:
             # Lemmas 1-4 first: the sensor robot, then the marker robot.
-            robot = next(r for r, st in states.items() if st.degenerate)
+            robot = next((r for r, st in states.items() if st.degenerate), "A")
             T = A if robot == "A" else C
             motion = G.rotation_motion(T[:, :3, :3], robot)
-            why = ("it has not rotated yet" if not states[robot].rotated
+            why = ("the tracker's view of the marker must turn about another axis too" if b_degenerate
+                   else "it has not rotated yet" if not states[robot].rotated
                    else "its rotations so far are all about one axis")
             return _replace(empty, motion=motion, hint=f"{motion.sentence()} ({why}: Lemma 1-4)")
         if m < MIN_ESTIMATE:
