@@ -154,9 +154,9 @@ def test_candidates_are_each_robots_own_axes():
     single = [m for m in ms if m.also is None]
     assert {(m.robot, m.kind, m.axis, round(math.degrees(m.amount)) if m.kind == "rotate" else m.amount)
             for m in single} == {(r, "rotate", a, t) for r in "AC" for a in range(3) for t in (30, 90, 180)} | {
-            (r, "move", a, 0.1) for r in "AC" for a in range(3)}
+            (r, "move", a, d) for r in "AC" for a in range(3) for d in (0.1, -0.1, 0.3, -0.3, 0.5, -0.5)}
     pairs = [m for m in ms if m.also is not None]
-    assert len(single) == 24 and len(pairs) == 81 and all(m.robot == "A" and m.also.robot == "C" for m in pairs)
+    assert len(single) == 54 and len(pairs) == 81 and all(m.robot == "A" and m.also.robot == "C" for m in pairs)
     assert pairs[0].sentence() == ("rotate the sensor robot's flange about its own x axis by about 30 deg, and "
                                    "rotate the marker robot's flange about its own x axis by about 30 deg")
     T = puma560_fk(Q_A_STANDARD[None])[0]
@@ -165,8 +165,9 @@ def test_candidates_are_each_robots_own_axes():
     R = T[:3, :3].T @ C[rot_x, :3, :3]  # in the flange's own frame: about x by 30 deg
     assert np.allclose(R[:, 0], [1, 0, 0]) and math.degrees(math.acos(R[1, 1])) == pytest.approx(30.0)
     assert np.allclose(A[rot_x], T)
-    mv = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis) == ("A", "move", 2))
-    assert np.allclose(A[mv, :3, 3] - T[:3, 3], 0.1 * T[:3, 2])
+    mv = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis, m.amount) == ("A", "move", 2, -0.3))
+    assert np.allclose(A[mv, :3, 3] - T[:3, 3], -0.3 * T[:3, 2])
+    assert ms[mv].sentence() == "move the sensor robot's flange by about 300 mm along its own -z axis"
 
 
 def test_diagnostics_carry_predicted_sigma_and_hint():

@@ -47,7 +47,8 @@ def test_marker_content_matches_the_samples():
         assert arrow.frame == ("sensor_base" if mo.robot == "A" else "marker_base")
         assert np.allclose(arrow.points[0], T[:3, 3])
         direction = arrow.points[1] - arrow.points[0]
-        assert np.allclose(direction / np.linalg.norm(direction), T[:3, mo.axis])
+        sign = -1.0 if mo.kind == "move" and mo.amount < 0 else 1.0
+        assert np.allclose(direction / np.linalg.norm(direction), sign * T[:3, mo.axis])
     # no guidance for these samples: grey, no arrow
     grey = MK.sample_markers(smp, None, "sensor_base", "marker_base")
     assert {s.status for s in grey[1:]} == {"n/a"} and not [s for s in grey if s.ns == "next_motion"]

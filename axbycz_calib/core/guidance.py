@@ -6,9 +6,10 @@ Owns the math of issue 12 on a growing sample set, given an estimate (X, Y, Z):
   information of `residuals.fisher_covariance`, kept as a sum so a candidate sample adds
   its own term) and the predicted 1-sigma of X, Y, Z from (scale * H)^-1, per unknown the
   RMS of the rotation and of the translation error (as `CalibrationResult.sigma`);
-* the candidate next samples: each robot's flange turned by about 30 deg about, or moved
-  about 100 mm along, each of its own axes (`Motion`, `candidate_motions`); the B they
-  would give is predicted by eq. (1) at the estimate (`residuals.b_from`);
+* the candidate next samples: each robot's flange turned by about 30, 90 or 180 deg about,
+  or moved 0.1 to 0.5 m along, each of its own axes, or both flanges turned at once
+  (`Motion`, `candidate_motions`); the B they would give is predicted by eq. (1) at the
+  estimate (`residuals.b_from`);
 * `rank_candidates`: the candidate that most lowers the largest predicted sigma relative
   to its target (the current sigma where there is no target);
 * before an estimate exists, the rotation state of each robot (Lemmas 1-4 through
@@ -32,7 +33,6 @@ from axbycz_calib.core.types import FloatArray
 
 __all__ = [
     "STEP_ROTATION",
-    "STEP_TRANSLATION",
     "ROBOT_NAMES",
     "UNKNOWN_NAMES",
     "Motion",
@@ -48,12 +48,16 @@ __all__ = [
     "rotation_motion",
 ]
 
-#: The candidate turn about each flange axis (rad) and move along it (m).
+#: The turn of the Lemma 1-4 hints (rad).
 STEP_ROTATION = math.radians(30.0)
-STEP_TRANSLATION = 0.1
 #: The turns of the candidates (rad): about 30 deg, and the larger turns that spread the
 #: rotations over SO(3) (sum_i R_A,i -> 0 decorrelates X from Y, sum_i R_C,i Z from Y).
 TURNS = (math.radians(30.0), math.radians(90.0), math.radians(180.0))
+#: The moves of the candidates (m), both ways along each flange axis: the longer ones
+#: spread the positions, which the translations of X and Y need (with 0.1 m moves only,
+#: following the hints exactly took 0.87x the samples of random poses; with up to 0.5 m,
+#: 0.57x: docs/BENCHMARK.md).
+MOVES = (0.1, -0.1, 0.3, -0.3, 0.5, -0.5)
 #: Operator words per moving stream.
 ROBOT_NAMES = {"A": "the sensor robot", "C": "the marker robot"}
 #: Operator words per unknown.
@@ -94,7 +98,8 @@ class Motion:
         if self.kind == "rotate":
             text = f"rotate {who} about its own {_AXES[self.axis]} axis by about {math.degrees(self.amount):.0f} deg"
         else:
-            text = f"move {who} along its own {_AXES[self.axis]} axis by about {self.amount * 1000:.0f} mm"
+            sign = "+" if self.amount >= 0 else "-"
+            text = f"move {who} by about {abs(self.amount) * 1000:.0f} mm along its own {sign}{_AXES[self.axis]} axis"
         return text if self.also is None else f"{text}, and {self.also.sentence()}"
 
     def parts(self) -> tuple[Motion, ...]:
@@ -102,17 +107,18 @@ class Motion:
         return (self,) if self.also is None else (Motion(self.robot, self.kind, self.axis, self.amount), self.also)
 
 
-def candidate_motions(turns: tuple[float, ...] = TURNS, translation: float = STEP_TRANSLATION) -> tuple[Motion, ...]:
+def candidate_motions(turns: tuple[float, ...] = TURNS, moves: tuple[float, ...] = MOVES) -> tuple[Motion, ...]:
     """The candidates: each robot, each own axis, turned by each of `turns` rad and moved by
-    `translation` m; and both robots turned at once, every pair of those turns (24 + 81
-    with the defaults)."""
+    each of `moves` m; and both robots turned at once, every pair of those turns (18 + 36
+    + 81 with the defaults)."""
     out = []
     for robot in ("A", "C"):
         for amount in turns:
             for axis in range(3):
                 out.append(Motion(robot, "rotate", axis, amount))
-        for axis in range(3):
-            out.append(Motion(robot, "move", axis, translation))
+        for amount in moves:
+            for axis in range(3):
+                out.append(Motion(robot, "move", axis, amount))
     for a_amount in turns:
         for a_axis in range(3):
             for c_amount in turns:
