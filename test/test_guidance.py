@@ -184,3 +184,16 @@ def test_diagnostics_carry_predicted_sigma_and_hint():
         assert float(v[f"predicted_sigma.{k}_mm"]) == pytest.approx(g.sigma[j, 1] * 1000, rel=1e-2)
     assert v["hint"] == g.hint and v["hint"].startswith(("rotate ", "move "))
     assert v["enough"] == "False"
+
+
+def test_predicted_sigmas_of_a_regular_and_a_rank_deficient_information():
+    d = paper.paper_samples(np.random.default_rng(8), 20, "medium", gaussian=True)
+    H = G.information(d.A, d.B, d.C, X, Y, Z, noise_model(_settings()))
+    cov = np.linalg.inv(H) * 2.0
+    want = np.sqrt(np.diag(cov).reshape(3, 2, 3).sum(axis=2))
+    assert np.allclose(G.predicted_sigmas(H, 2.0), want, rtol=1e-9)
+    # a direction of Z's translation the samples do not see: that sigma alone is infinite
+    P = np.eye(18)
+    P[15, 15] = 0.0
+    s = G.predicted_sigmas(P @ H @ P, 2.0)
+    assert np.isinf(s[2, 1]) and np.all(np.isfinite(s[:2])) and np.isfinite(s[2, 0])

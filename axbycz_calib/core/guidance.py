@@ -21,6 +21,7 @@ Numpy only; the data layer (`data.guidance`) runs it after every capture.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -127,18 +128,25 @@ def candidate_motions(turns: tuple[float, ...] = TURNS, moves: tuple[float, ...]
     return tuple(out)
 
 
+@functools.lru_cache(maxsize=8)
+def _deltas(motions: tuple[Motion, ...]) -> tuple[FloatArray, FloatArray]:
+    """The flange motions of each candidate for A and for C (k, 4, 4), identity for the
+    robot that stays (computed once per candidate set)."""
+    k = len(motions)
+    DA = np.broadcast_to(np.eye(4), (k, 4, 4)).copy()
+    DC = DA.copy()
+    for j, motion in enumerate(motions):  # a loop over the candidates, once
+        for mo in motion.parts():
+            (DA if mo.robot == "A" else DC)[j] = mo.delta()
+    return DA, DC
+
+
 def moved(A_last: FloatArray, C_last: FloatArray, motions: tuple[Motion, ...]) -> tuple[FloatArray, FloatArray]:
     """(A, C) of each candidate (k, 4, 4): the moving robot's pose times the motion, the
     other robot where it is."""
-    k = len(motions)
-    A = np.broadcast_to(A_last, (k, 4, 4)).copy()
-    C = np.broadcast_to(C_last, (k, 4, 4)).copy()
-    for j, motion in enumerate(motions):  # a loop over the candidates, not over samples
-        for mo in motion.parts():
-            if mo.robot == "A":
-                A[j] = A_last @ mo.delta()
-            else:
-                C[j] = C_last @ mo.delta()
+    DA, DC = _deltas(motions)
+    A: FloatArray = A_last @ DA
+    C: FloatArray = C_last @ DC
     return A, C
 
 
@@ -177,6 +185,16 @@ def predicted_sigmas(H: FloatArray, scale: float = 1.0) -> FloatArray:
     `scale`: (..., 3, 2), rows X, Y, Z, columns rotation (rad) and translation (m), each the
     RMS of the error vector's norm (sqrt of the trace of its 3x3 covariance block). A
     direction H does not determine gives inf."""
+    # Well-conditioned information (every estimate that passed the Lemma checks): the
+    # inverse's diagonal, batched; anything else through the eigen-decomposition.
+    try:
+        with np.errstate(all="ignore"):
+            d = np.diagonal(np.linalg.inv(H), axis1=-2, axis2=-1) * scale
+    except np.linalg.LinAlgError:
+        d = np.zeros(1)
+    if np.all(np.isfinite(d)) and np.all(d > 0) and np.all(d < 1e-6 * _UNDETERMINED**2):
+        fast: FloatArray = np.sqrt(d.reshape(*d.shape[:-1], 3, 2, 3).sum(axis=-1))
+        return fast
     w, V = np.linalg.eigh(H)
     wmax = np.max(w, axis=-1, keepdims=True)
     inv_w = np.where(w > 1e-12 * wmax, 1.0 / np.where(w > 0, w, 1.0), 1e30)
