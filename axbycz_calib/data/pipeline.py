@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -36,6 +37,9 @@ __all__ = ["Pipeline", "Outcome", "Capture", "Samples", "DROP_REASONS", "QUAT_NO
 #: storage and sloppy drivers give 1e-7 .. 1e-4; a wrong field order or a scaled vector
 #: gives far more.
 QUAT_NORM_TOLERANCE = 0.01
+
+#: The node's guidance thread runs at most once per this many seconds (issue 12).
+GUIDE_GAP = 0.25
 
 #: Reasons a single pose is dropped (per stream, in counters as "dropped.<S>.<reason>").
 DROP_REASONS = ("malformed", "non_finite", "zero_quaternion", "non_unit_quaternion", "frame_id", "duplicate", "late")
@@ -268,11 +272,18 @@ class Pipeline:
     def _guide_loop(self) -> None:
         wake = self._guide_wake
         assert wake is not None
+        last = -math.inf
         while True:
             wake.wait()
+            # At most one guidance per GUIDE_GAP s: captures arriving faster (a continuous
+            # flood) are guided together, and the intake keeps the CPU.
+            pause = last + GUIDE_GAP - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
             wake.clear()
             if self._guide_stop:
                 return
+            last = time.monotonic()
             self._guide_new()
 
     def stop_guidance(self) -> None:
