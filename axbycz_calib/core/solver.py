@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -41,6 +41,9 @@ from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit
 from axbycz_calib.core.ransac import ransac
 from axbycz_calib.core.residuals import CHI2_6_MEDIAN, NoiseModel, chi2_6_quantile, residuals
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
+
+if TYPE_CHECKING:
+    from axbycz_calib.core.time_offset import TimeOffset
 
 __all__ = ["CalibrationResult", "calibrate"]
 
@@ -64,6 +67,10 @@ class CalibrationResult:
     observability: obs_mod.Observability
     covariance: FloatArray | None = None
     warnings: list[str] = field(default_factory=list)
+    #: issue 11: the tracker's time offset (`time_offset.calibrate_with_offset`), and when it
+    #: was estimated the 19x19 covariance of [phi_X, rho_X, ..., rho_Z, delta].
+    time_offset: TimeOffset | None = None
+    joint_covariance: FloatArray | None = None
 
     @property
     def n_samples(self) -> int:
