@@ -49,6 +49,14 @@ axbycz_calibration:
     # [dyn] [s] otherwise take the nearest sample if within this of the triplet time, else drop (range [0, 10])
     sync_tolerance: 0.01
 
+    # --- Time offset of the tracker (stamps late by delta: a pose stamped t was measured at t - delta)
+    # [s] known offset delta of the tracker's stamps, removed before synchronization; sign: the stamps are late by delta (a tracker pose stamped t was measured at t - delta) (range [-1, 1])
+    time_offset: 0.0
+    # [dyn] estimate the tracker's time offset as a 19th unknown of the joint fit (needs moving samples: capture_mode continuous; static samples leave it at time_offset)
+    estimate_time_offset: false
+    # [dyn] [s] the estimate is searched in time_offset +- this (range [0.001, 0.5])
+    max_time_offset: 0.2
+
     # --- Capture policy (which moments become samples)
     # [dyn] auto: one averaged sample per still dwell; continuous: every synchronized triplet (thinned by the minimum change); manual: only on the ~/capture service (one of auto | continuous | manual)
     capture_mode: "auto"

@@ -134,8 +134,10 @@ def shift_b(B: FloatArray, motion: FloatArray | None, delta: float) -> FloatArra
     (rows without a record unchanged)."""
     if motion is None:
         return B
-    M = np.nan_to_num(motion)
     e = _eps(motion, delta)[:, None]
+    if not e.any():
+        return B
+    M = np.nan_to_num(motion)
     phi = e * M[:, _W] + e * e * M[:, _QW]
     p = e * M[:, _V] + e * e * M[:, _QV]
     out: FloatArray = B.copy()

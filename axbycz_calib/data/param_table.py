@@ -72,6 +72,7 @@ _SOLVER = "Solver"
 _NOISE = ("Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults scaled by the a-posteriori "
           "variance factor)")
 _SAMPLES = "Samples, output, housekeeping"
+_OFFSET = "Time offset of the tracker (stamps late by delta: a pose stamped t was measured at t - delta)"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
 
 PARAMS: tuple[ParamSpec, ...] = (
@@ -123,6 +124,18 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("sync_tolerance", 0.01, float,
        "[s] otherwise take the nearest sample if within this of the triplet time, else drop",
        range=(0.0, 10.0), group=_SYNC),
+    # --- issue 11: the tracker's time offset --------------------------------------------
+    # Sign convention: the tracker's stamps are late by delta (a tracker pose stamped t was
+    # measured at t - delta).
+    _p("time_offset", 0.0, float,
+       "[s] known offset delta of the tracker's stamps, removed before synchronization; sign: "
+       "the stamps are late by delta (a tracker pose stamped t was measured at t - delta)",
+       range=(-1.0, 1.0), dynamic=False, group=_OFFSET),
+    _p("estimate_time_offset", False, bool,
+       "estimate the tracker's time offset as a 19th unknown of the joint fit (needs moving "
+       "samples: capture_mode continuous; static samples leave it at time_offset)", group=_OFFSET),
+    _p("max_time_offset", 0.2, float,
+       "[s] the estimate is searched in time_offset +- this", range=(0.001, 0.5), group=_OFFSET),
     # --- capture -------------------------------------------------------------------------
     _p("capture_mode", "auto", str,
        "auto: one averaged sample per still dwell; continuous: every synchronized triplet "

@@ -81,6 +81,9 @@ class Settings:
     sync_reference: str
     max_interpolation_gap: float
     sync_tolerance: float
+    time_offset: float  # issue 11
+    estimate_time_offset: bool
+    max_time_offset: float
     capture_mode: str
     still_rot_deg_s: float
     still_trans_mm_s: float
@@ -136,6 +139,12 @@ class Settings:
             raise CalibrationError(
                 f"{source}: noise sigmas must be given all six or none (0 = unknown); "
                 f"zero: {', '.join(zero)}"
+            )
+        if values["estimate_time_offset"] and values["method"] != "joint":
+            # issue 11: the offset is a 19th unknown of the joint maximum-likelihood fit
+            raise CalibrationError(
+                f"{source}: estimate_time_offset needs method 'joint' (the offset is an unknown "
+                f"of the joint fit), method is '{values['method']}'"
             )
         return cls(**values)
 

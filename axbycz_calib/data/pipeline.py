@@ -18,8 +18,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
-from axbycz_calib.core.solver import calibrate
+from axbycz_calib.core.time_offset import calibrate_with_offset
 from axbycz_calib.data import conventions
 from axbycz_calib.data.capture import CapturePolicy
 from axbycz_calib.data.msgs import PoseInput
@@ -77,7 +79,8 @@ class Pipeline:
         self._log = log
         self.settings = settings
         self.store = store if store is not None else SampleStore(None, settings.max_samples)
-        self._policy = CapturePolicy(log=log, **self._policy_args(settings))
+        self._policy = CapturePolicy(log=log, motion_of=self._motion_of, **self._policy_args(settings))
+        self._offset = settings.time_offset  # issue 11: removed from the tracker's stamps
         # A time jump clears the sync windows; the motion history is then meaningless too.
         self._sync = Synchronizer(
             settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance,
@@ -149,7 +152,18 @@ class Pipeline:
             self._msgs[i] += 1
             self._drops[i]["malformed"] += 1
 
+    def _motion_of(self, tr: Any) -> Any:
+        """Issue 11: the motion record of a sample taken from triplet `tr` (under the lock)."""
+        rec = self._sync.motion_at(tr.stamp, tr.B)
+        return None if rec is None else np.array(rec + [self._offset])
+
     def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
+        if i == 1 and self._offset:
+            # issue 11: the tracker's stamps are late by time_offset
+            try:
+                stamp = stamp - self._offset
+            except TypeError:
+                pass  # counted as malformed below
         lock = self._lock
         lock.acquire()
         try:
@@ -362,7 +376,11 @@ class Pipeline:
                 self._emit("warn", warning)
         ransac_options = ransac_kwargs(s) if kwargs["robust"] else None
         try:
-            result = calibrate(smp.A, smp.B, smp.C, **kwargs, ransac_options=ransac_options)
+            result = calibrate_with_offset(
+                smp.A, smp.B, smp.C, smp.motion, time_offset=s.time_offset,
+                estimate_offset=s.estimate_time_offset, max_offset=s.max_time_offset,
+                **kwargs, ransac_options=ransac_options,
+            )
         except CalibrationError as exc:
             if warning:
                 exc.args = (f"{exc.args[0] if exc.args else exc}; also, {warning}",) + tuple(exc.args[1:])

@@ -13,7 +13,12 @@ File format (docs/PIPELINE.md), UTF-8 JSON lines::
     ...
 
 A, B, C are the 4x4 row-major homogeneous transforms T_parent_child (metres): A sensor
-base -> hand, B tracker -> marker, C marker base -> flange; stamp in s.
+base -> hand, B tracker -> marker, C marker base -> flange; stamp in s (the tracker's
+stamps with `time_offset` removed). Optional (issue 11; older files without it load):
+``"motion"``, the 17 floats of the tracker's motion record at the sample
+(`core.time_offset`: rates, their 1-sigma, the time offset already removed), written for
+samples taken from a moving triplet, so a resume or an offline solve sees what the live
+one saw.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.core.time_offset import MOTION_COLS
 
 __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "FORMAT", "VERSION"]
 
@@ -39,28 +45,35 @@ _LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B t
 
 
 class Sample(NamedTuple):
-    """One calibration sample: the three poses (4x4 float64) and its time (s)."""
+    """One calibration sample: the three poses (4x4 float64), its time (s) and, when taken
+    while moving, the tracker's motion record (`MOTION_COLS` floats, issue 11)."""
 
     stamp: float
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
+    motion: np.ndarray | None = None
 
 
 class Samples(NamedTuple):
-    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,). Copies, safe to keep."""
+    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,), motion (m, MOTION_COLS) with
+    NaN rows for samples without one (None: no sample has one). Copies, safe to keep."""
 
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     stamps: np.ndarray
+    motion: np.ndarray | None = None
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.stamps.shape[0])
 
     def sample(self, i: int) -> Sample:
         """Sample `i` (views of the arrays)."""
-        return Sample(float(self.stamps[i]), self.A[i], self.B[i], self.C[i])
+        mo = None
+        if self.motion is not None and np.all(np.isfinite(self.motion[i])):
+            mo = self.motion[i]
+        return Sample(float(self.stamps[i]), self.A[i], self.B[i], self.C[i], mo)
 
 
 def _record_line(index: int, s: Sample) -> bytes:
@@ -72,6 +85,8 @@ def _record_line(index: int, s: Sample) -> bytes:
         "B": np.asarray(s.B, dtype=np.float64).tolist(),
         "C": np.asarray(s.C, dtype=np.float64).tolist(),
     }
+    if s.motion is not None and np.all(np.isfinite(s.motion)):
+        rec["motion"] = np.asarray(s.motion, dtype=np.float64).tolist()
     return (json.dumps(rec, allow_nan=False, separators=(", ", ": ")) + "\n").encode("utf-8")
 
 
@@ -98,7 +113,15 @@ def _parse_record(line: bytes, where: str) -> Sample:
         if not np.isfinite(M).all():
             raise CalibrationError(f"{where}: '{key}' contains NaN or inf")
         mats.append(M)
-    return Sample(float(stamp), mats[0], mats[1], mats[2])
+    motion = None
+    if rec.get("motion") is not None:
+        try:
+            motion = np.array(rec["motion"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise CalibrationError(f"{where}: 'motion' is not a list of numbers") from None
+        if motion.shape != (MOTION_COLS,) or not np.isfinite(motion).all():
+            raise CalibrationError(f"{where}: 'motion' must be {MOTION_COLS} finite numbers, got shape {motion.shape}")
+    return Sample(float(stamp), mats[0], mats[1], mats[2], motion)
 
 
 def _read(path: str) -> tuple[list[Sample], int, list[str]]:
@@ -168,12 +191,13 @@ def _stack(samples: Iterable[Sample]) -> Samples:
     samples = list(samples)
     if not samples:
         e = np.zeros((0, 4, 4))
-        return Samples(e, e.copy(), e.copy(), np.zeros(0))
+        return Samples(e, e.copy(), e.copy(), np.zeros(0), np.zeros((0, MOTION_COLS)))
     return Samples(
         np.stack([s.A for s in samples]),
         np.stack([s.B for s in samples]),
         np.stack([s.C for s in samples]),
         np.array([s.stamp for s in samples], dtype=np.float64),
+        np.stack([np.full(MOTION_COLS, np.nan) if s.motion is None else s.motion for s in samples]),
     )
 
 
@@ -202,6 +226,7 @@ class SampleStore:
         self._B = np.zeros((0, 4, 4))
         self._C = np.zeros((0, 4, 4))
         self._stamps = np.zeros(0)
+        self._motion = np.zeros((0, MOTION_COLS))
         self._n = 0
         self._f = None
         if self.path is None:
@@ -283,10 +308,14 @@ class SampleStore:
             st = np.zeros(cap)
             st[:n] = self._stamps[:n]
             self._stamps = st
+            mo = np.full((cap, MOTION_COLS), np.nan)
+            mo[:n] = self._motion[:n]
+            self._motion = mo
         self._A[n] = s.A
         self._B[n] = s.B
         self._C[n] = s.C
         self._stamps[n] = s.stamp
+        self._motion[n] = np.nan if s.motion is None else s.motion
         self._n = n + 1
 
     # --- public -------------------------------------------------------------------------
@@ -314,8 +343,9 @@ class SampleStore:
                 os.fsync(self._f.fileno())
             except OSError as exc:
                 raise CalibrationError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
+        mo = None if sample.motion is None else np.asarray(sample.motion, float)
         self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float),
-                         np.asarray(sample.C, float)))
+                         np.asarray(sample.C, float), mo))
         return index
 
     def extend(self, samples: Samples) -> int:
@@ -332,12 +362,14 @@ class SampleStore:
         if not self._n:
             return None
         i = self._n - 1
-        return Sample(float(self._stamps[i]), self._A[i].copy(), self._B[i].copy(), self._C[i].copy())
+        mo = self._motion[i].copy() if np.all(np.isfinite(self._motion[i])) else None
+        return Sample(float(self._stamps[i]), self._A[i].copy(), self._B[i].copy(), self._C[i].copy(), mo)
 
     def samples(self) -> Samples:
         """Every sample, copied."""
         n = self._n
-        return Samples(self._A[:n].copy(), self._B[:n].copy(), self._C[:n].copy(), self._stamps[:n].copy())
+        return Samples(self._A[:n].copy(), self._B[:n].copy(), self._C[:n].copy(), self._stamps[:n].copy(),
+                       self._motion[:n].copy())
 
     def clear(self) -> None:
         """Forget every sample; the file is moved to <path>.bak and started afresh."""

@@ -20,6 +20,12 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
     observability: {...}                  # singular values / condition numbers
     convention_warning: null | "the tracker pose B looks inverted: ..."
     warnings: []
+    time_offset:                          # issue 11; only when the solve knew of one
+      value_ms: 41.9                      # delta: tracker stamps late by delta (a tracker
+      sigma_ms: 0.12 | null               #   pose stamped t was measured at t - delta)
+      estimated: true
+      observable: true
+      note: ""
     transforms:
       X:                                  # hand-eye, T_sensor_hand_eye
         description: hand-eye
@@ -176,6 +182,21 @@ class ResultRecord:
         default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     )
     extra: dict[str, Any] = field(default_factory=dict)
+    #: issue 11: {"value": s, "sigma": s | None, "estimated": bool, "observable": bool,
+    #: "note": str}, the tracker's stamps late by value; None when the solve knew of none.
+    time_offset: dict[str, Any] | None = None
+
+
+#: Sign convention of the time offset, written next to it.
+TIME_OFFSET_CONVENTION = "tracker stamps late by delta: a tracker pose stamped t was measured at t - delta"
+
+
+def _time_offset_of(result: Any) -> dict[str, Any] | None:
+    to = getattr(result, "time_offset", None)
+    if to is None:
+        return None
+    return {"value": float(to.value), "sigma": None if to.sigma is None else float(to.sigma),
+            "estimated": bool(to.estimated), "observable": bool(to.observable), "note": str(to.note)}
 
 
 # residuals dict key (SI) -> (file key, factor to the file's unit)
@@ -296,6 +317,7 @@ def from_calibration(
         warnings=[str(w) for w in (getattr(result, "warnings", None) or [])],
         input_bags=[str(b) for b in input_bags],
         extra=dict(extra or {}),
+        time_offset=_time_offset_of(result),
     )
 
 
@@ -357,9 +379,34 @@ def to_dict(record: ResultRecord) -> dict[str, Any]:
         "transforms": {k: _transform_dict(record.transforms[k]) for k in (*KEYS, Y_PARENT)
                        if k in record.transforms},
     }
+    if record.time_offset is not None:
+        to = record.time_offset
+        doc["time_offset"] = {
+            "value_ms": float(to["value"]) * 1e3,
+            "sigma_ms": None if to.get("sigma") is None else float(to["sigma"]) * 1e3,
+            "estimated": bool(to.get("estimated", False)),
+            "observable": bool(to.get("observable", False)),
+            "note": str(to.get("note", "")),
+            "convention": TIME_OFFSET_CONVENTION,
+        }
     if record.extra:
         doc["extra"] = _plain(record.extra)
     return doc
+
+
+def _time_offset_from(value: Any, where: str) -> dict[str, Any] | None:
+    if value is None:
+        return None
+    try:
+        ms = float(value["value_ms"])
+        sig = value.get("sigma_ms")
+        sig = None if sig is None else float(sig) * 1e-3
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise InputError(f"{where}: time_offset needs value_ms (and sigma_ms: a number or null)") from None
+    if not math.isfinite(ms) or (sig is not None and not (math.isfinite(sig) and sig >= 0)):
+        raise InputError(f"{where}: time_offset.value_ms / sigma_ms must be finite (sigma >= 0)")
+    return {"value": ms * 1e-3, "sigma": sig, "estimated": bool(value.get("estimated", False)),
+            "observable": bool(value.get("observable", False)), "note": str(value.get("note", ""))}
 
 
 def _vector(where: str, value: Any, n: int) -> np.ndarray:
@@ -435,6 +482,7 @@ def from_dict(doc: Any, where: str = "result") -> ResultRecord:
         package_version=str(doc.get("package_version", "unknown")),
         created=str(doc.get("created", "")),
         extra=dict(doc.get("extra") or {}),
+        time_offset=_time_offset_from(doc.get("time_offset"), where),
     )
 
 

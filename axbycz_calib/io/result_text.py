@@ -78,4 +78,18 @@ def summary_line(record: Any) -> str:
     )
     return (
         f"calibrated: {'; '.join(parts)}; {rms}; inliers {record.inliers}/{record.samples_used}"
+        + _time_offset_text(getattr(record, "time_offset", None))
     )
+
+
+def _time_offset_text(to: Any) -> str:
+    """Issue 11: "; tracker time offset 41.93 +- 0.12 ms (1-sigma; stamps late by it)"."""
+    if not to:
+        return ""
+    if to.get("sigma") is not None:
+        return (f"; tracker time offset {to['value'] * 1e3:.2f} +- {to['sigma'] * 1e3:.2f} ms "
+                "(1-sigma; tracker stamps late by it)")
+    if to.get("value") or to.get("note"):
+        note = f", {to['note']}" if to.get("note") else ""
+        return f"; tracker time offset {to['value'] * 1e3:.2f} ms (given, not estimated{note})"
+    return ""
