@@ -12,6 +12,7 @@ node may take messages on one thread while a solve runs on another.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 from collections.abc import Callable
@@ -159,11 +160,9 @@ class Pipeline:
 
     def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
         if i == 1 and self._offset:
-            # issue 11: the tracker's stamps are late by time_offset
-            try:
+            # issue 11: the tracker's stamps are late by time_offset (a bad stamp is counted below)
+            with contextlib.suppress(TypeError):
                 stamp = stamp - self._offset
-            except TypeError:
-                pass  # counted as malformed below
         lock = self._lock
         lock.acquire()
         try:
