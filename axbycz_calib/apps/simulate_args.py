@@ -19,7 +19,13 @@ from axbycz_calib.core.errors import UsageError
 from axbycz_calib.core.lie import make_pose
 from axbycz_calib.data.params import load_params_file
 from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewLimits
-from axbycz_calib.sim.settings import DEFAULT_FRAMES, DEFAULT_TOPICS, StreamSettings, messages_per_configuration
+from axbycz_calib.sim.settings import (
+    DEFAULT_FRAMES,
+    DEFAULT_TOPICS,
+    SCENARIOS,
+    StreamSettings,
+    messages_per_configuration,
+)
 from axbycz_calib.sim.truth import load_truth, truth_path_for
 
 __all__ = ["PROG", "build_parser", "check_outputs", "say", "settings_from_args", "truth_target"]
@@ -27,6 +33,8 @@ __all__ = ["PROG", "build_parser", "check_outputs", "say", "settings_from_args",
 PROG = "axbycz_simulate"
 _DEG = math.pi / 180.0
 _MM = 1e-3
+#: issue 11: the comanipulation scenario draws its tracker time offset in +- this (s).
+COMANIPULATION_OFFSET = 0.08
 
 
 class _Parser(argparse.ArgumentParser):
@@ -155,6 +163,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="print only errors and the final summary line")
 
     g = p.add_argument_group("motion")
+    g.add_argument("--scenario", choices=SCENARIOS, default=d.scenario,
+                   help="dwell: move, settle, dwell per configuration; comanipulation (issue 11): both "
+                   "arms moving continuously along a smooth random joint path through --configurations "
+                   "waypoints, no dwell, flanges within --max-flange-speed-deg/-mm")
+    g.add_argument("--duration", type=_nonneg, default=d.duration, metavar="S",
+                   help="comanipulation: end the recording after this many s (0 = at the last waypoint)")
+    g.add_argument("--max-flange-speed-deg", type=_positive, default=math.degrees(d.max_flange_rot_speed),
+                   metavar="DEG_S", help="comanipulation: top turn rate of either flange, deg/s")
+    g.add_argument("--max-flange-speed-mm", type=_positive, default=d.max_flange_trans_speed / _MM,
+                   metavar="MM_S", help="comanipulation: top speed of either flange, mm/s")
     g.add_argument("--configurations", type=_positive_int, default=d.configurations, metavar="N",
                    help="joint configuration pairs to visit (each: move, settle, dwell)")
     g.add_argument("--seed", type=_nonneg_int, default=d.seed, metavar="N",
@@ -220,9 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "15-60 mm) for their whole settle and dwell")
     g.add_argument("--spikes", type=_ratio, default=d.spikes, metavar="RATIO",
                    help="fraction of tracker messages replaced by a single-message gross error")
-    g.add_argument("--time-offset", type=_finite, default=d.time_offset, metavar="S",
-                   help="constant offset added to every tracker stamp, s (stamp = measurement time + "
-                        "offset; positive = uncompensated latency)")
+    g.add_argument("--time-offset", type=_finite, default=None, metavar="S",
+                   help="added to every tracker stamp, s (stamps late by it: a tracker pose stamped t "
+                        "was measured at t - offset) [default: 0; comanipulation: drawn from the seed "
+                        f"in +-{COMANIPULATION_OFFSET * 1e3:g} ms]")
     g.add_argument("--stamp-jitter", type=_nonneg, default=d.stamp_jitter, metavar="S",
                    help="1-sigma jitter of tracker stamps, s (clipped to 0.45 of the tracker period)")
 
@@ -279,6 +298,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _time_offset(args: argparse.Namespace) -> float:
+    """--time-offset, else 0 (dwell) or drawn uniformly in +-COMANIPULATION_OFFSET from the
+    seed (comanipulation)."""
+    if args.time_offset is not None:
+        return float(args.time_offset)
+    if args.scenario != "comanipulation":
+        return 0.0
+    rng = np.random.default_rng([int(args.seed or 0), 11])
+    return float(rng.uniform(-COMANIPULATION_OFFSET, COMANIPULATION_OFFSET))
+
+
 def settings_from_args(args: argparse.Namespace) -> StreamSettings:
     """Flags -> validated `StreamSettings` (UsageError / CalibrationError on bad input)."""
     sigma_flags = [args.sigma_deg, args.sigma_mm, args.tracker_sigma_deg, args.tracker_sigma_mm]
@@ -298,7 +328,8 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         noise = NoiseLevel(3 * rd, 3 * tm, 3 * rb, 3 * tb, 3 * rd, 3 * tm, name="gaussian")
         gaussian = True
     else:
-        level = "none" if args.ideal else (args.noise or "medium")
+        default = "high" if args.scenario == "comanipulation" else "medium"  # issue 11: the paper's high noise
+        level = "none" if args.ideal else (args.noise or default)
         noise = None if level == "none" else PAPER_NOISE[level]
 
     truth = TRUTH_TABLE_I
@@ -351,7 +382,7 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         dropout_burst=args.dropout_burst,
         outliers=args.outliers,
         spikes=args.spikes,
-        time_offset=args.time_offset,
+        time_offset=_time_offset(args),
         stamp_jitter=args.stamp_jitter,
         start_time=args.start_time,
         seed=args.seed,
@@ -360,6 +391,10 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         topics=topics,
         frames=frames,
         max_messages=args.messages,
+        scenario=args.scenario,
+        duration=args.duration,
+        max_flange_rot_speed=args.max_flange_speed_deg * _DEG,
+        max_flange_trans_speed=args.max_flange_speed_mm * _MM,
     )
     if args.messages is not None:
         # ~15% margin: moves longer than --move-time add messages, out-of-view spans remove some.

@@ -24,6 +24,7 @@ from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewL
 
 __all__ = [
     "STREAMS",
+    "SCENARIOS",
     "DEFAULT_TOPICS",
     "DEFAULT_FRAMES",
     "StreamSettings",
@@ -32,6 +33,8 @@ __all__ = [
 
 #: Stream keys in a fixed order (index = stream id in merged arrays).
 STREAMS = ("A", "B", "C")
+#: Timelines of the simulator (issue 11 added comanipulation).
+SCENARIOS = ("dwell", "comanipulation")
 
 _DEG = math.pi / 180.0
 _MM = 1e-3
@@ -82,6 +85,15 @@ class StreamSettings:
     topics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_TOPICS))
     frames: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_FRAMES))
     max_messages: int | None = None  # stop after this many messages in total
+    # issue 11: "dwell" (move -> settle -> dwell per configuration) or "comanipulation": both
+    # arms move continuously along a smooth (C2 cubic spline) random joint path through the
+    # `configurations` waypoints, no dwell, timed so that neither flange exceeds the speeds
+    # below (nor any joint max_joint_speed); settle_time and dwell_time are not used.
+    scenario: str = "dwell"
+    max_flange_rot_speed: float = 30.0 * _DEG  # rad/s
+    max_flange_trans_speed: float = 0.2  # m/s
+    waypoint_step: float = 25.0 * _DEG  # rad, comanipulation: per-joint random-walk step
+    duration: float = 0.0  # s, comanipulation: the recording ends here (0 = at the last waypoint)
 
     def frame_id(self, stream: str) -> str:
         return self.frames[_PARENT[stream]]
@@ -118,6 +130,14 @@ class StreamSettings:
             bad("time_offset", self.time_offset, "must be finite, |offset| <= 3600 s")
         if not (math.isfinite(self.start_time) and 0.0 <= self.start_time < 2**31 - 7200):
             bad("start_time", self.start_time, "must be epoch seconds in [0, 2^31)")
+        if self.scenario not in SCENARIOS:
+            bad("scenario", self.scenario, f"must be one of {', '.join(SCENARIOS)}")
+        for name in ("max_flange_rot_speed", "max_flange_trans_speed", "waypoint_step"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                bad(name, v, "must be finite and > 0")
+        if not (math.isfinite(self.duration) and self.duration >= 0.0):
+            bad("duration", self.duration, "must be finite and >= 0 (0 = through the last waypoint)")
         if self.max_messages is not None and self.max_messages < 1:
             bad("max_messages", self.max_messages, "must be >= 1")
         v = self.view

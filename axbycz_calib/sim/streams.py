@@ -29,6 +29,16 @@ top, each message gets a small Gaussian jitter of its own setting. Gross outlier
 whole configurations whose tracker poses carry a constant large error (what RANSAC,
 Section IV-B, must remove); ``spikes`` are single-message glitches.
 
+Comanipulation scenario (issue 11, ``scenario="comanipulation"``): no dwell at all. The
+configurations are waypoints of a random walk of both arms' joints (steps up to
+``waypoint_step`` per joint, each waypoint within the joint limits and in the tracker's
+view), joined by one C2 cubic spline in joint space (zero velocity only at the two ends),
+its knot times stretched segment by segment until neither flange turns faster than
+``max_flange_rot_speed`` or moves faster than ``max_flange_trans_speed`` (nor a joint
+exceeds ``max_joint_speed``). The Table II error of each stream is drawn independently
+every `ERROR_INTERVAL` s and joined by a cubic spline over time (samples taken farther
+apart than that have nearly independent errors, as dwell samples have).
+
 Vectorized: numpy over all messages of a block of configurations (blocks keep memory flat
 for multi-gigabyte bags); deterministic for a given seed, whatever the output.
 """
@@ -37,14 +47,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
-from axbycz_calib.core.lie import exp_so3, log_so3, quat_xyzw_from_matrix
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.lie import exp_so3, log_so3, quat_xyzw_from_matrix, rotation_angle
 from axbycz_calib.core.residuals import b_from
 from axbycz_calib.sim.paper import add_noise, in_view, sample_joint_pairs
-from axbycz_calib.sim.puma import puma560_fk
+from axbycz_calib.sim.puma import PUMA560_QLIM, puma560_fk
 from axbycz_calib.sim.settings import STREAMS, StreamSettings
 
 __all__ = [
@@ -72,6 +85,8 @@ _PHASE = {"A": 0.0, "C": 0.5, "B": 0.25}
 #: (well above the paper's 1.5 deg / 6 mm RANSAC thresholds, Section IV-B).
 OUTLIER_ROT_RANGE = (3.0 * _DEG, 10.0 * _DEG)
 OUTLIER_TRANS_RANGE = (15.0 * _MM, 60.0 * _MM)
+#: Comanipulation: a new Table II error draw per stream every this many s (issue 11).
+ERROR_INTERVAL = 0.3
 #: Settle vibration: decay time constant as a fraction of settle_time.
 _SETTLE_DECAY = 0.25
 
@@ -94,6 +109,8 @@ class Plan:
     outlier_trans: np.ndarray  # (n, 3) m
     dropout_edges: np.ndarray | None  # burst mode: sorted times where the tracker toggles lost/ok
     dropout_start_lost: bool
+    spline: Any = None  # comanipulation: CubicSpline of [q_A, q_C] (12 columns) over time
+    err_spline: Any = None  # comanipulation: key -> CubicSpline of [w, v] (6 columns) over time
 
     @property
     def n(self) -> int:
@@ -113,6 +130,69 @@ def _error_draw(rng: np.random.Generator, n: int, rot_amp: float, trans_amp: flo
     return log_so3(E[:, :3, :3]), E[:, :3, 3].copy()
 
 
+def _waypoints(
+    rng: np.random.Generator, n: int, truth: Sequence[np.ndarray], s: StreamSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    """Comanipulation: n joint waypoint pairs, a random walk from an in-view start."""
+    qa, qc = sample_joint_pairs(rng, 1, truth, s.view)
+    out_a, out_c = [qa[0]], [qc[0]]
+    lo, hi = PUMA560_QLIM[:, 0], PUMA560_QLIM[:, 1]
+    for _ in range(n - 1):
+        step = s.waypoint_step
+        for _ in range(200):
+            ca = out_a[-1] + rng.uniform(-step, step, (256, 6))
+            cc = out_c[-1] + rng.uniform(-step, step, (256, 6))
+            ok = np.all((ca >= lo) & (ca <= hi) & (cc >= lo) & (cc <= hi), axis=1)
+            ok &= in_view(b_from(puma560_fk(ca), puma560_fk(cc), *truth), s.view)
+            if ok.any():
+                j = int(np.argmax(ok))
+                out_a.append(ca[j])
+                out_c.append(cc[j])
+                break
+        else:
+            raise InputError("simulator: no in-view waypoint found near the last one (check the view limits)")
+    return np.array(out_a), np.array(out_c)
+
+
+def _flange_speed_ratio(spl: CubicSpline, knots: np.ndarray, s: StreamSettings) -> np.ndarray:
+    """Per spline segment: the largest of (flange turn rate / its limit, flange speed / its
+    limit, joint speed / max_joint_speed) over both arms, from 48 points per segment."""
+    u = np.linspace(0.0, 1.0, 49)
+    T = np.diff(knots)
+    t = knots[:-1, None] + T[:, None] * u  # (n-1, 49)
+    q = spl(t.ravel()).reshape(t.shape + (12,))
+    dq = spl(t.ravel(), 1).reshape(t.shape + (12,))
+    ratio = np.abs(dq).max(axis=(1, 2)) / s.max_joint_speed
+    dt = (T / 48.0)[:, None]
+    for cols in (slice(0, 6), slice(6, 12)):
+        F = puma560_fk(q[:, :, cols].reshape(-1, 6)).reshape(t.shape + (4, 4))
+        R0, R1 = F[:, :-1, :3, :3], F[:, 1:, :3, :3]
+        w = rotation_angle((np.swapaxes(R0, -1, -2) @ R1).reshape(-1, 3, 3)).reshape(R0.shape[:2]) / dt
+        v = np.linalg.norm(F[:, 1:, :3, 3] - F[:, :-1, :3, 3], axis=-1) / dt
+        ratio = np.maximum(ratio, np.maximum(w.max(axis=1) / s.max_flange_rot_speed,
+                                             v.max(axis=1) / s.max_flange_trans_speed))
+    return ratio
+
+
+def _comanipulation_timeline(qa: np.ndarray, qc: np.ndarray, s: StreamSettings) -> tuple[np.ndarray, CubicSpline]:
+    """Knot times of the waypoints and the spline through them within the speed limits."""
+    n = qa.shape[0]
+    Q = np.concatenate([qa, qc], axis=1)
+    T = np.ones(n - 1)
+    for _ in range(6):  # stretch each segment to its limit (the spline's shape changes a little)
+        knots = np.concatenate([[0.0], np.cumsum(T)])
+        spl = CubicSpline(knots, Q, bc_type="clamped")
+        T = T * np.clip(_flange_speed_ratio(spl, knots, s), 0.25, 4.0)
+    knots = np.concatenate([[0.0], np.cumsum(T)])
+    spl = CubicSpline(knots, Q, bc_type="clamped")
+    # a uniform time scale keeps the path and scales every speed alike: the limits hold
+    worst = float(_flange_speed_ratio(spl, knots, s).max())
+    if worst > 1.0:
+        knots = knots * (worst * 1.001)
+        spl = CubicSpline(knots, Q, bc_type="clamped")
+    return knots, spl
+
+
 def make_plan(settings: StreamSettings) -> Plan:
     """Draw the configurations, the timeline and every per-configuration quantity.
 
@@ -124,7 +204,18 @@ def make_plan(settings: StreamSettings) -> Plan:
     rng = np.random.default_rng([seed, 0])
     n = int(s.configurations)
     truth = [np.asarray(T, dtype=float) for T in s.truth]
-    qa, qc = sample_joint_pairs(rng, n, truth, s.view)
+    spline = None
+    if s.scenario == "comanipulation":
+        if n < 2:
+            raise InputError("simulator setting configurations: comanipulation needs at least 2 waypoints")
+        qa, qc = _waypoints(rng, n, truth, s)
+        knots, spline = _comanipulation_timeline(qa, qc, s)
+        if s.duration > 0.0 and knots[-1] > s.duration:
+            n = int(np.searchsorted(knots, s.duration)) + 1  # through the first knot past the end
+            qa, qc, knots = qa[:n], qc[:n], knots[:n]
+        s = replace(s, settle_time=0.0, configurations=n)
+    else:
+        qa, qc = sample_joint_pairs(rng, n, truth, s.view)
     q = {"A": qa, "C": qc}
 
     err_rot: dict[str, np.ndarray] = {}
@@ -145,12 +236,18 @@ def make_plan(settings: StreamSettings) -> Plan:
 
     # Minimum-jerk peak speed is 1.875 |dq| / T: stretch a move whose joints would exceed it.
     move = np.zeros(n)
-    if n > 1:
-        dq = np.maximum(np.abs(np.diff(qa, axis=0)).max(axis=1), np.abs(np.diff(qc, axis=0)).max(axis=1))
-        move[1:] = np.maximum(s.move_time, 1.875 * dq / s.max_joint_speed)
-    seg_len = move + s.settle_time + s.dwell_time
-    seg_start = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
-    duration = float(seg_start[-1] + seg_len[-1])
+    if spline is not None:
+        # comanipulation: segment k is the spline from waypoint k-1 to k, no settle, no dwell
+        move[1:] = np.diff(knots)
+        seg_start = np.concatenate([[0.0], knots[:-1]])
+        duration = float(min(knots[-1], s.duration) if s.duration > 0.0 else knots[-1])
+    else:
+        if n > 1:
+            dq = np.maximum(np.abs(np.diff(qa, axis=0)).max(axis=1), np.abs(np.diff(qc, axis=0)).max(axis=1))
+            move[1:] = np.maximum(s.move_time, 1.875 * dq / s.max_joint_speed)
+        seg_len = move + s.settle_time + s.dwell_time
+        seg_start = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
+        duration = float(seg_start[-1] + seg_len[-1])
 
     outlier = np.zeros(n, dtype=bool)
     order = rng.permutation(n)
@@ -177,8 +274,17 @@ def make_plan(settings: StreamSettings) -> Plan:
         while sum(float(x.sum()) for x in spans) <= duration:
             spans.append(rng.exponential(means))
         edges = np.cumsum(np.concatenate(spans))
+    err_spline = None
+    if spline is not None:
+        # drawn last, so the draws above stay those of the same seed
+        ne = int(math.ceil(duration / ERROR_INTERVAL)) + 2
+        grid = np.arange(ne) * ERROR_INTERVAL
+        err_spline = {}
+        for key in STREAMS:
+            w, v = _error_draw(rng, ne, *amps[key], s.gaussian)
+            err_spline[key] = CubicSpline(grid, np.concatenate([w, v], axis=1))
     return Plan(s, seed, q, seg_start, move, duration, settle_dir, err_rot, err_trans,
-                outlier, outlier_rot, outlier_trans, edges, start_lost)
+                outlier, outlier_rot, outlier_trans, edges, start_lost, spline, err_spline)
 
 
 def _min_jerk(tau: np.ndarray) -> np.ndarray:
@@ -200,6 +306,10 @@ def _locate(plan: Plan, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def joint_state(plan: Plan, robot: str, t: np.ndarray) -> np.ndarray:
     """Joint angles (n, 6) of robot "A" (sensor arm) or "C" (marker arm) at times t (n,) s."""
+    if plan.spline is not None:
+        cols = slice(0, 6) if robot == "A" else slice(6, 12)
+        out_s: np.ndarray = plan.spline(np.clip(t, 0.0, plan.duration))[:, cols]
+        return out_s
     k, blend, u, _ = _locate(plan, t)
     q = plan.q[robot]
     prev = q[np.maximum(k - 1, 0)]
@@ -215,7 +325,12 @@ def joint_state(plan: Plan, robot: str, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def _error_at(plan: Plan, key: str, k: np.ndarray, blend: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _error_at(
+    plan: Plan, key: str, k: np.ndarray, blend: np.ndarray, t: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    if plan.err_spline is not None and t is not None:
+        e = plan.err_spline[key](t)
+        return e[:, :3], e[:, 3:]
     prev = np.maximum(k - 1, 0)
     w = plan.err_rot[key]
     v = plan.err_trans[key]
@@ -290,7 +405,7 @@ def _block(plan: Plan, b: int) -> Block:
         t = _sample_times(t0, t1, s.robot_rate, _PHASE[key])
         T = puma560_fk(joint_state(plan, key, t))
         k, blend, _, _ = _locate(plan, t)
-        w, v = _error_at(plan, key, k, blend)
+        w, v = _error_at(plan, key, k, blend, t)
         w = w + _jitter(rng, t.size, s.robot_jitter_rot)
         v = v + _jitter(rng, t.size, s.robot_jitter_trans)
         p, qu = _apply(T, w, v)
@@ -306,7 +421,7 @@ def _block(plan: Plan, b: int) -> Block:
     n = t.size
     B = b_from(puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t)), *truth)
     k, blend, _, arrived = _locate(plan, t)
-    w, v = _error_at(plan, "B", k, blend)
+    w, v = _error_at(plan, "B", k, blend, t)
     w = w + _jitter(rng, n, s.tracker_jitter_rot)
     v = v + _jitter(rng, n, s.tracker_jitter_trans)
     gross = plan.outlier[k] & arrived  # the whole settle + dwell of an outlier configuration

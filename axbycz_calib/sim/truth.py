@@ -84,6 +84,7 @@ def settings_dict(s: StreamSettings, seed: int) -> dict[str, Any]:
         "outliers": s.outliers,
         "spikes": s.spikes,
         "time_offset_s": s.time_offset,
+        "scenario": s.scenario,
         "stamp_jitter_s": s.stamp_jitter,
         "start_time_s": s.start_time,
         "view": asdict(s.view),
