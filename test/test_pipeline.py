@@ -26,7 +26,10 @@ def settings(**kw) -> Settings:
 
 
 def same_samples(a, b) -> bool:
-    return all(x.tobytes() == y.tobytes() for x, y in zip(a, b)) and len(a) == len(b)
+    def same(x, y) -> bool:  # issue 11's optional fields (tracker windows, offsets) may be None
+        return x is y if x is None or y is None else x.tobytes() == y.tobytes()
+
+    return all(same(x, y) for x, y in zip(a, b)) and len(a) == len(b)
 
 
 def bad_messages(sc):

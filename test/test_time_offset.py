@@ -3,50 +3,69 @@ and its path through the samples (sync's motion fit, the store, the pipeline).""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
-from axbycz_calib.core.errors import DegenerateDataError
-from axbycz_calib.core.lie import exp_so3, pose_error
-from axbycz_calib.core.time_offset import MOTION_COLS, calibrate_with_offset, shift_b
+from axbycz_calib.core.errors import DegenerateDataError, InputError
+from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error, quat_xyzw_from_matrix
+from axbycz_calib.core.time_offset import TRACKER_COLS, Windows, calibrate_with_offset, shift_b
 from axbycz_calib.sim.paper import TRUTH_TABLE_I, paper_samples
 
+X0, Y0, Z0 = TRUTH_TABLE_I
 
-def _moving_data(m: int, delta: float, seed: int = 3, applied: float = 0.0):
-    """Noise-free samples whose tracker poses are late by `delta` along random motions that
-    obey the motion records exactly (rates up to ~30 deg/s and 0.2 m/s)."""
+
+def _window(Ri, ti, w, v, qw, qv, taus):
+    """Tracker window rows [tau, x, y, z, qx, qy, qz, qw] of R(tau) = Ri Exp(tau w + tau^2 qw),
+    t(tau) = ti + tau v + tau^2 qv."""
+    R = Ri @ exp_so3(taus[:, None] * w + (taus**2)[:, None] * qw)
+    t = ti + taus[:, None] * v + (taus**2)[:, None] * qv
+    return np.concatenate([taus[:, None], t, quat_xyzw_from_matrix(R)], axis=1)
+
+
+def _moving_data(m: int, delta: float, seed: int = 3, applied: float = 0.0, uniform: bool = False):
+    """Noise-free samples of a tracker late by `delta`: each sample's tracker window (60 Hz,
+    +-0.25 s) follows a random motion (up to ~30 deg/s and 0.2 m/s); the tracker pose at the
+    robots' time is that window interpolated at delta - applied, and C closes AXB = YCZ on it."""
     rng = np.random.default_rng(seed)
     d = paper_samples(rng, m, None)
-    M = np.zeros((m, MOTION_COLS))
-    M[:, 0:3] = rng.uniform(-0.3, 0.3, (m, 3))
-    M[:, 3:6] = rng.uniform(-0.12, 0.12, (m, 3))
-    M[:, 6:9] = rng.uniform(-0.2, 0.2, (m, 3))
-    M[:, 9:12] = rng.uniform(-0.1, 0.1, (m, 3))
-    M[:, 12:16] = [1e-3, 1e-4, 1e-2, 1e-3]
-    M[:, 16] = applied
-    e = delta - applied
-    # The tracker pose at stamp t is the truth at t - e: undo the shift of the record.
-    B = d.B.copy()
-    B[:, :3, :3] = d.B[:, :3, :3] @ exp_so3(-(e * M[:, 0:3] + e * e * M[:, 6:9]))
-    B[:, :3, 3] = d.B[:, :3, 3] - (e * M[:, 3:6] + e * e * M[:, 9:12])
-    return d.A, B, d.C, M
+    taus = np.arange(-15, 16) / 60.0
+    wins = []
+    w0 = rng.uniform(-0.3, 0.3, 3)
+    for i in range(m):
+        if uniform:  # one body rate for all, no translation rate, no acceleration
+            w, v, qw, qv = w0, np.zeros(3), np.zeros(3), np.zeros(3)
+        else:
+            w, v = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.12, 0.12, 3)
+            qw, qv = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.2, 0.2, 3)
+        wins.append(_window(d.B[i, :3, :3], d.B[i, :3, 3], w, v, qw, qv, taus))
+    W = np.stack(wins)
+    win = Windows(W, np.full(m, applied), m)
+    B = np.stack([make_pose(d.B[i, :3, :3], d.B[i, :3, 3]) for i in range(m)])
+    Bt = shift_b(B, win, delta)  # the tracker pose at the robots' time
+    C = invert(Y0) @ d.A @ X0 @ Bt @ invert(Z0)
+    return d.A, B, C, W, np.full(m, applied), Bt
 
 
-def test_shift_b_undoes_the_late_stamps():
-    A, B, C, M = _moving_data(20, 0.05)
-    from axbycz_calib.core.residuals import b_from
+def test_shift_b_takes_the_window_at_the_robots_time():
+    A, B, C, W, d, Bt = _moving_data(20, 0.05)
+    win = Windows(W, d, 20)
+    assert np.abs(shift_b(B, win, 0.0) - B).max() == 0.0  # B itself, exactly
+    # between two window poses: the synchronizer's slerp
+    from axbycz_calib.data.sync import interpolate_pose
 
-    Bt = b_from(A, C, *TRUTH_TABLE_I)
-    assert np.abs(shift_b(B, M, 0.05) - Bt).max() < 1e-12
-    assert np.abs(shift_b(B, M, 0.0) - Bt).max() > 1e-3
+    k = int(np.searchsorted(W[0, :, 0], 0.05)) - 1
+    u = (0.05 - W[0, k, 0]) / (W[0, k + 1, 0] - W[0, k, 0])
+    p = interpolate_pose(u, W[0, k, 1:], W[0, k + 1, 1:])
+    from axbycz_calib.core.lie import pose_from_pq
+
+    assert np.abs(Bt[0] - pose_from_pq(p[:3], p[3:])).max() < 1e-12
+    assert np.abs(Bt - B).max() > 1e-3
 
 
 @pytest.mark.parametrize("delta", [0.063, -0.0417])
 def test_noise_free_moving_data_recover_delta_and_xyz(delta):
-    A, B, C, M = _moving_data(60, delta)
-    res = calibrate_with_offset(A, B, C, M, estimate_offset=True, max_offset=0.2)
+    A, B, C, W, d, _ = _moving_data(60, delta)
+    res = calibrate_with_offset(A, B, C, W, d, estimate_offset=True, max_offset=0.2)
     to = res.time_offset
     assert to is not None and to.estimated and to.observable
     assert abs(to.value - delta) < 1e-6
@@ -60,15 +79,15 @@ def test_noise_free_moving_data_recover_delta_and_xyz(delta):
 
 
 def test_offset_already_removed_at_the_source_is_accounted_for():
-    A, B, C, M = _moving_data(60, 0.07, applied=0.05)
-    res = calibrate_with_offset(A, B, C, M, time_offset=0.05, estimate_offset=True, max_offset=0.2)
+    A, B, C, W, d, _ = _moving_data(60, 0.07, applied=0.05)
+    res = calibrate_with_offset(A, B, C, W, d, time_offset=0.05, estimate_offset=True, max_offset=0.2)
     assert abs(res.time_offset.value - 0.07) < 1e-6
 
 
 def test_static_samples_leave_delta_fixed_and_say_unobservable():
     d = paper_samples(np.random.default_rng(5), 40, None)
-    M = np.full((40, MOTION_COLS), np.nan)  # still-window averages carry no motion
-    res = calibrate_with_offset(d.A, d.B, d.C, M, time_offset=0.031, estimate_offset=True)
+    W = np.full((40, 1, TRACKER_COLS), np.nan)  # still-window averages carry no tracker window
+    res = calibrate_with_offset(d.A, d.B, d.C, W, None, time_offset=0.031, estimate_offset=True)
     to = res.time_offset
     assert to.value == 0.031 and to.sigma is None and not to.estimated and not to.observable
     assert "unobservable" in to.note
@@ -80,20 +99,16 @@ def test_static_samples_leave_delta_fixed_and_say_unobservable():
 def test_uniform_motion_is_degenerate_in_plain_words():
     # One constant body rate of B for every sample: the shift is a constant right factor
     # of B, which Z absorbs: the offset is not determined.
-    A, B, C, M = _moving_data(60, 0.0)
-    M[:, 0:12] = M[0, 0:12]
-    M[:, 3:6] = 0.0  # constant body rate (no translation rate in the tracker frame)
-    M[:, 9:12] = 0.0
+    A, B, C, W, d, _ = _moving_data(60, 0.0, uniform=True)
     with pytest.raises(DegenerateDataError) as ei:
-        calibrate_with_offset(A, B, C, M, estimate_offset=True, max_offset=0.2)
+        calibrate_with_offset(A, B, C, W, d, estimate_offset=True, max_offset=0.2)
     assert "time offset" in str(ei.value) and "faster" in ei.value.advice
     assert "\n" not in str(ei.value)
 
 
-def test_motion_of_wrong_shape_is_refused():
-    A, B, C, M = _moving_data(10, 0.0)
-    from axbycz_calib.core.errors import InputError
-
-    with pytest.raises(InputError, match="motion has shape"):
-        calibrate_with_offset(A, B, C, M[:, :5], estimate_offset=True)
-    assert math.isfinite(float(M.sum()))
+def test_windows_of_wrong_shape_are_refused():
+    A, B, C, W, d, _ = _moving_data(10, 0.0)
+    with pytest.raises(InputError, match="tracker windows have shape"):
+        calibrate_with_offset(A, B, C, W[:, :, :5], d, estimate_offset=True)
+    with pytest.raises(InputError, match="tracker offsets"):
+        calibrate_with_offset(A, B, C, W, d[:3], estimate_offset=True)

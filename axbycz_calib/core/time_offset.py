@@ -4,25 +4,26 @@ Sign convention, everywhere: the tracker's stamps are late by delta, i.e. the po
 tracker message stamped t was measured at t - delta. So the tracker pose that belongs with
 the robots' poses A(t), C(t) is the one the tracker stream holds at stamp t + delta.
 
-Motion record of a sample (`MOTION_COLS` floats; a row of NaN = none, e.g. the average of
-a still window): the local quadratic fit of B's stream around the sample's stamp
-(`data.sync.motion_fit`), B(t + e) = (R_B Exp(e w + e^2 q_w), t_B + e v + e^2 q_v),
-w the body rotation rate (rad/s), v the rate of t_B in the tracker frame (m/s), q_w, q_v
-half the second derivatives; the 1-sigma (per axis) of the four coefficient vectors; and
-d, the offset already removed from the tracker's stamps before the sample was formed
-(`time_offset`). With the total offset delta, sample i's tracker pose at the robots' time
-is B_i(delta) = B_i shifted by e_i = delta - d_i (`shift_b`).
+Tracker window of a sample taken while moving: the raw tracker poses around its stamp,
+(k, `TRACKER_COLS`) rows [tau, x, y, z, qx, qy, qz, qw] with tau = stamp - sample stamp
+(s, sorted; NaN rows pad a stack of windows), and d, the offset already removed from the
+tracker's stamps (`time_offset`) before the sample was formed. With the total offset delta,
+sample i's tracker pose at the robots' time is the window interpolated at e_i = delta - d_i
+by the synchronizer's own rule (slerp + linear within the bracket of two poses; its
+velocity is that bracket's), taken relative to the window at e = 0 so that B_i itself is
+kept exactly: B_i(delta) = B_i I_i(0)^-1 I_i(e_i) (`shift_b`).
 
-Estimation (`estimate`): a coarse 1-D profile of the weighted cost over [-max, max] (X, Y,
-Z re-fitted at each delta by `fit.fit`: robust to a poor first fit), then
-Levenberg-Marquardt on the 19 unknowns [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z, delta]
-(perturbations as in `residuals`), each sample's residual r_i (eq. 2-3) weighted by the
-inverse of its covariance: `residuals.residual_covariances` (eq. 67-68 noise propagated)
-plus the uncertainty of B's extrapolation by e_i (e_i^2 s_w^2 + e_i^4 s_q^2 per axis: the
-interpolation's own uncertainty at speed). Its inverse normal matrix is the 19x19
-covariance. delta is determined by motion only: with no moving sample it stays at the
-given value and is reported unobservable; a motion too slow or too uniform (a constant
-body rate of B is absorbed by Z) raises `DegenerateDataError`.
+Estimation (`calibrate_with_offset`): a coarse 1-D profile of the weighted cost over
+[-max, max] (X, Y, Z re-fitted at each delta by `fit.fit`: robust to a poor first fit),
+then Levenberg-Marquardt on the 19 unknowns [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z,
+delta] (perturbations as in `residuals`), each sample's residual r_i (eq. 2-3) weighted by
+the inverse of its covariance: `residuals.residual_covariances` (the eq. 67-68 noise of A,
+B, C propagated) plus the interpolation's own uncertainty at speed, ((1-u)^2 + u^2) s_i^2
+per axis, s_i the scatter of the window's poses about the interpolation of their
+neighbours (tracker jitter, stamp jitter times speed, curvature). The inverse normal
+matrix is the 19x19 covariance. delta is determined by motion only: with no moving
+sample it stays at the given value and is reported unobservable; a motion too slow or too
+uniform (a constant body rate of B is absorbed by Z) raises `DegenerateDataError`.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, DegenerateDataError, InputError
 from axbycz_calib.core.fit import fit
-from axbycz_calib.core.lie import exp_so3
+from axbycz_calib.core.lie import exp_so3, invert, log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle
 from axbycz_calib.core.residuals import (
     DEFAULT_NOISE,
     NoiseModel,
@@ -48,9 +49,10 @@ from axbycz_calib.core.solver import CalibrationResult, calibrate
 from axbycz_calib.core.types import BoolArray, FloatArray, Poses
 
 __all__ = [
-    "MOTION_COLS",
+    "TRACKER_COLS",
     "TimeOffset",
-    "has_motion",
+    "Windows",
+    "stack_windows",
     "shift_b",
     "offset_cost",
     "profile",
@@ -59,16 +61,15 @@ __all__ = [
     "calibrate_with_offset",
 ]
 
-#: Columns of a motion record: w(3) v(3) q_w(3) q_v(3) s_w s_v s_qw s_qv d.
-MOTION_COLS = 17
-_W, _V, _QW, _QV = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
-_SW, _SV, _SQW, _SQV, _D = 12, 13, 14, 15, 16
-#: A sample moves when B turns faster than this (rad/s) or moves faster than _STILL_V (m/s).
+#: Columns of a tracker window row: tau, x, y, z, qx, qy, qz, qw.
+TRACKER_COLS = 8
+#: A sample moves when its window turns faster than this (rad/s) or moves faster than
+#: _STILL_V (m/s), end to end.
 _STILL_W = math.radians(0.5)
 _STILL_V = 0.002
 #: Profile grid: this many intervals over [-max, max].
 _GRID_INTERVALS = 20
-#: delta is refused as undetermined when its 1-sigma exceeds this share of max_time_offset.
+#: delta is refused as undetermined when its 1-sigma exceeds this share of max_time_offset...
 _MAX_SIGMA_SHARE = 0.05
 #: ... or when less than this share of its information survives freeing X, Y, Z.
 _MIN_UNIQUE = 1e-3
@@ -90,81 +91,149 @@ class TimeOffset:
     cost: FloatArray | None = None
 
     def summary(self) -> str:
-        """"delta = 41.93 +- 0.12 ms" (or why it was not estimated)."""
+        """"time offset 41.930 +- 0.120 ms (...)" (or why it was not estimated)."""
         if self.sigma is not None:
             return f"time offset {1e3 * self.value:.3f} +- {1e3 * self.sigma:.3f} ms (tracker stamps late)"
         return f"time offset {1e3 * self.value:.3f} ms (given, not estimated{': ' + self.note if self.note else ''})"
 
 
-def _check_motion(motion: object, m: int) -> FloatArray | None:
-    if motion is None:
-        return None
-    M = np.asarray(motion, dtype=float)
-    if M.shape != (m, MOTION_COLS):
-        raise InputError(f"motion has shape {M.shape}, expected ({m}, {MOTION_COLS})")
-    return M
+class Windows:
+    """Stacked tracker windows of m samples: tau (m, K), poses (m, K, 7), offsets d (m,);
+    samples with fewer than two poses (no window) are left as they are by `shift_b`."""
+
+    def __init__(self, tracker: Any, offsets: Any, m: int) -> None:
+        W = np.asarray(tracker, dtype=float)
+        if W.ndim != 3 or W.shape[0] != m or W.shape[2] != TRACKER_COLS:
+            raise InputError(f"tracker windows have shape {W.shape}, expected ({m}, K, {TRACKER_COLS})")
+        d = np.zeros(m) if offsets is None else np.asarray(offsets, dtype=float)
+        if d.shape != (m,) or not np.all(np.isfinite(d)):
+            raise InputError(f"tracker offsets have shape {d.shape}, expected ({m},) finite values")
+        self.tau: FloatArray = W[:, :, 0]
+        self.P: FloatArray = W[:, :, 1:]
+        self.d: FloatArray = d
+        self.n = np.sum(np.isfinite(self.tau), axis=1)
+        self.ok: BoolArray = self.n >= 2
+        self.sigma_rot, self.sigma_trans = _scatter(self)
+
+    def subset(self, mask: BoolArray) -> Windows:
+        out = object.__new__(Windows)
+        for k in ("tau", "P", "d", "n", "ok", "sigma_rot", "sigma_trans"):
+            setattr(out, k, getattr(self, k)[mask])
+        return out
 
 
-def has_motion(motion: FloatArray | None) -> BoolArray:
-    """Rows holding a motion record (all finite)."""
-    if motion is None:
-        return np.zeros(0, dtype=bool)
-    ok: BoolArray = np.all(np.isfinite(motion), axis=1)
-    return ok
-
-
-def _moving(motion: FloatArray | None) -> BoolArray:
-    """Samples whose tracker pose moves (rate above the stillness limits)."""
-    if motion is None:
-        return np.zeros(0, dtype=bool)
-    M = np.nan_to_num(motion)
-    w = np.linalg.norm(M[:, _W], axis=1)
-    v = np.linalg.norm(M[:, _V], axis=1)
-    out: BoolArray = has_motion(motion) & ((w > _STILL_W) | (v > _STILL_V))
+def stack_windows(windows: list[FloatArray | None]) -> FloatArray:
+    """(m, K, TRACKER_COLS) of per-sample windows (k_i, TRACKER_COLS), NaN-padded; None = none."""
+    K = max([0] + [w.shape[0] for w in windows if w is not None])
+    out = np.full((len(windows), max(K, 1), TRACKER_COLS), np.nan)
+    for i, w in enumerate(windows):
+        if w is not None and w.shape[0]:
+            out[i, : w.shape[0]] = w
     return out
 
 
-def _eps(motion: FloatArray, delta: float) -> FloatArray:
-    e: FloatArray = np.where(has_motion(motion), delta - np.nan_to_num(motion[:, _D]), 0.0)
+def _interp(win: Windows, e: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Poses (m, 4, 4) of the windows at e (m,) by the synchronizer's rule, and the bracket
+    fraction u (beyond the window's ends: its first or last bracket, extrapolated)."""
+    m = e.shape[0]
+    rows = np.arange(m)
+    cnt = np.sum(win.tau <= e[:, None], axis=1)
+    j = np.clip(cnt, 1, np.maximum(win.n - 1, 1))
+    t0, t1 = win.tau[rows, j - 1], win.tau[rows, j]
+    span = np.where(win.ok, t1 - t0, 1.0)
+    u = np.where(win.ok, (e - np.nan_to_num(t0)) / span, 0.0)
+    p0, p1 = np.nan_to_num(win.P[rows, j - 1]), np.nan_to_num(win.P[rows, j])
+    pos = p0[:, :3] + u[:, None] * (p1[:, :3] - p0[:, :3])
+    q0, q1 = p0[:, 3:], p1[:, 3:]
+    q0 = np.where(win.ok[:, None], q0, [0.0, 0.0, 0.0, 1.0])
+    q1 = np.where(win.ok[:, None], q1, [0.0, 0.0, 0.0, 1.0])
+    q1 = np.where((np.sum(q0 * q1, axis=1) < 0.0)[:, None], -q1, q1)  # the short arc
+    th = 2.0 * np.arctan2(np.linalg.norm(q1 - q0, axis=1), np.linalg.norm(q1 + q0, axis=1))
+    small = th < 1e-9
+    sth = np.where(small, 1.0, np.sin(th))
+    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * th) / sth)
+    w1 = np.where(small, u, np.sin(u * th) / sth)
+    q = w0[:, None] * q0 + w1[:, None] * q1
+    return pose_from_pq(pos, q / np.linalg.norm(q, axis=1, keepdims=True)), u
+
+
+def _scatter(win: Windows) -> tuple[FloatArray, FloatArray]:
+    """Per-axis 1-sigma (rad, m) of each window's poses about the interpolation of their two
+    neighbours (1.5 sigma^2 per axis for independent noise on evenly spaced poses)."""
+    m, K = win.tau.shape
+    if K < 3:
+        return np.zeros(m), np.zeros(m)
+    tau = win.tau
+    a = (tau[:, 2:] - tau[:, 1:-1]) / (tau[:, 2:] - tau[:, :-2])  # weight of the left neighbour
+    good = np.isfinite(a)
+    a = np.nan_to_num(a)
+    P = np.nan_to_num(win.P)
+    mid = np.clip(win.n // 2, 0, K - 1)
+    Rm = matrix_from_quat_xyzw(np.where(win.ok[:, None], P[np.arange(m), mid, 3:], [0.0, 0.0, 0.0, 1.0]))
+    Q = np.where(np.isfinite(win.tau)[:, :, None], P[:, :, 3:], [0.0, 0.0, 0.0, 1.0])
+    phi = log_so3(np.swapaxes(Rm, 1, 2)[:, None] @ matrix_from_quat_xyzw(Q))  # (m, K, 3)
+    out = []
+    for Y in (phi, P[:, :, :3]):
+        r = Y[:, 1:-1] - (a[:, :, None] * Y[:, :-2] + (1.0 - a[:, :, None]) * Y[:, 2:])
+        ss = np.sum(np.where(good[:, :, None], r * r, 0.0), axis=(1, 2))
+        cnt = np.maximum(3.0 * np.sum(good, axis=1), 1.0)
+        out.append(np.sqrt(ss / cnt / 1.5))
+    return out[0], out[1]
+
+
+def _moving(win: Windows) -> BoolArray:
+    """Samples whose window turns or moves faster than the stillness limits, end to end."""
+    m = win.tau.shape[0]
+    rows = np.arange(m)
+    last = np.maximum(win.n - 1, 0)
+    span = np.where(win.ok, win.tau[rows, last] - win.tau[:, 0], 1.0)
+    P = np.nan_to_num(win.P)
+    Q0 = np.where(win.ok[:, None], P[:, 0, 3:], [0.0, 0.0, 0.0, 1.0])
+    Q1 = np.where(win.ok[:, None], P[rows, last, 3:], [0.0, 0.0, 0.0, 1.0])
+    ang = rotation_angle(np.swapaxes(matrix_from_quat_xyzw(Q0), 1, 2) @ matrix_from_quat_xyzw(Q1))
+    dist = np.linalg.norm(P[rows, last, :3] - P[:, 0, :3], axis=1)
+    out: BoolArray = win.ok & ((ang / span > _STILL_W) | (dist / span > _STILL_V))
+    return out
+
+
+def _eps(win: Windows, delta: float) -> FloatArray:
+    e: FloatArray = np.where(win.ok, delta - win.d, 0.0)
     return e
 
 
-def shift_b(B: FloatArray, motion: FloatArray | None, delta: float) -> FloatArray:
-    """B_i(delta): each tracker pose moved along its motion record by e_i = delta - d_i
-    (rows without a record unchanged)."""
-    if motion is None:
+def shift_b(B: FloatArray, win: Windows | None, delta: float) -> FloatArray:
+    """B_i(delta) = B_i I_i(0)^-1 I_i(delta - d_i), I_i the window's interpolation (samples
+    without a window unchanged)."""
+    if win is None:
         return B
-    e = _eps(motion, delta)[:, None]
+    e = _eps(win, delta)
     if not e.any():
         return B
-    M = np.nan_to_num(motion)
-    phi = e * M[:, _W] + e * e * M[:, _QW]
-    p = e * M[:, _V] + e * e * M[:, _QV]
-    out: FloatArray = B.copy()
-    out[:, :3, :3] = B[:, :3, :3] @ exp_so3(phi)
-    out[:, :3, 3] = B[:, :3, 3] + p
+    I0, _ = _interp(win, np.zeros_like(e))
+    Ie, _ = _interp(win, e)
+    out: FloatArray = np.where(win.ok[:, None, None], B @ (invert(I0) @ Ie), B)
     return out
 
 
-def _extra_variance(motion: FloatArray, delta: float) -> tuple[FloatArray, FloatArray]:
-    """Per-axis variance (rad^2, m^2) the extrapolation by e_i adds to B_i."""
-    M = np.nan_to_num(motion)
-    e2 = _eps(motion, delta) ** 2
-    vr: FloatArray = e2 * M[:, _SW] ** 2 + e2 * e2 * M[:, _SQW] ** 2
-    vt: FloatArray = e2 * M[:, _SV] ** 2 + e2 * e2 * M[:, _SQV] ** 2
+def _extra_variance(win: Windows, delta: float) -> tuple[FloatArray, FloatArray]:
+    """Per-axis variance (rad^2, m^2) of the interpolated tracker pose at delta."""
+    _, u = _interp(win, _eps(win, delta))
+    f = (1.0 - u) ** 2 + u * u
+    vr: FloatArray = f * win.sigma_rot**2
+    vt: FloatArray = f * win.sigma_trans**2
     return vr, vt
 
 
 def _cholesky(
     A: FloatArray, Bd: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray,
-    motion: FloatArray, delta: float, noise: NoiseModel,
+    win: Windows, delta: float, noise: NoiseModel,
 ) -> FloatArray:
     """Lower Cholesky factors (m, 6, 6) of each residual's covariance at delta: the noise of
     A, B, C propagated (`residual_covariances`) plus B's extrapolation uncertainty, which
     is isotropic per axis and enters r_i like B's own noise (rotation block, translation
     block)."""
     S = residual_covariances(A, Bd, C, X, Y, Z, noise)
-    vr, vt = _extra_variance(motion, delta)
+    vr, vt = _extra_variance(win, delta)
     idx = np.arange(3)
     S[:, idx, idx] += vr[:, None]
     S[:, idx + 3, idx + 3] += vt[:, None]
@@ -178,18 +247,18 @@ def _whiten(L: FloatArray, V: FloatArray) -> FloatArray:
 
 
 def offset_cost(
-    A: FloatArray, B: FloatArray, C: FloatArray, motion: FloatArray, X: FloatArray, Y: FloatArray,
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta: float, noise: NoiseModel | None = None,
 ) -> float:
     """Weighted cost sum_i r_i^T S_i^-1 r_i at (X, Y, Z, delta)."""
     model = noise if noise is not None else DEFAULT_NOISE
-    Bd = shift_b(B, motion, delta)
-    rw = _whiten(_cholesky(A, Bd, C, X, Y, Z, motion, delta, model), residual_vectors(A, Bd, C, X, Y, Z))
+    Bd = shift_b(B, win, delta)
+    rw = _whiten(_cholesky(A, Bd, C, X, Y, Z, win, delta, model), residual_vectors(A, Bd, C, X, Y, Z))
     return float(np.einsum("mi,mi->", rw, rw))
 
 
 def profile(
-    A: FloatArray, B: FloatArray, C: FloatArray, motion: FloatArray, max_offset: float,
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, max_offset: float,
     noise: NoiseModel | None = None, center: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """The coarse profile: (grid of delta in [center - max, center + max], the joint fit's
@@ -200,7 +269,7 @@ def profile(
     for k, d in enumerate(grid):
         try:
             with np.errstate(divide="raise", invalid="raise", over="raise"):
-                f = fit(A, shift_b(B, motion, float(d)), C, "joint", "auto", noise)
+                f = fit(A, shift_b(B, win, float(d)), C, "joint", "auto", noise)
         except (CalibrationError, FloatingPointError, np.linalg.LinAlgError):
             continue
         cost[k] = float(np.sum(f.d2))
@@ -221,17 +290,17 @@ def _update(
 
 
 def _normal(
-    A: FloatArray, B: FloatArray, C: FloatArray, motion: FloatArray, X: FloatArray, Y: FloatArray,
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta: float, noise: NoiseModel,
 ) -> tuple[FloatArray, FloatArray, float, FloatArray, FloatArray]:
     """H (19x19), g, the cost, the Cholesky factors and the per-sample r^T S^-1 r at the point."""
-    Bd = shift_b(B, motion, delta)
+    Bd = shift_b(B, win, delta)
     r = residual_vectors(A, Bd, C, X, Y, Z)
-    L = _cholesky(A, Bd, C, X, Y, Z, motion, delta, noise)
+    L = _cholesky(A, Bd, C, X, Y, Z, win, delta, noise)
     J = np.empty((A.shape[0], 6, 20))
     J[:, :, :18] = jacobian(A, Bd, C, X, Y, Z, r)
-    rp = residual_vectors(A, shift_b(B, motion, delta + _H), C, X, Y, Z)
-    rm = residual_vectors(A, shift_b(B, motion, delta - _H), C, X, Y, Z)
+    rp = residual_vectors(A, shift_b(B, win, delta + _H), C, X, Y, Z)
+    rm = residual_vectors(A, shift_b(B, win, delta - _H), C, X, Y, Z)
     J[:, :, 18] = (rp - rm) / (2.0 * _H)
     J[:, :, 19] = r
     W = _whiten(L, J)
@@ -241,7 +310,7 @@ def _normal(
 
 
 def refine_with_offset(
-    A: FloatArray, B: FloatArray, C: FloatArray, motion: FloatArray, X: FloatArray, Y: FloatArray,
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta: float, noise: NoiseModel, max_iter: int = 50,
 ) -> tuple[FloatArray, FloatArray, FloatArray, float, FloatArray, float, FloatArray, bool]:
     """Levenberg-Marquardt on [X, Y, Z, delta] (see the module docstring): returns X, Y, Z,
@@ -249,7 +318,7 @@ def refine_with_offset(
     is judged with the weights of its starting point, as `refine.joint_refine` does."""
     lam = 1e-6
     converged = False
-    H, g, cost, L, d2 = _normal(A, B, C, motion, X, Y, Z, delta, noise)
+    H, g, cost, L, d2 = _normal(A, B, C, win, X, Y, Z, delta, noise)
     for _ in range(max_iter):
         Hd = np.diag(np.diag(H))
         while True:
@@ -257,7 +326,7 @@ def refine_with_offset(
             if not np.all(np.isfinite(step)):
                 raise ConvergenceError("time-offset refinement produced non-finite values")
             Xn, Yn, Zn, dn = _update(X, Y, Z, delta, step)
-            Bn = shift_b(B, motion, dn)
+            Bn = shift_b(B, win, dn)
             cost_n = float(np.sum(_whiten(L, residual_vectors(A, Bn, C, Xn, Yn, Zn)) ** 2))
             if cost_n <= cost or lam > 1e8:
                 break
@@ -266,7 +335,7 @@ def refine_with_offset(
             break
         X, Y, Z, delta = Xn, Yn, Zn, dn
         lam = max(lam * 0.1, 1e-12)
-        H, g, cost, L, d2 = _normal(A, B, C, motion, X, Y, Z, delta, noise)
+        H, g, cost, L, d2 = _normal(A, B, C, win, X, Y, Z, delta, noise)
         if float(np.abs(step).max()) < 1e-11:
             converged = True
             break
@@ -274,15 +343,15 @@ def refine_with_offset(
 
 
 def estimate(
-    A: FloatArray, B: FloatArray, C: FloatArray, motion: FloatArray, X: FloatArray, Y: FloatArray,
-    Z: FloatArray, delta0: float, max_offset: float, noise: NoiseModel | None,
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
+    Z: FloatArray, delta0: float, center: float, max_offset: float, noise: NoiseModel | None,
 ) -> tuple[Poses, float, FloatArray | None, FloatArray, bool]:
     """Refine (X, Y, Z, delta) from (X, Y, Z, delta0): returns the poses, delta, the 19x19
     covariance (scaled by the a-posteriori variance factor when ``noise`` is None), the
     per-sample r^T S^-1 r and whether it converged. Raises `DegenerateDataError` when the
     motion does not determine delta, CalibrationError when it leaves [-max, max]."""
     model = noise if noise is not None else DEFAULT_NOISE
-    X, Y, Z, delta, H, cost, d2, conv = refine_with_offset(A, B, C, motion, X, Y, Z, delta0, model)
+    X, Y, Z, delta, H, cost, d2, conv = refine_with_offset(A, B, C, win, X, Y, Z, delta0, model)
     try:
         cov = cast(FloatArray, np.linalg.inv(H))
     except np.linalg.LinAlgError:
@@ -310,44 +379,47 @@ def estimate(
             "collection (a slow or uniform motion cannot tell a time offset from the poses); "
             "or set estimate_time_offset to false and give time_offset",
         )
-    if abs(delta) > max_offset:
+    if abs(delta - center) > max_offset:
         raise CalibrationError(
-            f"the estimated time offset {1e3 * delta:.1f} ms lies outside +-max_time_offset "
-            f"({1e3 * max_offset:.0f} ms): raise max_time_offset or check the tracker's clock"
+            f"the estimated time offset {1e3 * delta:.1f} ms lies outside time_offset +- max_time_offset "
+            f"({1e3 * center:g} +- {1e3 * max_offset:g} ms): raise max_time_offset or check the tracker's clock"
         )
     return (X, Y, Z), delta, cov, d2, conv
 
 
 def calibrate_with_offset(
-    A: Any, B: Any, C: Any, motion: Any, *, time_offset: float = 0.0, estimate_offset: bool = False,
-    max_offset: float = 0.2, **kwargs: Any,
+    A: Any, B: Any, C: Any, tracker: Any = None, offsets: Any = None, *, time_offset: float = 0.0,
+    estimate_offset: bool = False, max_offset: float = 0.2, **kwargs: Any,
 ) -> CalibrationResult:
     """`solver.calibrate` (``kwargs``) with the tracker's time offset: known (``time_offset``)
-    or estimated from the motion (``estimate_offset``, within +-``max_offset`` s). The
-    result's ``time_offset`` is a `TimeOffset`; when estimated its covariance is the 19x19
-    of the joint fit, the result's ``covariance`` its 18x18 block of X, Y, Z (the offset's
-    uncertainty included)."""
+    or estimated from the motion (``estimate_offset``, within +-``max_offset`` s).
+
+    ``tracker``: the samples' tracker windows (m, K, `TRACKER_COLS`, NaN-padded, see
+    `stack_windows`) or None; ``offsets``: the offset d_i already removed from each
+    sample's tracker stamps (default 0). The result's ``time_offset`` is a `TimeOffset`;
+    when estimated, ``joint_covariance`` is the 19x19 of the joint fit and ``covariance``
+    its 18x18 block of X, Y, Z (the offset's uncertainty included).
+    """
     A, B, C = (np.asarray(T, dtype=float) for T in (A, B, C))
-    if A.ndim != 3:
-        return calibrate(A, B, C, **kwargs)  # malformed: let calibrate say so
-    M = _check_motion(motion, A.shape[0])
+    if A.ndim != 3 or B.shape != A.shape or C.shape != A.shape:
+        return calibrate(A, B, C, **kwargs)  # malformed: let calibrate say which and how
     if not (math.isfinite(time_offset) and math.isfinite(max_offset) and max_offset > 0):
         raise InputError(f"time_offset = {time_offset!r}, max_offset = {max_offset!r}: must be finite, max > 0")
-    moving = _moving(M)
+    win = None if tracker is None else Windows(tracker, offsets, A.shape[0])
+    moving = _moving(win) if win is not None else np.zeros(A.shape[0], dtype=bool)
     if not estimate_offset or not moving.any():
-        res = calibrate(A, shift_b(B, M, time_offset), C, **kwargs)
+        res = calibrate(A, shift_b(B, win, time_offset), C, **kwargs)
         note = ""
         if estimate_offset:
             note = "unobservable: no sample moves (static samples cannot tell a time offset)"
-        res.time_offset = TimeOffset(time_offset, None, False, bool(moving.any()), note)
-        if note:
             res.warnings.append(f"time offset {note}; left at time_offset = {1e3 * time_offset:g} ms")
+        res.time_offset = TimeOffset(time_offset, None, False, bool(moving.any()), note)
         return res
     if kwargs.get("method", "joint") != "joint":
         raise InputError("estimating the time offset needs method='joint'")
-    assert M is not None
+    assert win is not None
     noise = kwargs.get("noise")
-    grid, cost = profile(A, B, C, M, max_offset, noise)
+    grid, cost = profile(A, B, C, win, max_offset, noise, center=time_offset)
     if not np.isfinite(cost).any():
         raise DegenerateDataError(
             "no time offset in +-max_time_offset gives a solvable fit",
@@ -355,26 +427,25 @@ def calibrate_with_offset(
     k = int(np.argmin(cost))
     if k in (0, grid.size - 1):
         raise CalibrationError(
-            f"the fit is best at the edge of +-max_time_offset ({1e3 * grid[k]:.0f} ms): the "
-            "tracker's time offset may be larger; raise max_time_offset or check the clocks"
+            f"the fit is best at the edge of time_offset +- max_time_offset ({1e3 * grid[k]:.0f} ms): "
+            "the tracker's time offset may be larger; raise max_time_offset or check the clocks"
         )
     d0 = float(grid[k])
     if np.isfinite(cost[k - 1]) and np.isfinite(cost[k + 1]):
-        # parabola through the three lowest grid points: a start well inside the basin
+        # the vertex of the parabola through the three lowest grid points
         den = cost[k - 1] - 2.0 * cost[k] + cost[k + 1]
         if den > 0:
             d0 += 0.5 * float(grid[1] - grid[0]) * float(cost[k - 1] - cost[k + 1]) / float(den)
-    res = calibrate(A, shift_b(B, M, d0), C, **kwargs)
+    res = calibrate(A, shift_b(B, win, d0), C, **kwargs)
     inl = res.inliers
     (X, Y, Z), delta, cov, d2, conv = estimate(
-        A[inl], B[inl], C[inl], M[inl], res.X, res.Y, res.Z, d0, max_offset, noise)
-    rot, trans = residuals(A, shift_b(B, M, delta), C, X, Y, Z)
+        A[inl], B[inl], C[inl], win.subset(inl), res.X, res.Y, res.Z, d0, time_offset, max_offset, noise)
+    rot, trans = residuals(A, shift_b(B, win, delta), C, X, Y, Z)
     assert cov is not None
-    sigma = math.sqrt(float(cov[18, 18]))
     out = replace(
         res, X=X, Y=Y, Z=Z, rotation_residuals=rot, translation_residuals=trans,
         covariance=cov[:18, :18].copy(), converged=res.converged and conv, warnings=list(res.warnings),
     )
-    out.time_offset = TimeOffset(delta, sigma, True, True, "", grid, cost)
+    out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, "", grid, cost)
     out.joint_covariance = cov
     return out

@@ -120,10 +120,10 @@ class CapturePolicy:
         min_rotation: float = math.radians(10.0),
         min_translation: float = 0.05,
         log: Callable[[str, str], None] | None = None,
-        motion_of: Callable[[Triplet], np.ndarray | None] | None = None,
+        tracker_of: Callable[[Triplet], np.ndarray | None] | None = None,
     ) -> None:
         self._log = log
-        self._motion_of = motion_of  # issue 11: a triplet taken as it is gets its tracker motion
+        self._tracker_of = tracker_of  # issue 11: marks a sample taken from a moving triplet
         self.configure(mode, still_rot, still_trans, velocity_window, settle_time, min_rotation, min_translation)
         self._last: tuple | None = None  # (A7, C7) of the last sample
         self.outliers_skipped = 0  # tracker poses left out of still windows as gross outliers
@@ -271,8 +271,8 @@ class CapturePolicy:
 
     def _take_triplet(self, tr: Triplet) -> Sample:
         self._last = (tr.A, tr.C)
-        motion = self._motion_of(tr) if self._motion_of is not None else None
-        return Sample(tr.stamp, pose7_to_matrix(tr.A), pose7_to_matrix(tr.B), pose7_to_matrix(tr.C), motion)
+        tracker = self._tracker_of(tr) if self._tracker_of is not None else None
+        return Sample(tr.stamp, pose7_to_matrix(tr.A), pose7_to_matrix(tr.B), pose7_to_matrix(tr.C), tracker)
 
     def _take_window(self) -> Sample:
         win = list(self._still)

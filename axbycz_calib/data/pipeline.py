@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -22,7 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
-from axbycz_calib.core.time_offset import calibrate_with_offset
+from axbycz_calib.core.time_offset import TRACKER_COLS, calibrate_with_offset
 from axbycz_calib.data import conventions
 from axbycz_calib.data.capture import CapturePolicy
 from axbycz_calib.data.msgs import PoseInput
@@ -41,6 +42,10 @@ QUAT_NORM_TOLERANCE = 0.01
 DROP_REASONS = ("malformed", "non_finite", "zero_quaternion", "non_unit_quaternion", "frame_id", "duplicate", "late")
 
 _INDEX = {"A": 0, "B": 1, "C": 2}
+#: issue 11: marks a sample from a moving triplet until its tracker window is attached.
+_PENDING = np.zeros((0, TRACKER_COLS))
+#: issue 11: the tracker window reaches this far (s) beyond +-max_time_offset.
+_WINDOW_MARGIN = 0.05
 _LO2 = (1.0 - QUAT_NORM_TOLERANCE) ** 2
 _HI2 = (1.0 + QUAT_NORM_TOLERANCE) ** 2
 _UNIT_LO, _UNIT_HI = 1.0 - 1e-12, 1.0 + 1e-12
@@ -80,12 +85,15 @@ class Pipeline:
         self._log = log
         self.settings = settings
         self.store = store if store is not None else SampleStore(None, settings.max_samples)
-        self._policy = CapturePolicy(log=log, motion_of=self._motion_of, **self._policy_args(settings))
-        self._offset = settings.time_offset  # issue 11: removed from the tracker's stamps
+        self._policy = CapturePolicy(log=log, tracker_of=self._tracker_of, **self._policy_args(settings))
+        # issue 11: the offset removed from the tracker's stamps, and the samples taken from a
+        # moving triplet that wait for the tracker poses after them (`_release`)
+        self._offset = settings.time_offset
+        self._waiting: deque[Sample] = deque()
         # A time jump clears the sync windows; the motion history is then meaningless too.
         self._sync = Synchronizer(
             settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance,
-            log=log, on_clear=self._policy.reset_motion,
+            log=log, on_clear=self._on_sync_clear,
         )
         self._sync_add = self._sync.add
         self._policy.set_last(self.store.last())
@@ -153,10 +161,40 @@ class Pipeline:
             self._msgs[i] += 1
             self._drops[i]["malformed"] += 1
 
-    def _motion_of(self, tr: Any) -> Any:
-        """Issue 11: the motion record of a sample taken from triplet `tr` (under the lock)."""
-        rec = self._sync.motion_at(tr.stamp, tr.B)
-        return None if rec is None else np.array(rec + [self._offset])
+    def _on_sync_clear(self) -> None:
+        # A time jump emptied the windows: the waiting samples are kept without theirs
+        # (static for the offset estimate) rather than lost.
+        while getattr(self, "_waiting", None):
+            self._keep(self._waiting.popleft()._replace(tracker=None, offset=self._offset))
+        self._policy.reset_motion()
+
+    def _tracker_of(self, tr: Any) -> Any:
+        """Issue 11: a sample taken from a moving triplet gets its tracker window later."""
+        return _PENDING
+
+    def _window_half(self) -> float:
+        # the window must hold the brackets of every offset the estimate may try
+        return self.settings.max_time_offset + _WINDOW_MARGIN
+
+    def _take(self, sample: Sample) -> Capture:
+        """Keep a captured sample, or (from a moving triplet) queue it for its tracker window."""
+        if sample.tracker is _PENDING:
+            self._waiting.append(sample)
+            return self._release(False) or Capture(True, reason="waiting for the tracker poses after it")
+        return self._keep(sample)
+
+    def _release(self, force: bool) -> Capture | None:
+        """Keep the waiting samples whose tracker window is complete (all when `force`): its
+        poses up to the sample's stamp + half the window can no longer change, so the live
+        node and a replay store the same window."""
+        half = self._window_half()
+        out = None
+        while self._waiting and (force or self._sync.tracker_final(self._waiting[0].stamp + half)):
+            smp = self._waiting.popleft()
+            rows = self._sync.tracker_window(smp.stamp, half)
+            win = np.array([(tau, *p) for tau, p in rows], dtype=float).reshape(-1, TRACKER_COLS)
+            out = self._keep(smp._replace(tracker=win if len(win) >= 2 else None, offset=self._offset))
+        return out
 
     def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
         if i == 1 and self._offset:
@@ -228,7 +266,9 @@ class Pipeline:
             for tr in trips:
                 sample = self._policy.add(tr)
                 if sample is not None:
-                    self._keep(sample)
+                    self._take(sample)
+            if self._waiting:
+                self._release(False)
 
     def _keep(self, sample: Sample) -> Capture:
         """Store a captured sample (under the lock); `ok` when it counts."""
@@ -259,7 +299,8 @@ class Pipeline:
             for tr in self._sync.flush():
                 sample = self._policy.add(tr)
                 if sample is not None:
-                    self._keep(sample)
+                    self._take(sample)
+            self._release(True)
 
     def capture(self) -> Capture:
         """Capture now (manual mode; works in every mode). Not `ok`, with the reason, when
@@ -273,7 +314,12 @@ class Pipeline:
                           f"{self._sync.latest - latest.stamp:.1f} s old (is one stream missing?)")
             else:
                 sample = self._policy.capture_now()
-                return self._keep(sample) if sample is not None else Capture(False, reason="nothing to capture")
+                if sample is None:
+                    return Capture(False, reason="nothing to capture")
+                if sample.tracker is _PENDING:  # on request: the tracker window there is now
+                    self._waiting.append(sample)
+                    return self._release(True) or Capture(False, reason="nothing to capture")
+                return self._keep(sample)
             self._emit("warn", reason)
             return Capture(False, reason=reason)
 
@@ -338,6 +384,7 @@ class Pipeline:
         """Forget every sample (the file is moved to .bak), window and counter."""
         with self._lock:
             self.store.clear()
+            self._waiting.clear()
             self._sync.reset()
             self._policy.reset()
             self._zero_counters()
@@ -376,7 +423,7 @@ class Pipeline:
         ransac_options = ransac_kwargs(s) if kwargs["robust"] else None
         try:
             result = calibrate_with_offset(
-                smp.A, smp.B, smp.C, smp.motion, time_offset=s.time_offset,
+                smp.A, smp.B, smp.C, smp.tracker, smp.offsets, time_offset=s.time_offset,
                 estimate_offset=s.estimate_time_offset, max_offset=s.max_time_offset,
                 **kwargs, ransac_options=ransac_options,
             )

@@ -14,11 +14,12 @@ File format (docs/PIPELINE.md), UTF-8 JSON lines::
 
 A, B, C are the 4x4 row-major homogeneous transforms T_parent_child (metres): A sensor
 base -> hand, B tracker -> marker, C marker base -> flange; stamp in s (the tracker's
-stamps with `time_offset` removed). Optional (issue 11; older files without it load):
-``"motion"``, the 17 floats of the tracker's motion record at the sample
-(`core.time_offset`: rates, their 1-sigma, the time offset already removed), written for
-samples taken from a moving triplet, so a resume or an offline solve sees what the live
-one saw.
+stamps with `time_offset` removed). Optional (issue 11; files without them load, and
+readers that do not know them ignore them): ``"tracker"``, the raw tracker poses around a
+sample taken while moving, rows [tau, x, y, z, qx, qy, qz, qw] with tau = their stamp -
+the sample's stamp (`core.time_offset`); ``"time_offset"``, the offset d (s) removed from
+the tracker's stamps when the sample was formed. So a resume or an offline solve
+estimates the offset from exactly what the live one had.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError
-from axbycz_calib.core.time_offset import MOTION_COLS
+from axbycz_calib.core.time_offset import TRACKER_COLS, stack_windows
 
 __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "FORMAT", "VERSION"]
 
@@ -45,35 +46,42 @@ _LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B t
 
 
 class Sample(NamedTuple):
-    """One calibration sample: the three poses (4x4 float64), its time (s) and, when taken
-    while moving, the tracker's motion record (`MOTION_COLS` floats, issue 11)."""
+    """One calibration sample: the three poses (4x4 float64) and its time (s); issue 11:
+    when taken while moving, the tracker window around it ((k, TRACKER_COLS) or None) and
+    the time offset removed from the tracker's stamps (s)."""
 
     stamp: float
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
-    motion: np.ndarray | None = None
+    tracker: np.ndarray | None = None
+    offset: float = 0.0
 
 
 class Samples(NamedTuple):
-    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,), motion (m, MOTION_COLS) with
-    NaN rows for samples without one (None: no sample has one). Copies, safe to keep."""
+    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,); issue 11: tracker windows
+    (m, K, TRACKER_COLS) NaN-padded (None: no sample has one) and the offsets (m,) removed
+    from the tracker's stamps (None: all 0). Copies, safe to keep."""
 
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     stamps: np.ndarray
-    motion: np.ndarray | None = None
+    tracker: np.ndarray | None = None
+    offsets: np.ndarray | None = None
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.stamps.shape[0])
 
     def sample(self, i: int) -> Sample:
         """Sample `i` (views of the arrays)."""
-        mo = None
-        if self.motion is not None and np.all(np.isfinite(self.motion[i])):
-            mo = self.motion[i]
-        return Sample(float(self.stamps[i]), self.A[i], self.B[i], self.C[i], mo)
+        win = None
+        if self.tracker is not None:
+            rows = self.tracker[i]
+            win = rows[np.isfinite(rows[:, 0])]
+            win = win if win.shape[0] else None
+        off = 0.0 if self.offsets is None else float(self.offsets[i])
+        return Sample(float(self.stamps[i]), self.A[i], self.B[i], self.C[i], win, off)
 
 
 def _record_line(index: int, s: Sample) -> bytes:
@@ -85,8 +93,10 @@ def _record_line(index: int, s: Sample) -> bytes:
         "B": np.asarray(s.B, dtype=np.float64).tolist(),
         "C": np.asarray(s.C, dtype=np.float64).tolist(),
     }
-    if s.motion is not None and np.all(np.isfinite(s.motion)):
-        rec["motion"] = np.asarray(s.motion, dtype=np.float64).tolist()
+    if s.offset:
+        rec["time_offset"] = float(s.offset)
+    if s.tracker is not None and len(s.tracker):
+        rec["tracker"] = np.asarray(s.tracker, dtype=np.float64).tolist()
     return (json.dumps(rec, allow_nan=False, separators=(", ", ": ")) + "\n").encode("utf-8")
 
 
@@ -113,15 +123,19 @@ def _parse_record(line: bytes, where: str) -> Sample:
         if not np.isfinite(M).all():
             raise CalibrationError(f"{where}: '{key}' contains NaN or inf")
         mats.append(M)
-    motion = None
-    if rec.get("motion") is not None:
+    offset = rec.get("time_offset", 0.0)
+    if not isinstance(offset, (int, float)) or isinstance(offset, bool) or not math.isfinite(offset):
+        raise CalibrationError(f"{where}: 'time_offset' must be a finite number, got {offset!r}")
+    tracker = None
+    if rec.get("tracker") is not None:
         try:
-            motion = np.array(rec["motion"], dtype=np.float64)
+            tracker = np.array(rec["tracker"], dtype=np.float64)
         except (TypeError, ValueError):
-            raise CalibrationError(f"{where}: 'motion' is not a list of numbers") from None
-        if motion.shape != (MOTION_COLS,) or not np.isfinite(motion).all():
-            raise CalibrationError(f"{where}: 'motion' must be {MOTION_COLS} finite numbers, got shape {motion.shape}")
-    return Sample(float(stamp), mats[0], mats[1], mats[2], motion)
+            raise CalibrationError(f"{where}: 'tracker' is not a list of rows of numbers") from None
+        if tracker.ndim != 2 or tracker.shape[1] != TRACKER_COLS or not np.isfinite(tracker).all():
+            raise CalibrationError(
+                f"{where}: 'tracker' must be rows of {TRACKER_COLS} finite numbers, got shape {tracker.shape}")
+    return Sample(float(stamp), mats[0], mats[1], mats[2], tracker, float(offset))
 
 
 def _read(path: str) -> tuple[list[Sample], int, list[str]]:
@@ -191,14 +205,21 @@ def _stack(samples: Iterable[Sample]) -> Samples:
     samples = list(samples)
     if not samples:
         e = np.zeros((0, 4, 4))
-        return Samples(e, e.copy(), e.copy(), np.zeros(0), np.zeros((0, MOTION_COLS)))
+        return Samples(e, e.copy(), e.copy(), np.zeros(0))
     return Samples(
         np.stack([s.A for s in samples]),
         np.stack([s.B for s in samples]),
         np.stack([s.C for s in samples]),
         np.array([s.stamp for s in samples], dtype=np.float64),
-        np.stack([np.full(MOTION_COLS, np.nan) if s.motion is None else s.motion for s in samples]),
+        *_extras([s.tracker for s in samples], [s.offset for s in samples]),
     )
+
+
+def _extras(windows: list, offsets: list) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Issue 11: (stacked tracker windows or None, offsets or None) of a sample list."""
+    tracker = stack_windows(windows) if any(w is not None for w in windows) else None
+    offs = np.array(offsets, dtype=np.float64) if any(offsets) else None
+    return tracker, offs
 
 
 class SampleStore:
@@ -226,7 +247,8 @@ class SampleStore:
         self._B = np.zeros((0, 4, 4))
         self._C = np.zeros((0, 4, 4))
         self._stamps = np.zeros(0)
-        self._motion = np.zeros((0, MOTION_COLS))
+        self._tracker: list[np.ndarray | None] = []  # issue 11, per sample
+        self._offsets: list[float] = []
         self._n = 0
         self._f = None
         if self.path is None:
@@ -308,14 +330,13 @@ class SampleStore:
             st = np.zeros(cap)
             st[:n] = self._stamps[:n]
             self._stamps = st
-            mo = np.full((cap, MOTION_COLS), np.nan)
-            mo[:n] = self._motion[:n]
-            self._motion = mo
         self._A[n] = s.A
         self._B[n] = s.B
         self._C[n] = s.C
         self._stamps[n] = s.stamp
-        self._motion[n] = np.nan if s.motion is None else s.motion
+        del self._tracker[n:], self._offsets[n:]
+        self._tracker.append(None if s.tracker is None else np.asarray(s.tracker, float))
+        self._offsets.append(float(s.offset))
         self._n = n + 1
 
     # --- public -------------------------------------------------------------------------
@@ -343,9 +364,8 @@ class SampleStore:
                 os.fsync(self._f.fileno())
             except OSError as exc:
                 raise CalibrationError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
-        mo = None if sample.motion is None else np.asarray(sample.motion, float)
         self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float),
-                         np.asarray(sample.C, float), mo))
+                         np.asarray(sample.C, float), sample.tracker, float(sample.offset)))
         return index
 
     def extend(self, samples: Samples) -> int:
@@ -362,14 +382,15 @@ class SampleStore:
         if not self._n:
             return None
         i = self._n - 1
-        mo = self._motion[i].copy() if np.all(np.isfinite(self._motion[i])) else None
-        return Sample(float(self._stamps[i]), self._A[i].copy(), self._B[i].copy(), self._C[i].copy(), mo)
+        win = self._tracker[i]
+        return Sample(float(self._stamps[i]), self._A[i].copy(), self._B[i].copy(), self._C[i].copy(),
+                      None if win is None else win.copy(), self._offsets[i])
 
     def samples(self) -> Samples:
         """Every sample, copied."""
         n = self._n
         return Samples(self._A[:n].copy(), self._B[:n].copy(), self._C[:n].copy(), self._stamps[:n].copy(),
-                       self._motion[:n].copy())
+                       *_extras(self._tracker[:n], self._offsets[:n]))
 
     def clear(self) -> None:
         """Forget every sample; the file is moved to <path>.bak and started afresh."""

@@ -27,11 +27,7 @@ from bisect import bisect_left, insort
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-import numpy as np
-
-from axbycz_calib.core.lie import log_so3, matrix_from_quat_xyzw
-
-__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "motion_fit", "JUMP_BACK", "HORIZON", "MOTION_WINDOW"]
+__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "JUMP_BACK", "HORIZON"]
 
 Pose7 = tuple  # (x, y, z, qx, qy, qz, qw)
 
@@ -46,10 +42,7 @@ HORIZON = 3.0
 #: is 2.4 s of stamps (seen in CI with 1.0). A stopped stream is reported this late.
 WAIT = 5.0
 MAX_WINDOW = 8192
-#: issue 11: a sample's tracker motion is fitted to the tracker poses of the last this many
-#: s up to its stamp (only those: which of them exist is final when the triplet forms).
-MOTION_WINDOW = 0.25
-MOTION_MIN_POSES = 5
+
 MAX_PENDING = 4096
 
 _NAMES = ("A", "B", "C")
@@ -93,41 +86,6 @@ def interpolate_pose(u: float, p0: Sequence[float], p1: Sequence[float]) -> Pose
         x0 + u * (x1 - x0), y0 + u * (y1 - y0), z0 + u * (z1 - z0),
         qa / n, qb / n, qc / n, qd / n,
     )
-
-
-def motion_fit(stamps: Sequence[float], poses: Sequence[Pose7], t: float, ref: Pose7) -> list[float] | None:
-    """Issue 11: the tracker's motion at `t` from its poses (stamps, 7-tuples) around it.
-
-    Least squares of a quadratic c0 + c1 tau + c2 tau^2 (tau = stamp - t) to the rotation
-    vectors log(R_ref^T R_k) and to the translations t_k - t_ref, `ref` the sample's own
-    tracker pose; returns the 16 leading columns of a `core.time_offset` motion record:
-    w = c1 (body rate, rad/s), v (m/s), q_w = c2, q_v, then the 1-sigma per axis of w, v,
-    q_w, q_v from the fit's residual scatter (the interpolation's own uncertainty).
-    None with fewer than `MOTION_MIN_POSES` poses. Runs once per captured sample (numpy).
-    """
-    n = len(stamps)
-    if n < MOTION_MIN_POSES:
-        return None
-    tau = np.asarray(stamps, dtype=float) - t
-    P = np.asarray(poses, dtype=float)
-    R0 = matrix_from_quat_xyzw(np.asarray(ref[3:7], dtype=float))
-    phi = log_so3(R0.T @ matrix_from_quat_xyzw(P[:, 3:7]))
-    D = np.stack([np.ones(n), tau, tau * tau], axis=1)
-    G = np.linalg.inv(D.T @ D)
-    out: list[float] = []
-    sig: list[float] = []
-    coefs = []
-    for Y in (phi, P[:, :3] - np.asarray(ref[:3], dtype=float)):
-        c = G @ (D.T @ Y)  # (3, 3): rows c0, c1, c2
-        res = Y - D @ c
-        s2 = float(np.sum(res * res)) / (3.0 * (n - 3))
-        coefs.append(c)
-        sig.append(math.sqrt(s2 * G[1, 1]))
-        sig.append(math.sqrt(s2 * G[2, 2]))
-    for row in (1, 2):
-        for c in coefs:
-            out.extend(float(x) for x in c[row])
-    return out + [sig[0], sig[2], sig[1], sig[3]]
 
 
 class Synchronizer:
@@ -219,16 +177,25 @@ class Synchronizer:
     def pending(self) -> int:
         return len(self._pending_t)
 
-    def motion_at(self, t: float, ref: Pose7) -> list[float] | None:
-        """Issue 11: `motion_fit` of the tracker (B) poses in [t - MOTION_WINDOW, t] (and the
-        first one after t when the tracker is not the reference: the end of the bracket its
-        pose at t was interpolated in), `ref` the sample's tracker pose at t."""
+    def tracker_window(self, t: float, half: float) -> list[tuple[float, Pose7]]:
+        """Issue 11: the tracker (B) poses stamped in [t - half, t + half], as (stamp - t,
+        pose): the brackets a time-offset estimate interpolates the tracker in."""
         ts = self._t[1]
-        lo = bisect_left(ts, t - MOTION_WINDOW - 1e-9)
-        hi = bisect_left(ts, t)
-        if hi < len(ts) and (ts[hi] == t or self.ref != 1):
+        lo = bisect_left(ts, t - half)
+        hi = bisect_left(ts, t + half)
+        if hi < len(ts) and ts[hi] == t + half:
             hi += 1
-        return motion_fit(ts[lo:hi], self._p[1][lo:hi], t, ref)
+        ps = self._p[1]
+        return [(ts[k] - t, ps[k]) for k in range(lo, hi)]
+
+    def tracker_final(self, t: float) -> bool:
+        """Issue 11: can no tracker pose stamped at or before t still arrive? With the tracker
+        as reference, once t is decided (a later pose comes late); otherwise once the tracker
+        stream reached t (an out-of-order pose behind it is then not expected)."""
+        if self.ref == 1:
+            return self.last_emitted >= t
+        ts = self._t[1]
+        return bool(ts) and ts[-1] >= t
 
     # --- intake -------------------------------------------------------------------------
     def add(self, i: int, stamp: float, pose: Pose7) -> Sequence[Triplet]:
