@@ -112,3 +112,126 @@ def test_windows_of_wrong_shape_are_refused():
         calibrate_with_offset(A, B, C, W[:, :, :5], d, estimate_offset=True)
     with pytest.raises(InputError, match="tracker offsets"):
         calibrate_with_offset(A, B, C, W, d[:3], estimate_offset=True)
+
+
+# --- parameters ----------------------------------------------------------------------------
+
+def test_bad_values_of_the_offset_parameters_are_refused_with_their_reason():
+    from axbycz_calib.core.errors import CalibrationError
+    from axbycz_calib.data.params import Settings, check_change
+
+    s = Settings.from_params({})
+    assert (s.time_offset, s.estimate_time_offset, s.max_time_offset) == (0.0, False, 0.2)
+    with pytest.raises(CalibrationError, match=r"'time_offset' must be in \[-1, 1\], got 5.0"):
+        Settings.from_params({"time_offset": 5.0})
+    assert check_change(s, {"max_time_offset": 0.0}) == "'max_time_offset' must be in [0.001, 0.5], got 0.0"
+    assert "must be finite" in check_change(s, {"max_time_offset": float("nan")})
+    assert "must be a boolean" in check_change(s, {"estimate_time_offset": "yes"})
+    assert "cannot change while the node runs" in check_change(s, {"time_offset": 0.01})
+    assert check_change(s, {"estimate_time_offset": True}) is None
+    why = check_change(s, {"estimate_time_offset": True, "method": "paper"})
+    assert "estimate_time_offset needs method 'joint'" in why
+    with pytest.raises(CalibrationError, match="estimate_time_offset needs method 'joint'"):
+        Settings.from_params({"estimate_time_offset": True, "method": "paper"})
+
+
+# --- the data path: simulated comanipulation through the pipeline -----------------------
+
+def _feed(pl, settings, streams):
+    from axbycz_calib.sim.streams import merge_order
+
+    _, sid, idx = merge_order(streams)
+    for i, j in zip(sid, idx):
+        key = "ABC"[i]
+        a = streams[key]
+        pl.add_pose(key, (a.stamp_ns[j] * 1e-9 + settings.start_time, settings.frame_id(key),
+                          tuple(a.position[j]), tuple(a.quaternion[j])))
+
+
+def _comanipulation(delta: float, seed: int = 4, duration: float = 25.0):
+    from axbycz_calib.sim.settings import StreamSettings
+    from axbycz_calib.sim.streams import generate
+
+    s = StreamSettings(configurations=60, scenario="comanipulation", duration=duration, noise=None,
+                       robot_jitter_rot=0.0, robot_jitter_trans=0.0, tracker_jitter_rot=0.0,
+                       tracker_jitter_trans=0.0, time_offset=delta, seed=seed)
+    return s, generate(s)[1]
+
+
+def test_continuous_capture_while_moving_estimates_the_offset_and_resume_gives_the_same(tmp_path):
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.pipeline import Pipeline
+    from axbycz_calib.data.store import SampleStore, read_samples_file
+
+    delta = 0.047
+    sim, streams = _comanipulation(delta)
+    path = tmp_path / "s.jsonl"
+    params = {"capture_mode": "continuous", "estimate_time_offset": True, "samples_file": str(path),
+              "check_conventions": False, "time_offset": 0.01}
+    st = Settings.from_params(params)
+    pl = Pipeline(st, SampleStore(path, st.max_samples))
+    _feed(pl, sim, streams)
+    first = pl.solve().result
+    again = pl.solve().result  # ~/calibrate again and again: the same samples, the same answer
+    assert again.time_offset.value == first.time_offset.value
+    smp = pl.samples()
+    assert len(smp) > 40 and smp.tracker is not None and np.all(smp.offsets == 0.01)
+    # every window spans the offsets the estimate may try (+-max_time_offset around 10 ms)
+    assert np.nanmax(smp.tracker[:, :, 0], axis=1).min() > 0.2 and np.nanmin(smp.tracker[:, :, 0]) < -0.2
+    to = first.time_offset
+    assert to.estimated and abs(to.value - delta) < 1e-5, to
+    for T, T0 in zip((first.X, first.Y, first.Z), sim.truth):
+        er, et = pose_error(T, T0)
+        assert er < 1e-4 and et < 1e-4  # noise-free streams: interpolation of 250 Hz robots only
+    # the samples file holds all of it: a resumed pipeline (and an offline solve) agree bit for bit
+    pl.store.close()
+    back = read_samples_file(path)
+    assert back.tracker.shape == smp.tracker.shape and np.array_equal(back.tracker, smp.tracker, equal_nan=True)
+    pl2 = Pipeline(st, SampleStore(path, st.max_samples, resume=True))
+    res2 = pl2.solve().result
+    pl2.store.close()
+    assert res2.time_offset.value == to.value and np.array_equal(res2.X, first.X)
+    # the same recording with the offset removed at the source, estimation off
+    sim0, streams0 = _comanipulation(0.0)
+    st0 = Settings.from_params({**params, "estimate_time_offset": False, "time_offset": 0.0, "samples_file": ""})
+    pl0 = Pipeline(st0)
+    _feed(pl0, sim0, streams0)
+    r0 = pl0.solve().result
+    assert r0.time_offset.value == 0.0 and r0.time_offset.sigma is None
+    assert pose_error(r0.X, sim.truth[0])[0] < 1e-4
+
+
+def test_auto_mode_samples_are_static_the_offset_stays_given():
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.pipeline import Pipeline
+    from axbycz_calib.sim.settings import StreamSettings
+    from axbycz_calib.sim.streams import generate
+
+    sim = StreamSettings(configurations=14, noise=None, time_offset=0.03, seed=2)
+    streams = generate(sim)[1]
+    st = Settings.from_params({"estimate_time_offset": True, "time_offset": 0.02, "samples_file": ""})
+    pl = Pipeline(st)
+    _feed(pl, sim, streams)
+    res = pl.solve().result
+    assert pl.samples().tracker is None  # still-window averages carry no window
+    to = res.time_offset
+    assert to.value == 0.02 and not to.estimated and not to.observable and "unobservable" in to.note
+
+
+def test_result_file_and_summary_line_give_the_offset_with_its_sigma(tmp_path):
+    from axbycz_calib.io import result as R
+    from axbycz_calib.io.result_text import summary_line
+
+    A, B, C, W, d, _ = _moving_data(40, 0.0325)
+    res = calibrate_with_offset(A, B, C, W, d, estimate_offset=True)
+    rec = R.from_calibration(res)
+    line = summary_line(rec)
+    assert "tracker time offset 32.50 +- " in line and "ms (1-sigma; tracker stamps late by it)" in line
+    path = R.write_result(tmp_path / "r.yaml", rec)
+    doc = R.to_dict(R.read_result(path))
+    to = doc["time_offset"]
+    assert abs(to["value_ms"] - 32.5) < 1e-3 and to["sigma_ms"] >= 0 and to["estimated"] and to["observable"]
+    assert "measured at t - delta" in to["convention"]
+    bad = dict(doc, time_offset={"value_ms": "soon"})
+    with pytest.raises(InputError, match="time_offset needs value_ms"):
+        R.from_dict(bad, "r.yaml")
