@@ -20,10 +20,12 @@ from axbycz_calib.core.lie import make_pose
 from axbycz_calib.data.params import load_params_file
 from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewLimits
 from axbycz_calib.sim.settings import (
+    COMANIPULATION_OFFSET,
     DEFAULT_FRAMES,
     DEFAULT_TOPICS,
     SCENARIOS,
     StreamSettings,
+    comanipulation_offset,
     messages_per_configuration,
 )
 from axbycz_calib.sim.truth import load_truth, truth_path_for
@@ -33,8 +35,6 @@ __all__ = ["PROG", "build_parser", "check_outputs", "say", "settings_from_args",
 PROG = "axbycz_simulate"
 _DEG = math.pi / 180.0
 _MM = 1e-3
-#: issue 11: the comanipulation scenario draws its tracker time offset in +- this (s).
-COMANIPULATION_OFFSET = 0.08
 
 
 class _Parser(argparse.ArgumentParser):
@@ -305,8 +305,7 @@ def _time_offset(args: argparse.Namespace) -> float:
         return float(args.time_offset)
     if args.scenario != "comanipulation":
         return 0.0
-    rng = np.random.default_rng([int(args.seed or 0), 11])
-    return float(rng.uniform(-COMANIPULATION_OFFSET, COMANIPULATION_OFFSET))
+    return comanipulation_offset(int(args.seed or 0))
 
 
 def settings_from_args(args: argparse.Namespace) -> StreamSettings:

@@ -25,6 +25,8 @@ from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewL
 __all__ = [
     "STREAMS",
     "SCENARIOS",
+    "COMANIPULATION_OFFSET",
+    "comanipulation_offset",
     "DEFAULT_TOPICS",
     "DEFAULT_FRAMES",
     "StreamSettings",
@@ -35,6 +37,15 @@ __all__ = [
 STREAMS = ("A", "B", "C")
 #: Timelines of the simulator (issue 11 added comanipulation).
 SCENARIOS = ("dwell", "comanipulation")
+#: The comanipulation scenario's tracker time offset is drawn in +- this (s), issue 11.
+COMANIPULATION_OFFSET = 0.08
+
+
+def comanipulation_offset(seed: int) -> float:
+    """The tracker time offset (s; stamps late by it) the comanipulation scenario draws for a
+    seed when none is given: uniform in +-COMANIPULATION_OFFSET."""
+    rng = np.random.default_rng([int(seed), 11])
+    return float(rng.uniform(-COMANIPULATION_OFFSET, COMANIPULATION_OFFSET))
 
 _DEG = math.pi / 180.0
 _MM = 1e-3
