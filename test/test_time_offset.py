@@ -235,3 +235,18 @@ def test_result_file_and_summary_line_give_the_offset_with_its_sigma(tmp_path):
     bad = dict(doc, time_offset={"value_ms": "soon"})
     with pytest.raises(InputError, match="time_offset needs value_ms"):
         R.from_dict(bad, "r.yaml")
+
+
+def test_report_plots_the_cost_against_the_offset(tmp_path):
+    pytest.importorskip("matplotlib")
+    from axbycz_calib.io import result as R
+    from axbycz_calib.io.report import write_report
+
+    A, B, C, W, d, _ = _moving_data(40, -0.021)
+    res = calibrate_with_offset(A, B, C, W, d, estimate_offset=True)
+    plain = calibrate_with_offset(A, B, C, W, d)
+    big = write_report(tmp_path / "r.png", A, B, C, res, record=R.from_calibration(res))
+    small = write_report(tmp_path / "p.png", A, B, C, plain, record=R.from_calibration(plain))
+    from PIL import Image
+
+    assert Image.open(big).size[1] > Image.open(small).size[1]  # the extra panel

@@ -12,7 +12,9 @@ never asserted. Each trial draws its data from its own seed (seed, section, m, l
 trial), so methods are compared on identical data and a run is reproducible.
 
 Sections (``--sections``, default all): table5, curves, convergence, crb, timing, ransac,
-nao (`apps.bench_paper`, `apps.bench_practice`; the trial loop and the configuration are `apps.bench_trials`).
+nao (`apps.bench_paper`, `apps.bench_practice`; the trial loop and the configuration are
+`apps.bench_trials`), offset (issue 11: comanipulation with the tracker's time offset
+estimated, `apps.bench_offset`).
 The real-data section reads ../shared/data/nao (GPL data: read at run time only, never
 copied) and is skipped with a note when the folder is missing.
 """
@@ -31,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from axbycz_calib.apps import bench_offset as O
 from axbycz_calib.apps import bench_paper as P
 from axbycz_calib.apps import bench_practice as Q
 from axbycz_calib.apps.bench_trials import NAO_DIR, SECTIONS, Config, _log
@@ -67,6 +70,7 @@ _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
     "timing": lambda cfg, cache, out: Q.section_timing(cfg, out),
     "ransac": lambda cfg, cache, out: Q.section_ransac(cfg),
     "nao": lambda cfg, cache, out: Q.section_nao(cfg),
+    "offset": O.section_offset,  # issue 11
 }
 
 

@@ -7,6 +7,11 @@ axis hemisphere, and the angles between the two robots' motion axes (Lemma 5). C
 relative rotations make the problem unsolvable (Lemmas 1-4, Remark 1): a cloud of axes
 spread over the disc means well-conditioned data, axes on one spot mean the robot only
 turned about one axis.
+
+Issue 11: when the tracker's time offset was estimated, a last panel plots the cost of the
+joint fit against the offset delta (the coarse profile, X, Y, Z re-fitted at each delta;
+stamps late by delta: a tracker pose stamped t was measured at t - delta), the estimate
+and its 1-sigma marked.
 """
 
 from __future__ import annotations
@@ -194,6 +199,23 @@ def _hist_panel(ax: Any, values: np.ndarray, inliers: np.ndarray, unit: str, tit
     ax.grid(alpha=0.3)
 
 
+def _offset_panel(ax: Any, to: Any) -> None:
+    """Issue 11: the profile cost against the time offset, the estimate +- 1-sigma."""
+    grid = np.asarray(to.grid, dtype=float) * 1e3
+    cost = np.asarray(to.cost, dtype=float)
+    ok = np.isfinite(cost)
+    ax.plot(grid[ok], cost[ok], "o-", color=_INLIER, ms=4, label="cost, X Y Z re-fitted")
+    ax.axvline(to.value * 1e3, color=_OUTLIER, lw=1.2, label=f"estimate {to.value * 1e3:.2f} ms")
+    if to.sigma is not None:
+        ax.axvspan((to.value - to.sigma) * 1e3, (to.value + to.sigma) * 1e3, color=_OUTLIER, alpha=0.25,
+                   label=f"1-sigma {to.sigma * 1e3:.2f} ms")
+    ax.set_yscale("log")
+    ax.set_xlabel("tracker time offset delta [ms] (stamps late by delta)")
+    ax.set_ylabel("weighted cost")
+    ax.set_title("cost against the tracker's time offset")
+    ax.legend(fontsize=8)
+
+
 def _summary_lines(record: Any, extra: Sequence[str]) -> list[str]:
     lines = []
     if record is not None:
@@ -221,6 +243,10 @@ def _summary_lines(record: Any, extra: Sequence[str]) -> list[str]:
             lines.append(f"   rpy [deg] {rpy[0]:8.3f} {rpy[1]:8.3f} {rpy[2]:8.3f}")
             if sig:
                 lines.append("  " + sig)
+        to = getattr(record, "time_offset", None)
+        if to:
+            sig = f" +- {to['sigma'] * 1e3:.3f} ms (1-sigma)" if to.get("sigma") is not None else " (given)"
+            lines += ["", f"tracker time offset {to['value'] * 1e3:.3f} ms{sig}"]
         if record.convention_warning:
             lines += ["", "WARNING: " + record.convention_warning]
     lines += list(extra)
@@ -275,9 +301,15 @@ def write_report(
     trans = np.asarray(result.translation_residuals, dtype=float) * 1000.0
     inl = np.asarray(getattr(result, "inliers", np.ones(rot.shape, bool)), dtype=bool)
 
-    fig = Figure(figsize=(15, 12.5), dpi=100)
+    to = getattr(result, "time_offset", None)
+    profile = to is not None and to.grid is not None and to.cost is not None
+    fig = Figure(figsize=(15, 16.5 if profile else 12.5), dpi=100)
     FigureCanvasAgg(fig)
-    gs = fig.add_gridspec(3, 3, height_ratios=[1, 1, 1.25], hspace=0.42, wspace=0.28)
+    if profile:
+        gs = fig.add_gridspec(4, 3, height_ratios=[1, 1, 1.25, 1], hspace=0.42, wspace=0.28)
+        _offset_panel(fig.add_subplot(gs[3, 0:2]), to)
+    else:
+        gs = fig.add_gridspec(3, 3, height_ratios=[1, 1, 1.25], hspace=0.42, wspace=0.28)
     fig.suptitle(title, fontsize=14)
     _residual_panel(fig.add_subplot(gs[0, 0]), rot, inl, "deg", "rotation residual per sample")
     _residual_panel(fig.add_subplot(gs[0, 1]), trans, inl, "mm", "translation residual per sample")
