@@ -215,7 +215,8 @@ def _same_samples(a: Any, b: Any) -> bool:
     return True
 
 
-def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print) -> tuple[dict[str, Any], str]:
+def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print,
+               keep: Path | None = None) -> tuple[dict[str, Any], str]:
     """The first n recordings through the live node: `axbycz_simulate --live --clock
     --scenario comanipulation` publishing (real rclpy over DDS, a ROS domain of its own) to
     the calibration node (continuous, estimate_time_offset), ~/calibrate called after the
@@ -226,12 +227,15 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     rows = []
     with RosClient("bench_offset") as client, tempfile.TemporaryDirectory(prefix="bench_offset_") as tmpdir:
+        if keep is not None:
+            tmpdir = str(keep)
         for r in range(n):
             sd = seed + r
             tmp = Path(tmpdir) / f"rec{sd}"
             tmp.mkdir()
             params = {**settings_for("estimated").as_params(), "samples_file": str(tmp / "live.jsonl"),
-                      "output_file": str(tmp / "live.yaml"), "use_sim_time": True, "publish_tf": False}
+                      "output_file": str(tmp / "live.yaml"), "use_sim_time": True, "publish_tf": False,
+                      "qos_depth": 5000}  # a shared machine: no message lost behind a slow moment
             pfile = write_params_file(tmp / "node.yaml", params)
             node = start_node(pfile, tmp / "node.log", env, cwd=tmp)
             row: dict[str, Any] = {"seed": sd}
@@ -240,13 +244,15 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
                 sim = Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock",
                             "--rate", str(rate), "--scenario", "comanipulation", "--duration", str(duration),
                             "--configurations", str(int(duration) + 10), "--seed", str(sd),
-                            "--record", str(tmp / "live.mcap"), "--wait-subscribers", "1", "--quiet"],
+                            "--record", str(tmp / "live.mcap"), "--wait-subscribers", "1", "--qos-depth", "5000",
+                            "--quiet"],
                            tmp / "sim.log", env, cwd=tmp, name="sim")
                 t0 = time.monotonic()
                 while sim.p.poll() is None and time.monotonic() < t0 + 10 * duration / rate + 120:
                     client.spin(0.2)
                 if sim.wait(10) != 0:
                     raise RuntimeError(f"simulator failed: {sim.tail()}")
+                client.spin(2.0)  # the node may still be working through its queue
                 ok, message = client.call("/axbycz_calibration/calibrate", timeout=300)
                 row["answer"] = message
                 row["ok"] = bool(ok)
@@ -258,36 +264,41 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
                  "--output", str(tmp / "offline.yaml")],
                 capture_output=True, text=True, env=env, timeout=600)
             row["offline_rc"] = off.returncode
-            sim_s, streams = recording(sd, duration, "estimated")
-            pl = Pipeline(settings_for("estimated"))
-            feed(pl, sim_s, streams)
-            mine = pl.samples()
+            # the in-process pipeline on the same recording (its stamps start at another epoch
+            # than the live run's wall clock: equal up to rounding, not bit for bit)
+            mine = solve_way(sd, duration, "estimated")
             live_s = read_samples_file(tmp / "live.jsonl")
-            row["samples"] = (len(live_s), len(mine))
-            row["live_equals_in_process_samples"] = _same_samples(live_s, mine)
+            row["samples"] = (len(live_s), len(read_samples_file(tmp / "offline.jsonl")), mine["samples"])
             if row.get("ok") and off.returncode == 0:
                 lr, orr = R.read_result(tmp / "live.yaml"), R.read_result(tmp / "offline.yaml")
                 row["live_equals_offline"] = (
-                    lr.time_offset == orr.time_offset
+                    _same_samples(live_s, read_samples_file(tmp / "offline.jsonl"))
+                    and lr.time_offset == orr.time_offset
                     and all(np.array_equal(lr.transforms[k].matrix, orr.transforms[k].matrix) for k in _KEYS))
+                if "delta" in mine and lr.time_offset:
+                    row["delta_live_minus_in_process_ms"] = 1e3 * (lr.time_offset["value"] - mine["delta"])
                 lt = lr.time_offset or {}
                 row["delta_live_ms"] = 1e3 * lt["value"] if "value" in lt else None
                 row["sigma_live_ms"] = 1e3 * lt["sigma"] if lt.get("sigma") is not None else None
-                row["true_delta_ms"] = 1e3 * sim_s.time_offset
+                row["true_delta_ms"] = 1e3 * comanipulation_offset(sd)
             rows.append(row)
             log(f"[offset live] recording {r + 1}/{n}: {row}")
-    same = sum(bool(r.get("live_equals_offline")) and bool(r.get("live_equals_in_process_samples")) for r in rows)
-    md = [f"Live node (`axbycz_simulate --live --clock --rate {rate:g}` -> calibration node, real rclpy over DDS): "
-          f"{same} of {n} recordings gave a ~/calibrate answer identical (bit for bit: delta, X, Y, Z) to the "
-          "offline replay of the recorded bag, from samples identical to the in-process pipeline's.", "",
-          "| seed | samples live / in-process | identical | delta true ms | delta live ms (1-sigma) |",
-          "| --- | --- | --- | --- | --- |"]
+    same = sum(bool(r.get("live_equals_offline")) for r in rows)
+    md = [f"Live node (`axbycz_simulate --live --clock --rate {rate:g} --scenario comanipulation` -> calibration "
+          "node, continuous + estimate_time_offset, real rclpy over DDS): "
+          f"{same} of {n} recordings gave samples and a ~/calibrate answer identical bit for bit (samples file, "
+          "delta, X, Y, Z) to `axbycz_offline` replaying the recorded bag.", "",
+          "| seed | samples live / offline / in-process | live = offline | delta true ms | delta live ms (1-sigma) "
+          "| live - in-process ms |",
+          "| --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         dl = r.get("delta_live_ms")
-        md.append(f"| {r['seed']} | {r['samples'][0]} / {r['samples'][1]} | "
-                  f"{'yes' if r.get('live_equals_offline') and r.get('live_equals_in_process_samples') else 'NO'} | "
+        diff = r.get("delta_live_minus_in_process_ms")
+        md.append(f"| {r['seed']} | {' / '.join(str(k) for k in r['samples'])} | "
+                  f"{'yes' if r.get('live_equals_offline') else 'NO'} | "
                   f"{r.get('true_delta_ms', float('nan')):+.2f} | "
-                  + (f"{dl:+.3f} ({r['sigma_live_ms']:.3f})" if dl is not None else str(r.get("answer"))) + " |")
+                  + (f"{dl:+.3f} ({r['sigma_live_ms']:.3f})" if dl is not None else str(r.get("answer")))
+                  + (f" | {diff:+.2g} |" if diff is not None else " | - |"))
     return {"rows": rows, "identical": same}, "\n".join(md)
 
 
