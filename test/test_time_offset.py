@@ -184,6 +184,10 @@ def test_continuous_capture_while_moving_estimates_the_offset_and_resume_gives_t
         er, et = pose_error(T, T0)
         assert er < 1e-4 and et < 1e-4  # noise-free streams: interpolation of 250 Hz robots only
     # the samples file holds all of it: a resumed pipeline (and an offline solve) agree bit for bit
+    n_all = len(pl)
+    assert n_all == len(smp) and len(pl.store) <= n_all  # a solve counts those still waiting too
+    pl.release_waiting()  # what the node does when it stops
+    assert len(pl.store) == n_all
     pl.store.close()
     back = read_samples_file(path)
     assert back.tracker.shape == smp.tracker.shape and np.array_equal(back.tracker, smp.tracker, equal_nan=True)

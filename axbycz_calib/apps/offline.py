@@ -375,6 +375,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     with PoseBagReader(args.bags, settings.topics, labels=_LABELS, start=args.start, end=args.end,
                        warn=console.warn, poses=True) as reader:
         _replay(reader, pipeline, console, args.quiet)
+        pipeline.release_waiting()  # issue 11: as the live node does when it stops
         reader.check_complete()
         tf_static = reader.tf_static() if settings.y_parent_frame and not settings.y_parent_transform else []
     elapsed = time.perf_counter() - t0

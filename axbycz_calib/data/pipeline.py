@@ -28,7 +28,7 @@ from axbycz_calib.data import conventions
 from axbycz_calib.data.capture import CapturePolicy
 from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
-from axbycz_calib.data.store import Sample, Samples, SampleStore
+from axbycz_calib.data.store import Sample, Samples, SampleStore, with_samples
 from axbycz_calib.data.sync import MAX_WINDOW, Synchronizer
 
 __all__ = ["Pipeline", "Outcome", "Capture", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
@@ -183,6 +183,17 @@ class Pipeline:
             return self._release(False) or Capture(True, reason="waiting for the tracker poses after it")
         return self._keep(sample)
 
+    def _window_now(self, smp: Sample) -> Sample:
+        rows = self._sync.tracker_window(smp.stamp, self._window_half())
+        win = np.array([(tau, *p) for tau, p in rows], dtype=float).reshape(-1, TRACKER_COLS)
+        return smp._replace(tracker=win if len(win) >= 2 else None, offset=self._offset)
+
+    def release_waiting(self) -> None:
+        """Issue 11: keep the samples still waiting for the tracker poses after them, with the
+        windows there are (the node's shutdown, the end of a replay: no more poses come)."""
+        with self._lock:
+            self._release(True)
+
     def _release(self, force: bool) -> Capture | None:
         """Keep the waiting samples whose tracker window is complete (all when `force`): its
         poses up to the sample's stamp + half the window can no longer change, so the live
@@ -190,10 +201,7 @@ class Pipeline:
         half = self._window_half()
         out = None
         while self._waiting and (force or self._sync.tracker_final(self._waiting[0].stamp + half)):
-            smp = self._waiting.popleft()
-            rows = self._sync.tracker_window(smp.stamp, half)
-            win = np.array([(tau, *p) for tau, p in rows], dtype=float).reshape(-1, TRACKER_COLS)
-            out = self._keep(smp._replace(tracker=win if len(win) >= 2 else None, offset=self._offset))
+            out = self._keep(self._window_now(self._waiting.popleft()))
         return out
 
     def _add(self, i: int, stamp, frame_id, x, y, z, qx, qy, qz, qw) -> None:
@@ -325,12 +333,13 @@ class Pipeline:
 
     # --- views ---------------------------------------------------------------------------------
     def samples(self) -> Samples:
-        """Every captured sample (copies)."""
+        """Every captured sample (copies); issue 11: those still waiting for their tracker
+        window last, with the window there is now."""
         with self._lock:
-            return self.store.samples()
+            return with_samples(self.store.samples(), [self._window_now(s) for s in self._waiting])
 
     def __len__(self) -> int:
-        return len(self.store)
+        return len(self.store) + len(self._waiting)
 
     def counters(self) -> dict[str, int]:
         """Messages, drops per stream and reason, triplets, samples (flat name -> int)."""
@@ -398,7 +407,7 @@ class Pipeline:
         stream that looks inverted its sentence is appended to that error's message.
         """
         with self._lock:
-            smp = self.store.samples()
+            smp = with_samples(self.store.samples(), [self._window_now(w) for w in self._waiting])
             s = self.settings
         m = len(smp)
         if m < s.min_samples:

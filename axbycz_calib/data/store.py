@@ -37,7 +37,8 @@ import numpy as np
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.time_offset import TRACKER_COLS, stack_windows
 
-__all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "FORMAT", "VERSION"]
+__all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "with_samples",
+           "FORMAT", "VERSION"]
 
 FORMAT = "axbycz_calib.samples"
 VERSION = 1
@@ -213,6 +214,16 @@ def _stack(samples: Iterable[Sample]) -> Samples:
         np.array([s.stamp for s in samples], dtype=np.float64),
         *_extras([s.tracker for s in samples], [s.offset for s in samples]),
     )
+
+
+def with_samples(a: Samples, more: Iterable[Sample]) -> Samples:
+    """`a` followed by the samples `more` (issue 11: the pipeline's samples still waiting for
+    their tracker window join a solve)."""
+    more = list(more)
+    if not more:
+        return a
+    items = [a.sample(i) for i in range(len(a))] + more
+    return _stack(items)
 
 
 def _extras(windows: list, offsets: list) -> tuple[np.ndarray | None, np.ndarray | None]:

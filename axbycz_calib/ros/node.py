@@ -469,6 +469,7 @@ class CalibrationNode(Node):
 
     def close(self) -> None:
         """Flush and close the samples file (every sample is fsync'ed when captured)."""
+        self._pipeline.release_waiting()  # issue 11: moving samples waiting for their tracker window
         store = self._pipeline.store
         n = len(store)
         store.close()
