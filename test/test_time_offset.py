@@ -254,3 +254,33 @@ def test_report_plots_the_cost_against_the_offset(tmp_path):
     from PIL import Image
 
     assert Image.open(big).size[1] > Image.open(small).size[1]  # the extra panel
+
+
+# --- the simulator's comanipulation scenario ---------------------------------------------
+
+def test_comanipulation_scenario_moves_continuously_within_the_speed_limits():
+    from axbycz_calib.apps.simulate_args import build_parser, settings_from_args
+    from axbycz_calib.core.lie import matrix_from_quat_xyzw, rotation_angle
+    from axbycz_calib.sim.paper import PAPER_NOISE
+    from axbycz_calib.sim.streams import generate
+
+    s = settings_from_args(build_parser().parse_args(
+        ["--scenario", "comanipulation", "--duration", "20", "--configurations", "40", "--seed", "5"]))
+    assert s.noise == PAPER_NOISE["high"] and s.tracker_rate == 60.0
+    assert 0.0 < abs(s.time_offset) <= 0.08  # drawn from the seed
+    ideal = settings_from_args(build_parser().parse_args(
+        ["--scenario", "comanipulation", "--duration", "20", "--configurations", "40", "--seed", "5", "--ideal"]))
+    plan, streams, _ = generate(ideal)
+    assert abs(plan.duration - 20.0) < 1e-9
+    for key in ("A", "C"):
+        a = streams[key]
+        dt = np.diff(a.true_time)
+        v = np.linalg.norm(np.diff(a.position, axis=0), axis=1) / dt
+        R = matrix_from_quat_xyzw(a.quaternion)
+        w = rotation_angle(np.swapaxes(R[:-1], 1, 2) @ R[1:]) / dt
+        assert v.max() <= 0.2 * 1.01 and np.degrees(w.max()) <= 30.0 * 1.01, (key, v.max(), np.degrees(w.max()))
+        # no dwell: away from the two ends (spline at rest there) the flange never stands still
+        inner = (a.true_time[1:] > 1.0) & (a.true_time[1:] < 19.0)
+        assert (np.maximum(v / 0.2, np.degrees(w) / 30.0)[inner] > 0.02).all()
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--scenario", "dance"])
