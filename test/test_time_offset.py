@@ -1,7 +1,10 @@
 """Issue 11: the tracker's time offset as a 19th unknown (core.time_offset), its parameters,
-and its path through the samples (sync's motion fit, the store, the pipeline)."""
+its path through the samples (the tracker windows of sync, the store, the pipeline), the
+result file, the report, the simulator's comanipulation scenario and the live node."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
@@ -284,3 +287,60 @@ def test_comanipulation_scenario_moves_continuously_within_the_speed_limits():
         assert (np.maximum(v / 0.2, np.degrees(w) / 30.0)[inner] > 0.02).all()
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--scenario", "dance"])
+
+
+# --- the live node (real rclpy over DDS) --------------------------------------------------
+
+@pytest.mark.ros
+def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_path, ros_env):
+    """`axbycz_simulate --live --scenario comanipulation` -> the node (continuous, estimating),
+    ~/calibrate twice while and after it runs, then `axbycz_offline` on the recorded bag."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import ros_helpers as H
+
+    from axbycz_calib.io import result as R
+    from axbycz_calib.sim.settings import comanipulation_offset
+
+    env = dict(ros_env, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    ns = "t_offset"
+    params = {"capture_mode": "continuous", "estimate_time_offset": True, "use_sim_time": True,
+              "check_conventions": False, "qos_depth": 5000, "publish_tf": False,
+              "samples_file": str(tmp_path / "live.jsonl"), "output_file": str(tmp_path / "live.yaml")}
+    node = H.start_node(tmp_path, params, env, namespace=ns)
+    svc = f"/{ns}/axbycz_calibration/calibrate"
+    with H.RosClient("t_offset_client") as client:
+        try:
+            client.wait_for_service(svc, proc=node)
+            sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock", "--rate", "4",
+                          "--scenario", "comanipulation", "--duration", "24", "--configurations", "40",
+                          "--seed", "3", "--record", str(tmp_path / "live.mcap"), "--wait-subscribers", "1",
+                          "--qos-depth", "5000", "--quiet"], tmp_path / "sim.log", env, cwd=tmp_path)
+            time.sleep(5.0)
+            early = client.call(svc)  # while collecting: callable again and again
+            end = time.monotonic() + 180
+            while sim.p.poll() is None and time.monotonic() < end:
+                client.spin(0.2)
+            assert sim.wait(10) == 0, sim.log()
+            client.spin(2.0)
+            ok, message = client.call(svc)
+        finally:
+            node.stop()
+    assert early[0] or "too few samples" in early[1], early
+    assert ok, message
+    delta = comanipulation_offset(3)
+    assert "tracker time offset " in message and " ms (1-sigma; tracker stamps late by it)" in message
+    live = R.read_result(tmp_path / "live.yaml")
+    to = live.time_offset
+    assert to["estimated"] and abs(to["value"] - delta) < 5 * to["sigma"] and to["sigma"] < 1e-3, (to, delta)
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp_path / "live.mcap"), "--quiet",
+                        "--params", str(tmp_path / "node_params.yaml"), "--samples", str(tmp_path / "off.jsonl"),
+                        "--output", str(tmp_path / "off.yaml")], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    off = R.read_result(tmp_path / "off.yaml")
+    assert off.time_offset == to
+    for k in "XYZ":
+        assert np.array_equal(off.transforms[k].matrix, live.transforms[k].matrix)
