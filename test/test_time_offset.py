@@ -25,7 +25,8 @@ def _window(Ri, ti, w, v, qw, qv, taus):
     return np.concatenate([taus[:, None], t, quat_xyzw_from_matrix(R)], axis=1)
 
 
-def _moving_data(m: int, delta: float, seed: int = 3, applied: float = 0.0, uniform: bool = False):
+def _moving_data(m: int, delta: float, seed: int = 3, applied: float = 0.0, uniform: bool = False,
+                 scale: float = 1.0):
     """Noise-free samples of a tracker late by `delta`: each sample's tracker window (60 Hz,
     +-0.25 s) follows a random motion (up to ~30 deg/s and 0.2 m/s); the tracker pose at the
     robots' time is that window interpolated at delta - applied, and C closes AXB = YCZ on it."""
@@ -38,8 +39,8 @@ def _moving_data(m: int, delta: float, seed: int = 3, applied: float = 0.0, unif
         if uniform:  # one body rate for all, no translation rate, no acceleration
             w, v, qw, qv = w0, np.zeros(3), np.zeros(3), np.zeros(3)
         else:
-            w, v = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.12, 0.12, 3)
-            qw, qv = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.2, 0.2, 3)
+            w, v = scale * rng.uniform(-0.3, 0.3, 3), scale * rng.uniform(-0.12, 0.12, 3)
+            qw, qv = scale * rng.uniform(-0.3, 0.3, 3), scale * rng.uniform(-0.2, 0.2, 3)
         wins.append(_window(d.B[i, :3, :3], d.B[i, :3, 3], w, v, qw, qv, taus))
     W = np.stack(wins)
     win = Windows(W, np.full(m, applied), m)
@@ -107,6 +108,21 @@ def test_uniform_motion_is_degenerate_in_plain_words():
         calibrate_with_offset(A, B, C, W, d, estimate_offset=True, max_offset=0.2)
     assert "time offset" in str(ei.value) and "faster" in ei.value.advice
     assert "\n" not in str(ei.value)
+
+
+def test_slow_motion_is_degenerate_in_plain_words():
+    # ~1 deg/s and 0.4 mm/s: with the paper's medium noise the offset's 1-sigma is far above
+    # 5 % of max_time_offset (10 ms)
+    from axbycz_calib.sim.paper import noise_model
+
+    A, B, C, W, d, _ = _moving_data(30, 0.02, scale=0.05)
+    with pytest.raises(DegenerateDataError, match="does not determine the tracker's time offset") as ei:
+        calibrate_with_offset(A, B, C, W, d, estimate_offset=True, max_offset=0.2, noise=noise_model("medium"))
+    assert "move both robots faster" in ei.value.advice
+    # the same motion 20x faster determines it
+    A, B, C, W, d, _ = _moving_data(30, 0.02)
+    res = calibrate_with_offset(A, B, C, W, d, estimate_offset=True, max_offset=0.2, noise=noise_model("medium"))
+    assert res.time_offset.sigma < 0.01 and abs(res.time_offset.value - 0.02) < 1e-6
 
 
 def test_windows_of_wrong_shape_are_refused():
