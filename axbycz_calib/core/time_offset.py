@@ -229,8 +229,8 @@ def _cholesky(
     win: Windows, delta: float, noise: NoiseModel,
 ) -> FloatArray:
     """Lower Cholesky factors (m, 6, 6) of each residual's covariance at delta: the noise of
-    A, B, C propagated (`residual_covariances`) plus B's extrapolation uncertainty, which
-    is isotropic per axis and enters r_i like B's own noise (rotation block, translation
+    A, B, C propagated (`residual_covariances`) plus the uncertainty of B's interpolation,
+    isotropic per axis, which enters r_i like B's own noise (rotation block, translation
     block)."""
     S = residual_covariances(A, Bd, C, X, Y, Z, noise)
     vr, vt = _extra_variance(win, delta)
@@ -331,12 +331,15 @@ def refine_with_offset(
             if cost_n <= cost or lam > 1e8:
                 break
             lam *= 10.0
+        size = float(np.abs(step).max())
         if cost_n > cost:
+            # no descent left: converged when only a rounding-level step (rad, m, s) remained
+            converged = size < 1e-9
             break
         X, Y, Z, delta = Xn, Yn, Zn, dn
         lam = max(lam * 0.1, 1e-12)
         H, g, cost, L, d2 = _normal(A, B, C, win, X, Y, Z, delta, noise)
-        if float(np.abs(step).max()) < 1e-11:
+        if size < 1e-11:
             converged = True
             break
     return X, Y, Z, delta, H, cost, d2, converged
@@ -446,6 +449,9 @@ def calibrate_with_offset(
         res, X=X, Y=Y, Z=Z, rotation_residuals=rot, translation_residuals=trans,
         covariance=cov[:18, :18].copy(), converged=res.converged and conv, warnings=list(res.warnings),
     )
+    if not conv:
+        out.warnings.append(
+            "time-offset refinement stopped without meeting its tolerance (no further descent or 50 iterations)")
     out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, "", grid, cost)
     out.joint_covariance = cov
     return out
