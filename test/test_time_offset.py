@@ -360,3 +360,25 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
     assert off.time_offset == to
     for k in "XYZ":
         assert np.array_equal(off.transforms[k].matrix, live.transforms[k].matrix)
+
+
+def test_offline_replay_of_a_comanipulation_bag_estimates_the_offset(tmp_path):
+    """`axbycz_simulate --scenario comanipulation` writes a real bag, `axbycz_offline
+    --capture-mode continuous --set estimate_time_offset=true` replays it."""
+    import subprocess
+    import sys
+
+    from axbycz_calib.io import result as R
+
+    bag = tmp_path / "comanip"
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--scenario", "comanipulation",
+                        "--duration", "20", "--configurations", "40", "--seed", "2", "--time-offset", "0.0375",
+                        "--out", str(bag), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "--capture-mode", "continuous",
+                        "--set", "estimate_time_offset=true", "--output", str(tmp_path / "r.yaml")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Tracker time offset (stamps late by it): " in r.stdout and "(1-sigma, estimated)" in r.stdout
+    to = R.read_result(tmp_path / "r.yaml").time_offset
+    assert abs(to["value"] - 0.0375) < 4 * to["sigma"] and to["sigma"] < 1e-3, to

@@ -252,6 +252,11 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
         f"{math.degrees(res.rms_rotation):.4f} deg, {res.rms_translation * 1000:.3f} mm "
         f"(median {math.degrees(res.median_rotation):.4f} deg, {res.median_translation * 1000:.3f} mm)",
     ]
+    to = record.time_offset  # issue 11
+    if to and (to.get("sigma") is not None or to.get("value") or to.get("note")):
+        lines.append("Tracker time offset (stamps late by it): " + (
+            f"{to['value'] * 1e3:.3f} +- {to['sigma'] * 1e3:.3f} ms (1-sigma, estimated)" if to.get("sigma") is not None
+            else f"{to['value'] * 1e3:.3f} ms (given{', ' + to['note'] if to.get('note') else ''})"))
     for key in ("X", "Y", "Z"):
         t = record.transforms[key]
         p = t.matrix[:3, 3] * 1000
