@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import DegenerateDataError
 from axbycz_calib.core.lie import log_so3, skew
 from axbycz_calib.core.types import FloatArray
@@ -156,26 +155,59 @@ def stacked_J(  # noqa: N802 - the paper's J_i
 def rotation_normal(
     A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """F~^T F~ and F~^T c~ of eq. (33)-(36), summed block-wise."""
-    FF, Fc = np.zeros((9, 9)), np.zeros(9)
-    for sl in blocks(A.shape[0]):
-        F, c = stacked_F(A[sl], B[sl], C[sl], RX, RY, RZ)
-        F, c = F.reshape(-1, 9), c.reshape(-1)
-        FF += F.T @ F
-        Fc += F.T @ c
+    """F~^T F~ and F~^T c~ of eq. (33)-(36), in closed form per 3x3 block.
+
+    With X_B = R_X R_B, Y_C = R_Y R_C, R_L = R_A X_B and E = R_L (Y_C R_Z)^T, summing the
+    three column equations of eq. (27) with [p]^[q]^ = q p^T - (p.q) I and R [v]^ =
+    [R v]^ R gives per sample: the diagonal blocks 2 I, the (X, Y) block
+    R_A^T (E^T - tr(E) I), the (X, Z) block R_A^T (E^T - tr(E) I) Y_C, the (Y, Z) block
+    2 Y_C, and with e = vee(E - E^T): F_i^T c_i = [-R_A^T e; e; Y_C^T e]. The same sums as
+    `stacked_F` (to rounding), without its (m, 9, 9) array.
+    """
+    m = A.shape[0]
+    RA = A[:, :3, :3]
+    YC = RY @ C[:, :3, :3]
+    RL = RA @ (RX @ B[:, :3, :3])
+    YCZ = (YC.reshape(-1, 3) @ RZ).reshape(m, 3, 3)
+    Et = YCZ @ np.swapaxes(RL, 1, 2)  # E^T
+    tr = Et[:, 0, 0] + Et[:, 1, 1] + Et[:, 2, 2]
+    Ebar = Et - tr[:, None, None] * np.eye(3)
+    RAtE = np.swapaxes(RA, 1, 2) @ Ebar
+    e = np.stack([Et[:, 1, 2] - Et[:, 2, 1], Et[:, 2, 0] - Et[:, 0, 2], Et[:, 0, 1] - Et[:, 1, 0]], axis=1)
+    FF = np.empty((9, 9))
+    FF[0:3, 0:3] = FF[3:6, 3:6] = FF[6:9, 6:9] = 2.0 * m * np.eye(3)
+    FF[0:3, 3:6] = RAtE.sum(axis=0)
+    FF[0:3, 6:9] = np.einsum("mij,mjk->ik", RAtE, YC)
+    FF[3:6, 6:9] = 2.0 * YC.sum(axis=0)
+    FF[3:6, 0:3] = FF[0:3, 3:6].T
+    FF[6:9, 0:3] = FF[0:3, 6:9].T
+    FF[6:9, 3:6] = FF[3:6, 6:9].T
+    Fc = np.concatenate([-np.einsum("mji,mj->i", RA, e), e.sum(axis=0), np.einsum("mji,mj->i", YC, e)])
     return FF, Fc
 
 
 def translation_normal(
     A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """J~^T J~ and J~^T p~ of eq. (42)-(45), summed block-wise."""
-    JJ, Jp = np.zeros((9, 9)), np.zeros(9)
-    for sl in blocks(A.shape[0]):
-        J, p = stacked_J(A[sl], B[sl], C[sl], RX, RY)
-        J, p = J.reshape(-1, 9), p.reshape(-1)
-        JJ += J.T @ J
-        Jp += J.T @ p
+    """J~^T J~ and J~^T p~ of eq. (42)-(45), in closed form per 3x3 block: with
+    J_i = [R_A, -I, -R_Y R_C] (eq. 39), J~^T J~ = [[m I, -S_A^T, -S_AYC], [., m I,
+    R_Y S_C], [., ., m I]] with S_A = sum R_A, S_C = sum R_C, S_AYC = sum R_A^T R_Y R_C
+    (one 9x9 product over the samples); the same sums as `stacked_J` (to rounding)."""
+    m = A.shape[0]
+    RA, RC = A[:, :3, :3], C[:, :3, :3]
+    tA, tB, tC = A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
+    p = -tA - np.einsum("mij,mj->mi", RA, tB @ RX.T) + tC @ RY.T  # eq. (41)
+    # sum_i R_A^T R_Y R_C [a, b] = sum_jk R_Y[j, k] sum_i R_A[i, j, a] R_C[i, k, b]
+    T = (RA.reshape(m, 9).T @ RC.reshape(m, 9)).reshape(3, 3, 3, 3)
+    S_AYC = np.einsum("jk,jakb->ab", RY, T)
+    YCs = RY @ RC.sum(axis=0)
+    eye = m * np.eye(3)
+    JJ = np.block([
+        [eye, -RA.sum(axis=0).T, -S_AYC],
+        [-RA.sum(axis=0), eye, YCs],
+        [-S_AYC.T, YCs.T, eye],
+    ])
+    Jp = np.concatenate([np.einsum("mji,mj->i", RA, p), -p.sum(axis=0), -np.einsum("mki,mk->i", RC, p @ RY)])
     return JJ, Jp
 
 

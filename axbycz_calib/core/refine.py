@@ -20,10 +20,9 @@ from typing import NamedTuple, cast
 import numpy as np
 
 from axbycz_calib.core import observability as obs_mod
-from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import ConvergenceError
 from axbycz_calib.core.lie import exp_so3, make_pose
-from axbycz_calib.core.residuals import NoiseModel, Whitener, jacobian, residual_vectors, whitener
+from axbycz_calib.core.residuals import NoiseModel, NormalEquations, normal_equations, residual_vectors
 from axbycz_calib.core.types import FloatArray, Poses
 
 __all__ = ["refine_rotations", "solve_translations", "joint_refine", "JointRefinement"]
@@ -77,38 +76,11 @@ def _update(X: FloatArray, Y: FloatArray, Z: FloatArray, d: FloatArray) -> Poses
     return out[0], out[1], out[2]
 
 
-def _normal_equations(
-    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
-) -> tuple[FloatArray, FloatArray, float, list[Whitener], FloatArray]:
-    """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and the weighted cost at (X, Y, Z),
-    with the per-block whiteners (reused to judge the step from this point) and the
-    per-sample r_i^T S_i^-1 r_i."""
-    H = np.zeros((18, 18))
-    g = np.zeros(18)
+def _cost_at(ne: NormalEquations, r: FloatArray) -> float:
+    """Weighted cost of residuals ``r`` (m, 6) with the per-block whiteners of ``ne``."""
     cost = 0.0
-    whiteners = []
-    d2 = np.empty(A.shape[0])
-    for sl in blocks(A.shape[0]):
-        a, b, c = A[sl], B[sl], C[sl]
-        r = residual_vectors(a, b, c, X, Y, Z)
-        wh = whitener(a, b, c, X, Y, Z, noise)
-        whiteners.append(wh)
-        W = wh.apply(np.concatenate([jacobian(a, b, c, X, Y, Z, r), r[:, :, None]], axis=2))
-        Jw, rw = W[:, :, :18].reshape(-1, 18), W[:, :, 18].reshape(-1)
-        H += Jw.T @ Jw
-        g += Jw.T @ rw
-        d2[sl] = np.einsum("mi,mi->m", W[:, :, 18], W[:, :, 18])
-        cost += float(d2[sl].sum())
-    return H, g, cost, whiteners, d2
-
-
-def _cost_at(
-    A: FloatArray, B: FloatArray, C: FloatArray, whiteners: list[Whitener], X: FloatArray, Y: FloatArray, Z: FloatArray
-) -> float:
-    """Weighted cost of the residuals at (X, Y, Z) with given per-block whiteners."""
-    cost = 0.0
-    for sl, wh in zip(blocks(A.shape[0]), whiteners):
-        rw = wh.apply(residual_vectors(A[sl], B[sl], C[sl], X, Y, Z))
+    for sl, wh in ne.whiteners:
+        rw = wh.apply(r[sl])
         cost += float(np.einsum("mi,mi->", rw, rw))
     return cost
 
@@ -148,10 +120,13 @@ def joint_refine(
     converged = False
     it = 0
     prev: float | None = None
+    ne = normal_equations(A, B, C, X, Y, Z, noise)
+    cost = float(ne.d2.sum())
     while it < max_iter:
         it += 1
-        H, g, cost, whiteners, d2 = _normal_equations(A, B, C, X, Y, Z, noise)
+        H, g = ne.H, ne.g
         Hd = np.diag(np.diag(H))
+        ne_n = None
         while True:
             step = cast(FloatArray, np.linalg.solve(H + lam * Hd, -g))
             if not np.all(np.isfinite(step)):
@@ -160,12 +135,25 @@ def joint_refine(
             if size < 1e-12:
                 break
             Xn, Yn, Zn = _update(X, Y, Z, step)
-            if size < 1e-8 and lam <= 1e-4:
+            undamped = lam <= 1e-4
+            if size < 1e-8 and undamped:
                 # The last, rounding-level Gauss-Newton step (not one shrunk by damping):
                 # the cost cannot tell it from zero.
                 cost_n = cost
+                ne_n = None
                 break
-            cost_n = _cost_at(A, B, C, whiteners, Xn, Yn, Zn)
+            last = it == max_iter or (
+                undamped and prev is not None and size < prev and size * size / prev < 1e-9
+            )
+            if last:
+                # Accepting this step ends the iteration: the cost alone judges it.
+                ne_n = None
+                cost_n = _cost_at(ne, residual_vectors(A, B, C, Xn, Yn, Zn))
+            else:
+                # One pass gives the cost for the judgement (with this point's weights)
+                # and, if accepted, the next iteration's normal equations.
+                ne_n = normal_equations(A, B, C, Xn, Yn, Zn, noise)
+                cost_n = _cost_at(ne, ne_n.r)
             if cost_n <= cost or lam > 1e8:
                 break
             lam *= 10.0
@@ -179,6 +167,8 @@ def joint_refine(
         converged = undamped and (size < 1e-8 or (prev is not None and size < prev and size * size / prev < 1e-9))
         prev = size if undamped else None
         lam = max(lam * 0.1, 1e-12)
-        if converged:
+        if converged or ne_n is None:
             break
-    return JointRefinement(X, Y, Z, it, converged, H, cost, d2)
+        ne = ne_n
+        cost = float(ne.d2.sum())
+    return JointRefinement(X, Y, Z, it, converged, ne.H, cost, ne.d2)

@@ -14,10 +14,12 @@ Gaussian noise), isotropic per stream. A pose estimate T = (R, t) is perturbed a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple, cast
 
 import numpy as np
 from scipy.special import gammaincinv
 
+from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, log_so3, rotation_angle, skew
 from axbycz_calib.core.types import FloatArray
@@ -34,6 +36,8 @@ __all__ = [
     "Whitener",
     "whitener",
     "jacobian",
+    "NormalEquations",
+    "normal_equations",
     "mahalanobis",
     "fisher_covariance",
 ]
@@ -102,12 +106,40 @@ def residual_vectors(
     A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray
 ) -> FloatArray:
     """r_i = [log(R_L R_R^T); t_L - t_R], (m, 6), L = A_i X B_i, R = Y C_i Z (eq. 2-3)."""
-    L = A @ X @ B
-    R = Y @ C @ Z
-    r = np.empty((A.shape[0], 6))
-    r[:, :3] = log_so3(L[:, :3, :3] @ np.swapaxes(R[:, :3, :3], 1, 2))
-    r[:, 3:] = L[:, :3, 3] - R[:, :3, 3]
-    return r
+    return _parts(A, B, C, X, Y, Z).r
+
+
+class _Parts(NamedTuple):
+    """Per-sample pieces of the residual shared by its whitening and its Jacobian:
+    R_A, R_Y R_C, u = R_A R_X t_B, the lever arms a and c (see `_lever_arms`),
+    q = t_R - t_Y = R_Y R_C t_Z + R_Y t_C, and r (m, 6)."""
+
+    RA: FloatArray
+    YC: FloatArray
+    u: FloatArray
+    a: FloatArray
+    c: FloatArray
+    q: FloatArray
+    r: FloatArray
+
+
+def _parts(A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray) -> _Parts:
+    """eq. (2)-(3) from 3x3 blocks (no 4x4 products): R_L = R_A R_X R_B, t_L = a + t_A,
+    R_R = R_Y R_C R_Z, t_R = q + t_Y."""
+    m = A.shape[0]
+    RA, tA, tB, tC = A[:, :3, :3], A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
+    RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
+    YC = RY @ C[:, :3, :3]
+    RL = RA @ (RX @ B[:, :3, :3])
+    RR = (YC.reshape(-1, 3) @ RZ).reshape(m, 3, 3)
+    u = np.einsum("mij,mj->mi", RA, tB @ RX.T)
+    a = u + RA @ X[:3, 3]
+    c = YC @ Z[:3, 3]
+    q = c + tC @ RY.T
+    r = np.empty((m, 6))
+    r[:, :3] = log_so3(RL @ np.swapaxes(RR, 1, 2))
+    r[:, 3:] = (a + tA) - (q + Y[:3, 3])
+    return _Parts(RA, YC, u, a, c, q, r)
 
 
 def _lever_arms(
@@ -157,44 +189,71 @@ class Whitener:
     def __init__(self, a: FloatArray, c: FloatArray, noise: NoiseModel) -> None:
         sa, sc = noise.rot_a**2, noise.rot_c**2
         self.s_r = sa + noise.rot_b**2 + sc
-        st = noise.trans_a**2 + noise.trans_b**2 + noise.trans_c**2
+        self._sa, self._sc, self._a, self._c = sa, sc, a, c
+        self._st = noise.trans_a**2 + noise.trans_b**2 + noise.trans_c**2
         self.b: FloatArray = sa * a + sc * c
-        eye = np.eye(3)
+        b = self.b
+        # The Schur complement M = S_tt - (|b|^2 I - b b^T) / s_r entry by entry:
+        # M_jk = d delta_jk - sA^2 a_j a_k - sC^2 c_j c_k + b_j b_k / s_r.
+        a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+        c0, c1, c2 = c[:, 0], c[:, 1], c[:, 2]
+        bs = b / self.s_r
+        b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+        d = sa * (a0 * a0 + a1 * a1 + a2 * a2) + sc * (c0 * c0 + c1 * c1 + c2 * c2) + self._st
+        d -= b0 * bs[:, 0] + b1 * bs[:, 1] + b2 * bs[:, 2]
+
+        def entry(j: int, k: int) -> FloatArray:
+            out: FloatArray = -sa * a[:, j] * a[:, k] - sc * c[:, j] * c[:, k] + b[:, j] * bs[:, k]
+            return out
+
+        l11 = np.sqrt(d + entry(0, 0))
+        l21 = entry(1, 0) / l11
+        l31 = entry(2, 0) / l11
+        l22 = np.sqrt(d + entry(1, 1) - l21 * l21)
+        l32 = (entry(2, 1) - l31 * l21) / l22
+        l33 = np.sqrt(d + entry(2, 2) - l31 * l31 - l32 * l32)
+        self._l = (l11, l21, l31, l22, l32, l33)
+
+    @property
+    def S_tt(self) -> FloatArray:  # noqa: N802 - the block's name in the docstrings
+        """The translation block (m, 3, 3) of S_i (see `residual_covariances`)."""
+        a, c, eye = self._a, self._c, np.eye(3)
         aa = np.einsum("mi,mi->m", a, a)[:, None, None] * eye - a[:, :, None] * a[:, None, :]
         cc = np.einsum("mi,mi->m", c, c)[:, None, None] * eye - c[:, :, None] * c[:, None, :]
-        self.S_tt: FloatArray = sa * aa + sc * cc + st * eye
-        b = self.b
-        bb = np.einsum("mi,mi->m", b, b)[:, None, None] * eye - b[:, :, None] * b[:, None, :]
-        M = self.S_tt - bb / self.s_r
-        l11 = np.sqrt(M[:, 0, 0])
-        l21 = M[:, 1, 0] / l11
-        l31 = M[:, 2, 0] / l11
-        l22 = np.sqrt(M[:, 1, 1] - l21 * l21)
-        l32 = (M[:, 2, 1] - l31 * l21) / l22
-        l33 = np.sqrt(M[:, 2, 2] - l31 * l31 - l32 * l32)
-        self._l = (l11, l21, l31, l22, l32, l33)
+        out: FloatArray = self._sa * aa + self._sc * cc + self._st * eye
+        return out
+
+    def lower_solve(self, V: FloatArray) -> FloatArray:
+        """L_t^-1 V for decorrelated translation rows V stored row-first, (3, m, k)."""
+        l11, l21, l31, l22, l32, l33 = (x[:, None] for x in self._l)
+        out = np.empty(V.shape)
+        out[0] = V[0] / l11
+        out[1] = (V[1] - l21 * out[0]) / l22
+        out[2] = (V[2] - l31 * out[0] - l32 * out[1]) / l33
+        return out
 
     def apply(self, V: FloatArray) -> FloatArray:
         """L^-1 V for V of shape (m, 6) or (m, 6, k)."""
         vec = V.ndim == 2
         if vec:
             V = V[:, :, None]
-        rho, t = V[:, :3], V[:, 3:]
-        b = self.b[:, :, None]
-        # t' = t - rho x b / s_r, column by column (b broadcast over the k columns).
-        cx = np.stack(
-            [rho[:, 1] * b[:, 2] - rho[:, 2] * b[:, 1],
-             rho[:, 2] * b[:, 0] - rho[:, 0] * b[:, 2],
-             rho[:, 0] * b[:, 1] - rho[:, 1] * b[:, 0]],
-            axis=1,
-        )
-        tp = t - cx / self.s_r
-        l11, l21, l31, l22, l32, l33 = (x[:, None] for x in self._l)
-        y1 = tp[:, 0] / l11
-        y2 = (tp[:, 1] - l21 * y1) / l22
-        y3 = (tp[:, 2] - l31 * y1 - l32 * y2) / l33
-        out = np.concatenate([rho / np.sqrt(self.s_r), y1[:, None], y2[:, None], y3[:, None]], axis=1)
-        return out[:, :, 0] if vec else out
+        rho, t = V[:, :3].transpose(1, 0, 2), V[:, 3:].transpose(1, 0, 2)
+        out = np.empty((6,) + V.shape[:1] + V.shape[2:])
+        out[:3] = rho / np.sqrt(self.s_r)
+        # t' = t - rho x b / s_r = t + [b / s_r]^ rho, column by column.
+        out[3:] = self.lower_solve(t + _cross_rows(self.b / self.s_r, rho))
+        res: FloatArray = out.transpose(1, 0, 2)
+        return res[:, :, 0] if vec else res
+
+
+def _cross_rows(v: FloatArray, M: FloatArray) -> FloatArray:
+    """[v]^ M for v (m, 3) and M stored row-first (3, m, k): v x each column of M."""
+    v0, v1, v2 = (v[:, i, None] for i in range(3))
+    out = np.empty(M.shape)
+    out[0] = v1 * M[2] - v2 * M[1]
+    out[1] = v2 * M[0] - v0 * M[2]
+    out[2] = v0 * M[1] - v1 * M[0]
+    return out
 
 
 def whitener(
@@ -258,6 +317,107 @@ def jacobian(
     return J
 
 
+class NormalEquations(NamedTuple):
+    """What `normal_equations` returns: H = sum J_i^T S_i^-1 J_i (18x18), g = sum J_i^T
+    S_i^-1 r_i (18), d2_i = r_i^T S_i^-1 r_i (m), the residuals r_i (m, 6) and the
+    whitener of each sample block (``(slice, Whitener)``, to judge a step from this point
+    with these weights)."""
+
+    H: FloatArray
+    g: FloatArray
+    d2: FloatArray
+    r: FloatArray
+    whiteners: list[tuple[slice, Whitener]]
+
+
+#: Columns of [phi_X, phi_Y, phi_Z, r] among the 19 of [J | r]: the only non-zero ones
+#: of the rotation rows.
+_ROT_COLS = np.array([0, 1, 2, 6, 7, 8, 12, 13, 14, 18])
+
+
+def _whitened_rows(p: _Parts, wh: Whitener, exact: bool) -> tuple[FloatArray, FloatArray]:
+    """L_i^-1 [J_i | r_i] in two parts, stored row-first: the rotation rows (3, k, 10) on
+    `_ROT_COLS` (the others are zero) and the translation rows (3, k, 19); `jacobian`'s
+    blocks, built from 3x3 products only. With R_E = Exp(r): J_l^-1(r) R_E = J_r^-1(r)
+    = J_l^-1(-r)."""
+    k = p.r.shape[0]
+    rot = np.empty((3, k, 10))
+    RA = p.RA.transpose(1, 0, 2)
+    YC = p.YC.transpose(1, 0, 2)
+    if exact:
+        v = p.r[:, :3]
+        th2 = np.einsum("mi,mi->m", v, v)
+        th = np.sqrt(th2)
+        small = th < 1e-4
+        safe = np.where(small, 1.0, th)
+        coef = np.where(
+            small, 1.0 / 12.0 + th2 / 720.0,
+            1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)),
+        )
+        # coef [v]^2 = coef (v v^T - |v|^2 I); J_l^-1(+-v) = I -+ [v]^/2 + coef [v]^2.
+        sym = (coef[:, None, None] * v[:, :, None]) * v[:, None, :]
+        d = 1.0 - coef * th2
+        for i in range(3):
+            sym[:, i, i] += d
+        half = 0.5 * skew(v)
+        JRE = sym + half
+        rot[:, :, 0:3] = ((sym - half) @ p.RA).transpose(1, 0, 2)
+        rot[:, :, 3:6] = -JRE.transpose(1, 0, 2)
+        rot[:, :, 6:9] = -(JRE @ p.YC).transpose(1, 0, 2)
+    else:
+        rot[:, :, 0:3] = RA
+        rot[:, :, 3:6] = -np.eye(3)[:, None, :]
+        rot[:, :, 6:9] = -YC
+    rot[:, :, 9] = p.r[:, :3].T
+    # Translation rows decorrelated: J_t + [b / s_r]^ J_r (see `Whitener.apply`).
+    cr = _cross_rows(wh.b / wh.s_r, rot)
+    trans = np.empty((3, k, 19))
+    trans[:, :, 0:3] = cr[:, :, 0:3] - _cross_rows(p.u, RA)  # R_A [R_X t_B]^ = [R_A R_X t_B]^ R_A
+    trans[:, :, 3:6] = RA
+    q0, q1, q2 = p.q[:, 0], p.q[:, 1], p.q[:, 2]
+    trans[:, :, 6:9] = cr[:, :, 3:6]
+    trans[0, :, 7] -= q2
+    trans[0, :, 8] += q1
+    trans[1, :, 6] += q2
+    trans[1, :, 8] -= q0
+    trans[2, :, 6] -= q1
+    trans[2, :, 7] += q0
+    trans[:, :, 9:12] = -np.eye(3)[:, None, :]
+    trans[:, :, 12:15] = cr[:, :, 6:9]
+    trans[:, :, 15:18] = -YC
+    trans[:, :, 18] = p.r[:, 3:].T + cr[:, :, 9]
+    rot *= 1.0 / np.sqrt(wh.s_r)
+    return rot, wh.lower_solve(trans)
+
+
+def normal_equations(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel,
+    exact: bool = True,
+) -> NormalEquations:
+    """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and d2_i = r_i^T S_i^-1 r_i at
+    (X, Y, Z) in one pass over the samples, block by block (`batch.blocks`): the same
+    numbers as whitening `jacobian` and `residual_vectors` with `whitener`, from the
+    Jacobian's 3x3 block structure (its zero and identity blocks never formed). With
+    ``exact=False`` the rotation rows are taken at r_i = 0, as ``jacobian(r=None)``."""
+    m = A.shape[0]
+    H19 = np.zeros((19, 19))
+    d2 = np.empty(m)
+    r = np.empty((m, 6))
+    whs = []
+    for sl in blocks(m):
+        p = _parts(A[sl], B[sl], C[sl], X, Y, Z)
+        r[sl] = p.r
+        wh = Whitener(p.a, p.c, noise)
+        whs.append((sl, wh))
+        rot, trans = _whitened_rows(p, wh, exact)
+        flat_r, flat_t = rot.reshape(-1, 10), trans.reshape(-1, 19)
+        H19 += flat_t.T @ flat_t
+        H19[np.ix_(_ROT_COLS, _ROT_COLS)] += flat_r.T @ flat_r
+        d2[sl] = np.einsum("jm,jm->m", rot[:, :, 9], rot[:, :, 9])
+        d2[sl] += np.einsum("jm,jm->m", trans[:, :, 18], trans[:, :, 18])
+    return NormalEquations(H19[:18, :18].copy(), H19[:18, 18].copy(), d2, r, whs)
+
+
 def mahalanobis(
     A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
 ) -> FloatArray:
@@ -273,6 +433,5 @@ def fisher_covariance(
     """Cramér-Rao bound (18x18) for X, Y, Z with Gaussian noise on A, B, C, evaluated at
     the true poses: (sum_i J_i^T S_i^-1 J_i)^-1 (Gauss-Helmert Fisher information, the
     true A_i, C_i eliminated as nuisance parameters)."""
-    Jw = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z))
-    flat = Jw.reshape(-1, 18)
-    return np.linalg.inv(flat.T @ flat)
+    cov = cast(FloatArray, np.linalg.inv(normal_equations(A, B, C, X, Y, Z, noise, exact=False).H))
+    return cov
