@@ -8,17 +8,19 @@ inside `closed_form`). A pose array is (..., 4, 4) float64, T_parent_child.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from axbycz_calib.core.types import FloatArray
+from axbycz_calib.core.types import BoolArray, FloatArray
 
 __all__ = [
     "skew",
     "exp_so3",
     "log_so3",
+    "log_so3_product",
     "rotation_angle",
     "pose_error",
     "make_pose",
@@ -87,8 +89,30 @@ def log_so3(R: ArrayLike) -> FloatArray:
         [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
         axis=-1,
     )
-    s = np.linalg.norm(v, axis=-1)
     c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    return _log_finish(v, c, lambda sel: R[sel])
+
+
+def log_so3_product(L: FloatArray, M: FloatArray) -> FloatArray:
+    """``log_so3(L @ M^T)`` for (m, 3, 3) stacks without forming the product: its trace
+    is sum(L * M) and its skew part sum_k M[:, k] x L[:, k] (columns)."""
+    def dot(i: int, j: int) -> FloatArray:  # sum_k L[:, i, k] M[:, j, k] = (L M^T)[:, i, j]
+        out: FloatArray = np.einsum("mk,mk->m", L[:, i], M[:, j])
+        return out
+
+    v = np.empty((L.shape[0], 3))
+    v[:, 0] = dot(2, 1) - dot(1, 2)
+    v[:, 1] = dot(0, 2) - dot(2, 0)
+    v[:, 2] = dot(1, 0) - dot(0, 1)
+    v *= 0.5
+    c = 0.5 * (np.einsum("mij,mij->m", L, M) - 1.0)
+    return _log_finish(v, c, lambda sel: L[sel] @ np.swapaxes(M[sel], 1, 2))
+
+
+def _log_finish(v: FloatArray, c: FloatArray, rotations: Callable[[BoolArray], FloatArray]) -> FloatArray:
+    """The rotation vector from the skew part v = vee(R - R^T) / 2 and c = (tr R - 1) / 2;
+    ``rotations(mask)`` gives the matrices R of the masked entries (near a half turn)."""
+    s = np.sqrt(np.einsum("...i,...i->...", v, v))
     th = np.arctan2(s, c)
     small = s < 1e-8
     scale = np.where(small, 1.0 + th * th / 6.0, th / np.where(small, 1.0, s))
@@ -97,7 +121,7 @@ def log_so3(R: ArrayLike) -> FloatArray:
     if np.any(near_pi):
         # Near a half turn the skew part vanishes: take the axis from (R + R^T)/2 - cos I
         # = (1 - cos) a a^T, its sign from the skew part.
-        Rp = R[near_pi]
+        Rp = rotations(near_pi)
         cp = c[near_pi]
         Bm = 0.5 * (Rp + np.swapaxes(Rp, -1, -2)) - cp[:, None, None] * np.eye(3)
         k = np.argmax(np.diagonal(Bm, axis1=-2, axis2=-1), axis=-1)

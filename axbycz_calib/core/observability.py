@@ -94,9 +94,9 @@ def check_motion(A: FloatArray, B: FloatArray, C: FloatArray) -> None:
     R = np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]])  # the three streams at once
     # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas 2-4)
     # are the same vectors rotated by R_0, so one test covers both.
-    rv = log_so3(np.swapaxes(R[:, :1], 2, 3) @ R[:, 1:])
-    biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv)).max(axis=1)
-    ev = np.clip(np.linalg.eigvalsh(np.einsum("smi,smj->sij", rv, rv)), 0.0, None)
+    rv = log_so3(np.einsum("sja,smjb->smab", R[:, 0], R[:, 1:], optimize=True))
+    biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv).max(axis=1))
+    ev = np.clip(np.linalg.eigvalsh(np.swapaxes(rv, 1, 2) @ rv), 0.0, None)
     spread = np.sqrt(ev[:, 1] / np.where(ev[:, 2] > 0, ev[:, 2], 1.0))
     for s, name in enumerate("ACB"):
         who, body, base, mixed, remedy = _STREAMS[name]
@@ -177,7 +177,7 @@ def rotation_normal(
     FF = np.empty((9, 9))
     FF[0:3, 0:3] = FF[3:6, 3:6] = FF[6:9, 6:9] = 2.0 * m * np.eye(3)
     FF[0:3, 3:6] = RAtE.sum(axis=0)
-    FF[0:3, 6:9] = np.einsum("mij,mjk->ik", RAtE, YC)
+    FF[0:3, 6:9] = np.tensordot(RAtE, YC, axes=([0, 2], [0, 1]))
     FF[3:6, 6:9] = 2.0 * YC.sum(axis=0)
     FF[3:6, 0:3] = FF[0:3, 3:6].T
     FF[6:9, 0:3] = FF[0:3, 6:9].T
@@ -191,15 +191,13 @@ def translation_normal(
 ) -> tuple[FloatArray, FloatArray]:
     """J~^T J~ and J~^T p~ of eq. (42)-(45), in closed form per 3x3 block: with
     J_i = [R_A, -I, -R_Y R_C] (eq. 39), J~^T J~ = [[m I, -S_A^T, -S_AYC], [., m I,
-    R_Y S_C], [., ., m I]] with S_A = sum R_A, S_C = sum R_C, S_AYC = sum R_A^T R_Y R_C
-    (one 9x9 product over the samples); the same sums as `stacked_J` (to rounding)."""
+    R_Y S_C], [., ., m I]] with S_A = sum R_A, S_C = sum R_C, S_AYC = sum R_A^T R_Y R_C;
+    the same sums as `stacked_J` (to rounding)."""
     m = A.shape[0]
     RA, RC = A[:, :3, :3], C[:, :3, :3]
     tA, tB, tC = A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
     p = -tA - np.einsum("mij,mj->mi", RA, tB @ RX.T) + tC @ RY.T  # eq. (41)
-    # sum_i R_A^T R_Y R_C [a, b] = sum_jk R_Y[j, k] sum_i R_A[i, j, a] R_C[i, k, b]
-    T = (RA.reshape(m, 9).T @ RC.reshape(m, 9)).reshape(3, 3, 3, 3)
-    S_AYC = np.einsum("jk,jakb->ab", RY, T)
+    S_AYC = np.tensordot(RA, RY @ RC, axes=([0, 1], [0, 1]))  # sum_i R_A^T R_Y R_C
     YCs = RY @ RC.sum(axis=0)
     eye = m * np.eye(3)
     JJ = np.block([

@@ -76,6 +76,19 @@ def _update(X: FloatArray, Y: FloatArray, Z: FloatArray, d: FloatArray) -> Poses
     return out[0], out[1], out[2]
 
 
+#: With more than _REUSE_FROM samples, after an accepted step below _REUSE_H (rad or m)
+#: the next pass builds g only and the step after it reuses H: over so short a step H
+#: changes by a relative amount of that order, which slows Gauss-Newton's contraction by
+#: as little and leaves its fixed point (g = 0) unchanged, while the pass costs about
+#: half as much. (With fewer samples a pass is cheap and H is always rebuilt.)
+_REUSE_H = 1e-3
+_REUSE_FROM = 2000
+#: With an H built a distance d away (rad or m), Gauss-Newton contracts the error by about
+#: this times d per step: measured about 5 per rad on the paper's protocol (m = 60-100,
+#: high noise); the stopping rule then takes the larger of this and s_k / s_(k-1).
+_STALE_RATE = 20.0
+
+
 def _cost_at(ne: NormalEquations, r: FloatArray) -> float:
     """Weighted cost of residuals ``r`` (m, 6) with the per-block whiteners of ``ne``."""
     cost = 0.0
@@ -87,8 +100,9 @@ def _cost_at(ne: NormalEquations, r: FloatArray) -> float:
 
 class JointRefinement(NamedTuple):
     """What `joint_refine` returns: the poses, the iterations and whether the stopping rule
-    was met, and at the last point where the normal equations were built, H = sum J_i^T
-    S_i^-1 J_i (18x18), the weighted cost and the per-sample r_i^T S_i^-1 r_i."""
+    was met, H = sum J_i^T S_i^-1 J_i (18x18) at the last point where it was built, and at
+    the last point where the residuals were evaluated (the accepted point before the
+    final step), the weighted cost and the per-sample r_i^T S_i^-1 r_i."""
 
     X: FloatArray
     Y: FloatArray
@@ -110,21 +124,40 @@ def joint_refine(
     re-evaluated at the accepted point. The fixed point satisfies
     sum J_i^T S_i(theta)^-1 r_i(theta) = 0: the first-order maximum-likelihood estimate.
     With the exact Jacobian and small residuals each step shrinks the error by a factor
-    rho of order 1e-3 or better. Stopping rule: an accepted Gauss-Newton step s_k below
-    1e-8 (rad or m), or one whose a-posteriori estimate of the error left,
-    s_k^2 / s_(k-1) (= rho s_k), is below 1e-9: the answer is then within a few 1e-9
+    rho of order 1e-3 or better. Stopping rule: an undamped Gauss-Newton step s_k below
+    1e-8 (rad or m), or one whose a-posteriori estimate of the error left, rho s_k with
+    rho = s_k / s_(k-1) (or, when H is of an earlier point a distance d away, the larger
+    of that and `_STALE_RATE` d), is below 1e-9: the answer is then within a few 1e-9
     (rad or m) of the fixed point (measured: at most 1.4e-9 over 30 high-noise trials
-    at m = 100, where this saves a third pass over the data).
+    at m = 100, where this saves a third pass over the data). Such a final step is taken
+    without evaluating the cost. Every other trial step is
+    judged in the same pass that builds the next normal equations (`normal_equations`),
+    so an accepted step costs one pass over the data.
     """
     lam = 1e-6
     converged = False
     it = 0
     prev: float | None = None
     ne = normal_equations(A, B, C, X, Y, Z, noise)
+    assert ne.H is not None
+    H = ne.H  # of the last point where it was built (see _REUSE_H)
+    fresh = True  # H is of the current point
+    moved = 0.0  # distance (max-norm, summed over steps) from there to the current point
+    reuse = A.shape[0] > _REUSE_FROM
     cost = float(ne.d2.sum())
+
+    def final(size: float) -> bool:
+        """The stopping rule for an undamped step of this size (see the docstring)."""
+        if size < 1e-8:
+            return True
+        if prev is None or size >= prev:
+            return False
+        rate = size / prev if fresh else max(size / prev, _STALE_RATE * moved)
+        return size * rate < 1e-9
+
     while it < max_iter:
         it += 1
-        H, g = ne.H, ne.g
+        g = ne.g
         Hd = np.diag(np.diag(H))
         ne_n = None
         while True:
@@ -136,26 +169,33 @@ def joint_refine(
                 break
             Xn, Yn, Zn = _update(X, Y, Z, step)
             undamped = lam <= 1e-4
-            if size < 1e-8 and undamped:
-                # The last, rounding-level Gauss-Newton step (not one shrunk by damping):
-                # the cost cannot tell it from zero.
+            if undamped and final(size):
+                # A Gauss-Newton step (not one shrunk by damping) that meets the stopping
+                # rule: below 1e-8, or tiny against the previous one (s_k^2 / s_(k-1) <
+                # 1e-9), deep in the quadratic regime where the descent direction cannot
+                # overshoot: taken without a pass over the data to evaluate the cost.
                 cost_n = cost
                 ne_n = None
                 break
-            last = it == max_iter or (
-                undamped and prev is not None and size < prev and size * size / prev < 1e-9
-            )
-            if last:
+            if it == max_iter:
                 # Accepting this step ends the iteration: the cost alone judges it.
                 ne_n = None
                 cost_n = _cost_at(ne, residual_vectors(A, B, C, Xn, Yn, Zn))
             else:
                 # One pass gives the cost for the judgement (with this point's weights)
-                # and, if accepted, the next iteration's normal equations.
-                ne_n = normal_equations(A, B, C, Xn, Yn, Zn, noise)
+                # and, if accepted, the next iteration's normal equations; H only after
+                # a large step (see _REUSE_H).
+                ne_n = normal_equations(A, B, C, Xn, Yn, Zn, noise, hessian=not reuse or size >= _REUSE_H)
                 cost_n = _cost_at(ne, ne_n.r)
             if cost_n <= cost or lam > 1e8:
                 break
+            if not fresh:
+                # A rejected step from an H of an earlier point: rebuild H here first.
+                ne = normal_equations(A, B, C, X, Y, Z, noise)
+                assert ne.H is not None
+                H, g, fresh, moved = ne.H, ne.g, True, 0.0
+                Hd = np.diag(np.diag(H))
+                continue
             lam *= 10.0
         if size < 1e-12:
             converged = True
@@ -164,11 +204,15 @@ def joint_refine(
             break  # no descent direction found: not converged
         X, Y, Z = Xn, Yn, Zn
         undamped = lam <= 1e-4
-        converged = undamped and (size < 1e-8 or (prev is not None and size < prev and size * size / prev < 1e-9))
+        converged = undamped and final(size)
         prev = size if undamped else None
         lam = max(lam * 0.1, 1e-12)
         if converged or ne_n is None:
             break
         ne = ne_n
+        fresh = ne.H is not None
+        moved = 0.0 if ne.H is not None else moved + size
+        if ne.H is not None:
+            H = ne.H
         cost = float(ne.d2.sum())
-    return JointRefinement(X, Y, Z, it, converged, ne.H, cost, ne.d2)
+    return JointRefinement(X, Y, Z, it, converged, H, cost, ne.d2)

@@ -21,7 +21,7 @@ from scipy.special import gammaincinv
 
 from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.lie import exp_so3, invert, log_so3, rotation_angle, skew
+from axbycz_calib.core.lie import exp_so3, invert, log_so3_product, rotation_angle, skew
 from axbycz_calib.core.types import FloatArray
 
 __all__ = [
@@ -133,11 +133,11 @@ def _parts(A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatA
     RL = RA @ (RX @ B[:, :3, :3])
     RR = (YC.reshape(-1, 3) @ RZ).reshape(m, 3, 3)
     u = np.einsum("mij,mj->mi", RA, tB @ RX.T)
-    a = u + RA @ X[:3, 3]
-    c = YC @ Z[:3, 3]
+    a = u + np.einsum("mij,j->mi", RA, X[:3, 3])
+    c = np.einsum("mij,j->mi", YC, Z[:3, 3])
     q = c + tC @ RY.T
     r = np.empty((m, 6))
-    r[:, :3] = log_so3(RL @ np.swapaxes(RR, 1, 2))
+    r[:, :3] = log_so3_product(RL, RR)
     r[:, 3:] = (a + tA) - (q + Y[:3, 3])
     return _Parts(RA, YC, u, a, c, q, r)
 
@@ -232,6 +232,17 @@ class Whitener:
         out[2] = (V[2] - l31 * out[0] - l32 * out[1]) / l33
         return out
 
+    def apply_transpose(self, V: FloatArray) -> FloatArray:
+        """L^-T V for V of shape (m, 6): with ``V = apply(r)`` this is S^-1 r."""
+        l11, l21, l31, l22, l32, l33 = self._l
+        z = np.empty(V.shape)
+        z[:, 5] = V[:, 5] / l33
+        z[:, 4] = (V[:, 4] - l32 * z[:, 5]) / l22
+        z[:, 3] = (V[:, 3] - l21 * z[:, 4] - l31 * z[:, 5]) / l11
+        # L^-1 = [[I / sqrt(s_r), 0], [L_t^-1 [b / s_r]^, L_t^-1]], transposed
+        z[:, :3] = V[:, :3] / np.sqrt(self.s_r) - _cross(self.b / self.s_r, z[:, 3:])
+        return z
+
     def apply(self, V: FloatArray) -> FloatArray:
         """L^-1 V for V of shape (m, 6) or (m, 6, k)."""
         vec = V.ndim == 2
@@ -320,19 +331,72 @@ def jacobian(
 class NormalEquations(NamedTuple):
     """What `normal_equations` returns: H = sum J_i^T S_i^-1 J_i (18x18), g = sum J_i^T
     S_i^-1 r_i (18), d2_i = r_i^T S_i^-1 r_i (m), the residuals r_i (m, 6) and the
-    whitener of each sample block (``(slice, Whitener)``, to judge a step from this point
+    whitener of each sample block; H is None when not asked for (``(slice, Whitener)``, to judge a step from this point
     with these weights)."""
 
-    H: FloatArray
+    H: FloatArray | None
     g: FloatArray
     d2: FloatArray
     r: FloatArray
     whiteners: list[tuple[slice, Whitener]]
 
 
+#: Samples per block of `normal_equations` with and without H (measured fastest at
+#: m = 10 000: the (k, 3, 19) rows of H stay in cache, the gradient's arrays are small).
+_BLOCK_H = 2048
+_BLOCK_G = 4096
+
 #: Columns of [phi_X, phi_Y, phi_Z, r] among the 19 of [J | r]: the only non-zero ones
 #: of the rotation rows.
 _ROT_COLS = np.array([0, 1, 2, 6, 7, 8, 12, 13, 14, 18])
+
+
+def _jl_coef(v: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """|v|^2 and the coefficient of [v]^2 in J_l^-1(v) (see `_inv_left_jacobian`)."""
+    th2 = np.einsum("mi,mi->m", v, v)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    safe = np.where(small, 1.0, th)
+    coef = np.where(
+        small, 1.0 / 12.0 + th2 / 720.0,
+        1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)),
+    )
+    return th2, coef
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a x b for (m, 3) arrays (np.cross's generic axis handling costs more than this)."""
+    out = np.empty(a.shape)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _gradient(p: _Parts, z: FloatArray) -> FloatArray:
+    """sum_i J_i^T z_i (18) for z_i = S_i^-1 r_i, from `jacobian`'s blocks transposed:
+    J_l^-1(r)^T = J_l^-1(-r) and back, so only 3-vector products per sample."""
+    zr, zt = z[:, :3], z[:, 3:]
+    v = p.r[:, :3]
+    th2, coef = _jl_coef(v)
+    sym = coef[:, None] * (v * np.einsum("mi,mi->m", v, zr)[:, None] - th2[:, None] * zr) + zr
+    half = 0.5 * _cross(v, zr)
+    k = v.shape[0]
+    # w1 = J_l^-1(-r) z_r = J_l^-1(r)^T z_r, w2 = J_l^-1(r) z_r
+    WA = np.empty((k, 3, 2))
+    WA[:, :, 0] = sym + half + _cross(p.u, zt)
+    WA[:, :, 1] = zt
+    WY = np.empty((k, 3, 2))
+    WY[:, :, 0] = sym - half
+    WY[:, :, 1] = zt
+    ga = np.tensordot(p.RA, WA, axes=([0, 1], [0, 1]))  # sum R_A^T [w1 + u x z_t, z_t]
+    gy = np.tensordot(p.YC, WY, axes=([0, 1], [0, 1]))  # sum Y_C^T [w2, z_t]
+    g = np.empty(18)
+    g[0:3], g[3:6] = ga[:, 0], ga[:, 1]
+    g[6:9] = -(WY[:, :, 0] + _cross(p.q, zt)).sum(axis=0)
+    g[9:12] = -zt.sum(axis=0)
+    g[12:15], g[15:18] = -gy[:, 0], -gy[:, 1]
+    return g
 
 
 def _whitened_rows(p: _Parts, wh: Whitener, exact: bool) -> tuple[FloatArray, FloatArray]:
@@ -346,14 +410,7 @@ def _whitened_rows(p: _Parts, wh: Whitener, exact: bool) -> tuple[FloatArray, Fl
     YC = p.YC.transpose(1, 0, 2)
     if exact:
         v = p.r[:, :3]
-        th2 = np.einsum("mi,mi->m", v, v)
-        th = np.sqrt(th2)
-        small = th < 1e-4
-        safe = np.where(small, 1.0, th)
-        coef = np.where(
-            small, 1.0 / 12.0 + th2 / 720.0,
-            1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)),
-        )
+        th2, coef = _jl_coef(v)
         # coef [v]^2 = coef (v v^T - |v|^2 I); J_l^-1(+-v) = I -+ [v]^/2 + coef [v]^2.
         sym = (coef[:, None, None] * v[:, :, None]) * v[:, None, :]
         d = 1.0 - coef * th2
@@ -392,29 +449,38 @@ def _whitened_rows(p: _Parts, wh: Whitener, exact: bool) -> tuple[FloatArray, Fl
 
 def normal_equations(
     A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel,
-    exact: bool = True,
+    exact: bool = True, hessian: bool = True,
 ) -> NormalEquations:
     """H = sum J_i^T S_i^-1 J_i, g = sum J_i^T S_i^-1 r_i and d2_i = r_i^T S_i^-1 r_i at
     (X, Y, Z) in one pass over the samples, block by block (`batch.blocks`): the same
     numbers as whitening `jacobian` and `residual_vectors` with `whitener`, from the
     Jacobian's 3x3 block structure (its zero and identity blocks never formed). With
-    ``exact=False`` the rotation rows are taken at r_i = 0, as ``jacobian(r=None)``."""
+    ``exact=False`` the rotation rows are taken at r_i = 0, as ``jacobian(r=None)``;
+    with ``hessian=False`` only g and d2 are computed (about half the work), H is None."""
     m = A.shape[0]
     H19 = np.zeros((19, 19))
+    g = np.zeros(18)
     d2 = np.empty(m)
     r = np.empty((m, 6))
     whs = []
-    for sl in blocks(m):
+    for sl in blocks(m, _BLOCK_H if hessian else _BLOCK_G):
         p = _parts(A[sl], B[sl], C[sl], X, Y, Z)
         r[sl] = p.r
         wh = Whitener(p.a, p.c, noise)
         whs.append((sl, wh))
+        if not hessian:
+            y = wh.apply(p.r)
+            d2[sl] = np.einsum("mi,mi->m", y, y)
+            g += _gradient(p, wh.apply_transpose(y))
+            continue
         rot, trans = _whitened_rows(p, wh, exact)
         flat_r, flat_t = rot.reshape(-1, 10), trans.reshape(-1, 19)
         H19 += flat_t.T @ flat_t
         H19[np.ix_(_ROT_COLS, _ROT_COLS)] += flat_r.T @ flat_r
         d2[sl] = np.einsum("jm,jm->m", rot[:, :, 9], rot[:, :, 9])
         d2[sl] += np.einsum("jm,jm->m", trans[:, :, 18], trans[:, :, 18])
+    if not hessian:
+        return NormalEquations(None, g, d2, r, whs)
     return NormalEquations(H19[:18, :18].copy(), H19[:18, 18].copy(), d2, r, whs)
 
 
@@ -433,5 +499,7 @@ def fisher_covariance(
     """Cramér-Rao bound (18x18) for X, Y, Z with Gaussian noise on A, B, C, evaluated at
     the true poses: (sum_i J_i^T S_i^-1 J_i)^-1 (Gauss-Helmert Fisher information, the
     true A_i, C_i eliminated as nuisance parameters)."""
-    cov = cast(FloatArray, np.linalg.inv(normal_equations(A, B, C, X, Y, Z, noise, exact=False).H))
+    H = normal_equations(A, B, C, X, Y, Z, noise, exact=False).H
+    assert H is not None
+    cov = cast(FloatArray, np.linalg.inv(H))
     return cov

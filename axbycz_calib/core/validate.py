@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import project_to_so3
 from axbycz_calib.core.types import BoolArray, FloatArray
@@ -42,23 +41,34 @@ def _check_values(arr: FloatArray, names: tuple[str, ...]) -> FloatArray:
         j, i = np.unravel_index(int(np.argmax(bad)), bad.shape)
         return names[j], int(i)
 
-    bad = ~np.isfinite(arr).all(axis=(2, 3))
-    if bad.any():
+    if not np.isfinite(arr).all():  # the per-sample test only when it fails
+        bad = ~np.isfinite(arr).all(axis=(2, 3))
         name, i = first(bad)
         raise InputError(f"{name}[{i}] contains NaN or inf")
-    bottom = np.abs(arr[:, :, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=2) > _BOTTOM_TOLERANCE
-    if bottom.any():
+    if arr.shape[1] == 0:
+        return arr
+    rows = arr[:, :, 3, :]
+    if np.abs(rows[..., :3]).max() > _BOTTOM_TOLERANCE or np.abs(rows[..., 3] - 1.0).max() > _BOTTOM_TOLERANCE:
+        bottom = np.abs(rows - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=2) > _BOTTOM_TOLERANCE
         name, i = first(bottom)
         row = np.array2string(arr[names.index(name), i, 3], precision=6, separator=", ")
         raise InputError(f"{name}[{i}] bottom row is {row}, expected [0, 0, 0, 1]")
-    R = arr[:, :, :3, :3].reshape(-1, 3, 3)
-    orth = np.empty(R.shape[0])
-    det = np.empty(R.shape[0])
-    for sl in blocks(R.shape[0]):
-        Rb = R[sl]
-        orth[sl] = np.abs(np.swapaxes(Rb, 1, 2) @ Rb - np.eye(3)).max(axis=(1, 2))
-        # det of a 3x3 as the triple product: cheaper than LAPACK per sample
-        det[sl] = np.einsum("mi,mi->m", Rb[:, 0], np.cross(Rb[:, 1], Rb[:, 2]))
+    # Entries of all rotation blocks, one contiguous row per entry: e[3 i + j] = R[:, i, j].
+    e = arr[:, :, :3, :3].reshape(-1, 9).T.copy()
+    cols = [(e[j], e[3 + j], e[6 + j]) for j in range(3)]
+
+    def dot(u: tuple[FloatArray, ...], v: tuple[FloatArray, ...]) -> FloatArray:
+        out: FloatArray = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+        return out
+
+    # max|R^T R - I| from the six distinct entries of the columns' Gram matrix, and det
+    # as the triple product c0 . (c1 x c2): element-wise, far cheaper than 3x3 products.
+    c0, c1, c2 = cols
+    orth = np.abs(dot(c0, c0) - 1.0)
+    for g in (dot(c1, c1) - 1.0, dot(c2, c2) - 1.0, dot(c0, c1), dot(c0, c2), dot(c1, c2)):
+        np.maximum(orth, np.abs(g), out=orth)
+    cross = (c1[1] * c2[2] - c1[2] * c2[1], c1[2] * c2[0] - c1[0] * c2[2], c1[0] * c2[1] - c1[1] * c2[0])
+    det = dot(c0, cross)
     err = np.maximum(orth, np.abs(det - 1.0)).reshape(arr.shape[:2])
     if (err > ROTATION_TOLERANCE).any():
         name, i = first(err > ROTATION_TOLERANCE)
