@@ -456,7 +456,8 @@ def normal_equations(
     numbers as whitening `jacobian` and `residual_vectors` with `whitener`, from the
     Jacobian's 3x3 block structure (its zero and identity blocks never formed). With
     ``exact=False`` the rotation rows are taken at r_i = 0, as ``jacobian(r=None)``;
-    with ``hessian=False`` only g and d2 are computed (about half the work), H is None."""
+    with ``hessian=False`` only g (of the exact Jacobian) and d2 are computed (about
+    half the work), H is None."""
     m = A.shape[0]
     H19 = np.zeros((19, 19))
     g = np.zeros(18)
