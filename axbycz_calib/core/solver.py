@@ -37,7 +37,8 @@ from numpy.typing import ArrayLike
 
 from axbycz_calib.core import observability as obs_mod
 from axbycz_calib.core.errors import CalibrationError, InputError
-from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit
+from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit, initial_rotations
+from axbycz_calib.core.lie import make_pose
 from axbycz_calib.core.ransac import ransac
 from axbycz_calib.core.residuals import CHI2_6_MEDIAN, NoiseModel, chi2_6_quantile, residuals
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
@@ -45,6 +46,13 @@ from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 __all__ = ["CalibrationResult", "calibrate"]
 
 _CHI2_6_Q999 = chi2_6_quantile(0.999)
+#: `_check_given_init`'s screen, from _SCREEN_FROM samples on: there the refined solution's
+#: rotation residual RMS is at least 0.90 of the hybrid closed-form start's (measured, 40
+#: high-noise paper trials each at m = 30, 40, 100; 0.999 at m = 1000), so a start whose
+#: RMS is at least _SCREEN of the given result's cannot end twice better. (With fewer
+#: samples the closed form uses 10 of them and refining can lower its RMS 30-fold.)
+_SCREEN = 0.75
+_SCREEN_FROM = 30
 
 
 @dataclass
@@ -136,14 +144,27 @@ def _check_given_init(
     A: FloatArray, B: FloatArray, C: FloatArray, method: str, noise: NoiseModel | None, rot: FloatArray
 ) -> list[str]:
     """A user's initial value may lead to a local minimum (the paper's Fig. 9: about half
-    of random starts do): compare with the closed-form start and say so if it fits better."""
+    of random starts do): compare with the closed-form start and say so if it fits better.
+
+    From 30 samples on, screened first by the hybrid closed-form rotations alone (no
+    refinement): when they do not fit the rotations markedly better (RMS residual above
+    `_SCREEN` of the given result's), the refined closed-form solution cannot fit twice
+    better and the check ends there. That is the case of a good start (a running
+    estimate), which then costs no second solve."""
+    given_rms = float(np.sqrt(np.mean(rot**2)))
     try:
         with np.errstate(divide="raise", invalid="raise", over="raise"):
+            if A.shape[0] >= _SCREEN_FROM:
+                (RX, RY, RZ), _ = initial_rotations(A, B, C, method, "hybrid")
+                zero = np.zeros(3)
+                screen = residuals(A, B, C, make_pose(RX, zero), make_pose(RY, zero), make_pose(RZ, zero))[0]
+                if float(np.sqrt(np.mean(screen**2))) >= _SCREEN * given_rms:
+                    return []
             X, Y, Z = fit(A, B, C, method, "auto", noise)[:3]
     except (CalibrationError, FloatingPointError, np.linalg.LinAlgError):
         return []
     alt = residuals(A, B, C, X, Y, Z)[0]
-    given_rms, alt_rms = float(np.sqrt(np.mean(rot**2))), float(np.sqrt(np.mean(alt**2)))
+    alt_rms = float(np.sqrt(np.mean(alt**2)))
     if alt_rms < 0.5 * given_rms:
         return [
             f"the given initial value led to a local minimum: the closed-form start fits "
