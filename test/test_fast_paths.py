@@ -14,7 +14,7 @@ import pytest
 from axbycz_calib.core import observability as obs
 from axbycz_calib.core import residuals as res
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.lie import exp_so3, log_so3, log_so3_product
+from axbycz_calib.core.lie import exp_so3, invert, log_so3, log_so3_product, rotation_angle
 from axbycz_calib.core.refine import joint_refine, solve_translations
 from axbycz_calib.core.validate import check_poses
 from axbycz_calib.sim.paper import noise_model, paper_samples
@@ -133,3 +133,11 @@ def test_pose_checks_name_the_first_bad_sample():
     out = check_poses(A, d.B, d.C)
     assert np.abs(out[0][8, :3, :3].T @ out[0][8, :3, :3] - np.eye(3)).max() < 1e-12
     assert np.abs(out[0][7] - d.A[7]).max() == 0.0
+
+
+def test_residuals_equal_the_4x4_products(off):
+    A, B, C, X, Y, Z = off
+    E = (A @ X @ B) @ invert(Y @ C @ Z)
+    rot, trans = res.residuals(A, B, C, X, Y, Z)
+    assert np.abs(rot - rotation_angle(E[:, :3, :3])).max() < 1e-12
+    assert np.abs(trans - np.linalg.norm(E[:, :3, 3], axis=1)).max() < 1e-12

@@ -169,20 +169,22 @@ def rotation_normal(
     YC = RY @ C[:, :3, :3]
     RL = RA @ (RX @ B[:, :3, :3])
     YCZ = (YC.reshape(-1, 3) @ RZ).reshape(m, 3, 3)
-    Et = YCZ @ np.swapaxes(RL, 1, 2)  # E^T
-    tr = Et[:, 0, 0] + Et[:, 1, 1] + Et[:, 2, 2]
-    Ebar = Et - tr[:, None, None] * np.eye(3)
-    RAtE = np.swapaxes(RA, 1, 2) @ Ebar
-    e = np.stack([Et[:, 1, 2] - Et[:, 2, 1], Et[:, 2, 0] - Et[:, 0, 2], Et[:, 0, 1] - Et[:, 1, 0]], axis=1)
+    Ebar = YCZ @ np.swapaxes(RL, 1, 2)  # E^T, then E^T - tr(E) I
+    e = np.stack([Ebar[:, 1, 2] - Ebar[:, 2, 1], Ebar[:, 2, 0] - Ebar[:, 0, 2], Ebar[:, 0, 1] - Ebar[:, 1, 0]], axis=1)
+    tr = Ebar[:, 0, 0] + Ebar[:, 1, 1] + Ebar[:, 2, 2]
+    for i in range(3):
+        Ebar[:, i, i] -= tr
     FF = np.empty((9, 9))
     FF[0:3, 0:3] = FF[3:6, 3:6] = FF[6:9, 6:9] = 2.0 * m * np.eye(3)
-    FF[0:3, 3:6] = RAtE.sum(axis=0)
-    FF[0:3, 6:9] = np.tensordot(RAtE, YC, axes=([0, 2], [0, 1]))
+    FF[0:3, 3:6] = np.tensordot(RA, Ebar, axes=([0, 1], [0, 1]))  # sum R_A^T Ebar
+    FF[0:3, 6:9] = np.tensordot(RA, Ebar @ YC, axes=([0, 1], [0, 1]))
     FF[3:6, 6:9] = 2.0 * YC.sum(axis=0)
     FF[3:6, 0:3] = FF[0:3, 3:6].T
     FF[6:9, 0:3] = FF[0:3, 6:9].T
     FF[6:9, 3:6] = FF[3:6, 6:9].T
-    Fc = np.concatenate([-np.einsum("mji,mj->i", RA, e), e.sum(axis=0), np.einsum("mji,mj->i", YC, e)])
+    Fc = np.concatenate([
+        -np.tensordot(RA, e, axes=([0, 1], [0, 1])), e.sum(axis=0), np.tensordot(YC, e, axes=([0, 1], [0, 1])),
+    ])
     return FF, Fc
 
 
@@ -197,15 +199,19 @@ def translation_normal(
     RA, RC = A[:, :3, :3], C[:, :3, :3]
     tA, tB, tC = A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
     p = -tA - np.einsum("mij,mj->mi", RA, tB @ RX.T) + tC @ RY.T  # eq. (41)
+    pY = p @ RY
     S_AYC = np.tensordot(RA, RY @ RC, axes=([0, 1], [0, 1]))  # sum_i R_A^T R_Y R_C
-    YCs = RY @ RC.sum(axis=0)
+    S_A = A.reshape(m, 16).sum(axis=0).reshape(4, 4)[:3, :3]
+    YCs = RY @ C.reshape(m, 16).sum(axis=0).reshape(4, 4)[:3, :3]
     eye = m * np.eye(3)
     JJ = np.block([
-        [eye, -RA.sum(axis=0).T, -S_AYC],
-        [-RA.sum(axis=0), eye, YCs],
+        [eye, -S_A.T, -S_AYC],
+        [-S_A, eye, YCs],
         [-S_AYC.T, YCs.T, eye],
     ])
-    Jp = np.concatenate([np.einsum("mji,mj->i", RA, p), -p.sum(axis=0), -np.einsum("mki,mk->i", RC, p @ RY)])
+    Jp = np.concatenate([
+        np.tensordot(RA, p, axes=([0, 1], [0, 1])), -p.sum(axis=0), -np.tensordot(RC, pY, axes=([0, 1], [0, 1])),
+    ])
     return JJ, Jp
 
 

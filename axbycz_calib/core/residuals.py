@@ -97,9 +97,17 @@ def residuals(
 ) -> tuple[FloatArray, FloatArray]:
     """Rotation angle (rad, eq. 72) and translation norm (m, eq. 73) of
     E_i = (A_i X B_i)(Y C_i Z)^-1 (eq. 71)."""
-    E = (A @ X @ B) @ invert(Y @ C @ Z)
-    trans: FloatArray = np.linalg.norm(E[:, :3, 3], axis=1)
-    return rotation_angle(E[:, :3, :3]), trans
+    # From 3x3 blocks: R_E = R_L R_R^T, t_E = t_L - R_E t_R (no 4x4 products or inverse).
+    m = A.shape[0]
+    RA, RX, RY = A[:, :3, :3], X[:3, :3], Y[:3, :3]
+    YC = RY @ C[:, :3, :3]
+    RL = RA @ (RX @ B[:, :3, :3])
+    RR = (YC.reshape(-1, 3) @ Z[:3, :3]).reshape(m, 3, 3)
+    RE = RL @ np.swapaxes(RR, 1, 2)
+    tL = np.einsum("mij,mj->mi", RA, B[:, :3, 3] @ RX.T + X[:3, 3]) + A[:, :3, 3]
+    tR = np.einsum("mij,j->mi", YC, Z[:3, 3]) + C[:, :3, 3] @ RY.T + Y[:3, 3]
+    trans: FloatArray = np.linalg.norm(tL - np.einsum("mij,mj->mi", RE, tR), axis=1)
+    return rotation_angle(RE), trans
 
 
 def residual_vectors(
@@ -227,9 +235,16 @@ class Whitener:
         """L_t^-1 V for decorrelated translation rows V stored row-first, (3, m, k)."""
         l11, l21, l31, l22, l32, l33 = (x[:, None] for x in self._l)
         out = np.empty(V.shape)
-        out[0] = V[0] / l11
-        out[1] = (V[1] - l21 * out[0]) / l22
-        out[2] = (V[2] - l31 * out[0] - l32 * out[1]) / l33
+        tmp = np.empty(V.shape[1:])
+        np.divide(V[0], l11, out=out[0])
+        np.multiply(out[0], l21, out=tmp)
+        np.subtract(V[1], tmp, out=out[1])
+        out[1] /= l22
+        np.multiply(out[0], l31, out=tmp)
+        np.subtract(V[2], tmp, out=out[2])
+        np.multiply(out[1], l32, out=tmp)
+        out[2] -= tmp
+        out[2] /= l33
         return out
 
     def apply_transpose(self, V: FloatArray) -> FloatArray:

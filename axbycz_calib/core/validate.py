@@ -53,9 +53,9 @@ def _check_values(arr: FloatArray, names: tuple[str, ...]) -> FloatArray:
         name, i = first(bottom)
         row = np.array2string(arr[names.index(name), i, 3], precision=6, separator=", ")
         raise InputError(f"{name}[{i}] bottom row is {row}, expected [0, 0, 0, 1]")
-    # Entries of all rotation blocks, one contiguous row per entry: e[3 i + j] = R[:, i, j].
-    e = arr[:, :, :3, :3].reshape(-1, 9).T.copy()
-    cols = [(e[j], e[3 + j], e[6 + j]) for j in range(3)]
+    # Entries of all rotation blocks, one contiguous row per entry: e[i, j] = R[..., i, j].
+    e = np.ascontiguousarray(arr.transpose(2, 3, 0, 1)[:3, :3]).reshape(3, 3, -1)
+    cols = [(e[0, j], e[1, j], e[2, j]) for j in range(3)]
 
     def dot(u: tuple[FloatArray, ...], v: tuple[FloatArray, ...]) -> FloatArray:
         out: FloatArray = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
