@@ -1,7 +1,7 @@
 """Sample blocks: per-sample work done in slices that keep temporaries in cache.
 
 Sums over samples (normal matrices) are accumulated block by block; 1024 samples keep
-the (k, 6, 19) work arrays of the solver inside a 2nd-level cache, which measured 2-3x
+the (3, k, 19) work arrays of the solver inside a 2nd-level cache, which measured 2-3x
 faster than whole-array numpy at m = 100 000. A loop over blocks, not over samples.
 """
 

@@ -8,7 +8,9 @@ Two layers:
   rotate at all. By (57)-(58)
   the same holds for the tracker's view B and for the marker robot C (Lemma 4).
 * `observability` (at the solution): singular values of the stacked rotation Jacobian
-  F~ (9m x 9, eq. 32-34) and translation matrix J~ (3m x 9, eq. 39, 43). A near-zero
+  F~ (9m x 9, eq. 32-34) and translation matrix J~ (3m x 9, eq. 39, 43), from their
+  normal matrices summed in closed form per 3x3 block (`rotation_normal`,
+  `translation_normal`; `stacked_F` / `stacked_J` give the matrices themselves). A near-zero
   singular value means a direction of X, Y, Z the data do not see; `check_observability`
   names the unknown it moves and, for J~, tests Lemma 5 (the two robots' relative
   rotations coaxial seen from the sensor base).

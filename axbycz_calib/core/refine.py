@@ -5,7 +5,9 @@ equation F~ dr = c~ (eq. 25-37, stop at |dr| < 1e-10 or 100 iterations, as the a
 code), then the translations by linear least squares (eq. 38-45).
 
 The joint one (beyond the paper): X, Y, Z refined together on SE(3) by Levenberg-Marquardt
-with the analytic Jacobian of `residuals.jacobian`, each sample's 6-vector residual
+with the analytic Jacobian of `residuals.jacobian` (its normal equations built by
+`residuals.normal_equations`, one pass over the data per accepted step; on large data
+the later passes build only the gradient and reuse H), each sample's 6-vector residual
 r_i = [log(R_L R_R^T); t_L - t_R] (L = A_i X B_i, R = Y C_i Z, eq. 2-3) weighted by the
 inverse of its own 6x6 covariance propagated from the noise of A, B and C (rotation-
 translation cross terms included), re-evaluated at each accepted step: a first-order

@@ -3,7 +3,9 @@
 Owns `NoiseModel` / `DEFAULT_NOISE` (per-stream noise of A, B, C), the residual of a
 sample (its angle and norm, eq. 71-73, and its 6-vector, eq. 2-3), the first-order 6x6
 covariance of that residual propagated from the noise, its closed-form whitening, the
-Jacobian with respect to X, Y, Z, and what is built from them: the chi-square(6)
+Jacobian with respect to X, Y, Z, and what is built from them: the weighted normal
+equations `normal_equations` (the joint refinement's one pass over the data, from the
+Jacobian's 3x3 block structure rather than the dense (6m x 18) matrix), the chi-square(6)
 statistic `mahalanobis` and the Cramér-Rao bound `fisher_covariance`.
 
 Measurement noise is R_meas = R Exp(eps), t_meas = t + eta (the paper's eq. 67-68 with
