@@ -14,7 +14,7 @@ import pytest
 from axbycz_calib.core import observability as obs
 from axbycz_calib.core import residuals as res
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.lie import exp_so3, invert, log_so3, log_so3_product, rotation_angle
+from axbycz_calib.core.lie import exp_so3, invert, log_so3, log_so3_product, log_so3_relative, rotation_angle
 from axbycz_calib.core.refine import joint_refine, solve_translations
 from axbycz_calib.core.validate import check_poses
 from axbycz_calib.sim.paper import noise_model, paper_samples
@@ -98,6 +98,9 @@ def test_log_product_equals_log_including_half_turns():
     M = np.swapaxes(E, 1, 2) @ L  # L M^T = E
     assert np.abs(log_so3_product(L, M) - log_so3(L @ np.swapaxes(M, 1, 2))).max() < 1e-9
     assert np.abs(np.linalg.norm(log_so3_product(L, M), axis=1) - ang).max() < 1e-9
+    R0 = L[0]
+    R = R0 @ E  # R0^T R = E
+    assert np.abs(log_so3_relative(R0, R) - log_so3(np.swapaxes(R0, 0, 1) @ R)).max() < 1e-9
 
 
 def test_large_data_refinement_reaches_the_fixed_point():

@@ -21,6 +21,7 @@ __all__ = [
     "exp_so3",
     "log_so3",
     "log_so3_product",
+    "log_so3_relative",
     "rotation_angle",
     "pose_error",
     "make_pose",
@@ -107,6 +108,21 @@ def log_so3_product(L: FloatArray, M: FloatArray) -> FloatArray:
     v *= 0.5
     c = 0.5 * (np.einsum("mij,mij->m", L, M) - 1.0)
     return _log_finish(v, c, lambda sel: L[sel] @ np.swapaxes(M[sel], 1, 2))
+
+
+def log_so3_relative(R0: FloatArray, R: FloatArray) -> FloatArray:
+    """``log_so3(R0^T @ R)`` for one rotation R0 (3, 3) and a stack R (m, 3, 3): all m
+    products in one matrix product (R0^T times R's rows side by side), entries stored
+    row-first so the skew part and trace are contiguous."""
+    m = R.shape[0]
+    M = (R0.T @ R.transpose(1, 0, 2).reshape(3, -1)).reshape(3, m, 3)  # M[a, i, b]
+    v = np.empty((m, 3))
+    v[:, 0] = M[2, :, 1] - M[1, :, 2]
+    v[:, 1] = M[0, :, 2] - M[2, :, 0]
+    v[:, 2] = M[1, :, 0] - M[0, :, 1]
+    v *= 0.5
+    c = 0.5 * (M[0, :, 0] + M[1, :, 1] + M[2, :, 2] - 1.0)
+    return _log_finish(v, c, lambda sel: M[:, sel].transpose(1, 0, 2))
 
 
 def _log_finish(v: FloatArray, c: FloatArray, rotations: Callable[[BoolArray], FloatArray]) -> FloatArray:

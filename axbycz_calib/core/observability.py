@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.core.errors import DegenerateDataError
-from axbycz_calib.core.lie import log_so3, skew
+from axbycz_calib.core.lie import log_so3, log_so3_relative, skew
 from axbycz_calib.core.types import FloatArray
 
 __all__ = [
@@ -93,10 +93,9 @@ def check_motion(A: FloatArray, B: FloatArray, C: FloatArray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
     if A.shape[0] < 2:
         return
-    R = np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]])  # the three streams at once
     # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas 2-4)
     # are the same vectors rotated by R_0, so one test covers both.
-    rv = log_so3(np.einsum("sja,smjb->smab", R[:, 0], R[:, 1:], optimize=True))
+    rv = np.stack([log_so3_relative(T[0, :3, :3], T[1:, :3, :3]) for T in (A, C, B)])
     biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv).max(axis=1))
     ev = np.clip(np.linalg.eigvalsh(np.swapaxes(rv, 1, 2) @ rv), 0.0, None)
     spread = np.sqrt(ev[:, 1] / np.where(ev[:, 2] > 0, ev[:, 2], 1.0))
@@ -178,15 +177,15 @@ def rotation_normal(
         Ebar[:, i, i] -= tr
     FF = np.empty((9, 9))
     FF[0:3, 0:3] = FF[3:6, 3:6] = FF[6:9, 6:9] = 2.0 * m * np.eye(3)
-    FF[0:3, 3:6] = np.tensordot(RA, Ebar, axes=([0, 1], [0, 1]))  # sum R_A^T Ebar
-    FF[0:3, 6:9] = np.tensordot(RA, Ebar @ YC, axes=([0, 1], [0, 1]))
+    # sum R_A^T [Ebar, Ebar Y_C, e] in one product over the samples
+    S = np.tensordot(RA, np.concatenate([Ebar, Ebar @ YC, e[:, :, None]], axis=2), axes=([0, 1], [0, 1]))
+    FF[0:3, 3:6] = S[:, 0:3]
+    FF[0:3, 6:9] = S[:, 3:6]
     FF[3:6, 6:9] = 2.0 * YC.sum(axis=0)
     FF[3:6, 0:3] = FF[0:3, 3:6].T
     FF[6:9, 0:3] = FF[0:3, 6:9].T
     FF[6:9, 3:6] = FF[3:6, 6:9].T
-    Fc = np.concatenate([
-        -np.tensordot(RA, e, axes=([0, 1], [0, 1])), e.sum(axis=0), np.tensordot(YC, e, axes=([0, 1], [0, 1])),
-    ])
+    Fc = np.concatenate([-S[:, 6], e.sum(axis=0), np.tensordot(YC, e, axes=([0, 1], [0, 1]))])
     return FF, Fc
 
 
@@ -202,7 +201,8 @@ def translation_normal(
     tA, tB, tC = A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
     p = -tA - np.einsum("mij,mj->mi", RA, tB @ RX.T) + tC @ RY.T  # eq. (41)
     pY = p @ RY
-    S_AYC = np.tensordot(RA, RY @ RC, axes=([0, 1], [0, 1]))  # sum_i R_A^T R_Y R_C
+    S = np.tensordot(RA, np.concatenate([RY @ RC, p[:, :, None]], axis=2), axes=([0, 1], [0, 1]))
+    S_AYC = S[:, :3]  # sum_i R_A^T R_Y R_C
     S_A = A.reshape(m, 16).sum(axis=0).reshape(4, 4)[:3, :3]
     YCs = RY @ C.reshape(m, 16).sum(axis=0).reshape(4, 4)[:3, :3]
     eye = m * np.eye(3)
@@ -212,7 +212,7 @@ def translation_normal(
         [-S_AYC.T, YCs.T, eye],
     ])
     Jp = np.concatenate([
-        np.tensordot(RA, p, axes=([0, 1], [0, 1])), -p.sum(axis=0), -np.tensordot(RC, pY, axes=([0, 1], [0, 1])),
+        S[:, 3], -p.sum(axis=0), -np.tensordot(RC, pY, axes=([0, 1], [0, 1])),
     ])
     return JJ, Jp
 
