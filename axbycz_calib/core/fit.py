@@ -44,7 +44,12 @@ INITS = ("auto", "enumerate", "kron", "hybrid")
 Init: TypeAlias = str | Sequence[ArrayLike]
 _ENUMERATE_SAMPLES = 10  # the paper's "first ten sets of data" (Section III-B)
 _HYBRID_FROM = 30
-_PREFIT_SAMPLES = 2000  # above this, the closed form runs on a subset of this size
+#: Above _PREFIT_SAMPLES samples the closed form and a first refinement run on an evenly
+#: spaced subset of _PREFIT_SIZE. Measured at m = 2500-10 000 (48 data sets, medium and
+#: high noise): from the subset's solution the full-data refinement always took one pass
+#: with H and one without; subsets of 500-700 sometimes needed a third pass.
+_PREFIT_SAMPLES = 2000
+_PREFIT_SIZE = 1000
 
 
 class Fit(NamedTuple):
@@ -82,8 +87,8 @@ def _as_initial(init: Sequence[ArrayLike]) -> Rotations:
 
 
 def _prefit_subset(m: int) -> IntArray:
-    """Evenly spaced indices of _PREFIT_SAMPLES of m samples (large-m start values)."""
-    return np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+    """Evenly spaced indices of _PREFIT_SIZE of m samples (large-m start values)."""
+    return np.linspace(0, m - 1, _PREFIT_SIZE).astype(int)
 
 
 def initial_rotations(A: FloatArray, B: FloatArray, C: FloatArray, method: str, init: Init) -> tuple[Rotations, str]:
