@@ -11,9 +11,12 @@ CPU time of ``--repeats`` solves of:
   on the same samples minus the newest one (the per-capture running estimate).
 
 Run with ``OMP_NUM_THREADS=1`` for single-core figures; the load average is printed
-because a shared machine inflates every figure. Never asserted by a test.
+because a shared machine inflates every figure (``--rounds 3`` repeats the table and keeps
+each cell's lowest median). Never asserted by a test. To time another checkout (e.g. the
+code before a change), put its package first on the path from outside the repository:
+``cd /tmp && PYTHONPATH=/path/to/checkout python /path/to/tools/bench_solver.py``.
 
-    .venv/bin/python tools/bench_solver.py [--repeats 15] [--ms 100,1000,10000]
+    .venv/bin/python tools/bench_solver.py [--repeats 15] [--rounds 3] [--ms 100,1000,10000]
 """
 
 from __future__ import annotations
@@ -51,32 +54,41 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--level", default="high", help="noise level of Table II: low, medium, high")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--methods", default="default,paper,ransac,warm")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="repeat the whole table; each cell shows the lowest of the rounds' medians "
+                   "(a shared machine's load comes and goes)")
     a = p.parse_args(argv)
     ms = [int(x) for x in a.ms.split(",")]
     methods = a.methods.split(",")
     print(f"load average before: {' / '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores; "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
-    print("| method | m | wall ms (median) | CPU ms (median) | repeats |")
+    cells: dict[tuple[str, int], list[tuple[float, float, int]]] = {}
+    for _ in range(a.rounds):
+        for name in methods:
+            for m in ms:
+                d = paper_samples(np.random.default_rng([a.seed, m]), m, a.level)
+                A, B, C = d.A, d.B, d.C
+                n = a.repeats
+                kw: dict[str, Any] = {}
+                if name == "paper":
+                    kw = {"method": "paper"}
+                elif name == "ransac":
+                    n = a.ransac_repeats
+                    kw = {"robust": "ransac", "seed": 0}
+                elif name == "warm":
+                    prev = calibrate(A[:-1], B[:-1], C[:-1])
+                    kw = {"init": (prev.X, prev.Y, prev.Z)}
+                elif name != "default":
+                    p.error(f"unknown method {name!r}")
+                wall, cpu = _time(functools.partial(calibrate, A, B, C, **kw), n)
+                cells.setdefault((name, m), []).append((wall, cpu, n))
+    label = f"lowest of {a.rounds} rounds' medians" if a.rounds > 1 else "median"
+    print(f"| method | m | wall ms ({label}) | CPU ms ({label}) | repeats |")
     print("| --- | --- | --- | --- | --- |")
-    for name in methods:
-        for m in ms:
-            d = paper_samples(np.random.default_rng([a.seed, m]), m, a.level)
-            A, B, C = d.A, d.B, d.C
-            n = a.repeats
-            kw: dict[str, Any] = {}
-            if name == "paper":
-                kw = {"method": "paper"}
-            elif name == "ransac":
-                n = a.ransac_repeats
-                kw = {"robust": "ransac", "seed": 0}
-            elif name == "warm":
-                prev = calibrate(A[:-1], B[:-1], C[:-1])
-                kw = {"init": (prev.X, prev.Y, prev.Z)}
-            elif name != "default":
-                p.error(f"unknown method {name!r}")
-            fn = functools.partial(calibrate, A, B, C, **kw)
-            wall, cpu = _time(fn, n)
-            print(f"| {name} | {m} | {1e3 * wall:.1f} | {1e3 * cpu:.1f} | {n} |", flush=True)
+    for (name, m), runs in cells.items():
+        wall = min(r[0] for r in runs)
+        cpu = min(r[1] for r in runs)
+        print(f"| {name} | {m} | {1e3 * wall:.1f} | {1e3 * cpu:.1f} | {runs[0][2]} x {len(runs)} |", flush=True)
     print(f"load average after: {' / '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return 0
 
