@@ -136,8 +136,9 @@ def fit(A: FloatArray, B: FloatArray, C: FloatArray, method: str, init: Init, no
     m = A.shape[0]
     if m > _PREFIT_SAMPLES:
         # Large m: converge on an evenly spaced subset first, so the full-data passes start
-        # a few 1e-5 rad away and Gauss-Newton needs about two of them. The answer is the
-        # full-data fixed point whatever the start, so it does not depend on the order.
+        # about 1e-4 rad away and Gauss-Newton needs two of them (one with H, one with the
+        # gradient only). The answer is the full-data fixed point whatever the start, so it
+        # does not depend on the order.
         sub = _prefit_subset(m)
         X, Y, Z = solve_translations(A[sub], B[sub], C[sub], RX, RY, RZ)
         X, Y, Z = joint_refine(A[sub], B[sub], C[sub], X, Y, Z, model)[:3]

@@ -132,9 +132,9 @@ def joint_refine(
     of that and `_STALE_RATE` d), is below 1e-9: the answer is then within a few 1e-9
     (rad or m) of the fixed point (measured: at most 1.4e-9 over 30 high-noise trials
     at m = 100, where this saves a third pass over the data). Such a final step is taken
-    without evaluating the cost. Every other trial step is
-    judged in the same pass that builds the next normal equations (`normal_equations`),
-    so an accepted step costs one pass over the data.
+    without evaluating the cost; every other trial step is judged in the same pass that
+    builds the next normal equations (`normal_equations`), so an accepted step costs one
+    pass over the data.
     """
     lam = 1e-6
     converged = False
