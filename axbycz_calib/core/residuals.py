@@ -100,15 +100,10 @@ def residuals(
     """Rotation angle (rad, eq. 72) and translation norm (m, eq. 73) of
     E_i = (A_i X B_i)(Y C_i Z)^-1 (eq. 71)."""
     # From 3x3 blocks: R_E = R_L R_R^T, t_E = t_L - R_E t_R (no 4x4 products or inverse).
-    m = A.shape[0]
-    RA, RX, RY = A[:, :3, :3], X[:3, :3], Y[:3, :3]
-    YC = RY @ C[:, :3, :3]
-    RL = RA @ (RX @ B[:, :3, :3])
-    RR = (YC.reshape(-1, 3) @ Z[:3, :3]).reshape(m, 3, 3)
+    RA, YC, RL, RR, u, a, c, q = _sides(A, B, C, X, Y, Z)
     RE = RL @ np.swapaxes(RR, 1, 2)
-    tL = np.einsum("mij,mj->mi", RA, B[:, :3, 3] @ RX.T + X[:3, 3]) + A[:, :3, 3]
-    tR = np.einsum("mij,j->mi", YC, Z[:3, 3]) + C[:, :3, 3] @ RY.T + Y[:3, 3]
-    trans: FloatArray = np.linalg.norm(tL - np.einsum("mij,mj->mi", RE, tR), axis=1)
+    tE = (a + A[:, :3, 3]) - np.einsum("mij,mj->mi", RE, q + Y[:3, 3])
+    trans: FloatArray = np.linalg.norm(tE, axis=1)
     return rotation_angle(RE), trans
 
 
@@ -133,22 +128,30 @@ class _Parts(NamedTuple):
     r: FloatArray
 
 
-def _parts(A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray) -> _Parts:
-    """eq. (2)-(3) from 3x3 blocks (no 4x4 products): R_L = R_A R_X R_B, t_L = a + t_A,
-    R_R = R_Y R_C R_Z, t_R = q + t_Y."""
+def _sides(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray
+) -> tuple[FloatArray, ...]:
+    """Both sides of eq. (1) from 3x3 blocks (no 4x4 products): R_A, Y_C = R_Y R_C,
+    R_L = R_A R_X R_B, R_R = Y_C R_Z, u = R_A R_X t_B, a = u + R_A t_X (t_L = a + t_A),
+    c = Y_C t_Z and q = c + R_Y t_C (t_R = q + t_Y)."""
     m = A.shape[0]
-    RA, tA, tB, tC = A[:, :3, :3], A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
-    RX, RY, RZ = X[:3, :3], Y[:3, :3], Z[:3, :3]
+    RA, RX, RY = A[:, :3, :3], X[:3, :3], Y[:3, :3]
     YC = RY @ C[:, :3, :3]
     RL = RA @ (RX @ B[:, :3, :3])
-    RR = (YC.reshape(-1, 3) @ RZ).reshape(m, 3, 3)
-    u = np.einsum("mij,mj->mi", RA, tB @ RX.T)
+    RR = (YC.reshape(-1, 3) @ Z[:3, :3]).reshape(m, 3, 3)
+    u = np.einsum("mij,mj->mi", RA, B[:, :3, 3] @ RX.T)
     a = u + np.einsum("mij,j->mi", RA, X[:3, 3])
     c = np.einsum("mij,j->mi", YC, Z[:3, 3])
-    q = c + tC @ RY.T
-    r = np.empty((m, 6))
+    q = c + C[:, :3, 3] @ RY.T
+    return RA, YC, RL, RR, u, a, c, q
+
+
+def _parts(A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray) -> _Parts:
+    """`_sides` and the residual r of eq. (2)-(3)."""
+    RA, YC, RL, RR, u, a, c, q = _sides(A, B, C, X, Y, Z)
+    r = np.empty((A.shape[0], 6))
     r[:, :3] = log_so3_product(RL, RR)
-    r[:, 3:] = (a + tA) - (q + Y[:3, 3])
+    r[:, 3:] = (a + A[:, :3, 3]) - (q + Y[:3, 3])
     return _Parts(RA, YC, u, a, c, q, r)
 
 
