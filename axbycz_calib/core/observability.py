@@ -8,7 +8,9 @@ Two layers:
   rotate at all. By (57)-(58)
   the same holds for the tracker's view B and for the marker robot C (Lemma 4).
 * `observability` (at the solution): singular values of the stacked rotation Jacobian
-  F~ (9m x 9, eq. 32-34) and translation matrix J~ (3m x 9, eq. 39, 43). A near-zero
+  F~ (9m x 9, eq. 32-34) and translation matrix J~ (3m x 9, eq. 39, 43), from their
+  normal matrices summed in closed form per 3x3 block (`rotation_normal`,
+  `translation_normal`; `stacked_F` / `stacked_J` give the matrices themselves). A near-zero
   singular value means a direction of X, Y, Z the data do not see; `check_observability`
   names the unknown it moves and, for J~, tests Lemma 5 (the two robots' relative
   rotations coaxial seen from the sensor base).
@@ -23,9 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import DegenerateDataError
-from axbycz_calib.core.lie import log_so3, skew
+from axbycz_calib.core.lie import log_so3, log_so3_relative, skew
 from axbycz_calib.core.types import FloatArray
 
 __all__ = [
@@ -92,12 +93,11 @@ def check_motion(A: FloatArray, B: FloatArray, C: FloatArray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
     if A.shape[0] < 2:
         return
-    R = np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]])  # the three streams at once
     # Axes of R_0^T R_i (hand frame, Lemma 1). Those of R_i R_0^T (base frame, Lemmas 2-4)
     # are the same vectors rotated by R_0, so one test covers both.
-    rv = log_so3(np.swapaxes(R[:, :1], 2, 3) @ R[:, 1:])
-    biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv)).max(axis=1)
-    ev = np.clip(np.linalg.eigvalsh(np.einsum("smi,smj->sij", rv, rv)), 0.0, None)
+    rv = np.stack([log_so3_relative(T[0, :3, :3], T[1:, :3, :3]) for T in (A, C, B)])
+    biggest = np.sqrt(np.einsum("smi,smi->sm", rv, rv).max(axis=1))
+    ev = np.clip(np.linalg.eigvalsh(np.swapaxes(rv, 1, 2) @ rv), 0.0, None)
     spread = np.sqrt(ev[:, 1] / np.where(ev[:, 2] > 0, ev[:, 2], 1.0))
     for s, name in enumerate("ACB"):
         who, body, base, mixed, remedy = _STREAMS[name]
@@ -156,26 +156,64 @@ def stacked_J(  # noqa: N802 - the paper's J_i
 def rotation_normal(
     A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray, RZ: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """F~^T F~ and F~^T c~ of eq. (33)-(36), summed block-wise."""
-    FF, Fc = np.zeros((9, 9)), np.zeros(9)
-    for sl in blocks(A.shape[0]):
-        F, c = stacked_F(A[sl], B[sl], C[sl], RX, RY, RZ)
-        F, c = F.reshape(-1, 9), c.reshape(-1)
-        FF += F.T @ F
-        Fc += F.T @ c
+    """F~^T F~ and F~^T c~ of eq. (33)-(36), in closed form per 3x3 block.
+
+    With X_B = R_X R_B, Y_C = R_Y R_C, R_L = R_A X_B and E = R_L (Y_C R_Z)^T, summing the
+    three column equations of eq. (27) with [p]^[q]^ = q p^T - (p.q) I and R [v]^ =
+    [R v]^ R gives per sample: the diagonal blocks 2 I, the (X, Y) block
+    R_A^T (E^T - tr(E) I), the (X, Z) block R_A^T (E^T - tr(E) I) Y_C, the (Y, Z) block
+    2 Y_C, and with e = vee(E - E^T): F_i^T c_i = [-R_A^T e; e; Y_C^T e]. The same sums as
+    `stacked_F` (to rounding), without its (m, 9, 9) array.
+    """
+    m = A.shape[0]
+    RA = A[:, :3, :3]
+    YC = RY @ C[:, :3, :3]
+    RL = RA @ (RX @ B[:, :3, :3])
+    YCZ = (YC.reshape(-1, 3) @ RZ).reshape(m, 3, 3)
+    Ebar = YCZ @ np.swapaxes(RL, 1, 2)  # E^T, then E^T - tr(E) I
+    e = np.stack([Ebar[:, 1, 2] - Ebar[:, 2, 1], Ebar[:, 2, 0] - Ebar[:, 0, 2], Ebar[:, 0, 1] - Ebar[:, 1, 0]], axis=1)
+    tr = Ebar[:, 0, 0] + Ebar[:, 1, 1] + Ebar[:, 2, 2]
+    for i in range(3):
+        Ebar[:, i, i] -= tr
+    FF = np.empty((9, 9))
+    FF[0:3, 0:3] = FF[3:6, 3:6] = FF[6:9, 6:9] = 2.0 * m * np.eye(3)
+    # sum R_A^T [Ebar, Ebar Y_C, e] in one product over the samples
+    S = np.tensordot(RA, np.concatenate([Ebar, Ebar @ YC, e[:, :, None]], axis=2), axes=([0, 1], [0, 1]))
+    FF[0:3, 3:6] = S[:, 0:3]
+    FF[0:3, 6:9] = S[:, 3:6]
+    FF[3:6, 6:9] = 2.0 * YC.sum(axis=0)
+    FF[3:6, 0:3] = FF[0:3, 3:6].T
+    FF[6:9, 0:3] = FF[0:3, 6:9].T
+    FF[6:9, 3:6] = FF[3:6, 6:9].T
+    Fc = np.concatenate([-S[:, 6], e.sum(axis=0), np.tensordot(YC, e, axes=([0, 1], [0, 1]))])
     return FF, Fc
 
 
 def translation_normal(
     A: FloatArray, B: FloatArray, C: FloatArray, RX: FloatArray, RY: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """J~^T J~ and J~^T p~ of eq. (42)-(45), summed block-wise."""
-    JJ, Jp = np.zeros((9, 9)), np.zeros(9)
-    for sl in blocks(A.shape[0]):
-        J, p = stacked_J(A[sl], B[sl], C[sl], RX, RY)
-        J, p = J.reshape(-1, 9), p.reshape(-1)
-        JJ += J.T @ J
-        Jp += J.T @ p
+    """J~^T J~ and J~^T p~ of eq. (42)-(45), in closed form per 3x3 block: with
+    J_i = [R_A, -I, -R_Y R_C] (eq. 39), J~^T J~ = [[m I, -S_A^T, -S_AYC], [., m I,
+    R_Y S_C], [., ., m I]] with S_A = sum R_A, S_C = sum R_C, S_AYC = sum R_A^T R_Y R_C;
+    the same sums as `stacked_J` (to rounding)."""
+    m = A.shape[0]
+    RA, RC = A[:, :3, :3], C[:, :3, :3]
+    tA, tB, tC = A[:, :3, 3], B[:, :3, 3], C[:, :3, 3]
+    p = -tA - np.einsum("mij,mj->mi", RA, tB @ RX.T) + tC @ RY.T  # eq. (41)
+    pY = p @ RY
+    S = np.tensordot(RA, np.concatenate([RY @ RC, p[:, :, None]], axis=2), axes=([0, 1], [0, 1]))
+    S_AYC = S[:, :3]  # sum_i R_A^T R_Y R_C
+    S_A = A.reshape(m, 16).sum(axis=0).reshape(4, 4)[:3, :3]
+    YCs = RY @ C.reshape(m, 16).sum(axis=0).reshape(4, 4)[:3, :3]
+    eye = m * np.eye(3)
+    JJ = np.block([
+        [eye, -S_A.T, -S_AYC],
+        [-S_A, eye, YCs],
+        [-S_AYC.T, YCs.T, eye],
+    ])
+    Jp = np.concatenate([
+        S[:, 3], -p.sum(axis=0), -np.tensordot(RC, pY, axes=([0, 1], [0, 1])),
+    ])
     return JJ, Jp
 
 
