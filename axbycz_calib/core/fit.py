@@ -44,7 +44,12 @@ INITS = ("auto", "enumerate", "kron", "hybrid")
 Init: TypeAlias = str | Sequence[ArrayLike]
 _ENUMERATE_SAMPLES = 10  # the paper's "first ten sets of data" (Section III-B)
 _HYBRID_FROM = 30
-_PREFIT_SAMPLES = 2000  # above this, the closed form runs on a subset of this size
+#: Above _PREFIT_SAMPLES samples the closed form and a first refinement run on an evenly
+#: spaced subset of _PREFIT_SIZE. Measured at m = 2500-10 000 (48 data sets, medium and
+#: high noise): from the subset's solution the full-data refinement always took one pass
+#: with H and one without; subsets of 500-700 sometimes needed a third pass.
+_PREFIT_SAMPLES = 2000
+_PREFIT_SIZE = 1000
 
 
 class Fit(NamedTuple):
@@ -82,8 +87,8 @@ def _as_initial(init: Sequence[ArrayLike]) -> Rotations:
 
 
 def _prefit_subset(m: int) -> IntArray:
-    """Evenly spaced indices of _PREFIT_SAMPLES of m samples (large-m start values)."""
-    return np.linspace(0, m - 1, _PREFIT_SAMPLES).astype(int)
+    """Evenly spaced indices of _PREFIT_SIZE of m samples (large-m start values)."""
+    return np.linspace(0, m - 1, _PREFIT_SIZE).astype(int)
 
 
 def initial_rotations(A: FloatArray, B: FloatArray, C: FloatArray, method: str, init: Init) -> tuple[Rotations, str]:
@@ -131,8 +136,9 @@ def fit(A: FloatArray, B: FloatArray, C: FloatArray, method: str, init: Init, no
     m = A.shape[0]
     if m > _PREFIT_SAMPLES:
         # Large m: converge on an evenly spaced subset first, so the full-data passes start
-        # a few 1e-5 rad away and Gauss-Newton needs about two of them. The answer is the
-        # full-data fixed point whatever the start, so it does not depend on the order.
+        # about 1e-4 rad away and Gauss-Newton needs two of them (one with H, one with the
+        # gradient only). The answer is the full-data fixed point whatever the start, so it
+        # does not depend on the order.
         sub = _prefit_subset(m)
         X, Y, Z = solve_translations(A[sub], B[sub], C[sub], RX, RY, RZ)
         X, Y, Z = joint_refine(A[sub], B[sub], C[sub], X, Y, Z, model)[:3]

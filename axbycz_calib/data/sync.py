@@ -42,6 +42,7 @@ HORIZON = 3.0
 #: is 2.4 s of stamps (seen in CI with 1.0). A stopped stream is reported this late.
 WAIT = 5.0
 MAX_WINDOW = 8192
+
 MAX_PENDING = 4096
 
 _NAMES = ("A", "B", "C")
@@ -175,6 +176,26 @@ class Synchronizer:
 
     def pending(self) -> int:
         return len(self._pending_t)
+
+    def tracker_window(self, t: float, half: float) -> list[tuple[float, Pose7]]:
+        """Issue 11: the tracker (B) poses stamped in [t - half, t + half], as (stamp - t,
+        pose): the brackets a time-offset estimate interpolates the tracker in."""
+        ts = self._t[1]
+        lo = bisect_left(ts, t - half)
+        hi = bisect_left(ts, t + half)
+        if hi < len(ts) and ts[hi] == t + half:
+            hi += 1
+        ps = self._p[1]
+        return [(ts[k] - t, ps[k]) for k in range(lo, hi)]
+
+    def tracker_final(self, t: float) -> bool:
+        """Issue 11: can no tracker pose stamped at or before t still arrive? With the tracker
+        as reference, once t is decided (a later pose comes late); otherwise once the tracker
+        stream reached t (an out-of-order pose behind it is then not expected)."""
+        if self.ref == 1:
+            return self.last_emitted >= t
+        ts = self._t[1]
+        return bool(ts) and ts[-1] >= t
 
     # --- intake -------------------------------------------------------------------------
     def add(self, i: int, stamp: float, pose: Pose7) -> Sequence[Triplet]:
