@@ -108,6 +108,7 @@ class Motion:
         return (self,) if self.also is None else (Motion(self.robot, self.kind, self.axis, self.amount), self.also)
 
 
+@functools.lru_cache(maxsize=8)
 def candidate_motions(turns: tuple[float, ...] = TURNS, moves: tuple[float, ...] = MOVES) -> tuple[Motion, ...]:
     """The candidates: each robot, each own axis, turned by each of `turns` rad and moved by
     each of `moves` m; and both robots turned at once, every pair of those turns (18 + 36
