@@ -110,6 +110,30 @@ def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env,
     _check_stopped(tmp_path, state, node.log())
 
 
+EXECUTOR_AFTER_SHUTDOWN = r"""
+import gc, rclpy
+from axbycz_calib.ros import run
+rclpy.init()
+rclpy.shutdown()  # what a signal does while the executor is being built
+for make in (lambda: run._Single(), lambda: run._Multi(num_threads=2)):
+    try:
+        make()
+    except Exception as exc:
+        print("refused:", type(exc).__name__)
+    gc.collect()
+"""
+
+
+def test_an_executor_built_after_a_signal_leaves_no_traceback(ros_env):
+    # rclpy's Executor.__del__ reads an attribute its stopped constructor never set: in CI an
+    # "Exception ignored ... AttributeError" traceback followed a clean stop of the node.
+    r = subprocess.run([sys.executable, "-c", EXECUTOR_AFTER_SHUTDOWN], env=ros_env, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.count("refused:") == 2, r.stdout  # both constructors still fail: the case is real
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr, r.stderr[-2000:]
+
+
 # --------------------------------------------------------------------------- through ros2 launch
 
 @pytest.fixture(scope="module")

@@ -45,13 +45,31 @@ def _start_ros(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Nam
     return options
 
 
+class _SafeDel:
+    """rclpy's ``Executor.__del__`` reads ``_sigint_gc``, which a constructor stopped half-way
+    (a signal shut the context down under it) never set: an "Exception ignored ...
+    AttributeError" traceback on stderr after a clean stop (seen in CI)."""
+
+    def __del__(self) -> None:
+        if hasattr(self, "_sigint_gc"):
+            super().__del__()  # type: ignore[misc]
+
+
+class _Single(_SafeDel, SingleThreadedExecutor):
+    pass
+
+
+class _Multi(_SafeDel, MultiThreadedExecutor):
+    pass
+
+
 def _spin(node: Any, options: argparse.Namespace, stop: StopSignals) -> None:
     """Until SIGINT or SIGTERM shut the context down (at once when one already did)."""
     multi = getattr(options, "executor", "single") == "multi"
     executor = None
     try:
         # Even creating the executor fails once a signal shut the context down.
-        executor = MultiThreadedExecutor(num_threads=options.threads) if multi else SingleThreadedExecutor()
+        executor = _Multi(num_threads=options.threads) if multi else _Single()
         executor.add_node(node)
         if not stop.requested:
             executor.spin()
