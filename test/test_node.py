@@ -279,7 +279,7 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
         assert not r2.success and r2.message.startswith("busy: a calibration started"), r2.message
         r1 = client.wait_future(first, 120)
         assert r1.success, r1.message
-        assert "inliers 1500/1500" in r1.message and "NOT published on /tf_static: tf2_msgs" in r1.message
+        assert "inliers 1500/1500" in r1.message and "NOT published on /tf_static: tf2_msgs" in r1.message, r1.message
         # The result topics are published all the same.
         from geometry_msgs.msg import PoseWithCovarianceStamped
 
