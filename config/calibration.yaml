@@ -120,3 +120,31 @@ axbycz_calibration:
     y_parent_frame: ""
     # [dyn] T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in tf (live) or in the bags' /tf_static (offline); when set, it is used instead of that lookup ('' = look it up)
     y_parent_transform: ""
+
+    # --- Sources of A, B, C: a pose topic (three message types) or the tf tree
+    # A comes from its topic (sensor_robot_pose_topic) or from tf (/tf and /tf_static, looked up sensor_robot_tf_parent -> sensor_robot_tf_child over as many hops as it takes) (one of topic | tf)
+    sensor_robot_source: "topic"
+    # topic source: the message type of sensor_robot_pose_topic; auto = the bag's type offline, the publisher's type live (the node waits for a publisher and says so) (one of auto | PoseStamped | TransformStamped | PoseWithCovarianceStamped)
+    sensor_robot_msg_type: "auto"
+    # tf source: parent frame of A (header.frame_id of its poses)
+    sensor_robot_tf_parent: "sensor_base"
+    # tf source: child frame of A
+    sensor_robot_tf_child: "sensor_hand"
+    # C comes from its topic (marker_robot_pose_topic) or from tf (/tf and /tf_static, looked up marker_robot_tf_parent -> marker_robot_tf_child over as many hops as it takes) (one of topic | tf)
+    marker_robot_source: "topic"
+    # topic source: the message type of marker_robot_pose_topic; auto = the bag's type offline, the publisher's type live (the node waits for a publisher and says so) (one of auto | PoseStamped | TransformStamped | PoseWithCovarianceStamped)
+    marker_robot_msg_type: "auto"
+    # tf source: parent frame of C (header.frame_id of its poses)
+    marker_robot_tf_parent: "marker_base"
+    # tf source: child frame of C
+    marker_robot_tf_child: "marker_flange"
+    # B comes from its topic (tracker_pose_topic) or from tf (/tf and /tf_static, looked up tracker_tf_parent -> tracker_tf_child over as many hops as it takes) (one of topic | tf)
+    tracker_source: "topic"
+    # topic source: the message type of tracker_pose_topic; auto = the bag's type offline, the publisher's type live (the node waits for a publisher and says so) (one of auto | PoseStamped | TransformStamped | PoseWithCovarianceStamped)
+    tracker_msg_type: "auto"
+    # tf source: parent frame of B (header.frame_id of its poses)
+    tracker_tf_parent: "tracker"
+    # tf source: child frame of B (the tracked marker frame: it must differ from tool_frame, Z's child, which the node publishes on /tf_static)
+    tracker_tf_child: "marker_tracked"
+    # [s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always) (range [0.1, 3600])
+    tf_buffer_s: 10.0

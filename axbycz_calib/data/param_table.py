@@ -73,6 +73,10 @@ _NOISE = ("Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults
           "variance factor)")
 _SAMPLES = "Samples, output, housekeeping"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
+# issue 8
+_SOURCES = "Sources of A, B, C: a pose topic (three message types) or the tf tree"
+SOURCES = ("topic", "tf")
+MSG_TYPE_CHOICES = ("auto", "PoseStamped", "TransformStamped", "PoseWithCovarianceStamped")
 
 PARAMS: tuple[ParamSpec, ...] = (
     # --- topics -------------------------------------------------------------------
@@ -205,6 +209,34 @@ PARAMS: tuple[ParamSpec, ...] = (
        "T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in "
        "tf (live) or in the bags' /tf_static (offline); when set, it is used instead of that "
        "lookup ('' = look it up)", group=_DEPLOY),
+    # --- issue 8: per-stream sources (a topic of one of three types, or the tf tree) ------
+    *(
+        spec
+        for key, word, parent, child in (
+            ("sensor_robot", "A", "sensor_base", "sensor_hand"),
+            ("marker_robot", "C", "marker_base", "marker_flange"),
+            ("tracker", "B", "tracker", "marker_tracked"),
+        )
+        for spec in (
+            _p(f"{key}_source", "topic", str,
+               f"{word} comes from its topic ({key}_pose_topic) or from tf (/tf and /tf_static, looked up "
+               f"{key}_tf_parent -> {key}_tf_child over as many hops as it takes)",
+               choices=SOURCES, dynamic=False, group=_SOURCES),
+            _p(f"{key}_msg_type", "auto", str,
+               f"topic source: the message type of {key}_pose_topic; auto = the bag's type offline, the "
+               "publisher's type live (the node waits for a publisher and says so)",
+               choices=MSG_TYPE_CHOICES, dynamic=False, group=_SOURCES),
+            _p(f"{key}_tf_parent", parent, str, f"tf source: parent frame of {word} (header.frame_id of its poses)",
+               dynamic=False, group=_SOURCES),
+            _p(f"{key}_tf_child", child, str, f"tf source: child frame of {word}"
+               + (" (the tracked marker frame: it must differ from tool_frame, Z's child, which the node "
+                  "publishes on /tf_static)" if key == "tracker" else ""),
+               dynamic=False, group=_SOURCES),
+        )
+    ),
+    _p("tf_buffer_s", 10.0, float,
+       "[s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always)",
+       range=(0.1, 3600.0), dynamic=False, group=_SOURCES),
 )
 
 PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
@@ -246,7 +278,7 @@ def check_value(spec: ParamSpec, value: Any) -> tuple[Any, str | None]:
         lo, hi = spec.range
         if not (lo <= v <= hi):
             return None, f"must be in [{lo:g}, {hi:g}], got {v!r}"
-    if spec.name.endswith("_topic") and not v:
+    if spec.name.endswith(("_topic", "_tf_parent", "_tf_child")) and not v:
         return None, "must not be empty"
     if spec.name.endswith("_frame") and not v and spec.name != "y_parent_frame":
         return None, "must not be empty"

@@ -112,6 +112,20 @@ class Settings:
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str
+    # issue 8: per-stream sources
+    sensor_robot_source: str
+    sensor_robot_msg_type: str
+    sensor_robot_tf_parent: str
+    sensor_robot_tf_child: str
+    marker_robot_source: str
+    marker_robot_msg_type: str
+    marker_robot_tf_parent: str
+    marker_robot_tf_child: str
+    tracker_source: str
+    tracker_msg_type: str
+    tracker_tf_parent: str
+    tracker_tf_child: str
+    tf_buffer_s: float
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters") -> Settings:
@@ -137,6 +151,10 @@ class Settings:
                 f"{source}: noise sigmas must be given all six or none (0 = unknown); "
                 f"zero: {', '.join(zero)}"
             )
+        for key in ("sensor_robot", "marker_robot", "tracker"):  # issue 8
+            if values[f"{key}_source"] == "tf" and values[f"{key}_tf_parent"] == values[f"{key}_tf_child"]:
+                raise CalibrationError(f"{source}: {key}_tf_parent and {key}_tf_child are both "
+                                       f"'{values[f'{key}_tf_child']}': a pose needs two frames")
         return cls(**values)
 
     def replace(self, **changes: Any) -> Settings:
@@ -175,6 +193,31 @@ class Settings:
     def topics(self) -> dict[str, str]:
         """Stream ("A", "B", "C") -> topic name."""
         return {"A": self.sensor_robot_pose_topic, "B": self.tracker_pose_topic, "C": self.marker_robot_pose_topic}
+
+    # issue 8: sources
+    @property
+    def sources(self) -> dict[str, str]:
+        """Stream ("A", "B", "C") -> "topic" or "tf"."""
+        return {"A": self.sensor_robot_source, "B": self.tracker_source, "C": self.marker_robot_source}
+
+    @property
+    def tf_chains(self) -> dict[str, tuple[str, str]]:
+        """Stream -> (parent, child) frames, for the streams whose source is tf."""
+        chains = {"A": (self.sensor_robot_tf_parent, self.sensor_robot_tf_child),
+                  "B": (self.tracker_tf_parent, self.tracker_tf_child),
+                  "C": (self.marker_robot_tf_parent, self.marker_robot_tf_child)}
+        return {k: v for k, v in chains.items() if self.sources[k] == "tf"}
+
+    @property
+    def msg_types(self) -> dict[str, str]:
+        """Stream -> pinned message type of its topic ("auto" = found by itself)."""
+        return {"A": self.sensor_robot_msg_type, "B": self.tracker_msg_type, "C": self.marker_robot_msg_type}
+
+    @property
+    def output_edges(self) -> list[tuple[str, str]]:
+        """(parent, child) of what the node publishes on /tf_static (Y, X, Z): never input."""
+        return [(self.sensor_base_frame, self.marker_base_frame), (self.sensor_hand_frame, self.eye_frame),
+                (self.marker_flange_frame, self.tool_frame)]
 
     @property
     def reference_stream(self) -> str:

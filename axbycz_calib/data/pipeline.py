@@ -26,6 +26,7 @@ from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
 from axbycz_calib.data.store import Sample, Samples, SampleStore
 from axbycz_calib.data.sync import MAX_WINDOW, Synchronizer
+from axbycz_calib.data.tf_streams import TfStreams
 
 __all__ = ["Pipeline", "Outcome", "Capture", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
 
@@ -88,6 +89,21 @@ class Pipeline:
         self._frames = [settings.sensor_robot_frame_id, settings.tracker_frame_id, settings.marker_robot_frame_id]
         self._zero_counters()
         self._full_warned = False
+        self.tf = self._tf_streams(settings)
+
+    def _tf_streams(self, s: Settings) -> TfStreams | None:
+        """issue 8: the streams whose source is tf, fed by `add_tf` (None when there are none)."""
+        if not s.tf_chains:
+            return None
+        return TfStreams(s.tf_chains, self.add_pose, horizon=s.tf_buffer_s,
+                         max_interpolation_gap=s.max_interpolation_gap, sync_tolerance=s.sync_tolerance,
+                         log=self._log, ignore=s.output_edges)
+
+    def add_tf(self, transforms: Any, static: bool = False) -> None:
+        """issue 8: the transforms of one /tf (static: /tf_static) message, as
+        `tf_streams.Transform` tuples; the tf streams' poses come back through `add_pose`."""
+        if self.tf is not None:
+            self.tf.add(transforms, static)
 
     @staticmethod
     def _policy_args(s: Settings) -> dict[str, Any]:
@@ -298,7 +314,9 @@ class Pipeline:
             out["samples.stored"] = len(self.store)
             out["samples.refused_full"] = self._refused_full
             out["samples.write_errors"] = self._write_errors
-            return out
+        if self.tf is not None:  # outside the lock: the tf streams call add_pose under theirs
+            out.update(self.tf.counters())
+        return out
 
     def status(self) -> dict[str, Any]:
         """Capture state for diagnostics: mode, whether still and for how long."""
@@ -329,6 +347,8 @@ class Pipeline:
             self._policy.reset()
             self._zero_counters()
             self._full_warned = False
+        if self.tf is not None:
+            self.tf.reset()
 
     def solve(self) -> Outcome:
         """Calibrate from the samples so far.

@@ -27,7 +27,7 @@ from bisect import bisect_left, insort
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "JUMP_BACK", "HORIZON"]
+__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "window_lookup", "JUMP_BACK", "HORIZON"]
 
 Pose7 = tuple  # (x, y, z, qx, qy, qz, qw)
 
@@ -307,22 +307,30 @@ class Synchronizer:
         return out
 
     def _lookup(self, j: int, t: float) -> Pose7 | None:
-        ts = self._t[j]
-        n = len(ts)
-        k = bisect_left(ts, t)  # ts[k-1] < t <= ts[k]
-        ps = self._p[j]
-        if k < n:
-            t1 = ts[k]
-            if t1 == t:
-                return ps[k]
-            if k > 0:
-                t0 = ts[k - 1]
-                if t1 - t0 <= self.max_gap:
-                    return interpolate_pose((t - t0) / (t1 - t0), ps[k - 1], ps[k])
-                # No bracket close enough: the nearest sample, if close enough.
-                if t - t0 <= t1 - t:
-                    return ps[k - 1] if t - t0 <= self.tol else None
-            return ps[k] if t1 - t <= self.tol else None
-        if k > 0 and t - ts[k - 1] <= self.tol:
-            return ps[k - 1]
-        return None
+        return window_lookup(self._t[j], self._p[j], t, self.max_gap, self.tol)
+
+
+def window_lookup(ts: Sequence[float], ps: Sequence[Pose7], t: float, max_gap: float, tol: float) -> Pose7 | None:
+    """The pose of a window (sorted stamps `ts`, their poses `ps`) at time t: the stream rule.
+
+    Interpolated (`interpolate_pose`) between the two samples bracketing t when they are at
+    most `max_gap` apart; else the nearest sample when within `tol` of t; else None. Shared
+    by the synchronizer and the tf buffer (`tfbuffer`: every dynamic edge of a chain).
+    """
+    n = len(ts)
+    k = bisect_left(ts, t)  # ts[k-1] < t <= ts[k]
+    if k < n:
+        t1 = ts[k]
+        if t1 == t:
+            return ps[k]
+        if k > 0:
+            t0 = ts[k - 1]
+            if t1 - t0 <= max_gap:
+                return interpolate_pose((t - t0) / (t1 - t0), ps[k - 1], ps[k])
+            # No bracket close enough: the nearest sample, if close enough.
+            if t - t0 <= t1 - t:
+                return ps[k - 1] if t - t0 <= tol else None
+        return ps[k] if t1 - t <= tol else None
+    if k > 0 and t - ts[k - 1] <= tol:
+        return ps[k - 1]
+    return None

@@ -1,0 +1,187 @@
+"""Pose streams whose source is tf (issue 8): /tf and /tf_static in, A, B or C poses out.
+
+`TfStreams` feeds one `tfbuffer.TfBuffer` with the transforms of /tf and /tf_static
+messages and, for each stream whose source is "tf", turns the chain
+``<stream>_tf_parent`` -> ``<stream>_tf_child`` into that stream's poses: one pose at each
+stamp of the chain's dynamic edges, the whole chain looked up at that one stamp (every
+dynamic edge with the stream rule, `sync.window_lookup`), once every dynamic edge of the
+chain has data up to it (so its bracket is final). Those poses go to the pipeline exactly
+as poses of a topic would (`Pipeline.add_pose`), so a chain published by
+robot_state_publisher (all joints stamped alike) gives the very poses a PoseStamped topic
+of the composed chain gives, and the synchronizer then interpolates them at the reference
+stamps as it does for topics: identical samples, live and offline.
+
+A stamp waits at most `sync.WAIT` s (of newer stamps on the chain) for a lagging edge;
+then it is looked up with what is there (and refused as an extrapolation when an edge
+stopped). Counters: the buffer's refusals by reason (``tf.refused.<reason>``), plus per
+stream the poses made (``tf.poses.<S>``) and the lookups refused (``tf.refused.<S>``).
+Thread-safe (one lock): the node's /tf and /tf_static callbacks may run on any thread.
+"""
+
+from __future__ import annotations
+
+import threading
+from bisect import insort
+from collections.abc import Callable, Iterable, Mapping, Sequence
+
+from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.sync import WAIT
+from axbycz_calib.data.tfbuffer import REASONS, TfBuffer, TfChain, TfLookupError
+
+__all__ = ["TfStreams", "Transform", "MAX_WAITING"]
+
+#: (stamp s, parent, child, x, y, z, qx, qy, qz, qw): one transform of a TFMessage.
+Transform = tuple
+#: At most this many stamps wait per stream for a lagging edge.
+MAX_WAITING = 4096
+_new_pose = tuple.__new__
+
+
+class TfStreams:
+    """See the module docstring. `chains` maps a stream ("A", "B", "C") to its (parent,
+    child) frames; `sink(stream, PoseInput)` receives the poses (the pipeline's add_pose)."""
+
+    def __init__(
+        self,
+        chains: Mapping[str, tuple[str, str]],
+        sink: Callable[[str, PoseInput], None],
+        *,
+        horizon: float = 10.0,
+        max_interpolation_gap: float = 0.05,
+        sync_tolerance: float = 0.01,
+        log: Callable[[str, str], None] | None = None,
+        ignore: Iterable[tuple[str, str]] = (),
+    ) -> None:
+        self._lock = threading.Lock()
+        self._log = log
+        self._sink = sink
+        self.buffer = TfBuffer(horizon, max_interpolation_gap, sync_tolerance, log=log, ignore=ignore)
+        self.chains = {k: (p.lstrip("/"), c.lstrip("/")) for k, (p, c) in chains.items()}
+        self._resolved: dict[str, TfChain | None] = dict.fromkeys(self.chains)
+        self._problem: dict[str, tuple[str, str] | None] = dict.fromkeys(self.chains)  # (reason, line)
+        self._said: dict[str, str] = {}
+        self._failing_since: dict[str, float] = {}  # stream -> first stamp its chain failed at
+        self._waiting: dict[str, list[float]] = {k: [] for k in self.chains}
+        self.poses = dict.fromkeys(self.chains, 0)
+        self.refused = dict.fromkeys(self.chains, 0)
+        self.transforms = 0  # transforms received (taken or refused)
+
+    # --- intake ---------------------------------------------------------------------
+    def add(self, transforms: Sequence[Transform], static: bool = False) -> None:
+        """Take the transforms of one /tf (or /tf_static) message."""
+        topic = "/tf_static" if static else "/tf"
+        with self._lock:
+            buf = self.buffer
+            add = buf.add
+            self.transforms += len(transforms)
+            stamps: dict[str, float] = {}  # child -> stamp taken, in this message
+            for stamp, parent, child, x, y, z, qx, qy, qz, qw in transforms:
+                if add(parent, child, stamp, (x, y, z, qx, qy, qz, qw), static, topic) and not static:
+                    stamps[child] = stamp
+            if static and transforms:
+                for key in self.chains:
+                    if self._resolved[key] is None or self._resolved[key].version != buf.version:
+                        self._resolve(key)
+                return
+            if not stamps:
+                return
+            for key in self.chains:
+                chain = self._resolved[key]
+                if chain is None or chain.version != buf.version:
+                    chain = self._resolve(key)
+                    if chain is None:
+                        self.refused[key] += 1
+                        reason, line = self._problem[key]  # type: ignore[misc]
+                        buf.refused[reason] += 1
+                        self._persisting(key, max(stamps.values()), line)
+                        continue
+                    self._failing_since.pop(key, None)
+                waiting = self._waiting[key]
+                for child in chain.dynamic:
+                    t = stamps.get(child)
+                    if t is not None and (not waiting or t > waiting[-1]):
+                        waiting.append(t)
+                    elif t is not None and t not in waiting:
+                        insort(waiting, t)
+                if waiting:
+                    self._emit(key, chain, waiting)
+
+    def _persisting(self, key: str, stamp: float, line: str) -> None:
+        """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
+        one arm's first message came before the other's), once per distinct line."""
+        since = self._failing_since.setdefault(key, stamp)
+        if stamp - since >= 1.0 and self._log is not None and self._said.get(key + "!") != line:
+            self._said[key + "!"] = line
+            self._log("error", f"stream {key}: {line}")
+
+    def _resolve(self, key: str) -> TfChain | None:
+        parent, child = self.chains[key]
+        try:
+            chain = self.buffer.chain(parent, child)
+        except TfLookupError as exc:
+            self._resolved[key] = None
+            self._problem[key] = (exc.reason, str(exc))
+            return None
+        if not chain.dynamic:
+            self._resolved[key] = None
+            self._problem[key] = ("unknown_frame", f"'{parent}' -> '{child}' is made of static transforms only "
+                                  "(/tf_static): its pose never changes, it cannot be a pose stream")
+            return None
+        self._resolved[key] = chain
+        self._problem[key] = None
+        if self._log is not None and self._said.get(key) != chain.describe():
+            self._said[key] = chain.describe()
+            self._log("info", f"stream {key} from tf: {chain.describe()}")
+        return chain
+
+    def _emit(self, key: str, chain: TfChain, waiting: list[float]) -> None:
+        buf = self.buffer
+        newest = buf.newest
+        reached = min(newest(c) for c in chain.dynamic)
+        latest = max(newest(c) for c in chain.dynamic)
+        n = 0
+        for t in waiting:
+            if t > reached and t + WAIT > latest and len(waiting) - n <= MAX_WAITING:
+                break
+            n += 1
+            pose = buf.lookup_chain(chain, t)
+            if pose is None:
+                self.refused[key] += 1
+                continue
+            self.poses[key] += 1
+            x, y, z, qx, qy, qz, qw = pose
+            self._sink(key, _new_pose(PoseInput, (t, chain.parent, (x, y, z), (qx, qy, qz, qw))))
+        if n:
+            del waiting[:n]
+
+    # --- views ------------------------------------------------------------------------
+    def problems(self) -> dict[str, str]:
+        """Stream -> the one line saying why its chain cannot be looked up (now)."""
+        with self._lock:
+            out = {}
+            for key in self.chains:
+                if self._resolved[key] is None or self._resolved[key].version != self.buffer.version:
+                    self._resolve(key)
+                if self._problem[key] is not None:
+                    out[key] = self._problem[key][1]  # type: ignore[index]
+            return out
+
+    def counters(self) -> dict[str, int]:
+        """tf.transforms, tf.taken, tf.time_jumps, tf.refused.<reason>, tf.poses.<S>, tf.refused.<S>."""
+        with self._lock:
+            b = self.buffer
+            out = {"tf.transforms": self.transforms, "tf.taken": b.taken, "tf.time_jumps": b.time_jumps}
+            for r in REASONS:
+                out[f"tf.refused.{r}"] = b.refused[r]
+            for key in self.chains:
+                out[f"tf.poses.{key}"] = self.poses[key]
+                out[f"tf.refused.{key}"] = self.refused[key]
+            return out
+
+    def reset(self) -> None:
+        """Forget every transform and waiting stamp (counters kept)."""
+        with self._lock:
+            self.buffer.clear()
+            for w in self._waiting.values():
+                w.clear()
+            self._resolved = dict.fromkeys(self.chains)

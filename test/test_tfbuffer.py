@@ -1,0 +1,212 @@
+"""tfbuffer: multi-hop lookups against composed truth, the stream interpolation rule per
+edge, the bounded horizon, and every refusal with its one line and its counter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from axbycz_calib.core.lie import exp_so3, invert, pose_from_pq, pq_from_pose
+from axbycz_calib.data.sync import window_lookup
+from axbycz_calib.data.tf_streams import TfStreams
+from axbycz_calib.data.tfbuffer import REASONS, TfBuffer, TfLookupError, compose7, invert7
+
+
+def _pose7(T):
+    p, q = pq_from_pose(T)
+    return (*map(float, p), *map(float, q))
+
+
+def _mat(p7):
+    return pose_from_pq(np.array(p7[:3]), np.array(p7[3:]))
+
+
+def _random_T(rng):
+    T = np.eye(4)
+    T[:3, :3] = exp_so3(rng.normal(size=3))
+    T[:3, 3] = rng.normal(size=3)
+    return T
+
+
+def test_compose_and_invert_match_matrices():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        A, B = _random_T(rng), _random_T(rng)
+        np.testing.assert_allclose(_mat(compose7(_pose7(A), _pose7(B))), A @ B, atol=1e-14)
+        np.testing.assert_allclose(_mat(invert7(_pose7(A))), invert(A), atol=1e-14)
+
+
+def _tree(rng):
+    """world -> a -> b -> c (static, dynamic, dynamic) and world -> d -> e (dynamic, static)."""
+    edges = {("world", "a"): True, ("a", "b"): False, ("b", "c"): False, ("world", "d"): False, ("d", "e"): True}
+    return {e: _random_T(rng) for e in edges}, edges
+
+
+def test_multi_hop_lookups_both_directions_against_composed_truth():
+    rng = np.random.default_rng(2)
+    T, static = _tree(rng)
+    buf = TfBuffer()
+    for (p, c), st in static.items():
+        buf.add(p, c, 0.0 if st else 1.0, _pose7(T[p, c]), static=st)
+    truth = {
+        ("world", "c"): T["world", "a"] @ T["a", "b"] @ T["b", "c"],
+        ("a", "c"): T["a", "b"] @ T["b", "c"],
+        ("c", "e"): invert(T["world", "a"] @ T["a", "b"] @ T["b", "c"]) @ T["world", "d"] @ T["d", "e"],
+        ("b", "d"): invert(T["world", "a"] @ T["a", "b"]) @ T["world", "d"],
+    }
+    for (p, c), M in truth.items():
+        got = buf.lookup(p, c, 1.0)
+        np.testing.assert_allclose(_mat(got), M, atol=1e-12)
+        back = buf.lookup(c, p, 1.0)
+        np.testing.assert_allclose(_mat(back), invert(M), atol=1e-12)
+    assert len(buf.chain("c", "e").edges) == 5
+    assert sum(buf.refused.values()) == 0
+
+
+def test_every_dynamic_edge_interpolated_with_the_stream_rule():
+    """Each edge at t is exactly what sync.window_lookup gives for that edge's window,
+    composed; and a stamp beyond the data by more than sync_tolerance is refused."""
+    rng = np.random.default_rng(3)
+    buf = TfBuffer(max_interpolation_gap=0.05, sync_tolerance=0.01)
+    poses = {"a": [], "b": []}
+    stamps = {"a": [0.0, 0.02, 0.04, 0.06], "b": [0.005, 0.025, 0.09, 0.1]}  # b: a 65 ms gap
+    for f, parent in (("a", "world"), ("b", "a")):
+        for t in stamps[f]:
+            p = _pose7(_random_T(rng))
+            poses[f].append(p)
+            assert buf.add(parent, f, t, p)
+    for t in (0.01, 0.013, 0.021, 0.03):
+        ea = window_lookup(stamps["a"], poses["a"], t, 0.05, 0.01)
+        eb = window_lookup(stamps["b"], poses["b"], t, 0.05, 0.01)
+        assert buf.lookup("world", "b", t) == compose7(ea, eb)
+    # t = 0.05: edge b's bracket (0.025, 0.09) is 65 ms wide and both ends farther than 10 ms
+    assert buf.lookup("world", "b", 0.05) is None and buf.refused["gap"] == 1
+    # beyond the newest of edge a by 15 ms: no extrapolation
+    assert buf.lookup("world", "b", 0.075) is None and buf.refused["extrapolation"] == 1
+    # within sync_tolerance of the newest: the nearest, as for a topic stream
+    assert buf.lookup("world", "a", 0.065) == poses["a"][-1]
+
+
+def test_horizon_bounds_each_dynamic_edge():
+    buf = TfBuffer(horizon=1.0)
+    for i in range(5000):
+        buf.add("w", "x", i * 0.001, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+    ts = buf._ts["x"]
+    assert ts[-1] - ts[0] <= 1.5 + 1e-9 and len(ts) < 1600
+    assert buf.edges() == [("w", "x", False, 5000, pytest.approx(1000.0))]
+
+
+def _lines():
+    got = []
+    return got, (lambda level, text: got.append((level, text)))
+
+
+def test_unknown_frame_names_the_frames_seen():
+    lines, log = _lines()
+    buf = TfBuffer(log=log)
+    buf.add("world", "ur_base", 0.0, (0, 0, 0, 0, 0, 0, 1.0), static=True)
+    buf.add("ur_base", "link1", 0.0, (0, 0, 0, 0, 0, 0, 1.0))
+    with pytest.raises(TfLookupError) as err:
+        buf.chain("ur_base", "tool0")
+    assert str(err.value) == ("no transform from 'ur_base' to 'tool0' in /tf: 'tool0' never appeared; "
+                              "frames seen: link1, ur_base, world")
+    assert err.value.reason == "unknown_frame"
+    assert buf.lookup("ur_base", "tool0", 0.0) is None and buf.refused["unknown_frame"] == 1
+
+
+def test_disconnected_trees():
+    buf = TfBuffer()
+    buf.add("r1", "a", 0.0, (0, 0, 0, 0, 0, 0, 1.0))
+    buf.add("r2", "b", 0.0, (0, 0, 0, 0, 0, 0, 1.0))
+    with pytest.raises(TfLookupError) as err:
+        buf.chain("a", "b")
+    assert str(err.value) == ("no transform from 'a' to 'b' in /tf: they are in two disconnected trees "
+                              "(roots 'r1' and 'r2')")
+    assert buf.lookup("a", "b", 0.0) is None and buf.refused["disconnected"] == 1
+
+
+@pytest.mark.parametrize("case", ["two_parents", "loop", "back_in_time", "non_finite", "bad_quaternion",
+                                  "own_output", "static_and_dynamic"])
+def test_refusals_one_line_and_counter(case):
+    lines, log = _lines()
+    buf = TfBuffer(log=log, ignore=[("marker_flange", "marker")])
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    buf.add("world", "a", 1.0, one)
+    buf.add("a", "b", 1.0, one)
+    reason = case
+    if case == "two_parents":
+        ok = buf.add("other", "b", 1.1, one)
+        want = "frame 'b' has two parents: 'a' (first) and 'other' on /tf: 'other' -> 'b' is ignored"
+    elif case == "loop":
+        ok = buf.add("b", "world", 1.1, one)
+        want = "'b' -> 'world' on /tf would close a loop ('world' is already an ancestor of 'b'): ignored"
+    elif case == "back_in_time":
+        buf.add("a", "b", 1.2, one)
+        ok = buf.add("a", "b", 1.1, one)
+        want = "'a' -> 'b' on /tf went back in time (1.100000 s after 1.200000 s): dropped, and further ones counted"
+    elif case == "non_finite":
+        ok = buf.add("a", "b", 1.1, (math.nan, 0, 0, 0, 0, 0, 1.0))
+        want = "NaN or inf in 'a' -> 'b' on /tf at t = 1.1: dropped"
+    elif case == "bad_quaternion":
+        ok = buf.add("a", "b", 1.1, (0, 0, 0, 0, 0, 0, 0.0))
+        want = "'a' -> 'b' on /tf at t = 1.1: quaternion norm 0 (zero or far from 1): dropped"
+    elif case == "own_output":
+        ok = buf.add("marker_flange", "marker", 1.1, one, static=True)
+        want = None
+    else:
+        reason = "two_parents"
+        ok = buf.add("a", "b", 1.1, one, static=True, topic="/tf_static")
+        want = "'a' -> 'b' is on both /tf and /tf_static: the /tf_static one is ignored"
+    assert ok is False
+    assert buf.refused[reason] == 1
+    assert sum(buf.refused.values()) == 1
+    if want is None:
+        assert lines == []
+    else:
+        assert lines == [("warn", want)]
+        # a second one is counted, not said again
+        if case != "back_in_time":
+            assert buf.refused[reason] == 1
+    assert set(buf.refused) == set(REASONS)
+
+
+def test_time_jump_back_clears_the_buffer():
+    lines, log = _lines()
+    buf = TfBuffer(log=log)
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    for t in (10.0, 10.1, 10.2):
+        buf.add("w", "x", t, one)
+    assert buf.add("w", "x", 2.0, one)
+    assert buf.time_jumps == 1 and buf._ts["x"] == [2.0]
+    assert lines and "time jumped back 8.200 s" in lines[0][1]
+
+
+def test_streams_compose_at_the_chain_stamps_and_wait_for_lagging_edges():
+    """Two publishers on one chain: a pose at every stamp of either, once both reached it."""
+    got = []
+    rng = np.random.default_rng(4)
+    tfs = TfStreams({"A": ("base", "tool")}, lambda k, p: got.append((k, p)))
+    Tb = _random_T(rng)
+    tfs.add([(0.0, "base", "link", *_pose7(Tb))], static=True)
+    seq_a = [(t, _pose7(_random_T(rng))) for t in (1.0, 1.01, 1.02, 1.03)]
+    seq_b = [(t, _pose7(_random_T(rng))) for t in (1.005, 1.025, 1.045)]
+    arrivals = sorted([(t, "link", "mid", *p) for t, p in seq_a] + [(t, "mid", "tool", *p) for t, p in seq_b])
+    tfs.add([arrivals[0]])
+    assert got == []  # 'mid' -> 'tool' not known yet: counted
+    assert tfs.counters()["tf.refused.unknown_frame"] == 1
+    for tr in arrivals[1:]:
+        tfs.add([tr])
+    stamps = [p.stamp for _, p in got]
+    # every stamp of either edge once both reached it (1.0 came before the chain existed;
+    # 1.045 waits for the link -> mid edge to reach it)
+    assert stamps == [1.005, 1.01, 1.02, 1.025, 1.03]
+    buf = tfs.buffer
+    for _, pose in got:
+        want = compose7(compose7(compose7((0, 0, 0, 0, 0, 0, 1.0), _pose7(Tb)),
+                                 window_lookup([t for t, _ in seq_a], [p for _, p in seq_a], pose.stamp, 0.05, 0.01)),
+                        window_lookup([t for t, _ in seq_b], [p for _, p in seq_b], pose.stamp, 0.05, 0.01))
+        assert (*pose.position, *pose.quaternion) == want
+        assert pose.frame_id == "base"
+    assert buf.refused["extrapolation"] == 0
