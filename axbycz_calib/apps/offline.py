@@ -35,6 +35,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from axbycz_calib.apps.bag_info import info_lines, replay_topics
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -102,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the first S seconds (log time, from the first message of all bags)")
     p.add_argument("--end", type=float, metavar="S",
                    help="stop at S seconds (log time, from the first message of all bags)")
+    p.add_argument("--info", action="store_true",
+                   help="only list the bags' topics (type, count, rate) and their tf tree (parent -> child, "
+                   "static or dynamic, rate), to choose the A, B, C topics or frames")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
     p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
     return p
@@ -204,14 +208,20 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
     total = sum(reader.counts.values())
     rate = total / elapsed if elapsed > 0 else float("inf")
     lines = [f"Replayed {len(reader.paths)} bag(s): {total} pose messages in {elapsed:.1f} s ({rate:,.0f} msg/s)"]
+    if "tf.transforms" in counters:  # issue 8
+        n = counters["tf.transforms"]
+        lines.append(f"tf: {n} transforms ({n / elapsed if elapsed > 0 else float('inf'):,.0f} /s), poses made "
+                     + ", ".join(f"{k} {counters[f'tf.poses.{k}']}" for k in "ABC" if f"tf.poses.{k}" in counters)
+                     + "; refused: " + _fmt_counts({r.split('.', 2)[2]: v for r, v in counters.items()
+                                                    if r.startswith("tf.refused.") and len(r) > 13}))
     if reader.lost:
         lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list "
                      "(see the warnings)")
     elif reader.damaged:
         lines.append("Damaged parts of the bags were skipped (see the warnings)")
     lines.append("Messages per topic:")
-    for key in "ABC":
-        lines.append(f"  {_STREAM_NAMES[key]:<16} {settings.topics[key]:<32} {reader.counts[key]}")
+    for key in reader.topics:
+        lines.append(f"  {_STREAM_NAMES.get(key, key):<16} {reader.topics[key]:<32} {reader.counts[key]}")
     lines.append("Dropped per reason:")
     lines += _drop_lines(counters, reader.undecodable)
     missing = ", ".join(
@@ -228,6 +238,20 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
            if counters.get("samples.refused_full") else "")
     )
     return lines
+
+
+def _check_tf_streams(pipeline: Any, bags: Sequence[str]) -> None:
+    """A tf stream that made no pose at all: the one line saying why (issue 8)."""
+    tf = pipeline.tf
+    if tf is None:
+        return
+    problems = tf.problems()
+    for key in "ABC":
+        if key in tf.chains and tf.poses[key] == 0:
+            why = problems.get(key) or (
+                f"every lookup of '{tf.chains[key][0]}' -> '{tf.chains[key][1]}' was refused ("
+                + _fmt_counts({r: v for r, v in tf.buffer.refused.items() if v}) + ")")
+            raise CalibrationError(f"{', '.join(str(b) for b in bags)}: stream {_STREAM_NAMES[key]} (source tf): {why}")
 
 
 def _damage_cause(reader: Any) -> str:
@@ -322,7 +346,17 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
     """Every message into the pipeline, one by one, as the node's subscriptions do."""
     bar = _progress(console, reader.expected_count, quiet)
     console.bar = bar
-    add = pipeline.add_pose
+    add_pose, add_tf = pipeline.add_pose, pipeline.add_tf
+
+    def mixed(key: str, item: Any) -> None:  # issue 8: /tf and /tf_static go to the tf streams
+        if key == "tf":
+            add_tf(item)
+        elif key == "tf_static":
+            add_tf(item, True)
+        else:
+            add_pose(key, item)
+
+    add = mixed if "tf" in reader.topics else add_pose
     try:
         if bar is None:
             for key, pose, _ in reader:
@@ -345,6 +379,9 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
 def _run(args: argparse.Namespace, out: TextIO) -> int:
 
     console = _Console(args.quiet, args.verbose)
+    if args.info:
+        print("\n".join(info_lines(args.bags, console.warn)), file=out, flush=True)
+        return EXIT_OK
 
     # --- everything that can be checked before a long replay ----------------------------
     if args.start is not None and (not math.isfinite(args.start) or args.start < 0):
@@ -372,10 +409,12 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
     pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
     t0 = time.perf_counter()
-    with PoseBagReader(args.bags, settings.topics, labels=_LABELS, start=args.start, end=args.end,
-                       warn=console.warn, poses=True) as reader:
+    topics, types, labels, optional = replay_topics(settings)
+    with PoseBagReader(args.bags, topics, labels=labels, start=args.start, end=args.end,
+                       warn=console.warn, poses=True, types=types, optional=optional) as reader:
         _replay(reader, pipeline, console, args.quiet)
         reader.check_complete()
+        _check_tf_streams(pipeline, args.bags)
         tf_static = reader.tf_static() if settings.y_parent_frame and not settings.y_parent_transform else []
     elapsed = time.perf_counter() - t0
     if console.suppressed:

@@ -57,7 +57,8 @@ def run_bag(args: argparse.Namespace, settings: StreamSettings) -> int:
     t0 = time.perf_counter()
     show = (lambda done, total: print(f"\r  block {done}/{total}", end="", file=sys.stderr, flush=True)) \
         if (not args.quiet and sys.stderr.isatty()) else None
-    plan, summary = write_bag(bag, settings, storage=args.storage, overwrite=args.force, progress=show)
+    plan, summary = write_bag(bag, settings, storage=args.storage, overwrite=args.force, progress=show,
+                              tf=args.tf)
     if show is not None:
         print(file=sys.stderr)
     if settings.max_messages is not None and summary.total < settings.max_messages:

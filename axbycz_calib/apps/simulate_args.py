@@ -256,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"{frame_help[name]} [default: {value}]")
     g.add_argument("--start-time", type=_nonneg, default=d.start_time, metavar="S",
                    help="bag mode: stamp of the first message, epoch seconds")
+    g.add_argument("--tf", action="store_true",
+                   help="publish robot_state_publisher-style tf trees instead of the three pose topics: per arm "
+                   "six joint transforms on /tf at the robot rate and fixed base and flange links on /tf_static, "
+                   "the marker on /tf (<eye_frame> -> marker_tracked) at the tracker rate; same noise, dropouts "
+                   "and offsets (calibrate with <stream>_source: tf)")
 
     g = p.add_argument_group("live mode (rclpy)")
     g.add_argument("--live", action="store_true",

@@ -13,7 +13,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-__all__ = ["PoseInput", "pose_input_from_msg", "stamp_to_sec"]
+__all__ = ["PoseInput", "pose_input_from_msg", "stamp_to_sec", "pose_input_from_transform_msg",
+           "pose_input_from_pwcs_msg",
+           "POSE_INPUT_FROM_MSG", "tf_transforms_from_msg"]
 
 
 class PoseInput(NamedTuple):
@@ -52,3 +54,52 @@ def pose_input_from_msg(msg: Any) -> PoseInput:
         (float(p.x), float(p.y), float(p.z)),
         (float(o.x), float(o.y), float(o.z), float(o.w)),
     )
+
+
+# --- issue 8: the other pose types and TFMessage ---------------------------------------------
+def pose_input_from_transform_msg(msg: Any) -> PoseInput:
+    """PoseInput of a TransformStamped-like object (header.frame_id the parent)."""
+    h = msg.header
+    st = h.stamp
+    p = msg.transform.translation
+    o = msg.transform.rotation
+    return PoseInput(
+        st.sec + st.nanosec * 1e-9,
+        h.frame_id,
+        (float(p.x), float(p.y), float(p.z)),
+        (float(o.x), float(o.y), float(o.z), float(o.w)),
+    )
+
+
+def pose_input_from_pwcs_msg(msg: Any) -> PoseInput:
+    """PoseInput of a PoseWithCovarianceStamped-like object (the pose; covariance unused)."""
+    h = msg.header
+    st = h.stamp
+    p = msg.pose.pose.position
+    o = msg.pose.pose.orientation
+    return PoseInput(
+        st.sec + st.nanosec * 1e-9,
+        h.frame_id,
+        (float(p.x), float(p.y), float(p.z)),
+        (float(o.x), float(o.y), float(o.z), float(o.w)),
+    )
+
+
+#: Per pose type (full ROS name): its message -> PoseInput conversion.
+POSE_INPUT_FROM_MSG = {
+    "geometry_msgs/msg/PoseStamped": pose_input_from_msg,
+    "geometry_msgs/msg/TransformStamped": pose_input_from_transform_msg,
+    "geometry_msgs/msg/PoseWithCovarianceStamped": pose_input_from_pwcs_msg,
+}
+
+
+def tf_transforms_from_msg(msg: Any) -> list[tuple]:
+    """The transforms of a TFMessage-like object as `tf_streams.Transform` tuples."""
+    out = []
+    for t in msg.transforms:
+        st = t.header.stamp
+        tr = t.transform.translation
+        q = t.transform.rotation
+        out.append((st.sec + st.nanosec * 1e-9, t.header.frame_id, t.child_frame_id,
+                    float(tr.x), float(tr.y), float(tr.z), float(q.x), float(q.y), float(q.z), float(q.w)))
+    return out

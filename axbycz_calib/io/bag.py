@@ -40,7 +40,7 @@ from axbycz_calib.io.bag_files import (
     wal_copy,
 )
 from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
-from axbycz_calib.io.cdr import POSE_STAMPED, TF_MESSAGE, typestore
+from axbycz_calib.io.cdr import POSE_STAMPED, POSE_TYPES, TF_MESSAGE, typestore
 from axbycz_calib.io.mcap_read import McapFile
 
 
@@ -100,6 +100,8 @@ class PoseBagReader(PoseStreams):
         warn: Callable[[str], None] | None = None,
         fast_decode: bool = True,
         poses: bool = False,
+        types: Mapping[str, str] | None = None,
+        optional: Sequence[str] = (),
     ) -> None:
         if not paths:
             raise BagError("no bag given")
@@ -129,6 +131,11 @@ class PoseBagReader(PoseStreams):
         self._zstd_warned = False
         self._builtin: Callable[[bytes, str], Any] | None = None  # decoder of the built-in type
         self._builtin_topics: set[str] = set()
+        # issue 8: per key the accepted type ("auto": any pose type; keys "tf" and
+        # "tf_static" take TFMessage and yield transform tuples), and the type each topic has
+        self.pinned = {k: (types or {}).get(k, "auto") for k in self.topics}
+        self.optional = set(optional)
+        self.types: dict[str, str] = {}
 
     # -- helpers -----------------------------------------------------------------------
     def _warn(self, text: str) -> None:
@@ -280,24 +287,27 @@ class PoseBagReader(PoseStreams):
             raise BagError(f"{self._where()}: {what} (no messages)")
         for b in indexed:
             wrong = [(key, b.topics[topic][0]) for key, topic in self.topics.items()
-                     if topic in b.topics and b.topics[topic][0] != POSE_STAMPED]
+                     if topic in b.topics and not self.accepts(key, b.topics[topic][0])]
             if wrong:
                 text = "; ".join(f"topic {self._label(key)} has type {typ}" for key, typ in wrong)
                 hint = ""
                 if any(typ == "tf2_msgs/msg/TFMessage" for _, typ in wrong):
-                    hint = (" (tf2_msgs/msg/TFMessage is a /tf stream of transforms: this replay reads one "
-                            "PoseStamped topic per pose; record those, or name them in the params file)")
-                raise BagError(f"{b.path}: {text}, expected {POSE_STAMPED}{hint}")
+                    hint = (" (tf2_msgs/msg/TFMessage is a /tf stream of transforms: set <stream>_source: tf "
+                            "and the <stream>_tf_parent / _tf_child frames; axbycz_offline --info BAG lists them)")
+                raise BagError(f"{b.path}: {text}, expected {self.expected(wrong[0][0])}{hint}")
+            for topic in self.topics.values():
+                if topic in b.topics:
+                    self.types[topic] = b.topics[topic][0]
         if any(b.recovering for b in self.bags):
             return  # topics of a damaged file are only known while reading it
         for key, topic in self.topics.items():
-            if not any(topic in b.topics for b in indexed):
+            if not any(topic in b.topics for b in indexed) and key not in self.optional:
                 have = _describe_topics({n: v for b in indexed for n, v in b.topics.items()})
                 raise BagError(
                     f"{self._where()}: no topic {self._label(key)} in the bag; it has: {have}"
                 )
         for key, topic in self.topics.items():
-            if sum(b.topics.get(topic, ("", 0))[1] for b in indexed) == 0:
+            if sum(b.topics.get(topic, ("", 0))[1] for b in indexed) == 0 and key not in self.optional:
                 raise BagError(f"{self._where()}: topic {self._label(key)} has no messages")
         full = [b for b in indexed if all(t in b.topics for t in self.topics.values())]
         for i, a in enumerate(full):
@@ -308,6 +318,20 @@ class PoseBagReader(PoseStreams):
                         f"{a.path} and {b.path} overlap in time and both carry all three "
                         "pose topics; they are merged by log time as `ros2 bag play` would"
                     )
+
+    def accepts(self, key: str, typ: str) -> bool:
+        """Whether stream `key` takes a topic of type `typ` (issue 8)."""
+        if key in ("tf", "tf_static"):
+            return typ == TF_MESSAGE
+        pin = self.pinned.get(key, "auto")
+        return typ in POSE_TYPES if pin == "auto" else typ == f"geometry_msgs/msg/{pin}"
+
+    def expected(self, key: str) -> str:
+        """The type(s) stream `key` takes, in words."""
+        if key in ("tf", "tf_static"):
+            return TF_MESSAGE
+        pin = self.pinned.get(key, "auto")
+        return " or ".join(POSE_TYPES) if pin == "auto" else f"geometry_msgs/msg/{pin} ({key} msg_type)"
 
     @property
     def expected_count(self) -> int | None:
@@ -357,7 +381,7 @@ class PoseBagReader(PoseStreams):
         if not known:
             raise BagError(f"{self._where()}: damaged before its first complete record: nothing to replay")
         for key, topic in self.topics.items():
-            if topic not in known:
+            if topic not in known and key not in self.optional:
                 have = ", ".join(f"{n} [{t}]" for n, t in sorted(known.items())) or "no topics"
                 raise BagError(
                     f"{self._where()}: no topic {self._label(key)} in the readable part of "

@@ -18,14 +18,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from axbycz_calib.data.msgs import pose_input_from_msg
+from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, pose_input_from_msg, tf_transforms_from_msg
 from axbycz_calib.io.bag_files import BagError, Db3Recovery, one_line, storage_files
 from axbycz_calib.io.cdr import (
+    POSE_INPUT_FROM_CDR,
     POSE_STAMPED,
+    TF_MESSAGE,
     decode_pose_stamped,
     pose_input_from_cdr,
     same_input,
     same_pose,
+    tf_transforms_from_cdr,
     typestore,
 )
 from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
@@ -70,6 +73,13 @@ class PoseStreams:
     _zstd_warned: bool
     _builtin: Callable[[bytes, str], Any] | None
     _builtin_topics: set[str]
+    types: dict[str, str]
+
+    def accepts(self, key: str, typ: str) -> bool:
+        raise NotImplementedError
+
+    def expected(self, key: str) -> str:
+        raise NotImplementedError
 
     def _warn(self, text: str) -> None:
         raise NotImplementedError
@@ -91,8 +101,9 @@ class PoseStreams:
             key = by_topic.get(topic)
             if key is None:
                 return False
-            if typ != POSE_STAMPED:
-                raise BagError(f"{path}: topic {self._label(key)} has type {typ}, expected {POSE_STAMPED}")
+            if not self.accepts(key, typ):
+                raise BagError(f"{path}: topic {self._label(key)} has type {typ}, expected {self.expected(key)}")
+            self.types[topic] = typ
             return True
 
         return wanted
@@ -196,6 +207,61 @@ class PoseStreams:
                        "index: replayed in file order")
 
     def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
+        """raw bytes -> item, by the topic's type (issue 8): PoseStamped as before; the
+        other pose types the same way through their own codec; TFMessage -> transform tuples."""
+        decoders: dict[str, Callable[[bytes, str], Any]] = {}
+        types = self.types
+
+        def decode(raw: bytes, topic: str) -> Any:
+            typ = types.get(topic, POSE_STAMPED)
+            d = decoders.get(typ)
+            if d is None:
+                d = decoders[typ] = (self._pose_stamped_decoder(reader) if typ == POSE_STAMPED
+                                     else self._typed_decoder(reader, typ))
+            return d(raw, topic)
+
+        return decode
+
+    def _typed_decoder(self, reader: Any, typ: str) -> Callable[[bytes, str], Any]:
+        """raw bytes -> PoseInput (a pose type; the message when not ``poses``) or transform
+        tuples (TFMessage): the struct codec of `cdr`, checked once per topic against rosbags."""
+        store = reader.typestore if reader is not None else typestore()
+        slow = store.deserialize_cdr
+        if typ == TF_MESSAGE:
+            fast: Callable[[bytes], Any] = tf_transforms_from_cdr
+
+            def reference(raw: bytes, topic: str) -> Any:
+                return tf_transforms_from_msg(slow(raw, TF_MESSAGE))
+        elif self.poses:
+            fast = POSE_INPUT_FROM_CDR[typ]
+            convert = POSE_INPUT_FROM_MSG[typ]
+
+            def reference(raw: bytes, topic: str) -> Any:
+                return convert(slow(raw, typ))
+        else:
+            return lambda raw, topic: slow(raw, typ)
+        try:
+            standard = self.fast_decode and typestore().hash_rihs01(typ) == store.hash_rihs01(typ)
+        except Exception:  # a type missing from the store: no fast path
+            standard = False
+        if not standard:
+            return reference
+        verified: set[str] = set()
+
+        def decode(raw: bytes, topic: str) -> Any:
+            item = fast(raw)
+            if item is None:
+                return reference(raw, topic)
+            if topic not in verified:
+                ref = reference(raw, topic)
+                if item != ref:
+                    return ref
+                verified.add(topic)
+            return item
+
+        return decode
+
+    def _pose_stamped_decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
         """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
         bag's PoseStamped is the standard one, else rosbags' deserializer."""
         store = reader.typestore if reader is not None else typestore()
@@ -242,11 +308,14 @@ class PoseStreams:
             return
         decode = self._decoder(reader)
         if not getattr(reader, "is2", True):  # a ROS 1 bag: ROS 1 serialization, rosbags decodes it
-            des, poses = reader.deserialize, self.poses
+            des, poses, types = reader.deserialize, self.poses, self.types
 
             def decode(raw: bytes, topic: str) -> Any:
-                msg = des(raw, POSE_STAMPED)
-                return pose_input_from_msg(msg) if poses else msg
+                typ = types.get(topic, POSE_STAMPED)
+                msg = des(raw, typ)
+                if typ == TF_MESSAGE:
+                    return tf_transforms_from_msg(msg)
+                return POSE_INPUT_FROM_MSG[typ](msg) if poses else msg
         by_topic = self._by_topic
         counts, read = self.counts, summary.read
         lo, hi = self.window

@@ -31,6 +31,15 @@ __all__ = [
     "encode_pose_stamped_array",
     "same_input",
     "same_pose",
+    "TRANSFORM_STAMPED",
+    "POSE_WITH_COVARIANCE_STAMPED",
+    "POSE_TYPES",
+    "POSE_INPUT_FROM_CDR",
+    "pose_input_from_transform_cdr",
+    "pose_input_from_pwcs_cdr",
+    "tf_transforms_from_cdr",
+    "encode_tf_message",
+    "encode_tf_message_array",
 ]
 
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -215,3 +224,183 @@ def same_pose(a: Any, b: Any) -> bool:
         and all(eq(getattr(p.position, k), getattr(q.position, k)) for k in "xyz")
         and all(eq(getattr(p.orientation, k), getattr(q.orientation, k)) for k in "xyzw")
     )
+
+
+# --- issue 8: TransformStamped, PoseWithCovarianceStamped, TFMessage ------------------------
+TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
+POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
+#: The pose topic types a stream accepts (the `<stream>_msg_type` names are their last part).
+POSE_TYPES = (POSE_STAMPED, TRANSFORM_STAMPED, POSE_WITH_COVARIANCE_STAMPED)
+_U32_LE, _U32_BE = struct.Struct("<I"), struct.Struct(">I")
+_TIME_LE, _TIME_BE = struct.Struct("<iI"), struct.Struct(">iI")
+
+
+def _string(raw: bytes | memoryview, pos: int, u32: struct.Struct) -> tuple[str, int] | None:
+    """(text, position after it) of the CDR string at `pos` (4-aligned, from the body start)."""
+    pos += (-pos) % 4
+    if 4 + pos + 4 > len(raw):
+        return None
+    (n,) = u32.unpack_from(raw, 4 + pos)
+    end = 4 + pos + 4 + n
+    if n == 0 or end > len(raw) or raw[end - 1] != 0:
+        return None
+    try:
+        return bytes(raw[4 + pos + 4 : end - 1]).decode(), pos + 4 + n
+    except UnicodeDecodeError:
+        return None
+
+
+def _stamped_body(raw: bytes | memoryview, child: bool, tail: int) -> tuple[int, int, str, tuple[float, ...]] | None:
+    """(sec, nanosec, frame_id, 7 floats) of a Header [+ child_frame_id string] + 7 float64
+    [+ `tail` more bytes] message; None unless exactly that layout."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+        return None
+    le = bool(raw[1])
+    u32, tm, body = (_U32_LE, _TIME_LE, _BODY_LE) if le else (_U32_BE, _TIME_BE, _BODY_BE)
+    sec, nanosec = tm.unpack_from(raw, 4)
+    s = _string(raw, 8, u32)
+    if s is None:
+        return None
+    frame_id, pos = s
+    if child:
+        s = _string(raw, pos, u32)
+        if s is None:
+            return None
+        pos = s[1]
+    pos += (-pos) % 8
+    if not (4 + pos + 56 + tail <= len(raw) <= 4 + pos + 56 + tail + 3):
+        return None
+    return sec, nanosec, frame_id, body.unpack_from(raw, 4 + pos)
+
+
+def pose_input_from_transform_cdr(raw: bytes | memoryview) -> PoseInput | None:
+    """`msgs.PoseInput` of a CDR geometry_msgs/TransformStamped (translation, rotation;
+    header.frame_id the parent), None when not the plain layout."""
+    v = _stamped_body(raw, True, 0)
+    if v is None:
+        return None
+    sec, nanosec, frame_id, (px, py, pz, qx, qy, qz, qw) = v
+    return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw)))
+
+
+def pose_input_from_pwcs_cdr(raw: bytes | memoryview) -> PoseInput | None:
+    """`msgs.PoseInput` of a CDR geometry_msgs/PoseWithCovarianceStamped (the pose; the
+    covariance is not used), None when not the plain layout."""
+    v = _stamped_body(raw, False, 36 * 8)
+    if v is None:
+        return None
+    sec, nanosec, frame_id, (px, py, pz, qx, qy, qz, qw) = v
+    return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw)))
+
+
+#: Per pose type: its CDR -> PoseInput fast path.
+POSE_INPUT_FROM_CDR = {
+    POSE_STAMPED: pose_input_from_cdr,
+    TRANSFORM_STAMPED: pose_input_from_transform_cdr,
+    POSE_WITH_COVARIANCE_STAMPED: pose_input_from_pwcs_cdr,
+}
+
+
+def tf_transforms_from_cdr(raw: bytes | memoryview) -> list[tuple] | None:
+    """The transforms of a CDR tf2_msgs/TFMessage as `tf_streams.Transform` tuples
+    (stamp s, parent, child, x, y, z, qx, qy, qz, qw), or None when not the plain layout.
+    The stamp is sec + nanosec * 1e-9, the expression of every PoseInput."""
+    if len(raw) < 8 or raw[0] != 0 or raw[1] > 1:
+        return None
+    le = bool(raw[1])
+    u32, tm, body = (_U32_LE, _TIME_LE, _BODY_LE) if le else (_U32_BE, _TIME_BE, _BODY_BE)
+    (count,) = u32.unpack_from(raw, 4)
+    out = []
+    pos = 4  # body offset
+    size = len(raw)
+    data = bytes(raw)
+    for _ in range(count):
+        pos += (-pos) % 4
+        if 4 + pos + 12 > size:
+            return None
+        sec, nanosec = tm.unpack_from(data, 4 + pos)
+        (n,) = u32.unpack_from(data, 4 + pos + 8)
+        a = 4 + pos + 12
+        end = a + n
+        if n == 0 or end > size or data[end - 1] != 0:
+            return None
+        parent = data[a : end - 1]
+        pos = pos + 12 + n
+        pos += (-pos) % 4
+        if 4 + pos + 4 > size:
+            return None
+        (m,) = u32.unpack_from(data, 4 + pos)
+        a = 4 + pos + 4
+        end = a + m
+        if m == 0 or end > size or data[end - 1] != 0:
+            return None
+        child = data[a : end - 1]
+        pos = pos + 4 + m
+        pos += (-pos) % 8
+        if 4 + pos + 56 > size:
+            return None
+        try:
+            out.append((sec + nanosec * 1e-9, parent.decode(), child.decode(), *body.unpack_from(data, 4 + pos)))
+        except UnicodeDecodeError:
+            return None
+        pos += 56
+    if not (4 + pos <= size <= 4 + pos + 3):
+        return None
+    return out
+
+
+def encode_tf_message(transforms: Sequence[tuple[int, int, str, str, Sequence[float]]]) -> bytes:
+    """CDR little-endian bytes of a TFMessage of (sec, nanosec, parent, child, 7 floats)
+    transforms (what rosbags' serialize_cdr produces)."""
+    parts = [_CDR_LE, struct.pack("<I", len(transforms))]
+    pos = 4
+    for sec, nanosec, parent, child, vals in transforms:
+        pad = (-pos) % 4
+        p = parent.encode() + b"\x00"
+        c = child.encode() + b"\x00"
+        parts.append(b"\x00" * pad + struct.pack("<iII", sec, nanosec, len(p)) + p)
+        pos += pad + 12 + len(p)
+        pad = (-pos) % 4
+        parts.append(b"\x00" * pad + struct.pack("<I", len(c)) + c)
+        pos += pad + 4 + len(c)
+        pad = (-pos) % 8
+        parts.append(b"\x00" * pad + _BODY_LE.pack(*vals))
+        pos += pad + 56
+    return b"".join(parts)
+
+
+def _tf_layout(edges: Sequence[tuple[str, str]]) -> tuple[bytes, list[int], list[int]]:
+    """Template bytes of a TFMessage over these (parent, child) edges (zero stamps and values)
+    and, per transform, the byte offsets of its stamp and of its 7 float64."""
+    zero = (0.0,) * 7
+    raw = encode_tf_message([(0, 0, p, c, zero) for p, c in edges])
+    stamps, bodies = [], []
+    pos = 4
+    for p, c in edges:
+        pos += (-pos) % 4
+        stamps.append(4 + pos)
+        pos += 12 + len(p.encode()) + 1
+        pos += (-pos) % 4
+        pos += 4 + len(c.encode()) + 1
+        pos += (-pos) % 8
+        bodies.append(4 + pos)
+        pos += 56
+    return raw, stamps, bodies
+
+
+def encode_tf_message_array(stamp_ns: np.ndarray, edges: Sequence[tuple[str, str]], values: np.ndarray) -> np.ndarray:
+    """`encode_tf_message` of n messages over the same edges, all transforms of message i
+    stamped ``stamp_ns[i]``, vectorized: (n, size) uint8; ``values`` (n, len(edges), 7)."""
+    raw, stamps, bodies = _tf_layout(edges)
+    n = int(stamp_ns.shape[0])
+    buf = np.empty((n, len(raw)), dtype=np.uint8)
+    buf[:] = np.frombuffer(raw, np.uint8)
+    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
+    secb = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    nsecb = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    vals = np.ascontiguousarray(values, dtype="<f8")
+    for k, (st, bo) in enumerate(zip(stamps, bodies)):
+        buf[:, st : st + 4] = secb
+        buf[:, st + 4 : st + 8] = nsecb
+        buf[:, bo : bo + 56] = vals[:, k].view(np.uint8).reshape(n, 56)
+    return buf

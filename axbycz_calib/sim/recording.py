@@ -15,10 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.io.bag_writer import BagWriter
-from axbycz_calib.io.cdr import encode_pose_stamped_array
+from axbycz_calib.io.bag_writer import BagWriter, _qos_static
+from axbycz_calib.io.cdr import TF_MESSAGE, encode_pose_stamped_array
 from axbycz_calib.sim.settings import STREAMS, StreamSettings
 from axbycz_calib.sim.streams import BLOCK_CONFIGS, Plan, StreamArrays, iter_blocks, make_plan, merge_order, to_ns
+from axbycz_calib.sim.tf_tree import static_message, tf_payloads
 
 __all__ = ["BagSummary", "serialize_streams", "write_bag"]
 
@@ -51,9 +52,12 @@ def _payloads(streams: Mapping[str, StreamArrays], settings: StreamSettings, sta
 
 
 def serialize_streams(streams: Mapping[str, StreamArrays], settings: StreamSettings,
-                      start_ns: int) -> list[bytes]:
+                      start_ns: int, plan: Plan | None = None) -> list[bytes]:
     """CDR payloads as one contiguous bytes object per stream in STREAMS order (each
-    message is a fixed-size slice of it); stamps get ``start_ns`` added."""
+    message is a fixed-size slice of it); stamps get ``start_ns`` added. With `plan`
+    (issue 8, ``--tf``): the /tf TFMessages of `tf_tree` instead of PoseStamped."""
+    if plan is not None:
+        return [p.tobytes() for p in tf_payloads(plan, streams, settings, start_ns)]
     return [p.tobytes() for p in _payloads(streams, settings, start_ns)]
 
 
@@ -64,18 +68,28 @@ def write_bag(
     overwrite: bool = False,
     progress: Any = None,
     bulk: bool = True,
+    tf: bool = False,
 ) -> tuple[Plan, BagSummary]:
     """Simulate and write the recording to ``path`` (``.mcap`` file, ``.db3`` file, or a
     rosbag2 directory), block by block so memory stays flat. ``progress(done, total)`` is
     called per block. Stops after ``settings.max_messages`` messages when set.
     ``bulk=False`` sends every message through rosbags' ``Writer.write`` (the reference
-    path the fast `BagWriter.write_many` must reproduce byte for byte)."""
+    path the fast `BagWriter.write_many` must reproduce byte for byte). ``tf`` (issue 8):
+    the streams as robot_state_publisher-style trees on /tf and /tf_static (`tf_tree`)."""
     plan = settings if isinstance(settings, Plan) else make_plan(settings)
     s = plan.settings
     start_ns = int(round(s.start_time * 1e9))
     limit = s.max_messages
     rec = BagWriter(path, storage, overwrite=overwrite)
-    connections = [rec.connection(s.topics[k]) for k in STREAMS]
+    if tf:
+        # The static links once, first (1 ns before the first /tf), latched as tf2_ros'
+        # static broadcaster offers them.
+        rec.write(rec.connection("/tf_static", TF_MESSAGE, qos=_qos_static()), start_ns - 1,
+                  static_message(s, start_ns))
+        connections = [rec.connection("/tf", TF_MESSAGE)] * len(STREAMS)
+        bulk = False  # three streams on one connection: message by message
+    else:
+        connections = [rec.connection(s.topics[k]) for k in STREAMS]
     counts = np.zeros(len(STREAMS), dtype=np.int64)
     written = 0
     truncated = False
@@ -99,7 +113,7 @@ def write_bag(
                 nxt = to_ns(np.array([plan.seg_start[(b + 1) * BLOCK_CONFIGS]]))[0]
                 emit = {k: _take(v, v.log_ns < nxt) for k, v in streams.items()}
                 carry = {k: _take(v, v.log_ns >= nxt) for k, v in streams.items()}
-            payloads = _payloads(emit, s, start_ns)
+            payloads = tf_payloads(plan, emit, s, start_ns) if tf else _payloads(emit, s, start_ns)
             log, sid, idx = merge_order(emit)
             if limit is not None and written + log.size > limit:
                 truncated = True

@@ -1,0 +1,92 @@
+"""`axbycz_offline --info BAG` and the replay's inputs per source (issue 8).
+
+Owns: which topics the replay reads for the settings (`replay_topics`: each "topic"
+stream's pose topic with its pinned type, plus /tf and /tf_static when a stream's source is
+"tf"), and the listing of a bag for a user choosing the A, B and C frames (`info_lines`):
+every topic with its type, message count and rate, and the tf tree found on /tf and
+/tf_static (parent -> child, static or dynamic, rate), read through the one tf buffer
+(`data.tfbuffer`), so the tree listed is the tree the replay sees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from axbycz_calib.data.tfbuffer import TfBuffer
+from axbycz_calib.io.bag import PoseBagReader
+
+__all__ = ["replay_topics", "info_lines", "TF_KEYS"]
+
+TF_KEYS = {"tf": "/tf", "tf_static": "/tf_static"}
+_LABELS = {"A": "sensor_robot_pose_topic", "B": "tracker_pose_topic", "C": "marker_robot_pose_topic",
+           "tf": "a stream's source is tf", "tf_static": "a stream's source is tf"}
+
+
+def replay_topics(settings: Any) -> tuple[dict[str, str], dict[str, str], dict[str, str], list[str]]:
+    """(key -> topic, key -> pinned msg type, key -> label, optional keys) for the reader."""
+    topics = {k: t for k, t in settings.topics.items() if settings.sources[k] == "topic"}
+    types = {k: settings.msg_types[k] for k in topics}
+    optional: list[str] = []
+    if settings.tf_chains:
+        topics.update(TF_KEYS)
+        optional.append("tf_static")  # a tree may have no static edge
+    return topics, types, {k: _LABELS[k] for k in topics}, optional
+
+
+def _rate(count: int, span_ns: int | None) -> str:
+    if not span_ns or count < 2:
+        return "-"
+    return f"{(count - 1) / (span_ns * 1e-9):.1f} Hz"
+
+
+def info_lines(bags: Sequence[str], warn: Callable[[str], None]) -> list[str]:
+    """The listing of `axbycz_offline --info`: topics, then the tf tree."""
+    reader = PoseBagReader(bags, TF_KEYS, optional=list(TF_KEYS), warn=warn, poses=True)
+    lines: list[str] = []
+    with reader:
+        topics: dict[str, tuple[str, int]] = {}
+        starts = [b.start_ns for b in reader.bags if b.start_ns is not None]
+        ends = [b.end_ns for b in reader.bags if b.end_ns is not None]
+        span = (max(ends) - min(starts)) if starts and ends else None
+        for b in reader.bags:
+            for name, (typ, n) in b.topics.items():
+                old = topics.get(name, (typ, 0))
+                topics[name] = (typ, old[1] + n)
+        where = ", ".join(str(p) for p in reader.paths)
+        lines.append(f"{where}: {sum(n for _, n in topics.values())} messages"
+                     + (f" over {span * 1e-9:.1f} s" if span else ""))
+        lines.append("Topics (type, messages, rate):")
+        width = max((len(n) for n in topics), default=0)
+        for name, (typ, n) in sorted(topics.items()):
+            lines.append(f"  {name:<{width}}  {typ}  {n}  {_rate(n, span)}")
+        buf = TfBuffer(horizon=1.0)
+        for key, item, _ in reader:
+            static = key == "tf_static"
+            for stamp, parent, child, *pose in item:
+                buf.add(parent, child, stamp, pose, static, TF_KEYS[key])
+    edges = buf.edges()
+    if not edges:
+        lines.append("tf tree: no /tf or /tf_static transforms in the bag")
+        return lines
+    lines.append("tf tree (parent -> child, kind, transforms, rate):")
+    children: dict[str, list[tuple]] = {}
+    for e in edges:
+        children.setdefault(e[0], []).append(e)
+    roots = sorted({p for p, *_ in edges} - {c for _, c, *_ in edges})
+
+    def walk(frame: str, depth: int) -> None:
+        for parent, child, static, n, rate in children.get(frame, []):
+            kind = "static" if static else "dynamic"
+            hz = "" if static or rate is None else f", {rate:.1f} Hz"
+            lines.append(f"  {'  ' * depth}{parent} -> {child}  ({kind}, {n}{hz})")
+            walk(child, depth + 1)
+
+    for r in roots:
+        walk(r, 0)
+    refused = {k: v for k, v in buf.refused.items() if v}
+    if refused:
+        lines.append("tf refused: " + ", ".join(f"{k} {v}" for k, v in refused.items()))
+    lines.append("Pick A, B, C: <stream>_source: tf with <stream>_tf_parent / <stream>_tf_child "
+                 "(sensor_robot, tracker, marker_robot); the lookup goes over as many hops as it takes")
+    return lines
