@@ -260,11 +260,13 @@ def test_wrong_message_type(tmp_path):
     with BagWriter(path) as w:
         w.add(TOPICS["A"], 10**18, "sensor_base", (0, 0, 0), (0, 0, 0, 1))
         w.add(TOPICS["C"], 10**18, "marker_base", (0, 0, 0), (0, 0, 0, 1))
-        w.add_raw(TOPICS["B"], "geometry_msgs/msg/TransformStamped", 10**18, b"")
+        w.add_raw(TOPICS["B"], "geometry_msgs/msg/PointStamped", 10**18, b"")
     code, _, err = run_cli(path)
     assert code == 2
-    assert (f"topic {TOPICS['B']} (tracker_pose_topic) has type geometry_msgs/msg/TransformStamped, "
-            "expected geometry_msgs/msg/PoseStamped") in error_line(err)
+    # issue 8: TransformStamped and PoseWithCovarianceStamped are accepted too (test_tf_inputs)
+    assert (f"topic {TOPICS['B']} (tracker_pose_topic) has type geometry_msgs/msg/PointStamped, "
+            "expected geometry_msgs/msg/PoseStamped or geometry_msgs/msg/TransformStamped or "
+            "geometry_msgs/msg/PoseWithCovarianceStamped") in error_line(err)
 
 
 def test_empty_bag(tmp_path):

@@ -25,10 +25,12 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.apps.simulate_args import PROG, check_outputs, say, truth_target
-from axbycz_calib.io.bag_writer import BagWriter
+from axbycz_calib.io.bag_writer import BagWriter, _qos_static
+from axbycz_calib.io.cdr import TF_MESSAGE
 from axbycz_calib.sim.recording import serialize_streams
 from axbycz_calib.sim.settings import STREAMS, StreamSettings
 from axbycz_calib.sim.streams import generate, merge_order
+from axbycz_calib.sim.tf_tree import static_message
 from axbycz_calib.sim.truth import write_truth
 
 __all__ = ["run_live"]
@@ -82,7 +84,18 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
             reliability=(ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable"
                          else ReliabilityPolicy.BEST_EFFORT),
             durability=DurabilityPolicy.VOLATILE)
-        pubs = [node.create_publisher(PoseStamped, settings.topics[k], qos) for k in STREAMS]
+        if args.tf:  # issue 8: the trees of sim.tf_tree, all three streams on /tf
+            from tf2_msgs.msg import TFMessage
+
+            tf_pub = node.create_publisher(TFMessage, "/tf", qos)
+            pubs = [tf_pub] * len(STREAMS)
+            static_pub = node.create_publisher(TFMessage, "/tf_static", QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            topic_names = dict.fromkeys(STREAMS, "/tf")
+        else:
+            pubs = [node.create_publisher(PoseStamped, settings.topics[k], qos) for k in STREAMS]
+            topic_names = dict(settings.topics)
         clock_pub = None
         if args.clock:
             from rosgraph_msgs.msg import Clock
@@ -92,8 +105,8 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
         if args.wait_subscribers > 0:
             deadline = time.monotonic() + args.wait_timeout
             while not stop:
-                missing = [settings.topics[k] for k, pb in zip(STREAMS, pubs)
-                           if pb.get_subscription_count() < args.wait_subscribers]
+                missing = sorted({topic_names[k] for k, pb in zip(STREAMS, pubs)
+                                  if pb.get_subscription_count() < args.wait_subscribers})
                 if not missing:
                     break
                 if time.monotonic() > deadline:
@@ -110,7 +123,10 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
 
         if record:
             recorder = BagWriter(record, args.storage, overwrite=args.force)
-            rec_conns = [recorder.connection(settings.topics[k]) for k in STREAMS]
+            if args.tf:
+                rec_conns = [recorder.connection("/tf", TF_MESSAGE)] * len(STREAMS)
+            else:
+                rec_conns = [recorder.connection(settings.topics[k]) for k in STREAMS]
 
         lead = 0.1  # s: serialization happens before the first due time
         start_epoch_ns = time.time_ns() + int(lead * 1e9)
@@ -126,7 +142,7 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
                         source_bag=str(record) if record else None)
         say(args, f"live: {n_msgs} messages per pass over {plan.duration:.1f} s of simulated time "
                    f"at {args.rate:g}x ({plan.duration / args.rate:.1f} s wall), {plan.n} configurations; "
-                   f"topics {', '.join(settings.topics[k] for k in ('A', 'C', 'B'))}; "
+                   f"topics {', '.join(sorted(set(topic_names.values())))}; "
                    f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}")
 
         published = 0
@@ -159,7 +175,13 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
         while not stop:
             start_ns = start_epoch_ns + passes * period_sim_ns
             t_pass = t0 + passes * pass_wall
-            data = serialize_streams(streams, settings, start_ns)
+            data = serialize_streams(streams, settings, start_ns, plan if args.tf else None)
+            if args.tf and passes == 0:
+                static = static_message(settings, start_ns)
+                static_pub.publish(static)
+                if recorder is not None:
+                    recorder.write(recorder.connection("/tf_static", TF_MESSAGE, qos=_qos_static()),
+                                   time.time_ns(), static)
             sizes = [len(data[i]) // max(len(streams[k]), 1) for i, k in enumerate(STREAMS)]
             i = 0
             while i < n_msgs and not stop:
@@ -209,7 +231,7 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
         for key, si in (("A", 0), ("C", 2), ("B", 1)):
             span = last_pub[si] - first_pub[si]
             hz = (count_pub[si] - 1) / span if count_pub[si] > 1 and span > 0 else float("nan")
-            rates.append(f"{settings.topics[key]} {hz:.1f} Hz")  # first pass
+            rates.append(f"{settings.topics[key] if not args.tf else key + ' /tf'} {hz:.1f} Hz")  # first pass
         why = " (interrupted)" if stop else ""
         print(f"{PROG}: published {published} messages in {passes} pass(es){why}; "
               f"publish lateness mean {lat.mean() if lat.size else 0:.2f} ms, "

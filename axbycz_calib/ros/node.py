@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -57,11 +57,12 @@ from std_srvs.srv import Trigger
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError, UsageError
 from axbycz_calib.data import params as P
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
+from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore, write_samples_file
 from axbycz_calib.io import named
 from axbycz_calib.io import result as R
-from axbycz_calib.io.cdr import pose_input_from_cdr
+from axbycz_calib.io.cdr import POSE_INPUT_FROM_CDR, POSE_TYPES, pose_input_from_cdr, tf_transforms_from_cdr
 from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
@@ -135,11 +136,13 @@ class CalibrationNode(Node):
         # offline replay's own decoder (same PoseInput bit for bit as from the message),
         # which costs less than rclpy building a message object (~20 % of the node's CPU
         # at 1 kHz); anything but the plain layout goes through the message path.
-        self._subs = [
-            self.create_subscription(PoseStamped, s.topics[stream], self._intake(stream), qos,
-                                     callback_group=self._intake_group, raw=True)
-            for stream in ("A", "B", "C")
-        ]
+        # issue 8: only the streams whose source is a topic; "auto" types start as
+        # PoseStamped and follow the type the publisher offers (`_find_types`).
+        self._qos = qos
+        self._said_type: dict[str, list[str]] = {}
+        self._subs = {stream: self._subscribe(stream, s.msg_types[stream])
+                      for stream in ("A", "B", "C") if s.sources[stream] == "topic"}
+        self._auto = {k for k in self._subs if s.msg_types[k] == "auto"}
 
         self._solving = False
         self._solve_started = 0.0
@@ -167,7 +170,16 @@ class CalibrationNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub)
         self._tf = TfTree()
         self._tf_pub = None
-        if self._tf_type is not None:
+        if self._tf_type is None and s.tf_chains:
+            raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({self._tf_missing}); "
+                             "in a pip venv build the overlay (make overlay; . tools/env.sh)")
+        if self._tf_type is not None and s.tf_chains:  # issue 8: /tf raw, into the pipeline's tf streams
+            self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", LATCHED, event_callbacks=quiet_pub)
+            self.create_subscription(self._tf_type, "/tf", self._on_tf_raw, TF_QOS, callback_group=self._tf_group,
+                                     event_callbacks=quiet_sub, raw=True)
+            self.create_subscription(self._tf_type, "/tf_static", self._on_tf_static, TF_STATIC_QOS,
+                                     callback_group=self._tf_group, event_callbacks=quiet_sub)
+        elif self._tf_type is not None:
             self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", LATCHED, event_callbacks=quiet_pub)
             self.create_subscription(self._tf_type, "/tf", lambda m: self._tf.add(m.transforms, "/tf"),
                                      TF_QOS, callback_group=self._tf_group, event_callbacks=quiet_sub)
@@ -185,12 +197,82 @@ class CalibrationNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
-        t = s.topics
+        t = dict(s.topics)
+        for k, (parent, child) in s.tf_chains.items():
+            t[k] = f"tf '{parent}' -> '{child}'"
+        if self._auto:
+            self.get_logger().info("waiting for a publisher on " + ", ".join(
+                f"{s.topics[k]} ({k})" for k in sorted(self._auto)) + ": taken as PoseStamped until one "
+                "offers TransformStamped or PoseWithCovarianceStamped (or set <stream>_msg_type)")
+            self._type_timer = self.create_timer(0.2, self._find_types, callback_group=self._timer_group)
         self.get_logger().info(
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
             f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
             f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save"
         )
+
+    # --- issue 8: pose topics of three types, and tf ------------------------------------
+    def _subscribe(self, stream: str, msg_type: str) -> Any:
+        """A raw subscription of the stream's topic as `msg_type` ("auto": PoseStamped)."""
+        name = "PoseStamped" if msg_type == "auto" else msg_type
+        cls = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCovarianceStamped,
+               "TransformStamped": TransformStamped}[name]
+        cb = self._intake(stream) if name == "PoseStamped" else self._typed_intake(stream, cls, name)
+        return self.create_subscription(cls, self._settings.topics[stream], cb, self._qos,
+                                        callback_group=self._intake_group, raw=True)
+
+    def _find_types(self) -> None:
+        """Follow the type a publisher offers on each "auto" topic (then stop looking)."""
+        for stream in sorted(self._auto):
+            topic = self._settings.topics[stream]
+            offered = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
+            types = [t for t in offered if t in POSE_TYPES]
+            if not types:
+                other = offered
+                if other and self._said_type.get(stream) != other:
+                    self._said_type[stream] = other
+                    self._log("error", f"topic {topic} ({stream}) has type {', '.join(other)}; expected one of "
+                                       + ", ".join(POSE_TYPES))
+                continue
+            self._auto.discard(stream)
+            name = types[0].rsplit("/", 1)[-1]
+            if name != "PoseStamped":
+                self.destroy_subscription(self._subs[stream])
+                self._subs[stream] = self._subscribe(stream, name)
+            self._log("info", f"{topic} ({stream}): publisher found, type {types[0]}")
+        if not self._auto:
+            self._type_timer.cancel()
+
+    def _typed_intake(self, stream: str, cls: Any, name: str) -> Callable[[bytes], None]:
+        add_pose = self._pipeline.add_pose
+        fast = POSE_INPUT_FROM_CDR[f"geometry_msgs/msg/{name}"]
+        slow = POSE_INPUT_FROM_MSG[f"geometry_msgs/msg/{name}"]
+
+        def on_raw(raw: bytes) -> None:
+            pose = fast(raw)
+            if pose is None:
+                try:
+                    pose = slow(deserialize_message(raw, cls))
+                except Exception:  # undecodable bytes: counted as malformed
+                    pose = None
+            add_pose(stream, pose)
+
+        return on_raw
+
+    def _on_tf_raw(self, raw: bytes) -> None:
+        transforms = tf_transforms_from_cdr(raw)
+        if transforms is None:
+            try:
+                transforms = tf_transforms_from_msg(deserialize_message(raw, self._tf_type))
+            except Exception:
+                self._log("warn", "an undecodable /tf message was dropped")
+                return
+        self._tf.add_tuples(transforms, "/tf")
+        self._pipeline.add_tf(transforms)
+
+    def _on_tf_static(self, msg: Any) -> None:
+        self._tf.add(msg.transforms, "/tf_static")
+        self._pipeline.add_tf(tf_transforms_from_msg(msg), True)
 
     def _intake(self, stream: str) -> Callable[[bytes], None]:
         add_pose, add_msg = self._pipeline.add_pose, self._pipeline.add_msg
@@ -383,11 +465,17 @@ class CalibrationNode(Node):
         return ok, "; ".join([summary_line(record), *notes])
 
     def _publish_tf(self, record: R.ResultRecord, stamp: Any) -> tuple[str, bool]:
+        s = self._settings
         if self._tf_pub is None:
             return (f"NOT published on /tf_static: tf2_msgs is not importable ({self._tf_missing}); "
                     "use the result topics or the result file"), True
         transforms = result_transforms(record, stamp)
         problems = self._tf.claim(transforms)
+        if problems and s.tracker_source == "tf" and s.tool_frame == s.tracker_tf_child:  # issue 8
+            problems.append(
+                f"with tracker_source tf the tracked marker frame '{s.tracker_tf_child}' (tracker_tf_child) already "
+                f"has the tracker as parent, so Z needs another child frame: set tool_frame to a name of its own "
+                f"(the defaults: tool_frame 'marker', tracker_tf_child 'marker_tracked')")
         if problems:
             return ("NOT published on /tf_static: " + "; ".join(problems)
                     + " -- rename the frame parameters (sensor_base_frame, ..., tool_frame), remove the other "

@@ -64,6 +64,18 @@ class TfTree:
                     self._parents[child] = (parent, topic)
                     self._edges[child] = key[2:]
 
+    def add_tuples(self, transforms: Sequence[tuple], topic: str) -> None:
+        """`add` for `tf_streams.Transform` tuples (stamp, parent, child, x, y, z, qx, qy, qz, qw)
+        of a raw /tf subscription (issue 8)."""
+        with self._lock:
+            for t in transforms:
+                key = (t[1].lstrip("/"), t[2].lstrip("/"), *t[3:])
+                if key in self._own:
+                    continue
+                if key[1]:
+                    self._parents[key[1]] = (key[0], topic)
+                    self._edges[key[1]] = key[2:]
+
     def conflicts(self, edges: Sequence[tuple[str, str]]) -> list[str]:
         """Why adding these (parent, child) edges would break the tree (empty list: fine)."""
         with self._lock:
