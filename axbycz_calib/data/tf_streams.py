@@ -20,6 +20,7 @@ Thread-safe (one lock): the node's /tf and /tf_static callbacks may run on any t
 
 from __future__ import annotations
 
+import math
 import threading
 from bisect import insort
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -61,6 +62,9 @@ class TfStreams:
         self._problem: dict[str, tuple[str, str] | None] = dict.fromkeys(self.chains)  # (reason, line)
         self._said: dict[str, str] = {}
         self._failing_since: dict[str, float] = {}  # stream -> first stamp its chain failed at
+        self._version = -1  # the buffer version the chains below were resolved at
+        self._by_child: dict[str, list[str]] = {}  # child frame of a dynamic edge -> streams
+        self._unresolved: list[str] = []  # streams whose chain cannot be looked up now
         self._waiting: dict[str, list[float]] = {k: [] for k in self.chains}
         self.poses = dict.fromkeys(self.chains, 0)
         self.refused = dict.fromkeys(self.chains, 0)
@@ -78,33 +82,46 @@ class TfStreams:
             for stamp, parent, child, x, y, z, qx, qy, qz, qw in transforms:
                 if add(parent, child, stamp, (x, y, z, qx, qy, qz, qw), static, topic) and not static:
                     stamps[child] = stamp
-            if static and transforms:
-                for key in self.chains:
-                    if self._resolved[key] is None or self._resolved[key].version != buf.version:
-                        self._resolve(key)
+            if static:
+                if transforms and self._version != buf.version:
+                    self._reindex()
                 return
             if not stamps:
                 return
-            for key in self.chains:
-                chain = self._resolved[key]
-                if chain is None or chain.version != buf.version:
-                    chain = self._resolve(key)
-                    if chain is None:
-                        self.refused[key] += 1
-                        reason, line = self._problem[key]  # type: ignore[misc]
-                        buf.refused[reason] += 1
-                        self._persisting(key, max(stamps.values()), line)
-                        continue
-                    self._failing_since.pop(key, None)
-                waiting = self._waiting[key]
-                for child in chain.dynamic:
-                    t = stamps.get(child)
-                    if t is not None and (not waiting or t > waiting[-1]):
+            if self._version != buf.version:
+                self._reindex()
+            by_child = self._by_child
+            touched: set[str] = set()
+            for child, t in stamps.items():
+                for key in by_child.get(child, ()):
+                    touched.add(key)
+                    waiting = self._waiting[key]
+                    if not waiting or t > waiting[-1]:
                         waiting.append(t)
-                    elif t is not None and t not in waiting:
+                    elif t not in waiting:
                         insort(waiting, t)
-                if waiting:
-                    self._emit(key, chain, waiting)
+            for key in self._unresolved:
+                self.refused[key] += 1
+                reason, line = self._problem[key]  # type: ignore[misc]
+                buf.refused[reason] += 1
+                self._persisting(key, max(stamps.values()), line)
+            for key in touched:
+                self._emit(key, self._resolved[key], self._waiting[key])  # type: ignore[arg-type]
+
+    def _reindex(self) -> None:
+        """Resolve every chain again (the tree changed) and map each dynamic edge to the
+        streams it moves."""
+        self._by_child = {}
+        self._unresolved = []
+        for key in self.chains:
+            chain = self._resolve(key)
+            if chain is None:
+                self._unresolved.append(key)
+                continue
+            self._failing_since.pop(key, None)
+            for child in chain.dynamic:
+                self._by_child.setdefault(child, []).append(key)
+        self._version = self.buffer.version
 
     def _persisting(self, key: str, stamp: float, line: str) -> None:
         """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
@@ -136,9 +153,13 @@ class TfStreams:
 
     def _emit(self, key: str, chain: TfChain, waiting: list[float]) -> None:
         buf = self.buffer
-        newest = buf.newest
-        reached = min(newest(c) for c in chain.dynamic)
-        latest = max(newest(c) for c in chain.dynamic)
+        reached, latest = math.inf, -math.inf
+        for ts in chain.windows:  # how far every dynamic edge of the chain has come
+            last = ts[-1] if ts else -math.inf
+            if last < reached:
+                reached = last
+            if last > latest:
+                latest = last
         n = 0
         for t in waiting:
             if t > reached and t + WAIT > latest and len(waiting) - n <= MAX_WAITING:
@@ -160,8 +181,8 @@ class TfStreams:
         with self._lock:
             out = {}
             for key in self.chains:
-                if self._resolved[key] is None or self._resolved[key].version != self.buffer.version:
-                    self._resolve(key)
+                if self._version != self.buffer.version:
+                    self._reindex()
                 if self._problem[key] is not None:
                     out[key] = self._problem[key][1]  # type: ignore[index]
             return out
@@ -185,3 +206,4 @@ class TfStreams:
             for w in self._waiting.values():
                 w.clear()
             self._resolved = dict.fromkeys(self.chains)
+            self._version = -1

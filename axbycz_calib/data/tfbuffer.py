@@ -88,13 +88,19 @@ def invert7(a: Sequence[float]) -> tuple:
 
 class TfChain:
     """A resolved lookup parent -> child: the edges from `parent` up to the common
-    ancestor (taken inverted) then down to `child`, each (child frame, inverted, static)."""
+    ancestor (taken inverted) then down to `child`, each (child frame, inverted, static);
+    `steps` the same for the lookup: a run of static edges composed into one pose, a
+    dynamic edge as (stamps, poses, inverted) -- the buffer's own lists, valid while the
+    buffer's `version` is the chain's."""
 
-    __slots__ = ("parent", "child", "edges", "dynamic", "version")
+    __slots__ = ("parent", "child", "edges", "dynamic", "version", "steps", "windows")
 
-    def __init__(self, parent: str, child: str, edges: list[tuple[str, bool, bool]], version: int) -> None:
+    def __init__(self, parent: str, child: str, edges: list[tuple[str, bool, bool]], version: int,
+                 steps: list[tuple] | None = None) -> None:
         self.parent, self.child, self.edges, self.version = parent, child, edges, version
         self.dynamic = tuple(c for c, _, st in edges if not st)  # child frames of the dynamic edges
+        self.steps = steps or []
+        self.windows = [st[0] for st in self.steps if len(st) == 3]  # stamps lists of the dynamic edges
 
     def describe(self) -> str:
         return f"'{self.parent}' -> '{self.child}' ({len(self.edges)} edges, {len(self.dynamic)} dynamic)"
@@ -217,7 +223,9 @@ class TfBuffer:
             return self._refuse("two_parents", parent, child, topic,
                                 f"'{parent}' -> '{child}' is on both {where} and {topic}: the {topic} one is ignored")
         if static:
-            self._static[child] = p  # latest per edge
+            if self._static[child] != p:
+                self._static[child] = p  # latest per edge
+                self.version += 1  # resolved chains hold the composed static poses
             self._count[child] += 1
             self.taken += 1
             return True
@@ -332,25 +340,43 @@ class TfBuffer:
         down = up_c[: up_c.index(common)]
         for f in reversed(down):  # common ancestor down to the child
             edges.append((f, False, f in self._static))
-        return TfChain(parent, child, edges, self.version)
+        steps: list[tuple] = []
+        run: tuple | None = None  # static edges composed since the last dynamic one
+        for f, inv, static in edges:
+            if static:
+                e = self._static[f]
+                e = invert7(e) if inv else e
+                run = e if run is None else compose7(run, e)
+                continue
+            if run is not None:
+                steps.append((run,))
+                run = None
+            steps.append((self._ts[f], self._ps[f], inv))
+        if run is not None:
+            steps.append((run,))
+        return TfChain(parent, child, edges, self.version, steps)
 
     # --- lookups ----------------------------------------------------------------------
     def lookup_chain(self, chain: TfChain, t: float) -> tuple | None:
         """T_parent_child of a resolved chain at stamp t, or None (the reason counted)."""
-        T = IDENTITY7
-        ts_, ps_, st_ = self._ts, self._ps, self._static
-        for f, inv, static in chain.edges:
-            if static:
-                e = st_[f]
+        T = None
+        for step in chain.steps:
+            if len(step) == 1:
+                e = step[0]
             else:
-                ts = ts_[f]
-                e = window_lookup(ts, ps_[f], t, self.max_gap, self.tol)
-                if e is None:
-                    reason = "extrapolation" if not ts or t > ts[-1] or t < ts[0] else "gap"
-                    self.refused[reason] += 1
-                    return None
-            T = compose7(T, invert7(e) if inv else e)
-        return T
+                ts, ps, inv = step
+                if ts and ts[-1] == t:
+                    e = ps[-1]  # the newest, exactly at t: what window_lookup gives, sooner
+                else:
+                    e = window_lookup(ts, ps, t, self.max_gap, self.tol)
+                    if e is None:
+                        reason = "extrapolation" if not ts or t > ts[-1] or t < ts[0] else "gap"
+                        self.refused[reason] += 1
+                        return None
+                if inv:
+                    e = invert7(e)
+            T = e if T is None else compose7(T, e)
+        return T if T is not None else IDENTITY7
 
     def lookup(self, parent: str, child: str, t: float) -> tuple | None:
         """T_parent_child at stamp t through the tree, or None (the reason counted); a frame

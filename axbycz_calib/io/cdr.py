@@ -304,7 +304,8 @@ POSE_INPUT_FROM_CDR = {
 def tf_transforms_from_cdr(raw: bytes | memoryview) -> list[tuple] | None:
     """The transforms of a CDR tf2_msgs/TFMessage as `tf_streams.Transform` tuples
     (stamp s, parent, child, x, y, z, qx, qy, qz, qw), or None when not the plain layout.
-    The stamp is sec + nanosec * 1e-9, the expression of every PoseInput."""
+    The stamp is sec + nanosec * 1e-9, the expression of every PoseInput. (~1.2 us a
+    transform; a per-layout struct cache measured slower, in this Python.)"""
     if len(raw) < 8 or raw[0] != 0 or raw[1] > 1:
         return None
     le = bool(raw[1])
