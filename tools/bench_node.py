@@ -10,8 +10,14 @@
    samples (a samples file reloaded with resume: true), robust none and ransac
    (target < 200 ms), next to the in-process solve time of the same samples.
 
+3. With --tf (issue 8): the same intake with the three streams from tf, as
+   ``axbycz_simulate --live --tf`` publishes them (two 6-joint trees at 500 Hz on /tf,
+   fixed links on /tf_static, the marker at 100 Hz): node CPU and /tf messages lost.
+
 Usage: tools/bench_node.py [--duration 60] [--executor single|multi|both] [--samples 1000]
-(with tools/env.sh sourced so /tf_static can be published; the bench works without too).
+       tools/bench_node.py --tf [--only-tf] [--duration 60]
+(with tools/env.sh sourced so /tf_static can be published; the bench works without too;
+--tf needs it).
 """
 
 from __future__ import annotations
@@ -59,17 +65,21 @@ def timed_call(client: RosClient, service: str, timeout: float = 60.0) -> tuple[
     return ok, msg, time.perf_counter() - t
 
 
-def bench_intake(tmp: Path, env: dict, client: RosClient, executor: str, duration: float) -> None:
+TF_SOURCES = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_source": "tf"}
+
+
+def bench_intake(tmp: Path, env: dict, client: RosClient, executor: str, duration: float, tf: bool = False) -> None:
     conf = max(2, int(round(duration / 4.6)))  # ~4.6 s per configuration with these flags
-    node = start_node(tmp, {"samples_file": "", "output_file": "", "qos_depth": 1000}, env, executor,
-                      f"intake_{executor}")
+    params = {"samples_file": "", "output_file": "", "qos_depth": 1000, **(TF_SOURCES if tf else {})}
+    node = start_node(tmp, params, env, executor, f"intake_{executor}{'_tf' if tf else ''}")
     sim = None
     try:
         client.call(f"/{NODE}/reset")  # wait until it serves
         sim = Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "1",
                     "--robot-rate", "500", "--tracker-rate", "100", "--configurations", str(conf),
                     "--noise", "medium", "--move-time", "2.0", "--settle-time", "0.5",
-                    "--dwell-time", "2.0", "--seed", "3", "--wait-subscribers", "1", "--quiet"],
+                    "--dwell-time", "2.0", "--seed", "3", "--wait-subscribers", "1", "--quiet",
+                    *(["--tf", "--qos-depth", "1000"] if tf else [])],
                    tmp / f"sim_{executor}.log", env, cwd=tmp, name="simulator")
         # Measure from the first message to the last (the simulator waits for the node).
         while client.diagnostics(1.5).get("messages.A", "0") == "0":
@@ -102,10 +112,16 @@ def bench_intake(tmp: Path, env: dict, client: RosClient, executor: str, duratio
             with contextlib.suppress(ValueError):
                 published = int(line.split("published", 1)[1].split("messages")[0])
     received = sum(int(d.get(f"messages.{s}", 0)) for s in "ABC")
-    dropped = {k: v for k, v in d.items() if k.startswith("dropped.") and v != "0"}
+    if tf:  # the /tf messages (the one /tf_static message is not in the simulator's count)
+        received = int(d.get("tf.messages", 0)) - 1
+    dropped = {k: v for k, v in d.items() if (k.startswith("dropped.") or (k.startswith("tf.refused.")
+                                                                            and len(k) > 13)) and v != "0"}
     cpu = (c1 - c0) / (t1 - t0)
-    print(f"intake, {executor} executor: robots 500 Hz x 2 + tracker 100 Hz for {t1 - t0:.0f} s "
-          f"({received / (t1 - t0):.0f} msg/s)")
+    what = ("tf: two 6-joint trees at 500 Hz + marker 100 Hz on /tf" if tf
+            else "robots 500 Hz x 2 + tracker 100 Hz")
+    print(f"intake, {executor} executor, {what} for {t1 - t0:.0f} s "
+          f"({received / (t1 - t0):.0f} msg/s" + (f", {int(d.get('tf.transforms', 0)) / (t1 - t0):.0f} "
+                                                  "transforms/s)" if tf else ")"))
     print(f"  node CPU: {100 * cpu:.1f} % of one core on average, {100 * peak:.1f} % peak (1 s windows); "
           f"simulator CPU {100 * (sim_last - sim_cpu0) / (t1 - t0):.1f} %")
     print(f"  messages: published {published}, received {received}"
@@ -153,6 +169,8 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=1000, help="stored samples for the latency figure")
     ap.add_argument("--repeats", type=int, default=5, help="~/calibrate calls per setting")
     ap.add_argument("--skip-intake", action="store_true")
+    ap.add_argument("--tf", action="store_true", help="also the intake with the three streams from tf (issue 8)")
+    ap.add_argument("--only-tf", action="store_true", help="only the tf intake")
     a = ap.parse_args()
     domain, _lock = claim_domain(range(102, 150))
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -162,10 +180,15 @@ def main() -> int:
         tmp = Path(tmpdir)
         client = RosClient("axbycz_bench_client")
         try:
-            if not a.skip_intake:
-                for ex in (("single", "multi") if a.executor == "both" else (a.executor,)):
+            executors = ("single", "multi") if a.executor == "both" else (a.executor,)
+            if not a.skip_intake and not a.only_tf:
+                for ex in executors:
                     bench_intake(tmp, env, client, ex, a.duration)
-            bench_calibrate(tmp, env, client, a.samples, a.repeats)
+            if a.tf or a.only_tf:
+                for ex in executors:
+                    bench_intake(tmp, env, client, ex, a.duration, tf=True)
+            if not a.only_tf:
+                bench_calibrate(tmp, env, client, a.samples, a.repeats)
         finally:
             client.close()
     return 0

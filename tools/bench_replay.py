@@ -11,8 +11,14 @@
    top of rosbags' read-and-deserialize time.
 2. Peak memory (max RSS of the `axbycz_offline` process) replaying a small bag and a
    ~1 GB one: memory must stay flat (target: under 300 MB for the 1 GB bag).
+3. With --tf (issue 8): tf transforms replayed per second from a simulated tf-tree MCAP
+   (`axbycz_simulate --tf`: two 6-joint arms at 500 Hz, the marker at 100 Hz): the reader
+   alone, the full replay (reader + tf streams + Pipeline) and the tf streams + Pipeline
+   alone (target: at least 100 000 transforms/s for the full replay), plus the peak RSS
+   of `axbycz_offline` on it.
 
     python tools/bench_replay.py [--messages 300000] [--gb 1.0] [--skip-big] [--workdir DIR]
+    python tools/bench_replay.py --tf [--tf-configurations 60] [--only-tf]
 
 Bags are written with the simulator (`axbycz_calib.sim.recording`) into --workdir (default: a
 temporary folder, removed afterwards unless --keep).
@@ -175,6 +181,70 @@ def peak_rss(bag: Path) -> tuple[float, float]:
     return int(kib) / 1024.0, float(dt)  # Linux: ru_maxrss in KiB
 
 
+_TF_PARAMS = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_source": "tf",
+              "max_samples": 1_000_000}
+
+
+def tf_throughput(work: Path, configurations: int, repeats: int) -> None:
+    """Section 3: tf transforms per second (issue 8)."""
+    from axbycz_calib.apps.bag_info import replay_topics
+    from axbycz_calib.data.params import write_params_file
+
+    bag = work / f"replay_tf_{configurations}.mcap"
+    if not bag.exists():
+        t = time.perf_counter()
+        _, summary = write_bag(bag, StreamSettings(configurations=configurations, seed=1, robot_rate=500.0,
+                                                   tracker_rate=100.0), tf=True)
+        print(f"  wrote {bag.name}: {summary.total:,} /tf messages, {summary.bytes / 1e6:,.1f} MB in "
+              f"{time.perf_counter() - t:.1f} s")
+    settings = Settings.from_params(_TF_PARAMS)
+    topics, types, _, optional = replay_topics(settings)
+    counted: dict[str, int] = {}
+
+    def reader():
+        n = 0
+        with PoseBagReader([bag], topics, types=types, optional=optional, poses=True) as r:
+            for _, item, _ in r:
+                n += len(item)
+        counted["transforms"] = n
+
+    def replay():
+        pipe = Pipeline(settings)
+        add = pipe.add_tf
+        with PoseBagReader([bag], topics, types=types, optional=optional, poses=True) as r:
+            for key, item, _ in r:
+                add(item, key == "tf_static")
+        counted["samples"] = len(pipe)
+
+    with PoseBagReader([bag], topics, types=types, optional=optional, poses=True) as r:
+        items = [(key == "tf_static", item) for key, item, _ in r]
+
+    def streams_only():
+        pipe = Pipeline(settings)
+        add = pipe.add_tf
+        for static, item in items:
+            add(item, static)
+
+    rows = [("PoseBagReader -> transform tuples", reader), ("full tf replay (reader + tf streams + Pipeline)", replay),
+            ("tf streams + Pipeline alone (decoded in memory)", streams_only)]
+    load0 = os.getloadavg()[0]
+    times = measure(rows, repeats)
+    n = counted["transforms"]
+    print(f"\ntf replay on {bag.name} ({n:,} transforms in {len(items):,} messages, best of {repeats}; load "
+          f"average {load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores). transforms/s of CPU "
+          "time (wall time):")
+    for name, _ in rows:
+        c, w = times[name]
+        print(f"  {name:<52} {n / c:>9,.0f} /s  ({n / w:>9,.0f} wall)  {c:5.2f} s CPU")
+    print(f"  ({counted['samples']} samples captured; target: full replay >= 100,000 transforms/s)")
+    params = write_params_file(work / "tf_params.yaml", _TF_PARAMS)
+    cmd = [sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "-q", "--params", str(params)]
+    out = subprocess.run([sys.executable, "-c", _RSS_PROBE, *cmd], capture_output=True, text=True, check=True)
+    code, kib, dt = out.stdout.split()[-3:]
+    print(f"  axbycz_offline end to end: {float(dt):.2f} s wall ({n / float(dt):,.0f} transforms/s), "
+          f"max RSS {int(kib) / 1024:.0f} MB, exit {code}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--messages", type=int, default=300_000, help="messages of the throughput bag")
@@ -183,11 +253,18 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workdir", type=Path)
     ap.add_argument("--keep", action="store_true", help="keep the bags")
+    ap.add_argument("--tf", action="store_true", help="also section 3: tf transforms replayed per second")
+    ap.add_argument("--only-tf", action="store_true", help="only section 3")
+    ap.add_argument("--tf-configurations", type=int, default=60, help="configurations of the tf bag (~4.5 s each)")
     args = ap.parse_args(argv)
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_replay."))
     work.mkdir(parents=True, exist_ok=True)
     try:
+        if args.tf or args.only_tf:
+            tf_throughput(work, args.tf_configurations, args.repeats)
+            if args.only_tf:
+                return 0
         print("Writing bags (simulator, medium noise):")
         small = work / f"replay_{args.messages}.mcap"
         if not small.exists():

@@ -6,8 +6,12 @@ the other, high noise, tracker dropouts) recording what it publishes to MCAP, as
 node's ``~/calibrate`` over ROS 2, prints X, Y, Z next to the simulator's ground truth
 with their errors and 1-sigma, writes the report PNG from the node's samples, replays the
 recorded bag with ``axbycz_offline`` and shows that the replay gives the live samples and
-result. Every ROS part is a separate process on a domain id of its own
-(localhost-only discovery). Exit code 0 when the story holds, 1 when a check fails.
+result. Then (issue 8; ``--no-tf`` skips it) the same story with the cell as real robots
+publish it: ``axbycz_simulate --live --tf`` sends robot_state_publisher-style trees (six
+joint transforms per arm on /tf, fixed links on /tf_static, the marker on /tf) and the node
+reads A, B, C from tf (``<stream>_source: tf``); its files go to ``<out>/tf/``. Every ROS
+part is a separate process on a domain id of its own (localhost-only discovery). Exit code 0
+when the story holds, 1 when a check fails.
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ SIM_FLAGS = ["--configurations", "30", "--noise", "high", "--dropout", "0.3", "-
              "--seed", "2016", "--move-time", "1.5", "--settle-time", "0.5", "--dwell-time", "2.0"]
 #: Node parameters of the story (everything else: config/calibration.yaml defaults).
 NODE_PARAMS = {"min_samples": 10}
+#: issue 8: the tf story's sources (frames: the defaults, which are the simulator's tree).
+TF_PARAMS = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_source": "tf"}
 
 
 def _say(text: str = "") -> None:
@@ -77,7 +83,7 @@ def _table(live: Any, truth: Any) -> list[str]:
     return lines
 
 
-def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
+def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = False) -> int:
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()  # the child processes run in `out`: every path they get is absolute
@@ -90,13 +96,20 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
 
     params = write_params_file(out / "demo_params.yaml", dict(
-        NODE_PARAMS, samples_file=str(out / "samples.jsonl"), output_file=str(out / "result.yaml")))
+        NODE_PARAMS, **(TF_PARAMS if tf else {}), samples_file=str(out / "samples.jsonl"),
+        output_file=str(out / "result.yaml")))
     settings_values = load_params_file(params)  # the very file both the node and the replay read
 
     sim_flags = list(SIM_FLAGS)
     if quick:
         sim_flags[sim_flags.index("--configurations") + 1] = "14"
-    _say("== axbycz_calib demo: AXB = YCZ calibration of two robots, live over ROS 2, then replayed offline")
+    if tf:
+        sim_flags.append("--tf")
+        _say("")
+        _say("== the same from tf trees: A, B, C looked up in /tf and /tf_static, as robot_state_publisher and a "
+             "tag detector publish them")
+    else:
+        _say("== axbycz_calib demo: AXB = YCZ calibration of two robots, live over ROS 2, then replayed offline")
     _say(f"   ROS_DOMAIN_ID={domain_id} (localhost only); everything goes to {out}/")
     _say(f"1. starting the node:  calibration_node --ros-args --params-file {params}")
     node = start_node(params, out / "node.log", env, cwd=out)
@@ -109,6 +122,10 @@ def run(out: Path, domain: int | None, rate: float, quick: bool) -> int:
             _say(f"2. starting the live simulator: two PUMA 560 arms, {n_conf} configurations, Table II high noise, "
                  f"30 % tracker dropouts,\n   robots 250 Hz, tracker 60 Hz, played {rate:g}x real time, recorded to "
                  f"{out / 'live.mcap'}")
+            if tf:
+                _say("   as tf trees: per arm six joint transforms on /tf and a fixed base and flange link on "
+                     "/tf_static,\n   the marker on /tf (tracker -> marker_tracked); the node looks up "
+                     "sensor_base -> sensor_hand, marker_base -> marker_flange, tracker -> marker_tracked")
             sim = Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", str(rate),
                         *sim_flags, "--record", str(out / "live.mcap"), "--truth-out", str(out / "truth.yaml"),
                         "--params", str(params), "--wait-subscribers", "1", "--quiet"],
@@ -226,9 +243,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="ROS_DOMAIN_ID to use [default: a free one in 1..101]")
     ap.add_argument("--rate", type=float, default=4.0, help="simulator speed-up (default: 4)")
     ap.add_argument("--quick", action="store_true", help="14 configurations instead of 30")
+    ap.add_argument("--no-tf", action="store_true", help="skip the second story, from tf trees (issue 8)")
+    ap.add_argument("--only-tf", action="store_true", help="only the story from tf trees")
     a = ap.parse_args(argv)
     try:
-        return run(Path(a.out), a.domain_id, a.rate, a.quick)
+        code = 0 if a.only_tf else run(Path(a.out), a.domain_id, a.rate, a.quick)
+        if code == 0 and not a.no_tf:
+            code = run(Path(a.out) / "tf", a.domain_id, a.rate, a.quick, tf=True)
+        return code
     except KeyboardInterrupt:
         _say("\ninterrupted")
         return 130

@@ -69,6 +69,7 @@ class TfStreams:
         self.poses = dict.fromkeys(self.chains, 0)
         self.refused = dict.fromkeys(self.chains, 0)
         self.transforms = 0  # transforms received (taken or refused)
+        self.messages = 0  # /tf and /tf_static messages received
 
     # --- intake ---------------------------------------------------------------------
     def add(self, transforms: Sequence[Transform], static: bool = False) -> None:
@@ -78,6 +79,7 @@ class TfStreams:
             buf = self.buffer
             add = buf.add
             self.transforms += len(transforms)
+            self.messages += 1
             stamps: dict[str, float] = {}  # child -> stamp taken, in this message
             for stamp, parent, child, x, y, z, qx, qy, qz, qw in transforms:
                 if add(parent, child, stamp, (x, y, z, qx, qy, qz, qw), static, topic) and not static:
@@ -188,10 +190,11 @@ class TfStreams:
             return out
 
     def counters(self) -> dict[str, int]:
-        """tf.transforms, tf.taken, tf.time_jumps, tf.refused.<reason>, tf.poses.<S>, tf.refused.<S>."""
+        """tf.messages, tf.transforms, tf.taken, tf.time_jumps, tf.refused.<reason>, tf.poses.<S>, tf.refused.<S>."""
         with self._lock:
             b = self.buffer
-            out = {"tf.transforms": self.transforms, "tf.taken": b.taken, "tf.time_jumps": b.time_jumps}
+            out = {"tf.messages": self.messages, "tf.transforms": self.transforms, "tf.taken": b.taken,
+                   "tf.time_jumps": b.time_jumps}
             for r in REASONS:
                 out[f"tf.refused.{r}"] = b.refused[r]
             for key in self.chains:

@@ -175,7 +175,8 @@ class CalibrationNode(Node):
                              "in a pip venv build the overlay (make overlay; . tools/env.sh)")
         if self._tf_type is not None and s.tf_chains:  # issue 8: /tf raw, into the pipeline's tf streams
             self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", LATCHED, event_callbacks=quiet_pub)
-            self.create_subscription(self._tf_type, "/tf", self._on_tf_raw, TF_QOS, callback_group=self._tf_group,
+            # /tf is an input here: the inputs' QoS (qos_depth, qos_reliability), not tf2's depth 100.
+            self.create_subscription(self._tf_type, "/tf", self._on_tf_raw, qos, callback_group=self._tf_group,
                                      event_callbacks=quiet_sub, raw=True)
             self.create_subscription(self._tf_type, "/tf_static", self._on_tf_static, TF_STATIC_QOS,
                                      callback_group=self._tf_group, event_callbacks=quiet_sub)
