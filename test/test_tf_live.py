@@ -170,3 +170,42 @@ def test_a_transform_stamped_publisher_is_found(tmp_path, client):
     assert "/sensor_robot/flange_pose (A): publisher found, type geometry_msgs/msg/TransformStamped" in log
     values = [H.diagnostics_values(a) for a in diags]
     assert any(v.get("messages.A") == "20" and v.get("dropped.A.malformed") == "0" for v in values), values[-1:]
+
+
+def test_z_onto_the_tracked_marker_frame_is_refused_with_the_reason(tf_run, client, tmp_path):
+    """tool_frame equal to tracker_tf_child: the frame already has the tracker as parent on
+    /tf, so Z is not published, and the answer says which parameter to change."""
+    import shutil
+
+    from tf2_msgs.msg import TFMessage
+
+    samples = tmp_path / "samples.jsonl"
+    shutil.copy(tf_run["tmp"] / "live_samples.jsonl", samples)
+    params = dict(H.FAST_CAPTURE, min_samples=8, **TF_ALL, samples_file=str(samples), resume=True,
+                  output_file="", tool_frame="marker_tracked")
+    node = H.start_node(tmp_path, params, _env(), namespace="t_tf_safety")
+    pub = client.node.create_publisher(TFMessage, "/tf", 10)
+    try:
+        client.wait_for_service("/t_tf_safety/axbycz_calibration/calibrate", proc=node)
+        msg = TFMessage()
+        from geometry_msgs.msg import TransformStamped
+
+        t = TransformStamped()
+        t.header.frame_id, t.child_frame_id = "tracker", "marker_tracked"
+        t.transform.rotation.w = 1.0
+        msg.transforms = [t]
+        end = time.monotonic() + 10
+        while pub.get_subscription_count() < 1 and time.monotonic() < end:
+            client.spin(0.05)
+        for i in range(5):
+            t.header.stamp.sec = 10 + i
+            pub.publish(msg)
+            client.spin(0.1)
+        ok, answer = client.call("/t_tf_safety/axbycz_calibration/calibrate")
+    finally:
+        client.node.destroy_publisher(pub)
+        node.stop()
+    assert not ok
+    assert "NOT published on /tf_static: frame 'marker_tracked' already has parent 'tracker' on /tf" in answer
+    assert ("with tracker_source tf the tracked marker frame 'marker_tracked' (tracker_tf_child) already has the "
+            "tracker as parent, so Z needs another child frame: set tool_frame to a name of its own") in answer

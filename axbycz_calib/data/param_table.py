@@ -113,9 +113,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        dynamic=False, group=_FRAMES),
     # --- QoS ------------------------------------------------------------------------------
     _p("qos_reliability", "reliable", str,
-       "reliability of the three subscriptions; best_effort is needed for publishers using "
-       "the sensor-data QoS profile", choices=("reliable", "best_effort"), dynamic=False, group=_QOS),
-    _p("qos_depth", 100, int, "history depth of the three subscriptions (messages)",
+       "reliability of the three subscriptions (and of /tf when a stream's source is tf); best_effort is "
+       "needed for publishers using the sensor-data QoS profile", choices=("reliable", "best_effort"), dynamic=False, group=_QOS),
+    _p("qos_depth", 100, int,
+       "history depth of the three subscriptions (and of /tf when a stream's source is tf)",
        range=(1, 100000), dynamic=False, group=_QOS),
     # --- sync -------------------------------------------------------------------------------
     _p("sync_reference", "tracker", str,

@@ -1,0 +1,31 @@
+# Calibrating from what a real cell publishes (docs/ROS.md section 14): two arms through
+# robot_state_publisher (joint transforms on /tf, fixed links on /tf_static) and a tag
+# detector (apriltag_ros) publishing the tag on /tf. Only what differs from
+# config/calibration.yaml is set here; `axbycz_offline --info BAG` lists a recording's tree.
+#   ros2 run axbycz_calib calibration_node --ros-args --params-file tf_cell.yaml
+#   axbycz_offline BAG --params tf_cell.yaml
+axbycz_calibration:
+  ros__parameters:
+    # A: the robot carrying the camera, base -> tool flange (looked up over every joint)
+    sensor_robot_source: "tf"
+    sensor_robot_tf_parent: "left_base_link"
+    sensor_robot_tf_child: "left_tool0"
+    # C: the robot carrying the tag
+    marker_robot_source: "tf"
+    marker_robot_tf_parent: "right_base_link"
+    marker_robot_tf_child: "right_tool0"
+    # B: camera -> detected tag (through the camera driver's own static links)
+    tracker_source: "tf"
+    tracker_tf_parent: "camera_link"
+    tracker_tf_child: "tag36h11:0"
+    # Where X, Y, Z go on /tf_static: the ends of the three chains ...
+    sensor_base_frame: "left_base_link"
+    sensor_hand_frame: "left_tool0"
+    eye_frame: "camera_link"
+    marker_base_frame: "right_base_link"
+    marker_flange_frame: "right_tool0"
+    # ... except Z's child: the detected tag frame already has the camera as parent, so the
+    # calibrated tag pose on the flange is a frame of its own.
+    tool_frame: "tag_on_flange"
+    # /tf is an input here: deep enough a history for 2 x 500 Hz trees on a loaded machine.
+    qos_depth: 1000
