@@ -114,7 +114,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     # --- QoS ------------------------------------------------------------------------------
     _p("qos_reliability", "reliable", str,
        "reliability of the three subscriptions (and of /tf when a stream's source is tf); best_effort is "
-       "needed for publishers using the sensor-data QoS profile", choices=("reliable", "best_effort"), dynamic=False, group=_QOS),
+       "needed for publishers using the sensor-data QoS profile",
+       choices=("reliable", "best_effort"), dynamic=False, group=_QOS),
     _p("qos_depth", 100, int,
        "history depth of the three subscriptions (and of /tf when a stream's source is tf)",
        range=(1, 100000), dynamic=False, group=_QOS),
