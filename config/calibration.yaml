@@ -38,7 +38,7 @@ axbycz_calibration:
     # --- Subscription QoS
     # reliability of the three subscriptions (and of /tf when a stream's source is tf); best_effort is needed for publishers using the sensor-data QoS profile (one of reliable | best_effort)
     qos_reliability: "reliable"
-    # history depth of the three subscriptions (and of /tf when a stream's source is tf) (range [1, 100000])
+    # history depth of the three subscriptions (and of /tf when a stream's source is tf: at least 1000) (range [1, 100000])
     qos_depth: 100
 
     # --- Synchronization of the three streams

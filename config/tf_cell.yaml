@@ -27,5 +27,3 @@ axbycz_calibration:
     # ... except Z's child: the detected tag frame already has the camera as parent, so the
     # calibrated tag pose on the flange is a frame of its own.
     tool_frame: "tag_on_flange"
-    # /tf is an input here: deep enough a history for 2 x 500 Hz trees on a loaded machine.
-    qos_depth: 1000

@@ -117,7 +117,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "needed for publishers using the sensor-data QoS profile",
        choices=("reliable", "best_effort"), dynamic=False, group=_QOS),
     _p("qos_depth", 100, int,
-       "history depth of the three subscriptions (and of /tf when a stream's source is tf)",
+       "history depth of the three subscriptions (and of /tf when a stream's source is tf: at least 1000)",
        range=(1, 100000), dynamic=False, group=_QOS),
     # --- sync -------------------------------------------------------------------------------
     _p("sync_reference", "tracker", str,

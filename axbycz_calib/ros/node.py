@@ -86,6 +86,9 @@ TF_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durability=Durab
 TF_STATIC_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                            reliability=ReliabilityPolicy.RELIABLE)
 
+#: issue 8: the least history depth of /tf when a stream's source is tf.
+TF_INPUT_DEPTH = 1000
+
 #: What rcl's type check at declaration means, per parameter type.
 _TYPE_NAMES = {str: "a string", int: "an integer", float: "a double (write 10.0, not 10)", bool: "a bool"}
 
@@ -175,8 +178,11 @@ class CalibrationNode(Node):
                              "in a pip venv build the overlay (make overlay; . tools/env.sh)")
         if self._tf_type is not None and s.tf_chains:  # issue 8: /tf raw, into the pipeline's tf streams
             self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", LATCHED, event_callbacks=quiet_pub)
-            # /tf is an input here: the inputs' QoS (qos_depth, qos_reliability), not tf2's depth 100.
-            self.create_subscription(self._tf_type, "/tf", self._on_tf_raw, qos, callback_group=self._tf_group,
+            # /tf is an input here, carrying every tf stream in one queue: the inputs' QoS, with
+            # a history of at least TF_INPUT_DEPTH (tf2's 100 lost messages of two 500 Hz trees).
+            tf_qos = QoSProfile(depth=max(s.qos_depth, TF_INPUT_DEPTH), history=qos.history,
+                                durability=qos.durability, reliability=qos.reliability)
+            self.create_subscription(self._tf_type, "/tf", self._on_tf_raw, tf_qos, callback_group=self._tf_group,
                                      event_callbacks=quiet_sub, raw=True)
             self.create_subscription(self._tf_type, "/tf_static", self._on_tf_static, TF_STATIC_QOS,
                                      callback_group=self._tf_group, event_callbacks=quiet_sub)
