@@ -210,3 +210,27 @@ def test_streams_compose_at_the_chain_stamps_and_wait_for_lagging_edges():
         assert (*pose.position, *pose.quaternion) == want
         assert pose.frame_id == "base"
     assert buf.refused["extrapolation"] == 0
+
+
+def test_a_lasting_chain_problem_is_said_once_after_a_second():
+    lines, log = _lines()
+    tfs = TfStreams({"A": ("base", "tool0")}, lambda k, p: None, log=log)
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    for i in range(30):  # 0.1 s apart: the problem lasts 2.9 s of stamps
+        tfs.add([(100.0 + 0.1 * i, "base", "link1", *one)])
+    errors = [t for lv, t in lines if lv == "error"]
+    assert errors == ["stream A: no transform from 'base' to 'tool0' in /tf: 'tool0' never appeared; "
+                      "frames seen: base, link1"]
+    c = tfs.counters()
+    assert c["tf.refused.unknown_frame"] == 30 and c["tf.refused.A"] == 30 and c["tf.poses.A"] == 0
+
+
+def test_the_example_params_file_for_a_real_cell_loads():
+    from pathlib import Path
+
+    from axbycz_calib.data.params import Settings, load_params_file
+
+    s = Settings.from_params(load_params_file(Path(__file__).resolve().parent.parent / "config" / "tf_cell.yaml"))
+    assert s.tf_chains == {"A": ("left_base_link", "left_tool0"), "B": ("camera_link", "tag36h11:0"),
+                           "C": ("right_base_link", "right_tool0")}
+    assert s.tool_frame != s.tracker_tf_child
