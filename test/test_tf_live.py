@@ -209,3 +209,78 @@ def test_z_onto_the_tracked_marker_frame_is_refused_with_the_reason(tf_run, clie
     assert "NOT published on /tf_static: frame 'marker_tracked' already has parent 'tracker' on /tf" in answer
     assert ("with tracker_source tf the tracked marker frame 'marker_tracked' (tracker_tf_child) already has the "
             "tracker as parent, so Z needs another child frame: set tool_frame to a name of its own") in answer
+
+
+_PLAYER = r"""
+import sys, time
+import rclpy
+from rclpy.qos import QoSProfile
+from rosbags.highlevel import AnyReader
+from pathlib import Path
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+bag, rate = Path(sys.argv[1]), float(sys.argv[2])
+classes = {c.__name__: c for c in (PoseStamped, PoseWithCovarianceStamped, TransformStamped)}
+rclpy.init()
+node = rclpy.create_node("axbycz_test_player")
+with AnyReader([bag]) as r:
+    pubs = {c.topic: node.create_publisher(classes[c.msgtype.rsplit("/", 1)[1]], c.topic, QoSProfile(depth=1000))
+            for c in r.connections}
+    end = time.monotonic() + 30
+    while any(p.get_subscription_count() < 1 for p in pubs.values()) and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(1.0)
+    t0 = w0 = None
+    n = 0
+    for conn, t, raw in r.messages():
+        if t0 is None:
+            t0, w0 = t, time.monotonic()
+        due = w0 + (t - t0) / 1e9 / rate
+        left = due - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        pubs[conn.topic].publish(bytes(raw))
+        n += 1
+    for p in pubs.values():
+        p.wait_for_all_acked()
+print(f"played {n}", flush=True)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_live_transform_stamped_and_pose_with_covariance_equal_the_replay(tmp_path, client):
+    """A as TransformStamped, B as PoseWithCovarianceStamped, C PoseStamped, played live
+    from a bag to the node (types found by itself): the live samples and X, Y, Z equal the
+    offline replay of that bag (which test_tf_inputs shows equal to the PoseStamped one)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import test_tf_inputs as T
+
+    bag = tmp_path / "types.mcap"
+    T._write_other_types(bag)
+    env = _env()
+    params = {"samples_file": str(tmp_path / "live_samples.jsonl"), "output_file": str(tmp_path / "live.yaml"),
+              "min_samples": 8}
+    node = H.start_node(tmp_path, params, env, namespace="t_types_live")
+    try:
+        client.wait_for_service("/t_types_live/axbycz_calibration/calibrate", proc=node)
+        player = H.Proc([sys.executable, "-c", _PLAYER, str(bag), "8"], tmp_path / "player.log", env, cwd=tmp_path)
+        end = time.monotonic() + 120
+        while player.p.poll() is None and time.monotonic() < end:
+            client.spin(0.1)
+        assert player.wait(10) == 0, player.log()
+        ok, answer = client.call("/t_types_live/axbycz_calibration/calibrate")
+        assert ok, answer
+    finally:
+        node.stop()
+    log = node.log()
+    assert "/sensor_robot/flange_pose (A): publisher found, type geometry_msgs/msg/TransformStamped" in log
+    assert "/tracker/marker_pose (B): publisher found, type geometry_msgs/msg/PoseWithCovarianceStamped" in log
+    live = read_samples_file(tmp_path / "live_samples.jsonl")
+    smp, res = _offline(bag, tmp_path / "node_params.yaml", tmp_path, "replay", env)
+    assert len(live) == len(smp) >= 8
+    np.testing.assert_array_equal(live.stamps, smp.stamps)
+    for k in "ABC":
+        assert np.abs(getattr(live, k) - getattr(smp, k)).max() < 1e-12, k
+    a = R.read_result(tmp_path / "live.yaml")
+    for k in "XYZ":
+        assert np.abs(a.transforms[k].matrix - res.transforms[k].matrix).max() < 1e-9, k
