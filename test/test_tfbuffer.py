@@ -234,3 +234,23 @@ def test_the_example_params_file_for_a_real_cell_loads():
     assert s.tf_chains == {"A": ("left_base_link", "left_tool0"), "B": ("camera_link", "tag36h11:0"),
                            "C": ("right_base_link", "right_tool0")}
     assert s.tool_frame != s.tracker_tf_child
+
+
+def test_reset_keeps_the_static_tree_and_tolerances_follow_the_settings():
+    """~/reset forgets the dynamic poses but keeps /tf_static (it comes once); a run-time
+    change of max_interpolation_gap reaches the tf buffer too."""
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.pipeline import Pipeline
+
+    s = Settings.from_params({"sensor_robot_source": "tf", "samples_file": ""})
+    pipe = Pipeline(s)
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    pipe.add_tf([(0.0, "sensor_base", "link", *one), (0.0, "link6", "sensor_hand", *one)], static=True)
+    pipe.add_tf([(1.0, "link", "link6", *one)])
+    assert pipe.counters()["tf.poses.A"] == 1
+    pipe.reset()
+    assert pipe.tf.buffer._ts["link6"] == []
+    pipe.add_tf([(2.0, "link", "link6", *one)])
+    assert pipe.counters()["tf.poses.A"] == 1  # the static edges are still there (counters zeroed)
+    pipe.update_settings(s.replace(max_interpolation_gap=0.2, sync_tolerance=0.02))
+    assert (pipe.tf.buffer.max_gap, pipe.tf.buffer.tol) == (0.2, 0.02)

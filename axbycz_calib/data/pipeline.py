@@ -338,6 +338,8 @@ class Pipeline:
             self._sync.configure(settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance)
             self._policy.configure(**self._policy_args(settings))
             self._frames = [settings.sensor_robot_frame_id, settings.tracker_frame_id, settings.marker_robot_frame_id]
+        if self.tf is not None:  # outside the lock, as everywhere (the tf streams call add_pose)
+            self.tf.configure(settings.max_interpolation_gap, settings.sync_tolerance)
 
     def reset(self) -> None:
         """Forget every sample (the file is moved to .bak), window and counter."""

@@ -203,10 +203,22 @@ class TfStreams:
             return out
 
     def reset(self) -> None:
-        """Forget every transform and waiting stamp (counters kept)."""
+        """Forget the dynamic transforms and the waiting stamps (the pipeline's ~/reset); the
+        tree and its static edges stay, as /tf_static comes only once. Counters zeroed, as
+        the pipeline's are."""
         with self._lock:
-            self.buffer.clear()
+            b = self.buffer
+            b.clear_dynamic()
             for w in self._waiting.values():
                 w.clear()
-            self._resolved = dict.fromkeys(self.chains)
-            self._version = -1
+            b.refused = dict.fromkeys(REASONS, 0)
+            b.taken = b.time_jumps = 0
+            self.poses = dict.fromkeys(self.chains, 0)
+            self.refused = dict.fromkeys(self.chains, 0)
+            self.transforms = self.messages = 0
+
+    def configure(self, max_interpolation_gap: float, sync_tolerance: float) -> None:
+        """The run-time values of the stream rule's two tolerances (the synchronizer's)."""
+        with self._lock:
+            self.buffer.max_gap = float(max_interpolation_gap)
+            self.buffer.tol = float(sync_tolerance)

@@ -260,9 +260,7 @@ class TfBuffer:
             if self._log is not None:
                 self._log("warn", f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
                                   f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
-            for c in self._ts:
-                self._ts[c].clear()
-                self._ps[c].clear()
+            self.clear_dynamic()
             return True  # take it, into the emptied buffer
         return self._refuse("back_in_time", parent, child, topic,
                             f"'{parent}' -> '{child}' on {topic} went back in time ({stamp:.6f} s after "
@@ -387,6 +385,13 @@ class TfBuffer:
             self.refused[exc.reason] += 1
             return None
         return self.lookup_chain(chain, t)
+
+    def clear_dynamic(self) -> None:
+        """Forget the poses of the dynamic edges (the tree and its static edges are kept:
+        /tf_static is latched, it comes once)."""
+        for c in self._ts:
+            self._ts[c].clear()
+            self._ps[c].clear()
 
     def clear(self) -> None:
         """Forget every transform (counters kept)."""
