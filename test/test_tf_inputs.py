@@ -138,3 +138,30 @@ def test_tf_bag_as_pose_topics_says_how(bags):
     rc, _, stderr = run_cli(bags / "tf.mcap", "--set", "tracker_pose_topic=/tf", "-q")
     assert rc == 2
     assert "set <stream>_source: tf" in error_line(stderr)
+
+
+def test_the_simulated_joints_compose_to_the_puma_kinematics():
+    """sim.tf_tree: joint i = F_{i-1} Rz(q_i); the six compose to puma560_fk, and the flange
+    link closes the chain (F_6)."""
+    from axbycz_calib.sim.puma import PUMA560_QLIM, puma560_fk
+    from axbycz_calib.sim.tf_tree import _fixed, joint_matrices
+
+    rng = np.random.default_rng(3)
+    q = rng.uniform(PUMA560_QLIM[:, 0], PUMA560_QLIM[:, 1], size=(50, 6))
+    J = joint_matrices(q)
+    T = np.broadcast_to(np.eye(4), (50, 4, 4)).copy()
+    for i in range(6):
+        T = T @ J[:, i]
+    np.testing.assert_allclose(T @ _fixed(6), puma560_fk(q), atol=1e-14)
+    # each joint turns about its own z only (what a revolute URDF joint does)
+    for i in range(6):
+        R = np.linalg.inv(_fixed(i))[:3, :3] @ J[:, i, :3, :3]
+        np.testing.assert_allclose(R[:, 2], np.broadcast_to([0.0, 0.0, 1.0], (50, 3)), atol=1e-14)
+
+
+def test_info_on_a_topic_bag(bags):
+    rc, out, stderr = run_cli("--info", bags / "types.mcap")
+    assert rc == 0, stderr
+    assert "/sensor_robot/flange_pose  geometry_msgs/msg/TransformStamped" in out
+    assert "/tracker/marker_pose       geometry_msgs/msg/PoseWithCovarianceStamped" in out
+    assert "tf tree: no /tf or /tf_static transforms in the bag" in out
