@@ -194,14 +194,15 @@ def test_streams_compose_at_the_chain_stamps_and_wait_for_lagging_edges():
     seq_b = [(t, _pose7(_random_T(rng))) for t in (1.005, 1.025, 1.045)]
     arrivals = sorted([(t, "link", "mid", *p) for t, p in seq_a] + [(t, "mid", "tool", *p) for t, p in seq_b])
     tfs.add([arrivals[0]])
-    assert got == []  # 'mid' -> 'tool' not known yet: counted
-    assert tfs.counters()["tf.refused.unknown_frame"] == 1
+    assert got == []  # 'mid' -> 'tool' not known yet: 1.0 is held
     for tr in arrivals[1:]:
         tfs.add([tr])
     stamps = [p.stamp for _, p in got]
-    # every stamp of either edge once both reached it (1.0 came before the chain existed;
-    # 1.045 waits for the link -> mid edge to reach it)
-    assert stamps == [1.005, 1.01, 1.02, 1.025, 1.03]
+    # every stamp of either edge once both reached it (1.0 came before the chain existed:
+    # held, then decided with mid -> tool's nearest, 5 ms away; 1.045 waits for the
+    # link -> mid edge to reach it)
+    assert stamps == [1.0, 1.005, 1.01, 1.02, 1.025, 1.03]
+    assert tfs.counters()["tf.refused.unknown_frame"] == 0
     buf = tfs.buffer
     for _, pose in got:
         want = compose7(compose7(compose7((0, 0, 0, 0, 0, 0, 1.0), _pose7(Tb)),
@@ -216,13 +217,14 @@ def test_a_lasting_chain_problem_is_said_once_after_a_second():
     lines, log = _lines()
     tfs = TfStreams({"A": ("base", "tool0")}, lambda k, p: None, log=log)
     one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-    for i in range(30):  # 0.1 s apart: the problem lasts 2.9 s of stamps
-        tfs.add([(100.0 + 0.1 * i, "base", "link1", *one)])
+    for i in range(20):  # 0.5 s apart: the problem lasts 9.5 s of stamps
+        tfs.add([(100.0 + 0.5 * i, "base", "link1", *one)])
     errors = [t for lv, t in lines if lv == "error"]
     assert errors == ["stream A: no transform from 'base' to 'tool0' in /tf: 'tool0' never appeared; "
                       "frames seen: base, link1"]
     c = tfs.counters()
-    assert c["tf.refused.unknown_frame"] == 30 and c["tf.refused.A"] == 30 and c["tf.poses.A"] == 0
+    # each stamp is held WAIT = 5 s, then refused: 100.0 .. 104.0 (104.5 + 5 is the newest)
+    assert c["tf.refused.unknown_frame"] == 9 and c["tf.refused.A"] == 9 and c["tf.poses.A"] == 0
 
 
 def test_the_example_params_file_for_a_real_cell_loads():

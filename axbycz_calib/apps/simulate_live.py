@@ -107,6 +107,8 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
             while not stop:
                 missing = sorted({topic_names[k] for k, pb in zip(STREAMS, pubs)
                                   if pb.get_subscription_count() < args.wait_subscribers})
+                if args.tf and static_pub.get_subscription_count() < args.wait_subscribers:
+                    missing.append("/tf_static")
                 if not missing:
                     break
                 if time.monotonic() > deadline:
@@ -177,8 +179,12 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
             t_pass = t0 + passes * pass_wall
             data = serialize_streams(streams, settings, start_ns, plan if args.tf else None)
             if args.tf and passes == 0:
+                # The fixed links first, acknowledged before the first /tf, as a cell's
+                # robot_state_publisher has them out long before anyone calibrates.
                 static = static_message(settings, start_ns)
                 static_pub.publish(static)
+                with contextlib.suppress(Exception):  # best effort, as for the linger below
+                    static_pub.wait_for_all_acked(Duration(seconds=2.0))
                 if recorder is not None:
                     recorder.write(recorder.connection("/tf_static", TF_MESSAGE, qos=_qos_static()),
                                    time.time_ns(), static)

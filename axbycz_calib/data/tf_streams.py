@@ -13,8 +13,12 @@ stamps as it does for topics: identical samples, live and offline.
 
 A stamp waits at most `sync.WAIT` s (of newer stamps on the chain) for a lagging edge;
 then it is looked up with what is there (and refused as an extrapolation when an edge
-stopped). Counters: the buffer's refusals by reason (``tf.refused.<reason>``), plus per
-stream the poses made (``tf.poses.<S>``) and the lookups refused (``tf.refused.<S>``).
+stopped). While a chain cannot be looked up at all (a frame not seen yet: live, the latched
+/tf_static may arrive after the first /tf), every new stamp is held the same WAIT s, and
+decided once the chain resolves: the poses do not depend on that arrival order.
+
+Counters: the buffer's refusals by reason (``tf.refused.<reason>``), plus per stream the
+poses made (``tf.poses.<S>``) and the stamps refused (``tf.refused.<S>``).
 Thread-safe (one lock): the node's /tf and /tf_static callbacks may run on any thread.
 """
 
@@ -102,19 +106,42 @@ class TfStreams:
                         waiting.append(t)
                     elif t not in waiting:
                         insort(waiting, t)
-            for key in self._unresolved:
-                self.refused[key] += 1
-                reason, line = self._problem[key]  # type: ignore[misc]
-                buf.refused[reason] += 1
-                self._persisting(key, max(stamps.values()), line)
+            if self._unresolved:
+                self._hold(stamps)
             for key in touched:
                 self._emit(key, self._resolved[key], self._waiting[key])  # type: ignore[arg-type]
 
+    def _hold(self, stamps: dict[str, float]) -> None:
+        """A stream whose chain cannot be looked up yet keeps every new stamp for WAIT s
+        (the tree may still be completing: live, /tf_static can arrive after the first /tf);
+        older ones are refused for good, counted by the chain's problem."""
+        newest = max(stamps.values())
+        buf = self.buffer
+        for key in self._unresolved:
+            waiting = self._waiting[key]
+            for t in stamps.values():
+                if not waiting or t > waiting[-1]:
+                    waiting.append(t)
+                elif t not in waiting:
+                    insort(waiting, t)
+            reason, line = self._problem[key]  # type: ignore[misc]
+            n = 0
+            while n < len(waiting) and (waiting[n] + WAIT < newest or len(waiting) - n > MAX_WAITING):
+                n += 1
+            if n:
+                del waiting[:n]
+                self.refused[key] += n
+                buf.refused[reason] += n
+            self._persisting(key, newest, line)
+
     def _reindex(self) -> None:
         """Resolve every chain again (the tree changed) and map each dynamic edge to the
-        streams it moves."""
+        streams it moves. A chain that resolves now keeps, of the stamps it held, those of its
+        own dynamic edges, and decides them."""
+        was = set(self._unresolved)
         self._by_child = {}
         self._unresolved = []
+        ready = []
         for key in self.chains:
             chain = self._resolve(key)
             if chain is None:
@@ -123,7 +150,17 @@ class TfStreams:
             self._failing_since.pop(key, None)
             for child in chain.dynamic:
                 self._by_child.setdefault(child, []).append(key)
+            if key in was and self._waiting[key]:
+                ready.append((key, chain))
         self._version = self.buffer.version
+        for key, chain in ready:
+            mine = set()
+            for ts in chain.windows:
+                mine.update(ts)
+            waiting = self._waiting[key]
+            waiting[:] = [t for t in waiting if t in mine]
+            if waiting:
+                self._emit(key, chain, waiting)
 
     def _persisting(self, key: str, stamp: float, line: str) -> None:
         """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
