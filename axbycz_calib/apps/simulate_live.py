@@ -131,6 +131,12 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
                 rec_conns = [recorder.connection(settings.topics[k]) for k in STREAMS]
 
         lead = 0.1  # s: serialization happens before the first due time
+        if args.tf:
+            # The trees take far longer to serialize (six joints per tick): time it once, or
+            # the first second is published in one burst, past a subscriber's history.
+            t_ser = time.monotonic()
+            serialize_streams(streams, settings, 0, plan)
+            lead += 1.5 * (time.monotonic() - t_ser)
         start_epoch_ns = time.time_ns() + int(lead * 1e9)
         t0 = time.monotonic() + lead
         plan.settings = replace(settings, start_time=start_epoch_ns / 1e9)  # the truth file's clock
