@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -57,14 +57,14 @@ from std_srvs.srv import Trigger
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError, UsageError
 from axbycz_calib.data import params as P
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
-from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore, write_samples_file
 from axbycz_calib.io import named
 from axbycz_calib.io import result as R
-from axbycz_calib.io.cdr import POSE_INPUT_FROM_CDR, POSE_TYPES, pose_input_from_cdr, tf_transforms_from_cdr
+from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
+from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, InputsMixin
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
 from axbycz_calib.ros.run import run
 from axbycz_calib.ros.signals import StopSignals
@@ -86,9 +86,6 @@ TF_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durability=Durab
 TF_STATIC_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                            reliability=ReliabilityPolicy.RELIABLE)
 
-#: issue 8: the least history depth of /tf when a stream's source is tf.
-TF_INPUT_DEPTH = 1000
-
 #: What rcl's type check at declaration means, per parameter type.
 _TYPE_NAMES = {str: "a string", int: "an integer", float: "a double (write 10.0, not 10)", bool: "a bool"}
 
@@ -104,7 +101,7 @@ def tf_message_type() -> tuple[Any, str | None]:
         return None, f"{type(exc).__name__}: {exc}"
 
 
-class CalibrationNode(Node):
+class CalibrationNode(InputsMixin, Node):
     """See the module docstring. Raises UsageError for bad parameters or samples file."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -217,69 +214,6 @@ class CalibrationNode(Node):
             f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
             f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save"
         )
-
-    # --- issue 8: pose topics of three types, and tf ------------------------------------
-    def _subscribe(self, stream: str, msg_type: str) -> Any:
-        """A raw subscription of the stream's topic as `msg_type` ("auto": PoseStamped)."""
-        name = "PoseStamped" if msg_type == "auto" else msg_type
-        cls = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCovarianceStamped,
-               "TransformStamped": TransformStamped}[name]
-        cb = self._intake(stream) if name == "PoseStamped" else self._typed_intake(stream, cls, name)
-        return self.create_subscription(cls, self._settings.topics[stream], cb, self._qos,
-                                        callback_group=self._intake_group, raw=True)
-
-    def _find_types(self) -> None:
-        """Follow the type a publisher offers on each "auto" topic (then stop looking)."""
-        for stream in sorted(self._auto):
-            topic = self._settings.topics[stream]
-            offered = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
-            types = [t for t in offered if t in POSE_TYPES]
-            if not types:
-                other = offered
-                if other and self._said_type.get(stream) != other:
-                    self._said_type[stream] = other
-                    self._log("error", f"topic {topic} ({stream}) has type {', '.join(other)}; expected one of "
-                                       + ", ".join(POSE_TYPES))
-                continue
-            self._auto.discard(stream)
-            name = types[0].rsplit("/", 1)[-1]
-            if name != "PoseStamped":
-                self.destroy_subscription(self._subs[stream])
-                self._subs[stream] = self._subscribe(stream, name)
-            self._log("info", f"{topic} ({stream}): publisher found, type {types[0]}")
-        if not self._auto:
-            self._type_timer.cancel()
-
-    def _typed_intake(self, stream: str, cls: Any, name: str) -> Callable[[bytes], None]:
-        add_pose = self._pipeline.add_pose
-        fast = POSE_INPUT_FROM_CDR[f"geometry_msgs/msg/{name}"]
-        slow = POSE_INPUT_FROM_MSG[f"geometry_msgs/msg/{name}"]
-
-        def on_raw(raw: bytes) -> None:
-            pose = fast(raw)
-            if pose is None:
-                try:
-                    pose = slow(deserialize_message(raw, cls))
-                except Exception:  # undecodable bytes: counted as malformed
-                    pose = None
-            add_pose(stream, pose)
-
-        return on_raw
-
-    def _on_tf_raw(self, raw: bytes) -> None:
-        transforms = tf_transforms_from_cdr(raw)
-        if transforms is None:
-            try:
-                transforms = tf_transforms_from_msg(deserialize_message(raw, self._tf_type))
-            except Exception:
-                self._log("warn", "an undecodable /tf message was dropped")
-                return
-        self._tf.add_tuples(transforms, "/tf")
-        self._pipeline.add_tf(transforms)
-
-    def _on_tf_static(self, msg: Any) -> None:
-        self._tf.add(msg.transforms, "/tf_static")
-        self._pipeline.add_tf(tf_transforms_from_msg(msg), True)
 
     def _intake(self, stream: str) -> Callable[[bytes], None]:
         add_pose, add_msg = self._pipeline.add_pose, self._pipeline.add_msg
