@@ -245,6 +245,9 @@ def test_reset_keeps_the_static_tree_and_tolerances_follow_the_settings():
     from axbycz_calib.data.pipeline import Pipeline
 
     s = Settings.from_params({"sensor_robot_source": "tf", "samples_file": ""})
+    # what the ready line and /diagnostics name each stream by
+    assert s.inputs == {"A": "tf 'sensor_base' -> 'sensor_hand'", "B": "/tracker/marker_pose",
+                        "C": "/marker_robot/flange_pose"}
     pipe = Pipeline(s)
     one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     pipe.add_tf([(0.0, "sensor_base", "link", *one), (0.0, "link6", "sensor_hand", *one)], static=True)

@@ -94,7 +94,7 @@ def diagnose(
     silent = [k for k in STREAMS if rates and rates.get(k, 0.0) == 0.0]
     if silent:
         level = WARN
-        problems.append("no messages on " + ", ".join(settings.topics[k] for k in silent))
+        problems.append("no messages on " + ", ".join(settings.inputs[k] for k in silent))
     if c["samples.write_errors"]:
         level = ERROR
         problems.append(f"{c['samples.write_errors']} samples could not be written")
@@ -110,7 +110,7 @@ def diagnose(
         ("still", status["still"]), ("still_for_s", f"{status['still_for']:.2f}"), ("solving", solving),
     ]
     for k in STREAMS:
-        values.append((f"rate_hz.{k} {settings.topics[k]}", f"{rates[k]:.1f}" if k in rates else "n/a"))
+        values.append((f"rate_hz.{k} {settings.inputs[k]}", f"{rates[k]:.1f}" if k in rates else "n/a"))
     values += sorted(c.items())
     if last is not None:
         r = last.residuals

@@ -209,6 +209,14 @@ class Settings:
         return {k: v for k, v in chains.items() if self.sources[k] == "tf"}
 
     @property
+    def inputs(self) -> dict[str, str]:
+        """Stream -> where it comes from, in words: its topic, or "tf 'parent' -> 'child'"."""
+        out = dict(self.topics)
+        for k, (parent, child) in self.tf_chains.items():
+            out[k] = f"tf '{parent}' -> '{child}'"
+        return out
+
+    @property
     def msg_types(self) -> dict[str, str]:
         """Stream -> pinned message type of its topic ("auto" = found by itself)."""
         return {"A": self.sensor_robot_msg_type, "B": self.tracker_msg_type, "C": self.marker_robot_msg_type}

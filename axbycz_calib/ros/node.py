@@ -201,9 +201,7 @@ class CalibrationNode(InputsMixin, Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
-        t = dict(s.topics)
-        for k, (parent, child) in s.tf_chains.items():
-            t[k] = f"tf '{parent}' -> '{child}'"
+        t = s.inputs
         if self._auto:
             self.get_logger().info("waiting for a publisher on " + ", ".join(
                 f"{s.topics[k]} ({k})" for k in sorted(self._auto)) + ": taken as PoseStamped until one "
