@@ -64,6 +64,7 @@ from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
+from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, InputsMixin
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
 from axbycz_calib.ros.run import run
 from axbycz_calib.ros.signals import StopSignals
@@ -100,7 +101,7 @@ def tf_message_type() -> tuple[Any, str | None]:
         return None, f"{type(exc).__name__}: {exc}"
 
 
-class CalibrationNode(Node):
+class CalibrationNode(InputsMixin, Node):
     """See the module docstring. Raises UsageError for bad parameters or samples file."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -135,11 +136,13 @@ class CalibrationNode(Node):
         # offline replay's own decoder (same PoseInput bit for bit as from the message),
         # which costs less than rclpy building a message object (~20 % of the node's CPU
         # at 1 kHz); anything but the plain layout goes through the message path.
-        self._subs = [
-            self.create_subscription(PoseStamped, s.topics[stream], self._intake(stream), qos,
-                                     callback_group=self._intake_group, raw=True)
-            for stream in ("A", "B", "C")
-        ]
+        # issue 8: only the streams whose source is a topic; "auto" types start as
+        # PoseStamped and follow the type the publisher offers (`_find_types`).
+        self._qos = qos
+        self._said_type: dict[str, list[str]] = {}
+        self._subs = {stream: self._subscribe(stream, s.msg_types[stream])
+                      for stream in ("A", "B", "C") if s.sources[stream] == "topic"}
+        self._auto = {k for k in self._subs if s.msg_types[k] == "auto"}
 
         self._solving = False
         self._solve_started = 0.0
@@ -167,7 +170,20 @@ class CalibrationNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub)
         self._tf = TfTree()
         self._tf_pub = None
-        if self._tf_type is not None:
+        if self._tf_type is None and s.tf_chains:
+            raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({self._tf_missing}); "
+                             "in a pip venv build the overlay (make overlay; . tools/env.sh)")
+        if self._tf_type is not None and s.tf_chains:  # issue 8: /tf raw, into the pipeline's tf streams
+            self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", LATCHED, event_callbacks=quiet_pub)
+            # /tf is an input here, carrying every tf stream in one queue: the inputs' QoS, with
+            # a history of at least TF_INPUT_DEPTH (tf2's 100 lost messages of two 500 Hz trees).
+            tf_qos = QoSProfile(depth=max(s.qos_depth, TF_INPUT_DEPTH), history=qos.history,
+                                durability=qos.durability, reliability=qos.reliability)
+            self.create_subscription(self._tf_type, "/tf", self._on_tf_raw, tf_qos, callback_group=self._tf_group,
+                                     event_callbacks=quiet_sub, raw=True)
+            self.create_subscription(self._tf_type, "/tf_static", self._on_tf_static, TF_STATIC_QOS,
+                                     callback_group=self._tf_group, event_callbacks=quiet_sub)
+        elif self._tf_type is not None:
             self._tf_pub = self.create_publisher(self._tf_type, "/tf_static", LATCHED, event_callbacks=quiet_pub)
             self.create_subscription(self._tf_type, "/tf", lambda m: self._tf.add(m.transforms, "/tf"),
                                      TF_QOS, callback_group=self._tf_group, event_callbacks=quiet_sub)
@@ -185,7 +201,12 @@ class CalibrationNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
-        t = s.topics
+        t = s.inputs
+        if self._auto:
+            self.get_logger().info("waiting for a publisher on " + ", ".join(
+                f"{s.topics[k]} ({k})" for k in sorted(self._auto)) + ": taken as PoseStamped until one "
+                "offers TransformStamped or PoseWithCovarianceStamped (or set <stream>_msg_type)")
+            self._type_timer = self.create_timer(0.2, self._find_types, callback_group=self._timer_group)
         self.get_logger().info(
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
             f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
@@ -383,11 +404,17 @@ class CalibrationNode(Node):
         return ok, "; ".join([summary_line(record), *notes])
 
     def _publish_tf(self, record: R.ResultRecord, stamp: Any) -> tuple[str, bool]:
+        s = self._settings
         if self._tf_pub is None:
             return (f"NOT published on /tf_static: tf2_msgs is not importable ({self._tf_missing}); "
                     "use the result topics or the result file"), True
         transforms = result_transforms(record, stamp)
         problems = self._tf.claim(transforms)
+        if problems and s.tracker_source == "tf" and s.tool_frame == s.tracker_tf_child:  # issue 8
+            problems.append(
+                f"with tracker_source tf the tracked marker frame '{s.tracker_tf_child}' (tracker_tf_child) already "
+                f"has the tracker as parent, so Z needs another child frame: set tool_frame to a name of its own "
+                f"(the defaults: tool_frame 'marker', tracker_tf_child 'marker_tracked')")
         if problems:
             return ("NOT published on /tf_static: " + "; ".join(problems)
                     + " -- rename the frame parameters (sensor_base_frame, ..., tool_frame), remove the other "
