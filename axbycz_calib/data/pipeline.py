@@ -34,6 +34,7 @@ from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
 from axbycz_calib.data.store import Sample, Samples, SampleStore, with_samples
 from axbycz_calib.data.sync import MAX_WINDOW, Synchronizer
+from axbycz_calib.data.tf_streams import TfStreams
 
 __all__ = ["Pipeline", "Outcome", "Capture", "Samples", "DROP_REASONS", "QUAT_NORM_TOLERANCE"]
 
@@ -123,6 +124,21 @@ class Pipeline:
             self._guide_wake = threading.Event()
             threading.Thread(target=self._guide_loop, name="axbycz_guidance", daemon=True).start()
         self._run_guide(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
+        self.tf = self._tf_streams(settings)
+
+    def _tf_streams(self, s: Settings) -> TfStreams | None:
+        """issue 8: the streams whose source is tf, fed by `add_tf` (None when there are none)."""
+        if not s.tf_chains:
+            return None
+        return TfStreams(s.tf_chains, self.add_pose, horizon=s.tf_buffer_s,
+                         max_interpolation_gap=s.max_interpolation_gap, sync_tolerance=s.sync_tolerance,
+                         log=self._log, ignore=s.output_edges)
+
+    def add_tf(self, transforms: Any, static: bool = False) -> None:
+        """issue 8: the transforms of one /tf (static: /tf_static) message, as
+        `tf_streams.Transform` tuples; the tf streams' poses come back through `add_pose`."""
+        if self.tf is not None:
+            self.tf.add(transforms, static)
 
     @staticmethod
     def _policy_args(s: Settings) -> dict[str, Any]:
@@ -468,7 +484,9 @@ class Pipeline:
             out["samples.stored"] = len(self.store)
             out["samples.refused_full"] = self._refused_full
             out["samples.write_errors"] = self._write_errors
-            return out
+        if self.tf is not None:  # outside the lock: the tf streams call add_pose under theirs
+            out.update(self.tf.counters())
+        return out
 
     def status(self) -> dict[str, Any]:
         """Capture state for diagnostics: mode, whether still and for how long."""
@@ -529,6 +547,8 @@ class Pipeline:
             self._sync.configure(settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance)
             self._policy.configure(**self._policy_args(settings))
             self._frames = [settings.sensor_robot_frame_id, settings.tracker_frame_id, settings.marker_robot_frame_id]
+        if self.tf is not None:  # outside the lock, as everywhere (the tf streams call add_pose)
+            self.tf.configure(settings.max_interpolation_gap, settings.sync_tolerance)
 
     def reset(self) -> None:
         """Forget every sample (the file is moved to .bak), window and counter."""
@@ -543,6 +563,8 @@ class Pipeline:
             self._guidance = self._guide.update(self.store.samples(), self.settings)
             self._guidance_rows = []
             self._new = []
+        if self.tf is not None:
+            self.tf.reset()
 
     def solve(self) -> Outcome:
         """Calibrate from the samples so far.
