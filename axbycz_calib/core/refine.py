@@ -27,7 +27,7 @@ from axbycz_calib.core.lie import exp_so3, make_pose
 from axbycz_calib.core.residuals import NoiseModel, NormalEquations, normal_equations, residual_vectors
 from axbycz_calib.core.types import FloatArray, Poses
 
-__all__ = ["refine_rotations", "solve_translations", "joint_refine", "JointRefinement"]
+__all__ = ["refine_rotations", "solve_translations", "joint_refine", "JointRefinement", "retract"]
 
 
 # ------------------------------------------------------------------ paper, Sec. II-C
@@ -67,7 +67,7 @@ def solve_translations(
 
 # ------------------------------------------------------------------------ joint LM
 
-def _update(X: FloatArray, Y: FloatArray, Z: FloatArray, d: FloatArray) -> Poses:
+def retract(X: FloatArray, Y: FloatArray, Z: FloatArray, d: FloatArray) -> Poses:
     """(Exp(phi) R, t + rho) for each of X, Y, Z, with d = [phi_X, rho_X, ..., rho_Z]."""
     out = []
     for j, T in enumerate((X, Y, Z)):
@@ -169,7 +169,7 @@ def joint_refine(
             size = float(np.abs(step).max())
             if size < 1e-12:
                 break
-            Xn, Yn, Zn = _update(X, Y, Z, step)
+            Xn, Yn, Zn = retract(X, Y, Z, step)
             undamped = lam <= 1e-4
             if undamped and final(size):
                 # A Gauss-Newton step (not one shrunk by damping) that meets the stopping

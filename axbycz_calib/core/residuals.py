@@ -297,14 +297,7 @@ def whitener(
 
 def _inv_left_jacobian(rho: FloatArray) -> FloatArray:
     """J_l^-1(rho) of SO(3): log(Exp(d) Exp(rho)) = rho + J_l^-1(rho) d + O(d^2)."""
-    th2 = np.einsum("mi,mi->m", rho, rho)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    safe = np.where(small, 1.0, th)
-    coef = np.where(
-        small, 1.0 / 12.0 + th2 / 720.0,
-        1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)),
-    )
+    _, coef = _jl_coef(rho)
     K = skew(rho)
     out: FloatArray = np.eye(3) - 0.5 * K + coef[:, None, None] * (K @ K)
     return out

@@ -36,7 +36,8 @@ import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, DegenerateDataError, InputError
 from axbycz_calib.core.fit import fit
-from axbycz_calib.core.lie import exp_so3, invert, log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle
+from axbycz_calib.core.lie import invert, log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle
+from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import (
     DEFAULT_NOISE,
     NoiseModel,
@@ -279,14 +280,9 @@ def profile(
 def _update(
     X: FloatArray, Y: FloatArray, Z: FloatArray, delta: float, d: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-    """(Exp(phi) R, t + rho) for each of X, Y, Z, and delta + d[18]."""
-    out = []
-    for j, T in enumerate((X, Y, Z)):
-        N = np.eye(4)
-        N[:3, :3] = exp_so3(d[6 * j : 6 * j + 3]) @ T[:3, :3]
-        N[:3, 3] = T[:3, 3] + d[6 * j + 3 : 6 * j + 6]
-        out.append(N)
-    return out[0], out[1], out[2], delta + float(d[18])
+    """`refine.retract` of X, Y, Z by d[:18], and delta + d[18]."""
+    Xn, Yn, Zn = retract(X, Y, Z, d[:18])
+    return Xn, Yn, Zn, delta + float(d[18])
 
 
 def _normal(

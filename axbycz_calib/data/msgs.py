@@ -42,47 +42,31 @@ def stamp_to_sec(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def pose_input_from_msg(msg: Any) -> PoseInput:
-    """PoseInput of a PoseStamped-like object (rclpy or rosbags message)."""
-    h = msg.header
-    st = h.stamp
-    p = msg.pose.position
-    o = msg.pose.orientation
+def _pose_input(header: Any, p: Any, o: Any) -> PoseInput:
+    """PoseInput of a header, a position-like p (x, y, z) and a quaternion o (x, y, z, w)."""
+    st = header.stamp
     return PoseInput(
         st.sec + st.nanosec * 1e-9,
-        h.frame_id,
+        header.frame_id,
         (float(p.x), float(p.y), float(p.z)),
         (float(o.x), float(o.y), float(o.z), float(o.w)),
     )
+
+
+def pose_input_from_msg(msg: Any) -> PoseInput:
+    """PoseInput of a PoseStamped-like object (rclpy or rosbags message)."""
+    return _pose_input(msg.header, msg.pose.position, msg.pose.orientation)
 
 
 # --- issue 8: the other pose types and TFMessage ---------------------------------------------
 def pose_input_from_transform_msg(msg: Any) -> PoseInput:
     """PoseInput of a TransformStamped-like object (header.frame_id the parent)."""
-    h = msg.header
-    st = h.stamp
-    p = msg.transform.translation
-    o = msg.transform.rotation
-    return PoseInput(
-        st.sec + st.nanosec * 1e-9,
-        h.frame_id,
-        (float(p.x), float(p.y), float(p.z)),
-        (float(o.x), float(o.y), float(o.z), float(o.w)),
-    )
+    return _pose_input(msg.header, msg.transform.translation, msg.transform.rotation)
 
 
 def pose_input_from_pwcs_msg(msg: Any) -> PoseInput:
     """PoseInput of a PoseWithCovarianceStamped-like object (the pose; covariance unused)."""
-    h = msg.header
-    st = h.stamp
-    p = msg.pose.pose.position
-    o = msg.pose.pose.orientation
-    return PoseInput(
-        st.sec + st.nanosec * 1e-9,
-        h.frame_id,
-        (float(p.x), float(p.y), float(p.z)),
-        (float(o.x), float(o.y), float(o.z), float(o.w)),
-    )
+    return _pose_input(msg.header, msg.pose.pose.position, msg.pose.pose.orientation)
 
 
 #: Per pose type (full ROS name): its message -> PoseInput conversion.

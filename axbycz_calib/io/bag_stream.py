@@ -13,6 +13,7 @@ split keeps each module under 500 lines).
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -240,26 +241,9 @@ class PoseStreams:
                 return convert(slow(raw, typ))
         else:
             return lambda raw, topic: slow(raw, typ)
-        try:
-            standard = self.fast_decode and typestore().hash_rihs01(typ) == store.hash_rihs01(typ)
-        except Exception:  # a type missing from the store: no fast path
-            standard = False
-        if not standard:
+        if not self.fast_decode:
             return reference
-        verified: set[str] = set()
-
-        def decode(raw: bytes, topic: str) -> Any:
-            item = fast(raw)
-            if item is None:
-                return reference(raw, topic)
-            if topic not in verified:
-                ref = reference(raw, topic)
-                if item != ref:
-                    return ref
-                verified.add(topic)
-            return item
-
-        return decode
+        return _checked(store, typ, fast, reference, operator.eq)
 
     def _pose_stamped_decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
         """raw bytes -> message (or PoseInput when ``poses``): the struct decoder when the
@@ -278,27 +262,7 @@ class PoseStreams:
             fast, same = decode_pose_stamped, same_pose
         if not self.fast_decode:
             return reference
-        try:
-            standard = typestore().hash_rihs01(POSE_STAMPED) == store.hash_rihs01(POSE_STAMPED)
-        except Exception:  # a type missing from the store: no fast path
-            standard = False
-        if not standard:
-            return reference
-        verified: set[str] = set()
-
-        def decode(raw: bytes, topic: str) -> Any:
-            item = fast(raw)
-            if item is None:
-                return reference(raw, topic)
-            if topic not in verified:
-                # Once per topic: the fast path must give exactly what rosbags + msgs give.
-                ref = reference(raw, topic)
-                if not same(item, ref):
-                    return ref
-                verified.add(topic)
-            return item
-
-        return decode
+        return _checked(store, POSE_STAMPED, fast, reference, same)
 
     def _indexed(self, summary: BagSummary, reader: Any) -> Iterator[tuple[str, Any, int]]:
         """The pose messages of a .db3 source through rosbags; damage met mid-file hands
@@ -388,3 +352,29 @@ class PoseStreams:
         warning = source.end_warning(n, when)
         if warning is not None:
             self._warn(warning)
+
+
+def _checked(store: Any, typ: str, fast: Callable[[bytes], Any], reference: Callable[[bytes, str], Any],
+             same: Callable[[Any, Any], bool]) -> Callable[[bytes, str], Any]:
+    """The struct decoder `fast` when the bag's `typ` is the standard one (else `reference`,
+    rosbags' deserializer), checked once per topic: it must give what `reference` gives."""
+    try:
+        standard = typestore().hash_rihs01(typ) == store.hash_rihs01(typ)
+    except Exception:  # a type missing from the store: no fast path
+        standard = False
+    if not standard:
+        return reference
+    verified: set[str] = set()
+
+    def decode(raw: bytes, topic: str) -> Any:
+        item = fast(raw)
+        if item is None:
+            return reference(raw, topic)
+        if topic not in verified:
+            ref = reference(raw, topic)
+            if not same(item, ref):
+                return ref
+            verified.add(topic)
+        return item
+
+    return decode
