@@ -29,7 +29,7 @@ import numpy as np
 
 from axbycz_calib.core.lie import exp_so3
 from axbycz_calib.core.observability import AXIS_TOLERANCE, STILL_TOLERANCE, rotation_spread
-from axbycz_calib.core.residuals import NoiseModel, b_from, jacobian, whitener
+from axbycz_calib.core.residuals import NoiseModel, b_from, jacobian, normal_equations, whitener
 from axbycz_calib.core.types import FloatArray
 
 __all__ = [
@@ -165,9 +165,9 @@ def information(
     A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
 ) -> FloatArray:
     """The Fisher information sum_i J_i^T S_i^-1 J_i (18, 18) of all samples at (X, Y, Z):
-    the inverse of `residuals.fisher_covariance`."""
-    Jw = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z)).reshape(-1, 18)
-    H: FloatArray = Jw.T @ Jw
+    the inverse of `residuals.fisher_covariance`, from the same block-wise pass."""
+    H = normal_equations(A, B, C, X, Y, Z, noise, exact=False).H
+    assert H is not None
     return H
 
 
