@@ -121,18 +121,23 @@ def test_live_tf_calibrates_and_publishes(tf_run):
     assert {t.child_frame_id for t in tf.transforms} == {"tracker", "marker_base", "marker"}
 
 
+def _assert_same(live, live_result, smp, res) -> None:
+    """The live node's samples and result file equal another run's: samples to 1e-12, X, Y, Z to 1e-9."""
+    assert len(live) == len(smp) >= 8
+    np.testing.assert_array_equal(live.stamps, smp.stamps)
+    for k in "ABC":
+        assert np.abs(getattr(live, k) - getattr(smp, k)).max() < 1e-12, k
+    a = R.read_result(live_result)
+    for k in "XYZ":
+        assert np.abs(a.transforms[k].matrix - res.transforms[k].matrix).max() < 1e-9, k
+
+
 @pytest.mark.parametrize("other", ["topics", "replay"])
 def test_live_tf_samples_equal_the_pose_topic_recording(tf_run, other):
     tmp = tf_run["tmp"]
     live = read_samples_file(tmp / "live_samples.jsonl")
     smp, res = tf_run[other]
-    assert len(live) == len(smp) >= 8
-    np.testing.assert_array_equal(live.stamps, smp.stamps)
-    for k in "ABC":
-        assert np.abs(getattr(live, k) - getattr(smp, k)).max() < 1e-12, k
-    a = R.read_result(tmp / "live_result.yaml")
-    for k in "XYZ":
-        assert np.abs(a.transforms[k].matrix - res.transforms[k].matrix).max() < 1e-9, k
+    _assert_same(live, tmp / "live_result.yaml", smp, res)
 
 
 def test_a_transform_stamped_publisher_is_found(tmp_path, client):
@@ -277,10 +282,4 @@ def test_live_transform_stamped_and_pose_with_covariance_equal_the_replay(tmp_pa
     assert "/tracker/marker_pose (B): publisher found, type geometry_msgs/msg/PoseWithCovarianceStamped" in log
     live = read_samples_file(tmp_path / "live_samples.jsonl")
     smp, res = _offline(bag, tmp_path / "node_params.yaml", tmp_path, "replay", env)
-    assert len(live) == len(smp) >= 8
-    np.testing.assert_array_equal(live.stamps, smp.stamps)
-    for k in "ABC":
-        assert np.abs(getattr(live, k) - getattr(smp, k)).max() < 1e-12, k
-    a = R.read_result(tmp_path / "live.yaml")
-    for k in "XYZ":
-        assert np.abs(a.transforms[k].matrix - res.transforms[k].matrix).max() < 1e-9, k
+    _assert_same(live, tmp_path / "live.yaml", smp, res)
