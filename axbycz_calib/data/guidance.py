@@ -246,19 +246,21 @@ class Guide:
         empty = Guidance(m, stamp, None, None, None, None, 1.0, None, None, source, words, degenerate, None, "", False)
         if m == 0:
             return _replace(empty, hint="capture a first sample", observability="observability: no samples yet")
+
+        def turn(robot: str) -> G.Motion:
+            """`core.guidance.rotation_motion` for robot "A" or "C" from its poses so far."""
+            return G.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
+
         if degenerate:
             # Lemmas 1-4 first: the sensor robot, then the marker robot.
             robot = next((r for r, st in states.items() if st.degenerate), "A")
-            T = A if robot == "A" else C
-            motion = G.rotation_motion(T[:, :3, :3], robot)
+            motion = turn(robot)
             why = ("the tracker's view of the marker must turn about another axis too" if b_degenerate
                    else "it has not rotated yet" if not states[robot].rotated
                    else "its rotations so far are all about one axis")
             return _replace(empty, motion=motion, hint=f"{motion.sentence()} ({why}: Lemma 1-4)")
         if m < MIN_ESTIMATE:
-            robot = "A" if m % 2 else "C"
-            T = A if robot == "A" else C
-            motion = G.rotation_motion(T[:, :3, :3], robot)
+            motion = turn("A" if m % 2 else "C")
             return _replace(empty, motion=motion,
                             hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
         kept = self._kept
@@ -275,9 +277,7 @@ class Guide:
             est = self._estimate(A, B, C, model, given is not None)
             if est is None:
                 self._kept = None
-                robot = "C" if m % 2 else "A"
-                T = A if robot == "A" else C
-                motion = G.rotation_motion(T[:, :3, :3], robot)
+                motion = turn("C" if m % 2 else "A")
                 return _replace(empty, motion=motion, hint=f"{motion.sentence()} (no estimate from these samples yet)")
             X, Y, Z, d2 = est
             rot, trans = residuals(A, B, C, X, Y, Z)
