@@ -61,10 +61,9 @@ class InputsMixin:
             offered = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
             types = [t for t in offered if t in POSE_TYPES]
             if not types:
-                other = offered
-                if other and self._said_type.get(stream) != other:
-                    self._said_type[stream] = other
-                    self._log("error", f"topic {topic} ({stream}) has type {', '.join(other)}; expected one of "
+                if offered and self._said_type.get(stream) != offered:
+                    self._said_type[stream] = offered
+                    self._log("error", f"topic {topic} ({stream}) has type {', '.join(offered)}; expected one of "
                                        + ", ".join(POSE_TYPES))
                 continue
             self._auto.discard(stream)
