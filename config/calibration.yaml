@@ -128,6 +128,8 @@ axbycz_calibration:
     target_sigma_mm: 0.0
     # [dyn] calibrate by itself (as ~/calibrate) once every predicted sigma is below its target
     auto_calibrate: false
+    # YAML file of flange pose pairs the cell can reach with the marker in the tracker's view (docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)
+    candidate_poses_file: ""
 
     # --- Deployment: named calibrations, the cell's URDF
     # [dyn] also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)

@@ -3,13 +3,15 @@ how many samples following its hints saves against random poses.
 
     python -m axbycz_calib.apps.bench_guidance [--runs 50] [--seed 0] [--ms 100,200,300,400,500]
                                                [--target-deg 0.1] [--target-mm 1.0] [--max-samples 200]
-                                               [--reach puma|ideal] [--sections timing,hints] [--json out.json]
+                                               [--reach puma|ideal|pool] [--pool 500] [--sections timing,hints]
+                                               [--json out.json]
 
 Prints the figures (nothing is asserted):
 
 * ``timing``: `data.guidance.Guide.update` after a capture for m = 100 .. 500 samples
   (paper protocol, Table II medium noise, the previous estimate kept as the start, as the
-  pipeline runs it), median and max of 7 captures per m. Goal: <= 20 ms.
+  pipeline runs it), median and max of 7 captures per m, with the candidate motions and
+  with ``--pool`` candidate poses (random reachable PUMA pairs). Goal: <= 20 ms.
 * ``hints``: the PUMA 560 pair of `sim.paper` (random joint configurations within the
   joint limits, the marker in the tracker's view, Table I truth) with the paper's high
   noise (Table II, drawn Gaussian with the model's covariance so the guidance is given the
@@ -21,7 +23,10 @@ Prints the figures (nothing is asserted):
   (b) random reachable poses (`sim.paper.sample_joint_pairs`). The median count over the
   runs, and the ratio (goal: <= 0.6). A run stops at ``--max-samples`` (counted as that
   many). ``--reach ideal`` takes the hint's motion exactly (no joint limits, no view):
-  the ceiling of the hints themselves.
+  the ceiling of the hints themselves. ``--reach pool``: the guide is given ``--pool``
+  candidate poses (random reachable pairs of the same sampler, drawn once per run, as a
+  ``candidate_poses_file`` of the cell would list them) and the next pose is the one it
+  names.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from scipy.optimize import least_squares
 from axbycz_calib.core import guidance as G
 from axbycz_calib.core.lie import log_so3
 from axbycz_calib.core.residuals import b_from
+from axbycz_calib.data.candidate_poses import CandidatePoses
 from axbycz_calib.data.guidance import Guide
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.store import Samples
@@ -67,13 +73,21 @@ def _settings(level: str | None, target_deg: float = 0.0, target_mm: float = 0.0
     return Settings.from_params(params)
 
 
-def bench_timing(ms: Sequence[int], seed: int) -> list[dict[str, float]]:
-    """Guide.update time after one capture at each m (ms): median and max of 7."""
+def _pool(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, CandidatePoses]:
+    """n random reachable PUMA pairs in view: joints (n, 6) twice and the candidate poses."""
+    qa, qc = paper.sample_joint_pairs(rng, n)
+    return qa, qc, CandidatePoses(puma560_fk(qa), puma560_fk(qc), tuple(f"#{i}" for i in range(n)))
+
+
+def bench_timing(ms: Sequence[int], seed: int, pool: int = 0) -> list[dict[str, float]]:
+    """Guide.update time after one capture at each m (ms): median and max of 7; with `pool`
+    candidate poses when > 0."""
     d = paper.paper_samples(np.random.default_rng(seed), max(ms) + 8, "medium", gaussian=True)
     s = _settings(None)
+    poses = _pool(np.random.default_rng([seed, 9]), pool)[2] if pool else None
     out = []
     for m in ms:
-        g = Guide()
+        g = Guide(poses)
         g.update(Samples(d.A[: m - 1], d.B[: m - 1], d.C[: m - 1], np.arange(m - 1.0)), s)
         ts = []
         for k in range(7):  # seven successive captures m .. m + 6
@@ -91,12 +105,13 @@ class _Run:
     """One collection: true joints and poses, the noisy samples, the guide."""
 
     def __init__(self, rng: np.random.Generator, qa: np.ndarray, qc: np.ndarray, level: paper.NoiseLevel,
-                 settings: Settings) -> None:
+                 settings: Settings, pool: tuple[np.ndarray, np.ndarray, CandidatePoses] | None = None) -> None:
         self.rng, self.level, self.settings = rng, level, settings
         self.X, self.Y, self.Z = (np.array(T) for T in paper.TRUTH_TABLE_I)
         self.qa, self.qc = [qa], [qc]
         self.A, self.B, self.C = [], [], []
-        self.guide = Guide()
+        self.pool = pool
+        self.guide = Guide(pool[2] if pool is not None else None)
         self.followed = self.fallback = 0
         self.At: list[np.ndarray] = []
         self.Ct: list[np.ndarray] = []
@@ -222,7 +237,10 @@ def _count(run: _Run, strategy: str, targets: tuple[float, float], max_samples: 
         n = len(run.A)
         if g.enough or n >= max_samples:
             return n
-        if strategy == "hint" and reach == "ideal":  # the motion exactly, no joint limits or view
+        if strategy == "hint" and g.pose is not None and run.pool is not None:  # the named candidate pose
+            run.add(run.pool[0][g.pose], run.pool[1][g.pose])
+            run.followed += 1
+        elif strategy == "hint" and reach == "ideal":  # the motion exactly, no joint limits or view
             At, Ct = run.At[-1], run.Ct[-1]
             for mo in g.motion.parts():
                 if mo.robot == "A":
@@ -239,9 +257,10 @@ def _count(run: _Run, strategy: str, targets: tuple[float, float], max_samples: 
 
 
 def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_samples: int,
-                reach: str = "puma") -> dict[str, Any]:
+                reach: str = "puma", pool: int = 500) -> dict[str, Any]:
     """Samples to reach the target, hint against random, `runs` runs. ``reach="ideal"``:
-    the hint's motion is taken exactly (no joint limits, no view: the hints' own ceiling)."""
+    the hint's motion is taken exactly (no joint limits, no view: the hints' own ceiling);
+    ``reach="pool"``: the guide names one of `pool` candidate poses drawn per run."""
     level = paper.resolve_level("high")
     assert level is not None
     s = _settings("high", target_deg, target_mm)
@@ -252,14 +271,17 @@ def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_s
     for r in range(runs):
         start = np.random.default_rng([seed, r])
         qa, qc = paper.sample_joint_pairs(start, 1)
+        poses = _pool(np.random.default_rng([seed, r, 3]), pool) if reach == "pool" else None
         for strategy in ("hint", "random"):
-            run = _Run(np.random.default_rng([seed, r, 1 if strategy == "hint" else 2]), qa[0], qc[0], level, s)
+            run = _Run(np.random.default_rng([seed, r, 1 if strategy == "hint" else 2]), qa[0], qc[0], level, s,
+                       poses if strategy == "hint" else None)
             counts[strategy].append(_count(run, strategy, targets, max_samples, reach))
             followed, fallback = followed + run.followed, fallback + run.fallback
         print(f"  run {r + 1:3d}/{runs}: hint {counts['hint'][-1]:4d}, random {counts['random'][-1]:4d} samples "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
     med = {k: float(np.median(v)) for k, v in counts.items()}
-    out = {"runs": runs, "reach": reach, "target_deg": target_deg, "target_mm": target_mm, "max_samples": max_samples,
+    out = {"runs": runs, "reach": reach, "pool": pool if reach == "pool" else 0, "target_deg": target_deg,
+           "target_mm": target_mm, "max_samples": max_samples,
            "median_hint": med["hint"], "median_random": med["random"], "ratio": med["hint"] / med["random"],
            "counts": counts, "hints_followed": followed, "random_fallbacks": fallback,
            "capped": {k: int(sum(c >= max_samples for c in v)) for k, v in counts.items()}}
@@ -278,9 +300,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--target-deg", type=float, default=0.1, help="target 1-sigma of every rotation [deg]")
     p.add_argument("--target-mm", type=float, default=1.0, help="target 1-sigma of every translation [mm]")
     p.add_argument("--max-samples", type=int, default=200)
-    p.add_argument("--reach", choices=("puma", "ideal"), default="puma",
-                   help="hint poses: the closest reachable PUMA pose with the marker in view (default), or "
-                   "the recommended motion exactly (no joint limits, no view)")
+    p.add_argument("--reach", choices=("puma", "ideal", "pool"), default="puma",
+                   help="hint poses: the closest reachable PUMA pose with the marker in view (default), "
+                   "the recommended motion exactly (no joint limits, no view), or the candidate pose the "
+                   "guide names among --pool reachable ones")
+    p.add_argument("--pool", type=int, default=500, help="candidate poses per run (--reach pool) and of the "
+                   "second timing table (0: none)")
     p.add_argument("--sections", default="timing,hints")
     p.add_argument("--json", help="also write the figures here")
     a = p.parse_args(argv)
@@ -289,10 +314,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "timing" in sections:
         print("Guidance per capture (Guide.update), paper protocol, medium noise:", flush=True)
         out["timing"] = bench_timing([int(x) for x in a.ms.split(",")], a.seed)
+        if a.pool:
+            print(f"... with {a.pool} candidate poses:", flush=True)
+            out["timing_pool"] = bench_timing([int(x) for x in a.ms.split(",")], a.seed, a.pool)
     if "hints" in sections:
         print(f"Samples to reach the target, PUMA 560 pair, high noise, {a.runs} runs, hint poses {a.reach}:",
               flush=True)
-        out["hints"] = bench_hints(a.runs, a.seed, a.target_deg, a.target_mm, a.max_samples, a.reach)
+        out["hints"] = bench_hints(a.runs, a.seed, a.target_deg, a.target_mm, a.max_samples, a.reach, a.pool)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)

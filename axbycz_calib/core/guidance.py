@@ -12,6 +12,9 @@ Owns the math of issue 12 on a growing sample set, given an estimate (X, Y, Z):
   estimate (`residuals.b_from`);
 * `rank_candidates`: the candidate that most lowers the largest predicted sigma relative
   to its target (the current sigma where there is no target);
+* the same for a pool of poses the cell is known to reach (`pose_information`), the pool
+  poses samples were already taken at (`visited`), and before an estimate exists the pool
+  pose whose rotations are farthest from every sample's (`farthest_rotation`);
 * before an estimate exists, the rotation state of each robot (Lemmas 1-4 through
   `observability.rotation_spread`) and `rotation_motion`, the turn about the flange axis
   that spreads a robot's rotations the most.
@@ -30,7 +33,7 @@ import numpy as np
 from axbycz_calib.core.lie import exp_so3
 from axbycz_calib.core.observability import AXIS_TOLERANCE, STILL_TOLERANCE, rotation_spread
 from axbycz_calib.core.residuals import NoiseModel, b_from, jacobian, normal_equations, whitener
-from axbycz_calib.core.types import FloatArray
+from axbycz_calib.core.types import BoolArray, FloatArray
 
 __all__ = [
     "STEP_ROTATION",
@@ -42,6 +45,9 @@ __all__ = [
     "sample_information",
     "information",
     "candidate_information",
+    "pose_information",
+    "visited",
+    "farthest_rotation",
     "predicted_sigmas",
     "rank_candidates",
     "RotationState",
@@ -175,10 +181,46 @@ def candidate_information(
     A_last: FloatArray, C_last: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray,
     noise: NoiseModel, motions: tuple[Motion, ...],
 ) -> FloatArray:
-    """The information (k, 18, 18) each candidate sample would add, its B predicted by
-    eq. (1) at the estimate."""
-    A, C = moved(A_last, C_last, motions)
+    """The information (k, 18, 18) each candidate motion's sample would add."""
+    return pose_information(*moved(A_last, C_last, motions), X, Y, Z, noise)
+
+
+def pose_information(
+    A: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """The information (k, 18, 18) a sample at poses A, C (k, 4, 4) would add, its B
+    predicted by eq. (1) at the estimate."""
     return sample_information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise)
+
+
+def _angles(R: FloatArray, S: FloatArray) -> FloatArray:
+    """Rotation angle (rad) between every R (k, 3, 3) and every S (m, 3, 3): (k, m)."""
+    cos = (np.einsum("kij,mij->km", R, S) - 1.0) / 2.0
+    out: FloatArray = np.arccos(np.clip(cos, -1.0, 1.0))
+    return out
+
+
+def visited(
+    A_pool: FloatArray, C_pool: FloatArray, A: FloatArray, C: FloatArray, rot_tol: float, trans_tol: float
+) -> BoolArray:
+    """(k,) bool: pool poses (A_pool, C_pool) (k, 4, 4) some sample (A, C) (m, 4, 4) was
+    taken at, both robots within `rot_tol` rad and `trans_tol` m."""
+    near = np.ones((A_pool.shape[0], A.shape[0]), dtype=bool)
+    for P, T in ((A_pool, A), (C_pool, C)):
+        near &= _angles(P[:, :3, :3], T[:, :3, :3]) <= rot_tol
+        near &= np.linalg.norm(P[:, None, :3, 3] - T[None, :, :3, 3], axis=-1) <= trans_tol
+    out: BoolArray = np.any(near, axis=1)
+    return out
+
+
+def farthest_rotation(A_pool: FloatArray, C_pool: FloatArray, A: FloatArray, C: FloatArray) -> FloatArray:
+    """(k,) score of each pool pose before an estimate exists: the smallest rotation angle
+    (rad) between it and any sample, over both robots; the largest spreads the rotations
+    the most (Lemmas 1-4 ask for rotations about several axes)."""
+    dA = _angles(A_pool[:, :3, :3], A[:, :3, :3])
+    dC = _angles(C_pool[:, :3, :3], C[:, :3, :3])
+    out: FloatArray = np.minimum(dA, dC).min(axis=1)
+    return out
 
 
 def predicted_sigmas(H: FloatArray, scale: float = 1.0) -> FloatArray:

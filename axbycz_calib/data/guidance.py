@@ -17,6 +17,13 @@ and offline alike) and returns a `Guidance`:
 * the hint: the turn that lifts a Lemma 1-4 degeneracy, else the candidate motion that
   most lowers the largest sigma relative to its target, in an operator's sentence, or
   "enough samples: call ~/calibrate" once every sigma is below its target.
+
+With candidate poses (`data.candidate_poses`: poses the cell is known to reach, the
+``candidate_poses_file`` parameter) the hint names one of them instead: before an estimate
+the one whose rotations are farthest from every sample's, then the one that most lowers
+the largest sigma relative to its target; a pose a sample was already taken at is not
+recommended again (both robots within `VISIT_ROT` and `VISIT_TRANS`). Once all are
+visited, the candidate motions take over.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from axbycz_calib.core.residuals import (
     mahalanobis,
     residuals,
 )
+from axbycz_calib.data.candidate_poses import CandidatePoses
 from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 
@@ -60,6 +68,9 @@ OUTLIER_P = 0.999
 _Q_OUT = chi2_6_quantile(OUTLIER_P)
 #: chi-square(6) quantile of 1 sigma (68.27 %): the "within 1 sigma" of the markers.
 WITHIN_1_SIGMA = chi2_6_quantile(math.erf(1.0 / math.sqrt(2.0)))
+#: A candidate pose counts as visited when a sample's poses are this close (rad, m).
+VISIT_ROT = math.radians(2.0)
+VISIT_TRANS = 0.01
 #: The hint once every predicted sigma is below its target.
 ENOUGH = "enough samples: call ~/calibrate"
 _PARTS = ("rotation", "translation")
@@ -73,7 +84,8 @@ class Guidance:
     ``outliers`` are None before an estimate; ``d2_scale`` is the chi-square scale of the
     outlier test (the noise level relative to the model). ``sigma`` (3, 2) rows X, Y, Z,
     columns rotation, translation; None before an estimate. ``noise_source``: "given",
-    "a posteriori" or "default". ``motion`` is the recommended `core.guidance.Motion` (None
+    "a posteriori" or "default". ``motion`` is the recommended `core.guidance.Motion`, or
+    ``pose`` the index of the recommended candidate pose and ``target`` its (A, C) (None
     when enough or nothing to say), ``hint`` the sentence; ``enough`` when every sigma is
     below its target; ``seconds`` the time this took."""
 
@@ -94,6 +106,8 @@ class Guidance:
     enough: bool
     seconds: float = 0.0
     predicted: np.ndarray | None = field(default=None, repr=False)
+    pose: int | None = None
+    target: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @property
     def newest_outlier(self) -> bool | None:
@@ -169,10 +183,9 @@ def _quantity(part: int, value: float) -> str:
     return f"{_deg(value)} deg" if part == 0 else f"{_mm(value)} mm"
 
 
-def _sentence(motion: G.Motion, j: int, part: int, now: float, new: float) -> str:
+def _sentence(action: str, j: int, part: int, now: float, new: float) -> str:
     what = f"{G.UNKNOWN_NAMES[j]}'s {_PARTS[part]}"
-    return (f"{motion.sentence()}: the predicted sigma of {what} drops from "
-            f"{_quantity(part, now)} to {_quantity(part, new)}")
+    return f"{action}: the predicted sigma of {what} drops from {_quantity(part, now)} to {_quantity(part, new)}"
 
 
 def _state_words(states: dict[str, G.RotationState]) -> str:
@@ -194,9 +207,11 @@ def _state_words(states: dict[str, G.RotationState]) -> str:
 
 
 class Guide:
-    """Runs `update` after each capture, keeping the previous estimate as the next start."""
+    """Runs `update` after each capture, keeping the previous estimate as the next start;
+    `poses`: the cell's candidate poses, recommended instead of the candidate motions."""
 
-    def __init__(self) -> None:
+    def __init__(self, poses: CandidatePoses | None = None) -> None:
+        self._poses = poses
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         # (m, noise model, X, Y, Z, H, rot, trans, d2) of the last estimate, for the
         # incremental update beyond FULL_UP_TO samples
@@ -251,7 +266,24 @@ class Guide:
             """`core.guidance.rotation_motion` for robot "A" or "C" from its poses so far."""
             return G.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
 
+        poses = self._poses
+        free = None  # the candidate poses not visited yet
+        if poses is not None:
+            free = np.flatnonzero(~G.visited(poses.A, poses.C, A, C, VISIT_ROT, VISIT_TRANS))
+            if free.size == 0:
+                free = None
+
+        def farthest(why: str) -> Guidance:
+            """Before an estimate: the candidate pose whose rotations differ most from the samples'."""
+            assert poses is not None and free is not None
+            i = int(free[int(np.argmax(G.farthest_rotation(poses.A[free], poses.C[free], A, C)))])
+            return _replace(empty, pose=i, target=(poses.A[i], poses.C[i]),
+                            hint=f"go to candidate pose {poses.names[i]}, the one whose rotations differ most "
+                                 f"from the samples' ({why})")
+
         if degenerate:
+            if free is not None:
+                return farthest(f"{words.removeprefix('observability: ')}: Lemma 1-4")
             # Lemmas 1-4 first: the sensor robot, then the marker robot.
             robot = next((r for r, st in states.items() if st.degenerate), "A")
             motion = turn(robot)
@@ -260,6 +292,8 @@ class Guide:
                    else "its rotations so far are all about one axis")
             return _replace(empty, motion=motion, hint=f"{motion.sentence()} ({why}: Lemma 1-4)")
         if m < MIN_ESTIMATE:
+            if free is not None:
+                return farthest(f"a first estimate needs {MIN_ESTIMATE} samples")
             motion = turn("A" if m % 2 else "C")
             return _replace(empty, motion=motion,
                             hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
@@ -277,6 +311,8 @@ class Guide:
             est = self._estimate(A, B, C, model, given is not None)
             if est is None:
                 self._kept = None
+                if free is not None:
+                    return farthest("no estimate from these samples yet")
                 motion = turn("C" if m % 2 else "A")
                 return _replace(empty, motion=motion, hint=f"{motion.sentence()} (no estimate from these samples yet)")
             X, Y, Z, d2 = est
@@ -294,7 +330,10 @@ class Guide:
             source = "a posteriori"
         outliers = d2 > d2_scale * _Q_OUT
         motions = G.candidate_motions()
-        Hc = G.candidate_information(A[-1], C[-1], X, Y, Z, model, motions)
+        if free is not None and poses is not None:
+            Hc = G.pose_information(poses.A[free], poses.C[free], X, Y, Z, model)
+        else:
+            Hc = G.candidate_information(A[-1], C[-1], X, Y, Z, model, motions)
         score, now, new = G.rank_candidates(H, Hc, scale, targets)
         tgt = np.array(targets)[None, :]
         has_target = tgt > 0
@@ -311,7 +350,14 @@ class Guide:
             # no target: the quantity the best motion lowers the most, relatively
             rel = 1.0 - new[best] / np.where(np.isfinite(now) & (now > 0), now, np.inf)
         j, part = np.unravel_index(int(np.argmax(rel)), rel.shape)
-        hint = _sentence(motions[best], int(j), int(part), float(now[j, part]), float(new[best, j, part]))
+        now_jp, new_jp = float(now[j, part]), float(new[best, j, part])
+        if free is not None and poses is not None:
+            i = int(free[best])
+            hint = _sentence(f"go to candidate pose {poses.names[i]}", int(j), int(part), now_jp, new_jp)
+            return _replace(base, pose=i, target=(poses.A[i], poses.C[i]), hint=hint)
+        hint = _sentence(motions[best].sentence(), int(j), int(part), now_jp, new_jp)
+        if poses is not None:
+            hint = f"every candidate pose has a sample; {hint}"
         return _replace(base, motion=motions[best], hint=hint)
 
 

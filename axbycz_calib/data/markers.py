@@ -12,7 +12,8 @@
   before there is an estimate;
 * namespace ``next_motion``, ids 0 (and 1): the recommended motion as an arrow at each
   moving robot's newest pose: along the flange axis to turn about, or along the axis to
-  move along (absent when there is no recommendation).
+  move along (absent when there is no recommendation); for a recommended candidate pose,
+  from each robot's newest flange position to the pose's (a robot that stays has none).
 
 The array starts with a DELETEALL so a removed sample's axes disappear. At most the newest
 `MAX_SHOWN` samples are drawn (a long continuous run would make RViz crawl).
@@ -91,4 +92,12 @@ def sample_markers(samples: Samples, guidance: Guidance | None, sensor_base_fram
             length = ARROW_LENGTH if mo.kind == "rotate" else mo.amount
             end = start + length * T[:3, mo.axis]
             out.append(MarkerSpec("next_motion", k, "arrow", frame, np.stack([start, end]), COLORS["motion"], "motion"))
+    if fresh and guidance is not None and guidance.target is not None and m:
+        k = 0
+        for T_now, T_next, frame in ((samples.A[-1], guidance.target[0], sensor_base_frame),
+                                     (samples.C[-1], guidance.target[1], marker_base_frame)):
+            if np.linalg.norm(T_next[:3, 3] - T_now[:3, 3]) > 1e-3:
+                out.append(MarkerSpec("next_motion", k, "arrow", frame, np.stack([T_now[:3, 3], T_next[:3, 3]]),
+                                      COLORS["motion"], "motion"))
+                k += 1
     return out

@@ -219,6 +219,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "[mm] target 1-sigma of the translation of X, Y and Z (0 = no target)", range=(0.0, 1e6), group=_GUIDE),
     _p("auto_calibrate", False, bool,
        "calibrate by itself (as ~/calibrate) once every predicted sigma is below its target", group=_GUIDE),
+    _p("candidate_poses_file", "", str,
+       "YAML file of flange pose pairs the cell can reach with the marker in the tracker's view "
+       "(docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)",
+       dynamic=False, group=_GUIDE),
     # --- deployment ----------------------------------------------------------------------
     _p("calibration_name", "", str,
        "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "

@@ -116,6 +116,7 @@ class Settings:
     target_sigma_deg: float
     target_sigma_mm: float
     auto_calibrate: bool
+    candidate_poses_file: str
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str

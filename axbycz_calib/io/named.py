@@ -12,7 +12,8 @@ import re
 from collections.abc import Mapping
 from pathlib import Path
 
-from axbycz_calib.io.result import ResultRecord, write_text_atomic
+from axbycz_calib.data.yaml_file import write_text_atomic
+from axbycz_calib.io.result import ResultRecord
 from axbycz_calib.io.urdf import write_result_files
 
 __all__ = ["ros_home", "store_dir", "check_name", "named_path", "store_named", "resolve"]

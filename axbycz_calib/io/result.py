@@ -46,7 +46,6 @@ human-facing fields whose names say so (``*_deg``, ``*_mm``).
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -63,7 +62,7 @@ from scipy.spatial.transform import Rotation
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import pose_from_pq, pq_from_pose
 from axbycz_calib.data.param_table import PARAMS_BY_NAME
-from axbycz_calib.data.yaml_file import read_yaml
+from axbycz_calib.data.yaml_file import read_yaml, write_text_atomic
 
 __all__ = [
     "SCHEMA",
@@ -80,7 +79,6 @@ __all__ = [
     "to_dict",
     "from_dict",
     "write_result",
-    "write_text_atomic",
     "read_result",
     "rpy_deg",
     "package_version",
@@ -505,26 +503,6 @@ def write_result(path: str | os.PathLike[str], record: ResultRecord) -> Path:
         to_dict(record), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
     )
     return write_text_atomic(path, text)
-
-
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
-    """Write `text` to `path` through a temp file, fsync and rename: a reader sees the old
-    file or the new one, never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A plain open (not mkstemp) so the file gets the user's umask, like any other output.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def read_result(path: str | os.PathLike[str]) -> ResultRecord:

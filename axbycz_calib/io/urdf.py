@@ -28,6 +28,7 @@ import numpy as np
 
 from axbycz_calib.core.lie import pose_from_pq
 from axbycz_calib.data.params import parse_pose7
+from axbycz_calib.data.yaml_file import write_text_atomic
 from axbycz_calib.io.result import (
     KEYS,
     Y_PARENT,
@@ -35,7 +36,6 @@ from axbycz_calib.io.result import (
     TransformRecord,
     rpy_deg,
     write_result,
-    write_text_atomic,
 )
 from axbycz_calib.io.result_text import origin_xyz_rpy, urdf_joint_snippet
 
