@@ -1,10 +1,12 @@
 """The guidance services of the live node over real DDS (issue 12): every service answers
 while a solve runs, ~/list_samples and ~/remove_last, the latched ~/samples_markers, the
-predicted sigmas and the hint in /diagnostics, auto_calibrate."""
+predicted sigmas and the hint in /diagnostics, auto_calibrate, a candidate poses file."""
 
 from __future__ import annotations
 
 import json
+import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -138,3 +140,50 @@ def test_auto_calibrate_once_every_sigma_is_below_target(tmp_path, client, ros_e
         rc = node.stop()
     assert rc == 0, node.tail()
     assert node.log().count("auto_calibrate: every predicted sigma") == 1  # once, not on every report
+
+
+def test_suggest_names_a_candidate_pose_and_a_bad_file_stops_the_node(tmp_path, client, ros_env):
+    from visualization_msgs.msg import MarkerArray
+
+    from axbycz_calib.data.candidate_poses import read_candidate_poses
+
+    poses = tmp_path / "poses.yaml"  # the simulated cell's reachable poses, as a user's tool writes them
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--candidate-poses", str(poses),
+                        "--candidate-count", "80"], capture_output=True, text=True, timeout=120, env=ros_env)
+    assert r.returncode == 0, r.stderr
+    pool = read_candidate_poses(poses)
+    d = paper_samples(np.random.default_rng(8), 15, "medium", gaussian=True)
+    path = tmp_path / "samples.jsonl"
+    _write_samples(path, d.A, d.B, d.C)
+    ns = "t_pool"
+    params = {"samples_file": str(path), "resume": True, "capture_mode": "manual",
+              "output_file": str(tmp_path / "result.yaml"), "candidate_poses_file": str(poses)}
+    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    try:
+        client.wait_for_service(_svc(ns, "suggest"), timeout=120, proc=node)
+        ok, msg = client.call(_svc(ns, "suggest"))
+        hit = re.match(r"go to candidate pose p(\d+): the predicted sigma of [XYZ]'s (rotation|translation) drops "
+                       r"from ([\d.]+) (deg|mm) to ([\d.]+) (deg|mm)$", msg)
+        assert ok and hit, msg
+        k = int(hit.group(1))
+        assert float(hit.group(5)) < float(hit.group(3))
+        arr = client.latched(MarkerArray, f"/{ns}/axbycz_calibration/samples_markers", 30)
+        arrows = [x for x in arr[-1].markers if x.ns == "next_motion"]
+        assert len(arrows) == 2, node.tail()
+        for a, T in zip(arrows, (pool.A[k], pool.C[k])):
+            assert np.allclose([a.points[1].x, a.points[1].y, a.points[1].z], T[:3, 3], atol=1e-9)
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("candidate_poses:\n  - {sensor_robot: [0, 0, 1, 0, 0, 0, 1], marker_robot: [0, 0, 1]}\n")
+    kept = path.read_bytes()
+    node = H.start_node(tmp_path, {**params, "candidate_poses_file": str(bad), "resume": False},
+                        ros_env, name="bad", namespace="t_bad")
+    rc = node.wait(60)
+    errors = [ln for ln in node.log().splitlines() if "candidate_poses[0].marker_robot" in ln]
+    assert rc == 2 and len(errors) == 1 and "Traceback" not in node.log(), node.tail()
+    assert f"{bad}: candidate_poses[0].marker_robot must be [x, y, z, qx, qy, qz, qw]" in errors[0]
+    # refused before the samples file is opened: not moved to .bak, not touched
+    assert path.read_bytes() == kept and not Path(f"{path}.bak").exists()

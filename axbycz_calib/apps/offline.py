@@ -44,6 +44,7 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
+from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.params import Settings, load_params_file
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
@@ -415,9 +416,10 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
+    poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
         store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
-    pipeline = Pipeline(settings, store=store, log=console.pipeline_log)
+    pipeline = Pipeline(settings, store=store, log=console.pipeline_log, poses=poses)
     t0 = time.perf_counter()
     reader: Any = None
     tf_static: list[Any] = []

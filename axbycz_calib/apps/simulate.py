@@ -14,7 +14,10 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from axbycz_calib.apps.simulate_args import (
     PROG,
@@ -26,6 +29,9 @@ from axbycz_calib.apps.simulate_args import (
 )
 from axbycz_calib.apps.simulate_live import run_live
 from axbycz_calib.core.errors import CalibrationError, UsageError
+from axbycz_calib.data.candidate_poses import write_candidate_poses
+from axbycz_calib.sim.paper import sample_joint_pairs
+from axbycz_calib.sim.puma import puma560_fk
 from axbycz_calib.sim.recording import write_bag
 from axbycz_calib.sim.settings import StreamSettings
 from axbycz_calib.sim.truth import write_truth
@@ -83,6 +89,17 @@ def run_bag(args: argparse.Namespace, settings: StreamSettings) -> int:
     return 0
 
 
+def write_candidates(args: argparse.Namespace, settings: StreamSettings) -> None:
+    """``--candidate-poses``: reachable pose pairs of the simulated cell, marker in view."""
+    path = Path(args.candidate_poses)
+    if path.exists() and not args.force:
+        raise UsageError(f"{path} exists (give --force to overwrite)")
+    rng = np.random.default_rng(None if settings.seed is None else [settings.seed, 7])  # not the recording's draws
+    qa, qc = sample_joint_pairs(rng, args.candidate_count, settings.truth, settings.view)
+    write_candidate_poses(path, puma560_fk(qa), puma560_fk(qc))
+    say(args, f"candidate poses: {path} ({args.candidate_count} pose pairs in view of the tracker)")
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
@@ -92,8 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if not args.live and not args.out:
-            raise UsageError("give --out PATH (or --live)")
+        if not args.live and not args.out and not args.candidate_poses:
+            raise UsageError("give --out PATH (or --live, or --candidate-poses PATH)")
         if args.record and not args.live:
             raise UsageError("--record is for --live mode; use --out PATH to write a bag")
         if args.live and args.record and args.out:
@@ -101,6 +118,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.live and args.messages is not None:
             raise UsageError("--messages is for bag mode, not --live")
         settings = settings_from_args(args)
+        if args.candidate_poses:
+            write_candidates(args, settings)
+            if not args.live and not args.out:
+                return 0
         if args.live:
             try:
                 import rclpy  # noqa: F401

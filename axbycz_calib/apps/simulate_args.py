@@ -160,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--messages", type=_positive_int, metavar="N",
                    help="write exactly N messages in total (chooses --configurations to reach N; "
                         "for throughput benchmarks)")
+    g.add_argument("--candidate-poses", metavar="PATH",
+                   help="also write --candidate-count flange pose pairs the simulated cell reaches (joint "
+                        "limits, marker in view) as a candidate_poses_file for the guidance (docs/ROS.md); "
+                        "without --out or --live, only that file")
+    g.add_argument("--candidate-count", type=_positive_int, default=200, metavar="N",
+                   help="pose pairs in --candidate-poses")
     g.add_argument("--quiet", action="store_true", help="print only errors and the final summary line")
 
     g = p.add_argument_group("motion")

@@ -28,7 +28,7 @@ from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.lie import pose_from_pq, pq_from_pose
 from axbycz_calib.data.yaml_file import read_yaml, write_text_atomic
 
-__all__ = ["CandidatePoses", "read_candidate_poses", "write_candidate_poses", "KEY", "ROBOT_KEYS"]
+__all__ = ["CandidatePoses", "candidate_poses_of", "read_candidate_poses", "write_candidate_poses", "KEY", "ROBOT_KEYS"]
 
 KEY = "candidate_poses"
 #: The entry key of each robot's flange pose: A and C.
@@ -79,12 +79,18 @@ def read_candidate_poses(path: str | os.PathLike[str]) -> CandidatePoses:
     return CandidatePoses(np.array(A), np.array(C), tuple(names))
 
 
+def candidate_poses_of(settings: Any) -> CandidatePoses | None:
+    """The poses of `settings.candidate_poses_file`, None when it is ''."""
+    path = settings.candidate_poses_file
+    return read_candidate_poses(path) if path else None
+
+
 def write_candidate_poses(path: str | os.PathLike[str], A: np.ndarray, C: np.ndarray,
                           names: Sequence[str] | None = None) -> None:
     """Write poses A, C (k, 4, 4) as a candidate poses file (atomically)."""
     entries = []
     for i in range(A.shape[0]):
-        e: dict[str, Any] = {"name": names[i] if names is not None else f"#{i}"}
+        e: dict[str, Any] = {"name": names[i] if names is not None else f"p{i}"}
         for key, T in zip(ROBOT_KEYS, (A[i], C[i])):
             p, q = pq_from_pose(T)
             e[key] = [float(x) for x in np.r_[p, q]]

@@ -283,7 +283,8 @@ class Guide:
 
         if degenerate:
             if free is not None:
-                return farthest(f"{words.removeprefix('observability: ')}: Lemma 1-4")
+                state = words.removeprefix("observability: ")
+                return farthest(state if "Lemma" in state else f"{state}: Lemma 1-4")
             # Lemmas 1-4 first: the sensor robot, then the marker robot.
             robot = next((r for r, st in states.items() if st.degenerate), "A")
             motion = turn(robot)

@@ -28,7 +28,7 @@ import numpy as np
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.core.time_offset import TRACKER_COLS, calibrate_with_offset
 from axbycz_calib.data import conventions
-from axbycz_calib.data.candidate_poses import read_candidate_poses
+from axbycz_calib.data.candidate_poses import CandidatePoses, candidate_poses_of
 from axbycz_calib.data.capture import CapturePolicy
 from axbycz_calib.data.guidance import Guidance, Guide, sample_lines
 from axbycz_calib.data.msgs import PoseInput
@@ -91,6 +91,7 @@ class Pipeline:
         log: Callable[[str, str], None] | None = None,
         *,
         guide_thread: bool = False,
+        poses: CandidatePoses | None = None,
     ) -> None:
         self._lock = threading.Lock()
         self._log = log
@@ -112,8 +113,8 @@ class Pipeline:
         self._zero_counters()
         self._full_warned = False
         # issue 12: guidance after each capture, computed outside the lock
-        self._guide = Guide(read_candidate_poses(settings.candidate_poses_file)
-                            if settings.candidate_poses_file else None)
+        # `poses`: the candidate_poses_file read already (before the samples file is opened)
+        self._guide = Guide(poses if poses is not None else candidate_poses_of(settings))
         self._guide_lock = threading.Lock()
         self._new: list[tuple[int, float]] = []  # captures not yet logged with their guidance
         self._guidance: Guidance | None = None

@@ -59,6 +59,7 @@ from visualization_msgs.msg import MarkerArray
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError, UsageError
 from axbycz_calib.data import params as P
+from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore, write_samples_file
@@ -117,10 +118,12 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
         s = self._settings
         self._tf_type, self._tf_missing = tf_message_type()
         try:
+            poses = candidate_poses_of(s)  # before the samples file is opened (or moved to .bak)
             store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume, log=self._log)
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
-        self._pipeline = Pipeline(s, store, log=self._log, guide_thread=True)  # intake never waits for it
+        # intake never waits for the guidance
+        self._pipeline = Pipeline(s, store, log=self._log, guide_thread=True, poses=poses)
         if s.resume and s.samples_file:
             self.get_logger().info(f"resume: {len(store)} samples reloaded from {store.path}")
 
