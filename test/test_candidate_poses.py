@@ -188,3 +188,35 @@ def test_offline_replay_names_candidate_poses_and_refuses_a_bad_file(tmp_path, c
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err == f"axbycz_offline: error: {bad}: expected a non-empty list under 'candidate_poses:' " \
         "(see docs/ROS.md)", err
+
+
+def test_visited_matches_the_pairwise_definition():
+    """`visited` (one product over all pairs, the rest over the near ones) against every pair
+    checked one by one, with samples at, just inside and just outside the tolerances."""
+    from axbycz_calib.core.lie import exp_so3, rotation_angle
+
+    pool = _pool(30, 13)
+    A, C = [], []
+    for k in range(30):
+        a, c = pool.A[k].copy(), pool.C[k].copy()
+        which = k % 5  # 0: exact, 1: rotated a bit less than the tolerance, 2: a bit more, 3: moved, 4: far
+        if which == 1:
+            c[:3, :3] = c[:3, :3] @ exp_so3(np.array([0.0, 0.0, 0.9 * VISIT_ROT]))
+        elif which == 2:
+            a[:3, :3] = a[:3, :3] @ exp_so3(np.array([1.1 * VISIT_ROT, 0.0, 0.0]))
+        elif which == 3:
+            c[:3, 3] += [0.0, 1.2 * VISIT_TRANS, 0.0] if k % 2 else [0.0, 0.8 * VISIT_TRANS, 0.0]
+        elif which == 4:
+            a, c = _pool(1, 100 + k).A[0], _pool(1, 200 + k).C[0]
+        A.append(a)
+        C.append(c)
+    A, C = np.array(A), np.array(C)
+    got = G.visited(pool.A, pool.C, A, C, VISIT_ROT, VISIT_TRANS)
+    want = np.zeros(30, dtype=bool)
+    for i in range(30):
+        for j in range(30):
+            want[i] |= all(float(rotation_angle(P[i, :3, :3].T @ T[j, :3, :3])) <= VISIT_ROT
+                           and np.linalg.norm(P[i, :3, 3] - T[j, :3, 3]) <= VISIT_TRANS
+                           for P, T in ((pool.A, A), (pool.C, C)))
+    assert np.array_equal(got, want)
+    assert 10 <= int(got.sum()) <= 20 and got[0] and got[1] and not got[2]

@@ -193,10 +193,10 @@ def pose_information(
     return sample_information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise)
 
 
-def _angles(R: FloatArray, S: FloatArray) -> FloatArray:
-    """Rotation angle (rad) between every R (k, 3, 3) and every S (m, 3, 3): (k, m)."""
-    cos = (np.einsum("kij,mij->km", R, S) - 1.0) / 2.0
-    out: FloatArray = np.arccos(np.clip(cos, -1.0, 1.0))
+def _cosines(R: FloatArray, S: FloatArray) -> FloatArray:
+    """Cosine of the rotation angle between every R (k, 3, 3) and every S (m, 3, 3), (k, m):
+    (trace(R^T S) - 1) / 2, the trace as one matrix product."""
+    out: FloatArray = (R.reshape(-1, 9) @ S.reshape(-1, 9).T - 1.0) / 2.0
     return out
 
 
@@ -205,11 +205,16 @@ def visited(
 ) -> BoolArray:
     """(k,) bool: pool poses (A_pool, C_pool) (k, 4, 4) some sample (A, C) (m, 4, 4) was
     taken at, both robots within `rot_tol` rad and `trans_tol` m."""
-    near = np.ones((A_pool.shape[0], A.shape[0]), dtype=bool)
+    p, t = A_pool[:, :3, 3], A[:, :3, 3]
+    # the sensor robot's positions over every pair (one matrix product), the rest over the near pairs
+    d2 = np.sum(p * p, axis=1)[:, None] + np.sum(t * t, axis=1)[None, :] - 2.0 * (p @ t.T)
+    i, j = np.nonzero(d2 <= trans_tol**2)
+    cos = math.cos(rot_tol)
+    near = np.linalg.norm(C_pool[i, :3, 3] - C[j, :3, 3], axis=-1) <= trans_tol
     for P, T in ((A_pool, A), (C_pool, C)):
-        near &= _angles(P[:, :3, :3], T[:, :3, :3]) <= rot_tol
-        near &= np.linalg.norm(P[:, None, :3, 3] - T[None, :, :3, 3], axis=-1) <= trans_tol
-    out: BoolArray = np.any(near, axis=1)
+        near &= (np.einsum("nab,nab->n", P[i, :3, :3], T[j, :3, :3]) - 1.0) / 2.0 >= cos
+    out: BoolArray = np.zeros(A_pool.shape[0], dtype=bool)
+    out[i[near]] = True
     return out
 
 
@@ -217,9 +222,8 @@ def farthest_rotation(A_pool: FloatArray, C_pool: FloatArray, A: FloatArray, C: 
     """(k,) score of each pool pose before an estimate exists: the smallest rotation angle
     (rad) between it and any sample, over both robots; the largest spreads the rotations
     the most (Lemmas 1-4 ask for rotations about several axes)."""
-    dA = _angles(A_pool[:, :3, :3], A[:, :3, :3])
-    dC = _angles(C_pool[:, :3, :3], C[:, :3, :3])
-    out: FloatArray = np.minimum(dA, dC).min(axis=1)
+    cos = np.maximum(_cosines(A_pool[:, :3, :3], A[:, :3, :3]), _cosines(C_pool[:, :3, :3], C[:, :3, :3]))
+    out: FloatArray = np.arccos(np.clip(cos.max(axis=1), -1.0, 1.0))
     return out
 
 
