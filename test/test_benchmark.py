@@ -56,7 +56,8 @@ def test_quick_run_writes_finite_results(tmp_path):
     )
     assert rc == 0
     md = (out / "benchmark.md").read_text()
-    for heading in ("Table V", "Figs. 3-5", "Fig. 9", "Cramér-Rao", "Time per solve", "RANSAC"):
+    for heading in ("Table V", "Figs. 3-5", "Fig. 9", "Cramér-Rao", "Time per solve", "RANSAC",
+                    "Guidance while collecting (issue 12)"):
         assert heading in md
     res = json.loads((out / "benchmark.json").read_text())
     # Table V: the simultaneous methods ran on every trial with finite, small errors.
@@ -75,6 +76,10 @@ def test_quick_run_writes_finite_results(tmp_path):
     assert all(t > 0 for t in res["timing"]["default"] + res["timing"]["paper"])
     assert res["ransac"]["runs"] == 3 and res["ransac"]["median_ms"] > 0
     assert res["ransac"]["outliers_accepted"] < 0.05
+    # issue 12: three runs each; the named candidate poses and the exact motions beat random ones
+    g = res["guidance"]
+    assert [t["m"] for t in g["timing"]] == [100, 500] and all(t["median_ms"] > 0 for t in g["timing_pool"])
+    assert g["hints_pool"]["runs"] == 3 and g["hints_pool"]["ratio"] < 0.8 and g["hints_ideal"]["ratio"] < 0.8
     nums = _finite_numbers(res)
     assert len(nums) > 100 and all(math.isfinite(x) for x in nums)
     for png in ("fig3_low.png", "fig4_medium.png", "fig5_high.png", "fig9_convergence.png", "timing.png"):

@@ -37,6 +37,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,7 +53,7 @@ from axbycz_calib.data.store import Samples
 from axbycz_calib.sim import paper
 from axbycz_calib.sim.puma import PUMA560_QLIM, puma560_fk
 
-__all__ = ["main", "bench_timing", "bench_hints"]
+__all__ = ["main", "bench_timing", "bench_hints", "section_guidance"]
 
 _VIEW = paper.ViewLimits()
 _IK_SCALE = 0.3  # m per rad in the IK residual
@@ -290,6 +291,31 @@ def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_s
           f"hint {out['capped']['hint']}, random {out['capped']['random']}; hint samples that followed a "
           f"recommended motion {followed}, random ones when none was reachable {fallback}", flush=True)
     return out
+
+
+def section_guidance(cfg: Any, cache: dict, out: Path) -> tuple[dict, str]:
+    """The `axbycz_benchmark` section (issue 12): the time per capture with the candidate
+    motions and with 500 candidate poses, and the samples to reach 0.1 deg / 1 mm following
+    the hint (named candidate poses, and the motions taken exactly) against random poses,
+    50 runs (quick: 3). The PUMA closest-reachable row takes half an hour: `main` only."""
+    quick = bool(getattr(cfg, "quick", False))
+    seed = int(getattr(cfg, "seed", 0))
+    runs, ms = (3, [100, 500]) if quick else (50, [100, 200, 300, 400, 500])
+    fig: dict[str, Any] = {"timing": bench_timing(ms, seed), "timing_pool": bench_timing(ms, seed, 500)}
+    md = ["## Guidance while collecting (issue 12)", "",
+          "Time per capture (`Guide.update`, paper protocol, medium noise), median / max of 7 captures (ms):", "",
+          "| m | candidate motions | 500 candidate poses |", "| --- | --- | --- |"]
+    for t, tp in zip(fig["timing"], fig["timing_pool"]):
+        md.append(f"| {t['m']} | {t['median_ms']:.1f} / {t['max_ms']:.1f} "
+                  f"| {tp['median_ms']:.1f} / {tp['max_ms']:.1f} |")
+    md += ["", f"Samples to reach 0.1 deg / 1 mm, PUMA 560 pair, high noise, {runs} runs (median; goal <= 0.6x):", "",
+           "| hint poses | hint | random | ratio |", "| --- | --- | --- | --- |"]
+    for reach, words in (("pool", "the named one of 500 reachable candidate poses"),
+                         ("ideal", "the recommended motion taken exactly")):
+        h = bench_hints(runs, seed, 0.1, 1.0, 200, reach, 500)
+        fig[f"hints_{reach}"] = h
+        md.append(f"| {words} | {h['median_hint']:.1f} | {h['median_random']:.1f} | {h['ratio']:.2f} |")
+    return fig, "\n".join(md)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,7 +14,8 @@ trial), so methods are compared on identical data and a run is reproducible.
 Sections (``--sections``, default all): table5, curves, convergence, crb, timing, ransac,
 nao (`apps.bench_paper`, `apps.bench_practice`; the trial loop and the configuration are
 `apps.bench_trials`), offset (issue 11: comanipulation with the tracker's time offset
-estimated, `apps.bench_offset`).
+estimated, `apps.bench_offset`), guidance (issue 12: the time per capture and the samples
+following the hint saves, `apps.bench_guidance`).
 The real-data section reads ../shared/data/nao (GPL data: read at run time only, never
 copied) and is skipped with a note when the folder is missing.
 """
@@ -33,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from axbycz_calib.apps import bench_guidance as Gd
 from axbycz_calib.apps import bench_offset as O
 from axbycz_calib.apps import bench_paper as P
 from axbycz_calib.apps import bench_practice as Q
@@ -71,6 +73,7 @@ _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
     "ransac": lambda cfg, cache, out: Q.section_ransac(cfg),
     "nao": lambda cfg, cache, out: Q.section_nao(cfg),
     "offset": O.section_offset,  # issue 11
+    "guidance": Gd.section_guidance,  # issue 12
 }
 
 

@@ -6,10 +6,13 @@ the other, high noise, tracker dropouts) recording what it publishes to MCAP, as
 node's ``~/calibrate`` over ROS 2, prints X, Y, Z next to the simulator's ground truth
 with their errors and 1-sigma, writes the report PNG from the node's samples, replays the
 recorded bag with ``axbycz_offline`` and shows that the replay gives the live samples and
-result. Then (issue 8; ``--no-tf`` skips it) the same story with the cell as real robots
-publish it: ``axbycz_simulate --live --tf`` sends robot_state_publisher-style trees (six
-joint transforms per arm on /tf, fixed links on /tf_static, the marker on /tf) and the node
-reads A, B, C from tf (``<stream>_source: tf``); its files go to ``<out>/tf/``. Every ROS
+result. The node's guidance (issue 12) is given the cell's reachable poses
+(``axbycz_simulate --candidate-poses``) and a target 1-sigma; after the recording the demo
+asks ``~/suggest`` which pose to go to next and ``~/list_samples`` for the samples. Then
+(issue 8; ``--no-tf`` skips it) the same story with the cell as real robots publish it:
+``axbycz_simulate --live --tf`` sends robot_state_publisher-style trees (six joint
+transforms per arm on /tf, fixed links on /tf_static, the marker on /tf) and the node reads
+A, B, C from tf (``<stream>_source: tf``); its files go to ``<out>/tf/``. Every ROS
 part is a separate process on a domain id of its own (localhost-only discovery). Exit code 0
 when the story holds, 1 when a check fails.
 """
@@ -44,8 +47,11 @@ PROG = "axbycz_calib.apps.demo"
 #: tracker, Table II "high" noise, 30 % tracker dropouts in bursts, played 4x real time.
 SIM_FLAGS = ["--configurations", "30", "--noise", "high", "--dropout", "0.3", "--dropout-burst", "0.15",
              "--seed", "2016", "--move-time", "1.5", "--settle-time", "0.5", "--dwell-time", "2.0"]
-#: Node parameters of the story (everything else: config/calibration.yaml defaults).
-NODE_PARAMS = {"min_samples": 10}
+#: Node parameters of the story (everything else: config/calibration.yaml defaults); the
+#: guidance's target (issue 12) is the bench_guidance one.
+NODE_PARAMS = {"min_samples": 10, "target_sigma_deg": 0.1, "target_sigma_mm": 1.0}
+#: issue 12: reachable pose pairs of the simulated cell the guidance picks the next one from.
+CANDIDATES = 200
 #: issue 8: the tf story's sources (frames: the defaults, which are the simulator's tree).
 TF_PARAMS = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_source": "tf"}
 
@@ -88,16 +94,22 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()  # the child processes run in `out`: every path they get is absolute
     for name in ("live.mcap", "truth.yaml", "samples.jsonl", "samples.jsonl.bak", "result.yaml", "report.png",
-                 "offline_result.yaml", "offline_samples.jsonl", "offline_tf.mcap"):
+                 "offline_result.yaml", "offline_samples.jsonl", "offline_tf.mcap", "candidate_poses.yaml"):
         (out / name).unlink(missing_ok=True)
     domain_id, _lock = claim_domain(forced=domain)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
 
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--candidate-poses",
+                        str(out / "candidate_poses.yaml"), "--candidate-count", str(CANDIDATES), "--seed", "2016",
+                        "--quiet"], capture_output=True, text=True, env=env, timeout=120)
+    if r.returncode != 0:
+        _say(f"   axbycz_simulate --candidate-poses failed (exit {r.returncode}): {r.stderr.strip()[-800:]}")
+        return 1
     params = write_params_file(out / "demo_params.yaml", dict(
         NODE_PARAMS, **(TF_PARAMS if tf else {}), samples_file=str(out / "samples.jsonl"),
-        output_file=str(out / "result.yaml")))
+        output_file=str(out / "result.yaml"), candidate_poses_file=str(out / "candidate_poses.yaml")))
     settings_values = load_params_file(params)  # the very file both the node and the replay read
 
     sim_flags = list(SIM_FLAGS)
@@ -151,6 +163,14 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
                 return 1
             summary = sim.log().strip().splitlines()[-1]
             _say("   " + summary.replace("; ", ";\n     "))
+            _say(f"   guidance (issue 12), {CANDIDATES} reachable candidate poses, target 1-sigma 0.1 deg / 1 mm:")
+            ok, msg = client.call(f"/{NODE_NAME}/list_samples", 30)
+            lines = msg.splitlines()
+            _say(f"   ~/list_samples: {len(lines)} samples; the newest: {lines[-1] if lines else 'none'}")
+            ok, msg = client.call(f"/{NODE_NAME}/suggest", 30)
+            _say(f"   ~/suggest: {msg}")
+            if not ok or not msg:
+                return 1
 
             _say("3. ros2 service call /axbycz_calibration/calibrate std_srvs/srv/Trigger")
             t = time.monotonic()
@@ -225,6 +245,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
     for name, what in (("demo_params.yaml", "the node's params file (the replay reads the same)"),
                        ("live.mcap", "the recorded streams (rosbag2 MCAP)"),
                        ("truth.yaml", "the simulator's ground truth (result schema)"),
+                       ("candidate_poses.yaml", "the cell's reachable poses the guidance picks from"),
                        ("samples.jsonl", "the node's captured samples"),
                        ("result.yaml", "the node's result"),
                        ("report.png", "residuals, histograms, relative rotation axes"),
