@@ -197,3 +197,24 @@ def test_predicted_sigmas_of_a_regular_and_a_rank_deficient_information():
     P[15, 15] = 0.0
     s = G.predicted_sigmas(P @ H @ P, 2.0)
     assert np.isinf(s[2, 1]) and np.all(np.isfinite(s[:2])) and np.isfinite(s[2, 0])
+
+
+def test_beyond_full_up_to_the_newest_sample_is_added_at_the_kept_estimate():
+    """Past FULL_UP_TO samples, every other capture adds the newest sample's information at
+    the estimate kept instead of refitting: the same sigma and residuals, to what the
+    estimate moves by one sample."""
+    from axbycz_calib.data.guidance import FULL_UP_TO
+
+    m = FULL_UP_TO + 3  # 503: 503 % (503 // 250) == 1 -> the incremental branch
+    d = paper.paper_samples(np.random.default_rng(21), m, "medium", gaussian=True)
+    s = _settings()
+    guide = Guide()
+    guide.update(Samples(d.A[: m - 1], d.B[: m - 1], d.C[: m - 1], np.arange(m - 1.0)), s)
+    kept = guide._kept
+    g = guide.update(Samples(d.A, d.B, d.C, np.arange(float(m))), s)
+    assert g.estimate[0] is kept.X  # not refitted
+    fresh = Guide().update(Samples(d.A, d.B, d.C, np.arange(float(m))), s)
+    assert fresh.estimate[0] is not kept.X
+    assert np.allclose(g.sigma, fresh.sigma, rtol=2e-3)
+    assert np.allclose(g.trans_residuals, fresh.trans_residuals, atol=1e-4)  # 0.1 mm of 2.5 mm
+    assert g.d2.shape == (m,) and g.rot_residuals.shape == (m,)

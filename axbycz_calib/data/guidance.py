@@ -206,6 +206,22 @@ def _state_words(states: dict[str, G.RotationState]) -> str:
     return "observability: " + "; ".join(bad)
 
 
+@dataclass(frozen=True)
+class _Kept:
+    """The estimate of the last update at m samples with noise `model`: X, Y, Z, the
+    information H, and each sample's residuals and chi-square statistic."""
+
+    m: int
+    model: NoiseModel
+    X: np.ndarray
+    Y: np.ndarray
+    Z: np.ndarray
+    H: np.ndarray
+    rot: np.ndarray
+    trans: np.ndarray
+    d2: np.ndarray
+
+
 class Guide:
     """Runs `update` after each capture, keeping the previous estimate as the next start;
     `poses`: the cell's candidate poses, recommended instead of the candidate motions."""
@@ -213,9 +229,7 @@ class Guide:
     def __init__(self, poses: CandidatePoses | None = None) -> None:
         self._poses = poses
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        # (m, noise model, X, Y, Z, H, rot, trans, d2) of the last estimate, for the
-        # incremental update beyond FULL_UP_TO samples
-        self._kept: tuple[Any, ...] | None = None
+        self._kept: _Kept | None = None  # the last estimate's, for the update beyond FULL_UP_TO
 
     def reset(self) -> None:
         self._previous = None
@@ -299,15 +313,15 @@ class Guide:
             return _replace(empty, motion=motion,
                             hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
         kept = self._kept
-        if (m > FULL_UP_TO and m % max(1, m // REFIT_EVERY) and kept is not None and kept[0] == m - 1
-                and kept[1] == model):
+        if (m > FULL_UP_TO and m % max(1, m // REFIT_EVERY) and kept is not None and kept.m == m - 1
+                and kept.model == model):
             # between refits: the newest sample at the estimate kept (its information added)
-            X, Y, Z, H = kept[2], kept[3], kept[4], kept[5]
+            X, Y, Z = kept.X, kept.Y, kept.Z
             a, b, c = A[-1:], B[-1:], C[-1:]
             r1, t1 = residuals(a, b, c, X, Y, Z)
-            rot, trans = np.r_[kept[6], r1], np.r_[kept[7], t1]
-            d2 = np.r_[kept[8], mahalanobis(a, b, c, X, Y, Z, model)]
-            H = H + G.information(a, b, c, X, Y, Z, model)
+            rot, trans = np.r_[kept.rot, r1], np.r_[kept.trans, t1]
+            d2 = np.r_[kept.d2, mahalanobis(a, b, c, X, Y, Z, model)]
+            H = kept.H + G.information(a, b, c, X, Y, Z, model)
         else:
             est = self._estimate(A, B, C, model, given is not None)
             if est is None:
@@ -319,7 +333,7 @@ class Guide:
             X, Y, Z, d2 = est
             rot, trans = residuals(A, B, C, X, Y, Z)
             H = G.information(A, B, C, X, Y, Z, model)
-        self._kept = (m, model, X, Y, Z, H, rot, trans, d2)
+        self._kept = _Kept(m, model, X, Y, Z, H, rot, trans, d2)
         # The variance factor of the covariance, and the chi-square scale of the outlier test
         # (as solver._check_consistency: the data's own level when the noise is unknown).
         scale, d2_scale = 1.0, 1.0
