@@ -210,3 +210,23 @@ def test_reference_can_be_a_robot():
     assert len(inner) >= len(trips) - 2  # before B's first stamp: B's nearest, within tolerance
     err = max(max(pose_err(tr.B, mB.pose(tr.stamp))) for tr in inner)
     assert err < 1e-9
+
+
+def test_vectorized_slerp_is_the_synchronizers_rule():
+    """core.lie.slerp_xyzw (the time-offset fit's) against data.sync.interpolate_pose (the
+    synchronizer's, per message): the same quaternion on the short arc, tiny angles included."""
+    from axbycz_calib.core.lie import slerp_xyzw
+    from axbycz_calib.data.sync import interpolate_pose
+
+    rng = np.random.default_rng(3)
+    q0 = rng.normal(size=(200, 4))
+    q0 /= np.linalg.norm(q0, axis=1, keepdims=True)
+    q1 = rng.normal(size=(200, 4))
+    q1[:50] = -q0[:50] + 1e-11 * rng.normal(size=(50, 4))  # antipodal: the same rotation, tiny angle
+    q1[50:60] = q0[50:60]
+    q1 /= np.linalg.norm(q1, axis=1, keepdims=True)
+    u = rng.random(200)
+    got = slerp_xyzw(q0, q1, u)
+    want = np.array([interpolate_pose(float(u[i]), [0, 0, 0, *q0[i]], [0, 0, 0, *q1[i]])[3:] for i in range(200)])
+    assert np.max(np.abs(got - want)) < 1e-14
+    assert np.max(np.abs(np.abs(np.sum(got[:60] * q0[:60], axis=1)) - 1.0)) < 1e-12  # no flip to the long arc

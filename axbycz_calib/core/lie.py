@@ -30,6 +30,7 @@ __all__ = [
     "pq_from_pose",
     "quat_xyzw_from_matrix",
     "matrix_from_quat_xyzw",
+    "slerp_xyzw",
     "project_to_so3",
 ]
 
@@ -267,6 +268,21 @@ def pq_from_pose(T: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Position (..., 3) and quaternion [x, y, z, w] (..., 4) of poses (..., 4, 4)."""
     T = np.asarray(T, dtype=float)
     return T[..., :3, 3].copy(), quat_xyzw_from_matrix(T[..., :3, :3])
+
+
+def slerp_xyzw(q0: FloatArray, q1: FloatArray, u: FloatArray) -> FloatArray:
+    """Unit quaternions (m, 4) [x, y, z, w] at fraction u (m,) from q0 to q1 (m, 4) along the
+    short arc; the vectorized twin of `data.sync.interpolate_pose`'s (scalar, per message)."""
+    q1 = np.where((np.sum(q0 * q1, axis=1) < 0.0)[:, None], -q1, q1)  # q and -q: one rotation
+    # the angle from chord lengths: accurate at any angle, unlike acos(dot) near 0
+    th = 2.0 * np.arctan2(np.linalg.norm(q1 - q0, axis=1), np.linalg.norm(q1 + q0, axis=1))
+    small = th < 1e-9
+    sth = np.where(small, 1.0, np.sin(th))
+    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * th) / sth)  # the weights' limit: error O(th^2)
+    w1 = np.where(small, u, np.sin(u * th) / sth)
+    q = w0[:, None] * q0 + w1[:, None] * q1
+    out: FloatArray = q / np.linalg.norm(q, axis=1, keepdims=True)
+    return out
 
 
 def project_to_so3(M: FloatArray) -> FloatArray:

@@ -36,7 +36,7 @@ import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, DegenerateDataError, InputError
 from axbycz_calib.core.fit import fit
-from axbycz_calib.core.lie import invert, log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle
+from axbycz_calib.core.lie import invert, log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle, slerp_xyzw
 from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import (
     DEFAULT_NOISE,
@@ -145,17 +145,9 @@ def _interp(win: Windows, e: FloatArray) -> tuple[FloatArray, FloatArray]:
     u = np.where(win.ok, (e - np.nan_to_num(t0)) / span, 0.0)
     p0, p1 = np.nan_to_num(win.P[rows, j - 1]), np.nan_to_num(win.P[rows, j])
     pos = p0[:, :3] + u[:, None] * (p1[:, :3] - p0[:, :3])
-    q0, q1 = p0[:, 3:], p1[:, 3:]
-    q0 = np.where(win.ok[:, None], q0, [0.0, 0.0, 0.0, 1.0])
-    q1 = np.where(win.ok[:, None], q1, [0.0, 0.0, 0.0, 1.0])
-    q1 = np.where((np.sum(q0 * q1, axis=1) < 0.0)[:, None], -q1, q1)  # the short arc
-    th = 2.0 * np.arctan2(np.linalg.norm(q1 - q0, axis=1), np.linalg.norm(q1 + q0, axis=1))
-    small = th < 1e-9
-    sth = np.where(small, 1.0, np.sin(th))
-    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * th) / sth)
-    w1 = np.where(small, u, np.sin(u * th) / sth)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return pose_from_pq(pos, q / np.linalg.norm(q, axis=1, keepdims=True)), u
+    q0 = np.where(win.ok[:, None], p0[:, 3:], [0.0, 0.0, 0.0, 1.0])
+    q1 = np.where(win.ok[:, None], p1[:, 3:], [0.0, 0.0, 0.0, 1.0])
+    return pose_from_pq(pos, slerp_xyzw(q0, q1, u)), u
 
 
 def _scatter(win: Windows) -> tuple[FloatArray, FloatArray]:
