@@ -73,7 +73,7 @@ def tf_run(tmp_path_factory, client):
     tmp = tmp_path_factory.mktemp("tf_live")
     ns = "t_tf"
     env = _env()
-    params = dict(H.FAST_CAPTURE, settle_time=0.5, min_samples=8, **TF_ALL,
+    params = dict(H.FAST_CAPTURE, settle_time=0.5, min_samples=8, **TF_ALL, qos_depth=5000,
                   samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"))
     node = H.start_node(tmp, params, env, namespace=ns)
     out = {"tmp": tmp}
@@ -263,8 +263,10 @@ def test_live_transform_stamped_and_pose_with_covariance_equal_the_replay(tmp_pa
     bag = tmp_path / "types.mcap"
     T._write_other_types(bag)
     env = _env()
+    # qos_depth: room for every message of the 8x playback on a loaded machine (with the
+    # default 100 a slow moment of the node dropped one, and its samples then differed)
     params = {"samples_file": str(tmp_path / "live_samples.jsonl"), "output_file": str(tmp_path / "live.yaml"),
-              "min_samples": 8}
+              "min_samples": 8, "qos_depth": 5000}
     node = H.start_node(tmp_path, params, env, namespace="t_types_live")
     try:
         client.wait_for_service("/t_types_live/axbycz_calibration/calibrate", proc=node)
