@@ -131,8 +131,8 @@ def test_the_recommended_pose_is_the_best_unvisited_one_and_before_an_estimate_t
     H = G.information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise_model(s))
     free = np.flatnonzero(~G.visited(pool.A, pool.C, A, C, VISIT_ROT, VISIT_TRANS))
     assert 3 not in free and 9 not in free and free.size == 58
-    Hc = G.pose_information(pool.A[free], pool.C[free], X, Y, Z, noise_model(s))
-    score, _, _ = G.rank_candidates(H, Hc, 1.0, (math.radians(0.01), 1e-4))
+    Jc = G.pose_jacobians(pool.A[free], pool.C[free], X, Y, Z, noise_model(s))
+    score, _, _ = G.rank_candidates(H, Jc, 1.0, (math.radians(0.01), 1e-4))
     assert g.pose == int(free[np.argmin(score)])
     assert np.min(score) < 0.9 * np.median(score)  # the choice matters
 

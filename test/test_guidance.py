@@ -199,6 +199,24 @@ def test_predicted_sigmas_of_a_regular_and_a_rank_deficient_information():
     assert np.isinf(s[2, 1]) and np.all(np.isfinite(s[:2])) and np.isfinite(s[2, 0])
 
 
+def test_sigmas_with_a_candidate_are_the_inverse_of_the_summed_information():
+    """`sigmas_with` (the rank-6 update of H's inverse) against predicted_sigmas of H + J^T J,
+    for a regular H and, through its fallback, for one that misses a direction."""
+    d = paper.paper_samples(np.random.default_rng(9), 30, "medium", gaussian=True)
+    model = noise_model(_settings())
+    H = G.information(d.A[:20], d.B[:20], d.C[:20], X, Y, Z, model)
+    J = G.whitened_jacobians(d.A[20:], d.B[20:], d.C[20:], X, Y, Z, model)
+    want = G.predicted_sigmas(H[None] + np.einsum("kai,kaj->kij", J, J), 2.0)
+    got = G.sigmas_with(H, J, 2.0)
+    assert got.shape == (10, 3, 2) and np.max(np.abs(got / want - 1.0)) < 1e-10
+    assert np.all(got < G.predicted_sigmas(H, 2.0)[None])  # every sample adds information
+    P = np.eye(18)
+    P[15, 15] = 0.0  # Z's translation along one axis unseen by H, seen by each candidate
+    Hd = P @ H @ P
+    want = G.predicted_sigmas(Hd[None] + np.einsum("kai,kaj->kij", J, J), 2.0)
+    assert np.array_equal(G.sigmas_with(Hd, J, 2.0), want) and np.all(np.isfinite(want))
+
+
 def test_beyond_full_up_to_the_newest_sample_is_added_at_the_kept_estimate():
     """Past FULL_UP_TO samples, every other capture adds the newest sample's information at
     the estimate kept instead of refitting: the same sigma and residuals, to what the

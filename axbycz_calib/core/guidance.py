@@ -11,8 +11,9 @@ Owns the math of issue 12 on a growing sample set, given an estimate (X, Y, Z):
   (`Motion`, `candidate_motions`); the B they would give is predicted by eq. (1) at the
   estimate (`residuals.b_from`);
 * `rank_candidates`: the candidate that most lowers the largest predicted sigma relative
-  to its target (the current sigma where there is no target);
-* the same for a pool of poses the cell is known to reach (`pose_information`), the pool
+  to its target (the current sigma where there is no target), each candidate's sigma by a
+  rank-6 update of the current inverse (`sigmas_with`);
+* the same for a pool of poses the cell is known to reach (`pose_jacobians`), the pool
   poses samples were already taken at (`visited`), and before an estimate exists the pool
   pose whose rotations are farthest from every sample's (`farthest_rotation`);
 * before an estimate exists, the rotation state of each robot (Lemmas 1-4 through
@@ -42,13 +43,14 @@ __all__ = [
     "Motion",
     "candidate_motions",
     "moved",
-    "sample_information",
+    "whitened_jacobians",
     "information",
-    "candidate_information",
-    "pose_information",
+    "candidate_jacobians",
+    "pose_jacobians",
     "visited",
     "farthest_rotation",
     "predicted_sigmas",
+    "sigmas_with",
     "rank_candidates",
     "RotationState",
     "rotation_state",
@@ -157,14 +159,14 @@ def moved(A_last: FloatArray, C_last: FloatArray, motions: tuple[Motion, ...]) -
     return A, C
 
 
-def sample_information(
+def whitened_jacobians(
     A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
 ) -> FloatArray:
-    """Per-sample Fisher information J_i^T S_i^-1 J_i (m, 18, 18) at (X, Y, Z) (the terms
-    of `residuals.fisher_covariance`, rotation rows at r_i = 0)."""
-    Jw = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z))
-    info: FloatArray = np.einsum("mki,mkj->mij", Jw, Jw)
-    return info
+    """Per-sample whitened Jacobian W_i J_i (m, 6, 18) at (X, Y, Z), W_i^T W_i = S_i^-1: its
+    information J_i^T S_i^-1 J_i is a term of `residuals.fisher_covariance` (rotation rows
+    at r_i = 0)."""
+    Jw: FloatArray = whitener(A, B, C, X, Y, Z, noise).apply(jacobian(A, B, C, X, Y, Z))
+    return Jw
 
 
 def information(
@@ -177,20 +179,20 @@ def information(
     return H
 
 
-def candidate_information(
+def candidate_jacobians(
     A_last: FloatArray, C_last: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray,
     noise: NoiseModel, motions: tuple[Motion, ...],
 ) -> FloatArray:
-    """The information (k, 18, 18) each candidate motion's sample would add."""
-    return pose_information(*moved(A_last, C_last, motions), X, Y, Z, noise)
+    """The whitened Jacobian (k, 6, 18) of each candidate motion's sample."""
+    return pose_jacobians(*moved(A_last, C_last, motions), X, Y, Z, noise)
 
 
-def pose_information(
+def pose_jacobians(
     A: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
 ) -> FloatArray:
-    """The information (k, 18, 18) a sample at poses A, C (k, 4, 4) would add, its B
-    predicted by eq. (1) at the estimate."""
-    return sample_information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise)
+    """The whitened Jacobian (k, 6, 18) of a sample at poses A, C (k, 4, 4), its B predicted
+    by eq. (1) at the estimate."""
+    return whitened_jacobians(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise)
 
 
 def _cosines(R: FloatArray, S: FloatArray) -> FloatArray:
@@ -251,17 +253,38 @@ def predicted_sigmas(H: FloatArray, scale: float = 1.0) -> FloatArray:
     return out
 
 
+def sigmas_with(H: FloatArray, J: FloatArray, scale: float = 1.0) -> FloatArray:
+    """`predicted_sigmas` of H (18, 18) plus each candidate's information J_k^T J_k, J (k, 6,
+    18) whitened: (k, 3, 2). Where H is well conditioned, from its inverse P by the
+    rank-6 update (Woodbury) diag((H + J^T J)^-1) = diag(P) - diag(U^T (I + U J^T)^-1 U),
+    U = J P: a 6x6 solve per candidate instead of an 18x18 inverse; else directly."""
+    with np.errstate(all="ignore"):
+        try:
+            P = np.linalg.inv(H)
+        except np.linalg.LinAlgError:
+            P = np.full_like(H, np.nan)
+        d = np.diag(P) * scale
+    if not (np.all(np.isfinite(d)) and np.all(d > 0) and np.all(d < 1e-6 * _UNDETERMINED**2)):
+        return predicted_sigmas(H[None] + np.einsum("kai,kaj->kij", J, J), scale)
+    U = J @ P
+    V = np.linalg.solve(U @ np.swapaxes(J, 1, 2) + np.eye(J.shape[1]), U)
+    var = np.maximum(np.diag(P)[None, :] - np.sum(U * V, axis=1), 0.0) * scale
+    out: FloatArray = np.sqrt(var.reshape(-1, 3, 2, 3).sum(axis=-1))
+    return out
+
+
 def rank_candidates(
-    H: FloatArray, H_candidates: FloatArray, scale: float, targets: tuple[float, float]
+    H: FloatArray, J_candidates: FloatArray, scale: float, targets: tuple[float, float]
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(score (k,), sigma now (3, 2), sigma with each candidate (k, 3, 2)).
+    """(score (k,), sigma now (3, 2), sigma with each candidate (k, 3, 2)), the candidates'
+    whitened Jacobians `J_candidates` (k, 6, 18).
 
     The score of a candidate is its largest predicted sigma relative to the target of its
     kind (`targets` = (rad, m); 0 = no target: relative to the current sigma, 1 where that
     is not determined); the best candidate has the lowest score.
     """
     now = predicted_sigmas(H, scale)
-    new = predicted_sigmas(H[None] + H_candidates, scale)
+    new = sigmas_with(H, J_candidates, scale)
     tgt = np.array(targets, dtype=float)[None, :]
     ref = np.where(tgt > 0, tgt, np.where(np.isfinite(now), now, 1.0))
     ref = np.where(ref > 0, ref, 1e-300)

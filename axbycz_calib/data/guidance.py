@@ -346,10 +346,10 @@ class Guide:
         outliers = d2 > d2_scale * _Q_OUT
         motions = G.candidate_motions()
         if free is not None and poses is not None:
-            Hc = G.pose_information(poses.A[free], poses.C[free], X, Y, Z, model)
+            Jc = G.pose_jacobians(poses.A[free], poses.C[free], X, Y, Z, model)
         else:
-            Hc = G.candidate_information(A[-1], C[-1], X, Y, Z, model, motions)
-        score, now, new = G.rank_candidates(H, Hc, scale, targets)
+            Jc = G.candidate_jacobians(A[-1], C[-1], X, Y, Z, model, motions)
+        score, now, new = G.rank_candidates(H, Jc, scale, targets)
         tgt = np.array(targets)[None, :]
         has_target = tgt > 0
         enough = bool(np.any(has_target)) and bool(np.all(np.where(has_target, now <= tgt, True)))
