@@ -67,6 +67,10 @@ GOOD = "[0, 0, 1, 0, 0, 0, 1]"
      "candidate_poses[0].sensor_robot must be [x, y, z, qx, qy, qz, qw]"),
     (f"candidate_poses:\n  - {{sensor_robot: [0, 0, 1, 0, 0, 0, 2], marker_robot: {GOOD}}}\n",
      "candidate_poses[0].sensor_robot: the quaternion [qx, qy, qz, qw] has norm 2, not 1"),
+    (f"candidate_poses:\n  - {{name: a, sensor_robot: {GOOD}, marker_robot: {GOOD}}}\n"
+     f"  - {{name: b, sensor_robot: {GOOD}, marker_robot: {GOOD}}}\n"
+     f"  - {{name: a, sensor_robot: {GOOD}, marker_robot: {GOOD}}}\n",
+     "candidate_poses[2] has the name 'a' of candidate_poses[0]"),
 ])
 def test_bad_files_are_refused_in_one_line_naming_the_entry(tmp_path, body, words):
     path = tmp_path / "poses.yaml"

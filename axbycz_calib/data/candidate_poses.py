@@ -26,6 +26,7 @@ import yaml
 
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.lie import pose_from_pq, pq_from_pose
+from axbycz_calib.data.params import Settings
 from axbycz_calib.data.yaml_file import read_yaml, write_text_atomic
 
 __all__ = ["CandidatePoses", "candidate_poses_of", "read_candidate_poses", "write_candidate_poses", "KEY", "ROBOT_KEYS"]
@@ -75,11 +76,15 @@ def read_candidate_poses(path: str | os.PathLike[str]) -> CandidatePoses:
             raise CalibrationError(f"{path}: {KEY}[{i}] must have '{ROBOT_KEYS[0]}' and '{ROBOT_KEYS[1]}', got {e!r}")
         A.append(_pose(path, i, ROBOT_KEYS[0], e[ROBOT_KEYS[0]]))
         C.append(_pose(path, i, ROBOT_KEYS[1], e[ROBOT_KEYS[1]]))
-        names.append(str(e.get("name", f"#{i}")))
+        name = str(e.get("name", f"#{i}"))
+        if name in names:
+            raise CalibrationError(f"{path}: {KEY}[{i}] has the name '{name}' of {KEY}[{names.index(name)}]: "
+                                   "the hint names a pose, so each name must be its own")
+        names.append(name)
     return CandidatePoses(np.array(A), np.array(C), tuple(names))
 
 
-def candidate_poses_of(settings: Any) -> CandidatePoses | None:
+def candidate_poses_of(settings: Settings) -> CandidatePoses | None:
     """The poses of `settings.candidate_poses_file`, None when it is ''."""
     path = settings.candidate_poses_file
     return read_candidate_poses(path) if path else None
