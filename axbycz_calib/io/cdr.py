@@ -315,6 +315,8 @@ def tf_transforms_from_cdr(raw: bytes | memoryview) -> list[tuple] | None:
     pos = 4  # body offset
     size = len(raw)
     data = bytes(raw)
+    # The two strings of each transform are read inline, not through `_string`: its two
+    # calls per transform made this loop 41 % slower (1.18 -> 1.66 us a transform).
     for _ in range(count):
         pos += (-pos) % 4
         if 4 + pos + 12 > size:
