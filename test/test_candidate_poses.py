@@ -22,7 +22,6 @@ from axbycz_calib.data.guidance import ENOUGH, VISIT_ROT, VISIT_TRANS, Guide
 from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 from axbycz_calib.sim import paper
-from axbycz_calib.sim.puma import puma560_fk
 
 X, Y, Z = paper.TRUTH_TABLE_I
 NOISE = {"noise_rot_a_deg": 0.05, "noise_trans_a_mm": 0.3, "noise_rot_b_deg": 0.1, "noise_trans_b_mm": 0.5,
@@ -30,8 +29,7 @@ NOISE = {"noise_rot_a_deg": 0.05, "noise_trans_a_mm": 0.3, "noise_rot_b_deg": 0.
 
 
 def _pool(n: int, seed: int) -> CandidatePoses:
-    qa, qc = paper.sample_joint_pairs(np.random.default_rng(seed), n)
-    return CandidatePoses(puma560_fk(qa), puma560_fk(qc), tuple(f"p{i}" for i in range(n)))
+    return BG._pool(np.random.default_rng(seed), n)[2]  # the benchmark's: random reachable PUMA pairs
 
 
 def _samples(A, C):

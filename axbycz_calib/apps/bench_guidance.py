@@ -77,7 +77,7 @@ def _settings(level: str | None, target_deg: float = 0.0, target_mm: float = 0.0
 def _pool(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, CandidatePoses]:
     """n random reachable PUMA pairs in view: joints (n, 6) twice and the candidate poses."""
     qa, qc = paper.sample_joint_pairs(rng, n)
-    return qa, qc, CandidatePoses(puma560_fk(qa), puma560_fk(qc), tuple(f"#{i}" for i in range(n)))
+    return qa, qc, CandidatePoses(puma560_fk(qa), puma560_fk(qc), tuple(f"p{i}" for i in range(n)))
 
 
 def bench_timing(ms: Sequence[int], seed: int, pool: int = 0) -> list[dict[str, float]]:

@@ -87,7 +87,8 @@ class Guidance:
     "a posteriori" or "default". ``motion`` is the recommended `core.guidance.Motion`, or
     ``pose`` the index of the recommended candidate pose and ``target`` its (A, C) (None
     when enough or nothing to say), ``hint`` the sentence; ``enough`` when every sigma is
-    below its target; ``seconds`` the time this took."""
+    below its target; ``seconds`` the time this took; ``predicted`` (k, 3, 2) the sigma with
+    each candidate ranked (the motions, or the unvisited candidate poses)."""
 
     n: int
     stamp: float | None
