@@ -206,7 +206,7 @@ class Pipeline:
     def _on_sync_clear(self) -> None:
         # A time jump emptied the windows: the waiting samples are kept without theirs
         # (static for the offset estimate) rather than lost.
-        while getattr(self, "_waiting", None):
+        while self._waiting:  # set before the synchronizer that calls this exists
             self._keep(self._waiting.popleft()._replace(tracker=None, offset=self._offset))
         self._policy.reset_motion()
 
