@@ -24,7 +24,10 @@ from rclpy.utilities import remove_ros_args
 from axbycz_calib.core.errors import UsageError
 from axbycz_calib.ros.signals import StopSignals
 
-__all__ = ["ClosableNode", "run"]
+__all__ = ["ClosableNode", "run", "SPIN_SLICE"]
+
+#: The executor waits at most this long (s) before it looks at the stop flag again.
+SPIN_SLICE = 0.5
 
 
 class ClosableNode(Protocol):
@@ -71,8 +74,12 @@ def _spin(node: Any, options: argparse.Namespace, stop: StopSignals) -> None:
         # Even creating the executor fails once a signal shut the context down.
         executor = _Multi(num_threads=options.threads) if multi else _Single()
         executor.add_node(node)
-        if not stop.requested:
-            executor.spin()
+        # In slices, not executor.spin(): after a SIGINT, axbycz_publish was seen still waiting
+        # in rcl_wait 10 s later (a faulthandler dump; test_publish, about 1 run in 6 on
+        # this machine), the wait set never woken; between slices the stop flag and the
+        # context are read again, so a lost wake-up costs at most SPIN_SLICE.
+        while not stop.requested and executor.context.ok():
+            executor.spin_once(timeout_sec=SPIN_SLICE)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
