@@ -76,3 +76,53 @@ def test_spread_subset_prefers_spread():
     assert (idx >= 150).sum() >= 30  # most picks come from where A moves (the first 50 would hold none)
     # and the check still works on such data
     assert "the tracker pose B" in check(A, invert(B), C)
+
+
+# --- real data: the NAO trials (GPL-3.0: read from the shared folder, never copied) ---------
+
+
+def _nao():
+    from axbycz_calib.apps.bench_practice import load_nao
+    from axbycz_calib.apps.bench_trials import NAO_DIR
+
+    data = load_nao(NAO_DIR)
+    if data is None:
+        pytest.skip(f"the NAO real data are not at {NAO_DIR} (set AXBYCZ_NAO_DIR)")
+    return data
+
+
+#: The subset seeds whose 50 NAO samples the two-step quick fit leaves 40 deg off as given.
+NAO_SEEDS = (0, 4, 14, 30, 42)
+
+
+def test_nao_real_data_replayed_as_a_samples_file_gives_no_false_warning(tmp_path):
+    """The 298 NAO triplets as a samples file through axbycz_offline: the calibration fits at
+    0.9 deg / 7 mm as given, and nothing "looks inverted" (it said "A, B, C look inverted"
+    with seed 4: two refinement steps from the hybrid start left the data as given at
+    40 deg, five reach 0.8 deg)."""
+    import sys
+    from pathlib import Path
+
+    from axbycz_calib.data.store import Samples, write_samples_file
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_offline import run_cli
+
+    A, B, C = _nao()
+    path = tmp_path / "nao.jsonl"
+    write_samples_file(path, Samples(A, B, C, np.arange(len(A), dtype=float)))
+    rc, out, err = run_cli(path, "--set", "seed=4")
+    assert rc == 0, err
+    assert "Read 298 samples" in out
+    assert "inverted" not in out + err, out + err
+
+
+def test_nao_subsets_no_false_verdict():
+    """Every subset seed that made the two-step fit of the real data as given fail: no
+    verdict now. (The check keeps its power on truly inverted data: the confirming fits
+    run in `test_every_inversion_is_named` too, on all 7 inversions at high noise. The NAO
+    trials themselves cannot name an inversion by 10x: in each, one robot is held still,
+    and the head A turns 11 deg at most.)"""
+    A, B, C = _nao()
+    for seed in NAO_SEEDS:
+        assert check(A, B, C, seed=seed) is None, seed

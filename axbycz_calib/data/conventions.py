@@ -6,6 +6,12 @@ well-spread subset (<= 50 samples) of the data as given and of the 7 combination
 A, B and/or C inverted; when one combination's residuals are more than `ratio` times
 smaller than those of the data as given, say so in a plain sentence. Cheap: eight
 `fit.quick_fit` fits (closed form and two rotation refinement steps) on 50 samples.
+
+Two steps are not always enough: from a poor closed-form start (real data where one robot
+is held still in part of the recording, as in the NAO trials) the data as given may still
+be 40 deg off after two steps and fit at 0.8 deg after five. So a verdict is confirmed
+before it is said: the data as given and the winning combination are both refined to
+convergence (`CONFIRM_ITERATIONS`), and only a ratio that holds then is reported.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ _WORDS = {
 #: Residual scales that make rotation and translation comparable in one score.
 _ROT_SCALE = math.radians(1.0)
 _TRANS_SCALE = 1e-3
+#: Rotation refinement steps of the confirming fits (they stop earlier once converged).
+CONFIRM_ITERATIONS = 100
 
 
 #: fit(A, B, C) -> (X, Y, Z), and residuals(A, B, C, X, Y, Z) -> (rotation rad, translation m).
@@ -70,12 +78,18 @@ def fit_scores(
 
     A combination whose fit fails scores (inf, inf).
     """
-    fit = fit or quick_fit
-    residuals = residuals or default_residuals
+    flags = (False, True)
+    return _scores(A, B, C, list(itertools.product(flags, flags, flags)), fit or quick_fit,
+                   residuals or default_residuals)
+
+
+def _scores(
+    A: FloatArray, B: FloatArray, C: FloatArray, combos: list[tuple[bool, bool, bool]], fit: FitFn,
+    residuals: ResidualFn,
+) -> dict[tuple[bool, bool, bool], tuple[float, float]]:
     inv = {"A": invert(A), "B": invert(B), "C": invert(C)}
     out: dict[tuple[bool, bool, bool], tuple[float, float]] = {}
-    flags = (False, True)
-    for combo in itertools.product(flags, flags, flags):
+    for combo in combos:
         a = inv["A"] if combo[0] else A
         b = inv["B"] if combo[1] else B
         c = inv["C"] if combo[2] else C
@@ -91,6 +105,10 @@ def fit_scores(
             rr = rt = math.inf
         out[combo] = (rr, rt)
     return out
+
+
+def _converged_fit(A: FloatArray, B: FloatArray, C: FloatArray) -> Poses:
+    return quick_fit(A, B, C, iterations=CONFIRM_ITERATIONS)
 
 
 def _score(rms: tuple[float, float]) -> float:
@@ -118,6 +136,13 @@ def check(
     s_given, s_best = _score(given), _score(scores[best])
     if not math.isfinite(s_best) or not (s_best * ratio < s_given):
         return None
+    if fit is None:  # confirm with both fits refined to convergence (see the module docstring)
+        scores.update(_scores(A[idx], B[idx], C[idx], [(False, False, False), best], _converged_fit,
+                              residuals or default_residuals))
+        given = scores[(False, False, False)]
+        s_given, s_best = _score(given), _score(scores[best])
+        if not math.isfinite(s_best) or not (s_best * ratio < s_given):
+            return None
     streams = [n for n, flag in zip("ABC", best) if flag]
     names = [_WORDS[n][0] for n in streams]
     expected = [_WORDS[n][1] for n in streams]
