@@ -159,7 +159,7 @@ def test_refusals_one_line_and_counter(case):
         reason = "two_parents"
         ok = buf.add("a", "b", 1.1, one, static=True, topic="/tf_static")
         want = "'a' -> 'b' is on both /tf and /tf_static: the /tf_static one is ignored"
-    assert ok is False
+    assert ok is None  # refused (a taken transform gives its child frame)
     assert buf.refused[reason] == 1
     assert sum(buf.refused.values()) == 1
     if want is None:
@@ -259,3 +259,91 @@ def test_reset_keeps_the_static_tree_and_tolerances_follow_the_settings():
     assert pipe.counters()["tf.poses.A"] == 1  # the static edges are still there (counters zeroed)
     pipe.update_settings(s.replace(max_interpolation_gap=0.2, sync_tolerance=0.02))
     assert (pipe.tf.buffer.max_gap, pipe.tf.buffer.tol) == (0.2, 0.02)
+
+
+def test_leading_slash_stripped_once_at_the_input_and_counted():
+    """A ROS 1 tree ('/base' -> '/link', ...): the chain named without '/' gets its poses,
+    the '/' is stripped with one warning and counted per transform (it got none: stamps
+    were kept under '/link', streams looked up under 'link')."""
+    lines, log = _lines()
+    got = []
+    tfs = TfStreams({"A": ("base", "tool")}, lambda k, p: got.append(p), log=log)
+    rng = np.random.default_rng(6)
+    tfs.add([(0.0, "/link", "/tool", *_pose7(_random_T(rng)))], static=True)
+    for i in range(5):
+        tfs.add([(1.0 + 0.01 * i, "/base", "/link", *_pose7(_random_T(rng)))])
+    assert [p.stamp for p in got] == [1.0, 1.01, 1.02, 1.03, 1.04]
+    assert all(p.frame_id == "base" for p in got)
+    c = tfs.counters()
+    assert c["tf.stripped_slash"] == 6 and c["tf.poses.A"] == 5
+    said = [t for lv, t in lines if "leading '/'" in t]
+    assert len(said) == 1 and "'/link' -> '/tool'" in said[0] and "stripped, as tf2 does" in said[0]
+    assert tfs.buffer.frames() == ["base", "link", "tool"]
+
+
+def test_several_transforms_of_one_edge_in_one_message_all_become_poses():
+    """A tag detector publishing its marker in batches: 296 messages of 2 transforms each
+    (two stamps of one edge) give 592 poses, none lost."""
+    got = []
+    tfs = TfStreams({"B": ("camera", "tag")}, lambda k, p: got.append(p))
+    rng = np.random.default_rng(7)
+    poses = [_pose7(_random_T(rng)) for _ in range(592)]
+    for i in range(296):
+        tfs.add([(1.0 + 0.02 * i, "camera", "tag", *poses[2 * i]),
+                 (1.01 + 0.02 * i, "camera", "tag", *poses[2 * i + 1])])
+    c = tfs.counters()
+    assert c["tf.transforms"] == 592 and c["tf.taken"] == 592
+    assert c["tf.poses.B"] == len(got) == 592  # the last WAIT s too: each stamp is its edge's own
+    assert [(*p.position, *p.quaternion) for p in got] == poses
+
+
+def test_a_chain_resolving_on_a_stamp_held_for_it_emits_that_pose_once():
+    """robot_state_publisher stamps every joint alike: stream A's chain is not complete when
+    its first stamp (1.0) comes with stream C's joint (held for A); the message completing
+    A's chain brings 1.0 again. One pose at 1.0, not two (the second was a spurious
+    'duplicate' drop in the synchronizer)."""
+    got = []
+    tfs = TfStreams({"A": ("abase", "atool"), "C": ("cbase", "ctool")}, lambda k, p: got.append((k, p.stamp)))
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    tfs.add([(1.0, "cbase", "ctool", *one), (1.0, "abase", "alink", *one)])  # A: 'atool' unknown, 1.0 held
+    tfs.add([(1.0, "alink", "atool", *one)])  # A's chain resolves, with 1.0 again
+    for t in (1.01, 1.02):
+        tfs.add([(t, "cbase", "ctool", *one), (t, "abase", "alink", *one), (t, "alink", "atool", *one)])
+    a = [t for k, t in got if k == "A"]
+    assert a == [1.0, 1.01, 1.02]
+    assert tfs.counters()["tf.poses.A"] == 3
+
+
+def test_a_static_edge_republished_with_a_new_value_is_said_and_splits_the_poses():
+    """/tf_static republished mid-recording: one warning naming the edge, both values and
+    the time; the poses after it carry the new value, and `split` keeps the samples that
+    used the new value only, saying which used which."""
+    from axbycz_calib.data.store import Samples
+
+    lines, log = _lines()
+    got = []
+    tfs = TfStreams({"A": ("base", "tool")}, lambda k, p: got.append(p), log=log)
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    v1 = (0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    v2 = (0.1, 0.158, 0.0, 0.0, 0.0, math.sin(math.radians(4.7) / 2), math.cos(math.radians(4.7) / 2))
+    tfs.add([(0.0, "link", "tool", *v1)], static=True)
+    for i in range(10):
+        tfs.add([(1.0 + 0.1 * i, "base", "link", *one)])
+    tfs.add([(0.0, "link", "tool", *v1)], static=True)  # the same value again: nothing to say
+    tfs.add([(0.5, "link", "tool", *v2)], static=True)
+    for i in range(10, 20):
+        tfs.add([(1.0 + 0.1 * i, "base", "link", *one)])
+    said = [t for lv, t in lines if "republished" in t]
+    assert len(said) == 1, lines
+    assert said[0].startswith("/tf_static 'link' -> 'tool' republished with a new value at t = 1.900 s "
+                              "(its stamp 0.500 s): was [100.0, 0.0, 0.0] mm")
+    assert "now [100.0, 158.0, 0.0] mm" in said[0] and "(4.7 deg and 158 mm apart)" in said[0]
+    assert [p.position[1] for p in got] == [0.0] * 10 + [0.158] * 10
+    assert tfs.counters()["tf.static_changes"] == 1
+    stamps = np.round(1.05 + 0.1 * np.arange(19), 6)  # samples between the poses
+    smp = Samples(*(np.broadcast_to(np.eye(4), (19, 4, 4)).copy() for _ in range(3)), stamps)
+    kept, line = tfs.split(smp)
+    assert kept.stamps.tolist() == stamps[10:].tolist()
+    assert line.endswith("stream A's poses from t = 2.000 s on use the new value; 10 of the 19 samples (from "
+                         "sample 0, t = 1.050 s) are before it (the old value) and are left out: solving with "
+                         "the 9 after it")

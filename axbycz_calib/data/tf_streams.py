@@ -29,9 +29,12 @@ import threading
 from bisect import insort
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
+import numpy as np
+
 from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.store import Samples
 from axbycz_calib.data.sync import WAIT
-from axbycz_calib.data.tfbuffer import REASONS, TfBuffer, TfChain, TfLookupError
+from axbycz_calib.data.tfbuffer import REASONS, StaticChange, TfBuffer, TfChain, TfLookupError
 
 __all__ = ["TfStreams", "Transform", "MAX_WAITING"]
 
@@ -74,31 +77,40 @@ class TfStreams:
         self.refused = dict.fromkeys(self.chains, 0)
         self.transforms = 0  # transforms received (taken or refused)
         self.messages = 0  # /tf and /tf_static messages received
+        self._changes_seen = 0  # of the buffer's static_changes
+        self._new_value: dict[str, StaticChange] = {}  # stream -> change its next pose starts
+        #: (stream, stamp of its first pose with the new value, the change), in order
+        self.splits: list[tuple[str, float, StaticChange]] = []
 
     # --- intake ---------------------------------------------------------------------
     def add(self, transforms: Sequence[Transform], static: bool = False) -> None:
-        """Take the transforms of one /tf (or /tf_static) message."""
+        """Take the transforms of one /tf (or /tf_static) message: every one of them, also
+        several of one edge at several stamps (a batch)."""
         topic = "/tf_static" if static else "/tf"
         with self._lock:
             buf = self.buffer
             add = buf.add
             self.transforms += len(transforms)
             self.messages += 1
-            stamps: dict[str, float] = {}  # child -> stamp taken, in this message
+            stamps: list[tuple[str, float]] = []  # (child as stored, stamp) taken, in this message
             for stamp, parent, child, x, y, z, qx, qy, qz, qw in transforms:
-                if add(parent, child, stamp, (x, y, z, qx, qy, qz, qw), static, topic) and not static:
-                    stamps[child] = stamp
+                got = add(parent, child, stamp, (x, y, z, qx, qy, qz, qw), static, topic)
+                if got is not None and not static:
+                    stamps.append((got, stamp))
             if static:
+                if len(buf.static_changes) > self._changes_seen:
+                    self._static_changed()
                 if transforms and self._version != buf.version:
                     self._reindex()
                 return
             if not stamps:
                 return
-            if self._version != buf.version:
-                self._reindex()
+            # Chains that resolve now decide their held stamps below, with this message's
+            # (deciding them first would emit a stamp this message brings again).
+            ready = self._reindex(emit=False) if self._version != buf.version else []
             by_child = self._by_child
-            touched: set[str] = set()
-            for child, t in stamps.items():
+            touched: set[str] = set(ready)
+            for child, t in stamps:
                 for key in by_child.get(child, ()):
                     touched.add(key)
                     waiting = self._waiting[key]
@@ -111,15 +123,15 @@ class TfStreams:
             for key in touched:
                 self._emit(key, self._resolved[key], self._waiting[key])  # type: ignore[arg-type]
 
-    def _hold(self, stamps: dict[str, float]) -> None:
+    def _hold(self, stamps: list[tuple[str, float]]) -> None:
         """A stream whose chain cannot be looked up yet keeps every new stamp for WAIT s
         (the tree may still be completing: live, /tf_static can arrive after the first /tf);
         older ones are refused for good, counted by the chain's problem."""
-        newest = max(stamps.values())
+        newest = max(t for _, t in stamps)
         buf = self.buffer
         for key in self._unresolved:
             waiting = self._waiting[key]
-            for t in stamps.values():
+            for _, t in stamps:
                 if not waiting or t > waiting[-1]:
                     waiting.append(t)
                 elif t not in waiting:
@@ -134,10 +146,23 @@ class TfStreams:
                 buf.refused[reason] += n
             self._persisting(key, newest, line)
 
-    def _reindex(self) -> None:
+    def _static_changed(self) -> None:
+        """Static edges republished with new values: each stream whose chain holds one has
+        its next pose mark where the new value starts (`split`)."""
+        changes = self.buffer.static_changes[self._changes_seen :]
+        self._changes_seen += len(changes)
+        for key, chain in self._resolved.items():
+            if chain is None:
+                continue
+            for ch in changes:
+                if any(c == ch.child and st for c, _, st in chain.edges):
+                    self._new_value[key] = ch
+
+    def _reindex(self, emit: bool = True) -> list[str]:
         """Resolve every chain again (the tree changed) and map each dynamic edge to the
         streams it moves. A chain that resolves now keeps, of the stamps it held, those of its
-        own dynamic edges, and decides them."""
+        own dynamic edges, and decides them (`emit`; else returns those streams, for the
+        caller to decide)."""
         was = set(self._unresolved)
         self._by_child = {}
         self._unresolved = []
@@ -159,8 +184,9 @@ class TfStreams:
                 mine.update(ts)
             waiting = self._waiting[key]
             waiting[:] = [t for t in waiting if t in mine]
-            if waiting:
+            if waiting and emit:
                 self._emit(key, chain, waiting)
+        return [key for key, _ in ready]
 
     def _persisting(self, key: str, stamp: float, line: str) -> None:
         """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
@@ -209,6 +235,8 @@ class TfStreams:
                 self.refused[key] += 1
                 continue
             self.poses[key] += 1
+            if self._new_value and key in self._new_value:  # the first pose with a static edge's new value
+                self.splits.append((key, t, self._new_value.pop(key)))
             x, y, z, qx, qy, qz, qw = pose
             self._sink(key, _new_pose(PoseInput, (t, chain.parent, (x, y, z), (qx, qy, qz, qw))))
         if n:
@@ -227,11 +255,13 @@ class TfStreams:
             return out
 
     def counters(self) -> dict[str, int]:
-        """tf.messages, tf.transforms, tf.taken, tf.time_jumps, tf.refused.<reason>, tf.poses.<S>, tf.refused.<S>."""
+        """tf.messages, tf.transforms, tf.taken, tf.time_jumps, tf.stripped_slash, tf.static_changes,
+        tf.refused.<reason>, tf.poses.<S>, tf.refused.<S>."""
         with self._lock:
             b = self.buffer
             out = {"tf.messages": self.messages, "tf.transforms": self.transforms, "tf.taken": b.taken,
-                   "tf.time_jumps": b.time_jumps}
+                   "tf.time_jumps": b.time_jumps, "tf.stripped_slash": b.stripped_slash,
+                   "tf.static_changes": len(b.static_changes)}
             for r in REASONS:
                 out[f"tf.refused.{r}"] = b.refused[r]
             for key in self.chains:
@@ -249,10 +279,34 @@ class TfStreams:
             for w in self._waiting.values():
                 w.clear()
             b.refused = dict.fromkeys(REASONS, 0)
-            b.taken = b.time_jumps = 0
+            b.taken = b.time_jumps = b.stripped_slash = 0
+            self.splits.clear()  # the samples they split are gone
             self.poses = dict.fromkeys(self.chains, 0)
             self.refused = dict.fromkeys(self.chains, 0)
             self.transforms = self.messages = 0
+
+    def split(self, samples: Samples) -> tuple[Samples, str | None]:
+        """The samples that used the newest value of every static edge of the chains, and
+        the one line saying which samples used which value (None when no static edge of a
+        chain changed). A sample stamped at or after a stream's first pose with the new
+        value was interpolated between poses with it only; the earlier ones are set aside,
+        not mixed in."""
+        with self._lock:
+            if not self.splits:
+                return samples, None
+            key, t, ch = max(self.splits, key=lambda s: s[1])
+        keep = samples.stamps >= t
+        n_old = int(np.count_nonzero(~keep))
+        line = (f"/tf_static '{ch.parent}' -> '{ch.child}' changed at t = {ch.t:.3f} s ({ch.values()}): "
+                f"stream {key}'s poses from t = {t:.3f} s on use the new value; ")
+        if not n_old:
+            return samples, line + f"all {len(keep)} samples are after it"
+        first = int(np.argmax(~keep))
+        line += (f"{n_old} of the {len(keep)} samples (from sample {first}, t = {samples.stamps[first]:.3f} s) are "
+                 f"before it (the old value) and are left out: solving with the {len(keep) - n_old} after it")
+        tr, off = samples.tracker, samples.offsets
+        return Samples(samples.A[keep], samples.B[keep], samples.C[keep], samples.stamps[keep],
+                       None if tr is None else tr[keep], None if off is None else off[keep]), line
 
     def configure(self, max_interpolation_gap: float, sync_tolerance: float) -> None:
         """The run-time values of the stream rule's two tolerances (the synchronizer's)."""

@@ -6,7 +6,9 @@ two frames and down to `parent`, over as many hops as it takes, in either direct
 
 - A dynamic edge (/tf) keeps its poses in stamp order over a bounded horizon
   (`horizon`, the `tf_buffer_s` parameter); a static edge (/tf_static) keeps its latest
-  pose, whatever its stamp.
+  pose, whatever its stamp; one republished with a new value is said (both values, the
+  time) and recorded (`static_changes`).
+- A leading '/' of a frame name is stripped, with a warning and a counter, as tf2 does.
 - A lookup at stamp t takes every dynamic edge of the chain at t with the stream rule of
   `sync.window_lookup` (the very function the synchronizer uses: slerp and linear
   between two poses at most `max_interpolation_gap` apart, else the nearest within
@@ -28,10 +30,11 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from collections.abc import Callable, Iterable, Sequence
+from typing import NamedTuple
 
 from axbycz_calib.data.sync import JUMP_BACK, window_lookup
 
-__all__ = ["REASONS", "TfBuffer", "TfChain", "compose7", "invert7", "IDENTITY7"]
+__all__ = ["REASONS", "TfBuffer", "TfChain", "StaticChange", "compose7", "invert7", "IDENTITY7"]
 
 #: Why a transform or a lookup was refused (counters ``refused[reason]``).
 REASONS = (
@@ -54,6 +57,37 @@ _LO2, _HI2 = (1.0 - _QUAT_TOL) ** 2, (1.0 + _QUAT_TOL) ** 2
 _UNIT_LO, _UNIT_HI = 1.0 - 1e-12, 1.0 + 1e-12
 IDENTITY7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 _MAX_LISTED = 24  # frames named in an "unknown frame" line
+
+
+def _apart(a: Sequence[float], b: Sequence[float]) -> bool:
+    """Two poses more than 1 um or 1 urad apart (a republished static edge that moved)."""
+    d = math.dist(a[:3], b[:3])
+    dot = abs(a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6])
+    return d > 1e-6 or 2.0 * math.acos(min(1.0, dot)) > 1e-6
+
+
+def _describe7(p: Sequence[float]) -> str:
+    x, y, z, qx, qy, qz, qw = p
+    angle = 2.0 * math.degrees(math.atan2(math.sqrt(qx * qx + qy * qy + qz * qz), abs(qw)))
+    return (f"[{x * 1e3:.1f}, {y * 1e3:.1f}, {z * 1e3:.1f}] mm, q [{qx:.4f}, {qy:.4f}, {qz:.4f}, {qw:.4f}] "
+            f"({angle:.2f} deg)")
+
+
+class StaticChange(NamedTuple):
+    """A static edge republished with a new value: `t` the newest /tf stamp when it came (s)."""
+
+    t: float
+    parent: str
+    child: str
+    was: tuple
+    now: tuple
+
+    def values(self) -> str:
+        """Both values and how far apart, in words."""
+        a, b = self.was, self.now
+        dot = min(1.0, abs(sum(a[k] * b[k] for k in range(3, 7))))
+        return (f"was {_describe7(a)}, now {_describe7(b)} ({math.degrees(2.0 * math.acos(dot)):.3g} deg and "
+                f"{math.dist(a[:3], b[:3]) * 1e3:.3g} mm apart)")
 
 
 def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
@@ -140,6 +174,8 @@ class TfBuffer:
         self.refused: dict[str, int] = dict.fromkeys(REASONS, 0)
         self.time_jumps = 0
         self.taken = 0
+        self.stripped_slash = 0  # transforms whose frame names had a leading '/' (stripped)
+        self.static_changes: list[StaticChange] = []  # static edges republished with a new value
         self._said: set[tuple[str, ...]] = set()
 
     # --- logging --------------------------------------------------------------------
@@ -152,15 +188,16 @@ class TfBuffer:
 
     # --- intake ---------------------------------------------------------------------
     def add(self, parent: str, child: str, stamp: float, pose: Sequence[float], static: bool = False,
-            topic: str = "/tf") -> bool:
-        """Take one transform T_parent_child at `stamp` (s); False when refused (counted)."""
+            topic: str = "/tf") -> str | None:
+        """Take one transform T_parent_child at `stamp` (s): the child frame's name as the
+        tree holds it (a leading '/' stripped), None when refused (counted)."""
         try:
             x, y, z, qx, qy, qz, qw = pose
             total = stamp + x + y + z + qx + qy + qz + qw
             n2 = qx * qx + qy * qy + qz * qz + qw * qw
         except (TypeError, ValueError):
             self.refused["non_finite"] += 1
-            return False
+            return None
         ts = self._ts.get(child)
         if ts is not None and self._parent[child] == parent and not static:
             # The hot path: a known dynamic edge.
@@ -168,11 +205,11 @@ class TfBuffer:
                 return self._refuse("non_finite", parent, child, topic, f"NaN or inf in '{parent}' -> '{child}' "
                                     f"on {topic} at t = {stamp!r}: dropped")
             if ts and stamp <= ts[-1] and not self._older(parent, child, stamp, ts[-1], topic):
-                return False
+                return None
             if n2 > _UNIT_HI or n2 < _UNIT_LO:
                 p = self._unit(parent, child, stamp, topic, x, y, z, qx, qy, qz, qw, n2)
                 if p is None:
-                    return False
+                    return None
             else:
                 p = (x, y, z, qx, qy, qz, qw)
             ts.append(stamp)
@@ -181,12 +218,16 @@ class TfBuffer:
                 self._trim(child)
             self._count[child] += 1
             self.taken += 1
-            return True
-        parent = parent.lstrip("/")
-        child = child.lstrip("/")
+            return child
+        if parent[:1] == "/" or child[:1] == "/":
+            # tf2 strips a leading '/' (every ROS 1 tree, some ROS 2 drivers) with a warning
+            self.stripped_slash += 1
+            self._say(("slash",), "warn", f"frame names with a leading '/' on {topic} ('{parent}' -> '{child}'): "
+                      "stripped, as tf2 does (frame ids do not start with '/'); counted as tf.stripped_slash")
+            parent, child = parent.lstrip("/"), child.lstrip("/")
         if (parent, child) in self.ignore:
             self.refused["own_output"] += 1
-            return False
+            return None
         if total - total != 0.0:
             return self._refuse("non_finite", parent, child, topic, f"NaN or inf in '{parent}' -> '{child}' "
                                 f"on {topic} at t = {stamp!r}: dropped")
@@ -195,7 +236,7 @@ class TfBuffer:
                                 "an empty frame name or a frame its own parent: dropped")
         p = self._unit(parent, child, stamp, topic, x, y, z, qx, qy, qz, qw, n2)
         if p is None:
-            return False
+            return None
         old = self._parent.get(child)
         if old is not None and old != parent:
             return self._refuse("two_parents", parent, child, topic,
@@ -217,19 +258,33 @@ class TfBuffer:
                 self._ps[child] = [p]
             self._count[child] += 1
             self.taken += 1
-            return True
+            return child
         if static != (child in self._static):
             where = "/tf_static" if child in self._static else "/tf"
             return self._refuse("two_parents", parent, child, topic,
                                 f"'{parent}' -> '{child}' is on both {where} and {topic}: the {topic} one is ignored")
         if static:
-            if self._static[child] != p:
+            was = self._static[child]
+            if was != p:
+                if _apart(was, p):
+                    self._static_changed(parent, child, stamp, was, p, topic)
                 self._static[child] = p  # latest per edge
                 self.version += 1  # resolved chains hold the composed static poses
             self._count[child] += 1
             self.taken += 1
-            return True
+            return child
         return self.add(parent, child, stamp, p, False, topic)  # a known dynamic edge, names normalized
+
+    def _static_changed(self, parent: str, child: str, stamp: float, was: tuple, now: tuple, topic: str) -> None:
+        """A static edge republished with a new value: said with both values and the time
+        (the newest /tf stamp then), recorded in `static_changes` (the tf streams split
+        their poses there)."""
+        t = max((ts[-1] for ts in self._ts.values() if ts), default=stamp)
+        change = StaticChange(t, parent, child, was, now)
+        self.static_changes.append(change)
+        if self._log is not None:
+            self._log("warn", f"{topic} '{parent}' -> '{child}' republished with a new value at t = {t:.3f} s "
+                      f"(its stamp {stamp:.3f} s): {change.values()}; the poses after it use the new value")
 
     def _unit(self, parent: str, child: str, stamp: float, topic: str, x: float, y: float, z: float,
               qx: float, qy: float, qz: float, qw: float, n2: float) -> tuple | None:
@@ -243,10 +298,11 @@ class TfBuffer:
             qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
         return (x, y, z, qx, qy, qz, qw)
 
-    def _refuse(self, reason: str, parent: str, child: str, topic: str, text: str) -> bool:
+    def _refuse(self, reason: str, parent: str, child: str, topic: str, text: str) -> str | None:
+        """Count and say a refusal; None (what `add` returns for it)."""
         self.refused[reason] += 1
         self._say((reason, parent, child), "warn", text)
-        return False
+        return None
 
     def _older(self, parent: str, child: str, stamp: float, last: float, topic: str) -> bool:
         """A stamp not after the edge's newest: True to take it (a time jump back cleared the
@@ -262,9 +318,10 @@ class TfBuffer:
                                   f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
             self.clear_dynamic()
             return True  # take it, into the emptied buffer
-        return self._refuse("back_in_time", parent, child, topic,
-                            f"'{parent}' -> '{child}' on {topic} went back in time ({stamp:.6f} s after "
-                            f"{last:.6f} s): dropped, and further ones counted")
+        self._refuse("back_in_time", parent, child, topic,
+                     f"'{parent}' -> '{child}' on {topic} went back in time ({stamp:.6f} s after "
+                     f"{last:.6f} s): dropped, and further ones counted")
+        return False
 
     def _trim(self, child: str) -> None:
         ts, ps = self._ts[child], self._ps[child]
