@@ -216,7 +216,9 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
         lines.append(f"tf: {n} transforms ({n / elapsed if elapsed > 0 else float('inf'):,.0f} /s), poses made "
                      + ", ".join(f"{k} {counters[f'tf.poses.{k}']}" for k in "ABC" if f"tf.poses.{k}" in counters)
                      + "; refused: " + _fmt_counts({r.split('.', 2)[2]: v for r, v in counters.items()
-                                                    if r.startswith("tf.refused.") and len(r) > 13}))
+                                                    if r.startswith("tf.refused.") and len(r) > 13})
+                     + (f"; {counters['tf.stripped_slash']} with a leading '/' stripped"
+                        if counters.get("tf.stripped_slash") else ""))
     if reader.lost:
         lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list "
                      "(see the warnings)")

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from axbycz_calib.core import observability as obs_mod
-from axbycz_calib.core.errors import CalibrationError, InputError
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, InputError
 from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit, initial_rotations
 from axbycz_calib.core.lie import make_pose
 from axbycz_calib.core.ransac import ransac
@@ -46,7 +46,7 @@ from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 if TYPE_CHECKING:
     from axbycz_calib.core.time_offset import TimeOffset
 
-__all__ = ["CalibrationResult", "calibrate"]
+__all__ = ["CalibrationResult", "calibrate", "require_converged"]
 
 _CHI2_6_Q999 = chi2_6_quantile(0.999)
 #: `_check_given_init`'s screen, from _SCREEN_FROM samples on: there the refined solution's
@@ -179,6 +179,22 @@ def _check_given_init(
             f"{np.degrees(alt_rms):.3g} deg against {np.degrees(given_rms):.3g} deg); use init='auto'"
         ]
     return []
+
+
+def require_converged(result: CalibrationResult) -> None:
+    """A solve that did not converge is not a result: raise `DegenerateDataError` (with the
+    advice on the motion) unless `result` converged. The data path's solve calls it, so
+    nothing unconverged is written or published, live or offline."""
+    if result.converged:
+        return
+    obs = result.observability
+    advice = ("move both robots to orientations differing by tens of degrees about different axes, "
+              "then solve again (the samples so far are kept)")
+    cond = "" if obs is None else (f"; condition numbers rotation {obs.rotation_condition:.3g}, translation "
+                                   f"{obs.translation_condition:.3g}")
+    raise DegenerateDataError(
+        f"degenerate data: the {result.method} refinement did not converge ({result.iterations} iterations{cond}): "
+        "the samples do not determine X, Y, Z, and an unconverged answer is not a result", advice)
 
 
 def calibrate(

@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
+from axbycz_calib.core.solver import require_converged
 from axbycz_calib.core.time_offset import TRACKER_COLS, calibrate_with_offset
 from axbycz_calib.data import conventions
 from axbycz_calib.data.candidate_poses import CandidatePoses, candidate_poses_of
@@ -572,13 +573,18 @@ class Pipeline:
     def solve(self) -> Outcome:
         """Calibrate from the samples so far.
 
-        Raises NotEnoughSamplesError below `min_samples`, and whatever `calibrate` raises
+        Raises NotEnoughSamplesError below `min_samples`, DegenerateDataError for a solve that
+        did not converge (`solver.require_converged`), and whatever `calibrate` raises
         (DegenerateDataError, ConvergenceError, ...); when the conventions check found a
         stream that looks inverted its sentence is appended to that error's message.
         """
         with self._lock:
             smp = with_samples(self.store.samples(), [self._window_now(w) for w in self._waiting])
             s = self.settings
+        if self.tf is not None:  # a static edge changed: only the samples with its newest value
+            smp, split = self.tf.split(smp)
+            if split:
+                self._emit("warn", split)
         m = len(smp)
         if m < s.min_samples:
             hint = ""
@@ -606,6 +612,7 @@ class Pipeline:
                 estimate_offset=s.estimate_time_offset, max_offset=s.max_time_offset,
                 **kwargs, ransac_options=ransac_options,
             )
+            require_converged(result)  # a solve that did not converge is not a result
         except CalibrationError as exc:
             if warning:
                 exc.args = (f"{exc.args[0] if exc.args else exc}; also, {warning}",) + tuple(exc.args[1:])

@@ -40,7 +40,7 @@ from axbycz_calib.io.bag_files import (
     wal_copy,
 )
 from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
-from axbycz_calib.io.cdr import POSE_STAMPED, POSE_TYPES, TF_MESSAGE, typestore
+from axbycz_calib.io.cdr import POSE_STAMPED, POSE_TYPES, TF_MESSAGE_TYPES, typestore
 from axbycz_calib.io.mcap_read import McapFile
 
 
@@ -291,7 +291,7 @@ class PoseBagReader(PoseStreams):
             if wrong:
                 text = "; ".join(f"topic {self._label(key)} has type {typ}" for key, typ in wrong)
                 hint = ""
-                if any(typ == "tf2_msgs/msg/TFMessage" for _, typ in wrong):
+                if any(typ in TF_MESSAGE_TYPES for _, typ in wrong):
                     hint = (" (tf2_msgs/msg/TFMessage is a /tf stream of transforms: set <stream>_source: tf "
                             "and the <stream>_tf_parent / _tf_child frames; axbycz_offline --info BAG lists them)")
                 raise BagError(f"{b.path}: {text}, expected {self.expected(wrong[0][0])}{hint}")
@@ -322,14 +322,14 @@ class PoseBagReader(PoseStreams):
     def accepts(self, key: str, typ: str) -> bool:
         """Whether stream `key` takes a topic of type `typ` (issue 8)."""
         if key in ("tf", "tf_static"):
-            return typ == TF_MESSAGE
+            return typ in TF_MESSAGE_TYPES
         pin = self.pinned.get(key, "auto")
         return typ in POSE_TYPES if pin == "auto" else typ == f"geometry_msgs/msg/{pin}"
 
     def expected(self, key: str) -> str:
         """The type(s) stream `key` takes, in words."""
         if key in ("tf", "tf_static"):
-            return TF_MESSAGE
+            return " or ".join(TF_MESSAGE_TYPES)
         pin = self.pinned.get(key, "auto")
         return " or ".join(POSE_TYPES) if pin == "auto" else f"geometry_msgs/msg/{pin} ({key} msg_type)"
 
@@ -348,7 +348,7 @@ class PoseBagReader(PoseStreams):
         for reader in self._readers:
             if reader is None:
                 continue
-            conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_MESSAGE]
+            conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype in TF_MESSAGE_TYPES]
             for conn, _, raw in reader.messages(connections=conns) if conns else ():
                 out.extend(reader.deserialize(raw, conn.msgtype).transforms)
         return out

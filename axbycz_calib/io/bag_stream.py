@@ -24,7 +24,7 @@ from axbycz_calib.io.bag_files import BagError, Db3Recovery, one_line, storage_f
 from axbycz_calib.io.cdr import (
     POSE_INPUT_FROM_CDR,
     POSE_STAMPED,
-    TF_MESSAGE,
+    TF_MESSAGE_TYPES,
     decode_pose_stamped,
     pose_input_from_cdr,
     same_input,
@@ -228,11 +228,11 @@ class PoseStreams:
         tuples (TFMessage): the struct codec of `cdr`, checked once per topic against rosbags."""
         store = reader.typestore if reader is not None else typestore()
         slow = store.deserialize_cdr
-        if typ == TF_MESSAGE:
+        if typ in TF_MESSAGE_TYPES:
             fast: Callable[[bytes], Any] = tf_transforms_from_cdr
 
             def reference(raw: bytes, topic: str) -> Any:
-                return tf_transforms_from_msg(slow(raw, TF_MESSAGE))
+                return tf_transforms_from_msg(slow(raw, typ))
         elif self.poses:
             fast = POSE_INPUT_FROM_CDR[typ]
             convert = POSE_INPUT_FROM_MSG[typ]
@@ -277,7 +277,7 @@ class PoseStreams:
             def decode(raw: bytes, topic: str) -> Any:
                 typ = types.get(topic, POSE_STAMPED)
                 msg = des(raw, typ)
-                if typ == TF_MESSAGE:
+                if typ in TF_MESSAGE_TYPES:
                     return tf_transforms_from_msg(msg)
                 return POSE_INPUT_FROM_MSG[typ](msg) if poses else msg
         by_topic = self._by_topic

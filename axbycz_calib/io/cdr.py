@@ -23,6 +23,7 @@ from axbycz_calib.data.msgs import PoseInput
 __all__ = [
     "POSE_STAMPED",
     "TF_MESSAGE",
+    "TF_MESSAGE_TYPES",
     "PoseStamped",
     "typestore",
     "decode_pose_stamped",
@@ -45,6 +46,9 @@ __all__ = [
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 #: The type of /tf and /tf_static (written as the result's /tf_static, read for y_parent_frame).
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+#: The types read as /tf and /tf_static: ROS 1's tf/tfMessage (a .bag, or one converted
+#: from it) has the very fields of tf2_msgs/TFMessage.
+TF_MESSAGE_TYPES = (TF_MESSAGE, "tf/msg/tfMessage")
 
 
 @functools.lru_cache(maxsize=1)

@@ -1,0 +1,152 @@
+"""tf trees as real cells record them (test/panda_cell.py: two Panda arms through
+robot_state_publisher and a tag detector, written by rosbags' writers) through
+`axbycz_offline`: a ROS 1 .bag with '/' frames and tf/tfMessage gives the samples and the
+answer of the same recording as a rosbag2 MCAP; a /tf_static edge republished with a new
+value is said and the samples before it are left out; weak motion that does not converge
+exits 3 and writes nothing."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from axbycz_calib.core.errors import DegenerateDataError
+from axbycz_calib.core.lie import exp_so3, invert, log_so3, make_pose
+from axbycz_calib.data.params import Settings, write_params_file
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.store import Sample, read_samples_file
+from axbycz_calib.io import result as result_mod
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from panda_cell import READY, Cell, hand_pose, write_mcap, write_ros1_bag
+from test_offline import error_line, run_cli
+
+
+def _errors(res, cell: Cell) -> dict[str, tuple[float, float]]:
+    """Per X, Y, Z: (rotation error deg, translation error mm) against the cell's truth."""
+    out = {}
+    for k in "XYZ":
+        E = invert(getattr(cell, k)) @ res.transforms[k].matrix
+        out[k] = (math.degrees(float(np.linalg.norm(log_so3(E[:3, :3])))), float(np.linalg.norm(E[:3, 3])) * 1e3)
+    return out
+
+
+def _run(tmp: Path, bag: Path, cell: Cell, *extra: str, name: str = "run"):
+    params = tmp / f"{name}.yaml"
+    write_params_file(params, cell.params())
+    out, smp = tmp / f"{name}_result.yaml", tmp / f"{name}_samples.jsonl"
+    rc, stdout, stderr = run_cli(bag, "--params", params, "-o", out, "--samples", smp, *extra)
+    return rc, stdout, stderr, out, smp
+
+
+def test_ros1_bag_with_slashes_and_tf_tfmessage_reads_as_its_rosbag2_twin(tmp_path):
+    """The same cell as a ROS 1 .bag (tf/tfMessage, '/left_panda_link0' ...) and as an MCAP
+    (tf2_msgs/msg/TFMessage, no '/'): every transform taken, the same poses, samples
+    (bit for bit) and X, Y, Z; --info lists the ROS 1 type and the tree without '/'. (It was
+    refused: "has type tf/msg/tfMessage, expected tf2_msgs/msg/TFMessage"; and with the
+    type accepted, the '/' frames made no pose at all.)"""
+    cell = Cell()
+    ros1 = write_ros1_bag(tmp_path / "cell.bag", Cell(slash="/"))
+    ros2 = write_mcap(tmp_path / "cell_mcap", cell)
+    rc, out1, err1, res1, smp1 = _run(tmp_path, ros1, cell, name="ros1")
+    assert rc == 0, err1
+    rc, out2, err2, res2, smp2 = _run(tmp_path, ros2, cell, name="ros2")
+    assert rc == 0, err2
+    tf1 = next(ln for ln in out1.splitlines() if ln.startswith("tf: "))
+    tf2 = next(ln for ln in out2.splitlines() if ln.startswith("tf: "))
+    print(tf1, "|", tf2)
+    # 7 joints x 2 arms x 1470 ticks + 882 tag poses + 4 static links, all taken
+    assert "21466 transforms" in tf1 and "poses made A 1470, B 882, C 1470; refused: none" in tf1
+    assert "21466 with a leading '/' stripped" in tf1 and "stripped" not in tf2
+    warned = [ln for ln in err1.splitlines() if "leading '/'" in ln]
+    assert len(warned) == 1 and "stripped, as tf2 does" in warned[0]
+    a, b = read_samples_file(smp1), read_samples_file(smp2)
+    assert len(a.A) == len(b.A) >= 12
+    np.testing.assert_array_equal(a.stamps, b.stamps)
+    for k in "ABC":
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    r1, r2 = result_mod.read_result(res1), result_mod.read_result(res2)
+    for k in "XYZ":
+        assert np.array_equal(r1.transforms[k].matrix, r2.transforms[k].matrix), k
+    err = _errors(r1, cell)
+    print("X, Y, Z errors (deg, mm):", err)
+    assert all(e[0] < 0.05 and e[1] < 1.0 for e in err.values()), err
+    rc, info, stderr = run_cli("--info", ros1)
+    assert rc == 0, stderr
+    assert any(ln.strip().startswith("/tf ") and "tf/msg/tfMessage" in ln for ln in info.splitlines())
+    assert "  left_panda_link0 -> left_panda_link1  (dynamic, 1470, 50.0 Hz)" in info
+    assert "/left_panda" not in info
+
+
+def test_a_static_edge_republished_mid_recording_is_said_and_not_mixed(tmp_path):
+    """The left hand's fixed link published 158 mm / 4.7 deg off, then republished right
+    half-way (a corrected URDF): one warning naming the edge, both values and the time;
+    the samples before it are left out, said with their count, and Y is right (mixed, it
+    was off by the offset's order, without a word)."""
+    cell = Cell(configurations=24, republish=(21.0, (0.0, 0.158, 0.0, 4.7)))
+    bag = write_mcap(tmp_path / "republished", cell)
+    rc, out, err, res, _ = _run(tmp_path, bag, cell)
+    assert rc == 0, err
+    said = [ln for ln in err.splitlines() if "republished with a new value" in ln]
+    assert len(said) == 1, err
+    assert said[0].startswith("axbycz_offline: warning: /tf_static 'left_panda_link8' -> 'left_panda_hand' "
+                              "republished with a new value at t = 1700000021.")
+    print(said[0])
+    assert "was [111.7, 111.7, 0.0] mm" in said[0] and "now [0.0, 0.0, 0.0] mm" in said[0]
+    assert "(4.7 deg and 158 mm apart)" in said[0]
+    split = [ln for ln in err.splitlines() if "are before it (the old value) and are left out" in ln]
+    assert len(split) == 1, err
+    n_all = int(split[0].split(" of the ")[1].split(" samples")[0])
+    n_after = int(split[0].rsplit("solving with the ", 1)[1].split(" after")[0])
+    assert 10 <= n_after < n_all
+    r = result_mod.read_result(res)
+    assert r.samples_used == n_after
+    err_xyz = _errors(r, cell)
+    print(f"samples {n_all}, used {n_after}; X, Y, Z errors (deg, mm):", err_xyz)
+    assert err_xyz["Y"][0] < 0.1 and err_xyz["Y"][1] < 2.0, err_xyz
+
+
+def test_weak_motion_that_does_not_converge_exits_3_and_writes_nothing(tmp_path):
+    """A Panda cell whose joints move 0.3 deg between configurations, seen by a noisy tag
+    detector (0.5 deg, 2 mm): the joint refinement stops after 50 iterations without
+    converging. Exit 3 with the advice on the motion, no result, no ready-to-paste
+    transforms (it exited 0, said "NOT converged" and wrote them)."""
+    cell = Cell(configurations=10, amplitude_deg=0.3, noise_rot_deg=0.5, noise_trans_mm=2.0, seed=0)
+    bag = write_mcap(tmp_path / "weak", cell)
+    rc, out, err, res, smp = _run(tmp_path, bag, cell, "--set", "min_rotation_deg=0.2", "--set",
+                                  "min_translation_mm=1", "--set", "still_rot_deg_s=20", "--set",
+                                  "still_trans_mm_s=100", "--report", str(tmp_path / "weak.png"),
+                                  "--tf-bag", str(tmp_path / "weak_tf.mcap"))
+    assert rc == 3, (rc, out, err)
+    line = error_line(err)
+    assert "the joint refinement did not converge (50 iterations" in line
+    assert line.endswith("move both robots to orientations differing by tens of degrees about different axes, "
+                         "then solve again (the samples so far are kept)")
+    assert not res.exists() and not (tmp_path / "weak.png").exists() and not (tmp_path / "weak_tf.mcap").exists()
+    assert "static_transform_publisher" not in out and "NOT converged" not in out
+    assert len(read_samples_file(smp).A) >= 10  # the samples stay
+
+
+def test_the_node_and_offline_share_the_rule():
+    """Pipeline.solve itself refuses the unconverged solve (the node's ~/calibrate answers
+    with that error and publishes nothing): the samples stay."""
+    cell = Cell()
+    rng = np.random.default_rng(0)
+    m = 20
+    qa = READY + rng.uniform(-1, 1, (m, 7)) * np.radians(0.5)
+    qc = READY + rng.uniform(-1, 1, (m, 7)) * np.radians(0.5)
+    A, C = hand_pose(qa), hand_pose(qc)
+    B = invert(cell.X) @ invert(A) @ cell.Y @ C @ cell.Z
+    B = make_pose(B[:, :3, :3] @ exp_so3(rng.normal(0, np.radians(0.5), (m, 3))),
+                  B[:, :3, 3] + rng.normal(0, 2e-3, (m, 3)))
+    pipe = Pipeline(Settings.from_params({"samples_file": ""}))
+    for i in range(m):
+        pipe.add_sample(Sample(float(i), A[i], B[i], C[i]))
+    with pytest.raises(DegenerateDataError, match="did not converge") as exc:
+        pipe.solve()
+    assert "tens of degrees" in exc.value.advice
+    assert len(pipe) == m
