@@ -44,8 +44,8 @@ axbycz_calibration:
     # --- Synchronization of the three streams
     # [dyn] stream whose stamps define the triplet times; the other two are interpolated there (one of tracker | sensor_robot | marker_robot)
     sync_reference: "tracker"
-    # [dyn] [s] interpolate (slerp + linear) only between two samples at most this far apart (range [0, 10])
-    max_interpolation_gap: 0.05
+    # [dyn] [s] interpolate (slerp + linear) only between two samples at most this far apart; 0 = from each stream's measured rate (1.5 periods, at least 0.05 s: 0.15 s for a 10 Hz tree) (range [0, 10])
+    max_interpolation_gap: 0.0
     # [dyn] [s] otherwise take the nearest sample if within this of the triplet time, else drop (range [0, 10])
     sync_tolerance: 0.01
 

@@ -44,7 +44,7 @@ def test_every_param_documented_and_valid_default():
     s = P.Settings.from_params({})
     assert (s.sensor_robot_pose_topic, s.marker_robot_pose_topic, s.tracker_pose_topic) == (
         "/sensor_robot/flange_pose", "/marker_robot/flange_pose", "/tracker/marker_pose")
-    assert (s.min_rotation_deg, s.sync_tolerance, s.max_interpolation_gap) == (10.0, 0.01, 0.05)
+    assert (s.min_rotation_deg, s.sync_tolerance, s.max_interpolation_gap) == (10.0, 0.01, 0.0)
     assert (s.ransac_rot_threshold_deg, s.ransac_trans_threshold_mm, s.capture_mode) == (1.5, 6.0, "auto")
     assert s.reference_stream == "B"
 

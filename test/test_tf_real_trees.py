@@ -150,3 +150,29 @@ def test_the_node_and_offline_share_the_rule():
         pipe.solve()
     assert "tens of degrees" in exc.value.advice
     assert len(pipe) == m
+
+
+def test_a_10_hz_tree_calibrates_by_default_and_a_gap_set_too_small_is_named(tmp_path):
+    """robot_state_publisher at 10 Hz (its default publish_frequency in older setups) and a
+    30 Hz tag: with max_interpolation_gap unset the gap follows the measured rate and the
+    triplets form; set to 0.05 s, the warning names the stream and its measured rate, and
+    the error says so instead of advising to hold the robots still (0 of 879 triplets formed,
+    "hold both still")."""
+    cell = Cell(robot_rate=10.0)
+    bag = write_mcap(tmp_path / "tenhz", cell)
+    rc, out, err, res, _ = _run(tmp_path, bag, cell)
+    assert rc == 0, err
+    formed = next(ln for ln in out.splitlines() if ln.startswith("Triplets:"))
+    print(formed)
+    n_ok, n_drop = int(formed.split()[1]), int(formed.split(", ")[1].split()[0])
+    assert n_ok >= 0.98 * (n_ok + n_drop)
+    e = _errors(result_mod.read_result(res), cell)
+    assert all(v[0] < 0.1 and v[1] < 1.0 for v in e.values()), e
+    rc, out, err, _, _ = _run(tmp_path, bag, cell, "--set", "max_interpolation_gap=0.05", name="small")
+    assert rc == 3
+    warned = [ln for ln in err.splitlines() if "is too small for stream" in ln]
+    assert warned[0] == ("axbycz_offline: warning: max_interpolation_gap 0.05 s is too small for stream A: its poses "
+                         "are 0.100 s apart (10.0 Hz measured), so the triplets between two of them are dropped "
+                         "(1 so far); set max_interpolation_gap to 0 (from the measured rate) or at least 0.15 s")
+    line = error_line(err)
+    assert "max_interpolation_gap 0.05 s is too small for stream A" in line and "hold both still" not in line

@@ -125,8 +125,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("sync_reference", "tracker", str,
        "stream whose stamps define the triplet times; the other two are interpolated there",
        choices=("tracker", "sensor_robot", "marker_robot"), group=_SYNC),
-    _p("max_interpolation_gap", 0.05, float,
-       "[s] interpolate (slerp + linear) only between two samples at most this far apart",
+    _p("max_interpolation_gap", 0.0, float,
+       "[s] interpolate (slerp + linear) only between two samples at most this far apart; "
+       "0 = from each stream's measured rate (1.5 periods, at least 0.05 s: 0.15 s for a 10 Hz tree)",
        range=(0.0, 10.0), group=_SYNC),
     _p("sync_tolerance", 0.01, float,
        "[s] otherwise take the nearest sample if within this of the triplet time, else drop",

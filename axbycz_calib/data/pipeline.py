@@ -595,6 +595,8 @@ class Pipeline:
                 )
             elif s.capture_mode == "manual":
                 hint = ": call ~/capture with the robots still at each new configuration"
+            gap = self._sync.gap_note()  # the triplets were lost to a gap set too small, not to the motion
+            hint = f": {gap}" if gap else hint
             raise NotEnoughSamplesError(f"{m} samples captured, at least {s.min_samples} needed (min_samples){hint}")
         kwargs = solver_kwargs(s)
         warning = None

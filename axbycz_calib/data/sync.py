@@ -3,9 +3,10 @@
 Per stream a time-ordered window of recent poses. Every pose of the reference stream
 (the tracker B by default) at stamp t becomes a triplet once the other two streams have
 data up to t: each of them is interpolated at t (slerp for the rotation, linear for the
-translation) when two of its samples bracket t at most `max_interpolation_gap` apart,
-else its nearest sample is taken when within `sync_tolerance` of t, else the triplet is
-dropped and counted against the stream that was missing. Triplets come out in stamp
+translation) when two of its samples bracket t at most `max_interpolation_gap` apart
+(0: from the stream's measured rate, `AUTO_GAP_PERIODS`), else its nearest sample is taken
+when within `sync_tolerance` of t, else the triplet is dropped and counted against the
+stream that was missing (and said once when a set gap is below the stream's period). Triplets come out in stamp
 order, and which triplets form depends only on the stamps, not on the order in which
 the three streams' messages were interleaved on arrival (the live node and a bag replay
 see different interleavings of the same messages and must form the same triplets).
@@ -27,7 +28,8 @@ from bisect import bisect_left, insort
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "window_lookup", "JUMP_BACK", "HORIZON"]
+__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "window_lookup", "measured_period", "JUMP_BACK", "HORIZON",
+           "AUTO_GAP_PERIODS", "AUTO_GAP_MIN"]
 
 Pose7 = tuple  # (x, y, z, qx, qy, qz, qw)
 
@@ -42,6 +44,12 @@ HORIZON = 3.0
 #: is 2.4 s of stamps (seen in CI with 1.0). A stopped stream is reported this late.
 WAIT = 5.0
 MAX_WINDOW = 8192
+#: max_interpolation_gap 0 (the default): a stream's poses are interpolated across at most
+#: this many of its measured periods (the median of its last AUTO_GAP_INTERVALS intervals),
+#: and at least AUTO_GAP_MIN s (a 10 Hz tree: 0.15 s; 30 Hz and faster: 0.05 s).
+AUTO_GAP_PERIODS = 1.5
+AUTO_GAP_MIN = 0.05
+AUTO_GAP_INTERVALS = 16
 
 MAX_PENDING = 4096
 
@@ -139,6 +147,8 @@ class Synchronizer:
         self.late = [0, 0, 0]
         self.out_of_order = [0, 0, 0]
         self.missing = [0, 0, 0]
+        self.gap_drops = [0, 0, 0]  # of `missing`: a set max_interpolation_gap below the stream's period
+        self.gap_periods = [0.0, 0.0, 0.0]
         self.triplets = 0
         self.dropped_triplets = 0
         self.time_jumps = 0
@@ -308,8 +318,10 @@ class Synchronizer:
             if q1 is None or q2 is None:
                 if q1 is None:
                     self.missing[o1] += 1
+                    self._gap_drop(o1, t)
                 if q2 is None:
                     self.missing[o2] += 1
+                    self._gap_drop(o2, t)
                 self.dropped_triplets += 1
                 continue
             self.triplets += 1
@@ -327,16 +339,58 @@ class Synchronizer:
                 out.append(tr)
         return out
 
+    def _gap_drop(self, j: int, t: float) -> None:
+        """A triplet dropped for stream j: when a set max_interpolation_gap is below the
+        stream's measured period, count it and say so once (naming the stream and its rate)."""
+        ts = self._t[j]
+        k = bisect_left(ts, t)
+        period = measured_period(ts, k) if 0 < k < len(ts) else None
+        if period is None or not 0.0 < self.max_gap < period:
+            return
+        self.gap_drops[j] += 1
+        self.gap_periods[j] = period
+        if self.gap_drops[j] == 1 and self._log is not None:
+            self._log("warn", self.gap_note(j))
+
+    def gap_note(self, j: int | None = None) -> str | None:
+        """The line saying max_interpolation_gap is too small for stream j (None: the first
+        stream with such drops), or None when there were none."""
+        if j is None:
+            j = next((i for i in range(3) if self.gap_drops[i]), None)
+            if j is None:
+                return None
+        period = self.gap_periods[j]
+        return (f"max_interpolation_gap {self.max_gap:g} s is too small for stream {_NAMES[j]}: its poses are "
+                f"{period:.3f} s apart ({1.0 / period:.1f} Hz measured), so the triplets between two of them are "
+                f"dropped ({self.gap_drops[j]} so far); set max_interpolation_gap to 0 (from the measured rate) "
+                f"or at least {AUTO_GAP_PERIODS * period:.3g} s")
+
     def _lookup(self, j: int, t: float) -> Pose7 | None:
         return window_lookup(self._t[j], self._p[j], t, self.max_gap, self.tol)
+
+
+def measured_period(ts: Sequence[float], k: int) -> float | None:
+    """The median interval of the (up to) `AUTO_GAP_INTERVALS` intervals of a window before
+    index k (stamps final by then, whatever the arrival interleaving); None below 3."""
+    lo = max(1, k - AUTO_GAP_INTERVALS)
+    if k - lo < 3:
+        return None
+    d = sorted(ts[j] - ts[j - 1] for j in range(lo, k))
+    return d[len(d) // 2]
+
+
+def _auto_gap(ts: Sequence[float], k: int) -> float:
+    period = measured_period(ts, k)
+    return AUTO_GAP_MIN if period is None else max(AUTO_GAP_MIN, AUTO_GAP_PERIODS * period)
 
 
 def window_lookup(ts: Sequence[float], ps: Sequence[Pose7], t: float, max_gap: float, tol: float) -> Pose7 | None:
     """The pose of a window (sorted stamps `ts`, their poses `ps`) at time t: the stream rule.
 
     Interpolated (`interpolate_pose`) between the two samples bracketing t when they are at
-    most `max_gap` apart; else the nearest sample when within `tol` of t; else None. Shared
-    by the synchronizer and the tf buffer (`tfbuffer`: every dynamic edge of a chain).
+    most `max_gap` apart (`max_gap` 0: `AUTO_GAP_PERIODS` of the window's measured period,
+    at least `AUTO_GAP_MIN`); else the nearest sample when within `tol` of t; else None.
+    Shared by the synchronizer and the tf buffer (`tfbuffer`: every dynamic edge of a chain).
     """
     n = len(ts)
     k = bisect_left(ts, t)  # ts[k-1] < t <= ts[k]
@@ -346,7 +400,7 @@ def window_lookup(ts: Sequence[float], ps: Sequence[Pose7], t: float, max_gap: f
             return ps[k]
         if k > 0:
             t0 = ts[k - 1]
-            if t1 - t0 <= max_gap:
+            if t1 - t0 <= max_gap or (max_gap <= 0.0 and (t1 - t0 <= AUTO_GAP_MIN or t1 - t0 <= _auto_gap(ts, k))):
                 return interpolate_pose((t - t0) / (t1 - t0), ps[k - 1], ps[k])
             # No bracket close enough: the nearest sample, if close enough.
             if t - t0 <= t1 - t:
