@@ -349,8 +349,9 @@ class Synchronizer:
             return
         self.gap_drops[j] += 1
         self.gap_periods[j] = period
-        if self.gap_drops[j] == 1 and self._log is not None:
-            self._log("warn", self.gap_note(j))
+        note = self.gap_note(j)
+        if self.gap_drops[j] == 1 and self._log is not None and note:
+            self._log("warn", note)
 
     def gap_note(self, j: int | None = None) -> str | None:
         """The line saying max_interpolation_gap is too small for stream j (None: the first

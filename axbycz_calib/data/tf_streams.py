@@ -1,4 +1,4 @@
-"""Pose streams whose source is tf (issue 8): /tf and /tf_static in, A, B or C poses out.
+"""Pose streams whose source is tf: /tf and /tf_static in, A, B or C poses out.
 
 `TfStreams` feeds one `tfbuffer.TfBuffer` with the transforms of /tf and /tf_static
 messages and, for each stream whose source is "tf", turns the chain
@@ -17,8 +17,16 @@ stopped). While a chain cannot be looked up at all (a frame not seen yet: live, 
 /tf_static may arrive after the first /tf), every new stamp is held the same WAIT s, and
 decided once the chain resolves: the poses do not depend on that arrival order.
 
-Counters: the buffer's refusals by reason (``tf.refused.<reason>``), plus per stream the
-poses made (``tf.poses.<S>``) and the stamps refused (``tf.refused.<S>``).
+Every transform of a message counts, also several of one edge at several stamps (a tag
+detector's batch). A static edge republished with a new value (said by the buffer) splits
+the poses of the chains holding it: `splits` records each stream's first pose with the new
+value, and `split` keeps the samples after it for the solve (mixing the two values would
+give a confident wrong answer), saying which samples used which value.
+
+Counters: the buffer's refusals by reason (``tf.refused.<reason>``), the frame names
+stripped of a leading '/' (``tf.stripped_slash``), the static edges that changed
+(``tf.static_changes``), plus per stream the poses made (``tf.poses.<S>``) and the
+stamps refused (``tf.refused.<S>``).
 Thread-safe (one lock): the node's /tf and /tf_static callbacks may run on any thread.
 """
 
@@ -28,6 +36,7 @@ import math
 import threading
 from bisect import insort
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +48,7 @@ from axbycz_calib.data.tfbuffer import REASONS, StaticChange, TfBuffer, TfChain,
 __all__ = ["TfStreams", "Transform", "MAX_WAITING"]
 
 #: (stamp s, parent, child, x, y, z, qx, qy, qz, qw): one transform of a TFMessage.
-Transform = tuple
+Transform = tuple[Any, ...]
 #: At most this many stamps wait per stream for a lagging edge.
 MAX_WAITING = 4096
 _new_pose = tuple.__new__

@@ -1,4 +1,4 @@
-"""The one tf buffer, used by the live node and the offline replay alike (issue 8).
+"""The one tf buffer, used by the live node and the offline replay alike.
 
 Owns the tree of transforms heard on /tf and /tf_static and the lookup of T_parent_child
 through it, as tf2's lookupTransform does: from `child` up to the common ancestor of the
@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from collections.abc import Callable, Iterable, Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from axbycz_calib.data.sync import JUMP_BACK, window_lookup
 
@@ -79,8 +79,8 @@ class StaticChange(NamedTuple):
     t: float
     parent: str
     child: str
-    was: tuple
-    now: tuple
+    was: tuple[Any, ...]
+    now: tuple[Any, ...]
 
     def values(self) -> str:
         """Both values and how far apart, in words."""
@@ -90,7 +90,7 @@ class StaticChange(NamedTuple):
                 f"{math.dist(a[:3], b[:3]) * 1e3:.3g} mm apart)")
 
 
-def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
+def compose7(a: Sequence[float], b: Sequence[float]) -> tuple[Any, ...]:
     """a * b of two poses (x, y, z, qx, qy, qz, qw): rotation qa qb, translation ta + Ra tb."""
     ax, ay, az, qx, qy, qz, qw = a
     bx, by, bz, rx, ry, rz, rw = b
@@ -112,7 +112,7 @@ def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
     )
 
 
-def invert7(a: Sequence[float]) -> tuple:
+def invert7(a: Sequence[float]) -> tuple[Any, ...]:
     """The inverse pose: rotation q*, translation -R^T t."""
     x, y, z, qx, qy, qz, qw = a
     inv_q = (0.0, 0.0, 0.0, -qx, -qy, -qz, qw)
@@ -130,7 +130,7 @@ class TfChain:
     __slots__ = ("parent", "child", "edges", "dynamic", "version", "steps", "windows")
 
     def __init__(self, parent: str, child: str, edges: list[tuple[str, bool, bool]], version: int,
-                 steps: list[tuple] | None = None) -> None:
+                 steps: list[tuple[Any, ...]] | None = None) -> None:
         self.parent, self.child, self.edges, self.version = parent, child, edges, version
         self.dynamic = tuple(c for c, _, st in edges if not st)  # child frames of the dynamic edges
         self.steps = steps or []
@@ -165,9 +165,9 @@ class TfBuffer:
         self._log = log
         self.ignore = {(p.lstrip("/"), c.lstrip("/")) for p, c in ignore}
         self._parent: dict[str, str] = {}  # child -> parent
-        self._static: dict[str, tuple] = {}  # child -> pose (static edges)
+        self._static: dict[str, tuple[Any, ...]] = {}  # child -> pose (static edges)
         self._ts: dict[str, list[float]] = {}  # child -> stamps (dynamic edges)
-        self._ps: dict[str, list[tuple]] = {}  # child -> poses of those stamps
+        self._ps: dict[str, list[tuple[Any, ...]]] = {}  # child -> poses of those stamps
         self._first: dict[str, float] = {}  # child -> stamp of its first message (rates)
         self._count: dict[str, int] = {}  # child -> messages taken
         self.version = 0  # bumped whenever the tree's shape changes
@@ -275,7 +275,8 @@ class TfBuffer:
             return child
         return self.add(parent, child, stamp, p, False, topic)  # a known dynamic edge, names normalized
 
-    def _static_changed(self, parent: str, child: str, stamp: float, was: tuple, now: tuple, topic: str) -> None:
+    def _static_changed(self, parent: str, child: str, stamp: float, was: tuple[Any, ...], now: tuple[Any, ...],
+                        topic: str) -> None:
         """A static edge republished with a new value: said with both values and the time
         (the newest /tf stamp then), recorded in `static_changes` (the tf streams split
         their poses there)."""
@@ -287,7 +288,7 @@ class TfBuffer:
                       f"(its stamp {stamp:.3f} s): {change.values()}; the poses after it use the new value")
 
     def _unit(self, parent: str, child: str, stamp: float, topic: str, x: float, y: float, z: float,
-              qx: float, qy: float, qz: float, qw: float, n2: float) -> tuple | None:
+              qx: float, qy: float, qz: float, qw: float, n2: float) -> tuple[Any, ...] | None:
         if n2 > _HI2 or n2 < _LO2:
             self._refuse("bad_quaternion", parent, child, topic,
                          f"'{parent}' -> '{child}' on {topic} at t = {stamp!r}: quaternion norm "
@@ -395,8 +396,8 @@ class TfBuffer:
         down = up_c[: up_c.index(common)]
         for f in reversed(down):  # common ancestor down to the child
             edges.append((f, False, f in self._static))
-        steps: list[tuple] = []
-        run: tuple | None = None  # static edges composed since the last dynamic one
+        steps: list[tuple[Any, ...]] = []
+        run: tuple[Any, ...] | None = None  # static edges composed since the last dynamic one
         for f, inv, static in edges:
             if static:
                 e = self._static[f]
@@ -412,7 +413,7 @@ class TfBuffer:
         return TfChain(parent, child, edges, self.version, steps)
 
     # --- lookups ----------------------------------------------------------------------
-    def lookup_chain(self, chain: TfChain, t: float) -> tuple | None:
+    def lookup_chain(self, chain: TfChain, t: float) -> tuple[Any, ...] | None:
         """T_parent_child of a resolved chain at stamp t, or None (the reason counted)."""
         T = None
         for step in chain.steps:
@@ -433,7 +434,7 @@ class TfBuffer:
             T = e if T is None else compose7(T, e)
         return T if T is not None else IDENTITY7
 
-    def lookup(self, parent: str, child: str, t: float) -> tuple | None:
+    def lookup(self, parent: str, child: str, t: float) -> tuple[Any, ...] | None:
         """T_parent_child at stamp t through the tree, or None (the reason counted); a frame
         never seen or two disconnected trees are counted too (see `chain` for the words)."""
         try:
