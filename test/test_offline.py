@@ -463,7 +463,8 @@ def test_dropouts_and_outliers_with_ransac_stay_near_clean(tmp_path, clean24):
 
 
 def test_inverted_tracker_pose_is_called_out(tmp_path):
-    """B recorded as marker -> tracker: the summary and the result file say so."""
+    """B recorded as marker -> tracker: the error says so (the solve of the data as given
+    does not converge, so no result is written), naming the input, not the motion."""
     rng = np.random.default_rng(8)
     X, Y, Z = TRUTH_TABLE_I
     m = 14
@@ -472,13 +473,12 @@ def test_inverted_tracker_pose_is_called_out(tmp_path):
     B = b_from(A, C, X, Y, Z)
     bag = _dwell_bag(tmp_path / "inverted", A, invert(B), C)
     code, out, err = run_cli(bag, "-o", tmp_path / "r.yaml")
-    assert code == 0 and "Traceback" not in err, err
-    warn = [ln for ln in out.splitlines() if ln.startswith("WARNING (conventions):")]
-    assert len(warn) == 1 and "tracker pose B looks inverted" in warn[0], out + err
-    doc = yaml.safe_load((tmp_path / "r.yaml").read_text())
-    assert "tracker pose B looks inverted" in doc["convention_warning"]
-    # The fit of the data as given is visibly bad: residuals far above noise-free zero.
-    assert doc["residuals"]["translation_rms_mm"] > 10
+    assert code == 3, err
+    line = error_line(err)
+    assert "did not converge" in line and ("; also, the tracker pose B looks inverted: expected tracker -> marker, "
+                                           "got marker -> tracker? (inverting it fits over 1000x better") in line, line
+    assert "move both robots" not in line
+    assert not (tmp_path / "r.yaml").exists()
 
 
 # --- damaged or unreadable input: the line names the input, never the motion -------------------

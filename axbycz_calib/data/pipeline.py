@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
+from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
 from axbycz_calib.core.solver import require_converged
 from axbycz_calib.core.time_offset import TRACKER_COLS, calibrate_with_offset
 from axbycz_calib.data import conventions
@@ -619,6 +619,8 @@ class Pipeline:
             if warning:
                 exc.args = (f"{exc.args[0] if exc.args else exc}; also, {warning}",) + tuple(exc.args[1:])
                 exc.convention_warning = warning  # type: ignore[attr-defined]
+                if isinstance(exc, DegenerateDataError):  # the input is at fault, not the motion
+                    exc.advice = warning
             raise
         return Outcome(result, warning)
 
