@@ -6,10 +6,11 @@ data up to t: each of them is interpolated at t (slerp for the rotation, linear 
 translation) when two of its samples bracket t at most `max_interpolation_gap` apart
 (0: from the stream's measured rate, `AUTO_GAP_PERIODS`), else its nearest sample is taken
 when within `sync_tolerance` of t, else the triplet is dropped and counted against the
-stream that was missing (and said once when a set gap is below the stream's period). Triplets come out in stamp
-order, and which triplets form depends only on the stamps, not on the order in which
-the three streams' messages were interleaved on arrival (the live node and a bag replay
-see different interleavings of the same messages and must form the same triplets).
+stream that was missing (and said once when a set gap is below the stream's period).
+Triplets come out in stamp order, and which triplets form depends only on the stamps,
+not on the order in which the three streams' messages were interleaved on arrival (the
+live node and a bag replay see different interleavings of the same messages and must form
+the same triplets; the measured rate is taken from the poses before the bracket only).
 
 Duplicate stamps are dropped, out-of-order ones inserted where they belong, a stamp more
 than `JUMP_BACK` s behind its stream's newest (a bag looping, a simulation reset) clears

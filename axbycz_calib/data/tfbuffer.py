@@ -59,11 +59,10 @@ IDENTITY7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 _MAX_LISTED = 24  # frames named in an "unknown frame" line
 
 
-def _apart(a: Sequence[float], b: Sequence[float]) -> bool:
-    """Two poses more than 1 um or 1 urad apart (a republished static edge that moved)."""
-    d = math.dist(a[:3], b[:3])
-    dot = abs(a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6])
-    return d > 1e-6 or 2.0 * math.acos(min(1.0, dot)) > 1e-6
+def _apart(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """(distance m, rotation angle rad) between two poses."""
+    dot = min(1.0, abs(a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6]))
+    return math.dist(a[:3], b[:3]), 2.0 * math.acos(dot)
 
 
 def _describe7(p: Sequence[float]) -> str:
@@ -84,10 +83,9 @@ class StaticChange(NamedTuple):
 
     def values(self) -> str:
         """Both values and how far apart, in words."""
-        a, b = self.was, self.now
-        dot = min(1.0, abs(sum(a[k] * b[k] for k in range(3, 7))))
-        return (f"was {_describe7(a)}, now {_describe7(b)} ({math.degrees(2.0 * math.acos(dot)):.3g} deg and "
-                f"{math.dist(a[:3], b[:3]) * 1e3:.3g} mm apart)")
+        d, angle = _apart(self.was, self.now)
+        return (f"was {_describe7(self.was)}, now {_describe7(self.now)} ({math.degrees(angle):.3g} deg and "
+                f"{d * 1e3:.3g} mm apart)")
 
 
 def compose7(a: Sequence[float], b: Sequence[float]) -> tuple[Any, ...]:
@@ -266,7 +264,7 @@ class TfBuffer:
         if static:
             was = self._static[child]
             if was != p:
-                if _apart(was, p):
+                if max(_apart(was, p)) > 1e-6:  # moved more than 1 um or 1 urad
                     self._static_changed(parent, child, stamp, was, p, topic)
                 self._static[child] = p  # latest per edge
                 self.version += 1  # resolved chains hold the composed static poses
