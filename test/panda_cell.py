@@ -93,6 +93,7 @@ class Cell:
     noise_trans_mm: float = 0.3
     seed: int = 0
     slash: str = ""  # "/": the ROS 1 style of frame names
+    tag_batch: int = 1  # tag poses per /tf message (each with its own stamp)
     #: (time s, (dx, dy, dz m, dyaw deg)): the left hand's fixed link published that far off,
     #: then republished right on /tf_static at that time
     republish: tuple[float, tuple[float, float, float, float]] | None = None
@@ -151,10 +152,13 @@ def messages(cell: Cell, ros1: bool, ts) -> list[tuple[int, str, list]]:
     duration = cell.configurations * (cell.hold + cell.move)
     out: list[tuple[int, str, list]] = []
 
-    def add(t: float, topic: str, items: list[tuple[str, str, np.ndarray]]) -> None:
+    def add(t: float, topic: str, items: list[tuple[str, str, np.ndarray]], stamps: list[float] | None = None) -> None:
         ns = int(round((start + t) * 1e9))
-        sec, nsec = divmod(ns, 1_000_000_000)
-        out.append((ns, topic, [_tf(ts, sec, nsec, cell.frame(p), cell.frame(c), T, ros1) for p, c, T in items]))
+        tf = []
+        for i, (p, c, T) in enumerate(items):  # each transform stamped t, or its own stamp
+            sec, nsec = divmod(ns if stamps is None else int(round((start + stamps[i]) * 1e9)), 1_000_000_000)
+            tf.append(_tf(ts, sec, nsec, cell.frame(p), cell.frame(c), T, ros1))
+        out.append((ns, topic, tf))
 
     amp = np.radians(cell.amplitude_deg)
     qs = {arm: READY + rng.uniform(-amp, amp, (cell.configurations, 7)) for arm in ("left", "right")}
@@ -180,8 +184,9 @@ def messages(cell: Cell, ros1: bool, ts) -> list[tuple[int, str, list]]:
     n = len(tb)
     B = make_pose(B[:, :3, :3] @ exp_so3(rng.normal(0.0, np.radians(cell.noise_rot_deg), (n, 3))),
                   B[:, :3, 3] + rng.normal(0.0, cell.noise_trans_mm * 1e-3, (n, 3)))
-    for k in range(n):
-        add(tb[k], "/tf", [("camera_mount", "tag", B[k])])
+    for k in range(0, n, cell.tag_batch):  # a detector batching its detections: one message each tag_batch
+        last = min(n, k + cell.tag_batch)
+        add(tb[last - 1], "/tf", [("camera_mount", "tag", B[j]) for j in range(k, last)], list(tb[k:last]))
     if cell.republish is not None:
         add(cell.republish[0], "/tf_static", [("left_panda_link8", "left_panda_hand", Fh)])
     out.sort(key=lambda m: m[0])

@@ -82,6 +82,27 @@ def test_ros1_bag_with_slashes_and_tf_tfmessage_reads_as_its_rosbag2_twin(tmp_pa
     assert "/left_panda" not in info
 
 
+def test_a_detector_batching_two_detections_per_message_loses_none(tmp_path):
+    """The tag detector sends its 882 detections two per /tf message (each its own stamp):
+    all 882 become B poses (441 did: only the last of each message), and the samples are
+    those of the same detections sent one per message."""
+    cell = Cell()
+    one = write_mcap(tmp_path / "single", cell)
+    two = write_mcap(tmp_path / "batched", Cell(tag_batch=2))
+    rc, out1, err1, _, smp1 = _run(tmp_path, one, cell, name="single")
+    assert rc == 0, err1
+    rc, out2, err2, _, smp2 = _run(tmp_path, two, cell, name="batched")
+    assert rc == 0, err2
+    tf2 = next(ln for ln in out2.splitlines() if ln.startswith("tf: "))
+    print(tf2)
+    assert "21466 transforms" in tf2 and "poses made A 1470, B 882, C 1470; refused: none" in tf2
+    a, b = read_samples_file(smp1), read_samples_file(smp2)
+    assert len(a.A) >= 12
+    np.testing.assert_array_equal(a.stamps, b.stamps)
+    for k in "ABC":
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+
+
 def test_a_static_edge_republished_mid_recording_is_said_and_not_mixed(tmp_path):
     """The left hand's fixed link published 158 mm / 4.7 deg off, then republished right
     half-way (a corrected URDF): one warning naming the edge, both values and the time;
