@@ -4,7 +4,12 @@ Solves A_i X B_i = Y C_i Z (Wu et al., IEEE T-RO 2016) for X = T_hand_eye,
 Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
 
     from axbycz_calib import calibrate, cross_validate, CalibrationError
+
+The package logs with `logging` under the logger ``axbycz_calib`` and configures nothing
+(a NullHandler): the node forwards the records to rclpy, `axbycz_offline` prints them.
 """
+
+import logging
 
 from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.errors import (
@@ -18,6 +23,8 @@ from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel
 from axbycz_calib.core.solver import CalibrationResult, calibrate
 
 __version__ = "0.1.0"
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 
 __all__ = [

@@ -229,15 +229,14 @@ def test_reset_and_update_settings():
     assert len(pl.samples()) > 4 and pl.status()["capture_mode"] == "continuous"
 
 
-def test_time_jump_loop_through_pipeline():
+def test_time_jump_loop_through_pipeline(caplog):
     sc = scenario(n=3, seed=29)
-    logs = []
-    pl = Pipeline(settings(), log=lambda lvl, m: logs.append((lvl, m)))
+    pl = Pipeline(settings())
     for _ in range(2):  # the bag loops
         for s, p in sc.msgs:
             pl.add_pose(s, p)
     c = pl.counters()
-    assert c["time_jumps"] >= 1 and any("time jumped back" in m for _, m in logs)
+    assert c["time_jumps"] >= 1 and any("time jumped back" in r.getMessage() for r in caplog.records)
     assert len(pl.samples()) == 6  # each pass: one per dwell (pass 2 starts where pass 1 did not end)
 
 
@@ -264,14 +263,13 @@ def test_resume_from_samples_file(tmp_path):
     assert np.abs(pl2.samples().A - full.A).max() < 1e-12
 
 
-def test_capture_says_why_it_refuses(tmp_path):
+def test_capture_says_why_it_refuses(tmp_path, caplog):
     sc = scenario(n=2, seed=31)
-    logs = []
-    pl = Pipeline(settings(capture_mode="manual", max_samples=3), log=lambda lvl, m: logs.append((lvl, m)))
+    pl = Pipeline(settings(capture_mode="manual", max_samples=3))
     got = pl.capture()
     assert not got and got.ok is False and got.index is None
     assert got.reason == "capture refused: no synchronized triplet yet"
-    assert logs[-1] == ("warn", got.reason)  # the log says it too
+    assert (caplog.records[-1].levelname, caplog.records[-1].getMessage()) == ("WARNING", got.reason)  # logged too
     for s, p in sc.msgs:
         pl.add_pose(s, p)
     taken = [pl.capture() for _ in range(3)]
@@ -279,7 +277,7 @@ def test_capture_says_why_it_refuses(tmp_path):
     full = pl.capture()
     assert not full and full.reason == "max_samples (3) reached: further captures are refused"
     assert pl.capture().reason == full.reason  # every time, though the log warns once
-    assert [m for _, m in logs].count(full.reason) == 1
+    assert [r.getMessage() for r in caplog.records].count(full.reason) == 1
     # The tracker stops, the robots go on: the newest triplet ages.
     pl = Pipeline(settings(capture_mode="manual"))
     for s, p in sc.msgs:

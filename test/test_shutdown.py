@@ -72,12 +72,12 @@ def _reach(state: str, log, client: H.RosClient, calibrate: str, tmp: Path, env:
     return others
 
 
-def _check_stopped(tmp: Path, state: str, log: str) -> None:
+def _check_stopped(tmp: Path, state: str, log: str, caplog: pytest.LogCaptureFixture) -> None:
     assert "Traceback" not in log and "KeyboardInterrupt" not in log, log[-3000:]
     assert "stopped:" in log, log[-2000:]
-    warnings: list[str] = []
-    samples = read_samples_file(tmp / "s.jsonl", log=lambda level, msg: warnings.append(msg))
-    assert warnings == []  # no torn line
+    caplog.clear()
+    samples = read_samples_file(tmp / "s.jsonl")
+    assert caplog.records == []  # no torn line
     expected = SOLVE_SAMPLES if state == "solving" else log.count("captured at t")
     assert len(samples) == expected
     assert f"stopped: {expected} samples kept in" in log
@@ -89,7 +89,7 @@ def _check_stopped(tmp: Path, state: str, log: str) -> None:
 
 
 @pytest.mark.parametrize("state", STATES)
-def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env, state):
+def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env, state, caplog):
     ns = f"t_sig_{state}"
     node = H.start_node(tmp_path, _params(tmp_path, state), ros_env, namespace=ns)
     others = []
@@ -107,7 +107,7 @@ def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env,
     print(f"direct {state}: {sent} signals, exit {rc}")
     assert sent >= 2
     assert rc == 0, node.tail(30)
-    _check_stopped(tmp_path, state, node.log())
+    _check_stopped(tmp_path, state, node.log(), caplog)
 
 
 EXECUTOR_AFTER_SHUTDOWN = r"""
@@ -156,7 +156,7 @@ LAUNCH_RUNS = [("idle", 1), ("idle", 3), ("capturing", 1), ("capturing", 2), ("s
 
 
 @pytest.mark.parametrize("state, presses", LAUNCH_RUNS)
-def test_ctrl_c_on_ros2_launch_stops_the_node_cleanly(tmp_path, client, launch_env, state, presses):
+def test_ctrl_c_on_ros2_launch_stops_the_node_cleanly(tmp_path, client, launch_env, state, presses, caplog):
     ns = f"t_launch_{state}_{presses}"
     pfile = write_params_file(tmp_path / "params.yaml", _params(tmp_path, state))
     log_path = tmp_path / "launch.log"
@@ -191,4 +191,4 @@ def test_ctrl_c_on_ros2_launch_stops_the_node_cleanly(tmp_path, client, launch_e
     assert rc == 0, text[-3000:]
     assert "process has finished cleanly" in text, text[-3000:]
     assert "process has died" not in text, text[-3000:]
-    _check_stopped(tmp_path, state, text)
+    _check_stopped(tmp_path, state, text, caplog)

@@ -66,17 +66,17 @@ def test_round_trip_bit_for_bit(tmp_path):
     assert rec["index"] == 4 and len(rec["A"]) == 4 and rec["A"][3] == [0.0, 0.0, 0.0, 1.0]
 
 
-def test_torn_last_record_skipped_then_appending_resumes(tmp_path):
+def test_torn_last_record_skipped_then_appending_resumes(tmp_path, caplog):
     path = tmp_path / "s.jsonl"
     with SampleStore(path, 100) as st:
         for i in range(5):
             st.append(sample(i))
     data = path.read_bytes()
     path.write_bytes(data[: len(data) - 100])  # the last record cut mid-way
-    logs = []
-    with SampleStore(path, 100, resume=True, log=lambda lvl, m: logs.append((lvl, m))) as st:
+    with SampleStore(path, 100, resume=True) as st:
         assert len(st) == 4
-        assert len(logs) == 1 and logs[0][0] == "warn" and "torn last record" in logs[0][1]
+        logs = [(r.levelname, r.getMessage()) for r in caplog.records]
+        assert len(logs) == 1 and logs[0][0] == "WARNING" and "torn last record" in logs[0][1]
         assert str(path) in logs[0][1] and "byte" in logs[0][1]
         st.append(sample(99))
     back = read_samples_file(path)  # clean again: the torn tail was cut before appending
@@ -106,16 +106,15 @@ def test_bad_files_one_line_errors(tmp_path):
         read_samples_file(shape)
 
 
-def test_max_samples_resume_false_backup_and_clear(tmp_path):
+def test_max_samples_resume_false_backup_and_clear(tmp_path, caplog):
     path = tmp_path / "s.jsonl"
     with SampleStore(path, 3) as st:
         assert [st.append(sample(i)) for i in range(5)] == [0, 1, 2, None, None]
         assert st.full and len(st) == 3
-    logs = []
-    with SampleStore(path, 3, resume=False, log=lambda lvl, m: logs.append(m)) as st:
+    with SampleStore(path, 3, resume=False) as st:
         assert len(st) == 0
     assert len(read_samples_file(str(path) + ".bak")) == 3
-    assert any(".bak" in m for m in logs)
+    assert any(".bak" in r.getMessage() for r in caplog.records)
     with SampleStore(path, 10) as st:
         st.append(sample(0))
         st.clear()
@@ -140,7 +139,7 @@ while True:
 '''
 
 
-def test_sigkill_loses_nothing_reported(tmp_path):
+def test_sigkill_loses_nothing_reported(tmp_path, caplog):
     path = tmp_path / "killed.jsonl"
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True)
     reported = -1
@@ -160,9 +159,9 @@ def test_sigkill_loses_nothing_reported(tmp_path):
         reported = int(line.split()[1])
     assert proc.returncode == -signal.SIGKILL
     assert reported >= 150
-    logs = []
-    with SampleStore(path, 1000000, resume=True, log=lambda lvl, m: logs.append(m)) as st:
+    with SampleStore(path, 1000000, resume=True) as st:
         got = st.samples()
+    logs = [r.getMessage() for r in caplog.records]
     print(f"SIGKILL: {reported + 1} samples reported captured, {len(got)} in the file, warnings: {logs}")
     assert len(got) >= reported + 1  # nothing reported captured is lost (one more may be in the file)
     assert all("torn last record" in m for m in logs)

@@ -152,15 +152,14 @@ def test_late_reference_dropped():
     assert s.late[B] == 1
 
 
-def test_backward_jump_clears_windows():
-    logs = []
+def test_backward_jump_clears_windows(caplog):
     first, _ = three_streams(duration=4.0, seeds=(1, 2, 3))
     second, (mA2, _, mC2) = three_streams(duration=4.0, seeds=(1, 2, 3), offset=(5.0, 0.0, 0.0))
-    s = Synchronizer(log=lambda lvl, msg: logs.append((lvl, msg)))
+    s = Synchronizer()
     t1 = feed(s, first)
     t2 = feed(s, second)  # a bag looping: time back to 0, and (to tell them apart) moved by 5 m
     assert s.time_jumps >= 1
-    assert any(lvl == "warn" and "time jumped back" in msg for lvl, msg in logs)
+    assert any(r.levelname == "WARNING" and "time jumped back" in r.getMessage() for r in caplog.records)
     assert len(t2) >= len(t1) - 3
     # no triplet of the second pass mixes in data of the first
     err = max(max(pose_err(tr.A, mA2.pose(tr.stamp)) + pose_err(tr.C, mC2.pose(tr.stamp))) for tr in t2)

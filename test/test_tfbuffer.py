@@ -3,6 +3,7 @@ edge, the bounded horizon, and every refusal with its one line and its counter."
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -98,14 +99,15 @@ def test_horizon_bounds_each_dynamic_edge():
     assert buf.edges() == [("w", "x", False, 5000, pytest.approx(1000.0))]
 
 
-def _lines():
-    got = []
-    return got, (lambda level, text: got.append((level, text)))
+def _lines(caplog):
+    """What the package logs from now on, as (level, text) pairs (a call reads them)."""
+    caplog.set_level(logging.INFO, logger="axbycz_calib")
+    names = {"INFO": "info", "WARNING": "warn", "ERROR": "error"}
+    return lambda: [(names[r.levelname], r.getMessage()) for r in caplog.records]
 
 
 def test_unknown_frame_names_the_frames_seen():
-    lines, log = _lines()
-    buf = TfBuffer(log=log)
+    buf = TfBuffer()
     buf.add("world", "ur_base", 0.0, (0, 0, 0, 0, 0, 0, 1.0), static=True)
     buf.add("ur_base", "link1", 0.0, (0, 0, 0, 0, 0, 0, 1.0))
     with pytest.raises(TfLookupError) as err:
@@ -129,9 +131,9 @@ def test_disconnected_trees():
 
 @pytest.mark.parametrize("case", ["two_parents", "loop", "back_in_time", "non_finite", "bad_quaternion",
                                   "own_output", "static_and_dynamic"])
-def test_refusals_one_line_and_counter(case):
-    lines, log = _lines()
-    buf = TfBuffer(log=log, ignore=[("marker_flange", "marker")])
+def test_refusals_one_line_and_counter(case, caplog):
+    lines = _lines(caplog)
+    buf = TfBuffer(ignore=[("marker_flange", "marker")])
     one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     buf.add("world", "a", 1.0, one)
     buf.add("a", "b", 1.0, one)
@@ -163,24 +165,24 @@ def test_refusals_one_line_and_counter(case):
     assert buf.refused[reason] == 1
     assert sum(buf.refused.values()) == 1
     if want is None:
-        assert lines == []
+        assert lines() == []
     else:
-        assert lines == [("warn", want)]
+        assert lines() == [("warn", want)]
         # a second one is counted, not said again
         if case != "back_in_time":
             assert buf.refused[reason] == 1
     assert set(buf.refused) == set(REASONS)
 
 
-def test_time_jump_back_clears_the_buffer():
-    lines, log = _lines()
-    buf = TfBuffer(log=log)
+def test_time_jump_back_clears_the_buffer(caplog):
+    lines = _lines(caplog)
+    buf = TfBuffer()
     one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     for t in (10.0, 10.1, 10.2):
         buf.add("w", "x", t, one)
     assert buf.add("w", "x", 2.0, one)
     assert buf.time_jumps == 1 and buf._ts["x"] == [2.0]
-    assert lines and "time jumped back 8.200 s" in lines[0][1]
+    assert lines() and "time jumped back 8.200 s" in lines()[0][1]
 
 
 def test_streams_compose_at_the_chain_stamps_and_wait_for_lagging_edges():
@@ -213,13 +215,13 @@ def test_streams_compose_at_the_chain_stamps_and_wait_for_lagging_edges():
     assert buf.refused["extrapolation"] == 0
 
 
-def test_a_lasting_chain_problem_is_said_once_after_a_second():
-    lines, log = _lines()
-    tfs = TfStreams({"A": ("base", "tool0")}, lambda k, p: None, log=log)
+def test_a_lasting_chain_problem_is_said_once_after_a_second(caplog):
+    lines = _lines(caplog)
+    tfs = TfStreams({"A": ("base", "tool0")}, lambda k, p: None)
     one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     for i in range(20):  # 0.5 s apart: the problem lasts 9.5 s of stamps
         tfs.add([(100.0 + 0.5 * i, "base", "link1", *one)])
-    errors = [t for lv, t in lines if lv == "error"]
+    errors = [t for lv, t in lines() if lv == "error"]
     assert errors == ["stream A: no transform from 'base' to 'tool0' in /tf: 'tool0' never appeared; "
                       "frames seen: base, link1"]
     c = tfs.counters()

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import logging
 import math
 import os
 import sys
@@ -133,8 +134,10 @@ class _Console:
     def warn(self, text: str) -> None:
         self.err(f"{PROG}: warning: {text}")
 
-    def pipeline_log(self, level: str, text: str) -> None:
-        if level in ("warn", "warning", "error"):
+    def pipeline_log(self, level: int, text: str) -> None:
+        """A log record of the library: warnings and errors counted and capped, the rest
+        (captures) only with --verbose."""
+        if level >= logging.WARNING:
             self.pipeline_warnings += 1
             if self.pipeline_warnings <= _MAX_PIPELINE_WARNINGS:
                 self.warn(text)
@@ -384,9 +387,34 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
         console.bar = None
 
 
-def _run(args: argparse.Namespace, out: TextIO) -> int:
+class _ConsoleHandler(logging.Handler):
+    """The library's log records (logger ``axbycz_calib``) to `_Console.pipeline_log`."""
 
+    def __init__(self, console: _Console) -> None:
+        super().__init__()
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.console.pipeline_log(record.levelno, record.getMessage())
+
+
+def _run(args: argparse.Namespace, out: TextIO) -> int:
     console = _Console(args.quiet, args.verbose)
+    lib = logging.getLogger("axbycz_calib")
+    handler = _ConsoleHandler(console)
+    saved = lib.level, lib.propagate
+    lib.addHandler(handler)
+    lib.setLevel(logging.INFO if args.verbose and not args.quiet else logging.WARNING)
+    lib.propagate = False  # printed once, by the handler
+    try:
+        return _run_with(args, out, console)
+    finally:
+        lib.removeHandler(handler)
+        lib.setLevel(saved[0])
+        lib.propagate = saved[1]
+
+
+def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if args.info:
         print("\n".join(info_lines(args.bags, console.warn)), file=out, flush=True)
         return EXIT_OK
@@ -418,14 +446,14 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     store = None
     poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
-        store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
-    pipeline = Pipeline(settings, store=store, log=console.pipeline_log, poses=poses)
+        store = SampleStore(samples_path, settings.max_samples, resume=False)
+    pipeline = Pipeline(settings, store=store, poses=poses)
     t0 = time.perf_counter()
     reader: Any = None
     tf_static: list[Any] = []
     if samples_in:  # the node's samples files, removals applied: the same captures again
         for path in samples_in:
-            smp_in = read_samples_file(path, log=console.pipeline_log)
+            smp_in = read_samples_file(path)
             for i in range(len(smp_in)):
                 pipeline.add_sample(smp_in.sample(i))
     else:

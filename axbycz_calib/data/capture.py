@@ -25,6 +25,7 @@ sequence of tiny moves (jitter, creep) below the thresholds.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -36,6 +37,8 @@ from axbycz_calib.data.store import Sample
 from axbycz_calib.data.sync import Triplet
 
 __all__ = ["CapturePolicy", "average_poses", "pose7_to_matrix"]
+
+_log = logging.getLogger(__name__)
 
 #: Cap on the triplets kept for one still window (60 Hz x 10 min); the window's start
 #: time is remembered separately, so a longer dwell still counts as one.
@@ -119,10 +122,8 @@ class CapturePolicy:
         settle_time: float = 1.0,
         min_rotation: float = math.radians(10.0),
         min_translation: float = 0.05,
-        log: Callable[[str, str], None] | None = None,
         tracker_of: Callable[[Triplet], np.ndarray | None] | None = None,
     ) -> None:
-        self._log = log
         self._tracker_of = tracker_of  # issue 11: marks a sample taken from a moving triplet
         self.configure(mode, still_rot, still_trans, velocity_window, settle_time, min_rotation, min_translation)
         self._last: tuple | None = None  # (A7, C7) of the last sample
@@ -290,6 +291,5 @@ class CapturePolicy:
             return None
         if not self.moving and self._still:
             return self._take_window()
-        if self._log is not None:
-            self._log("warn", "manual capture while the streams are moving: taking the newest triplet as it is")
+        _log.warning("manual capture while the streams are moving: taking the newest triplet as it is")
         return self._take_triplet(self.latest)

@@ -34,9 +34,10 @@ from __future__ import annotations
 
 import datetime
 import json
+import logging
 import math
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -50,6 +51,7 @@ __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_sampl
 
 FORMAT = "axbycz_calib.samples"
 VERSION = 1
+_log = logging.getLogger(__name__)
 _LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B tracker->marker, "
            "C marker_base->flange); stamp: s")
 
@@ -215,16 +217,15 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
     return samples, good, warnings
 
 
-def read_samples_file(path: str | os.PathLike, log: Callable[[str, str], None] | None = None) -> Samples:
-    """Every sample of a samples file (read only); torn-record warnings go to `log`."""
+def read_samples_file(path: str | os.PathLike[str]) -> Samples:
+    """Every sample of a samples file (read only); torn-record warnings are logged."""
     path = os.fspath(path)
     try:
         samples, _, warnings = _read(path)
     except OSError as exc:
         raise CalibrationError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
     for w in warnings:
-        if log is not None:
-            log("warn", w)
+        _log.warning(w)
     return _stack(samples)
 
 
@@ -274,11 +275,9 @@ class SampleStore:
         max_samples: int,
         *,
         resume: bool = False,
-        log: Callable[[str, str], None] | None = None,
     ) -> None:
         self.path = os.path.expanduser(os.fspath(path)) if path else None
         self.max_samples = int(max_samples)
-        self._log = log
         self.warnings: list[str] = []
         self._A = np.zeros((0, 4, 4))
         self._B = np.zeros((0, 4, 4))
@@ -351,8 +350,7 @@ class SampleStore:
         self._f = f
 
     def _warn(self, msg: str) -> None:
-        if self._log is not None:
-            self._log("warn", msg)
+        _log.warning(msg)
 
     # --- memory ---------------------------------------------------------------------------
     def _put(self, s: Sample) -> None:

@@ -22,6 +22,7 @@ pure Python, because numpy's per-call overhead would cost more than the arithmet
 
 from __future__ import annotations
 
+import logging
 import math
 from bisect import bisect_left, insort
 from collections.abc import Callable, Sequence
@@ -45,6 +46,7 @@ MAX_WINDOW = 8192
 
 MAX_PENDING = 4096
 
+_log = logging.getLogger(__name__)
 _NAMES = ("A", "B", "C")
 _new_triplet = tuple.__new__
 _EMPTY: tuple = ()
@@ -104,27 +106,22 @@ class Synchronizer:
         reference: str = "B",
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
-        log: Callable[[str, str], None] | None = None,
         on_clear: Callable[[], None] | None = None,
     ) -> None:
-        self._on_clear = None
         self.ref = _NAMES.index(reference)
         self.others = tuple(i for i in range(3) if i != self.ref)
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
-        self._log = log
+        self._t: list[list[float]] = [[], [], []]  # per stream: sorted stamps
+        self._p: list[list[Pose7]] = [[], [], []]  # per stream: poses of those stamps
+        self._pending_t: list[float] = []  # sorted stamps of reference poses waiting
+        self._pending_p: dict[float, Pose7] = {}
+        self.last_emitted = -math.inf  # stamp of the newest triplet decided (formed or dropped)
         self.reset_counters()
-        self._clear()
         self._on_clear = on_clear
 
     # --- state -------------------------------------------------------------------------
     def _clear(self) -> None:
-        # Emptied in place, never rebound: the pipeline's fast path holds these lists.
-        if not hasattr(self, "_t"):
-            self._t: list[list[float]] = [[], [], []]  # per stream: sorted stamps
-            self._p: list[list[Pose7]] = [[], [], []]  # per stream: poses of those stamps
-            self._pending_t: list[float] = []  # sorted stamps of reference poses waiting
-            self._pending_p: dict[float, Pose7] = {}
         for lst in self._t + self._p:
             lst.clear()
         self._pending_t.clear()
@@ -223,12 +220,10 @@ class Synchronizer:
                 return _EMPTY
             if stamp < last - JUMP_BACK:
                 self.time_jumps += 1
-                if self._log is not None:
-                    self._log(
-                        "warn",
-                        f"time jumped back {last - stamp:.3f} s on stream {_NAMES[i]} "
-                        f"(from {last:.3f} to {stamp:.3f} s): synchronization windows cleared",
-                    )
+                _log.warning(
+                    f"time jumped back {last - stamp:.3f} s on stream {_NAMES[i]} "
+                    f"(from {last:.3f} to {stamp:.3f} s): synchronization windows cleared"
+                )
                 self._clear()
                 ts = self._t[i]
                 ts.append(stamp)

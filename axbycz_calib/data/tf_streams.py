@@ -24,6 +24,7 @@ Thread-safe (one lock): the node's /tf and /tf_static callbacks may run on any t
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from bisect import insort
@@ -34,6 +35,8 @@ from axbycz_calib.data.sync import WAIT
 from axbycz_calib.data.tfbuffer import REASONS, TfBuffer, TfChain, TfLookupError
 
 __all__ = ["TfStreams", "Transform", "MAX_WAITING"]
+
+_log = logging.getLogger(__name__)
 
 #: (stamp s, parent, child, x, y, z, qx, qy, qz, qw): one transform of a TFMessage.
 Transform = tuple
@@ -54,13 +57,11 @@ class TfStreams:
         horizon: float = 10.0,
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
-        log: Callable[[str, str], None] | None = None,
         ignore: Iterable[tuple[str, str]] = (),
     ) -> None:
         self._lock = threading.Lock()
-        self._log = log
         self._sink = sink
-        self.buffer = TfBuffer(horizon, max_interpolation_gap, sync_tolerance, log=log, ignore=ignore)
+        self.buffer = TfBuffer(horizon, max_interpolation_gap, sync_tolerance, ignore=ignore)
         self.chains = {k: (p.lstrip("/"), c.lstrip("/")) for k, (p, c) in chains.items()}
         self._resolved: dict[str, TfChain | None] = dict.fromkeys(self.chains)
         self._problem: dict[str, tuple[str, str] | None] = dict.fromkeys(self.chains)  # (reason, line)
@@ -166,9 +167,9 @@ class TfStreams:
         """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
         one arm's first message came before the other's), once per distinct line."""
         since = self._failing_since.setdefault(key, stamp)
-        if stamp - since >= 1.0 and self._log is not None and self._said.get(key + "!") != line:
+        if stamp - since >= 1.0 and self._said.get(key + "!") != line:
             self._said[key + "!"] = line
-            self._log("error", f"stream {key}: {line}")
+            _log.error(f"stream {key}: {line}")
 
     def _resolve(self, key: str) -> TfChain | None:
         parent, child = self.chains[key]
@@ -185,9 +186,9 @@ class TfStreams:
             return None
         self._resolved[key] = chain
         self._problem[key] = None
-        if self._log is not None and self._said.get(key) != chain.describe():
+        if self._said.get(key) != chain.describe():
             self._said[key] = chain.describe()
-            self._log("info", f"stream {key} from tf: {chain.describe()}")
+            _log.info(f"stream {key} from tf: {chain.describe()}")
         return chain
 
     def _emit(self, key: str, chain: TfChain, waiting: list[float]) -> None:

@@ -13,7 +13,7 @@ two frames and down to `parent`, over as many hops as it takes, in either direct
   `sync_tolerance`, else refused) and composes the chain at that one stamp. It never
   extrapolates beyond that rule: a stamp past an edge's data is refused.
 - Every refusal is counted by reason (`REASONS`, attribute `refused`) and the first of
-  each kind is said in one line (`log`), in the user's words: a frame that never
+  each kind is said in one line (logged), in the user's words: a frame that never
   appeared (with the frames seen), two disconnected trees, a frame with two parents or a
   loop, an edge going back in time, NaN or a bad quaternion.
 - Edges named in `ignore` (the node's own X, Y, Z on /tf_static) are never taken.
@@ -25,13 +25,16 @@ more than the arithmetic.
 
 from __future__ import annotations
 
+import logging
 import math
 from bisect import bisect_left
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 from axbycz_calib.data.sync import JUMP_BACK, window_lookup
 
 __all__ = ["REASONS", "TfBuffer", "TfChain", "compose7", "invert7", "IDENTITY7"]
+
+_log = logging.getLogger(__name__)
 
 #: Why a transform or a lookup was refused (counters ``refused[reason]``).
 REASONS = (
@@ -122,13 +125,11 @@ class TfBuffer:
         horizon: float = 10.0,
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
-        log: Callable[[str, str], None] | None = None,
         ignore: Iterable[tuple[str, str]] = (),
     ) -> None:
         self.horizon = float(horizon)
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
-        self._log = log
         self.ignore = {(p.lstrip("/"), c.lstrip("/")) for p, c in ignore}
         self._parent: dict[str, str] = {}  # child -> parent
         self._static: dict[str, tuple] = {}  # child -> pose (static edges)
@@ -143,12 +144,12 @@ class TfBuffer:
         self._said: set[tuple[str, ...]] = set()
 
     # --- logging --------------------------------------------------------------------
-    def _say(self, key: tuple[str, ...], level: str, text: str) -> None:
+    def _say(self, key: tuple[str, ...], text: str) -> None:
         """Say `text` once per `key` (the first of each kind; the counters count the rest)."""
-        if key in self._said or self._log is None:
+        if key in self._said:
             return
         self._said.add(key)
-        self._log(level, text)
+        _log.warning(text)
 
     # --- intake ---------------------------------------------------------------------
     def add(self, parent: str, child: str, stamp: float, pose: Sequence[float], static: bool = False,
@@ -245,7 +246,7 @@ class TfBuffer:
 
     def _refuse(self, reason: str, parent: str, child: str, topic: str, text: str) -> bool:
         self.refused[reason] += 1
-        self._say((reason, parent, child), "warn", text)
+        self._say((reason, parent, child), text)
         return False
 
     def _older(self, parent: str, child: str, stamp: float, last: float, topic: str) -> bool:
@@ -257,9 +258,8 @@ class TfBuffer:
         if stamp < last - JUMP_BACK:
             # A bag looping, a simulation reset: what is buffered belongs to another time.
             self.time_jumps += 1
-            if self._log is not None:
-                self._log("warn", f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
-                                  f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
+            _log.warning(f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
+                         f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
             self.clear_dynamic()
             return True  # take it, into the emptied buffer
         return self._refuse("back_in_time", parent, child, topic,

@@ -68,6 +68,7 @@ from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
+from axbycz_calib.ros import log_bridge
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, InputsMixin
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
@@ -117,13 +118,14 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
         self._settings = self._read_settings()
         s = self._settings
         self._tf_type, self._tf_missing = tf_message_type()
+        log_bridge.forward_to(self.get_logger())  # the data layer's log lines, as this node's
         try:
             poses = candidate_poses_of(s)  # before the samples file is opened (or moved to .bak)
-            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume, log=self._log)
+            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume)
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
         # intake never waits for the guidance
-        self._pipeline = Pipeline(s, store, log=self._log, guide_thread=True, poses=poses)
+        self._pipeline = Pipeline(s, store, guide_thread=True, poses=poses)
         if s.resume and s.samples_file:
             self.get_logger().info(f"resume: {len(store)} samples reloaded from {store.path}")
 

@@ -1,0 +1,82 @@
+"""A calibration of captured samples with the settings' solver options.
+
+Owns: the "not enough samples" message and its advice per capture mode, the conventions
+check run before the solve (its sentence is returned with the result, and added to the
+message of a solve that failed), and the call of `core.time_offset.calibrate_with_offset`
+with the settings' solver, RANSAC and time-offset options.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from typing import NamedTuple
+
+from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
+from axbycz_calib.core.solver import CalibrationResult
+from axbycz_calib.core.time_offset import calibrate_with_offset
+from axbycz_calib.data import conventions
+from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
+from axbycz_calib.data.store import Samples
+
+__all__ = ["Outcome", "solve"]
+
+_log = logging.getLogger(__name__)
+
+
+class Outcome(NamedTuple):
+    """What `solve` returns: the solver's result, and the conventions check's sentence when
+    A, B or C look inverted (else None)."""
+
+    result: CalibrationResult
+    convention_warning: str | None
+
+
+def solve(smp: Samples, s: Settings) -> Outcome:
+    """Calibrate `smp` with the settings `s`.
+
+    Raises NotEnoughSamplesError below `min_samples`, and whatever `calibrate_with_offset`
+    raises (DegenerateDataError, ConvergenceError, ...); when the conventions check found a
+    stream that looks inverted, what is raised instead is a copy of that error (same type
+    and attributes) whose message ends with the check's sentence, chained to the original.
+    """
+    m = len(smp)
+    if m < s.min_samples:
+        hint = ""
+        if s.capture_mode == "auto":
+            hint = (
+                f": move the robots to a new configuration (at least {s.min_rotation_deg:g} deg or "
+                f"{s.min_translation_mm:g} mm away) and hold both still for {s.settle_time:g} s per sample"
+            )
+        elif s.capture_mode == "manual":
+            hint = ": call ~/capture with the robots still at each new configuration"
+        raise NotEnoughSamplesError(f"{m} samples captured, at least {s.min_samples} needed (min_samples){hint}")
+    kwargs = solver_kwargs(s)
+    warning = None
+    if s.check_conventions:
+        try:
+            warning = conventions.check(smp.A, smp.B, smp.C, seed=kwargs["seed"])
+        except CalibrationError as exc:  # never let the hint break the solve
+            _log.warning(f"conventions check skipped: {exc}")
+        if warning:
+            _log.warning(warning)
+    ransac_options = ransac_kwargs(s) if kwargs["robust"] else None
+    try:
+        result = calibrate_with_offset(
+            smp.A, smp.B, smp.C, smp.tracker, smp.offsets, time_offset=s.time_offset,
+            estimate_offset=s.estimate_time_offset, max_offset=s.max_time_offset,
+            **kwargs, ransac_options=ransac_options,
+        )
+    except CalibrationError as exc:
+        if warning:
+            raise _with_warning(exc, warning) from exc
+        raise
+    return Outcome(result, warning)
+
+
+def _with_warning(exc: CalibrationError, warning: str) -> CalibrationError:
+    """A copy of `exc` (its type and attributes, e.g. DegenerateDataError.advice) whose
+    message also says `warning`; `exc` itself is left as the solver raised it."""
+    out = copy.copy(exc)
+    out.args = (f"{exc}; also, {warning}",)
+    return out
