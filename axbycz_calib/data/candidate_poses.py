@@ -70,7 +70,9 @@ def read_candidate_poses(path: str | os.PathLike[str]) -> CandidatePoses:
     entries = doc.get(KEY) if isinstance(doc, dict) else None
     if not isinstance(entries, list) or not entries:
         raise CalibrationError(f"{path}: expected a non-empty list under '{KEY}:' (see docs/ROS.md)")
-    A, C, names = [], [], []
+    A: list[np.ndarray] = []
+    C: list[np.ndarray] = []
+    names: list[str] = []
     for i, e in enumerate(entries):
         if not isinstance(e, dict) or any(k not in e for k in ROBOT_KEYS):
             raise CalibrationError(f"{path}: {KEY}[{i}] must have '{ROBOT_KEYS[0]}' and '{ROBOT_KEYS[1]}', got {e!r}")

@@ -33,8 +33,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from axbycz_calib.core.lie import pose_from_pq, quat_xyzw_from_matrix
+from axbycz_calib.data.params import CaptureMode
 from axbycz_calib.data.store import Sample
-from axbycz_calib.data.sync import Triplet
+from axbycz_calib.data.sync import Pose7, Triplet
 
 __all__ = ["CapturePolicy", "average_poses", "pose7_to_matrix"]
 
@@ -89,7 +90,7 @@ def average_poses(P: np.ndarray, robust: bool = True) -> np.ndarray:
     return pose_from_pq(t, V[:, -1])
 
 
-def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bool:
+def _changed(a_now: Pose7, c_now: Pose7, a_last: Pose7, c_last: Pose7, cos_half: float, trans2: float) -> bool:
     # Per still triplet: squared distances and |q . q_last| <= cos(min_rot / 2) (the same
     # test as angle >= min_rot) keep sqrt and atan2 out of it.
     for now, last in ((a_now, a_last), (c_now, c_last)):
@@ -101,7 +102,7 @@ def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bo
     return False
 
 
-def _pose7_of_matrix(T: np.ndarray) -> tuple:
+def _pose7_of_matrix(T: np.ndarray) -> Pose7:
     q = quat_xyzw_from_matrix(np.asarray(T)[:3, :3])
     return (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
@@ -115,7 +116,7 @@ class CapturePolicy:
 
     def __init__(
         self,
-        mode: str = "auto",
+        mode: CaptureMode = "auto",
         still_rot: float = math.radians(1.0),
         still_trans: float = 0.005,
         velocity_window: float = 0.25,
@@ -126,12 +127,12 @@ class CapturePolicy:
     ) -> None:
         self._tracker_of = tracker_of  # issue 11: marks a sample taken from a moving triplet
         self.configure(mode, still_rot, still_trans, velocity_window, settle_time, min_rotation, min_translation)
-        self._last: tuple | None = None  # (A7, C7) of the last sample
+        self._last: tuple[Pose7, Pose7] | None = None  # (A7, C7) of the last sample
         self.outliers_skipped = 0  # tracker poses left out of still windows as gross outliers
         self.reset_motion()
 
     def configure(
-        self, mode: str, still_rot: float, still_trans: float, velocity_window: float,
+        self, mode: CaptureMode, still_rot: float, still_trans: float, velocity_window: float,
         settle_time: float, min_rotation: float, min_translation: float,
     ) -> None:
         if mode not in ("auto", "continuous", "manual"):

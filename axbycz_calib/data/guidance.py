@@ -129,7 +129,7 @@ class Guidance:
         return f"predicted 1-sigma (deg/mm, noise {self.noise_source}) " + ", ".join(parts)
 
     def residual_text(self) -> str:
-        if self.rot_residuals is None or self.d2 is None:
+        if self.rot_residuals is None or self.trans_residuals is None or self.d2 is None:
             return "residual n/a (no estimate yet)"
         flag = "OUTLIER (99.9 %)" if self.newest_outlier else "ok"
         return (f"residual {math.degrees(self.rot_residuals[-1]):.3f} deg {self.trans_residuals[-1] * 1000:.2f} mm "
@@ -391,7 +391,8 @@ def sample_lines(samples: Samples, guidance: Guidance | None) -> list[str]:
     out = []
     for i in range(len(samples)):
         st = float(samples.stamps[i])
-        if guidance is None or guidance.rot_residuals is None or guidance.n != len(samples):
+        if (guidance is None or guidance.rot_residuals is None or guidance.trans_residuals is None
+                or guidance.n != len(samples)):
             out.append(f"{i}: t = {st:.3f} s, residual n/a (no estimate yet)")
             continue
         status = guidance.status(i)

@@ -15,7 +15,11 @@ from typing import Any, NamedTuple
 
 __all__ = ["PoseInput", "pose_input_from_msg", "stamp_to_sec", "pose_input_from_transform_msg",
            "pose_input_from_pwcs_msg",
-           "POSE_INPUT_FROM_MSG", "tf_transforms_from_msg"]
+           "POSE_INPUT_FROM_MSG", "tf_transforms_from_msg", "Transform"]
+
+
+#: (stamp s, parent, child, x, y, z, qx, qy, qz, qw): one transform of a TFMessage.
+Transform = tuple[float, str, str, float, float, float, float, float, float, float]
 
 
 class PoseInput(NamedTuple):
@@ -39,7 +43,8 @@ class PoseInput(NamedTuple):
 
 def stamp_to_sec(stamp: Any) -> float:
     """builtin_interfaces/Time (sec, nanosec) -> float seconds."""
-    return stamp.sec + stamp.nanosec * 1e-9
+    sec: float = stamp.sec + stamp.nanosec * 1e-9
+    return sec
 
 
 def _pose_input(header: Any, p: Any, o: Any) -> PoseInput:
@@ -77,9 +82,9 @@ POSE_INPUT_FROM_MSG = {
 }
 
 
-def tf_transforms_from_msg(msg: Any) -> list[tuple]:
-    """The transforms of a TFMessage-like object as `tf_streams.Transform` tuples."""
-    out = []
+def tf_transforms_from_msg(msg: Any) -> list[Transform]:
+    """The transforms of a TFMessage-like object as `Transform` tuples."""
+    out: list[Transform] = []
     for t in msg.transforms:
         st = t.header.stamp
         tr = t.transform.translation

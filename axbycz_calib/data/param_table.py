@@ -59,7 +59,8 @@ class ParamSpec:
     group: str = ""
 
 
-def _p(name, default, typ, description, *, range=None, choices=None, dynamic=True, group=""):
+def _p(name: str, default: Any, typ: type, description: str, *, range: tuple[float, float] | None = None,
+       choices: tuple[str, ...] | None = None, dynamic: bool = True, group: str = "") -> ParamSpec:
     return ParamSpec(name, default, typ, description, range, choices, dynamic, group)
 
 
@@ -376,7 +377,8 @@ def yaml_scalar(value: Any) -> str:
         return text
     if isinstance(value, int):
         return str(value)
-    return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    string: str = value  # a string parameter's value
+    return '"' + string.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def params_yaml() -> str:

@@ -19,7 +19,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.residuals import NoiseModel
@@ -60,6 +60,16 @@ __all__ = [
 ]
 
 
+#: The string parameters with a fixed set of values (their `ParamSpec.choices`).
+QosReliability = Literal["reliable", "best_effort"]
+SyncReference = Literal["tracker", "sensor_robot", "marker_robot"]
+CaptureMode = Literal["auto", "continuous", "manual"]
+Method = Literal["joint", "paper"]
+Init = Literal["auto", "enumerate", "kron", "hybrid"]
+Robust = Literal["none", "ransac"]
+RansacThreshold = Literal["chi2", "fixed"]
+
+
 @dataclass(frozen=True)
 class Settings:
     """Every parameter of the node, typed and validated (field names = parameter names)."""
@@ -76,25 +86,25 @@ class Settings:
     marker_base_frame: str
     marker_flange_frame: str
     tool_frame: str
-    qos_reliability: str
+    qos_reliability: QosReliability
     qos_depth: int
-    sync_reference: str
+    sync_reference: SyncReference
     max_interpolation_gap: float
     sync_tolerance: float
     time_offset: float  # issue 11
     estimate_time_offset: bool
     max_time_offset: float
-    capture_mode: str
+    capture_mode: CaptureMode
     still_rot_deg_s: float
     still_trans_mm_s: float
     velocity_window: float
     settle_time: float
     min_rotation_deg: float
     min_translation_mm: float
-    method: str
-    init: str
-    robust: str
-    ransac_threshold: str
+    method: Method
+    init: Init
+    robust: Robust
+    ransac_threshold: RansacThreshold
     ransac_rot_threshold_deg: float
     ransac_trans_threshold_mm: float
     check_conventions: bool
@@ -323,7 +333,7 @@ def _is_our_section(key: Any) -> bool:
     return k.lstrip("/").split("/")[-1] == NODE_NAME
 
 
-def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
+def load_params_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Our parameters from a ROS 2 params file (``axbycz_calibration: ros__parameters:``).
 
     Wildcard sections (``/**:``) apply too, the node's own section wins over them, other
@@ -368,7 +378,7 @@ def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
     return out
 
 
-def write_params_file(path: str | os.PathLike, values: Mapping[str, Any], node: str = NODE_NAME) -> Path:
+def write_params_file(path: str | os.PathLike[str], values: Mapping[str, Any], node: str = NODE_NAME) -> Path:
     """A ROS 2 params file ``<node>: ros__parameters: <values>`` (in the order given).
 
     `node` is the section key: the node name, or a pattern such as ``/**/axbycz_calibration``

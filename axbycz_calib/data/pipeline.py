@@ -102,7 +102,7 @@ class Pipeline:
                          ignore=s.output_edges)
 
     def add_tf(self, transforms: Any, static: bool = False) -> None:
-        """The transforms of one /tf (static: /tf_static) message, as `tf_streams.Transform`
+        """The transforms of one /tf (static: /tf_static) message, as `msgs.Transform`
         tuples; the tf streams' poses come back through `add_pose`."""
         if self.tf is not None:
             self.tf.add(transforms, static)

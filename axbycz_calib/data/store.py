@@ -39,7 +39,7 @@ import math
 import os
 from collections.abc import Iterable
 from pathlib import Path
-from typing import NamedTuple
+from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
@@ -81,7 +81,7 @@ class Samples(NamedTuple):
     tracker: np.ndarray | None = None
     offsets: np.ndarray | None = None
 
-    def __len__(self) -> int:  # type: ignore[override]
+    def __len__(self) -> int:
         return int(self.stamps.shape[0])
 
     def sample(self, i: int) -> Sample:
@@ -253,7 +253,7 @@ def with_samples(a: Samples, more: Iterable[Sample]) -> Samples:
     return _stack(items)
 
 
-def _extras(windows: list, offsets: list) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _extras(windows: list[np.ndarray | None], offsets: list[float]) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Issue 11: (stacked tracker windows or None, offsets or None) of a sample list."""
     tracker = stack_windows(windows) if any(w is not None for w in windows) else None
     offs = np.array(offsets, dtype=np.float64) if any(offsets) else None
@@ -271,7 +271,7 @@ class SampleStore:
 
     def __init__(
         self,
-        path: str | os.PathLike | None,
+        path: str | os.PathLike[str] | None,
         max_samples: int,
         *,
         resume: bool = False,
@@ -286,7 +286,7 @@ class SampleStore:
         self._tracker: list[np.ndarray | None] = []  # issue 11, per sample
         self._offsets: list[float] = []
         self._n = 0
-        self._f = None
+        self._f: BinaryIO | None = None
         if self.path is None:
             return
         loaded: list[Sample] = []
@@ -470,7 +470,7 @@ class SampleStore:
         self.close()
 
 
-def write_samples_file(path: str | os.PathLike, samples: Samples) -> Path:
+def write_samples_file(path: str | os.PathLike[str], samples: Samples) -> Path:
     """A new samples file at `path` holding `samples` (an existing file there is moved to
     ``<path>.bak`` first, as a fresh `SampleStore` does); the path written.
 

@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 __all__ = ["Triplet", "Synchronizer", "interpolate_pose", "window_lookup", "JUMP_BACK", "HORIZON"]
 
-Pose7 = tuple  # (x, y, z, qx, qy, qz, qw)
+Pose7 = tuple[float, float, float, float, float, float, float]  # (x, y, z, qx, qy, qz, qw)
 
 #: A stamp this far (s) behind its stream's newest is a time jump, not jitter.
 JUMP_BACK = 1.0
@@ -49,7 +49,7 @@ MAX_PENDING = 4096
 _log = logging.getLogger(__name__)
 _NAMES = ("A", "B", "C")
 _new_triplet = tuple.__new__
-_EMPTY: tuple = ()
+_EMPTY: tuple[()] = ()
 
 
 class Triplet(NamedTuple):
@@ -282,7 +282,7 @@ class Synchronizer:
         del ps[:cut]
 
     def _resolve(self, force: bool) -> Sequence[Triplet]:
-        out: list[Triplet] | tuple = _EMPTY
+        out: list[Triplet] | None = None
         pt = self._pending_t
         t_ = self._t
         while pt:
@@ -316,11 +316,11 @@ class Synchronizer:
                 tr = _new_triplet(Triplet, (t, pose, q1, q2))
             else:
                 tr = _new_triplet(Triplet, (t, q1, q2, pose))
-            if out is _EMPTY:
+            if out is None:
                 out = [tr]
             else:
                 out.append(tr)
-        return out
+        return _EMPTY if out is None else out
 
     def _lookup(self, j: int, t: float) -> Pose7 | None:
         return window_lookup(self._t[j], self._p[j], t, self.max_gap, self.tol)

@@ -30,7 +30,7 @@ import threading
 from bisect import insort
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
-from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.msgs import PoseInput, Transform
 from axbycz_calib.data.sync import WAIT
 from axbycz_calib.data.tfbuffer import REASONS, TfBuffer, TfChain, TfLookupError
 
@@ -38,8 +38,6 @@ __all__ = ["TfStreams", "Transform", "MAX_WAITING"]
 
 _log = logging.getLogger(__name__)
 
-#: (stamp s, parent, child, x, y, z, qx, qy, qz, qw): one transform of a TFMessage.
-Transform = tuple
 #: At most this many stamps wait per stream for a lagging edge.
 MAX_WAITING = 4096
 _new_pose = tuple.__new__

@@ -29,8 +29,9 @@ import logging
 import math
 from bisect import bisect_left
 from collections.abc import Iterable, Sequence
+from typing import Any
 
-from axbycz_calib.data.sync import JUMP_BACK, window_lookup
+from axbycz_calib.data.sync import JUMP_BACK, Pose7, window_lookup
 
 __all__ = ["REASONS", "TfBuffer", "TfChain", "compose7", "invert7", "IDENTITY7"]
 
@@ -59,7 +60,7 @@ IDENTITY7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 _MAX_LISTED = 24  # frames named in an "unknown frame" line
 
 
-def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
+def compose7(a: Sequence[float], b: Sequence[float]) -> Pose7:
     """a * b of two poses (x, y, z, qx, qy, qz, qw): rotation qa qb, translation ta + Ra tb."""
     ax, ay, az, qx, qy, qz, qw = a
     bx, by, bz, rx, ry, rz, rw = b
@@ -81,7 +82,7 @@ def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
     )
 
 
-def invert7(a: Sequence[float]) -> tuple:
+def invert7(a: Sequence[float]) -> Pose7:
     """The inverse pose: rotation q*, translation -R^T t."""
     x, y, z, qx, qy, qz, qw = a
     inv_q = (0.0, 0.0, 0.0, -qx, -qy, -qz, qw)
@@ -99,7 +100,7 @@ class TfChain:
     __slots__ = ("parent", "child", "edges", "dynamic", "version", "steps", "windows")
 
     def __init__(self, parent: str, child: str, edges: list[tuple[str, bool, bool]], version: int,
-                 steps: list[tuple] | None = None) -> None:
+                 steps: list[tuple[Any, ...]] | None = None) -> None:
         self.parent, self.child, self.edges, self.version = parent, child, edges, version
         self.dynamic = tuple(c for c, _, st in edges if not st)  # child frames of the dynamic edges
         self.steps = steps or []
@@ -132,9 +133,9 @@ class TfBuffer:
         self.tol = float(sync_tolerance)
         self.ignore = {(p.lstrip("/"), c.lstrip("/")) for p, c in ignore}
         self._parent: dict[str, str] = {}  # child -> parent
-        self._static: dict[str, tuple] = {}  # child -> pose (static edges)
+        self._static: dict[str, Pose7] = {}  # child -> pose (static edges)
         self._ts: dict[str, list[float]] = {}  # child -> stamps (dynamic edges)
-        self._ps: dict[str, list[tuple]] = {}  # child -> poses of those stamps
+        self._ps: dict[str, list[Pose7]] = {}  # child -> poses of those stamps
         self._first: dict[str, float] = {}  # child -> stamp of its first message (rates)
         self._count: dict[str, int] = {}  # child -> messages taken
         self.version = 0  # bumped whenever the tree's shape changes
@@ -233,7 +234,7 @@ class TfBuffer:
         return self.add(parent, child, stamp, p, False, topic)  # a known dynamic edge, names normalized
 
     def _unit(self, parent: str, child: str, stamp: float, topic: str, x: float, y: float, z: float,
-              qx: float, qy: float, qz: float, qw: float, n2: float) -> tuple | None:
+              qx: float, qy: float, qz: float, qw: float, n2: float) -> Pose7 | None:
         if n2 > _HI2 or n2 < _LO2:
             self._refuse("bad_quaternion", parent, child, topic,
                          f"'{parent}' -> '{child}' on {topic} at t = {stamp!r}: quaternion norm "
@@ -338,8 +339,8 @@ class TfBuffer:
         down = up_c[: up_c.index(common)]
         for f in reversed(down):  # common ancestor down to the child
             edges.append((f, False, f in self._static))
-        steps: list[tuple] = []
-        run: tuple | None = None  # static edges composed since the last dynamic one
+        steps: list[tuple[Any, ...]] = []
+        run: Pose7 | None = None  # static edges composed since the last dynamic one
         for f, inv, static in edges:
             if static:
                 e = self._static[f]
@@ -355,7 +356,7 @@ class TfBuffer:
         return TfChain(parent, child, edges, self.version, steps)
 
     # --- lookups ----------------------------------------------------------------------
-    def lookup_chain(self, chain: TfChain, t: float) -> tuple | None:
+    def lookup_chain(self, chain: TfChain, t: float) -> Pose7 | None:
         """T_parent_child of a resolved chain at stamp t, or None (the reason counted)."""
         T = None
         for step in chain.steps:
@@ -376,7 +377,7 @@ class TfBuffer:
             T = e if T is None else compose7(T, e)
         return T if T is not None else IDENTITY7
 
-    def lookup(self, parent: str, child: str, t: float) -> tuple | None:
+    def lookup(self, parent: str, child: str, t: float) -> Pose7 | None:
         """T_parent_child at stamp t through the tree, or None (the reason counted); a frame
         never seen or two disconnected trees are counted too (see `chain` for the words)."""
         try:
