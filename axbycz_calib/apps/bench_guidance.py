@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from axbycz_calib.core import guidance as G
+from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.lie import log_so3
 from axbycz_calib.core.residuals import b_from
 from axbycz_calib.data.candidate_poses import CandidatePoses
@@ -201,14 +201,15 @@ def _ik(run: _Run, goals: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray
     return q["A"], q["C"], float(_view_violation(B)[0])
 
 
-def _ranked(g: Any, targets: tuple[float, float]) -> list[G.Motion]:
+def _ranked(g: Any, targets: tuple[float, float]) -> list[core_guidance.Motion]:
     """The candidates best first (the hint's own ranking), or the Lemma turns."""
-    motions = G.candidate_motions()
+    motions = core_guidance.candidate_motions()
     if g.predicted is None:
         first = g.motion
-        rest = [G.Motion(first.robot, "rotate", a, G.STEP_ROTATION) for a in range(3) if a != first.axis]
+        step = core_guidance.STEP_ROTATION
+        rest = [core_guidance.Motion(first.robot, "rotate", a, step) for a in range(3) if a != first.axis]
         other = "C" if first.robot == "A" else "A"
-        return [first, *rest, *(G.Motion(other, "rotate", a, G.STEP_ROTATION) for a in range(3))]
+        return [first, *rest, *(core_guidance.Motion(other, "rotate", a, step) for a in range(3))]
     tgt = np.array(targets)[None, :]
     score = (g.predicted / np.where(tgt > 0, tgt, 1.0)).reshape(len(motions), -1).max(axis=1)
     return [motions[i] for i in np.argsort(score, kind="stable")]

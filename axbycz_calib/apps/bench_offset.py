@@ -48,7 +48,7 @@ from axbycz_calib.core.lie import pose_error
 from axbycz_calib.data.params import Settings, write_params_file
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import read_samples_file
-from axbycz_calib.io import result as R
+from axbycz_calib.io import result
 from axbycz_calib.ros.client import Proc, RosClient, start_node
 from axbycz_calib.ros.domain import claim_domain
 from axbycz_calib.sim.paper import PAPER_NOISE
@@ -270,7 +270,7 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
             live_s = read_samples_file(tmp / "live.jsonl")
             row["samples"] = (len(live_s), len(read_samples_file(tmp / "offline.jsonl")), mine["samples"])
             if row.get("ok") and off.returncode == 0:
-                lr, orr = R.read_result(tmp / "live.yaml"), R.read_result(tmp / "offline.yaml")
+                lr, orr = result.read_result(tmp / "live.yaml"), result.read_result(tmp / "offline.yaml")
                 row["live_equals_offline"] = (
                     _same_samples(live_s, read_samples_file(tmp / "offline.jsonl"))
                     and lr.time_offset == orr.time_offset

@@ -34,10 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.apps import bench_guidance as Gd
-from axbycz_calib.apps import bench_offset as O
-from axbycz_calib.apps import bench_paper as P
-from axbycz_calib.apps import bench_practice as Q
+from axbycz_calib.apps import bench_guidance, bench_offset, bench_paper, bench_practice
 from axbycz_calib.apps.bench_trials import NAO_DIR, SECTIONS, Config, _log
 
 __all__ = ["run", "main"]
@@ -65,15 +62,15 @@ def _jsonable(obj: Any) -> Any:
 # --------------------------------------------------------------------------------------
 #: Every section as (cfg, cache of shared trials, output folder) -> (figures, markdown).
 _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
-    "table5": lambda cfg, cache, out: P.section_table5(cfg, cache),
-    "curves": P.section_curves,
-    "convergence": lambda cfg, cache, out: P.section_convergence(cfg, out),
-    "crb": lambda cfg, cache, out: P.section_crb(cfg),
-    "timing": lambda cfg, cache, out: Q.section_timing(cfg, out),
-    "ransac": lambda cfg, cache, out: Q.section_ransac(cfg),
-    "nao": lambda cfg, cache, out: Q.section_nao(cfg),
-    "offset": O.section_offset,  # issue 11
-    "guidance": Gd.section_guidance,  # issue 12
+    "table5": lambda cfg, cache, out: bench_paper.section_table5(cfg, cache),
+    "curves": bench_paper.section_curves,
+    "convergence": lambda cfg, cache, out: bench_paper.section_convergence(cfg, out),
+    "crb": lambda cfg, cache, out: bench_paper.section_crb(cfg),
+    "timing": lambda cfg, cache, out: bench_practice.section_timing(cfg, out),
+    "ransac": lambda cfg, cache, out: bench_practice.section_ransac(cfg),
+    "nao": lambda cfg, cache, out: bench_practice.section_nao(cfg),
+    "offset": bench_offset.section_offset,  # issue 11
+    "guidance": bench_guidance.section_guidance,  # issue 12
 }
 
 

@@ -35,7 +35,7 @@ from axbycz_calib.core.lie import pose_error
 from axbycz_calib.data.params import NODE_NAME, Settings, load_params_file, write_params_file
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore, read_samples_file
-from axbycz_calib.io import result as R
+from axbycz_calib.io import result
 from axbycz_calib.io.report import write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.ros.client import Proc, RosClient, start_node
@@ -196,8 +196,8 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
         _say(f"   the node exited with {codes['node']}:\n{node.tail()}")
         return 1
 
-    live = R.read_result(out / "result.yaml")
-    truth = R.read_result(out / "truth.yaml")
+    live = result.read_result(out / "result.yaml")
+    truth = result.read_result(out / "truth.yaml")
     _say("")
     _say(f"4. live result ({live.samples_used} samples, {live.inliers} inliers) against the simulator's ground truth:")
     for ln in _table(live, truth):
@@ -209,7 +209,8 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
     pipe = Pipeline(settings, SampleStore(None, settings.max_samples))
     pipe.store.extend(live_samples)
     outcome = pipe.solve()
-    rec = R.from_calibration(outcome.result, settings, source="live", convention_warning=outcome.convention_warning)
+    rec = result.from_calibration(outcome.result, settings, source="live",
+                                  convention_warning=outcome.convention_warning)
     same_as_node = max(float(np.abs(rec.transforms[k].matrix - live.transforms[k].matrix).max()) for k in "XYZ")
     write_report(out / "report.png", live_samples.A, live_samples.B, live_samples.C, outcome.result, record=rec,
                  title="axbycz_calib demo: live node result")
@@ -228,7 +229,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
     if r.returncode != 0:
         _say(f"   axbycz_offline failed (exit {r.returncode}): {(r.stderr or r.stdout).strip()[-800:]}")
         return 1
-    offline = R.read_result(out / "offline_result.yaml")
+    offline = result.read_result(out / "offline_result.yaml")
     off_samples = read_samples_file(out / "offline_samples.jsonl")
     same_n = len(off_samples) == len(live_samples)
     d_samples = (max(float(np.abs(getattr(off_samples, k) - getattr(live_samples, k)).max()) for k in "ABC")

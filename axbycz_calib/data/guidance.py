@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.core import guidance as G
+from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.fit import fit
 from axbycz_calib.core.residuals import (
@@ -102,7 +102,7 @@ class Guidance:
     noise_source: str
     observability: str
     degenerate: bool
-    motion: G.Motion | None
+    motion: core_guidance.Motion | None
     hint: str
     enough: bool
     seconds: float = 0.0
@@ -125,7 +125,8 @@ class Guidance:
     def sigma_text(self) -> str:
         if self.sigma is None:
             return "predicted 1-sigma n/a"
-        parts = [f"{k} {_deg(self.sigma[j, 0])}/{_mm(self.sigma[j, 1])}" for j, k in enumerate(G.UNKNOWN_NAMES)]
+        parts = [f"{k} {_deg(self.sigma[j, 0])}/{_mm(self.sigma[j, 1])}"
+                 for j, k in enumerate(core_guidance.UNKNOWN_NAMES)]
         return f"predicted 1-sigma (deg/mm, noise {self.noise_source}) " + ", ".join(parts)
 
     def residual_text(self) -> str:
@@ -142,7 +143,7 @@ class Guidance:
     def values(self) -> list[tuple[str, str]]:
         """The /diagnostics key/value pairs (``predicted_sigma.X_deg``, ... and ``hint``)."""
         out = []
-        for j, k in enumerate(G.UNKNOWN_NAMES):
+        for j, k in enumerate(core_guidance.UNKNOWN_NAMES):
             s = self.sigma[j] if self.sigma is not None else (None, None)
             out.append((f"predicted_sigma.{k}_deg", _deg(s[0])))
             out.append((f"predicted_sigma.{k}_mm", _mm(s[1])))
@@ -185,15 +186,15 @@ def _quantity(part: int, value: float) -> str:
 
 
 def _sentence(action: str, j: int, part: int, now: float, new: float) -> str:
-    what = f"{G.UNKNOWN_NAMES[j]}'s {_PARTS[part]}"
+    what = f"{core_guidance.UNKNOWN_NAMES[j]}'s {_PARTS[part]}"
     return f"{action}: the predicted sigma of {what} drops from {_quantity(part, now)} to {_quantity(part, new)}"
 
 
-def _state_words(states: dict[str, G.RotationState]) -> str:
+def _state_words(states: dict[str, core_guidance.RotationState]) -> str:
     """The Lemma 1-4 state in user words."""
     bad = []
     for robot, st in states.items():
-        who = G.ROBOT_NAMES[robot]
+        who = core_guidance.ROBOT_NAMES[robot]
         if not st.rotated:
             bad.append(f"{who} has not rotated yet")
         elif st.one_axis:
@@ -264,9 +265,9 @@ class Guide:
         given = noise_model(s)
         model = given if given is not None else DEFAULT_NOISE
         targets = (math.radians(s.target_sigma_deg), s.target_sigma_mm * 1e-3)
-        states = {r: G.rotation_state(T[:, :3, :3]) for r, T in (("A", A), ("C", C))}
+        states = {r: core_guidance.rotation_state(T[:, :3, :3]) for r, T in (("A", A), ("C", C))}
         words = _state_words(states)
-        b_state = G.rotation_state(B[:, :3, :3])  # Lemma 4: the tracker's view must turn too
+        b_state = core_guidance.rotation_state(B[:, :3, :3])  # Lemma 4: the tracker's view must turn too
         b_degenerate = m >= 2 and b_state.degenerate and not any(st.degenerate for st in states.values())
         if b_degenerate:
             words = ("observability: the marker's orientation seen by the tracker has "
@@ -277,21 +278,21 @@ class Guide:
         if m == 0:
             return _replace(empty, hint="capture a first sample", observability="observability: no samples yet")
 
-        def turn(robot: str) -> G.Motion:
+        def turn(robot: str) -> core_guidance.Motion:
             """`core.guidance.rotation_motion` for robot "A" or "C" from its poses so far."""
-            return G.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
+            return core_guidance.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
 
         poses = self._poses
         free = None  # the candidate poses not visited yet
         if poses is not None:
-            free = np.flatnonzero(~G.visited(poses.A, poses.C, A, C, VISIT_ROT, VISIT_TRANS))
+            free = np.flatnonzero(~core_guidance.visited(poses.A, poses.C, A, C, VISIT_ROT, VISIT_TRANS))
             if free.size == 0:
                 free = None
 
         def farthest(why: str) -> Guidance:
             """Before an estimate: the candidate pose whose rotations differ most from the samples'."""
             assert poses is not None and free is not None
-            i = int(free[int(np.argmax(G.farthest_rotation(poses.A[free], poses.C[free], A, C)))])
+            i = int(free[int(np.argmax(core_guidance.farthest_rotation(poses.A[free], poses.C[free], A, C)))])
             return _replace(empty, pose=i, target=(poses.A[i], poses.C[i]),
                             hint=f"go to candidate pose {poses.names[i]}, the one whose rotations differ most "
                                  f"from the samples' ({why})")
@@ -322,7 +323,7 @@ class Guide:
             r1, t1 = residuals(a, b, c, X, Y, Z)
             rot, trans = np.r_[kept.rot, r1], np.r_[kept.trans, t1]
             d2 = np.r_[kept.d2, mahalanobis(a, b, c, X, Y, Z, model)]
-            H = kept.H + G.information(a, b, c, X, Y, Z, model)
+            H = kept.H + core_guidance.information(a, b, c, X, Y, Z, model)
         else:
             est = self._estimate(A, B, C, model, given is not None)
             if est is None:
@@ -333,7 +334,7 @@ class Guide:
                 return _replace(empty, motion=motion, hint=f"{motion.sentence()} (no estimate from these samples yet)")
             X, Y, Z, d2 = est
             rot, trans = residuals(A, B, C, X, Y, Z)
-            H = G.information(A, B, C, X, Y, Z, model)
+            H = core_guidance.information(A, B, C, X, Y, Z, model)
         self._kept = _Kept(m, model, X, Y, Z, H, rot, trans, d2)
         # The variance factor of the covariance, and the chi-square scale of the outlier test
         # (as solver._check_consistency: the data's own level when the noise is unknown).
@@ -345,12 +346,12 @@ class Guide:
             d2_scale = max(float(np.median(d2)) / CHI2_6_MEDIAN, 1e-300)
             source = "a posteriori"
         outliers = d2 > d2_scale * _Q_OUT
-        motions = G.candidate_motions()
+        motions = core_guidance.candidate_motions()
         if free is not None and poses is not None:
-            Jc = G.pose_jacobians(poses.A[free], poses.C[free], X, Y, Z, model)
+            Jc = core_guidance.pose_jacobians(poses.A[free], poses.C[free], X, Y, Z, model)
         else:
-            Jc = G.candidate_jacobians(A[-1], C[-1], X, Y, Z, model, motions)
-        score, now, new = G.rank_candidates(H, Jc, scale, targets)
+            Jc = core_guidance.candidate_jacobians(A[-1], C[-1], X, Y, Z, model, motions)
+        score, now, new = core_guidance.rank_candidates(H, Jc, scale, targets)
         tgt = np.array(targets)[None, :]
         has_target = tgt > 0
         enough = bool(np.any(has_target)) and bool(np.all(np.where(has_target, now <= tgt, True)))
@@ -407,7 +408,7 @@ def table_lines(rows: list[dict[str, Any]]) -> list[str]:
     """The offline summary's per-capture table of `Guidance.row` rows: sample, stamp, the
     newest sample's residual and outlier flag, the predicted 1-sigma of X, Y, Z, the hint."""
     head = (f"{'sample':>6} {'t [s]':>10} {'res deg':>8} {'res mm':>8} {'outlier':>7} "
-            + " ".join(f"{k + ' deg':>7} {k + ' mm':>7}" for k in G.UNKNOWN_NAMES) + "  next")
+            + " ".join(f"{k + ' deg':>7} {k + ' mm':>7}" for k in core_guidance.UNKNOWN_NAMES) + "  next")
     out = [head]
     for r in rows:
         sig = r["sigma"]
