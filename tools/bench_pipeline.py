@@ -8,10 +8,15 @@ then times, on the same messages in the same run:
 1. rosbags' own ``deserialize_cdr`` alone (the floor any replay pays per message);
 2. deserialize + ``Pipeline.add_msg`` (what the replay does);
 3. deserialize + ``pose_input_from_msg`` + ``Pipeline.add_pose`` (the PoseInput route);
+4. ``Pipeline.add_pose`` alone, on the PoseInputs of 3 built beforehand (the intake's own
+   rate; ``--mode manual`` captures nothing: checks, synchronizer and capture policy only);
 
-streaming (nothing kept), in CPU time of this process, and prints msgs/s and what the
-pipeline adds on top of deserialization. Reading the bag file (AnyReader) costs extra on
-top of 1, so the real relative overhead of a replay is smaller than printed here. Usage:
+streaming (nothing kept but 4's inputs), in CPU time of this process, and prints msgs/s and
+what the pipeline adds on top of deserialization. Only the public API is used, so it times
+another checkout as well (``cd /tmp && PYTHONPATH=/that/checkout python
+/that/checkout/tools/bench_pipeline.py``: the line ``package:`` says which one ran).
+Reading the bag file (AnyReader) costs extra on top of 1, so the real relative overhead of
+a replay is smaller than printed here. Usage:
 ``python tools/bench_pipeline.py [--messages N] [--mode auto|continuous|manual] [--repeat R]``.
 """
 
@@ -19,12 +24,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
+import axbycz_calib
 from axbycz_calib.data.msgs import pose_input_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
@@ -77,7 +84,8 @@ def main() -> None:
     t0 = time.perf_counter()
     raws, ts = _messages(args.messages)
     n = len(raws)
-    print(f"built {n} serialized PoseStamped messages in {time.perf_counter() - t0:.1f} s")
+    print(f"built {n} serialized PoseStamped messages in {time.perf_counter() - t0:.1f} s; "
+          f"package: {os.path.dirname(os.path.dirname(axbycz_calib.__file__))}")
     typename = "geometry_msgs/msg/PoseStamped"
     settings = Settings.from_params({"capture_mode": args.mode, "samples_file": ""})
 
@@ -110,6 +118,17 @@ def main() -> None:
     best_d = min(t_deser()[0] for _ in range(args.repeat))
     best_m, pl = min((t_add_msg() for _ in range(args.repeat)), key=lambda x: x[0])
     best_p, _ = min((t_add_pose() for _ in range(args.repeat)), key=lambda x: x[0])
+    inputs = [(name, pose_input_from_msg(des(raw, typename))) for name, raw in raws]
+
+    def t_pose_only():
+        pl = Pipeline(settings)
+        add = pl.add_pose
+        t = clock()
+        for name, pose in inputs:
+            add(name, pose)
+        return clock() - t
+
+    best_o = min(t_pose_only() for _ in range(args.repeat))
     c = pl.counters()
     dm, dp = best_m - best_d, best_p - best_d
     print(f"rosbags deserialize_cdr                      : {n / best_d:9.0f} msg/s  ({best_d / n * 1e6:.2f} us/msg)")
@@ -117,6 +136,7 @@ def main() -> None:
           f"  pipeline adds {dm / n * 1e6:.2f} us/msg = +{100 * dm / best_d:.0f}%")
     print(f"deserialize + pose_input_from_msg + add_pose : {n / best_p:9.0f} msg/s  ({best_p / n * 1e6:.2f} us/msg)"
           f"  pipeline adds {dp / n * 1e6:.2f} us/msg = +{100 * dp / best_d:.0f}%")
+    print(f"Pipeline.add_pose alone (ready PoseInputs)    : {n / best_o:9.0f} msg/s  ({best_o / n * 1e6:.2f} us/msg)")
     print(f"(CPU time, best of {args.repeat}; mode {args.mode}: {c['triplets.formed']} triplets, "
           f"{c['samples.captured']} samples captured, "
           f"{sum(v for k, v in c.items() if k.startswith('dropped.'))} poses dropped)")
