@@ -196,7 +196,12 @@ class Synchronizer:
 
     # --- intake -------------------------------------------------------------------------
     def add(self, i: int, stamp: float, pose: Pose7) -> Sequence[Triplet]:
-        """Add a pose of stream i; returns the triplets it completed (often empty)."""
+        """Add a pose of stream i; returns the triplets it completed (often empty).
+
+        The common case (8 messages of 9 at 250/250/60 Hz) is this method's own fast path:
+        an in-order pose of a non-reference stream that decides no waiting reference pose
+        is appended and returns at once, so callers need no shortcut of their own.
+        """
         ts = self._t[i]
         if i != self.ref and (not ts or stamp > ts[-1]):
             # The hot path (8 of 9 messages with robots at 250 Hz, tracker at 60 Hz): an
