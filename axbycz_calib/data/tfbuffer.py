@@ -15,7 +15,7 @@ two frames and down to `parent`, over as many hops as it takes, in either direct
   `sync_tolerance`, else refused) and composes the chain at that one stamp. It never
   extrapolates beyond that rule: a stamp past an edge's data is refused.
 - Every refusal is counted by reason (`REASONS`, attribute `refused`) and the first of
-  each kind is said in one line (`log`), in the user's words: a frame that never
+  each kind is said in one line (logged), in the user's words: a frame that never
   appeared (with the frames seen), two disconnected trees, a frame with two parents or a
   loop, an edge going back in time, NaN or a bad quaternion.
 - Edges named in `ignore` (the node's own X, Y, Z on /tf_static) are never taken.
@@ -27,14 +27,17 @@ more than the arithmetic.
 
 from __future__ import annotations
 
+import logging
 import math
 from bisect import bisect_left
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
 
-from axbycz_calib.data.sync import JUMP_BACK, window_lookup
+from axbycz_calib.data.sync import JUMP_BACK, Pose7, window_lookup
 
 __all__ = ["REASONS", "TfBuffer", "TfChain", "StaticChange", "compose7", "invert7", "IDENTITY7"]
+
+_log = logging.getLogger(__name__)
 
 #: Why a transform or a lookup was refused (counters ``refused[reason]``).
 REASONS = (
@@ -78,8 +81,8 @@ class StaticChange(NamedTuple):
     t: float
     parent: str
     child: str
-    was: tuple[Any, ...]
-    now: tuple[Any, ...]
+    was: Pose7
+    now: Pose7
 
     def values(self) -> str:
         """Both values and how far apart, in words."""
@@ -88,7 +91,7 @@ class StaticChange(NamedTuple):
                 f"{d * 1e3:.3g} mm apart)")
 
 
-def compose7(a: Sequence[float], b: Sequence[float]) -> tuple[Any, ...]:
+def compose7(a: Sequence[float], b: Sequence[float]) -> Pose7:
     """a * b of two poses (x, y, z, qx, qy, qz, qw): rotation qa qb, translation ta + Ra tb."""
     ax, ay, az, qx, qy, qz, qw = a
     bx, by, bz, rx, ry, rz, rw = b
@@ -110,7 +113,7 @@ def compose7(a: Sequence[float], b: Sequence[float]) -> tuple[Any, ...]:
     )
 
 
-def invert7(a: Sequence[float]) -> tuple[Any, ...]:
+def invert7(a: Sequence[float]) -> Pose7:
     """The inverse pose: rotation q*, translation -R^T t."""
     x, y, z, qx, qy, qz, qw = a
     inv_q = (0.0, 0.0, 0.0, -qx, -qy, -qz, qw)
@@ -154,18 +157,16 @@ class TfBuffer:
         horizon: float = 10.0,
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
-        log: Callable[[str, str], None] | None = None,
         ignore: Iterable[tuple[str, str]] = (),
     ) -> None:
         self.horizon = float(horizon)
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
-        self._log = log
         self.ignore = {(p.lstrip("/"), c.lstrip("/")) for p, c in ignore}
         self._parent: dict[str, str] = {}  # child -> parent
-        self._static: dict[str, tuple[Any, ...]] = {}  # child -> pose (static edges)
+        self._static: dict[str, Pose7] = {}  # child -> pose (static edges)
         self._ts: dict[str, list[float]] = {}  # child -> stamps (dynamic edges)
-        self._ps: dict[str, list[tuple[Any, ...]]] = {}  # child -> poses of those stamps
+        self._ps: dict[str, list[Pose7]] = {}  # child -> poses of those stamps
         self._first: dict[str, float] = {}  # child -> stamp of its first message (rates)
         self._count: dict[str, int] = {}  # child -> messages taken
         self.version = 0  # bumped whenever the tree's shape changes
@@ -177,12 +178,12 @@ class TfBuffer:
         self._said: set[tuple[str, ...]] = set()
 
     # --- logging --------------------------------------------------------------------
-    def _say(self, key: tuple[str, ...], level: str, text: str) -> None:
+    def _say(self, key: tuple[str, ...], text: str) -> None:
         """Say `text` once per `key` (the first of each kind; the counters count the rest)."""
-        if key in self._said or self._log is None:
+        if key in self._said:
             return
         self._said.add(key)
-        self._log(level, text)
+        _log.warning(text)
 
     # --- intake ---------------------------------------------------------------------
     def add(self, parent: str, child: str, stamp: float, pose: Sequence[float], static: bool = False,
@@ -220,7 +221,7 @@ class TfBuffer:
         if parent[:1] == "/" or child[:1] == "/":
             # tf2 strips a leading '/' (every ROS 1 tree, some ROS 2 drivers) with a warning
             self.stripped_slash += 1
-            self._say(("slash",), "warn", f"frame names with a leading '/' on {topic} ('{parent}' -> '{child}'): "
+            self._say(("slash",), f"frame names with a leading '/' on {topic} ('{parent}' -> '{child}'): "
                       "stripped, as tf2 does (frame ids do not start with '/'); counted as tf.stripped_slash")
             parent, child = parent.lstrip("/"), child.lstrip("/")
         if (parent, child) in self.ignore:
@@ -273,20 +274,18 @@ class TfBuffer:
             return child
         return self.add(parent, child, stamp, p, False, topic)  # a known dynamic edge, names normalized
 
-    def _static_changed(self, parent: str, child: str, stamp: float, was: tuple[Any, ...], now: tuple[Any, ...],
-                        topic: str) -> None:
+    def _static_changed(self, parent: str, child: str, stamp: float, was: Pose7, now: Pose7, topic: str) -> None:
         """A static edge republished with a new value: said with both values and the time
         (the newest /tf stamp then), recorded in `static_changes` (the tf streams split
         their poses there)."""
         t = max((ts[-1] for ts in self._ts.values() if ts), default=stamp)
         change = StaticChange(t, parent, child, was, now)
         self.static_changes.append(change)
-        if self._log is not None:
-            self._log("warn", f"{topic} '{parent}' -> '{child}' republished with a new value at t = {t:.3f} s "
-                      f"(its stamp {stamp:.3f} s): {change.values()}; the poses after it use the new value")
+        _log.warning(f"{topic} '{parent}' -> '{child}' republished with a new value at t = {t:.3f} s "
+                     f"(its stamp {stamp:.3f} s): {change.values()}; the poses after it use the new value")
 
     def _unit(self, parent: str, child: str, stamp: float, topic: str, x: float, y: float, z: float,
-              qx: float, qy: float, qz: float, qw: float, n2: float) -> tuple[Any, ...] | None:
+              qx: float, qy: float, qz: float, qw: float, n2: float) -> Pose7 | None:
         if n2 > _HI2 or n2 < _LO2:
             self._refuse("bad_quaternion", parent, child, topic,
                          f"'{parent}' -> '{child}' on {topic} at t = {stamp!r}: quaternion norm "
@@ -300,7 +299,7 @@ class TfBuffer:
     def _refuse(self, reason: str, parent: str, child: str, topic: str, text: str) -> str | None:
         """Count and say a refusal; None (what `add` returns for it)."""
         self.refused[reason] += 1
-        self._say((reason, parent, child), "warn", text)
+        self._say((reason, parent, child), text)
         return None
 
     def _older(self, parent: str, child: str, stamp: float, last: float, topic: str) -> bool:
@@ -312,9 +311,8 @@ class TfBuffer:
         if stamp < last - JUMP_BACK:
             # A bag looping, a simulation reset: what is buffered belongs to another time.
             self.time_jumps += 1
-            if self._log is not None:
-                self._log("warn", f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
-                                  f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
+            _log.warning(f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
+                         f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
             self.clear_dynamic()
             return True  # take it, into the emptied buffer
         self._refuse("back_in_time", parent, child, topic,
@@ -395,7 +393,7 @@ class TfBuffer:
         for f in reversed(down):  # common ancestor down to the child
             edges.append((f, False, f in self._static))
         steps: list[tuple[Any, ...]] = []
-        run: tuple[Any, ...] | None = None  # static edges composed since the last dynamic one
+        run: Pose7 | None = None  # static edges composed since the last dynamic one
         for f, inv, static in edges:
             if static:
                 e = self._static[f]
@@ -411,7 +409,7 @@ class TfBuffer:
         return TfChain(parent, child, edges, self.version, steps)
 
     # --- lookups ----------------------------------------------------------------------
-    def lookup_chain(self, chain: TfChain, t: float) -> tuple[Any, ...] | None:
+    def lookup_chain(self, chain: TfChain, t: float) -> Pose7 | None:
         """T_parent_child of a resolved chain at stamp t, or None (the reason counted)."""
         T = None
         for step in chain.steps:
@@ -432,7 +430,7 @@ class TfBuffer:
             T = e if T is None else compose7(T, e)
         return T if T is not None else IDENTITY7
 
-    def lookup(self, parent: str, child: str, t: float) -> tuple[Any, ...] | None:
+    def lookup(self, parent: str, child: str, t: float) -> Pose7 | None:
         """T_parent_child at stamp t through the tree, or None (the reason counted); a frame
         never seen or two disconnected trees are counted too (see `chain` for the words)."""
         try:
