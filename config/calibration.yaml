@@ -7,7 +7,7 @@
 axbycz_calibration:
   ros__parameters:
 
-    # --- Input topics (geometry_msgs/PoseStamped; header.frame_id is the parent frame)
+    # --- Input topics (PoseStamped, TransformStamped or PoseWithCovarianceStamped of geometry_msgs; header.frame_id is the parent frame)
     # A: pose of the sensor robot's hand (flange) in its base, T_sensorbase_hand
     sensor_robot_pose_topic: "/sensor_robot/flange_pose"
     # C: pose of the marker robot's flange in its base, T_markerbase_flange
@@ -21,16 +21,16 @@ axbycz_calibration:
     # [dyn] expected header.frame_id of B messages; others are dropped ('' = not checked)
     tracker_frame_id: ""
 
-    # --- Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool)
-    # base frame of the sensor robot (parent of Y)
+    # --- Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool); where a stream comes from tf, the frames it determines default to its chain ends and must equal them
+    # base frame of the sensor robot (parent of Y; tf source: sensor_robot_tf_parent)
     sensor_base_frame: "sensor_base"
-    # hand / flange frame of the sensor robot (parent of X)
+    # hand / flange frame of the sensor robot (parent of X; tf source: sensor_robot_tf_child)
     sensor_hand_frame: "sensor_hand"
-    # frame of the tracker mounted on the sensor hand (child of X)
+    # frame of the tracker mounted on the sensor hand (child of X; tf source: tracker_tf_parent)
     eye_frame: "tracker"
-    # base frame of the marker robot (child of Y)
+    # base frame of the marker robot (child of Y; tf source: marker_robot_tf_parent)
     marker_base_frame: "marker_base"
-    # flange frame of the marker robot (parent of Z)
+    # flange frame of the marker robot (parent of Z; tf source: marker_robot_tf_child)
     marker_flange_frame: "marker_flange"
     # frame of the marker (tool) on the marker flange (child of Z)
     tool_frame: "marker"
@@ -110,18 +110,18 @@ axbycz_calibration:
     min_samples: 10
     # captures beyond this many samples are refused (counted) (range [3, 1e+06])
     max_samples: 2000
-    # every captured sample is appended (and fsync'ed) here; '' = keep them in memory only
+    # every captured sample is appended (and fsync'ed) here; a relative path is under $ROS_HOME/axbycz_calib/<calibration_name, else the node name>/ (ROS_HOME defaults to ~/.ros); '' = keep them in memory only
     samples_file: "axbycz_samples.jsonl"
     # true: reload samples_file at start and keep appending; false: start empty (an existing file is moved to <samples_file>.bak)
     resume: false
-    # [dyn] result YAML written after each successful calibration
+    # [dyn] result YAML written after each successful calibration (a relative path: as samples_file's)
     output_file: "axbycz_result.yaml"
     # [dyn] publish X, Y, Z on /tf_static after a successful calibration
     publish_tf: true
     # [s] period of /diagnostics (range [0.01, 3600])
     diagnostics_period: 1.0
 
-    # --- Guidance while collecting (issue 12): the predicted 1-sigma after every capture, the next-motion hint
+    # --- Guidance while collecting: the predicted 1-sigma after every capture, the next-motion hint
     # [dyn] [deg] target 1-sigma of the rotation of X, Y and Z: once every predicted sigma is below its target, the hint says enough samples (0 = no target) (range [0, 180])
     target_sigma_deg: 0.0
     # [dyn] [mm] target 1-sigma of the translation of X, Y and Z (0 = no target) (range [0, 1e+06])

@@ -9,7 +9,6 @@ import json
 import math
 import os
 import re
-import shutil
 import struct
 import subprocess
 import sys
@@ -547,32 +546,34 @@ def test_fifo_named_mcap_is_refused_at_once(tmp_path):
     assert code == 2 and f"{fifo}: not a regular file (a FIFO)" in error_line(err)
 
 
-@pytest.mark.skipif(not Path("/usr/bin/setpriv").exists(), reason="needs setpriv to run as another user")
+def _without_dac_override() -> list[str]:
+    """The command prefix under which file permissions apply to this user: as root (who reads
+    everything) setpriv drops CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH, so root stays the owner
+    of the checkout and the venv (wherever the clone lives, /root included) but a mode-000
+    file is refused to it; anyone else needs no prefix."""
+    if os.geteuid() != 0:
+        return []
+    if not Path("/usr/bin/setpriv").exists():
+        pytest.skip("needs setpriv to drop root's file-permission override")
+    return ["/usr/bin/setpriv", "--inh-caps=-all", "--bounding-set=-dac_override,-dac_read_search"]
+
+
 @pytest.mark.parametrize("what", ["file", "folder"])
 def test_permission_denied_is_bad_input(sim, tmp_path, what):
-    """Run as user nobody (root reads everything): exit 2, one line naming the path."""
-    import tempfile
-
-    base = Path(tempfile.mkdtemp(prefix="axbycz_perm_"))  # pytest's folders are private to root
-    base.chmod(0o755)
+    """A file or folder this user may not read: exit 2, one line naming the path."""
     if what == "file":
-        target = base / "secret.mcap"
+        target = tmp_path / "secret.mcap"
         target.write_bytes(sim["bag"].read_bytes())
-        target.chmod(0o000)
     else:
-        target = base / "bagdir"
+        target = tmp_path / "bagdir"
         target.mkdir()
         (target / "b.mcap").write_bytes(sim["bag"].read_bytes())
-        target.chmod(0o000)
-    site = next(Path(sys.prefix).glob("lib/python3*/site-packages"))
-    root = Path(__file__).resolve().parents[1]
-    code = (f"import sys; sys.path[:0] = [{str(root)!r}, {str(site)!r}]; "
-            f"from axbycz_calib.apps.offline import main; sys.exit(main([{str(target)!r}]))")
-    # -S: no site hooks (the ROS wheels' start-up needs the owner's environment)
-    p = subprocess.run(["/usr/bin/setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable,
-                        "-S", "-c", code], capture_output=True, text=True, timeout=120, cwd="/tmp")
-    target.chmod(0o700)
-    shutil.rmtree(base)
+    target.chmod(0o000)
+    try:
+        p = subprocess.run([*_without_dac_override(), sys.executable, "-m", "axbycz_calib.apps.offline", str(target)],
+                           capture_output=True, text=True, timeout=120, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    finally:
+        target.chmod(0o700)
     line = error_line(p.stderr)
     assert p.returncode == 2 and f"{target}: permission denied" in line, p.stderr
 

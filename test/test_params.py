@@ -160,7 +160,7 @@ axbycz_calibration:
         ("axbycz_calibration:\n  ros__parameters:\n    min_rotation: 3.0\n", "unknown parameter 'min_rotation'"),
         ("axbycz_calibration:\n  ros__parameters:\n    qos_depth: many\n", "parameter 'qos_depth' must be an integer"),
         ("axbycz_calibration:\n  ros__parameters:\n    capture_mode: [auto\n", "not valid YAML at line"),
-        ("some_node:\n  ros__parameters:\n    a: 1\n", "no 'axbycz_calibration:' or '/**:' section"),
+        ("some_node:\n  ros__parameters:\n    a: 1\n", "no section applies to node /axbycz_calibration"),
         ("axbycz_calibration:\n  min_samples: 3\n", "has no 'ros__parameters:'"),
         ("- 1\n- 2\n", "expected a mapping"),
         ("axbycz_calibration:\n  ros__parameters:\n    noise_rot_a_deg: 0.1\n", "all six or none"),
@@ -225,3 +225,153 @@ def test_check_change_refuses_with_the_nodes_reasons():
     assert "all six or none" in P.check_change(s, {"noise_rot_a_deg": 0.1})
     # the first refusal in the order given
     assert P.check_change(s, {"settle_time": 1.0, "nope": 1, "max_samples": 50}) == "unknown parameter 'nope'"
+
+
+# --- shared bringup files, resolved as rcl does --------------------------------------------
+
+BRINGUP = """
+/**:
+  ros__parameters:
+    use_sim_time: true
+    robot_description: "<robot/>"
+    min_samples: 12
+/cell1/axbycz_calibration:
+  ros__parameters:
+    qos_depth: 7
+    capture_mode: continuous
+/cell2/axbycz_calibration:
+  ros__parameters:
+    qos_depth: 9
+/cell1/*:
+  ros__parameters:
+    publish_rate: 50.0
+robot_state_publisher:
+  ros__parameters:
+    frame_prefix: "x/"
+"""
+
+
+def test_bringup_file_sections_for_this_node_only(tmp_path):
+    """A shared bringup file: '/**' with use_sim_time and other nodes' keys, a section per
+    cell, another node's section. Each cell gets its own section plus '/**' (other nodes'
+    keys ignored); without a namespace the file is refused naming both cells."""
+    f = _write(tmp_path, BRINGUP)
+    assert P.load_params_file(f, "/cell1/axbycz_calibration") == {"min_samples": 12, "qos_depth": 7,
+                                                                 "capture_mode": "continuous"}
+    assert P.load_params_file(f, "/cell2/axbycz_calibration") == {"min_samples": 12, "qos_depth": 9}
+    values, foreign, applies = P.read_params_file(f, "/cell1/axbycz_calibration")
+    assert foreign == {"robot_description", "publish_rate"} and applies
+    with pytest.raises(P.ParamsError) as ei:
+        P.load_params_file(f)
+    assert str(ei.value) == (f"{f}: sections for 2 nodes (/cell1/axbycz_calibration, /cell2/axbycz_calibration): "
+                             "say which one with --namespace")
+    # only wildcards: the root node, other nodes' keys ignored
+    g = _write(tmp_path, "/**:\n  ros__parameters:\n    use_sim_time: true\n    robot_description: x\n", "g.yaml")
+    assert P.load_params_file(g) == {}
+
+
+def test_unknown_key_in_own_section_is_refused_with_closest_name(tmp_path):
+    f = _write(tmp_path, BRINGUP.replace("    qos_depth: 7\n", "    qos_dept: 7\n"))
+    with pytest.raises(P.ParamsError) as ei:
+        P.load_params_file(f, "/cell1/axbycz_calibration")
+    assert str(ei.value) == (f"{f}: section '/cell1/axbycz_calibration': unknown parameter 'qos_dept' "
+                             "(did you mean 'qos_depth'?)")
+    # the other cell's typo is not this node's business
+    assert P.load_params_file(f, "/cell2/axbycz_calibration")["qos_depth"] == 9
+
+
+@pytest.mark.ros
+def test_section_resolution_is_rclpys(tmp_path):
+    """read_params_file against rclpy's own resolution of the same file (file order, later
+    sections win; '/**', '/*', '/**/name', the root-level name) for four nodes."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    doc = {
+        "/**": {"ros__parameters": {"min_samples": 11, "seed": 1}},
+        "axbycz_calibration": {"ros__parameters": {"qos_depth": 2, "seed": 2}},
+        "/**/axbycz_calibration": {"ros__parameters": {"settle_time": 3.0}},
+        "/cell1/*": {"ros__parameters": {"max_samples": 44}},
+        "/*/axbycz_calibration": {"ros__parameters": {"sync_tolerance": 0.5}},
+        "/cell1/axbycz_calibration": {"ros__parameters": {"velocity_window": 0.5, "seed": 3}},
+        "/cell1/**": {"ros__parameters": {"min_rotation_deg": 7.0}},
+        "/a/**": {"ros__parameters": {"seed": 4}},
+    }
+    f = tmp_path / "p.yaml"
+    f.write_text(yaml.safe_dump(doc, sort_keys=False))
+    ctx = Context()
+    rclpy.init(args=["x", "--ros-args", "--params-file", str(f)], context=ctx)
+    try:
+        for ns in ("", "/cell1", "/cell2", "/a/b"):
+            node = Node(P.NODE_NAME, namespace=ns, context=ctx, automatically_declare_parameters_from_overrides=True)
+            theirs = {k: v.value for k, v in node.get_parameters_by_prefix("").items() if k in P.PARAMS_BY_NAME}
+            mine, _, applies = P.read_params_file(f, node.get_fully_qualified_name())
+            node.destroy_node()
+            assert applies and mine == theirs, (ns, mine, theirs)
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+# --- output frames in tf mode, data folder -------------------------------------------------
+
+def test_tf_mode_output_frames_default_to_the_chain_ends():
+    s = P.Settings.from_params({
+        "sensor_robot_source": "tf", "sensor_robot_tf_parent": "ur_base", "sensor_robot_tf_child": "ur_tool0",
+        "marker_robot_source": "tf", "marker_robot_tf_parent": "panda_link0", "marker_robot_tf_child": "panda_hand",
+        "tracker_source": "tf", "tracker_tf_parent": "camera", "tracker_tf_child": "tag_7"})
+    assert s.output_edges == [("ur_base", "panda_link0"), ("ur_tool0", "camera"), ("panda_hand", "marker")]
+    # topic mode: the names as given
+    assert P.Settings.from_params({}).output_edges[0] == ("sensor_base", "marker_base")
+    # a frame set to the chain end is fine; another name is refused naming both parameters
+    P.Settings.from_params({"tracker_source": "tf", "eye_frame": "cam", "tracker_tf_parent": "cam"})
+    with pytest.raises(P.ParamsError) as ei:
+        P.Settings.from_params({"sensor_robot_source": "tf", "sensor_robot_tf_parent": "ur_base",
+                                "sensor_base_frame": "robot_base"}, source="cell.yaml")
+    assert str(ei.value) == ("cell.yaml: sensor_base_frame 'robot_base' contradicts sensor_robot_tf_parent "
+                             "'ur_base' (sensor_robot_source is tf): leave sensor_base_frame unset or make them equal")
+
+
+def test_samples_and_result_default_under_ros_home(tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_HOME", str(tmp_path / "rh"))
+    s = P.Settings.from_params({})
+    assert s.samples_file == str(tmp_path / "rh" / "axbycz_calib" / "axbycz_calibration" / "axbycz_samples.jsonl")
+    assert s.output_file == str(tmp_path / "rh" / "axbycz_calib" / "axbycz_calibration" / "axbycz_result.yaml")
+    s = P.Settings.from_params({"calibration_name": "cell_3", "output_file": "r.yaml"}, node_name="calib_b")
+    assert s.output_file == str(tmp_path / "rh" / "axbycz_calib" / "cell_3" / "r.yaml")
+    assert P.Settings.from_params({}, node_name="calib_b").samples_file.startswith(
+        str(tmp_path / "rh" / "axbycz_calib" / "calib_b" / ""))
+    absolute = str(tmp_path / "s.jsonl")
+    assert P.Settings.from_params({"samples_file": absolute, "output_file": ""}).samples_file == absolute
+    assert P.Settings.from_params({"output_file": ""}).output_file == ""  # '' = not written
+    assert s.replace(min_samples=20).output_file == s.output_file  # resolved once
+
+
+# --- the launch file's params file ---------------------------------------------------------
+
+def test_launch_params_file_copy_names_the_users_file(tmp_path):
+    f = _write(tmp_path, "axbycz_calibration:\n  ros__parameters:\n    qos_depth: 7\n", "cell.yaml")
+    assert P.launch_params_file(str(f)) == str(f)  # root namespace: the file itself
+    copy = P.launch_params_file(str(f), "cell1")
+    assert copy != str(f) and P.user_path(copy) == str(f)
+    assert P.load_params_file(copy, "/cell1/axbycz_calibration") == {"qos_depth": 7}
+    bad = _write(tmp_path, "axbycz_calibration:\n  ros__parameters:\n    qos_depht: 7\n", "bad.yaml")
+    for ns in ("", "cell1"):
+        with pytest.raises(P.ParamsError) as ei:
+            P.launch_params_file(str(bad), ns)
+        assert str(ei.value).startswith(f"{bad}: section '") and "(did you mean 'qos_depth'?)" in str(ei.value)
+    with pytest.raises(P.ParamsError) as ei:
+        P.launch_params_file(str(tmp_path / "nope.yaml"), "cell1")
+    assert str(ei.value) == f"{tmp_path / 'nope.yaml'}: cannot read params file: No such file or directory"
+
+
+def test_params_and_store_errors_have_their_own_class(tmp_path):
+    from axbycz_calib.data.store import read_samples_file
+
+    with pytest.raises(P.ParamsError):
+        P.load_params_file(_write(tmp_path, "- 1\n"))
+    bad = tmp_path / "s.jsonl"
+    bad.write_text("not json\n")
+    with pytest.raises(CalibrationError) as ei:
+        read_samples_file(bad)
+    assert type(ei.value).__name__ == "StoreError" and not isinstance(ei.value, P.ParamsError)

@@ -59,12 +59,15 @@ class ParamSpec:
     group: str = ""
 
 
-def _p(name, default, typ, description, *, range=None, choices=None, dynamic=True, group=""):
+def _p(name: str, default: Any, typ: type, description: str, *, range: tuple[float, float] | None = None,
+       choices: tuple[str, ...] | None = None, dynamic: bool = True, group: str = "") -> ParamSpec:
     return ParamSpec(name, default, typ, description, range, choices, dynamic, group)
 
 
-_TOPICS = "Input topics (geometry_msgs/PoseStamped; header.frame_id is the parent frame)"
-_FRAMES = "Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool)"
+_TOPICS = ("Input topics (PoseStamped, TransformStamped or PoseWithCovarianceStamped of geometry_msgs; "
+           "header.frame_id is the parent frame)")
+_FRAMES = ("Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool); "
+           "where a stream comes from tf, the frames it determines default to its chain ends and must equal them")
 _QOS = "Subscription QoS"
 _SYNC = "Synchronization of the three streams"
 _CAPTURE = "Capture policy (which moments become samples)"
@@ -72,10 +75,9 @@ _SOLVER = "Solver"
 _NOISE = ("Measurement noise, 1-sigma per axis (all 0 = unknown: solver defaults scaled by the a-posteriori "
           "variance factor)")
 _SAMPLES = "Samples, output, housekeeping"
-_GUIDE = "Guidance while collecting (issue 12): the predicted 1-sigma after every capture, the next-motion hint"
+_GUIDE = "Guidance while collecting: the predicted 1-sigma after every capture, the next-motion hint"
 _OFFSET = "Time offset of the tracker (stamps late by delta: a pose stamped t was measured at t - delta)"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
-# issue 8
 _SOURCES = "Sources of A, B, C: a pose topic (three message types) or the tf tree"
 SOURCES = ("topic", "tf")
 MSG_TYPE_CHOICES = ("auto", "PoseStamped", "TransformStamped", "PoseWithCovarianceStamped")
@@ -101,15 +103,20 @@ PARAMS: tuple[ParamSpec, ...] = (
        "expected header.frame_id of B messages; others are dropped ('' = not checked)",
        group=_TOPICS),
     # --- output frames ----------------------------------------------------------------
-    _p("sensor_base_frame", "sensor_base", str, "base frame of the sensor robot (parent of Y)",
+    _p("sensor_base_frame", "sensor_base", str,
+       "base frame of the sensor robot (parent of Y; tf source: sensor_robot_tf_parent)",
        dynamic=False, group=_FRAMES),
-    _p("sensor_hand_frame", "sensor_hand", str, "hand / flange frame of the sensor robot (parent of X)",
+    _p("sensor_hand_frame", "sensor_hand", str,
+       "hand / flange frame of the sensor robot (parent of X; tf source: sensor_robot_tf_child)",
        dynamic=False, group=_FRAMES),
-    _p("eye_frame", "tracker", str, "frame of the tracker mounted on the sensor hand (child of X)",
+    _p("eye_frame", "tracker", str,
+       "frame of the tracker mounted on the sensor hand (child of X; tf source: tracker_tf_parent)",
        dynamic=False, group=_FRAMES),
-    _p("marker_base_frame", "marker_base", str, "base frame of the marker robot (child of Y)",
+    _p("marker_base_frame", "marker_base", str,
+       "base frame of the marker robot (child of Y; tf source: marker_robot_tf_parent)",
        dynamic=False, group=_FRAMES),
-    _p("marker_flange_frame", "marker_flange", str, "flange frame of the marker robot (parent of Z)",
+    _p("marker_flange_frame", "marker_flange", str,
+       "flange frame of the marker robot (parent of Z; tf source: marker_robot_tf_child)",
        dynamic=False, group=_FRAMES),
     _p("tool_frame", "marker", str, "frame of the marker (tool) on the marker flange (child of Z)",
        dynamic=False, group=_FRAMES),
@@ -131,7 +138,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("sync_tolerance", 0.01, float,
        "[s] otherwise take the nearest sample if within this of the triplet time, else drop",
        range=(0.0, 10.0), group=_SYNC),
-    # --- issue 11: the tracker's time offset --------------------------------------------
+    # --- the tracker's time offset --------------------------------------------
     # Sign convention: the tracker's stamps are late by delta (a tracker pose stamped t was
     # measured at t - delta).
     _p("time_offset", 0.0, float,
@@ -200,18 +207,21 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("max_samples", 2000, int, "captures beyond this many samples are refused (counted)",
        range=(3, 1000000), dynamic=False, group=_SAMPLES),
     _p("samples_file", "axbycz_samples.jsonl", str,
-       "every captured sample is appended (and fsync'ed) here; '' = keep them in memory only",
+       "every captured sample is appended (and fsync'ed) here; a relative path is under "
+       "$ROS_HOME/axbycz_calib/<calibration_name, else the node name>/ (ROS_HOME defaults to ~/.ros); "
+       "'' = keep them in memory only",
        dynamic=False, group=_SAMPLES),
     _p("resume", False, bool,
        "true: reload samples_file at start and keep appending; false: start empty (an existing "
        "file is moved to <samples_file>.bak)", dynamic=False, group=_SAMPLES),
-    _p("output_file", "axbycz_result.yaml", str, "result YAML written after each successful calibration",
+    _p("output_file", "axbycz_result.yaml", str,
+       "result YAML written after each successful calibration (a relative path: as samples_file's)",
        group=_SAMPLES),
     _p("publish_tf", True, bool, "publish X, Y, Z on /tf_static after a successful calibration",
        group=_SAMPLES),
     _p("diagnostics_period", 1.0, float, "[s] period of /diagnostics", range=(0.01, 3600.0),
        dynamic=False, group=_SAMPLES),
-    # --- issue 12: guidance while collecting ----------------------------------------------
+    # --- guidance while collecting ----------------------------------------------
     _p("target_sigma_deg", 0.0, float,
        "[deg] target 1-sigma of the rotation of X, Y and Z: once every predicted sigma is below its "
        "target, the hint says enough samples (0 = no target)", range=(0.0, 180.0), group=_GUIDE),
@@ -237,7 +247,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "T_yparent_sensorbase as 'x y z qx qy qz qw' (m; quaternion x, y, z, w) when it is not in "
        "tf (live) or in the bags' /tf_static (offline); when set, it is used instead of that "
        "lookup ('' = look it up)", group=_DEPLOY),
-    # --- issue 8: per-stream sources (a topic of one of three types, or the tf tree) ------
+    # --- per-stream sources (a topic of one of three types, or the tf tree) ------
     *(
         spec
         for key, word, parent, child in (
@@ -376,7 +386,7 @@ def yaml_scalar(value: Any) -> str:
         return text
     if isinstance(value, int):
         return str(value)
-    return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def params_yaml() -> str:

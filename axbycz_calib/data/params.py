@@ -16,13 +16,17 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
+import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from axbycz_calib.core.errors import CalibrationError
+import yaml
+
 from axbycz_calib.core.residuals import NoiseModel
+from axbycz_calib.data.errors import ParamsError
 from axbycz_calib.data.param_table import (
     NODE_NAME,
     PARAMS,
@@ -50,6 +54,16 @@ __all__ = [
     "check_change",
     "suggest",
     "load_params_file",
+    "read_params_file",
+    "check_params_files",
+    "launch_params_file",
+    "params_files_in",
+    "user_path",
+    "node_fqn",
+    "section_applies",
+    "ros_home",
+    "data_dir",
+    "ParamsError",
     "write_params_file",
     "params_yaml",
     "params_markdown",
@@ -81,7 +95,7 @@ class Settings:
     sync_reference: str
     max_interpolation_gap: float
     sync_tolerance: float
-    time_offset: float  # issue 11
+    time_offset: float
     estimate_time_offset: bool
     max_time_offset: float
     capture_mode: str
@@ -112,7 +126,7 @@ class Settings:
     output_file: str
     publish_tf: bool
     diagnostics_period: float
-    # issue 12: guidance while collecting
+    # guidance while collecting
     target_sigma_deg: float
     target_sigma_mm: float
     auto_calibrate: bool
@@ -120,7 +134,7 @@ class Settings:
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str
-    # issue 8: per-stream sources
+    # per-stream sources
     sensor_robot_source: str
     sensor_robot_msg_type: str
     sensor_robot_tf_parent: str
@@ -136,10 +150,14 @@ class Settings:
     tf_buffer_s: float
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters") -> Settings:
-        """Defaults overridden by `params`; raises CalibrationError naming key and reason.
+    def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters",
+                    node_name: str = NODE_NAME) -> Settings:
+        """Defaults overridden by `params`; raises ParamsError naming key and reason.
 
-        `source` (a file name, "parameters") prefixes the message.
+        `source` (a file name, "parameters") prefixes the message. Where a stream comes from
+        tf, the output frames it determines follow its chain ends (`_frames_from_chains`);
+        a relative samples_file or output_file is under `data_dir` of calibration_name (of
+        `node_name` when that is empty).
         """
         values = {p.name: p.default for p in PARAMS}
         for key, value in (params or {}).items():
@@ -147,28 +165,32 @@ class Settings:
             if spec is None:
                 if key in ROS_BUILTIN_PARAMS:
                     continue
-                raise CalibrationError(f"{source}: unknown parameter '{key}'{suggest(key)}")
+                raise ParamsError(f"{source}: unknown parameter '{key}'{suggest(key)}")
             v, reason = check_value(spec, value)
             if reason:
-                raise CalibrationError(f"{source}: parameter '{key}' {reason}")
+                raise ParamsError(f"{source}: parameter '{key}' {reason}")
             values[key] = v
         noise = [values[n] for n in _NOISE_NAMES]
         if any(noise) and not all(noise):
             zero = [n for n in _NOISE_NAMES if not values[n]]
-            raise CalibrationError(
+            raise ParamsError(
                 f"{source}: noise sigmas must be given all six or none (0 = unknown); "
                 f"zero: {', '.join(zero)}"
             )
         if values["estimate_time_offset"] and values["method"] != "joint":
-            # issue 11: the offset is a 19th unknown of the joint maximum-likelihood fit
-            raise CalibrationError(
+            # the offset is a 19th unknown of the joint maximum-likelihood fit
+            raise ParamsError(
                 f"{source}: estimate_time_offset needs method 'joint' (the offset is an unknown "
                 f"of the joint fit), method is '{values['method']}'"
             )
-        for key in ("sensor_robot", "marker_robot", "tracker"):  # issue 8
+        for key in ("sensor_robot", "marker_robot", "tracker"):
             if values[f"{key}_source"] == "tf" and values[f"{key}_tf_parent"] == values[f"{key}_tf_child"]:
-                raise CalibrationError(f"{source}: {key}_tf_parent and {key}_tf_child are both "
-                                       f"'{values[f'{key}_tf_child']}': a pose needs two frames")
+                raise ParamsError(f"{source}: {key}_tf_parent and {key}_tf_child are both "
+                                  f"'{values[f'{key}_tf_child']}': a pose needs two frames")
+        _frames_from_chains(values, source)
+        for key in ("samples_file", "output_file"):
+            if values[key]:
+                values[key] = str(data_dir(values["calibration_name"] or node_name) / os.path.expanduser(values[key]))
         return cls(**values)
 
     def replace(self, **changes: Any) -> Settings:
@@ -208,7 +230,7 @@ class Settings:
         """Stream ("A", "B", "C") -> topic name."""
         return {"A": self.sensor_robot_pose_topic, "B": self.tracker_pose_topic, "C": self.marker_robot_pose_topic}
 
-    # issue 8: sources
+    # sources
     @property
     def sources(self) -> dict[str, str]:
         """Stream ("A", "B", "C") -> "topic" or "tf"."""
@@ -253,6 +275,42 @@ _NOISE_NAMES = (
 )
 
 
+#: Output frame -> (stream key, end of its tf chain) it must be: Y = T_sensorbase_markerbase,
+#: X = T_hand_eye, Z = T_flange_tool (tool_frame is published under a name of its own).
+_CHAIN_FRAMES = {
+    "sensor_base_frame": ("sensor_robot", "parent"), "sensor_hand_frame": ("sensor_robot", "child"),
+    "marker_base_frame": ("marker_robot", "parent"), "marker_flange_frame": ("marker_robot", "child"),
+    "eye_frame": ("tracker", "parent"),
+}
+
+
+def _frames_from_chains(values: dict[str, Any], source: str) -> None:
+    """Each output frame left at its default, where its stream comes from tf, becomes the
+    chain end it stands for; one set to another name is refused (X, Y, Z would be published
+    on frames that exist nowhere)."""
+    for frame, (key, end) in _CHAIN_FRAMES.items():
+        if values[f"{key}_source"] != "tf":
+            continue
+        chain_end = values[f"{key}_tf_{end}"]
+        if values[frame] == PARAMS_BY_NAME[frame].default:
+            values[frame] = chain_end
+        elif values[frame] != chain_end:
+            raise ParamsError(f"{source}: {frame} '{values[frame]}' contradicts {key}_tf_{end} '{chain_end}' "
+                              f"({key}_source is tf): leave {frame} unset or make them equal")
+
+
+def ros_home(env: Mapping[str, str] | None = None) -> Path:
+    """$ROS_HOME, else ~/.ros (what ROS itself uses)."""
+    env = os.environ if env is None else env
+    home = env.get("ROS_HOME")
+    return Path(home).expanduser() if home else Path("~/.ros").expanduser()
+
+
+def data_dir(name: str, env: Mapping[str, str] | None = None) -> Path:
+    """Where the node keeps the files of calibration (or node) `name`: $ROS_HOME/axbycz_calib/<name>."""
+    return ros_home(env) / "axbycz_calib" / name
+
+
 def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
     """Why the node refuses a run-time set of `changes` (name -> value) to `settings`, in one
     line, or None when it may be applied: a name that is not a parameter, one that is read
@@ -273,7 +331,7 @@ def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
     if ours:
         try:
             settings.replace(**ours)
-        except CalibrationError as exc:
+        except ParamsError as exc:
             return str(exc)
     return None
 
@@ -313,62 +371,186 @@ def ransac_kwargs(settings: Settings) -> dict[str, Any]:
 
 # --- params files ---------------------------------------------------------------------------
 
-def _is_our_section(key: Any) -> bool:
-    if not isinstance(key, str):
-        return False
+#: The node's fully qualified name in the root namespace.
+ROOT_FQN = "/" + NODE_NAME
+#: First line of a params file `launch_params_file` wrote in place of the user's: it names theirs.
+COPY_MARK = "# axbycz_calib: the params file given was "
+
+
+def node_fqn(namespace: str = "", name: str = NODE_NAME) -> str:
+    """'/ns/name' of node `name` in `namespace` ('' or '/' = the root namespace)."""
+    ns = namespace.strip().strip("/")
+    return f"/{ns}/{name}" if ns else f"/{name}"
+
+
+def _section_regex(key: str) -> re.Pattern[str]:
+    """A params-file section name as rcl matches it against a node's fully qualified name:
+    a leading '/' added, '/**' = any number of namespaces (none included), '/*' = one name."""
     k = key.strip()
-    if k in ("/**", "**"):
-        return True
-    # "axbycz_calibration", "/axbycz_calibration", "/some_ns/axbycz_calibration"
-    return k.lstrip("/").split("/")[-1] == NODE_NAME
+    k = k if k.startswith("/") else "/" + k
+    parts = re.split(r"(/\*\*|/\*)", k)
+    return re.compile("".join({"/**": r"(/\w+)*", "/*": r"/\w+"}.get(s, re.escape(s)) for s in parts) + r"\Z")
 
 
-def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
-    """Our parameters from a ROS 2 params file (``axbycz_calibration: ros__parameters:``).
+def section_applies(key: str, fqn: str) -> bool:
+    """Whether the section `key` of a params file sets parameters of node `fqn` (rcl's rule:
+    the node's full name, '/**', '/**/name', '/ns/*', ...)."""
+    return _section_regex(key).match(fqn) is not None
 
-    Wildcard sections (``/**:``) apply too, the node's own section wins over them, other
-    nodes' sections are ignored. Unknown keys and bad values raise CalibrationError naming
-    the file, the key and the reason. Returns only the keys the file sets (apply them
-    with `Settings.from_params`); ROS built-ins such as use_sim_time are left out.
+
+def _names_node(key: str, name: str) -> bool:
+    """Whether section `key` names node `name` itself (its last part), not any node."""
+    return key.strip().rstrip("/").split("/")[-1] == name
+
+
+def _is_ros_param(name: str) -> bool:
+    """A parameter ROS itself gives every node (use_sim_time, qos_overrides.<topic>...)."""
+    return name in ROS_BUILTIN_PARAMS or name.startswith("qos_overrides.")
+
+
+def user_path(path: str) -> str:
+    """The params file a user gave for `path`: theirs when `path` is the copy
+    `launch_params_file` made of it (its first line says so), else `path` itself."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            first = f.readline()
+    except (OSError, UnicodeDecodeError):
+        return path
+    return first[len(COPY_MARK):].strip() if first.startswith(COPY_MARK) else path
+
+
+def params_files_in(argv: list[str]) -> list[str]:
+    """The files given with ``--params-file`` in a command line's ROS arguments."""
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
+
+
+def _sections(path: str, shown: str) -> dict[Any, Any]:
+    doc = read_yaml(path, "params file", ParamsError)
+    if not isinstance(doc, dict):
+        raise ParamsError(f"{shown}: expected a mapping '{NODE_NAME}: ros__parameters: ...', "
+                          f"got {type(doc).__name__}")
+    for key, section in doc.items():
+        if not isinstance(key, str):
+            raise ParamsError(f"{shown}: section {key!r} is not a node name")
+        if not isinstance(section, dict) or "ros__parameters" not in section:
+            raise ParamsError(f"{shown}: section '{key}' has no 'ros__parameters:' mapping")
+        if not isinstance(section["ros__parameters"] or {}, dict):
+            raise ParamsError(f"{shown}: '{key}: ros__parameters' must be a mapping")
+    return doc
+
+
+def _offline_fqn(doc: Mapping[str, Any], shown: str) -> str:
+    """The node a file's sections are for when no namespace is given: the one node named
+    axbycz_calibration it has a section of (the root one when none or only wildcards)."""
+    named = sorted({node_fqn(k.strip().rstrip("/").rpartition("/")[0]) for k in doc
+                    if _names_node(k, NODE_NAME) and "*" not in k})
+    if len(named) > 1:
+        raise ParamsError(f"{shown}: sections for {len(named)} nodes ({', '.join(named)}): say which one "
+                          "with --namespace")
+    return named[0] if named else ROOT_FQN
+
+
+def read_params_file(path: str | os.PathLike[str], fqn: str | None = None) -> tuple[dict[str, Any], set[str], bool]:
+    """(our parameters, other keys the file gives every node, whether any section applies)
+    of params file `path` for node `fqn`, as rcl resolves it.
+
+    The sections that apply to the node (`section_applies`) are merged in file order, a
+    later one winning, as rcl does. In a section that names this node (its last part is
+    axbycz_calibration) a key that is not a parameter of ours nor a ROS one is refused
+    with the closest name; in a wildcard section (``/**``, ``/ns/*``) it belongs to other
+    nodes and is returned in the second set; ROS' own parameters are left out of both.
+    Bad values raise ParamsError naming the file (the user's, for a `launch_params_file`
+    copy), the key and the reason. `fqn` None: the one node the file names (offline).
     """
     path = os.fspath(path)
-    doc = read_yaml(path, "params file")
-    if not isinstance(doc, dict):
-        raise CalibrationError(
-            f"{path}: expected a mapping '{NODE_NAME}: ros__parameters: ...', got {type(doc).__name__}"
-        )
-    sections = [(k, v) for k, v in doc.items() if _is_our_section(k)]
-    if not sections:
-        found = ", ".join(repr(k) for k in doc) or "nothing"
-        raise CalibrationError(
-            f"{path}: no '{NODE_NAME}:' or '/**:' section with ros__parameters (found {found})"
-        )
-    # Wildcards first so the node's own section overrides them, as ROS applies them.
-    sections.sort(key=lambda kv: 0 if kv[0].strip() in ("/**", "**") else 1)
+    shown = user_path(path)
+    doc = _sections(path, shown)
+    fqn = fqn or _offline_fqn(doc, shown)
+    name = fqn.rsplit("/", 1)[-1]
     out: dict[str, Any] = {}
-    for key, section in sections:
-        if not isinstance(section, dict) or "ros__parameters" not in section:
-            raise CalibrationError(f"{path}: section '{key}' has no 'ros__parameters:' mapping")
-        params = section["ros__parameters"]
-        if params is None:
+    foreign: set[str] = set()
+    applies = False
+    for key, section in doc.items():
+        if not section_applies(key, fqn):
             continue
-        if not isinstance(params, dict):
-            raise CalibrationError(f"{path}: '{key}: ros__parameters' must be a mapping")
-        for name, value in params.items():
-            if name in ROS_BUILTIN_PARAMS:
-                continue
-            spec = PARAMS_BY_NAME.get(name)
+        applies = True
+        own = _names_node(key, name)
+        for pname, value in (section["ros__parameters"] or {}).items():
+            pname = str(pname)
+            spec = PARAMS_BY_NAME.get(pname)
             if spec is None:
-                raise CalibrationError(f"{path}: unknown parameter '{name}'{suggest(str(name))}")
+                if _is_ros_param(pname):
+                    continue
+                if own:
+                    raise ParamsError(f"{shown}: section '{key}': unknown parameter '{pname}'{suggest(pname)}")
+                foreign.add(pname)
+                continue
             v, reason = check_value(spec, value)
             if reason:
-                raise CalibrationError(f"{path}: parameter '{name}' {reason}")
-            out[name] = v
-    Settings.from_params(out, source=path)  # cross-parameter rules, same message style
+                raise ParamsError(f"{shown}: section '{key}': parameter '{pname}' {reason}")
+            out[pname] = v
+    return out, foreign, applies
+
+
+def no_section_warning(path: str, fqn: str) -> str:
+    """The warning for a params file none of whose sections applies to node `fqn`."""
+    doc = read_yaml(path, "params file", ParamsError)
+    found = ", ".join(f"'{k}'" for k in doc) if isinstance(doc, dict) and doc else "none"
+    return (f"{user_path(path)}: no section applies to node {fqn} (sections: {found}): none of its "
+            f"parameters are used; name the node '{fqn}:' or '/**/{fqn.rsplit('/', 1)[-1]}:'")
+
+
+def load_params_file(path: str | os.PathLike[str], fqn: str | None = None) -> dict[str, Any]:
+    """Our parameters from a ROS 2 params file (``axbycz_calibration: ros__parameters:``) for
+    node `fqn` (None: the one node the file names), resolved as rcl does (`read_params_file`).
+
+    Returns only the keys the file sets (apply them with `Settings.from_params`), checked
+    one by one and against the cross-parameter rules; ParamsError when no section applies.
+    """
+    path = os.fspath(path)
+    out, _, applies = read_params_file(path, fqn)
+    if not applies:
+        raise ParamsError(no_section_warning(path, fqn or ROOT_FQN))
+    Settings.from_params(out, source=user_path(path))  # cross-parameter rules, same message style
     return out
 
 
-def write_params_file(path: str | os.PathLike, values: Mapping[str, Any], node: str = NODE_NAME) -> Path:
+def check_params_files(paths: list[str], fqn: str) -> tuple[set[str], list[str]]:
+    """What the node makes of the params files it was started with: (keys they give every
+    node that are not ours: ignored, warnings: files with no section for `fqn`).
+    ParamsError for an unknown key in this node's own section or a bad value."""
+    foreign: set[str] = set()
+    warnings = []
+    for path in paths:
+        _, other, applies = read_params_file(path, fqn)
+        foreign |= other
+        if not applies:
+            warnings.append(no_section_warning(path, fqn))
+    return foreign, warnings
+
+
+def launch_params_file(path: str, namespace: str = "") -> str:
+    """The params file to hand node axbycz_calibration in `namespace` (launch files): `path`,
+    checked first (ParamsError naming it), or, in a namespace, a copy whose root-namespace
+    section (``axbycz_calibration:``, which rcl matches only in the root namespace) is made
+    ``/**/axbycz_calibration``; the copy's first line names `path` (`user_path`)."""
+    fqn = node_fqn(namespace)
+    doc = _sections(path, path)
+    root = [k for k in doc if k.strip() in (NODE_NAME, ROOT_FQN)]
+    if fqn != ROOT_FQN and root:
+        doc = {(f"/**/{NODE_NAME}" if k in root else k): v for k, v in doc.items()}
+        with tempfile.NamedTemporaryFile("w", prefix="axbycz_params_", suffix=".yaml", delete=False,
+                                         encoding="utf-8") as out:
+            out.write(f"{COPY_MARK}{os.path.abspath(path)}\n")
+            yaml.safe_dump(doc, out, sort_keys=False)
+        path = out.name
+    values, _, applies = read_params_file(path, fqn)
+    if applies:
+        Settings.from_params(values, source=user_path(path))
+    return path
+
+
+def write_params_file(path: str | os.PathLike[str], values: Mapping[str, Any], node: str = NODE_NAME) -> Path:
     """A ROS 2 params file ``<node>: ros__parameters: <values>`` (in the order given).
 
     `node` is the section key: the node name, or a pattern such as ``/**/axbycz_calibration``

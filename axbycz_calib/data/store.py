@@ -42,8 +42,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.time_offset import TRACKER_COLS, stack_windows
+from axbycz_calib.data.errors import StoreError
 
 __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "with_samples",
            "FORMAT", "VERSION"]
@@ -118,41 +118,41 @@ def _parse_record(line: bytes, where: str) -> Sample | int:
     try:
         rec = json.loads(line)
     except (ValueError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{where}: not a JSON record ({exc})") from None
+        raise StoreError(f"{where}: not a JSON record ({exc})") from None
     if not isinstance(rec, dict):
-        raise CalibrationError(f"{where}: not a samples record (a JSON object expected)")
+        raise StoreError(f"{where}: not a samples record (a JSON object expected)")
     if "remove" in rec:
         index = rec["remove"]
         if not isinstance(index, int) or isinstance(index, bool) or index < 0:
-            raise CalibrationError(f"{where}: 'remove' must be a sample index >= 0, got {index!r}")
+            raise StoreError(f"{where}: 'remove' must be a sample index >= 0, got {index!r}")
         return index
     stamp = rec.get("stamp")
     if not isinstance(stamp, (int, float)) or isinstance(stamp, bool) or not math.isfinite(stamp):
-        raise CalibrationError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
+        raise StoreError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
     mats = []
     for key in ("A", "B", "C"):
         if key not in rec:
-            raise CalibrationError(f"{where}: record has no '{key}'")
+            raise StoreError(f"{where}: record has no '{key}'")
         try:
             M = np.array(rec[key], dtype=np.float64)
         except (TypeError, ValueError):
-            raise CalibrationError(f"{where}: '{key}' is not a 4x4 array of numbers") from None
+            raise StoreError(f"{where}: '{key}' is not a 4x4 array of numbers") from None
         if M.shape != (4, 4):
-            raise CalibrationError(f"{where}: '{key}' has shape {M.shape}, expected (4, 4)")
+            raise StoreError(f"{where}: '{key}' has shape {M.shape}, expected (4, 4)")
         if not np.isfinite(M).all():
-            raise CalibrationError(f"{where}: '{key}' contains NaN or inf")
+            raise StoreError(f"{where}: '{key}' contains NaN or inf")
         mats.append(M)
     offset = rec.get("time_offset", 0.0)
     if not isinstance(offset, (int, float)) or isinstance(offset, bool) or not math.isfinite(offset):
-        raise CalibrationError(f"{where}: 'time_offset' must be a finite number, got {offset!r}")
+        raise StoreError(f"{where}: 'time_offset' must be a finite number, got {offset!r}")
     tracker = None
     if rec.get("tracker") is not None:
         try:
             tracker = np.array(rec["tracker"], dtype=np.float64)
         except (TypeError, ValueError):
-            raise CalibrationError(f"{where}: 'tracker' is not a list of rows of numbers") from None
+            raise StoreError(f"{where}: 'tracker' is not a list of rows of numbers") from None
         if tracker.ndim != 2 or tracker.shape[1] != TRACKER_COLS or not np.isfinite(tracker).all():
-            raise CalibrationError(
+            raise StoreError(
                 f"{where}: 'tracker' must be rows of {TRACKER_COLS} finite numbers, got shape {tracker.shape}")
     return Sample(float(stamp), mats[0], mats[1], mats[2], tracker, float(offset))
 
@@ -178,22 +178,22 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
             except (ValueError, UnicodeDecodeError):
                 head = None
             if not isinstance(head, dict) or head.get("format") != FORMAT:
-                raise CalibrationError(f"{where}: not an axbycz samples file (no '{FORMAT}' header)")
+                raise StoreError(f"{where}: not an axbycz samples file (no '{FORMAT}' header)")
             if head.get("version") != VERSION:
-                raise CalibrationError(
+                raise StoreError(
                     f"{where}: samples file version {head.get('version')!r}, this reader knows {VERSION}")
         elif line.strip():
             try:
                 rec = _parse_record(line, where)
                 if isinstance(rec, int):
                     if rec != len(samples) - 1:
-                        raise CalibrationError(
+                        raise StoreError(
                             f"{where}: removal of sample {rec}, but the newest sample there is "
                             f"{len(samples) - 1}")
                     samples.pop()
                 else:
                     samples.append(rec)
-            except CalibrationError:
+            except StoreError:
                 if n == len(lines) - 1 and not tail.strip(b"\x00 \t\r"):
                     # Complete line but garbled, and the last one: written during the crash
                     # (e.g. zero-filled blocks after a power loss). Same as a torn record.
@@ -221,7 +221,7 @@ def read_samples_file(path: str | os.PathLike, log: Callable[[str, str], None] |
     try:
         samples, _, warnings = _read(path)
     except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
+        raise StoreError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
     for w in warnings:
         if log is not None:
             log("warn", w)
@@ -297,7 +297,7 @@ class SampleStore:
             try:
                 loaded, good, self.warnings = _read(self.path)
             except OSError as exc:
-                raise CalibrationError(f"{self.path}: cannot read samples file: {exc.strerror or exc}") from None
+                raise StoreError(f"{self.path}: cannot read samples file: {exc.strerror or exc}") from None
             for w in self.warnings:
                 self._warn(w)
             if len(loaded) > self.max_samples:
@@ -313,7 +313,7 @@ class SampleStore:
         try:
             self._open(good if exists and resume else 0)
         except OSError as exc:
-            raise CalibrationError(f"{self.path}: cannot write samples file: {exc.strerror or exc}") from None
+            raise StoreError(f"{self.path}: cannot write samples file: {exc.strerror or exc}") from None
         for s in loaded:
             self._put(s)
 
@@ -387,7 +387,7 @@ class SampleStore:
     def append(self, sample: Sample) -> int | None:
         """Persist then keep `sample`; its index, or None when max_samples is reached.
 
-        Raises CalibrationError when the file cannot be written (the sample then does
+        Raises StoreError when the file cannot be written (the sample then does
         not count).
         """
         if self.full:
@@ -400,7 +400,7 @@ class SampleStore:
                 self._f.flush()
                 os.fsync(self._f.fileno())
             except OSError as exc:
-                raise CalibrationError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
+                raise StoreError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
         self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float),
                          np.asarray(sample.C, float), sample.tracker, float(sample.offset)))
         return index
@@ -409,7 +409,7 @@ class SampleStore:
         """Forget the newest sample (a removal record is appended and fsync'ed first); the
         sample removed, or None when there is none.
 
-        Raises CalibrationError when the file cannot be written (the sample then stays).
+        Raises StoreError when the file cannot be written (the sample then stays).
         """
         last = self.last()
         if last is None:
@@ -421,7 +421,7 @@ class SampleStore:
                 self._f.flush()
                 os.fsync(self._f.fileno())
             except OSError as exc:
-                raise CalibrationError(f"{self.path}: cannot remove sample {index}: {exc.strerror or exc}") from None
+                raise StoreError(f"{self.path}: cannot remove sample {index}: {exc.strerror or exc}") from None
         self._n = index
         return last
 
@@ -476,7 +476,7 @@ def write_samples_file(path: str | os.PathLike, samples: Samples) -> Path:
     """A new samples file at `path` holding `samples` (an existing file there is moved to
     ``<path>.bak`` first, as a fresh `SampleStore` does); the path written.
 
-    Raises CalibrationError when it cannot be written (OSError when `path` cannot be moved
+    Raises StoreError when it cannot be written (OSError when `path` cannot be moved
     aside).
     """
     with SampleStore(path, max(len(samples), 1)) as out:

@@ -7,11 +7,11 @@ every moment) and keeps the one it replaces as ``<name>.prev.yaml``; `resolve` t
 
 from __future__ import annotations
 
-import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
 
+from axbycz_calib.data.params import ros_home
 from axbycz_calib.data.yaml_file import write_text_atomic
 from axbycz_calib.io.result import ResultRecord
 from axbycz_calib.io.urdf import write_result_files
@@ -19,13 +19,6 @@ from axbycz_calib.io.urdf import write_result_files
 __all__ = ["ros_home", "store_dir", "check_name", "named_path", "store_named", "resolve"]
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
-
-
-def ros_home(env: Mapping[str, str] | None = None) -> Path:
-    """$ROS_HOME, else ~/.ros (what ROS itself uses)."""
-    env = os.environ if env is None else env
-    home = env.get("ROS_HOME")
-    return Path(home).expanduser() if home else Path("~/.ros").expanduser()
 
 
 def store_dir(env: Mapping[str, str] | None = None) -> Path:

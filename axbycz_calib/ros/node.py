@@ -258,9 +258,15 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
             except InvalidParameterValueException as exc:
                 reason = P.validate_param(spec.name, given[spec.name]) if spec.name in given else None
                 raise UsageError(f"parameter '{spec.name}' {reason or exc}") from None
-        # Anything else the params file sets for this node is a typo: say so.
+        # Anything else set for this node is a typo, but for other nodes' keys in a wildcard section.
+        try:
+            foreign, warnings = P.check_params_files(P.params_files_in(sys.argv), self.get_fully_qualified_name())
+        except CalibrationError as exc:
+            raise UsageError(str(exc)) from None
+        for warning in warnings:
+            self.get_logger().warning(warning)
         unknown = [n for n in names if n not in P.PARAMS_BY_NAME and n not in P.ROS_BUILTIN_PARAMS
-                   and not n.startswith("qos_overrides.")]
+                   and not n.startswith("qos_overrides.") and n not in foreign]
         if unknown:
             raise UsageError("unknown parameter(s): " + "; ".join(f"'{n}'{P.suggest(n)}" for n in sorted(unknown)))
 
@@ -271,7 +277,7 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
             if reason:
                 raise UsageError(f"parameter '{name}' {reason}")
         try:
-            return P.Settings.from_params(values)
+            return P.Settings.from_params(values, node_name=self.get_name())
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
 

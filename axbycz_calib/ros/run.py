@@ -22,6 +22,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.utilities import remove_ros_args
 
 from axbycz_calib.core.errors import UsageError
+from axbycz_calib.data.params import params_files_in, user_path
 from axbycz_calib.ros.signals import StopSignals
 
 __all__ = ["ClosableNode", "run", "SPIN_SLICE"]
@@ -121,8 +122,9 @@ def run(prog: str, make_node: Callable[[], Any], parser: argparse.ArgumentParser
         try:
             node = make_node()
         except UsageError as exc:
-            files = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
-            raise UsageError(f"{', '.join(files)}: {exc}" if files else str(exc)) from None
+            files, msg = [user_path(f) for f in params_files_in(args)], str(exc)  # the user's, not launch's copies
+            raise UsageError(msg if not files or msg.startswith(tuple(files))
+                             else f"{', '.join(files)}: {msg}") from None
         except Exception:
             if not stop.requested:  # a signal during start-up: the context went away under us
                 raise
