@@ -66,6 +66,9 @@ ros2-tools: venv
 	  else echo "== $(ROS2_TOOLS) absent: the ros2 launch tests will skip"; fi
 
 LINT ?= 1
+# test, demo and bench run next to other people's: their DDS discovery never leaves this host
+# (tools/env.sh leaves it to ROS' default, for the user's own nodes).
+LOCAL_DDS := export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
 lint: venv
 	$(AXBYCZ_VENV)/bin/ruff check axbycz_calib test tools
@@ -73,16 +76,16 @@ lint: venv
 
 test: venv overlay ros2-tools $(if $(filter 1,$(LINT)),lint)
 	@rm -f $(PYTEST_RC_FILE)
-	. tools/env.sh; rc=0; AXBYCZ_REQUIRE_ROS=1 $(PY) -m pytest -ra $(PYTEST_ARGS) $(TESTS) || rc=$$?; \
+	. tools/env.sh; $(LOCAL_DDS); rc=0; AXBYCZ_REQUIRE_ROS=1 $(PY) -m pytest -ra $(PYTEST_ARGS) $(TESTS) || rc=$$?; \
 	  echo $$rc > $(PYTEST_RC_FILE); \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5): treated as a failure" >&2; fi; \
 	  exit $$rc
 
 demo: venv overlay
-	. tools/env.sh; $(PY) -m axbycz_calib.apps.demo --out demo_out
+	. tools/env.sh; $(LOCAL_DDS); $(PY) -m axbycz_calib.apps.demo --out demo_out
 
 bench: venv overlay
-	. tools/env.sh; $(AXBYCZ_VENV)/bin/axbycz_benchmark --out bench_out $(BENCH_ARGS)
+	. tools/env.sh; $(LOCAL_DDS); $(AXBYCZ_VENV)/bin/axbycz_benchmark --out bench_out $(BENCH_ARGS)
 
 clean:
 	rm -rf $(AXBYCZ_VENV) demo_out bench_out build install log .pytest_cache .hypothesis *.egg-info

@@ -339,3 +339,19 @@ def test_calibration_node_without_rclpy_says_so_in_one_line() -> None:
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
     assert proc.stderr.startswith("calibration_node: error: rclpy cannot be imported (ModuleNotFoundError")
+
+
+# --- tools/env.sh and the Makefile ------------------------------------------------------------
+
+def test_env_sh_leaves_dds_discovery_to_ros_and_make_keeps_its_own_runs_local(repo_root: Path) -> None:
+    """A user sourcing tools/env.sh for the overlay discovers as ROS does by default (the
+    drivers on the robot PC); `make test`, `make demo` and `make bench` stay on this host."""
+    env = {k: v for k, v in os.environ.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
+    r = subprocess.run(["bash", "-c", '. tools/env.sh; echo "range=${ROS_AUTOMATIC_DISCOVERY_RANGE-unset}"'],
+                       cwd=repo_root, env=env, capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "range=unset", r.stdout + r.stderr
+    for target in ("test", "demo", "bench"):
+        r = subprocess.run(["make", "-n", "-o", "venv", "-o", "overlay", "-o", "ros2-tools", "-o", "lint", target],
+                           cwd=repo_root, env=env, capture_output=True, text=True, timeout=60)
+        line = next(ln for ln in r.stdout.splitlines() if ". tools/env.sh" in ln)
+        assert "; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST;" in line, (target, line)

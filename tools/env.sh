@@ -1,7 +1,9 @@
 # shellcheck shell=bash
 # Source me (bash): puts the tf2_msgs overlay built by tools/build_tf2_msgs.sh on the
-# search paths and keeps DDS on this machine. Safe to source twice; changes nothing but
-# environment variables. The Makefile sources it for `test`, `demo` and `bench`.
+# search paths. Safe to source twice; changes nothing but environment variables. DDS
+# discovery is left as ROS has it (a node here sees the drivers on the robot PC); the
+# Makefile keeps `test`, `demo` and `bench` on this machine itself. It sources this file
+# for those three.
 #
 #   AXBYCZ_VENV     venv whose ROS 2 wheels we run on        (default: <repo>/.venv)
 #   AXBYCZ_OVERLAY  install prefix of the tf2_msgs overlay   (default: $AXBYCZ_VENV/tf2_msgs_overlay)
@@ -9,9 +11,6 @@
 _axbycz_root="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")/.." && pwd)"
 export AXBYCZ_VENV="${AXBYCZ_VENV:-$_axbycz_root/.venv}"
 export AXBYCZ_OVERLAY="${AXBYCZ_OVERLAY:-$AXBYCZ_VENV/tf2_msgs_overlay}"
-
-# DDS discovery must never leave this host (tests and demo run next to other people's).
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
 # _axbycz_prepend VAR DIR: put DIR first on the colon list VAR unless it is already on it.
 _axbycz_prepend() {
