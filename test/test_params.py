@@ -351,8 +351,9 @@ def test_samples_and_result_default_under_ros_home(tmp_path, monkeypatch):
 
 def test_launch_params_file_copy_names_the_users_file(tmp_path):
     f = _write(tmp_path, "axbycz_calibration:\n  ros__parameters:\n    qos_depth: 7\n", "cell.yaml")
-    assert P.launch_params_file(str(f)) == str(f)  # root namespace: the file itself
-    copy = P.launch_params_file(str(f), "cell1")
+    assert P.launch_params_file(str(f))[0] == str(f)  # root namespace: the file itself
+    copy, s = P.launch_params_file(str(f), "cell1", {"calibration_name": "c1"})
+    assert (s.qos_depth, s.calibration_name) == (7, "c1")
     assert copy != str(f) and P.user_path(copy) == str(f)
     assert P.load_params_file(copy, "/cell1/axbycz_calibration") == {"qos_depth": 7}
     bad = _write(tmp_path, "axbycz_calibration:\n  ros__parameters:\n    qos_depht: 7\n", "bad.yaml")

@@ -529,11 +529,14 @@ def check_params_files(paths: list[str], fqn: str) -> tuple[set[str], list[str]]
     return foreign, warnings
 
 
-def launch_params_file(path: str, namespace: str = "") -> str:
-    """The params file to hand node axbycz_calibration in `namespace` (launch files): `path`,
-    checked first (ParamsError naming it), or, in a namespace, a copy whose root-namespace
-    section (``axbycz_calibration:``, which rcl matches only in the root namespace) is made
-    ``/**/axbycz_calibration``; the copy's first line names `path` (`user_path`)."""
+def launch_params_file(path: str, namespace: str = "",
+                       overrides: Mapping[str, Any] | None = None) -> tuple[str, Settings]:
+    """(the params file to hand node axbycz_calibration in `namespace`, the settings it and
+    `overrides` give) for launch files; ParamsError naming `path` when either is refused.
+
+    In a namespace a root-namespace section (``axbycz_calibration:``, which rcl matches only
+    in the root namespace) is made ``/**/axbycz_calibration`` in a copy whose first line
+    names `path` (`user_path`); otherwise `path` itself."""
     fqn = node_fqn(namespace)
     doc = _sections(path, path)
     root = [k for k in doc if k.strip() in (NODE_NAME, ROOT_FQN)]
@@ -544,10 +547,9 @@ def launch_params_file(path: str, namespace: str = "") -> str:
             out.write(f"{COPY_MARK}{os.path.abspath(path)}\n")
             yaml.safe_dump(doc, out, sort_keys=False)
         path = out.name
-    values, _, applies = read_params_file(path, fqn)
-    if applies:
-        Settings.from_params(values, source=user_path(path))
-    return path
+    values, _, _ = read_params_file(path, fqn)
+    settings = Settings.from_params({**values, **(overrides or {})}, source=user_path(path))
+    return path, settings
 
 
 def write_params_file(path: str | os.PathLike[str], values: Mapping[str, Any], node: str = NODE_NAME) -> Path:
