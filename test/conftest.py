@@ -2,8 +2,8 @@
 
 Owns: the test session's ROS_DOMAIN_ID (random in 1..101, held with a lock file so two
 test sessions on this machine never share one), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-(DDS traffic stays on this host), both put into os.environ at import time so every
-subprocess inherits them; the fixtures `ros_env` and `repo_root`; the `ros` marker.
+(DDS traffic stays on this host) and a ROS_HOME of its own, put into os.environ at import
+time so every subprocess inherits them; the fixtures `ros_env` and `repo_root`; the `ros` marker.
 
 A `ros` test is skipped when rclpy cannot be imported, with the import error as the
 reason -- except when AXBYCZ_REQUIRE_ROS=1 (set by `make test`), where that is an error:
@@ -12,6 +12,7 @@ in `make test` nothing may be skipped for want of ROS.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -26,6 +27,8 @@ _forced = os.environ.get("AXBYCZ_TEST_DOMAIN_ID")  # a given id, no lock taken
 ROS_DOMAIN_ID, _domain_lock = claim_domain(_DOMAIN_RANGE, int(_forced) if _forced else None)
 os.environ["ROS_DOMAIN_ID"] = str(ROS_DOMAIN_ID)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# The node's default samples and result files live under $ROS_HOME: never the user's ~/.ros.
+os.environ["ROS_HOME"] = tempfile.mkdtemp(prefix="axbycz_test_ros_home_")
 
 
 def _rclpy_import_error() -> str | None:

@@ -174,6 +174,10 @@ def test_ros2_run_warns_of_a_file_with_no_section_for_the_node(env, tmp_path):
         assert p.poll() is None and time.monotonic() < end, log.read_text()[-3000:]
         time.sleep(0.1)
     assert _stop(p) == 0
+    # the file's samples_file did not apply: the default, under $ROS_HOME, not the current folder
+    default = Path(env["ROS_HOME"]) / "axbycz_calib" / "axbycz_calibration" / "axbycz_samples.jsonl"
+    assert f"samples file {default} (0 samples)" in log.read_text() and default.is_file()
+    assert not (tmp_path / "axbycz_samples.jsonl").exists()
     assert (f"{f}: no section applies to node /cellw/axbycz_calibration (sections: 'axbycz_calibration'): none of "
             "its parameters are used; name the node '/cellw/axbycz_calibration:' or '/**/axbycz_calibration:'"
             in log.read_text()), log.read_text()[-3000:]
