@@ -15,7 +15,7 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <!-- ~/samples_markers (issue 12) -->
+  <!-- ~/samples_markers -->
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
@@ -27,12 +27,19 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ros2launch</exec_depend>
-  <!-- rosbags, apsw and mcap have no rosdep key: pip installs them from setup.py's
+  <!-- rosbags: the bag reader and writer, within the minor release tested -->
+  <exec_depend version_gte="0.11.9" version_lt="0.12">python3-rosbags-pip</exec_depend>
+  <!-- The packages below have no rosdep key: pip installs them from setup.py's
        install_requires (docs/ROS.md: on Ubuntu 24.04 into a venv, PEP 668), exactly these:
-       pip (no rosdep key): rosbags>=0.11.9,<0.12 apsw mcap
+       pip (no rosdep key): apsw mcap lz4 backports.zstd;python_version<"3.14"
   -->
 
+  <!-- What `colcon test` runs (pytest on test/) imports -->
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-opencv</test_depend>
+  <test_depend>python3-matplotlib</test_depend>
+  <!-- test, pip (no rosdep key): mcap-ros2-support -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -22,7 +22,9 @@ setup(
     # release tested (io/bag_writer.py's fast MCAP path further checks the exact version at
     # run time and falls back to rosbags' public Writer on any other); apsw: the .db3
     # salvage of a damaged bag (rosbags needs it too); mcap: reading a damaged MCAP file
-    # without its index; matplotlib: the report PNG; tqdm: the replay's progress bar.
+    # without its index; lz4 and zstd (the standard library's from Python 3.14, else
+    # backports.zstd): the MCAP chunk codecs io.mcap_read and io.bag_files decode;
+    # matplotlib: the report PNG; tqdm: the replay's progress bar.
     install_requires=[
         "numpy",
         "scipy",
@@ -30,6 +32,8 @@ setup(
         "rosbags>=0.11.9,<0.12",
         "apsw",
         "mcap",
+        "lz4",
+        'backports.zstd;python_version<"3.14"',
         "tqdm",
         "matplotlib",
     ],

@@ -170,7 +170,22 @@ def test_rviz_config_installed_in_share(colcon_install: Path) -> None:
 
 #: pip name in setup.py's install_requires -> its rosdep key.
 ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "pyyaml": "python3-yaml",
-               "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm"}
+               "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm", "rosbags": "python3-rosbags-pip",
+               # test extra
+               "pytest": "python3-pytest", "hypothesis": "python3-hypothesis",
+               "opencv-python-headless": "python3-opencv"}
+#: Import name -> distribution, where they differ ('compression': the standard library's from 3.14).
+IMPORT_DIST = {"yaml": "pyyaml", "backports": "backports.zstd", "cv2": "opencv-python-headless", "compression": None}
+
+
+def _extra(repo_root: Path, name: str) -> list[str]:
+    import ast
+
+    tree = ast.parse((repo_root / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.keyword) and node.arg == "extras_require":
+            return list(ast.literal_eval(node.value)[name])
+    raise AssertionError("setup.py has no extras_require")
 
 
 def _install_requires(repo_root: Path) -> list[str]:
@@ -206,9 +221,45 @@ def test_package_xml_and_setup_py_name_the_same_dependencies(repo_root: Path) ->
     py_keys = {k for k in exec_keys if k.startswith("python3-")}
     assert py_keys == {ROSDEP_KEYS[n] for n in names if n in ROSDEP_KEYS}, py_keys
     assert keyless == {names[n] for n in names if n not in ROSDEP_KEYS}
+    # a keyed dependency keeps setup.py's version bounds
+    rosbags = next(e for e in root.iter("exec_depend") if e.text == "python3-rosbags-pip")
+    assert (rosbags.get("version_gte"), rosbags.get("version_lt")) == ("0.11.9", "0.12"), rosbags.attrib
+    # what `colcon test` needs: setup.py's test extra, as test_depend keys or in their pip comment
+    test_keys = {e.text.strip() for e in root.iter("test_depend") if e.text}
+    m = re.search(r"test, pip \(no rosdep key\):([^\n]*)", text)
+    assert m, "package.xml: no 'test, pip (no rosdep key): ...' comment"
+    test_keyless = set(m.group(1).split())
+    for req in _extra(repo_root, "test"):
+        assert (ROSDEP_KEYS.get(req) in test_keys) or req in test_keyless, f"package.xml lacks test dependency {req}"
     for ros_pkg in ("rclpy", "geometry_msgs", "std_srvs", "diagnostic_msgs", "tf2_msgs", "rcl_interfaces"):
         assert ros_pkg in exec_keys, ros_pkg
     assert "launch_ros" in exec_keys and "ros2launch" in exec_keys  # the launch files
+
+
+def test_every_third_party_import_is_declared(repo_root: Path) -> None:
+    """Each package the installed code imports is in install_requires or is a ROS package of
+    package.xml (lz4 and backports.zstd were imported without being declared)."""
+    import ast
+    import re
+    import xml.etree.ElementTree as ET
+
+    ros = {e.text.strip() for e in ET.parse(repo_root / "package.xml").getroot().iter("exec_depend")
+           if e.text and not e.text.startswith("python3-")}
+    declared = {re.split(r"[<>=!~ ;]", r, maxsplit=1)[0].lower() for r in _install_requires(repo_root)}
+    missing = {}
+    for path in (repo_root / PACKAGE).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level
+                     else [])
+            for name in names:
+                top = name.split(".")[0]
+                if top in sys.stdlib_module_names or top == PACKAGE or top in ros:
+                    continue
+                dist = IMPORT_DIST.get(top, top)
+                if dist is not None and dist.lower() not in declared:
+                    missing.setdefault(dist, str(path.relative_to(repo_root)))
+    assert not missing, f"imported but not in setup.py's install_requires: {missing}"
 
 
 # --- tf2_msgs over real DDS -------------------------------------------------------------
