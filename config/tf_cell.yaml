@@ -1,9 +1,10 @@
 # Calibrating from what a real cell publishes (docs/ROS.md section 14): two arms through
 # robot_state_publisher (joint transforms on /tf, fixed links on /tf_static) and a tag
 # detector (apriltag_ros) publishing the tag on /tf. Only what differs from
-# config/calibration.yaml is set here; `axbycz_offline --info BAG` lists a recording's tree.
+# config/calibration.yaml is set here; `ros2 run axbycz_calib axbycz_offline --info BAG`
+# lists a recording's tree.
 #   ros2 run axbycz_calib calibration_node --ros-args --params-file tf_cell.yaml
-#   axbycz_offline BAG --params tf_cell.yaml
+#   ros2 run axbycz_calib axbycz_offline BAG --params tf_cell.yaml
 axbycz_calibration:
   ros__parameters:
     # A: the robot carrying the camera, base -> tool flange (looked up over every joint)
@@ -18,12 +19,8 @@ axbycz_calibration:
     tracker_source: "tf"
     tracker_tf_parent: "camera_link"
     tracker_tf_child: "tag36h11:0"
-    # Where X, Y, Z go on /tf_static: the ends of the three chains ...
-    sensor_base_frame: "left_base_link"
-    sensor_hand_frame: "left_tool0"
-    eye_frame: "camera_link"
-    marker_base_frame: "right_base_link"
-    marker_flange_frame: "right_tool0"
-    # ... except Z's child: the detected tag frame already has the camera as parent, so the
-    # calibrated tag pose on the flange is a frame of its own.
+    # X, Y, Z go on /tf_static between the ends of the three chains (left_base_link ->
+    # right_base_link, left_tool0 -> camera_link, right_tool0 -> ...) ...
+    # ... but for Z's child: the detected tag frame already has the camera as parent, so
+    # the calibrated tag pose on the flange is a frame of its own.
     tool_frame: "tag_on_flange"

@@ -406,3 +406,26 @@ def test_env_sh_leaves_dds_discovery_to_ros_and_make_keeps_its_own_runs_local(re
                            cwd=repo_root, env=env, capture_output=True, text=True, timeout=60)
         line = next(ln for ln in r.stdout.splitlines() if ". tools/env.sh" in ln)
         assert "; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST;" in line, (target, line)
+
+
+PROGRAMS = ("calibration_node", "axbycz_offline", "axbycz_simulate", "axbycz_publish", "axbycz_benchmark")
+
+
+def test_docs_run_the_programs_as_a_workspace_finds_them(repo_root: Path) -> None:
+    """In a sourced colcon workspace the console scripts are in lib/axbycz_calib, where
+    `ros2 run` looks, not on PATH: every command line of the docs runs them through
+    `ros2 run axbycz_calib ...` (or the venv's `.venv/bin/...`), never bare."""
+    import re
+
+    bare = re.compile(r"^\s*(?:\$\s+|#\s+)?(?:[A-Z_]+=\S+\s+)*(" + "|".join(PROGRAMS) + r")\b(?!:)")
+    found = []
+    for path in [repo_root / "README.md", *sorted((repo_root / "docs").glob("*.md")),
+                 *sorted((repo_root / "config").glob("*.yaml"))]:
+        in_code = path.suffix == ".yaml"
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if path.suffix == ".md" and line.lstrip().startswith("```"):
+                in_code = not in_code
+                continue
+            if in_code and bare.match(line):
+                found.append(f"{path.relative_to(repo_root)}:{n}: {line.strip()}")
+    assert not found, "bare program names where a workspace is meant:\n" + "\n".join(found)

@@ -376,3 +376,18 @@ def test_params_and_store_errors_have_their_own_class(tmp_path):
     with pytest.raises(CalibrationError) as ei:
         read_samples_file(bad)
     assert type(ei.value).__name__ == "StoreError" and not isinstance(ei.value, P.ParamsError)
+
+
+def test_offline_namespace_picks_the_section(tmp_path):
+    """axbycz_offline --namespace: the section rcl would give /cell2/axbycz_calibration."""
+    import subprocess
+    import sys
+
+    f = _write(tmp_path, BRINGUP.replace("qos_depth: 9", "qos_depth: 9\n    capture_mode: manual"))
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", "x.mcap", "--params", str(f),
+                        "--namespace", "cell2"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip().endswith(
+        "capture_mode 'manual' needs the node's ~/capture service; use auto or continuous offline"), r.stderr
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", "x.mcap", "--params", str(f)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "say which one with --namespace" in r.stderr, r.stderr

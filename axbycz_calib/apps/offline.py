@@ -46,7 +46,7 @@ from axbycz_calib.core.errors import (
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.guidance import table_lines
-from axbycz_calib.data.params import Settings, load_params_file
+from axbycz_calib.data.params import Settings, load_params_file, node_fqn
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore, read_samples_file
 from axbycz_calib.io import result as result_mod
@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
         description=(
-            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three PoseStamped streams "
+            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three pose streams (topics or tf) "
             "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
             "robot-robot Y and tool-flange Z transforms."
         ),
@@ -89,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="YAML",
                    help="the node's ROS params file (axbycz_calibration: ros__parameters:): topics, "
                    "frames, pipeline and solver settings; defaults without it")
+    p.add_argument("--namespace", metavar="NS", help="the node's namespace: which section of a params file with "
+                   "sections for several namespaced nodes applies (as rcl resolves them for /NS/axbycz_calibration)")
     p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
     p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
     p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
@@ -162,7 +164,7 @@ def _settings(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
 
     params: dict[str, Any] = {}
     if args.params:
-        params.update(load_params_file(args.params))
+        params.update(load_params_file(args.params, node_fqn(args.namespace) if args.namespace else None))
     overrides = _parse_sets(args.set)
     for name, value in (("method", args.method), ("robust", args.robust), ("capture_mode", args.capture_mode)):
         if value is not None:

@@ -533,7 +533,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="calibration_node",
         description="AXB = YCZ calibration node; parameters via --ros-args --params-file FILE (docs/ROS.md)")
     parser.add_argument("--executor", choices=("single", "multi"), default="single",
-                        help="rclpy executor: single (default, 4x cheaper per message) or multi")
+                        help="rclpy executor: single (default, about half the CPU per message) or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
     return parser
 
