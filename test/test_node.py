@@ -475,7 +475,7 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
 @pytest.mark.parametrize("line, needle", [
     ("settle_time: 10", "parameter 'settle_time' must be a double (write 10.0, not 10)"),
     ("settle_time: -1.0", "parameter 'settle_time' must be in [0, 600], got -1.0"),
-    ("settle_tme: 1.0", "unknown parameter(s): 'settle_tme' (did you mean 'settle_time'?)"),
+    ("settle_tme: 1.0", "section 'axbycz_calibration': unknown parameter 'settle_tme' (did you mean 'settle_time'?)"),
     ("capture_mode: sometimes", "parameter 'capture_mode' must be one of auto, continuous, manual; got 'sometimes'"),
 ])
 def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle):

@@ -337,7 +337,8 @@ def test_db3_damaged_beyond_repair_fails_naming_the_file(sim, tmp_path):
         (["BAG", "--set", "capture_mode=manual"], r"capture_mode 'manual' needs the node's ~/capture service"),
         (["BAG", "--previous", "PREV"], r"not valid YAML"),
         (["BAG", "--params", "PARAMS"],
-         r"params\.yaml: unknown parameter 'sync_tolerence' \(did you mean 'sync_tolerance'\?\)"),
+         r"params\.yaml: section 'axbycz_calibration': unknown parameter 'sync_tolerence' "
+         r"\(did you mean 'sync_tolerance'\?\)"),
     ],
 )
 def test_bad_usage_exits_2_with_one_line(sim, tmp_path, args, pattern):

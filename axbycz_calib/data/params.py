@@ -487,7 +487,7 @@ def read_params_file(path: str | os.PathLike[str], fqn: str | None = None) -> tu
                 continue
             v, reason = check_value(spec, value)
             if reason:
-                raise ParamsError(f"{shown}: section '{key}': parameter '{pname}' {reason}")
+                raise ParamsError(f"{shown}: parameter '{pname}' {reason}")
             out[pname] = v
     return out, foreign, applies
 
