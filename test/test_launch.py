@@ -72,13 +72,21 @@ def test_missing_params_file_is_refused_in_one_line(env, tmp_path, namespace):
 
 
 @pytest.mark.parametrize("namespace", ["", "cell1"])
-def test_params_file_errors_name_the_users_file(env, tmp_path, namespace):
+@pytest.mark.parametrize("line, needle", [
+    ("qos_depht: 7", "section '{section}': unknown parameter 'qos_depht' (did you mean 'qos_depth'?)"),  # launch
+    ("settle_time: 10", "parameter 'settle_time' must be a double (write 10.0, not 10)"),  # the node (rcl)
+])
+def test_params_file_errors_name_the_users_file(env, tmp_path, namespace, line, needle):
+    """Refused by the launch file or by the node: the one error line names the user's file,
+    never launch's copies of it (axbycz_params_*, launch_params_*)."""
     f = tmp_path / "cell.yaml"
-    f.write_text("axbycz_calibration:\n  ros__parameters:\n    capture_mode: continuous\n    qos_depht: 7\n")
+    f.write_text(f"axbycz_calibration:\n  ros__parameters:\n    capture_mode: continuous\n    {line}\n")
     rc, out = _refused([D.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={f}",
                         *([f"namespace:={namespace}"] if namespace else [])], env, tmp_path)
-    assert rc != 0 and f"{f}: section '" in out and "unknown parameter 'qos_depht' (did you mean 'qos_depth'?)" in out
-    assert "axbycz_params_" not in out and "launch_params_" not in out, out
+    needle = needle.format(section="axbycz_calibration")  # as the user wrote it
+    errors = [ln for ln in out.splitlines() if needle in ln]
+    assert rc != 0 and len(errors) == 1, out
+    assert f"{f}: {needle}" in errors[0] and "_params_" not in errors[0], out
 
 
 def test_arguments_reach_the_node(env, tmp_path):

@@ -18,7 +18,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -420,8 +420,11 @@ def user_path(path: str) -> str:
 
 
 def params_files_in(argv: list[str]) -> list[str]:
-    """The files given with ``--params-file`` in a command line's ROS arguments."""
-    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
+    """The files given with ``--params-file`` in a command line's ROS arguments, but for
+    those launch_ros writes from a launch file's own parameter dicts (``launch_params_*``,
+    sections ``/**``): not a file the user wrote or can fix."""
+    return [argv[i + 1] for i, a in enumerate(argv[:-1])
+            if a == "--params-file" and not os.path.basename(argv[i + 1]).startswith("launch_params_")]
 
 
 def _sections(path: str, shown: str) -> dict[Any, Any]:
@@ -465,13 +468,18 @@ def read_params_file(path: str | os.PathLike[str], fqn: str | None = None) -> tu
     path = os.fspath(path)
     shown = user_path(path)
     doc = _sections(path, shown)
-    fqn = fqn or _offline_fqn(doc, shown)
+    return _resolve(doc, fqn or _offline_fqn(doc, shown), shown)
+
+
+def _resolve(doc: Mapping[str, Any], fqn: str, shown: str,
+             also: Sequence[str] = ()) -> tuple[dict[str, Any], set[str], bool]:
+    """`read_params_file` of a checked document (`_sections`); the sections in `also` apply too."""
     name = fqn.rsplit("/", 1)[-1]
     out: dict[str, Any] = {}
     foreign: set[str] = set()
     applies = False
     for key, section in doc.items():
-        if not section_applies(key, fqn):
+        if not (section_applies(key, fqn) or key in also):
             continue
         applies = True
         own = _names_node(key, name)
@@ -532,23 +540,24 @@ def check_params_files(paths: list[str], fqn: str) -> tuple[set[str], list[str]]
 def launch_params_file(path: str, namespace: str = "",
                        overrides: Mapping[str, Any] | None = None) -> tuple[str, Settings]:
     """(the params file to hand node axbycz_calibration in `namespace`, the settings it and
-    `overrides` give) for launch files; ParamsError naming `path` when either is refused.
+    `overrides` give) for launch files; ParamsError naming `path` (and its sections) when
+    either is refused.
 
     In a namespace a root-namespace section (``axbycz_calibration:``, which rcl matches only
-    in the root namespace) is made ``/**/axbycz_calibration`` in a copy whose first line
-    names `path` (`user_path`); otherwise `path` itself."""
+    in the root namespace) applies too: the node is handed a copy where it is
+    ``/**/axbycz_calibration``, whose first line names `path` (`user_path`)."""
     fqn = node_fqn(namespace)
     doc = _sections(path, path)
-    root = [k for k in doc if k.strip() in (NODE_NAME, ROOT_FQN)]
-    if fqn != ROOT_FQN and root:
+    root = [k for k in doc if k.strip() in (NODE_NAME, ROOT_FQN)] if fqn != ROOT_FQN else []
+    values, _, _ = _resolve(doc, fqn, path, also=root)
+    settings = Settings.from_params({**values, **(overrides or {})}, source=path)
+    if root:
         doc = {(f"/**/{NODE_NAME}" if k in root else k): v for k, v in doc.items()}
         with tempfile.NamedTemporaryFile("w", prefix="axbycz_params_", suffix=".yaml", delete=False,
                                          encoding="utf-8") as out:
             out.write(f"{COPY_MARK}{os.path.abspath(path)}\n")
             yaml.safe_dump(doc, out, sort_keys=False)
         path = out.name
-    values, _, _ = read_params_file(path, fqn)
-    settings = Settings.from_params({**values, **(overrides or {})}, source=user_path(path))
     return path, settings
 
 
