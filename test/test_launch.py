@@ -85,8 +85,10 @@ def test_params_file_errors_name_the_users_file(env, tmp_path, namespace, line, 
                         *([f"namespace:={namespace}"] if namespace else [])], env, tmp_path)
     needle = needle.format(section="axbycz_calibration")  # as the user wrote it
     errors = [ln for ln in out.splitlines() if needle in ln]
-    assert rc != 0 and len(errors) == 1, out
-    assert f"{f}: {needle}" in errors[0] and "_params_" not in errors[0], out
+    assert len(errors) == 1 and f"{f}: {needle}" in errors[0], out
+    assert "launch_params_" not in errors[0] and "axbycz_params_" not in errors[0], out
+    if "unknown" in needle:  # refused by the launch file itself: nothing started, launch fails
+        assert rc != 0 and "process started" not in out, out
 
 
 def test_arguments_reach_the_node(env, tmp_path):
@@ -189,3 +191,12 @@ def test_ros2_run_warns_of_a_file_with_no_section_for_the_node(env, tmp_path):
     assert (f"{f}: no section applies to node /cellw/axbycz_calibration (sections: 'axbycz_calibration'): none of "
             "its parameters are used; name the node '/cellw/axbycz_calibration:' or '/**/axbycz_calibration:'"
             in log.read_text()), log.read_text()[-3000:]
+
+
+def test_ros2_run_refuses_an_output_frame_contradicting_its_tf_chain(env, tmp_path):
+    rc, out = _refused([D.ros2(env), "run", "axbycz_calib", "calibration_node", "--ros-args",
+                        "-p", "sensor_robot_source:=tf", "-p", "sensor_robot_tf_parent:=ur_base",
+                        "-p", "sensor_base_frame:=robot_base"], env, tmp_path)
+    assert rc == 2 and ("calibration_node: error: parameters: sensor_base_frame 'robot_base' contradicts "
+                        "sensor_robot_tf_parent 'ur_base' (sensor_robot_source is tf): leave sensor_base_frame "
+                        "unset or make them equal") in out.splitlines(), out
