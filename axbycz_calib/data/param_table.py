@@ -386,7 +386,8 @@ def yaml_scalar(value: Any) -> str:
         return text
     if isinstance(value, int):
         return str(value)
-    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
+    string: str = value  # a string parameter's value
+    return '"' + string.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def params_yaml() -> str:

@@ -21,7 +21,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -74,6 +74,16 @@ __all__ = [
 ]
 
 
+#: The string parameters with a fixed set of values (their `ParamSpec.choices`).
+QosReliability = Literal["reliable", "best_effort"]
+SyncReference = Literal["tracker", "sensor_robot", "marker_robot"]
+CaptureMode = Literal["auto", "continuous", "manual"]
+Method = Literal["joint", "paper"]
+Init = Literal["auto", "enumerate", "kron", "hybrid"]
+Robust = Literal["none", "ransac"]
+RansacThreshold = Literal["chi2", "fixed"]
+
+
 @dataclass(frozen=True)
 class Settings:
     """Every parameter of the node, typed and validated (field names = parameter names)."""
@@ -90,25 +100,25 @@ class Settings:
     marker_base_frame: str
     marker_flange_frame: str
     tool_frame: str
-    qos_reliability: str
+    qos_reliability: QosReliability
     qos_depth: int
-    sync_reference: str
+    sync_reference: SyncReference
     max_interpolation_gap: float
     sync_tolerance: float
     time_offset: float
     estimate_time_offset: bool
     max_time_offset: float
-    capture_mode: str
+    capture_mode: CaptureMode
     still_rot_deg_s: float
     still_trans_mm_s: float
     velocity_window: float
     settle_time: float
     min_rotation_deg: float
     min_translation_mm: float
-    method: str
-    init: str
-    robust: str
-    ransac_threshold: str
+    method: Method
+    init: Init
+    robust: Robust
+    ransac_threshold: RansacThreshold
     ransac_rot_threshold_deg: float
     ransac_trans_threshold_mm: float
     check_conventions: bool
