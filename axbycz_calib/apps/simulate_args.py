@@ -23,6 +23,7 @@ from axbycz_calib.sim.settings import (
     COMANIPULATION_OFFSET,
     DEFAULT_FRAMES,
     DEFAULT_TOPICS,
+    ROBOT_ERRORS,
     SCENARIOS,
     StreamSettings,
     comanipulation_offset,
@@ -222,6 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --sigma-*: tracker (B) rotation 1-sigma, deg [default: 2 x --sigma-deg, as Table II]")
     g.add_argument("--tracker-sigma-mm", type=_nonneg, metavar="MM",
                    help="with --sigma-*: tracker translation 1-sigma, mm [default: 2 x --sigma-mm]")
+    g.add_argument("--robot-error", choices=ROBOT_ERRORS, default=d.robot_error,
+                   help="time: the robots' --noise error drawn per configuration (comanipulation: every "
+                        "0.3 s, splined); kinematic: a smooth function of each arm's joint configuration, "
+                        "as a real kinematic error (neighbouring samples of one motion share it)")
+    g.add_argument("--kinematic-error-scale", type=_positive, default=math.degrees(d.kinematic_error_scale),
+                   metavar="DEG", help="--robot-error kinematic: joint motion over which the error changes, deg")
     g.add_argument("--robot-jitter-deg", type=_nonneg, default=math.degrees(d.robot_jitter_rot),
                    metavar="DEG", help="per-message Gaussian jitter of A and C rotation (per axis), deg")
     g.add_argument("--robot-jitter-mm", type=_nonneg, default=d.robot_jitter_trans / _MM,
@@ -394,6 +401,8 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         spikes=args.spikes,
         time_offset=_time_offset(args),
         stamp_jitter=args.stamp_jitter,
+        robot_error=args.robot_error,
+        kinematic_error_scale=args.kinematic_error_scale * _DEG,
         start_time=args.start_time,
         seed=args.seed,
         truth=truth,

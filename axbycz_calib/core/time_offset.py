@@ -59,6 +59,7 @@ __all__ = [
     "profile",
     "refine_with_offset",
     "estimate",
+    "correlated_covariance",
     "calibrate_with_offset",
 ]
 
@@ -75,6 +76,8 @@ _MAX_SIGMA_SHARE = 0.05
 #: ... or when less than this share of its information survives freeing X, Y, Z.
 _MIN_UNIQUE = 1e-3
 _H = 1e-5  # s, central-difference step of d r / d delta
+#: A 1-sigma of delta this many times its independent-sample figure is said in a warning.
+_WARN_INFLATION = 2.0
 
 
 @dataclass(frozen=True)
@@ -297,6 +300,49 @@ def _normal(
     return Jw.T @ Jw, Jw.T @ rw.reshape(-1), float(d2.sum()), L, d2
 
 
+def _scores(
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
+    Z: FloatArray, delta: float, noise: NoiseModel,
+) -> FloatArray:
+    """Per-sample scores g_i = J_i^T S_i^-1 r_i (m, 19) at the point (their sum is the gradient)."""
+    Bd = shift_b(B, win, delta)
+    r = residual_vectors(A, Bd, C, X, Y, Z)
+    J = np.empty((A.shape[0], 6, 20))
+    J[:, :, :18] = jacobian(A, Bd, C, X, Y, Z, r)
+    rp = residual_vectors(A, shift_b(B, win, delta + _H), C, X, Y, Z)
+    rm = residual_vectors(A, shift_b(B, win, delta - _H), C, X, Y, Z)
+    J[:, :, 18] = (rp - rm) / (2.0 * _H)
+    J[:, :, 19] = r
+    W = _whiten(_cholesky(A, Bd, C, X, Y, Z, win, delta, noise), J)
+    out: FloatArray = np.einsum("mki,mk->mi", W[:, :, :19], W[:, :, 19])
+    return out
+
+
+def correlated_covariance(H: FloatArray, g: FloatArray) -> tuple[FloatArray, float]:
+    """The covariance of the fit when neighbouring samples' errors are correlated (one smooth
+    motion, a robot's kinematic error, the tracker's interpolation): the sandwich
+    H^-1 Omega H^-1 with Omega the Newey-West (Bartlett) estimate of the scores' long-run
+    covariance, g (m, 19) in the samples' time order, its bandwidth from the lag-1
+    autocorrelation of delta's own (efficient) score, Andrews' AR(1) rule. Returns it and the
+    bandwidth (samples)."""
+    m = g.shape[0]
+    Hi = cast(FloatArray, np.linalg.inv(H))
+    # delta's efficient score: its score with the part explained by X, Y, Z's removed
+    h = g[:, 18] - g[:, :18] @ np.linalg.solve(H[:18, :18], H[:18, 18])
+    h = h - h.mean()
+    den = float(h @ h)
+    rho = float(h[1:] @ h[:-1]) / den if den > 0 and m > 2 else 0.0
+    rho = min(max(rho, 0.0), 0.97)
+    alpha = 4.0 * rho * rho / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+    lag = int(min(math.ceil(1.1447 * (alpha * m) ** (1.0 / 3.0)), m // 4))
+    omega = g.T @ g
+    for k in range(1, lag + 1):
+        G = g[k:].T @ g[:-k]
+        omega += (1.0 - k / (lag + 1.0)) * (G + G.T)
+    cov = cast(FloatArray, Hi @ omega @ Hi)
+    return 0.5 * (cov + cov.T), float(lag)
+
+
 def refine_with_offset(
     A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta: float, noise: NoiseModel, max_iter: int = 50,
@@ -336,10 +382,12 @@ def refine_with_offset(
 def estimate(
     A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta0: float, center: float, max_offset: float, noise: NoiseModel | None,
-) -> tuple[Poses, float, FloatArray | None, FloatArray, bool]:
+) -> tuple[Poses, float, FloatArray | None, FloatArray, bool, float]:
     """Refine (X, Y, Z, delta) from (X, Y, Z, delta0): returns the poses, delta, the 19x19
-    covariance (scaled by the a-posteriori variance factor when ``noise`` is None), the
-    per-sample r^T S^-1 r and whether it converged. Raises `DegenerateDataError` when the
+    covariance (scaled by the a-posteriori variance factor when ``noise`` is None; the
+    sandwich of `correlated_covariance` when the samples' correlation makes it larger), the
+    per-sample r^T S^-1 r, whether it converged, and how many times the independent-sample
+    1-sigma of delta its 1-sigma is (>= 1). Raises `DegenerateDataError` when the
     motion does not determine delta, CalibrationError when it leaves [-max, max]."""
     model = noise if noise is not None else DEFAULT_NOISE
     X, Y, Z, delta, H, cost, d2, conv = refine_with_offset(A, B, C, win, X, Y, Z, delta0, model)
@@ -351,6 +399,17 @@ def estimate(
     if cov is not None and noise is None:
         dof = 6 * m - 19
         cov = cov * (cost / dof) if dof > 0 else None
+    inflation = 1.0
+    if cov is not None and cov[18, 18] > 0:
+        # Samples of one smooth motion are not independent: the sandwich says what their
+        # correlation costs (never less than the independent-sample figure).
+        try:
+            hac, _ = correlated_covariance(H, _scores(A, B, C, win, X, Y, Z, delta, model))
+        except np.linalg.LinAlgError:
+            hac = None
+        if hac is not None and hac[18, 18] > cov[18, 18]:
+            inflation = math.sqrt(float(hac[18, 18] / cov[18, 18]))
+            cov = hac
     sigma = math.sqrt(cov[18, 18]) if cov is not None and cov[18, 18] > 0 else math.inf
     # Scale-free too: the share of delta's information left once X, Y, Z are free (1 - R^2
     # of its Jacobian column on the other 18); ~0 when the motion's effect is absorbed.
@@ -375,7 +434,7 @@ def estimate(
             f"the estimated time offset {1e3 * delta:.1f} ms lies outside time_offset +- max_time_offset "
             f"({1e3 * center:g} +- {1e3 * max_offset:g} ms): raise max_time_offset or check the tracker's clock"
         )
-    return (X, Y, Z), delta, cov, d2, conv
+    return (X, Y, Z), delta, cov, d2, conv, inflation
 
 
 def calibrate_with_offset(
@@ -429,7 +488,7 @@ def calibrate_with_offset(
             d0 += 0.5 * float(grid[1] - grid[0]) * float(cost[k - 1] - cost[k + 1]) / float(den)
     res = calibrate(A, shift_b(B, win, d0), C, **kwargs)
     inl = res.inliers
-    (X, Y, Z), delta, cov, d2, conv = estimate(
+    (X, Y, Z), delta, cov, d2, conv, inflation = estimate(
         A[inl], B[inl], C[inl], win.subset(inl), res.X, res.Y, res.Z, d0, time_offset, max_offset, noise)
     rot, trans = residuals(A, shift_b(B, win, delta), C, X, Y, Z)
     assert cov is not None
@@ -440,6 +499,13 @@ def calibrate_with_offset(
     if not conv:
         out.warnings.append(
             "time-offset refinement stopped without meeting its tolerance (no further descent or 50 iterations)")
-    out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, "", grid, cost)
+    note = ""
+    if inflation > _WARN_INFLATION:
+        # the data hold fewer independent looks at the offset than samples: say how many
+        note = (f"the samples' errors are correlated along the motion: the offset's 1-sigma is "
+                f"{inflation:.1f}x what {int(inl.sum())} independent samples would give (about "
+                f"{max(1, int(inl.sum() / inflation**2))} independent ones); more varied motion pins it down better")
+        out.warnings.append(f"time offset: {note}")
+    out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, note, grid, cost)
     out.joint_covariance = cov
     return out

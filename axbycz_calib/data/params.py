@@ -243,7 +243,12 @@ class Settings:
 
     @property
     def reference_stream(self) -> str:
-        """"A", "B" or "C": the stream whose stamps define triplet times."""
+        """"A", "B" or "C": the stream whose stamps define triplet times. Estimating the
+        tracker's time offset from continuous samples, the tracker's stamps must not choose
+        the samples' moments (a shift of them would move the robots' poses, not only the
+        offset): the sensor robot's stamps define them then."""
+        if self.sync_reference == "tracker" and self.capture_mode == "continuous" and self.estimate_time_offset:
+            return "A"
         return {"tracker": "B", "sensor_robot": "A", "marker_robot": "C"}[self.sync_reference]
 
 

@@ -25,6 +25,7 @@ from axbycz_calib.sim.paper import PAPER_NOISE, TRUTH_TABLE_I, NoiseLevel, ViewL
 __all__ = [
     "STREAMS",
     "SCENARIOS",
+    "ROBOT_ERRORS",
     "COMANIPULATION_OFFSET",
     "comanipulation_offset",
     "DEFAULT_TOPICS",
@@ -37,6 +38,9 @@ __all__ = [
 STREAMS = ("A", "B", "C")
 #: Timelines of the simulator (issue 11 added comanipulation).
 SCENARIOS = ("dwell", "comanipulation")
+#: Models of the robots' (A, C) error: "time" (per configuration / splined over time, the
+#: default) or "kinematic" (a smooth function of the arm's joint configuration).
+ROBOT_ERRORS = ("time", "kinematic")
 #: The comanipulation scenario's tracker time offset is drawn in +- this (s), issue 11.
 COMANIPULATION_OFFSET = 0.08
 
@@ -105,6 +109,12 @@ class StreamSettings:
     max_flange_trans_speed: float = 0.2  # m/s
     waypoint_step: float = 25.0 * _DEG  # rad, comanipulation: per-joint random-walk step
     duration: float = 0.0  # s, comanipulation: the recording ends here (0 = at the last waypoint)
+    # "kinematic": the robots' Table II error is a smooth function of their joint
+    # configuration, as a real arm's kinematic error is (the same pose, the same error;
+    # neighbouring samples of one motion share most of it), not a draw per configuration
+    # or per `ERROR_INTERVAL`; it varies over about `kinematic_error_scale` rad of joint motion.
+    robot_error: str = "time"
+    kinematic_error_scale: float = 0.5  # rad
 
     def frame_id(self, stream: str) -> str:
         return self.frames[_PARENT[stream]]
@@ -149,6 +159,10 @@ class StreamSettings:
                 bad(name, v, "must be finite and > 0")
         if not (math.isfinite(self.duration) and self.duration >= 0.0):
             bad("duration", self.duration, "must be finite and >= 0 (0 = through the last waypoint)")
+        if self.robot_error not in ROBOT_ERRORS:
+            bad("robot_error", self.robot_error, f"must be one of {', '.join(ROBOT_ERRORS)}")
+        if not (math.isfinite(self.kinematic_error_scale) and self.kinematic_error_scale > 0.0):
+            bad("kinematic_error_scale", self.kinematic_error_scale, "must be finite and > 0")
         if self.max_messages is not None and self.max_messages < 1:
             bad("max_messages", self.max_messages, "must be >= 1")
         v = self.view

@@ -38,6 +38,9 @@ its knot times stretched segment by segment until neither flange turns faster th
 exceeds ``max_joint_speed``). The Table II error of each stream is drawn independently
 every `ERROR_INTERVAL` s and joined by a cubic spline over time (samples taken farther
 apart than that have nearly independent errors, as dwell samples have).
+``robot_error="kinematic"`` makes the robots' error a smooth random function of each arm's
+joint configuration instead (sinusoids of the joints, Table II's per-axis variance): the
+same pose gives the same error, and the samples of one smooth motion share most of it.
 
 Vectorized: numpy over all messages of a block of configurations (blocks keep memory flat
 for multi-gigabyte bags); deterministic for a given seed, whatever the output.
@@ -87,6 +90,8 @@ OUTLIER_ROT_RANGE = (3.0 * _DEG, 10.0 * _DEG)
 OUTLIER_TRANS_RANGE = (15.0 * _MM, 60.0 * _MM)
 #: Comanipulation: a new Table II error draw per stream every this many s (issue 11).
 ERROR_INTERVAL = 0.3
+#: Sinusoids per error axis of a kinematic error field (robot_error "kinematic").
+_FIELD_TERMS = 8
 #: Settle vibration: decay time constant as a fraction of settle_time.
 _SETTLE_DECAY = 0.25
 
@@ -111,6 +116,7 @@ class Plan:
     dropout_start_lost: bool
     spline: Any = None  # comanipulation: CubicSpline of [q_A, q_C] (12 columns) over time
     err_spline: Any = None  # comanipulation: key -> CubicSpline of [w, v] (6 columns) over time
+    err_field: Any = None  # robot_error "kinematic": key -> (K (J, 6) rad^-1, phase (J, 6), coef (J, 6))
 
     @property
     def n(self) -> int:
@@ -283,8 +289,33 @@ def make_plan(settings: StreamSettings) -> Plan:
         for key in STREAMS:
             w, v = _error_draw(rng, ne, *amps[key], s.gaussian)
             err_spline[key] = CubicSpline(grid, np.concatenate([w, v], axis=1))
+    err_field = None
+    if s.robot_error == "kinematic":
+        # a stream of its own, so every other draw stays that of the same seed
+        krng = np.random.default_rng([seed, 2])
+        err_field = {key: _kinematic_field(krng, *amps[key], s.kinematic_error_scale) for key in ("A", "C")}
     return Plan(s, seed, q, seg_start, move, duration, settle_dir, err_rot, err_trans,
-                outlier, outlier_rot, outlier_trans, edges, start_lost, spline, err_spline)
+                outlier, outlier_rot, outlier_trans, edges, start_lost, spline, err_spline, err_field)
+
+
+def _kinematic_field(
+    rng: np.random.Generator, rot_amp: float, trans_amp: float, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A smooth random error field over the 6 joints: per error axis a sum of
+    `_FIELD_TERMS` sinusoids of the joint vector (wave vectors ~ N(0, 1/scale^2)), scaled to
+    the per-axis variance of Table II's draw at that level ((amp / 3)^2, as `paper.add_noise`)."""
+    K = rng.standard_normal((_FIELD_TERMS, 6, 6)) / scale  # term, error axis, joint
+    phase = rng.uniform(0.0, 2.0 * math.pi, (_FIELD_TERMS, 6))
+    sd = np.array([rot_amp] * 3 + [trans_amp] * 3) / 3.0
+    coef = np.broadcast_to(sd * math.sqrt(2.0 / _FIELD_TERMS), (_FIELD_TERMS, 6)).copy()
+    return K, phase, coef
+
+
+def _field_at(field: tuple[np.ndarray, np.ndarray, np.ndarray], q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(w, v) of a kinematic error field at joint configurations q (n, 6)."""
+    K, phase, coef = field
+    e = np.einsum("jk,njk->nk", coef, np.sin(np.einsum("jkl,nl->njk", K, q) + phase))
+    return e[:, :3], e[:, 3:]
 
 
 def _min_jerk(tau: np.ndarray) -> np.ndarray:
@@ -403,9 +434,13 @@ def _block(plan: Plan, b: int) -> Block:
 
     def robot(key: str) -> tuple[np.ndarray, np.ndarray]:
         t = _sample_times(t0, t1, s.robot_rate, _PHASE[key])
-        T = puma560_fk(joint_state(plan, key, t))
-        k, blend, _, _ = _locate(plan, t)
-        w, v = _error_at(plan, key, k, blend, t)
+        qj = joint_state(plan, key, t)
+        T = puma560_fk(qj)
+        if plan.err_field is not None:
+            w, v = _field_at(plan.err_field[key], qj)
+        else:
+            k, blend, _, _ = _locate(plan, t)
+            w, v = _error_at(plan, key, k, blend, t)
         w = w + _jitter(rng, t.size, s.robot_jitter_rot)
         v = v + _jitter(rng, t.size, s.robot_jitter_trans)
         p, qu = _apply(T, w, v)
