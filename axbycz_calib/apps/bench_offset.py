@@ -1,30 +1,29 @@
-"""Benchmark of issue 11: calibrating during comanipulation with the tracker's time offset
-estimated, against the offset removed at the source and against dwell calibration.
+"""Benchmark of calibrating while moving with the tracker's time offset estimated: its
+accuracy, whether its 1-sigma is honest, and whether it follows a shift of the stamps.
 
-    python -m axbycz_calib.apps.bench_offset [--recordings 50] [--duration 60] [--seed 0]
-        [--live N] [--out DIR]
+    python -m axbycz_calib.apps.bench_offset [--sessions 100] [--dwell-sessions 100]
+        [--duration 60] [--seed 0] [--live N] [--out DIR]
     axbycz_benchmark --out DIR --sections offset      # the same, as a benchmark section
 
-Per recording r (seed + r): the simulator's comanipulation scenario (both arms moving
-continuously, <= 30 deg/s and 0.2 m/s at the flanges, tracker at 60 Hz, the paper's high
-noise, Table II), its tracker time offset delta_r drawn in +-80 ms from the seed (stamps
-late by delta: a pose stamped t was measured at t - delta). Each recording is fed to the
-very pipeline the node and the replay use (`data.pipeline.Pipeline`, messages in
-publication order) four ways:
+Session r (seed + r) of a kind: ``continuous`` (the simulator's comanipulation scenario:
+both arms moving continuously, <= 30 deg/s and 0.2 m/s at the flanges) or ``dwell`` (move,
+settle, dwell, of about the same duration); robots at 200 Hz, tracker at 60 Hz, the
+paper's high noise (Table II) with the robots' error a smooth function of their joint
+configuration (``robot_error="kinematic"``: neighbouring samples of one motion share most
+of it, as a real arm's kinematic error). Each session is recorded once and replayed with
+its tracker stamps late by each of `OFFSETS` (the same poses, only the tracker's stamps
+shifted; a pose stamped t was measured at t - delta), every one fed in publication order
+to the very pipeline the node and the replay use (`data.pipeline.Pipeline`,
+capture_mode continuous, estimate_time_offset true, delta unknown).
 
-- ``estimated``: capture_mode continuous, estimate_time_offset true (delta unknown);
-- ``at source``: the same recording with the offset removed from the stamps (the same
-  motion and noise, only the tracker stamps differ), continuous, no estimation;
-- ``ignored``: the same recording, continuous, the offset neither known nor estimated;
-- ``auto dwell``: a dwell recording (move, settle, dwell) of the same duration and offset,
-  capture_mode auto.
-
-It prints (and writes to DIR/bench_offset.md and .json) |delta error| median and 95th
-percentile, the share of recordings whose true delta lies within 3 reported sigmas, and
-the X, Y, Z errors of each way (eq. 69-70, deg and mm). ``--live N`` also plays the first N
+It prints (and writes to DIR/bench_offset.md and .json), per kind: |delta error| median,
+95th percentile and max per offset; the share of estimates within 3 reported sigmas and a
+histogram of error / sigma; the equivariance (estimate at offset s minus estimate at 0,
+minus s: the same recording, stamps shifted by s); and the X, Y, Z errors (eq. 69-70, deg
+and mm) of the offset sessions against the 0 ms sessions. ``--live N`` also plays N
 recordings through the live node (`axbycz_simulate --live` and the calibration node, real
-rclpy over DDS) and compares its ~/calibrate answer with the offline one. Timing is printed,
-never asserted.
+rclpy over DDS) and compares its ~/calibrate answer with the offline one. Timing is
+printed, never asserted.
 """
 
 from __future__ import annotations
@@ -38,6 +37,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -52,44 +52,47 @@ from axbycz_calib.io import result as R
 from axbycz_calib.ros.client import Proc, RosClient, start_node
 from axbycz_calib.ros.domain import claim_domain
 from axbycz_calib.sim.paper import PAPER_NOISE
-from axbycz_calib.sim.settings import COMANIPULATION_OFFSET, StreamSettings, comanipulation_offset
+from axbycz_calib.sim.settings import StreamSettings, comanipulation_offset
 from axbycz_calib.sim.streams import StreamArrays, generate, merge_order
 
-__all__ = ["WAYS", "recording", "solve_way", "run", "live_check", "main", "section_offset"]
+__all__ = ["KINDS", "OFFSETS", "session", "shifted", "solve", "run", "live_check", "main", "section_offset"]
 
-WAYS = ("estimated", "at source", "ignored", "auto dwell")
+KINDS = ("continuous", "dwell")
+#: The tracker offsets (s, stamps late) every session is replayed with.
+OFFSETS = (0.0, 0.045, -0.080)
 _KEYS = ("X", "Y", "Z")
+#: Histogram of error / sigma: bin edges (outer bins open).
+_EDGES = (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
 
 
-def recording(seed: int, duration: float, way: str) -> tuple[StreamSettings, dict[str, StreamArrays]]:
-    """The simulated streams of recording `seed` for one way (see the module docstring)."""
-    delta = comanipulation_offset(seed)
-    if way == "auto dwell":
-        # configurations enough for `duration`, then cut to it (whole configurations)
+def session(seed: int, duration: float, kind: str, robot_rate: float = 200.0,
+            robot_error: str = "kinematic") -> tuple[StreamSettings, dict[str, StreamArrays]]:
+    """The simulated streams of session `seed` of a kind, tracker stamps not shifted."""
+    if kind == "dwell":
         s = StreamSettings(configurations=max(2, int(duration / 4.5) + 1), noise=PAPER_NOISE["high"],
-                           time_offset=delta, seed=seed)
-        plan, streams, _ = generate(s)
-        while plan.duration > duration and s.configurations > 2:
-            s = StreamSettings(configurations=s.configurations - 1, noise=PAPER_NOISE["high"],
-                               time_offset=delta, seed=seed)
-            plan, streams, _ = generate(s)
-        return s, streams
-    s = StreamSettings(configurations=int(duration) + 10, scenario="comanipulation", duration=duration,
-                       noise=PAPER_NOISE["high"], time_offset=0.0 if way == "at source" else delta, seed=seed)
+                           robot_rate=robot_rate, robot_error=robot_error, seed=seed)
+    else:
+        s = StreamSettings(configurations=int(duration) + 10, scenario="comanipulation", duration=duration,
+                           noise=PAPER_NOISE["high"], robot_rate=robot_rate, robot_error=robot_error, seed=seed)
     return s, generate(s)[1]
 
 
-def settings_for(way: str) -> Settings:
-    """The node parameters of a way (samples kept in memory; the conventions check off: the
-    simulator's conventions are right, and it would only cost time)."""
-    params: dict[str, Any] = {"samples_file": "", "check_conventions": False, "max_samples": 100000}
-    if way == "auto dwell":
-        params["capture_mode"] = "auto"
-        params["min_samples"] = 5  # one sample per dwell: ~13 in 60 s
-    else:
-        params["capture_mode"] = "continuous"
-        params["estimate_time_offset"] = way == "estimated"
-    return Settings.from_params(params)
+def shifted(sim: StreamSettings, streams: dict[str, StreamArrays], delta: float
+            ) -> tuple[StreamSettings, dict[str, StreamArrays]]:
+    """The same recording with the tracker's stamps late by `delta` more (s): the poses and
+    the robots' stamps unchanged; a message is published at its stamp at the earliest."""
+    b = streams["B"]
+    stamp = b.stamp_ns + int(round(delta * 1e9))
+    log = np.maximum(np.rint(b.true_time * 1e9).astype(np.int64), stamp)
+    out = dict(streams, B=StreamArrays(stamp, log, b.position, b.quaternion, b.true_time))
+    return replace(sim, time_offset=sim.time_offset + delta), out
+
+
+def settings_for() -> Settings:
+    """The node parameters of every session (samples kept in memory; the conventions check
+    off: the simulator's conventions are right, and it would only cost time)."""
+    return Settings.from_params({"samples_file": "", "check_conventions": False, "max_samples": 100000,
+                                 "capture_mode": "continuous", "estimate_time_offset": True})
 
 
 def feed(pl: Pipeline, sim: StreamSettings, streams: dict[str, StreamArrays]) -> None:
@@ -103,12 +106,11 @@ def feed(pl: Pipeline, sim: StreamSettings, streams: dict[str, StreamArrays]) ->
                           tuple(a.position[j].tolist()), tuple(a.quaternion[j].tolist())))
 
 
-def solve_way(seed: int, duration: float, way: str) -> dict[str, Any]:
-    """One way on one recording: the errors, delta and its sigma, sample count, solve time."""
-    sim, streams = recording(seed, duration, way)
-    pl = Pipeline(settings_for(way))
+def solve(sim: StreamSettings, streams: dict[str, StreamArrays]) -> dict[str, Any]:
+    """One replay: the X, Y, Z errors, delta and its sigma, sample count, solve time."""
+    pl = Pipeline(settings_for())
     feed(pl, sim, streams)
-    row: dict[str, Any] = {"seed": seed, "way": way, "samples": len(pl), "true_delta": sim.time_offset}
+    row: dict[str, Any] = {"seed": sim.seed, "samples": len(pl), "true_delta": sim.time_offset}
     t = time.perf_counter()
     try:
         res = pl.solve().result
@@ -120,9 +122,10 @@ def solve_way(seed: int, duration: float, way: str) -> dict[str, Any]:
         er, et = pose_error(T, T0)
         row[key] = (math.degrees(float(er)), float(et) * 1e3)
     to = res.time_offset
-    if to is not None:
+    if to is not None and to.sigma is not None:
         row["delta"] = to.value
         row["sigma"] = to.sigma
+        row["note"] = to.note
     return row
 
 
@@ -131,77 +134,115 @@ def _med(rows: list[dict], key: str, i: int) -> float:
     return float(np.median(vals)) if vals else math.nan
 
 
-def summarize(rows: list[dict], duration: float) -> tuple[dict[str, Any], str]:
-    """Figures and the markdown of the rows of every way."""
-    by = {w: [r for r in rows if r["way"] == w] for w in WAYS}
-    est = [r for r in by["estimated"] if r.get("sigma") is not None]
+def _pct(x: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(x, q)) if x.size else None
+
+
+def summarize(rows: list[dict], kind: str, duration: float) -> tuple[dict[str, Any], str]:
+    """Figures and the markdown of one kind's rows (every offset of every session)."""
+    est = [r for r in rows if r.get("sigma") is not None]
+    seeds = sorted({r["seed"] for r in rows})
+    fig: dict[str, Any] = {"kind": kind, "sessions": len(seeds), "duration_s": duration,
+                           "solves": len(rows), "estimated": len(est),
+                           "failures": [f"seed {r['seed']}, {1e3 * r['true_delta']:+g} ms: {r['error']}"
+                                        for r in rows if "error" in r]}
+    per: dict[str, Any] = {}
+    for off in OFFSETS:
+        e = np.array([abs(r["delta"] - r["true_delta"]) for r in est if r["true_delta"] == off]) * 1e3
+        per[f"{1e3 * off:g}"] = {"median": _pct(e, 50), "p95": _pct(e, 95), "max": float(e.max()) if e.size else None,
+                                  "n": int(e.size)}
     err = np.array([abs(r["delta"] - r["true_delta"]) for r in est]) * 1e3
-    cover = np.array([abs(r["delta"] - r["true_delta"]) <= 3.0 * r["sigma"] for r in est])
+    z = np.array([(r["delta"] - r["true_delta"]) / r["sigma"] for r in est])
     sig = np.array([r["sigma"] for r in est]) * 1e3
-    n = len(by["estimated"])
-    fig: dict[str, Any] = {
-        "recordings": n, "duration_s": duration,
-        "estimated_ok": len(est),
-        "delta_abs_error_ms": {"median": float(np.median(err)) if err.size else None,
-                               "p95": float(np.percentile(err, 95)) if err.size else None,
-                               "max": float(err.max()) if err.size else None},
-        "reported_sigma_ms_median": float(np.median(sig)) if sig.size else None,
-        "within_3_sigma": float(cover.mean()) if cover.size else None,
-        "failures": {w: [r.get("error") for r in by[w] if "error" in r] for w in WAYS},
-        "median_errors": {w: {k: [_med(by[w], k, 0), _med(by[w], k, 1)] for k in _KEYS} for w in WAYS},
-        "median_samples": {w: float(np.median([r["samples"] for r in by[w]])) if by[w] else None for w in WAYS},
-        "median_solve_s": {w: float(np.median([r["solve_s"] for r in by[w] if "solve_s" in r]))
-                           if any("solve_s" in r for r in by[w]) else None for w in WAYS},
-    }
-    me = fig["median_errors"]
-    ratio = {k: [me["estimated"][k][i] / me["at source"][k][i] for i in (0, 1)] for k in _KEYS}
-    fig["ratio_estimated_to_at_source"] = ratio
-    worst = max(max(v) for v in ratio.values())
-    fig["ratio_worst"] = worst
+    fig["delta_abs_error_ms"] = {"median": _pct(err, 50), "p95": _pct(err, 95),
+                                 "max": float(err.max()) if err.size else None, "per_offset": per}
+    fig["sigma_ms_median"] = _pct(sig, 50)
+    fig["within_3_sigma"] = float(np.mean(np.abs(z) <= 3.0)) if z.size else None
+    fig["within_1_sigma"] = float(np.mean(np.abs(z) <= 1.0)) if z.size else None
+    fig["error_over_sigma_sd"] = float(np.std(z)) if z.size else None
+    edges = np.array([-np.inf, *_EDGES, np.inf])
+    hist = np.histogram(z, bins=edges)[0] if z.size else np.zeros(len(edges) - 1, dtype=int)
+    fig["histogram_error_over_sigma"] = {"edges": list(_EDGES), "counts": [int(c) for c in hist]}
+    fig["warned_correlated"] = int(sum(bool(r.get("note")) for r in est))
+    # equivariance: the same recording, stamps shifted by s
+    by = {(r["seed"], r["true_delta"]): r for r in est}
+    eqv = {}
+    for off in OFFSETS[1:]:
+        d = np.array([abs((by[(sd, off)]["delta"] - by[(sd, 0.0)]["delta"]) - off) for sd in seeds
+                      if (sd, off) in by and (sd, 0.0) in by]) * 1e3
+        eqv[f"{1e3 * off:g}"] = {"max": float(d.max()) if d.size else None, "p95": _pct(d, 95),
+                                 "within_0.1ms": float(np.mean(d <= 0.1)) if d.size else None, "n": int(d.size)}
+    fig["equivariance_ms"] = eqv
+    zero = [r for r in rows if r["true_delta"] == 0.0]
+    me = {f"{1e3 * off:g}": {k: [_med([r for r in rows if r["true_delta"] == off], k, i) for i in (0, 1)]
+                              for k in _KEYS} for off in OFFSETS}
+    fig["median_errors"] = me
+    ratio = max(me[f"{1e3 * off:g}"][k][i] / me["0"][k][i] for off in OFFSETS[1:] for k in _KEYS for i in (0, 1))
+    fig["xyz_ratio_worst"] = ratio
+    fig["median_samples"] = float(np.median([r["samples"] for r in zero])) if zero else None
+    ts = [r["solve_s"] for r in rows if "solve_s" in r]
+    fig["median_solve_s"] = float(np.median(ts)) if ts else None
     d = fig["delta_abs_error_ms"]
     lines = [
-        f"{n} recordings of {duration:g} s (seeds {rows[0]['seed']}..{rows[-1]['seed']}), comanipulation, "
-        f"high noise, tracker offset drawn in +-{COMANIPULATION_OFFSET * 1e3:g} ms. "
-        f"Estimated on {len(est)} of {n}.",
+        f"### {kind}: {len(seeds)} sessions of {duration:g} s (seeds {seeds[0]}..{seeds[-1]}) x offsets "
+        f"{', '.join(f'{1e3 * o:g}' for o in OFFSETS)} ms; estimated in {len(est)} of {len(rows)} replays, "
+        f"{fig['median_samples']:g} samples and {fig['median_solve_s']:.2f} s per solve (medians)",
         "",
-        f"- |delta error|: median **{d['median']:.3f} ms**, 95th percentile **{d['p95']:.3f} ms**, "
-        f"max {d['max']:.3f} ms (goal: median < 0.5 ms, 95 % < 2 ms); reported 1-sigma median "
-        f"{fig['reported_sigma_ms_median']:.3f} ms",
-        f"- truth within 3 reported sigmas: **{100 * fig['within_3_sigma']:.0f} %** of recordings (goal >= 95 %)",
-        f"- X, Y, Z error, estimated / at source (median over recordings): worst ratio **{worst:.2f}x** "
+        f"- |delta error|: median **{d['median']:.3f} ms**, 95th percentile **{d['p95']:.3f} ms**, max "
+        f"{d['max']:.3f} ms (goal: median < 0.5 ms, 95 % < 2 ms); reported 1-sigma median "
+        f"{fig['sigma_ms_median']:.3f} ms",
+        f"- within 3 reported sigmas: **{100 * fig['within_3_sigma']:.1f} %** (goal >= 95 %); within 1 sigma "
+        f"{100 * fig['within_1_sigma']:.1f} % (68 % if Gaussian); sd of error / sigma "
+        f"{fig['error_over_sigma_sd']:.2f}; "
+        f"correlated-samples warning in {fig['warned_correlated']} of {len(est)}",
+        "- equivariance, |(estimate at s) - (estimate at 0) - s| on the same recording: "
+        + "; ".join(f"s = {k} ms: max **{v['max']:.4f} ms**, {100 * v['within_0.1ms']:.0f} % within 0.1 ms"
+                    for k, v in eqv.items() if v["max"] is not None) + " (goal: within 0.1 ms)",
+        f"- X, Y, Z error of the offset sessions / the 0 ms sessions (medians): worst ratio **{ratio:.3f}x** "
         "(goal <= 1.2x)",
         "",
-        "| way | samples (median) | solve s (median) | X deg | X mm | Y deg | Y mm | Z deg | Z mm |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| offset ms | |error| median ms | 95 % ms | max ms | X deg | X mm | Y deg | Y mm | Z deg | Z mm |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for w in WAYS:
-        e = me[w]
-        ts = fig["median_solve_s"][w]
-        cells = " | ".join(f"{e[k][0]:.4f} | {e[k][1]:.3f}" for k in _KEYS)
-        lines.append(f"| {w} | {fig['median_samples'][w]:g} | {ts:.3f} | {cells} |" if ts is not None
-                     else f"| {w} | {fig['median_samples'][w]:g} | - | {cells} |")
-    fails = {w: len(v) for w, v in fig["failures"].items() if v}
-    if fails:
-        lines += ["", "Failed solves: " + ", ".join(f"{w}: {k}" for w, k in fails.items())]
+    for key, v in per.items():
+        cells = " | ".join(f"{me[key][k][0]:.4f} | {me[key][k][1]:.3f}" for k in _KEYS)
+        lines.append(f"| {key} | {v['median']:.3f} | {v['p95']:.3f} | {v['max']:.3f} | {cells} |"
+                     if v["n"] else f"| {key} | - | - | - | {cells} |")
+    labels = ["< -3"] + [f"{a:g} .. {b:g}" for a, b in zip(_EDGES[:-1], _EDGES[1:])] + ["> 3"]
+    lines += ["", "Histogram of error / reported sigma:", "",
+              "| error / sigma | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels),
+              "| estimates | " + " | ".join(str(c) for c in fig["histogram_error_over_sigma"]["counts"]) + " |"]
+    if fig["failures"]:
+        lines += ["", f"Failed solves ({len(fig['failures'])}): " + "; ".join(fig["failures"][:5])]
     return fig, "\n".join(lines)
 
 
-def run(recordings: int, duration: float, seed: int, log: Any = print) -> tuple[dict[str, Any], str, list]:
-    """Every way on every recording; (figures, markdown, rows)."""
-    rows = []
+def run(sessions: int, duration: float, seed: int, dwell_sessions: int | None = None,
+        log: Any = print) -> tuple[dict[str, Any], str, list]:
+    """Every offset of every session of each kind; (figures, markdown, rows)."""
+    rows: list[dict] = []
+    figs: dict[str, Any] = {}
+    md: list[str] = []
     t0 = time.perf_counter()
-    for r in range(recordings):
-        for way in WAYS:
-            rows.append(solve_way(seed + r, duration, way))
-        e = rows[-4]
-        if "delta" in e and e.get("sigma") is not None:
-            log(f"[offset] recording {r + 1}/{recordings}: delta {1e3 * e['true_delta']:+.2f} ms, "
-                f"estimated {1e3 * e['delta']:+.3f} +- {1e3 * e['sigma']:.3f} ms "
-                f"({time.perf_counter() - t0:.0f} s)")
-        else:
-            log(f"[offset] recording {r + 1}/{recordings}: {e.get('error')}")
-    fig, md = summarize(rows, duration)
-    return fig, md, rows
+    for kind, n in (("continuous", sessions), ("dwell", sessions if dwell_sessions is None else dwell_sessions)):
+        krows = []
+        for r in range(n):
+            sim, streams = session(seed + r, duration, kind)
+            for off in OFFSETS:
+                row = solve(*shifted(sim, streams, off))
+                row["kind"] = kind
+                krows.append(row)
+            e = krows[-len(OFFSETS):]
+            log(f"[offset] {kind} {r + 1}/{n}: " + ", ".join(
+                f"{1e3 * x['true_delta']:+g} -> {1e3 * x['delta']:+.3f} +- {1e3 * x['sigma']:.3f}" if "delta" in x
+                else f"{1e3 * x['true_delta']:+g}: {x.get('error')}" for x in e)
+                + f" ms ({time.perf_counter() - t0:.0f} s)")
+        if n:
+            figs[kind], text = summarize(krows, kind, duration)
+            md.append(text)
+        rows += krows
+    figs["total_s"] = time.perf_counter() - t0
+    return figs, "\n\n".join(md), rows
 
 
 def _same_samples(a: Any, b: Any) -> bool:
@@ -233,7 +274,7 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
             sd = seed + r
             tmp = Path(tmpdir) / f"rec{sd}"
             tmp.mkdir()
-            params = {**settings_for("estimated").as_params(), "samples_file": str(tmp / "live.jsonl"),
+            params = {**settings_for().as_params(), "samples_file": str(tmp / "live.jsonl"),
                       "output_file": str(tmp / "live.yaml"), "use_sim_time": True, "publish_tf": False,
                       "qos_depth": 5000}  # a shared machine: no message lost behind a slow moment
             pfile = write_params_file(tmp / "node.yaml", params)
@@ -243,6 +284,7 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
                 client.wait_for_service("/axbycz_calibration/calibrate", proc=node)
                 sim = Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock",
                             "--rate", str(rate), "--scenario", "comanipulation", "--duration", str(duration),
+                            "--robot-rate", "200", "--robot-error", "kinematic",
                             "--configurations", str(int(duration) + 10), "--seed", str(sd),
                             "--record", str(tmp / "live.mcap"), "--wait-subscribers", "1", "--qos-depth", "5000",
                             "--quiet"],
@@ -266,7 +308,7 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
             row["offline_rc"] = off.returncode
             # the in-process pipeline on the same recording (its stamps start at another epoch
             # than the live run's wall clock: equal up to rounding, not bit for bit)
-            mine = solve_way(sd, duration, "estimated")
+            mine = solve(*shifted(*session(sd, duration, "continuous"), comanipulation_offset(sd)))
             live_s = read_samples_file(tmp / "live.jsonl")
             row["samples"] = (len(live_s), len(read_samples_file(tmp / "offline.jsonl")), mine["samples"])
             if row.get("ok") and off.returncode == 0:
@@ -303,25 +345,26 @@ def live_check(n: int, duration: float, seed: int, rate: float, log: Any = print
 
 
 def section_offset(cfg: Any, cache: dict, out: Path) -> tuple[dict, str]:
-    """The benchmark section: 50 recordings of 60 s (quick: 3 of 20 s)."""
-    n, dur = (3, 20.0) if getattr(cfg, "quick", False) else (50, 60.0)
+    """The benchmark section: 100 sessions of 60 s of each kind (quick: 3 of 20 s)."""
+    n, dur = (3, 20.0) if getattr(cfg, "quick", False) else (100, 60.0)
     fig, md, _ = run(n, dur, int(getattr(cfg, "seed", 0)))
-    return fig, "## Comanipulation: continuous capture with time-offset estimation (issue 11)\n\n" + md
+    return fig, "## Calibrating while moving: the time offset estimated\n\n" + md
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench_offset", description=__doc__.split("\n")[0])
-    p.add_argument("--recordings", type=int, default=50, help="number of recordings (seeds seed..)")
-    p.add_argument("--duration", type=float, default=60.0, help="s per recording")
+    p.add_argument("--sessions", type=int, default=100, help="continuous sessions (seeds seed..)")
+    p.add_argument("--dwell-sessions", type=int, default=None, help="dwell sessions [default: --sessions]")
+    p.add_argument("--duration", type=float, default=60.0, help="s per session")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--live", type=int, default=0, metavar="N",
-                   help="also play the first N recordings through the live node and compare")
+                   help="also play the first N continuous sessions through the live node and compare")
     p.add_argument("--rate", type=float, default=4.0, help="--live: playback speed factor")
     p.add_argument("--out", type=Path, default=None, help="write bench_offset.md / .json here")
     a = p.parse_args(argv)
-    if a.recordings < 1 or not a.duration > 0:
-        p.error("--recordings >= 1 and --duration > 0")
-    fig, md, rows = run(a.recordings, a.duration, a.seed)
+    if a.sessions < 0 or (a.dwell_sessions or 0) < 0 or not a.duration > 0:
+        p.error("--sessions, --dwell-sessions >= 0 and --duration > 0")
+    fig, md, rows = run(a.sessions, a.duration, a.seed, a.dwell_sessions)
     print(md, flush=True)
     if a.live:
         live_fig, live_md = live_check(a.live, a.duration, a.seed, a.rate)
