@@ -76,6 +76,12 @@ _MAX_SIGMA_SHARE = 0.05
 #: ... or when less than this share of its information survives freeing X, Y, Z.
 _MIN_UNIQUE = 1e-3
 _H = 1e-5  # s, central-difference step of d r / d delta
+#: A bracket longer than this many times its window's median spacing is a gap, not a bracket.
+_MAX_BRACKET = 2.5
+#: s, the fit keeps the samples whose windows interpolate delta +- this (see `_covered`).
+_MARGIN = 0.01
+#: Rounds of choosing the samples by the estimate and re-fitting (the choice settles in 1-2).
+_MAX_RESELECT = 4
 #: A 1-sigma of delta this many times its independent-sample figure is said in a warning.
 _WARN_INFLATION = 2.0
 
@@ -189,6 +195,27 @@ def _moving(win: Windows) -> BoolArray:
     ang = rotation_angle(np.swapaxes(matrix_from_quat_xyzw(Q0), 1, 2) @ matrix_from_quat_xyzw(Q1))
     dist = np.linalg.norm(P[rows, last, :3] - P[:, 0, :3], axis=1)
     out: BoolArray = win.ok & ((ang / span > _STILL_W) | (dist / span > _STILL_V))
+    return out
+
+
+def _covered(win: Windows, lo: float, hi: float) -> BoolArray:
+    """Samples whose window interpolates every delta in [lo, hi] within a bracket of two poses
+    no farther apart than `_MAX_BRACKET` x the window's median spacing (no extrapolation
+    beyond its ends, no bracket across the marker out of view); samples without a window
+    (static) too."""
+    tau = win.tau
+    if tau.shape[1] < 2:
+        return ~win.ok
+    t0, t1 = tau[:, :-1], tau[:, 1:]
+    span = t1 - t0
+    with np.errstate(all="ignore"):
+        lim = _MAX_BRACKET * np.nanmedian(np.where(np.isfinite(span), span, np.nan), axis=1)
+    elo, ehi = (lo - win.d)[:, None], (hi - win.d)[:, None]
+    wide = np.isfinite(span) & (t1 > elo) & (t0 < ehi) & ~(span <= lim[:, None])
+    rows = np.arange(tau.shape[0])
+    first = tau[:, 0]
+    last = tau[rows, np.maximum(win.n - 1, 0)]
+    out: BoolArray = ~win.ok | ((first <= elo[:, 0]) & (last >= ehi[:, 0]) & ~wide.any(axis=1))
     return out
 
 
@@ -469,7 +496,15 @@ def calibrate_with_offset(
         raise InputError("estimating the time offset needs method='joint'")
     assert win is not None
     noise = kwargs.get("noise")
-    grid, cost = profile(A, B, C, win, max_offset, noise, center=time_offset)
+    # Only samples whose window interpolates every offset tried (no extrapolation past its
+    # ends, no bracket across a gap) enter the profile; the fit then keeps those whose window
+    # interpolates the estimate +- _MARGIN (a choice that follows a shift of the stamps).
+    keep = _covered(win, time_offset - max_offset, time_offset + max_offset)
+    if not (keep & moving).any():
+        raise DegenerateDataError(
+            "no moving sample's tracker window covers time_offset +- max_time_offset without a gap",
+            advice="keep the marker in the tracker's view while moving, or lower max_time_offset")
+    grid, cost = profile(A[keep], B[keep], C[keep], win.subset(keep), max_offset, noise, center=time_offset)
     if not np.isfinite(cost).any():
         raise DegenerateDataError(
             "no time offset in +-max_time_offset gives a solvable fit",
@@ -480,31 +515,50 @@ def calibrate_with_offset(
             f"the fit is best at the edge of time_offset +- max_time_offset ({1e3 * grid[k]:.0f} ms): "
             "the tracker's time offset may be larger; raise max_time_offset or check the clocks"
         )
-    d0 = float(grid[k])
+    delta = float(grid[k])
     if np.isfinite(cost[k - 1]) and np.isfinite(cost[k + 1]):
         # the vertex of the parabola through the three lowest grid points
         den = cost[k - 1] - 2.0 * cost[k] + cost[k + 1]
         if den > 0:
-            d0 += 0.5 * float(grid[1] - grid[0]) * float(cost[k - 1] - cost[k + 1]) / float(den)
-    res = calibrate(A, shift_b(B, win, d0), C, **kwargs)
-    inl = res.inliers
-    (X, Y, Z), delta, cov, d2, conv, inflation = estimate(
-        A[inl], B[inl], C[inl], win.subset(inl), res.X, res.Y, res.Z, d0, time_offset, max_offset, noise)
+            delta += 0.5 * float(grid[1] - grid[0]) * float(cost[k - 1] - cost[k + 1]) / float(den)
+    start: Poses | None = None
+    for _ in range(_MAX_RESELECT):
+        use = _covered(win, delta - _MARGIN, delta + _MARGIN)
+        if start is not None and np.array_equal(use, keep):
+            break
+        keep = use
+        sub = win.subset(keep)
+        res = calibrate(A[keep], shift_b(B[keep], sub, delta), C[keep], **kwargs)
+        inl = res.inliers
+        X0, Y0, Z0 = (res.X, res.Y, res.Z) if start is None else start
+        start, delta, cov, d2, conv, inflation = estimate(
+            A[keep][inl], B[keep][inl], C[keep][inl], sub.subset(inl), X0, Y0, Z0, delta, time_offset,
+            max_offset, noise)
+    assert start is not None
+    X, Y, Z = start
     rot, trans = residuals(A, shift_b(B, win, delta), C, X, Y, Z)
+    inliers = np.zeros(A.shape[0], dtype=bool)
+    inliers[np.flatnonzero(keep)[inl]] = True
     assert cov is not None
     out = replace(
-        res, X=X, Y=Y, Z=Z, rotation_residuals=rot, translation_residuals=trans,
+        res, X=X, Y=Y, Z=Z, rotation_residuals=rot, translation_residuals=trans, inliers=inliers,
         covariance=cov[:18, :18].copy(), converged=res.converged and conv, warnings=list(res.warnings),
     )
     if not conv:
         out.warnings.append(
             "time-offset refinement stopped without meeting its tolerance (no further descent or 50 iterations)")
+    left = int((~keep).sum())
+    if left:
+        out.warnings.append(
+            f"{left} of {A.shape[0]} samples left out of the time-offset fit: their tracker window does not "
+            f"interpolate the estimate +- {1e3 * _MARGIN:g} ms (the marker out of view, or the stream's ends)")
     note = ""
     if inflation > _WARN_INFLATION:
         # the data hold fewer independent looks at the offset than samples: say how many
+        n_fit = int(inl.sum())
         note = (f"the samples' errors are correlated along the motion: the offset's 1-sigma is "
-                f"{inflation:.1f}x what {int(inl.sum())} independent samples would give (about "
-                f"{max(1, int(inl.sum() / inflation**2))} independent ones); more varied motion pins it down better")
+                f"{inflation:.1f}x what {n_fit} independent samples would give (about "
+                f"{max(1, int(n_fit / inflation**2))} independent ones); more varied motion pins it down better")
         out.warnings.append(f"time offset: {note}")
     out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, note, grid, cost)
     out.joint_covariance = cov

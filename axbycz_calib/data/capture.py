@@ -11,7 +11,14 @@
   A tracker pose that jumps while both robots are still is a gross outlier of the
   tracker, not motion: it is left out of the window (counted in `outliers_skipped`)
   unless the jump lasts `velocity_window` s, which is motion.
-- ``continuous``: every synchronized triplet, as it is.
+- ``continuous``: every synchronized triplet, as it is. With an ``anchor_period`` (the
+  pipeline sets one when the tracker's time offset is estimated) the samples' moments
+  must not depend on where a stream started or dropped out (a shift of the tracker's
+  stamps moves both): the comparison with the last sample restarts at the first triplet
+  of every period of the stamps (a whole multiple of it), which is taken when it differs
+  enough from the last sample, else only becomes the pose the next ones are compared
+  with; from the first triplet on, and after a gap in the triplets (longer than
+  `GAP_FACTOR` x their spacing), nothing is taken until such a restart.
 - ``manual``: only on `capture_now()` (the node's ~/capture service): the average of the
   current still window when there is one, else the newest triplet.
 
@@ -35,11 +42,16 @@ from axbycz_calib.core.lie import pose_from_pq, quat_xyzw_from_matrix
 from axbycz_calib.data.store import Sample
 from axbycz_calib.data.sync import Triplet
 
-__all__ = ["CapturePolicy", "average_poses", "pose7_to_matrix"]
+__all__ = ["ANCHOR_PERIOD", "CapturePolicy", "average_poses", "pose7_to_matrix"]
 
 #: Cap on the triplets kept for one still window (60 Hz x 10 min); the window's start
 #: time is remembered separately, so a longer dwell still counts as one.
 MAX_STILL = 36000
+#: s, the period the continuous capture restarts its comparison at when the tracker's time
+#: offset is estimated (see the module docstring).
+ANCHOR_PERIOD = 1.0
+#: ... and a step between two triplets this many times the previous one is a gap.
+GAP_FACTOR = 2.5
 
 MOVING, STILL, SKIP, UNKNOWN = 0, 1, 2, 3
 
@@ -121,17 +133,20 @@ class CapturePolicy:
         min_translation: float = 0.05,
         log: Callable[[str, str], None] | None = None,
         tracker_of: Callable[[Triplet], np.ndarray | None] | None = None,
+        anchor_period: float = 0.0,
     ) -> None:
         self._log = log
-        self._tracker_of = tracker_of  # issue 11: marks a sample taken from a moving triplet
-        self.configure(mode, still_rot, still_trans, velocity_window, settle_time, min_rotation, min_translation)
+        self._tracker_of = tracker_of  # marks a sample taken from a moving triplet
+        self.configure(mode, still_rot, still_trans, velocity_window, settle_time, min_rotation, min_translation,
+                       anchor_period)
         self._last: tuple | None = None  # (A7, C7) of the last sample
+        self._anchor: tuple | None = None  # (A7, C7) the next continuous triplets are compared with
         self.outliers_skipped = 0  # tracker poses left out of still windows as gross outliers
         self.reset_motion()
 
     def configure(
         self, mode: str, still_rot: float, still_trans: float, velocity_window: float,
-        settle_time: float, min_rotation: float, min_translation: float,
+        settle_time: float, min_rotation: float, min_translation: float, anchor_period: float = 0.0,
     ) -> None:
         if mode not in ("auto", "continuous", "manual"):
             raise ValueError(f"capture mode {mode!r}")
@@ -143,6 +158,7 @@ class CapturePolicy:
         self.settle = float(settle_time)
         self.min_rot = float(min_rotation)
         self.min_trans = float(min_translation)
+        self.anchor_period = float(anchor_period)
         self._cos_half = math.cos(0.5 * self.min_rot)
         self._trans2 = self.min_trans * self.min_trans
         # A gap in the triplets longer than this ends a still window: the robots may have
@@ -160,10 +176,19 @@ class CapturePolicy:
         self.latest: Triplet | None = None
         self.moving = True
         self._b_fail_since = math.nan
+        self._forget_anchor()
+
+    def _forget_anchor(self) -> None:
+        # stamp and step of the newest triplet, its anchor period, whether the comparison
+        # waits for the next period and restarts at this triplet (`_anchored`)
+        self._prev_t = self._step = self._period_index = math.nan
+        self._waiting_anchor = True
+        self._restart = False
 
     def reset(self) -> None:
         """Forget everything, the last sample included."""
-        self._last = None
+        self._last = self._anchor = None
+        self._forget_anchor()
         self.reset_motion()
 
     def set_last(self, sample: Sample | None) -> None:
@@ -172,6 +197,7 @@ class CapturePolicy:
             self._last = None
         else:
             self._last = (_pose7_of_matrix(sample.A), _pose7_of_matrix(sample.C))
+        self._anchor = self._last
 
     @property
     def still_for(self) -> float:
@@ -230,7 +256,18 @@ class CapturePolicy:
         """Feed one triplet (in stamp order); a Sample when one is captured."""
         if self.mode == "continuous":
             self.latest = tr
-            if self._last is None or _changed(tr.A, tr.C, self._last[0], self._last[1], self._cos_half, self._trans2):
+            ref = self._last
+            if self.anchor_period > 0.0:
+                if not self._anchored(tr.stamp):
+                    return None
+                if self._restart:
+                    self._restart = False
+                    if ref is not None and not _changed(tr.A, tr.C, ref[0], ref[1], self._cos_half, self._trans2):
+                        self._anchor = (tr.A, tr.C)
+                        return None
+                    return self._take_triplet(tr)
+                ref = self._anchor
+            if ref is None or _changed(tr.A, tr.C, ref[0], ref[1], self._cos_half, self._trans2):
                 return self._take_triplet(tr)
             return None
         state = self._motion(tr)
@@ -263,6 +300,28 @@ class CapturePolicy:
         self._still_start = tr.stamp
         return sample
 
+    def _anchored(self, t: float) -> bool:
+        """Continuous with an anchor period: may the triplet at t be compared at all? (False
+        from the first triplet and after a gap until the next period starts; sets
+        `_restart` at the first triplet of a period.)"""
+        prev, self._prev_t = self._prev_t, t
+        if math.isnan(prev) or t <= prev:
+            self._waiting_anchor, self._step = True, math.nan
+            self._period_index = math.floor(t / self.anchor_period)
+            return False
+        step = t - prev
+        if step > GAP_FACTOR * self._step:
+            self._waiting_anchor = True
+            self._period_index = math.floor(t / self.anchor_period)
+            return False
+        self._step = step
+        k = math.floor(t / self.anchor_period)
+        if k != self._period_index:
+            self._period_index = k
+            self._waiting_anchor = False
+            self._restart = True
+        return not self._waiting_anchor
+
     def _trim_still(self, t: float) -> None:
         s = self._still
         keep = t - max(self.settle, self.window)
@@ -270,7 +329,7 @@ class CapturePolicy:
             s.popleft()
 
     def _take_triplet(self, tr: Triplet) -> Sample:
-        self._last = (tr.A, tr.C)
+        self._last = self._anchor = (tr.A, tr.C)
         tracker = self._tracker_of(tr) if self._tracker_of is not None else None
         return Sample(tr.stamp, pose7_to_matrix(tr.A), pose7_to_matrix(tr.B), pose7_to_matrix(tr.C), tracker)
 
@@ -281,7 +340,7 @@ class CapturePolicy:
         B = average_poses(P[:, 7:14])
         C = average_poses(P[:, 14:21])
         stamp = float(np.mean([tr.stamp for tr in win]))
-        self._last = (_pose7_of_matrix(A), _pose7_of_matrix(C))
+        self._last = self._anchor = (_pose7_of_matrix(A), _pose7_of_matrix(C))
         return Sample(stamp, A, B, C)
 
     def capture_now(self) -> Sample | None:

@@ -29,7 +29,7 @@ from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.core.time_offset import TRACKER_COLS, calibrate_with_offset
 from axbycz_calib.data import conventions
 from axbycz_calib.data.candidate_poses import CandidatePoses, candidate_poses_of
-from axbycz_calib.data.capture import CapturePolicy
+from axbycz_calib.data.capture import ANCHOR_PERIOD, CapturePolicy
 from axbycz_calib.data.guidance import Guidance, Guide, sample_lines
 from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
@@ -149,6 +149,8 @@ class Pipeline:
             "mode": s.capture_mode, "still_rot": s.still_rot_rad_s, "still_trans": s.still_trans_m_s,
             "velocity_window": s.velocity_window, "settle_time": s.settle_time,
             "min_rotation": s.min_rotation_rad, "min_translation": s.min_translation_m,
+            # the time offset estimated: the samples' moments must not follow the tracker's stream
+            "anchor_period": ANCHOR_PERIOD if s.estimate_time_offset else 0.0,
         }
 
     def _zero_counters(self) -> None:
