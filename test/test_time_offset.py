@@ -195,8 +195,10 @@ def test_continuous_capture_while_moving_estimates_the_offset_and_resume_gives_t
     assert again.time_offset.value == first.time_offset.value
     smp = pl.samples()
     assert len(smp) > 40 and smp.tracker is not None and np.all(smp.offsets == 0.01)
-    # every window spans the offsets the estimate may try (+-max_time_offset around 10 ms)
-    assert np.nanmax(smp.tracker[:, :, 0], axis=1).min() > 0.2 and np.nanmin(smp.tracker[:, :, 0]) < -0.2
+    # every window spans the offsets the estimate may try (+-max_time_offset around 10 ms) but
+    # the last one's, whose tracker poses after it never came (the fit leaves it out)
+    spans = (np.nanmax(smp.tracker[:, :, 0], axis=1) > 0.2) & (np.nanmin(smp.tracker[:, :, 0], axis=1) < -0.2)
+    assert spans[:-1].all()
     to = first.time_offset
     assert to.estimated and abs(to.value - delta) < 1e-5, to
     for T, T0 in zip((first.X, first.Y, first.Z), sim.truth):
@@ -335,8 +337,13 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
                           "--scenario", "comanipulation", "--duration", "24", "--configurations", "40",
                           "--seed", "3", "--record", str(tmp_path / "live.mcap"), "--wait-subscribers", "1",
                           "--qos-depth", "5000", "--quiet"], tmp_path / "sim.log", env, cwd=tmp_path)
-            time.sleep(5.0)
-            early = client.call(svc)  # while collecting: callable again and again
+            # while collecting (the node has written a few samples): callable again and again
+            samples, until = tmp_path / "live.jsonl", time.monotonic() + 120
+            while (sim.p.poll() is None and time.monotonic() < until
+                   and (not samples.exists() or samples.read_text().count('"index"') < 5)):
+                client.spin(0.2)
+            assert samples.exists() and samples.read_text().count('"index"') >= 5, sim.log()
+            early = client.call(svc)
             end = time.monotonic() + 180
             while sim.p.poll() is None and time.monotonic() < end:
                 client.spin(0.2)
@@ -382,3 +389,82 @@ def test_offline_replay_of_a_comanipulation_bag_estimates_the_offset(tmp_path):
     assert "Tracker time offset (stamps late by it): " in r.stdout and "(1-sigma, estimated)" in r.stdout
     to = R.read_result(tmp_path / "r.yaml").time_offset
     assert abs(to["value"] - 0.0375) < 4 * to["sigma"] and to["sigma"] < 1e-3, to
+
+
+# --- equivariance and an honest sigma on correlated samples ------------------------------
+
+def _offset_of(sim, streams) -> tuple[float, float]:
+    from axbycz_calib.apps import bench_offset as bo
+    from axbycz_calib.data.pipeline import Pipeline
+
+    pl = Pipeline(bo.settings_for())
+    bo.feed(pl, sim, streams)
+    to = pl.solve().result.time_offset
+    return to.value, to.sigma
+
+
+def test_a_shift_of_the_tracker_stamps_shifts_the_estimate_by_as_much():
+    # The same recording (robots' errors smooth along the motion, high noise, the marker
+    # leaving the view now and then) with the tracker's stamps 45 ms later: the samples'
+    # moments must not follow the tracker's stream, so the estimate moves by 45 ms to
+    # rounding (the goal is 0.1 ms; samples chosen at the tracker's stamps missed it).
+    from axbycz_calib.apps.bench_offset import session, shifted
+
+    sim, streams = session(2, 30.0, "continuous")
+    d0, _ = _offset_of(*shifted(sim, streams, 0.0))
+    d45, _ = _offset_of(*shifted(sim, streams, 0.045))
+    assert abs((d45 - d0) - 0.045) < 1e-5, (d0, d45)
+
+
+def _dense_samples(seed: int, duration: float, every: float):
+    """Samples every `every` s of a comanipulation recording with kinematic robot errors:
+    A at its own stamps, C and B interpolated there by the synchronizer's rule, B's window
+    of tracker poses within +-0.25 s (a Python loop: test data, not a hot path)."""
+    from axbycz_calib.data.sync import window_lookup
+    from axbycz_calib.sim.paper import PAPER_NOISE
+    from axbycz_calib.sim.settings import StreamSettings
+    from axbycz_calib.sim.streams import generate
+
+    delta = 0.03
+    s = StreamSettings(configurations=int(duration) + 10, scenario="comanipulation", duration=duration,
+                       noise=PAPER_NOISE["high"], robot_rate=200.0, robot_error="kinematic", time_offset=delta,
+                       seed=seed)
+    st = generate(s)[1]
+    pose7 = {k: np.concatenate([st[k].position, st[k].quaternion], axis=1) for k in "ABC"}
+    ts = {k: (st[k].stamp_ns * 1e-9).tolist() for k in "ABC"}
+    ps = {k: [tuple(p) for p in pose7[k].tolist()] for k in "ABC"}
+    A, B, C, W = [], [], [], []
+    step = max(1, int(round(every * s.robot_rate)))
+    tb = np.asarray(ts["B"])
+    for j in range(step, len(ts["A"]) - step, step):
+        t = ts["A"][j]
+        c, b = window_lookup(ts["C"], ps["C"], t, 0.03, 0.0), window_lookup(ts["B"], ps["B"], t, 0.05, 0.0)
+        k0, k1 = np.searchsorted(tb, [t - 0.25, t + 0.25])
+        if c is None or b is None or k1 - k0 < 25 or np.diff(tb[k0:k1]).max() > 0.05:
+            continue
+        A.append(make_pose(_rot(pose7["A"][j]), pose7["A"][j][:3]))
+        C.append(make_pose(_rot(c), c[:3]))
+        B.append(make_pose(_rot(b), b[:3]))
+        W.append(np.column_stack([tb[k0:k1] - t, pose7["B"][k0:k1]]))
+    from axbycz_calib.core.time_offset import stack_windows
+
+    return np.array(A), np.array(B), np.array(C), stack_windows(W), delta
+
+
+def _rot(p):
+    from axbycz_calib.core.lie import matrix_from_quat_xyzw
+
+    return matrix_from_quat_xyzw(np.asarray(p[3:7], dtype=float))
+
+
+def test_the_offsets_sigma_covers_its_error_on_correlated_samples():
+    # Samples every 0.1 s of one smooth motion whose robot errors are a smooth function of
+    # the joints: neighbours share their errors. Over 16 recordings the truth must lie
+    # within 3 reported sigmas in at least 14 (a sigma 5x too small covers ~45 % of them;
+    # the independent-sample figure, without the correlation, covered 11 of 16).
+    inside = []
+    for seed in range(16):
+        A, B, C, W, delta = _dense_samples(seed, 24.0, 0.1)
+        to = calibrate_with_offset(A, B, C, W, estimate_offset=True, max_offset=0.1).time_offset
+        inside.append(abs(to.value - delta) <= 3.0 * to.sigma)
+    assert sum(inside) >= 14, inside
