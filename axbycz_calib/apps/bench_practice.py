@@ -1,15 +1,31 @@
 """The benchmark's practical sections: solve timing, RANSAC (Section IV-B) against gross
-outliers, and the real NAO data (Section V-D, k-fold cross-validation). Each returns
-(figures, markdown); `apps.benchmark` runs them and writes the report.
+outliers, and the real NAO data (Section V-D, k-fold cross-validation, with the two- and
+three-step baselines on the same folds). Each returns (figures, markdown);
+`apps.benchmark` runs them and writes the report. Two of them also run on their own:
+
+    python -m axbycz_calib.apps.bench_practice solver [--rounds 3] [--repeats 15] [--ms 100,1000,10000]
+    python -m axbycz_calib.apps.bench_practice nao [--folds 5] [--repeats 20] [--seed 0] [--data DIR]
+
+``solver``: the median wall and CPU time of ``--repeats`` solves (``--ransac-repeats`` for
+RANSAC) per m of `sim.paper.paper_samples` data (``--level``, one data set per m from
+``--seed``) of ``default`` (``calibrate(A, B, C)``), ``paper``, ``ransac``
+(``robust="ransac", seed=0``) and ``warm`` (``init=`` the default answer on the same samples
+minus the newest one: the per-capture running estimate); ``--rounds`` repeats the table and
+keeps each cell's lowest median (a shared machine's load comes and goes). To time another
+checkout, put its package first on the path from outside the repository. ``nao``: the
+`section_nao` table. Run with ``OMP_NUM_THREADS=1``; timing is printed, never asserted.
 """
 
 from __future__ import annotations
 
+import argparse
 import functools
 import math
 import os
+import statistics
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +42,10 @@ from axbycz_calib.apps.bench_trials import (
     _rng,
     xyz_errors,
 )
+from axbycz_calib.core import baselines
 from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.lie import exp_so3, make_pose
+from axbycz_calib.core.residuals import residuals
 from axbycz_calib.core.solver import calibrate
 from axbycz_calib.sim import paper as sim
 
@@ -115,6 +133,41 @@ def _plot_timing(path: Path, result: dict) -> None:
     ax.set_xlabel("m"), ax.set_ylabel("ms per solve"), ax.grid(True, which="both", alpha=0.3), ax.legend()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+#: `solver_timing`'s methods: calibrate's keyword arguments (warm: see the module docstring).
+SOLVER_METHODS: dict[str, dict[str, Any]] = {
+    "default": {}, "paper": {"method": "paper"}, "ransac": {"robust": "ransac", "seed": 0}, "warm": {}}
+
+
+def solver_timing(ms: Sequence[int], methods: Sequence[str] = tuple(SOLVER_METHODS), repeats: int = 15,
+                  ransac_repeats: int = 5, level: str = "high", seed: int = 0, rounds: int = 1) -> str:
+    """The markdown table of `solver` (see the module docstring), with the load average."""
+    cells: dict[tuple[str, int], list[tuple[float, float, int]]] = {}
+    for _ in range(rounds):
+        for name in methods:
+            for m in ms:
+                d = sim.paper_samples(np.random.default_rng([seed, m]), m, level)
+                kw = dict(SOLVER_METHODS[name])
+                if name == "warm":
+                    prev = calibrate(d.A[:-1], d.B[:-1], d.C[:-1])
+                    kw = {"init": (prev.X, prev.Y, prev.Z)}
+                n = ransac_repeats if name == "ransac" else repeats
+                fn = functools.partial(calibrate, d.A, d.B, d.C, **kw)
+                fn()  # warm-up: imports, caches
+                walls, cpus = [], []
+                for _ in range(n):
+                    w0, c0 = time.perf_counter(), time.process_time()
+                    fn()
+                    walls.append(time.perf_counter() - w0)
+                    cpus.append(time.process_time() - c0)
+                cells.setdefault((name, m), []).append((statistics.median(walls), statistics.median(cpus), n))
+    label = f"lowest of {rounds} rounds' medians" if rounds > 1 else "median"
+    lines = [f"| method | m | wall ms ({label}) | CPU ms ({label}) | repeats |", "| --- | --- | --- | --- | --- |"]
+    for (name, m), runs in cells.items():
+        lines.append(f"| {name} | {m} | {1e3 * min(r[0] for r in runs):.1f} | {1e3 * min(r[1] for r in runs):.1f} "
+                     f"| {runs[0][2]} x {len(runs)} |")
+    return "\n".join(lines)
 
 
 def gross_outliers(rng: np.random.Generator, d: sim.SimData, fraction: float) -> np.ndarray:
@@ -233,6 +286,32 @@ def load_nao(folder: Path = NAO_DIR) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return stack("headTf"), stack("tagTf"), stack("handTf")
 
 
+def nao_baseline(A: np.ndarray, B: np.ndarray, C: np.ndarray, fold_of: np.ndarray,
+                 pipeline: Callable[..., Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out errors (repeats, m) of a two- or three-step pipeline (`core.baselines`) on the
+    folds `fold_of` of the joint fit: set 1 the training triplets of the C-still trials, set 2
+    those of the A-still trials, relative motions within a trial only (the still robot stood
+    elsewhere in each)."""
+    m = A.shape[0]
+    still_c = np.zeros(m, dtype=bool)
+    trial = np.zeros(m, dtype=int)
+    for t, (a, b) in enumerate(NAO_TRIAL_SETS):
+        still_c[a:b] = a >= NAO_TRIAL_SETS[3][0]
+        trial[a:b] = t
+    rot = np.empty(fold_of.shape)
+    trans = np.empty(fold_of.shape)
+    for r in range(fold_of.shape[0]):
+        for k in range(fold_of[r].max() + 1):
+            test = fold_of[r] == k
+            tr1, tr2 = ~test & still_c, ~test & ~still_c
+            groups = {"groups1": trial[tr1]}
+            if pipeline is baselines.three_step:
+                groups["groups2"] = trial[tr2]
+            X, Y, Z = pipeline((A[tr1], B[tr1], C[tr1]), (A[tr2], B[tr2], C[tr2]), **groups)
+            rot[r, test], trans[r, test] = residuals(A[test], B[test], C[test], X, Y, Z)
+    return rot, trans
+
+
 def section_nao(cfg: Config) -> tuple[dict, str]:
     data = load_nao(Path(cfg.nao_dir))
     if data is None:
@@ -253,28 +332,37 @@ def section_nao(cfg: Config) -> tuple[dict, str]:
     if cfg.nao_ransac:
         variants += [
             ("joint + ransac (chi2)", {"robust": "ransac"}),
+            ("paper + ransac (chi2)", {"method": "paper", "robust": "ransac"}),
             ("joint + ransac (fixed 1.5 deg / 6 mm)", {"robust": "ransac", "ransac_options": {"threshold": "fixed"}}),
         ]
     notes = []
     if not cfg.nao_ransac:
         notes.append("RANSAC variants skipped in --quick mode (each fold runs a full RANSAC).")
-    for label, kw in variants:
+    fold_of = None
+    baseline_rows = (("two-step (Park + Shah)", baselines.two_step), ("three-step (Park)", baselines.three_step))
+    for label, kw in [*variants, *baseline_rows]:
         t = time.perf_counter()
         try:
-            cv = cross_validate(A, B, C, folds=cfg.nao_folds, repeats=cfg.nao_repeats, seed=cfg.seed, **kw)
+            if callable(kw):  # a baseline on the joint fit's folds
+                if fold_of is None:
+                    continue
+                rot, tra = nao_baseline(A, B, C, fold_of, kw)
+            else:
+                cv = cross_validate(A, B, C, folds=cfg.nao_folds, repeats=cfg.nao_repeats, seed=cfg.seed, **kw)
+                fold_of = cv.fold_of if fold_of is None else fold_of
+                rot = np.asarray(cv.rotation)  # (repeats, m): column i is sample i held out
+                tra = np.asarray(cv.translation)
         except Exception as exc:
             _log(f"  {label}: failed: {type(exc).__name__}: {exc}")
             result[label] = {"error": f"{type(exc).__name__}: {exc}"}
             notes.append(f"{label}: failed: `{type(exc).__name__}: {exc}`")
             continue
         secs = time.perf_counter() - t
-        rot = np.asarray(cv.rotation)  # (repeats, m): column i is sample i held out
-        tra = np.asarray(cv.translation)
         r: dict[str, Any] = {
-            "median_rotation_deg": math.degrees(cv.median_rotation),
-            "median_translation_mm": 1e3 * cv.median_translation,
-            "mean_rotation_deg": math.degrees(cv.mean_rotation),
-            "mean_translation_mm": 1e3 * cv.mean_translation,
+            "median_rotation_deg": math.degrees(float(np.median(rot))),
+            "median_translation_mm": 1e3 * float(np.median(tra)),
+            "mean_rotation_deg": math.degrees(float(np.mean(rot))),
+            "mean_translation_mm": 1e3 * float(np.mean(tra)),
             "seconds": secs,
         }
         # Per trial set: medians of the held-out errors of the samples of that set.
@@ -327,3 +415,47 @@ def section_nao(cfg: Config) -> tuple[dict, str]:
     if notes:
         md += [""] + [f"- {n}" for n in notes]
     return result, "\n".join(md)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench_practice", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    t = sub.add_parser("solver", help="time per solve of calibrate (the README's table)")
+    t.add_argument("--ms", default="100,1000,10000", help="comma-separated sample counts")
+    t.add_argument("--repeats", type=int, default=15, help="solves per (method, m); the median is printed")
+    t.add_argument("--ransac-repeats", type=int, default=5, help="solves per m for ransac (slower)")
+    t.add_argument("--level", default="high", choices=("low", "medium", "high"), help="noise level of Table II")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--methods", default=",".join(SOLVER_METHODS), help="comma-separated subset")
+    t.add_argument("--rounds", type=int, default=1, help="repeat the table; each cell keeps its lowest median")
+    n = sub.add_parser("nao", help="the NAO real-data cross-validation with the baselines")
+    n.add_argument("--data", default=str(NAO_DIR), help="folder with the NAO .mat files")
+    n.add_argument("--folds", type=int, default=5)
+    n.add_argument("--repeats", type=int, default=20)
+    n.add_argument("--seed", type=int, default=0)
+    n.add_argument("--no-ransac", action="store_true", help="skip the (slower) RANSAC rows")
+    a = p.parse_args(argv)
+    if a.what == "solver":
+        methods = [m for m in a.methods.split(",") if m]
+        bad = [m for m in methods if m not in SOLVER_METHODS]
+        if bad:
+            p.error(f"unknown method(s) {', '.join(bad)}; choose from {', '.join(SOLVER_METHODS)}")
+        try:
+            ms = [int(x) for x in a.ms.split(",")]
+        except ValueError:
+            p.error("--ms takes comma-separated integers")
+        load = " / ".join(f"{v:.2f}" for v in os.getloadavg())
+        print(f"load average before: {load} on {os.cpu_count()} cores; "
+              f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}", flush=True)
+        print(solver_timing(ms, methods, a.repeats, a.ransac_repeats, a.level, a.seed, a.rounds))
+        print(f"load average after: {' / '.join(f'{v:.2f}' for v in os.getloadavg())}")
+        return 0
+    cfg = Config.full(None, a.seed)
+    cfg.nao_folds, cfg.nao_repeats, cfg.nao_ransac, cfg.nao_dir = a.folds, a.repeats, not a.no_ransac, a.data
+    fig, md = section_nao(cfg)
+    print(md)
+    return 1 if "skipped" in fig else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
