@@ -94,6 +94,32 @@ def test_quick_run_writes_finite_results(tmp_path):
         r = res["nao"]["joint"]
         assert 0.1 < r["median_rotation_deg"] < 3.0 and 1.0 < r["median_translation_mm"] < 20.0
         assert len(r["per_trial_set"]) == 6
+        # the baselines on the same folds (what tools/eval_nao.py printed): worse than joint
+        for name in ("two-step (Park + Shah)", "three-step (Park)"):
+            assert res["nao"][name]["median_translation_mm"] > 1.2 * r["median_translation_mm"], name
+    # the time offset, every session at 0, 45 and -80 ms: the histogram holds every estimate
+    for kind in ("continuous", "dwell"):
+        o = res["offset"][kind]
+        assert o["sessions"] == 3 and sum(o["histogram_error_over_sigma"]["counts"]) == o["estimated"] > 0
+        assert set(o["equivariance_ms"]) == {"45", "-80"}
+    assert "Calibrating while moving" in md
+
+
+def test_offset_summary_measures_the_equivariance_and_the_coverage():
+    from axbycz_calib.apps import bench_offset as bo
+
+    rows = []
+    for seed, (e0, sig) in enumerate(((0.0004, 0.0002), (-0.001, 0.0002))):
+        for off, extra in zip(bo.OFFSETS, (0.0, 0.0003, -0.00002)):
+            rows.append({"seed": seed, "true_delta": off, "samples": 100, "delta": off + e0 + extra, "sigma": sig,
+                         "solve_s": 0.1, **{k: (0.01, 0.2) for k in "XYZ"}})
+    fig, md = bo.summarize(rows, "continuous", 60.0)
+    assert abs(fig["equivariance_ms"]["45"]["max"] - 0.3) < 1e-9 and fig["equivariance_ms"]["45"]["within_0.1ms"] == 0
+    assert abs(fig["equivariance_ms"]["-80"]["max"] - 0.02) < 1e-9
+    # errors / sigma: 2, 3.5, 1.9 (seed 0) and -5, -3.5, -5.1 (seed 1): two of six within 3 sigma
+    assert abs(fig["within_3_sigma"] - 2 / 6) < 1e-9
+    assert fig["histogram_error_over_sigma"]["counts"] == [3, 0, 0, 0, 0, 1, 1, 1]
+    assert "Histogram of error / reported sigma" in md
 
 
 def test_missing_nao_folder_is_skipped_with_a_note(tmp_path):
