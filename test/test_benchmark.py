@@ -112,7 +112,7 @@ def test_offset_summary_measures_the_equivariance_and_the_coverage():
     for seed, (e0, sig) in enumerate(((0.0004, 0.0002), (-0.001, 0.0002))):
         for off, extra in zip(bo.OFFSETS, (0.0, 0.0003, -0.00002)):
             rows.append({"seed": seed, "true_delta": off, "samples": 100, "delta": off + e0 + extra, "sigma": sig,
-                         "solve_s": 0.1, **{k: (0.01, 0.2) for k in "XYZ"}})
+                         "solve_s": 0.1, **dict.fromkeys("XYZ", (0.01, 0.2))})
     fig, md = bo.summarize(rows, "continuous", 60.0)
     assert abs(fig["equivariance_ms"]["45"]["max"] - 0.3) < 1e-9 and fig["equivariance_ms"]["45"]["within_0.1ms"] == 0
     assert abs(fig["equivariance_ms"]["-80"]["max"] - 0.02) < 1e-9

@@ -98,7 +98,8 @@ def average_poses(P: np.ndarray, robust: bool = True) -> np.ndarray:
     return pose_from_pq(t, V[:, -1])
 
 
-def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bool:
+def _changed(a_now: Sequence[float], c_now: Sequence[float], a_last: Sequence[float], c_last: Sequence[float],
+             cos_half: float, trans2: float) -> bool:
     # Per still triplet: squared distances and |q . q_last| <= cos(min_rot / 2) (the same
     # test as angle >= min_rot) keep sqrt and atan2 out of it.
     for now, last in ((a_now, a_last), (c_now, c_last)):
@@ -110,7 +111,7 @@ def _changed(a_now, c_now, a_last, c_last, cos_half: float, trans2: float) -> bo
     return False
 
 
-def _pose7_of_matrix(T: np.ndarray) -> tuple:
+def _pose7_of_matrix(T: np.ndarray) -> tuple[float, ...]:
     q = quat_xyzw_from_matrix(np.asarray(T)[:3, :3])
     return (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
@@ -139,8 +140,9 @@ class CapturePolicy:
         self._tracker_of = tracker_of  # marks a sample taken from a moving triplet
         self.configure(mode, still_rot, still_trans, velocity_window, settle_time, min_rotation, min_translation,
                        anchor_period)
-        self._last: tuple | None = None  # (A7, C7) of the last sample
-        self._anchor: tuple | None = None  # (A7, C7) the next continuous triplets are compared with
+        self._last: tuple[Sequence[float], Sequence[float]] | None = None  # (A7, C7) of the last sample
+        # (A7, C7) the next continuous triplets are compared with (see `_anchored`)
+        self._anchor: tuple[Sequence[float], Sequence[float]] | None = None
         self.outliers_skipped = 0  # tracker poses left out of still windows as gross outliers
         self.reset_motion()
 
