@@ -407,13 +407,14 @@ def test_a_shift_of_the_tracker_stamps_shifts_the_estimate_by_as_much():
     # The same recording (robots' errors smooth along the motion, high noise, the marker
     # leaving the view now and then) with the tracker's stamps 45 ms later: the samples'
     # moments must not follow the tracker's stream, so the estimate moves by 45 ms to
-    # rounding (the goal is 0.1 ms; samples chosen at the tracker's stamps missed it).
+    # 1 us (the goal is 0.1 ms; with samples at the tracker's stamps this one missed 45 ms by
+    # 18 us, others by 60 us).
     from axbycz_calib.apps.bench_offset import session, shifted
 
     sim, streams = session(2, 30.0, "continuous")
     d0, _ = _offset_of(*shifted(sim, streams, 0.0))
     d45, _ = _offset_of(*shifted(sim, streams, 0.045))
-    assert abs((d45 - d0) - 0.045) < 1e-5, (d0, d45)
+    assert abs((d45 - d0) - 0.045) < 1e-6, (d0, d45, (d45 - d0) - 0.045)
 
 
 def _dense_samples(seed: int, duration: float, every: float):
