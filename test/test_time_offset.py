@@ -348,7 +348,18 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
             while sim.p.poll() is None and time.monotonic() < end:
                 client.spin(0.2)
             assert sim.wait(10) == 0, sim.log()
-            client.spin(2.0)
+            # the node may still be working through its queue: the offline replay of the
+            # recorded bag says how many samples there are; wait until the node has them
+            r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp_path / "live.mcap"),
+                                "--quiet", "--params", str(tmp_path / "node_params.yaml"), "--samples",
+                                str(tmp_path / "off.jsonl"), "--output", str(tmp_path / "off.yaml")],
+                               capture_output=True, text=True, env=env, timeout=300)
+            assert r.returncode == 0, r.stdout + r.stderr
+            n_off = (tmp_path / "off.jsonl").read_text().count('"index"')
+            until = time.monotonic() + 240
+            # (the last one or two wait in the node for the tracker poses after them)
+            while samples.read_text().count('"index"') < n_off - 2 and time.monotonic() < until:
+                client.spin(0.2)
             ok, message = client.call(svc)
         finally:
             node.stop()
@@ -359,10 +370,6 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
     live = R.read_result(tmp_path / "live.yaml")
     to = live.time_offset
     assert to["estimated"] and abs(to["value"] - delta) < 5 * to["sigma"] and to["sigma"] < 1e-3, (to, delta)
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp_path / "live.mcap"), "--quiet",
-                        "--params", str(tmp_path / "node_params.yaml"), "--samples", str(tmp_path / "off.jsonl"),
-                        "--output", str(tmp_path / "off.yaml")], capture_output=True, text=True, env=env, timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
     off = R.read_result(tmp_path / "off.yaml")
     assert off.time_offset == to
     for k in "XYZ":

@@ -1,4 +1,4 @@
-"""The tracker's time offset delta as a 19th unknown of the joint fit (issue 11).
+"""The tracker's time offset delta as a 19th unknown of the joint fit.
 
 Sign convention, everywhere: the tracker's stamps are late by delta, i.e. the pose in a
 tracker message stamped t was measured at t - delta. So the tracker pose that belongs with
@@ -20,10 +20,22 @@ delta] (perturbations as in `residuals`), each sample's residual r_i (eq. 2-3) w
 the inverse of its covariance: `residuals.residual_covariances` (the eq. 67-68 noise of A,
 B, C propagated) plus the interpolation's own uncertainty at speed, ((1-u)^2 + u^2) s_i^2
 per axis, s_i the scatter of the window's poses about the interpolation of their
-neighbours (tracker jitter, stamp jitter times speed, curvature). The inverse normal
-matrix is the 19x19 covariance. delta is determined by motion only: with no moving
-sample it stays at the given value and is reported unobservable; a motion too slow or too
-uniform (a constant body rate of B is absorbed by Z) raises `DegenerateDataError`.
+neighbours (tracker jitter, stamp jitter times speed, curvature). Only samples whose
+window interpolates every offset tried enter the profile, and those whose window
+interpolates the estimate +- `_MARGIN` the fit (no extrapolation past a window's end, no
+bracket across the marker out of view; the choice follows a shift of the stamps, so the
+estimate does too).
+
+Covariance: the inverse normal matrix (scaled a posteriori without a noise model) holds
+for independent samples; the samples of one smooth motion are not (a robot's kinematic
+error, the tracker's smooth error and its interpolation are shared by neighbours), so the
+19x19 covariance is the sandwich H^-1 Omega H^-1 of `correlated_covariance` whenever that
+is larger, and a 1-sigma of delta more than `_WARN_INFLATION` x its independent-sample
+figure is said in a warning (the data hold fewer independent looks at the offset than
+samples). delta is determined by motion only: with no moving sample it stays at the given
+value and is reported unobservable; a motion too slow or too uniform (a constant body rate
+of B is absorbed by Z) raises `DegenerateDataError`, as does a 1-sigma above
+`_MAX_SIGMA_SHARE` of max_time_offset.
 """
 
 from __future__ import annotations
@@ -307,11 +319,12 @@ def _update(
     return Xn, Yn, Zn, delta + float(d[18])
 
 
-def _normal(
+def _whitened(
     A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta: float, noise: NoiseModel,
-) -> tuple[FloatArray, FloatArray, float, FloatArray, FloatArray]:
-    """H (19x19), g, the cost, the Cholesky factors and the per-sample r^T S^-1 r at the point."""
+) -> tuple[FloatArray, FloatArray]:
+    """[J_i | r_i] whitened by S_i^-1/2 (m, 6, 20; columns 0-17 X, Y, Z, 18 delta, 19 the
+    residual) and the Cholesky factors of S_i at the point."""
     Bd = shift_b(B, win, delta)
     r = residual_vectors(A, Bd, C, X, Y, Z)
     L = _cholesky(A, Bd, C, X, Y, Z, win, delta, noise)
@@ -321,7 +334,15 @@ def _normal(
     rm = residual_vectors(A, shift_b(B, win, delta - _H), C, X, Y, Z)
     J[:, :, 18] = (rp - rm) / (2.0 * _H)
     J[:, :, 19] = r
-    W = _whiten(L, J)
+    return _whiten(L, J), L
+
+
+def _normal(
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
+    Z: FloatArray, delta: float, noise: NoiseModel,
+) -> tuple[FloatArray, FloatArray, float, FloatArray, FloatArray]:
+    """H (19x19), g, the cost, the Cholesky factors and the per-sample r^T S^-1 r at the point."""
+    W, L = _whitened(A, B, C, win, X, Y, Z, delta, noise)
     Jw, rw = W[:, :, :19].reshape(-1, 19), W[:, :, 19]
     d2 = np.einsum("mi,mi->m", rw, rw)
     return Jw.T @ Jw, Jw.T @ rw.reshape(-1), float(d2.sum()), L, d2
@@ -332,15 +353,7 @@ def _scores(
     Z: FloatArray, delta: float, noise: NoiseModel,
 ) -> FloatArray:
     """Per-sample scores g_i = J_i^T S_i^-1 r_i (m, 19) at the point (their sum is the gradient)."""
-    Bd = shift_b(B, win, delta)
-    r = residual_vectors(A, Bd, C, X, Y, Z)
-    J = np.empty((A.shape[0], 6, 20))
-    J[:, :, :18] = jacobian(A, Bd, C, X, Y, Z, r)
-    rp = residual_vectors(A, shift_b(B, win, delta + _H), C, X, Y, Z)
-    rm = residual_vectors(A, shift_b(B, win, delta - _H), C, X, Y, Z)
-    J[:, :, 18] = (rp - rm) / (2.0 * _H)
-    J[:, :, 19] = r
-    W = _whiten(_cholesky(A, Bd, C, X, Y, Z, win, delta, noise), J)
+    W, _ = _whitened(A, B, C, win, X, Y, Z, delta, noise)
     out: FloatArray = np.einsum("mki,mk->mi", W[:, :, :19], W[:, :, 19])
     return out
 

@@ -36,12 +36,12 @@ __all__ = [
 
 #: Stream keys in a fixed order (index = stream id in merged arrays).
 STREAMS = ("A", "B", "C")
-#: Timelines of the simulator (issue 11 added comanipulation).
+#: Timelines of the simulator.
 SCENARIOS = ("dwell", "comanipulation")
 #: Models of the robots' (A, C) error: "time" (per configuration / splined over time, the
 #: default) or "kinematic" (a smooth function of the arm's joint configuration).
 ROBOT_ERRORS = ("time", "kinematic")
-#: The comanipulation scenario's tracker time offset is drawn in +- this (s), issue 11.
+#: The comanipulation scenario's tracker time offset is drawn in +- this (s).
 COMANIPULATION_OFFSET = 0.08
 
 
@@ -100,7 +100,7 @@ class StreamSettings:
     topics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_TOPICS))
     frames: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_FRAMES))
     max_messages: int | None = None  # stop after this many messages in total
-    # issue 11: "dwell" (move -> settle -> dwell per configuration) or "comanipulation": both
+    # "dwell" (move -> settle -> dwell per configuration) or "comanipulation": both
     # arms move continuously along a smooth (C2 cubic spline) random joint path through the
     # `configurations` waypoints, no dwell, timed so that neither flange exceeds the speeds
     # below (nor any joint max_joint_speed); settle_time and dwell_time are not used.

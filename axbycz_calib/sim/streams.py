@@ -29,7 +29,7 @@ top, each message gets a small Gaussian jitter of its own setting. Gross outlier
 whole configurations whose tracker poses carry a constant large error (what RANSAC,
 Section IV-B, must remove); ``spikes`` are single-message glitches.
 
-Comanipulation scenario (issue 11, ``scenario="comanipulation"``): no dwell at all. The
+Comanipulation scenario (``scenario="comanipulation"``): no dwell at all. The
 configurations are waypoints of a random walk of both arms' joints (steps up to
 ``waypoint_step`` per joint, each waypoint within the joint limits and in the tracker's
 view), joined by one C2 cubic spline in joint space (zero velocity only at the two ends),
@@ -88,7 +88,7 @@ _PHASE = {"A": 0.0, "C": 0.5, "B": 0.25}
 #: (well above the paper's 1.5 deg / 6 mm RANSAC thresholds, Section IV-B).
 OUTLIER_ROT_RANGE = (3.0 * _DEG, 10.0 * _DEG)
 OUTLIER_TRANS_RANGE = (15.0 * _MM, 60.0 * _MM)
-#: Comanipulation: a new Table II error draw per stream every this many s (issue 11).
+#: Comanipulation: a new Table II error draw per stream every this many s.
 ERROR_INTERVAL = 0.3
 #: Sinusoids per error axis of a kinematic error field (robot_error "kinematic").
 _FIELD_TERMS = 8
