@@ -22,7 +22,6 @@ import argparse
 import functools
 import math
 import os
-import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -50,8 +49,9 @@ from axbycz_calib.core.solver import calibrate
 from axbycz_calib.sim import paper as sim
 
 
-def _time_call(fn: Callable[[], Any], budget: float) -> tuple[float, float, int]:
-    """Median wall and CPU time of fn over repeats chosen to fit `budget` s (3..200 repeats).
+def _time_call(fn: Callable[[], Any], budget: float, repeats: int | None = None) -> tuple[float, float, int]:
+    """Median wall and CPU time of fn over repeats chosen to fit `budget` s (3..200 repeats;
+    exactly `repeats` when given).
 
     The CPU time (process_time, one thread) is what the solve itself costs; the wall time
     also holds waiting for the CPU when other work shares the machine.
@@ -59,7 +59,7 @@ def _time_call(fn: Callable[[], Any], budget: float) -> tuple[float, float, int]
     t = time.perf_counter()
     fn()  # warm-up, also sizes the repeat count
     one = time.perf_counter() - t
-    n = int(min(200, max(3, budget / max(one, 1e-6))))
+    n = repeats if repeats is not None else int(min(200, max(3, budget / max(one, 1e-6))))
     wall, cpu = [], []
     for _ in range(n):
         t, c = time.perf_counter(), time.process_time()
@@ -153,15 +153,8 @@ def solver_timing(ms: Sequence[int], methods: Sequence[str] = tuple(SOLVER_METHO
                     prev = calibrate(d.A[:-1], d.B[:-1], d.C[:-1])
                     kw = {"init": (prev.X, prev.Y, prev.Z)}
                 n = ransac_repeats if name == "ransac" else repeats
-                fn = functools.partial(calibrate, d.A, d.B, d.C, **kw)
-                fn()  # warm-up: imports, caches
-                walls, cpus = [], []
-                for _ in range(n):
-                    w0, c0 = time.perf_counter(), time.process_time()
-                    fn()
-                    walls.append(time.perf_counter() - w0)
-                    cpus.append(time.process_time() - c0)
-                cells.setdefault((name, m), []).append((statistics.median(walls), statistics.median(cpus), n))
+                cells.setdefault((name, m), []).append(
+                    _time_call(functools.partial(calibrate, d.A, d.B, d.C, **kw), 0.0, n))
     label = f"lowest of {rounds} rounds' medians" if rounds > 1 else "median"
     lines = [f"| method | m | wall ms ({label}) | CPU ms ({label}) | repeats |", "| --- | --- | --- | --- | --- |"]
     for (name, m), runs in cells.items():
