@@ -34,11 +34,12 @@ from __future__ import annotations
 
 import datetime
 import json
+import logging
 import math
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
-from typing import NamedTuple
+from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
@@ -50,6 +51,7 @@ __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_sampl
 
 FORMAT = "axbycz_calib.samples"
 VERSION = 1
+_log = logging.getLogger(__name__)
 _LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B tracker->marker, "
            "C marker_base->flange); stamp: s")
 
@@ -79,7 +81,7 @@ class Samples(NamedTuple):
     tracker: np.ndarray | None = None
     offsets: np.ndarray | None = None
 
-    def __len__(self) -> int:  # type: ignore[override]
+    def __len__(self) -> int:
         return int(self.stamps.shape[0])
 
     def sample(self, i: int) -> Sample:
@@ -215,16 +217,15 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
     return samples, good, warnings
 
 
-def read_samples_file(path: str | os.PathLike, log: Callable[[str, str], None] | None = None) -> Samples:
-    """Every sample of a samples file (read only); torn-record warnings go to `log`."""
+def read_samples_file(path: str | os.PathLike[str]) -> Samples:
+    """Every sample of a samples file (read only); torn-record warnings are logged."""
     path = os.fspath(path)
     try:
         samples, _, warnings = _read(path)
     except OSError as exc:
         raise CalibrationError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
     for w in warnings:
-        if log is not None:
-            log("warn", w)
+        _log.warning(w)
     return _stack(samples)
 
 
@@ -252,7 +253,7 @@ def with_samples(a: Samples, more: Iterable[Sample]) -> Samples:
     return _stack(items)
 
 
-def _extras(windows: list, offsets: list) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _extras(windows: list[np.ndarray | None], offsets: list[float]) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Issue 11: (stacked tracker windows or None, offsets or None) of a sample list."""
     tracker = stack_windows(windows) if any(w is not None for w in windows) else None
     offs = np.array(offsets, dtype=np.float64) if any(offsets) else None
@@ -270,15 +271,13 @@ class SampleStore:
 
     def __init__(
         self,
-        path: str | os.PathLike | None,
+        path: str | os.PathLike[str] | None,
         max_samples: int,
         *,
         resume: bool = False,
-        log: Callable[[str, str], None] | None = None,
     ) -> None:
         self.path = os.path.expanduser(os.fspath(path)) if path else None
         self.max_samples = int(max_samples)
-        self._log = log
         self.warnings: list[str] = []
         self._A = np.zeros((0, 4, 4))
         self._B = np.zeros((0, 4, 4))
@@ -287,7 +286,7 @@ class SampleStore:
         self._tracker: list[np.ndarray | None] = []  # issue 11, per sample
         self._offsets: list[float] = []
         self._n = 0
-        self._f = None
+        self._f: BinaryIO | None = None
         if self.path is None:
             return
         loaded: list[Sample] = []
@@ -351,8 +350,7 @@ class SampleStore:
         self._f = f
 
     def _warn(self, msg: str) -> None:
-        if self._log is not None:
-            self._log("warn", msg)
+        _log.warning(msg)
 
     # --- memory ---------------------------------------------------------------------------
     def _put(self, s: Sample) -> None:
@@ -472,7 +470,7 @@ class SampleStore:
         self.close()
 
 
-def write_samples_file(path: str | os.PathLike, samples: Samples) -> Path:
+def write_samples_file(path: str | os.PathLike[str], samples: Samples) -> Path:
     """A new samples file at `path` holding `samples` (an existing file there is moved to
     ``<path>.bak`` first, as a fresh `SampleStore` does); the path written.
 

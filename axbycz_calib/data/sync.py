@@ -22,6 +22,7 @@ pure Python, because numpy's per-call overhead would cost more than the arithmet
 
 from __future__ import annotations
 
+import logging
 import math
 from bisect import bisect_left, insort
 from collections.abc import Callable, Sequence
@@ -29,7 +30,7 @@ from typing import NamedTuple
 
 __all__ = ["Triplet", "Synchronizer", "interpolate_pose", "window_lookup", "JUMP_BACK", "HORIZON"]
 
-Pose7 = tuple  # (x, y, z, qx, qy, qz, qw)
+Pose7 = tuple[float, float, float, float, float, float, float]  # (x, y, z, qx, qy, qz, qw)
 
 #: A stamp this far (s) behind its stream's newest is a time jump, not jitter.
 JUMP_BACK = 1.0
@@ -45,9 +46,10 @@ MAX_WINDOW = 8192
 
 MAX_PENDING = 4096
 
+_log = logging.getLogger(__name__)
 _NAMES = ("A", "B", "C")
 _new_triplet = tuple.__new__
-_EMPTY: tuple = ()
+_EMPTY: tuple[()] = ()
 
 
 class Triplet(NamedTuple):
@@ -104,27 +106,22 @@ class Synchronizer:
         reference: str = "B",
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
-        log: Callable[[str, str], None] | None = None,
         on_clear: Callable[[], None] | None = None,
     ) -> None:
-        self._on_clear = None
         self.ref = _NAMES.index(reference)
         self.others = tuple(i for i in range(3) if i != self.ref)
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
-        self._log = log
+        self._t: list[list[float]] = [[], [], []]  # per stream: sorted stamps
+        self._p: list[list[Pose7]] = [[], [], []]  # per stream: poses of those stamps
+        self._pending_t: list[float] = []  # sorted stamps of reference poses waiting
+        self._pending_p: dict[float, Pose7] = {}
+        self.last_emitted = -math.inf  # stamp of the newest triplet decided (formed or dropped)
         self.reset_counters()
-        self._clear()
         self._on_clear = on_clear
 
     # --- state -------------------------------------------------------------------------
     def _clear(self) -> None:
-        # Emptied in place, never rebound: the pipeline's fast path holds these lists.
-        if not hasattr(self, "_t"):
-            self._t: list[list[float]] = [[], [], []]  # per stream: sorted stamps
-            self._p: list[list[Pose7]] = [[], [], []]  # per stream: poses of those stamps
-            self._pending_t: list[float] = []  # sorted stamps of reference poses waiting
-            self._pending_p: dict[float, Pose7] = {}
         for lst in self._t + self._p:
             lst.clear()
         self._pending_t.clear()
@@ -199,7 +196,12 @@ class Synchronizer:
 
     # --- intake -------------------------------------------------------------------------
     def add(self, i: int, stamp: float, pose: Pose7) -> Sequence[Triplet]:
-        """Add a pose of stream i; returns the triplets it completed (often empty)."""
+        """Add a pose of stream i; returns the triplets it completed (often empty).
+
+        The common case (8 messages of 9 at 250/250/60 Hz) is this method's own fast path:
+        an in-order pose of a non-reference stream that decides no waiting reference pose
+        is appended and returns at once, so callers need no shortcut of their own.
+        """
         ts = self._t[i]
         if i != self.ref and (not ts or stamp > ts[-1]):
             # The hot path (8 of 9 messages with robots at 250 Hz, tracker at 60 Hz): an
@@ -223,12 +225,10 @@ class Synchronizer:
                 return _EMPTY
             if stamp < last - JUMP_BACK:
                 self.time_jumps += 1
-                if self._log is not None:
-                    self._log(
-                        "warn",
-                        f"time jumped back {last - stamp:.3f} s on stream {_NAMES[i]} "
-                        f"(from {last:.3f} to {stamp:.3f} s): synchronization windows cleared",
-                    )
+                _log.warning(
+                    f"time jumped back {last - stamp:.3f} s on stream {_NAMES[i]} "
+                    f"(from {last:.3f} to {stamp:.3f} s): synchronization windows cleared"
+                )
                 self._clear()
                 ts = self._t[i]
                 ts.append(stamp)
@@ -287,7 +287,7 @@ class Synchronizer:
         del ps[:cut]
 
     def _resolve(self, force: bool) -> Sequence[Triplet]:
-        out: list[Triplet] | tuple = _EMPTY
+        out: list[Triplet] | None = None
         pt = self._pending_t
         t_ = self._t
         while pt:
@@ -321,11 +321,11 @@ class Synchronizer:
                 tr = _new_triplet(Triplet, (t, pose, q1, q2))
             else:
                 tr = _new_triplet(Triplet, (t, q1, q2, pose))
-            if out is _EMPTY:
+            if out is None:
                 out = [tr]
             else:
                 out.append(tr)
-        return out
+        return _EMPTY if out is None else out
 
     def _lookup(self, j: int, t: float) -> Pose7 | None:
         return window_lookup(self._t[j], self._p[j], t, self.max_gap, self.tol)

@@ -13,7 +13,7 @@ two frames and down to `parent`, over as many hops as it takes, in either direct
   `sync_tolerance`, else refused) and composes the chain at that one stamp. It never
   extrapolates beyond that rule: a stamp past an edge's data is refused.
 - Every refusal is counted by reason (`REASONS`, attribute `refused`) and the first of
-  each kind is said in one line (`log`), in the user's words: a frame that never
+  each kind is said in one line (logged), in the user's words: a frame that never
   appeared (with the frames seen), two disconnected trees, a frame with two parents or a
   loop, an edge going back in time, NaN or a bad quaternion.
 - Edges named in `ignore` (the node's own X, Y, Z on /tf_static) are never taken.
@@ -25,13 +25,17 @@ more than the arithmetic.
 
 from __future__ import annotations
 
+import logging
 import math
 from bisect import bisect_left
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
-from axbycz_calib.data.sync import JUMP_BACK, window_lookup
+from axbycz_calib.data.sync import JUMP_BACK, Pose7, window_lookup
 
 __all__ = ["REASONS", "TfBuffer", "TfChain", "compose7", "invert7", "IDENTITY7"]
+
+_log = logging.getLogger(__name__)
 
 #: Why a transform or a lookup was refused (counters ``refused[reason]``).
 REASONS = (
@@ -56,7 +60,7 @@ IDENTITY7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 _MAX_LISTED = 24  # frames named in an "unknown frame" line
 
 
-def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
+def compose7(a: Sequence[float], b: Sequence[float]) -> Pose7:
     """a * b of two poses (x, y, z, qx, qy, qz, qw): rotation qa qb, translation ta + Ra tb."""
     ax, ay, az, qx, qy, qz, qw = a
     bx, by, bz, rx, ry, rz, rw = b
@@ -78,7 +82,7 @@ def compose7(a: Sequence[float], b: Sequence[float]) -> tuple:
     )
 
 
-def invert7(a: Sequence[float]) -> tuple:
+def invert7(a: Sequence[float]) -> Pose7:
     """The inverse pose: rotation q*, translation -R^T t."""
     x, y, z, qx, qy, qz, qw = a
     inv_q = (0.0, 0.0, 0.0, -qx, -qy, -qz, qw)
@@ -96,7 +100,7 @@ class TfChain:
     __slots__ = ("parent", "child", "edges", "dynamic", "version", "steps", "windows")
 
     def __init__(self, parent: str, child: str, edges: list[tuple[str, bool, bool]], version: int,
-                 steps: list[tuple] | None = None) -> None:
+                 steps: list[tuple[Any, ...]] | None = None) -> None:
         self.parent, self.child, self.edges, self.version = parent, child, edges, version
         self.dynamic = tuple(c for c, _, st in edges if not st)  # child frames of the dynamic edges
         self.steps = steps or []
@@ -122,18 +126,16 @@ class TfBuffer:
         horizon: float = 10.0,
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
-        log: Callable[[str, str], None] | None = None,
         ignore: Iterable[tuple[str, str]] = (),
     ) -> None:
         self.horizon = float(horizon)
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
-        self._log = log
         self.ignore = {(p.lstrip("/"), c.lstrip("/")) for p, c in ignore}
         self._parent: dict[str, str] = {}  # child -> parent
-        self._static: dict[str, tuple] = {}  # child -> pose (static edges)
+        self._static: dict[str, Pose7] = {}  # child -> pose (static edges)
         self._ts: dict[str, list[float]] = {}  # child -> stamps (dynamic edges)
-        self._ps: dict[str, list[tuple]] = {}  # child -> poses of those stamps
+        self._ps: dict[str, list[Pose7]] = {}  # child -> poses of those stamps
         self._first: dict[str, float] = {}  # child -> stamp of its first message (rates)
         self._count: dict[str, int] = {}  # child -> messages taken
         self.version = 0  # bumped whenever the tree's shape changes
@@ -143,12 +145,12 @@ class TfBuffer:
         self._said: set[tuple[str, ...]] = set()
 
     # --- logging --------------------------------------------------------------------
-    def _say(self, key: tuple[str, ...], level: str, text: str) -> None:
+    def _say(self, key: tuple[str, ...], text: str) -> None:
         """Say `text` once per `key` (the first of each kind; the counters count the rest)."""
-        if key in self._said or self._log is None:
+        if key in self._said:
             return
         self._said.add(key)
-        self._log(level, text)
+        _log.warning(text)
 
     # --- intake ---------------------------------------------------------------------
     def add(self, parent: str, child: str, stamp: float, pose: Sequence[float], static: bool = False,
@@ -232,7 +234,7 @@ class TfBuffer:
         return self.add(parent, child, stamp, p, False, topic)  # a known dynamic edge, names normalized
 
     def _unit(self, parent: str, child: str, stamp: float, topic: str, x: float, y: float, z: float,
-              qx: float, qy: float, qz: float, qw: float, n2: float) -> tuple | None:
+              qx: float, qy: float, qz: float, qw: float, n2: float) -> Pose7 | None:
         if n2 > _HI2 or n2 < _LO2:
             self._refuse("bad_quaternion", parent, child, topic,
                          f"'{parent}' -> '{child}' on {topic} at t = {stamp!r}: quaternion norm "
@@ -245,7 +247,7 @@ class TfBuffer:
 
     def _refuse(self, reason: str, parent: str, child: str, topic: str, text: str) -> bool:
         self.refused[reason] += 1
-        self._say((reason, parent, child), "warn", text)
+        self._say((reason, parent, child), text)
         return False
 
     def _older(self, parent: str, child: str, stamp: float, last: float, topic: str) -> bool:
@@ -257,9 +259,8 @@ class TfBuffer:
         if stamp < last - JUMP_BACK:
             # A bag looping, a simulation reset: what is buffered belongs to another time.
             self.time_jumps += 1
-            if self._log is not None:
-                self._log("warn", f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
-                                  f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
+            _log.warning(f"time jumped back {last - stamp:.3f} s on {topic} ('{parent}' -> '{child}' from "
+                         f"{last:.3f} to {stamp:.3f} s): tf buffer cleared")
             self.clear_dynamic()
             return True  # take it, into the emptied buffer
         return self._refuse("back_in_time", parent, child, topic,
@@ -338,8 +339,8 @@ class TfBuffer:
         down = up_c[: up_c.index(common)]
         for f in reversed(down):  # common ancestor down to the child
             edges.append((f, False, f in self._static))
-        steps: list[tuple] = []
-        run: tuple | None = None  # static edges composed since the last dynamic one
+        steps: list[tuple[Any, ...]] = []
+        run: Pose7 | None = None  # static edges composed since the last dynamic one
         for f, inv, static in edges:
             if static:
                 e = self._static[f]
@@ -355,7 +356,7 @@ class TfBuffer:
         return TfChain(parent, child, edges, self.version, steps)
 
     # --- lookups ----------------------------------------------------------------------
-    def lookup_chain(self, chain: TfChain, t: float) -> tuple | None:
+    def lookup_chain(self, chain: TfChain, t: float) -> Pose7 | None:
         """T_parent_child of a resolved chain at stamp t, or None (the reason counted)."""
         T = None
         for step in chain.steps:
@@ -376,7 +377,7 @@ class TfBuffer:
             T = e if T is None else compose7(T, e)
         return T if T is not None else IDENTITY7
 
-    def lookup(self, parent: str, child: str, t: float) -> tuple | None:
+    def lookup(self, parent: str, child: str, t: float) -> Pose7 | None:
         """T_parent_child at stamp t through the tree, or None (the reason counted); a frame
         never seen or two disconnected trees are counted too (see `chain` for the words)."""
         try:
