@@ -1,4 +1,4 @@
-"""The tracker's time offset delta as a 19th unknown of the joint fit (issue 11).
+"""The tracker's time offset delta as a 19th unknown of the joint fit.
 
 Sign convention, everywhere: the tracker's stamps are late by delta, i.e. the pose in a
 tracker message stamped t was measured at t - delta. So the tracker pose that belongs with
@@ -20,10 +20,22 @@ delta] (perturbations as in `residuals`), each sample's residual r_i (eq. 2-3) w
 the inverse of its covariance: `residuals.residual_covariances` (the eq. 67-68 noise of A,
 B, C propagated) plus the interpolation's own uncertainty at speed, ((1-u)^2 + u^2) s_i^2
 per axis, s_i the scatter of the window's poses about the interpolation of their
-neighbours (tracker jitter, stamp jitter times speed, curvature). The inverse normal
-matrix is the 19x19 covariance. delta is determined by motion only: with no moving
-sample it stays at the given value and is reported unobservable; a motion too slow or too
-uniform (a constant body rate of B is absorbed by Z) raises `DegenerateDataError`.
+neighbours (tracker jitter, stamp jitter times speed, curvature). Only samples whose
+window interpolates every offset tried enter the profile, and those whose window
+interpolates the estimate +- `_MARGIN` the fit (no extrapolation past a window's end, no
+bracket across the marker out of view; the choice follows a shift of the stamps, so the
+estimate does too).
+
+Covariance: the inverse normal matrix (scaled a posteriori without a noise model) holds
+for independent samples; the samples of one smooth motion are not (a robot's kinematic
+error, the tracker's smooth error and its interpolation are shared by neighbours), so the
+19x19 covariance is the sandwich H^-1 Omega H^-1 of `correlated_covariance` whenever that
+is larger, and a 1-sigma of delta more than `_WARN_INFLATION` x its independent-sample
+figure is said in a warning (the data hold fewer independent looks at the offset than
+samples). delta is determined by motion only: with no moving sample it stays at the given
+value and is reported unobservable; a motion too slow or too uniform (a constant body rate
+of B is absorbed by Z) raises `DegenerateDataError`, as does a 1-sigma above
+`_MAX_SIGMA_SHARE` of max_time_offset.
 """
 
 from __future__ import annotations
@@ -59,6 +71,7 @@ __all__ = [
     "profile",
     "refine_with_offset",
     "estimate",
+    "correlated_covariance",
     "calibrate_with_offset",
 ]
 
@@ -75,6 +88,14 @@ _MAX_SIGMA_SHARE = 0.05
 #: ... or when less than this share of its information survives freeing X, Y, Z.
 _MIN_UNIQUE = 1e-3
 _H = 1e-5  # s, central-difference step of d r / d delta
+#: A bracket longer than this many times its window's median spacing is a gap, not a bracket.
+_MAX_BRACKET = 2.5
+#: s, the fit keeps the samples whose windows interpolate delta +- this (see `_covered`).
+_MARGIN = 0.01
+#: Rounds of choosing the samples by the estimate and re-fitting (the choice settles in 1-2).
+_MAX_RESELECT = 4
+#: A 1-sigma of delta this many times its independent-sample figure is said in a warning.
+_WARN_INFLATION = 2.0
 
 
 @dataclass(frozen=True)
@@ -189,6 +210,27 @@ def _moving(win: Windows) -> BoolArray:
     return out
 
 
+def _covered(win: Windows, lo: float, hi: float) -> BoolArray:
+    """Samples whose window interpolates every delta in [lo, hi] within a bracket of two poses
+    no farther apart than `_MAX_BRACKET` x the window's median spacing (no extrapolation
+    beyond its ends, no bracket across the marker out of view); samples without a window
+    (static) too."""
+    tau = win.tau
+    if tau.shape[1] < 2:
+        return ~win.ok
+    t0, t1 = tau[:, :-1], tau[:, 1:]
+    span = t1 - t0
+    with np.errstate(all="ignore"):
+        lim = _MAX_BRACKET * np.nanmedian(np.where(np.isfinite(span), span, np.nan), axis=1)
+    elo, ehi = (lo - win.d)[:, None], (hi - win.d)[:, None]
+    wide = np.isfinite(span) & (t1 > elo) & (t0 < ehi) & ~(span <= lim[:, None])
+    rows = np.arange(tau.shape[0])
+    first = tau[:, 0]
+    last = tau[rows, np.maximum(win.n - 1, 0)]
+    out: BoolArray = ~win.ok | ((first <= elo[:, 0]) & (last >= ehi[:, 0]) & ~wide.any(axis=1))
+    return out
+
+
 def _eps(win: Windows, delta: float) -> FloatArray:
     e: FloatArray = np.where(win.ok, delta - win.d, 0.0)
     return e
@@ -277,11 +319,12 @@ def _update(
     return Xn, Yn, Zn, delta + float(d[18])
 
 
-def _normal(
+def _whitened(
     A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta: float, noise: NoiseModel,
-) -> tuple[FloatArray, FloatArray, float, FloatArray, FloatArray]:
-    """H (19x19), g, the cost, the Cholesky factors and the per-sample r^T S^-1 r at the point."""
+) -> tuple[FloatArray, FloatArray]:
+    """[J_i | r_i] whitened by S_i^-1/2 (m, 6, 20; columns 0-17 X, Y, Z, 18 delta, 19 the
+    residual) and the Cholesky factors of S_i at the point."""
     Bd = shift_b(B, win, delta)
     r = residual_vectors(A, Bd, C, X, Y, Z)
     L = _cholesky(A, Bd, C, X, Y, Z, win, delta, noise)
@@ -291,10 +334,53 @@ def _normal(
     rm = residual_vectors(A, shift_b(B, win, delta - _H), C, X, Y, Z)
     J[:, :, 18] = (rp - rm) / (2.0 * _H)
     J[:, :, 19] = r
-    W = _whiten(L, J)
+    return _whiten(L, J), L
+
+
+def _normal(
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
+    Z: FloatArray, delta: float, noise: NoiseModel,
+) -> tuple[FloatArray, FloatArray, float, FloatArray, FloatArray]:
+    """H (19x19), g, the cost, the Cholesky factors and the per-sample r^T S^-1 r at the point."""
+    W, L = _whitened(A, B, C, win, X, Y, Z, delta, noise)
     Jw, rw = W[:, :, :19].reshape(-1, 19), W[:, :, 19]
     d2 = np.einsum("mi,mi->m", rw, rw)
     return Jw.T @ Jw, Jw.T @ rw.reshape(-1), float(d2.sum()), L, d2
+
+
+def _scores(
+    A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
+    Z: FloatArray, delta: float, noise: NoiseModel,
+) -> FloatArray:
+    """Per-sample scores g_i = J_i^T S_i^-1 r_i (m, 19) at the point (their sum is the gradient)."""
+    W, _ = _whitened(A, B, C, win, X, Y, Z, delta, noise)
+    out: FloatArray = np.einsum("mki,mk->mi", W[:, :, :19], W[:, :, 19])
+    return out
+
+
+def correlated_covariance(H: FloatArray, g: FloatArray) -> tuple[FloatArray, float]:
+    """The covariance of the fit when neighbouring samples' errors are correlated (one smooth
+    motion, a robot's kinematic error, the tracker's interpolation): the sandwich
+    H^-1 Omega H^-1 with Omega the Newey-West (Bartlett) estimate of the scores' long-run
+    covariance, g (m, 19) in the samples' time order, its bandwidth from the lag-1
+    autocorrelation of delta's own (efficient) score, Andrews' AR(1) rule. Returns it and the
+    bandwidth (samples)."""
+    m = g.shape[0]
+    Hi = cast(FloatArray, np.linalg.inv(H))
+    # delta's efficient score: its score with the part explained by X, Y, Z's removed
+    h = g[:, 18] - g[:, :18] @ np.linalg.solve(H[:18, :18], H[:18, 18])
+    h = h - h.mean()
+    den = float(h @ h)
+    rho = float(h[1:] @ h[:-1]) / den if den > 0 and m > 2 else 0.0
+    rho = min(max(rho, 0.0), 0.97)
+    alpha = 4.0 * rho * rho / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+    lag = int(min(math.ceil(1.1447 * (alpha * m) ** (1.0 / 3.0)), m // 4))
+    omega = g.T @ g
+    for k in range(1, lag + 1):
+        G = g[k:].T @ g[:-k]
+        omega += (1.0 - k / (lag + 1.0)) * (G + G.T)
+    cov = cast(FloatArray, Hi @ omega @ Hi)
+    return 0.5 * (cov + cov.T), float(lag)
 
 
 def refine_with_offset(
@@ -336,10 +422,12 @@ def refine_with_offset(
 def estimate(
     A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta0: float, center: float, max_offset: float, noise: NoiseModel | None,
-) -> tuple[Poses, float, FloatArray | None, FloatArray, bool]:
+) -> tuple[Poses, float, FloatArray | None, FloatArray, bool, float]:
     """Refine (X, Y, Z, delta) from (X, Y, Z, delta0): returns the poses, delta, the 19x19
-    covariance (scaled by the a-posteriori variance factor when ``noise`` is None), the
-    per-sample r^T S^-1 r and whether it converged. Raises `DegenerateDataError` when the
+    covariance (scaled by the a-posteriori variance factor when ``noise`` is None; the
+    sandwich of `correlated_covariance` when the samples' correlation makes it larger), the
+    per-sample r^T S^-1 r, whether it converged, and how many times the independent-sample
+    1-sigma of delta its 1-sigma is (>= 1). Raises `DegenerateDataError` when the
     motion does not determine delta, CalibrationError when it leaves [-max, max]."""
     model = noise if noise is not None else DEFAULT_NOISE
     X, Y, Z, delta, H, cost, d2, conv = refine_with_offset(A, B, C, win, X, Y, Z, delta0, model)
@@ -351,6 +439,17 @@ def estimate(
     if cov is not None and noise is None:
         dof = 6 * m - 19
         cov = cov * (cost / dof) if dof > 0 else None
+    inflation = 1.0
+    if cov is not None and cov[18, 18] > 0:
+        # Samples of one smooth motion are not independent: the sandwich says what their
+        # correlation costs (never less than the independent-sample figure).
+        try:
+            hac, _ = correlated_covariance(H, _scores(A, B, C, win, X, Y, Z, delta, model))
+        except np.linalg.LinAlgError:
+            hac = None
+        if hac is not None and hac[18, 18] > cov[18, 18]:
+            inflation = math.sqrt(float(hac[18, 18] / cov[18, 18]))
+            cov = hac
     sigma = math.sqrt(cov[18, 18]) if cov is not None and cov[18, 18] > 0 else math.inf
     # Scale-free too: the share of delta's information left once X, Y, Z are free (1 - R^2
     # of its Jacobian column on the other 18); ~0 when the motion's effect is absorbed.
@@ -375,7 +474,7 @@ def estimate(
             f"the estimated time offset {1e3 * delta:.1f} ms lies outside time_offset +- max_time_offset "
             f"({1e3 * center:g} +- {1e3 * max_offset:g} ms): raise max_time_offset or check the tracker's clock"
         )
-    return (X, Y, Z), delta, cov, d2, conv
+    return (X, Y, Z), delta, cov, d2, conv, inflation
 
 
 def calibrate_with_offset(
@@ -410,7 +509,15 @@ def calibrate_with_offset(
         raise InputError("estimating the time offset needs method='joint'")
     assert win is not None
     noise = kwargs.get("noise")
-    grid, cost = profile(A, B, C, win, max_offset, noise, center=time_offset)
+    # Only samples whose window interpolates every offset tried (no extrapolation past its
+    # ends, no bracket across a gap) enter the profile; the fit then keeps those whose window
+    # interpolates the estimate +- _MARGIN (a choice that follows a shift of the stamps).
+    keep = _covered(win, time_offset - max_offset, time_offset + max_offset)
+    if not (keep & moving).any():
+        raise DegenerateDataError(
+            "no moving sample's tracker window covers time_offset +- max_time_offset without a gap",
+            advice="keep the marker in the tracker's view while moving, or lower max_time_offset")
+    grid, cost = profile(A[keep], B[keep], C[keep], win.subset(keep), max_offset, noise, center=time_offset)
     if not np.isfinite(cost).any():
         raise DegenerateDataError(
             "no time offset in +-max_time_offset gives a solvable fit",
@@ -421,25 +528,51 @@ def calibrate_with_offset(
             f"the fit is best at the edge of time_offset +- max_time_offset ({1e3 * grid[k]:.0f} ms): "
             "the tracker's time offset may be larger; raise max_time_offset or check the clocks"
         )
-    d0 = float(grid[k])
+    delta = float(grid[k])
     if np.isfinite(cost[k - 1]) and np.isfinite(cost[k + 1]):
         # the vertex of the parabola through the three lowest grid points
         den = cost[k - 1] - 2.0 * cost[k] + cost[k + 1]
         if den > 0:
-            d0 += 0.5 * float(grid[1] - grid[0]) * float(cost[k - 1] - cost[k + 1]) / float(den)
-    res = calibrate(A, shift_b(B, win, d0), C, **kwargs)
-    inl = res.inliers
-    (X, Y, Z), delta, cov, d2, conv = estimate(
-        A[inl], B[inl], C[inl], win.subset(inl), res.X, res.Y, res.Z, d0, time_offset, max_offset, noise)
+            delta += 0.5 * float(grid[1] - grid[0]) * float(cost[k - 1] - cost[k + 1]) / float(den)
+    start: Poses | None = None
+    for _ in range(_MAX_RESELECT):
+        use = _covered(win, delta - _MARGIN, delta + _MARGIN)
+        if start is not None and np.array_equal(use, keep):
+            break
+        keep = use
+        sub = win.subset(keep)
+        res = calibrate(A[keep], shift_b(B[keep], sub, delta), C[keep], **kwargs)
+        inl = res.inliers
+        X0, Y0, Z0 = (res.X, res.Y, res.Z) if start is None else start
+        start, delta, cov, d2, conv, inflation = estimate(
+            A[keep][inl], B[keep][inl], C[keep][inl], sub.subset(inl), X0, Y0, Z0, delta, time_offset,
+            max_offset, noise)
+    assert start is not None
+    X, Y, Z = start
     rot, trans = residuals(A, shift_b(B, win, delta), C, X, Y, Z)
+    inliers = np.zeros(A.shape[0], dtype=bool)
+    inliers[np.flatnonzero(keep)[inl]] = True
     assert cov is not None
     out = replace(
-        res, X=X, Y=Y, Z=Z, rotation_residuals=rot, translation_residuals=trans,
+        res, X=X, Y=Y, Z=Z, rotation_residuals=rot, translation_residuals=trans, inliers=inliers,
         covariance=cov[:18, :18].copy(), converged=res.converged and conv, warnings=list(res.warnings),
     )
     if not conv:
         out.warnings.append(
             "time-offset refinement stopped without meeting its tolerance (no further descent or 50 iterations)")
-    out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, "", grid, cost)
+    left = int((~keep).sum())
+    if left:
+        out.warnings.append(
+            f"{left} of {A.shape[0]} samples left out of the time-offset fit: their tracker window does not "
+            f"interpolate the estimate +- {1e3 * _MARGIN:g} ms (the marker out of view, or the stream's ends)")
+    note = ""
+    if inflation > _WARN_INFLATION:
+        # the data hold fewer independent looks at the offset than samples: say how many
+        n_fit = int(inl.sum())
+        note = (f"the samples' errors are correlated along the motion: the offset's 1-sigma is "
+                f"{inflation:.1f}x what {n_fit} independent samples would give (about "
+                f"{max(1, int(n_fit / inflation**2))} independent ones); more varied motion pins it down better")
+        out.warnings.append(f"time offset: {note}")
+    out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, note, grid, cost)
     out.joint_covariance = cov
     return out
