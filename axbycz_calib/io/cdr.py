@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.msgs import PoseInput, Transform
 
 __all__ = [
     "POSE_STAMPED",
@@ -61,7 +61,8 @@ class _Obj:
     __slots__ = ()
 
     def __repr__(self) -> str:
-        inner = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
+        slots: tuple[str, ...] = self.__slots__
+        inner = ", ".join(f"{k}={getattr(self, k)!r}" for k in slots)
         return f"{type(self).__name__}({inner})"
 
 
@@ -305,7 +306,7 @@ POSE_INPUT_FROM_CDR = {
 }
 
 
-def tf_transforms_from_cdr(raw: bytes | memoryview) -> list[tuple] | None:
+def tf_transforms_from_cdr(raw: bytes | memoryview) -> list[Transform] | None:
     """The transforms of a CDR tf2_msgs/TFMessage as `tf_streams.Transform` tuples
     (stamp s, parent, child, x, y, z, qx, qy, qz, qw), or None when not the plain layout.
     The stamp is sec + nanosec * 1e-9, the expression of every PoseInput. (~1.2 us a

@@ -140,7 +140,8 @@ def lemma5_angles(A: np.ndarray, C: np.ndarray, Y: np.ndarray) -> np.ndarray:
     na, nc = np.linalg.norm(ra, axis=1), np.linalg.norm(rc, axis=1)
     keep = (na > math.radians(0.5)) & (nc > math.radians(0.5))
     cos = np.abs(np.einsum("ki,ki->k", ra[keep], rc[keep])) / (na[keep] * nc[keep])
-    return np.arccos(np.clip(cos, 0.0, 1.0))
+    angles: np.ndarray = np.arccos(np.clip(cos, 0.0, 1.0))
+    return angles
 
 
 def _lemma5_panel(ax: Any, A: np.ndarray, C: np.ndarray, Y: np.ndarray) -> None:

@@ -322,14 +322,14 @@ def from_calibration(
 def _observability(obs: Any) -> dict[str, Any] | None:
     if obs is None:
         return None
-    if hasattr(obs, "as_dict"):
-        return _plain(obs.as_dict())
-    return _plain(obs)
+    plain: dict[str, Any] = _plain(obs.as_dict() if hasattr(obs, "as_dict") else obs)
+    return plain
 
 
 def rpy_deg(R: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw in deg about fixed X, Y, Z (R = Rz(yaw) Ry(pitch) Rx(roll)), as URDF."""
-    return Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3]).as_euler("xyz", degrees=True)
+    rpy: np.ndarray = Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3]).as_euler("xyz", degrees=True)
+    return rpy
 
 
 def _transform_dict(rec: TransformRecord) -> dict[str, Any]:
@@ -488,7 +488,7 @@ class _Dumper(yaml.SafeDumper):
     """Block mappings, but lists of numbers on one line ([x, y, z]) as a person writes them."""
 
 
-def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+def _represent_list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
     flat = all(isinstance(v, (int, float)) or v is None for v in data)
     return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flat and bool(data))
 

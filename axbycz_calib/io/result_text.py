@@ -52,7 +52,7 @@ def urdf_joint_snippet(rec: TransformRecord, name: str | None = None) -> str:
     )
 
 
-def _fmt3(values: Sequence[float], fmt: str) -> str:
+def _fmt3(values: Sequence[float] | np.ndarray, fmt: str) -> str:
     return "[" + ", ".join(format(float(v), fmt) for v in values) + "]"
 
 

@@ -48,8 +48,8 @@ PREFIX = "axbycz_"
 
 def pose7_matrix(v: Sequence[float]) -> np.ndarray:
     """4x4 of [x, y, z, qx, qy, qz, qw] (m; quaternion x, y, z, w)."""
-    v = np.asarray(v, dtype=float)
-    return pose_from_pq(v[:3], v[3:] / np.linalg.norm(v[3:]))
+    p = np.asarray(v, dtype=float)
+    return pose_from_pq(p[:3], p[3:] / np.linalg.norm(p[3:]))
 
 
 def with_y_parent(record: ResultRecord, parent_frame: str, T_parent_sensorbase: np.ndarray,
@@ -76,6 +76,7 @@ def add_y_parent(record: ResultRecord, frame: str, transform_text: str,
     base = record.transforms["Y"].parent
     if not frame or frame == base:
         return False, ""
+    T: np.ndarray | None
     if transform_text:
         T, source = pose7_matrix(parse_pose7(transform_text)), "parameter y_parent_transform"
     elif lookup is not None:
