@@ -57,7 +57,7 @@ def test_quick_run_writes_finite_results(tmp_path):
     assert rc == 0
     md = (out / "benchmark.md").read_text()
     for heading in ("Table V", "Figs. 3-5", "Fig. 9", "Cramér-Rao", "Time per solve", "RANSAC",
-                    "Guidance while collecting (issue 12)"):
+                    "Guidance while collecting"):
         assert heading in md
     res = json.loads((out / "benchmark.json").read_text())
     # Table V: the simultaneous methods ran on every trial with finite, small errors.

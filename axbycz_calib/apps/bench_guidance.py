@@ -1,4 +1,4 @@
-"""Benchmark of the collection guidance (issue 12, parts 1-4): its cost per capture, and
+"""Benchmark of the collection guidance: its cost per capture, and
 how many samples following its hints saves against random poses.
 
     python -m axbycz_calib.apps.bench_guidance [--runs 50] [--seed 0] [--ms 100,200,300,400,500]
@@ -295,7 +295,7 @@ def bench_hints(runs: int, seed: int, target_deg: float, target_mm: float, max_s
 
 
 def section_guidance(cfg: Any, cache: dict, out: Path) -> tuple[dict, str]:
-    """The `axbycz_benchmark` section (issue 12): the time per capture with the candidate
+    """The `axbycz_benchmark` section: the time per capture with the candidate
     motions and with 500 candidate poses, and the samples to reach 0.1 deg / 1 mm following
     the hint (named candidate poses, and the motions taken exactly) against random poses,
     50 runs (quick: 3). The PUMA closest-reachable row takes half an hour: `main` only."""
@@ -303,7 +303,7 @@ def section_guidance(cfg: Any, cache: dict, out: Path) -> tuple[dict, str]:
     seed = int(getattr(cfg, "seed", 0))
     runs, ms = (3, [100, 500]) if quick else (50, [100, 200, 300, 400, 500])
     fig: dict[str, Any] = {"timing": bench_timing(ms, seed), "timing_pool": bench_timing(ms, seed, 500)}
-    md = ["## Guidance while collecting (issue 12)", "",
+    md = ["## Guidance while collecting", "",
           "Time per capture (`Guide.update`, paper protocol, medium noise), median / max of 7 captures (ms):", "",
           "| m | candidate motions | 500 candidate poses |", "| --- | --- | --- |"]
     for t, tp in zip(fig["timing"], fig["timing_pool"]):

@@ -13,8 +13,8 @@ trial), so methods are compared on identical data and a run is reproducible.
 
 Sections (``--sections``, default all): table5, curves, convergence, crb, timing, ransac,
 nao (`apps.bench_paper`, `apps.bench_practice`; the trial loop and the configuration are
-`apps.bench_trials`), offset (issue 11: comanipulation with the tracker's time offset
-estimated, `apps.bench_offset`), guidance (issue 12: the time per capture and the samples
+`apps.bench_trials`), offset (comanipulation with the tracker's time offset
+estimated, `apps.bench_offset`), guidance (the time per capture and the samples
 following the hint saves, `apps.bench_guidance`).
 The real-data section reads ../shared/data/nao (GPL data: read at run time only, never
 copied) and is skipped with a note when the folder is missing.
@@ -69,8 +69,8 @@ _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
     "timing": lambda cfg, cache, out: bench_practice.section_timing(cfg, out),
     "ransac": lambda cfg, cache, out: bench_practice.section_ransac(cfg),
     "nao": lambda cfg, cache, out: bench_practice.section_nao(cfg),
-    "offset": bench_offset.section_offset,  # issue 11
-    "guidance": bench_guidance.section_guidance,  # issue 12
+    "offset": bench_offset.section_offset,
+    "guidance": bench_guidance.section_guidance,
 }
 
 

@@ -6,10 +6,10 @@ the other, high noise, tracker dropouts) recording what it publishes to MCAP, as
 node's ``~/calibrate`` over ROS 2, prints X, Y, Z next to the simulator's ground truth
 with their errors and 1-sigma, writes the report PNG from the node's samples, replays the
 recorded bag with ``axbycz_offline`` and shows that the replay gives the live samples and
-result. The node's guidance (issue 12) is given the cell's reachable poses
+result. The node's guidance is given the cell's reachable poses
 (``axbycz_simulate --candidate-poses``) and a target 1-sigma; after the recording the demo
 asks ``~/suggest`` which pose to go to next and ``~/list_samples`` for the samples. Then
-(issue 8; ``--no-tf`` skips it) the same story with the cell as real robots publish it:
+(``--no-tf`` skips it) the same story with the cell as real robots publish it:
 ``axbycz_simulate --live --tf`` sends robot_state_publisher-style trees (six joint
 transforms per arm on /tf, fixed links on /tf_static, the marker on /tf) and the node reads
 A, B, C from tf (``<stream>_source: tf``); its files go to ``<out>/tf/``. Every ROS
@@ -48,11 +48,11 @@ PROG = "axbycz_calib.apps.demo"
 SIM_FLAGS = ["--configurations", "30", "--noise", "high", "--dropout", "0.3", "--dropout-burst", "0.15",
              "--seed", "2016", "--move-time", "1.5", "--settle-time", "0.5", "--dwell-time", "2.0"]
 #: Node parameters of the story (everything else: config/calibration.yaml defaults); the
-#: guidance's target (issue 12) is the bench_guidance one.
+#: guidance's target is the bench_guidance one.
 NODE_PARAMS = {"min_samples": 10, "target_sigma_deg": 0.1, "target_sigma_mm": 1.0}
-#: issue 12: reachable pose pairs of the simulated cell the guidance picks the next one from.
+#: reachable pose pairs of the simulated cell the guidance picks the next one from.
 CANDIDATES = 200
-#: issue 8: the tf story's sources (frames: the defaults, which are the simulator's tree).
+#: the tf story's sources (frames: the defaults, which are the simulator's tree).
 TF_PARAMS = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_source": "tf"}
 
 
@@ -163,7 +163,7 @@ def run(out: Path, domain: int | None, rate: float, quick: bool, tf: bool = Fals
                 return 1
             summary = sim.log().strip().splitlines()[-1]
             _say("   " + summary.replace("; ", ";\n     "))
-            _say(f"   guidance (issue 12), {CANDIDATES} reachable candidate poses, target 1-sigma 0.1 deg / 1 mm:")
+            _say(f"   guidance, {CANDIDATES} reachable candidate poses, target 1-sigma 0.1 deg / 1 mm:")
             ok, msg = client.call(f"/{NODE_NAME}/list_samples", 30)
             lines = msg.splitlines()
             _say(f"   ~/list_samples: {len(lines)} samples; the newest: {lines[-1] if lines else 'none'}")
@@ -265,7 +265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="ROS_DOMAIN_ID to use [default: a free one in 1..101]")
     ap.add_argument("--rate", type=float, default=4.0, help="simulator speed-up (default: 4)")
     ap.add_argument("--quick", action="store_true", help="14 configurations instead of 30")
-    ap.add_argument("--no-tf", action="store_true", help="skip the second story, from tf trees (issue 8)")
+    ap.add_argument("--no-tf", action="store_true", help="skip the second story, from tf trees")
     ap.add_argument("--only-tf", action="store_true", help="only the story from tf trees")
     a = ap.parse_args(argv)
     try:

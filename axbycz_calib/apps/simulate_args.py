@@ -171,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     g = p.add_argument_group("motion")
     g.add_argument("--scenario", choices=SCENARIOS, default=d.scenario,
-                   help="dwell: move, settle, dwell per configuration; comanipulation (issue 11): both "
+                   help="dwell: move, settle, dwell per configuration; comanipulation: both "
                    "arms moving continuously along a smooth random joint path through --configurations "
                    "waypoints, no dwell, flanges within --max-flange-speed-deg/-mm")
     g.add_argument("--duration", type=_nonneg, default=d.duration, metavar="S",
@@ -345,7 +345,7 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         noise = NoiseLevel(3 * rd, 3 * tm, 3 * rb, 3 * tb, 3 * rd, 3 * tm, name="gaussian")
         gaussian = True
     else:
-        default = "high" if args.scenario == "comanipulation" else "medium"  # issue 11: the paper's high noise
+        default = "high" if args.scenario == "comanipulation" else "medium"  # the paper's high noise
         level = "none" if args.ideal else (args.noise or default)
         noise = None if level == "none" else PAPER_NOISE[level]
 

@@ -84,7 +84,7 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
             reliability=(ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable"
                          else ReliabilityPolicy.BEST_EFFORT),
             durability=DurabilityPolicy.VOLATILE)
-        if args.tf:  # issue 8: the trees of sim.tf_tree, all three streams on /tf
+        if args.tf:  # the trees of sim.tf_tree, all three streams on /tf
             from tf2_msgs.msg import TFMessage
 
             tf_pub = node.create_publisher(TFMessage, "/tf", qos)

@@ -1,6 +1,6 @@
 """Guidance while collecting: what the samples so far determine, and which motion next.
 
-Owns the math of issue 12 on a growing sample set, given an estimate (X, Y, Z):
+Owns the math of the collection guidance on a growing sample set, given an estimate (X, Y, Z):
 
 * the Fisher information H = sum_i J_i^T S_i^-1 J_i of the samples (the Gauss-Helmert
   information of `residuals.fisher_covariance`, kept as a sum so a candidate sample adds

@@ -75,7 +75,7 @@ class CalibrationResult:
     observability: obs_mod.Observability
     covariance: FloatArray | None = None
     warnings: list[str] = field(default_factory=list)
-    #: issue 11: the tracker's time offset (`time_offset.calibrate_with_offset`), and when it
+    #: the tracker's time offset (`time_offset.calibrate_with_offset`), and when it
     #: was estimated the 19x19 covariance of [phi_X, rho_X, ..., rho_Z, delta].
     time_offset: TimeOffset | None = None
     joint_covariance: FloatArray | None = None

@@ -1,4 +1,4 @@
-"""The candidate poses file (issue 12): flange poses the cell is known to reach with the
+"""The candidate poses file: flange poses the cell is known to reach with the
 marker in the tracker's view, from which the guidance recommends the next sample.
 
 Parameter ``candidate_poses_file``. A YAML file::

@@ -74,7 +74,7 @@ def diagnose(
 
     WARN when poses were dropped since `previous` or a stream sent nothing since then
     (needs a `previous` report earlier than `now`), or max_samples was reached; ERROR when
-    samples could not be written. `guidance` (a `data.guidance.Guidance`, issue 12) adds
+    samples could not be written. `guidance` (a `data.guidance.Guidance`) adds
     ``predicted_sigma.X_deg``, ``predicted_sigma.X_mm``, ... and ``hint``.
     """
     c = counters
@@ -114,7 +114,7 @@ def diagnose(
     for k in STREAMS:
         values.append((f"rate_hz.{k} {settings.inputs[k]}", f"{rates[k]:.1f}" if k in rates else "n/a"))
     values += sorted(c.items())
-    if guidance is not None:  # issue 12
+    if guidance is not None:
         values += guidance.values()
     if last is not None:
         r = last.residuals

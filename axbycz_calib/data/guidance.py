@@ -1,4 +1,4 @@
-"""Guidance after every capture (issue 12): running estimate, newest residual, observability,
+"""Guidance after every capture: running estimate, newest residual, observability,
 predicted 1-sigma of X, Y, Z and the next-motion hint, as plain data and text.
 
 `Guide.update(samples, settings)` runs after each capture (the `Pipeline` calls it, live

@@ -1,4 +1,4 @@
-"""The RViz view of the collection (issue 12), as plain data: what ``~/samples_markers`` shows.
+"""The RViz view of the collection, as plain data: what ``~/samples_markers`` shows.
 
 `sample_markers` turns the samples and the latest `Guidance` into `MarkerSpec`s, which
 `ros.markers` copies into a visualization_msgs/MarkerArray (latched):

@@ -63,7 +63,7 @@ def pose_input_from_msg(msg: Any) -> PoseInput:
     return _pose_input(msg.header, msg.pose.position, msg.pose.orientation)
 
 
-# --- issue 8: the other pose types and TFMessage ---------------------------------------------
+# --- the other pose types and TFMessage -----------------------------------------------------
 def pose_input_from_transform_msg(msg: Any) -> PoseInput:
     """PoseInput of a TransformStamped-like object (header.frame_id the parent)."""
     return _pose_input(msg.header, msg.transform.translation, msg.transform.rotation)

@@ -14,7 +14,7 @@ File format (docs/PIPELINE.md), UTF-8 JSON lines::
 
 A, B, C are the 4x4 row-major homogeneous transforms T_parent_child (metres): A sensor
 base -> hand, B tracker -> marker, C marker base -> flange; stamp in s (the tracker's
-stamps with `time_offset` removed). Optional (issue 11; files without them load, and
+stamps with `time_offset` removed). Optional (files without them load, and
 readers that do not know them ignore them): ``"tracker"``, the raw tracker poses around a
 sample taken while moving, rows [tau, x, y, z, qx, qy, qz, qw] with tau = their stamp -
 the sample's stamp (`core.time_offset`); ``"time_offset"``, the offset d (s) removed from
@@ -57,7 +57,7 @@ _LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B t
 
 
 class Sample(NamedTuple):
-    """One calibration sample: the three poses (4x4 float64) and its time (s); issue 11:
+    """One calibration sample: the three poses (4x4 float64) and its time (s); with the time offset:
     when taken while moving, the tracker window around it ((k, TRACKER_COLS) or None) and
     the time offset removed from the tracker's stamps (s)."""
 
@@ -70,7 +70,7 @@ class Sample(NamedTuple):
 
 
 class Samples(NamedTuple):
-    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,); issue 11: tracker windows
+    """Every sample as arrays: A, B, C (m, 4, 4), stamps (m,); tracker windows
     (m, K, TRACKER_COLS) NaN-padded (None: no sample has one) and the offsets (m,) removed
     from the tracker's stamps (None: all 0). Copies, safe to keep."""
 
@@ -244,7 +244,7 @@ def _stack(samples: Iterable[Sample]) -> Samples:
 
 
 def with_samples(a: Samples, more: Iterable[Sample]) -> Samples:
-    """`a` followed by the samples `more` (issue 11: the pipeline's samples still waiting for
+    """`a` followed by the samples `more` (the pipeline's samples still waiting for
     their tracker window join a solve)."""
     more = list(more)
     if not more:
@@ -254,7 +254,7 @@ def with_samples(a: Samples, more: Iterable[Sample]) -> Samples:
 
 
 def _extras(windows: list[np.ndarray | None], offsets: list[float]) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Issue 11: (stacked tracker windows or None, offsets or None) of a sample list."""
+    """(stacked tracker windows or None, offsets or None) of a sample list."""
     tracker = stack_windows(windows) if any(w is not None for w in windows) else None
     offs = np.array(offsets, dtype=np.float64) if any(offsets) else None
     return tracker, offs
@@ -283,7 +283,7 @@ class SampleStore:
         self._B = np.zeros((0, 4, 4))
         self._C = np.zeros((0, 4, 4))
         self._stamps = np.zeros(0)
-        self._tracker: list[np.ndarray | None] = []  # issue 11, per sample
+        self._tracker: list[np.ndarray | None] = []  # per sample
         self._offsets: list[float] = []
         self._n = 0
         self._f: BinaryIO | None = None

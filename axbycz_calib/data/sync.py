@@ -186,7 +186,7 @@ class Synchronizer:
         return len(self._pending_t)
 
     def tracker_window(self, t: float, half: float) -> list[tuple[float, Pose7]]:
-        """Issue 11: the tracker (B) poses stamped in [t - half, t + half], as (stamp - t,
+        """The tracker (B) poses stamped in [t - half, t + half], as (stamp - t,
         pose): the brackets a time-offset estimate interpolates the tracker in."""
         ts = self._t[1]
         lo = bisect_left(ts, t - half)
@@ -197,7 +197,7 @@ class Synchronizer:
         return [(ts[k] - t, ps[k]) for k in range(lo, hi)]
 
     def tracker_final(self, t: float) -> bool:
-        """Issue 11: can no tracker pose stamped at or before t still arrive? With the tracker
+        """Can no tracker pose stamped at or before t still arrive? With the tracker
         as reference, once t is decided (a later pose comes late); otherwise once the tracker
         stream reached t (an out-of-order pose behind it is then not expected)."""
         if self.ref == 1:

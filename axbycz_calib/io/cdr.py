@@ -231,7 +231,7 @@ def same_pose(a: Any, b: Any) -> bool:
     )
 
 
-# --- issue 8: TransformStamped, PoseWithCovarianceStamped, TFMessage ------------------------
+# --- TransformStamped, PoseWithCovarianceStamped, TFMessage --------------------------------
 TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
 POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 #: The pose topic types a stream accepts (the `<stream>_msg_type` names are their last part).

@@ -8,7 +8,7 @@ relative rotations make the problem unsolvable (Lemmas 1-4, Remark 1): a cloud o
 spread over the disc means well-conditioned data, axes on one spot mean the robot only
 turned about one axis.
 
-Issue 11: when the tracker's time offset was estimated, a last panel plots the cost of the
+When the tracker's time offset was estimated, a last panel plots the cost of the
 joint fit against the offset delta (the coarse profile, X, Y, Z re-fitted at each delta;
 stamps late by delta: a tracker pose stamped t was measured at t - delta), the estimate
 and its 1-sigma marked.
@@ -201,7 +201,7 @@ def _hist_panel(ax: Any, values: np.ndarray, inliers: np.ndarray, unit: str, tit
 
 
 def _offset_panel(ax: Any, to: Any) -> None:
-    """Issue 11: the profile cost against the time offset, the estimate +- 1-sigma."""
+    """The profile cost against the time offset, the estimate +- 1-sigma."""
     grid = np.asarray(to.grid, dtype=float) * 1e3
     cost = np.asarray(to.cost, dtype=float)
     ok = np.isfinite(cost)

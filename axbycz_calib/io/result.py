@@ -20,7 +20,7 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
     observability: {...}                  # singular values / condition numbers
     convention_warning: null | "the tracker pose B looks inverted: ..."
     warnings: []
-    time_offset:                          # issue 11; only when the solve knew of one
+    time_offset:                          # only when the solve knew of one
       value_ms: 41.9                      # delta: tracker stamps late by delta (a tracker
       sigma_ms: 0.12 | null               #   pose stamped t was measured at t - delta)
       estimated: true
@@ -180,7 +180,7 @@ class ResultRecord:
         default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     )
     extra: dict[str, Any] = field(default_factory=dict)
-    #: issue 11: {"value": s, "sigma": s | None, "estimated": bool, "observable": bool,
+    #: the tracker's time offset: {"value": s, "sigma": s | None, "estimated": bool, "observable": bool,
     #: "note": str}, the tracker's stamps late by value; None when the solve knew of none.
     time_offset: dict[str, Any] | None = None
 

@@ -83,7 +83,7 @@ def summary_line(record: Any) -> str:
 
 
 def _time_offset_text(to: Any) -> str:
-    """Issue 11: "; tracker time offset 41.93 +- 0.12 ms (1-sigma; stamps late by it)"."""
+    """The tracker's time offset: "; tracker time offset 41.93 +- 0.12 ms (1-sigma; stamps late by it)"."""
     if not to:
         return ""
     if to.get("sigma") is not None:

@@ -55,7 +55,7 @@ def serialize_streams(streams: Mapping[str, StreamArrays], settings: StreamSetti
                       start_ns: int, plan: Plan | None = None) -> list[bytes]:
     """CDR payloads as one contiguous bytes object per stream in STREAMS order (each
     message is a fixed-size slice of it); stamps get ``start_ns`` added. With `plan`
-    (issue 8, ``--tf``): the /tf TFMessages of `tf_tree` instead of PoseStamped."""
+    (``--tf``): the /tf TFMessages of `tf_tree` instead of PoseStamped."""
     if plan is not None:
         return [p.tobytes() for p in tf_payloads(plan, streams, settings, start_ns)]
     return [p.tobytes() for p in _payloads(streams, settings, start_ns)]
@@ -74,7 +74,7 @@ def write_bag(
     rosbag2 directory), block by block so memory stays flat. ``progress(done, total)`` is
     called per block. Stops after ``settings.max_messages`` messages when set.
     ``bulk=False`` sends every message through rosbags' ``Writer.write`` (the reference
-    path the fast `BagWriter.write_many` must reproduce byte for byte). ``tf`` (issue 8):
+    path the fast `BagWriter.write_many` must reproduce byte for byte). ``tf``:
     the streams as robot_state_publisher-style trees on /tf and /tf_static (`tf_tree`)."""
     plan = settings if isinstance(settings, Plan) else make_plan(settings)
     s = plan.settings

@@ -1,4 +1,4 @@
-"""The simulated recording as robot_state_publisher-style tf trees (issue 8, ``--tf``).
+"""The simulated recording as robot_state_publisher-style tf trees (``--tf``).
 
 Per PUMA 560 arm: a fixed base link on /tf_static (``<base> -> <arm>_base_link``), its six
 joint transforms on /tf at the robot rate, one TFMessage per tick with all six stamped
