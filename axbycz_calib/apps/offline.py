@@ -217,9 +217,12 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
                      + ", ".join(f"{k} {counters[f'tf.poses.{k}']}" for k in "ABC" if f"tf.poses.{k}" in counters)
                      + "; refused: " + _fmt_counts({r.split('.', 2)[2]: v for r, v in counters.items()
                                                     if r.startswith("tf.refused.") and len(r) > 13}))
+    gaps = "; files missing or empty: " + ", ".join(reader.gaps) if reader.gaps else ""
     if reader.lost:
-        lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list "
-                     "(see the warnings)")
+        lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list"
+                     f"{gaps} (see the warnings)")
+    elif gaps:
+        lines.append(f"Lost to damage{gaps} (see the warnings)")
     elif reader.damaged:
         lines.append("Damaged parts of the bags were skipped (see the warnings)")
     lines.append("Messages per topic:")

@@ -32,8 +32,10 @@ from rosbags.highlevel import AnyReader
 from axbycz_calib.io.bag_files import (
     BagError,
     Db3Salvage,
+    ListedFile,
     decompressed_copy,
     listed_counts,
+    listed_files,
     one_line,
     storage_files,
     storage_sources,
@@ -136,6 +138,10 @@ class PoseBagReader(PoseStreams):
         self.pinned = {k: (types or {}).get(k, "auto") for k in self.topics}
         self.optional = set(optional)
         self.types: dict[str, str] = {}
+        # folders read file by file (see _split_folder): folder -> its missing / empty files
+        self._parts: dict[Path, list[tuple[ListedFile, str]]] = {}
+        self._part_of: dict[Path, Path] = {}
+        self.gaps: list[str] = []  # the missing / empty files, each with the log time it covered
 
     # -- helpers -----------------------------------------------------------------------
     def _warn(self, text: str) -> None:
@@ -172,8 +178,12 @@ class PoseBagReader(PoseStreams):
             sources = [s for p in self.paths for s in storage_sources(p, self._warn)]
             while sources:
                 display = sources.pop(0)
+                parts = self._split_folder(display) if display.is_dir() and display not in self._parts else None
+                if parts is not None:
+                    sources[:0] = parts
+                    continue
                 source = wal_copy(decompressed_copy(display, self._workdir, self._warn), self._workdir, self._warn)
-                summary = BagSummary(display, source=source)
+                summary = BagSummary(display, source=source, part_of=self._part_of.get(display))
                 try:
                     reader = AnyReader([source], default_typestore=default_store)
                     reader.open()
@@ -209,6 +219,41 @@ class PoseBagReader(PoseStreams):
             raise
         starts = [b.start_ns for b in self.bags if b.start_ns is not None]
         self._set_start(min(starts) if starts else None)
+
+    def _split_folder(self, folder: Path) -> list[Path] | None:
+        """The files of a bag folder to read one by one, when its metadata.yaml lists files
+        that are missing or empty (read what is there) or .db3 files out of time order
+        (merged by log time); None when the folder is read as a whole."""
+        listed = listed_files(folder)
+        if listed is None or len(listed) < 1:
+            return None
+        present, gaps = [], []
+        for f in listed:
+            path = folder / f.name
+            size = path.stat().st_size if path.is_file() else None
+            if size:
+                present.append(path)
+            else:
+                gaps.append((f, "missing" if size is None else "empty (0 bytes)"))
+        starts = [f.start_ns for f in listed if f.name.endswith(".db3") and f.start_ns is not None]
+        disordered = starts != sorted(starts)
+        if not gaps and not disordered:
+            return None
+        if not present:
+            raise BagError(f"{folder}: every storage file metadata.yaml lists is missing or empty: "
+                           + ", ".join(f"{f.name} ({kind})" for f, kind in gaps))
+        if gaps:
+            self._warn(f"{folder}: " + "; ".join(f"{f.name} is {kind}" for f, kind in gaps)
+                       + f" (metadata.yaml lists {len(listed)} files): reading the other {len(present)}")
+            self.damaged = True
+            self.damage_note = self.damage_note or f"{folder}: " + ", ".join(
+                f"{f.name} {kind}" for f, kind in gaps)
+        if disordered:
+            self._warn(f"{folder}: metadata.yaml lists its .db3 files out of time order: they are merged by log time")
+        self._parts[folder] = gaps
+        for p in present:
+            self._part_of[p] = folder
+        return present
 
     def _workdir(self) -> Path:
         if self._tmp is None:
@@ -394,29 +439,45 @@ class PoseBagReader(PoseStreams):
         """Fewer messages read than the summary / metadata.yaml lists is never silent."""
         if self.start is not None or self.end is not None:
             return  # a window reads only part of the bag by design
+        for folder, gaps in self._parts.items():
+            phrases = [f"{f.name} ({kind}" + (f", log time {self._rel(f.start_ns)} to {self._rel(f.end_ns)}"
+                                               if f.start_ns is not None and f.end_ns is not None else "") + ")"
+                       for f, kind in gaps]
+            self.gaps += phrases
+            listed = listed_counts(folder)
+            want = {t: listed[t][1] for t in self.topics.values() if t in listed}
+            parts = [b for b in self.bags if b.part_of == folder]
+            read = {t: sum(b.read.get(t, 0) for b in parts) for t in want}
+            self._shortfall(folder, want, read, "metadata.yaml", [],
+                            "; missing: " + ", ".join(phrases) if phrases else "")
         for b in self.bags:
-            if b.recovering and not b.listed:
+            if (b.recovering and not b.listed) or b.part_of is not None:
                 continue
             want = {t: b.topics[t][1] for t in self.topics.values() if t in b.topics}
-            total = sum(want.values())
-            got = sum(b.read.get(t, 0) for t in want)
-            self.expected_total += total
-            if got >= total:
-                continue
-            self.lost += total - got
-            per = ", ".join(f"{t} {b.read.get(t, 0)} of {n}" for t, n in want.items() if b.read.get(t, 0) < n)
             ranges = [(loss.start_ns, loss.end_ns) for m in b.mcaps for loss in m.losses
                       if loss.start_ns is not None]
-            if ranges:
-                where = "; log time lost: " + ", ".join(
-                    f"{self._rel(lo)} to " + (self._rel(hi) if hi is not None else "the end")
-                    for lo, hi in ranges[:5]) + (f" and {len(ranges) - 5} more" if len(ranges) > 5 else "")
-            else:
-                where = ""
-            self._warn(
-                f"{b.path}: read {got} of the {total} pose messages {b.counts_from} lists: "
-                f"{total - got} lost ({per}){where}"
-            )
+            self._shortfall(b.path, want, b.read, b.counts_from, ranges, "")
+
+    def _shortfall(self, path: Path, want: Mapping[str, int], read: Mapping[str, int], counts_from: str,
+                   ranges: Sequence[tuple[int, int | None]], gaps: str) -> None:
+        """Warn of the messages ``want`` lists per topic that were not ``read``."""
+        total = sum(want.values())
+        got = sum(read.get(t, 0) for t in want)
+        self.expected_total += total
+        if got >= total:
+            return
+        self.lost += total - got
+        per = ", ".join(f"{t} {read.get(t, 0)} of {n}" for t, n in want.items() if read.get(t, 0) < n)
+        if ranges:
+            where = "; log time lost: " + ", ".join(
+                f"{self._rel(lo)} to " + (self._rel(hi) if hi is not None else "the end")
+                for lo, hi in ranges[:5]) + (f" and {len(ranges) - 5} more" if len(ranges) > 5 else "")
+        else:
+            where = ""
+        self._warn(
+            f"{path}: read {got} of the {total} pose messages {counts_from} lists: "
+            f"{total - got} lost ({per}){where}{gaps}"
+        )
 
     # -- iterate -----------------------------------------------------------------------
     def __iter__(self) -> Iterator[tuple[str, Any, int]]:

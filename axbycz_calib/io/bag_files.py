@@ -2,7 +2,7 @@
 
 Owns: which rosbags-readable sources and .mcap / .db3 files one BAG argument means (a bag
 folder, a bare file, a folder whose recording was never closed); `BagError`, the one-line
-error of a bag that cannot be used; the checks that refuse an unreadable or non-regular
+error of a bag that cannot be used (defined in `io.errors`); the checks that refuse an unreadable or non-regular
 file at once; the checkpointed copy of a .db3 left with an un-checkpointed write-ahead log
 (`wal_copy`); and `Db3Recovery`, the intact rows of a damaged sqlite3 file read page by
 page by `Db3Salvage` through apsw, in recording order, saying what it read. Windowing,
@@ -18,6 +18,7 @@ import sqlite3
 import stat
 import struct
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ try:
 except ImportError:  # Python < 3.14: the backport rosbags uses
     from backports import zstd  # type: ignore[import-not-found,no-redef]
 
-from axbycz_calib.core.errors import InputError
+from axbycz_calib.io.errors import BagError
 
 __all__ = [
     "STORAGE_SUFFIXES",
@@ -36,8 +37,11 @@ __all__ = [
     "Db3Recovery",
     "Db3Salvage",
     "check_regular_file",
+    "ListedFile",
     "decompressed_copy",
     "listed_counts",
+    "listed_files",
+    "unlisted_files",
     "one_line",
     "storage_files",
     "storage_sources",
@@ -51,10 +55,6 @@ COMPRESSED_SUFFIXES = (".mcap.zstd", ".db3.zstd")
 
 def _is_storage_name(name: str) -> bool:
     return name.endswith(STORAGE_SUFFIXES) or name.endswith(COMPRESSED_SUFFIXES)
-
-
-class BagError(InputError):
-    """A bag cannot be used: unreadable, empty, or missing / mistyped topics (exit code 2)."""
 
 
 def one_line(err: BaseException) -> str:
@@ -91,6 +91,10 @@ def storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
         if (path / "metadata.yaml").exists():
             if not os.access(path / "metadata.yaml", os.R_OK):
                 raise BagError(f"{path / 'metadata.yaml'}: permission denied (not readable by this user)")
+            extra = unlisted_files(path)
+            if extra:
+                warn(f"{path}: " + ", ".join(p.name for p in extra) + (" is" if len(extra) == 1 else " are")
+                     + " not listed in its metadata.yaml: not part of this recording, not read")
             return [path]
         files = sorted(p for p in path.iterdir() if _is_storage_name(p.name) and p.is_file())
         if not files:
@@ -186,10 +190,56 @@ def wal_copy(source: Path, workdir: Callable[[], Path], warn: Callable[[str], No
 
 
 def storage_files(source: Path) -> list[Path]:
-    """The .mcap / .db3 files of a source, for reading them without rosbags' index."""
-    if source.is_dir():
+    """The .mcap / .db3 files of a source, for reading them without rosbags' index: those
+    its metadata.yaml lists (in their order) when it lists them, else every one in it."""
+    if not source.is_dir():
+        return [source] if source.suffix in STORAGE_SUFFIXES else []
+    listed = listed_files(source)
+    if listed is None:
         return sorted(p for p in source.iterdir() if p.suffix in STORAGE_SUFFIXES and p.is_file())
-    return [source] if source.suffix in STORAGE_SUFFIXES else []
+    return [p for p in (source / f.name for f in listed) if p.suffix in STORAGE_SUFFIXES and p.is_file()]
+
+
+@dataclass(frozen=True)
+class ListedFile:
+    """One storage file metadata.yaml lists: its name, log-time range and message count
+    (None where the metadata.yaml does not say)."""
+
+    name: str
+    start_ns: int | None = None
+    end_ns: int | None = None
+    messages: int | None = None
+
+
+def listed_files(folder: Path) -> list[ListedFile] | None:
+    """The storage files a bag folder's metadata.yaml lists for this recording, in its
+    order (None without a metadata.yaml or a usable ``relative_file_paths``)."""
+    meta = folder / "metadata.yaml"
+    try:
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        names = [str(n) for n in doc["relative_file_paths"]]
+    except Exception:  # no or a broken metadata.yaml: no list
+        return None
+    info: dict[str, ListedFile] = {}
+    for item in doc.get("files") or []:
+        try:
+            start = int(item["starting_time"]["nanoseconds_since_epoch"])
+            info[str(item["path"])] = ListedFile(str(item["path"]), start,
+                                                 start + int(item["duration"]["nanoseconds"]),
+                                                 int(item["message_count"]))
+        except (KeyError, TypeError, ValueError):
+            continue
+    return [info.get(Path(n).name, info.get(n, ListedFile(n))) for n in names]
+
+
+def unlisted_files(folder: Path) -> list[Path]:
+    """Storage files in a bag folder that its metadata.yaml does not list (another take
+    copied in, say): not part of the recording ([] when nothing is listed)."""
+    listed = listed_files(folder)
+    if listed is None:
+        return []
+    names = {Path(f.name).name for f in listed}
+    return sorted(p for p in folder.iterdir() if _is_storage_name(p.name) and p.name not in names and p.is_file())
 
 
 def _varint(buf: bytes, i: int) -> tuple[int, int]:

@@ -54,6 +54,7 @@ class BagSummary:
     counts_from: str = "the bag's index"  # where topics' counts come from (for warnings)
     listed: bool = False  # topics' counts known although ``recovering``
     read: dict[str, int] = field(default_factory=dict)  # messages found per pose topic, window aside
+    part_of: Path | None = None  # the bag folder this file belongs to, when read file by file
 
 
 class PoseStreams:
