@@ -481,3 +481,69 @@ def test_db3_damage_met_mid_read_hands_over_to_the_page_reader(tmp_path):
     assert any("read the remaining" in w for w in warnings), warnings
     assert any(f"read {len(rows)} of the {len(want)} pose messages metadata.yaml lists: 1 lost" in w
                for w in warnings), warnings
+
+
+def test_db3_rows_whose_data_is_an_integer_or_text_are_skipped_and_counted(tmp_path, msgs):
+    few = msgs[:900]
+    bag = test_bag.write_rosbags(tmp_path / "typed_rows", few, "sqlite3")
+    con = sqlite3.connect(next(bag.glob("*.db3")))
+    with con:
+        con.execute("UPDATE messages SET data = 12345 WHERE id = 10")
+        con.execute("UPDATE messages SET data = 'not a message' WHERE id = 20")
+    con.close()
+    warnings: list[str] = []
+    with PoseBagReader([bag], test_bag.TOPICS, warn=warnings.append) as r:
+        n = sum(1 for _ in r)
+        r.check_complete()
+    assert n == len(few) - 2 and sum(r.undecodable.values()) == 2
+    assert any("the row's data is int, not the bytes of a message" in w for w in warnings), warnings
+
+
+def test_messages_sharing_one_log_time_hold_one_chunk_at_a_time(tmp_path, msgs):
+    """Every message at the same log time: chunk ranges touch but never overlap, so they are
+    read one after the other (memory flat), not all merged at once."""
+    same = [(k, s, msgs[0][2], fr, p, q) for k, s, _, fr, p, q in msgs]
+    path = write_mcap(tmp_path / "same_time.mcap", same)
+    from axbycz_calib.io.mcap_read import McapFile
+
+    m = McapFile(path)
+    assert len(m.chunks) > 20
+    got = [(t, topic) for topic, t, _ in m.messages(lambda topic, typ: True)]
+    assert len(got) == len(same) and m.max_held == 1
+    rows, _ = read_all(path)
+    assert rows == expected_rows(same)  # file order = the recording's order at equal times
+
+
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.ZSTD])
+def test_mcap_cut_inside_its_last_chunk_keeps_that_chunks_intact_records(tmp_path, compression):
+    """A copy cut at 90 %: the records of the partial last chunk that lie before the cut
+    are replayed too (zstd: its whole blocks), not only the complete chunks."""
+    many = make_messages(12000, seed=6)
+    src = tmp_path / "src.mcap"
+    with open(src, "wb") as f:
+        w = McapWriter(f, chunk_size=1 << 20, compression=compression)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for key, stamp, log, frame, p, q in many:
+            w.add_message(chans[key], log_time=log, publish_time=log,
+                          data=encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
+        w.finish()
+    from mcap.reader import make_reader
+
+    with open(src, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    size = src.stat().st_size
+    cut_at = size * 9 // 10
+    last = next(c for c in chunks if c.chunk_start_offset + c.chunk_length > cut_at)
+    assert last.chunk_start_offset < cut_at - 100_000
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:cut_at])
+    rows, warnings = read_all(cut)
+    want = expected_rows(many)
+    whole = sum(1 for m in many if m[2] < last.message_start_time)
+    assert rows == want[: len(rows)]
+    assert len(rows) > whole + 1000, (len(rows), whole)
+    stop = [w for w in warnings if "stopped at byte" in w]
+    assert len(stop) == 1 and f"replayed the {len(rows)} pose messages" in stop[0], warnings
+    assert "file ends in the middle of a chunk (truncated)" in stop[0]

@@ -113,8 +113,12 @@ class PoseStreams:
     def _bad_message(self, path: Path, key: str, topic: str, t_ns: int, raw: bytes, err: BaseException,
                      decode: Callable[[bytes, str], Any]) -> Any:
         """A message that did not decode: a zstd-compressed one (message-mode compression
-        read without its metadata.yaml) is decompressed; else it is dropped and counted."""
-        if bytes(raw[:4]) == _ZSTD_MAGIC:
+        read without its metadata.yaml) is decompressed; else it is dropped and counted
+        (a .db3 row whose data is an integer or text, too: bad input, not a bug)."""
+        bytes_like = isinstance(raw, (bytes, bytearray, memoryview))
+        if not bytes_like:
+            err = ValueError(f"the row's data is {type(raw).__name__}, not the bytes of a message")
+        elif bytes(raw[:4]) == _ZSTD_MAGIC:
             try:
                 item = decode(decompress_zstd(raw), topic)
             except Exception:
@@ -127,7 +131,7 @@ class PoseStreams:
                 return item
         if self._builtin is None:
             self._builtin = self._decoder(None)
-        if decode is not self._builtin:
+        if decode is not self._builtin and bytes_like:
             # The bag's own definition of the type is unusable (an empty schema text, say):
             # the built-in PoseStamped decodes it when the bytes are a standard one.
             try:

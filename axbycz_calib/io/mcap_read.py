@@ -98,6 +98,22 @@ def _decompress(data: bytes, compression: str, size: int) -> bytes:
     raise ValueError(f"unsupported chunk compression {compression!r}")
 
 
+def _decompress_partial(data: bytes, compression: str) -> bytes:
+    """What the first part of a compressed chunk cut short decompresses to (whole blocks)."""
+    if compression == "":
+        return data
+    try:
+        if compression == "zstd":
+            return bytes(zstd.ZstdDecompressor().decompress(bytes(data)))
+        if compression == "lz4":
+            from lz4.frame import LZ4FrameDecompressor
+
+            return bytes(LZ4FrameDecompressor().decompress(bytes(data)))
+    except Exception:  # damaged as well as cut: nothing to recover
+        return b""
+    return b""
+
+
 def _string(buf: bytes, pos: int) -> tuple[str, int]:
     n = _U32.unpack_from(buf, pos)[0]
     end = pos + 4 + n
@@ -135,6 +151,8 @@ class McapFile:
         self.read_counts: dict[str, int] = {}
         self.losses: list[Loss] = []
         self.disorder = 0
+        self._cut: int | None = None  # offset of the chunk the file ends in (no summary)
+        self.max_held = 0  # the most chunks decompressed at once (overlapping in log time)
         self._read_summary()
 
     # -- summary -----------------------------------------------------------------------
@@ -202,6 +220,12 @@ class McapFile:
             op, length = _OP_HEAD.unpack(f.read(9))
             if op in (0x0F, 0x02):  # data end / footer
                 break
+            if op == _OP_CHUNK and length <= _RECORD_LIMIT and pos + 9 + length > size >= pos + 9 + 40:
+                start, end = struct.unpack("<QQ", f.read(16))
+                if start <= end:  # the file ends inside this chunk: its intact records are read
+                    chunks.append((start, end, pos))
+                    self._cut = pos
+                    break
             if op not in _VALID_OPS or pos + 9 + length > size or length > _RECORD_LIMIT:
                 nxt = self._framing_damage(f, pos, op, length, max((c[1] for c in chunks), default=None))
                 if nxt is None:
@@ -243,13 +267,17 @@ class McapFile:
                  ) -> Iterator[tuple[str, int, bytes]]:
         chunks = [c for c in self.chunks if (lo is None or c[1] >= lo) and (hi is None or c[0] < hi)]
         # Clusters of chunks overlapping in log time are merged lazily; the usual
-        # recording (chunks one after the other) is yielded chunk by chunk.
+        # recording (chunks one after the other) is yielded chunk by chunk. Chunks that
+        # only touch (one ends at the log time the next starts at; every chunk, when all
+        # messages share one log time) are read one after the other: the order stays
+        # the log-time order and one chunk is held at a time.
         i = 0
         while i < len(chunks):
             j, end = i + 1, chunks[i][1]
-            while j < len(chunks) and chunks[j][0] <= end:
+            while j < len(chunks) and chunks[j][0] < end:
                 end = max(end, chunks[j][1])
                 j += 1
+            self.max_held = max(self.max_held, j - i)
             if j == i + 1:
                 for t, _, topic, data in self._chunk(f, chunks[i], wanted, keep, lo, hi):
                     yield topic, t, data
@@ -275,9 +303,10 @@ class McapFile:
             if op != _OP_CHUNK or length > _RECORD_LIMIT:
                 raise _DamageError(offset, "chunk index points at no chunk record")
             body = f.read(length)
-            if len(body) < length:
+            cut = len(body) < length
+            if cut and offset != self._cut:
                 raise _DamageError(offset, "file ends in the middle of a chunk (truncated)")
-            out = self._chunk_messages(body, offset, wanted, keep, lo, hi)
+            out = self._chunk_messages(body, offset, wanted, keep, lo, hi, cut)
         except _DamageError as bad:
             self.losses.append(Loss(bad.offset, bad.reason, start, end))
             return
@@ -287,8 +316,9 @@ class McapFile:
             yield t, off, topic, data
 
     def _chunk_messages(self, body: bytes, offset: int, wanted: Wanted, keep: dict[int, str],
-                        lo: int | None, hi: int | None) -> list[tuple[int, str, bytes]]:
-        """The wanted messages of one chunk record's body (offset: the record's)."""
+                        lo: int | None, hi: int | None, cut: bool = False) -> list[tuple[int, str, bytes]]:
+        """The wanted messages of one chunk record's body (offset: the record's); ``cut``:
+        the file ends inside this chunk, whose intact first records are kept."""
         try:
             start, end, size, crc = _CHUNK_HEAD.unpack_from(body, 0)
             compression, pos = _string(body, 28)
@@ -296,6 +326,13 @@ class McapFile:
             pos += 8
         except (struct.error, UnicodeDecodeError):
             raise _DamageError(offset, "corrupt chunk header") from None
+        if cut:
+            raw = _decompress_partial(body[pos : pos + clen], compression)
+            out: list[tuple[int, str, bytes]] = []
+            self._records(raw, keep, wanted, lo, hi, out, (start, end))
+            self.losses.append(Loss(offset, "file ends in the middle of a chunk (truncated)",
+                                    max((t for t, _, _ in out), default=start), None))
+            return out
         if pos + clen > len(body):
             raise _DamageError(offset, f"corrupt chunk: {clen} bytes of records in a {len(body)}-byte record")
         try:
@@ -307,7 +344,7 @@ class McapFile:
             damaged = f"chunk holds {len(raw)} bytes, its header says {size}"
         elif crc and crc32(raw) != crc:
             damaged = "chunk checksum mismatch"
-        out: list[tuple[int, str, bytes]] = []
+        out = []
         problem = self._records(raw, keep, wanted, lo, hi, out, (start, end) if damaged else None)
         if damaged or problem:
             # The intact messages of the chunk are kept (the rest is counted as lost by
