@@ -547,3 +547,68 @@ def test_mcap_cut_inside_its_last_chunk_keeps_that_chunks_intact_records(tmp_pat
     stop = [w for w in warnings if "stopped at byte" in w]
     assert len(stop) == 1 and f"replayed the {len(rows)} pose messages" in stop[0], warnings
     assert "file ends in the middle of a chunk (truncated)" in stop[0]
+
+
+def _write_uncompressed_without_crc(path: Path, messages) -> dict[int, bytes]:
+    """What rosbags' Writer and the simulator write: chunks without a CRC, uncompressed.
+    Returns each message's payload by its index in ``messages``."""
+    payloads = {}
+    with open(path, "wb") as f:
+        w = McapWriter(f, chunk_size=CHUNK, compression=CompressionType.NONE, enable_crcs=False)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for i, (key, stamp, log, frame, p, q) in enumerate(messages):
+            payloads[i] = encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q)
+            w.add_message(chans[key], log_time=log, data=payloads[i], publish_time=log)
+        w.finish()
+    return payloads
+
+
+def test_damaged_payloads_in_chunks_without_a_crc_are_counted_named_and_kept_out(tmp_path, msgs):
+    import numpy as np
+
+    path = tmp_path / "nocrc.mcap"
+    payloads = _write_uncompressed_without_crc(path, msgs)
+    data = bytearray(path.read_bytes())
+    rng = np.random.default_rng(8)
+    tracker = [i for i, m in enumerate(msgs) if m[0] == "B"]
+    hit = sorted(rng.choice(tracker, 300, replace=False).tolist())
+    for k, i in enumerate(hit):
+        at = data.find(payloads[i])
+        assert at > 0
+        if k % 3 == 0:  # the stamp's seconds
+            data[at + 4 : at + 8] = rng.integers(0, 256, 4, dtype=np.uint8).tobytes()
+        else:  # the pose's seven doubles
+            body = at + len(payloads[i]) - 56
+            data[body : body + 56] = rng.integers(0, 256, 56, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+    rows, warnings = read_all(path)
+    want = expected_rows(msgs)
+    damaged = {want[i] for i in hit}
+    assert len(rows) == len(want) - 300 and set(rows) == set(want) - damaged
+    assert any("kept out 300 implausible poses on /tracker/marker_pose" in w for w in warnings), warnings
+    assert any("implausible pose on /tracker/marker_pose" in w and "into the recording" in w
+               for w in warnings), warnings
+    assert any("read 4200 of the 4500 pose messages the MCAP summary lists: 300 lost" in w for w in warnings), warnings
+
+
+def test_records_recovered_from_a_damaged_compressed_chunk_count_what_was_dropped(tmp_path, msgs):
+    """A zstd chunk with flipped bits decompresses to the right size with garbled records:
+    what is not replayed of it (undecodable, implausible) is counted as lost."""
+    path = write_mcap(tmp_path / "src.mcap", msgs, compression=CompressionType.ZSTD)
+    offsets = _chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    want = expected_rows(msgs)
+    for target in offsets[3:12:2]:
+        for k in range(0, 2000, 97):
+            data[target + 300 + k] ^= 0x10
+    bad = tmp_path / "zstd_damaged.mcap"
+    bad.write_bytes(bytes(data))
+    warnings: list[str] = []
+    with PoseBagReader([bad], TOPICS, warn=warnings.append) as r:
+        n = sum(1 for _ in r)
+        r.check_complete()
+    assert 0 < n < len(want)
+    assert r.lost == len(want) - n, (r.lost, len(want) - n)
+    assert any(f"read {n} of the {len(want)} pose messages the MCAP summary lists" in w for w in warnings), warnings

@@ -44,6 +44,7 @@ from axbycz_calib.io.bag_files import (
 from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
 from axbycz_calib.io.cdr import POSE_STAMPED, POSE_TYPES, TF_MESSAGE, typestore
 from axbycz_calib.io.mcap_read import McapFile
+from axbycz_calib.io.pose_checks import PayloadChecks
 
 
 def _metadata_problem(err: BaseException) -> bool:
@@ -141,6 +142,7 @@ class PoseBagReader(PoseStreams):
         # folders read file by file (see _split_folder): folder -> its missing / empty files
         self._parts: dict[Path, list[tuple[ListedFile, str]]] = {}
         self._part_of: dict[Path, Path] = {}
+        self.checks = PayloadChecks()  # damaged payloads kept out, per stream
         self.gaps: list[str] = []  # the missing / empty files, each with the log time it covered
 
     # -- helpers -----------------------------------------------------------------------
@@ -411,6 +413,14 @@ class PoseBagReader(PoseStreams):
     def check_complete(self) -> None:
         """After iterating: warn about messages the indexes list but the read did not find;
         BagError when a topic never appeared (damaged sources) or nothing decoded."""
+        for key, topic in self.topics.items():
+            n = self.checks.total(key)
+            if n:
+                self.damaged = True
+                self.damage_note = self.damage_note or f"{self._where()}: {n} damaged payloads on {topic}"
+                self._warn(f"{self._where()}: kept out {n} implausible poses on {topic} ({self.checks.reasons(key)}), "
+                           f"log time {self._rel(self.checks.first[key])} to {self._rel(self.checks.last[key])}: "
+                           "damaged payloads, not recorded poses")
         self._check_shortfall()
         undecodable = sum(self.undecodable.values())
         if sum(self.counts.values()) == 0 and undecodable:

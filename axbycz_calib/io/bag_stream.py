@@ -33,6 +33,7 @@ from axbycz_calib.io.cdr import (
     typestore,
 )
 from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
+from axbycz_calib.io.pose_checks import REASONS, PayloadChecks
 
 __all__ = ["BagSummary", "PoseStreams"]
 
@@ -76,6 +77,7 @@ class PoseStreams:
     _builtin: Callable[[bytes, str], Any] | None
     _builtin_topics: set[str]
     types: dict[str, str]
+    checks: PayloadChecks
 
     def accepts(self, key: str, typ: str) -> bool:
         raise NotImplementedError
@@ -109,6 +111,31 @@ class PoseStreams:
             return True
 
         return wanted
+
+    def _implausible(self) -> Callable[[str, Any, int], bool]:
+        """``bad(key, item, log_ns)``: True for a pose that `PayloadChecks` keeps out
+        (warned the first time per stream; tf items are not poses: never)."""
+        checks = self.checks
+        check, pose_keys, poses = checks.check, {k for k in self.topics if k not in ("tf", "tf_static")}, self.poses
+        topics, types = self.topics, self.types
+
+        def bad(key: str, item: Any, log_ns: int) -> bool:
+            if key not in pose_keys:
+                return False
+            if not poses:
+                item = POSE_INPUT_FROM_MSG[types.get(topics[key], POSE_STAMPED)](item)
+            reason = check(key, item, log_ns)
+            if reason is None:
+                return False
+            if checks.total(key) == 1:
+                self._warn(f"{self._where()}: implausible pose on {topics[key]} {self._rel(log_ns)} into the "
+                           f"recording ({REASONS[reason]}): a damaged payload, kept out; further ones are counted")
+            return True
+
+        return bad
+
+    def _where(self) -> str:
+        raise NotImplementedError
 
     def _bad_message(self, path: Path, key: str, topic: str, t_ns: int, raw: bytes, err: BaseException,
                      decode: Callable[[bytes, str], Any]) -> Any:
@@ -166,6 +193,8 @@ class PoseStreams:
         else:
             lo, hi = self.window
             it = mfile.messages(self._wanted(mfile.path), lo, hi)
+        bad = self._implausible()
+        kept_out: dict[str, int] = {}
         for topic, t_ns, raw in it:
             if filter_here:
                 if self.start_ns is None:
@@ -179,13 +208,17 @@ class PoseStreams:
             except Exception as err:
                 item = self._bad_message(mfile.path, key, topic, t_ns, raw, err, decode)
                 if item is None:
+                    kept_out[topic] = kept_out.get(topic, 0) + 1
                     continue
+            if bad(key, item, t_ns):
+                kept_out[topic] = kept_out.get(topic, 0) + 1
+                continue
             counts[key] += 1
             n += 1
             last_ns = t_ns
             yield key, item, t_ns
-        for topic, k in mfile.read_counts.items():
-            summary.read[topic] = summary.read.get(topic, 0) + k
+        for topic, k in mfile.read_counts.items():  # an undecodable or damaged pose was not read
+            summary.read[topic] = summary.read.get(topic, 0) + k - kept_out.get(topic, 0)
         self._report_losses(mfile, n, last_ns)
 
     def _report_losses(self, mfile: McapFile, n: int, last_ns: int | None) -> None:
@@ -289,6 +322,7 @@ class PoseStreams:
         counts, read = self.counts, summary.read
         lo, hi = self.window
         it = reader.messages(connections=conns, start=lo, stop=hi)
+        bad = self._implausible()
         last_ns = None
         while True:
             try:
@@ -315,7 +349,11 @@ class PoseStreams:
             except Exception as err:  # one bad message is dropped, counted
                 msg = self._bad_message(summary.path, key, topic, t_ns, raw, err, decode)
                 if msg is None:
+                    read[topic] -= 1
                     continue
+            if bad(key, msg, t_ns):
+                read[topic] -= 1
+                continue
             counts[key] += 1
             last_ns = t_ns
             yield key, msg, t_ns
@@ -327,6 +365,7 @@ class PoseStreams:
         source = Db3Recovery(path)
         decode = self._decoder(None)
         by_topic = self._by_topic
+        bad = self._implausible()
         n = 0
         last_ns = None
         for topic, t_ns, raw in source.messages(self._wanted(path)):
@@ -345,7 +384,11 @@ class PoseStreams:
             except Exception as err:  # counted like in the indexed path
                 item = self._bad_message(path, key, topic, t_ns, raw, err, decode)
                 if item is None:
+                    summary.read[topic] -= 1
                     continue
+            if bad(key, item, t_ns):
+                summary.read[topic] -= 1
+                continue
             self.counts[key] += 1
             n += 1
             last_ns = t_ns
