@@ -260,6 +260,39 @@ def _check_tf_streams(pipeline: Any, bags: Sequence[str]) -> None:
             raise CalibrationError(f"{', '.join(str(b) for b in bags)}: stream {_STREAM_NAMES[key]} (source tf): {why}")
 
 
+def _stream_fault(reader: Any, counters: dict[str, int]) -> str | None:
+    """The input fault behind a replay no sample can come from: a stream whose every
+    message was rejected (with how many and why), or streams whose clocks are apart."""
+    where = ", ".join(str(p) for p in reader.paths)
+    for key in "ABC":
+        if key not in reader.topics:
+            continue
+        drops = {r: counters.get(f"dropped.{key}.{r}", 0) for r in DROP_REASONS}
+        kept_out, undecodable = reader.checks.total(key), reader.undecodable.get(key, 0)
+        total = reader.counts[key] + kept_out + undecodable
+        if total and reader.counts[key] - sum(drops.values()) <= 0:
+            why = ", ".join(x for x in (reader.checks.reasons(key), _fmt_counts(drops) if any(drops.values()) else "",
+                                        f"undecodable {undecodable}" if undecodable else "") if x)
+            return (f"{where}: every message of stream {_STREAM_NAMES[key]} ({reader.topics[key]}) was rejected: "
+                    f"{total} of {total} ({why}); the input, not the motion, is at fault")
+    offsets = {k: v for k, v in reader.checks.offsets().items() if k in "ABC"}
+    if counters.get("triplets.formed", 0) == 0 and len(offsets) == 3:
+        mid = sorted(offsets.values())[1]
+        apart = {k: d - mid for k, d in offsets.items() if abs(d - mid) > 1.0}
+        if apart:
+            start = (reader.start_ns or 0) * 1e-9
+
+            def how(k: str, d: float) -> str:
+                if abs(offsets[k] + start) < 1e6:
+                    return "has stamps near zero (header.stamp not set?)"
+                return f"is stamped {abs(d):.1f} s {'later' if d > 0 else 'earlier'} than the others"
+
+            text = "; ".join(f"stream {_STREAM_NAMES[k]} ({reader.topics[k]}) {how(k, d)}" for k, d in apart.items())
+            return (f"{where}: no triplet could be synchronized: {text} (stamps against log time); the clocks "
+                    "of the recorded systems are not synchronized: the input, not the motion, is at fault")
+    return None
+
+
 def _damage_cause(reader: Any) -> str:
     """The input problem behind a failed calibration, for its error line."""
     where = ", ".join(str(p) for p in reader.paths)
@@ -460,6 +493,11 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     if rows:
         say(["Guidance per capture (predicted 1-sigma of X, Y, Z; the hint for the next sample):"]
             + ["  " + ln for ln in table_lines(rows)])
+
+    fault = _stream_fault(reader, counters) if reader is not None else None
+    if fault is not None:
+        print(f"{PROG}: error: {fault}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
 
     # --- solve ---------------------------------------------------------------------------------
     try:

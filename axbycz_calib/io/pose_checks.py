@@ -78,6 +78,10 @@ class PayloadChecks:
         self.last[key] = log_ns
         return reason
 
+    def offsets(self) -> dict[str, float]:
+        """Per stream, stamp minus log time (s) of its last plausible pose."""
+        return dict(self._offset)
+
     def total(self, key: str) -> int:
         return sum(self.rejected.get(key, {}).values())
 
