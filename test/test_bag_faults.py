@@ -612,3 +612,56 @@ def test_records_recovered_from_a_damaged_compressed_chunk_count_what_was_droppe
     assert 0 < n < len(want)
     assert r.lost == len(want) - n, (r.lost, len(want) - n)
     assert any(f"read {n} of the {len(want)} pose messages the MCAP summary lists" in w for w in warnings), warnings
+
+
+def _flip_rowid_bit(db: Path) -> int:
+    """One flipped bit in the rowid of the first cell of an early table-leaf page: its
+    rowid becomes larger than every other row's. Returns that page's number."""
+    data = bytearray(db.read_bytes())
+    ps = struct.unpack(">H", data[16:18])[0]
+    for pno in range(3, len(data) // ps):
+        base = (pno - 1) * ps
+        if data[base] == 0x0D and struct.unpack_from(">H", data, base + 3)[0] > 4:
+            off = base + struct.unpack_from(">H", data, base + 8)[0]
+            while data[off] & 0x80:  # payload size varint
+                off += 1
+            off += 1
+            if not (data[off] & 0x80 and not data[off + 1] & 0x80 and not data[off] & 0x40):
+                continue  # not a 2-byte rowid varint below 8192
+            data[off] |= 0x40  # + 8192
+            db.write_bytes(bytes(data))
+            return pno
+    raise AssertionError("no leaf page")
+
+
+def test_db3_salvage_judges_rows_by_their_content_not_by_one_flipped_rowid(tmp_path):
+    many = make_messages(3000, seed=9)  # 7500 rows: rowids below 8192
+    src = test_bag.write_rosbags(tmp_path / "rowid", many, "sqlite3")
+    db = next(src.glob("*.db3"))
+    _flip_rowid_bit(db)
+    with open(db, "r+b") as f:  # cut short too: sqlite refuses it, the salvage reads it
+        f.truncate(db.stat().st_size * 19 // 20)
+    rows, warnings = read_all(src)
+    want = expected_rows(many)
+    logs = [r[-1] for r in rows]
+    assert logs == sorted(logs) and set(rows) <= set(want)
+    assert rows == want[: len(rows)]  # every row before the cut, the flipped one too
+    assert len(rows) > len(want) * 9 // 10, (len(rows), len(want))
+
+
+def test_db3_salvage_replays_in_log_time_order_not_rowid_order(tmp_path):
+    import random
+
+    many = make_messages(3000, seed=10)
+    written = list(many)
+    for i in range(0, len(written) - 8, 8):  # rows inserted a little out of time order
+        block = written[i : i + 8]
+        random.Random(i).shuffle(block)
+        written[i : i + 8] = block
+    src = test_bag.write_rosbags(tmp_path / "disorder", written, "sqlite3")
+    db = next(src.glob("*.db3"))
+    with open(db, "r+b") as f:
+        f.truncate(db.stat().st_size * 19 // 20)
+    rows, warnings = read_all(src)
+    logs = [r[-1] for r in rows]
+    assert len(rows) > len(many) * 9 // 10 and logs == sorted(logs)

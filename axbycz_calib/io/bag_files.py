@@ -5,7 +5,7 @@ folder, a bare file, a folder whose recording was never closed); `BagError`, the
 error of a bag that cannot be used (defined in `io.errors`); the checks that refuse an unreadable or non-regular
 file at once; the checkpointed copy of a .db3 left with an un-checkpointed write-ahead log
 (`wal_copy`); and `Db3Recovery`, the intact rows of a damaged sqlite3 file read page by
-page by `Db3Salvage` through apsw, in recording order, saying what it read. Windowing,
+page by `Db3Salvage` through apsw, in log-time order, saying what it read. Windowing,
 decoding and counting are the reader's (`bag.PoseBagReader`); damaged MCAP files are
 `mcap_read`'s.
 """
@@ -264,9 +264,10 @@ class Db3Salvage:
     ("database disk image is malformed"), and the B-tree pages that lead to the first
     rows may be the lost ones. So: the small `topics` table is read through sqlite with
     a read-only VFS that reports the page count the file really has; the `messages` rows
-    are read straight from the table-leaf pages, in file order (= insertion order for a
-    bag, which is only ever appended to), recognised by their shape (NULL id, integer
-    topic_id and timestamp, blob data). The file is read one page at a time.
+    are read straight from the table-leaf pages, recognised by their shape (NULL id,
+    integer topic_id and timestamp, blob data), each row once, in log-time order. The file
+    is read one page at a time, twice: first where each row is (a few ints per row), then
+    the rows in time order.
     """
 
     _serial = 0
@@ -318,34 +319,37 @@ class Db3Salvage:
             vfs.unregister()
 
     def rows(self, topic_ids: Sequence[int]) -> Iterator[tuple[int, int, bytes]]:
-        """(topic_id, timestamp, data) of every intact messages row of those topics."""
+        """(topic_id, timestamp, data) of every intact messages row of those topics, each
+        once, in log-time order (rowid order at equal times)."""
         wanted = set(topic_ids)
         ps, usable = self.page_size, self.usable
         max_local = usable - 35  # table-leaf payloads up to this size have no overflow page
         with self.path.open("rb") as f:
-            # Pass 1: the smallest valid rowid of every table-leaf page. Page order is not
-            # rowid order (a B-tree split moves the oldest rows to a new page at the end),
-            # so the pages are then read in the order of that rowid: recording order. Only
-            # cells that parse as a messages row count: a torn page's garbage (a rowid
-            # parsing as 0) must not put that page first.
-            order = []
+            # Pass 1: where every valid row is, judged by its own content only: a freed
+            # page's stale copy of a row is the same (rowid, topic, timestamp) seen again;
+            # a row whose rowid one flipped bit changed is still a row. Page order is not
+            # time order (a B-tree split moves the oldest rows to a new page at the end).
+            seen: set[tuple[int, int, int]] = set()
+            where: list[tuple[int, int, int, int]] = []  # (timestamp, rowid, page, cell)
             for pno in range(1, self.pages + 1):
                 f.seek((pno - 1) * ps)
-                page = f.read(ps)
-                first = min((r[0] for r in self._page_rows(page, pno, max_local)), default=None)
-                if first is not None:
-                    order.append((first, pno))
-            order.sort()
-            last = 0
-            for _, pno in order:
-                f.seek((pno - 1) * ps)
-                page = f.read(ps)
-                for rowid, row in sorted(self._page_rows(page, pno, max_local)):
-                    if rowid <= last:
-                        continue  # a stale copy of rows already read (a freed page)
-                    last = rowid
-                    if row[0] in wanted:
-                        yield row
+                for cell, (rowid, (tid, ts, _)) in enumerate(self._page_rows(f.read(ps), pno, max_local)):
+                    key = (rowid, tid, ts)
+                    if tid in wanted and key not in seen:
+                        seen.add(key)
+                        where.append((ts, rowid, pno, cell))
+            seen.clear()
+            where.sort()
+            # Pass 2: the rows in time order; pages are re-read as needed (a few cached).
+            cache: dict[int, list[tuple[int, tuple[int, int, bytes]]]] = {}
+            for _, _, pno, cell in where:
+                rows = cache.get(pno)
+                if rows is None:
+                    if len(cache) >= 64:
+                        cache.pop(next(iter(cache)))
+                    f.seek((pno - 1) * ps)
+                    rows = cache[pno] = self._page_rows(f.read(ps), pno, max_local)
+                yield rows[cell][1]
 
     def _page_rows(self, page: bytes, pno: int, max_local: int) -> list[tuple[int, tuple[int, int, bytes]]]:
         """(rowid, row) of the valid messages rows of one table-leaf page (none otherwise)."""
@@ -406,7 +410,7 @@ Wanted = Callable[[str, str], bool]
 
 
 class Db3Recovery:
-    """The intact messages of a damaged .db3 (see `Db3Salvage`), in recording order."""
+    """The intact messages of a damaged .db3 (see `Db3Salvage`), in log-time order."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
