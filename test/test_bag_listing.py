@@ -125,3 +125,26 @@ def test_db3_split_listed_out_of_order_is_replayed_in_time_order(tmp_path, msgs)
     rows, warnings = read_all(bag)
     assert rows == expected_rows(msgs)
     assert any("out of time order: they are merged by log time" in w for w in warnings), warnings
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("how", ["inflated counts", "wrong type"])
+def test_metadata_that_disagrees_with_intact_files_is_said_and_the_files_trusted(tmp_path, msgs, storage, how):
+    bag = test_bag.write_rosbags(tmp_path / "calib", msgs, storage)
+    meta = bag / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    for t in doc["rosbag2_bagfile_information"]["topics_with_message_count"]:
+        if how == "inflated counts":
+            t["message_count"] *= 2
+        elif t["topic_metadata"]["name"] == TOPICS["B"]:
+            t["topic_metadata"]["type"] = "geometry_msgs/msg/Point"
+    meta.write_text(yaml.safe_dump(doc))
+    from axbycz_calib.io.bag import PoseBagReader
+
+    warnings: list[str] = []
+    with PoseBagReader([bag], TOPICS, warn=warnings.append) as r:
+        n = sum(1 for _ in r)
+        r.check_complete()
+    assert n == len(msgs) and r.lost == 0 and not r.damaged
+    assert any("metadata.yaml disagrees with the bag's storage files" in w for w in warnings), warnings
+    assert not any("lost" in w or "damaged" in w for w in warnings), warnings

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import os
+import sqlite3
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -70,6 +71,33 @@ __all__ = [
     "BagSummary",
     "PoseBagReader",
 ]
+
+
+def file_topics(source: Path) -> dict[str, tuple[str, int]] | None:
+    """topic -> (type, message count) as a bag folder's storage files themselves hold them
+    (the MCAP summaries, the .db3 topics and messages tables), to check metadata.yaml by;
+    None when some file does not say (no MCAP summary statistics, an unreadable .db3)."""
+    out: dict[str, tuple[str, int]] = {}
+    for f in storage_files(source):
+        if f.suffix == ".mcap":
+            m = McapFile(f)
+            if m.counts is None:
+                return None
+            types = dict(reversed(m.channels.values()))
+            pairs = [(t, types.get(t, "unknown type"), n) for t, n in m.counts.items()]
+        else:
+            try:
+                con = sqlite3.connect(f"file:{f}?immutable=1", uri=True)
+                try:
+                    pairs = con.execute("SELECT t.name, t.type, count(m.id) FROM topics t LEFT JOIN messages m "
+                                        "ON m.topic_id = t.id GROUP BY t.id").fetchall()
+                finally:
+                    con.close()
+            except sqlite3.Error:
+                return None
+        for topic, typ, n in pairs:
+            out[str(topic)] = (str(typ), out.get(str(topic), ("", 0))[1] + int(n))
+    return out
 
 
 def _describe_topics(topics: Mapping[str, tuple[str, int]]) -> str:
@@ -201,11 +229,15 @@ class PoseBagReader(PoseStreams):
                         continue
                     self._open_without_rosbags(summary, err)
                     continue
-                self._readers.append(reader)
                 summary.topics = {
                     name: (info.msgtype or "mixed types", info.msgcount)
                     for name, info in reader.topics.items()
                 }
+                if display.is_dir() and self._mistyped_in_metadata(summary):
+                    reader.close()
+                    sources[:0] = storage_files(display)
+                    continue
+                self._readers.append(reader)
                 summary.message_count = reader.message_count
                 if summary.message_count:
                     summary.start_ns, summary.end_ns = reader.start_time, reader.end_time
@@ -314,6 +346,38 @@ class PoseBagReader(PoseStreams):
             summary.topics, summary.counts_from, summary.listed = listed, "metadata.yaml", True
         self.bags.append(summary)
         self._readers.append(None)
+
+    def _trust_files(self, b: BagSummary) -> bool:
+        """metadata.yaml lists other counts (or types) than the intact storage files hold:
+        the files are trusted (``b.topics`` becomes theirs) and the disagreement said.
+        False when the files do not tell or agree with metadata.yaml."""
+        files = file_topics(b.source or b.path)
+        if files is None:
+            return False
+        diff = [f"{t}: {typ} x {n} in metadata.yaml, {files[t][0]} x {files[t][1]} in the files"
+                for t, (typ, n) in sorted(b.topics.items()) if t in files and files[t] != (typ, n)]
+        if not diff:
+            return False
+        self._warn(f"{b.path / 'metadata.yaml'} disagrees with the bag's storage files ({'; '.join(diff)}); "
+                   "the files are intact and trusted")
+        b.topics = {t: files.get(t, v) for t, v in b.topics.items()}
+        b.counts_from = "its storage files"
+        return True
+
+    def _mistyped_in_metadata(self, b: BagSummary) -> bool:
+        """A pose topic whose type metadata.yaml gives wrong while its storage files give
+        one the stream takes: said, and True (the files are then read directly)."""
+        wrong = [(k, t) for k, t in self.topics.items() if t in b.topics and not self.accepts(k, b.topics[t][0])]
+        if not wrong:
+            return False
+        files = file_topics(b.source or b.path)
+        if files is None or not all(t in files and self.accepts(k, files[t][0]) for k, t in wrong):
+            return False
+        self._warn(f"{b.path / 'metadata.yaml'} disagrees with the bag's storage files ("
+                   + "; ".join(f"{t}: {b.topics[t][0]} in metadata.yaml, {files[t][0]} in the files" for _, t in wrong)
+                   + "); the files are trusted: reading " + ", ".join(f.name for f in storage_files(b.path))
+                   + " directly")
+        return True
 
     def _set_start(self, start_ns: int | None) -> None:
         """The first log time, and the --start/--end window in log time from it."""
@@ -464,6 +528,9 @@ class PoseBagReader(PoseStreams):
             if (b.recovering and not b.listed) or b.part_of is not None:
                 continue
             want = {t: b.topics[t][1] for t in self.topics.values() if t in b.topics}
+            if (not b.recovering and b.counts_from == "metadata.yaml"
+                    and any(b.read.get(t, 0) < n for t, n in want.items()) and self._trust_files(b)):
+                want = {t: b.topics[t][1] for t in self.topics.values() if t in b.topics}
             ranges = [(loss.start_ns, loss.end_ns) for m in b.mcaps for loss in m.losses
                       if loss.start_ns is not None]
             self._shortfall(b.path, want, b.read, b.counts_from, ranges, "")
