@@ -15,6 +15,9 @@ from typing import Any
 
 from axbycz_calib.data.tfbuffer import TfBuffer
 from axbycz_calib.io.bag import PoseBagReader
+from axbycz_calib.io.bag_files import Db3Recovery, one_line, storage_files, unlisted_files
+from axbycz_calib.io.bag_stream import BagSummary
+from axbycz_calib.io.mcap_read import McapFile
 
 __all__ = ["replay_topics", "info_lines", "TF_KEYS"]
 
@@ -40,23 +43,60 @@ def _rate(count: int, span_ns: int | None) -> str:
     return f"{(count - 1) / (span_ns * 1e-9):.1f} Hz"
 
 
+def _readable(summary: BagSummary, topics: dict[str, tuple[str, int]], span: list[int],
+              problems: list[str]) -> None:
+    """What a damaged source (no usable index) holds, counted by reading what is intact:
+    its topics into ``topics``, its log-time range into ``span``, its damage into ``problems``."""
+    def add(topic: str, typ: str, t_ns: int) -> None:
+        topics[topic] = (typ, topics.get(topic, (typ, 0))[1] + 1)
+        span[0], span[1] = min(span[0], t_ns), max(span[1], t_ns)
+
+    for f in storage_files(summary.source or summary.path):
+        if f.suffix == ".mcap":
+            m = McapFile(f)
+            for topic, t_ns, _ in m.messages(lambda topic, typ: True):
+                add(topic, dict(m.channels.values()).get(topic, "unknown type"), t_ns)
+            problems += [f"{f}: byte {loss.offset} of {m.size}: {loss.reason}" for loss in m.losses]
+        else:
+            rec = Db3Recovery(f)
+            types = dict(rec.db.topics.values())
+            for topic, t_ns, _ in rec.messages(lambda name, typ: True):
+                add(topic, types.get(topic, "unknown type"), t_ns)
+            why = f"stopped at {one_line(rec.error)}" if rec.error is not None else "cut short or corrupted"
+            problems.append(f"{f}: damaged sqlite file ({why}): only its intact rows are counted above, "
+                            f"from its {rec.db.pages} whole pages of {rec.db.page_size} bytes")
+
+
 def info_lines(bags: Sequence[str], warn: Callable[[str], None]) -> list[str]:
-    """The listing of `axbycz_offline --info`: topics, then the tf tree."""
-    reader = PoseBagReader(bags, TF_KEYS, optional=list(TF_KEYS), warn=warn, poses=True)
+    """The listing of `axbycz_offline --info`: topics, then the tf tree. A damaged source is
+    listed from what of it can be read, with what could not; an empty bag as empty."""
+    reader = PoseBagReader(bags, TF_KEYS, optional=list(TF_KEYS), warn=warn, poses=True, census=True)
     lines: list[str] = []
     with reader:
         topics: dict[str, tuple[str, int]] = {}
         starts = [b.start_ns for b in reader.bags if b.start_ns is not None]
         ends = [b.end_ns for b in reader.bags if b.end_ns is not None]
-        span = (max(ends) - min(starts)) if starts and ends else None
+        problems: list[str] = []
         for b in reader.bags:
+            if b.recovering:
+                found = [2**63, -(2**63)]
+                _readable(b, topics, found, problems)
+                if found[0] <= found[1]:
+                    starts.append(found[0])
+                    ends.append(found[1])
+                continue
             for name, (typ, n) in b.topics.items():
                 old = topics.get(name, (typ, 0))
                 topics[name] = (typ, old[1] + n)
+        span = (max(ends) - min(starts)) if starts and ends else None
         where = ", ".join(str(p) for p in reader.paths)
         lines.append(f"{where}: {sum(n for _, n in topics.values())} messages"
-                     + (f" over {span * 1e-9:.1f} s" if span else ""))
-        lines.append("Topics (type, messages, rate):")
+                     + (f" over {span * 1e-9:.1f} s" if span else "")
+                     + (" readable (damaged: see below)" if problems else ""))
+        lines += [f"Not part of the recording (not in metadata.yaml, not read): {p}"
+                  for b in reader.bags if b.path.is_dir() for p in unlisted_files(b.path)]
+        lines += [f"Missing from the recording: {g}" for g in reader.gaps]
+        lines.append("Topics (type, messages, rate):" if topics else "Topics: none (the bag is empty)")
         width = max((len(n) for n in topics), default=0)
         for name, (typ, n) in sorted(topics.items()):
             lines.append(f"  {name:<{width}}  {typ}  {n}  {_rate(n, span)}")
@@ -65,6 +105,7 @@ def info_lines(bags: Sequence[str], warn: Callable[[str], None]) -> list[str]:
             static = key == "tf_static"
             for stamp, parent, child, *pose in item:
                 buf.add(parent, child, stamp, pose, static, TF_KEYS[key])
+    lines += [f"Could not be read: {p}" for p in problems]
     edges = buf.edges()
     if not edges:
         lines.append("tf tree: no /tf or /tf_static transforms in the bag")

@@ -133,6 +133,7 @@ class PoseBagReader(PoseStreams):
         poses: bool = False,
         types: Mapping[str, str] | None = None,
         optional: Sequence[str] = (),
+        census: bool = False,
     ) -> None:
         if not paths:
             raise BagError("no bag given")
@@ -166,6 +167,7 @@ class PoseBagReader(PoseStreams):
         # "tf_static" take TFMessage and yield transform tuples), and the type each topic has
         self.pinned = {k: (types or {}).get(k, "auto") for k in self.topics}
         self.optional = set(optional)
+        self.census = census  # listing a bag (--info): an empty bag is no error
         self.types: dict[str, str] = {}
         # folders read file by file (see _split_folder): folder -> its missing / empty files
         self._parts: dict[Path, list[tuple[ListedFile, str]]] = {}
@@ -253,6 +255,13 @@ class PoseBagReader(PoseStreams):
             raise
         starts = [b.start_ns for b in self.bags if b.start_ns is not None]
         self._set_start(min(starts) if starts else None)
+        self.gaps = [self._gap(f, kind) for gaps in self._parts.values() for f, kind in gaps]
+
+    def _gap(self, f: ListedFile, kind: str) -> str:
+        """A missing or empty file of a bag folder, with the log time it covered."""
+        span = (f", log time {self._rel(f.start_ns)} to {self._rel(f.end_ns)}"
+                if f.start_ns is not None and f.end_ns is not None else "")
+        return f"{f.name} ({kind}{span})"
 
     def _split_folder(self, folder: Path) -> list[Path] | None:
         """The files of a bag folder to read one by one, when its metadata.yaml lists files
@@ -393,7 +402,7 @@ class PoseBagReader(PoseStreams):
     def _validate(self) -> None:
         indexed = [b for b in self.bags if not b.recovering]
         recovering = any(b.recovering for b in self.bags)
-        if indexed and not recovering and all(b.message_count == 0 for b in indexed):
+        if indexed and not recovering and not self.census and all(b.message_count == 0 for b in indexed):
             what = "the bag is empty" if len(indexed) == 1 else "every bag is empty"
             raise BagError(f"{self._where()}: {what} (no messages)")
         for b in indexed:
@@ -514,10 +523,7 @@ class PoseBagReader(PoseStreams):
         if self.start is not None or self.end is not None:
             return  # a window reads only part of the bag by design
         for folder, gaps in self._parts.items():
-            phrases = [f"{f.name} ({kind}" + (f", log time {self._rel(f.start_ns)} to {self._rel(f.end_ns)}"
-                                               if f.start_ns is not None and f.end_ns is not None else "") + ")"
-                       for f, kind in gaps]
-            self.gaps += phrases
+            phrases = [self._gap(f, kind) for f, kind in gaps]
             listed = listed_counts(folder)
             want = {t: listed[t][1] for t in self.topics.values() if t in listed}
             parts = [b for b in self.bags if b.part_of == folder]
