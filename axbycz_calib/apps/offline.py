@@ -275,7 +275,7 @@ def _stream_fault(reader: Any, counters: dict[str, int]) -> str | None:
                                         f"undecodable {undecodable}" if undecodable else "") if x)
             return (f"{where}: every message of stream {_STREAM_NAMES[key]} ({reader.topics[key]}) was rejected: "
                     f"{total} of {total} ({why}); the input, not the motion, is at fault")
-    offsets = {k: v for k, v in reader.checks.offsets().items() if k in "ABC"}
+    offsets = {k: v for k, v in reader.checks.offset.items() if k in "ABC"}
     if counters.get("triplets.formed", 0) == 0 and len(offsets) == 3:
         mid = sorted(offsets.values())[1]
         apart = {k: d - mid for k, d in offsets.items() if abs(d - mid) > 1.0}

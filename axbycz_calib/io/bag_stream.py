@@ -33,7 +33,14 @@ from axbycz_calib.io.cdr import (
     typestore,
 )
 from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
-from axbycz_calib.io.pose_checks import REASONS, PayloadChecks
+from axbycz_calib.io.pose_checks import (
+    POSITION_LIMIT,
+    QUAT_FAR_HI2,
+    QUAT_FAR_LO2,
+    REASONS,
+    STAMP_JUMP_S,
+    PayloadChecks,
+)
 
 __all__ = ["BagSummary", "PoseStreams"]
 
@@ -194,6 +201,12 @@ class PoseStreams:
             lo, hi = self.window
             it = mfile.messages(self._wanted(mfile.path), lo, hi)
         bad = self._implausible()
+        # The checks' fast accept, inline (the replay's hot path): a pose plainly fine
+        # (quaternion norm within 0.1 of 1, stamp within half the jump limit of its
+        # stream's offset, finite position) skips `bad`, which judges the rest.
+        pose_keys = {k for k in self.topics if k not in ("tf", "tf_static")} if self.poses else set()
+        offset = self.checks.offset
+        lo2, hi2, jump, limit = QUAT_FAR_LO2, QUAT_FAR_HI2, STAMP_JUMP_S / 2, POSITION_LIMIT
         kept_out: dict[str, int] = {}
         for topic, t_ns, raw in it:
             if filter_here:
@@ -210,7 +223,15 @@ class PoseStreams:
                 if item is None:
                     kept_out[topic] = kept_out.get(topic, 0) + 1
                     continue
-            if bad(key, item, t_ns):
+            if key in pose_keys:
+                q, p = item[3], item[2]
+                n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+                ref = offset.get(key)
+                if not (lo2 <= n2 <= hi2 and ref is not None and -jump <= item[0] - t_ns * 1e-9 - ref <= jump
+                        and -limit < p[0] + p[1] + p[2] < limit) and bad(key, item, t_ns):
+                    kept_out[topic] = kept_out.get(topic, 0) + 1
+                    continue
+            elif bad(key, item, t_ns):
                 kept_out[topic] = kept_out.get(topic, 0) + 1
                 continue
             counts[key] += 1

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["REASONS", "STAMP_JUMP_S", "PayloadChecks"]
+__all__ = ["POSITION_LIMIT", "QUAT_FAR", "QUAT_FAR_HI2", "QUAT_FAR_LO2", "REASONS", "STAMP_JUMP_S",
+           "PayloadChecks"]
 
 #: A pose whose quaternion norm is off 1 by more than this is damage, not drift (the
 #: pipeline refuses more than 1 % off, and normalizes less).
 QUAT_FAR = 0.1
-_LO2, _HI2 = (1.0 - QUAT_FAR) ** 2, (1.0 + QUAT_FAR) ** 2
+QUAT_FAR_LO2, QUAT_FAR_HI2 = (1.0 - QUAT_FAR) ** 2, (1.0 + QUAT_FAR) ** 2
 #: A coordinate beyond this (m) is damage: no cell is 1000 km wide.
 POSITION_LIMIT = 1e6
 #: A stamp whose offset from its log time differs from the stream's by more than this (s)
@@ -43,7 +44,7 @@ class PayloadChecks:
         self.rejected: dict[str, dict[str, int]] = {}
         self.first: dict[str, int] = {}  # key -> log time of the first pose kept out
         self.last: dict[str, int] = {}
-        self._offset: dict[str, float] = {}  # stamp - log time of the stream's last good pose
+        self.offset: dict[str, float] = {}  # per stream: stamp - log time of its last good pose (s)
         self._candidate: dict[str, tuple[float, int]] = {}
 
     def check(self, key: str, pose: Any, log_ns: int) -> str | None:
@@ -53,18 +54,18 @@ class PayloadChecks:
         total = stamp + x + y + z + n2
         if total - total != 0.0 or abs(x) + abs(y) + abs(z) > POSITION_LIMIT:
             return self._count(key, "non_finite", log_ns)
-        if not _LO2 <= n2 <= _HI2:
+        if not QUAT_FAR_LO2 <= n2 <= QUAT_FAR_HI2:
             return self._count(key, "quaternion", log_ns)
         d = stamp - log_ns * 1e-9
-        ref = self._offset.get(key)
+        ref = self.offset.get(key)
         if ref is None or -STAMP_JUMP_S <= d - ref <= STAMP_JUMP_S:
-            self._offset[key] = d
+            self.offset[key] = d
             return None
         cand = self._candidate.get(key)
         if cand is not None and abs(d - cand[0]) <= STAMP_JUMP_S:
             if cand[1] + 1 >= _ADOPT:  # the stream's clock stepped: follow it
                 del self._candidate[key]
-                self._offset[key] = d
+                self.offset[key] = d
                 return None
             self._candidate[key] = (d, cand[1] + 1)
         else:
@@ -77,10 +78,6 @@ class PayloadChecks:
         self.first.setdefault(key, log_ns)
         self.last[key] = log_ns
         return reason
-
-    def offsets(self) -> dict[str, float]:
-        """Per stream, stamp minus log time (s) of its last plausible pose."""
-        return dict(self._offset)
 
     def total(self, key: str) -> int:
         return sum(self.rejected.get(key, {}).values())
