@@ -314,6 +314,9 @@ class PoseBagReader(PoseStreams):
                 summary.recovering = True
                 self._warn(f"{summary.path}: MCAP index unreadable ({'; '.join(problems)}); reading the file "
                            "record by record, skipping what is damaged")
+                listed = listed_counts(source)
+                if listed:  # the folder's metadata.yaml says what the recording held
+                    summary.topics, summary.counts_from, summary.listed = listed, "metadata.yaml", True
             else:
                 for m in summary.mcaps:
                     assert m.counts is not None
