@@ -111,7 +111,7 @@ def info_lines(bags: Sequence[str], warn: Callable[[str], None]) -> list[str]:
         lines.append("tf tree: no /tf or /tf_static transforms in the bag")
         return lines
     lines.append("tf tree (parent -> child, kind, transforms, rate):")
-    children: dict[str, list[tuple]] = {}
+    children: dict[str, list[tuple[Any, ...]]] = {}
     for e in edges:
         children.setdefault(e[0], []).append(e)
     roots = sorted({p for p, *_ in edges} - {c for _, c, *_ in edges})

@@ -435,8 +435,8 @@ class PoseBagReader(PoseStreams):
         full = [b for b in indexed if all(t in b.topics for t in self.topics.values())]
         for i, a in enumerate(full):
             for b in full[i + 1 :]:
-                known = a.start_ns is not None and b.start_ns is not None
-                if known and a.start_ns < b.end_ns and b.start_ns < a.end_ns:
+                if (a.start_ns is not None and a.end_ns is not None and b.start_ns is not None
+                        and b.end_ns is not None and a.start_ns < b.end_ns and b.start_ns < a.end_ns):
                     self._warn(
                         f"{a.path} and {b.path} overlap in time and both carry all three "
                         "pose topics; they are merged by log time as `ros2 bag play` would"
@@ -567,7 +567,7 @@ class PoseBagReader(PoseStreams):
 
     # -- iterate -----------------------------------------------------------------------
     def __iter__(self) -> Iterator[tuple[str, Any, int]]:
-        gens = []
+        gens: list[Iterator[tuple[str, Any, int]]] = []
         for summary, reader in zip(self.bags, self._readers):
             if summary.mcaps:
                 gens.extend(self._from_mcap(summary, m, reader) for m in summary.mcaps)

@@ -27,7 +27,7 @@ import yaml
 try:
     from compression import zstd  # type: ignore[import-not-found]
 except ImportError:  # Python < 3.14: the backport rosbags uses
-    from backports import zstd  # type: ignore[import-not-found,no-redef]
+    from backports import zstd
 
 from axbycz_calib.io.errors import BagError
 

@@ -313,7 +313,8 @@ class PoseStreams:
             def reference(raw: bytes, topic: str) -> Any:
                 return pose_input_from_msg(slow(raw, POSE_STAMPED))
 
-            fast, same = pose_input_from_cdr, same_input
+            fast: Callable[[bytes], Any] = pose_input_from_cdr
+            same: Callable[[Any, Any], bool] = same_input
         else:
             def reference(raw: bytes, topic: str) -> Any:
                 return slow(raw, POSE_STAMPED)

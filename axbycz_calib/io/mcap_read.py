@@ -28,7 +28,7 @@ from typing import Any
 try:
     from compression import zstd  # type: ignore[import-not-found]
 except ImportError:  # Python < 3.14: the backport rosbags uses
-    from backports import zstd  # type: ignore[import-not-found,no-redef]
+    from backports import zstd
 
 from lz4.frame import decompress as lz4_decompress
 from mcap.reader import SeekingReader
@@ -466,8 +466,9 @@ class McapFile:
                     yield topic, t, data
             elif op == _OP_MESSAGE and length >= 22:
                 cid, _, t = _MSG_HEAD.unpack_from(body, 0)
-                topic = keep.get(cid)
-                if topic is not None:
+                wanted_topic = keep.get(cid)
+                if wanted_topic is not None:
+                    topic = wanted_topic
                     self.read_counts[topic] += 1
                     if (lo is None or t >= lo) and (hi is None or t < hi):
                         if t < last:
@@ -511,7 +512,7 @@ class McapFile:
                         f.seek(pos + q + 9 + length)
                         after = f.read(1)
                         if not after or after[0] in _VALID_OPS:
-                            return pos + q
+                            return int(pos + q)
                 q = buf.find(b"\x06", q + 1)
             pos += block
         return None
