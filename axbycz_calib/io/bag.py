@@ -268,7 +268,7 @@ class PoseBagReader(PoseStreams):
         that are missing or empty (read what is there) or .db3 files out of time order
         (merged by log time); None when the folder is read as a whole."""
         listed = listed_files(folder)
-        if listed is None or len(listed) < 1:
+        if not listed:
             return None
         present, gaps = [], []
         for f in listed:
