@@ -30,6 +30,7 @@ try:
 except ImportError:  # Python < 3.14: the backport rosbags uses
     from backports import zstd
 
+from lz4.frame import LZ4FrameDecompressor
 from lz4.frame import decompress as lz4_decompress
 from mcap.reader import SeekingReader
 
@@ -106,8 +107,6 @@ def _decompress_partial(data: bytes, compression: str) -> bytes:
         if compression == "zstd":
             return bytes(zstd.ZstdDecompressor().decompress(bytes(data)))
         if compression == "lz4":
-            from lz4.frame import LZ4FrameDecompressor
-
             return bytes(LZ4FrameDecompressor().decompress(bytes(data)))
     except Exception:  # damaged as well as cut: nothing to recover
         return b""
