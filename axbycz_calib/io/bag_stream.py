@@ -224,11 +224,11 @@ class PoseStreams:
                     kept_out[topic] = kept_out.get(topic, 0) + 1
                     continue
             if key in pose_keys:
-                q, p = item[3], item[2]
-                n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+                stamp, _, (x, y, z), (qx, qy, qz, qw) = item
                 ref = offset.get(key)
-                if not (lo2 <= n2 <= hi2 and ref is not None and -jump <= item[0] - t_ns * 1e-9 - ref <= jump
-                        and -limit < p[0] + p[1] + p[2] < limit) and bad(key, item, t_ns):
+                if (ref is None or not (lo2 <= qx * qx + qy * qy + qz * qz + qw * qw <= hi2
+                                        and -jump <= stamp - t_ns * 1e-9 - ref <= jump
+                                        and -limit < x + y + z < limit)) and bad(key, item, t_ns):
                     kept_out[topic] = kept_out.get(topic, 0) + 1
                     continue
             elif bad(key, item, t_ns):
