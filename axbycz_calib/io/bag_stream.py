@@ -205,6 +205,7 @@ class PoseStreams:
         # (quaternion norm within 0.1 of 1, stamp within half the jump limit of its
         # stream's offset, finite position) skips `bad`, which judges the rest.
         pose_keys = {k for k in self.topics if k not in ("tf", "tf_static")} if self.poses else set()
+        messages = not self.poses
         offset = self.checks.offset
         lo2, hi2, jump, limit = QUAT_FAR_LO2, QUAT_FAR_HI2, STAMP_JUMP_S / 2, POSITION_LIMIT
         kept_out: dict[str, int] = {}
@@ -231,7 +232,7 @@ class PoseStreams:
                                         and -limit < x + y + z < limit)) and bad(key, item, t_ns):
                     kept_out[topic] = kept_out.get(topic, 0) + 1
                     continue
-            elif bad(key, item, t_ns):
+            elif messages and bad(key, item, t_ns):  # message objects (not the replay's path)
                 kept_out[topic] = kept_out.get(topic, 0) + 1
                 continue
             counts[key] += 1
