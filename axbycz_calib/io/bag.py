@@ -348,7 +348,7 @@ class PoseBagReader(PoseStreams):
                     ) from None
         self._warn(
             f"{summary.path}: sqlite database damaged ({one_line(err)}); reading what is intact, in "
-            "recording order"
+            "log-time order"
         )
         summary.recovering = True
         self.damaged = True
