@@ -6,7 +6,8 @@ needed, so a file written with rosbag2's ``noMessageIndex`` is read completely),
 sequential walk of the records when it is not; and every kind of damage met on the way
 as a `Loss` (byte offset, log-time range, reason) instead of an exception: a chunk whose
 checksum, compression or records are bad is skipped -- after re-synchronising on the
-next intact message record inside it -- and the reading goes on with the next chunk.
+next intact message record inside it -- and the reading goes on with the next chunk; the
+chunk a cut file ends in keeps the records before the cut (whole blocks when compressed).
 `bag.PoseBagReader` turns the losses and the count shortfall against the summary's
 statistics into its warnings.
 
