@@ -6,7 +6,10 @@ whose recording was never closed, ROS 1 .bag files -- through rosbags, with the 
 when rosbags refuses an intact file (a broken metadata.yaml: its storage files are read;
 an MCAP rosbags cannot open: `mcap_read` reads it); validating the three pose topics (one
 line naming every missing or mistyped topic, empty bags, unreadable files); merging the
-per-file streams of `bag_stream` by log time (memory stays flat); and, after the read,
+per-file streams of `bag_stream` by log time (memory stays flat); which files of a bag
+folder are read (those its metadata.yaml lists; a split with missing or empty files file by
+file, each gap named; a metadata.yaml that disagrees with its intact files said, the files
+trusted); the report of the damaged payloads `pose_checks` kept out; and, after the read,
 the count shortfall: fewer messages read than the MCAP summary or metadata.yaml lists is
 warned with both numbers and the log time lost, and kept in ``lost`` / ``damaged`` for
 the caller's exit decision. Writing bags is `bag_writer`.
