@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import logging
 import math
 import os
 import sys
@@ -46,7 +47,7 @@ from axbycz_calib.core.errors import (
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.guidance import table_lines
-from axbycz_calib.data.params import Settings, load_params_file
+from axbycz_calib.data.params import Settings, load_params_file, node_fqn
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore, read_samples_file
 from axbycz_calib.io import result as result_mod
@@ -76,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
         description=(
-            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three PoseStamped streams "
+            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three pose streams (topics or tf) "
             "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
             "robot-robot Y and tool-flange Z transforms."
         ),
@@ -89,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="YAML",
                    help="the node's ROS params file (axbycz_calibration: ros__parameters:): topics, "
                    "frames, pipeline and solver settings; defaults without it")
+    p.add_argument("--namespace", metavar="NS", help="the node's namespace: which section of a params file with "
+                   "sections for several namespaced nodes applies (as rcl resolves them for /NS/axbycz_calibration)")
     p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
     p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
     p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
@@ -133,8 +136,10 @@ class _Console:
     def warn(self, text: str) -> None:
         self.err(f"{PROG}: warning: {text}")
 
-    def pipeline_log(self, level: str, text: str) -> None:
-        if level in ("warn", "warning", "error"):
+    def pipeline_log(self, level: int, text: str) -> None:
+        """A log record of the library: warnings and errors counted and capped, the rest
+        (captures) only with --verbose."""
+        if level >= logging.WARNING:
             self.pipeline_warnings += 1
             if self.pipeline_warnings <= _MAX_PIPELINE_WARNINGS:
                 self.warn(text)
@@ -162,7 +167,7 @@ def _settings(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
 
     params: dict[str, Any] = {}
     if args.params:
-        params.update(load_params_file(args.params))
+        params.update(load_params_file(args.params, node_fqn(args.namespace) if args.namespace else None))
     overrides = _parse_sets(args.set)
     for name, value in (("method", args.method), ("robust", args.robust), ("capture_mode", args.capture_mode)):
         if value is not None:
@@ -420,9 +425,34 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
         console.bar = None
 
 
-def _run(args: argparse.Namespace, out: TextIO) -> int:
+class _ConsoleHandler(logging.Handler):
+    """The library's log records (logger ``axbycz_calib``) to `_Console.pipeline_log`."""
 
+    def __init__(self, console: _Console) -> None:
+        super().__init__()
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.console.pipeline_log(record.levelno, record.getMessage())
+
+
+def _run(args: argparse.Namespace, out: TextIO) -> int:
     console = _Console(args.quiet, args.verbose)
+    lib = logging.getLogger("axbycz_calib")
+    handler = _ConsoleHandler(console)
+    saved = lib.level, lib.propagate
+    lib.addHandler(handler)
+    lib.setLevel(logging.INFO if args.verbose and not args.quiet else logging.WARNING)
+    lib.propagate = False  # printed once, by the handler
+    try:
+        return _run_with(args, out, console)
+    finally:
+        lib.removeHandler(handler)
+        lib.setLevel(saved[0])
+        lib.propagate = saved[1]
+
+
+def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if args.info:
         print("\n".join(info_lines(args.bags, console.warn)), file=out, flush=True)
         return EXIT_OK
@@ -454,14 +484,14 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     store = None
     poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
-        store = SampleStore(samples_path, settings.max_samples, resume=False, log=console.pipeline_log)
-    pipeline = Pipeline(settings, store=store, log=console.pipeline_log, poses=poses)
+        store = SampleStore(samples_path, settings.max_samples, resume=False)
+    pipeline = Pipeline(settings, store=store, poses=poses)
     t0 = time.perf_counter()
     reader: Any = None
     tf_static: list[Any] = []
     if samples_in:  # the node's samples files, removals applied: the same captures again
         for path in samples_in:
-            smp_in = read_samples_file(path, log=console.pipeline_log)
+            smp_in = read_samples_file(path)
             for i in range(len(smp_in)):
                 pipeline.add_sample(smp_in.sample(i))
     else:

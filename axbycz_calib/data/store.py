@@ -34,22 +34,24 @@ from __future__ import annotations
 
 import datetime
 import json
+import logging
 import math
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
-from typing import NamedTuple
+from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
-from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.time_offset import TRACKER_COLS, stack_windows
+from axbycz_calib.data.errors import StoreError
 
 __all__ = ["Sample", "Samples", "SampleStore", "read_samples_file", "write_samples_file", "with_samples",
            "FORMAT", "VERSION"]
 
 FORMAT = "axbycz_calib.samples"
 VERSION = 1
+_log = logging.getLogger(__name__)
 _LAYOUT = ("A, B, C: 4x4 row-major T_parent_child in m (A sensor_base->hand, B tracker->marker, "
            "C marker_base->flange); stamp: s")
 
@@ -79,7 +81,7 @@ class Samples(NamedTuple):
     tracker: np.ndarray | None = None
     offsets: np.ndarray | None = None
 
-    def __len__(self) -> int:  # type: ignore[override]
+    def __len__(self) -> int:
         return int(self.stamps.shape[0])
 
     def sample(self, i: int) -> Sample:
@@ -118,41 +120,41 @@ def _parse_record(line: bytes, where: str) -> Sample | int:
     try:
         rec = json.loads(line)
     except (ValueError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{where}: not a JSON record ({exc})") from None
+        raise StoreError(f"{where}: not a JSON record ({exc})") from None
     if not isinstance(rec, dict):
-        raise CalibrationError(f"{where}: not a samples record (a JSON object expected)")
+        raise StoreError(f"{where}: not a samples record (a JSON object expected)")
     if "remove" in rec:
         index = rec["remove"]
         if not isinstance(index, int) or isinstance(index, bool) or index < 0:
-            raise CalibrationError(f"{where}: 'remove' must be a sample index >= 0, got {index!r}")
+            raise StoreError(f"{where}: 'remove' must be a sample index >= 0, got {index!r}")
         return index
     stamp = rec.get("stamp")
     if not isinstance(stamp, (int, float)) or isinstance(stamp, bool) or not math.isfinite(stamp):
-        raise CalibrationError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
+        raise StoreError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
     mats = []
     for key in ("A", "B", "C"):
         if key not in rec:
-            raise CalibrationError(f"{where}: record has no '{key}'")
+            raise StoreError(f"{where}: record has no '{key}'")
         try:
             M = np.array(rec[key], dtype=np.float64)
         except (TypeError, ValueError):
-            raise CalibrationError(f"{where}: '{key}' is not a 4x4 array of numbers") from None
+            raise StoreError(f"{where}: '{key}' is not a 4x4 array of numbers") from None
         if M.shape != (4, 4):
-            raise CalibrationError(f"{where}: '{key}' has shape {M.shape}, expected (4, 4)")
+            raise StoreError(f"{where}: '{key}' has shape {M.shape}, expected (4, 4)")
         if not np.isfinite(M).all():
-            raise CalibrationError(f"{where}: '{key}' contains NaN or inf")
+            raise StoreError(f"{where}: '{key}' contains NaN or inf")
         mats.append(M)
     offset = rec.get("time_offset", 0.0)
     if not isinstance(offset, (int, float)) or isinstance(offset, bool) or not math.isfinite(offset):
-        raise CalibrationError(f"{where}: 'time_offset' must be a finite number, got {offset!r}")
+        raise StoreError(f"{where}: 'time_offset' must be a finite number, got {offset!r}")
     tracker = None
     if rec.get("tracker") is not None:
         try:
             tracker = np.array(rec["tracker"], dtype=np.float64)
         except (TypeError, ValueError):
-            raise CalibrationError(f"{where}: 'tracker' is not a list of rows of numbers") from None
+            raise StoreError(f"{where}: 'tracker' is not a list of rows of numbers") from None
         if tracker.ndim != 2 or tracker.shape[1] != TRACKER_COLS or not np.isfinite(tracker).all():
-            raise CalibrationError(
+            raise StoreError(
                 f"{where}: 'tracker' must be rows of {TRACKER_COLS} finite numbers, got shape {tracker.shape}")
     return Sample(float(stamp), mats[0], mats[1], mats[2], tracker, float(offset))
 
@@ -178,22 +180,22 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
             except (ValueError, UnicodeDecodeError):
                 head = None
             if not isinstance(head, dict) or head.get("format") != FORMAT:
-                raise CalibrationError(f"{where}: not an axbycz samples file (no '{FORMAT}' header)")
+                raise StoreError(f"{where}: not an axbycz samples file (no '{FORMAT}' header)")
             if head.get("version") != VERSION:
-                raise CalibrationError(
+                raise StoreError(
                     f"{where}: samples file version {head.get('version')!r}, this reader knows {VERSION}")
         elif line.strip():
             try:
                 rec = _parse_record(line, where)
                 if isinstance(rec, int):
                     if rec != len(samples) - 1:
-                        raise CalibrationError(
+                        raise StoreError(
                             f"{where}: removal of sample {rec}, but the newest sample there is "
                             f"{len(samples) - 1}")
                     samples.pop()
                 else:
                     samples.append(rec)
-            except CalibrationError:
+            except StoreError:
                 if n == len(lines) - 1 and not tail.strip(b"\x00 \t\r"):
                     # Complete line but garbled, and the last one: written during the crash
                     # (e.g. zero-filled blocks after a power loss). Same as a torn record.
@@ -215,16 +217,15 @@ def _read(path: str) -> tuple[list[Sample], int, list[str]]:
     return samples, good, warnings
 
 
-def read_samples_file(path: str | os.PathLike, log: Callable[[str, str], None] | None = None) -> Samples:
-    """Every sample of a samples file (read only); torn-record warnings go to `log`."""
+def read_samples_file(path: str | os.PathLike[str]) -> Samples:
+    """Every sample of a samples file (read only); torn-record warnings are logged."""
     path = os.fspath(path)
     try:
         samples, _, warnings = _read(path)
     except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
+        raise StoreError(f"{path}: cannot read samples file: {exc.strerror or exc}") from None
     for w in warnings:
-        if log is not None:
-            log("warn", w)
+        _log.warning(w)
     return _stack(samples)
 
 
@@ -252,7 +253,7 @@ def with_samples(a: Samples, more: Iterable[Sample]) -> Samples:
     return _stack(items)
 
 
-def _extras(windows: list, offsets: list) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _extras(windows: list[np.ndarray | None], offsets: list[float]) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Issue 11: (stacked tracker windows or None, offsets or None) of a sample list."""
     tracker = stack_windows(windows) if any(w is not None for w in windows) else None
     offs = np.array(offsets, dtype=np.float64) if any(offsets) else None
@@ -270,15 +271,13 @@ class SampleStore:
 
     def __init__(
         self,
-        path: str | os.PathLike | None,
+        path: str | os.PathLike[str] | None,
         max_samples: int,
         *,
         resume: bool = False,
-        log: Callable[[str, str], None] | None = None,
     ) -> None:
         self.path = os.path.expanduser(os.fspath(path)) if path else None
         self.max_samples = int(max_samples)
-        self._log = log
         self.warnings: list[str] = []
         self._A = np.zeros((0, 4, 4))
         self._B = np.zeros((0, 4, 4))
@@ -287,7 +286,7 @@ class SampleStore:
         self._tracker: list[np.ndarray | None] = []  # issue 11, per sample
         self._offsets: list[float] = []
         self._n = 0
-        self._f = None
+        self._f: BinaryIO | None = None
         if self.path is None:
             return
         loaded: list[Sample] = []
@@ -297,7 +296,7 @@ class SampleStore:
             try:
                 loaded, good, self.warnings = _read(self.path)
             except OSError as exc:
-                raise CalibrationError(f"{self.path}: cannot read samples file: {exc.strerror or exc}") from None
+                raise StoreError(f"{self.path}: cannot read samples file: {exc.strerror or exc}") from None
             for w in self.warnings:
                 self._warn(w)
             if len(loaded) > self.max_samples:
@@ -313,7 +312,7 @@ class SampleStore:
         try:
             self._open(good if exists and resume else 0)
         except OSError as exc:
-            raise CalibrationError(f"{self.path}: cannot write samples file: {exc.strerror or exc}") from None
+            raise StoreError(f"{self.path}: cannot write samples file: {exc.strerror or exc}") from None
         for s in loaded:
             self._put(s)
 
@@ -351,8 +350,7 @@ class SampleStore:
         self._f = f
 
     def _warn(self, msg: str) -> None:
-        if self._log is not None:
-            self._log("warn", msg)
+        _log.warning(msg)
 
     # --- memory ---------------------------------------------------------------------------
     def _put(self, s: Sample) -> None:
@@ -387,7 +385,7 @@ class SampleStore:
     def append(self, sample: Sample) -> int | None:
         """Persist then keep `sample`; its index, or None when max_samples is reached.
 
-        Raises CalibrationError when the file cannot be written (the sample then does
+        Raises StoreError when the file cannot be written (the sample then does
         not count).
         """
         if self.full:
@@ -400,7 +398,7 @@ class SampleStore:
                 self._f.flush()
                 os.fsync(self._f.fileno())
             except OSError as exc:
-                raise CalibrationError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
+                raise StoreError(f"{self.path}: cannot append sample {index}: {exc.strerror or exc}") from None
         self._put(Sample(float(sample.stamp), np.asarray(sample.A, float), np.asarray(sample.B, float),
                          np.asarray(sample.C, float), sample.tracker, float(sample.offset)))
         return index
@@ -409,7 +407,7 @@ class SampleStore:
         """Forget the newest sample (a removal record is appended and fsync'ed first); the
         sample removed, or None when there is none.
 
-        Raises CalibrationError when the file cannot be written (the sample then stays).
+        Raises StoreError when the file cannot be written (the sample then stays).
         """
         last = self.last()
         if last is None:
@@ -421,7 +419,7 @@ class SampleStore:
                 self._f.flush()
                 os.fsync(self._f.fileno())
             except OSError as exc:
-                raise CalibrationError(f"{self.path}: cannot remove sample {index}: {exc.strerror or exc}") from None
+                raise StoreError(f"{self.path}: cannot remove sample {index}: {exc.strerror or exc}") from None
         self._n = index
         return last
 
@@ -472,11 +470,11 @@ class SampleStore:
         self.close()
 
 
-def write_samples_file(path: str | os.PathLike, samples: Samples) -> Path:
+def write_samples_file(path: str | os.PathLike[str], samples: Samples) -> Path:
     """A new samples file at `path` holding `samples` (an existing file there is moved to
     ``<path>.bak`` first, as a fresh `SampleStore` does); the path written.
 
-    Raises CalibrationError when it cannot be written (OSError when `path` cannot be moved
+    Raises StoreError when it cannot be written (OSError when `path` cannot be moved
     aside).
     """
     with SampleStore(path, max(len(samples), 1)) as out:

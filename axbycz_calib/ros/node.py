@@ -68,6 +68,7 @@ from axbycz_calib.io import result as R
 from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
+from axbycz_calib.ros import log_bridge
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, InputsMixin
 from axbycz_calib.ros.messages import parameter_descriptor, pose_with_covariance, result_transforms
@@ -117,13 +118,14 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
         self._settings = self._read_settings()
         s = self._settings
         self._tf_type, self._tf_missing = tf_message_type()
+        log_bridge.forward_to(self.get_logger())  # the data layer's log lines, as this node's
         try:
             poses = candidate_poses_of(s)  # before the samples file is opened (or moved to .bak)
-            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume, log=self._log)
+            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume)
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
         # intake never waits for the guidance
-        self._pipeline = Pipeline(s, store, log=self._log, guide_thread=True, poses=poses)
+        self._pipeline = Pipeline(s, store, guide_thread=True, poses=poses)
         if s.resume and s.samples_file:
             self.get_logger().info(f"resume: {len(store)} samples reloaded from {store.path}")
 
@@ -258,9 +260,15 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
             except InvalidParameterValueException as exc:
                 reason = P.validate_param(spec.name, given[spec.name]) if spec.name in given else None
                 raise UsageError(f"parameter '{spec.name}' {reason or exc}") from None
-        # Anything else the params file sets for this node is a typo: say so.
+        # Anything else set for this node is a typo, but for other nodes' keys in a wildcard section.
+        try:
+            foreign, warnings = P.check_params_files(P.params_files_in(sys.argv), self.get_fully_qualified_name())
+        except CalibrationError as exc:
+            raise UsageError(str(exc)) from None
+        for warning in warnings:
+            self.get_logger().warning(warning)
         unknown = [n for n in names if n not in P.PARAMS_BY_NAME and n not in P.ROS_BUILTIN_PARAMS
-                   and not n.startswith("qos_overrides.")]
+                   and not n.startswith("qos_overrides.") and n not in foreign]
         if unknown:
             raise UsageError("unknown parameter(s): " + "; ".join(f"'{n}'{P.suggest(n)}" for n in sorted(unknown)))
 
@@ -271,7 +279,7 @@ class CalibrationNode(GuidanceServices, InputsMixin, Node):
             if reason:
                 raise UsageError(f"parameter '{name}' {reason}")
         try:
-            return P.Settings.from_params(values)
+            return P.Settings.from_params(values, node_name=self.get_name())
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
 
@@ -527,7 +535,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="calibration_node",
         description="AXB = YCZ calibration node; parameters via --ros-args --params-file FILE (docs/ROS.md)")
     parser.add_argument("--executor", choices=("single", "multi"), default="single",
-                        help="rclpy executor: single (default, 4x cheaper per message) or multi")
+                        help="rclpy executor: single (default, about half the CPU per message) or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
     return parser
 
