@@ -481,3 +481,187 @@ def test_db3_damage_met_mid_read_hands_over_to_the_page_reader(tmp_path):
     assert any("read the remaining" in w for w in warnings), warnings
     assert any(f"read {len(rows)} of the {len(want)} pose messages metadata.yaml lists: 1 lost" in w
                for w in warnings), warnings
+
+
+def test_db3_rows_whose_data_is_an_integer_or_text_are_skipped_and_counted(tmp_path, msgs):
+    few = msgs[:900]
+    bag = test_bag.write_rosbags(tmp_path / "typed_rows", few, "sqlite3")
+    con = sqlite3.connect(next(bag.glob("*.db3")))
+    with con:
+        con.execute("UPDATE messages SET data = 12345 WHERE id = 10")
+        con.execute("UPDATE messages SET data = 'not a message' WHERE id = 20")
+    con.close()
+    warnings: list[str] = []
+    with PoseBagReader([bag], test_bag.TOPICS, warn=warnings.append) as r:
+        n = sum(1 for _ in r)
+        r.check_complete()
+    assert n == len(few) - 2 and sum(r.undecodable.values()) == 2
+    assert any("the row's data is int, not the bytes of a message" in w for w in warnings), warnings
+
+
+def test_messages_sharing_one_log_time_hold_one_chunk_at_a_time(tmp_path, msgs):
+    """Every message at the same log time: chunk ranges touch but never overlap, so they are
+    read one after the other (memory flat), not all merged at once."""
+    same = [(k, s, msgs[0][2], fr, p, q) for k, s, _, fr, p, q in msgs]
+    path = write_mcap(tmp_path / "same_time.mcap", same)
+    from axbycz_calib.io.mcap_read import McapFile
+
+    m = McapFile(path)
+    assert len(m.chunks) > 20
+    got = [(t, topic) for topic, t, _ in m.messages(lambda topic, typ: True)]
+    assert len(got) == len(same) and m.max_held == 1
+    rows, _ = read_all(path)
+    assert rows == expected_rows(same)  # file order = the recording's order at equal times
+
+
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.ZSTD])
+def test_mcap_cut_inside_its_last_chunk_keeps_that_chunks_intact_records(tmp_path, compression):
+    """A copy cut at 90 %: the records of the partial last chunk that lie before the cut
+    are replayed too (zstd: its whole blocks), not only the complete chunks."""
+    many = make_messages(12000, seed=6)
+    src = tmp_path / "src.mcap"
+    with open(src, "wb") as f:
+        w = McapWriter(f, chunk_size=1 << 20, compression=compression)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for key, stamp, log, frame, p, q in many:
+            w.add_message(chans[key], log_time=log, publish_time=log,
+                          data=encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
+        w.finish()
+    from mcap.reader import make_reader
+
+    with open(src, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    size = src.stat().st_size
+    cut_at = size * 9 // 10
+    last = next(c for c in chunks if c.chunk_start_offset + c.chunk_length > cut_at)
+    assert last.chunk_start_offset < cut_at - 100_000
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:cut_at])
+    rows, warnings = read_all(cut)
+    want = expected_rows(many)
+    whole = sum(1 for m in many if m[2] < last.message_start_time)
+    assert rows == want[: len(rows)]
+    assert len(rows) > whole + 1000, (len(rows), whole)
+    stop = [w for w in warnings if "stopped at byte" in w]
+    assert len(stop) == 1 and f"replayed the {len(rows)} pose messages" in stop[0], warnings
+    assert "file ends in the middle of a chunk (truncated)" in stop[0]
+
+
+def _write_uncompressed_without_crc(path: Path, messages) -> dict[int, bytes]:
+    """What rosbags' Writer and the simulator write: chunks without a CRC, uncompressed.
+    Returns each message's payload by its index in ``messages``."""
+    payloads = {}
+    with open(path, "wb") as f:
+        w = McapWriter(f, chunk_size=CHUNK, compression=CompressionType.NONE, enable_crcs=False)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
+        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
+        for i, (key, stamp, log, frame, p, q) in enumerate(messages):
+            payloads[i] = encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q)
+            w.add_message(chans[key], log_time=log, data=payloads[i], publish_time=log)
+        w.finish()
+    return payloads
+
+
+def test_damaged_payloads_in_chunks_without_a_crc_are_counted_named_and_kept_out(tmp_path, msgs):
+    import numpy as np
+
+    path = tmp_path / "nocrc.mcap"
+    payloads = _write_uncompressed_without_crc(path, msgs)
+    data = bytearray(path.read_bytes())
+    rng = np.random.default_rng(8)
+    tracker = [i for i, m in enumerate(msgs) if m[0] == "B"]
+    hit = sorted(rng.choice(tracker, 300, replace=False).tolist())
+    for k, i in enumerate(hit):
+        at = data.find(payloads[i])
+        assert at > 0
+        if k % 3 == 0:  # the stamp's seconds
+            data[at + 4 : at + 8] = rng.integers(0, 256, 4, dtype=np.uint8).tobytes()
+        else:  # the pose's seven doubles
+            body = at + len(payloads[i]) - 56
+            data[body : body + 56] = rng.integers(0, 256, 56, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+    rows, warnings = read_all(path)
+    want = expected_rows(msgs)
+    damaged = {want[i] for i in hit}
+    assert len(rows) == len(want) - 300 and set(rows) == set(want) - damaged
+    assert any("kept out 300 implausible poses on /tracker/marker_pose" in w for w in warnings), warnings
+    assert any("implausible pose on /tracker/marker_pose" in w and "into the recording" in w
+               for w in warnings), warnings
+    assert any("read 4200 of the 4500 pose messages the MCAP summary lists: 300 lost" in w for w in warnings), warnings
+
+
+def test_records_recovered_from_a_damaged_compressed_chunk_count_what_was_dropped(tmp_path, msgs):
+    """A zstd chunk with flipped bits decompresses to the right size with garbled records:
+    what is not replayed of it (undecodable, implausible) is counted as lost."""
+    path = write_mcap(tmp_path / "src.mcap", msgs, compression=CompressionType.ZSTD)
+    offsets = _chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    want = expected_rows(msgs)
+    for target in offsets[3:12:2]:
+        for k in range(0, 2000, 97):
+            data[target + 300 + k] ^= 0x10
+    bad = tmp_path / "zstd_damaged.mcap"
+    bad.write_bytes(bytes(data))
+    warnings: list[str] = []
+    with PoseBagReader([bad], TOPICS, warn=warnings.append) as r:
+        n = sum(1 for _ in r)
+        r.check_complete()
+    assert 0 < n < len(want)
+    assert r.lost == len(want) - n, (r.lost, len(want) - n)
+    assert any(f"read {n} of the {len(want)} pose messages the MCAP summary lists" in w for w in warnings), warnings
+
+
+def _flip_rowid_bit(db: Path) -> int:
+    """One flipped bit in the rowid of the first cell of an early table-leaf page: its
+    rowid becomes larger than every other row's. Returns that page's number."""
+    data = bytearray(db.read_bytes())
+    ps = struct.unpack(">H", data[16:18])[0]
+    for pno in range(3, len(data) // ps):
+        base = (pno - 1) * ps
+        if data[base] == 0x0D and struct.unpack_from(">H", data, base + 3)[0] > 4:
+            off = base + struct.unpack_from(">H", data, base + 8)[0]
+            while data[off] & 0x80:  # payload size varint
+                off += 1
+            off += 1
+            if not (data[off] & 0x80 and not data[off + 1] & 0x80 and not data[off] & 0x40):
+                continue  # not a 2-byte rowid varint below 8192
+            data[off] |= 0x40  # + 8192
+            db.write_bytes(bytes(data))
+            return pno
+    raise AssertionError("no leaf page")
+
+
+def test_db3_salvage_judges_rows_by_their_content_not_by_one_flipped_rowid(tmp_path):
+    many = make_messages(3000, seed=9)  # 7500 rows: rowids below 8192
+    src = test_bag.write_rosbags(tmp_path / "rowid", many, "sqlite3")
+    db = next(src.glob("*.db3"))
+    _flip_rowid_bit(db)
+    with open(db, "r+b") as f:  # cut short too: sqlite refuses it, the salvage reads it
+        f.truncate(db.stat().st_size * 19 // 20)
+    rows, warnings = read_all(src)
+    want = expected_rows(many)
+    logs = [r[-1] for r in rows]
+    assert logs == sorted(logs) and set(rows) <= set(want)
+    assert rows == want[: len(rows)]  # every row before the cut, the flipped one too
+    assert len(rows) > len(want) * 9 // 10, (len(rows), len(want))
+
+
+def test_db3_salvage_replays_in_log_time_order_not_rowid_order(tmp_path):
+    import random
+
+    many = make_messages(3000, seed=10)
+    written = list(many)
+    for i in range(0, len(written) - 8, 8):  # rows inserted a little out of time order
+        block = written[i : i + 8]
+        random.Random(i).shuffle(block)
+        written[i : i + 8] = block
+    src = test_bag.write_rosbags(tmp_path / "disorder", written, "sqlite3")
+    db = next(src.glob("*.db3"))
+    with open(db, "r+b") as f:
+        f.truncate(db.stat().st_size * 19 // 20)
+    rows, warnings = read_all(src)
+    logs = [r[-1] for r in rows]
+    assert len(rows) > len(many) * 9 // 10 and logs == sorted(logs)

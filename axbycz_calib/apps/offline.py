@@ -224,9 +224,12 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
                                                     if r.startswith("tf.refused.") and len(r) > 13})
                      + (f"; {counters['tf.stripped_slash']} with a leading '/' stripped"
                         if counters.get("tf.stripped_slash") else ""))
+    gaps = "; files missing or empty: " + ", ".join(reader.gaps) if reader.gaps else ""
     if reader.lost:
-        lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list "
-                     "(see the warnings)")
+        lines.append(f"Lost to damage: {reader.lost} of the {reader.expected_total} pose messages the bags list"
+                     f"{gaps} (see the warnings)")
+    elif gaps:
+        lines.append(f"Lost to damage{gaps} (see the warnings)")
     elif reader.damaged:
         lines.append("Damaged parts of the bags were skipped (see the warnings)")
     lines.append("Messages per topic:")
@@ -262,6 +265,39 @@ def _check_tf_streams(pipeline: Any, bags: Sequence[str]) -> None:
                 f"every lookup of '{tf.chains[key][0]}' -> '{tf.chains[key][1]}' was refused ("
                 + _fmt_counts({r: v for r, v in tf.buffer.refused.items() if v}) + ")")
             raise CalibrationError(f"{', '.join(str(b) for b in bags)}: stream {_STREAM_NAMES[key]} (source tf): {why}")
+
+
+def _stream_fault(reader: Any, counters: dict[str, int]) -> str | None:
+    """The input fault behind a replay no sample can come from: a stream whose every
+    message was rejected (with how many and why), or streams whose clocks are apart."""
+    where = ", ".join(str(p) for p in reader.paths)
+    for key in "ABC":
+        if key not in reader.topics:
+            continue
+        drops = {r: counters.get(f"dropped.{key}.{r}", 0) for r in DROP_REASONS}
+        kept_out, undecodable = reader.checks.total(key), reader.undecodable.get(key, 0)
+        total = reader.counts[key] + kept_out + undecodable
+        if total and reader.counts[key] - sum(drops.values()) <= 0:
+            why = ", ".join(x for x in (reader.checks.reasons(key), _fmt_counts(drops) if any(drops.values()) else "",
+                                        f"undecodable {undecodable}" if undecodable else "") if x)
+            return (f"{where}: every message of stream {_STREAM_NAMES[key]} ({reader.topics[key]}) was rejected: "
+                    f"{total} of {total} ({why}); the input, not the motion, is at fault")
+    offsets = {k: v for k, v in reader.checks.offset.items() if k in "ABC"}
+    if counters.get("triplets.formed", 0) == 0 and len(offsets) == 3:
+        mid = sorted(offsets.values())[1]
+        apart = {k: d - mid for k, d in offsets.items() if abs(d - mid) > 1.0}
+        if apart:
+            start = (reader.start_ns or 0) * 1e-9
+
+            def how(k: str, d: float) -> str:
+                if abs(offsets[k] + start) < 1e6:
+                    return "has stamps near zero (header.stamp not set?)"
+                return f"is stamped {abs(d):.1f} s {'later' if d > 0 else 'earlier'} than the others"
+
+            text = "; ".join(f"stream {_STREAM_NAMES[k]} ({reader.topics[k]}) {how(k, d)}" for k, d in apart.items())
+            return (f"{where}: no triplet could be synchronized: {text} (stamps against log time); the clocks "
+                    "of the recorded systems are not synchronized: the input, not the motion, is at fault")
+    return None
 
 
 def _damage_cause(reader: Any) -> str:
@@ -489,6 +525,11 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if rows:
         say(["Guidance per capture (predicted 1-sigma of X, Y, Z; the hint for the next sample):"]
             + ["  " + ln for ln in table_lines(rows)])
+
+    fault = _stream_fault(reader, counters) if reader is not None else None
+    if fault is not None:
+        print(f"{PROG}: error: {fault}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
 
     # --- solve ---------------------------------------------------------------------------------
     try:

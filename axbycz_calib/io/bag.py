@@ -6,7 +6,10 @@ whose recording was never closed, ROS 1 .bag files -- through rosbags, with the 
 when rosbags refuses an intact file (a broken metadata.yaml: its storage files are read;
 an MCAP rosbags cannot open: `mcap_read` reads it); validating the three pose topics (one
 line naming every missing or mistyped topic, empty bags, unreadable files); merging the
-per-file streams of `bag_stream` by log time (memory stays flat); and, after the read,
+per-file streams of `bag_stream` by log time (memory stays flat); which files of a bag
+folder are read (those its metadata.yaml lists; a split with missing or empty files file by
+file, each gap named; a metadata.yaml that disagrees with its intact files said, the files
+trusted); the report of the damaged payloads `pose_checks` kept out; and, after the read,
 the count shortfall: fewer messages read than the MCAP summary or metadata.yaml lists is
 warned with both numbers and the log time lost, and kept in ``lost`` / ``damaged`` for
 the caller's exit decision. Writing bags is `bag_writer`.
@@ -21,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import os
+import sqlite3
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -32,8 +36,10 @@ from rosbags.highlevel import AnyReader
 from axbycz_calib.io.bag_files import (
     BagError,
     Db3Salvage,
+    ListedFile,
     decompressed_copy,
     listed_counts,
+    listed_files,
     one_line,
     storage_files,
     storage_sources,
@@ -42,6 +48,7 @@ from axbycz_calib.io.bag_files import (
 from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
 from axbycz_calib.io.cdr import POSE_STAMPED, POSE_TYPES, TF_MESSAGE_TYPES, typestore
 from axbycz_calib.io.mcap_read import McapFile
+from axbycz_calib.io.pose_checks import PayloadChecks
 
 
 def _metadata_problem(err: BaseException) -> bool:
@@ -67,6 +74,33 @@ __all__ = [
     "BagSummary",
     "PoseBagReader",
 ]
+
+
+def file_topics(source: Path) -> dict[str, tuple[str, int]] | None:
+    """topic -> (type, message count) as a bag folder's storage files themselves hold them
+    (the MCAP summaries, the .db3 topics and messages tables), to check metadata.yaml by;
+    None when some file does not say (no MCAP summary statistics, an unreadable .db3)."""
+    out: dict[str, tuple[str, int]] = {}
+    for f in storage_files(source):
+        if f.suffix == ".mcap":
+            m = McapFile(f)
+            if m.counts is None:
+                return None
+            types = dict(reversed(m.channels.values()))
+            pairs = [(t, types.get(t, "unknown type"), n) for t, n in m.counts.items()]
+        else:
+            try:
+                con = sqlite3.connect(f"file:{f}?immutable=1", uri=True)
+                try:
+                    pairs = con.execute("SELECT t.name, t.type, count(m.id) FROM topics t LEFT JOIN messages m "
+                                        "ON m.topic_id = t.id GROUP BY t.id").fetchall()
+                finally:
+                    con.close()
+            except sqlite3.Error:
+                return None
+        for topic, typ, n in pairs:
+            out[str(topic)] = (str(typ), out.get(str(topic), ("", 0))[1] + int(n))
+    return out
 
 
 def _describe_topics(topics: Mapping[str, tuple[str, int]]) -> str:
@@ -102,6 +136,7 @@ class PoseBagReader(PoseStreams):
         poses: bool = False,
         types: Mapping[str, str] | None = None,
         optional: Sequence[str] = (),
+        census: bool = False,
     ) -> None:
         if not paths:
             raise BagError("no bag given")
@@ -135,7 +170,13 @@ class PoseBagReader(PoseStreams):
         # "tf_static" take TFMessage and yield transform tuples), and the type each topic has
         self.pinned = {k: (types or {}).get(k, "auto") for k in self.topics}
         self.optional = set(optional)
+        self.census = census  # listing a bag (--info): an empty bag is no error
         self.types: dict[str, str] = {}
+        # folders read file by file (see _split_folder): folder -> its missing / empty files
+        self._parts: dict[Path, list[tuple[ListedFile, str]]] = {}
+        self._part_of: dict[Path, Path] = {}
+        self.checks = PayloadChecks()  # damaged payloads kept out, per stream
+        self.gaps: list[str] = []  # the missing / empty files, each with the log time it covered
 
     # -- helpers -----------------------------------------------------------------------
     def _warn(self, text: str) -> None:
@@ -172,8 +213,12 @@ class PoseBagReader(PoseStreams):
             sources = [s for p in self.paths for s in storage_sources(p, self._warn)]
             while sources:
                 display = sources.pop(0)
+                parts = self._split_folder(display) if display.is_dir() and display not in self._parts else None
+                if parts is not None:
+                    sources[:0] = parts
+                    continue
                 source = wal_copy(decompressed_copy(display, self._workdir, self._warn), self._workdir, self._warn)
-                summary = BagSummary(display, source=source)
+                summary = BagSummary(display, source=source, part_of=self._part_of.get(display))
                 try:
                     reader = AnyReader([source], default_typestore=default_store)
                     reader.open()
@@ -189,11 +234,15 @@ class PoseBagReader(PoseStreams):
                         continue
                     self._open_without_rosbags(summary, err)
                     continue
-                self._readers.append(reader)
                 summary.topics = {
                     name: (info.msgtype or "mixed types", info.msgcount)
                     for name, info in reader.topics.items()
                 }
+                if display.is_dir() and self._mistyped_in_metadata(summary):
+                    reader.close()
+                    sources[:0] = storage_files(display)
+                    continue
+                self._readers.append(reader)
                 summary.message_count = reader.message_count
                 if summary.message_count:
                     summary.start_ns, summary.end_ns = reader.start_time, reader.end_time
@@ -209,6 +258,48 @@ class PoseBagReader(PoseStreams):
             raise
         starts = [b.start_ns for b in self.bags if b.start_ns is not None]
         self._set_start(min(starts) if starts else None)
+        self.gaps = [self._gap(f, kind) for gaps in self._parts.values() for f, kind in gaps]
+
+    def _gap(self, f: ListedFile, kind: str) -> str:
+        """A missing or empty file of a bag folder, with the log time it covered."""
+        span = (f", log time {self._rel(f.start_ns)} to {self._rel(f.end_ns)}"
+                if f.start_ns is not None and f.end_ns is not None else "")
+        return f"{f.name} ({kind}{span})"
+
+    def _split_folder(self, folder: Path) -> list[Path] | None:
+        """The files of a bag folder to read one by one, when its metadata.yaml lists files
+        that are missing or empty (read what is there) or .db3 files out of time order
+        (merged by log time); None when the folder is read as a whole."""
+        listed = listed_files(folder)
+        if not listed:
+            return None
+        present, gaps = [], []
+        for f in listed:
+            path = folder / f.name
+            size = path.stat().st_size if path.is_file() else None
+            if size:
+                present.append(path)
+            else:
+                gaps.append((f, "missing" if size is None else "empty (0 bytes)"))
+        starts = [f.start_ns for f in listed if f.name.endswith(".db3") and f.start_ns is not None]
+        disordered = starts != sorted(starts)
+        if not gaps and not disordered:
+            return None
+        if not present:
+            raise BagError(f"{folder}: every storage file metadata.yaml lists is missing or empty: "
+                           + ", ".join(f"{f.name} ({kind})" for f, kind in gaps))
+        if gaps:
+            self._warn(f"{folder}: " + "; ".join(f"{f.name} is {kind}" for f, kind in gaps)
+                       + f" (metadata.yaml lists {len(listed)} files): reading the other {len(present)}")
+            self.damaged = True
+            self.damage_note = self.damage_note or f"{folder}: " + ", ".join(
+                f"{f.name} {kind}" for f, kind in gaps)
+        if disordered:
+            self._warn(f"{folder}: metadata.yaml lists its .db3 files out of time order: they are merged by log time")
+        self._parts[folder] = gaps
+        for p in present:
+            self._part_of[p] = folder
+        return present
 
     def _workdir(self) -> Path:
         if self._tmp is None:
@@ -226,6 +317,9 @@ class PoseBagReader(PoseStreams):
                 summary.recovering = True
                 self._warn(f"{summary.path}: MCAP index unreadable ({'; '.join(problems)}); reading the file "
                            "record by record, skipping what is damaged")
+                listed = listed_counts(source)
+                if listed:  # the folder's metadata.yaml says what the recording held
+                    summary.topics, summary.counts_from, summary.listed = listed, "metadata.yaml", True
             else:
                 for m in summary.mcaps:
                     assert m.counts is not None
@@ -257,7 +351,7 @@ class PoseBagReader(PoseStreams):
                     ) from None
         self._warn(
             f"{summary.path}: sqlite database damaged ({one_line(err)}); reading what is intact, in "
-            "recording order"
+            "log-time order"
         )
         summary.recovering = True
         self.damaged = True
@@ -267,6 +361,38 @@ class PoseBagReader(PoseStreams):
             summary.topics, summary.counts_from, summary.listed = listed, "metadata.yaml", True
         self.bags.append(summary)
         self._readers.append(None)
+
+    def _trust_files(self, b: BagSummary) -> bool:
+        """metadata.yaml lists other counts (or types) than the intact storage files hold:
+        the files are trusted (``b.topics`` becomes theirs) and the disagreement said.
+        False when the files do not tell or agree with metadata.yaml."""
+        files = file_topics(b.source or b.path)
+        if files is None:
+            return False
+        diff = [f"{t}: {typ} x {n} in metadata.yaml, {files[t][0]} x {files[t][1]} in the files"
+                for t, (typ, n) in sorted(b.topics.items()) if t in files and files[t] != (typ, n)]
+        if not diff:
+            return False
+        self._warn(f"{b.path / 'metadata.yaml'} disagrees with the bag's storage files ({'; '.join(diff)}); "
+                   "the files are intact and trusted")
+        b.topics = {t: files.get(t, v) for t, v in b.topics.items()}
+        b.counts_from = "its storage files"
+        return True
+
+    def _mistyped_in_metadata(self, b: BagSummary) -> bool:
+        """A pose topic whose type metadata.yaml gives wrong while its storage files give
+        one the stream takes: said, and True (the files are then read directly)."""
+        wrong = [(k, t) for k, t in self.topics.items() if t in b.topics and not self.accepts(k, b.topics[t][0])]
+        if not wrong:
+            return False
+        files = file_topics(b.source or b.path)
+        if files is None or not all(t in files and self.accepts(k, files[t][0]) for k, t in wrong):
+            return False
+        self._warn(f"{b.path / 'metadata.yaml'} disagrees with the bag's storage files ("
+                   + "; ".join(f"{t}: {b.topics[t][0]} in metadata.yaml, {files[t][0]} in the files" for _, t in wrong)
+                   + "); the files are trusted: reading " + ", ".join(f.name for f in storage_files(b.path))
+                   + " directly")
+        return True
 
     def _set_start(self, start_ns: int | None) -> None:
         """The first log time, and the --start/--end window in log time from it."""
@@ -282,7 +408,7 @@ class PoseBagReader(PoseStreams):
     def _validate(self) -> None:
         indexed = [b for b in self.bags if not b.recovering]
         recovering = any(b.recovering for b in self.bags)
-        if indexed and not recovering and all(b.message_count == 0 for b in indexed):
+        if indexed and not recovering and not self.census and all(b.message_count == 0 for b in indexed):
             what = "the bag is empty" if len(indexed) == 1 else "every bag is empty"
             raise BagError(f"{self._where()}: {what} (no messages)")
         for b in indexed:
@@ -312,8 +438,8 @@ class PoseBagReader(PoseStreams):
         full = [b for b in indexed if all(t in b.topics for t in self.topics.values())]
         for i, a in enumerate(full):
             for b in full[i + 1 :]:
-                known = a.start_ns is not None and b.start_ns is not None
-                if known and a.start_ns < b.end_ns and b.start_ns < a.end_ns:
+                if (a.start_ns is not None and a.end_ns is not None and b.start_ns is not None
+                        and b.end_ns is not None and a.start_ns < b.end_ns and b.start_ns < a.end_ns):
                     self._warn(
                         f"{a.path} and {b.path} overlap in time and both carry all three "
                         "pose topics; they are merged by log time as `ros2 bag play` would"
@@ -366,6 +492,14 @@ class PoseBagReader(PoseStreams):
     def check_complete(self) -> None:
         """After iterating: warn about messages the indexes list but the read did not find;
         BagError when a topic never appeared (damaged sources) or nothing decoded."""
+        for key, topic in self.topics.items():
+            n = self.checks.total(key)
+            if n:
+                self.damaged = True
+                self.damage_note = self.damage_note or f"{self._where()}: {n} damaged payloads on {topic}"
+                self._warn(f"{self._where()}: kept out {n} implausible poses on {topic} ({self.checks.reasons(key)}), "
+                           f"log time {self._rel(self.checks.first[key])} to {self._rel(self.checks.last[key])}: "
+                           "damaged payloads, not recorded poses")
         self._check_shortfall()
         undecodable = sum(self.undecodable.values())
         if sum(self.counts.values()) == 0 and undecodable:
@@ -394,33 +528,49 @@ class PoseBagReader(PoseStreams):
         """Fewer messages read than the summary / metadata.yaml lists is never silent."""
         if self.start is not None or self.end is not None:
             return  # a window reads only part of the bag by design
+        for folder, gaps in self._parts.items():
+            phrases = [self._gap(f, kind) for f, kind in gaps]
+            listed = listed_counts(folder)
+            want = {t: listed[t][1] for t in self.topics.values() if t in listed}
+            parts = [b for b in self.bags if b.part_of == folder]
+            read = {t: sum(b.read.get(t, 0) for b in parts) for t in want}
+            self._shortfall(folder, want, read, "metadata.yaml", [],
+                            "; missing: " + ", ".join(phrases) if phrases else "")
         for b in self.bags:
-            if b.recovering and not b.listed:
+            if (b.recovering and not b.listed) or b.part_of is not None:
                 continue
             want = {t: b.topics[t][1] for t in self.topics.values() if t in b.topics}
-            total = sum(want.values())
-            got = sum(b.read.get(t, 0) for t in want)
-            self.expected_total += total
-            if got >= total:
-                continue
-            self.lost += total - got
-            per = ", ".join(f"{t} {b.read.get(t, 0)} of {n}" for t, n in want.items() if b.read.get(t, 0) < n)
+            if (not b.recovering and b.counts_from == "metadata.yaml"
+                    and any(b.read.get(t, 0) < n for t, n in want.items()) and self._trust_files(b)):
+                want = {t: b.topics[t][1] for t in self.topics.values() if t in b.topics}
             ranges = [(loss.start_ns, loss.end_ns) for m in b.mcaps for loss in m.losses
                       if loss.start_ns is not None]
-            if ranges:
-                where = "; log time lost: " + ", ".join(
-                    f"{self._rel(lo)} to " + (self._rel(hi) if hi is not None else "the end")
-                    for lo, hi in ranges[:5]) + (f" and {len(ranges) - 5} more" if len(ranges) > 5 else "")
-            else:
-                where = ""
-            self._warn(
-                f"{b.path}: read {got} of the {total} pose messages {b.counts_from} lists: "
-                f"{total - got} lost ({per}){where}"
-            )
+            self._shortfall(b.path, want, b.read, b.counts_from, ranges, "")
+
+    def _shortfall(self, path: Path, want: Mapping[str, int], read: Mapping[str, int], counts_from: str,
+                   ranges: Sequence[tuple[int, int | None]], gaps: str) -> None:
+        """Warn of the messages ``want`` lists per topic that were not ``read``."""
+        total = sum(want.values())
+        got = sum(read.get(t, 0) for t in want)
+        self.expected_total += total
+        if got >= total:
+            return
+        self.lost += total - got
+        per = ", ".join(f"{t} {read.get(t, 0)} of {n}" for t, n in want.items() if read.get(t, 0) < n)
+        if ranges:
+            where = "; log time lost: " + ", ".join(
+                f"{self._rel(lo)} to " + (self._rel(hi) if hi is not None else "the end")
+                for lo, hi in ranges[:5]) + (f" and {len(ranges) - 5} more" if len(ranges) > 5 else "")
+        else:
+            where = ""
+        self._warn(
+            f"{path}: read {got} of the {total} pose messages {counts_from} lists: "
+            f"{total - got} lost ({per}){where}{gaps}"
+        )
 
     # -- iterate -----------------------------------------------------------------------
     def __iter__(self) -> Iterator[tuple[str, Any, int]]:
-        gens = []
+        gens: list[Iterator[tuple[str, Any, int]]] = []
         for summary, reader in zip(self.bags, self._readers):
             if summary.mcaps:
                 gens.extend(self._from_mcap(summary, m, reader) for m in summary.mcaps)

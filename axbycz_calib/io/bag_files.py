@@ -2,10 +2,10 @@
 
 Owns: which rosbags-readable sources and .mcap / .db3 files one BAG argument means (a bag
 folder, a bare file, a folder whose recording was never closed); `BagError`, the one-line
-error of a bag that cannot be used; the checks that refuse an unreadable or non-regular
+error of a bag that cannot be used (defined in `io.errors`); the checks that refuse an unreadable or non-regular
 file at once; the checkpointed copy of a .db3 left with an un-checkpointed write-ahead log
 (`wal_copy`); and `Db3Recovery`, the intact rows of a damaged sqlite3 file read page by
-page by `Db3Salvage` through apsw, in recording order, saying what it read. Windowing,
+page by `Db3Salvage` through apsw, in log-time order, saying what it read. Windowing,
 decoding and counting are the reader's (`bag.PoseBagReader`); damaged MCAP files are
 `mcap_read`'s.
 """
@@ -18,6 +18,7 @@ import sqlite3
 import stat
 import struct
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +27,9 @@ import yaml
 try:
     from compression import zstd  # type: ignore[import-not-found]
 except ImportError:  # Python < 3.14: the backport rosbags uses
-    from backports import zstd  # type: ignore[import-not-found,no-redef]
+    from backports import zstd
 
-from axbycz_calib.core.errors import InputError
+from axbycz_calib.io.errors import BagError
 
 __all__ = [
     "STORAGE_SUFFIXES",
@@ -36,8 +37,11 @@ __all__ = [
     "Db3Recovery",
     "Db3Salvage",
     "check_regular_file",
+    "ListedFile",
     "decompressed_copy",
     "listed_counts",
+    "listed_files",
+    "unlisted_files",
     "one_line",
     "storage_files",
     "storage_sources",
@@ -51,10 +55,6 @@ COMPRESSED_SUFFIXES = (".mcap.zstd", ".db3.zstd")
 
 def _is_storage_name(name: str) -> bool:
     return name.endswith(STORAGE_SUFFIXES) or name.endswith(COMPRESSED_SUFFIXES)
-
-
-class BagError(InputError):
-    """A bag cannot be used: unreadable, empty, or missing / mistyped topics (exit code 2)."""
 
 
 def one_line(err: BaseException) -> str:
@@ -91,6 +91,10 @@ def storage_sources(path: Path, warn: Callable[[str], None]) -> list[Path]:
         if (path / "metadata.yaml").exists():
             if not os.access(path / "metadata.yaml", os.R_OK):
                 raise BagError(f"{path / 'metadata.yaml'}: permission denied (not readable by this user)")
+            extra = unlisted_files(path)
+            if extra:
+                warn(f"{path}: " + ", ".join(p.name for p in extra) + (" is" if len(extra) == 1 else " are")
+                     + " not listed in its metadata.yaml: not part of this recording, not read")
             return [path]
         files = sorted(p for p in path.iterdir() if _is_storage_name(p.name) and p.is_file())
         if not files:
@@ -186,10 +190,56 @@ def wal_copy(source: Path, workdir: Callable[[], Path], warn: Callable[[str], No
 
 
 def storage_files(source: Path) -> list[Path]:
-    """The .mcap / .db3 files of a source, for reading them without rosbags' index."""
-    if source.is_dir():
+    """The .mcap / .db3 files of a source, for reading them without rosbags' index: those
+    its metadata.yaml lists (in their order) when it lists them, else every one in it."""
+    if not source.is_dir():
+        return [source] if source.suffix in STORAGE_SUFFIXES else []
+    listed = listed_files(source)
+    if listed is None:
         return sorted(p for p in source.iterdir() if p.suffix in STORAGE_SUFFIXES and p.is_file())
-    return [source] if source.suffix in STORAGE_SUFFIXES else []
+    return [p for p in (source / f.name for f in listed) if p.suffix in STORAGE_SUFFIXES and p.is_file()]
+
+
+@dataclass(frozen=True)
+class ListedFile:
+    """One storage file metadata.yaml lists: its name, log-time range and message count
+    (None where the metadata.yaml does not say)."""
+
+    name: str
+    start_ns: int | None = None
+    end_ns: int | None = None
+    messages: int | None = None
+
+
+def listed_files(folder: Path) -> list[ListedFile] | None:
+    """The storage files a bag folder's metadata.yaml lists for this recording, in its
+    order (None without a metadata.yaml or a usable ``relative_file_paths``)."""
+    meta = folder / "metadata.yaml"
+    try:
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        names = [str(n) for n in doc["relative_file_paths"]]
+    except Exception:  # no or a broken metadata.yaml: no list
+        return None
+    info: dict[str, ListedFile] = {}
+    for item in doc.get("files") or []:
+        try:
+            start = int(item["starting_time"]["nanoseconds_since_epoch"])
+            info[str(item["path"])] = ListedFile(str(item["path"]), start,
+                                                 start + int(item["duration"]["nanoseconds"]),
+                                                 int(item["message_count"]))
+        except (KeyError, TypeError, ValueError):
+            continue
+    return [info.get(Path(n).name, info.get(n, ListedFile(n))) for n in names]
+
+
+def unlisted_files(folder: Path) -> list[Path]:
+    """Storage files in a bag folder that its metadata.yaml does not list (another take
+    copied in, say): not part of the recording ([] when nothing is listed)."""
+    listed = listed_files(folder)
+    if listed is None:
+        return []
+    names = {Path(f.name).name for f in listed}
+    return sorted(p for p in folder.iterdir() if _is_storage_name(p.name) and p.name not in names and p.is_file())
 
 
 def _varint(buf: bytes, i: int) -> tuple[int, int]:
@@ -214,9 +264,10 @@ class Db3Salvage:
     ("database disk image is malformed"), and the B-tree pages that lead to the first
     rows may be the lost ones. So: the small `topics` table is read through sqlite with
     a read-only VFS that reports the page count the file really has; the `messages` rows
-    are read straight from the table-leaf pages, in file order (= insertion order for a
-    bag, which is only ever appended to), recognised by their shape (NULL id, integer
-    topic_id and timestamp, blob data). The file is read one page at a time.
+    are read straight from the table-leaf pages, recognised by their shape (NULL id,
+    integer topic_id and timestamp, blob data), each row once, in log-time order. The file
+    is read one page at a time, twice: first where each row is (a few ints per row), then
+    the rows in time order.
     """
 
     _serial = 0
@@ -268,34 +319,37 @@ class Db3Salvage:
             vfs.unregister()
 
     def rows(self, topic_ids: Sequence[int]) -> Iterator[tuple[int, int, bytes]]:
-        """(topic_id, timestamp, data) of every intact messages row of those topics."""
+        """(topic_id, timestamp, data) of every intact messages row of those topics, each
+        once, in log-time order (rowid order at equal times)."""
         wanted = set(topic_ids)
         ps, usable = self.page_size, self.usable
         max_local = usable - 35  # table-leaf payloads up to this size have no overflow page
         with self.path.open("rb") as f:
-            # Pass 1: the smallest valid rowid of every table-leaf page. Page order is not
-            # rowid order (a B-tree split moves the oldest rows to a new page at the end),
-            # so the pages are then read in the order of that rowid: recording order. Only
-            # cells that parse as a messages row count: a torn page's garbage (a rowid
-            # parsing as 0) must not put that page first.
-            order = []
+            # Pass 1: where every valid row is, judged by its own content only: a freed
+            # page's stale copy of a row is the same (rowid, topic, timestamp) seen again;
+            # a row whose rowid one flipped bit changed is still a row. Page order is not
+            # time order (a B-tree split moves the oldest rows to a new page at the end).
+            seen: set[tuple[int, int, int]] = set()
+            where: list[tuple[int, int, int, int]] = []  # (timestamp, rowid, page, cell)
             for pno in range(1, self.pages + 1):
                 f.seek((pno - 1) * ps)
-                page = f.read(ps)
-                first = min((r[0] for r in self._page_rows(page, pno, max_local)), default=None)
-                if first is not None:
-                    order.append((first, pno))
-            order.sort()
-            last = 0
-            for _, pno in order:
-                f.seek((pno - 1) * ps)
-                page = f.read(ps)
-                for rowid, row in sorted(self._page_rows(page, pno, max_local)):
-                    if rowid <= last:
-                        continue  # a stale copy of rows already read (a freed page)
-                    last = rowid
-                    if row[0] in wanted:
-                        yield row
+                for cell, (rowid, (tid, ts, _)) in enumerate(self._page_rows(f.read(ps), pno, max_local)):
+                    key = (rowid, tid, ts)
+                    if tid in wanted and key not in seen:
+                        seen.add(key)
+                        where.append((ts, rowid, pno, cell))
+            seen.clear()
+            where.sort()
+            # Pass 2: the rows in time order; pages are re-read as needed (a few cached).
+            cache: dict[int, list[tuple[int, tuple[int, int, bytes]]]] = {}
+            for _, _, pno, cell in where:
+                rows = cache.get(pno)
+                if rows is None:
+                    if len(cache) >= 64:
+                        cache.pop(next(iter(cache)))
+                    f.seek((pno - 1) * ps)
+                    rows = cache[pno] = self._page_rows(f.read(ps), pno, max_local)
+                yield rows[cell][1]
 
     def _page_rows(self, page: bytes, pno: int, max_local: int) -> list[tuple[int, tuple[int, int, bytes]]]:
         """(rowid, row) of the valid messages rows of one table-leaf page (none otherwise)."""
@@ -356,7 +410,7 @@ Wanted = Callable[[str, str], bool]
 
 
 class Db3Recovery:
-    """The intact messages of a damaged .db3 (see `Db3Salvage`), in recording order."""
+    """The intact messages of a damaged .db3 (see `Db3Salvage`), in log-time order."""
 
     def __init__(self, path: Path) -> None:
         self.path = path

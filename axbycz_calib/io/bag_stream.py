@@ -33,6 +33,14 @@ from axbycz_calib.io.cdr import (
     typestore,
 )
 from axbycz_calib.io.mcap_read import McapFile, decompress_zstd
+from axbycz_calib.io.pose_checks import (
+    POSITION_LIMIT,
+    QUAT_FAR_HI2,
+    QUAT_FAR_LO2,
+    REASONS,
+    STAMP_JUMP_S,
+    PayloadChecks,
+)
 
 __all__ = ["BagSummary", "PoseStreams"]
 
@@ -54,6 +62,7 @@ class BagSummary:
     counts_from: str = "the bag's index"  # where topics' counts come from (for warnings)
     listed: bool = False  # topics' counts known although ``recovering``
     read: dict[str, int] = field(default_factory=dict)  # messages found per pose topic, window aside
+    part_of: Path | None = None  # the bag folder this file belongs to, when read file by file
 
 
 class PoseStreams:
@@ -75,6 +84,7 @@ class PoseStreams:
     _builtin: Callable[[bytes, str], Any] | None
     _builtin_topics: set[str]
     types: dict[str, str]
+    checks: PayloadChecks
 
     def accepts(self, key: str, typ: str) -> bool:
         raise NotImplementedError
@@ -109,11 +119,40 @@ class PoseStreams:
 
         return wanted
 
+    def _implausible(self) -> Callable[[str, Any, int], bool]:
+        """``bad(key, item, log_ns)``: True for a pose that `PayloadChecks` keeps out
+        (warned the first time per stream; tf items are not poses: never)."""
+        checks = self.checks
+        check, pose_keys, poses = checks.check, {k for k in self.topics if k not in ("tf", "tf_static")}, self.poses
+        topics, types = self.topics, self.types
+
+        def bad(key: str, item: Any, log_ns: int) -> bool:
+            if key not in pose_keys:
+                return False
+            if not poses:
+                item = POSE_INPUT_FROM_MSG[types.get(topics[key], POSE_STAMPED)](item)
+            reason = check(key, item, log_ns)
+            if reason is None:
+                return False
+            if checks.total(key) == 1:
+                self._warn(f"{self._where()}: implausible pose on {topics[key]} {self._rel(log_ns)} into the "
+                           f"recording ({REASONS[reason]}): a damaged payload, kept out; further ones are counted")
+            return True
+
+        return bad
+
+    def _where(self) -> str:
+        raise NotImplementedError
+
     def _bad_message(self, path: Path, key: str, topic: str, t_ns: int, raw: bytes, err: BaseException,
                      decode: Callable[[bytes, str], Any]) -> Any:
         """A message that did not decode: a zstd-compressed one (message-mode compression
-        read without its metadata.yaml) is decompressed; else it is dropped and counted."""
-        if bytes(raw[:4]) == _ZSTD_MAGIC:
+        read without its metadata.yaml) is decompressed; else it is dropped and counted
+        (a .db3 row whose data is an integer or text, too: bad input, not a bug)."""
+        bytes_like = isinstance(raw, (bytes, bytearray, memoryview))
+        if not bytes_like:
+            err = ValueError(f"the row's data is {type(raw).__name__}, not the bytes of a message")
+        elif bytes(raw[:4]) == _ZSTD_MAGIC:
             try:
                 item = decode(decompress_zstd(raw), topic)
             except Exception:
@@ -126,7 +165,7 @@ class PoseStreams:
                 return item
         if self._builtin is None:
             self._builtin = self._decoder(None)
-        if decode is not self._builtin:
+        if decode is not self._builtin and bytes_like:
             # The bag's own definition of the type is unusable (an empty schema text, say):
             # the built-in PoseStamped decodes it when the bytes are a standard one.
             try:
@@ -161,6 +200,15 @@ class PoseStreams:
         else:
             lo, hi = self.window
             it = mfile.messages(self._wanted(mfile.path), lo, hi)
+        bad = self._implausible()
+        # The checks' fast accept, inline (the replay's hot path): a pose plainly fine
+        # (quaternion norm within 0.1 of 1, stamp within half the jump limit of its
+        # stream's offset, finite position) skips `bad`, which judges the rest.
+        pose_keys = {k for k in self.topics if k not in ("tf", "tf_static")} if self.poses else set()
+        messages = not self.poses
+        offset = self.checks.offset
+        lo2, hi2, jump, limit = QUAT_FAR_LO2, QUAT_FAR_HI2, STAMP_JUMP_S / 2, POSITION_LIMIT
+        kept_out: dict[str, int] = {}
         for topic, t_ns, raw in it:
             if filter_here:
                 if self.start_ns is None:
@@ -174,13 +222,25 @@ class PoseStreams:
             except Exception as err:
                 item = self._bad_message(mfile.path, key, topic, t_ns, raw, err, decode)
                 if item is None:
+                    kept_out[topic] = kept_out.get(topic, 0) + 1
                     continue
+            if key in pose_keys:
+                stamp, _, (x, y, z), (qx, qy, qz, qw) = item
+                ref = offset.get(key)
+                if (ref is None or not (lo2 <= qx * qx + qy * qy + qz * qz + qw * qw <= hi2
+                                        and -jump <= stamp - t_ns * 1e-9 - ref <= jump
+                                        and -limit < x + y + z < limit)) and bad(key, item, t_ns):
+                    kept_out[topic] = kept_out.get(topic, 0) + 1
+                    continue
+            elif messages and bad(key, item, t_ns):  # message objects (not the replay's path)
+                kept_out[topic] = kept_out.get(topic, 0) + 1
+                continue
             counts[key] += 1
             n += 1
             last_ns = t_ns
             yield key, item, t_ns
-        for topic, k in mfile.read_counts.items():
-            summary.read[topic] = summary.read.get(topic, 0) + k
+        for topic, k in mfile.read_counts.items():  # an undecodable or damaged pose was not read
+            summary.read[topic] = summary.read.get(topic, 0) + k - kept_out.get(topic, 0)
         self._report_losses(mfile, n, last_ns)
 
     def _report_losses(self, mfile: McapFile, n: int, last_ns: int | None) -> None:
@@ -254,7 +314,8 @@ class PoseStreams:
             def reference(raw: bytes, topic: str) -> Any:
                 return pose_input_from_msg(slow(raw, POSE_STAMPED))
 
-            fast, same = pose_input_from_cdr, same_input
+            fast: Callable[[bytes], Any] = pose_input_from_cdr
+            same: Callable[[Any, Any], bool] = same_input
         else:
             def reference(raw: bytes, topic: str) -> Any:
                 return slow(raw, POSE_STAMPED)
@@ -284,6 +345,7 @@ class PoseStreams:
         counts, read = self.counts, summary.read
         lo, hi = self.window
         it = reader.messages(connections=conns, start=lo, stop=hi)
+        bad = self._implausible()
         last_ns = None
         while True:
             try:
@@ -310,7 +372,11 @@ class PoseStreams:
             except Exception as err:  # one bad message is dropped, counted
                 msg = self._bad_message(summary.path, key, topic, t_ns, raw, err, decode)
                 if msg is None:
+                    read[topic] -= 1
                     continue
+            if bad(key, msg, t_ns):
+                read[topic] -= 1
+                continue
             counts[key] += 1
             last_ns = t_ns
             yield key, msg, t_ns
@@ -322,6 +388,7 @@ class PoseStreams:
         source = Db3Recovery(path)
         decode = self._decoder(None)
         by_topic = self._by_topic
+        bad = self._implausible()
         n = 0
         last_ns = None
         for topic, t_ns, raw in source.messages(self._wanted(path)):
@@ -340,7 +407,11 @@ class PoseStreams:
             except Exception as err:  # counted like in the indexed path
                 item = self._bad_message(path, key, topic, t_ns, raw, err, decode)
                 if item is None:
+                    summary.read[topic] -= 1
                     continue
+            if bad(key, item, t_ns):
+                summary.read[topic] -= 1
+                continue
             self.counts[key] += 1
             n += 1
             last_ns = t_ns
