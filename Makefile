@@ -6,9 +6,9 @@
 #   make overlay   build tf2_msgs (TFMessage) into .venv/tf2_msgs_overlay, unless importable
 #   make ros2-tools the real `ros2` CLI and `ros2 launch` into .venv/ros2_tools_overlay from
 #                  ../shared/ros2-tools (idempotent; `make test` runs it when that folder exists)
-#   make test      venv + overlay, then ruff, mypy (strict, core and data layers) and pytest on test/
+#   make test      venv + overlay, then ruff, mypy (strict, core, data and io layers) and pytest on test/
 #                  (TESTS=test/test_x.py PYTEST_ARGS="-x -k foo"; LINT=0 skips ruff and mypy)
-#   make lint      ruff check over the package, tests and tools; mypy --strict over axbycz_calib/core, data
+#   make lint      ruff check over the package, tests and tools; mypy --strict over axbycz_calib/core, data, io
 #   make demo      venv + overlay, then python -m axbycz_calib.apps.demo --out demo_out
 #   make bench     venv + overlay, then axbycz_benchmark --out bench_out  (BENCH_ARGS=--quick)
 #   make clean     remove everything generated, .venv included (back to a fresh clone)
@@ -72,7 +72,7 @@ LOCAL_DDS := export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
 lint: venv
 	$(AXBYCZ_VENV)/bin/ruff check axbycz_calib test tools
-	$(AXBYCZ_VENV)/bin/mypy axbycz_calib/core axbycz_calib/data
+	$(AXBYCZ_VENV)/bin/mypy axbycz_calib/core axbycz_calib/data axbycz_calib/io
 
 test: venv overlay ros2-tools $(if $(filter 1,$(LINT)),lint)
 	@rm -f $(PYTEST_RC_FILE)

@@ -50,7 +50,7 @@ try:  # rosbags' private MCAP writer internals, for the fast path only
         write_uint64,
     )
 except ImportError:  # pragma: no cover - another rosbags layout: the fast path is off
-    McapWriter = None
+    McapWriter = None  # type: ignore[misc,assignment]
 
 __all__ = [
     "FAST_PATH_ROSBAGS",
@@ -137,8 +137,11 @@ class BagWriter:
     def connection(self, topic: str, msgtype: str = POSE_STAMPED, qos: list[Any] | None = None) -> Any:
         """The connection of ``topic`` (created on first use, with offered QoS ``qos``)."""
         if topic not in self._conns:
-            extra = {} if qos is None else {"offered_qos_profiles": qos}
-            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store, **extra)
+            if qos is None:
+                self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+            else:
+                self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store,
+                                                                 offered_qos_profiles=qos)
         return self._conns[topic]
 
     def write(self, connection: Any, log_time_ns: int, raw: bytes | memoryview) -> None:
@@ -181,8 +184,9 @@ class BagWriter:
         if storage.compression != "":
             return None
         if not getattr(storage, "_axbycz_fast_close", False):
-            storage.close_chunk = types.MethodType(_fast_close_chunk, storage)
-            storage._axbycz_fast_close = True
+            # Only with the rosbags version checked above (FAST_PATH_ROSBAGS).
+            setattr(storage, "close_chunk", types.MethodType(_fast_close_chunk, storage))  # noqa: B010
+            setattr(storage, "_axbycz_fast_close", True)  # noqa: B010
         return storage
 
     def write_many(
