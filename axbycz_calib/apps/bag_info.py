@@ -1,4 +1,4 @@
-"""`axbycz_offline --info BAG` and the replay's inputs per source (issue 8).
+"""`axbycz_offline --info BAG` and the replay's inputs per source.
 
 Owns: which topics the replay reads for the settings (`replay_topics`: each "topic"
 stream's pose topic with its pinned type, plus /tf and /tf_static when a stream's source is

@@ -216,7 +216,7 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
     total = sum(reader.counts.values())
     rate = total / elapsed if elapsed > 0 else float("inf")
     lines = [f"Replayed {len(reader.paths)} bag(s): {total} pose messages in {elapsed:.1f} s ({rate:,.0f} msg/s)"]
-    if "tf.transforms" in counters:  # issue 8
+    if "tf.transforms" in counters:
         n = counters["tf.transforms"]
         lines.append(f"tf: {n} transforms ({n / elapsed if elapsed > 0 else float('inf'):,.0f} /s), poses made "
                      + ", ".join(f"{k} {counters[f'tf.poses.{k}']}" for k in "ABC" if f"tf.poses.{k}" in counters)
@@ -254,7 +254,7 @@ def _intake_summary(reader: Any, settings: Any, counters: dict[str, int], elapse
 
 
 def _check_tf_streams(pipeline: Any, bags: Sequence[str]) -> None:
-    """A tf stream that made no pose at all: the one line saying why (issue 8)."""
+    """A tf stream that made no pose at all: the one line saying why."""
     tf = pipeline.tf
     if tf is None:
         return
@@ -322,7 +322,7 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
         f"{math.degrees(res.rms_rotation):.4f} deg, {res.rms_translation * 1000:.3f} mm "
         f"(median {math.degrees(res.median_rotation):.4f} deg, {res.median_translation * 1000:.3f} mm)",
     ]
-    to = record.time_offset  # issue 11
+    to = record.time_offset
     if to and (to.get("sigma") is not None or to.get("value") or to.get("note")):
         lines.append("Tracker time offset (stamps late by it): " + (
             f"{to['value'] * 1e3:.3f} +- {to['sigma'] * 1e3:.3f} ms (1-sigma, estimated)" if to.get("sigma") is not None
@@ -399,7 +399,7 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
     console.bar = bar
     add_pose, add_tf = pipeline.add_pose, pipeline.add_tf
 
-    def mixed(key: str, item: Any) -> None:  # issue 8: /tf and /tf_static go to the tf streams
+    def mixed(key: str, item: Any) -> None:  # /tf and /tf_static go to the tf streams
         if key == "tf":
             add_tf(item)
         elif key == "tf_static":
@@ -501,7 +501,7 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         with PoseBagReader(args.bags, topics, labels=labels, start=args.start, end=args.end,
                            warn=console.warn, poses=True, types=types, optional=optional) as reader:
             _replay(reader, pipeline, console, args.quiet)
-            pipeline.release_waiting()  # issue 11: as the live node does when it stops
+            pipeline.release_waiting()  # as the live node does when it stops
             reader.check_complete()
             _check_tf_streams(pipeline, args.bags)
             tf_static = reader.tf_static() if settings.y_parent_frame and not settings.y_parent_transform else []

@@ -166,7 +166,7 @@ class PoseBagReader(PoseStreams):
         self._zstd_warned = False
         self._builtin: Callable[[bytes, str], Any] | None = None  # decoder of the built-in type
         self._builtin_topics: set[str] = set()
-        # issue 8: per key the accepted type ("auto": any pose type; keys "tf" and
+        # per key the accepted type ("auto": any pose type; keys "tf" and
         # "tf_static" take TFMessage and yield transform tuples), and the type each topic has
         self.pinned = {k: (types or {}).get(k, "auto") for k in self.topics}
         self.optional = set(optional)
@@ -446,7 +446,7 @@ class PoseBagReader(PoseStreams):
                     )
 
     def accepts(self, key: str, typ: str) -> bool:
-        """Whether stream `key` takes a topic of type `typ` (issue 8)."""
+        """Whether stream `key` takes a topic of type `typ`."""
         if key in ("tf", "tf_static"):
             return typ in TF_MESSAGE_TYPES
         pin = self.pinned.get(key, "auto")

@@ -268,7 +268,7 @@ class PoseStreams:
                        "index: replayed in file order")
 
     def _decoder(self, reader: Any) -> Callable[[bytes, str], Any]:
-        """raw bytes -> item, by the topic's type (issue 8): PoseStamped as before; the
+        """raw bytes -> item, by the topic's type: PoseStamped as before; the
         other pose types the same way through their own codec; TFMessage -> transform tuples."""
         decoders: dict[str, Callable[[bytes, str], Any]] = {}
         types = self.types
