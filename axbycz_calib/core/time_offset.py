@@ -10,8 +10,7 @@ Tracker window of a sample taken while moving: the raw tracker poses around its 
 tracker's stamps (`time_offset`) before the sample was formed. With the total offset delta,
 sample i's tracker pose at the robots' time is the window interpolated at e_i = delta - d_i
 by the synchronizer's own rule (slerp + linear within the bracket of two poses; its
-velocity is that bracket's), taken relative to the window at e = 0 so that B_i itself is
-kept exactly: B_i(delta) = B_i I_i(0)^-1 I_i(e_i) (`shift_b`).
+velocity is that bracket's): B_i(delta) = I_i(e_i) (`shift_b`).
 
 Estimation (`calibrate_with_offset`): a coarse 1-D profile of the weighted cost over
 [-max, max] (X, Y, Z re-fitted at each delta by `fit.fit`: robust to a poor first fit),
@@ -237,16 +236,16 @@ def _eps(win: Windows, delta: float) -> FloatArray:
 
 
 def shift_b(B: FloatArray, win: Windows | None, delta: float) -> FloatArray:
-    """B_i(delta) = B_i I_i(0)^-1 I_i(delta - d_i), I_i the window's interpolation (samples
-    without a window unchanged)."""
+    """B_i(delta) = I_i(delta - d_i), I_i the window's interpolation (samples without a
+    window unchanged). Not B_i I_i(0)^-1 I_i(e): B_i may be a tracker pose held across a
+    dropout (`sync.Synchronizer.tracker_hold`), which only its window says."""
     if win is None:
         return B
     e = _eps(win, delta)
     if not e.any():
         return B
-    I0, _ = _interp(win, np.zeros_like(e))
     Ie, _ = _interp(win, e)
-    out: FloatArray = np.where(win.ok[:, None, None], B @ (invert(I0) @ Ie), B)
+    out: FloatArray = np.where(win.ok[:, None, None], Ie, B)
     return out
 
 

@@ -18,7 +18,9 @@
   of every period of the stamps (a whole multiple of it), which is taken when it differs
   enough from the last sample, else only becomes the pose the next ones are compared
   with; from the first triplet on, and after a gap in the triplets (longer than
-  `GAP_FACTOR` x their spacing), nothing is taken until such a restart.
+  `GAP_FACTOR` x their spacing), nothing is taken until such a restart. A triplet without
+  a tracker pose (`sync.NO_POSE`) takes part in the comparisons like any other but is not
+  kept: where the tracker dropped out moves no other sample.
 - ``manual``: only on `capture_now()` (the node's ~/capture service): the average of the
   current still window when there is one, else the newest triplet.
 
@@ -331,8 +333,10 @@ class CapturePolicy:
         while len(s) > 1 and s[0].stamp < keep:
             s.popleft()
 
-    def _take_triplet(self, tr: Triplet) -> Sample:
+    def _take_triplet(self, tr: Triplet) -> Sample | None:
         self._last = self._anchor = (tr.A, tr.C)
+        if math.isnan(tr.B[0]):
+            return None  # no tracker pose at this moment (`sync.NO_POSE`): compared with, not kept
         tracker = self._tracker_of(tr) if self._tracker_of is not None else None
         return Sample(tr.stamp, pose7_to_matrix(tr.A), pose7_to_matrix(tr.B), pose7_to_matrix(tr.C), tracker)
 

@@ -80,6 +80,7 @@ class Pipeline:
         self._sync = Synchronizer(settings.reference_stream, settings.max_interpolation_gap,
                                   settings.sync_tolerance, on_clear=self._on_sync_clear)
         self._windows = TrackerWindows(self._sync, settings.time_offset, settings.max_time_offset)
+        self._hold_tracker(settings)
         self._policy = CapturePolicy(tracker_of=self._windows.tracker_of, **self._policy_args(settings))
         self._policy.set_last(self.store.last())
         self._intake = Intake(self._lock, self._sync, _frames(settings), settings.time_offset, self._triplets)
@@ -162,6 +163,11 @@ class Pipeline:
         self._intake.add(i, stamp, frame_id, x, y, z, qx, qy, qz, qw)
         if self._guide.new:
             self._guide.after_capture()
+
+    def _hold_tracker(self, s: Settings) -> None:
+        # a robot's stamps define the moments: the tracker's dropouts must not move them
+        held = s.estimate_time_offset and s.capture_mode == "continuous" and s.reference_stream != "B"
+        self._sync.tracker_hold = self._windows.half if held else 0.0
 
     def _triplets(self, trips: Sequence[Triplet]) -> None:
         for tr in trips:
@@ -373,6 +379,7 @@ class Pipeline:
             self._policy.configure(**self._policy_args(settings))
             self._intake.frames = _frames(settings)
             self._windows.configure(settings.max_time_offset)
+            self._hold_tracker(settings)
         if self.tf is not None:  # outside the lock, as everywhere (the tf streams call add_pose)
             self.tf.configure(settings.max_interpolation_gap, settings.sync_tolerance)
 

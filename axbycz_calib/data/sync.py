@@ -7,7 +7,11 @@ translation) when two of its samples bracket t at most `max_interpolation_gap` a
 (0: from the stream's measured rate, `AUTO_GAP_PERIODS`), else its nearest sample is taken
 when within `sync_tolerance` of t, else the triplet is dropped and counted against the
 stream that was missing (and said once when a set gap is below the stream's period).
-Triplets come out in stamp order, and which triplets form depends only on the stamps,
+With a `tracker_hold` (s; set when the tracker's time offset is estimated and a robot's
+stamps define the moments) a missing tracker pose does not drop the triplet: its B is the
+nearest tracker pose within the hold, else `NO_POSE` (the moment still counts for the
+capture's comparisons, so where the tracker drops out does not move the samples' moments;
+it never becomes a sample). Triplets come out in stamp order, and which triplets form depends only on the stamps,
 not on the order in which the three streams' messages were interleaved on arrival (the
 live node and a bag replay see different interleavings of the same messages and must form
 the same triplets; the measured rate is taken from the poses before the bracket only).
@@ -26,15 +30,17 @@ from __future__ import annotations
 
 import logging
 import math
-from bisect import bisect_left, insort
+from bisect import bisect_left, bisect_right, insort
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-__all__ = ["Triplet", "Synchronizer", "interpolate_pose", "window_lookup", "measured_period", "JUMP_BACK", "HORIZON",
+__all__ = ["Triplet", "NO_POSE", "Synchronizer", "interpolate_pose", "window_lookup", "measured_period", "JUMP_BACK", "HORIZON",
            "AUTO_GAP_PERIODS", "AUTO_GAP_MIN"]
 
 Pose7 = tuple[float, float, float, float, float, float, float]  # (x, y, z, qx, qy, qz, qw)
 
+#: The B of a triplet formed without a tracker pose near it (see `Synchronizer.tracker_hold`).
+NO_POSE: Pose7 = (math.nan,) * 7
 #: A stamp this far (s) behind its stream's newest is a time jump, not jitter.
 JUMP_BACK = 1.0
 #: Poses older than this (s) behind their stream's newest are forgotten.
@@ -121,6 +127,8 @@ class Synchronizer:
         self.others = tuple(i for i in range(3) if i != self.ref)
         self.max_gap = float(max_interpolation_gap)
         self.tol = float(sync_tolerance)
+        #: s; > 0 with a robot as reference: a missing tracker pose keeps the triplet (module docstring)
+        self.tracker_hold = 0.0
         self._t: list[list[float]] = [[], [], []]  # per stream: sorted stamps
         self._p: list[list[Pose7]] = [[], [], []]  # per stream: poses of those stamps
         self._pending_t: list[float] = []  # sorted stamps of reference poses waiting
@@ -316,6 +324,11 @@ class Synchronizer:
             o1, o2 = self.others
             q1 = self._lookup(o1, t)
             q2 = self._lookup(o2, t)
+            if self.tracker_hold > 0.0 and self.ref != 1 and (q1 is None) != (q2 is None) and (q1 if o1 == 1 else q2) is None:
+                # only the tracker is missing: hold its nearest pose, else NO_POSE (counted missing)
+                self.missing[1] += 1
+                q = self._held(t)
+                q1, q2 = (q, q2) if o1 == 1 else (q1, q)
             if q1 is None or q2 is None:
                 if q1 is None:
                     self.missing[o1] += 1
@@ -339,6 +352,14 @@ class Synchronizer:
             else:
                 out.append(tr)
         return _EMPTY if out is None else out
+
+    def _held(self, t: float) -> Pose7:
+        """The tracker's nearest pose to t when it has two within `tracker_hold` of t (a
+        window the offset estimate can use), else `NO_POSE`."""
+        ts, h = self._t[1], self.tracker_hold
+        if bisect_right(ts, t + h) - bisect_left(ts, t - h) < 2:
+            return NO_POSE
+        return window_lookup(ts, self._p[1], t, self.max_gap, h) or NO_POSE
 
     def _gap_drop(self, j: int, t: float) -> None:
         """A triplet dropped for stream j: when a set max_interpolation_gap is below the
