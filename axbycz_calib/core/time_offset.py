@@ -47,7 +47,7 @@ import numpy as np
 
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, DegenerateDataError, InputError
 from axbycz_calib.core.fit import fit
-from axbycz_calib.core.lie import invert, log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle, slerp_xyzw
+from axbycz_calib.core.lie import log_so3, matrix_from_quat_xyzw, pose_from_pq, rotation_angle, slerp_xyzw
 from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import (
     DEFAULT_NOISE,
@@ -87,8 +87,11 @@ _MAX_SIGMA_SHARE = 0.05
 #: ... or when less than this share of its information survives freeing X, Y, Z.
 _MIN_UNIQUE = 1e-3
 _H = 1e-5  # s, central-difference step of d r / d delta
-#: A bracket longer than this many times its window's median spacing is a gap, not a bracket.
+#: A bracket longer than this many times the windows' median spacing is a gap, not a bracket.
 _MAX_BRACKET = 2.5
+#: s, the interpolation's scatter is taken from the window poses this near the tracker
+#: time interpolated at (equivariant while |delta - d| <= the window's half minus this).
+_SCATTER_HALF = 0.1
 #: s, the fit keeps the samples whose windows interpolate delta +- this (see `_covered`).
 _MARGIN = 0.01
 #: Rounds of choosing the samples by the estimate and re-fitting (the choice settles in 1-2).
@@ -134,11 +137,11 @@ class Windows:
         self.d: FloatArray = d
         self.n = np.sum(np.isfinite(self.tau), axis=1)
         self.ok: BoolArray = self.n >= 2
-        self.sigma_rot, self.sigma_trans = _scatter(self)
+        self.r2_rot, self.r2_trans, self.good = _scatter_terms(self)
 
     def subset(self, mask: BoolArray) -> Windows:
         out = object.__new__(Windows)
-        for k in ("tau", "P", "d", "n", "ok", "sigma_rot", "sigma_trans"):
+        for k in ("tau", "P", "d", "n", "ok", "r2_rot", "r2_trans", "good"):
             setattr(out, k, getattr(self, k)[mask])
         return out
 
@@ -170,15 +173,18 @@ def _interp(win: Windows, e: FloatArray) -> tuple[FloatArray, FloatArray]:
     return pose_from_pq(pos, slerp_xyzw(q0, q1, u)), u
 
 
-def _scatter(win: Windows) -> tuple[FloatArray, FloatArray]:
-    """Per-axis 1-sigma (rad, m) of each window's poses about the interpolation of their two
-    neighbours (1.5 sigma^2 per axis for independent noise on evenly spaced poses)."""
+def _scatter_terms(win: Windows) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Per window pose (m, K): the squared residual (rad^2, m^2, summed over the axes) of
+    the pose about the interpolation of its two neighbours, and whether it has both."""
     m, K = win.tau.shape
+    zero = np.zeros((m, K))
     if K < 3:
-        return np.zeros(m), np.zeros(m)
+        return zero, zero, np.zeros((m, K), dtype=bool)
     tau = win.tau
-    a = (tau[:, 2:] - tau[:, 1:-1]) / (tau[:, 2:] - tau[:, :-2])  # weight of the left neighbour
-    good = np.isfinite(a)
+    with np.errstate(all="ignore"):
+        a = (tau[:, 2:] - tau[:, 1:-1]) / (tau[:, 2:] - tau[:, :-2])  # weight of the left neighbour
+    good = np.zeros((m, K), dtype=bool)
+    good[:, 1:-1] = np.isfinite(a)
     a = np.nan_to_num(a)
     P = np.nan_to_num(win.P)
     mid = np.clip(win.n // 2, 0, K - 1)
@@ -188,10 +194,21 @@ def _scatter(win: Windows) -> tuple[FloatArray, FloatArray]:
     out = []
     for Y in (phi, P[:, :, :3]):
         r = Y[:, 1:-1] - (a[:, :, None] * Y[:, :-2] + (1.0 - a[:, :, None]) * Y[:, 2:])
-        ss = np.sum(np.where(good[:, :, None], r * r, 0.0), axis=(1, 2))
-        cnt = np.maximum(3.0 * np.sum(good, axis=1), 1.0)
-        out.append(np.sqrt(ss / cnt / 1.5))
-    return out[0], out[1]
+        ss = zero.copy()
+        ss[:, 1:-1] = np.sum(r * r, axis=2)
+        out.append(np.where(good, ss, 0.0))
+    return out[0], out[1], good
+
+
+def _scatter(win: Windows, e: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per-axis 1-sigma (rad, m) of each window's poses within `_SCATTER_HALF` of e (the
+    tracker's time the window is interpolated at: the same poses whatever the stamps' shift)
+    about the interpolation of their two neighbours (1.5 sigma^2 per axis for independent
+    noise on evenly spaced poses)."""
+    near = win.good & (np.abs(np.nan_to_num(win.tau, nan=np.inf) - e[:, None]) <= _SCATTER_HALF)
+    cnt = np.maximum(3.0 * np.sum(near, axis=1), 1.0)
+    return (np.sqrt(np.sum(np.where(near, win.r2_rot, 0.0), axis=1) / cnt / 1.5),
+            np.sqrt(np.sum(np.where(near, win.r2_trans, 0.0), axis=1) / cnt / 1.5))
 
 
 def _moving(win: Windows) -> BoolArray:
@@ -211,7 +228,7 @@ def _moving(win: Windows) -> BoolArray:
 
 def _covered(win: Windows, lo: float, hi: float) -> BoolArray:
     """Samples whose window interpolates every delta in [lo, hi] within a bracket of two poses
-    no farther apart than `_MAX_BRACKET` x the window's median spacing (no extrapolation
+    no farther apart than `_MAX_BRACKET` x the windows' median spacing (no extrapolation
     beyond its ends, no bracket across the marker out of view); samples without a window
     (static) too."""
     tau = win.tau
@@ -219,10 +236,12 @@ def _covered(win: Windows, lo: float, hi: float) -> BoolArray:
         return ~win.ok
     t0, t1 = tau[:, :-1], tau[:, 1:]
     span = t1 - t0
-    with np.errstate(all="ignore"):
-        lim = _MAX_BRACKET * np.nanmedian(np.where(np.isfinite(span), span, np.nan), axis=1)
+    # the tracker's spacing from every window (a window of two poses across a dropout has no
+    # spacing of its own to compare with; one median over all follows a shift of the stamps)
+    fin = span[np.isfinite(span)]
+    lim = _MAX_BRACKET * float(np.median(fin)) if fin.size else math.inf
     elo, ehi = (lo - win.d)[:, None], (hi - win.d)[:, None]
-    wide = np.isfinite(span) & (t1 > elo) & (t0 < ehi) & ~(span <= lim[:, None])
+    wide = np.isfinite(span) & (t1 > elo) & (t0 < ehi) & ~(span <= lim)
     rows = np.arange(tau.shape[0])
     first = tau[:, 0]
     last = tau[rows, np.maximum(win.n - 1, 0)]
@@ -251,10 +270,12 @@ def shift_b(B: FloatArray, win: Windows | None, delta: float) -> FloatArray:
 
 def _extra_variance(win: Windows, delta: float) -> tuple[FloatArray, FloatArray]:
     """Per-axis variance (rad^2, m^2) of the interpolated tracker pose at delta."""
-    _, u = _interp(win, _eps(win, delta))
+    e = _eps(win, delta)
+    _, u = _interp(win, e)
     f = (1.0 - u) ** 2 + u * u
-    vr: FloatArray = f * win.sigma_rot**2
-    vt: FloatArray = f * win.sigma_trans**2
+    sr, st = _scatter(win, e)
+    vr: FloatArray = f * sr**2
+    vt: FloatArray = f * st**2
     return vr, vt
 
 

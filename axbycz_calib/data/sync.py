@@ -11,7 +11,8 @@ With a `tracker_hold` (s; set when the tracker's time offset is estimated and a 
 stamps define the moments) a missing tracker pose does not drop the triplet: its B is the
 nearest tracker pose within the hold, else `NO_POSE` (the moment still counts for the
 capture's comparisons, so where the tracker drops out does not move the samples' moments;
-it never becomes a sample). Triplets come out in stamp order, and which triplets form depends only on the stamps,
+it never becomes a sample; a triplet then waits for the tracker to reach its stamp + the
+hold, so that which it is does not depend on the arrival interleaving). Triplets come out in stamp order, and which triplets form depends only on the stamps,
 not on the order in which the three streams' messages were interleaved on arrival (the
 live node and a bag replay see different interleavings of the same messages and must form
 the same triplets; the measured rate is taken from the poses before the bracket only).
@@ -316,7 +317,10 @@ class Synchronizer:
                 # or for WAIT s of newer data elsewhere (a stream stopped or lags).
                 o1, o2 = self.others
                 t1, t2 = t_[o1], t_[o2]
-                if (not t1 or t1[-1] < t or not t2 or t2[-1] < t) and self.latest < t + WAIT:
+                # a held tracker must have reached t + tracker_hold (its poses there are final)
+                h1 = self.tracker_hold if o1 == 1 else 0.0
+                h2 = self.tracker_hold if o2 == 1 else 0.0
+                if (not t1 or t1[-1] < t + h1 or not t2 or t2[-1] < t + h2) and self.latest < t + WAIT:
                     break
             del pt[0]
             pose = self._pending_p.pop(t)
