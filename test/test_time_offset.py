@@ -424,6 +424,41 @@ def test_a_shift_of_the_tracker_stamps_shifts_the_estimate_by_as_much():
     assert abs((d45 - d0) - 0.045) < 1e-6, (d0, d45, (d45 - d0) - 0.045)
 
 
+def test_a_shift_of_the_tracker_stamps_across_its_dropouts_shifts_the_estimate_by_as_much():
+    # Moves between dwells, the marker out of the tracker's view for about a second in most
+    # moves: where the tracker's stream stops and resumes moves with its stamps, and that
+    # must move no sample's moment nor choose which samples the fit keeps. With the
+    # triplets dropped where the tracker had no pose at the robot's stamp this recording's
+    # estimate missed the -80 ms shift by SEE_BELOW ms.
+    from axbycz_calib.apps.bench_offset import session, shifted
+
+    sim, streams = session(SEED, 30.0, "dwell")
+    d0, _ = _offset_of(*shifted(sim, streams, 0.0))
+    d80, _ = _offset_of(*shifted(sim, streams, -0.080))
+    assert abs((d80 - d0) + 0.080) < 1e-5, (d0, d80, (d80 - d0) + 0.080)
+
+
+def test_the_synchronizer_holds_the_tracker_across_a_dropout_at_every_robot_stamp():
+    # A robot as reference with the tracker held: every robot stamp gives a triplet, B the
+    # tracker's nearest pose while two lie within the hold, else NO_POSE (never a sample).
+    import math
+
+    from axbycz_calib.data.sync import NO_POSE, Synchronizer
+
+    sync = Synchronizer("A", 0.0, 0.01)
+    sync.tracker_hold = 0.25
+    p = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    ta = [k / 200.0 for k in range(800)]
+    tb = [k / 60.0 for k in range(240) if not 1.0 <= k / 60.0 < 2.5]  # out of view 1.0-2.5 s
+    msgs = sorted([(t, 0) for t in ta] + [(t, 2) for t in ta] + [(t, 1) for t in tb])
+    out = [tr for t, i in msgs for tr in sync.add(i, t, p)] + sync.flush()
+    assert [tr.stamp for tr in out] == [t for t in ta if t >= tb[0]]
+    gap = [tr for tr in out if 1.0 < tr.stamp < 2.5]
+    none = [tr.stamp for tr in gap if math.isnan(tr.B[0])]
+    assert none and min(none) > 1.0 + 0.2 and max(none) < 2.5 - 0.2, (min(none), max(none))
+    assert all(tr.B == p for tr in out if tr.B is not NO_POSE and not math.isnan(tr.B[0]))
+
+
 def _dense_samples(seed: int, duration: float, every: float):
     """Samples every `every` s of a comanipulation recording with kinematic robot errors:
     A at its own stamps, C and B interpolated there by the synchronizer's rule, B's window

@@ -96,6 +96,11 @@ _SCATTER_HALF = 0.1
 _MARGIN = 0.01
 #: Rounds of choosing the samples by the estimate and re-fitting (the choice settles in 1-2).
 _MAX_RESELECT = 4
+#: The profile's cost (a chi-square) changing by less than this over +-max tells no offset.
+_FLAT_COST = 1e-12
+_DEGENERATE_ADVICE = ("move both robots faster and change speed and direction often during the collection (a slow "
+                      "or uniform motion cannot tell a time offset from the poses); or set estimate_time_offset "
+                      "to false and give time_offset")
 #: A 1-sigma of delta this many times its independent-sample figure is said in a warning.
 _WARN_INFLATION = 2.0
 
@@ -485,9 +490,7 @@ def estimate(
             f"the motion does not determine the tracker's time offset (1-sigma "
             f"{1e3 * sigma:.3g} ms, limit {1e3 * _MAX_SIGMA_SHARE * max_offset:.3g} ms; "
             f"{100 * unique:.2g} % of its information independent of X, Y, Z)",
-            advice="move both robots faster and change speed and direction often during the "
-            "collection (a slow or uniform motion cannot tell a time offset from the poses); "
-            "or set estimate_time_offset to false and give time_offset",
+            advice=_DEGENERATE_ADVICE,
         )
     if abs(delta - center) > max_offset:
         raise CalibrationError(
@@ -542,6 +545,11 @@ def calibrate_with_offset(
         raise DegenerateDataError(
             "no time offset in +-max_time_offset gives a solvable fit",
             advice="check the data: the samples are degenerate at every offset tried")
+    spread = float(np.nanmax(cost) - np.nanmin(cost))
+    if spread < _FLAT_COST:
+        raise DegenerateDataError(
+            f"the motion does not determine the tracker's time offset (the fit's cost changes by {spread:.2g} "
+            "over time_offset +- max_time_offset)", advice=_DEGENERATE_ADVICE)
     k = int(np.argmin(cost))
     if k in (0, grid.size - 1):
         raise CalibrationError(
