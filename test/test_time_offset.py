@@ -429,10 +429,10 @@ def test_a_shift_of_the_tracker_stamps_across_its_dropouts_shifts_the_estimate_b
     # moves: where the tracker's stream stops and resumes moves with its stamps, and that
     # must move no sample's moment nor choose which samples the fit keeps. With the
     # triplets dropped where the tracker had no pose at the robot's stamp this recording's
-    # estimate missed the -80 ms shift by SEE_BELOW ms.
+    # estimate missed the -80 ms shift by 0.24 ms (the goal is 0.1 ms).
     from axbycz_calib.apps.bench_offset import session, shifted
 
-    sim, streams = session(SEED, 30.0, "dwell")
+    sim, streams = session(0, 30.0, "dwell")
     d0, _ = _offset_of(*shifted(sim, streams, 0.0))
     d80, _ = _offset_of(*shifted(sim, streams, -0.080))
     assert abs((d80 - d0) + 0.080) < 1e-5, (d0, d80, (d80 - d0) + 0.080)
