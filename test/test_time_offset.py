@@ -441,8 +441,6 @@ def test_a_shift_of_the_tracker_stamps_across_its_dropouts_shifts_the_estimate_b
 def test_the_synchronizer_holds_the_tracker_across_a_dropout_at_every_robot_stamp():
     # A robot as reference with the tracker held: every robot stamp gives a triplet, B the
     # tracker's nearest pose while two lie within the hold, else NO_POSE (never a sample).
-    import math
-
     from axbycz_calib.data.sync import NO_POSE, Synchronizer
 
     sync = Synchronizer("A", 0.0, 0.01)
@@ -454,9 +452,10 @@ def test_the_synchronizer_holds_the_tracker_across_a_dropout_at_every_robot_stam
     out = [tr for t, i in msgs for tr in sync.add(i, t, p)] + sync.flush()
     assert [tr.stamp for tr in out] == [t for t in ta if t >= tb[0]]
     gap = [tr for tr in out if 1.0 < tr.stamp < 2.5]
-    none = [tr.stamp for tr in gap if math.isnan(tr.B[0])]
-    assert none and min(none) > 1.0 + 0.2 and max(none) < 2.5 - 0.2, (min(none), max(none))
-    assert all(tr.B == p for tr in out if tr.B is not NO_POSE and not math.isnan(tr.B[0]))
+    none = [tr.stamp for tr in gap if tr.B is NO_POSE]
+    # two poses within 0.25 s up to 0.967 + 0.25 s and from 2.517 - 0.25 s
+    assert none and min(none) > 1.2 and max(none) < 2.3, (min(none), max(none))
+    assert {tr.B for tr in out if tr.stamp not in none} == {p}
 
 
 def _dense_samples(seed: int, duration: float, every: float):

@@ -18,8 +18,8 @@ then Levenberg-Marquardt on the 19 unknowns [phi_X, rho_X, phi_Y, rho_Y, phi_Z, 
 delta] (perturbations as in `residuals`), each sample's residual r_i (eq. 2-3) weighted by
 the inverse of its covariance: `residuals.residual_covariances` (the eq. 67-68 noise of A,
 B, C propagated) plus the interpolation's own uncertainty at speed, ((1-u)^2 + u^2) s_i^2
-per axis, s_i the scatter of the window's poses about the interpolation of their
-neighbours (tracker jitter, stamp jitter times speed, curvature). Only samples whose
+per axis, s_i the scatter of the window's poses within `_SCATTER_HALF` of e_i about the
+interpolation of their neighbours (tracker jitter, stamp jitter times speed, curvature). Only samples whose
 window interpolates every offset tried enter the profile, and those whose window
 interpolates the estimate +- `_MARGIN` the fit (no extrapolation past a window's end, no
 bracket across the marker out of view; the choice follows a shift of the stamps, so the

@@ -12,7 +12,9 @@ stamps define the moments) a missing tracker pose does not drop the triplet: its
 nearest tracker pose within the hold, else `NO_POSE` (the moment still counts for the
 capture's comparisons, so where the tracker drops out does not move the samples' moments;
 it never becomes a sample; a triplet then waits for the tracker to reach its stamp + the
-hold, so that which it is does not depend on the arrival interleaving). Triplets come out in stamp order, and which triplets form depends only on the stamps,
+hold, so that which it is does not depend on the arrival interleaving).
+
+Triplets come out in stamp order, and which triplets form depends only on the stamps,
 not on the order in which the three streams' messages were interleaved on arrival (the
 live node and a bag replay see different interleavings of the same messages and must form
 the same triplets; the measured rate is taken from the poses before the bracket only).
@@ -35,8 +37,8 @@ from bisect import bisect_left, bisect_right, insort
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-__all__ = ["Triplet", "NO_POSE", "Synchronizer", "interpolate_pose", "window_lookup", "measured_period", "JUMP_BACK", "HORIZON",
-           "AUTO_GAP_PERIODS", "AUTO_GAP_MIN"]
+__all__ = ["Triplet", "NO_POSE", "Synchronizer", "interpolate_pose", "window_lookup", "measured_period", "JUMP_BACK",
+           "HORIZON", "AUTO_GAP_PERIODS", "AUTO_GAP_MIN"]
 
 Pose7 = tuple[float, float, float, float, float, float, float]  # (x, y, z, qx, qy, qz, qw)
 
@@ -328,11 +330,12 @@ class Synchronizer:
             o1, o2 = self.others
             q1 = self._lookup(o1, t)
             q2 = self._lookup(o2, t)
-            if self.tracker_hold > 0.0 and self.ref != 1 and (q1 is None) != (q2 is None) and (q1 if o1 == 1 else q2) is None:
-                # only the tracker is missing: hold its nearest pose, else NO_POSE (counted missing)
-                self.missing[1] += 1
-                q = self._held(t)
-                q1, q2 = (q, q2) if o1 == 1 else (q1, q)
+            if self.tracker_hold > 0.0 and (q1 is None) != (q2 is None):
+                # only the tracker missing: its nearest pose held, else NO_POSE (`_held`)
+                if o1 == 1 and q1 is None:
+                    q1 = self._held(t)
+                elif o2 == 1 and q2 is None:
+                    q2 = self._held(t)
             if q1 is None or q2 is None:
                 if q1 is None:
                     self.missing[o1] += 1
@@ -359,7 +362,8 @@ class Synchronizer:
 
     def _held(self, t: float) -> Pose7:
         """The tracker's nearest pose to t when it has two within `tracker_hold` of t (a
-        window the offset estimate can use), else `NO_POSE`."""
+        window the offset estimate can use), else `NO_POSE`; counted in `missing`."""
+        self.missing[1] += 1
         ts, h = self._t[1], self.tracker_hold
         if bisect_right(ts, t + h) - bisect_left(ts, t - h) < 2:
             return NO_POSE
