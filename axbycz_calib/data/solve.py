@@ -82,8 +82,7 @@ def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
 def _with_warning(exc: CalibrationError, warning: str) -> CalibrationError:
     """A copy of `exc` (its type and attributes) whose message also says `warning` (also
     its attribute `convention_warning`), and whose DegenerateDataError advice is `warning`
-    (the input is at fault, not the motion);
-    `exc` itself is left as the solver raised it."""
+    (the input is at fault, not the motion); `exc` itself is left as the solver raised it."""
     out = copy.copy(exc)
     out.args = (f"{exc}; also, {warning}",)
     out.convention_warning = warning  # type: ignore[attr-defined]

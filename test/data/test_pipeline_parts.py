@@ -75,7 +75,7 @@ def _degenerate_with_inverted_b() -> Samples:
     return Samples(A, invert(b_from(A, C, X, Y, Z)), C, np.arange(float(m)))
 
 
-def test_a_failed_solve_says_the_conventions_warning_without_touching_the_solvers_error(monkeypatch):
+def test_a_failed_solve_says_the_conventions_warning_and_leaves_the_solvers_error(monkeypatch):
     warning = "the tracker pose B looks inverted"
     monkeypatch.setattr(conventions, "check", lambda *a, **k: warning)
     pl = Pipeline(params.Settings.from_params({"samples_file": "", "min_samples": 5}))
@@ -87,7 +87,8 @@ def test_a_failed_solve_says_the_conventions_warning_without_touching_the_solver
     # the solver's own error is left as it was raised, and chained
     assert isinstance(original, DegenerateDataError) and original is not raised
     assert str(original) == str(raised)[: -len(f"; also, {warning}")] and "also" not in str(original)
-    assert raised.advice == original.advice and "about one axis" in raised.advice
+    # the input is at fault, not the motion: the advice is the conventions sentence
+    assert raised.advice == warning and "about one axis" in original.advice
 
 
 def test_mode_literals_are_the_parameter_choices():
