@@ -20,10 +20,10 @@ from scipy.spatial.transform import Rotation
 
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 from axbycz_calib.core.solver import calibrate
+from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings
 from axbycz_calib.io import named, urdf
 from axbycz_calib.io import result as R
-from axbycz_calib.ros.tftree import TfTree
 from axbycz_calib.sim.paper import paper_samples
 
 XACRO = "{" + urdf.XACRO_NS + "}property"
@@ -105,7 +105,7 @@ def test_tf_lookup_composes_along_the_heard_tree():
 
     A = make_pose(exp_so3(np.array([0.0, 0.0, 0.7])), np.array([1.0, 2.0, 0.0]))
     B = make_pose(exp_so3(np.array([0.3, 0.0, 0.0])), np.array([0.0, 0.5, 0.25]))
-    tree = TfTree()
+    tree = HeardTree()
     tree.add([tf("world", "pedestal", A), tf("pedestal", "sensor_base", B)], "/tf_static")
     np.testing.assert_allclose(tree.lookup("world", "sensor_base"), A @ B, atol=1e-12)
     np.testing.assert_allclose(tree.lookup("pedestal", "sensor_base"), B, atol=1e-12)

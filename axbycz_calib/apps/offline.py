@@ -46,6 +46,7 @@ from axbycz_calib.core.errors import (
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.guidance import table_lines
+from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings, load_params_file
 from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore, read_samples_file
@@ -57,7 +58,6 @@ from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
-from axbycz_calib.ros.tftree import TfTree
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
@@ -329,7 +329,7 @@ def _add_y_parent(record: Any, settings: Any, console: _Console, tf_static: Sequ
     """With y_parent_frame set: T_yparent_markerbase added to the record, the sensor base
     placement taken from the y_parent_transform parameter, else from the bags' /tf_static
     (`tf_static`: their TransformStamped messages, composed over as many hops as it takes)."""
-    tree = TfTree()
+    tree = HeardTree()
     tree.add(tf_static, "/tf_static in the bag")
     added, note = add_y_parent(record, settings.y_parent_frame, settings.y_parent_transform,
                                tree.lookup if tf_static else None)

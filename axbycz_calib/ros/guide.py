@@ -1,51 +1,56 @@
-"""The node's guidance services (issue 12), mixed into `ros.node.CalibrationNode`.
+"""The node's guidance: the services ``~/suggest``, ``~/list_samples``, ``~/remove_last``, and a
+timer of its own that republishes ``~/samples_markers`` when the guidance changed and starts
+``auto_calibrate``'s solve (wiring only).
 
-Wiring only: ``~/suggest`` answers the latest `data.guidance.Guidance` hint,
-``~/list_samples`` the pipeline's `sample_lines`, ``~/remove_last`` calls
-`Pipeline.remove_last` (a removal record in the samples file); the latched
-``~/samples_markers`` MarkerArray is `data.markers.sample_markers` through `ros.markers`,
-republished when the guidance changes; ``auto_calibrate`` starts the node's solve worker
-once every predicted sigma is below its target. All three services are in the node's
-quick-service group, so they answer while a solve runs in its worker thread.
+``~/suggest`` answers the latest `data.guidance.Guidance` hint, ``~/list_samples`` the
+pipeline's `sample_lines`, ``~/remove_last`` calls `Pipeline.remove_last` (a removal record
+in the samples file); the markers are `data.markers.sample_markers` through the node's
+`Outputs`; ``auto_calibrate`` hands the node's solve to its `SolveRunner` once every
+predicted sigma is below its target. The services are in the group given (the node's
+quick-service group), so they answer while a solve runs in its worker thread.
 """
 
 from __future__ import annotations
 
-import threading
-import time
+from collections.abc import Callable
 from typing import Any
 
-from rclpy.task import Future
+from rclpy.callback_groups import CallbackGroup
+from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.data.guidance import Guidance
 from axbycz_calib.data.markers import sample_markers
-from axbycz_calib.ros.markers import marker_array
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.ros.outputs import Outputs
+from axbycz_calib.ros.solve import Job, SolveRunner
 
-__all__ = ["GuidanceServices"]
+__all__ = ["GuidanceServices", "GUIDANCE_PERIOD"]
+
+#: How often (s) the guidance timer looks for a new guidance (markers, auto_calibrate).
+GUIDANCE_PERIOD = 0.2
 
 
 class GuidanceServices:
-    """Mixin of `CalibrationNode` (uses its pipeline, settings, solve worker and locks)."""
+    """The guidance services and timer of `node`; `settings` gives the node's current
+    settings, `solve` the node's solve job (for auto_calibrate)."""
 
-    _pipeline: Any
-    _settings: Any
-    _state_lock: threading.Lock
-    _solving: bool
-    _solve_started: float
-    _markers_pub: Any
-    _log: Any
-    _solve_worker: Any
-    get_clock: Any
-
-    def _setup_guidance(self) -> None:
-        node: Any = self
-        group = node._service_group
+    def __init__(self, node: Node, pipeline: Pipeline, outputs: Outputs, runner: SolveRunner,
+                 settings: Callable[[], Settings], solve: Job, group: CallbackGroup) -> None:
+        self._node = node
+        self._pipeline = pipeline
+        self._outputs = outputs
+        self._runner = runner
+        self._settings = settings
+        self._solve = solve
+        self._shown: Guidance | None | bool = False  # the guidance the markers show (False: none published)
+        self._auto_n = -1  # the sample count auto_calibrate last calibrated at
         node.create_service(Trigger, "~/suggest", self._on_suggest, callback_group=group)
         node.create_service(Trigger, "~/list_samples", self._on_list_samples, callback_group=group)
         node.create_service(Trigger, "~/remove_last", self._on_remove_last, callback_group=group)
-        self._markers_shown: Any = False  # the guidance the markers show (False: none published yet)
-        self._auto_n = -1  # the sample count auto_calibrate last calibrated at
+        node.create_timer(GUIDANCE_PERIOD, self._on_timer, callback_group=group)
 
     def _on_suggest(self, request: Any, response: Any) -> Any:
         g = self._pipeline.guidance()
@@ -65,36 +70,30 @@ class GuidanceServices:
             response.success = response.message != "no sample to remove"
         except CalibrationError as exc:
             response.success, response.message = False, f"not removed: {exc}"
-        self._publish_markers()
+        self._publish_markers(self._pipeline.guidance())
         return response
 
-    def _publish_markers(self) -> None:
-        """~/samples_markers, when the guidance changed since the last time."""
+    def _on_timer(self) -> None:
         g = self._pipeline.guidance()
-        if g is self._markers_shown:
-            return
-        self._markers_shown = g
-        s = self._settings
-        specs = sample_markers(self._pipeline.samples(), g, s.sensor_base_frame, s.marker_base_frame)
-        self._markers_pub.publish(marker_array(specs, self.get_clock().now().to_msg()))
+        self._publish_markers(g)
+        self._auto_calibrate(g)
 
-    def _auto_calibrate(self, g: Any) -> None:
+    def _publish_markers(self, g: Guidance | None) -> None:
+        """~/samples_markers, when the guidance changed since the last time."""
+        if g is self._shown:
+            return
+        self._shown = g
+        s = self._settings()
+        self._outputs.publish_markers(sample_markers(self._pipeline.samples(), g, s.sensor_base_frame,
+                                                     s.marker_base_frame))
+
+    def _auto_calibrate(self, g: Guidance | None) -> None:
         """auto_calibrate: solve by itself once every predicted sigma is below its target."""
-        if not (self._settings.auto_calibrate and g is not None and g.enough and g.n != self._auto_n):
+        if not (self._settings().auto_calibrate and g is not None and g.enough and g.n != self._auto_n):
             return
-        with self._state_lock:
-            if self._solving:
-                return
-            self._solving = True
-            self._solve_started = time.monotonic()
-        self._auto_n = g.n
-        self._log("info", f"auto_calibrate: every predicted sigma is below its target with {g.n} samples: calibrating")
-
-        def work() -> None:
-            try:
-                self._solve_worker(Future())
-            finally:
-                with self._state_lock:
-                    self._solving = False
-
-        threading.Thread(target=work, name="axbycz_auto_solve", daemon=True).start()
+        if self._runner.busy:
+            return
+        self._node.get_logger().info(
+            f"auto_calibrate: every predicted sigma is below its target with {g.n} samples: calibrating")
+        if not isinstance(self._runner.start(self._solve, "auto_calibrate"), str):
+            self._auto_n = g.n

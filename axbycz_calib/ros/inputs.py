@@ -1,13 +1,15 @@
-"""The node's inputs besides its PoseStamped intake (issue 8): pose topics of the other two
-types and /tf, as a mixin of `node.CalibrationNode` (wiring only, no math).
+"""The node's subscriptions: the pose topics of the streams whose source is a topic, and /tf
+and /tf_static (wiring only, no math).
 
 Owns: the raw subscription of a stream's topic as PoseStamped, TransformStamped or
-PoseWithCovarianceStamped (each decoded by its `io.cdr` codec into the PoseInput the
-offline replay makes of it, the message path as fallback); for ``<stream>_msg_type: auto``
-following the type the topic's publisher offers (the node starts as PoseStamped, says it
-waits for a publisher, and re-subscribes when one offers another pose type); and the raw
-/tf and the /tf_static subscriptions' callbacks, which hand the transforms to
-`Pipeline.add_tf` (and to the node's `TfTree`, for the tf-safety check).
+PoseWithCovarianceStamped, each decoded by its `io.cdr` codec into the PoseInput the
+offline replay makes of it (the message path as fallback) and handed to
+`Pipeline.add_pose`; for ``<stream>_msg_type: auto`` following the type the topic's
+publisher offers (the node starts as PoseStamped, says it waits for a publisher, and
+re-subscribes when one offers another pose type); with a tf stream, the raw /tf and the
+/tf_static subscriptions into `Pipeline.add_tf`; and always the transforms of other
+publishers into the node's `HeardTree` (the tf-safety check of its /tf_static output).
+The input subscriptions take rclpy's ``qos_overrides`` (`parameters.QOS_OVERRIDES`).
 """
 
 from __future__ import annotations
@@ -16,64 +18,127 @@ from collections.abc import Callable
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import InvalidQosOverridesError
 from rclpy.serialization import deserialize_message
+from rclpy.subscription import Subscription
 
+from axbycz_calib.core.errors import UsageError
+from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
-from axbycz_calib.io.cdr import POSE_INPUT_FROM_CDR, POSE_TYPES, tf_transforms_from_cdr
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.io.cdr import POSE_INPUT_FROM_CDR, POSE_TYPES, pose_input_from_cdr, tf_transforms_from_cdr
+from axbycz_calib.ros.parameters import QOS_OVERRIDES
 
-__all__ = ["InputsMixin", "TF_INPUT_DEPTH"]
+__all__ = ["Inputs", "TF_INPUT_DEPTH", "TF_QOS", "TF_STATIC_QOS"]
 
 #: The least history depth of /tf when a stream's source is tf (one queue for every tf
 #: stream; tf2's 100 lost messages of two 500 Hz trees on a loaded machine).
 TF_INPUT_DEPTH = 1000
+# What tf2_ros' TransformListener uses for /tf and /tf_static.
+TF_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE,
+                    reliability=ReliabilityPolicy.RELIABLE)
+TF_STATIC_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                           reliability=ReliabilityPolicy.RELIABLE)
 
 _CLASSES = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCovarianceStamped,
             "TransformStamped": TransformStamped}
 
 
-class InputsMixin:
-    """Methods of `node.CalibrationNode` (which sets `_settings`, `_pipeline`, `_qos`,
-    `_subs`, `_auto`, `_said_type`, `_type_timer`, `_tf`, `_tf_type`, `_intake_group`)."""
+class Inputs:
+    """The subscriptions of `node` (see the module docstring); `tf_type` is tf2_msgs'
+    TFMessage, or None where it is not importable (no tf input then)."""
 
-    _settings: Any
-    _pipeline: Any
-    _qos: Any
-    _subs: dict[str, Any]
-    _auto: set[str]
-    _said_type: dict[str, list[str]]
-    _type_timer: Any
-    _tf: Any
-    _tf_type: Any
-    _intake_group: Any
+    def __init__(self, node: Node, pipeline: Pipeline, settings: Settings, heard: HeardTree,
+                 tf_type: Any) -> None:
+        self._node = node
+        self._pipeline = pipeline
+        self._settings = settings
+        self._heard = heard
+        self._tf_type = tf_type
+        self._logger = node.get_logger()
+        self._intake_group = ReentrantCallbackGroup()  # Pipeline.add_pose is thread-safe
+        self._tf_group = MutuallyExclusiveCallbackGroup()
+        s = settings
+        self._reliability = (ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable"
+                             else ReliabilityPolicy.BEST_EFFORT)
+        # Raw subscriptions: the CDR bytes are decoded by cdr.pose_input_from_cdr, the
+        # offline replay's own decoder (same PoseInput bit for bit as from the message),
+        # which costs less than rclpy building a message object (~20 % of the node's CPU
+        # at 1 kHz); anything but the plain layout goes through the message path. "auto"
+        # types start as PoseStamped and follow the type the publisher offers (`_find_types`).
+        self._said_type: dict[str, list[str]] = {}
+        self._subs = {stream: self._subscribe(stream, s.msg_types[stream])
+                      for stream in ("A", "B", "C") if s.sources[stream] == "topic"}
+        self.waiting_types = {k for k in self._subs if s.msg_types[k] == "auto"}
+        self._type_timer = (node.create_timer(0.2, self._find_types, callback_group=MutuallyExclusiveCallbackGroup())
+                            if self.waiting_types else None)
+        if tf_type is not None:
+            self._subscribe_tf()
 
-    def _subscribe(self, stream: str, msg_type: str) -> Any:
+    def _qos(self, depth: int) -> QoSProfile:
+        """The inputs' QoS (a new object: rclpy applies the qos_overrides to it in place)."""
+        return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE,
+                          reliability=self._reliability)
+
+    def _create(self, cls: Any, topic: str, cb: Callable[..., None], qos: QoSProfile, group: Any,
+                **kwargs: Any) -> Subscription:
+        """A subscription taking the qos_overrides of its topic; UsageError for a bad one."""
+        try:
+            return self._node.create_subscription(cls, topic, cb, qos, callback_group=group,
+                                                  qos_overriding_options=QOS_OVERRIDES, **kwargs)
+        except (InvalidParameterTypeException, InvalidQosOverridesError, RuntimeError) as exc:
+            raise UsageError(f"qos_overrides for {topic}: {exc}") from None
+
+    def _subscribe(self, stream: str, msg_type: str) -> Subscription:
         """A raw subscription of the stream's topic as `msg_type` ("auto": PoseStamped)."""
         name = "PoseStamped" if msg_type == "auto" else msg_type
         cls = _CLASSES[name]
         cb = self._intake(stream) if name == "PoseStamped" else self._typed_intake(stream, cls, name)
-        return self.create_subscription(cls, self._settings.topics[stream], cb, self._qos,  # type: ignore[attr-defined]
-                                        callback_group=self._intake_group, raw=True)
+        return self._create(cls, self._settings.topics[stream], cb, self._qos(self._settings.qos_depth),
+                            self._intake_group, raw=True)
 
-    def _find_types(self) -> None:
-        """Follow the type a publisher offers on each "auto" topic (then stop looking)."""
-        for stream in sorted(self._auto):
-            topic = self._settings.topics[stream]
-            offered = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
-            types = [t for t in offered if t in POSE_TYPES]
-            if not types:
-                if offered and self._said_type.get(stream) != offered:
-                    self._said_type[stream] = offered
-                    self._log("error", f"topic {topic} ({stream}) has type {', '.join(offered)}; expected one of "
-                                       + ", ".join(POSE_TYPES))
-                continue
-            self._auto.discard(stream)
-            name = types[0].rsplit("/", 1)[-1]
-            if name != "PoseStamped":
-                self.destroy_subscription(self._subs[stream])
-                self._subs[stream] = self._subscribe(stream, name)
-            self._log("info", f"{topic} ({stream}): publisher found, type {types[0]}")
-        if not self._auto:
-            self._type_timer.cancel()
+    def _subscribe_tf(self) -> None:
+        # rclpy adds QoS-event waitables to every subscription, and its executor rebuilds
+        # the wait set from all of them for every message taken: the tf listener does
+        # without (the pose inputs keep theirs: they warn about an incompatible publisher).
+        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
+        if self._settings.tf_chains:
+            # /tf is an input here, carrying every tf stream in one queue: the inputs' QoS, with
+            # a history of at least TF_INPUT_DEPTH (tf2's 100 lost messages of two 500 Hz trees).
+            self._create(self._tf_type, "/tf", self._on_tf_raw,
+                         self._qos(max(self._settings.qos_depth, TF_INPUT_DEPTH)), self._tf_group,
+                         event_callbacks=quiet, raw=True)
+            on_static = self._on_tf_static
+        else:
+            heard = self._heard
+            self._node.create_subscription(self._tf_type, "/tf", lambda m: heard.add(m.transforms, "/tf"),
+                                           TF_QOS, callback_group=self._tf_group, event_callbacks=quiet)
+            on_static = self._on_static_heard
+        self._node.create_subscription(self._tf_type, "/tf_static", on_static, TF_STATIC_QOS,
+                                       callback_group=self._tf_group, event_callbacks=quiet)
+
+    def _intake(self, stream: str) -> Callable[[bytes], None]:
+        add_pose, add_msg = self._pipeline.add_pose, self._pipeline.add_msg
+
+        def on_raw(raw: bytes) -> None:
+            pose = pose_input_from_cdr(raw)
+            if pose is not None:
+                add_pose(stream, pose)
+                return
+            try:
+                msg = deserialize_message(raw, PoseStamped)
+            except Exception:  # undecodable bytes: counted as malformed
+                add_pose(stream, None)
+                return
+            add_msg(stream, msg)
+
+        return on_raw
 
     def _typed_intake(self, stream: str, cls: Any, name: str) -> Callable[[bytes], None]:
         add_pose = self._pipeline.add_pose
@@ -91,18 +156,41 @@ class InputsMixin:
 
         return on_raw
 
+    def _find_types(self) -> None:
+        """Follow the type a publisher offers on each "auto" topic (then stop looking)."""
+        for stream in sorted(self.waiting_types):
+            topic = self._settings.topics[stream]
+            offered = sorted({i.topic_type for i in self._node.get_publishers_info_by_topic(topic)})
+            types = [t for t in offered if t in POSE_TYPES]
+            if not types:
+                if offered and self._said_type.get(stream) != offered:
+                    self._said_type[stream] = offered
+                    self._logger.error(f"topic {topic} ({stream}) has type {', '.join(offered)}; expected one of "
+                                       + ", ".join(POSE_TYPES))
+                continue
+            self.waiting_types.discard(stream)
+            name = types[0].rsplit("/", 1)[-1]
+            if name != "PoseStamped":
+                self._node.destroy_subscription(self._subs[stream])
+                self._subs[stream] = self._subscribe(stream, name)
+            self._logger.info(f"{topic} ({stream}): publisher found, type {types[0]}")
+        if not self.waiting_types and self._type_timer is not None:
+            self._type_timer.cancel()
+
     def _on_tf_raw(self, raw: bytes) -> None:
         transforms = tf_transforms_from_cdr(raw)
         if transforms is None:
             try:
                 transforms = tf_transforms_from_msg(deserialize_message(raw, self._tf_type))
             except Exception:
-                self._log("warn", "an undecodable /tf message was dropped")
+                self._logger.warning("an undecodable /tf message was dropped")
                 return
-        self._tf.add_tuples(transforms, "/tf")
+        self._heard.add_tuples(transforms, "/tf")
         self._pipeline.add_tf(transforms)
 
     def _on_tf_static(self, msg: Any) -> None:
-        self._tf.add(msg.transforms, "/tf_static")
+        self._heard.add(msg.transforms, "/tf_static")
         self._pipeline.add_tf(tf_transforms_from_msg(msg), True)
 
+    def _on_static_heard(self, msg: Any) -> None:
+        self._heard.add(msg.transforms, "/tf_static")

@@ -1,6 +1,6 @@
 """Our records as ROS messages: a result's X, Y, Z as the PoseWithCovarianceStamped of the
 node's result topics and the TransformStamped of ``/tf_static``, and a `ParamSpec` as the
-ParameterDescriptor the node declares it with.
+ParameterDescriptor the node declares it with; tf2_msgs' TFMessage where it is importable.
 
 ROS PoseWithCovariance orders its 6x6 covariance [x, y, z, rx, ry, rz]; a result's block is
 [r, t] (both perturbations in the parent frame: R -> Exp(phi) R, t -> t + rho), so the
@@ -10,6 +10,7 @@ message's covariance is the block with its two halves swapped (`ros_covariance`)
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -27,6 +28,7 @@ __all__ = [
     "transform_stamped",
     "result_transforms",
     "parameter_descriptor",
+    "tf_message_type",
 ]
 
 #: Index of the result block's row/column for each row/column of the ROS covariance.
@@ -98,3 +100,14 @@ def parameter_descriptor(spec: ParamSpec) -> ParameterDescriptor:
         constraints.append("read only while the node runs (set it in the params file)")
     d.additional_constraints = "; ".join(constraints)
     return d
+
+
+def tf_message_type() -> tuple[Any, str | None]:
+    """tf2_msgs/msg/TFMessage, or (None, reason) when the package is not importable."""
+    try:
+        from tf2_msgs.msg import TFMessage
+
+        TFMessage.__class__.__import_type_support__()
+        return TFMessage, None
+    except Exception as exc:  # ImportError, or the overlay's C library not on LD_LIBRARY_PATH
+        return None, f"{type(exc).__name__}: {exc}"

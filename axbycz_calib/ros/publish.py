@@ -7,7 +7,7 @@ the three PoseWithCovarianceStamped topics ``~/robot_robot``, ``~/hand_eye``,
 running until SIGINT/SIGTERM (`ros.run`: a clean stop, exit 0). Before publishing on
 /tf_static it listens to /tf and /tf_static for ``tf_check_time`` s (default 3: DDS
 discovery of the publishers already running takes up to that) and applies the
-calibration node's tf-safety check (`ros.tftree`: no second parent, no loop); on a conflict
+calibration node's tf-safety check (`data.heard_tree`: no second parent, no loop); on a conflict
 it publishes nothing on /tf_static and says why (and says so too when a publisher found
 later conflicts). A missing, unreadable or wrong-schema
 file, or a bad parameter, is one line and exit 2.
@@ -34,13 +34,14 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 
 from axbycz_calib.core.errors import CalibrationError, UsageError
+from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.io import named
 from axbycz_calib.io.result import KEYS, ResultRecord, read_result
-from axbycz_calib.ros.messages import pose_with_covariance, result_transforms
-from axbycz_calib.ros.node import LATCHED, RESULT_TOPICS, TF_QOS, TF_STATIC_QOS, tf_message_type
+from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS
+from axbycz_calib.ros.messages import pose_with_covariance, result_transforms, tf_message_type
+from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
 from axbycz_calib.ros.run import run
 from axbycz_calib.ros.signals import StopSignals
-from axbycz_calib.ros.tftree import TfTree
 
 __all__ = ["PublishNode", "NODE_NAME", "main", "parse_publish"]
 
@@ -112,7 +113,7 @@ class PublishNode(Node):
             pub = self.create_publisher(PoseWithCovarianceStamped, f"~/{topic}", LATCHED)
             pub.publish(pose_with_covariance(self._record.transforms[key], stamp))
             self._pose_pubs.append(pub)
-        self._tf = TfTree()
+        self._tf = HeardTree()
         self._tf_type, missing = tf_message_type()
         self._tf_pub = None
         self._timer = None

@@ -1,8 +1,11 @@
-"""Bookkeeping of the tf tree seen on /tf and /tf_static: refuse a second parent or a loop.
+"""The tf tree heard from other publishers (on /tf and /tf_static, live or in a bag): which
+parent each frame has, to refuse a publication that would give a frame a second parent or
+close a loop, and `lookup` of a transform composed along it (the y_parent_frame -> sensor
+base placement of the node and of the offline replay).
 
-Plain Python (the node feeds it the TransformStamped messages it receives), so the rules
-are testable without ROS; `lookup` composes a transform along the tree heard (the node's
-y_parent_frame -> sensor base placement).
+Plain Python: it takes TransformStamped-like objects (``header.frame_id``,
+``child_frame_id``, ``transform``) or `tf_streams.Transform` tuples, so the ROS-free replay
+uses it too.
 """
 
 from __future__ import annotations
@@ -15,10 +18,13 @@ import numpy as np
 
 from axbycz_calib.core.lie import pose_from_pq
 
-__all__ = ["TfTree"]
+__all__ = ["HeardTree"]
+
+#: An edge as heard: (parent, child, x, y, z, qx, qy, qz, qw).
+_Key = tuple[Any, ...]
 
 
-class TfTree:
+class HeardTree:
     """Parent of every child frame seen on /tf and /tf_static (from other publishers), to
     refuse a publication that would give a frame a second parent or close a loop.
 
@@ -30,11 +36,11 @@ class TfTree:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._parents: dict[str, tuple[str, str]] = {}  # child -> (parent, topic)
-        self._own: set[tuple] = set()
-        self._edges: dict[str, tuple] = {}  # child -> (x, y, z, qx, qy, qz, qw) from its parent
+        self._own: set[_Key] = set()
+        self._edges: dict[str, tuple[float, ...]] = {}  # child -> (x, y, z, qx, qy, qz, qw) from its parent
 
     @staticmethod
-    def _key(t: Any) -> tuple:
+    def _key(t: Any) -> _Key:
         tr, q = t.transform.translation, t.transform.rotation
         return (t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/"),
                 tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w)
@@ -64,9 +70,9 @@ class TfTree:
                     self._parents[child] = (parent, topic)
                     self._edges[child] = key[2:]
 
-    def add_tuples(self, transforms: Sequence[tuple], topic: str) -> None:
+    def add_tuples(self, transforms: Sequence[tuple[Any, ...]], topic: str) -> None:
         """`add` for `tf_streams.Transform` tuples (stamp, parent, child, x, y, z, qx, qy, qz, qw)
-        of a raw /tf subscription (issue 8)."""
+        of a raw /tf subscription."""
         with self._lock:
             for t in transforms:
                 key = (t[1].lstrip("/"), t[2].lstrip("/"), *t[3:])
