@@ -1,5 +1,5 @@
 """The node's guidance: the services ``~/suggest``, ``~/list_samples``, ``~/remove_last``, and a
-timer of its own that republishes ``~/samples_markers`` when the guidance changed and starts
+timer of its own (at ``diagnostics_period``) that republishes ``~/samples_markers`` when the guidance changed and starts
 ``auto_calibrate``'s solve (wiring only).
 
 ``~/suggest`` answers the latest `data.guidance.Guidance` hint, ``~/list_samples`` the
@@ -27,10 +27,7 @@ from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.ros.outputs import Outputs
 from axbycz_calib.ros.solve import Job, SolveRunner
 
-__all__ = ["GuidanceServices", "GUIDANCE_PERIOD"]
-
-#: How often (s) the guidance timer looks for a new guidance (markers, auto_calibrate).
-GUIDANCE_PERIOD = 0.2
+__all__ = ["GuidanceServices"]
 
 
 class GuidanceServices:
@@ -50,7 +47,7 @@ class GuidanceServices:
         node.create_service(Trigger, "~/suggest", self._on_suggest, callback_group=group)
         node.create_service(Trigger, "~/list_samples", self._on_list_samples, callback_group=group)
         node.create_service(Trigger, "~/remove_last", self._on_remove_last, callback_group=group)
-        node.create_timer(GUIDANCE_PERIOD, self._on_timer, callback_group=group)
+        node.create_timer(settings().diagnostics_period, self._on_timer, callback_group=group)
 
     def _on_suggest(self, request: Any, response: Any) -> Any:
         g = self._pipeline.guidance()

@@ -93,8 +93,12 @@ class SolveRunner:
                 future.set_result(answer)
         with self._lock:
             self._worker = None
-        if answer is not None:
-            (self._logger.info if answer[0] else self._logger.warning)(f"{name}: {answer[1]}")
+        # One call per severity, each on its own line: rclpy refuses a call site whose
+        # severity changes between calls.
+        if answer is not None and answer[0]:
+            self._logger.info(f"{name}: {answer[1]}")
+        elif answer is not None:
+            self._logger.warning(f"{name}: {answer[1]}")
 
     def _finish(self, job: Job, generation: int) -> Answer | None:
         got = job()
