@@ -4,8 +4,11 @@ import is only ever one of an optional heavy dependency.
     core  <  data  <  io  <  ros, sim  <  apps
 
 A module may import its own layer and the layers below it; `ros` and `sim` are siblings
-that never import each other. Nothing here imports the modules: the source is parsed, so a
-wrong import is found even where it sits in a function that no test calls.
+that never import each other. `ros` is the ROS wiring: each of its modules imports rclpy or
+a ROS message package (but the few that must load before rclpy, `ROS_WITHOUT_RCLPY`), and
+nothing below it (core, data, io, sim) imports one, not even in a function. Nothing here
+imports the modules: the source is parsed, so a wrong import is found even where it sits in
+a function that no test calls.
 """
 
 from __future__ import annotations
@@ -27,6 +30,16 @@ OPTIONAL_TOP = {
 # Package modules that stand for such a dependency: `ros.node` and `ros.publish` import rclpy
 # at their top, and the console scripts load them lazily to say in one line that it is missing.
 OPTIONAL_MODULES = {"axbycz_calib.ros.node", "axbycz_calib.ros.publish"}
+# ROS itself: rclpy and the message packages.
+ROS_TOP = {"rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
+           "builtin_interfaces", "std_msgs", "visualization_msgs"}
+# The modules of `ros` that import no ROS package, each for its reason.
+ROS_WITHOUT_RCLPY = {
+    "__init__.py": "the console scripts: install the signal handlers, then load rclpy (one line where it is missing)",
+    "__main__.py": "python -m axbycz_calib.ros: the console script",
+    "signals.py": "a clean stop: installed before rclpy is loaded (a Ctrl-C while it loads)",
+    "domain.py": "picks ROS_DOMAIN_ID before rclpy starts (the demo, the tests, the node benchmark)",
+}
 
 
 def _modules() -> list[Path]:
@@ -137,3 +150,43 @@ def test_no_import_by_name(path):
         and (getattr(node.func, "attr", None) == "import_module" or getattr(node.func, "id", None) == "__import__")
     ]
     assert calls == [], f"{path.relative_to(PACKAGE)}: import by name at line(s) {calls}"
+
+
+def _ros_imports(tree: ast.AST) -> list[str]:
+    """'line N: package' of every import of a ROS package (rclpy or a message package), at
+    any level."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            names = [node.module or ""]
+        else:
+            continue
+        found += [f"line {node.lineno}: {n}" for n in names if n.split(".")[0] in ROS_TOP]
+    return found
+
+
+@pytest.mark.parametrize("path", [p for p in _modules() if _layer(p) in ("core", "data", "io", "sim")],
+                         ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_nothing_below_ros_imports_ros(path):
+    """The data path, the files and the simulator run where ROS is not installed."""
+    found = _ros_imports(ast.parse(path.read_text(), str(path)))
+    assert found == [], f"{path.relative_to(PACKAGE)} imports ROS: " + "; ".join(found)
+
+
+@pytest.mark.parametrize("path", [p for p in _modules() if _layer(p) == "ros"],
+                         ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_every_ros_module_is_ros_wiring(path):
+    """Plain Python belongs below (a ROS-free program importing it would need rclpy)."""
+    found = _ros_imports(ast.parse(path.read_text(), str(path)))
+    assert found or path.name in ROS_WITHOUT_RCLPY, (
+        f"ros/{path.name} imports no ROS package: move it to the layer its imports fit (data, io)")
+    assert not (found and path.name in ROS_WITHOUT_RCLPY), f"ros/{path.name}: drop it from ROS_WITHOUT_RCLPY"
+
+
+def test_the_ros_rule_sees_plain_python():
+    """The rule itself: a plain module is found, lazy and top-level ROS imports both count."""
+    assert _ros_imports(ast.parse("import numpy as np\nfrom axbycz_calib.core.lie import pose_from_pq\n")) == []
+    assert _ros_imports(ast.parse("def f():\n    from rclpy.qos import QoSProfile\n")) == ["line 2: rclpy.qos"]
+    assert _ros_imports(ast.parse("from tf2_msgs.msg import TFMessage\n")) == ["line 1: tf2_msgs.msg"]
