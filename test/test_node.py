@@ -477,6 +477,13 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
     ("settle_time: -1.0", "parameter 'settle_time' must be in [0, 600], got -1.0"),
     ("settle_tme: 1.0", "unknown parameter(s): 'settle_tme' (did you mean 'settle_time'?)"),
     ("capture_mode: sometimes", "parameter 'capture_mode' must be one of auto, continuous, manual; got 'sometimes'"),
+    ("qos_overrides: {/nothere: {subscription: {depth: 5}}}",
+     "parameter(s) 'qos_overrides./nothere.subscription.depth' override no QoS of this node; it takes "
+     "qos_overrides.<topic>.subscription.{history,depth,reliability} for /marker_robot/flange_pose, "
+     "/sensor_robot/flange_pose, /tracker/marker_pose"),
+    ("qos_overrides: {/tracker/marker_pose: {subscription: {reliability: sometimes}}}",
+     "parameter 'qos_overrides./tracker/marker_pose.subscription.reliability' must be one of system_default, "
+     "reliable, best_effort, best_available; got 'sometimes'"),
 ])
 def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle):
     pfile = tmp_path / "bad.yaml"
@@ -487,6 +494,35 @@ def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle)
     err = r.stderr.strip()
     assert err == f"calibration_node: error: {pfile}: {needle}", err
     assert not (tmp_path / "axbycz_samples.jsonl").exists()  # nothing started
+
+
+def test_qos_overrides_are_applied_to_the_inputs(tmp_path, client, ros_env):
+    """rclpy's qos_overrides.<topic>.subscription.<policy> (as a params file gives them) set
+    the QoS of the node's input subscription, as the graph reports it to another process."""
+    from rclpy.qos import ReliabilityPolicy
+
+    ns = "t_qos"
+    pfile = tmp_path / "qos.yaml"
+    pfile.write_text("/**/axbycz_calibration:\n  ros__parameters:\n    min_samples: 5\n    qos_overrides:\n"
+                     "      /tracker/marker_pose:\n        subscription:\n          reliability: best_effort\n")
+    node = H.Proc([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}", "--params-file",
+                   str(pfile)], tmp_path / "node.log", ros_env, cwd=tmp_path)
+    try:
+        node.wait_for_line("ready:")
+        end = time.monotonic() + 30
+        info: dict = {}
+        while len(info) < 2 and time.monotonic() < end:
+            client.spin(0.1)
+            info = {topic: [e.qos_profile for e in client.node.get_subscriptions_info_by_topic(topic)
+                            if e.node_namespace == f"/{ns}"]
+                    for topic in ("/tracker/marker_pose", "/sensor_robot/flange_pose")}
+            info = {k: v for k, v in info.items() if v}
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+    tracker, robot = info["/tracker/marker_pose"][0], info["/sensor_robot/flange_pose"][0]
+    assert tracker.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert robot.reliability == ReliabilityPolicy.RELIABLE  # only the topic named
 
 
 def test_missing_params_file_is_one_line_and_exit_2(tmp_path, ros_env):

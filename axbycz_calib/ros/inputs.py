@@ -20,14 +20,11 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.qos_overriding_options import InvalidQosOverridesError
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 
-from axbycz_calib.core.errors import UsageError
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
@@ -81,6 +78,13 @@ class Inputs:
         if tf_type is not None:
             self._subscribe_tf()
 
+    @staticmethod
+    def topics(node: Node, settings: Settings, tf_type: Any) -> list[str]:
+        """The fully qualified topics of the subscriptions that take qos_overrides."""
+        topics = [node.resolve_topic_name(settings.topics[k]) for k in ("A", "B", "C")
+                  if settings.sources[k] == "topic"]
+        return topics + (["/tf"] if tf_type is not None and settings.tf_chains else [])
+
     def _qos(self, depth: int) -> QoSProfile:
         """The inputs' QoS (a new object: rclpy applies the qos_overrides to it in place)."""
         return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE,
@@ -88,12 +92,10 @@ class Inputs:
 
     def _create(self, cls: Any, topic: str, cb: Callable[..., None], qos: QoSProfile, group: Any,
                 **kwargs: Any) -> Subscription:
-        """A subscription taking the qos_overrides of its topic; UsageError for a bad one."""
-        try:
-            return self._node.create_subscription(cls, topic, cb, qos, callback_group=group,
-                                                  qos_overriding_options=QOS_OVERRIDES, **kwargs)
-        except (InvalidParameterTypeException, InvalidQosOverridesError, RuntimeError) as exc:
-            raise UsageError(f"qos_overrides for {topic}: {exc}") from None
+        """A subscription taking the qos_overrides of its topic (checked beforehand:
+        `parameters.check_qos_overrides` of `topics`)."""
+        return self._node.create_subscription(cls, topic, cb, qos, callback_group=group,
+                                              qos_overriding_options=QOS_OVERRIDES, **kwargs)
 
     def _subscribe(self, stream: str, msg_type: str) -> Subscription:
         """A raw subscription of the stream's topic as `msg_type` ("auto": PoseStamped)."""

@@ -79,11 +79,11 @@ class CalibrationNode(Node):
         if tf_type is None and s.tf_chains:
             raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({tf_missing}); "
                              "in a pip venv build the overlay (make overlay; . tools/env.sh)")
+        parameters.check_qos_overrides(qos_overrides, Inputs.topics(self, s, tf_type))
         self._pipeline = self._make_pipeline(s)
         self._heard = HeardTree()  # other publishers' tf tree: the /tf_static check, y_parent_frame
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
         self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
-        parameters.check_qos_overrides(self, qos_overrides)
         self._runner = SolveRunner(self.get_logger())
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers

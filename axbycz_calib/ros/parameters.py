@@ -3,16 +3,19 @@ ParameterDescriptor (keeping the value the params file or a ``-p`` gave), the `S
 read from them, and the refusal, in one line naming it, of a bad value or of a name that is
 not ours. ``qos_overrides.<topic>.subscription.<policy>`` entries are rclpy's own: the
 node's input subscriptions declare and apply them (`QOS_OVERRIDES`); `check_qos_overrides`
-then refuses one that no entity of the node took.
+refuses, before anything starts, one that names no input subscription or has a value rclpy
+would not take.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 from rcl_interfaces.srv import ListParameters
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from axbycz_calib.core.errors import CalibrationError, UsageError
@@ -30,14 +33,13 @@ _QOS_PREFIX = "qos_overrides."
 _TYPE_NAMES = {str: "a string", int: "an integer", float: "a double (write 10.0, not 10)", bool: "a bool"}
 
 
-def declare(node: Node) -> list[str]:
+def declare(node: Node) -> dict[str, Any]:
     """Declare every parameter of PARAMS on `node` (created with
     automatically_declare_parameters_from_overrides); UsageError for a bad value or an
-    unknown name. Returns the ``qos_overrides.*`` names given (undeclared again: the
-    entities that take them declare them, `check_qos_overrides`)."""
+    unknown name. Returns the ``qos_overrides.*`` given, name -> value (undeclared again:
+    the subscriptions that take them declare them; see `check_qos_overrides`)."""
     names = node.list_parameters([], ListParameters.Request.DEPTH_RECURSIVE).names
     given = {}
-    qos = [n for n in names if n.startswith(_QOS_PREFIX)]
     for name in names:
         if name in params.PARAMS_BY_NAME or name.startswith(_QOS_PREFIX):
             given[name] = node.get_parameter(name).value
@@ -55,7 +57,7 @@ def declare(node: Node) -> list[str]:
                and not n.startswith(_QOS_PREFIX)]
     if unknown:
         raise UsageError("unknown parameter(s): " + "; ".join(f"'{n}'{params.suggest(n)}" for n in sorted(unknown)))
-    return qos
+    return {n: v for n, v in given.items() if n.startswith(_QOS_PREFIX)}
 
 
 def read_settings(node: Node) -> params.Settings:
@@ -71,15 +73,28 @@ def read_settings(node: Node) -> params.Settings:
         raise UsageError(str(exc)) from None
 
 
-def check_qos_overrides(node: Node, given: Iterable[str]) -> None:
-    """UsageError naming each given ``qos_overrides.*`` parameter no entity of the node
-    declared (a topic it does not subscribe, a publisher, a policy not overridable)."""
-    stray = sorted(n for n in given if not node.has_parameter(n))
-    if not stray:
-        return
-    names = node.list_parameters([], ListParameters.Request.DEPTH_RECURSIVE).names
-    taken = sorted({n[len(_QOS_PREFIX):].rsplit(".", 1)[0] for n in names if n.startswith(_QOS_PREFIX)})
-    policies = ",".join(k.name.lower() for k in QOS_OVERRIDES.policy_kinds)
-    raise UsageError(
-        "parameter(s) " + ", ".join(f"'{n}'" for n in stray) + " override no QoS of this node; it takes "
-        + (f"qos_overrides.<{' | '.join(taken)}>.{{{policies}}}" if taken else "none (no input subscription)"))
+def check_qos_overrides(given: dict[str, Any], topics: Iterable[str]) -> None:
+    """UsageError (one line) for a given ``qos_overrides.*`` parameter that names none of the
+    input subscriptions' `topics` (fully qualified) or a policy not overridable, or whose
+    value is not one rclpy takes."""
+    policies = [k.name.lower() for k in QOS_OVERRIDES.policy_kinds]
+    topics = sorted(topics)
+    allowed = {f"{_QOS_PREFIX}{t}.subscription.{p}" for t in topics for p in policies}
+    stray = sorted(set(given) - allowed)
+    if stray:
+        raise UsageError(
+            "parameter(s) " + ", ".join(f"'{n}'" for n in stray) + " override no QoS of this node; it takes "
+            + (f"qos_overrides.<topic>.subscription.{{{','.join(policies)}}} for {', '.join(topics)}" if topics
+               else "none (no input subscription)"))
+    for name, value in sorted(given.items()):
+        policy = name.rsplit(".", 1)[1]
+        if policy == "depth":
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise UsageError(f"parameter '{name}' must be an integer >= 0, got {value!r}")
+            continue
+        choices = [c.lower() for c in _ENUMS[policy].__members__ if c != "UNKNOWN"]
+        if not isinstance(value, str) or value.lower() not in choices:
+            raise UsageError(f"parameter '{name}' must be one of {', '.join(choices)}; got {value!r}")
+
+
+_ENUMS: dict[str, Any] = {"history": HistoryPolicy, "reliability": ReliabilityPolicy}
