@@ -1,8 +1,9 @@
 """Test-only helpers for the deployment tests: the real ROS 2 command line and launch system
 (``<repo>/../shared/ros2-tools``, installed into the venv by its install.sh, as
 ``make ros2-tools`` does; absent outside this repository's CI: those tests skip), a colcon
-build of the package (one per test session, shared by the modules that need it), and
-bursts of signals.
+build of the package (one per test session, shared by the modules that need it), bursts
+of signals, and `Group`: a command run as a terminal's foreground job (``ros2 launch``, a
+node), stopped with Ctrl-C to its process group and never left behind.
 """
 
 from __future__ import annotations
@@ -45,6 +46,48 @@ def burst(pid: int, signals: Sequence[int] = BURST, gap: float = 0.002, group: b
         sent += 1
         time.sleep(gap)
     return sent
+
+
+class Group:
+    """`args` in a process group of its own, as a terminal runs its foreground job (Ctrl-C
+    signals the whole group), its output in `log_path`. Leaving the `with` block kills the
+    group if it still runs (a failed test leaves no process behind)."""
+
+    def __init__(self, args: Sequence[str], log_path: Path, env: dict[str, str], cwd: Path) -> None:
+        self.log_path = log_path
+        with open(log_path, "wb") as out:
+            self.p = subprocess.Popen(list(args), stdout=out, stderr=subprocess.STDOUT, env=env, cwd=cwd,
+                                      start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.p.pid
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def wait_for(self, text: str, timeout: float = 60.0) -> None:
+        """Until `text` is in the output; fails (with the output's end) when the group's
+        leader exits first or `timeout` s pass."""
+        end = time.monotonic() + timeout
+        while text not in self.log():
+            assert self.p.poll() is None and time.monotonic() < end, f"no {text!r}:\n{self.log()[-3000:]}"
+            time.sleep(0.02)
+
+    def ctrl_c(self, presses: int = 1, gap: float = 0.05, signals: Sequence[int] = ()) -> int:
+        """SIGINT to the group `presses` times (or `signals`), `gap` s apart: how many were sent."""
+        return burst(self.pid, list(signals) or [signal.SIGINT] * presses, gap=gap, group=True)
+
+    def wait(self, timeout: float = 30.0) -> int:
+        return self.p.wait(timeout)
+
+    def __enter__(self) -> Group:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.p.poll() is None:
+            os.killpg(self.pid, signal.SIGKILL)
+            self.p.wait(10)
 
 
 def ros2_env(base: dict[str, str], tmp: Path) -> dict[str, str]:

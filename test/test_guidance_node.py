@@ -119,6 +119,39 @@ def test_every_service_answers_while_a_solve_runs(tmp_path, client, ros_env):
     assert rc == 0, node.tail()
 
 
+def test_reset_during_a_solve_drops_its_result(tmp_path, client, ros_env):
+    """~/reset while ~/calibrate solves: the result of the forgotten samples is not
+    published, not written, and ~/save has no result to write again."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    m = 20000
+    d = paper_samples(np.random.default_rng(8), m, "medium", gaussian=True)
+    path, out = tmp_path / "samples.jsonl", tmp_path / "result.yaml"
+    _write_samples(path, d.A, d.B, d.C)
+    ns = "t_reset_solve"
+    params = {"samples_file": str(path), "resume": True, "max_samples": 50000, "robust": "ransac",
+              "capture_mode": "manual", "output_file": str(out)}
+    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    try:
+        client.wait_for_service(_svc(ns, "reset"), timeout=120, proc=node)
+        solve = client.call_async(_svc(ns, "calibrate"))
+        end = time.monotonic() + 60
+        while "~/calibrate: solving with" not in node.log() and time.monotonic() < end:
+            client.spin(0.02)
+        ok, msg = client.call(_svc(ns, "reset"))
+        assert not solve.done(), "the solve ended before ~/reset: nothing tested"
+        assert ok and msg.startswith(f"forgot {m} samples") and "running on them will publish and write nothing" in msg
+        r = client.wait_future(solve, 300)
+        assert not r.success and r.message.startswith("the samples this calibration solved were forgotten"), r.message
+        ok, msg = client.call(_svc(ns, "save"))
+        assert "no result yet" in msg, msg
+        assert client.latched(PoseWithCovarianceStamped, f"/{ns}/axbycz_calibration/hand_eye", 5.0) == []
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+    assert not out.exists()
+
+
 def test_auto_calibrate_once_every_sigma_is_below_target(tmp_path, client, ros_env):
     d = paper_samples(np.random.default_rng(6), 40, "low", gaussian=True)
     path = tmp_path / "samples.jsonl"

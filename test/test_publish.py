@@ -166,16 +166,9 @@ def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
     named.store_named("boot", R.from_transforms(X, Y, Z, frames), env)
     log_path = tmp_path / "launch.log"
     t0 = time.monotonic()
-    with open(log_path, "wb") as out:
-        launch = subprocess.Popen([D.ros2(env), "launch", "axbycz_calib", "publish.launch.py", "result:=boot",
-                                   "namespace:=pl"], stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp_path,
-                                  start_new_session=True)
-    log = lambda: log_path.read_text(errors="replace")  # noqa: E731
-    try:
-        end = time.monotonic() + 60
-        while "published on /tf_static" not in log():
-            assert launch.poll() is None and time.monotonic() < end, log()[-3000:]
-            time.sleep(0.02)
+    with D.Group([D.ros2(env), "launch", "axbycz_calib", "publish.launch.py", "result:=boot", "namespace:=pl"],
+                 log_path, env, tmp_path) as launch:
+        launch.wait_for("published on /tf_static")
         t_published = time.monotonic()
         got = _latched_tf(client, {"pl_eye", "pl_marker_base", "pl_tool"})
         t_received = time.monotonic()
@@ -192,12 +185,9 @@ def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
               f"a late-joining subscription (running process) had X, Y, Z {t_received - t0:.2f} s after the start "
               f"({t_received - t_published:.2f} s after joining); a new late-joining process: {r.stdout.strip()} "
               f"({t_proc_end - t_proc:.2f} s from its start to its exit)")
-        D.burst(launch.pid, [2], gap=0.0, group=True)  # Ctrl-C
+        launch.ctrl_c()
         rc = launch.wait(30)
-    finally:
-        if launch.poll() is None:
-            os.killpg(launch.pid, 9)
-            launch.wait(10)
+    log = launch.log
     assert rc == 0, log()[-3000:]
     assert "process has finished cleanly" in log() and "Traceback" not in log(), log()[-3000:]
 
@@ -272,15 +262,9 @@ def test_ros2_cli_on_the_installed_package(tmp_path, tmp_path_factory):
     pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    calibration_name: cli_cell\n"
                      f"    samples_file: {tmp_path / 's.jsonl'}\n")
     log_path = tmp_path / "launch.log"
-    with open(log_path, "wb") as out:
-        launch = subprocess.Popen([ros2, "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}",
-                                   "namespace:=cli", "use_sim_time:=true"], stdout=out, stderr=subprocess.STDOUT,
-                                  env=env, cwd=tmp_path, start_new_session=True)
-    try:
-        end = time.monotonic() + 60
-        while "ready:" not in log_path.read_text(errors="replace"):
-            assert launch.poll() is None and time.monotonic() < end, log_path.read_text()[-3000:]
-            time.sleep(0.1)
+    with D.Group([ros2, "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}", "namespace:=cli",
+                  "use_sim_time:=true"], log_path, env, tmp_path) as launch:
+        launch.wait_for("ready:")
 
         def cli(*args: str) -> str:
             r = subprocess.run([ros2, *args], capture_output=True, text=True, env=env, timeout=60)
@@ -299,10 +283,6 @@ def test_ros2_cli_on_the_installed_package(tmp_path, tmp_path_factory):
         missing = tmp_path / "home" / "axbycz_calib" / "cli_cell.yaml"
         assert r.stderr.strip() == (f"axbycz_publish: error: result 'cli_cell': no file {missing} "
                                     "(stored calibrations: none)")
-        D.burst(launch.pid, [2], gap=0.0, group=True)  # Ctrl-C
+        launch.ctrl_c()
         rc = launch.wait(30)
-    finally:
-        if launch.poll() is None:
-            os.killpg(launch.pid, 9)
-            launch.wait(10)
     assert rc == 0 and "process has finished cleanly" in log_path.read_text(), log_path.read_text()[-3000:]

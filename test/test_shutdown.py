@@ -110,6 +110,44 @@ def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env,
     _check_stopped(tmp_path, state, node.log())
 
 
+# Ctrl-C pressed again and again during a solve, to the node's process group as a terminal
+# sends it: the first 0.3 s after the solve started (the old node segfaulted in destroy_node
+# there now and then: 3 of 66 runs, the solve thread still in numpy).
+GROUP_RUNS = int(os.environ.get("AXBYCZ_GROUP_RUNS", "6"))
+GROUP_SIGNALS = (2, 2, 15, 2, 2)  # SIGINT, SIGINT, SIGTERM, SIGINT, SIGINT
+GROUP_SAMPLES = 20000
+
+
+def test_repeated_ctrl_c_to_the_group_during_a_solve_joins_it_first(tmp_path, client, ros_env):
+    d = paper_samples(np.random.default_rng(3), GROUP_SAMPLES, "medium")
+    codes, logs = [], []
+    for run in range(GROUP_RUNS):
+        tmp = tmp_path / f"run{run}"
+        tmp.mkdir()
+        write_samples_file(tmp / "s.jsonl", Samples(d.A, d.B, d.C, np.arange(GROUP_SAMPLES, dtype=float)))
+        params = {"samples_file": str(tmp / "s.jsonl"), "output_file": str(tmp / "r.yaml"), "resume": True,
+                  "robust": "ransac", "max_samples": 50000, "capture_mode": "manual"}
+        ns = f"t_group_{run}"
+        pfile = write_params_file(tmp / "params.yaml", params, node="/**/axbycz_calibration")
+        with D.Group([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}",
+                      "--params-file", str(pfile)], tmp / "node.log", ros_env, tmp) as node:
+            client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate", timeout=120)
+            client.call_async(f"/{ns}/axbycz_calibration/calibrate")
+            node.wait_for("~/calibrate: solving")
+            node.ctrl_c(signals=GROUP_SIGNALS, gap=0.3)
+            codes.append(node.wait(60))
+        logs.append(node.log())
+    print(f"{GROUP_RUNS} runs of {GROUP_SAMPLES} samples: exit codes {codes}")
+    assert codes == [0] * GROUP_RUNS, [lg[-1500:] for lg, c in zip(logs, codes) if c != 0][0]
+    for text in logs:
+        assert "Traceback" not in text and "Segmentation" not in text, text[-2000:]
+        # the solve ended before the node's entities were destroyed, and published nothing
+        waiting, ended, stopped = (text.find(s) for s in (
+            "stopping: waiting for the calibration", "stopping: the calibration ended", "stopped:"))
+        assert -1 < waiting < ended < stopped, text[-2000:]
+        assert "~/calibrate: calibrated" not in text and "result written" not in text
+
+
 EXECUTOR_AFTER_SHUTDOWN = r"""
 import gc, rclpy
 from axbycz_calib.ros import run
@@ -159,34 +197,19 @@ LAUNCH_RUNS = [("idle", 1), ("idle", 3), ("capturing", 1), ("capturing", 2), ("s
 def test_ctrl_c_on_ros2_launch_stops_the_node_cleanly(tmp_path, client, launch_env, state, presses):
     ns = f"t_launch_{state}_{presses}"
     pfile = write_params_file(tmp_path / "params.yaml", _params(tmp_path, state))
-    log_path = tmp_path / "launch.log"
-    with open(log_path, "wb") as out:
-        # Its own process group, as a terminal's foreground job: Ctrl-C signals the group.
-        launch = subprocess.Popen([D.ros2(launch_env), "launch", "axbycz_calib", "calibrate.launch.py",
-                                   f"params_file:={pfile}", f"namespace:={ns}"],
-                                  stdout=out, stderr=subprocess.STDOUT, env=launch_env, cwd=tmp_path,
-                                  start_new_session=True)
-    log = lambda: log_path.read_text(errors="replace")  # noqa: E731
-    others = []
-    try:
-        end = time.monotonic() + 60
-        while "ready:" not in log():
-            assert launch.poll() is None and time.monotonic() < end, log()[-3000:]
-            time.sleep(0.1)
-        client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate")
-        others = _reach(state, log, client, f"/{ns}/axbycz_calibration/calibrate", tmp_path, launch_env)
-        sent = 0
-        for _ in range(presses):
-            sent += D.burst(launch.pid, [2], gap=0.0, group=True)  # 2: SIGINT
-            time.sleep(0.05)
-        rc = launch.wait(30)
-    finally:
-        if launch.poll() is None:
-            os.killpg(launch.pid, 9)
-            launch.wait(10)
-        for p in others:
-            p.stop()
-    text = log()
+    with D.Group([D.ros2(launch_env), "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}",
+                  f"namespace:={ns}"], tmp_path / "launch.log", launch_env, tmp_path) as launch:
+        others = []
+        try:
+            launch.wait_for("ready:")
+            client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate")
+            others = _reach(state, launch.log, client, f"/{ns}/axbycz_calibration/calibrate", tmp_path, launch_env)
+            launch.ctrl_c(presses)
+            rc = launch.wait(30)
+        finally:
+            for p in others:
+                p.stop()
+    text = launch.log()
     print(f"ros2 launch {state}: {presses} Ctrl-C, exit {rc}")
     assert rc == 0, text[-3000:]
     assert "process has finished cleanly" in text, text[-3000:]
