@@ -195,7 +195,6 @@ def publish_main(argv: Sequence[str]) -> int:
             print("publisher: no subscribers", flush=True)
             return 1
         time.sleep(0.05)
-    time.sleep(1.0)  # let discovery of the reverse direction settle (reliable handshake)
     msgs = []
     sec = np.floor(plan.stamp).astype(np.int64)
     nsec = np.round((plan.stamp - sec) * 1e9).astype(np.int64)
@@ -216,12 +215,21 @@ def publish_main(argv: Sequence[str]) -> int:
     wall = plan.wall.tolist()
     t0 = time.monotonic()
     print("publisher: started", flush=True)
+    acked: set[int] = set()
     for i, m in enumerate(msgs):
         due = t0 + wall[i]
         now = time.monotonic()
         if due > now:
             time.sleep(due - now)
         pubs[streams[i]].publish(m)
+        if streams[i] not in acked:
+            # The subscriber has matched this writer once it acknowledged the first message
+            # (reliable): from then on nothing waits for a repair burst, so the rest keeps pace.
+            acked.add(streams[i])
+            if not pubs[streams[i]].wait_for_all_acked(rclpy.duration.Duration(seconds=a.wait_timeout)):
+                print(f"publisher: first message on {plan.topics[streams[i]]} not acknowledged", flush=True)
+                return 1
+            t0 = time.monotonic() - wall[i]
     for p in pubs:
         p.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
     print(f"publisher: {len(msgs)} messages in {time.monotonic() - t0:.2f} s", flush=True)

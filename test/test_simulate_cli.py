@@ -310,6 +310,20 @@ def test_live_publishes_the_recorded_messages(live_env, tmp_path):
     assert rot[0] < math.radians(0.25 + 0.5 + 0.25 + 0.1)
 
 
+# Exits 0 as soon as one message arrived on the topic (the event a test waits on).
+_FIRST_MESSAGE = textwrap.dedent("""
+    import sys, rclpy
+    from geometry_msgs.msg import PoseStamped
+    rclpy.init()
+    node = rclpy.create_node("axbycz_test_first_message")
+    got = []
+    node.create_subscription(PoseStamped, sys.argv[1], got.append, 10)
+    while not got:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print("received", flush=True)
+""")
+
+
 @pytest.mark.ros
 def test_live_ctrl_c_is_clean_and_keeps_the_recording(live_env, tmp_path):
     rec = tmp_path / "int.mcap"
@@ -319,7 +333,9 @@ def test_live_ctrl_c_is_clean_and_keeps_the_recording(live_env, tmp_path):
     try:
         line = proc.stdout.readline()
         assert line.startswith("live:"), line + proc.stderr.read()
-        time.sleep(1.5)
+        first = subprocess.run([sys.executable, "-c", _FIRST_MESSAGE, "/sensor_robot/flange_pose"], env=live_env,
+                               capture_output=True, text=True, timeout=60)
+        assert first.stdout == "received\n", first.stderr
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -337,7 +353,12 @@ def test_sigterm_in_bag_mode_leaves_nothing(tmp_path):
     # 3 M messages take several seconds: the signal arrives mid-way.
     proc = subprocess.Popen(CLI + ["--out", str(tmp_path / "big.mcap"), "--messages", "3000000", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
+    # Mid-way: once the bag being written (in its temporary folder beside the output) holds data.
+    end = time.monotonic() + 120
+    while not any(f.is_file() and f.stat().st_size > 0 for f in tmp_path.rglob("*")):
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+        time.sleep(0.02)
+    assert not (tmp_path / "big.mcap").exists()  # still writing
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

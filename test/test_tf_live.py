@@ -219,6 +219,7 @@ def test_z_onto_the_tracked_marker_frame_is_refused_with_the_reason(tf_run, clie
 _PLAYER = r"""
 import sys, time
 import rclpy
+import rclpy.duration
 from rclpy.qos import QoSProfile
 from rosbags.highlevel import AnyReader
 from pathlib import Path
@@ -233,9 +234,9 @@ with AnyReader([bag]) as r:
     end = time.monotonic() + 30
     while any(p.get_subscription_count() < 1 for p in pubs.values()) and time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
-    time.sleep(1.0)
     t0 = w0 = None
     n = 0
+    acked = set()
     for conn, t, raw in r.messages():
         if t0 is None:
             t0, w0 = t, time.monotonic()
@@ -245,6 +246,10 @@ with AnyReader([bag]) as r:
             time.sleep(left)
         pubs[conn.topic].publish(bytes(raw))
         n += 1
+        if conn.topic not in acked:  # the node has matched this writer once it acknowledged: keep pace from here
+            acked.add(conn.topic)
+            assert pubs[conn.topic].wait_for_all_acked(rclpy.duration.Duration(seconds=30)), conn.topic
+            t0, w0 = t, time.monotonic()
     for p in pubs.values():
         p.wait_for_all_acked()
 print(f"played {n}", flush=True)
