@@ -46,9 +46,10 @@ class SolveRunner:
 
     def __init__(self, logger: _Logger) -> None:
         self._logger = logger
-        self._lock = threading.Lock()  # the worker slot and the generation
+        self._lock = threading.Lock()  # the busy flag and the generation
         self._out_lock = threading.Lock()  # held while a result goes out
-        self._worker: threading.Thread | None = None
+        self._busy = False
+        self._worker: threading.Thread | None = None  # the latest one
         self._started = 0.0
         self._generation = 0  # bumped by `discard`
         self._stopping = False
@@ -56,7 +57,7 @@ class SolveRunner:
 
     @property
     def busy(self) -> bool:
-        return self._worker is not None
+        return self._busy
 
     def start(self, job: Job, name: str, executor: Any = None) -> Future | str:
         """Run `job` in the worker thread (its answer logged as "`name`: ..."): the Future of
@@ -68,9 +69,10 @@ class SolveRunner:
         with self._lock:
             if self._stopping:
                 return "shutting down: no calibration started"
-            if self._worker is not None:
+            if self._busy:
                 return (f"busy: a calibration started {time.monotonic() - self._started:.1f} s ago is still "
                         "running; call again when it has answered")
+            self._busy = True
             self._started = time.monotonic()
             self._worker = threading.Thread(target=self._run, args=(job, self._generation, name, future),
                                             name="axbycz_solve")
@@ -86,19 +88,18 @@ class SolveRunner:
             if answer is not None:
                 self._logger.error("calibration crashed:\n" + traceback.format_exc())
         with self._out_lock:
-            if self._stopping:  # the executor is gone: no answer, no log line
-                answer = None
-            elif answer is not None:
+            if answer is not None and not self._stopping:  # else the executor is gone: no answer, no log
+                # One call per severity, each on its own line: rclpy refuses a call site whose
+                # severity changes between calls.
+                if answer[0]:
+                    self._logger.info(f"{name}: {answer[1]}")
+                else:
+                    self._logger.warning(f"{name}: {answer[1]}")
                 self.last_answer = answer[1]
+            with self._lock:
+                self._busy = False  # before the answer: a next call right after it is not "busy"
+            if answer is not None and not self._stopping:
                 future.set_result(answer)
-        with self._lock:
-            self._worker = None
-        # One call per severity, each on its own line: rclpy refuses a call site whose
-        # severity changes between calls.
-        if answer is not None and answer[0]:
-            self._logger.info(f"{name}: {answer[1]}")
-        elif answer is not None:
-            self._logger.warning(f"{name}: {answer[1]}")
 
     def _finish(self, job: Job, generation: int) -> Answer | None:
         got = job()
@@ -114,7 +115,7 @@ class SolveRunner:
         out is finished first). True when a solve was running."""
         with self._out_lock, self._lock:
             self._generation += 1
-            return self._worker is not None
+            return self._busy
 
     def stop(self) -> None:
         """From now on no job starts, and a running one publishes, writes and answers nothing."""
@@ -124,7 +125,7 @@ class SolveRunner:
     def join(self, say: Callable[[str], None]) -> None:
         """Wait for a running solve to end (after `stop`), saying so with `say` first."""
         worker = self._worker
-        if worker is None:
+        if worker is None or not worker.is_alive():
             return
         say(f"stopping: waiting for the calibration started {time.monotonic() - self._started:.1f} s ago "
             "to end (its result is dropped)")
