@@ -225,7 +225,7 @@ class CalibrationNode(Node):
         if running:
             notes.append("the calibration running on them will publish and write nothing")
         if had:
-            notes.append("and the last result (it solved them): ~/save has no result until the next ~/calibrate")
+            notes.append("the last result went with them (~/save has no result until the next ~/calibrate)")
         response.success = True
         response.message = "; ".join(notes)
         self.get_logger().info(f"~/reset: {response.message}")
