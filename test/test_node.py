@@ -470,6 +470,56 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
     assert "Traceback" not in log
 
 
+# --------------------------------------------------------------------------- the solve runner, without DDS
+
+class _Lines:
+    def __init__(self):
+        self.lines = []
+
+    def info(self, m):
+        self.lines.append(m)
+
+    warning = error = info
+
+
+def test_the_solve_runner_drops_a_forgotten_result_and_joins_on_a_stop():
+    import threading
+
+    from axbycz_calib.ros.solve import DISCARDED, SolveRunner
+
+    log = _Lines()
+    runner = SolveRunner(log)
+    go, put = threading.Event(), []
+
+    def job():
+        go.wait(30)
+        return lambda: (put.append(1), (True, "calibrated"))[1]
+
+    first = runner.start(job, "~/calibrate")
+    assert runner.busy and runner.start(job, "~/calibrate").startswith("busy: a calibration started")
+    assert runner.discard() is True  # ~/reset under the running solve
+    go.set()
+    runner.join(log.info)
+    assert first.result() == (False, DISCARDED) and put == [] and not runner.busy
+    assert runner.last_answer == DISCARDED
+    # A solve of the samples held puts its result out; one running at a stop does not.
+    second = runner.start(job, "~/calibrate")
+    runner.join(log.info)
+    assert second.result() == (True, "calibrated") and put == [1] and "~/calibrate: calibrated" in log.lines
+    go.clear()
+    third = runner.start(job, "~/calibrate")
+    runner.stop()
+    assert runner.start(job, "~/calibrate") == "shutting down: no calibration started"
+    done = threading.Thread(target=runner.join, args=(log.info,))
+    done.start()
+    assert done.is_alive()  # join waits for the running solve
+    go.set()
+    done.join(30)
+    assert not done.is_alive() and not third.done() and put == [1]
+    assert log.lines[-2].startswith("stopping: waiting for the calibration started")
+    assert log.lines[-1] == "stopping: the calibration ended"
+
+
 # --------------------------------------------------------------------------- 5. start-up errors
 
 @pytest.mark.parametrize("line, needle", [
