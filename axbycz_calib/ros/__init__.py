@@ -1,7 +1,8 @@
-"""ROS 2 wiring: the calibration node, the publisher of a stored result (``axbycz_publish``),
-the result messages, the tf-tree bookkeeping, the program around a node and its clean stop,
-the process and service client helpers, the ROS_DOMAIN_ID claimer. Imports `core`, `data`
-and `io`; never `sim` or `apps`.
+"""ROS 2 wiring: the calibration node (its parameters, inputs, outputs, solve runner and
+guidance services), the publisher of a stored result (``axbycz_publish``), the result
+messages, the program around a node and its clean stop, the process and service client
+helpers, the ROS_DOMAIN_ID claimer. Imports `core`, `data` and `io`; never `sim` or `apps`;
+plain Python belongs below (`test_layers`).
 
 `main` and `publish_main` are the console scripts ``calibration_node`` and
 ``axbycz_publish``: each installs the clean-stop signal handlers first (`ros.signals`: a
