@@ -213,23 +213,24 @@ def publish_main(argv: Sequence[str]) -> int:
         msgs.append(m)
     streams = plan.stream.tolist()
     wall = plan.wall.tolist()
-    t0 = time.monotonic()
+    # The messages up to the first of every stream, at once; once the subscribers acknowledged
+    # them (reliable) they have matched every writer, and the rest keeps pace with no repair
+    # burst. "started" is then the plan's time zero (less those first few ms).
+    first = max(streams.index(s) for s in set(streams)) + 1 if msgs else 0
+    for i in range(first):
+        pubs[streams[i]].publish(msgs[i])
+    for s in set(streams):
+        if not pubs[s].wait_for_all_acked(rclpy.duration.Duration(seconds=a.wait_timeout)):
+            print(f"publisher: the first message on {plan.topics[s]} was not acknowledged", flush=True)
+            return 1
+    t0 = time.monotonic() - (wall[first - 1] if first else 0.0)
     print("publisher: started", flush=True)
-    acked: set[int] = set()
-    for i, m in enumerate(msgs):
+    for i in range(first, len(msgs)):
         due = t0 + wall[i]
         now = time.monotonic()
         if due > now:
             time.sleep(due - now)
-        pubs[streams[i]].publish(m)
-        if streams[i] not in acked:
-            # The subscriber has matched this writer once it acknowledged the first message
-            # (reliable): from then on nothing waits for a repair burst, so the rest keeps pace.
-            acked.add(streams[i])
-            if not pubs[streams[i]].wait_for_all_acked(rclpy.duration.Duration(seconds=a.wait_timeout)):
-                print(f"publisher: first message on {plan.topics[streams[i]]} not acknowledged", flush=True)
-                return 1
-            t0 = time.monotonic() - wall[i]
+        pubs[streams[i]].publish(msgs[i])
     for p in pubs:
         p.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
     print(f"publisher: {len(msgs)} messages in {time.monotonic() - t0:.2f} s", flush=True)
