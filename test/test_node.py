@@ -525,7 +525,7 @@ def test_the_solve_runner_drops_a_forgotten_result_and_joins_on_a_stop():
 @pytest.mark.parametrize("line, needle", [
     ("settle_time: 10", "parameter 'settle_time' must be a double (write 10.0, not 10)"),
     ("settle_time: -1.0", "parameter 'settle_time' must be in [0, 600], got -1.0"),
-    ("settle_tme: 1.0", "unknown parameter(s): 'settle_tme' (did you mean 'settle_time'?)"),
+    ("settle_tme: 1.0", "section 'axbycz_calibration': unknown parameter 'settle_tme' (did you mean 'settle_time'?)"),
     ("capture_mode: sometimes", "parameter 'capture_mode' must be one of auto, continuous, manual; got 'sometimes'"),
     ("qos_overrides: {/nothere: {subscription: {depth: 5}}}",
      "parameter(s) 'qos_overrides./nothere.subscription.depth' override no QoS of this node; it takes "

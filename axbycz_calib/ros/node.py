@@ -51,7 +51,7 @@ from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
-from axbycz_calib.ros import parameters
+from axbycz_calib.ros import log_bridge, parameters
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS, Inputs
 from axbycz_calib.ros.messages import tf_message_type
@@ -119,29 +119,16 @@ class CalibrationNode(Node):
 
     def _make_pipeline(self, s: params.Settings) -> Pipeline:
         """The samples store (reloaded with resume) and the Pipeline every sample goes through."""
+        log_bridge.forward_to(self.get_logger())  # the data layer's log lines, as this node's
         try:
             poses = candidate_poses_of(s)  # before the samples file is opened (or moved to .bak)
-            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume, log=self._log)
+            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume)
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
         if s.resume and s.samples_file:
             self.get_logger().info(f"resume: {len(store)} samples reloaded from {store.path}")
         # intake never waits for the guidance
-        return Pipeline(s, store, log=self._log, guide_thread=True, poses=poses)
-
-    def _log(self, level: str, msg: str) -> None:
-        """The pipeline's and the store's log lines, into the node's logger."""
-        logger = self.get_logger()
-        # One call per severity, each on its own line: rclpy refuses a call site whose
-        # severity changes between calls.
-        if level in ("warn", "warning"):
-            logger.warning(msg)
-        elif level == "error":
-            logger.error(msg)
-        elif level == "debug":
-            logger.debug(msg)
-        else:
-            logger.info(msg)
+        return Pipeline(s, store, guide_thread=True, poses=poses)
 
     # --- parameters at run time -----------------------------------------------------------
     def _on_set_parameters(self, changed: list) -> SetParametersResult:
@@ -272,7 +259,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="calibration_node",
         description="AXB = YCZ calibration node; parameters via --ros-args --params-file FILE (docs/ROS.md)")
     parser.add_argument("--executor", choices=("single", "multi"), default="single",
-                        help="rclpy executor: single (default, 4x cheaper per message) or multi")
+                        help="rclpy executor: single (default, about half the CPU per message) or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
     return parser
 

@@ -9,6 +9,7 @@ would not take.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
 from typing import Any
 
@@ -52,9 +53,16 @@ def declare(node: Node) -> dict[str, Any]:
         except InvalidParameterValueException as exc:
             reason = params.validate_param(spec.name, given[spec.name]) if spec.name in given else None
             raise UsageError(f"parameter '{spec.name}' {reason or exc}") from None
-    # Anything else the params file sets for this node is a typo: say so.
+    # Anything else set for this node is a typo, but for other nodes' keys in a wildcard section.
+    try:
+        foreign, warnings = params.check_params_files(params.params_files_in(sys.argv),
+                                                      node.get_fully_qualified_name())
+    except CalibrationError as exc:
+        raise UsageError(str(exc)) from None
+    for warning in warnings:
+        node.get_logger().warning(warning)
     unknown = [n for n in names if n not in params.PARAMS_BY_NAME and n not in params.ROS_BUILTIN_PARAMS
-               and not n.startswith(_QOS_PREFIX)]
+               and not n.startswith(_QOS_PREFIX) and n not in foreign]
     if unknown:
         raise UsageError("unknown parameter(s): " + "; ".join(f"'{n}'{params.suggest(n)}" for n in sorted(unknown)))
     return {n: v for n, v in given.items() if n.startswith(_QOS_PREFIX)}
@@ -68,7 +76,7 @@ def read_settings(node: Node) -> params.Settings:
         if reason:
             raise UsageError(f"parameter '{name}' {reason}")
     try:
-        return params.Settings.from_params(values)
+        return params.Settings.from_params(values, node_name=node.get_name())
     except CalibrationError as exc:
         raise UsageError(str(exc)) from None
 
