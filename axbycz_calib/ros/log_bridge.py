@@ -9,7 +9,8 @@ name, at their severity.
 from __future__ import annotations
 
 import logging
-from typing import Any
+
+from rclpy.impl.rcutils_logger import RcutilsLogger
 
 __all__ = ["RclpyHandler", "forward_to"]
 
@@ -19,7 +20,7 @@ LIBRARY_LOGGER = "axbycz_calib"
 class RclpyHandler(logging.Handler):
     """Sends each record's message to an rclpy logger (`node.get_logger()`)."""
 
-    def __init__(self, ros_logger: Any) -> None:
+    def __init__(self, ros_logger: RcutilsLogger) -> None:
         super().__init__()
         self._ros = ros_logger
 
@@ -41,7 +42,7 @@ class RclpyHandler(logging.Handler):
             self.handleError(record)
 
 
-def forward_to(ros_logger: Any) -> RclpyHandler:
+def forward_to(ros_logger: RcutilsLogger) -> RclpyHandler:
     """Forward the package's records of level INFO and above to `ros_logger`, replacing
     the handler an earlier call installed (one per process); returns the handler."""
     lib = logging.getLogger(LIBRARY_LOGGER)
