@@ -419,8 +419,9 @@ def _names_node(key: str, name: str) -> bool:
 
 
 def _is_ros_param(name: str) -> bool:
-    """A parameter ROS itself gives every node (use_sim_time, qos_overrides.<topic>...)."""
-    return name in ROS_BUILTIN_PARAMS or name.startswith("qos_overrides.")
+    """A parameter ROS itself gives every node (use_sim_time, qos_overrides.<topic>..., also
+    written nested: a key qos_overrides holding the topics)."""
+    return name in ROS_BUILTIN_PARAMS or name == "qos_overrides" or name.startswith("qos_overrides.")
 
 
 def user_path(path: str) -> str:
