@@ -470,6 +470,56 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
     assert "Traceback" not in log
 
 
+# --------------------------------------------------------------------------- the solve runner, without DDS
+
+class _Lines:
+    def __init__(self):
+        self.lines = []
+
+    def info(self, m):
+        self.lines.append(m)
+
+    warning = error = info
+
+
+def test_the_solve_runner_drops_a_forgotten_result_and_joins_on_a_stop():
+    import threading
+
+    from axbycz_calib.ros.solve import DISCARDED, SolveRunner
+
+    log = _Lines()
+    runner = SolveRunner(log)
+    go, put = threading.Event(), []
+
+    def job():
+        go.wait(30)
+        return lambda: (put.append(1), (True, "calibrated"))[1]
+
+    first = runner.start(job, "~/calibrate")
+    assert runner.busy and runner.start(job, "~/calibrate").startswith("busy: a calibration started")
+    assert runner.discard() is True  # ~/reset under the running solve
+    go.set()
+    runner.join(log.info)
+    assert first.result() == (False, DISCARDED) and put == [] and not runner.busy
+    assert runner.last_answer == DISCARDED
+    # A solve of the samples held puts its result out; one running at a stop does not.
+    second = runner.start(job, "~/calibrate")
+    runner.join(log.info)
+    assert second.result() == (True, "calibrated") and put == [1] and "~/calibrate: calibrated" in log.lines
+    go.clear()
+    third = runner.start(job, "~/calibrate")
+    runner.stop()
+    assert runner.start(job, "~/calibrate") == "shutting down: no calibration started"
+    done = threading.Thread(target=runner.join, args=(log.info,))
+    done.start()
+    assert done.is_alive()  # join waits for the running solve
+    go.set()
+    done.join(30)
+    assert not done.is_alive() and not third.done() and put == [1]
+    assert log.lines[-2].startswith("stopping: waiting for the calibration started")
+    assert log.lines[-1] == "stopping: the calibration ended"
+
+
 # --------------------------------------------------------------------------- 5. start-up errors
 
 @pytest.mark.parametrize("line, needle", [
@@ -477,6 +527,13 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
     ("settle_time: -1.0", "parameter 'settle_time' must be in [0, 600], got -1.0"),
     ("settle_tme: 1.0", "section 'axbycz_calibration': unknown parameter 'settle_tme' (did you mean 'settle_time'?)"),
     ("capture_mode: sometimes", "parameter 'capture_mode' must be one of auto, continuous, manual; got 'sometimes'"),
+    ("qos_overrides: {/nothere: {subscription: {depth: 5}}}",
+     "parameter(s) 'qos_overrides./nothere.subscription.depth' override no QoS of this node; it takes "
+     "qos_overrides.<topic>.subscription.{history,depth,reliability} for /marker_robot/flange_pose, "
+     "/sensor_robot/flange_pose, /tracker/marker_pose"),
+    ("qos_overrides: {/tracker/marker_pose: {subscription: {reliability: sometimes}}}",
+     "parameter 'qos_overrides./tracker/marker_pose.subscription.reliability' must be one of system_default, "
+     "reliable, best_effort, best_available; got 'sometimes'"),
 ])
 def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle):
     pfile = tmp_path / "bad.yaml"
@@ -487,6 +544,35 @@ def test_bad_params_file_is_one_line_and_exit_2(tmp_path, ros_env, line, needle)
     err = r.stderr.strip()
     assert err == f"calibration_node: error: {pfile}: {needle}", err
     assert not (tmp_path / "axbycz_samples.jsonl").exists()  # nothing started
+
+
+def test_qos_overrides_are_applied_to_the_inputs(tmp_path, client, ros_env):
+    """rclpy's qos_overrides.<topic>.subscription.<policy> (as a params file gives them) set
+    the QoS of the node's input subscription, as the graph reports it to another process."""
+    from rclpy.qos import ReliabilityPolicy
+
+    ns = "t_qos"
+    pfile = tmp_path / "qos.yaml"
+    pfile.write_text("/**/axbycz_calibration:\n  ros__parameters:\n    min_samples: 5\n    qos_overrides:\n"
+                     "      /tracker/marker_pose:\n        subscription:\n          reliability: best_effort\n")
+    node = H.Proc([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}", "--params-file",
+                   str(pfile)], tmp_path / "node.log", ros_env, cwd=tmp_path)
+    try:
+        node.wait_for_line("ready:")
+        end = time.monotonic() + 30
+        info: dict = {}
+        while len(info) < 2 and time.monotonic() < end:
+            client.spin(0.1)
+            info = {topic: [e.qos_profile for e in client.node.get_subscriptions_info_by_topic(topic)
+                            if e.node_namespace == f"/{ns}"]
+                    for topic in ("/tracker/marker_pose", "/sensor_robot/flange_pose")}
+            info = {k: v for k, v in info.items() if v}
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+    tracker, robot = info["/tracker/marker_pose"][0], info["/sensor_robot/flange_pose"][0]
+    assert tracker.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert robot.reliability == ReliabilityPolicy.RELIABLE  # only the topic named
 
 
 def test_missing_params_file_is_one_line_and_exit_2(tmp_path, ros_env):
