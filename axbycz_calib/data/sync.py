@@ -11,7 +11,7 @@ With a `tracker_hold` (s; set when the tracker's time offset is estimated and a 
 stamps define the moments) a missing tracker pose does not drop the triplet: its B is the
 nearest tracker pose within the hold, else `NO_POSE` (the moment still counts for the
 capture's comparisons, so where the tracker drops out does not move the samples' moments;
-it never becomes a sample; a triplet then waits for the tracker to reach its stamp + the
+it never becomes a sample; such a triplet waits for the tracker to reach its stamp + the
 hold, so that which it is does not depend on the arrival interleaving).
 
 Triplets come out in stamp order, and which triplets form depends only on the stamps,
@@ -319,11 +319,11 @@ class Synchronizer:
                 # or for WAIT s of newer data elsewhere (a stream stopped or lags).
                 o1, o2 = self.others
                 t1, t2 = t_[o1], t_[o2]
-                # a held tracker must have reached t + tracker_hold (its poses there are final)
-                h1 = self.tracker_hold if o1 == 1 else 0.0
-                h2 = self.tracker_hold if o2 == 1 else 0.0
-                if (not t1 or t1[-1] < t + h1 or not t2 or t2[-1] < t + h2) and self.latest < t + WAIT:
+                if (not t1 or t1[-1] < t or not t2 or t2[-1] < t) and self.latest < t + WAIT:
                     break
+                h = self.tracker_hold
+                if h > 0.0 and t_[1][-1] < t + h and self.latest < t + WAIT and self._lookup(1, t) is None:
+                    break  # the tracker to be held: its poses up to t + tracker_hold must be final
             del pt[0]
             pose = self._pending_p.pop(t)
             self.last_emitted = t
