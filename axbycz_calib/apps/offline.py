@@ -488,6 +488,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if samples_path is not None:
         store = SampleStore(samples_path, settings.max_samples, resume=False)
     pipeline = Pipeline(settings, store=store, poses=poses)
+    if pipeline.tf is not None:  # a chain's lasting problem said at the end, when the whole bag is known
+        pipeline.tf.live = False
     t0 = time.perf_counter()
     reader: Any = None
     tf_static: list[Any] = []

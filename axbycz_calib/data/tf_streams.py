@@ -35,7 +35,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from bisect import insort
+from bisect import bisect_left
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -52,6 +52,17 @@ _log = logging.getLogger(__name__)
 #: At most this many stamps wait per stream for a lagging edge.
 MAX_WAITING = 4096
 _new_pose = tuple.__new__
+
+
+def _keep(waiting: list[float], t: float) -> None:
+    """Put stamp `t` into the sorted list `waiting`, once (a binary search: the list of a
+    chain that cannot be looked up yet holds WAIT s of every edge's stamps)."""
+    if not waiting or t > waiting[-1]:
+        waiting.append(t)
+    elif t != waiting[-1]:
+        i = bisect_left(waiting, t)
+        if waiting[i] != t:
+            waiting.insert(i, t)
 
 
 class TfStreams:
@@ -76,6 +87,11 @@ class TfStreams:
         self._problem: dict[str, tuple[str, str] | None] = dict.fromkeys(self.chains)  # (reason, line)
         self._said: dict[str, str] = {}
         self._failing_since: dict[str, float] = {}  # stream -> first stamp its chain failed at
+        self._failed_stamps: dict[str, dict[str, int]] = {}  # stream -> child -> its stamps since then
+        #: Say a chain's lasting problem while it lasts (the node); False (a replay, which
+        #: knows the whole bag): only at its end, by `problems`, so a frame that came late is
+        #: said as late, never as one that never appeared.
+        self.live = True
         self._version = -1  # the buffer version the chains below were resolved at
         self._by_child: dict[str, list[str]] = {}  # child frame of a dynamic edge -> streams
         self._unresolved: list[str] = []  # streams whose chain cannot be looked up now
@@ -120,11 +136,7 @@ class TfStreams:
             for child, t in stamps:
                 for key in by_child.get(child, ()):
                     touched.add(key)
-                    waiting = self._waiting[key]
-                    if not waiting or t > waiting[-1]:
-                        waiting.append(t)
-                    elif t not in waiting:
-                        insort(waiting, t)
+                    _keep(self._waiting[key], t)
             if self._unresolved:
                 self._hold(stamps)
             for key in touched:
@@ -138,11 +150,10 @@ class TfStreams:
         buf = self.buffer
         for key in self._unresolved:
             waiting = self._waiting[key]
-            for _, t in stamps:
-                if not waiting or t > waiting[-1]:
-                    waiting.append(t)
-                elif t not in waiting:
-                    insort(waiting, t)
+            seen = self._failed_stamps.setdefault(key, {})
+            for child, t in stamps:
+                _keep(waiting, t)
+                seen[child] = seen.get(child, 0) + 1
             reason, line = self._problem[key]  # type: ignore[misc]
             n = 0
             while n < len(waiting) and (waiting[n] + WAIT < newest or len(waiting) - n > MAX_WAITING):
@@ -179,10 +190,9 @@ class TfStreams:
             if chain is None:
                 self._unresolved.append(key)
                 continue
-            self._failing_since.pop(key, None)
             for child in chain.dynamic:
                 self._by_child.setdefault(child, []).append(key)
-            if key in was and self._waiting[key]:
+            if key in was:
                 ready.append((key, chain))
         self._version = self.buffer.version
         for key, chain in ready:
@@ -191,15 +201,44 @@ class TfStreams:
                 mine.update(ts)
             waiting = self._waiting[key]
             waiting[:] = [t for t in waiting if t in mine]
+            self._came_late(key, chain, waiting)
             if waiting and emit:
                 self._emit(key, chain, waiting)
-        return [key for key, _ in ready]
+        return [key for key, _ in ready if self._waiting[key]]
+
+    def _came_late(self, key: str, chain: TfChain, held: list[float]) -> None:
+        """A chain that resolves after failing for a second or more of stamps (a /tf_static
+        published after the first /tf): which edges came late, when, and how many of the
+        chain's stamps before them made no pose. Said in both modes (live, it follows the
+        lasting problem's line)."""
+        since = self._failing_since.pop(key, None)
+        seen = self._failed_stamps.pop(key, {})
+        if since is None:
+            return
+        buf = self.buffer
+        # from the chain's own first stamp (the stamps held before it were other edges')
+        since = max(since, min(buf.arrived(c) for c in chain.dynamic))
+        came = max(buf.arrived(c) for c, _, _ in chain.edges)
+        if came - since < 1.0:
+            return  # the start-up moment: one edge's first message before another's
+        late = [(c, st) for c, _, st in chain.edges if buf.arrived(c) > since]
+        parents = {c: p for p, c, *_ in buf.edges()}
+        names = ", ".join(f"{'/tf_static' if st else '/tf'} '{parents[c]}' -> '{c}'" for c, st in late)
+        # the chain's stamps seen while it failed (its dynamic edges' stamped alike: the most of one)
+        before = max((seen.get(c, 0) for c in chain.dynamic), default=0)
+        lost = max(0, before - len(held))
+        kept = (f"the {len(held)} held since t = {held[0]:.3f} s are looked up now" if held
+                else "none was held")
+        _log.warning(f"stream {key}: {chain.describe()} could not be looked up from t = {since:.3f} s until "
+                     f"{names} came late, at t = {came:.3f} s ({came - since:.1f} s later; the newest /tf stamp "
+                     f"then): {lost} of the chain's {before} stamps before it made no pose (they waited "
+                     f"{WAIT:g} s at most), {kept}")
 
     def _persisting(self, key: str, stamp: float, line: str) -> None:
         """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
         one arm's first message came before the other's), once per distinct line."""
         since = self._failing_since.setdefault(key, stamp)
-        if stamp - since >= 1.0 and self._said.get(key + "!") != line:
+        if self.live and stamp - since >= 1.0 and self._said.get(key + "!") != line:
             self._said[key + "!"] = line
             _log.error(f"stream {key}: {line}")
 
@@ -285,6 +324,8 @@ class TfStreams:
             b.clear_dynamic()
             for w in self._waiting.values():
                 w.clear()
+            self._failing_since.clear()
+            self._failed_stamps.clear()
             b.refused = dict.fromkeys(REASONS, 0)
             b.taken = b.time_jumps = b.stripped_slash = 0
             self.splits.clear()  # the samples they split are gone

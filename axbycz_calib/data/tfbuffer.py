@@ -169,6 +169,7 @@ class TfBuffer:
         self._ps: dict[str, list[Pose7]] = {}  # child -> poses of those stamps
         self._first: dict[str, float] = {}  # child -> stamp of its first message (rates)
         self._count: dict[str, int] = {}  # child -> messages taken
+        self._arrived: dict[str, float] = {}  # child -> the newest /tf stamp when its edge first came
         self.version = 0  # bumped whenever the tree's shape changes
         self.refused: dict[str, int] = dict.fromkeys(REASONS, 0)
         self.time_jumps = 0
@@ -248,6 +249,7 @@ class TfBuffer:
                                     f"already an ancestor of '{parent}'): ignored")
             self._parent[child] = parent
             self._first[child] = stamp
+            self._arrived[child] = self._now(-math.inf) if static else max(self._now(stamp), stamp)
             self._count[child] = 0
             self.version += 1
             if static:
@@ -278,11 +280,16 @@ class TfBuffer:
         """A static edge republished with a new value: said with both values and the time
         (the newest /tf stamp then), recorded in `static_changes` (the tf streams split
         their poses there)."""
-        t = max((ts[-1] for ts in self._ts.values() if ts), default=stamp)
+        t = self._now(stamp)
         change = StaticChange(t, parent, child, was, now)
         self.static_changes.append(change)
         _log.warning(f"{topic} '{parent}' -> '{child}' republished with a new value at t = {t:.3f} s "
                      f"(its stamp {stamp:.3f} s): {change.values()}; the poses after it use the new value")
+
+    def _now(self, default: float) -> float:
+        """The newest /tf stamp taken (`default` when none): the clock a static edge is said
+        on (its own stamp is often zero or its broadcaster's start)."""
+        return max((ts[-1] for ts in self._ts.values() if ts), default=default)
 
     def _unit(self, parent: str, child: str, stamp: float, topic: str, x: float, y: float, z: float,
               qx: float, qy: float, qz: float, qw: float, n2: float) -> Pose7 | None:
@@ -354,6 +361,11 @@ class TfBuffer:
                     rate = (n - 1) / (ts[-1] - self._first[child])
             out.append((parent, child, st, n, rate))
         return sorted(out)
+
+    def arrived(self, child: str) -> float:
+        """When the edge into `child` first came: the newest /tf stamp then (s; -inf when
+        none had come, nan for a frame not in the tree)."""
+        return self._arrived.get(child, math.nan)
 
     def newest(self, child: str) -> float:
         """Newest stamp of the dynamic edge into `child` (-inf when none)."""
@@ -455,4 +467,5 @@ class TfBuffer:
         self._ps.clear()
         self._first.clear()
         self._count.clear()
+        self._arrived.clear()
         self.version += 1
