@@ -98,8 +98,8 @@ class Cell:
     #: then republished right on /tf_static at that time
     republish: tuple[float, tuple[float, float, float, float]] | None = None
     #: when (s) the fixed links come on /tf_static (0: first; later: after the first /tf, as a
-    #: static broadcaster started after the bag recorder gives them)
-    static_at: float = 0.0
+    #: static broadcaster started after the bag recorder gives them; None: never)
+    static_at: float | None = 0.0
     X: np.ndarray = field(default_factory=lambda: _origin((0.05, -0.02, 0.06), (0.1, -0.2, 1.4)))
     Y: np.ndarray = field(default_factory=lambda: _origin((1.1, 0.2, 0.0), (0.0, 0.0, np.pi - 0.3)))
     Z: np.ndarray = field(default_factory=lambda: _origin((0.0, 0.03, 0.12), (0.3, 0.1, -0.5)))
@@ -174,7 +174,8 @@ def messages(cell: Cell, ros1: bool, ts) -> list[tuple[int, str, list]]:
     for arm in ("left", "right"):
         hand = Fh @ wrong if arm == "left" and wrong is not None else Fh
         statics += [(f"{arm}_panda_link7", f"{arm}_panda_link8", F8), (f"{arm}_panda_link8", f"{arm}_panda_hand", hand)]
-    add(cell.static_at, "/tf_static", statics)
+    if cell.static_at is not None:
+        add(cell.static_at, "/tf_static", statics)
     tr = np.arange(0.0, duration, 1.0 / cell.robot_rate)
     for arm, lag in (("left", 0.0), ("right", 0.001)):
         J = joint_poses(_plan(cell, qs[arm], tr))

@@ -197,3 +197,35 @@ def test_a_10_hz_tree_calibrates_by_default_and_a_gap_set_too_small_is_named(tmp
                          "(1 so far); set max_interpolation_gap to 0 (from the measured rate) or at least 0.15 s")
     line = error_line(err)
     assert "max_interpolation_gap 0.05 s is too small for stream A" in line and "hold both still" not in line
+
+
+def test_a_late_tf_static_is_said_as_late_with_the_poses_it_cost(tmp_path):
+    """The fixed links come on /tf_static 10 s after the first /tf (a static broadcaster
+    started after the recorder): the replay says, per arm, which edges came late, when, and
+    that 250 of the chain's 500 stamps before them made no pose (they waited WAIT = 5 s);
+    nothing says "never appeared" (it did, twice, and the run exited 0); the poses formed
+    are those of a bag whose fixed links came first, from the held stamps on."""
+    cell = Cell()
+    late = write_mcap(tmp_path / "late", Cell(static_at=10.0))
+    rc, out, err, res, smp = _run(tmp_path, late, cell, name="late")
+    assert rc == 0, err
+    assert "never appeared" not in err, err
+    said = [ln for ln in err.splitlines() if "came late" in ln]
+    print("\n".join(said))
+    assert len(said) == 2, err
+    for key, arm, first in (("A", "left", "1700000000.000"), ("C", "right", "1700000000.001")):
+        line = next(ln for ln in said if ln.startswith(f"axbycz_offline: warning: stream {key}: "))
+        assert line == (f"axbycz_offline: warning: stream {key}: '{arm}_panda_link0' -> '{arm}_panda_hand' (9 edges, "
+                        f"7 dynamic) could not be looked up from t = {first} s until /tf_static '{arm}_panda_link7' "
+                        f"-> '{arm}_panda_link8', /tf_static '{arm}_panda_link8' -> '{arm}_panda_hand' came late, "
+                        "at t = 1700000009.983 s (10.0 s later; the newest /tf stamp then): 250 of the chain's 500 "
+                        "stamps before it made no pose (they waited 5 s at most), the 250 held since "
+                        f"t = 1700000005.{first[-3:]} s are looked up now")
+    tf = next(ln for ln in out.splitlines() if ln.startswith("tf: "))
+    assert "poses made A 1220, B 882, C 1220" in tf
+    # fixed links that truly never come: said as never appeared, once, at the end (exit 2)
+    never = write_mcap(tmp_path / "never", Cell(static_at=None))
+    rc, _, err, _, _ = _run(tmp_path, never, cell, name="never")
+    assert rc == 2
+    assert "'left_panda_hand' never appeared" in error_line(err) and err.count("never appeared") == 1, err
+    assert "came late" not in err

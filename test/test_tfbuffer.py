@@ -229,6 +229,36 @@ def test_a_lasting_chain_problem_is_said_once_after_a_second(caplog):
     assert c["tf.refused.unknown_frame"] == 9 and c["tf.refused.A"] == 9 and c["tf.poses.A"] == 0
 
 
+def test_a_chain_completed_late_is_said_as_late_and_a_replay_says_no_never_appeared(caplog):
+    """/tf_static 'link' -> 'tool' comes 9.75 s of stamps after the first 'base' -> 'link':
+    live, the lasting problem is said after 1 s (the frame has not appeared so far), and its
+    end is said when the edge comes: when, how many of the chain's stamps made no pose, how
+    many held ones are looked up; a replay (`live` False) says only the latter (the frame
+    did appear). The poses are the same either way."""
+    lines = _lines(caplog)
+    one = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    late = ("stream A: 'base' -> 'tool' (2 edges, 1 dynamic) could not be looked up from t = 100.000 s until "
+            "/tf_static 'link' -> 'tool' came late, at t = 109.750 s (9.8 s later; the newest /tf stamp then): 19 "
+            "of the chain's 40 stamps before it made no pose (they waited 5 s at most), the 21 held since "
+            "t = 104.750 s are looked up now")
+    got: dict[bool, list[float]] = {}
+    for live in (True, False):
+        caplog.clear()
+        got[live] = []
+        tfs = TfStreams({"A": ("base", "tool")}, lambda k, p, live=live: got[live].append(p.stamp))
+        tfs.live = live
+        for i in range(40):
+            tfs.add([(100.0 + 0.25 * i, "base", "link", *one)])
+        tfs.add([(0.0, "link", "tool", *one)], static=True)
+        tfs.add([(110.0, "base", "link", *one)])
+        said = [(lv, t) for lv, t in lines() if t.startswith("stream A: ") and "from tf" not in t]
+        never = [("error", "stream A: no transform from 'base' to 'tool' in /tf: 'tool' never appeared; "
+                  "frames seen: base, link")]
+        assert said == (never if live else []) + [("warn", late)], said
+        assert tfs.counters()["tf.refused.A"] == 19 and tfs.problems() == {}
+    assert got[True] == got[False] == [104.75 + 0.25 * i for i in range(21)] + [110.0]
+
+
 def test_the_example_params_file_for_a_real_cell_loads():
     from pathlib import Path
 
