@@ -54,15 +54,14 @@ MAX_WAITING = 4096
 _new_pose = tuple.__new__
 
 
-def _keep(waiting: list[float], t: float) -> None:
-    """Put stamp `t` into the sorted list `waiting`, once (a binary search: the list of a
-    chain that cannot be looked up yet holds WAIT s of every edge's stamps)."""
-    if not waiting or t > waiting[-1]:
-        waiting.append(t)
-    elif t != waiting[-1]:
-        i = bisect_left(waiting, t)
-        if waiting[i] != t:
-            waiting.insert(i, t)
+def _insert(waiting: list[float], t: float) -> None:
+    """Put stamp `t`, older than the newest of the sorted list `waiting`, into it once (a
+    binary search: the list of a chain that cannot be looked up yet holds WAIT s of every
+    edge's stamps). The callers append a newer stamp and skip the newest themselves (the
+    hot path)."""
+    i = bisect_left(waiting, t)
+    if waiting[i] != t:
+        waiting.insert(i, t)
 
 
 class TfStreams:
@@ -136,7 +135,11 @@ class TfStreams:
             for child, t in stamps:
                 for key in by_child.get(child, ()):
                     touched.add(key)
-                    _keep(self._waiting[key], t)
+                    waiting = self._waiting[key]
+                    if not waiting or t > waiting[-1]:
+                        waiting.append(t)
+                    elif t != waiting[-1]:
+                        _insert(waiting, t)
             if self._unresolved:
                 self._hold(stamps)
             for key in touched:
@@ -152,7 +155,10 @@ class TfStreams:
             waiting = self._waiting[key]
             seen = self._failed_stamps.setdefault(key, {})
             for child, t in stamps:
-                _keep(waiting, t)
+                if not waiting or t > waiting[-1]:
+                    waiting.append(t)
+                elif t != waiting[-1]:
+                    _insert(waiting, t)
                 seen[child] = seen.get(child, 0) + 1
             reason, line = self._problem[key]  # type: ignore[misc]
             n = 0
