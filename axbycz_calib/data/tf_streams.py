@@ -15,7 +15,12 @@ A stamp waits at most `sync.WAIT` s (of newer stamps on the chain) for a lagging
 then it is looked up with what is there (and refused as an extrapolation when an edge
 stopped). While a chain cannot be looked up at all (a frame not seen yet: live, the latched
 /tf_static may arrive after the first /tf), every new stamp is held the same WAIT s, and
-decided once the chain resolves: the poses do not depend on that arrival order.
+decided once the chain resolves: the poses do not depend on that arrival order. A chain
+that resolves after failing for a second or more of stamps is said as late: the edges that
+came late, when, and how many of its stamps before them made no pose. Live, the lasting
+problem is said after 1 s of it; a replay (`live` False) leaves it to the end, when the
+whole bag is known (`problems`), so a frame that came late is never said as one that
+never appeared.
 
 Every transform of a message counts, also several of one edge at several stamps (a tag
 detector's batch). A static edge republished with a new value (said by the buffer) splits
@@ -241,8 +246,8 @@ class TfStreams:
                      f"{WAIT:g} s at most), {kept}")
 
     def _persisting(self, key: str, stamp: float, line: str) -> None:
-        """Say a chain's problem once it lasted 1 s of stamps (not the start-up moment when
-        one arm's first message came before the other's), once per distinct line."""
+        """Live, say a chain's problem once it lasted 1 s of stamps (not the start-up moment
+        when one arm's first message came before the other's), once per distinct line."""
         since = self._failing_since.setdefault(key, stamp)
         if self.live and stamp - since >= 1.0 and self._said.get(key + "!") != line:
             self._said[key + "!"] = line
