@@ -203,11 +203,11 @@ def test_a_late_tf_static_is_said_as_late_with_the_poses_it_cost(tmp_path):
     """The fixed links come on /tf_static 10 s after the first /tf (a static broadcaster
     started after the recorder): the replay says, per arm, which edges came late, when, and
     that 250 of the chain's 500 stamps before them made no pose (they waited WAIT = 5 s);
-    nothing says "never appeared" (it did, twice, and the run exited 0); the poses formed
-    are those of a bag whose fixed links came first, from the held stamps on."""
+    nothing says "never appeared" (it did, twice, and the run exited 0). Fixed links that
+    never come are said as never appeared, once, at the end."""
     cell = Cell()
     late = write_mcap(tmp_path / "late", Cell(static_at=10.0))
-    rc, out, err, res, smp = _run(tmp_path, late, cell, name="late")
+    rc, out, err, _, _ = _run(tmp_path, late, cell, name="late")
     assert rc == 0, err
     assert "never appeared" not in err, err
     said = [ln for ln in err.splitlines() if "came late" in ln]
