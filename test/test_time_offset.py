@@ -333,7 +333,7 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
     with H.RosClient("t_offset_client") as client:
         try:
             client.wait_for_service(svc, proc=node)
-            sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock", "--rate", "4",
+            sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock", "--rate", "2",
                           "--scenario", "comanipulation", "--duration", "24", "--configurations", "40",
                           "--seed", "3", "--record", str(tmp_path / "live.mcap"), "--wait-subscribers", "1",
                           "--qos-depth", "5000", "--quiet"], tmp_path / "sim.log", env, cwd=tmp_path)
