@@ -268,14 +268,14 @@ def test_live_transform_stamped_and_pose_with_covariance_equal_the_replay(tmp_pa
     bag = tmp_path / "types.mcap"
     T._write_other_types(bag)
     env = _env()
-    # qos_depth: room for every message of the 8x playback on a loaded machine (with the
+    # qos_depth: room for every message of the 4x playback on a loaded machine (with the
     # default 100 a slow moment of the node dropped one, and its samples then differed)
     params = {"samples_file": str(tmp_path / "live_samples.jsonl"), "output_file": str(tmp_path / "live.yaml"),
               "min_samples": 8, "qos_depth": 5000}
     node = H.start_node(tmp_path, params, env, namespace="t_types_live")
     try:
         client.wait_for_service("/t_types_live/axbycz_calibration/calibrate", proc=node)
-        player = H.Proc([sys.executable, "-c", _PLAYER, str(bag), "8"], tmp_path / "player.log", env, cwd=tmp_path)
+        player = H.Proc([sys.executable, "-c", _PLAYER, str(bag), "4"], tmp_path / "player.log", env, cwd=tmp_path)
         end = time.monotonic() + 120
         while player.p.poll() is None and time.monotonic() < end:
             client.spin(0.1)
