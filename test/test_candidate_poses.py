@@ -12,11 +12,11 @@ import sys
 import numpy as np
 import pytest
 
-from axbycz_calib.apps import bench_guidance as BG
-from axbycz_calib.core import guidance as G
+from axbycz_calib.apps import bench_guidance
+from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.residuals import b_from
-from axbycz_calib.data import markers as MK
+from axbycz_calib.data import markers
 from axbycz_calib.data.candidate_poses import CandidatePoses, read_candidate_poses, write_candidate_poses
 from axbycz_calib.data.guidance import ENOUGH, VISIT_ROT, VISIT_TRANS, Guide
 from axbycz_calib.data.params import Settings, noise_model
@@ -29,7 +29,7 @@ NOISE = {"noise_rot_a_deg": 0.05, "noise_trans_a_mm": 0.3, "noise_rot_b_deg": 0.
 
 
 def _pool(n: int, seed: int) -> CandidatePoses:
-    return BG._pool(np.random.default_rng(seed), n)[2]  # the benchmark's: random reachable PUMA pairs
+    return bench_guidance._pool(np.random.default_rng(seed), n)[2]  # the benchmark's: random reachable PUMA pairs
 
 
 def _samples(A, C):
@@ -123,18 +123,18 @@ def test_the_recommended_pose_is_the_best_unvisited_one_and_before_an_estimate_t
     guide = Guide(pool)
     # three samples: no estimate yet; the pose farthest in rotation from all three
     g3 = guide.update(_samples(d.A[:3], d.C[:3]), s)
-    far = G.farthest_rotation(pool.A, pool.C, d.A[:3], d.C[:3])
+    far = core_guidance.farthest_rotation(pool.A, pool.C, d.A[:3], d.C[:3])
     assert g3.pose == int(np.argmax(far)) and "a first estimate needs 5 samples" in g3.hint
     # eight samples and two of the pool's: the largest sigma relative to its target is lowest
     A = np.concatenate([d.A, pool.A[[3, 9]]])
     C = np.concatenate([d.C, pool.C[[3, 9]]])
     g = guide.update(_samples(A, C), s)
     assert g.estimate is not None and g.pose not in (3, 9)
-    H = G.information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise_model(s))
-    free = np.flatnonzero(~G.visited(pool.A, pool.C, A, C, VISIT_ROT, VISIT_TRANS))
+    H = core_guidance.information(A, b_from(A, C, X, Y, Z), C, X, Y, Z, noise_model(s))
+    free = np.flatnonzero(~core_guidance.visited(pool.A, pool.C, A, C, VISIT_ROT, VISIT_TRANS))
     assert 3 not in free and 9 not in free and free.size == 58
-    Jc = G.pose_jacobians(pool.A[free], pool.C[free], X, Y, Z, noise_model(s))
-    score, _, _ = G.rank_candidates(H, Jc, 1.0, (math.radians(0.01), 1e-4))
+    Jc = core_guidance.pose_jacobians(pool.A[free], pool.C[free], X, Y, Z, noise_model(s))
+    score, _, _ = core_guidance.rank_candidates(H, Jc, 1.0, (math.radians(0.01), 1e-4))
     assert g.pose == int(free[np.argmin(score)])
     assert np.min(score) < 0.9 * np.median(score)  # the choice matters
 
@@ -145,7 +145,7 @@ def test_markers_point_from_the_newest_flanges_to_the_recommended_pose():
     smp = Samples(d.A, d.B, d.C, np.arange(12.0))
     g = Guide(pool).update(smp, Settings.from_params({"samples_file": "", **NOISE}))
     assert g.pose is not None
-    arrows = [x for x in MK.sample_markers(smp, g, "sensor_base", "marker_base") if x.ns == "next_motion"]
+    arrows = [x for x in markers.sample_markers(smp, g, "sensor_base", "marker_base") if x.ns == "next_motion"]
     assert [(a.id, a.frame) for a in arrows] == [(0, "sensor_base"), (1, "marker_base")]
     for a, T_now, T_next in zip(arrows, (d.A[-1], d.C[-1]), (pool.A[g.pose], pool.C[g.pose])):
         assert np.allclose(a.points, [T_now[:3, 3], T_next[:3, 3]])
@@ -161,7 +161,7 @@ def test_enough_is_said_with_candidate_poses_too():
 
 def test_following_the_named_poses_needs_fewer_samples_than_random_poses():
     """The benchmark's pool section, three runs: the hint's median against random poses."""
-    out = BG.bench_hints(3, 0, 0.1, 1.0, 200, reach="pool", pool=300)
+    out = bench_guidance.bench_hints(3, 0, 0.1, 1.0, 200, reach="pool", pool=300)
     assert out["capped"] == {"hint": 0, "random": 0} and out["random_fallbacks"] == 0
     assert out["ratio"] <= 0.75, out
 
@@ -213,7 +213,7 @@ def test_visited_matches_the_pairwise_definition():
         A.append(a)
         C.append(c)
     A, C = np.array(A), np.array(C)
-    got = G.visited(pool.A, pool.C, A, C, VISIT_ROT, VISIT_TRANS)
+    got = core_guidance.visited(pool.A, pool.C, A, C, VISIT_ROT, VISIT_TRANS)
     want = np.zeros(30, dtype=bool)
     for i in range(30):
         for j in range(30):

@@ -23,7 +23,7 @@ from axbycz_calib.core.solver import calibrate
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings
 from axbycz_calib.io import named, urdf
-from axbycz_calib.io import result as R
+from axbycz_calib.io import result as result_io
 from axbycz_calib.sim.paper import paper_samples
 
 XACRO = "{" + urdf.XACRO_NS + "}property"
@@ -38,7 +38,7 @@ def solved():
     """A real solve of simulated samples, its record with Y_parent, and the truth."""
     d = paper_samples(np.random.default_rng(21), 30, "low")
     res = calibrate(d.A, d.B, d.C)
-    record = R.from_calibration(res, Settings.from_params({}))
+    record = result_io.from_calibration(res, Settings.from_params({}))
     urdf.with_y_parent(record, "world", _world_T_sensorbase(), "test")
     return record, d
 
@@ -46,7 +46,7 @@ def solved():
 def test_y_parent_composition_matches_the_ground_truth(solved):
     record, d = solved
     truth = _world_T_sensorbase() @ d.Y
-    yp = record.transforms[R.Y_PARENT]
+    yp = record.transforms[result_io.Y_PARENT]
     assert (yp.parent, yp.child) == ("world", "marker_base")
     rot, trans = pose_error(yp.matrix, truth)
     assert float(rot) < math.radians(0.05) and float(trans) < 1e-3  # within the solve's accuracy
@@ -56,12 +56,13 @@ def test_y_parent_composition_matches_the_ground_truth(solved):
 
 def test_y_parent_survives_the_result_file(tmp_path, solved):
     record, _ = solved
-    back = R.read_result(urdf.write_result_files(tmp_path / "r.yaml", record)[0])
-    np.testing.assert_allclose(back.transforms[R.Y_PARENT].matrix, record.transforms[R.Y_PARENT].matrix,
+    back = result_io.read_result(urdf.write_result_files(tmp_path / "r.yaml", record)[0])
+    np.testing.assert_allclose(back.transforms[result_io.Y_PARENT].matrix, record.transforms[result_io.Y_PARENT].matrix,
                                atol=1e-15)
     assert back.extra["y_parent"]["frame"] == "world"
-    plain = R.from_transforms(np.eye(4), np.eye(4), np.eye(4))
-    assert R.Y_PARENT not in R.read_result(R.write_result(tmp_path / "p.yaml", plain)).transforms
+    plain = result_io.from_transforms(np.eye(4), np.eye(4), np.eye(4))
+    assert result_io.Y_PARENT not in result_io.read_result(result_io.write_result(tmp_path / "p.yaml",
+            plain)).transforms
 
 
 def _matrix(xyz: str, rpy: str) -> np.ndarray:
@@ -79,7 +80,7 @@ def test_xacro_and_urdf_files_parse_back_to_the_result(tmp_path, solved):
     assert len(props) == 4 * 4
     joints = {j.get("name"): j for j in ET.parse(paths[2]).getroot().iter("joint")}
     assert len(joints) == 4
-    for key in ("X", "Y", "Z", R.Y_PARENT):
+    for key in ("X", "Y", "Z", result_io.Y_PARENT):
         rec = record.transforms[key]
         p = f"axbycz_{key}_"
         assert (props[p + "parent"], props[p + "child"]) == (rec.parent, rec.child)
@@ -114,14 +115,14 @@ def test_tf_lookup_composes_along_the_heard_tree():
 
 def test_named_calibrations_atomic_with_prev_kept(tmp_path):
     env = {"ROS_HOME": str(tmp_path / "roshome")}
-    first = R.from_transforms(np.eye(4), make_pose(np.eye(3), np.array([1.0, 0, 0])), np.eye(4))
-    second = R.from_transforms(np.eye(4), make_pose(np.eye(3), np.array([2.0, 0, 0])), np.eye(4))
+    first = result_io.from_transforms(np.eye(4), make_pose(np.eye(3), np.array([1.0, 0, 0])), np.eye(4))
+    second = result_io.from_transforms(np.eye(4), make_pose(np.eye(3), np.array([2.0, 0, 0])), np.eye(4))
     path = named.store_named("cell_a", first, env)
     assert path == tmp_path / "roshome" / "axbycz_calib" / "cell_a.yaml"
     assert not path.with_name("cell_a.prev.yaml").exists()
     named.store_named("cell_a", second, env)
-    assert R.read_result(path).transforms["Y"].matrix[0, 3] == 2.0
-    assert R.read_result(path.with_name("cell_a.prev.yaml")).transforms["Y"].matrix[0, 3] == 1.0
+    assert result_io.read_result(path).transforms["Y"].matrix[0, 3] == 2.0
+    assert result_io.read_result(path.with_name("cell_a.prev.yaml")).transforms["Y"].matrix[0, 3] == 1.0
     assert path.with_name("cell_a.xacro").exists() and path.with_name("cell_a.urdf").exists()
     assert sorted(p.name for p in path.parent.iterdir() if p.name.startswith(".")) == []  # no temp left
     assert named.resolve("cell_a", env) == path
@@ -157,15 +158,15 @@ def test_offline_replay_takes_y_parent_from_the_parameter(solved):
     from axbycz_calib.apps.offline import _add_y_parent
 
     record, d = solved
-    plain = R.from_transforms(d.X, d.Y, d.Z)
-    p, q = R.TransformRecord("Y", "world", "sensor_base", _world_T_sensorbase()).pose_pq()
+    plain = result_io.from_transforms(d.X, d.Y, d.Z)
+    p, q = result_io.TransformRecord("Y", "world", "sensor_base", _world_T_sensorbase()).pose_pq()
     text = " ".join(repr(float(v)) for v in [*p, *q])
     warned: list[str] = []
     console = SimpleNamespace(warn=warned.append)
     _add_y_parent(plain, Settings.from_params({"y_parent_frame": "world", "y_parent_transform": text}), console)
-    np.testing.assert_allclose(plain.transforms[R.Y_PARENT].matrix, _world_T_sensorbase() @ d.Y, atol=1e-12)
-    only_frame = R.from_transforms(d.X, d.Y, d.Z)
+    np.testing.assert_allclose(plain.transforms[result_io.Y_PARENT].matrix, _world_T_sensorbase() @ d.Y, atol=1e-12)
+    only_frame = result_io.from_transforms(d.X, d.Y, d.Z)
     _add_y_parent(only_frame, Settings.from_params({"y_parent_frame": "world"}), console)
-    assert R.Y_PARENT not in only_frame.transforms
+    assert result_io.Y_PARENT not in only_frame.transforms
     assert warned == ["y_parent_frame 'world': no transform world -> sensor_base given: set y_parent_transform; "
                       "the result carries Y only"]

@@ -9,7 +9,7 @@ import re
 import numpy as np
 import pytest
 
-from axbycz_calib.core import guidance as G
+from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError
 from axbycz_calib.core.fit import check_samples, checked_fit
 from axbycz_calib.core.lie import exp_so3
@@ -150,7 +150,7 @@ def test_predicted_sigma_matches_the_solvers_covariance_and_flags_an_outlier():
 
 
 def test_candidates_are_each_robots_own_axes():
-    ms = G.candidate_motions()
+    ms = core_guidance.candidate_motions()
     single = [m for m in ms if m.also is None]
     assert {(m.robot, m.kind, m.axis, round(math.degrees(m.amount)) if m.kind == "rotate" else m.amount)
             for m in single} == {(r, "rotate", a, t) for r in "AC" for a in range(3) for t in (30, 90, 180)} | {
@@ -160,7 +160,7 @@ def test_candidates_are_each_robots_own_axes():
     assert pairs[0].sentence() == ("rotate the sensor robot's flange about its own x axis by about 30 deg, and "
                                    "rotate the marker robot's flange about its own x axis by about 30 deg")
     T = puma560_fk(Q_A_STANDARD[None])[0]
-    A, C = G.moved(T, T, ms)
+    A, C = core_guidance.moved(T, T, ms)
     rot_x = next(i for i, m in enumerate(ms) if (m.robot, m.kind, m.axis) == ("C", "rotate", 0))
     R = T[:3, :3].T @ C[rot_x, :3, :3]  # in the flange's own frame: about x by 30 deg
     assert np.allclose(R[:, 0], [1, 0, 0]) and math.degrees(math.acos(R[1, 1])) == pytest.approx(30.0)
@@ -188,14 +188,14 @@ def test_diagnostics_carry_predicted_sigma_and_hint():
 
 def test_predicted_sigmas_of_a_regular_and_a_rank_deficient_information():
     d = paper.paper_samples(np.random.default_rng(8), 20, "medium", gaussian=True)
-    H = G.information(d.A, d.B, d.C, X, Y, Z, noise_model(_settings()))
+    H = core_guidance.information(d.A, d.B, d.C, X, Y, Z, noise_model(_settings()))
     cov = np.linalg.inv(H) * 2.0
     want = np.sqrt(np.diag(cov).reshape(3, 2, 3).sum(axis=2))
-    assert np.allclose(G.predicted_sigmas(H, 2.0), want, rtol=1e-9)
+    assert np.allclose(core_guidance.predicted_sigmas(H, 2.0), want, rtol=1e-9)
     # a direction of Z's translation the samples do not see: that sigma alone is infinite
     P = np.eye(18)
     P[15, 15] = 0.0
-    s = G.predicted_sigmas(P @ H @ P, 2.0)
+    s = core_guidance.predicted_sigmas(P @ H @ P, 2.0)
     assert np.isinf(s[2, 1]) and np.all(np.isfinite(s[:2])) and np.isfinite(s[2, 0])
 
 
@@ -204,17 +204,17 @@ def test_sigmas_with_a_candidate_are_the_inverse_of_the_summed_information():
     for a regular H and, through its fallback, for one that misses a direction."""
     d = paper.paper_samples(np.random.default_rng(9), 30, "medium", gaussian=True)
     model = noise_model(_settings())
-    H = G.information(d.A[:20], d.B[:20], d.C[:20], X, Y, Z, model)
-    J = G.whitened_jacobians(d.A[20:], d.B[20:], d.C[20:], X, Y, Z, model)
-    want = G.predicted_sigmas(H[None] + np.einsum("kai,kaj->kij", J, J), 2.0)
-    got = G.sigmas_with(H, J, 2.0)
+    H = core_guidance.information(d.A[:20], d.B[:20], d.C[:20], X, Y, Z, model)
+    J = core_guidance.whitened_jacobians(d.A[20:], d.B[20:], d.C[20:], X, Y, Z, model)
+    want = core_guidance.predicted_sigmas(H[None] + np.einsum("kai,kaj->kij", J, J), 2.0)
+    got = core_guidance.sigmas_with(H, J, 2.0)
     assert got.shape == (10, 3, 2) and np.max(np.abs(got / want - 1.0)) < 1e-10
-    assert np.all(got < G.predicted_sigmas(H, 2.0)[None])  # every sample adds information
+    assert np.all(got < core_guidance.predicted_sigmas(H, 2.0)[None])  # every sample adds information
     P = np.eye(18)
     P[15, 15] = 0.0  # Z's translation along one axis unseen by H, seen by each candidate
     Hd = P @ H @ P
-    want = G.predicted_sigmas(Hd[None] + np.einsum("kai,kaj->kij", J, J), 2.0)
-    assert np.array_equal(G.sigmas_with(Hd, J, 2.0), want) and np.all(np.isfinite(want))
+    want = core_guidance.predicted_sigmas(Hd[None] + np.einsum("kai,kaj->kij", J, J), 2.0)
+    assert np.array_equal(core_guidance.sigmas_with(Hd, J, 2.0), want) and np.all(np.isfinite(want))
 
 
 def test_beyond_full_up_to_the_newest_sample_is_added_at_the_kept_estimate():

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axbycz_calib.data import markers as MK
+from axbycz_calib.data import markers
 from axbycz_calib.data.store import FORMAT, VERSION, read_samples_file
 from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import ros_helpers as H
+import ros_helpers
 
 pytestmark = pytest.mark.ros
 
@@ -39,7 +39,7 @@ def _write_samples(path: Path, A, B, C) -> None:
 
 @pytest.fixture(scope="module")
 def client():
-    with H.RosClient() as c:
+    with ros_helpers.RosClient() as c:
         yield c
 
 
@@ -56,7 +56,7 @@ def test_every_service_answers_while_a_solve_runs(tmp_path, client, ros_env):
     ns = "t_guide"
     params = {"samples_file": str(path), "resume": True, "max_samples": 50000, "robust": "ransac",
               "capture_mode": "manual", "output_file": str(tmp_path / "result.yaml"), "diagnostics_period": 0.5}
-    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, params, ros_env, namespace=ns)
     try:
         client.wait_for_service(_svc(ns, "remove_last"), timeout=120, proc=node)
         # the latched markers: the newest MAX_SHOWN samples' axes, as the samples file says
@@ -66,12 +66,12 @@ def test_every_service_answers_while_a_solve_runs(tmp_path, client, ros_env):
         assert mk[0].action == Marker.DELETEALL
         hands = [x for x in mk if x.ns == "sensor_hand"]
         flanges = [x for x in mk if x.ns == "marker_flange"]
-        assert [x.id for x in hands] == list(range(m - MK.MAX_SHOWN, m)) == [x.id for x in flanges]
+        assert [x.id for x in hands] == list(range(m - markers.MAX_SHOWN, m)) == [x.id for x in flanges]
         last = hands[-1]
         assert last.header.frame_id == "sensor_base" and flanges[-1].header.frame_id == "marker_base"
         assert np.allclose([last.points[0].x, last.points[0].y, last.points[0].z], d.A[-1, :3, 3])
         assert np.allclose([flanges[-1].points[1].x, flanges[-1].points[1].y, flanges[-1].points[1].z],
-                           d.C[-1, :3, 3] + MK.AXIS_LENGTH * d.C[-1, :3, 0])
+                           d.C[-1, :3, 3] + markers.AXIS_LENGTH * d.C[-1, :3, 0])
         diag = client.diagnostics(5.0)
         for k in "XYZ":
             assert float(diag[f"predicted_sigma.{k}_deg"]) > 0 and float(diag[f"predicted_sigma.{k}_mm"]) > 0, diag
@@ -131,7 +131,7 @@ def test_reset_during_a_solve_drops_its_result(tmp_path, client, ros_env):
     ns = "t_reset_solve"
     params = {"samples_file": str(path), "resume": True, "max_samples": 50000, "robust": "ransac",
               "capture_mode": "manual", "output_file": str(out)}
-    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, params, ros_env, namespace=ns)
     try:
         client.wait_for_service(_svc(ns, "reset"), timeout=120, proc=node)
         solve = client.call_async(_svc(ns, "calibrate"))
@@ -160,7 +160,7 @@ def test_auto_calibrate_once_every_sigma_is_below_target(tmp_path, client, ros_e
     ns = "t_auto"
     params = {"samples_file": str(path), "resume": True, "capture_mode": "manual", "output_file": str(out),
               "target_sigma_deg": 1.0, "target_sigma_mm": 10.0, "auto_calibrate": True, "diagnostics_period": 0.2}
-    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, params, ros_env, namespace=ns)
     try:
         node.wait_for_line("auto_calibrate: every predicted sigma is below its target with 40 samples", 60)
         end = time.monotonic() + 60
@@ -191,7 +191,7 @@ def test_suggest_names_a_candidate_pose_and_a_bad_file_stops_the_node(tmp_path, 
     ns = "t_pool"
     params = {"samples_file": str(path), "resume": True, "capture_mode": "manual",
               "output_file": str(tmp_path / "result.yaml"), "candidate_poses_file": str(poses)}
-    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, params, ros_env, namespace=ns)
     try:
         client.wait_for_service(_svc(ns, "suggest"), timeout=120, proc=node)
         ok, msg = client.call(_svc(ns, "suggest"))
@@ -212,7 +212,7 @@ def test_suggest_names_a_candidate_pose_and_a_bad_file_stops_the_node(tmp_path, 
     bad = tmp_path / "bad.yaml"
     bad.write_text("candidate_poses:\n  - {sensor_robot: [0, 0, 1, 0, 0, 0, 1], marker_robot: [0, 0, 1]}\n")
     kept = path.read_bytes()
-    node = H.start_node(tmp_path, {**params, "candidate_poses_file": str(bad), "resume": False},
+    node = ros_helpers.start_node(tmp_path, {**params, "candidate_poses_file": str(bad), "resume": False},
                         ros_env, name="bad", namespace="t_bad")
     rc = node.wait(60)
     errors = [ln for ln in node.log().splitlines() if "candidate_poses[0].marker_robot" in ln]

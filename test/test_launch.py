@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import deploy_helpers as D
+import deploy_helpers
 
 pytestmark = pytest.mark.ros
 
@@ -26,14 +26,14 @@ pytestmark = pytest.mark.ros
 def env(tmp_path_factory):
     base = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     tmp = tmp_path_factory.mktemp("launch_env")
-    out = D.with_install(D.ros2_env(base, tmp), D.colcon_build(tmp_path_factory))
+    out = deploy_helpers.with_install(deploy_helpers.ros2_env(base, tmp), deploy_helpers.colcon_build(tmp_path_factory))
     out["ROS_HOME"] = str(tmp / "home")
     return out
 
 
 def _refused(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[int, str]:
     """Run a start that must be refused: (exit code, its output); the node never got ready."""
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=D.PROCESS_TIMEOUT_S)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=deploy_helpers.PROCESS_TIMEOUT_S)
     out = r.stdout + r.stderr
     assert "ready:" not in out and "Traceback" not in out, out
     return r.returncode, out
@@ -42,7 +42,8 @@ def _refused(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[int, str]:
 def _launch(args: list[str], env: dict[str, str], tmp_path: Path, until: str) -> tuple[subprocess.Popen, Path]:
     log = tmp_path / "launch.log"
     with open(log, "wb") as out:
-        p = subprocess.Popen([D.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py", *args], stdout=out,
+        p = subprocess.Popen([deploy_helpers.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py", *args],
+                stdout=out,
                              stderr=subprocess.STDOUT, env=env, cwd=tmp_path, start_new_session=True)
     end = time.monotonic() + 90
     while until not in log.read_text(errors="replace"):
@@ -52,7 +53,7 @@ def _launch(args: list[str], env: dict[str, str], tmp_path: Path, until: str) ->
 
 
 def _stop(p: subprocess.Popen) -> int:
-    D.burst(p.pid, [2], gap=0.0, group=True)  # Ctrl-C
+    deploy_helpers.burst(p.pid, [2], gap=0.0, group=True)  # Ctrl-C
     try:
         return p.wait(30)
     finally:
@@ -64,7 +65,8 @@ def _stop(p: subprocess.Popen) -> int:
 @pytest.mark.parametrize("namespace", ["", "cell1"])
 def test_missing_params_file_is_refused_in_one_line(env, tmp_path, namespace):
     missing = tmp_path / "nonexistent.yaml"
-    rc, out = _refused([D.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={missing}",
+    rc, out = _refused([deploy_helpers.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py",
+            f"params_file:={missing}",
                         *([f"namespace:={namespace}"] if namespace else [])], env, tmp_path)
     errors = [ln for ln in out.splitlines() if "[ERROR]" in ln]
     assert rc != 0 and len(errors) == 1, out
@@ -81,7 +83,7 @@ def test_params_file_errors_name_the_users_file(env, tmp_path, namespace, line, 
     never launch's copies of it (axbycz_params_*, launch_params_*)."""
     f = tmp_path / "cell.yaml"
     f.write_text(f"axbycz_calibration:\n  ros__parameters:\n    capture_mode: continuous\n    {line}\n")
-    rc, out = _refused([D.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={f}",
+    rc, out = _refused([deploy_helpers.ros2(env), "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={f}",
                         *([f"namespace:={namespace}"] if namespace else [])], env, tmp_path)
     needle = needle.format(section="axbycz_calibration")  # as the user wrote it
     errors = [ln for ln in out.splitlines() if needle in ln]
@@ -94,7 +96,7 @@ def test_params_file_errors_name_the_users_file(env, tmp_path, namespace, line, 
 def test_arguments_reach_the_node(env, tmp_path):
     """calibration_name, a source and its frames as launch arguments override the file; the
     output frames follow the tf chain ends."""
-    ros2 = D.ros2(env)
+    ros2 = deploy_helpers.ros2(env)
     f = tmp_path / "cell.yaml"
     f.write_text(f"axbycz_calibration:\n  ros__parameters:\n    calibration_name: from_file\n"
                  f"    samples_file: {tmp_path / 's.jsonl'}\n")
@@ -126,7 +128,7 @@ def test_rviz_config_follows_namespace_and_fixed_frame(env, tmp_path):
     assert topics == ["/cell1/axbycz_calibration/samples_markers", "/cell1/axbycz_calibration/robot_robot",
                       "/cell1/axbycz_calibration/hand_eye", "/cell1/axbycz_calibration/tool_flange"]
     assert "    Fixed Frame: ur_base\n" in text
-    r = subprocess.run([D.ros2(env), "launch", "--show-args", "axbycz_calib", "calibrate.launch.py"],
+    r = subprocess.run([deploy_helpers.ros2(env), "launch", "--show-args", "axbycz_calib", "calibrate.launch.py"],
                        capture_output=True, text=True, env=env, timeout=60)
     for arg in ("'rviz':", "'calibration_name':", "'tracker_source':", "'sensor_robot_tf_parent':"):
         assert arg in r.stdout, r.stdout
@@ -149,7 +151,7 @@ robot_state_publisher:
 def test_ros2_run_with_a_shared_bringup_file(env, tmp_path):
     """A '/**' section with another node's key and another node's section: the node starts
     (the key ignored); a typo in its own section is refused with the closest name."""
-    ros2 = D.ros2(env)
+    ros2 = deploy_helpers.ros2(env)
     f = tmp_path / "bringup.yaml"
     f.write_text(BRINGUP.replace("continuous", f"continuous\n    samples_file: {tmp_path / 's.jsonl'}"))
     log = tmp_path / "run.log"
@@ -176,7 +178,7 @@ def test_ros2_run_warns_of_a_file_with_no_section_for_the_node(env, tmp_path):
     f.write_text(f"axbycz_calibration:\n  ros__parameters:\n    samples_file: {tmp_path / 's.jsonl'}\n")
     log = tmp_path / "run.log"
     with open(log, "wb") as out:
-        p = subprocess.Popen([D.ros2(env), "run", "axbycz_calib", "calibration_node", "--ros-args",
+        p = subprocess.Popen([deploy_helpers.ros2(env), "run", "axbycz_calib", "calibration_node", "--ros-args",
                               "-r", "__ns:=/cellw", "--params-file", str(f)], stdout=out, stderr=subprocess.STDOUT,
                              env=env, cwd=tmp_path, start_new_session=True)
     end = time.monotonic() + 60
@@ -194,7 +196,7 @@ def test_ros2_run_warns_of_a_file_with_no_section_for_the_node(env, tmp_path):
 
 
 def test_ros2_run_refuses_an_output_frame_contradicting_its_tf_chain(env, tmp_path):
-    rc, out = _refused([D.ros2(env), "run", "axbycz_calib", "calibration_node", "--ros-args",
+    rc, out = _refused([deploy_helpers.ros2(env), "run", "axbycz_calib", "calibration_node", "--ros-args",
                         "-p", "sensor_robot_source:=tf", "-p", "sensor_robot_tf_parent:=ur_base",
                         "-p", "sensor_base_frame:=robot_base"], env, tmp_path)
     assert rc == 2 and ("calibration_node: error: parameters: sensor_base_frame 'robot_base' contradicts "

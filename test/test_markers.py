@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from axbycz_calib.data import markers as MK
+from axbycz_calib.data import markers
 from axbycz_calib.data.guidance import Guide
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.store import Samples
@@ -25,7 +25,7 @@ def _case():
 
 def test_marker_content_matches_the_samples():
     smp, g = _case()
-    specs = MK.sample_markers(smp, g, "sensor_base", "marker_base")
+    specs = markers.sample_markers(smp, g, "sensor_base", "marker_base")
     assert specs[0].kind == "delete_all"
     for ns, T, frame in (("sensor_hand", smp.A, "sensor_base"), ("marker_flange", smp.C, "marker_base")):
         axes = [s for s in specs if s.ns == ns]
@@ -35,9 +35,9 @@ def test_marker_content_matches_the_samples():
             assert s.points.shape == (6, 3)
             for k in range(3):
                 assert np.allclose(s.points[2 * k], o)
-                assert np.allclose(s.points[2 * k + 1], o + MK.AXIS_LENGTH * T[i, :3, k])
-            assert s.status == g.status(i) and s.color == MK.COLORS[s.status]
-        assert axes[7].status == "outlier" and axes[7].color == MK.COLORS["outlier"]
+                assert np.allclose(s.points[2 * k + 1], o + markers.AXIS_LENGTH * T[i, :3, k])
+            assert s.status == g.status(i) and s.color == markers.COLORS[s.status]
+        assert axes[7].status == "outlier" and axes[7].color == markers.COLORS["outlier"]
         assert sum(s.status == "outlier" for s in axes) == int(g.outliers.sum())
         assert sum(s.status == "ok" for s in axes) >= 8  # about 68 % within 1 sigma
     arrows = [s for s in specs if s.ns == "next_motion"]
@@ -50,7 +50,7 @@ def test_marker_content_matches_the_samples():
         sign = -1.0 if mo.kind == "move" and mo.amount < 0 else 1.0
         assert np.allclose(direction / np.linalg.norm(direction), sign * T[:3, mo.axis])
     # no guidance for these samples: grey, no arrow
-    grey = MK.sample_markers(smp, None, "sensor_base", "marker_base")
+    grey = markers.sample_markers(smp, None, "sensor_base", "marker_base")
     assert {s.status for s in grey[1:]} == {"n/a"} and not [s for s in grey if s.ns == "next_motion"]
 
 
@@ -62,7 +62,7 @@ def test_marker_array_messages():
     from axbycz_calib.ros.markers import marker_array
 
     smp, g = _case()
-    specs = MK.sample_markers(smp, g, "sensor_base", "marker_base")
+    specs = markers.sample_markers(smp, g, "sensor_base", "marker_base")
     arr = marker_array(specs, Time(sec=5))
     assert len(arr.markers) == len(specs) == 1 + 2 * 20 + len(g.motion.parts())
     assert arr.markers[0].action == Marker.DELETEALL

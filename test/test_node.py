@@ -28,11 +28,11 @@ import pytest
 from axbycz_calib.core.lie import exp_so3, invert, make_pose, pose_error
 from axbycz_calib.core.residuals import residuals as solver_residuals
 from axbycz_calib.data.store import read_samples_file
-from axbycz_calib.io import result as R
+from axbycz_calib.io import result as result_io
 from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import ros_helpers as H
+import ros_helpers
 
 pytestmark = pytest.mark.ros
 
@@ -47,8 +47,8 @@ def _frames_params() -> dict:
     return {"sensor_robot_frame_id": FRAMES[0], "tracker_frame_id": FRAMES[1], "marker_robot_frame_id": FRAMES[2]}
 
 
-def _start(tmp: Path, ns: str, params: dict, env: dict, name: str = "node", **kw) -> H.Proc:
-    return H.start_node(tmp, params, env, name=name, namespace=ns, **kw)
+def _start(tmp: Path, ns: str, params: dict, env: dict, name: str = "node", **kw) -> ros_helpers.Proc:
+    return ros_helpers.start_node(tmp, params, env, name=name, namespace=ns, **kw)
 
 
 def _errors(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
@@ -59,7 +59,7 @@ def _errors(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def client():
-    with H.RosClient() as c:
+    with ros_helpers.RosClient() as c:
         yield c
 
 
@@ -85,13 +85,13 @@ def sim_run(tmp_path_factory, client):
     tmp = tmp_path_factory.mktemp("sim_run")
     ns = "t_sim"
     env = _module_env()
-    params = dict(H.FAST_CAPTURE, settle_time=0.5, min_samples=8, use_sim_time=True,
+    params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=8, use_sim_time=True,
                   samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"))
     node = _start(tmp, ns, params, env)
     out = {"tmp": tmp}
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
-        sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock",
+        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock",
                       "--configurations", "12", "--noise", "medium", "--seed", "7",
                       "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6",
                       "--max-joint-speed", "1000", "--settle-time", "0.3", "--dwell-time", "1.2",
@@ -127,8 +127,8 @@ def test_live_calibration_recovers_the_simulator_truth(sim_run):
     assert ok, message
     assert message.startswith("calibrated: X hand-eye") and "inliers 12/12" in message, message
     assert "\n" not in message
-    live = R.read_result(sim_run["tmp"] / "live_result.yaml")
-    truth = R.read_result(sim_run["tmp"] / "truth.yaml")
+    live = result_io.read_result(sim_run["tmp"] / "live_result.yaml")
+    truth = result_io.read_result(sim_run["tmp"] / "truth.yaml")
     assert live.samples_used == 12 and live.inliers == 12
     for key in "XYZ":
         est, tru = live.transforms[key], truth.transforms[key]
@@ -141,7 +141,7 @@ def test_live_calibration_recovers_the_simulator_truth(sim_run):
 
 
 def test_same_numbers_on_tf_static_topics_and_yaml(sim_run):
-    live = R.read_result(sim_run["tmp"] / "live_result.yaml")
+    live = result_io.read_result(sim_run["tmp"] / "live_result.yaml")
     (tf,) = sim_run["tf"][-1:]
     by_child = {t.child_frame_id: t for t in tf.transforms}
     assert len(tf.transforms) == 3  # one TFMessage with all three, as StaticTransformBroadcaster
@@ -149,11 +149,12 @@ def test_same_numbers_on_tf_static_topics_and_yaml(sim_run):
         rec = live.transforms[key]
         t = by_child[rec.child]
         assert t.header.frame_id == rec.parent
-        M = H.matrix_of(t.transform.translation, t.transform.rotation)
+        M = ros_helpers.matrix_of(t.transform.translation, t.transform.rotation)
         np.testing.assert_allclose(M, rec.matrix, rtol=0, atol=1e-12)
         (pose,) = sim_run["poses"][key][-1:]
         assert pose.header.frame_id == rec.parent
-        np.testing.assert_allclose(H.matrix_of(pose.pose.pose.position, pose.pose.pose.orientation), rec.matrix,
+        np.testing.assert_allclose(ros_helpers.matrix_of(pose.pose.pose.position, pose.pose.pose.orientation),
+                rec.matrix,
                                    rtol=0, atol=1e-12)
         cov = np.array(pose.pose.covariance).reshape(6, 6)
         # ROS order [x y z rx ry rz]; the file's block is [r, t].
@@ -179,16 +180,16 @@ def test_offline_replay_of_the_recording_equals_the_live_node(sim_run):
     assert len(live) == len(off) == 12
     for name in ("A", "B", "C", "stamps"):
         np.testing.assert_array_equal(getattr(live, name), getattr(off, name))
-    a, b = R.read_result(tmp / "live_result.yaml"), R.read_result(tmp / "offline_result.yaml")
+    a, b = result_io.read_result(tmp / "live_result.yaml"), result_io.read_result(tmp / "offline_result.yaml")
     for key in "XYZ":
         np.testing.assert_allclose(a.transforms[key].matrix, b.transforms[key].matrix, rtol=0, atol=1e-9)
 
 
 def test_diagnostics_report_rates_and_samples_while_streaming(sim_run):
-    arrays = [a for a in sim_run["diagnostics"] if H.diagnostics_values(a)]
+    arrays = [a for a in sim_run["diagnostics"] if ros_helpers.diagnostics_values(a)]
     # The 1 s timer runs on the simulator's 8x clock: several per wall second.
     assert len(arrays) >= 10
-    values = H.diagnostics_values(arrays[len(arrays) // 2])
+    values = ros_helpers.diagnostics_values(arrays[len(arrays) // 2])
     rates = {k: v for k, v in values.items() if k.startswith("rate_hz.")}
     assert len(rates) == 3
     # 50 Hz robots and 30 Hz tracker of simulated time; diagnostics run on that clock too.
@@ -214,7 +215,7 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
     for var in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH"):
         if var in env:
             env[var] = os.pathsep.join(p for p in env[var].split(os.pathsep) if "tf2_msgs" not in p)
-    params = dict(H.FAST_CAPTURE, capture_mode="continuous", min_rotation_deg=0.0, min_translation_mm=0.0,
+    params = dict(ros_helpers.FAST_CAPTURE, capture_mode="continuous", min_rotation_deg=0.0, min_translation_mm=0.0,
                   min_samples=10, qos_depth=2000, samples_file=str(tmp_path / "s.jsonl"),
                   output_file=str(tmp_path / "r.yaml"), **_frames_params())
     node = _start(tmp_path, ns, params, env)
@@ -228,8 +229,9 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
         th = np.linspace(-1.0, 1.0, 12)
         C = d.C_true[0] @ make_pose(exp_so3(np.outer(th, [0.0, 0.0, 1.0])), np.zeros((12, 3)))
         B = invert(d.X) @ invert(d.A_true) @ d.Y @ C @ d.Z
-        plan = H.dwell_plan(d.A_true, B, C, dwell=0.1, robot_rate=40, tracker_rate=10, speedup=1.0, frames=FRAMES)
-        pub = H.start_publisher(tmp_path, plan, env, name="pub_degenerate")
+        plan = ros_helpers.dwell_plan(d.A_true, B, C, dwell=0.1, robot_rate=40, tracker_rate=10, speedup=1.0,
+                frames=FRAMES)
+        pub = ros_helpers.start_publisher(tmp_path, plan, env, name="pub_degenerate")
         assert pub.wait(60) == 0, pub.log()
         ok, msg = client.call(_svc(ns, "calibrate"))
         assert not ok and msg.startswith("degenerate data"), msg
@@ -253,7 +255,8 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
         # so stream one more configuration first), save, reset.
         assert set_param("capture_mode", "manual") == (True, "")
         d1 = _ideal(1, 9)
-        pub = H.start_publisher(tmp_path, H.dwell_plan(d1.A, d1.B, d1.C, dwell=0.5, speedup=1.0, t0=1.7e9 + 10,
+        pub = ros_helpers.start_publisher(tmp_path, ros_helpers.dwell_plan(d1.A, d1.B, d1.C, dwell=0.5,
+                speedup=1.0, t0=1.7e9 + 10,
                                                        frames=FRAMES), env, name="pub_manual")
         assert pub.wait(60) == 0, pub.log()
         ok, msg = client.call(_svc(ns, "capture"))
@@ -269,9 +272,9 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
 
         # Busy: 1 500 good samples with RANSAC take long enough for a second call to overlap.
         d = _ideal(1500, 4)
-        plan = H.dwell_plan(d.A, d.B, d.C, dwell=0.05, robot_rate=40, tracker_rate=20, speedup=12.0,
+        plan = ros_helpers.dwell_plan(d.A, d.B, d.C, dwell=0.05, robot_rate=40, tracker_rate=20, speedup=12.0,
                             frames=FRAMES)
-        pub = H.start_publisher(tmp_path, plan, env, name="pub_many")
+        pub = ros_helpers.start_publisher(tmp_path, plan, env, name="pub_many")
         assert pub.wait(120) == 0, pub.log()
         first = client.call_async(_svc(ns, "calibrate"))
         second = client.call_async(_svc(ns, "calibrate"))
@@ -289,7 +292,7 @@ def test_failure_answers_busy_and_parameters(tmp_path, client, ros_env):
 
         got = client.latched(PoseWithCovarianceStamped, f"/{ns}/axbycz_calibration/hand_eye", 10)
         assert len(got) == 1
-        rot, trans = _errors(H.matrix_of(got[0].pose.pose.position, got[0].pose.pose.orientation), d.X)
+        rot, trans = _errors(ros_helpers.matrix_of(got[0].pose.pose.position, got[0].pose.pose.orientation), d.X)
         assert math.degrees(rot) < 0.1 and trans < 1e-3
     finally:
         rc = node.stop()
@@ -305,12 +308,12 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     ns = "t_bad"
-    params = dict(H.FAST_CAPTURE, min_samples=5, qos_depth=5000, samples_file=str(tmp_path / "s.jsonl"),
+    params = dict(ros_helpers.FAST_CAPTURE, min_samples=5, qos_depth=5000, samples_file=str(tmp_path / "s.jsonl"),
                   output_file=str(tmp_path / "r.yaml"), **_frames_params())
     node = _start(tmp_path, ns, params, ros_env)
     m_slow, m_flood = 14, 4
     d = _ideal(m_slow + m_flood, 5)
-    slow = H.dwell_plan(d.A[:m_slow], d.B[:m_slow], d.C[:m_slow], dwell=0.6, robot_rate=50, tracker_rate=20,
+    slow = ros_helpers.dwell_plan(d.A[:m_slow], d.B[:m_slow], d.C[:m_slow], dwell=0.6, robot_rate=50, tracker_rate=20,
                         speedup=2.0, frames=FRAMES)
     # Inject, in configurations 1..4: NaN poses (A, B), wrong frame ids (C, B), stamps
     # going back 0.5 s carrying another configuration's pose (A, C), and a zero quaternion.
@@ -336,14 +339,14 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
         for i in pick(s, 3, 3):
             back.append(i)
             slow.stamp[i] -= 0.503  # back by less than the 1 s time-jump limit
-            slow.pose[i] = H.pose7(d.A[9] if s == 0 else d.C[9])
+            slow.pose[i] = ros_helpers.pose7(d.A[9] if s == 0 else d.C[9])
     # The marker leaves the tracker's view for configurations 6 and 7: no B at all.
     out_of_view = (slow.stream == 1) & ((conf == 6) | (conf == 7))
     keep = ~out_of_view
-    slow = H.Plan(slow.wall[keep], slow.stream[keep], slow.stamp[keep], slow.frame[keep], slow.pose[keep],
+    slow = ros_helpers.Plan(slow.wall[keep], slow.stream[keep], slow.stamp[keep], slow.frame[keep], slow.pose[keep],
                   slow.frames)
     # Then a flood: 1 kHz on all three topics, new configurations, 2.4 s.
-    flood = H.dwell_plan(d.A[m_slow:], d.B[m_slow:], d.C[m_slow:], dwell=0.6, robot_rate=1000,
+    flood = ros_helpers.dwell_plan(d.A[m_slow:], d.B[m_slow:], d.C[m_slow:], dwell=0.6, robot_rate=1000,
                          tracker_rate=1000, speedup=1.0, t0=slow.stamp.max() + 1.0, frames=FRAMES)
     plan = slow.concat(flood, gap=0.3)
     flood_start = slow.wall[-1] + 0.3
@@ -351,7 +354,7 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
         reports: list = []  # every /diagnostics while it runs
         diag_sub = client.node.create_subscription(DiagnosticArray, "/diagnostics", reports.append, 100)
-        pub = H.start_publisher(tmp_path, plan, ros_env, name="pub_bad")
+        pub = ros_helpers.start_publisher(tmp_path, plan, ros_env, name="pub_bad")
         # Wait into the flood (1 s of its 2.4 s), then ask for a calibration.
         pub.wait_for_line("publisher: started")
         client.spin(flood_start + 1.0)
@@ -365,14 +368,14 @@ def test_bad_live_input_is_dropped_counted_and_never_kept(tmp_path, client, ros_
         client.spin(0.5)
         client.spin(2.5)
         client.node.destroy_subscription(diag_sub)
-        arrays = [a for a in reports if H.diagnostics_values(a)]
+        arrays = [a for a in reports if ros_helpers.diagnostics_values(a)]
         assert node.p.poll() is None, node.log()[-3000:]
         ok, msg = client.call(_svc(ns, "calibrate"), timeout=30)
         assert ok, msg
     finally:
         rc = node.stop()
     assert rc == 0
-    values = H.diagnostics_values(arrays[-1])
+    values = ros_helpers.diagnostics_values(arrays[-1])
     # The status went WARN when the drops happened, naming them; summed over the reports
     # they are the injected counts.
     said = " ".join(a.status[0].message for a in arrays if a.status[0].level == DiagnosticStatus.WARN)
@@ -405,18 +408,18 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
     from tf2_msgs.msg import TFMessage
 
     ns = "t_kill"
-    params = dict(H.FAST_CAPTURE, min_samples=8, samples_file=str(tmp_path / "s.jsonl"),
+    params = dict(ros_helpers.FAST_CAPTURE, min_samples=8, samples_file=str(tmp_path / "s.jsonl"),
                   output_file=str(tmp_path / "r.yaml"))
     d = paper_samples(np.random.default_rng(11), 10, "medium")
-    plan = H.dwell_plan(d.A, d.B, d.C, dwell=0.5, robot_rate=50, tracker_rate=20, speedup=2.0)
+    plan = ros_helpers.dwell_plan(d.A, d.B, d.C, dwell=0.5, robot_rate=50, tracker_rate=20, speedup=2.0)
     # Then the last configuration held still for 6 s more: the node keeps collecting.
-    tail = H.dwell_plan(d.A[-1:], d.B[-1:], d.C[-1:], dwell=6.0, robot_rate=50, tracker_rate=20, speedup=1.0,
+    tail = ros_helpers.dwell_plan(d.A[-1:], d.B[-1:], d.C[-1:], dwell=6.0, robot_rate=50, tracker_rate=20, speedup=1.0,
                         t0=plan.stamp.max() + 0.02)
     plan = plan.concat(tail, gap=0.02)
     node = _start(tmp_path, ns, params, ros_env, name="node1")
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
-        pub = H.start_publisher(tmp_path, plan, ros_env, name="pub_kill")
+        pub = ros_helpers.start_publisher(tmp_path, plan, ros_env, name="pub_kill")
         end = time.monotonic() + 60
         while node.log().count("captured at t") < 10 and time.monotonic() < end:
             client.spin(0.1)
@@ -425,7 +428,7 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
         assert pub.p.poll() is None  # still streaming
         node.signal(signal.SIGKILL)
         assert node.wait(10) == -signal.SIGKILL
-        before = R.read_result(tmp_path / "r.yaml")
+        before = result_io.read_result(tmp_path / "r.yaml")
         captured = node.log().count("captured at t")
     finally:
         node.stop()
@@ -436,7 +439,7 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
         client.wait_for_service(_svc(ns, "calibrate"), proc=node2)
         ok2, msg2 = client.call(_svc(ns, "calibrate"))
         assert ok2, msg2
-        after = R.read_result(tmp_path / "r.yaml")
+        after = result_io.read_result(tmp_path / "r.yaml")
         assert after.samples_used == before.samples_used == 10
         for key in "XYZ":
             np.testing.assert_array_equal(after.transforms[key].matrix, before.transforms[key].matrix)
@@ -449,7 +452,7 @@ def test_sigkill_then_resume_keeps_every_sample_and_the_result(tmp_path, client,
             t = TransformStamped()
             t.header.frame_id, t.child_frame_id = parent, child
             t.transform.rotation.w = 1.0
-            p = client.node.create_publisher(TFMessage, "/tf_static", H.latched_qos())
+            p = client.node.create_publisher(TFMessage, "/tf_static", ros_helpers.latched_qos())
             p.publish(TFMessage(transforms=[t]))
             pubs.append(p)
         client.spin(1.0)
@@ -555,7 +558,8 @@ def test_qos_overrides_are_applied_to_the_inputs(tmp_path, client, ros_env):
     pfile = tmp_path / "qos.yaml"
     pfile.write_text("/**/axbycz_calibration:\n  ros__parameters:\n    min_samples: 5\n    qos_overrides:\n"
                      "      /tracker/marker_pose:\n        subscription:\n          reliability: best_effort\n")
-    node = H.Proc([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}", "--params-file",
+    node = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}",
+            "--params-file",
                    str(pfile)], tmp_path / "node.log", ros_env, cwd=tmp_path)
     try:
         node.wait_for_line("ready:")

@@ -23,7 +23,7 @@ import pytest
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import deploy_helpers as D
+import deploy_helpers
 
 PACKAGE = "axbycz_calib"
 # setup.py's console_scripts: name -> module that must provide main().
@@ -55,7 +55,7 @@ def _colcon() -> list[str]:
 def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """colcon-build a copy of the package in a scratch workspace (once per session, shared
     with the ros2 launch tests); return its install base."""
-    return D.colcon_build(tmp_path_factory)
+    return deploy_helpers.colcon_build(tmp_path_factory)
 
 
 def test_console_scripts_installed_where_ros2_run_looks(colcon_install: Path) -> None:

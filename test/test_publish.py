@@ -22,12 +22,12 @@ import pytest
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 from axbycz_calib.data.store import Samples, write_samples_file
 from axbycz_calib.io import named
-from axbycz_calib.io import result as R
+from axbycz_calib.io import result as result_io
 from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import deploy_helpers as D
-import ros_helpers as H
+import deploy_helpers
+import ros_helpers
 
 pytestmark = pytest.mark.ros
 
@@ -38,7 +38,7 @@ Z = make_pose(exp_so3(np.array([-0.2, 0.1, 0.0])), np.array([0.0, 0.0, 0.12]))
 
 @pytest.fixture(scope="module")
 def client():
-    with H.RosClient("axbycz_publish_client") as c:
+    with ros_helpers.RosClient("axbycz_publish_client") as c:
         yield c
 
 
@@ -53,7 +53,7 @@ def test_bad_result_is_one_line_and_exit_2(tmp_path, ros_env):
     garbage.write_text("transforms: [1, 2\n")
     wrong = tmp_path / "wrong.yaml"
     wrong.write_text("schema: something/else\n")
-    named.store_named("kept", R.from_transforms(X, Y, Z), ros_env)
+    named.store_named("kept", result_io.from_transforms(X, Y, Z), ros_env)
     cases = [
         (str(tmp_path / "nothere.yaml"), f"result '{tmp_path / 'nothere.yaml'}': no file {tmp_path / 'nothere.yaml'}"),
         ("cell_b", f"result 'cell_b': no file {tmp_path / 'home' / 'axbycz_calib' / 'cell_b.yaml'} "
@@ -70,7 +70,7 @@ def test_bad_result_is_one_line_and_exit_2(tmp_path, ros_env):
     assert r.returncode == 2 and "parameter 'publish' must name each of X, Y, Z" in r.stderr, r.stderr
 
 
-def _latched_tf(client: H.RosClient, wanted: set, timeout: float = 20.0) -> dict:
+def _latched_tf(client: ros_helpers.RosClient, wanted: set, timeout: float = 20.0) -> dict:
     """child frame -> TransformStamped from /tf_static, subscribing now, until `wanted` are in."""
     from tf2_msgs.msg import TFMessage
 
@@ -78,7 +78,7 @@ def _latched_tf(client: H.RosClient, wanted: set, timeout: float = 20.0) -> dict
     end = time.monotonic() + timeout
     sub = client.node.create_subscription(TFMessage, "/tf_static",
                                           lambda m: got.update({t.child_frame_id: t for t in m.transforms}),
-                                          H.latched_qos(10))
+                                          ros_helpers.latched_qos(10))
     try:
         while not wanted <= set(got) and time.monotonic() < end:
             client.executor.spin_once(timeout_sec=0.02)
@@ -95,8 +95,8 @@ def test_named_calibration_latched_for_a_late_joiner(tmp_path, client, ros_env):
     frames = {"sensor_base_frame": "pb_sensor_base", "marker_base_frame": "pb_marker_base",
               "sensor_hand_frame": "pb_hand", "eye_frame": "pb_eye", "marker_flange_frame": "pb_flange",
               "tool_frame": "pb_tool"}
-    named.store_named("cell_a", R.from_transforms(X, Y, Z, frames), ros_env)
-    node = H.Proc([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", "-r", "__ns:=/pb",
+    named.store_named("cell_a", result_io.from_transforms(X, Y, Z, frames), ros_env)
+    node = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", "-r", "__ns:=/pb",
                    "-p", "result:=cell_a", "-p", "publish:=XZ", "-p", "tool_frame:=pb_marker"],
                   tmp_path / "publish.log", ros_env)
     try:
@@ -105,21 +105,23 @@ def test_named_calibration_latched_for_a_late_joiner(tmp_path, client, ros_env):
         poses = client.latched(PoseWithCovarianceStamped, "/pb/axbycz_publish/robot_robot", 10)
         for child, T in (("pb_eye", X), ("pb_marker", Z)):
             t = got[child]
-            np.testing.assert_allclose(H.matrix_of(t.transform.translation, t.transform.rotation), T, atol=1e-12)
+            np.testing.assert_allclose(ros_helpers.matrix_of(t.transform.translation, t.transform.rotation), T,
+                    atol=1e-12)
         assert got["pb_eye"].header.frame_id == "pb_hand" and got["pb_marker"].header.frame_id == "pb_flange"
         assert "pb_marker_base" not in got  # Y kept out of tf (publish:=XZ)
         assert poses and poses[0].header.frame_id == "pb_sensor_base"
-        np.testing.assert_allclose(H.matrix_of(poses[0].pose.pose.position, poses[0].pose.pose.orientation), Y,
+        np.testing.assert_allclose(ros_helpers.matrix_of(poses[0].pose.pose.position,
+                poses[0].pose.pose.orientation), Y,
                                    atol=1e-12)
 
         # Another publisher already gives the marker base a parent: a second publish refuses.
         t = TransformStamped()
         t.header.frame_id, t.child_frame_id = "pb_world", "pb_marker_base"
         t.transform.rotation.w = 1.0
-        pub = client.node.create_publisher(TFMessage, "/tf_static", H.latched_qos())
+        pub = client.node.create_publisher(TFMessage, "/tf_static", ros_helpers.latched_qos())
         pub.publish(TFMessage(transforms=[t]))
         client.spin(0.5)
-        node2 = H.Proc([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", "-r", "__ns:=/pb2",
+        node2 = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.ros.publish", "--ros-args", "-r", "__ns:=/pb2",
                         "-p", "result:=cell_a", "-p", "tf_check_time:=6.0"], tmp_path / "publish2.log", ros_env)
         try:
             node2.wait_for_line("NOT published on /tf_static", 60)
@@ -158,15 +160,17 @@ print(("received" if sys.argv[1] in got else "NOT received")
 
 def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
     env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    env = D.with_install(D.ros2_env(env, tmp_path), D.colcon_build(tmp_path_factory))
+    env = deploy_helpers.with_install(deploy_helpers.ros2_env(env, tmp_path),
+            deploy_helpers.colcon_build(tmp_path_factory))
     env["ROS_HOME"] = str(tmp_path / "home")
     frames = {"sensor_base_frame": "pl_sensor_base", "marker_base_frame": "pl_marker_base",
               "sensor_hand_frame": "pl_hand", "eye_frame": "pl_eye", "marker_flange_frame": "pl_flange",
               "tool_frame": "pl_tool"}
-    named.store_named("boot", R.from_transforms(X, Y, Z, frames), env)
+    named.store_named("boot", result_io.from_transforms(X, Y, Z, frames), env)
     log_path = tmp_path / "launch.log"
     t0 = time.monotonic()
-    with D.Group([D.ros2(env), "launch", "axbycz_calib", "publish.launch.py", "result:=boot", "namespace:=pl"],
+    with deploy_helpers.Group([deploy_helpers.ros2(env), "launch", "axbycz_calib", "publish.launch.py",
+            "result:=boot", "namespace:=pl"],
                  log_path, env, tmp_path) as launch:
         launch.wait_for("published on /tf_static")
         t_published = time.monotonic()
@@ -174,7 +178,7 @@ def test_ros2_launch_publish_late_joiner(tmp_path, tmp_path_factory, client):
         t_received = time.monotonic()
         assert {"pl_eye", "pl_marker_base", "pl_tool"} <= set(got), sorted(got)
         t = got["pl_marker_base"]
-        np.testing.assert_allclose(H.matrix_of(t.transform.translation, t.transform.rotation), Y, atol=1e-12)
+        np.testing.assert_allclose(ros_helpers.matrix_of(t.transform.translation, t.transform.rotation), Y, atol=1e-12)
         # And a tf listener started as a process of its own, later (DDS discovery included).
         t_proc = time.monotonic()
         r = subprocess.run([sys.executable, "-c", _LATE_PROCESS, "pl_marker_base"], capture_output=True, text=True,
@@ -208,17 +212,17 @@ def test_node_stores_named_calibration_with_y_parent_from_tf(tmp_path, client, r
     W = make_pose(exp_so3(np.array([0.0, 0.0, 0.4])), np.array([0.5, 1.5, 0.75]))
     t = TransformStamped()
     t.header.frame_id, t.child_frame_id = "nw_world", "nw_sensor_base"
-    p, q = R.TransformRecord("Y", "", "", W).pose_pq()
+    p, q = result_io.TransformRecord("Y", "", "", W).pose_pq()
     t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (float(v) for v in p)
     r = t.transform.rotation
     r.x, r.y, r.z, r.w = (float(v) for v in q)
-    pub = client.node.create_publisher(TFMessage, "/tf_static", H.latched_qos())
+    pub = client.node.create_publisher(TFMessage, "/tf_static", ros_helpers.latched_qos())
     pub.publish(TFMessage(transforms=[t]))
     params = {"samples_file": str(tmp_path / "s.jsonl"), "resume": True, "output_file": str(tmp_path / "r.yaml"),
               "calibration_name": "cell_n", "y_parent_frame": "nw_world", "sensor_base_frame": "nw_sensor_base",
               "marker_base_frame": "nw_marker_base", "sensor_hand_frame": "nw_hand", "eye_frame": "nw_eye",
               "marker_flange_frame": "nw_flange", "tool_frame": "nw_tool"}
-    node = H.start_node(tmp_path, params, ros_env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, params, ros_env, namespace=ns)
     try:
         calibrate = f"/{ns}/axbycz_calibration/calibrate"
         client.wait_for_service(calibrate, proc=node)
@@ -241,9 +245,9 @@ def test_node_stores_named_calibration_with_y_parent_from_tf(tmp_path, client, r
     assert "stored as calibration 'cell_n'" in msg2
     assert sorted(p.name for p in store.iterdir()) == ["cell_n.prev.yaml", "cell_n.urdf", "cell_n.xacro",
                                                        "cell_n.yaml"]
-    rec = R.read_result(store / "cell_n.yaml")
-    assert R.read_result(store / "cell_n.prev.yaml").transforms["Y"].matrix.shape == (4, 4)
-    yp = rec.transforms[R.Y_PARENT]
+    rec = result_io.read_result(store / "cell_n.yaml")
+    assert result_io.read_result(store / "cell_n.prev.yaml").transforms["Y"].matrix.shape == (4, 4)
+    yp = rec.transforms[result_io.Y_PARENT]
     assert (yp.parent, yp.child) == ("nw_world", "nw_marker_base")
     np.testing.assert_allclose(yp.matrix, W @ rec.transforms["Y"].matrix, atol=1e-9)
     rot, trans = (float(v) for v in pose_error(yp.matrix, W @ d.Y))
@@ -255,14 +259,16 @@ def test_ros2_cli_on_the_installed_package(tmp_path, tmp_path_factory):
     """`ros2 launch calibrate.launch.py` with its arguments, then `ros2 param get`,
     `ros2 service call` and `ros2 run ... axbycz_publish` against the colcon install."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    env = D.with_install(D.ros2_env(env, tmp_path), D.colcon_build(tmp_path_factory))
+    env = deploy_helpers.with_install(deploy_helpers.ros2_env(env, tmp_path),
+            deploy_helpers.colcon_build(tmp_path_factory))
     env["ROS_HOME"] = str(tmp_path / "home")
-    ros2 = D.ros2(env)
+    ros2 = deploy_helpers.ros2(env)
     pfile = tmp_path / "p.yaml"
     pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    calibration_name: cli_cell\n"
                      f"    samples_file: {tmp_path / 's.jsonl'}\n")
     log_path = tmp_path / "launch.log"
-    with D.Group([ros2, "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}", "namespace:=cli",
+    with deploy_helpers.Group([ros2, "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}",
+            "namespace:=cli",
                   "use_sim_time:=true"], log_path, env, tmp_path) as launch:
         launch.wait_for("ready:")
 

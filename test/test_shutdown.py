@@ -22,8 +22,8 @@ from axbycz_calib.data.store import Samples, read_samples_file, write_samples_fi
 from axbycz_calib.sim.paper import paper_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import deploy_helpers as D
-import ros_helpers as H
+import deploy_helpers
+import ros_helpers
 
 pytestmark = pytest.mark.ros
 
@@ -35,12 +35,12 @@ SOLVE_SAMPLES = 6000
 
 @pytest.fixture(scope="module")
 def client():
-    with H.RosClient("axbycz_shutdown_client") as c:
+    with ros_helpers.RosClient("axbycz_shutdown_client") as c:
         yield c
 
 
 def _params(tmp: Path, state: str) -> dict:
-    params = dict(H.FAST_CAPTURE, samples_file=str(tmp / "s.jsonl"), output_file=str(tmp / "r.yaml"),
+    params = dict(ros_helpers.FAST_CAPTURE, samples_file=str(tmp / "s.jsonl"), output_file=str(tmp / "r.yaml"),
                   min_samples=5)
     if state == "solving":
         d = paper_samples(np.random.default_rng(3), SOLVE_SAMPLES, "medium")
@@ -49,16 +49,16 @@ def _params(tmp: Path, state: str) -> dict:
     return params
 
 
-def _plan() -> H.Plan:
+def _plan() -> ros_helpers.Plan:
     d = paper_samples(np.random.default_rng(5), 40, "medium")
-    return H.dwell_plan(d.A, d.B, d.C, dwell=0.5, robot_rate=50, tracker_rate=20, speedup=2.0)
+    return ros_helpers.dwell_plan(d.A, d.B, d.C, dwell=0.5, robot_rate=50, tracker_rate=20, speedup=2.0)
 
 
-def _reach(state: str, log, client: H.RosClient, calibrate: str, tmp: Path, env: dict) -> list:
+def _reach(state: str, log, client: ros_helpers.RosClient, calibrate: str, tmp: Path, env: dict) -> list:
     """Bring the node to `state`; the processes to stop afterwards."""
     others = []
     if state == "capturing":
-        others.append(H.start_publisher(tmp, _plan(), env, name="pub"))
+        others.append(ros_helpers.start_publisher(tmp, _plan(), env, name="pub"))
         end = time.monotonic() + 60
         while log().count("captured at t") < 3 and time.monotonic() < end:
             client.spin(0.1)
@@ -91,14 +91,14 @@ def _check_stopped(tmp: Path, state: str, log: str, caplog: pytest.LogCaptureFix
 @pytest.mark.parametrize("state", STATES)
 def test_rapid_repeated_signals_stop_the_node_cleanly(tmp_path, client, ros_env, state, caplog):
     ns = f"t_sig_{state}"
-    node = H.start_node(tmp_path, _params(tmp_path, state), ros_env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, _params(tmp_path, state), ros_env, namespace=ns)
     others = []
     try:
         # Up: the service is seen while the node is still being built; "ready:" ends that.
         node.wait_for_line("ready:")
         client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate", proc=node)
         others = _reach(state, node.log, client, f"/{ns}/axbycz_calibration/calibrate", tmp_path, ros_env)
-        sent = D.burst(node.pid)
+        sent = deploy_helpers.burst(node.pid)
         rc = node.wait(20)
     finally:
         node.stop()
@@ -129,7 +129,7 @@ def test_repeated_ctrl_c_to_the_group_during_a_solve_joins_it_first(tmp_path, cl
                   "robust": "ransac", "max_samples": 50000, "capture_mode": "manual"}
         ns = f"t_group_{run}"
         pfile = write_params_file(tmp / "params.yaml", params, node="/**/axbycz_calibration")
-        with D.Group([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}",
+        with deploy_helpers.Group([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}",
                       "--params-file", str(pfile)], tmp / "node.log", ros_env, tmp) as node:
             client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate", timeout=120)
             client.call_async(f"/{ns}/axbycz_calibration/calibrate")
@@ -177,8 +177,8 @@ def test_an_executor_built_after_a_signal_leaves_no_traceback(ros_env):
 @pytest.fixture(scope="module")
 def launch_env(tmp_path_factory, ros_env_module):
     tmp = tmp_path_factory.mktemp("launch_env")
-    env = D.ros2_env(ros_env_module, tmp)
-    return D.with_install(env, D.colcon_build(tmp_path_factory))
+    env = deploy_helpers.ros2_env(ros_env_module, tmp)
+    return deploy_helpers.with_install(env, deploy_helpers.colcon_build(tmp_path_factory))
 
 
 @pytest.fixture(scope="module")
@@ -197,7 +197,8 @@ LAUNCH_RUNS = [("idle", 1), ("idle", 3), ("capturing", 1), ("capturing", 2), ("s
 def test_ctrl_c_on_ros2_launch_stops_the_node_cleanly(tmp_path, client, launch_env, state, presses, caplog):
     ns = f"t_launch_{state}_{presses}"
     pfile = write_params_file(tmp_path / "params.yaml", _params(tmp_path, state))
-    with D.Group([D.ros2(launch_env), "launch", "axbycz_calib", "calibrate.launch.py", f"params_file:={pfile}",
+    with deploy_helpers.Group([deploy_helpers.ros2(launch_env), "launch", "axbycz_calib", "calibrate.launch.py",
+            f"params_file:={pfile}",
                   f"namespace:={ns}"], tmp_path / "launch.log", launch_env, tmp_path) as launch:
         others = []
         try:

@@ -19,14 +19,14 @@ import yaml
 
 from axbycz_calib.apps.simulate_args import build_parser, settings_from_args
 from axbycz_calib.data.store import read_samples_file
-from axbycz_calib.io import result as R
+from axbycz_calib.io import result as result_io
 from axbycz_calib.io.bag_writer import BagWriter
 from axbycz_calib.sim.recording import serialize_streams
 from axbycz_calib.sim.settings import STREAMS
 from axbycz_calib.sim.streams import generate, merge_order
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import ros_helpers as H
+import ros_helpers
 
 pytestmark = pytest.mark.ros
 
@@ -57,12 +57,12 @@ def _offline(bag: Path, params: Path, tmp: Path, name: str, env: dict) -> tuple:
                         str(params), "--samples", str(smp), "--output", str(out)],
                        capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    return read_samples_file(smp), R.read_result(out)
+    return read_samples_file(smp), result_io.read_result(out)
 
 
 @pytest.fixture(scope="module")
 def client():
-    with H.RosClient() as c:
+    with ros_helpers.RosClient() as c:
         yield c
 
 
@@ -73,13 +73,13 @@ def tf_run(tmp_path_factory, client):
     tmp = tmp_path_factory.mktemp("tf_live")
     ns = "t_tf"
     env = _env()
-    params = dict(H.FAST_CAPTURE, settle_time=0.5, min_samples=8, **TF_ALL, qos_depth=5000,
+    params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=8, **TF_ALL, qos_depth=5000,
                   samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"))
-    node = H.start_node(tmp, params, env, namespace=ns)
+    node = ros_helpers.start_node(tmp, params, env, namespace=ns)
     out = {"tmp": tmp}
     try:
         client.wait_for_service(f"/{ns}/axbycz_calibration/calibrate", proc=node)
-        sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--tf", "--rate", "8",
+        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--tf", "--rate", "8",
                       *SIM_ARGS, "--record", str(tmp / "live_tf.mcap"), "--truth-out", str(tmp / "truth.yaml"),
                       "--wait-subscribers", "1", "--quiet"], tmp / "sim.log", env, cwd=tmp)
         end = time.monotonic() + 180
@@ -105,7 +105,7 @@ def tf_run(tmp_path_factory, client):
     topic_params = dict(params)
     for k in TF_ALL:
         topic_params.pop(k)
-    H.write_params_file(tmp / "topic_params.yaml", topic_params)
+    ros_helpers.write_params_file(tmp / "topic_params.yaml", topic_params)
     out["topics"] = _offline(tmp / "topics.mcap", tmp / "topic_params.yaml", tmp, "topics", env)
     out["replay"] = _offline(tmp / "live_tf.mcap", tmp / "node_params.yaml", tmp, "replay", env)
     return out
@@ -127,7 +127,7 @@ def _assert_same(live, live_result, smp, res) -> None:
     np.testing.assert_array_equal(live.stamps, smp.stamps)
     for k in "ABC":
         assert np.abs(getattr(live, k) - getattr(smp, k)).max() < 1e-12, k
-    a = R.read_result(live_result)
+    a = result_io.read_result(live_result)
     for k in "XYZ":
         assert np.abs(a.transforms[k].matrix - res.transforms[k].matrix).max() < 1e-9, k
 
@@ -147,10 +147,10 @@ def test_a_transform_stamped_publisher_is_found(tmp_path, client):
 
     env = _env()
     diags: list = []
-    node = H.start_node(tmp_path, {"samples_file": ""}, env, namespace="t_types")
+    node = ros_helpers.start_node(tmp_path, {"samples_file": ""}, env, namespace="t_types")
     try:
         client.wait_for_service("/t_types/axbycz_calibration/calibrate", proc=node)
-        pub = client.node.create_publisher(TransformStamped, H.DEFAULT_TOPICS["A"], 10)
+        pub = client.node.create_publisher(TransformStamped, ros_helpers.DEFAULT_TOPICS["A"], 10)
         end = time.monotonic() + 30
         while time.monotonic() < end and "publisher found" not in node.log():
             client.spin(0.1)
@@ -164,7 +164,7 @@ def test_a_transform_stamped_publisher_is_found(tmp_path, client):
         sub = client.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 50)
         end = time.monotonic() + 10
         while time.monotonic() < end and not any(
-                H.diagnostics_values(a).get("messages.A") == "20" for a in diags):
+                ros_helpers.diagnostics_values(a).get("messages.A") == "20" for a in diags):
             client.spin(0.1)
         client.node.destroy_subscription(sub)
     finally:
@@ -173,7 +173,7 @@ def test_a_transform_stamped_publisher_is_found(tmp_path, client):
     assert ("waiting for a publisher on /sensor_robot/flange_pose (A), /tracker/marker_pose (B), "
             "/marker_robot/flange_pose (C)") in log
     assert "/sensor_robot/flange_pose (A): publisher found, type geometry_msgs/msg/TransformStamped" in log
-    values = [H.diagnostics_values(a) for a in diags]
+    values = [ros_helpers.diagnostics_values(a) for a in diags]
     assert any(v.get("messages.A") == "20" and v.get("dropped.A.malformed") == "0" for v in values), values[-1:]
 
 
@@ -186,9 +186,9 @@ def test_z_onto_the_tracked_marker_frame_is_refused_with_the_reason(tf_run, clie
 
     samples = tmp_path / "samples.jsonl"
     shutil.copy(tf_run["tmp"] / "live_samples.jsonl", samples)
-    params = dict(H.FAST_CAPTURE, min_samples=8, **TF_ALL, samples_file=str(samples), resume=True,
+    params = dict(ros_helpers.FAST_CAPTURE, min_samples=8, **TF_ALL, samples_file=str(samples), resume=True,
                   output_file="", tool_frame="marker_tracked")
-    node = H.start_node(tmp_path, params, _env(), namespace="t_tf_safety")
+    node = ros_helpers.start_node(tmp_path, params, _env(), namespace="t_tf_safety")
     pub = client.node.create_publisher(TFMessage, "/tf", 10)
     try:
         client.wait_for_service("/t_tf_safety/axbycz_calibration/calibrate", proc=node)
@@ -263,19 +263,20 @@ def test_live_transform_stamped_and_pose_with_covariance_equal_the_replay(tmp_pa
     from a bag to the node (types found by itself): the live samples and X, Y, Z equal the
     offline replay of that bag (which test_tf_inputs shows equal to the PoseStamped one)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import test_tf_inputs as T
+    import test_tf_inputs
 
     bag = tmp_path / "types.mcap"
-    T._write_other_types(bag)
+    test_tf_inputs._write_other_types(bag)
     env = _env()
     # qos_depth: room for every message of the 4x playback on a loaded machine (with the
     # default 100 a slow moment of the node dropped one, and its samples then differed)
     params = {"samples_file": str(tmp_path / "live_samples.jsonl"), "output_file": str(tmp_path / "live.yaml"),
               "min_samples": 8, "qos_depth": 5000}
-    node = H.start_node(tmp_path, params, env, namespace="t_types_live")
+    node = ros_helpers.start_node(tmp_path, params, env, namespace="t_types_live")
     try:
         client.wait_for_service("/t_types_live/axbycz_calibration/calibrate", proc=node)
-        player = H.Proc([sys.executable, "-c", _PLAYER, str(bag), "4"], tmp_path / "player.log", env, cwd=tmp_path)
+        player = ros_helpers.Proc([sys.executable, "-c", _PLAYER, str(bag), "4"], tmp_path / "player.log", env,
+                cwd=tmp_path)
         end = time.monotonic() + 120
         while player.p.poll() is None and time.monotonic() < end:
             client.spin(0.1)

@@ -244,34 +244,34 @@ def test_auto_mode_samples_are_static_the_offset_stays_given():
 
 
 def test_result_file_and_summary_line_give_the_offset_with_its_sigma(tmp_path):
-    from axbycz_calib.io import result as R
+    from axbycz_calib.io import result as result_io
     from axbycz_calib.io.result_text import summary_line
 
     A, B, C, W, d, _ = _moving_data(40, 0.0325)
     res = calibrate_with_offset(A, B, C, W, d, estimate_offset=True)
-    rec = R.from_calibration(res)
+    rec = result_io.from_calibration(res)
     line = summary_line(rec)
     assert "tracker time offset 32.50 +- " in line and "ms (1-sigma; tracker stamps late by it)" in line
-    path = R.write_result(tmp_path / "r.yaml", rec)
-    doc = R.to_dict(R.read_result(path))
+    path = result_io.write_result(tmp_path / "r.yaml", rec)
+    doc = result_io.to_dict(result_io.read_result(path))
     to = doc["time_offset"]
     assert abs(to["value_ms"] - 32.5) < 1e-3 and to["sigma_ms"] >= 0 and to["estimated"] and to["observable"]
     assert "measured at t - delta" in to["convention"]
     bad = dict(doc, time_offset={"value_ms": "soon"})
     with pytest.raises(InputError, match="time_offset needs value_ms"):
-        R.from_dict(bad, "r.yaml")
+        result_io.from_dict(bad, "r.yaml")
 
 
 def test_report_plots_the_cost_against_the_offset(tmp_path):
     pytest.importorskip("matplotlib")
-    from axbycz_calib.io import result as R
+    from axbycz_calib.io import result as result_io
     from axbycz_calib.io.report import write_report
 
     A, B, C, W, d, _ = _moving_data(40, -0.021)
     res = calibrate_with_offset(A, B, C, W, d, estimate_offset=True)
     plain = calibrate_with_offset(A, B, C, W, d)
-    big = write_report(tmp_path / "r.png", A, B, C, res, record=R.from_calibration(res))
-    small = write_report(tmp_path / "p.png", A, B, C, plain, record=R.from_calibration(plain))
+    big = write_report(tmp_path / "r.png", A, B, C, res, record=result_io.from_calibration(res))
+    small = write_report(tmp_path / "p.png", A, B, C, plain, record=result_io.from_calibration(plain))
     from PIL import Image
 
     assert Image.open(big).size[1] > Image.open(small).size[1]  # the extra panel
@@ -318,9 +318,9 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import ros_helpers as H
+    import ros_helpers
 
-    from axbycz_calib.io import result as R
+    from axbycz_calib.io import result as result_io
     from axbycz_calib.sim.settings import comanipulation_offset
 
     env = dict(ros_env, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -328,12 +328,13 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
     params = {"capture_mode": "continuous", "estimate_time_offset": True, "use_sim_time": True,
               "check_conventions": False, "qos_depth": 5000, "publish_tf": False,
               "samples_file": str(tmp_path / "live.jsonl"), "output_file": str(tmp_path / "live.yaml")}
-    node = H.start_node(tmp_path, params, env, namespace=ns)
+    node = ros_helpers.start_node(tmp_path, params, env, namespace=ns)
     svc = f"/{ns}/axbycz_calibration/calibrate"
-    with H.RosClient("t_offset_client") as client:
+    with ros_helpers.RosClient("t_offset_client") as client:
         try:
             client.wait_for_service(svc, proc=node)
-            sim = H.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock", "--rate", "2",
+            sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--clock",
+                    "--rate", "2",
                           "--scenario", "comanipulation", "--duration", "24", "--configurations", "40",
                           "--seed", "3", "--record", str(tmp_path / "live.mcap"), "--wait-subscribers", "1",
                           "--qos-depth", "5000", "--quiet"], tmp_path / "sim.log", env, cwd=tmp_path)
@@ -367,10 +368,10 @@ def test_live_node_answers_the_offset_with_its_sigma_and_equals_the_replay(tmp_p
     assert ok, message
     delta = comanipulation_offset(3)
     assert "tracker time offset " in message and " ms (1-sigma; tracker stamps late by it)" in message
-    live = R.read_result(tmp_path / "live.yaml")
+    live = result_io.read_result(tmp_path / "live.yaml")
     to = live.time_offset
     assert to["estimated"] and abs(to["value"] - delta) < 5 * to["sigma"] and to["sigma"] < 1e-3, (to, delta)
-    off = R.read_result(tmp_path / "off.yaml")
+    off = result_io.read_result(tmp_path / "off.yaml")
     assert off.time_offset == to
     for k in "XYZ":
         assert np.array_equal(off.transforms[k].matrix, live.transforms[k].matrix)
@@ -382,7 +383,7 @@ def test_offline_replay_of_a_comanipulation_bag_estimates_the_offset(tmp_path):
     import subprocess
     import sys
 
-    from axbycz_calib.io import result as R
+    from axbycz_calib.io import result as result_io
 
     bag = tmp_path / "comanip"
     r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--scenario", "comanipulation",
@@ -394,7 +395,7 @@ def test_offline_replay_of_a_comanipulation_bag_estimates_the_offset(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Tracker time offset (stamps late by it): " in r.stdout and "(1-sigma, estimated)" in r.stdout
-    to = R.read_result(tmp_path / "r.yaml").time_offset
+    to = result_io.read_result(tmp_path / "r.yaml").time_offset
     assert abs(to["value"] - 0.0375) < 4 * to["sigma"] and to["sigma"] < 1e-3, to
 
 
