@@ -14,6 +14,7 @@ a function that no test calls.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -190,3 +191,14 @@ def test_the_ros_rule_sees_plain_python():
     assert _ros_imports(ast.parse("import numpy as np\nfrom axbycz_calib.core.lie import pose_from_pq\n")) == []
     assert _ros_imports(ast.parse("def f():\n    from rclpy.qos import QoSProfile\n")) == ["line 2: rclpy.qos"]
     assert _ros_imports(ast.parse("from tf2_msgs.msg import TFMessage\n")) == ["line 1: tf2_msgs.msg"]
+
+
+_ISSUE_REF = re.compile(r"\b[Ii]ssues? \d+")
+
+
+def test_the_package_says_what_it_owns_not_which_issue_brought_it():
+    """Docstrings and comments describe the code; the tracker holds its history."""
+    found = [f"{p.relative_to(PACKAGE.parent)}:{n}" for p in sorted(PACKAGE.rglob("*.py"))
+             for n, line in enumerate(p.read_text().splitlines(), 1) if _ISSUE_REF.search(line)]
+    assert not found, found
+    assert _ISSUE_REF.search("(issue 12)") and not _ISSUE_REF.search("tissue 3D")
