@@ -88,7 +88,7 @@ def test_quick_run_writes_finite_results(tmp_path):
     # The data sit beside the checkout (../shared/data/nao) here and in CI: the section must find them.
     shared_nao = Path(__file__).resolve().parents[2] / "shared" / "data" / "nao"
     if shared_nao.is_dir():
-        assert bench_trials.NAO_DIR.resolve() == shared_nao
+        assert bench_trials.NAO_DIR.resolve() == shared_nao.resolve()
         assert bench_practice.load_nao(bench_trials.NAO_DIR) is not None
     if bench_practice.load_nao(bench_trials.NAO_DIR) is not None:
         r = res["nao"]["joint"]
