@@ -29,12 +29,14 @@ from test_bag import POSE_STAMPED, POSE_STAMPED_MSGDEF, TOPICS, expected_rows, m
 CHUNK = 16 * 1024
 
 
-def write_mcap(path: Path, messages, *, index_types=IndexType.ALL, compression=CompressionType.NONE,
-               use_chunking=True, msgdef: str = POSE_STAMPED_MSGDEF, profile: str = "ros2") -> Path:
-    """mcap's own Writer, CDR bytes by io.cdr (checked against rosbags in test_bag)."""
+def write_mcap(path: Path, messages, *, msgdef: str = POSE_STAMPED_MSGDEF, profile: str = "ros2",
+               **writer_options) -> Path:
+    """mcap's own Writer (`writer_options` over chunks of CHUNK bytes, uncompressed, fully
+    indexed), CDR bytes by io.cdr (checked against rosbags in test_bag)."""
+    options = {"chunk_size": CHUNK, "compression": CompressionType.NONE, "index_types": IndexType.ALL,
+               **writer_options}
     with open(path, "wb") as f:
-        w = McapWriter(f, chunk_size=CHUNK, compression=compression, index_types=index_types,
-                       use_chunking=use_chunking)
+        w = McapWriter(f, **options)
         w.start(profile=profile, library="test")
         sid = w.register_schema(POSE_STAMPED, "ros2msg", msgdef.encode())
         chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
@@ -266,17 +268,8 @@ def _shuffled_unindexed(path: Path, messages) -> Path:
 
     shuffled = list(messages)
     random.Random(1).shuffle(shuffled)
-    with open(path, "wb") as f:
-        w = McapWriter(f, index_types=IndexType.NONE, use_statistics=False, use_summary_offsets=False,
-                       repeat_channels=False, repeat_schemas=False, chunk_size=4096)
-        w.start(profile="ros2", library="test")
-        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
-        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
-        for key, stamp, log, frame, p, q in shuffled:
-            w.add_message(chans[key], log_time=log, publish_time=log,
-                          data=encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
-        w.finish()
-    return path
+    return write_mcap(path, shuffled, index_types=IndexType.NONE, use_statistics=False, use_summary_offsets=False,
+                      repeat_channels=False, repeat_schemas=False, chunk_size=4096)
 
 
 def _broken_metadata(path: Path, messages, storage: str) -> Path:
@@ -520,15 +513,7 @@ def test_mcap_cut_inside_its_last_chunk_keeps_that_chunks_intact_records(tmp_pat
     are replayed too (zstd: its whole blocks), not only the complete chunks."""
     many = make_messages(12000, seed=6)
     src = tmp_path / "src.mcap"
-    with open(src, "wb") as f:
-        w = McapWriter(f, chunk_size=1 << 20, compression=compression)
-        w.start(profile="ros2", library="test")
-        sid = w.register_schema(POSE_STAMPED, "ros2msg", POSE_STAMPED_MSGDEF.encode())
-        chans = {k: w.register_channel(t, "cdr", sid) for k, t in TOPICS.items()}
-        for key, stamp, log, frame, p, q in many:
-            w.add_message(chans[key], log_time=log, publish_time=log,
-                          data=encode_pose_stamped(stamp // 10**9, stamp % 10**9, frame, p, q))
-        w.finish()
+    write_mcap(src, many, chunk_size=1 << 20, compression=compression)
     from mcap.reader import make_reader
 
     with open(src, "rb") as f:
