@@ -3,11 +3,13 @@ node benchmark each run their DDS traffic in a domain of their own.
 
 The claim is an flock on /tmp/axbycz_ros_domain_<id>.lock (or $AXBYCZ_DOMAIN_LOCK_DIR),
 held for the life of the process and released by the kernel when it exits, even on
-SIGKILL. Ids 1..101 are valid with Fast DDS' default port mapping on Linux.
+SIGKILL; a lock file another user left is locked read-only. Ids 1..101 are valid with
+Fast DDS' default port mapping on Linux.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import random
@@ -27,7 +29,10 @@ def claim_domain(ids: Iterable[int] = range(1, 102), forced: int | None = None) 
     candidates = list(ids)
     random.SystemRandom().shuffle(candidates)
     for domain in candidates:
-        handle = open(lock_dir / f"axbycz_ros_domain_{domain}.lock", "a")  # noqa: SIM115 - held by the caller
+        try:
+            handle = _open_lock(lock_dir / f"axbycz_ros_domain_{domain}.lock")
+        except OSError:  # neither writable nor readable by this user: leave that id alone
+            continue
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -35,3 +40,15 @@ def claim_domain(ids: Iterable[int] = range(1, 102), forced: int | None = None) 
             continue
         return domain, handle
     return candidates[0], None
+
+
+def _open_lock(path: Path) -> IO[str]:
+    """`path` opened for flock: created shareable (mode 666, so that another user's run locks
+    the same file), or read-only when it is another user's (flock needs no write access)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+    except PermissionError:
+        return open(path)
+    with contextlib.suppress(OSError):
+        os.fchmod(fd, 0o666)
+    return os.fdopen(fd, "a")
