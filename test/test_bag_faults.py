@@ -385,18 +385,26 @@ def test_every_mistyped_topic_is_named_and_tf_points_to_transforms(tmp_path, msg
     assert "a /tf stream of transforms" in text
 
 
+def _first_rowid_at(data: bytes, ps: int, pno: int) -> int | None:
+    """Offset of the rowid varint of page `pno`'s first cell, when it is a table-leaf page
+    of more than 4 cells (page size `ps`), else None."""
+    base = (pno - 1) * ps
+    if data[base] != 0x0D or struct.unpack_from(">H", data, base + 3)[0] <= 4:
+        return None
+    off = base + struct.unpack_from(">H", data, base + 8)[0]
+    while data[off] & 0x80:  # payload size varint
+        off += 1
+    return off + 1
+
+
 def _tear_first_cell(db: Path) -> None:
     """A torn table-leaf page in the middle: its first cell's rowid reads as 0."""
     data = bytearray(db.read_bytes())
     ps = struct.unpack(">H", data[16:18])[0]
     pages = len(data) // ps
     for pno in range(pages // 2, pages + 1):
-        base = (pno - 1) * ps
-        if data[base] == 0x0D and struct.unpack_from(">H", data, base + 3)[0] > 4:
-            off = base + struct.unpack_from(">H", data, base + 8)[0]
-            while data[off] & 0x80:  # payload size varint
-                off += 1
-            off += 1
+        off = _first_rowid_at(data, ps, pno)
+        if off is not None:
             k = off
             while data[k] & 0x80:  # the rowid varint, same length, value 0
                 data[k] = 0x80
@@ -605,12 +613,8 @@ def _flip_rowid_bit(db: Path) -> int:
     data = bytearray(db.read_bytes())
     ps = struct.unpack(">H", data[16:18])[0]
     for pno in range(3, len(data) // ps):
-        base = (pno - 1) * ps
-        if data[base] == 0x0D and struct.unpack_from(">H", data, base + 3)[0] > 4:
-            off = base + struct.unpack_from(">H", data, base + 8)[0]
-            while data[off] & 0x80:  # payload size varint
-                off += 1
-            off += 1
+        off = _first_rowid_at(data, ps, pno)
+        if off is not None:
             if not (data[off] & 0x80 and not data[off + 1] & 0x80 and not data[off] & 0x40):
                 continue  # not a 2-byte rowid varint below 8192
             data[off] |= 0x40  # + 8192
