@@ -3,7 +3,10 @@
 Solves A_i X B_i = Y C_i Z (Wu et al., IEEE T-RO 2016) for X = T_hand_eye,
 Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
 
-    from axbycz_calib import calibrate, cross_validate, CalibrationError
+    from axbycz_calib import calibrate, calibrate_cell, cross_validate, CalibrationError
+
+``calibrate_cell`` solves a whole cell at once: one sensor robot and K >= 1 marker robots
+(one X, a Y_k and Z_k per marker robot).
 
 The package logs with `logging` under the logger ``axbycz_calib`` and configures nothing
 (a NullHandler): the node forwards the records to rclpy, `axbycz_offline` prints them.
@@ -11,6 +14,7 @@ The package logs with `logging` under the logger ``axbycz_calib`` and configures
 
 import logging
 
+from axbycz_calib.core.cell import CellResult, calibrate_cell
 from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.errors import (
     CalibrationError,
@@ -29,8 +33,10 @@ logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = [
     "calibrate",
+    "calibrate_cell",
     "cross_validate",
     "CalibrationResult",
+    "CellResult",
     "NoiseModel",
     "DEFAULT_NOISE",
     "CalibrationError",

@@ -12,6 +12,8 @@ Modules, each importing only those above it:
     fit                    one solve on given samples; quick_fit
     ransac                 RANSAC outlier rejection (Section IV-B)
     solver                 `calibrate`, the front end
+    cell_model             a cell's stacked residuals (K marker robots), normal equations, bound
+    cell                   `calibrate_cell`: one solve for a sensor robot and K marker robots
     crossval               k-fold cross-validation (Section IV-C)
     baselines              the paper's non-simultaneous baselines (Section II-B)
 """

@@ -42,6 +42,7 @@ __all__ = [
     "normal_equations",
     "mahalanobis",
     "fisher_covariance",
+    "lever_arms",
 ]
 
 
@@ -517,3 +518,12 @@ def fisher_covariance(
     assert H is not None
     cov = cast(FloatArray, np.linalg.inv(H))
     return cov
+
+
+def lever_arms(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The lever arms (a, c), each (m, 3), of `residual_covariances`: a = R_A (R_X t_B +
+    t_X) from the hand to the marker, c = R_Y R_C t_Z from the flange to the marker, in
+    the sensor base frame (the cell's model couples robots through a)."""
+    return _lever_arms(A, B, C, X, Y, Z)

@@ -47,6 +47,7 @@ __all__ = [
     "noise_model",
     "resolve_level",
     "add_noise",
+    "around_standard",
     "paper_samples",
     "paper_nonsimultaneous",
     "in_view",
@@ -224,7 +225,7 @@ def add_noise(
     return out
 
 
-def _around_standard(rng: np.random.Generator, T_std: np.ndarray, n: int) -> np.ndarray:
+def around_standard(rng: np.random.Generator, T_std: np.ndarray, n: int) -> np.ndarray:
     """main.m's orientation draw: R = R_std rotx(pi/4 - pi/2 u1) roty(pi/4 - pi/2 u2)
     rotz(pi - 2 pi u3), position held at the standard pose's."""
     u = rng.random((n, 3))
@@ -282,8 +283,8 @@ def paper_samples(
     rng = _rng(rng)
     m = _check_m(m, "paper_samples")
     lv = resolve_level(level)
-    A_true = _around_standard(rng, puma560_fk(q_a), m)
-    C_true = _around_standard(rng, puma560_fk(q_c), m)
+    A_true = around_standard(rng, puma560_fk(q_a), m)
+    C_true = around_standard(rng, puma560_fk(q_c), m)
     return _finish(rng, A_true, C_true, truth, lv, gaussian)
 
 
@@ -318,11 +319,11 @@ def paper_nonsimultaneous(
     m = _check_m(m, "paper_nonsimultaneous")
     lv = resolve_level(level)
     TA, TC = puma560_fk(q_a), puma560_fk(q_c)
-    A1 = _around_standard(rng, TA, m)
+    A1 = around_standard(rng, TA, m)
     C1 = np.broadcast_to(TC, (m, 4, 4)).copy()
     set1 = _finish(rng, A1, C1, truth, lv, gaussian)
     A2 = np.broadcast_to(TA, (m, 4, 4)).copy()
-    C2 = _around_standard(rng, TC, m)
+    C2 = around_standard(rng, TC, m)
     set2 = _finish(rng, A2, C2, truth, lv, gaussian)
     if static_noise == "once" and lv is not None:
         set1.C[:] = add_noise(rng, C1[:1], lv.rot_c, lv.trans_c, gaussian)[0]
