@@ -7,37 +7,41 @@ view then, B_ik (tracker -> marker k) and C_ik (base k -> flange k).
 
 ``method="joint"`` (default):
 1. each pair (the sensor robot and marker robot k, on the samples where k is in view)
-   is solved alone by `solver.calibrate` (its checks, its observability lemmas and its
-   RANSAC with ``robust="ransac"``, whose inliers the joint solve keeps); a robot with
+   alone: the checks of `solver.calibrate` (valid poses, enough samples, the motion and
+   observability lemmas) and its closed-form start; with ``robust="ransac"`` the pair is
+   solved by `calibrate` with RANSAC, whose inliers the joint solve keeps. A robot with
    no or too few samples, or whose data cannot determine its pair, is named in
    `CellResult.failed` and the others are still solved;
-2. the start: X as the covariance-weighted mean of the pairs' X on SE(3) (weights the
-   inverses of their 6x6 covariance blocks), each Y_k, Z_k its pair's;
+2. the start: X as the mean of the pairs' X on SE(3) (weighted by the inverses of their
+   6x6 covariance blocks when the pairs were solved in full), each Y_k, Z_k its pair's;
 3. the joint maximum likelihood on SE(3) over X and every Y_k, Z_k: Levenberg-Marquardt
    on the stacked residuals of `cell_model` (A's noise shared by the robots of a sample,
    so their residuals are weighted together), its covariance the inverse of the
    information at the answer (with ``noise=None`` scaled by the a-posteriori variance
-   factor, as `calibrate`). With one robot solved the pair's answer is the joint
-   answer: `calibrate`'s, unchanged.
+   factor, as `calibrate`). With one robot solved the pair is the cell: the answer is
+   `calibrate`'s, unchanged.
 
 ``method="pairwise"``: the pairs alone, chained as the paper's Section V-F (star topology
 about the sensor robot): Y_j^-1 Y_k from two separate solves, X the first solved pair's
-(every pair's X is in `CellResult.pairs`). The baseline of the joint solve.
+(every pair's result, X included, is in `CellResult.pairs`). The baseline of the joint
+solve.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import cast
+from typing import NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from axbycz_calib.core import observability as obs_mod
 from axbycz_calib.core.cell_model import cell_equations, cell_retract, n_params, robot_columns
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError
+from axbycz_calib.core.fit import check_samples, initial_rotations
 from axbycz_calib.core.lie import invert, log_so3, skew
-from axbycz_calib.core.refine import retract
+from axbycz_calib.core.refine import retract, solve_translations
 from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel, residuals
 from axbycz_calib.core.solver import CalibrationResult, calibrate
 from axbycz_calib.core.types import BoolArray, FloatArray
@@ -86,6 +90,7 @@ class CellResult:
     inliers: BoolArray
     observed: BoolArray
     pairs: list[CalibrationResult | None]
+    observability: list[obs_mod.Observability | None]
     failed: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
@@ -130,19 +135,21 @@ class CellResult:
         """Robot k's part of the answer as a two-robot `CalibrationResult` (X, Y_k, Z_k,
         the 18x18 block of the covariance, the residuals of its samples in view)."""
         k = self._index(k)
-        pair = self.pairs[k]
-        if pair is None:
+        obs = self.observability[k]
+        if obs is None:
             raise CalibrationError(self.failed[self.names[k]])
+        pair = self.pairs[k]
         seen = self.observed[k]
         cols = robot_columns(k)
         cov = None if self.covariance is None else self.covariance[np.ix_(cols, cols)].copy()
         return CalibrationResult(
-            X=self.X.copy(), Y=self.Y[k].copy(), Z=self.Z[k].copy(), method=self.method, init=pair.init,
+            X=self.X.copy(), Y=self.Y[k].copy(), Z=self.Z[k].copy(), method=self.method,
+            init="pairs" if pair is None else pair.init,
             iterations=self.iterations, converged=self.converged,
             rotation_residuals=self.rotation_residuals[k][seen],
             translation_residuals=self.translation_residuals[k][seen],
-            inliers=self.inliers[k][seen], observability=pair.observability, covariance=cov,
-            warnings=list(pair.warnings),
+            inliers=self.inliers[k][seen], observability=obs, covariance=cov,
+            warnings=[] if pair is None else list(pair.warnings),
         )
 
 
@@ -193,7 +200,44 @@ def _inputs(
     return A, Bf, Cf, seen, robot_names
 
 
-def _mean_x(pairs: Sequence[CalibrationResult]) -> FloatArray:
+class _Pair(NamedTuple):
+    """One pair's part of a cell solve: its X, Y, Z (today's answer, or the closed-form
+    start), their 18x18 covariance (None for a start), the observability at them, and
+    today's `CalibrationResult` when it was solved in full."""
+
+    X: FloatArray
+    Y: FloatArray
+    Z: FloatArray
+    covariance: FloatArray | None
+    observability: obs_mod.Observability
+    result: CalibrationResult | None
+
+
+def _pair(
+    A: FloatArray, B: FloatArray, C: FloatArray, noise: NoiseModel | None, robust: str | None, seed: int | None,
+    full: bool,
+) -> _Pair:
+    """Robot k's pair alone: ``full``: `calibrate` (RANSAC with ``robust``); otherwise the
+    checks of `calibrate` (`fit.check_samples`: valid poses, at least 3 samples, motion
+    enough, Lemmas 1-4) and the closed-form start (`fit.initial_rotations` with
+    init="auto", translations by eq. 38-45) with its observability checked (Lemma 5)."""
+    if full:
+        res = calibrate(A, B, C, noise=noise, robust=robust, seed=seed)
+        return _Pair(res.X, res.Y, res.Z, res.covariance, res.observability, res)
+    A, B, C = check_samples(A, B, C)
+    with np.errstate(divide="raise", invalid="raise", over="raise"):
+        try:
+            (RX, RY, RZ), _ = initial_rotations(A, B, C, "joint", "auto")
+            X, Y, Z = solve_translations(A, B, C, RX, RY, RZ)
+        except (FloatingPointError, np.linalg.LinAlgError) as exc:
+            raise ConvergenceError(f"the closed-form start failed numerically ({exc}): the data are likely "
+                                   "degenerate") from None
+    obs = obs_mod.observability(A, B, C, X, Y, Z)
+    obs_mod.check_observability(A, B, C, X, Y, Z, obs)
+    return _Pair(X, Y, Z, None, obs, None)
+
+
+def _mean_x(pairs: Sequence[_Pair]) -> FloatArray:
     """The pairs' X averaged on SE(3), each weighted by the inverse of its 6x6 covariance
     (equal weights where a covariance is unknown), about the first pair's X."""
     X0 = pairs[0].X
@@ -274,7 +318,11 @@ def calibrate_cell(
     A, Bf, Cf, seen, robot_names = _inputs(A, B, C, observed, names)
     K, m = seen.shape
     noises = _noises(noise, K)
-    pairs: list[CalibrationResult | None] = []
+    # Each pair alone: today's solve when it is the answer (pairwise, K = 1) or when RANSAC
+    # picks its inliers; otherwise its checks and closed-form start only (the joint solve
+    # refines them all at once).
+    full = method == "pairwise" or robust == "ransac" or K == 1
+    starts: list[_Pair | None] = []
     failed: dict[str, str] = {}
     warnings: list[str] = []
     inliers = np.zeros((K, m), dtype=bool)
@@ -283,29 +331,38 @@ def calibrate_cell(
         try:
             if idx.size == 0:
                 raise CalibrationError(f"never in view (0 of {m} samples)")
-            pair = calibrate(A[idx], Bf[k][idx], Cf[k][idx], noise=noises[k], robust=robust,
-                             seed=None if seed is None else seed + k)
+            start = _pair(A[idx], Bf[k][idx], Cf[k][idx], noises[k], robust, None if seed is None else seed + k, full)
         except CalibrationError as exc:
             if K == 1:
                 raise
             failed[name] = f"{name} not solved: {exc}"
-            pairs.append(None)
+            starts.append(None)
             continue
-        pairs.append(pair)
-        inliers[k, idx] = pair.inliers
-        sub = "" if idx.size == m else f" (sample numbers among its {idx.size} samples in view)"
-        warnings += [f"{name}: {w}{sub}" for w in pair.warnings]
-    solved = [k for k in range(K) if pairs[k] is not None]
+        if start.result is not None:
+            inliers[k, idx] = start.result.inliers
+            sub = "" if idx.size == m else f" (sample numbers among its {idx.size} samples in view)"
+            warnings += [f"{name}: {w}{sub}" for w in start.result.warnings]
+        else:
+            inliers[k, idx] = True
+        starts.append(start)
+    solved = [k for k in range(K) if starts[k] is not None]
     if not solved:
         raise CalibrationError("no marker robot could be solved: " + "; ".join(failed.values()))
-    first = cast(CalibrationResult, pairs[solved[0]])
+    if len(solved) == 1 and cast(_Pair, starts[solved[0]]).result is None:
+        k = solved[0]  # one robot left: its pair is the cell, today's solve is the answer
+        idx = np.nonzero(seen[k])[0]
+        starts[k] = _pair(A[idx], Bf[k][idx], Cf[k][idx], noises[k], robust, None, True)
+    pairs = [None if p is None else p.result for p in starts]
+    obs = [None if p is None else p.observability for p in starts]
+    first = cast(_Pair, starts[solved[0]])
     nan = np.full((4, 4), np.nan)
-    Y = np.stack([nan if p is None else p.Y for p in pairs])
-    Z = np.stack([nan if p is None else p.Z for p in pairs])
+    Y = np.stack([nan if p is None else p.Y for p in starts])
+    Z = np.stack([nan if p is None else p.Z for p in starts])
     P = n_params(K)
     cov: FloatArray | None = np.zeros((P, P))
     if method == "pairwise" or len(solved) == 1:
-        X, iterations = first.X, first.iterations
+        pfirst = cast(CalibrationResult, first.result)
+        X, iterations = pfirst.X, pfirst.iterations
         converged = all(cast(CalibrationResult, pairs[k]).converged for k in solved)
         for k in solved:  # the pairs are separate solves: no cross-robot terms
             pk = cast(CalibrationResult, pairs[k])
@@ -318,7 +375,7 @@ def calibrate_cell(
     else:
         sel = np.array(solved)
         model = [n if n is not None else DEFAULT_NOISE for n in noises]
-        X0 = _mean_x([cast(CalibrationResult, pairs[k]) for k in solved])
+        X0 = _mean_x([cast(_Pair, starts[k]) for k in solved])
         with np.errstate(divide="raise", invalid="raise", over="raise"):
             try:
                 X, Ys, Zs, iterations, converged, H, cost, blocks = _joint(
@@ -344,7 +401,7 @@ def calibrate_cell(
                             "its tolerance")
     if cov is not None:
         for k in range(K):
-            if pairs[k] is None:
+            if starts[k] is None:
                 cov[robot_columns(k)[6:], :] = np.nan
                 cov[:, robot_columns(k)[6:]] = np.nan
     rot = np.full((K, m), np.nan)
@@ -356,5 +413,5 @@ def calibrate_cell(
     return CellResult(
         X=X, Y=Y, Z=Z, names=robot_names, method=method, iterations=iterations, converged=converged,
         covariance=cov, rotation_residuals=rot, translation_residuals=trans, inliers=inliers, observed=seen,
-        pairs=pairs, failed=failed, warnings=warnings,
+        pairs=pairs, observability=obs, failed=failed, warnings=warnings,
     )
