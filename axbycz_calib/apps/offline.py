@@ -37,6 +37,7 @@ import yaml
 from tqdm import tqdm
 
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
+from axbycz_calib.apps.offline_cell import run_cell
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -46,6 +47,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings, load_params_file, node_fqn
@@ -481,6 +483,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
+    if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
+        return run_cell(samples_in, settings, output, args.quiet, out)
 
     # --- replay ---------------------------------------------------------------------------------
     store = None

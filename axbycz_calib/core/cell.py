@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike
 
 from axbycz_calib.core import observability as obs_mod
 from axbycz_calib.core.cell_model import cell_equations, cell_retract, n_params, robot_columns
-from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError
+from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.fit import check_samples, initial_rotations
 from axbycz_calib.core.lie import invert, log_so3, skew
 from axbycz_calib.core.refine import retract, solve_translations
@@ -299,6 +299,7 @@ def calibrate_cell(
     robust: str | None = None,
     seed: int | None = None,
     names: Sequence[str] | None = None,
+    min_samples: int = 0,
 ) -> CellResult:
     """Solve A_i X B_ik = Y_k C_ik Z_k for X and every marker robot's Y_k, Z_k.
 
@@ -308,6 +309,7 @@ def calibrate_cell(
     "pairwise" (see the module docstring). ``noise``: one `NoiseModel`, or one per robot
     (the same A noise). ``robust="ransac"``: RANSAC per robot (seed ``seed + k`` for robot
     k). ``names``: the robots' names in messages (default "marker robot k").
+    ``min_samples``: a robot with fewer samples in view is not solved (and named).
 
     A robot never in view, with too few samples, or whose data cannot determine its pair
     is named in `CellResult.failed` (one line each) and the others are still solved; with
@@ -331,6 +333,9 @@ def calibrate_cell(
         try:
             if idx.size == 0:
                 raise CalibrationError(f"never in view (0 of {m} samples)")
+            if idx.size < min_samples:
+                raise NotEnoughSamplesError(f"in view at {idx.size} of {m} samples, at least {min_samples} needed "
+                                            "(min_samples)")
             start = _pair(A[idx], Bf[k][idx], Cf[k][idx], noises[k], robust, None if seed is None else seed + k, full)
         except CalibrationError as exc:
             if K == 1:
