@@ -30,6 +30,9 @@ from axbycz_calib.apps.simulate_args import (
 from axbycz_calib.apps.simulate_live import run_live
 from axbycz_calib.core.errors import CalibrationError, UsageError
 from axbycz_calib.data.candidate_poses import write_candidate_poses
+from axbycz_calib.io.cell_result import CellRecord, write_cell_result
+from axbycz_calib.io.result import from_transforms
+from axbycz_calib.sim.cell_streams import write_cell_bag
 from axbycz_calib.sim.paper import sample_joint_pairs
 from axbycz_calib.sim.puma import puma560_fk
 from axbycz_calib.sim.recording import write_bag
@@ -89,6 +92,29 @@ def run_bag(args: argparse.Namespace, settings: StreamSettings) -> int:
     return 0
 
 
+def run_cell_bag(args: argparse.Namespace, settings: StreamSettings) -> int:
+    """``--marker-robots N``: the cell's bag (every robot's streams) and its truth file."""
+    bag = args.out
+    truth = truth_target(args, bag)
+    check_outputs(args, bag, truth)
+    t0 = time.perf_counter()
+    plans, robots, path, counts = write_cell_bag(bag, settings, args.marker_robots, args.out_of_view,
+                                                 storage=args.storage, overwrite=args.force)
+    elapsed = time.perf_counter() - t0
+    X = np.asarray(settings.truth[0], dtype=float)
+    record = CellRecord([r.name for r in robots], {
+        r.name: from_transforms(X, r.Y, r.Z, {**settings.frames, **r.frames}, source="simulation truth",
+                                input_bags=[str(path)])
+        for r in robots}, source="simulation truth")
+    write_cell_result(truth, record)
+    say(args, f"bag: {path} ({plans[0].n} configurations, {len(robots)} marker robots, seed {plans[0].seed})")
+    for topic, c in counts.items():
+        say(args, f"  {topic}: {c} messages")
+    say(args, f"truth: {truth} (one section per marker robot)")
+    print(f"{PROG}: wrote {sum(counts.values())} messages in {elapsed:.2f} s to {path}", flush=True)
+    return 0
+
+
 def write_candidates(args: argparse.Namespace, settings: StreamSettings) -> None:
     """``--candidate-poses``: reachable pose pairs of the simulated cell, marker in view."""
     path = Path(args.candidate_poses)
@@ -122,6 +148,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             write_candidates(args, settings)
             if not args.live and not args.out:
                 return 0
+        if args.live and args.marker_robots > 1:
+            raise UsageError("--marker-robots with --live is not available yet: write a bag (--out PATH)")
         if args.live:
             try:
                 import rclpy  # noqa: F401
@@ -131,6 +159,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_live(args, settings)
         # SIGTERM like Ctrl-C: the partial bag is removed, not left behind.
         signal.signal(signal.SIGTERM, _raise_interrupt)
+        if args.marker_robots > 1:
+            if args.tf or args.messages is not None:
+                raise UsageError("--marker-robots: the cell's bag has pose topics only (no --tf, no --messages)")
+            return run_cell_bag(args, settings)
         return run_bag(args, settings)
     except (UsageError, CalibrationError, OSError) as err:
         msg = str(err) if isinstance(err, (UsageError, CalibrationError)) else (

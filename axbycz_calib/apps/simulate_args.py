@@ -294,6 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "the marker on /tf (<eye_frame> -> marker_tracked) at the tracker rate; same noise, dropouts "
                    "and offsets (calibrate with <stream>_source: tf)")
 
+    g.add_argument("--marker-robots", type=_positive_int, default=1, metavar="N",
+                   help="bag mode, dwell scenario: N marker robots (PUMA 560 arms) around the sensor robot; robot 0 "
+                   "is the one of the flags above, robot k >= 1 publishes /marker_robot_<k>/flange_pose (frame "
+                   "marker_robot_<k>_base) and /tracker/marker_robot_<k>/marker_pose; the truth file has one "
+                   "section per robot")
+    g.add_argument("--out-of-view", type=_dropout, default=0.2, metavar="F",
+                   help="with --marker-robots: fraction of the configurations at which each extra robot's marker "
+                   "is out of the tracker's view")
+
     g = p.add_argument_group("live mode (rclpy)")
     g.add_argument("--live", action="store_true",
                    help="publish the streams over ROS 2 (ROS_DOMAIN_ID from the environment) instead of writing a bag")

@@ -76,8 +76,8 @@ class CellRecord:
     between: dict[str, TransformRecord] = field(default_factory=dict)
     source: str = "offline"
     method: str | None = None
-    created: str = ""
-    package_version: str = ""
+    created: str = field(default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+    package_version: str = field(default_factory=package_version)
 
 
 def cell_record(
@@ -107,9 +107,7 @@ def cell_record(
                 rec.covariance = np.array(cov, dtype=float)
             between[f"{na}->{nb}"] = rec
     return CellRecord(list(result.names), robots, dict(result.failed), between, source=source,
-                      method=result.method,
-                      created=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-                      package_version=package_version())
+                      method=result.method)
 
 
 def cell_to_dict(record: CellRecord) -> dict[str, Any]:

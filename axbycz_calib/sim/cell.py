@@ -39,13 +39,14 @@ from axbycz_calib.sim.puma import PUMA560_QLIM, Q_A_STANDARD, Q_C_STANDARD, puma
 __all__ = ["CELL_TRUTH", "CellData", "cell_truth", "cell_samples"]
 
 #: Y_k, Z_k of up to four marker robots: robot 0 is Table I's; the others stand around
-#: the sensor robot's base at other places and headings, each with its own tool.
+#: the sensor robot's base at other places and headings, each with its own tool, within
+#: about 50 deg of robot 0 as seen from the sensor robot (a 90 deg tracker sees them together).
 _MARKER_TRUTH: tuple[tuple[np.ndarray, np.ndarray], ...] = (
     (TRUTH_TABLE_I[1], TRUTH_TABLE_I[2]),
     (make_pose(rot_z(-np.pi / 2 + 0.03), [1.35, 1.45, 0.05]),
      make_pose(rot_z(-np.pi / 6) @ rot_x(0.02), [0.01, 0.0, 0.118])),
-    (make_pose(rot_z(np.pi / 2 - 0.04), [1.40, -1.50, -0.03]), make_pose(rot_z(np.pi / 3), [0.0, -0.012, 0.095])),
-    (make_pose(rot_z(0.05), [-0.05, 1.9, 0.02]), make_pose(rot_z(np.pi / 8), [0.0, 0.0, 0.11])),
+    (make_pose(rot_z(np.pi / 2 - 0.04), [1.75, -1.00, -0.03]), make_pose(rot_z(np.pi / 3), [0.0, -0.012, 0.095])),
+    (make_pose(rot_z(0.05), [2.30, 1.10, 0.02]), make_pose(rot_z(np.pi / 8), [0.0, 0.0, 0.11])),
 )
 #: X (Table I) and the marker robots' (Y_k, Z_k).
 CELL_TRUTH = (TRUTH_TABLE_I[0], _MARKER_TRUTH)

@@ -74,6 +74,7 @@ __all__ = [
     "generate",
     "merge_order",
     "to_ns",
+    "error_draw",
 ]
 
 _DEG = math.pi / 180.0
@@ -129,7 +130,7 @@ class Plan:
         return t0, t0 + s.dwell_time
 
 
-def _error_draw(rng: np.random.Generator, n: int, rot_amp: float, trans_amp: float, gaussian: bool):
+def error_draw(rng: np.random.Generator, n: int, rot_amp: float, trans_amp: float, gaussian: bool):
     # paper.add_noise on identity poses gives exactly Table II's error (eq. 67-68) as
     # (rotation vector, translation), which can then be blended along a move.
     E = add_noise(rng, np.broadcast_to(np.eye(4), (n, 4, 4)), rot_amp, trans_amp, gaussian)
@@ -231,7 +232,7 @@ def make_plan(settings: StreamSettings) -> Plan:
     if lv is not None:
         amps = {"A": (lv.rot_a, lv.trans_a), "B": (lv.rot_b, lv.trans_b), "C": (lv.rot_c, lv.trans_c)}
     for key in STREAMS:
-        err_rot[key], err_trans[key] = _error_draw(rng, n, *amps[key], s.gaussian)
+        err_rot[key], err_trans[key] = error_draw(rng, n, *amps[key], s.gaussian)
 
     settle_dir = {}
     for key in ("A", "C"):
@@ -287,7 +288,7 @@ def make_plan(settings: StreamSettings) -> Plan:
         grid = np.arange(ne) * ERROR_INTERVAL
         err_spline = {}
         for key in STREAMS:
-            w, v = _error_draw(rng, ne, *amps[key], s.gaussian)
+            w, v = error_draw(rng, ne, *amps[key], s.gaussian)
             err_spline[key] = CubicSpline(grid, np.concatenate([w, v], axis=1))
     err_field = None
     if s.robot_error == "kinematic":
