@@ -69,6 +69,28 @@ def test_an_extra_robots_pair_calibrates_with_todays_offline(cell):
         assert rot < np.radians(0.2) and tr < 3e-3, (key, rot, tr)
 
 
+def test_offline_solves_the_cell_from_the_bag_and_its_samples_file_gives_the_same(cell):
+    code, out, err = _run("axbycz_calib.apps.offline", cell / "cell.mcap", "--marker-robots",
+                          "marker_robot_1,marker_robot_2", "--output", cell / "cell.yaml",
+                          "--samples", cell / "cell.jsonl")
+    assert code == 0, err
+    got = read_cell_result(cell / "cell.yaml")
+    truth = read_cell_result(cell / "cell_truth.yaml")
+    assert got.names == truth.names and not got.not_solved
+    for name in truth.names:
+        for key in "XYZ":
+            rot, tr = pose_error(got.robots[name].transforms[key].matrix, truth.robots[name].transforms[key].matrix)
+            assert rot < np.radians(0.2) and tr < 2e-3, (name, key, rot, tr)
+    seen = [int(x) for x in out.split("in view at ")[1:] for x in [x.split(",")[0].split()[0]]]
+    assert seen[0] == 30 and 0 < seen[1] < 30 and 0 < seen[2] < 30  # extra markers out of view at some dwells
+    code, _, err = _run("axbycz_calib.apps.offline", cell / "cell.jsonl", "--output", cell / "again.yaml")
+    assert code == 0, err
+    again = read_cell_result(cell / "again.yaml")
+    for name in truth.names:
+        for key in "XYZ":
+            assert np.array_equal(again.robots[name].transforms[key].matrix, got.robots[name].transforms[key].matrix)
+
+
 def test_marker_robots_flag_checks():
     code, _, err = _run("axbycz_calib.apps.simulate", "--out", "/tmp/never.mcap", "--marker-robots", "5")
     assert code == 2 and "1 to 4 marker robots" in err and "Traceback" not in err

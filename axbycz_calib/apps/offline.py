@@ -37,7 +37,7 @@ import yaml
 from tqdm import tqdm
 
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
-from axbycz_calib.apps.offline_cell import run_cell
+from axbycz_calib.apps.offline_cell import cell_from_bags, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -97,6 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
     p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
     p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
+    p.add_argument("--marker-robots", metavar="NAMES", default=None,
+                   help="a cell: the extra marker robots (comma-separated names) besides the params' one, each on "
+                   "/<name>/flange_pose and /tracker/<name>/marker_pose (frame <name>_base); one solve for all, "
+                   "the result one section per robot (--samples: the cell's samples file, version 2)")
     p.add_argument("--samples", metavar="JSONL",
                    help="also write the captured samples to this samples file (the node's format)")
     p.add_argument("--previous", metavar="YAML",
@@ -485,6 +489,12 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         raise UsageError("give either bags or samples files (.jsonl), not both")
     if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
         return run_cell(samples_in, settings, output, args.quiet, out)
+    if args.marker_robots:  # a cell's bags: every marker robot in one solve
+        if samples_in:
+            raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
+        extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
+        cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
+        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path)
 
     # --- replay ---------------------------------------------------------------------------------
     store = None

@@ -1,6 +1,9 @@
-"""`axbycz_offline CELL_SAMPLES.jsonl`: calibrate a cell (K marker robots) from its samples file.
+"""`axbycz_offline CELL_SAMPLES.jsonl` and `axbycz_offline BAG --marker-robots NAMES`: a cell.
 
-Owns the offline run of a version 2 samples file (`data.cell_store`): the one solve of
+Owns the offline run of a cell (K marker robots): from a version 2 samples file
+(`data.cell_store`), or from bags holding every robot's streams (`cell_from_bags`: each
+pair replayed through today's Pipeline, the pairs' samples merged by moment); the one
+solve of
 `data.cell_solve.solve_cell`, the lines printed per marker robot (X once, each Y_k, Z_k
 with their 1-sigma and residuals, the transforms between the robots' bases), the cell
 result file (`io.cell_result`, with ``--output``) and the exit code: 0 when every robot
@@ -18,12 +21,22 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from axbycz_calib.core.errors import CalibrationError, ConvergenceError, DegenerateDataError, NotEnoughSamplesError
+from axbycz_calib.apps.bag_info import replay_topics
+from axbycz_calib.core.errors import (
+    CalibrationError,
+    ConvergenceError,
+    DegenerateDataError,
+    NotEnoughSamplesError,
+    UsageError,
+)
+from axbycz_calib.data.cell_merge import merge_pairs
 from axbycz_calib.data.cell_solve import solve_cell
-from axbycz_calib.data.cell_store import read_cell_samples
+from axbycz_calib.data.cell_store import CellSamples, read_cell_samples, write_cell_samples
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.cell_result import cell_record, write_cell_result
 
-__all__ = ["run_cell"]
+__all__ = ["run_cell", "cell_from_bags", "solve_cell_samples", "robot_streams"]
 
 _PROG = "axbycz_offline"
 
@@ -34,12 +47,51 @@ def _pose_line(label: str, T: np.ndarray, sigma: tuple[float, float] | None) -> 
     return f"  {label}: t = [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] mm{s}"
 
 
+def robot_streams(name: str) -> tuple[str, str, str]:
+    """An extra marker robot's flange topic, tracker topic and base frame (the names
+    `axbycz_simulate --marker-robots` gives): /<name>/flange_pose,
+    /tracker/<name>/marker_pose, <name>_base."""
+    return f"/{name}/flange_pose", f"/tracker/{name}/marker_pose", f"{name}_base"
+
+
+def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], warn: Any,
+                   start: float | None = None, end: float | None = None) -> CellSamples:
+    """Each pair's samples from the bags (today's `Pipeline`, once per marker robot: robot 0
+    on the settings' topics, each extra robot on `robot_streams`), merged into the cell's
+    (`cell_merge.merge_pairs`, samples of one still moment within ``settle_time``)."""
+    if any(src != "topic" for src in settings.sources.values()):
+        raise UsageError("--marker-robots: the cell replay reads pose topics only (the *_source parameters: topic)")
+    runs = [settings] + [settings.replace(marker_robot_pose_topic=robot_streams(n)[0],
+                                          tracker_pose_topic=robot_streams(n)[1],
+                                          marker_base_frame=robot_streams(n)[2]) for n in extra]
+    pairs = []
+    for s in runs:  # the robots, not the messages
+        pipeline = Pipeline(s)
+        topics, types, labels, optional = replay_topics(s)
+        with PoseBagReader(bags, topics, labels=labels, start=start, end=end, warn=warn, poses=True, types=types,
+                           optional=optional) as reader:
+            for key, pose, _ in reader:
+                pipeline.add_pose(key, pose)
+            pipeline.release_waiting()
+            reader.check_complete()
+        pipeline.flush()
+        pairs.append(pipeline.samples())
+    return merge_pairs(pairs, ["marker_robot", *extra], settings.settle_time)
+
+
 def run_cell(paths: Sequence[str], settings: Any, output: Path | None, quiet: bool, out: TextIO) -> int:
     """Solve the cell of one samples file (several: an error); returns the exit code."""
     if len(paths) != 1:
         raise CalibrationError(f"give one cell samples file (version 2), got {len(paths)} files")
-    cs = read_cell_samples(paths[0])
-    lines = [f"Read {cs.A.shape[0]} samples of {len(cs.names)} marker robots from {paths[0]}: "
+    return solve_cell_samples(read_cell_samples(paths[0]), paths, settings, output, quiet, out)
+
+
+def solve_cell_samples(cs: CellSamples, inputs: Sequence[str], settings: Any, output: Path | None, quiet: bool,
+                       out: TextIO, samples_out: Path | None = None) -> int:
+    """Solve, print, write (the result; with ``samples_out`` the samples file too); the exit code."""
+    if samples_out is not None:
+        write_cell_samples(samples_out, cs)
+    lines = [f"Read {cs.A.shape[0]} samples of {len(cs.names)} marker robots from {', '.join(inputs)}: "
              + ", ".join(f"{n} in view at {int(cs.observed[k].sum())}" for k, n in enumerate(cs.names))]
     try:
         result = solve_cell(cs, settings)
@@ -62,7 +114,7 @@ def run_cell(paths: Sequence[str], settings: Any, output: Path | None, quiet: bo
         lines.append(_pose_line("Z (tool-flange)", r.Z, sig.get("Z")))
     for w in result.warnings:
         lines.append(f"warning: {w}")
-    record = cell_record(result, settings, source="offline", inputs=list(paths))
+    record = cell_record(result, settings, source="offline", inputs=list(inputs))
     for key, rec in record.between.items():
         sigma = None if rec.sigma_rotation is None else (rec.sigma_rotation, rec.sigma_translation or 0.0)
         lines.append(_pose_line(f"{key} (base to base)", rec.matrix, sigma))
@@ -71,7 +123,7 @@ def run_cell(paths: Sequence[str], settings: Any, output: Path | None, quiet: bo
             write_cell_result(output, record)
         except OSError as exc:
             raise CalibrationError(f"cannot write {exc.filename or output}: {exc.strerror or exc}") from None
-        lines.append(f"Written: cell result {output}")
+        lines.append(f"Written: cell result {output}" + (f"; samples {samples_out}" if samples_out else ""))
     if not quiet:
         print("\n".join(lines), file=out, flush=True)
     failure = result.failure_line()

@@ -13,7 +13,7 @@ Schema (version 1)::
       left:  {...}     # the `io.result` document of the pair (sensor robot, left): X, Y_left, Z_left
       right: {...}     #   with their 1-sigma, residuals of its samples in view, observability
     not_solved: {}     # robot name -> the one line saying why it was not solved
-    between:           # T_basej_basek = Y_j^-1 Y_k of every solved pair of robots, with covariance
+    between:           # T_basej_basek = Y_j^-1 Y_k of every solved pair j before k, with covariance
       left->right: {parent_frame, child_frame, translation, quaternion, rpy_deg, sigma, covariance}
 
 X is the same in every section (one solve). Each robot's frames are its own
@@ -94,7 +94,7 @@ def cell_record(
     solved = result.solved
     for a in solved:
         for b in solved:
-            if a == b:
+            if b <= a:
                 continue
             T, cov = result.between(a, b)
             na, nb = result.names[a], result.names[b]
