@@ -86,6 +86,7 @@ def test_offline_solves_every_robot_and_writes_one_section_each(cell, tmp_path):
     out = tmp_path / "cell_result.yaml"
     code, stdout, stderr = run_cli(path, "--output", out)
     assert code == 0, stderr
+    assert out.with_suffix(".urdf").exists() and "axbycz_right_Y_xyz" in out.with_suffix(".xacro").read_text()
     assert "left in view at 60, right in view at 42" in stdout and "left->right (base to base)" in stdout
     rec = read_cell_result(out)
     assert rec.names == NAMES and not rec.not_solved
@@ -103,7 +104,7 @@ def test_offline_solves_every_robot_and_writes_one_section_each(cell, tmp_path):
     between = doc["between"]["left->right"]
     T = pose_from_pq(between["translation"], between["quaternion"])
     assert pose_error(T, invert(d.Y[0]) @ d.Y[1])[1] < 3e-3
-    assert from_dict(doc["robots"]["right"]).transforms["Z"].child == "right_tool"
+    assert from_dict(doc["robots"]["right"]).transforms["Z"].child == "right_marker"
 
 
 def test_robot_never_in_view_named_in_one_line_exit_3_others_written(cell, tmp_path):

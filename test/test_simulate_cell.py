@@ -77,6 +77,8 @@ def test_offline_solves_the_cell_from_the_bag_and_its_samples_file_gives_the_sam
     got = read_cell_result(cell / "cell.yaml")
     truth = read_cell_result(cell / "cell_truth.yaml")
     assert got.names == truth.names and not got.not_solved
+    for name in truth.names:  # the frames the recording used
+        assert got.robots[name].transforms["Y"].child == truth.robots[name].transforms["Y"].child
     for name in truth.names:
         for key in "XYZ":
             rot, tr = pose_error(got.robots[name].transforms[key].matrix, truth.robots[name].transforms[key].matrix)

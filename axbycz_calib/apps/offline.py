@@ -37,7 +37,7 @@ import yaml
 from tqdm import tqdm
 
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
-from axbycz_calib.apps.offline_cell import cell_from_bags, run_cell, solve_cell_samples
+from axbycz_calib.apps.offline_cell import cell_from_bags, first_robot_frames, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -494,7 +494,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
             raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
         extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
         cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
-        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path)
+        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
+                                  first_robot_frames(settings))
 
     # --- replay ---------------------------------------------------------------------------------
     store = None

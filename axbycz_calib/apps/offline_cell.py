@@ -36,7 +36,7 @@ from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.cell_result import cell_record, write_cell_result
 
-__all__ = ["run_cell", "cell_from_bags", "solve_cell_samples", "robot_streams"]
+__all__ = ["run_cell", "cell_from_bags", "solve_cell_samples", "robot_streams", "first_robot_frames"]
 
 _PROG = "axbycz_offline"
 
@@ -52,6 +52,12 @@ def robot_streams(name: str) -> tuple[str, str, str]:
     `axbycz_simulate --marker-robots` gives): /<name>/flange_pose,
     /tracker/<name>/marker_pose, <name>_base."""
     return f"/{name}/flange_pose", f"/tracker/{name}/marker_pose", f"{name}_base"
+
+
+def first_robot_frames(settings: Any) -> dict[str, dict[str, str]]:
+    """The frames of the params' own marker robot (robot 0 of a cell replayed from bags)."""
+    return {"marker_robot": {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
+                                                                "tool_frame")}}
 
 
 def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], warn: Any,
@@ -87,8 +93,10 @@ def run_cell(paths: Sequence[str], settings: Any, output: Path | None, quiet: bo
 
 
 def solve_cell_samples(cs: CellSamples, inputs: Sequence[str], settings: Any, output: Path | None, quiet: bool,
-                       out: TextIO, samples_out: Path | None = None) -> int:
-    """Solve, print, write (the result; with ``samples_out`` the samples file too); the exit code."""
+                       out: TextIO, samples_out: Path | None = None,
+                       frames: dict[str, dict[str, str]] | None = None) -> int:
+    """Solve, print, write (the result; with ``samples_out`` the samples file too); the exit
+    code. ``frames``: a robot's own frames (`io.cell_result.robot_frames` otherwise)."""
     if samples_out is not None:
         write_cell_samples(samples_out, cs)
     lines = [f"Read {cs.A.shape[0]} samples of {len(cs.names)} marker robots from {', '.join(inputs)}: "
@@ -114,16 +122,17 @@ def solve_cell_samples(cs: CellSamples, inputs: Sequence[str], settings: Any, ou
         lines.append(_pose_line("Z (tool-flange)", r.Z, sig.get("Z")))
     for w in result.warnings:
         lines.append(f"warning: {w}")
-    record = cell_record(result, settings, source="offline", inputs=list(inputs))
+    record = cell_record(result, settings, frames, source="offline", inputs=list(inputs))
     for key, rec in record.between.items():
         sigma = None if rec.sigma_rotation is None else (rec.sigma_rotation, rec.sigma_translation or 0.0)
         lines.append(_pose_line(f"{key} (base to base)", rec.matrix, sigma))
     if output is not None:
         try:
-            write_cell_result(output, record)
+            paths = write_cell_result(output, record)
         except OSError as exc:
             raise CalibrationError(f"cannot write {exc.filename or output}: {exc.strerror or exc}") from None
-        lines.append(f"Written: cell result {output}" + (f"; samples {samples_out}" if samples_out else ""))
+        lines.append(f"Written: cell result {output}; xacro properties {paths[1]}; URDF origins {paths[2]}"
+                     + (f"; samples {samples_out}" if samples_out else ""))
     if not quiet:
         print("\n".join(lines), file=out, flush=True)
     failure = result.failure_line()

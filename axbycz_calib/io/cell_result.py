@@ -16,9 +16,11 @@ Schema (version 1)::
     between:           # T_basej_basek = Y_j^-1 Y_k of every solved pair j before k, with covariance
       left->right: {parent_frame, child_frame, translation, quaternion, rpy_deg, sigma, covariance}
 
-X is the same in every section (one solve). Each robot's frames are its own
-(`robot_frames`): the sensor robot's frames are shared, a robot's base, flange and tool
-frames default to ``<name>_base``, ``<name>_flange``, ``<name>_tool``.
+X is the same in every section (one solve). Beside the file, ``<stem>.xacro`` and
+``<stem>.urdf`` (`io.urdf`) carry X and every robot's Y and Z (``axbycz_<robot>_Y_xyz``,
+...). Each robot's frames are its own (`robot_frames`): the sensor robot's frames are
+shared, a robot's base, flange and tool (marker) frames default to ``<name>_base``,
+``<name>_flange``, ``<name>_marker`` (the names `axbycz_simulate --marker-robots` uses).
 """
 
 from __future__ import annotations
@@ -44,9 +46,10 @@ from axbycz_calib.io.result import (
     package_version,
     to_dict,
 )
+from axbycz_calib.io.urdf import export_paths, urdf_text, xacro_text
 
-__all__ = ["CELL_SCHEMA", "CellRecord", "robot_frames", "cell_record", "cell_to_dict", "write_cell_result",
-           "read_cell_result"]
+__all__ = ["CELL_SCHEMA", "CellRecord", "robot_frames", "cell_record", "cell_to_dict", "cell_transforms",
+           "write_cell_result", "read_cell_result"]
 
 CELL_SCHEMA = "axbycz_calib/cell_result"
 _VERSION = 1
@@ -55,11 +58,11 @@ _VERSION = 1
 def robot_frames(name: str, settings: Any = None, own: Mapping[str, str] | None = None) -> dict[str, str]:
     """The six frame names of the pair (sensor robot, marker robot ``name``): the sensor
     robot's from ``settings`` (or the defaults), the marker robot's from ``own`` or
-    ``<name>_base``, ``<name>_flange``, ``<name>_tool`` (spaces made underscores)."""
+    ``<name>_base``, ``<name>_flange``, ``<name>_marker`` (spaces made underscores)."""
     frames = frame_names(settings)
     stem = name.replace(" ", "_")
     defaults = {"marker_base_frame": f"{stem}_base", "marker_flange_frame": f"{stem}_flange",
-                "tool_frame": f"{stem}_tool"}
+                "tool_frame": f"{stem}_marker"}
     frames.update(defaults)
     frames.update({k: v for k, v in (own or {}).items() if k in defaults and v})
     return frames
@@ -132,11 +135,28 @@ def cell_to_dict(record: CellRecord) -> dict[str, Any]:
     }
 
 
-def write_cell_result(path: str | os.PathLike[str], record: CellRecord) -> Path:
-    """Write the cell result YAML atomically."""
+def cell_transforms(record: CellRecord) -> list[tuple[str, TransformRecord]]:
+    """X once, then every solved robot's Y and Z, named ``X``, ``<robot>_Y``, ``<robot>_Z``
+    (the names of the xacro properties and URDF joints)."""
+    items: list[tuple[str, TransformRecord]] = []
+    for name, rec in record.robots.items():
+        if not items:
+            items.append(("X", rec.transforms["X"]))
+        stem = name.replace(" ", "_")
+        items += [(f"{stem}_Y", rec.transforms["Y"]), (f"{stem}_Z", rec.transforms["Z"])]
+    return items
+
+
+def write_cell_result(path: str | os.PathLike[str], record: CellRecord) -> list[Path]:
+    """Write the cell result YAML and next to it <stem>.xacro and <stem>.urdf (`io.urdf`:
+    X and every robot's Y, Z), each atomically; the paths written."""
     text = "# axbycz_calib cell calibration result: one section per marker robot\n" + yaml.safe_dump(
         cell_to_dict(record), sort_keys=False, default_flow_style=None, width=100)
-    return write_text_atomic(Path(path), text)
+    out = write_text_atomic(Path(path), text)
+    xacro, urdf = export_paths(out)
+    items = cell_transforms(record)
+    return [out, write_text_atomic(xacro, xacro_text(items, record.created, out.name)),
+            write_text_atomic(urdf, urdf_text(items, record.created, out.name))]
 
 
 def read_cell_result(path: str | os.PathLike[str]) -> CellRecord:
