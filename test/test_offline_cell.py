@@ -5,9 +5,8 @@ never in view named in one line (exit 3) while the others are solved and written
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,22 +21,10 @@ from axbycz_calib.io.cell_result import read_cell_result
 from axbycz_calib.io.result import from_dict
 from axbycz_calib.sim.cell import cell_samples
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_offline import error_line, run_cli  # the CLI as a user runs it, one copy
+
 NAMES = ["left", "right"]
-
-
-def run_cli(*args, timeout=300):
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    env.pop("AXBYCZ_DEBUG", None)
-    p = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", *map(str, args)], capture_output=True,
-                       text=True, env=env, timeout=timeout)
-    return p.returncode, p.stdout, p.stderr
-
-
-def error_line(stderr: str) -> str:
-    assert "Traceback" not in stderr, stderr
-    errors = [ln for ln in stderr.splitlines() if ln.startswith("axbycz_offline: error:")]
-    assert len(errors) == 1, stderr
-    return errors[0]
 
 
 @pytest.fixture(scope="module")
