@@ -356,7 +356,7 @@ def calibrate_cell(
     if len(solved) == 1 and cast(_Pair, starts[solved[0]]).result is None:
         k = solved[0]  # one robot left: its pair is the cell, today's solve is the answer
         idx = np.nonzero(seen[k])[0]
-        starts[k] = _pair(A[idx], Bf[k][idx], Cf[k][idx], noises[k], robust, None, True)
+        starts[k] = _pair(A[idx], Bf[k][idx], Cf[k][idx], noises[k], robust, None if seed is None else seed + k, True)
     pairs = [None if p is None else p.result for p in starts]
     obs = [None if p is None else p.observability for p in starts]
     first = cast(_Pair, starts[solved[0]])
@@ -390,17 +390,19 @@ def calibrate_cell(
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Ys)) and np.all(np.isfinite(Zs))):
             raise ConvergenceError("the cell's joint solve produced non-finite values")
         Y[sel], Z[sel] = Ys, Zs
+        dof = 6 * blocks - n_params(len(solved))
+        sub_cov: FloatArray | None
         try:
-            sub_cov = np.linalg.inv(H)
+            sub_cov = cast(FloatArray, np.linalg.inv(H))
         except np.linalg.LinAlgError:
-            cov = None
+            sub_cov = None
         else:
-            dof = 6 * blocks - n_params(len(solved))
-            if noise is None:
-                sub_cov = sub_cov * (cost / dof) if dof > 0 else sub_cov * np.nan
+            if noise is None:  # scaled by the a-posteriori variance factor (unknown without dof)
+                sub_cov = sub_cov * (cost / dof) if dof > 0 else None
             cols = np.concatenate([np.arange(6)] + [robot_columns(k)[6:] for k in solved])
-            cov = np.zeros((P, P))
-            cov[np.ix_(cols, cols)] = sub_cov
+            cov = None if sub_cov is None else np.zeros((P, P))
+            if cov is not None:
+                cov[np.ix_(cols, cols)] = sub_cov
         if not converged:
             warnings.append(f"the cell's joint refinement stopped after {iterations} iterations without meeting "
                             "its tolerance")
