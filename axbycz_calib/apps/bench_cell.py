@@ -143,24 +143,27 @@ def _k1(cfg: Config, trials: int) -> dict[str, Any]:
 
 def _timing(cfg: Config, sets: int, repeats: int) -> dict[str, Any]:
     """The K = 2 joint solve against today's two-robot solve (robot 0's pair) at m = 100,
-    interleaved on the same data sets; per solve the fastest of ``repeats``."""
+    interleaved on the same data sets; per data set the fastest of ``repeats`` of each, in
+    wall time and in this process's CPU time (which other processes on a shared machine do
+    not inflate); the ratio is the median over the sets of the per-set ratios."""
     nm = sim.noise_model("high")
-    cell_t, pair_t = [], []
+    rows = []
     for t in range(sets):
         d = cell_samples(_rng(cfg, "cell", 10, t), _M, 2, "high", gaussian=True)
-        best_c = best_p = math.inf
+        best = np.full(4, np.inf)  # cell wall, pair wall, cell cpu, pair cpu
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            w0, c0 = time.perf_counter(), time.process_time()
             calibrate_cell(d.A, d.B, d.C, noise=nm)
-            t1 = time.perf_counter()
+            w1, c1 = time.perf_counter(), time.process_time()
             calibrate(d.A, d.B[0], d.C[0], noise=nm)
-            t2 = time.perf_counter()
-            best_c, best_p = min(best_c, t1 - t0), min(best_p, t2 - t1)
-        cell_t.append(best_c)
-        pair_t.append(best_p)
-    c, p = float(np.median(cell_t)), float(np.median(pair_t))
-    return {"sets": sets, "repeats": repeats, "cell_ms": 1e3 * c, "pair_ms": 1e3 * p, "ratio": c / p,
-            "load": os.getloadavg()[0]}
+            w2, c2 = time.perf_counter(), time.process_time()
+            best = np.minimum(best, [w1 - w0, w2 - w1, c1 - c0, c2 - c1])
+        rows.append(best)
+    r = np.array(rows)
+    return {"sets": sets, "repeats": repeats, "cell_ms": 1e3 * float(np.median(r[:, 0])),
+            "pair_ms": 1e3 * float(np.median(r[:, 1])), "ratio": float(np.median(r[:, 0] / r[:, 1])),
+            "cell_cpu_ms": 1e3 * float(np.median(r[:, 2])), "pair_cpu_ms": 1e3 * float(np.median(r[:, 3])),
+            "cpu_ratio": float(np.median(r[:, 2] / np.maximum(r[:, 3], 1e-9))), "load": os.getloadavg()[0]}
 
 
 def section_cell(cfg: Config) -> tuple[dict, str]:
@@ -210,8 +213,9 @@ def section_cell(cfg: Config) -> tuple[dict, str]:
     tm = _timing(cfg, 5 if cfg.quick else 30, 3 if cfg.quick else 5)
     res["timing"] = tm
     md.append(
-        f"### Time per solve, m = {_M} (same run, same data, fastest of {tm['repeats']} per data set, median over "
-        f"{tm['sets']} sets, load {tm['load']:.1f})\n\nK = 2 joint `calibrate_cell` {tm['cell_ms']:.2f} ms, "
-        f"today's two-robot `calibrate` {tm['pair_ms']:.2f} ms: ratio {tm['ratio']:.2f}\n")
+        f"### Time per solve, m = {_M} (same run, same data, fastest of {tm['repeats']} per data set, medians over "
+        f"{tm['sets']} sets, load {tm['load']:.1f})\n\nK = 2 joint `calibrate_cell` {tm['cell_ms']:.2f} ms wall / "
+        f"{tm['cell_cpu_ms']:.2f} ms CPU, today's two-robot `calibrate` {tm['pair_ms']:.2f} ms wall / "
+        f"{tm['pair_cpu_ms']:.2f} ms CPU: ratio {tm['ratio']:.2f} wall, {tm['cpu_ratio']:.2f} CPU\n")
     res["seconds"] = time.perf_counter() - t0
     return res, "\n".join(md)
