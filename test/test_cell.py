@@ -201,3 +201,21 @@ def test_input_errors_are_one_line():
         calibrate_cell(d.A, d.B, d.C, np.ones((2, 19), dtype=bool))
     with pytest.raises(InputError, match="method='chain'"):
         calibrate_cell(d.A, d.B, d.C, method="chain")
+
+
+def test_benchmark_cell_section_quick():
+    """`axbycz_benchmark --sections cell` in miniature: every figure the issue's goals name
+    is there and finite, K = 1 equals `calibrate`."""
+    from axbycz_calib.apps.bench_cell import UNKNOWNS, section_cell
+    from axbycz_calib.apps.bench_trials import Config
+
+    res, md = section_cell(Config.quick_config(4))
+    for key in ("puma", "paper", "half"):
+        r = res[key]
+        assert r["failures"] == {"joint": 0, "pairwise": 0}
+        assert set(r["ratio_to_bound"]) == set(UNKNOWNS)
+        assert all(0.2 < v < 5 for u in UNKNOWNS for v in r["ratio_to_bound"][u])
+        assert all(0 < v < 2 for v in r["joint_over_pairwise"]["T_01"] + r["joint_over_pairwise"]["X"])
+    assert res["k1"]["max_difference"] < 1e-9
+    assert res["timing"]["cell_cpu_ms"] > 0 and res["timing"]["cpu_ratio"] > 1
+    assert "joint / pairwise RMS: T_01 rotation" in md and "ratio" in md
