@@ -49,7 +49,7 @@ from axbycz_calib.io.result import (
 from axbycz_calib.io.urdf import export_paths, urdf_text, xacro_text
 
 __all__ = ["CELL_SCHEMA", "CellRecord", "robot_frames", "cell_record", "cell_to_dict", "cell_transforms",
-           "write_cell_result", "read_cell_result"]
+           "write_cell_result", "read_cell_result", "is_cell_result"]
 
 CELL_SCHEMA = "axbycz_calib/cell_result"
 _VERSION = 1
@@ -157,6 +157,16 @@ def write_cell_result(path: str | os.PathLike[str], record: CellRecord) -> list[
     items = cell_transforms(record)
     return [out, write_text_atomic(xacro, xacro_text(items, record.created, out.name)),
             write_text_atomic(urdf, urdf_text(items, record.created, out.name))]
+
+
+def is_cell_result(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` holds a cell result (its schema line), without a full read."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            head = f.read(4096)
+    except (OSError, UnicodeDecodeError):
+        return False
+    return any(line.strip() == f"schema: {CELL_SCHEMA}" for line in head.splitlines())
 
 
 def read_cell_result(path: str | os.PathLike[str]) -> CellRecord:

@@ -12,6 +12,10 @@ it publishes nothing on /tf_static and says why (and says so too when a publishe
 later conflicts). A missing, unreadable or wrong-schema
 file, or a bad parameter, is one line and exit 2.
 
+A cell result (`io.cell_result`: several marker robots) latches X once and every
+robot's Y and Z: on /tf_static (the same checks, over all of them) and on ``~/hand_eye``
+and ``~/<robot>/robot_robot``, ``~/<robot>/tool_flange``.
+
 Parameters: ``result`` (path or name), ``publish`` (which of X, Y, Z go on /tf_static,
 default XYZ: e.g. XZ once Y lives in the cell's URDF), ``tf_check_time`` (s), and the
 optional frame renames ``sensor_base_frame`` ... ``tool_frame`` ('' = as in the file).
@@ -36,6 +40,7 @@ from rclpy.node import Node
 from axbycz_calib.core.errors import CalibrationError, UsageError
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.io import named
+from axbycz_calib.io.cell_result import is_cell_result, read_cell_result
 from axbycz_calib.io.result import KEYS, ResultRecord, read_result
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS
 from axbycz_calib.ros.messages import pose_with_covariance, result_transforms, tf_message_type
@@ -69,8 +74,10 @@ def parse_publish(text: str) -> tuple[str, ...]:
     return tuple(k for k in ("Y", "X", "Z") if k in letters)
 
 
-def load(result: str) -> tuple[Any, ResultRecord]:
-    """(path, record) of a ``result`` argument; UsageError (one line) when it cannot be read."""
+def load(result: str) -> tuple[Any, list[tuple[str, ResultRecord]]]:
+    """(path, [(robot, record)]) of a ``result`` argument: one record with robot "" for a
+    result file, one per solved marker robot for a cell result (`io.cell_result`);
+    UsageError (one line) when it cannot be read."""
     if not result:
         raise UsageError("parameter 'result' is empty: give a result file or the name of a stored calibration")
     path = named.resolve(result)
@@ -81,9 +88,15 @@ def load(result: str) -> tuple[Any, ResultRecord]:
             where += f" (stored calibrations: {', '.join(stored) or 'none'})"
         raise UsageError(f"result '{result}': {where}")
     try:
-        return path, read_result(path)
+        if not is_cell_result(path):
+            return path, [("", read_result(path))]
+        cell = read_cell_result(path)
     except CalibrationError as exc:
         raise UsageError(str(exc)) from None
+    robots = [(n, cell.robots[n]) for n in cell.names if n in cell.robots]
+    if not robots:
+        raise UsageError(f"{path}: the cell result holds no solved marker robot")
+    return path, robots
 
 
 class PublishNode(Node):
@@ -101,25 +114,38 @@ class PublishNode(Node):
             raise UsageError(str(exc)) from None
         if not 0.0 <= wait <= 60.0:
             raise UsageError(f"parameter 'tf_check_time' must be in [0, 60] s, got {wait!r}")
-        self._path, self._record = load(result)
+        self._path, self._robots = load(result)
+        cell = self._robots[0][0] != ""
         for name, frame in renames.items():
-            if frame:
-                key, end = _RENAMES[name]
-                setattr(self._record.transforms[key], end, frame)
+            if not frame:
+                continue
+            key, end = _RENAMES[name]
+            if cell and key != "X" and not name.startswith("sensor_"):
+                raise UsageError(f"parameter '{name}': a cell result names each marker robot's frames itself "
+                                 "(rename them in the file)")
+            for _, rec in self._robots:
+                setattr(rec.transforms[key], end, frame)
 
         stamp = self.get_clock().now().to_msg()
         self._pose_pubs = []
-        for key, topic in RESULT_TOPICS.items():
-            pub = self.create_publisher(PoseWithCovarianceStamped, f"~/{topic}", LATCHED)
-            pub.publish(pose_with_covariance(self._record.transforms[key], stamp))
-            self._pose_pubs.append(pub)
+        for i, (robot, rec) in enumerate(self._robots):
+            for key, topic in RESULT_TOPICS.items():
+                if key == "X" and i > 0:
+                    continue  # one X for every marker robot of a cell
+                name = f"~/{topic}" if key == "X" or not robot else f"~/{robot.replace(' ', '_')}/{topic}"
+                pub = self.create_publisher(PoseWithCovarianceStamped, name, LATCHED)
+                pub.publish(pose_with_covariance(rec.transforms[key], stamp))
+                self._pose_pubs.append(pub)
         self._tf = HeardTree()
         self._tf_type, missing = tf_message_type()
         self._tf_pub = None
         self._timer = None
         self._recheck: Any = None
-        frames = ", ".join(f"{k} {t.parent}->{t.child}" for k, t in self._record.transforms.items() if k in KEYS)
-        self.get_logger().info(f"{self._path}: {frames}; latched on ~/robot_robot, ~/hand_eye, ~/tool_flange")
+        frames = ", ".join(f"{k} {t.parent}->{t.child}" for _, rec in self._robots
+                           for k, t in rec.transforms.items() if k in KEYS)
+        topics = "~/robot_robot, ~/hand_eye, ~/tool_flange" if not cell else \
+            "~/hand_eye and per robot ~/<robot>/robot_robot, ~/<robot>/tool_flange"
+        self.get_logger().info(f"{self._path}: {frames}; latched on {topics}")
         if not self._keys:
             self.get_logger().info("publish is empty: nothing goes on /tf_static")
         elif self._tf_type is None:
@@ -142,7 +168,9 @@ class PublishNode(Node):
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
-        transforms = result_transforms(self._record, self.get_clock().now().to_msg(), self._keys)
+        stamp = self.get_clock().now().to_msg()
+        transforms = [t for i, (_, rec) in enumerate(self._robots)
+                      for t in result_transforms(rec, stamp, tuple(k for k in self._keys if k != "X" or i == 0))]
         problems = self._tf.claim(transforms)
         if problems:
             self.get_logger().error("NOT published on /tf_static: " + "; ".join(problems)
