@@ -59,10 +59,15 @@ class NoiseModel:
     trans_b: float
     rot_c: float
     trans_c: float
+    #: per-axis 1-sigma (m) of a point tracker's measured position (`core.points`);
+    #: None = trans_b (the position part of a pose tracker's noise)
+    point_b: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c"):
+        for name in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c", "point_b"):
             v = getattr(self, name)
+            if name == "point_b" and v is None:
+                continue
             if not (np.isfinite(v) and v >= 0):
                 raise InputError(f"noise.{name} = {v!r}: must be a finite sigma >= 0")
         if self.rot_a + self.rot_b + self.rot_c <= 0 or self.trans_a + self.trans_b + self.trans_c <= 0:
