@@ -4,6 +4,7 @@ Solves A_i X B_i = Y C_i Z (Wu et al., IEEE T-RO 2016) for X = T_hand_eye,
 Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
 
     from axbycz_calib import calibrate, cross_validate, CalibrationError
+    from axbycz_calib import calibrate_points    # a tracker that measures a point: A X [b; 1] = Y C [z; 1]
 
 The package logs with `logging` under the logger ``axbycz_calib`` and configures nothing
 (a NullHandler): the node forwards the records to rclpy, `axbycz_offline` prints them.
@@ -19,6 +20,7 @@ from axbycz_calib.core.errors import (
     InputError,
     NotEnoughSamplesError,
 )
+from axbycz_calib.core.points import PointCalibrationResult, calibrate_points
 from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel
 from axbycz_calib.core.solver import CalibrationResult, calibrate
 
@@ -29,8 +31,10 @@ logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = [
     "calibrate",
+    "calibrate_points",
     "cross_validate",
     "CalibrationResult",
+    "PointCalibrationResult",
     "NoiseModel",
     "DEFAULT_NOISE",
     "CalibrationError",

@@ -113,8 +113,18 @@ def check_point_information(H: FloatArray) -> FloatArray:
     ev, vec = information_spectrum(H)
     if ev[0] >= INFORMATION_TOLERANCE * max(ev[-1], 1e-300):
         return ev
-    share = np.linalg.norm(vec[:, 0].reshape(5, 3), axis=1)
-    name, remedy = POINT_BLOCKS[int(np.argmax(share))]
+    # the weak direction in physical units (rad, m: rotations weighed at a 1 m lever arm);
+    # t_Y absorbs every other unknown's lost direction, so another block of at least half
+    # its share is the one named
+    d = np.sqrt(np.clip(np.diag(H), 1e-300, None))
+    share = np.linalg.norm((vec[:, 0] / d).reshape(5, 3), axis=1)
+    k = int(np.argmax(share))
+    if k == 3:
+        others = share.copy()
+        others[3] = 0.0
+        if others.max() >= 0.5 * share[3]:
+            k = int(np.argmax(others))
+    name, remedy = POINT_BLOCKS[k]
     advice = f"the samples do not determine {name}: {remedy}"
     raise DegenerateDataError(
         f"degenerate data: the point samples' information is singular (smallest normalized eigenvalue "
