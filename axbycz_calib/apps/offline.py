@@ -486,7 +486,7 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     store = None
     poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
-        store = SampleStore(samples_path, settings.max_samples, resume=False)
+        store = SampleStore(samples_path, settings.max_samples, resume=False, point=settings.tracker_type == "point")
     pipeline = Pipeline(settings, store=store, poses=poses)
     if pipeline.tf is not None:  # a chain's lasting problem said at the end, when the whole bag is known
         pipeline.tf.live = False

@@ -126,13 +126,53 @@ class PointCalibrationResult:
         return float(np.median(self.residuals[self.inliers]))
 
     @property
-    def sigma(self) -> dict[str, tuple[float, float]] | None:
-        """1-sigma (rotation rad, translation m) of X and Y, RMS of the error vector's norm."""
+    def sigma(self) -> dict[str, tuple[float | None, float]] | None:
+        """1-sigma (rotation rad, translation m) of X and Y, RMS of the error vector's norm,
+        and of Z = [I, z]: (None, sigma of z), its rotation not calibrated."""
         if self.covariance is None:
             return None
         d = np.diag(self.covariance)
-        return {k: (float(np.sqrt(d[6 * j : 6 * j + 3].sum())), float(np.sqrt(d[6 * j + 3 : 6 * j + 6].sum())))
-                for j, k in enumerate("XY")}
+        out: dict[str, tuple[float | None, float]] = {
+            k: (float(np.sqrt(d[6 * j : 6 * j + 3].sum())), float(np.sqrt(d[6 * j + 3 : 6 * j + 6].sum())))
+            for j, k in enumerate("XY")}
+        out["Z"] = (None, float(np.sqrt(d[12:15].sum())))
+        return out
+
+    # --- what the result record and the summaries read of a pose solve's result -------------
+    method = "point"
+    time_offset = None
+
+    @property
+    def translation_residuals(self) -> FloatArray:
+        return self.residuals
+
+    @property
+    def rotation_residuals(self) -> FloatArray:
+        """A point tracker has no rotation residual: zeros."""
+        return np.zeros(self.residuals.shape)
+
+    @property
+    def rms_translation(self) -> float:
+        return self.rms
+
+    @property
+    def median_translation(self) -> float:
+        return self.median
+
+    @property
+    def rms_rotation(self) -> float:
+        return 0.0
+
+    @property
+    def median_rotation(self) -> float:
+        return 0.0
+
+    @property
+    def observability(self) -> dict[str, object]:
+        """The normalized information spectrum (`points_observability.information_spectrum`)."""
+        ev = self.information
+        return {"normalized_information_eigenvalues": [float(v) for v in ev],
+                "smallest_normalized_eigenvalue": float(ev[0])}
 
     @property
     def sigma_z(self) -> float | None:

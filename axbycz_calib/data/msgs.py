@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 __all__ = ["PoseInput", "pose_input_from_msg", "stamp_to_sec", "pose_input_from_transform_msg",
-           "pose_input_from_pwcs_msg",
+           "pose_input_from_pwcs_msg", "pose_input_from_point_msg", "POINT_STAMPED",
            "POSE_INPUT_FROM_MSG", "tf_transforms_from_msg", "Transform"]
 
 
@@ -74,11 +74,28 @@ def pose_input_from_pwcs_msg(msg: Any) -> PoseInput:
     return _pose_input(msg.header, msg.pose.pose.position, msg.pose.pose.orientation)
 
 
+def pose_input_from_point_msg(msg: Any) -> PoseInput:
+    """PoseInput of a PointStamped-like object (a point tracker): the point as the position,
+    the identity rotation (which a point tracker does not measure and the solve ignores)."""
+    return _pose_input(msg.header, msg.point, _IDENTITY)
+
+
+class _Identity:
+    x = y = z = 0.0
+    w = 1.0
+
+
+_IDENTITY = _Identity()
+
+#: The point type of a point tracker (`tracker_type: point`).
+POINT_STAMPED = "geometry_msgs/msg/PointStamped"
+
 #: Per pose type (full ROS name): its message -> PoseInput conversion.
 POSE_INPUT_FROM_MSG = {
     "geometry_msgs/msg/PoseStamped": pose_input_from_msg,
     "geometry_msgs/msg/TransformStamped": pose_input_from_transform_msg,
     "geometry_msgs/msg/PoseWithCovarianceStamped": pose_input_from_pwcs_msg,
+    POINT_STAMPED: pose_input_from_point_msg,
 }
 
 

@@ -81,6 +81,8 @@ _DEPLOY = "Deployment: named calibrations, the cell's URDF"
 _SOURCES = "Sources of A, B, C: a pose topic (three message types) or the tf tree"
 SOURCES = ("topic", "tf")
 MSG_TYPE_CHOICES = ("auto", "PoseStamped", "TransformStamped", "PoseWithCovarianceStamped")
+#: What the tracker measures: the marker's pose, or only its position.
+TRACKER_TYPES = ("pose", "point")
 
 PARAMS: tuple[ParamSpec, ...] = (
     # --- topics -------------------------------------------------------------------
@@ -276,6 +278,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("tf_buffer_s", 10.0, float,
        "[s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always)",
        range=(0.1, 3600.0), dynamic=False, group=_SOURCES),
+    _p("tracker_type", "pose", str,
+       "pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's "
+       "retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin "
+       "of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) "
+       "are solved, noise_trans_b_mm is the point's sigma",
+       choices=TRACKER_TYPES, dynamic=False, group=_SOURCES),
 )
 
 PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}

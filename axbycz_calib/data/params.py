@@ -158,6 +158,7 @@ class Settings:
     tracker_tf_parent: str
     tracker_tf_child: str
     tf_buffer_s: float
+    tracker_type: str
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters",
@@ -265,7 +266,8 @@ class Settings:
     @property
     def msg_types(self) -> dict[str, str]:
         """Stream -> pinned message type of its topic ("auto" = found by itself)."""
-        return {"A": self.sensor_robot_msg_type, "B": self.tracker_msg_type, "C": self.marker_robot_msg_type}
+        tracker = "PointStamped" if self.tracker_type == "point" else self.tracker_msg_type
+        return {"A": self.sensor_robot_msg_type, "B": tracker, "C": self.marker_robot_msg_type}
 
     @property
     def output_edges(self) -> list[tuple[str, str]]:

@@ -3,7 +3,8 @@
 Owns: the "not enough samples" message and its advice per capture mode, the conventions
 check run before the solve (its sentence is returned with the result, and added to the
 message of a solve that failed), and the call of `core.time_offset.calibrate_with_offset`
-with the settings' solver, RANSAC and time-offset options.
+with the settings' solver, RANSAC and time-offset options; with `tracker_type: point`, the
+call of `core.points.calibrate_points` instead.
 """
 
 from __future__ import annotations
@@ -13,13 +14,14 @@ import logging
 from typing import NamedTuple
 
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
+from axbycz_calib.core.points import PointCalibrationResult, calibrate_points
 from axbycz_calib.core.solver import CalibrationResult, require_converged
 from axbycz_calib.core.time_offset import calibrate_with_offset
 from axbycz_calib.data import conventions
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
 from axbycz_calib.data.store import Samples
 
-__all__ = ["Outcome", "solve"]
+__all__ = ["Outcome", "solve", "solve_points"]
 
 _log = logging.getLogger(__name__)
 
@@ -28,7 +30,7 @@ class Outcome(NamedTuple):
     """What `solve` returns: the solver's result, and the conventions check's sentence when
     A, B or C look inverted (else None)."""
 
-    result: CalibrationResult
+    result: CalibrationResult | PointCalibrationResult
     convention_warning: str | None
 
 
@@ -55,6 +57,8 @@ def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
             hint = ": call ~/capture with the robots still at each new configuration"
         hint = f": {lost}" if lost else hint
         raise NotEnoughSamplesError(f"{m} samples captured, at least {s.min_samples} needed (min_samples){hint}")
+    if s.tracker_type == "point":
+        return Outcome(solve_points(smp, s), None)
     kwargs = solver_kwargs(s)
     warning = None
     if s.check_conventions:
@@ -77,6 +81,20 @@ def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
             raise _with_warning(exc, warning) from exc
         raise
     return Outcome(result, warning)
+
+
+def solve_points(smp: Samples, s: Settings) -> PointCalibrationResult:
+    """A point tracker's calibration (`tracker_type: point`): b = the tracker stream's
+    positions, `core.points.calibrate_points` with the settings' noise (noise_trans_b_mm the
+    point's sigma), robust option and seed; not converged is not a result."""
+    kw = solver_kwargs(s)
+    result = calibrate_points(smp.A, smp.B[:, :3, 3], smp.C, noise=kw["noise"], robust=kw["robust"], seed=kw["seed"])
+    if not result.converged:
+        raise DegenerateDataError(
+            f"degenerate data: the point refinement did not converge ({result.iterations} iterations): the samples "
+            "do not determine X, Y, z, and an unconverged answer is not a result",
+            "rotate both robots by tens of degrees about different axes, then solve again (the samples are kept)")
+    return result
 
 
 def _with_warning(exc: CalibrationError, warning: str) -> CalibrationError:

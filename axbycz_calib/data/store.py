@@ -21,6 +21,10 @@ the sample's stamp (`core.time_offset`); ``"time_offset"``, the offset d (s) rem
 the tracker's stamps when the sample was formed. So a resume or an offline solve
 estimates the offset from exactly what the live one had.
 
+A point tracker's samples (``tracker_type: point``, ``SampleStore(point=True)``) hold
+``"b": [x, y, z]``, the marker point in the tracker frame (m), instead of ``"B"``; read back,
+B is [I, b].
+
 `SampleStore.remove_last` (the node's ``~/remove_last``) appends a removal record instead of
 rewriting the file, so a crash and a resume give exactly the sample set the node had::
 
@@ -95,7 +99,7 @@ class Samples(NamedTuple):
         return Sample(float(self.stamps[i]), self.A[i], self.B[i], self.C[i], win, off)
 
 
-def _record_line(index: int, s: Sample) -> bytes:
+def _record_line(index: int, s: Sample, point: bool = False) -> bytes:
     # tolist() yields Python floats; json writes them with repr: exact round trip.
     rec = {
         "index": index,
@@ -104,6 +108,9 @@ def _record_line(index: int, s: Sample) -> bytes:
         "B": np.asarray(s.B, dtype=np.float64).tolist(),
         "C": np.asarray(s.C, dtype=np.float64).tolist(),
     }
+    if point:  # a point tracker: the marker point b only (B's rotation is not measured)
+        del rec["B"]
+        rec = {**rec, "b": np.asarray(s.B, dtype=np.float64)[:3, 3].tolist()}
     if s.offset:
         rec["time_offset"] = float(s.offset)
     if s.tracker is not None and len(s.tracker):
@@ -132,6 +139,15 @@ def _parse_record(line: bytes, where: str) -> Sample | int:
     if not isinstance(stamp, (int, float)) or isinstance(stamp, bool) or not math.isfinite(stamp):
         raise StoreError(f"{where}: 'stamp' must be a finite number, got {stamp!r}")
     mats = []
+    if "B" not in rec and "b" in rec:  # a point tracker's sample: B = [I, b]
+        try:
+            b = np.array(rec["b"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise StoreError(f"{where}: 'b' is not a point (3 numbers)") from None
+        if b.shape != (3,) or not np.isfinite(b).all():
+            raise StoreError(f"{where}: 'b' must be 3 finite numbers (the marker point in m), got {rec['b']!r}")
+        rec["B"] = np.eye(4)
+        rec["B"][:3, 3] = b
     for key in ("A", "B", "C"):
         if key not in rec:
             raise StoreError(f"{where}: record has no '{key}'")
@@ -275,8 +291,10 @@ class SampleStore:
         max_samples: int,
         *,
         resume: bool = False,
+        point: bool = False,
     ) -> None:
         self.path = os.path.expanduser(os.fspath(path)) if path else None
+        self.point = point  # a point tracker's samples: each line holds "b" instead of "B"
         self.max_samples = int(max_samples)
         self.warnings: list[str] = []
         self._A = np.zeros((0, 4, 4))
@@ -392,7 +410,7 @@ class SampleStore:
             return None
         index = self._n
         if self._f is not None:
-            line = _record_line(index, sample)
+            line = _record_line(index, sample, self.point)
             try:
                 self._f.write(line)
                 self._f.flush()

@@ -46,7 +46,7 @@ from axbycz_calib.io.bag_files import (
     wal_copy,
 )
 from axbycz_calib.io.bag_stream import BagSummary, PoseStreams
-from axbycz_calib.io.cdr import POSE_STAMPED, POSE_TYPES, TF_MESSAGE_TYPES, typestore
+from axbycz_calib.io.cdr import POINT_STAMPED, POSE_STAMPED, POSE_TYPES, TF_MESSAGE_TYPES, typestore
 from axbycz_calib.io.mcap_read import McapFile
 from axbycz_calib.io.pose_checks import PayloadChecks
 
@@ -420,6 +420,8 @@ class PoseBagReader(PoseStreams):
                 if any(typ in TF_MESSAGE_TYPES for _, typ in wrong):
                     hint = (" (tf2_msgs/msg/TFMessage is a /tf stream of transforms: set <stream>_source: tf "
                             "and the <stream>_tf_parent / _tf_child frames; axbycz_offline --info BAG lists them)")
+                if any(typ == POINT_STAMPED for _, typ in wrong):
+                    hint = " (a tracker that measures a point: set tracker_type: point)"
                 raise BagError(f"{b.path}: {text}, expected {self.expected(wrong[0][0])}{hint}")
             for topic in self.topics.values():
                 if topic in b.topics:
@@ -457,6 +459,8 @@ class PoseBagReader(PoseStreams):
         if key in ("tf", "tf_static"):
             return " or ".join(TF_MESSAGE_TYPES)
         pin = self.pinned.get(key, "auto")
+        if pin == "PointStamped":
+            return f"{POINT_STAMPED} (tracker_type: point)"
         return " or ".join(POSE_TYPES) if pin == "auto" else f"geometry_msgs/msg/{pin} ({key} msg_type)"
 
     @property

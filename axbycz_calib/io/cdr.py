@@ -1,4 +1,4 @@
-"""The geometry_msgs/msg/PoseStamped CDR codec: one parser (to a message twin or straight to
+"""The geometry_msgs/msg/PoseStamped CDR codec (and PointStamped's, a point tracker's): one parser (to a message twin or straight to
 a `msgs.PoseInput`) and one encoder (one message, or n messages as a numpy array), shared
 by the live node (raw subscriptions), the bag reader, the bag writer and the simulator.
 
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from axbycz_calib.data.msgs import PoseInput, Transform
+from axbycz_calib.data.msgs import POINT_STAMPED, PoseInput, Transform
 
 __all__ = [
     "POSE_STAMPED",
@@ -36,6 +36,9 @@ __all__ = [
     "POSE_WITH_COVARIANCE_STAMPED",
     "POSE_TYPES",
     "POSE_INPUT_FROM_CDR",
+    "POINT_STAMPED",
+    "pose_input_from_point_cdr",
+    "encode_point_stamped",
     "pose_input_from_transform_cdr",
     "pose_input_from_pwcs_cdr",
     "tf_transforms_from_cdr",
@@ -298,11 +301,41 @@ def pose_input_from_pwcs_cdr(raw: bytes | memoryview) -> PoseInput | None:
     return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw)))
 
 
-#: Per pose type: its CDR -> PoseInput fast path.
+_POINT_LE, _POINT_BE = struct.Struct("<3d"), struct.Struct(">3d")
+
+
+def pose_input_from_point_cdr(raw: bytes | memoryview) -> PoseInput | None:
+    """`msgs.PoseInput` of a CDR geometry_msgs/PointStamped (a point tracker: Header + 3
+    float64): the point as the position, the identity rotation; None when not the plain
+    layout."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+        return None
+    le = bool(raw[1])
+    u32, tm, body = (_U32_LE, _TIME_LE, _POINT_LE) if le else (_U32_BE, _TIME_BE, _POINT_BE)
+    sec, nanosec = tm.unpack_from(raw, 4)
+    s = _string(raw, 8, u32)
+    if s is None:
+        return None
+    frame_id, pos = s
+    pos += (-pos) % 8
+    if not (4 + pos + 24 <= len(raw) <= 4 + pos + 24 + 3):
+        return None
+    px, py, pz = body.unpack_from(raw, 4 + pos)
+    return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (0.0, 0.0, 0.0, 1.0)))
+
+
+def encode_point_stamped(sec: int, nanosec: int, frame_id: str, point: Sequence[float]) -> bytes:
+    """CDR little-endian bytes of a PointStamped (what rosbags' serialize_cdr produces)."""
+    name, pad = _frame_id_field(frame_id)
+    return b"".join((_CDR_LE, _HEAD_LE.pack(sec, nanosec, len(name)), name, b"\x00" * pad, _POINT_LE.pack(*point)))
+
+
+#: Per pose type: its CDR -> PoseInput fast path (and PointStamped's, a point tracker's).
 POSE_INPUT_FROM_CDR = {
     POSE_STAMPED: pose_input_from_cdr,
     TRANSFORM_STAMPED: pose_input_from_transform_cdr,
     POSE_WITH_COVARIANCE_STAMPED: pose_input_from_pwcs_cdr,
+    POINT_STAMPED: pose_input_from_point_cdr,
 }
 
 

@@ -134,6 +134,9 @@ class TransformRecord:
     # bit-exact, so a re-written or pasted result keeps the file's digits). Cleared
     # whenever `matrix` is assigned.
     pq: tuple[np.ndarray, np.ndarray] | None = None
+    #: False for Z from a point tracker: only its translation (the marker point) is
+    #: calibrated, its rotation is the identity written as such.
+    rotation_calibrated: bool = True
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "matrix":
@@ -281,11 +284,13 @@ def from_calibration(
     cov = getattr(result, "covariance", None)
     for key, rec in transforms.items():
         if key in sigma and sigma[key] is not None:
-            rec.sigma_rotation = float(sigma[key][0])
+            rot_sigma = sigma[key][0]  # None: a rotation not calibrated (a point tracker's Z)
+            rec.sigma_rotation = None if rot_sigma is None else float(rot_sigma)
             rec.sigma_translation = float(sigma[key][1])
+            rec.rotation_calibrated = rot_sigma is not None
         if cov is not None:
             cov = np.asarray(cov, dtype=float)
-            if cov.shape == (18, 18):
+            if cov.shape == (18, 18) or (cov.shape == (15, 15) and key != "Z"):  # 15: a point tracker's
                 i = _COV_BLOCK[key]
                 rec.covariance = cov[i : i + 6, i : i + 6].copy()
     rot = np.asarray(result.rotation_residuals, dtype=float)
@@ -300,6 +305,9 @@ def from_calibration(
     if inl.any():
         residuals["rotation_max"] = float(rot[inl].max())
         residuals["translation_max"] = float(trans[inl].max())
+    point = getattr(result, "method", None) == "point"  # a point tracker: no rotation residual
+    if point:
+        residuals = {k: v for k, v in residuals.items() if not k.startswith("rotation")}
     obs = getattr(result, "observability", None)
     return ResultRecord(
         transforms=transforms,
@@ -314,7 +322,7 @@ def from_calibration(
         convention_warning=convention_warning,
         warnings=[str(w) for w in (getattr(result, "warnings", None) or [])],
         input_bags=[str(b) for b in input_bags],
-        extra=dict(extra or {}),
+        extra={**({"tracker_type": "point"} if point else {}), **dict(extra or {})},
         time_offset=_time_offset_of(result),
     )
 
@@ -340,6 +348,13 @@ def _transform_dict(rec: TransformRecord) -> dict[str, Any]:
             "rotation_deg": math.degrees(rec.sigma_rotation),
             "translation_mm": rec.sigma_translation * 1000.0,
         }
+    extra: dict[str, Any] = {}
+    if not rec.rotation_calibrated:
+        extra["rotation_calibrated"] = False
+        extra["note"] = ("a point tracker measures the marker's position only: the translation is the calibrated "
+                         "marker point, the rotation is not calibrated (identity)")
+        if rec.sigma_translation is not None:
+            sigma = {"rotation_deg": None, "translation_mm": rec.sigma_translation * 1000.0}
     return {
         "description": rec.description,
         "parent_frame": rec.parent,
@@ -349,6 +364,7 @@ def _transform_dict(rec: TransformRecord) -> dict[str, Any]:
         "rpy_deg": _plain(rpy_deg(rec.matrix)),
         "sigma": sigma,
         "covariance": _plain(rec.covariance) if rec.covariance is not None else None,
+        **extra,
     }
 
 
@@ -445,9 +461,12 @@ def from_dict(doc: Any, where: str = "result") -> ResultRecord:
         rec = TransformRecord(key, str(t.get("parent_frame", "")), str(t.get("child_frame", "")), pose_from_pq(p, q))
         rec.pq = (p, q)
         sigma = t.get("sigma")
+        rec.rotation_calibrated = t.get("rotation_calibrated", True) is not False
         if isinstance(sigma, Mapping):
             try:
-                rec.sigma_rotation = math.radians(float(sigma["rotation_deg"]))
+                rot_deg = sigma["rotation_deg"]
+                if rot_deg is not None or rec.rotation_calibrated:
+                    rec.sigma_rotation = math.radians(float(rot_deg))
                 rec.sigma_translation = float(sigma["translation_mm"]) / 1000.0
             except (KeyError, TypeError, ValueError):
                 raise InputError(f"{where}: transforms.{key}.sigma needs rotation_deg and translation_mm") from None

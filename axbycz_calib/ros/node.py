@@ -122,7 +122,8 @@ class CalibrationNode(Node):
         log_bridge.forward_to(self.get_logger())  # the data layer's log lines, as this node's
         try:
             poses = candidate_poses_of(s)  # before the samples file is opened (or moved to .bak)
-            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume)
+            store = SampleStore(s.samples_file or None, s.max_samples, resume=s.resume,
+                                point=s.tracker_type == "point")
         except CalibrationError as exc:
             raise UsageError(str(exc)) from None
         if s.resume and s.samples_file:
