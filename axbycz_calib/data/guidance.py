@@ -52,7 +52,7 @@ from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 
 __all__ = ["Guide", "Guidance", "ENOUGH", "MIN_ESTIMATE", "MIN_POSTERIORI", "OUTLIER_P", "WITHIN_1_SIGMA",
-           "sample_lines", "table_lines"]
+           "sample_lines", "table_lines", "state_words"]
 
 #: Samples for the first running estimate (the closed form's minimum, fit.py).
 MIN_ESTIMATE = 5
@@ -190,7 +190,7 @@ def _sentence(action: str, j: int, part: int, now: float, new: float) -> str:
     return f"{action}: the predicted sigma of {what} drops from {_quantity(part, now)} to {_quantity(part, new)}"
 
 
-def _state_words(states: dict[str, core_guidance.RotationState]) -> str:
+def state_words(states: dict[str, core_guidance.RotationState]) -> str:
     """The Lemma 1-4 state in user words."""
     bad = []
     for robot, st in states.items():
@@ -266,7 +266,7 @@ class Guide:
         model = given if given is not None else DEFAULT_NOISE
         targets = (math.radians(s.target_sigma_deg), s.target_sigma_mm * 1e-3)
         states = {r: core_guidance.rotation_state(T[:, :3, :3]) for r, T in (("A", A), ("C", C))}
-        words = _state_words(states)
+        words = state_words(states)
         b_state = core_guidance.rotation_state(B[:, :3, :3])  # Lemma 4: the tracker's view must turn too
         b_degenerate = m >= 2 and b_state.degenerate and not any(st.degenerate for st in states.values())
         if b_degenerate:

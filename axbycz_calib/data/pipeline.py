@@ -30,6 +30,7 @@ from axbycz_calib.data.guide_runner import GuideRunner
 from axbycz_calib.data.intake import DROP_REASONS, QUAT_NORM_TOLERANCE, Intake
 from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings
+from axbycz_calib.data.point_guidance import PointGuide
 from axbycz_calib.data.solve import Outcome, solve
 from axbycz_calib.data.store import Sample, Samples, SampleStore, with_samples
 from axbycz_calib.data.sync import Synchronizer, Triplet
@@ -86,8 +87,9 @@ class Pipeline:
         self._intake = Intake(self._lock, self._sync, _frames(settings), settings.time_offset, self._triplets)
         self._zero_counters()
         self._full_warned = False
-        self._guide = GuideRunner(Guide(poses if poses is not None else candidate_poses_of(settings)),
-                                  self._lock, self._view, guide_thread)
+        guide = (PointGuide() if settings.tracker_type == "point"
+                 else Guide(poses if poses is not None else candidate_poses_of(settings)))
+        self._guide = GuideRunner(guide, self._lock, self._view, guide_thread)
         self._guide.run(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
         self.tf = self._tf_streams(settings)
 

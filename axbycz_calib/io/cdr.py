@@ -1,6 +1,7 @@
-"""The geometry_msgs/msg/PoseStamped CDR codec (and PointStamped's, a point tracker's): one parser (to a message twin or straight to
-a `msgs.PoseInput`) and one encoder (one message, or n messages as a numpy array), shared
-by the live node (raw subscriptions), the bag reader, the bag writer and the simulator.
+"""The geometry_msgs/msg/PoseStamped CDR codec (and PointStamped's, a point tracker's): one
+parser (to a message twin or straight to a `msgs.PoseInput`) and one encoder (one message,
+or n messages as a numpy array), shared by the live node (raw subscriptions), the bag
+reader, the bag writer and the simulator.
 
 Layout (CDR, alignment counted from the end of the 4-byte encapsulation header): int32 sec,
 uint32 nanosec, uint32 len, len bytes of frame_id including its NUL, padding to 8, then 7

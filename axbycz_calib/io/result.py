@@ -342,7 +342,7 @@ def rpy_deg(R: np.ndarray) -> np.ndarray:
 
 def _transform_dict(rec: TransformRecord) -> dict[str, Any]:
     p, q = rec.pose_pq()
-    sigma = None
+    sigma: dict[str, float | None] | None = None
     if rec.sigma_rotation is not None and rec.sigma_translation is not None:
         sigma = {
             "rotation_deg": math.degrees(rec.sigma_rotation),
