@@ -322,6 +322,9 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
         f"{math.degrees(res.rms_rotation):.4f} deg, {res.rms_translation * 1000:.3f} mm "
         f"(median {math.degrees(res.median_rotation):.4f} deg, {res.median_translation * 1000:.3f} mm)",
     ]
+    if res.method == "point":  # a point tracker: position residuals only
+        lines[-1] = (f"Residual RMS (inliers): {res.rms_translation * 1000:.3f} mm "
+                     f"(median {res.median_translation * 1000:.3f} mm; a point tracker: positions only)")
     to = record.time_offset
     if to and (to.get("sigma") is not None or to.get("value") or to.get("note")):
         lines.append("Tracker time offset (stamps late by it): " + (
@@ -335,7 +338,8 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
         sig_r = f" +- {math.degrees(t.sigma_rotation):.4f} deg" if t.sigma_rotation is not None else ""
         lines.append(f"{key} {t.description} ({t.parent} -> {t.child}):")
         lines.append(f"    translation [mm]  {p[0]:10.3f} {p[1]:10.3f} {p[2]:10.3f}{sig_t}")
-        lines.append(f"    rpy [deg]         {r[0]:10.4f} {r[1]:10.4f} {r[2]:10.4f}{sig_r}")
+        lines.append(f"    rpy [deg]         {r[0]:10.4f} {r[1]:10.4f} {r[2]:10.4f}{sig_r}"
+                     + ("" if t.rotation_calibrated else "  (not calibrated: a point tracker)"))
     if res.sigma is None:
         lines.append("(no 1-sigma: this method gives no covariance)")
     obs = getattr(res, "observability", None)

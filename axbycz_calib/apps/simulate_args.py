@@ -241,6 +241,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="noise-free: --noise none and all jitter 0 (poses then satisfy AXB = YCZ exactly)")
 
     g = p.add_argument_group("tracker imperfections")
+    g.add_argument("--tracker", choices=("pose", "point"), default="pose",
+                   help="what the tracker measures: the marker's pose (PoseStamped), or only its position "
+                        "(point: a laser tracker or one marker, geometry_msgs/PointStamped; calibrate with "
+                        "tracker_type: point; with --tf the marker frame's origin is the point)")
     g.add_argument("--dropout", type=_dropout, default=d.dropout, metavar="RATIO",
                    help="fraction of tracker messages lost, in [0, 1) (Table III reports 0.25-0.6); "
                         "losses while the marker is out of view come on top")
@@ -414,6 +418,7 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         duration=args.duration,
         max_flange_rot_speed=args.max_flange_speed_deg * _DEG,
         max_flange_trans_speed=args.max_flange_speed_mm * _MM,
+        tracker_type=args.tracker,
     )
     if args.messages is not None:
         # ~15% margin: moves longer than --move-time add messages, out-of-view spans remove some.

@@ -94,7 +94,10 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
             topic_names = dict.fromkeys(STREAMS, "/tf")
         else:
-            pubs = [node.create_publisher(PoseStamped, settings.topics[k], qos) for k in STREAMS]
+            from geometry_msgs.msg import PointStamped
+
+            pubs = [node.create_publisher(PointStamped if settings.msgtype(k).endswith("PointStamped") else PoseStamped,
+                                          settings.topics[k], qos) for k in STREAMS]
             topic_names = dict(settings.topics)
         clock_pub = None
         if args.clock:
@@ -128,7 +131,7 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
             if args.tf:
                 rec_conns = [recorder.connection("/tf", TF_MESSAGE)] * len(STREAMS)
             else:
-                rec_conns = [recorder.connection(settings.topics[k]) for k in STREAMS]
+                rec_conns = [recorder.connection(settings.topics[k], settings.msgtype(k)) for k in STREAMS]
 
         lead = 0.1  # s: serialization happens before the first due time
         if args.tf:

@@ -170,13 +170,13 @@ class Guidance:
 
 
 def _deg(v: float | None) -> str:
-    if v is None:
+    if v is None or math.isnan(v):  # NaN: not estimated (a point tracker's Z rotation)
         return "n/a"
     return "inf" if not math.isfinite(v) else f"{math.degrees(v):.3g}"
 
 
 def _mm(v: float | None) -> str:
-    if v is None:
+    if v is None or math.isnan(v):
         return "n/a"
     return "inf" if not math.isfinite(v) else f"{v * 1000:.3g}"
 

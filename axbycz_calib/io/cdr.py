@@ -40,6 +40,7 @@ __all__ = [
     "POINT_STAMPED",
     "pose_input_from_point_cdr",
     "encode_point_stamped",
+    "encode_point_stamped_array",
     "pose_input_from_transform_cdr",
     "pose_input_from_pwcs_cdr",
     "tf_transforms_from_cdr",
@@ -209,6 +210,22 @@ def encode_pose_stamped_array(
     buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
     vals = np.ascontiguousarray(np.concatenate([position, quaternion], axis=1), dtype="<f8")
     buf[:, off:] = vals.view(np.uint8).reshape(n, 56)
+    return buf
+
+
+def encode_point_stamped_array(stamp_ns: np.ndarray, frame_id: str, position: np.ndarray) -> np.ndarray:
+    """`encode_point_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8."""
+    name, pad = _frame_id_field(frame_id)
+    n = int(stamp_ns.shape[0])
+    off = 16 + len(name) + pad
+    buf = np.zeros((n, off + 24), dtype=np.uint8)
+    buf[:, :4] = np.frombuffer(_CDR_LE, np.uint8)
+    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
+    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    buf[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), np.uint8)
+    buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
+    buf[:, off:] = np.ascontiguousarray(position, dtype="<f8").view(np.uint8).reshape(n, 24)
     return buf
 
 

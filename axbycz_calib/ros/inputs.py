@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
@@ -29,7 +29,13 @@ from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
-from axbycz_calib.io.cdr import POSE_INPUT_FROM_CDR, POSE_TYPES, pose_input_from_cdr, tf_transforms_from_cdr
+from axbycz_calib.io.cdr import (
+    POINT_STAMPED,
+    POSE_INPUT_FROM_CDR,
+    POSE_TYPES,
+    pose_input_from_cdr,
+    tf_transforms_from_cdr,
+)
 from axbycz_calib.ros.parameters import QOS_OVERRIDES
 
 __all__ = ["Inputs", "TF_INPUT_DEPTH", "TF_QOS", "TF_STATIC_QOS"]
@@ -44,7 +50,7 @@ TF_STATIC_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, durabilit
                            reliability=ReliabilityPolicy.RELIABLE)
 
 _CLASSES = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCovarianceStamped,
-            "TransformStamped": TransformStamped}
+            "TransformStamped": TransformStamped, "PointStamped": PointStamped}  # PointStamped: tracker_type point
 
 
 class Inputs:
@@ -73,8 +79,10 @@ class Inputs:
         self._subs = {stream: self._subscribe(stream, s.msg_types[stream])
                       for stream in ("A", "B", "C") if s.sources[stream] == "topic"}
         self.waiting_types = {k for k in self._subs if s.msg_types[k] == "auto"}
+        # a point tracker's topic (PointStamped): a pose publisher there never matches, so say so
+        self._point_topic = "B" in self._subs and s.tracker_type == "point"
         self._type_timer = (node.create_timer(0.2, self._find_types, callback_group=MutuallyExclusiveCallbackGroup())
-                            if self.waiting_types else None)
+                            if self.waiting_types or self._point_topic else None)
         if tf_type is not None:
             self._subscribe_tf()
 
@@ -159,7 +167,16 @@ class Inputs:
         return on_raw
 
     def _find_types(self) -> None:
-        """Follow the type a publisher offers on each "auto" topic (then stop looking)."""
+        """Follow the type a publisher offers on each "auto" topic (then stop looking); say
+        once when a point tracker's topic is offered as another type."""
+        if self._point_topic:
+            topic = self._settings.topics["B"]
+            offered = sorted({i.topic_type for i in self._node.get_publishers_info_by_topic(topic)})
+            wrong = [t for t in offered if t != POINT_STAMPED]
+            if wrong and self._said_type.get("B") != wrong:
+                self._said_type["B"] = wrong
+                self._logger.error(f"topic {topic} (B) has type {', '.join(wrong)}, but tracker_type is point "
+                                   f"(expected {POINT_STAMPED}): set tracker_type: pose for a pose tracker")
         for stream in sorted(self.waiting_types):
             topic = self._settings.topics[stream]
             offered = sorted({i.topic_type for i in self._node.get_publishers_info_by_topic(topic)})
@@ -167,8 +184,10 @@ class Inputs:
             if not types:
                 if offered and self._said_type.get(stream) != offered:
                     self._said_type[stream] = offered
+                    hint = (" (a tracker that measures a point: set tracker_type: point)"
+                            if stream == "B" and POINT_STAMPED in offered else "")
                     self._logger.error(f"topic {topic} ({stream}) has type {', '.join(offered)}; expected one of "
-                                       + ", ".join(POSE_TYPES))
+                                       + ", ".join(POSE_TYPES) + hint)
                 continue
             self.waiting_types.discard(stream)
             name = types[0].rsplit("/", 1)[-1]
@@ -176,7 +195,7 @@ class Inputs:
                 self._node.destroy_subscription(self._subs[stream])
                 self._subs[stream] = self._subscribe(stream, name)
             self._logger.info(f"{topic} ({stream}): publisher found, type {types[0]}")
-        if not self.waiting_types and self._type_timer is not None:
+        if not self.waiting_types and not self._point_topic and self._type_timer is not None:
             self._type_timer.cancel()
 
     def _on_tf_raw(self, raw: bytes) -> None:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.io.bag_writer import BagWriter, _qos_static
-from axbycz_calib.io.cdr import TF_MESSAGE, encode_pose_stamped_array
+from axbycz_calib.io.cdr import POINT_STAMPED, TF_MESSAGE, encode_point_stamped_array, encode_pose_stamped_array
 from axbycz_calib.sim.settings import STREAMS, StreamSettings
 from axbycz_calib.sim.streams import BLOCK_CONFIGS, Plan, StreamArrays, iter_blocks, make_plan, merge_order, to_ns
 from axbycz_calib.sim.tf_tree import static_message, tf_payloads
@@ -47,7 +47,9 @@ class BagSummary:
 
 def _payloads(streams: Mapping[str, StreamArrays], settings: StreamSettings, start_ns: int) -> list[np.ndarray]:
     """CDR messages of each stream in STREAMS order, (n, size) uint8; stamps get ``start_ns``."""
-    return [encode_pose_stamped_array(streams[k].stamp_ns + start_ns, settings.frame_id(k),
+    return [encode_point_stamped_array(streams[k].stamp_ns + start_ns, settings.frame_id(k), streams[k].position)
+            if settings.msgtype(k) == POINT_STAMPED else
+            encode_pose_stamped_array(streams[k].stamp_ns + start_ns, settings.frame_id(k),
                                       streams[k].position, streams[k].quaternion) for k in STREAMS]
 
 
@@ -89,7 +91,7 @@ def write_bag(
         connections = [rec.connection("/tf", TF_MESSAGE)] * len(STREAMS)
         bulk = False  # three streams on one connection: message by message
     else:
-        connections = [rec.connection(s.topics[k]) for k in STREAMS]
+        connections = [rec.connection(s.topics[k], s.msgtype(k)) for k in STREAMS]
     counts = np.zeros(len(STREAMS), dtype=np.int64)
     written = 0
     truncated = False

@@ -115,6 +115,14 @@ class StreamSettings:
     # or per `ERROR_INTERVAL`; it varies over about `kinematic_error_scale` rad of joint motion.
     robot_error: str = "time"
     kinematic_error_scale: float = 0.5  # rad
+    # "pose": the tracker publishes the marker's pose (PoseStamped); "point": a point tracker
+    # (laser tracker, one marker) publishes its position only, geometry_msgs/PointStamped
+    tracker_type: str = "pose"
+
+    def msgtype(self, stream: str) -> str:
+        """The message type of a stream's topic."""
+        return "geometry_msgs/msg/PointStamped" if stream == "B" and self.tracker_type == "point" \
+            else "geometry_msgs/msg/PoseStamped"
 
     def frame_id(self, stream: str) -> str:
         return self.frames[_PARENT[stream]]
