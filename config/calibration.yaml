@@ -166,3 +166,5 @@ axbycz_calibration:
     tracker_tf_child: "marker_tracked"
     # [s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always) (range [0.1, 3600])
     tf_buffer_s: 10.0
+    # pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) are solved, noise_trans_b_mm is the point's sigma (one of pose | point)
+    tracker_type: "pose"

@@ -1,0 +1,96 @@
+"""A tracker that measures a point through the data path: `axbycz_simulate --tracker point`
+(PointStamped), the PointStamped CDR codec, `tracker_type: point` in the replay (samples
+file with b, result file, summary), and the one-line refusal of a topic of the other kind.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from axbycz_calib.apps import offline, simulate
+from axbycz_calib.core.lie import pose_error
+from axbycz_calib.data.msgs import POINT_STAMPED, pose_input_from_point_msg
+from axbycz_calib.data.params import ParamsError, Settings
+from axbycz_calib.data.store import read_samples_file
+from axbycz_calib.io.cdr import encode_point_stamped, encode_point_stamped_array, pose_input_from_point_cdr, typestore
+from axbycz_calib.io.result import read_result
+from axbycz_calib.sim.truth import load_truth
+
+
+def test_point_stamped_codec_is_rosbags_bit_for_bit():
+    ts = typestore()
+    stamps = np.array([5_000_000_123, 6_250_000_000])
+    pts = np.array([[0.1, -0.2, 1.5], [1e-9, 2.0, -3.0]])
+    rows = encode_point_stamped_array(stamps, "laser_tracker", pts)
+    for i in range(2):
+        raw = rows[i].tobytes()
+        assert raw == encode_point_stamped(*divmod(int(stamps[i]), 1_000_000_000), "laser_tracker", pts[i])
+        msg = ts.deserialize_cdr(raw, POINT_STAMPED)
+        assert bytes(ts.serialize_cdr(msg, POINT_STAMPED)) == raw
+        p = pose_input_from_point_cdr(raw)
+        assert p == pose_input_from_point_msg(msg) and p.quaternion == (0.0, 0.0, 0.0, 1.0)
+        assert p.position == tuple(pts[i]) and p.frame_id == "laser_tracker"
+    assert pose_input_from_point_cdr(rows[0].tobytes()[:-8]) is None  # truncated: the message path
+
+
+def test_tracker_type_is_checked():
+    assert Settings.from_params({"tracker_type": "point"}).msg_types["B"] == "PointStamped"
+    with pytest.raises(ParamsError, match="tracker_type"):
+        Settings.from_params({"tracker_type": "points"})
+
+
+@pytest.fixture(scope="module")
+def point_bag(tmp_path_factory):
+    d = tmp_path_factory.mktemp("point")
+    bag = d / "point.mcap"
+    assert simulate.main(["--out", str(bag), "--tracker", "point", "--configurations", "30", "--quiet"]) == 0
+    return bag
+
+
+def test_point_bag_calibrates_offline_and_the_samples_replay_identically(point_bag, tmp_path, capsys):
+    out, smp = tmp_path / "r.yaml", tmp_path / "s.jsonl"
+    rc = offline.main([str(point_bag), "--set", "tracker_type=point", "--output", str(out), "--samples", str(smp)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "Solver: method point" in text and "(not calibrated: a point tracker)" in text
+    tX, tY, tZ = load_truth(point_bag.with_name("point_truth.yaml"))
+    rec = read_result(out)
+    for key, T in (("X", tX), ("Y", tY)):
+        rot, tra = pose_error(rec.transforms[key].matrix, T)
+        assert np.degrees(rot) < 0.2 and tra < 2e-3, key
+    z = rec.transforms["Z"]
+    assert np.linalg.norm(z.matrix[:3, 3] - tZ[:3, 3]) < 2e-3
+    assert np.allclose(z.matrix[:3, :3], np.eye(3)) and not z.rotation_calibrated and z.sigma_rotation is None
+    doc = yaml.safe_load(out.read_text())
+    assert doc["transforms"]["Z"]["rotation_calibrated"] is False and doc["extra"]["tracker_type"] == "point"
+    assert "rotation_rms_deg" not in doc["residuals"]
+    lines = [json.loads(x) for x in smp.read_text().splitlines()[1:]]
+    assert lines and all("b" in r and "B" not in r for r in lines)
+    back = read_samples_file(smp)
+    assert np.array_equal(back.B[:, :3, :3], np.broadcast_to(np.eye(3), back.B[:, :3, :3].shape))
+    out2 = tmp_path / "r2.yaml"
+    assert offline.main([str(smp), "--set", "tracker_type=point", "--quiet", "--output", str(out2)]) == 0
+    assert yaml.safe_load(out2.read_text())["transforms"] == doc["transforms"]
+
+
+def test_point_topic_with_tracker_type_pose_is_refused_in_one_line(point_bag, capsys):
+    assert offline.main([str(point_bag), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err
+    assert "topic /tracker/marker_pose" in err and "has type geometry_msgs/msg/PointStamped" in err
+    assert "set tracker_type: point" in err
+
+
+def test_pose_topic_with_tracker_type_point_is_refused_in_one_line(tmp_path, capsys):
+    bag = tmp_path / "pose.mcap"
+    assert simulate.main(["--out", str(bag), "--configurations", "3", "--quiet"]) == 0
+    capsys.readouterr()
+    assert offline.main([str(bag), "--set", "tracker_type=point", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err
+    assert "topic /tracker/marker_pose" in err and "has type geometry_msgs/msg/PoseStamped" in err
+    assert "expected geometry_msgs/msg/PointStamped (tracker_type: point)" in err
