@@ -13,11 +13,14 @@ import yaml
 
 from axbycz_calib.apps import offline, simulate
 from axbycz_calib.core.lie import pose_error
+from axbycz_calib.core.points import calibrate_points
 from axbycz_calib.data.msgs import POINT_STAMPED, pose_input_from_point_msg
 from axbycz_calib.data.params import ParamsError, Settings
-from axbycz_calib.data.store import read_samples_file
+from axbycz_calib.data.point_guidance import PointGuide
+from axbycz_calib.data.store import Samples, read_samples_file
 from axbycz_calib.io.cdr import encode_point_stamped, encode_point_stamped_array, pose_input_from_point_cdr, typestore
 from axbycz_calib.io.result import read_result
+from axbycz_calib.sim.points import point_samples
 from axbycz_calib.sim.truth import load_truth
 
 
@@ -94,3 +97,32 @@ def test_pose_topic_with_tracker_type_point_is_refused_in_one_line(tmp_path, cap
     assert "\n" not in err
     assert "topic /tracker/marker_pose" in err and "has type geometry_msgs/msg/PoseStamped" in err
     assert "expected geometry_msgs/msg/PointStamped (tracker_type: point)" in err
+
+
+def _samples(d):
+    B = np.broadcast_to(np.eye(4), d.A.shape).copy()
+    B[:, :3, 3] = d.b
+    return Samples(d.A, B, d.C, np.arange(len(d.b), dtype=float), None, None)
+
+
+def test_point_guidance_predicts_the_15_sigmas_and_says_y_rotation_is_weak_on_the_paper_sphere():
+    s = Settings.from_params({"tracker_type": "point"})
+    guide = PointGuide()
+    g = guide.update(_samples(point_samples(0, 10, "high", 25e-6)), s)
+    assert g.sigma is None and "needs 17 samples" in g.hint
+    for spread, weak in ((0.0, True), (0.3, False)):
+        guide.reset()
+        d = point_samples(0, 60, "high", 25e-6, spread)
+        g = guide.update(_samples(d), s)
+        assert g.sigma is not None and g.sigma.shape == (3, 2) and np.isnan(g.sigma[2, 0])
+        r = calibrate_points(d.A, d.b, d.C)
+        cov = r.covariance
+        assert np.isclose(g.sigma[1, 1], np.sqrt(np.trace(cov[9:12, 9:12])))  # t_Y, as the solve says
+        assert np.isclose(g.sigma[2, 1], r.sigma_z)
+        assert ("Y's rotation is weakly determined" in g.hint) is weak, g.hint
+        assert "n/a" in g.sigma_text()  # Z's rotation: not estimated
+    # a robot that does not rotate: the hint names it and the unknown it leaves open
+    d = point_samples(0, 30, "high", 25e-6)
+    d.C[:, :3, :3] = d.C[0, :3, :3]
+    g = guide.update(_samples(d), s)
+    assert g.degenerate and "marker robot's flange" in g.hint and "marker point z" in g.hint

@@ -239,9 +239,12 @@ def _summary_lines(record: Any, extra: Sequence[str]) -> list[str]:
             sig = ""
             if t.sigma_rotation is not None and t.sigma_translation is not None:
                 sig = f"  1-sigma {t.sigma_translation * 1000:.3f} mm, {math.degrees(t.sigma_rotation):.4f} deg"
+            elif not t.rotation_calibrated and t.sigma_translation is not None:  # a point tracker's Z
+                sig = f"  1-sigma {t.sigma_translation * 1000:.3f} mm"
             lines.append(f"{key} {t.description}: {t.parent} -> {t.child}")
             lines.append(f"   t [mm]  {p[0]:9.2f} {p[1]:9.2f} {p[2]:9.2f}")
-            lines.append(f"   rpy [deg] {rpy[0]:8.3f} {rpy[1]:8.3f} {rpy[2]:8.3f}")
+            lines.append(f"   rpy [deg] {rpy[0]:8.3f} {rpy[1]:8.3f} {rpy[2]:8.3f}"
+                         + ("" if t.rotation_calibrated else " (not calibrated)"))
             if sig:
                 lines.append("  " + sig)
         to = getattr(record, "time_offset", None)
