@@ -374,23 +374,12 @@ def _as_init(init: Sequence[ArrayLike]) -> tuple[FloatArray, FloatArray, FloatAr
     return X0, Y0, z0
 
 
-class _Fit(NamedTuple):
-    X: FloatArray
-    Y: FloatArray
-    z: FloatArray
-    iterations: int
-    converged: bool
-    normal: PointNormal
-    information: FloatArray
-    covariance: FloatArray | None
-
-
 def _fit(
     A: FloatArray, b: FloatArray, C: FloatArray, noise: NoiseModel | None,
     init: tuple[FloatArray, FloatArray, FloatArray] | None,
-) -> _Fit:
-    """Start, refinement, observability at the answer and covariance, floating-point
-    errors raised as ConvergenceError."""
+) -> tuple[PointRefinement, FloatArray, FloatArray | None]:
+    """Start and refinement, the normalized information spectrum at the answer (checked)
+    and the covariance; floating-point errors raised as ConvergenceError."""
     model = noise if noise is not None else DEFAULT_NOISE
     with np.errstate(divide="raise", invalid="raise", over="raise"):
         try:
@@ -406,7 +395,7 @@ def _fit(
     if noise is None and cov is not None:
         dof = 3 * A.shape[0] - 15
         cov = cov * (float(f.normal.d2.sum()) / dof) if dof > 0 else None
-    return _Fit(f.X, f.Y, f.z, f.iterations, f.converged, f.normal, info, cov)
+    return f, info, cov
 
 
 # ----------------------------------------------------------------------------- RANSAC
@@ -464,7 +453,7 @@ def _ransac(
     inliers: BoolArray = best_d2 <= _CHI2_3_Q999
     if inliers.sum() >= s:
         try:
-            f2 = _fit(A[inliers], b[inliers], C[inliers], model, None)
+            f2 = _fit(A[inliers], b[inliers], C[inliers], model, None)[0]
         except CalibrationError:
             return inliers
         d2 = d2_of(f2.X, f2.Y, f2.z)
@@ -540,7 +529,7 @@ def calibrate_points(
                 "X, Y, z (check the pose directions and time synchronization)")
         if not inliers.all():
             warnings.append(f"RANSAC rejected {m - int(inliers.sum())} of {m} samples as outliers")
-    f = _fit(A[inliers], bb[inliers], C[inliers], noise, start)
+    f, information, covariance = _fit(A[inliers], bb[inliers], C[inliers], noise, start)
     full = point_normal_equations(A, bb, C, f.X, f.Y, f.z, model)
     res = np.linalg.norm(full.r, axis=1)
     if not f.converged:
@@ -556,10 +545,10 @@ def calibrate_points(
         shown = ", ".join(str(int(i)) for i in bad[:8]) + (", ..." if bad.size > 8 else "")
         warnings.append(f"{bad.size} of {m} samples are outliers at the 99.9 % level (indices {shown}): "
                         "consider robust='ransac'")
-    weak = spread_warning(C[inliers], f.z, f.covariance)
+    weak = spread_warning(C[inliers], f.z, covariance)
     if weak:
         warnings.append(weak)
     return PointCalibrationResult(
         X=f.X, Y=f.Y, z=f.z, iterations=f.iterations, converged=f.converged, residuals=res, d2=full.d2,
-        inliers=inliers, information=f.information, init="given" if start is not None else "closed_form",
-        covariance=f.covariance, warnings=warnings)
+        inliers=inliers, information=information, init="given" if start is not None else "closed_form",
+        covariance=covariance, warnings=warnings)

@@ -193,39 +193,37 @@ def encode_pose_stamped(
     )
 
 
+def _stamped_rows(stamp_ns: np.ndarray, frame_id: str, body: int) -> tuple[np.ndarray, int]:
+    """n messages of a Header (one frame_id) + `body` bytes: the (n, size) uint8 rows with
+    the encapsulation and the headers filled in, and the offset of the body."""
+    name, pad = _frame_id_field(frame_id)
+    n = int(stamp_ns.shape[0])
+    off = 16 + len(name) + pad
+    buf = np.zeros((n, off + body), dtype=np.uint8)
+    buf[:, :4] = np.frombuffer(_CDR_LE, np.uint8)
+    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
+    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    buf[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), np.uint8)
+    buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
+    return buf, off
+
+
 def encode_pose_stamped_array(
     stamp_ns: np.ndarray, frame_id: str, position: np.ndarray, quaternion: np.ndarray
 ) -> np.ndarray:
     """`encode_pose_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8,
     row i the bytes of message i (stamps in ns, positions (n, 3), quaternions (n, 4))."""
-    name, pad = _frame_id_field(frame_id)
-    n = int(stamp_ns.shape[0])
-    off = 16 + len(name) + pad
-    buf = np.zeros((n, off + 56), dtype=np.uint8)
-    buf[:, :4] = np.frombuffer(_CDR_LE, np.uint8)
-    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
-    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
-    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
-    buf[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), np.uint8)
-    buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
+    buf, off = _stamped_rows(stamp_ns, frame_id, 56)
     vals = np.ascontiguousarray(np.concatenate([position, quaternion], axis=1), dtype="<f8")
-    buf[:, off:] = vals.view(np.uint8).reshape(n, 56)
+    buf[:, off:] = vals.view(np.uint8).reshape(-1, 56)
     return buf
 
 
 def encode_point_stamped_array(stamp_ns: np.ndarray, frame_id: str, position: np.ndarray) -> np.ndarray:
     """`encode_point_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8."""
-    name, pad = _frame_id_field(frame_id)
-    n = int(stamp_ns.shape[0])
-    off = 16 + len(name) + pad
-    buf = np.zeros((n, off + 24), dtype=np.uint8)
-    buf[:, :4] = np.frombuffer(_CDR_LE, np.uint8)
-    sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
-    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
-    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
-    buf[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), np.uint8)
-    buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
-    buf[:, off:] = np.ascontiguousarray(position, dtype="<f8").view(np.uint8).reshape(n, 24)
+    buf, off = _stamped_rows(stamp_ns, frame_id, 24)
+    buf[:, off:] = np.ascontiguousarray(position, dtype="<f8").view(np.uint8).reshape(-1, 24)
     return buf
 
 
