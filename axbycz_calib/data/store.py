@@ -101,16 +101,15 @@ class Samples(NamedTuple):
 
 def _record_line(index: int, s: Sample, point: bool = False) -> bytes:
     # tolist() yields Python floats; json writes them with repr: exact round trip.
+    B = np.asarray(s.B, dtype=np.float64)
     rec = {
         "index": index,
         "stamp": float(s.stamp),
         "A": np.asarray(s.A, dtype=np.float64).tolist(),
-        "B": np.asarray(s.B, dtype=np.float64).tolist(),
+        # a point tracker: the marker point b only (B's rotation is not measured)
+        **({"b": B[:3, 3].tolist()} if point else {"B": B.tolist()}),
         "C": np.asarray(s.C, dtype=np.float64).tolist(),
     }
-    if point:  # a point tracker: the marker point b only (B's rotation is not measured)
-        del rec["B"]
-        rec = {**rec, "b": np.asarray(s.B, dtype=np.float64)[:3, 3].tolist()}
     if s.offset:
         rec["time_offset"] = float(s.offset)
     if s.tracker is not None and len(s.tracker):
