@@ -540,7 +540,8 @@ def calibrate_points(
         warnings.append(
             f"residuals are {math.sqrt(scale):.2g}x the given noise model (mean chi-square {np.mean(d2):.3g} for 3 "
             "expected): the noise sigmas are too small, or the data hold outliers or a wrong pose direction")
-    bad = np.nonzero(inliers)[0][d2 > max(scale, 1.0 if noise is not None else scale) * _CHI2_3_Q999]
+    level = max(scale, 1.0) if noise is not None else scale  # the data's own level when the noise is unknown
+    bad = np.nonzero(inliers)[0][d2 > level * _CHI2_3_Q999]
     if robust != "ransac" and bad.size > max(1, m // 100):
         shown = ", ".join(str(int(i)) for i in bad[:8]) + (", ..." if bad.size > 8 else "")
         warnings.append(f"{bad.size} of {m} samples are outliers at the 99.9 % level (indices {shown}): "
