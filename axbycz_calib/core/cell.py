@@ -260,8 +260,8 @@ def _joint(
     from, in the same pass that builds the next normal equations. Stopping rule (that of
     `refine.joint_refine`): an undamped step below 1e-10 (rad or m), or one whose
     a-posteriori remaining error s_k^2 / s_(k-1) is below 1e-9, taken without a further
-    pass. Returns X, Y, Z, iterations,
-    converged, H and the cost at the last point evaluated, the residual blocks used."""
+    pass. Returns X, Y, Z, iterations, converged, H and the cost at the last point
+    evaluated, the residual blocks used."""
     ne = cell_equations(A, B, C, X, Y, Z, noises, use)
     lam, it, converged, prev = 1e-6, 0, False, None
     while it < max_iter:
