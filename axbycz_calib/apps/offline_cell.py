@@ -30,6 +30,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.cell_merge import merge_pairs
+from axbycz_calib.data.cell_pairs import FIRST_ROBOT, robot_settings, robot_streams
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import CellSamples, read_cell_samples, write_cell_samples
 from axbycz_calib.data.pipeline import Pipeline
@@ -47,13 +48,6 @@ def _pose_line(label: str, T: np.ndarray, sigma: tuple[float, float] | None) -> 
     return f"  {label}: t = [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] mm{s}"
 
 
-def robot_streams(name: str) -> tuple[str, str, str]:
-    """An extra marker robot's flange topic, tracker topic and base frame (the names
-    `axbycz_simulate --marker-robots` gives): /<name>/flange_pose,
-    /tracker/<name>/marker_pose, <name>_base."""
-    return f"/{name}/flange_pose", f"/tracker/{name}/marker_pose", f"{name}_base"
-
-
 def first_robot_frames(settings: Any) -> dict[str, dict[str, str]]:
     """The frames of the params' own marker robot (robot 0 of a cell replayed from bags)."""
     return {"marker_robot": {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
@@ -67,9 +61,7 @@ def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], war
     (`cell_merge.merge_pairs`, samples of one still moment within ``settle_time``)."""
     if any(src != "topic" for src in settings.sources.values()):
         raise UsageError("--marker-robots: the cell replay reads pose topics only (the *_source parameters: topic)")
-    runs = [settings] + [settings.replace(marker_robot_pose_topic=robot_streams(n)[0],
-                                          tracker_pose_topic=robot_streams(n)[1],
-                                          marker_base_frame=robot_streams(n)[2]) for n in extra]
+    runs = [settings] + [robot_settings(settings, n) for n in extra]
     pairs = []
     for s in runs:  # the robots, not the messages
         pipeline = Pipeline(s)
@@ -82,7 +74,7 @@ def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], war
             reader.check_complete()
         pipeline.flush()
         pairs.append(pipeline.samples())
-    return merge_pairs(pairs, ["marker_robot", *extra], settings.settle_time)
+    return merge_pairs(pairs, [FIRST_ROBOT, *extra], settings.settle_time)
 
 
 def run_cell(paths: Sequence[str], settings: Any, output: Path | None, quiet: bool, out: TextIO) -> int:

@@ -27,11 +27,10 @@ from axbycz_calib.apps.simulate_args import (
     settings_from_args,
     truth_target,
 )
+from axbycz_calib.apps.simulate_cell import run_live_cell, write_cell_truth
 from axbycz_calib.apps.simulate_live import run_live
 from axbycz_calib.core.errors import CalibrationError, UsageError
 from axbycz_calib.data.candidate_poses import write_candidate_poses
-from axbycz_calib.io.cell_result import CellRecord, write_cell_result
-from axbycz_calib.io.result import from_transforms
 from axbycz_calib.sim.cell_streams import write_cell_bag
 from axbycz_calib.sim.paper import sample_joint_pairs
 from axbycz_calib.sim.puma import puma560_fk
@@ -101,12 +100,7 @@ def run_cell_bag(args: argparse.Namespace, settings: StreamSettings) -> int:
     plans, robots, path, counts = write_cell_bag(bag, settings, args.marker_robots, args.out_of_view,
                                                  storage=args.storage, overwrite=args.force)
     elapsed = time.perf_counter() - t0
-    X = np.asarray(settings.truth[0], dtype=float)
-    record = CellRecord([r.name for r in robots], {
-        r.name: from_transforms(X, r.Y, r.Z, {**settings.frames, **r.frames}, source="simulation truth",
-                                input_bags=[str(path)])
-        for r in robots}, source="simulation truth")
-    write_cell_result(truth, record)
+    write_cell_truth(truth, settings, robots, str(path))
     say(args, f"bag: {path} ({plans[0].n} configurations, {len(robots)} marker robots, seed {plans[0].seed})")
     for topic, c in counts.items():
         say(args, f"  {topic}: {c} messages")
@@ -148,15 +142,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             write_candidates(args, settings)
             if not args.live and not args.out:
                 return 0
-        if args.live and args.marker_robots > 1:
-            raise UsageError("--marker-robots with --live is not available yet: write a bag (--out PATH)")
         if args.live:
             try:
                 import rclpy  # noqa: F401
             except Exception as err:  # ImportError, or a missing shared library (OSError)
                 raise UsageError(f"--live needs rclpy (ROS 2 Jazzy), which cannot be imported: "
                                  f"{type(err).__name__}: {err}") from None
-            return run_live(args, settings)
+            return run_live_cell(args, settings) if args.marker_robots > 1 else run_live(args, settings)
         # SIGTERM like Ctrl-C: the partial bag is removed, not left behind.
         signal.signal(signal.SIGTERM, _raise_interrupt)
         if args.marker_robots > 1:

@@ -159,6 +159,7 @@ class Settings:
     tracker_tf_child: str
     tf_buffer_s: float
     tracker_type: str
+    marker_robots: str
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters",

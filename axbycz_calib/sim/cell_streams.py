@@ -36,7 +36,8 @@ from axbycz_calib.sim.puma import PUMA560_QLIM, puma560_fk
 from axbycz_calib.sim.settings import StreamSettings
 from axbycz_calib.sim.streams import Plan, StreamArrays, error_draw, generate, make_plan
 
-__all__ = ["CellRobot", "cell_robots", "robot_plans", "write_cell_bag", "MAX_MARKER_ROBOTS"]
+__all__ = ["CellRobot", "cell_robots", "robot_plans", "cell_streams", "encode_cell", "write_cell_bag",
+           "MAX_MARKER_ROBOTS"]
 
 #: `sim.cell` has the truth of this many marker robots.
 MAX_MARKER_ROBOTS = 4
@@ -122,16 +123,12 @@ def robot_plans(settings: StreamSettings, n: int, out_of_view: float) -> tuple[l
     return plans, robots
 
 
-def write_cell_bag(
-    path: str | os.PathLike[str], settings: StreamSettings, n: int, out_of_view: float = 0.2,
-    storage: str | None = None, overwrite: bool = False,
-) -> tuple[list[Plan], list[CellRobot], Path, dict[str, int]]:
-    """Simulate the cell and write every stream into one bag (in memory: the sizes of a
-    calibration session). Returns the plans, the robots, the bag's path and the messages
-    per topic."""
+def cell_streams(settings: StreamSettings, n: int, out_of_view: float = 0.2
+                 ) -> tuple[list[Plan], list[CellRobot], list[tuple[str, str, StreamArrays]]]:
+    """Simulate the cell: the plans, the robots and every stream as (topic, frame, arrays):
+    A, then per robot its C and B (stamps relative to the recording's start)."""
     plans, robots = robot_plans(settings, n, out_of_view)
     s = plans[0].settings
-    start_ns = int(round(s.start_time * 1e9))
     streams: list[tuple[str, str, StreamArrays]] = []
     for k, plan in enumerate(plans):
         _, st, _ = generate(plan)
@@ -139,16 +136,36 @@ def write_cell_bag(
             streams.append((s.topics["A"], s.frame_id("A"), st["A"]))
         streams.append((robots[k].topic_c, robots[k].frames["marker_base_frame"], st["C"]))
         streams.append((robots[k].topic_b, s.frame_id("B"), st["B"]))
+    return plans, robots, streams
+
+
+def encode_cell(streams: list[tuple[str, str, StreamArrays]], start_ns: int
+                ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+    """The streams' CDR rows (one (n, size) array per stream) with stamps from ``start_ns``,
+    and the merged log order: log times (ns after the start), stream index, row index."""
+    payloads = [encode_pose_stamped_array(a.stamp_ns + start_ns, frame, a.position, a.quaternion)
+                for _, frame, a in streams]
+    log = np.concatenate([a.log_ns for _, _, a in streams])
+    sid = np.concatenate([np.full(len(a), i, dtype=np.int64) for i, (_, _, a) in enumerate(streams)])
+    idx = np.concatenate([np.arange(len(a), dtype=np.int64) for _, _, a in streams])
+    order = np.argsort(log, kind="stable")
+    return payloads, log[order], sid[order], idx[order]
+
+
+def write_cell_bag(
+    path: str | os.PathLike[str], settings: StreamSettings, n: int, out_of_view: float = 0.2,
+    storage: str | None = None, overwrite: bool = False,
+) -> tuple[list[Plan], list[CellRobot], Path, dict[str, int]]:
+    """Simulate the cell and write every stream into one bag (in memory: the sizes of a
+    calibration session). Returns the plans, the robots, the bag's path and the messages
+    per topic."""
+    plans, robots, streams = cell_streams(settings, n, out_of_view)
+    start_ns = int(round(plans[0].settings.start_time * 1e9))
     rec = BagWriter(path, storage, overwrite=overwrite)
     try:
         connections = [rec.connection(topic) for topic, _, _ in streams]
-        payloads = [encode_pose_stamped_array(a.stamp_ns + start_ns, frame, a.position, a.quaternion)
-                    for _, frame, a in streams]
-        log = np.concatenate([a.log_ns for _, _, a in streams])
-        sid = np.concatenate([np.full(len(a), i, dtype=np.int64) for i, (_, _, a) in enumerate(streams)])
-        idx = np.concatenate([np.arange(len(a), dtype=np.int64) for _, _, a in streams])
-        order = np.argsort(log, kind="stable")
-        rec.write_many(connections, log[order] + start_ns, sid[order], idx[order], payloads)
+        payloads, log, sid, idx = encode_cell(streams, start_ns)
+        rec.write_many(connections, log + start_ns, sid, idx, payloads)
         out = rec.close()
     except BaseException:
         rec.abort()

@@ -1,0 +1,134 @@
+"""The cell of ``axbycz_simulate --marker-robots N``: its truth file, and its live mode.
+
+Owns `write_cell_truth` (the simulation truth as a cell result: one section per marker
+robot) and `run_live_cell` (``--live --marker-robots N``): every robot's streams of
+`sim.cell_streams` (A on today's topic, each robot's flange and tracker topics) published
+with rclpy as PoseStamped in one merged time order, paced by time.monotonic against
+absolute due times at ``--rate`` x real time (stamps: simulated time starting at the wall
+clock, as `simulate_live`'s), after ``--wait-subscribers`` subscribers matched on every
+topic; with ``--record`` (or ``--out``) the published bytes are also written to a bag.
+One pass; no ``--tf``, ``--loop`` or ``--clock`` here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from axbycz_calib.apps.simulate_args import PROG, check_outputs, say, truth_target
+from axbycz_calib.apps.simulate_live import _Stop
+from axbycz_calib.core.errors import UsageError
+from axbycz_calib.io.bag_writer import BagWriter
+from axbycz_calib.io.cell_result import CellRecord, write_cell_result
+from axbycz_calib.io.result import from_transforms
+from axbycz_calib.sim.cell_streams import CellRobot, cell_streams, encode_cell
+from axbycz_calib.sim.settings import StreamSettings
+
+__all__ = ["write_cell_truth", "run_live_cell"]
+
+
+def write_cell_truth(path: Path, settings: StreamSettings, robots: Sequence[CellRobot], bag: str | None) -> None:
+    """The simulation truth of the cell as a cell result file (`io.cell_result`)."""
+    X = np.asarray(settings.truth[0], dtype=float)
+    inputs = [str(bag)] if bag else []
+    record = CellRecord([r.name for r in robots], {
+        r.name: from_transforms(X, r.Y, r.Z, {**settings.frames, **r.frames}, source="simulation truth",
+                                input_bags=inputs)
+        for r in robots}, source="simulation truth")
+    write_cell_result(path, record)
+
+
+def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
+    """Publish the cell's streams live; see the module docstring."""
+    if args.tf or args.loop or args.clock:
+        raise UsageError("--live --marker-robots: pose topics, one pass (no --tf, --loop or --clock)")
+    stop = _Stop()
+    record = args.record or args.out
+    truth = truth_target(args, record)
+    check_outputs(args, record, truth)
+    plans, robots, streams = cell_streams(settings, args.marker_robots, args.out_of_view)
+    topics = [topic for topic, _, _ in streams]
+
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("axbycz_simulator")
+    recorder = None
+    try:
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=args.qos_depth,
+            reliability=(ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable"
+                         else ReliabilityPolicy.BEST_EFFORT),
+            durability=DurabilityPolicy.VOLATILE)
+        pubs = [node.create_publisher(PoseStamped, t, qos) for t in topics]
+        if args.wait_subscribers > 0:
+            deadline = time.monotonic() + args.wait_timeout
+            while not stop:
+                missing = [t for t, p in zip(topics, pubs) if p.get_subscription_count() < args.wait_subscribers]
+                if not missing:
+                    break
+                if time.monotonic() > deadline:
+                    print(f"{PROG}: error: no {args.wait_subscribers} subscriber(s) on {', '.join(missing)} after "
+                          f"{args.wait_timeout:g} s (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})",
+                          file=sys.stderr)
+                    return 1
+                stop.sleep(0.05)
+            stop.sleep(1.0)  # the subscribers' side of discovery (see simulate_live)
+        lead = 0.2  # s: the encoding happens before the first due time
+        start_ns = time.time_ns() + int(lead * 1e9)
+        t0 = time.monotonic() + lead
+        payloads, log_ns, sid, idx = encode_cell(streams, start_ns)
+        if record:
+            recorder = BagWriter(record, args.storage, overwrite=args.force)
+            conns = [recorder.connection(t) for t in topics]
+        if truth is not None:
+            write_cell_truth(truth, settings, robots, record)
+        n_msgs = int(log_ns.size)
+        say(args, f"live: {n_msgs} messages of {len(robots)} marker robots over {plans[0].duration:.1f} s of "
+                  f"simulated time at {args.rate:g}x; topics {', '.join(topics)}; "
+                  f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}")
+        due = log_ns.astype(np.float64) / (1e9 * args.rate)
+        sid_l, idx_l = sid.tolist(), idx.tolist()
+        i = 0
+        while i < n_msgs and not stop:
+            now = time.monotonic() - t0
+            if due[i] > now:
+                stop.sleep(min(due[i] - now, 0.05))
+                continue
+            j = int(np.searchsorted(due, now, side="right"))
+            for m in range(i, j):
+                raw = payloads[sid_l[m]][idx_l[m]].tobytes()
+                pubs[sid_l[m]].publish(raw)
+                if recorder is not None:
+                    recorder.write(conns[sid_l[m]], time.time_ns(), raw)
+            i = j
+        if not stop:
+            for pb in pubs:
+                with contextlib.suppress(Exception):  # best effort
+                    pb.wait_for_all_acked(Duration(seconds=args.linger))
+        if recorder is not None:
+            recorder.close()
+            recorder = None
+        why = " (interrupted)" if stop else ""
+        print(f"{PROG}: published {i} of {n_msgs} messages of {len(robots)} marker robots{why}"
+              + (f"; recorded to {record}" if record else ""), flush=True)
+        return 0
+    finally:
+        if recorder is not None:
+            try:
+                recorder.close()
+            except Exception:
+                recorder.abort()
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,84 @@
+"""The marker robots of a cell in the data path: their names, streams and one Pipeline each.
+
+Owns the names of a cell's marker robots (`marker_robot_names`: the params' own robot,
+``marker_robot``, then the ``marker_robots`` parameter's, checked), each extra robot's
+streams (`robot_streams`: the names `axbycz_simulate --marker-robots` gives) and Settings
+(`robot_settings`: the params with that robot's flange and tracker topics and base frame),
+and `CellPipelines`: a `Pipeline` per extra robot, each fed A and its own B and C, whose
+samples and the params' own Pipeline's are merged by moment (`cell_merge.merge_pairs`).
+The live node and the offline replay (`apps.offline_cell`) run these same Pipelines, so
+identical streams give identical cell samples.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+
+from axbycz_calib.core.errors import InputError
+from axbycz_calib.data.cell_merge import merge_pairs
+from axbycz_calib.data.cell_store import CellSamples
+from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+
+__all__ = ["FIRST_ROBOT", "marker_robot_names", "robot_streams", "robot_settings", "CellPipelines"]
+
+#: The name of the params' own marker robot in a cell.
+FIRST_ROBOT = "marker_robot"
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+
+
+def marker_robot_names(text: str) -> list[str]:
+    """The cell's marker robots: `FIRST_ROBOT`, then the comma-separated names of ``text``;
+    InputError (one line) for a name that cannot be a topic name or is given twice."""
+    extra = [n.strip() for n in text.split(",") if n.strip()]
+    for n in extra:
+        if not _NAME.match(n):
+            raise InputError(f"marker_robots: '{n}' is not a robot name (letters, digits, '_'; a letter first)")
+    names = [FIRST_ROBOT, *extra]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"marker_robots: {', '.join(twice)} named twice ('{FIRST_ROBOT}' is the params' own robot)")
+    return names
+
+
+def robot_streams(name: str) -> tuple[str, str, str]:
+    """An extra marker robot's flange topic, tracker topic and base frame:
+    /<name>/flange_pose, /tracker/<name>/marker_pose, <name>_base."""
+    return f"/{name}/flange_pose", f"/tracker/{name}/marker_pose", f"{name}_base"
+
+
+def robot_settings(settings: Settings, name: str) -> Settings:
+    """The params of the pair (sensor robot, extra marker robot ``name``): its own flange
+    and tracker topics and base frame, no samples file of its own."""
+    topic_c, topic_b, base = robot_streams(name)
+    return settings.replace(marker_robot_pose_topic=topic_c, tracker_pose_topic=topic_b, marker_base_frame=base,
+                            samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="")
+
+
+class CellPipelines:
+    """A Pipeline per extra marker robot (``names[1:]``) beside ``first``, the params' own."""
+
+    def __init__(self, settings: Settings, names: Sequence[str], first: Pipeline) -> None:
+        self.names = list(names)
+        self.first = first
+        self.settings = settings
+        self.extra = [Pipeline(robot_settings(settings, n)) for n in self.names[1:]]
+
+    def add_pose(self, robot: int, stream: str, pose: PoseInput | None) -> None:
+        """A pose of extra robot ``robot`` (1-based: robot 0 is `first`'s); A goes to all."""
+        if stream == "A":
+            for p in self.extra:
+                p.add_pose("A", pose)
+        else:
+            self.extra[robot - 1].add_pose(stream, pose)
+
+    def samples(self) -> CellSamples:
+        """Every robot's samples so far, merged by moment (`cell_merge.merge_pairs`)."""
+        pairs = [self.first.samples(), *(p.samples() for p in self.extra)]
+        return merge_pairs(pairs, self.names, self.settings.settle_time)
+
+    def reset(self) -> None:
+        for p in self.extra:
+            p.reset()
