@@ -30,7 +30,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.cell_merge import merge_pairs
-from axbycz_calib.data.cell_pairs import FIRST_ROBOT, robot_settings, robot_streams
+from axbycz_calib.data.cell_pairs import FIRST_ROBOT, first_robot_frames, robot_settings, robot_streams
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import CellSamples, read_cell_samples, write_cell_samples
 from axbycz_calib.data.pipeline import Pipeline
@@ -46,12 +46,6 @@ def _pose_line(label: str, T: np.ndarray, sigma: tuple[float, float] | None) -> 
     t = 1e3 * T[:3, 3]
     s = "" if sigma is None else f" (1-sigma {math.degrees(sigma[0]):.3f} deg, {1e3 * sigma[1]:.3f} mm)"
     return f"  {label}: t = [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] mm{s}"
-
-
-def first_robot_frames(settings: Any) -> dict[str, dict[str, str]]:
-    """The frames of the params' own marker robot (robot 0 of a cell replayed from bags)."""
-    return {"marker_robot": {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
-                                                                "tool_frame")}}
 
 
 def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], warn: Any,

@@ -6,7 +6,9 @@ robot) and `run_live_cell` (``--live --marker-robots N``): every robot's streams
 with rclpy as PoseStamped in one merged time order, paced by time.monotonic against
 absolute due times at ``--rate`` x real time (stamps: simulated time starting at the wall
 clock, as `simulate_live`'s), after ``--wait-subscribers`` subscribers matched on every
-topic; with ``--record`` (or ``--out``) the published bytes are also written to a bag.
+topic; with ``--record`` (or ``--out``) the published bytes are also written to a bag, at
+their simulated log times (as a recorder on simulated time would: at ``--rate`` > 1 the
+wall clock would drift from the stamps, which a replay takes for damage).
 One pass; no ``--tf``, ``--loop`` or ``--clock`` here.
 """
 
@@ -111,7 +113,7 @@ def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
                 raw = payloads[sid_l[m]][idx_l[m]].tobytes()
                 pubs[sid_l[m]].publish(raw)
                 if recorder is not None:
-                    recorder.write(conns[sid_l[m]], time.time_ns(), raw)
+                    recorder.write(conns[sid_l[m]], start_ns + int(log_ns[m]), raw)
             i = j
         if not stop:
             for pb in pubs:

@@ -22,7 +22,8 @@ from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 
-__all__ = ["FIRST_ROBOT", "marker_robot_names", "robot_streams", "robot_settings", "CellPipelines"]
+__all__ = ["FIRST_ROBOT", "marker_robot_names", "robot_streams", "robot_settings", "first_robot_frames",
+           "CellPipelines"]
 
 #: The name of the params' own marker robot in a cell.
 FIRST_ROBOT = "marker_robot"
@@ -55,6 +56,12 @@ def robot_settings(settings: Settings, name: str) -> Settings:
     topic_c, topic_b, base = robot_streams(name)
     return settings.replace(marker_robot_pose_topic=topic_c, tracker_pose_topic=topic_b, marker_base_frame=base,
                             samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="")
+
+
+def first_robot_frames(settings: Settings) -> dict[str, dict[str, str]]:
+    """The frames of the params' own marker robot (robot 0 of a cell)."""
+    return {FIRST_ROBOT: {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
+                                                            "tool_frame")}}
 
 
 class CellPipelines:

@@ -94,6 +94,7 @@ class Settings:
     sensor_robot_frame_id: str
     marker_robot_frame_id: str
     tracker_frame_id: str
+    marker_robots: str
     sensor_base_frame: str
     sensor_hand_frame: str
     eye_frame: str
@@ -159,7 +160,6 @@ class Settings:
     tracker_tf_child: str
     tf_buffer_s: float
     tracker_type: str
-    marker_robots: str
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters",

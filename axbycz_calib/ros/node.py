@@ -8,7 +8,8 @@ the one solve at a time (`ros.solve`), the guidance services and timer (`ros.gui
 the Trigger services ``~/calibrate``, ``~/capture``, ``~/reset``, ``~/save`` and the
 ``/diagnostics`` timer of its own (content by `data.diagnostics.diagnose`). With
 ``calibration_name`` set each result is also stored under that name (`io.named`) for
-``axbycz_publish``. The program around the node (start-up, spin, a clean stop under any
+``axbycz_publish``. A cell's extra marker robots (``marker_robots``) are `ros.cell`'s.
+The program around the node (start-up, spin, a clean stop under any
 number of signals) is `ros.run`.
 
 Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in the
@@ -52,6 +53,7 @@ from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
 from axbycz_calib.ros import log_bridge, parameters
+from axbycz_calib.ros.cell import CellNode
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS, Inputs
 from axbycz_calib.ros.messages import tf_message_type
@@ -85,6 +87,7 @@ class CalibrationNode(Node):
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
         self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
         self._runner = SolveRunner(self.get_logger())
+        self._cell = CellNode.of(self, s, self._pipeline, self._heard, tf_type)  # marker_robots: None for one
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
         self.create_service(Trigger, "~/calibrate", self._on_calibrate,
@@ -157,6 +160,8 @@ class CalibrationNode(Node):
     def _solve(self) -> Answer | Callable[[], Answer]:
         """The runner's job: a failure answer, or the function putting the result out."""
         s = self._settings
+        if self._cell is not None:
+            return self._cell.solve(s, self._pipeline.store.path)
         self.get_logger().info(f"~/calibrate: solving with {len(self._pipeline)} samples ...")
         try:
             outcome = self._pipeline.solve()
@@ -206,6 +211,8 @@ class CalibrationNode(Node):
         n = len(self._pipeline)
         running = self._runner.discard()  # the samples a running solve solved are about to go
         self._pipeline.reset()
+        if self._cell is not None:
+            self._cell.reset()
         had = self._outputs.last_record is not None
         self._outputs.forget()
         path = self._pipeline.store.path

@@ -1,0 +1,185 @@
+"""The node's cell: the extra marker robots of parameter ``marker_robots`` (wiring only).
+
+Owns, when ``marker_robots`` names extra robots: the subscriptions of each one's flange
+and tracker topics (`data.cell_pairs.robot_streams`) and of A once more, into
+`data.cell_pairs.CellPipelines` (a Pipeline per extra robot beside the node's own); and
+the cell's ``~/calibrate`` job: the robots' samples merged by moment, one solve
+(`data.cell_solve.solve_cell`), then X, every Y_k and Z_k on ``/tf_static`` (after the
+`HeardTree` check over all of them: no second parent, no loop) and on the latched topics
+``~/hand_eye``, ``~/<robot>/robot_robot``, ``~/<robot>/tool_flange`` (as `axbycz_publish`
+of a cell result), the cell result file at ``output_file`` (`io.cell_result`) and the
+cell's samples (version 2, `data.cell_store`) beside ``samples_file`` as
+``<stem>_cell.jsonl`` -- what ``axbycz_offline`` reads and writes for the same cell. A
+robot not solved (never in view, fewer than ``min_samples``) is named in the answer, which
+then fails; the others are still solved and put out.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from axbycz_calib.core.errors import (
+    CalibrationError,
+    ConvergenceError,
+    DegenerateDataError,
+    InputError,
+    NotEnoughSamplesError,
+    UsageError,
+)
+from axbycz_calib.data.cell_pairs import CellPipelines, first_robot_frames, marker_robot_names, robot_streams
+from axbycz_calib.data.cell_solve import solve_cell
+from axbycz_calib.data.cell_store import write_cell_samples
+from axbycz_calib.data.heard_tree import HeardTree
+from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.io.cdr import pose_input_from_cdr
+from axbycz_calib.io.cell_result import cell_record, write_cell_result
+from axbycz_calib.ros.messages import pose_with_covariance, result_transforms
+from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
+from axbycz_calib.ros.solve import Answer
+
+__all__ = ["CellNode"]
+
+_FROM_MSG = POSE_INPUT_FROM_MSG["geometry_msgs/msg/PoseStamped"]
+
+
+class CellNode:
+    """The cell part of `node` (see the module docstring); `of` gives None for one robot."""
+
+    @classmethod
+    def of(cls, node: Node, settings: Settings, pipeline: Pipeline, heard: HeardTree, tf_type: Any
+           ) -> CellNode | None:
+        try:
+            names = marker_robot_names(settings.marker_robots)
+        except InputError as exc:
+            raise UsageError(str(exc)) from None
+        if len(names) == 1:
+            return None
+        if any(src != "topic" for src in settings.sources.values()):
+            raise UsageError("marker_robots: a cell reads pose topics only (the *_source parameters: topic)")
+        if settings.tracker_type != "pose":
+            raise UsageError("marker_robots: a cell needs tracker_type pose")
+        return cls(node, settings, names, pipeline, heard, tf_type)
+
+    def __init__(self, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
+                 tf_type: Any) -> None:
+        self._node = node
+        self._heard = heard
+        self._tf_type = tf_type
+        self.cell = CellPipelines(settings, names, pipeline)
+        self.names = names
+        group = ReentrantCallbackGroup()  # Pipeline.add_pose is thread-safe
+        reliability = (ReliabilityPolicy.RELIABLE if settings.qos_reliability == "reliable"
+                       else ReliabilityPolicy.BEST_EFFORT)
+
+        def subscribe(topic: str, robot: int, stream: str) -> None:
+            qos = QoSProfile(depth=settings.qos_depth, history=HistoryPolicy.KEEP_LAST,
+                             durability=DurabilityPolicy.VOLATILE, reliability=reliability)
+            node.create_subscription(PoseStamped, topic, self._intake(robot, stream), qos, callback_group=group,
+                                     raw=True)
+
+        subscribe(settings.topics["A"], 0, "A")
+        self.topics = []
+        for k, name in enumerate(names[1:], start=1):
+            topic_c, topic_b, _ = robot_streams(name)
+            subscribe(topic_c, k, "C")
+            subscribe(topic_b, k, "B")
+            self.topics += [topic_c, topic_b]
+        self._pose_pubs: dict[str, Any] = {"X": node.create_publisher(PoseWithCovarianceStamped,
+                                                                      f"~/{RESULT_TOPICS['X']}", LATCHED)}
+        for name in names:
+            for key in ("Y", "Z"):
+                self._pose_pubs[f"{name}/{key}"] = node.create_publisher(
+                    PoseWithCovarianceStamped, f"~/{name}/{RESULT_TOPICS[key]}", LATCHED)
+        self._tf_pub = node.create_publisher(tf_type, "/tf_static", LATCHED) if tf_type is not None else None
+
+    def _intake(self, robot: int, stream: str) -> Callable[[bytes], None]:
+        add_pose = self.cell.add_pose
+
+        def on_raw(raw: bytes) -> None:
+            pose = pose_input_from_cdr(raw)
+            if pose is None:
+                try:
+                    pose = _FROM_MSG(deserialize_message(raw, PoseStamped))
+                except Exception:  # undecodable bytes: counted as malformed
+                    pose = None
+            add_pose(robot, stream, pose)
+
+        return on_raw
+
+    def reset(self) -> None:
+        self.cell.reset()
+
+    def solve(self, s: Settings, samples_path: str | None) -> Answer | Callable[[], Answer]:
+        """The cell's ``~/calibrate`` job (`ros.solve.Job`): a failure answer, or the
+        function putting the result out."""
+        cs = self.cell.samples()
+        samples_out = None
+        if samples_path:
+            p = Path(samples_path)
+            samples_out = p.with_name(p.stem + "_cell.jsonl")
+            try:
+                write_cell_samples(samples_out, cs)
+            except (CalibrationError, OSError) as exc:
+                return False, f"cell samples NOT written to {samples_out}: {exc}"
+        seen = ", ".join(f"{n} in view at {int(cs.observed[k].sum())}" for k, n in enumerate(cs.names))
+        self._node.get_logger().info(f"~/calibrate: solving the cell with {cs.A.shape[0]} samples ({seen}) ...")
+        try:
+            result = solve_cell(cs, s)
+        except (NotEnoughSamplesError, DegenerateDataError, ConvergenceError) as exc:
+            advice = getattr(exc, "advice", "")
+            return False, str(exc) if not advice or advice in str(exc) else f"{exc}: {advice}"
+        except CalibrationError as exc:
+            return False, f"solver failed: {exc}"
+        record = cell_record(result, s, first_robot_frames(s), source="live",
+                             inputs=[str(samples_out)] if samples_out else [])
+        failure = result.failure_line()
+
+        def put_out() -> Answer:
+            ok = failure is None
+            notes = [f"cell of {len(record.robots)} marker robots solved ({', '.join(record.robots)}; "
+                     f"{result.iterations} iterations)"]
+            if failure is not None:
+                notes.insert(0, failure)
+            stamp = self._node.get_clock().now().to_msg()
+            transforms = []
+            for i, (name, rec) in enumerate(record.robots.items()):
+                if i == 0:
+                    self._pose_pubs["X"].publish(pose_with_covariance(rec.transforms["X"], stamp))
+                for key in ("Y", "Z"):
+                    self._pose_pubs[f"{name}/{key}"].publish(pose_with_covariance(rec.transforms[key], stamp))
+                transforms += result_transforms(rec, stamp, ("Y", "X", "Z") if i == 0 else ("Y", "Z"))
+            if s.output_file:
+                try:
+                    path = write_cell_result(s.output_file, record)[0]
+                    notes.append(f"cell result written to {os.path.abspath(path)} (with .xacro and .urdf)")
+                except OSError as exc:
+                    ok = False
+                    notes.append(f"could NOT write {s.output_file}: {exc.strerror or exc}")
+            if samples_out is not None:
+                notes.append(f"cell samples in {os.path.abspath(samples_out)}")
+            if s.publish_tf:
+                if self._tf_pub is None:
+                    notes.append("NOT published on /tf_static: tf2_msgs is not importable")
+                else:
+                    problems = self._heard.claim(transforms)
+                    if problems:
+                        ok = False
+                        notes.append("NOT published on /tf_static: " + "; ".join(problems))
+                    else:
+                        self._tf_pub.publish(self._tf_type(transforms=transforms))
+                        notes.append("published on /tf_static: " + ", ".join(
+                            f"{t.header.frame_id} -> {t.child_frame_id}" for t in transforms))
+            return ok, "; ".join(notes)
+
+        return put_out
