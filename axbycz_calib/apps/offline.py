@@ -47,6 +47,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_pairs import marker_robot_names
 from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
@@ -493,10 +494,10 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         raise UsageError("give either bags or samples files (.jsonl), not both")
     if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
         return run_cell(samples_in, settings, output, args.quiet, out)
-    if args.marker_robots:  # a cell's bags: every marker robot in one solve
+    if args.marker_robots or (settings.marker_robots and not samples_in):  # a cell's bags: one solve
         if samples_in:
             raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
-        extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
+        extra = marker_robot_names(args.marker_robots or settings.marker_robots)[1:]
         cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
         return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
                                   first_robot_frames(settings))

@@ -1,0 +1,136 @@
+"""A cell over real DDS: the node with ``marker_robots: marker_robot_1`` and
+`axbycz_simulate --live --marker-robots 2` in separate processes; X and both robots' Y and
+Z on /tf_static against the simulator's truth, the offline replay of the recording giving
+the same samples and result, and a marker robot never in view named by ``~/calibrate``
+while the others are still solved.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from axbycz_calib.core.lie import pose_error
+from axbycz_calib.data.cell_store import read_cell_samples
+from axbycz_calib.io.cell_result import read_cell_result
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ros_helpers
+
+pytestmark = pytest.mark.ros
+
+_CONFIGS = 30
+_SIM = ["--live", "--marker-robots", "2", "--rate", "4", "--configurations", str(_CONFIGS), "--noise", "low",
+        "--seed", "3", "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6",
+        "--max-joint-speed", "1000", "--settle-time", "0.3", "--dwell-time", "1.2", "--wait-subscribers", "1",
+        "--quiet"]
+
+
+def _svc(ns: str, name: str) -> str:
+    return f"/{ns}/axbycz_calibration/{name}"
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+@pytest.fixture(scope="module")
+def client():
+    with ros_helpers.RosClient() as c:
+        yield c
+
+
+def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dict:
+    from tf2_msgs.msg import TFMessage
+
+    env = _env()
+    params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=10, marker_robots=marker_robots,
+                  samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"))
+    node = ros_helpers.start_node(tmp, params, env, name="node", namespace=ns)
+    out: dict = {"tmp": tmp}
+    try:
+        client.wait_for_service(_svc(ns, "calibrate"), proc=node)
+        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", *_SIM,
+                                "--record", str(tmp / "live.mcap"), "--truth-out", str(tmp / "truth.yaml"),
+                                "--params", str(tmp / "node_params.yaml")], tmp / "sim.log", env, cwd=tmp)
+        end = time.monotonic() + 240
+        while sim.p.poll() is None and time.monotonic() < end:
+            client.spin(0.1)
+        assert sim.wait(10) == 0, sim.log()
+        out["answer"] = client.call(_svc(ns, "calibrate"))
+        if tf:
+            out["tf"] = client.latched(TFMessage, "/tf_static", 10)
+    finally:
+        out["node_rc"] = node.stop()
+        out["node_log"] = node.log()
+    return out
+
+
+@pytest.fixture(scope="module")
+def cell_run(tmp_path_factory, client):
+    tmp = tmp_path_factory.mktemp("cell_live")
+    out = _run(tmp, client, "t_cell", "marker_robot_1")
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp / "live.mcap"), "--quiet",
+                        "--params", str(tmp / "node_params.yaml"), "--samples", str(tmp / "offline_samples.jsonl"),
+                        "--output", str(tmp / "offline_result.yaml")],
+                       capture_output=True, text=True, env=_env(), timeout=300)
+    out["offline"] = r
+    return out
+
+
+def test_live_cell_puts_x_and_every_robots_y_and_z_on_tf_static(cell_run):
+    ok, message = cell_run["answer"]
+    assert ok, message + cell_run["node_log"][-3000:]
+    truth = read_cell_result(cell_run["tmp"] / "truth.yaml")
+    assert truth.names == ["marker_robot", "marker_robot_1"]
+    (tf,) = cell_run["tf"][-1:]
+    by_child = {t.child_frame_id: t for t in tf.transforms}
+    checked = set()
+    for name in truth.names:
+        for key in "XYZ":
+            tru = truth.robots[name].transforms[key]
+            t = by_child[tru.child]
+            assert t.header.frame_id == tru.parent
+            rot, trans = pose_error(ros_helpers.matrix_of(t.transform.translation, t.transform.rotation), tru.matrix)
+            assert math.degrees(rot) < 0.2 and trans < 2e-3, (name, key, math.degrees(rot), trans)
+            checked.add(tru.child)
+    assert len(checked) == len(by_child) == 5  # X once, two Y, two Z
+    live = read_cell_samples(cell_run["tmp"] / "live_samples_cell.jsonl")
+    seen = live.observed.sum(axis=1)
+    assert seen[0] == _CONFIGS and 10 <= seen[1] < _CONFIGS, seen  # robot 1 out of view at some samples
+    assert cell_run["node_rc"] == 0
+
+
+def test_offline_replay_of_the_cell_recording_equals_the_live_node(cell_run):
+    r = cell_run["offline"]
+    assert r.returncode == 0, r.stdout + r.stderr
+    tmp = cell_run["tmp"]
+    live, off = read_cell_samples(tmp / "live_samples_cell.jsonl"), read_cell_samples(tmp / "offline_samples.jsonl")
+    assert live.names == off.names
+    for name in ("A", "B", "C", "observed", "stamps"):
+        np.testing.assert_array_equal(getattr(live, name), getattr(off, name))
+    a, b = read_cell_result(tmp / "live_result.yaml"), read_cell_result(tmp / "offline_result.yaml")
+    assert list(a.robots) == list(b.robots) == ["marker_robot", "marker_robot_1"]
+    for name in a.robots:
+        for key in "XYZ":
+            np.testing.assert_array_equal(a.robots[name].transforms[key].matrix, b.robots[name].transforms[key].matrix)
+
+
+def test_a_robot_never_in_view_is_named_and_the_others_still_solved(tmp_path, client):
+    # marker_robot_2 has no streams at all: never in view
+    out = _run(tmp_path, client, "t_cell_gone", "marker_robot_1, marker_robot_2", tf=False)
+    ok, message = out["answer"]
+    assert not ok and "marker_robot_2" in message, message
+    assert "\n" not in message
+    res = read_cell_result(tmp_path / "live_result.yaml")
+    assert list(res.robots) == ["marker_robot", "marker_robot_1"] and "marker_robot_2" in res.not_solved
