@@ -134,3 +134,27 @@ def test_a_robot_never_in_view_is_named_and_the_others_still_solved(tmp_path, cl
     assert "\n" not in message
     res = read_cell_result(tmp_path / "live_result.yaml")
     assert list(res.robots) == ["marker_robot", "marker_robot_1"] and "marker_robot_2" in res.not_solved
+
+
+@pytest.mark.parametrize("value, needle", [
+    ("left, 2right", "parameter marker_robots: '2right' is not a robot name (letters, digits, '_'; a letter first)"),
+    ("left, left", "parameter marker_robots: left named twice ('marker_robot' is the params' own robot)"),
+])
+def test_bad_marker_robots_is_one_line_and_exit_2(tmp_path, value, needle):
+    pfile = tmp_path / "bad.yaml"
+    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    marker_robots: '{value}'\n")
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file", str(pfile)],
+                       capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+    assert r.returncode == 2
+    err = r.stderr.strip()
+    assert err.startswith("calibration_node: error: ") and err.endswith(needle) and "\n" not in err, err
+    assert not (tmp_path / "axbycz_samples.jsonl").exists()  # nothing started
+
+
+@pytest.mark.parametrize("flag", ["--tf", "--loop", "--clock"])
+def test_live_cell_refuses_what_it_does_not_publish_in_one_line(tmp_path, flag):
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--marker-robots", "2", flag],
+                       capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("axbycz_simulate: error: --live --marker-robots: pose topics, one pass "
+                                "(no --tf, --loop or --clock)"), r.stderr

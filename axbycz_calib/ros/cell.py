@@ -56,20 +56,25 @@ _FROM_MSG = POSE_INPUT_FROM_MSG["geometry_msgs/msg/PoseStamped"]
 class CellNode:
     """The cell part of `node` (see the module docstring); `of` gives None for one robot."""
 
-    @classmethod
-    def of(cls, node: Node, settings: Settings, pipeline: Pipeline, heard: HeardTree, tf_type: Any
-           ) -> CellNode | None:
+    @staticmethod
+    def names_of(settings: Settings) -> list[str]:
+        """The cell's marker robots (one: no cell); UsageError (one line) for a bad
+        ``marker_robots`` or a cell the node cannot read. Before anything is opened."""
         try:
             names = marker_robot_names(settings.marker_robots)
         except InputError as exc:
-            raise UsageError(str(exc)) from None
-        if len(names) == 1:
-            return None
-        if any(src != "topic" for src in settings.sources.values()):
-            raise UsageError("marker_robots: a cell reads pose topics only (the *_source parameters: topic)")
-        if settings.tracker_type != "pose":
-            raise UsageError("marker_robots: a cell needs tracker_type pose")
-        return cls(node, settings, names, pipeline, heard, tf_type)
+            raise UsageError(f"parameter {exc}") from None
+        if len(names) > 1 and any(src != "topic" for src in settings.sources.values()):
+            raise UsageError("parameter marker_robots: a cell reads pose topics only (the *_source parameters: topic)")
+        if len(names) > 1 and settings.tracker_type != "pose":
+            raise UsageError("parameter marker_robots: a cell needs tracker_type pose")
+        return names
+
+    @classmethod
+    def of(cls, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
+           tf_type: Any) -> CellNode | None:
+        """The cell of `names_of`'s robots; None for one robot (today's node)."""
+        return cls(node, settings, names, pipeline, heard, tf_type) if len(names) > 1 else None
 
     def __init__(self, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
                  tf_type: Any) -> None:

@@ -77,6 +77,7 @@ class CalibrationNode(Node):
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
         qos_overrides = parameters.declare(self)
         self._settings = s = parameters.read_settings(self)
+        cell_names = CellNode.names_of(s)  # marker_robots: checked before the samples file opens
         tf_type, tf_missing = tf_message_type()
         if tf_type is None and s.tf_chains:
             raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({tf_missing}); "
@@ -87,7 +88,7 @@ class CalibrationNode(Node):
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
         self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
         self._runner = SolveRunner(self.get_logger())
-        self._cell = CellNode.of(self, s, self._pipeline, self._heard, tf_type)  # marker_robots: None for one
+        self._cell = CellNode.of(self, s, cell_names, self._pipeline, self._heard, tf_type)  # None: one robot
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
         self.create_service(Trigger, "~/calibrate", self._on_calibrate,
