@@ -108,6 +108,7 @@ def test_live_cell_puts_x_and_every_robots_y_and_z_on_tf_static(cell_run):
     live = read_cell_samples(cell_run["tmp"] / "live_samples_cell.jsonl")
     seen = live.observed.sum(axis=1)
     assert seen[0] == _CONFIGS and 10 <= seen[1] < _CONFIGS, seen  # robot 1 out of view at some samples
+    assert "marker_robot_1: sample 0 captured at t = " in cell_run["node_log"]  # the guidance names the robot
     assert cell_run["node_rc"] == 0
 
 

@@ -71,7 +71,7 @@ class CellPipelines:
         self.names = list(names)
         self.first = first
         self.settings = settings
-        self.extra = [Pipeline(robot_settings(settings, n)) for n in self.names[1:]]
+        self.extra = [Pipeline(robot_settings(settings, n), label=n) for n in self.names[1:]]
 
     def add_pose(self, robot: int, stream: str, pose: PoseInput | None) -> None:
         """A pose of extra robot ``robot`` (1-based: robot 0 is `first`'s); A goes to all."""

@@ -35,8 +35,9 @@ class GuideRunner:
     as needed."""
 
     def __init__(self, guide: Guide, data_lock: threading.Lock,
-                 view: Callable[[], tuple[Samples, Settings]], thread: bool) -> None:
+                 view: Callable[[], tuple[Samples, Settings]], thread: bool, label: str = "") -> None:
         self.guide = guide
+        self._label = f"{label}: " if label else ""  # a cell's marker robot: its log lines name it
         self.lock = threading.Lock()
         self._data_lock = data_lock
         self._view = view
@@ -93,7 +94,7 @@ class GuideRunner:
                 return
             g = self.run(smp, s)
             for k, (idx, stamp) in enumerate(new):
-                line = f"sample {idx} captured at t = {stamp:.3f} s ({len(smp)} in total)"
+                line = f"{self._label}sample {idx} captured at t = {stamp:.3f} s ({len(smp)} in total)"
                 if g is not None and k == len(new) - 1:
                     line += "; " + g.log_text()
                 _log.info(line)

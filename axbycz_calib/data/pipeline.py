@@ -70,10 +70,12 @@ class Pipeline:
         *,
         guide_thread: bool = False,
         poses: CandidatePoses | None = None,
+        label: str = "",
     ) -> None:
         """`guide_thread`: guide in a thread of its own (the node) rather than in line (the
         replay); `poses`: the candidate_poses_file read already (before the samples file
-        is opened), else read from the settings."""
+        is opened), else read from the settings; `label`: the name its capture log lines
+        start with (a cell's marker robot)."""
         self._lock = threading.Lock()
         self.settings = settings
         self.store = store if store is not None else SampleStore(None, settings.max_samples)
@@ -89,7 +91,7 @@ class Pipeline:
         self._full_warned = False
         guide = (PointGuide() if settings.tracker_type == "point"
                  else Guide(poses if poses is not None else candidate_poses_of(settings)))
-        self._guide = GuideRunner(guide, self._lock, self._view, guide_thread)
+        self._guide = GuideRunner(guide, self._lock, self._view, guide_thread, label)
         self._guide.run(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
         self.tf = self._tf_streams(settings)
 
