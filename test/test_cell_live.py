@@ -68,6 +68,7 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dic
             client.spin(0.1)
         assert sim.wait(10) == 0, sim.log()
         out["answer"] = client.call(_svc(ns, "calibrate"))
+        out["suggest"] = client.call(_svc(ns, "suggest"))
         if tf:
             out["tf"] = client.latched(TFMessage, "/tf_static", 10)
     finally:
@@ -109,6 +110,8 @@ def test_live_cell_puts_x_and_every_robots_y_and_z_on_tf_static(cell_run):
     seen = live.observed.sum(axis=1)
     assert seen[0] == _CONFIGS and 10 <= seen[1] < _CONFIGS, seen  # robot 1 out of view at some samples
     assert "marker_robot_1: sample 0 captured at t = " in cell_run["node_log"]  # the guidance names the robot
+    ok, hint = cell_run["suggest"]
+    assert ok and hint.startswith("marker_robot: ") and "; marker_robot_1: " in hint, hint
     assert cell_run["node_rc"] == 0
 
 

@@ -86,6 +86,12 @@ class CellPipelines:
         pairs = [self.first.samples(), *(p.samples() for p in self.extra)]
         return merge_pairs(pairs, self.names, self.settings.settle_time)
 
+    def suggest(self) -> tuple[bool, str]:
+        """``~/suggest`` of the cell: every robot's latest hint, named (success: one has one)."""
+        guides = [p.guidance() for p in (self.first, *self.extra)]
+        return any(g is not None for g in guides), "; ".join(
+            f"{n}: {g.hint if g is not None else 'capture a first sample'}" for n, g in zip(self.names, guides))
+
     def reset(self) -> None:
         for p in self.extra:
             p.reset()

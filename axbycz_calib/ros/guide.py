@@ -2,9 +2,9 @@
 timer of its own (at ``diagnostics_period``) that republishes ``~/samples_markers`` when the guidance changed and starts
 ``auto_calibrate``'s solve (wiring only).
 
-``~/suggest`` answers the latest `data.guidance.Guidance` hint, ``~/list_samples`` the
-pipeline's `sample_lines`, ``~/remove_last`` calls `Pipeline.remove_last` (a removal record
-in the samples file); the markers are `data.markers.sample_markers` through the node's
+``~/suggest`` answers the latest `data.guidance.Guidance` hint (a cell's `suggest`: every
+robot's), ``~/list_samples`` the pipeline's `sample_lines`, ``~/remove_last`` calls
+`Pipeline.remove_last` (a removal record in the samples file); the markers are `data.markers.sample_markers` through the node's
 `Outputs`; ``auto_calibrate`` hands the node's solve to its `SolveRunner` once every
 predicted sigma is below its target. The services are in the group given (the node's
 quick-service group), so they answer while a solve runs in its worker thread.
@@ -44,12 +44,16 @@ class GuidanceServices:
         self._solve = solve
         self._shown: Guidance | None | bool = False  # the guidance the markers show (False: none published)
         self._auto_n = -1  # the sample count auto_calibrate last calibrated at
+        self.suggest: Callable[[], tuple[bool, str]] | None = None  # a cell's: every marker robot's hint
         node.create_service(Trigger, "~/suggest", self._on_suggest, callback_group=group)
         node.create_service(Trigger, "~/list_samples", self._on_list_samples, callback_group=group)
         node.create_service(Trigger, "~/remove_last", self._on_remove_last, callback_group=group)
         node.create_timer(settings().diagnostics_period, self._on_timer, callback_group=group)
 
     def _on_suggest(self, request: Any, response: Any) -> Any:
+        if self.suggest is not None:
+            response.success, response.message = self.suggest()
+            return response
         g = self._pipeline.guidance()
         response.success = g is not None
         response.message = g.hint if g is not None else "capture a first sample"

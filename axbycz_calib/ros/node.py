@@ -98,6 +98,8 @@ class CalibrationNode(Node):
         self.create_service(Trigger, "~/save", self._on_save, callback_group=services)
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
+        if self._cell is not None:
+            self._guidance.suggest = self._cell.cell.suggest
         self._diag_prev: Snapshot | None = None
         self.create_timer(s.diagnostics_period, self._on_diagnostics, callback_group=services)
         self.add_on_set_parameters_callback(self._on_set_parameters)
