@@ -28,6 +28,7 @@ Initial values (``init``) and the minimum sample counts of Section II-D: see `fi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -40,7 +41,7 @@ from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, Inpu
 from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit, initial_rotations
 from axbycz_calib.core.lie import make_pose
 from axbycz_calib.core.ransac import ransac
-from axbycz_calib.core.residuals import CHI2_6_MEDIAN, NoiseModel, chi2_6_quantile, residuals
+from axbycz_calib.core.residuals import CHI2_6_MEDIAN, DEFAULT_NOISE, NoiseModel, chi2_6_quantile, residuals
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 
 if TYPE_CHECKING:
@@ -79,6 +80,9 @@ class CalibrationResult:
     #: was estimated the 19x19 covariance of [phi_X, rho_X, ..., rho_Z, delta].
     time_offset: TimeOffset | None = None
     joint_covariance: FloatArray | None = None
+    #: the noise model the covariance stands for: the given one, or (noise=None, joint) the
+    #: default one scaled by the a-posteriori variance factor; None for the paper method.
+    noise: NoiseModel | None = None
 
     @property
     def n_samples(self) -> int:
@@ -254,4 +258,17 @@ def calibrate(
         X=f.X, Y=f.Y, Z=f.Z, method=method, init=f.init, iterations=f.iterations, converged=f.converged,
         rotation_residuals=rot, translation_residuals=trans, inliers=inliers,
         observability=obs, covariance=f.covariance, warnings=warnings,
+        noise=_effective_noise(noise, f.d2) if f.covariance is not None else None,
     )
+
+
+def _effective_noise(noise: NoiseModel | None, d2: FloatArray) -> NoiseModel:
+    """The noise model behind the covariance: `noise` when given, else `DEFAULT_NOISE`
+    scaled by the square root of the a-posteriori variance factor (as `fit.fit` scales the
+    covariance)."""
+    if noise is not None:
+        return noise
+    dof = 6 * d2.size - 18
+    f = math.sqrt(float(d2.sum()) / dof) if dof > 0 else 1.0
+    n = DEFAULT_NOISE
+    return NoiseModel(n.rot_a * f, n.trans_a * f, n.rot_b * f, n.trans_b * f, n.rot_c * f, n.trans_c * f)

@@ -39,6 +39,10 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
       Y: ...                              # robot-robot, T_sensor_base_marker_base
       Z: ...                              # tool-flange, T_marker_flange_tool
       Y_parent: ...                       # only with y_parent_frame: T_yparent_marker_base
+    joint_covariance: 18x18 | null        # X, Y, Z blocks of [rx, ry, rz, tx, ty, tz] with their
+                                          #   correlations (what a verification needs)
+    noise: {rot_a_deg, trans_a_mm, ..., estimated}   # the noise model the covariance is of
+    verify: {...} | drift: {alarms: [...]}  # only in a verification's file (`io.reference`)
 
 Inside the program everything is SI (m, rad); mm and deg appear only in the file's
 human-facing fields whose names say so (``*_deg``, ``*_mm``).
@@ -62,6 +66,7 @@ from scipy.spatial.transform import Rotation
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import pose_from_pq, pq_from_pose
 from axbycz_calib.data.param_table import PARAMS_BY_NAME
+from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.yaml_file import read_yaml, write_text_atomic
 
 __all__ = [
@@ -71,6 +76,7 @@ __all__ = [
     "Y_PARENT",
     "DESCRIPTIONS",
     "DEFAULT_FRAMES",
+    "FRAME_PAIRS",
     "TransformRecord",
     "ResultRecord",
     "frame_names",
@@ -105,6 +111,8 @@ _FRAME_PAIRS = {
     "Y": ("sensor_base_frame", "marker_base_frame"),
     "Z": ("marker_flange_frame", "tool_frame"),
 }
+#: The same, public: the frame parameters of each unknown's parent and child.
+FRAME_PAIRS = _FRAME_PAIRS
 # Block index of each unknown in CalibrationResult.covariance ([rX, tX, rY, tY, rZ, tZ]).
 _COV_BLOCK = {"X": 0, "Y": 6, "Z": 12}
 
@@ -183,6 +191,29 @@ class ResultRecord:
     #: the tracker's time offset: {"value": s, "sigma": s | None, "estimated": bool, "observable": bool,
     #: "note": str}, the tracker's stamps late by value; None when the solve knew of none.
     time_offset: dict[str, Any] | None = None
+    #: the 18x18 covariance of [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z] (None: unknown)
+    covariance: np.ndarray | None = None
+    #: the noise model that covariance is of: the six sigmas (rad, m) keyed as NoiseModel's
+    #: fields, and "estimated" (scaled by the residuals: no noise was given)
+    noise: dict[str, Any] | None = None
+    #: a verification's verdict and the drift watch's alarms (file units), else None
+    verify: dict[str, Any] | None = None
+    drift: dict[str, Any] | None = None
+
+
+#: The NoiseModel fields and their file keys and factors.
+_NOISE_FIELDS = {"rot_a": ("rot_a_deg", 180.0 / math.pi), "trans_a": ("trans_a_mm", 1000.0),
+                 "rot_b": ("rot_b_deg", 180.0 / math.pi), "trans_b": ("trans_b_mm", 1000.0),
+                 "rot_c": ("rot_c_deg", 180.0 / math.pi), "trans_c": ("trans_c_mm", 1000.0)}
+
+
+def _noise_of(result: Any, given: bool) -> dict[str, Any] | None:
+    nm = getattr(result, "noise", None)
+    if nm is None:
+        return None
+    out: dict[str, Any] = {k: float(getattr(nm, k)) for k in _NOISE_FIELDS}
+    out["estimated"] = not given
+    return out
 
 
 #: Sign convention of the time offset, written next to it.
@@ -274,8 +305,13 @@ def from_calibration(
     convention_warning: str | None = None,
     robust: str | None = None,
     extra: Mapping[str, Any] | None = None,
+    noise_given: bool | None = None,
 ) -> ResultRecord:
-    """Record of a solver CalibrationResult, with frame names from the params' Settings."""
+    """Record of a solver CalibrationResult, with frame names from the params' Settings
+    (`noise_given`: the solve was given its noise model, else it was estimated; None: as
+    the settings say)."""
+    if noise_given is None:
+        noise_given = isinstance(settings, Settings) and noise_model(settings) is not None
     transforms = _transforms(result.X, result.Y, result.Z, frame_names(settings))
     sigma = getattr(result, "sigma", None) or {}
     cov = getattr(result, "covariance", None)
@@ -316,6 +352,8 @@ def from_calibration(
         input_bags=[str(b) for b in input_bags],
         extra=dict(extra or {}),
         time_offset=_time_offset_of(result),
+        covariance=None if cov is None or np.shape(cov) != (18, 18) else np.array(cov, dtype=float),
+        noise=_noise_of(result, noise_given),
     )
 
 
@@ -387,9 +425,42 @@ def to_dict(record: ResultRecord) -> dict[str, Any]:
             "note": str(to.get("note", "")),
             "convention": TIME_OFFSET_CONVENTION,
         }
+    if record.covariance is not None:
+        doc["joint_covariance"] = _plain(record.covariance)
+    if record.noise is not None:
+        doc["noise"] = {fkey: float(record.noise[k]) * f for k, (fkey, f) in _NOISE_FIELDS.items()}
+        doc["noise"]["estimated"] = bool(record.noise.get("estimated", False))
+    for key in ("verify", "drift"):
+        if getattr(record, key) is not None:
+            doc[key] = _plain(getattr(record, key))
     if record.extra:
         doc["extra"] = _plain(record.extra)
     return doc
+
+
+def _noise_from(value: Any, where: str) -> dict[str, Any] | None:
+    if value is None:
+        return None
+    try:
+        out: dict[str, Any] = {k: float(value[fkey]) / f for k, (fkey, f) in _NOISE_FIELDS.items()}
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{where}: noise needs {', '.join(k for k, _ in _NOISE_FIELDS.values())}") from None
+    if not all(math.isfinite(v) and v >= 0 for v in out.values()):
+        raise InputError(f"{where}: noise sigmas must be finite and >= 0")
+    out["estimated"] = bool(value.get("estimated", False))
+    return out
+
+
+def _joint_covariance_from(value: Any, where: str) -> np.ndarray | None:
+    if value is None:
+        return None
+    try:
+        c = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: joint_covariance must be an 18x18 matrix of numbers") from None
+    if c.shape != (18, 18) or not np.all(np.isfinite(c)):
+        raise InputError(f"{where}: joint_covariance must be a finite 18x18 matrix, got shape {c.shape}")
+    return c
 
 
 def _time_offset_from(value: Any, where: str) -> dict[str, Any] | None:
@@ -481,6 +552,10 @@ def from_dict(doc: Any, where: str = "result") -> ResultRecord:
         created=str(doc.get("created", "")),
         extra=dict(doc.get("extra") or {}),
         time_offset=_time_offset_from(doc.get("time_offset"), where),
+        covariance=_joint_covariance_from(doc.get("joint_covariance"), where),
+        noise=_noise_from(doc.get("noise"), where),
+        verify=doc.get("verify") if isinstance(doc.get("verify"), Mapping) else None,
+        drift=doc.get("drift") if isinstance(doc.get("drift"), Mapping) else None,
     )
 
 

@@ -1,0 +1,312 @@
+"""Benchmark of the drift watch (`core.drift`), the verification and the repair (`core.verify`).
+
+    python -m axbycz_calib.apps.bench_drift [--quick] [--seed 0] [--trials 200] [--arl 200000]
+    axbycz_benchmark --sections drift
+
+The PUMA 560 pair of `sim.paper` (random reachable configurations, Table I truth, Table II
+noise: high and low), a calibration from 100 samples (the joint solver, the noise model
+given), then samples at random reachable configurations with a step at a random sample
+(uniform in 20..200) in one of X, Y, Z (random axis or direction). Prints and returns:
+
+* ``delays``: median detection delay (samples from the first sample after the step to the
+  alarm, that sample included) per step (0.5 deg, 2 mm, 0.25 deg, 1 mm) and noise level,
+  with the share of the moved transform named correctly at the alarm, the steps missed
+  within 600 samples, and the false alarms before the step.
+* ``arl``: alarms over ``--arl`` samples without a change (a watch restarted after each),
+  after a good calibration (100 samples) and after a poor one (15 samples), high noise.
+* ``repair``: a Z step of 1 deg / 3 mm; Z refitted from the 20 samples after the alarm
+  (X, Y held at the calibration's values) against the Cramér-Rao bound of the Z-only
+  problem for those samples (X, Y known): RMS error / sqrt(mean CRB trace).
+* ``nao``: the real NAO data (../shared/data/nao, read at run time only): 5-fold, each fold
+  watched (in sample order) and verified against the calibration of the other four; the
+  false alarms over all 298 samples and what the watch says on set fixC2 (samples 199-248).
+
+Timing (ms per sample of the watch) is printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from axbycz_calib.core.drift import DriftConfig, DriftWatch
+from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
+from axbycz_calib.core.residuals import NoiseModel, normal_equations
+from axbycz_calib.core.solver import calibrate
+from axbycz_calib.core.verify import KEYS, repair, verify
+from axbycz_calib.sim import paper as sim
+
+__all__ = ["STEPS", "step_pose", "delays", "arl", "repair_vs_crb", "nao", "run", "main"]
+
+#: (label, rotation rad, translation m) of the goals' steps.
+STEPS = (("0.5 deg", math.radians(0.5), 0.0), ("2 mm", 0.0, 0.002), ("0.25 deg", math.radians(0.25), 0.0),
+         ("1 mm", 0.0, 0.001))
+#: The goals: median delay at high noise per step (low noise: 2 for all).
+GOAL_HIGH = {"0.5 deg": 6, "2 mm": 13, "0.25 deg": 25, "1 mm": 60}
+_MAX_AFTER = 600
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def step_pose(T: np.ndarray, rotation: float, translation: float, rng: np.random.Generator) -> np.ndarray:
+    """T moved by a rotation (rad, random axis, left: Exp(w) R) and a translation (m, random
+    direction): the solver's perturbation."""
+    return make_pose(exp_so3(rotation * _unit(rng)) @ T[:3, :3], T[:3, 3] + translation * _unit(rng))
+
+
+def _calibration(rng: np.random.Generator, level: str, m: int = 100) -> tuple[Any, NoiseModel]:
+    nm = sim.noise_model(level)
+    d = sim.puma_samples(rng, m, level)
+    return calibrate(d.A, d.B, d.C, noise=nm), nm
+
+
+def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low")) -> dict[str, Any]:
+    """The detection delays per step and level (see the module docstring)."""
+    out: dict[str, Any] = {}
+    for li, level in enumerate(levels):
+        for si, (label, rot, tra) in enumerate(STEPS):
+            dl, named, missed, false, secs, n = [], 0, 0, 0, 0.0, 0
+            for t in range(trials):
+                rng = np.random.default_rng([seed, 19, li, si, t])
+                res, nm = _calibration(rng, level)
+                k = int(rng.integers(3))
+                truth = sim.TRUTH_TABLE_I
+                moved = step_pose(truth[k], rot, tra, rng)
+                new = list(truth)
+                new[k] = moved
+                before = int(rng.integers(20, 201))
+                pre = sim.puma_samples(rng, before, level)
+                post = sim.puma_samples(rng, _MAX_AFTER, level, truth=tuple(new))  # type: ignore[arg-type]
+                A = np.concatenate([pre.A, post.A])
+                B = np.concatenate([pre.B, post.B])
+                C = np.concatenate([pre.C, post.C])
+                w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+                t0 = time.process_time()
+                w.update(A, B, C)
+                secs += time.process_time() - t0
+                n += w.samples
+                false += any(a.sample < before for a in w.alarms)
+                after = [a for a in w.alarms if a.sample >= before]
+                if not after:
+                    missed += 1
+                    continue
+                dl.append(after[0].sample - before + 1)
+                named += after[0].transform == KEYS[k]
+            key = f"{level} {label}"
+            det = len(dl)
+            out[key] = {
+                "median_delay": float(np.median(dl)) if dl else None,
+                "p90_delay": float(np.percentile(dl, 90)) if dl else None,
+                "named_correctly": named / det if det else None,
+                "detected": det, "missed": missed, "false_before_step": false, "trials": trials,
+                "ms_per_sample": 1e3 * secs / max(n, 1),
+            }
+            _log(f"[drift] {key}: median delay {out[key]['median_delay']}, named {out[key]['named_correctly']}, "
+                 f"missed {missed}, false {false}, {out[key]['ms_per_sample']:.3f} ms/sample")
+    return out
+
+
+def arl(seed: int, samples: int, cal_samples: Sequence[int] = (100, 15), level: str = "high",
+        chunk: int = 20_000) -> dict[str, Any]:
+    """Alarms without a change over `samples` per calibration size (see the module docstring)."""
+    out: dict[str, Any] = {}
+    for ci, mcal in enumerate(cal_samples):
+        rng = np.random.default_rng([seed, 19, 100, ci])
+        res, nm = _calibration(rng, level, mcal)
+        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+        alarms = 0
+        secs = 0.0
+        done = 0
+        while done < samples:
+            d = sim.puma_samples(rng, min(chunk, samples - done), level)
+            t0 = time.process_time()
+            alarms += len(w.update(d.A, d.B, d.C))
+            secs += time.process_time() - t0
+            done += len(d)
+        key = f"{level}, calibration from {mcal} samples"
+        sig = res.sigma or {}
+        out[key] = {"samples": done, "alarms": alarms, "arl_at_least": done / max(alarms, 1),
+                    "ms_per_sample": 1e3 * secs / done,
+                    "calibration_sigma_deg_mm": {k: [math.degrees(v[0]), 1e3 * v[1]] for k, v in sig.items()}}
+        _log(f"[drift] ARL {key}: {alarms} alarms in {done} samples, {out[key]['ms_per_sample']:.3f} ms/sample")
+    return out
+
+
+def repair_vs_crb(seed: int, trials: int, level: str = "high", after: int = 20) -> dict[str, Any]:
+    """Z repaired from the `after` samples after the alarm against the Z-only CRB."""
+    err2_r, err2_t, crb_r, crb_t, used = [], [], [], [], 0
+    for t in range(trials):
+        rng = np.random.default_rng([seed, 19, 200, t])
+        res, nm = _calibration(rng, level)
+        truth = sim.TRUTH_TABLE_I
+        Zn = step_pose(truth[2], math.radians(1.0), 0.003, rng)
+        new = (truth[0], truth[1], Zn)
+        before = int(rng.integers(20, 201))
+        pre = sim.puma_samples(rng, before, level)
+        post = sim.puma_samples(rng, 200, level, truth=new)
+        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+        alarms = w.update(np.concatenate([pre.A, post.A]), np.concatenate([pre.B, post.B]),
+                          np.concatenate([pre.C, post.C]))
+        alarms = [a for a in alarms if a.sample >= before and a.transform == "Z"]
+        if not alarms:
+            continue
+        i0 = alarms[0].sample + 1 - before
+        sl = slice(i0, i0 + after)
+        rep = repair(post.A[sl], post.B[sl], post.C[sl], (res.X, res.Y, res.Z), res.covariance, nm, "Z")
+        er, et = pose_error(rep.poses[2], Zn)
+        err2_r.append(float(er) ** 2)
+        err2_t.append(float(et) ** 2)
+        ne = normal_equations(post.A_true[sl], post.B_true[sl], post.C_true[sl], *new, nm, exact=False)
+        assert ne.H is not None
+        crb = np.linalg.inv(ne.H[12:18, 12:18])
+        crb_r.append(float(np.trace(crb[:3, :3])))
+        crb_t.append(float(np.trace(crb[3:, 3:])))
+        used += 1
+    ratio_r = math.sqrt(np.mean(err2_r) / np.mean(crb_r)) if used else float("nan")
+    ratio_t = math.sqrt(np.mean(err2_t) / np.mean(crb_t)) if used else float("nan")
+    out = {"trials": trials, "repaired": used, "samples": after,
+           "rms_error_deg": math.degrees(math.sqrt(np.mean(err2_r))) if used else None,
+           "rms_error_mm": 1e3 * math.sqrt(np.mean(err2_t)) if used else None,
+           "crb_deg": math.degrees(math.sqrt(np.mean(crb_r))) if used else None,
+           "crb_mm": 1e3 * math.sqrt(np.mean(crb_t)) if used else None,
+           "ratio_rotation": ratio_r, "ratio_translation": ratio_t}
+    _log(f"[drift] repair: {out}")
+    return out
+
+
+def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
+    """The NAO data, k-fold: each fold watched and verified against the other folds' calibration."""
+    from axbycz_calib.apps.bench_practice import NAO_TRIAL_SETS, load_nao
+
+    data = load_nao(folder)  # type: ignore[arg-type]
+    if data is None:
+        return {"skipped": f"NAO data folder {folder} is missing"}
+    A, B, C = data
+    m = A.shape[0]
+    rng = np.random.default_rng([seed, 19, 300])
+    fold_of = rng.permutation(np.arange(m) % folds)
+    s2, e2 = NAO_TRIAL_SETS[4]
+    alarms_all, states, verdicts = [], [], []
+    suspect_fix = 0
+    fix_n = 0
+    for f in range(folds):
+        test = np.nonzero(fold_of == f)[0]
+        train = fold_of != f
+        res = calibrate(A[train], B[train], C[train])
+        assert res.noise is not None and res.covariance is not None
+        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, res.noise)
+        for i in test:
+            for a in w.update(A[i : i + 1], B[i : i + 1], C[i : i + 1]):
+                alarms_all.append({"fold": f, "sample": int(i), "transform": a.transform,
+                                   "rotation_deg": math.degrees(a.rotation), "translation_mm": 1e3 * a.translation})
+            st = w.status
+            if s2 <= i < e2:
+                fix_n += 1
+                suspect_fix += st.state != "ok"
+            states.append(st.state)
+        v = verify(A[test], B[test], C[test], (res.X, res.Y, res.Z), res.covariance, res.noise)
+        fix = test[(test >= s2) & (test < e2)]
+        vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, res.noise)
+        verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved,
+                         "fixC2_consistent": vf.consistent, "fixC2_p_value": vf.p_value, "fixC2_moved": vf.moved})
+    out = {"samples": m, "folds": folds, "alarms": alarms_all, "false_alarms": len(alarms_all),
+           "fixC2_samples": fix_n, "fixC2_not_ok": suspect_fix,
+           "not_ok_elsewhere": int(sum(s != "ok" for s in states)) - suspect_fix, "verify": verdicts}
+    _log(f"[drift] NAO: {len(alarms_all)} alarms; fixC2 not ok {suspect_fix}/{fix_n}; verify {verdicts}")
+    return out
+
+
+def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_trials: int = 100,
+        nao_dir: str | None = None, quick: bool = False) -> tuple[dict[str, Any], str]:
+    """Every part; (figures, markdown)."""
+    from axbycz_calib.apps.bench_trials import NAO_DIR
+
+    r: dict[str, Any] = {"config": {"seed": seed, "trials": trials, "arl_samples": arl_samples,
+                                    "repair_trials": repair_trials, "thresholds": DriftConfig().__dict__}}
+    r["delays"] = delays(seed, trials)
+    r["arl"] = arl(seed, arl_samples)
+    r["repair"] = repair_vs_crb(seed, repair_trials)
+    r["nao"] = nao(nao_dir or str(NAO_DIR), seed)
+    return r, markdown(r, quick)
+
+
+def _f(v: Any, nd: int = 1) -> str:
+    return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
+
+
+def markdown(r: dict[str, Any], quick: bool = False) -> str:
+    """The section's markdown: the goals' table and the figures behind it."""
+    cfg = r["config"]
+    md = ["## Drift watch: verify, watch, repair" + (" (quick)" if quick else ""), "",
+          f"PUMA 560 pair, Table II noise, calibration from 100 samples (joint, noise given), then random "
+          f"reachable configurations with a step at a random sample (20-200) in one of X, Y, Z; {cfg['trials']} "
+          f"trials per step. Thresholds: suspect {cfg['thresholds']['suspect']}, moved {cfg['thresholds']['moved']} "
+          "(GLR statistic, chi-square(6) per hypothesis).", "",
+          "| step | noise | median delay [samples] | goal | 90 % delay | named correctly at the alarm | missed (600) "
+          "| false before the step | ms/sample |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for key, v in r["delays"].items():
+        level, label = key.split(" ", 1)
+        goal = GOAL_HIGH[label] if level == "high" else 2
+        named = v["named_correctly"]
+        md.append(f"| {label} | {level} | {_f(v['median_delay'])} | <= {goal} | {_f(v['p90_delay'])} | "
+                  f"{'-' if named is None else f'{100 * named:.1f} %'} | {v['missed']} | {v['false_before_step']} | "
+                  f"{v['ms_per_sample']:.3f} |")
+    md += ["", "| no change | samples | alarms | average run length | ms/sample |", "| --- | --- | --- | --- | --- |"]
+    for key, v in r["arl"].items():
+        md.append(f"| {key} | {v['samples']} | {v['alarms']} | "
+                  f"{'>= ' if v['alarms'] == 0 else ''}{v['arl_at_least']:.0f} | {v['ms_per_sample']:.3f} |")
+    rp = r["repair"]
+    md += ["", f"Repair: Z stepped by 1 deg / 3 mm, refitted from the {rp['samples']} samples after the alarm "
+           f"({rp['repaired']} of {rp['trials']} trials): RMS error {_f(rp['rms_error_deg'], 4)} deg, "
+           f"{_f(rp['rms_error_mm'], 3)} mm against the Z-only Cramér-Rao bound {_f(rp['crb_deg'], 4)} deg, "
+           f"{_f(rp['crb_mm'], 3)} mm: ratio {rp['ratio_rotation']:.3f} (rotation), {rp['ratio_translation']:.3f} "
+           "(translation); goal <= 1.2."]
+    n = r["nao"]
+    if "skipped" in n:
+        md += ["", f"NAO: {n['skipped']}"]
+    else:
+        md += ["", f"NAO (298 real triplets, {n['folds']}-fold: each fold watched in sample order against the "
+               f"calibration of the other four): {n['false_alarms']} alarm(s) in {n['samples']} samples "
+               f"(goal <= 1); on set fixC2 (samples 199-248, residuals twice the others') the watch was not ok at "
+               f"{n['fixC2_not_ok']} of {n['fixC2_samples']} samples, elsewhere at {n['not_ok_elsewhere']}.",
+               "", "| fold | verify: consistent | p | moved | fixC2 alone: consistent | p | moved |",
+               "| --- | --- | --- | --- | --- | --- | --- |"]
+        for v in n["verify"]:
+            md.append(f"| {v['fold']} | {v['consistent']} | {v['p_value']:.3g} | {v['moved']} | "
+                      f"{v['fixC2_consistent']} | {v['fixC2_p_value']:.3g} | {v['fixC2_moved']} |")
+    return "\n".join(md)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench_drift", description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="few trials and 20 000 samples for the ARL")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trials", type=int, default=None)
+    p.add_argument("--arl", type=int, default=None, help="samples without a change (default 200 000)")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    trials = a.trials or (10 if a.quick else 200)
+    r, md = run(a.seed, trials, a.arl or (20_000 if a.quick else 200_000), 10 if a.quick else 100, quick=a.quick)
+    print(md)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(r, fh, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,297 @@
+"""The sequential change test on a calibration's residuals: has X, Y or Z moved, and when.
+
+Owns `DriftWatch`: a window-limited generalized likelihood ratio (GLR) test, one
+hypothesis per transform, on the whitened residuals of the samples that come after a
+calibration (X, Y, Z) with covariance P. The model of `verify`: y_i = L_i^-1 r_i,
+G_i = L_i^-1 J_i (`verify.per_sample_information`), and
+
+    y_i = -G_i e - G_ik delta 1[i >= tau] + noise,   e ~ N(0, P) common to all samples,
+
+a step delta (6) in transform k at an unknown sample tau. For each candidate tau among the
+last `max_lag` samples (every lag up to 6, then lags growing by 35 %) and each k, the GLR
+of delta with e estimated jointly from every sample since the calibration (and its prior
+P: the calibration's own error is allowed for, so a poor calibration does not alarm) is
+
+    S(tau, k) = b^T F^-1 b,  b = g_post,k - C_k^T Om^-1 g_all,  F = H_post,kk - C_k^T Om^-1 C_k,
+
+with Om = P^-1 + H_all, C_k = H_post[:, k], from prefix sums of H_i = G_i^T G_i and
+g_i = G_i^T y_i: chi-square(6) for one (tau, k) without a change. The state is "suspect"
+while max S exceeds `suspect`, "moved" (latched) once it exceeds `moved`; the alarm names
+the transform of the largest S, with the step -F^-1 b and the samples since tau. After an
+alarm the watch goes on from the calibration with that step applied (its covariance added
+to P), so a second alarm means something else moved.
+
+Cost: O(max lags) 18x18 products per sample, vectorized over chunks of samples (the
+offline replay) or one at a time (the node): the same numbers either way. Everything is
+computed in coordinates scaled by the calibration's 1-sigma (P's diagonal), where the
+18x18 systems are well conditioned.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from scipy.special import gammaincc, gammaln
+
+from axbycz_calib.core.refine import retract
+from axbycz_calib.core.residuals import NoiseModel
+from axbycz_calib.core.types import FloatArray, IntArray, Poses
+from axbycz_calib.core.verify import KEYS, check_covariance, chi2_isf, per_sample_information
+
+__all__ = ["DriftConfig", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
+
+OK, SUSPECT, MOVED = "ok", "suspect", "moved"
+_CHUNK = 64
+
+
+@dataclass(frozen=True)
+class DriftConfig:
+    """The test's settings: the longest lag searched for the change (samples); the
+    thresholds of "suspect" and "moved" as chi-square(6) values (a hypothesis with fewer
+    degrees of freedom at the same tail probability; "moved" measured for an average run
+    length above 10 000 samples without a change: docs/BENCHMARK.md); and the samples
+    after an alarm over which the moved transform is named (the first samples after a
+    large step fit any of the three)."""
+
+    max_lag: int = 400
+    suspect: float = 25.0
+    moved: float = 35.5
+    confirm: int = 10
+
+
+def lags(max_lag: int) -> IntArray:
+    """The candidate lags (samples since the change): 1..12, then growing by 15 % up to
+    max_lag (a change between two candidates loses a few % of its statistic)."""
+    out = list(range(1, min(12, max_lag) + 1))
+    while out[-1] < max_lag:
+        out.append(min(max_lag, max(out[-1] + 1, int(round(out[-1] * 1.15)))))
+    return np.array(out, dtype=np.intp)
+
+
+class Alarm(NamedTuple):
+    """One alarm: the `sample` index at which it fired, the first sample after the change
+    (`change`), the `transform` named, its `step` [phi, rho] (rad, m), the statistic."""
+
+    sample: int
+    change: int
+    transform: str
+    step: FloatArray
+    statistic: float
+
+    @property
+    def rotation(self) -> float:
+        return float(np.linalg.norm(self.step[:3]))
+
+    @property
+    def translation(self) -> float:
+        return float(np.linalg.norm(self.step[3:]))
+
+
+class DriftStatus(NamedTuple):
+    """The watch's state now: ok / suspect / moved, the transform (None when ok), its
+    step's size (rad, m), the samples since the change, the largest statistic."""
+
+    state: str
+    transform: str | None
+    rotation: float
+    translation: float
+    samples_since_change: int
+    statistic: float
+    samples: int
+
+
+@dataclass
+class _Sums:
+    """Prefix sums since the reference, in a ring of `size`: entry q % size holds the sums
+    over the first q samples."""
+
+    size: int
+    H: FloatArray = field(init=False)
+    g: FloatArray = field(init=False)
+    n: int = 0
+
+    def __post_init__(self) -> None:
+        self.H = np.zeros((self.size, 18, 18))
+        self.g = np.zeros((self.size, 18))
+
+
+def _log_sf(S: FloatArray, dof: int) -> FloatArray:
+    """log P(chi-square(dof) > S), exact while it does not underflow, else its asymptote
+    -S/2 + (dof/2 - 1) log(S/2) - log Gamma(dof/2)."""
+    half = 0.5 * np.maximum(S, 1e-300)
+    with np.errstate(divide="ignore"):
+        exact = np.log(gammaincc(0.5 * dof, half))
+    asym = -half + (0.5 * dof - 1.0) * np.log(half) - gammaln(0.5 * dof)
+    out: FloatArray = np.where(np.isfinite(exact) & (half < 600.0), exact, asym)
+    return out
+
+
+def _equivalent(log_p: float) -> float:
+    """The chi-square(6) value with tail probability exp(log_p)."""
+    if log_p > -690.0:
+        return chi2_isf(math.exp(log_p), 6)
+    return -2.0 * log_p  # the asymptote's leading term
+
+
+#: The hypotheses per transform: its full 6-dof step, rotation only, translation only. The
+#: test alarms on the first alone (the three together need a higher threshold for the
+#: same run length and detect no sooner, measured); after an alarm all three name the
+#: transform (the most likely by p-value: a pure translation step of one transform is
+#: then not taken for a rotation of another).
+_PARTS = ((slice(0, 6), 6), (slice(3, 6), 3), (slice(0, 3), 3))
+
+
+class DriftWatch:
+    """The watch over samples after a calibration `poses` = (X, Y, Z) with covariance `P`
+    (18x18) under `noise` (see the module docstring). Feed the samples in order to
+    `update`; `status` and `alarms` say what it found."""
+
+    def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None,
+                 record: bool = False) -> None:
+        """`record`: keep the largest statistic of every sample in `history` (benchmarks)."""
+        self.config = config or DriftConfig()
+        self.history: list[FloatArray] | None = [] if record else None
+        self.noise = noise
+        self._lags = lags(self.config.max_lag)
+        self._log_moved = float(_log_sf(np.array(self.config.moved), 6))
+        self._done: list[Alarm] = []
+        self._pending: Alarm | None = None  # fired, its transform named over `confirm` samples
+        self._seen = 0
+        self._last = (0.0, None, np.zeros(6), 0)
+        self._rebase(poses, check_covariance(P))
+
+    def _rebase(self, poses: Poses, P: FloatArray) -> None:
+        self.poses = poses
+        self.P = P
+        self._s = np.sqrt(np.diag(P))
+        self._Pinv = np.linalg.inv(P / np.outer(self._s, self._s))
+        self._sums = _Sums(self.config.max_lag + _CHUNK + 1)
+        self._base = self._seen  # the sample index the sums start at
+
+    @property
+    def samples(self) -> int:
+        """Samples seen since the watch started."""
+        return self._seen
+
+    @property
+    def alarms(self) -> list[Alarm]:
+        """Every alarm so far (the latest still being named while within `confirm`
+        samples of it)."""
+        return self._done + ([self._pending] if self._pending is not None else [])
+
+    def update(self, A: FloatArray, B: FloatArray, C: FloatArray) -> list[Alarm]:
+        """Take samples (m, 4, 4) in order; the alarms they raised (as named when they fired)."""
+        new: list[Alarm] = []
+        m = int(A.shape[0])
+        i = 0
+        while i < m:
+            j = min(m, i + _CHUNK)
+            if self._pending is not None:
+                j = min(j, i + self._pending.sample + 1 + self.config.confirm - self._seen)
+            used, alarm = self._chunk(A[i:j], B[i:j], C[i:j])
+            i += used
+            if alarm is not None:
+                new.append(alarm)
+        return new
+
+    def _chunk(self, A: FloatArray, B: FloatArray, C: FloatArray) -> tuple[int, Alarm | None]:
+        """Test a chunk; stops after the first alarm: (samples used, the alarm or None)."""
+        s, sums = self._s, self._sums
+        Hi, gi, _ = per_sample_information(A, B, C, self.poses, self.noise)
+        Hi *= np.outer(s, s)
+        gi *= s
+        c = Hi.shape[0]
+        n0 = sums.n
+        # Running sums added in sample order from the last one: the same rounding whether the
+        # samples come one at a time or in a chunk.
+        Hc = np.cumsum(np.concatenate([sums.H[n0 % sums.size][None], Hi]), axis=0)[1:]
+        gc = np.cumsum(np.concatenate([sums.g[n0 % sums.size][None], gi]), axis=0)[1:]
+        n = n0 + 1 + np.arange(c)
+        sums.H[n % sums.size] = Hc
+        sums.g[n % sums.size] = gc
+        d = np.broadcast_to(self._lags, (c, self._lags.size))
+        pending = self._pending
+        if pending is not None:  # naming a fired alarm: its change point also exactly, as one more lag
+            d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
+        valid = d <= n[:, None]  # (c, L)
+        prev = (n[:, None] - np.minimum(d, n[:, None])) % sums.size
+        Hp = Hc[:, None] - sums.H[prev]  # (c, L, 18, 18): sums over the samples after the change
+        gp = gc[:, None] - sums.g[prev]
+        Li = np.linalg.inv(np.linalg.cholesky(self._Pinv + Hc))  # Om = L L^T, Li = L^-1
+        u = (np.swapaxes(Li, 1, 2) @ (Li @ gc[:, :, None]))[:, None]  # Om^-1 g_all, (c, 1, 18, 1)
+        b = gp[..., None] - Hp @ u  # (c, L, 18, 1)
+        V = Li[:, None] @ Hp  # L^-1 H_post: F = H_post - V^T V
+        L = d.shape[1]
+        parts = _PARTS if pending is not None else _PARTS[:1]
+        logp = np.full((c, L, 3, len(parts)), np.inf)  # (row, lag, transform, hypothesis)
+        steps = np.zeros((c, L, 3, len(parts), 6))
+        Fs = []
+        for k in range(3):
+            blk = slice(6 * k, 6 * k + 6)
+            Vk = V[:, :, :, blk]
+            Fk = Hp[:, :, blk, blk] - np.swapaxes(Vk, 2, 3) @ Vk
+            bk = b[:, :, blk]
+            Fs.append(Fk)
+            for h, (part, dof) in enumerate(parts):
+                x = np.linalg.solve(Fk[:, :, part, part], bk[:, :, part])[..., 0]
+                S = np.einsum("cli,cli->cl", bk[:, :, part, 0], x)
+                logp[:, :, k, h] = np.where(valid, _log_sf(S, dof), np.inf)
+                steps[:, :, k, h, part] = -x * s[blk][part]
+        flat = logp.reshape(c, -1)
+        best = flat.argmin(axis=1)
+        top = flat[np.arange(c), best]
+        hit = np.nonzero(top < self._log_moved)[0] if pending is None else np.zeros(0, dtype=np.intp)
+        used = int(hit[0]) + 1 if hit.size else c
+        sums.n = n0 + used
+        self._seen += used
+        j = used - 1
+        lag_i, k, h = np.unravel_index(int(best[j]), (L, 3, len(parts)))
+        lag = int(d[j, lag_i])
+        step = steps[j, lag_i, k, h]
+        stat = _equivalent(float(top[j]))
+        if self.history is not None:
+            self.history.append(np.array([_equivalent(float(v)) for v in top[:used]]))
+        self._last = (stat, KEYS[k], step, lag)
+        if pending is not None:
+            self._pending = pending._replace(transform=KEYS[k], step=step)
+            if self._seen >= pending.sample + 1 + self.config.confirm:
+                self._finish(Fs[k][j, lag_i], int(k))
+            return used, None
+        if not hit.size:
+            return used, None
+        alarm = Alarm(self._seen - 1, self._seen - lag, KEYS[k], step, stat)
+        self._pending = alarm
+        if self.config.confirm == 0:
+            self._finish(Fs[k][j, lag_i], int(k))
+        return used, alarm
+
+    def _finish(self, Fk: FloatArray, k: int) -> None:
+        """The pending alarm named: go on from the calibration with its step applied, its
+        uncertainty (F^-1 of its 6-dof hypothesis) added to P."""
+        alarm = self._pending
+        assert alarm is not None
+        self._done.append(alarm)
+        self._pending = None
+        blk = slice(6 * k, 6 * k + 6)
+        P = self.P.copy()
+        P[blk, blk] += np.linalg.inv(Fk) * np.outer(self._s[blk], self._s[blk])
+        full = np.zeros(18)
+        full[blk] = alarm.step
+        self._rebase(retract(*self.poses, full), P)
+
+    @property
+    def status(self) -> DriftStatus:
+        """The state after the last sample (see the module docstring)."""
+        alarms = self.alarms
+        if alarms:
+            a = alarms[-1]
+            return DriftStatus(MOVED, a.transform, a.rotation, a.translation, self._seen - a.change,
+                               self._last[0], self._seen)
+        stat, key, step, lag = self._last
+        if key is None or stat <= self.config.suspect:
+            return DriftStatus(OK, None, 0.0, 0.0, 0, stat, self._seen)
+        return DriftStatus(SUSPECT, key, float(np.linalg.norm(step[:3])), float(np.linalg.norm(step[3:])), lag,
+                           stat, self._seen)
