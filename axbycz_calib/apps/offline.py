@@ -12,7 +12,8 @@ is written with `io.result`, `io.result_text`, `io.report` and `io.bag_writer.wr
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
 result, output paths; also a calibration that fails on what a damaged bag left);
-3 not enough or degenerate data (the solver's advice is printed);
+3 not enough or degenerate data (the solver's advice is printed); 4 ``--verify``: the
+stored calibration is not consistent with the samples (`apps.offline_verify`);
 1 an internal error (a bug: set AXBYCZ_DEBUG=1 for the traceback); 130 interrupted.
 Every error is one line on stderr, ``axbycz_offline: error: ...``. docs/OFFLINE.md has
 the user documentation and the result file schema.
@@ -36,6 +37,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
 from axbycz_calib.core.errors import (
     CalibrationError,
@@ -81,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
             "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
             "robot-robot Y and tool-flange Z transforms."
         ),
-        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data. "
+        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data, "
+        "4 --verify: the calibration is not consistent with the samples. "
         "See docs/OFFLINE.md.",
     )
     p.add_argument("bags", nargs="+", metavar="BAG",
@@ -112,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--info", action="store_true",
                    help="only list the bags' topics (type, count, rate) and their tf tree (parent -> child, "
                    "static or dynamic, rate), to choose the A, B, C topics or frames")
+    p.add_argument("--verify", metavar="RESULT",
+                   help="score the samples against a stored calibration (a result file or a calibration name) "
+                   "instead of solving: the consistency test and what moved, the drift watch's alarms; exit 0 "
+                   "consistent, 4 not")
+    p.add_argument("--repair", action="store_true",
+                   help="with --verify: refit only the moved transform from the samples after the change, the "
+                   "other two held at RESULT's values (written with --output)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
     p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
     return p
@@ -478,6 +488,11 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if report_path is not None and importlib.util.find_spec("matplotlib") is None:
         raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')")
     previous = result_mod.read_result(args.previous) if args.previous else None
+    if args.repair and not args.verify:
+        raise UsageError("--repair needs --verify RESULT (the calibration to repair)")
+    if args.verify and (report_path or tf_path):
+        raise UsageError("--report and --tf-bag need a calibration: not with --verify")
+    reference = offline_verify.load(args.verify, settings) if args.verify else None
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
@@ -532,6 +547,13 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if fault is not None:
         print(f"{PROG}: error: {fault}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+
+    if reference is not None:
+        try:
+            return offline_verify.run_verify(reference, samples, output, args.repair, args.bags, say, console.warn)
+        except NotEnoughSamplesError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+            return EXIT_DATA
 
     # --- solve ---------------------------------------------------------------------------------
     try:

@@ -12,6 +12,7 @@ the change when no target is set). Plain data: no ROS, no files.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
@@ -22,12 +23,25 @@ from axbycz_calib.core.residuals import NoiseModel, residuals
 from axbycz_calib.core.types import FloatArray, Poses
 from axbycz_calib.core.verify import MIN_REPAIR_SAMPLES, Repair, Verification, repair, verify
 
-__all__ = ["Watch", "Repaired", "AUTO_REPAIR_SAMPLES", "LEVELS"]
+__all__ = ["Watch", "Repaired", "AUTO_REPAIR_SAMPLES", "LEVELS", "verdict_line"]
 
 #: Samples after the change ``drift_action: repair`` waits for when no target is set.
 AUTO_REPAIR_SAMPLES = 20
 #: The diagnostics level of each state (diagnostic_msgs: 0 OK, 1 WARN, 2 ERROR).
 LEVELS = {OK: 0, SUSPECT: 1, MOVED: 2}
+
+
+def verdict_line(v: Verification) -> str:
+    """A verification in one line (the ``~/verify`` answer, the replay's summary)."""
+    head = f"{v.samples} samples against the calibration, p = {v.p_value:.3g}"
+    if v.consistent:
+        return f"consistent: {head}"
+    if v.moved == "several":
+        return f"NOT consistent ({head}): more than one transform moved: recalibrate"
+    assert v.rotation is not None and v.translation is not None
+    return (f"NOT consistent ({head}): {v.moved} moved by {math.degrees(v.rotation):.3f} +- "
+            f"{math.degrees(v.rotation_sigma or 0.0):.3f} deg, {v.translation * 1e3:.2f} +- "
+            f"{(v.translation_sigma or 0.0) * 1e3:.2f} mm (1-sigma); the repair refits {v.moved} alone")
 
 
 class Repaired(NamedTuple):
@@ -124,11 +138,22 @@ class Watch:
         return LEVELS[self._watch.status.state]
 
     def verify(self) -> Verification:
-        """The verification of every sample watched (NotEnoughSamplesError without any)."""
+        """The verification of every sample watched (NotEnoughSamplesError without any);
+        after an alarm, what moved and by how much is of the samples after its change (the
+        test itself, of all)."""
         A, B, C = self._samples()
         if A.shape[0] == 0:
             raise NotEnoughSamplesError("no samples captured since the calibration to verify it on")
-        return verify(A, B, C, self.poses, self.P, self.noise)
+        v = verify(A, B, C, self.poses, self.P, self.noise)
+        alarms = self._watch.alarms
+        if v.consistent or not alarms or alarms[0].change == 0:
+            return v
+        after = verify(A[alarms[0].change:], B[alarms[0].change:], C[alarms[0].change:], self.poses, self.P,
+                       self.noise)
+        if after.consistent:
+            return v
+        return replace(after, consistent=False, p_value=v.p_value, samples=v.samples, statistic=v.statistic,
+                       dof=v.dof)
 
     def _what_to_repair(self) -> tuple[str, int]:
         """(the transform, the watch index of the first sample after its change)."""
