@@ -131,6 +131,14 @@ axbycz_calibration:
     # YAML file of flange pose pairs the cell can reach with the marker in the tracker's view (docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)
     candidate_poses_file: ""
 
+    # --- Drift watch: is the calibration still true (docs/ROS.md, Drift watch)
+    # [dyn] once there is a calibration, test every new sample for a step in X, Y or Z (the residuals against it, with its own uncertainty allowed for): /diagnostics drift.* and a log line whenever the state (ok, suspect, moved) changes
+    drift_watch: true
+    # the calibration watched and verified: a result file or a calibration name ('' = the node's own latest result)
+    watch_result: ""
+    # [dyn] report: say it (/diagnostics, the log, ~/verify); repair: refit the moved transform alone (as ~/repair) once its predicted 1-sigma is below target_sigma_deg / target_sigma_mm (20 samples after the change when no target is set) (one of report | repair)
+    drift_action: "report"
+
     # --- Deployment: named calibrations, the cell's URDF
     # [dyn] also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)
     calibration_name: ""

@@ -32,10 +32,13 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from axbycz_calib.apps.bench_practice import NAO_TRIAL_SETS, load_nao
+from axbycz_calib.apps.bench_trials import NAO_DIR
 from axbycz_calib.core.drift import DriftConfig, DriftWatch
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 from axbycz_calib.core.residuals import NoiseModel, normal_equations
@@ -190,9 +193,7 @@ def repair_vs_crb(seed: int, trials: int, level: str = "high", after: int = 20) 
 
 def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
     """The NAO data, k-fold: each fold watched and verified against the other folds' calibration."""
-    from axbycz_calib.apps.bench_practice import NAO_TRIAL_SETS, load_nao
-
-    data = load_nao(folder)  # type: ignore[arg-type]
+    data = load_nao(Path(folder))
     if data is None:
         return {"skipped": f"NAO data folder {folder} is missing"}
     A, B, C = data
@@ -233,8 +234,6 @@ def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
 def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_trials: int = 100,
         nao_dir: str | None = None, quick: bool = False) -> tuple[dict[str, Any], str]:
     """Every part; (figures, markdown)."""
-    from axbycz_calib.apps.bench_trials import NAO_DIR
-
     r: dict[str, Any] = {"config": {"seed": seed, "trials": trials, "arl_samples": arl_samples,
                                     "repair_trials": repair_trials, "thresholds": DriftConfig().__dict__}}
     r["delays"] = delays(seed, trials)

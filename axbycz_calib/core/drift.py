@@ -160,7 +160,7 @@ class DriftWatch:
         self._done: list[Alarm] = []
         self._pending: Alarm | None = None  # fired, its transform named over `confirm` samples
         self._seen = 0
-        self._last = (0.0, None, np.zeros(6), 0)
+        self._last: tuple[float, str | None, FloatArray, int] = (0.0, None, np.zeros(6), 0)
         self._rebase(poses, check_covariance(P))
 
     def _rebase(self, poses: Poses, P: FloatArray) -> None:
@@ -248,7 +248,7 @@ class DriftWatch:
         sums.n = n0 + used
         self._seen += used
         j = used - 1
-        lag_i, k, h = np.unravel_index(int(best[j]), (L, 3, len(parts)))
+        lag_i, k, h = (int(x) for x in np.unravel_index(int(best[j]), (L, 3, len(parts))))
         lag = int(d[j, lag_i])
         step = steps[j, lag_i, k, h]
         stat = _equivalent(float(top[j]))

@@ -25,7 +25,7 @@ Perturbations are the solver's: T -> (Exp(phi) R, t + rho), 18-vector
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 from scipy.special import gammaincc, gammainccinv
@@ -76,7 +76,8 @@ def check_covariance(P: object) -> FloatArray:
     Q = 0.5 * (Q + Q.T)
     if np.any(np.diag(Q) <= 0) or np.linalg.eigvalsh(Q / np.sqrt(np.outer(np.diag(Q), np.diag(Q)))).min() <= 0:
         raise InputError("the calibration's covariance is not positive definite")
-    return Q
+    out: FloatArray = Q
+    return out
 
 
 class Information(NamedTuple):
@@ -165,7 +166,8 @@ def _fit(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses, P: FloatArra
         if np.abs(step).max() < 1e-10:
             break
     stat, b, F = _marginal(information(A, B, C, _moved(poses, k, d), noise), P)
-    return _Alternative(d, np.linalg.pinv(F[np.ix_(idx, idx)], rcond=1e-12), stat)
+    cov = cast(FloatArray, np.linalg.pinv(F[np.ix_(idx, idx)], rcond=1e-12))
+    return _Alternative(d, cov, stat)
 
 
 @dataclass(frozen=True)

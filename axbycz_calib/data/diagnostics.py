@@ -69,13 +69,16 @@ def diagnose(
     last: LastResult | None = None,
     last_answer: str = "",
     guidance: Any = None,
+    drift: Any = None,
 ) -> Report:
     """The report at time `now` (s) from `Pipeline.counters()` and `Pipeline.status()`.
 
     WARN when poses were dropped since `previous` or a stream sent nothing since then
     (needs a `previous` report earlier than `now`), or max_samples was reached; ERROR when
     samples could not be written. `guidance` (a `data.guidance.Guidance`) adds
-    ``predicted_sigma.X_deg``, ``predicted_sigma.X_mm``, ... and ``hint``.
+    ``predicted_sigma.X_deg``, ``predicted_sigma.X_mm``, ... and ``hint``; `drift` (a
+    `data.drift_watch.Watch`) its ``drift.*`` values, and its level: WARN while suspect,
+    ERROR once moved.
     """
     c = counters
     rates: dict[str, float] = {}
@@ -103,6 +106,10 @@ def diagnose(
     if c["samples.refused_full"]:
         level = max(level, WARN)
         problems.append("max_samples reached")
+    if drift is not None and drift.level > OK:
+        level = max(level, drift.level)
+        st = drift.status
+        problems.append(f"drift watch: {st.transform} {st.state}")
     message = f"{n} samples (min_samples {settings.min_samples}), capture {status['capture_mode']}"
     if problems:
         message += "; " + "; ".join(problems)
@@ -116,6 +123,8 @@ def diagnose(
     values += sorted(c.items())
     if guidance is not None:
         values += guidance.values()
+    if drift is not None:
+        values += drift.values()
     if last is not None:
         r = last.residuals
         values += [

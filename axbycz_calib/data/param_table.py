@@ -78,6 +78,7 @@ _SAMPLES = "Samples, output, housekeeping"
 _GUIDE = "Guidance while collecting: the predicted 1-sigma after every capture, the next-motion hint"
 _OFFSET = "Time offset of the tracker (stamps late by delta: a pose stamped t was measured at t - delta)"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
+_DRIFT = "Drift watch: is the calibration still true (docs/ROS.md, Drift watch)"
 _SOURCES = "Sources of A, B, C: a pose topic (three message types) or the tf tree"
 SOURCES = ("topic", "tf")
 MSG_TYPE_CHOICES = ("auto", "PoseStamped", "TransformStamped", "PoseWithCovarianceStamped")
@@ -234,6 +235,18 @@ PARAMS: tuple[ParamSpec, ...] = (
        "YAML file of flange pose pairs the cell can reach with the marker in the tracker's view "
        "(docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)",
        dynamic=False, group=_GUIDE),
+    # --- drift watch -------------------------------------------------------------------
+    _p("drift_watch", True, bool,
+       "once there is a calibration, test every new sample for a step in X, Y or Z (the residuals "
+       "against it, with its own uncertainty allowed for): /diagnostics drift.* and a log line "
+       "whenever the state (ok, suspect, moved) changes", group=_DRIFT),
+    _p("watch_result", "", str,
+       "the calibration watched and verified: a result file or a calibration name ('' = the "
+       "node's own latest result)", dynamic=False, group=_DRIFT),
+    _p("drift_action", "report", str,
+       "report: say it (/diagnostics, the log, ~/verify); repair: refit the moved transform alone "
+       "(as ~/repair) once its predicted 1-sigma is below target_sigma_deg / target_sigma_mm (20 "
+       "samples after the change when no target is set)", choices=("report", "repair"), group=_DRIFT),
     # --- deployment ----------------------------------------------------------------------
     _p("calibration_name", "", str,
        "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "

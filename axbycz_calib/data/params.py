@@ -141,6 +141,10 @@ class Settings:
     target_sigma_mm: float
     auto_calibrate: bool
     candidate_poses_file: str
+    # drift watch
+    drift_watch: bool
+    watch_result: str
+    drift_action: str
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str

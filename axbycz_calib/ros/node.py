@@ -52,6 +52,7 @@ from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
 from axbycz_calib.ros import log_bridge, parameters
+from axbycz_calib.ros.drift import DriftServices
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS, Inputs
 from axbycz_calib.ros.messages import tf_message_type
@@ -94,6 +95,8 @@ class CalibrationNode(Node):
         self.create_service(Trigger, "~/save", self._on_save, callback_group=services)
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
+        self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
+                                    ReentrantCallbackGroup())
         self._diag_prev: Snapshot | None = None
         self.create_timer(s.diagnostics_period, self._on_diagnostics, callback_group=services)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -114,7 +117,7 @@ class CalibrationNode(Node):
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
             f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
             f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save ~/suggest ~/list_samples "
-            "~/remove_last"
+            "~/remove_last ~/verify ~/repair"
         )
 
     def _make_pipeline(self, s: params.Settings) -> Pipeline:
@@ -228,7 +231,8 @@ class CalibrationNode(Node):
         counters = self._pipeline.counters()
         report = diagnose(now, counters, self._pipeline.status(), self._settings, self._diag_prev,
                           solving=self._runner.busy, last=self._outputs.last_record,
-                          last_answer=self._runner.last_answer, guidance=self._pipeline.guidance())
+                          last_answer=self._runner.last_answer, guidance=self._pipeline.guidance(),
+                          drift=self._drift.watch if self._settings.drift_watch else None)
         self._diag_prev = Snapshot(now, counters)
         self._outputs.publish_diagnostics(report)
 

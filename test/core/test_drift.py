@@ -113,7 +113,8 @@ def test_verify_unchanged_is_consistent_and_two_moved_are_several():
     d = sim.puma_samples(rng, 200, "high")
     v = verify(d.A, d.B, d.C, poses, P, NM)
     assert v.consistent and v.moved is None and v.p_value > 0.001
-    new = (step_pose(TRUTH[0], math.radians(1.0), 0.003, rng), TRUTH[1], step_pose(TRUTH[2], math.radians(1.0), 0.003, rng))
+    step = math.radians(1.0), 0.003
+    new = (step_pose(TRUTH[0], *step, rng), TRUTH[1], step_pose(TRUTH[2], *step, rng))
     d2 = sim.puma_samples(rng, 100, "high", truth=new)
     v2 = verify(d2.A, d2.B, d2.C, poses, P, NM)
     assert not v2.consistent and v2.moved == "several"
