@@ -1,6 +1,6 @@
 """Benchmark of the drift watch (`core.drift`), the verification and the repair (`core.verify`).
 
-    python -m axbycz_calib.apps.bench_drift [--quick] [--seed 0] [--trials 200] [--arl 200000]
+    python -m axbycz_calib.apps.bench_drift [--quick] [--seed 0] [--trials 150] [--arl 200000] [--json F]
     axbycz_benchmark --sections drift
 
 The PUMA 560 pair of `sim.paper` (random reachable configurations, Table I truth, Table II
@@ -46,7 +46,7 @@ from axbycz_calib.core.solver import calibrate
 from axbycz_calib.core.verify import KEYS, repair, verify
 from axbycz_calib.sim import paper as sim
 
-__all__ = ["STEPS", "step_pose", "delays", "arl", "repair_vs_crb", "nao", "run", "main"]
+__all__ = ["STEPS", "step_pose", "delays", "arl", "repair_vs_crb", "nao", "run", "section_drift", "main"]
 
 #: (label, rotation rad, translation m) of the goals' steps.
 STEPS = (("0.5 deg", math.radians(0.5), 0.0), ("2 mm", 0.0, 0.002), ("0.25 deg", math.radians(0.25), 0.0),
@@ -124,28 +124,34 @@ def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low")) -> d
 
 
 def arl(seed: int, samples: int, cal_samples: Sequence[int] = (100, 15), level: str = "high",
-        chunk: int = 20_000) -> dict[str, Any]:
-    """Alarms without a change over `samples` per calibration size (see the module docstring)."""
+        calibrations: int = 10) -> dict[str, Any]:
+    """Alarms without a change: `samples` in all per calibration size, spread over
+    `calibrations` calibrations (each watched from right after it: the run length depends
+    on the calibration's own error, which the watch must allow for)."""
     out: dict[str, Any] = {}
+    per = max(1, samples // calibrations)
     for ci, mcal in enumerate(cal_samples):
-        rng = np.random.default_rng([seed, 19, 100, ci])
-        res, nm = _calibration(rng, level, mcal)
-        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
-        alarms = 0
-        secs = 0.0
-        done = 0
-        while done < samples:
-            d = sim.puma_samples(rng, min(chunk, samples - done), level)
-            t0 = time.process_time()
-            alarms += len(w.update(d.A, d.B, d.C))
-            secs += time.process_time() - t0
-            done += len(d)
+        alarms, secs, done, early = 0, 0.0, 0, 0
+        for j in range(calibrations):
+            rng = np.random.default_rng([seed, 19, 100, ci, j])
+            res, nm = _calibration(rng, level, mcal)
+            w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+            left = per
+            while left > 0:
+                d = sim.puma_samples(rng, min(20_000, left), level)
+                t0 = time.process_time()
+                w.update(d.A, d.B, d.C)
+                secs += time.process_time() - t0
+                left -= len(d)
+            alarms += len(w.alarms)
+            early += sum(a.sample < 1000 for a in w.alarms)
+            done += per
         key = f"{level}, calibration from {mcal} samples"
-        sig = res.sigma or {}
-        out[key] = {"samples": done, "alarms": alarms, "arl_at_least": done / max(alarms, 1),
-                    "ms_per_sample": 1e3 * secs / done,
-                    "calibration_sigma_deg_mm": {k: [math.degrees(v[0]), 1e3 * v[1]] for k, v in sig.items()}}
-        _log(f"[drift] ARL {key}: {alarms} alarms in {done} samples, {out[key]['ms_per_sample']:.3f} ms/sample")
+        out[key] = {"samples": done, "calibrations": calibrations, "alarms": alarms,
+                    "alarms_in_first_1000": early, "arl_at_least": done / max(alarms, 1),
+                    "ms_per_sample": 1e3 * secs / done}
+        _log(f"[drift] ARL {key}: {alarms} alarms in {done} samples ({calibrations} calibrations), "
+             f"{out[key]['ms_per_sample']:.3f} ms/sample")
     return out
 
 
@@ -243,6 +249,13 @@ def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_tri
     return r, markdown(r, quick)
 
 
+def section_drift(cfg: Any) -> tuple[dict[str, Any], str]:
+    """The ``drift`` section of `apps.benchmark` (quick: 4 trials, 5 000 samples for the ARL)."""
+    if cfg.quick:
+        return run(cfg.seed, 4, 5_000, 4, cfg.nao_dir, quick=True)
+    return run(cfg.seed, 150, 200_000, 100, cfg.nao_dir)
+
+
 def _f(v: Any, nd: int = 1) -> str:
     return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
@@ -264,9 +277,10 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
         md.append(f"| {label} | {level} | {_f(v['median_delay'])} | <= {goal} | {_f(v['p90_delay'])} | "
                   f"{'-' if named is None else f'{100 * named:.1f} %'} | {v['missed']} | {v['false_before_step']} | "
                   f"{v['ms_per_sample']:.3f} |")
-    md += ["", "| no change | samples | alarms | average run length | ms/sample |", "| --- | --- | --- | --- | --- |"]
+    md += ["", "| no change | samples (calibrations) | alarms (in the first 1000 after a calibration) | average run "
+           "length (goal >= 10 000) | ms/sample |", "| --- | --- | --- | --- | --- |"]
     for key, v in r["arl"].items():
-        md.append(f"| {key} | {v['samples']} | {v['alarms']} | "
+        md.append(f"| {key} | {v['samples']} ({v['calibrations']}) | {v['alarms']} ({v['alarms_in_first_1000']}) | "
                   f"{'>= ' if v['alarms'] == 0 else ''}{v['arl_at_least']:.0f} | {v['ms_per_sample']:.3f} |")
     rp = r["repair"]
     md += ["", f"Repair: Z stepped by 1 deg / 3 mm, refitted from the {rp['samples']} samples after the alarm "
@@ -298,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--arl", type=int, default=None, help="samples without a change (default 200 000)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
-    trials = a.trials or (10 if a.quick else 200)
+    trials = a.trials or (10 if a.quick else 150)
     r, md = run(a.seed, trials, a.arl or (20_000 if a.quick else 200_000), 10 if a.quick else 100, quick=a.quick)
     print(md)
     if a.json:

@@ -43,7 +43,7 @@ CRB_REFERENCE = dict(zip(KEYS, (0.023, 0.041, 0.038, 0.29, 0.61, 0.28)))
 NAO_REFERENCE = {"rotation_deg": 0.674, "translation_mm": 5.11}
 LEVELS = ("low", "medium", "high")
 #: the sections of `axbycz_benchmark`, in the order they run
-SECTIONS = ("table5", "curves", "convergence", "crb", "timing", "ransac", "nao", "offset", "guidance")
+SECTIONS = ("table5", "curves", "convergence", "crb", "timing", "ransac", "nao", "offset", "guidance", "drift")
 #: ../shared/data/nao relative to the repository (override: AXBYCZ_NAO_DIR or --nao-dir).
 NAO_DIR = Path(os.environ.get("AXBYCZ_NAO_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "nao"))
 _SECTION_ID = {name: i for i, name in enumerate(SECTIONS)}

@@ -15,7 +15,8 @@ Sections (``--sections``, default all): table5, curves, convergence, crb, timing
 nao (`apps.bench_paper`, `apps.bench_practice`; the trial loop and the configuration are
 `apps.bench_trials`), offset (comanipulation with the tracker's time offset
 estimated, `apps.bench_offset`), guidance (the time per capture and the samples
-following the hint saves, `apps.bench_guidance`).
+following the hint saves, `apps.bench_guidance`), drift (the drift watch's detection delays
+and run length, the verification, the repair, `apps.bench_drift`).
 The real-data section reads ../shared/data/nao (GPL data: read at run time only, never
 copied) and is skipped with a note when the folder is missing.
 """
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.apps import bench_guidance, bench_offset, bench_paper, bench_practice
+from axbycz_calib.apps import bench_drift, bench_guidance, bench_offset, bench_paper, bench_practice
 from axbycz_calib.apps.bench_trials import NAO_DIR, SECTIONS, Config, _log
 
 __all__ = ["run", "main"]
@@ -71,6 +72,7 @@ _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
     "nao": lambda cfg, cache, out: bench_practice.section_nao(cfg),
     "offset": bench_offset.section_offset,
     "guidance": bench_guidance.section_guidance,
+    "drift": lambda cfg, cache, out: bench_drift.section_drift(cfg),
 }
 
 

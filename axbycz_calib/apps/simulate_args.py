@@ -11,6 +11,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -128,6 +129,16 @@ def _pose6(text: str) -> np.ndarray:
             f"expected 6 numbers 'x,y,z,roll,pitch,yaw' (mm, deg), got {text!r}")
     R = Rotation.from_euler("xyz", vals[3:], degrees=True).as_matrix()
     return make_pose(R, np.array(vals[:3]) * _MM)
+
+
+def _step_truth(args: argparse.Namespace, truth: Any) -> Any:
+    """X, Y, Z after --step-at (the truth with the --step-* given replaced), or None."""
+    moved = [getattr(args, f"step_{k}") for k in "xyz"]
+    if not args.step_at or all(m is None for m in moved):
+        if args.step_at or any(m is not None for m in moved):
+            raise UsageError("--step-at needs --step-x, --step-y or --step-z, and they need --step-at")
+        return None
+    return tuple(T if m is None else m for T, m in zip(truth, moved))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -266,6 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
                       ("z", "Z = T_flange_tool")):
         g.add_argument(f"--truth-{key}", type=_pose6, metavar="'x,y,z,r,p,y'",
                        help=f"{what} as 'x,y,z,roll,pitch,yaw' in mm and deg (fixed axes; overrides --truth)")
+    g.add_argument("--step-at", type=_nonneg, default=0.0, metavar="S",
+                   help="a calibration gone stale: from S s after the start on, the transforms given by "
+                        "--step-x / --step-y / --step-z replace the truth (the tracker sees the moved scene)")
+    for key in "xyz":
+        g.add_argument(f"--step-{key}", type=_pose6, metavar="'x,y,z,r,p,y'",
+                       help=f"with --step-at: {key.upper()} after the step, 'x,y,z,roll,pitch,yaw' in mm and deg")
     g.add_argument("--params", metavar="FILE",
                    help="take topic and frame names from the node's ROS params file "
                         "(config/calibration.yaml); explicit flags below win")
@@ -406,6 +423,8 @@ def settings_from_args(args: argparse.Namespace) -> StreamSettings:
         start_time=args.start_time,
         seed=args.seed,
         truth=truth,
+        step_time=args.step_at,
+        step_truth=_step_truth(args, truth),
         view=ViewLimits(args.fov, args.min_range, args.max_range, args.marker_fov),
         topics=topics,
         frames=frames,

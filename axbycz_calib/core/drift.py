@@ -45,6 +45,8 @@ __all__ = ["DriftConfig", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "S
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
+#: Huber's constant on |y_i| (the whitened residual's norm): the 99.9 % point of chi(6).
+_HUBER = math.sqrt(chi2_isf(1e-3, 6))
 
 
 @dataclass(frozen=True)
@@ -200,9 +202,11 @@ class DriftWatch:
     def _chunk(self, A: FloatArray, B: FloatArray, C: FloatArray) -> tuple[int, Alarm | None]:
         """Test a chunk; stops after the first alarm: (samples used, the alarm or None)."""
         s, sums = self._s, self._sums
-        Hi, gi, _ = per_sample_information(A, B, C, self.poses, self.noise)
-        Hi *= np.outer(s, s)
-        gi *= s
+        Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise)
+        # Huber weights: a sample far outside the noise model (an outlier) adds bounded evidence.
+        wt = np.minimum(1.0, _HUBER / np.sqrt(np.maximum(d2, 1e-300)))
+        Hi *= np.outer(s, s) * wt[:, None, None]
+        gi *= s * wt[:, None]
         c = Hi.shape[0]
         n0 = sums.n
         # Running sums added in sample order from the last one: the same rounding whether the

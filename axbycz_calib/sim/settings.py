@@ -96,6 +96,10 @@ class StreamSettings:
     start_time: float = 1_700_000_000.0  # s, stamp of t = 0 (epoch seconds)
     seed: int | None = 0
     truth: tuple[np.ndarray, np.ndarray, np.ndarray] = TRUTH_TABLE_I
+    # A calibration that goes stale: from step_time (s after t = 0; 0 = never) on, the
+    # tracker sees the scene of step_truth (X, Y, Z after a bump, a bent tool, ...).
+    step_time: float = 0.0
+    step_truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     view: ViewLimits = field(default_factory=ViewLimits)
     topics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_TOPICS))
     frames: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_FRAMES))

@@ -454,7 +454,11 @@ def _block(plan: Plan, b: int) -> Block:
     # Tracker: the true relative pose at its own instants, from the arms' actual joint state.
     t = _sample_times(t0, t1, s.tracker_rate, _PHASE["B"])
     n = t.size
-    B = b_from(puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t)), *truth)
+    FA, FC = puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t))
+    B = b_from(FA, FC, *truth)
+    if s.step_truth is not None and s.step_time > 0 and t.size and t[-1] >= s.step_time:
+        after = t >= s.step_time  # the scene has changed (step_truth)
+        B[after] = b_from(FA[after], FC[after], *(np.asarray(T, dtype=float) for T in s.step_truth))
     k, blend, _, arrived = _locate(plan, t)
     w, v = _error_at(plan, "B", k, blend, t)
     w = w + _jitter(rng, n, s.tracker_jitter_rot)
