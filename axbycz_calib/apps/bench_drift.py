@@ -1,6 +1,6 @@
 """Benchmark of the drift watch (`core.drift`), the verification and the repair (`core.verify`).
 
-    python -m axbycz_calib.apps.bench_drift [--quick] [--seed 0] [--trials 150] [--arl 200000] [--json F]
+    python -m axbycz_calib.apps.bench_drift [--quick] [--seed 0] [--trials 100] [--arl 200000] [--json F]
     axbycz_benchmark --sections drift
 
 The PUMA 560 pair of `sim.paper` (random reachable configurations, Table I truth, Table II
@@ -123,6 +123,31 @@ def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low")) -> d
     return out
 
 
+def _run_lengths(res: Any, nm: NoiseModel, rng: np.random.Generator, total: int, level: str) -> tuple[int, int, float]:
+    """Alarms in `total` samples without a change, a fresh watch after each alarm (a renewal
+    process: the mean run length is total / alarms): (alarms, 1 when the first came within
+    1000 samples of the calibration, CPU s of the watch)."""
+    alarms, early, secs = 0, 0, 0.0
+    w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+    left = total
+    while left > 0:
+        d = sim.puma_samples(rng, min(20_000, left), level)
+        left -= len(d)
+        i = 0
+        while i < len(d):
+            before = w.samples
+            t0 = time.process_time()
+            fired = w.update(d.A[i:], d.B[i:], d.C[i:])
+            secs += time.process_time() - t0
+            if not fired:
+                break
+            early += alarms == 0 and fired[0].sample < 1000
+            alarms += 1
+            i += fired[0].sample + 1 - before
+            w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+    return alarms, early, secs
+
+
 def arl(seed: int, samples: int, cal_samples: Sequence[int] = (100, 15), level: str = "high",
         calibrations: int = 10) -> dict[str, Any]:
     """Alarms without a change: `samples` in all per calibration size, spread over
@@ -131,21 +156,13 @@ def arl(seed: int, samples: int, cal_samples: Sequence[int] = (100, 15), level: 
     out: dict[str, Any] = {}
     per = max(1, samples // calibrations)
     for ci, mcal in enumerate(cal_samples):
-        alarms, secs, done, early = 0, 0.0, 0, 0
+        alarms, secs, early = 0, 0.0, 0
         for j in range(calibrations):
             rng = np.random.default_rng([seed, 19, 100, ci, j])
             res, nm = _calibration(rng, level, mcal)
-            w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
-            left = per
-            while left > 0:
-                d = sim.puma_samples(rng, min(20_000, left), level)
-                t0 = time.process_time()
-                w.update(d.A, d.B, d.C)
-                secs += time.process_time() - t0
-                left -= len(d)
-            alarms += len(w.alarms)
-            early += sum(a.sample < 1000 for a in w.alarms)
-            done += per
+            a, e, t = _run_lengths(res, nm, rng, per, level)
+            alarms, early, secs = alarms + a, early + e, secs + t
+        done = per * calibrations
         key = f"{level}, calibration from {mcal} samples"
         out[key] = {"samples": done, "calibrations": calibrations, "alarms": alarms,
                     "alarms_in_first_1000": early, "arl_at_least": done / max(alarms, 1),
@@ -253,7 +270,7 @@ def section_drift(cfg: Any) -> tuple[dict[str, Any], str]:
     """The ``drift`` section of `apps.benchmark` (quick: 4 trials, 5 000 samples for the ARL)."""
     if cfg.quick:
         return run(cfg.seed, 4, 5_000, 4, cfg.nao_dir, quick=True)
-    return run(cfg.seed, 150, 200_000, 100, cfg.nao_dir)
+    return run(cfg.seed, 100, 200_000, 100, cfg.nao_dir)
 
 
 def _f(v: Any, nd: int = 1) -> str:
@@ -277,7 +294,7 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
         md.append(f"| {label} | {level} | {_f(v['median_delay'])} | <= {goal} | {_f(v['p90_delay'])} | "
                   f"{'-' if named is None else f'{100 * named:.1f} %'} | {v['missed']} | {v['false_before_step']} | "
                   f"{v['ms_per_sample']:.3f} |")
-    md += ["", "| no change | samples (calibrations) | alarms (in the first 1000 after a calibration) | average run "
+    md += ["", "| no change | samples (calibrations) | alarms (first run under 1000 samples) | average run "
            "length (goal >= 10 000) | ms/sample |", "| --- | --- | --- | --- | --- |"]
     for key, v in r["arl"].items():
         md.append(f"| {key} | {v['samples']} ({v['calibrations']}) | {v['alarms']} ({v['alarms_in_first_1000']}) | "
@@ -312,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--arl", type=int, default=None, help="samples without a change (default 200 000)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
-    trials = a.trials or (10 if a.quick else 150)
+    trials = a.trials or (10 if a.quick else 100)
     r, md = run(a.seed, trials, a.arl or (20_000 if a.quick else 200_000), 10 if a.quick else 100, quick=a.quick)
     print(md)
     if a.json:

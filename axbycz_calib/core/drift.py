@@ -8,23 +8,29 @@ G_i = L_i^-1 J_i (`verify.per_sample_information`), and
     y_i = -G_i e - G_ik delta 1[i >= tau] + noise,   e ~ N(0, P) common to all samples,
 
 a step delta (6) in transform k at an unknown sample tau. For each candidate tau among the
-last `max_lag` samples (every lag up to 6, then lags growing by 35 %) and each k, the GLR
-of delta with e estimated jointly from every sample since the calibration (and its prior
-P: the calibration's own error is allowed for, so a poor calibration does not alarm) is
+last `max_lag` samples (`lags`: every lag up to 12, then 15 % apart) and each k, the GLR
+of delta with e estimated jointly from every sample since the calibration and its prior
+P (the calibration's own error is allowed for: a poor calibration does not alarm for
+being poor) is
 
     S(tau, k) = b^T F^-1 b,  b = g_post,k - C_k^T Om^-1 g_all,  F = H_post,kk - C_k^T Om^-1 C_k,
 
 with Om = P^-1 + H_all, C_k = H_post[:, k], from prefix sums of H_i = G_i^T G_i and
-g_i = G_i^T y_i: chi-square(6) for one (tau, k) without a change. The state is "suspect"
-while max S exceeds `suspect`, "moved" (latched) once it exceeds `moved`; the alarm names
-the transform of the largest S, with the step -F^-1 b and the samples since tau. After an
-alarm the watch goes on from the calibration with that step applied (its covariance added
-to P), so a second alarm means something else moved.
+g_i = G_i^T y_i: chi-square(6) for one (tau, k) without a change; the same on the
+rotation or the translation part of delta alone (chi-square(3)). The smallest p-value of
+these nine hypotheses, as the chi-square(6) value of that tail probability, is the
+statistic. A sample far outside the noise model enters with Huber's weight (bounded
+evidence from one outlier). The state is "suspect" while the statistic exceeds
+`suspect`, "moved" (latched) once it exceeds `moved`. The transform is named over the
+`confirm` samples after the alarm (the first samples after a large step fit any of the
+three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
+from the calibration with that step applied (its covariance added to P), so another
+alarm means something else moved.
 
-Cost: O(max lags) 18x18 products per sample, vectorized over chunks of samples (the
-offline replay) or one at a time (the node): the same numbers either way. Everything is
-computed in coordinates scaled by the calibration's 1-sigma (P's diagonal), where the
-18x18 systems are well conditioned.
+Cost: O(lags) 18x18 products per sample, vectorized over chunks of samples (the offline
+replay) or one at a time (the node) with the same running sums, so the same alarms.
+Everything is computed in coordinates scaled by the calibration's 1-sigma (P's
+diagonal), where the 18x18 systems are well conditioned.
 """
 
 from __future__ import annotations
@@ -52,15 +58,14 @@ _HUBER = math.sqrt(chi2_isf(1e-3, 6))
 @dataclass(frozen=True)
 class DriftConfig:
     """The test's settings: the longest lag searched for the change (samples); the
-    thresholds of "suspect" and "moved" as chi-square(6) values (a hypothesis with fewer
-    degrees of freedom at the same tail probability; "moved" measured for an average run
-    length above 10 000 samples without a change: docs/BENCHMARK.md); and the samples
-    after an alarm over which the moved transform is named (the first samples after a
-    large step fit any of the three)."""
+    thresholds of "suspect" and "moved" as chi-square(6) values (a 3-dof hypothesis at
+    the same tail probability; "moved" set for an average run length above 10 000 samples
+    without a change, measured in docs/BENCHMARK.md); and the samples after an alarm over
+    which the moved transform is named."""
 
     max_lag: int = 400
-    suspect: float = 25.0
-    moved: float = 35.5
+    suspect: float = 28.0
+    moved: float = 37.0
     confirm: int = 10
 
 
@@ -138,11 +143,11 @@ def _equivalent(log_p: float) -> float:
     return -2.0 * log_p  # the asymptote's leading term
 
 
-#: The hypotheses per transform: its full 6-dof step, rotation only, translation only. The
-#: test alarms on the first alone (the three together need a higher threshold for the
-#: same run length and detect no sooner, measured); after an alarm all three name the
-#: transform (the most likely by p-value: a pure translation step of one transform is
-#: then not taken for a rotation of another).
+#: The hypotheses per transform: its full 6-dof step, rotation only, translation only,
+#: compared by p-value (measured on 120 000 samples without a change and 40 steps each:
+#: at the same run length the three detect 2 mm and 1 mm steps about 20 % sooner than the
+#: 6-dof one alone, and a pure translation of one transform is not taken for a rotation of
+#: another).
 _PARTS = ((slice(0, 6), 6), (slice(3, 6), 3), (slice(0, 3), 3))
 
 
@@ -153,7 +158,8 @@ class DriftWatch:
 
     def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None,
                  record: bool = False) -> None:
-        """`record`: keep the largest statistic of every sample in `history` (benchmarks)."""
+        """`record`: keep per sample the smallest log p of each hypothesis kind in `history`
+        (benchmarks)."""
         self.config = config or DriftConfig()
         self.history: list[FloatArray] | None = [] if record else None
         self.noise = noise
@@ -218,7 +224,7 @@ class DriftWatch:
         sums.g[n % sums.size] = gc
         d = np.broadcast_to(self._lags, (c, self._lags.size))
         pending = self._pending
-        if pending is not None:  # naming a fired alarm: its change point also exactly, as one more lag
+        if pending is not None:  # naming a fired alarm: its change point exactly, as one more lag
             d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
         valid = d <= n[:, None]  # (c, L)
         prev = (n[:, None] - np.minimum(d, n[:, None])) % sums.size
@@ -229,7 +235,7 @@ class DriftWatch:
         b = gp[..., None] - Hp @ u  # (c, L, 18, 1)
         V = Li[:, None] @ Hp  # L^-1 H_post: F = H_post - V^T V
         L = d.shape[1]
-        parts = _PARTS if pending is not None else _PARTS[:1]
+        parts = _PARTS
         logp = np.full((c, L, 3, len(parts)), np.inf)  # (row, lag, transform, hypothesis)
         steps = np.zeros((c, L, 3, len(parts), 6))
         Fs = []
@@ -244,6 +250,8 @@ class DriftWatch:
                 S = np.einsum("cli,cli->cl", bk[:, :, part, 0], x)
                 logp[:, :, k, h] = np.where(valid, _log_sf(S, dof), np.inf)
                 steps[:, :, k, h, part] = -x * s[blk][part]
+        if pending is not None:  # named at the alarm's change point alone
+            logp[:, :-1] = np.inf
         flat = logp.reshape(c, -1)
         best = flat.argmin(axis=1)
         top = flat[np.arange(c), best]
@@ -257,7 +265,7 @@ class DriftWatch:
         step = steps[j, lag_i, k, h]
         stat = _equivalent(float(top[j]))
         if self.history is not None:
-            self.history.append(np.array([_equivalent(float(v)) for v in top[:used]]))
+            self.history.append(logp.min(axis=(1, 2))[:used])  # log p per hypothesis kind
         self._last = (stat, KEYS[k], step, lag)
         if pending is not None:
             self._pending = pending._replace(transform=KEYS[k], step=step)
