@@ -61,7 +61,8 @@ def run(tmp_path_factory):
     res = calibrate(cal.A, cal.B, cal.C, noise=NM)
     write_result(tmp / "cell.yaml", from_calibration(res, None, source="offline"))
     Zn = step_pose(T[2], math.radians(1.0), 0.003, rng)
-    z6 = ",".join(f"{float(v)!r}" for v in [*(Zn[:3, 3] * 1e3), *Rotation.from_matrix(Zn[:3, :3]).as_euler("xyz", degrees=True)])
+    rpy = Rotation.from_matrix(Zn[:3, :3]).as_euler("xyz", degrees=True)
+    z6 = ",".join(f"{float(v)!r}" for v in [*(Zn[:3, 3] * 1e3), *rpy])
     env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     params = dict(ros_helpers.FAST_CAPTURE, use_sim_time=True, watch_result=str(tmp / "cell.yaml"),
                   samples_file=str(tmp / "samples.jsonl"), output_file=str(tmp / "repaired.yaml"), **NOISE)

@@ -10,7 +10,7 @@ given), then samples at random reachable configurations with a step at a random 
 
 * ``delays``: median detection delay (samples from the first sample after the step to the
   alarm, that sample included) per step (0.5 deg, 2 mm, 0.25 deg, 1 mm) and noise level,
-  with the share of the moved transform named correctly at the alarm, the steps missed
+  with the share of the moved transform named correctly (within 10 samples of the alarm), the steps missed
   within 600 samples, and the false alarms before the step.
 * ``arl``: alarms over ``--arl`` samples without a change (a watch restarted after each),
   after a good calibration (100 samples) and after a poor one (15 samples), high noise.
@@ -284,8 +284,11 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
           f"PUMA 560 pair, Table II noise, calibration from 100 samples (joint, noise given), then random "
           f"reachable configurations with a step at a random sample (20-200) in one of X, Y, Z; {cfg['trials']} "
           f"trials per step. Thresholds: suspect {cfg['thresholds']['suspect']}, moved {cfg['thresholds']['moved']} "
-          "(GLR statistic, chi-square(6) per hypothesis).", "",
-          "| step | noise | median delay [samples] | goal | 90 % delay | named correctly at the alarm | missed (600) "
+          "(the GLR statistic of nine hypotheses -- a 6-dof step, rotation only, translation only, in each of X, Y, "
+          "Z -- as a chi-square(6) value). Delay: samples from the first one after the step to the alarm, both "
+          "included.", "",
+          "| step | noise | median delay [samples] | goal | 90 % delay | named correctly (within 10 samples of "
+          "the alarm) | missed (600) "
           "| false before the step | ms/sample |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for key, v in r["delays"].items():
         level, label = key.split(" ", 1)

@@ -57,6 +57,7 @@ from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import write_tf_static
 from axbycz_calib.io.compare import compare, format_comparison
+from axbycz_calib.io.reference import load_reference
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
@@ -492,7 +493,7 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         raise UsageError("--repair needs --verify RESULT (the calibration to repair)")
     if args.verify and (report_path or tf_path):
         raise UsageError("--report and --tf-bag need a calibration: not with --verify")
-    reference = offline_verify.load(args.verify, settings) if args.verify else None
+    reference = load_reference(args.verify, settings) if args.verify else None
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")

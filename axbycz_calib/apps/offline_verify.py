@@ -18,21 +18,15 @@ from typing import Any
 
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
 from axbycz_calib.data.drift_watch import Watch, verdict_line
-from axbycz_calib.data.params import Settings
 from axbycz_calib.data.store import Samples
-from axbycz_calib.io.reference import Reference, drift_section, load_reference, repaired_record, verify_section
+from axbycz_calib.io.reference import Reference, drift_section, repaired_record, verify_section
 from axbycz_calib.io.result import write_result
 from axbycz_calib.io.urdf import write_result_files
 
-__all__ = ["EXIT_NOT_CONSISTENT", "load", "run_verify"]
+__all__ = ["EXIT_NOT_CONSISTENT", "run_verify"]
 
 #: Exit code of a verification that found the calibration not consistent with the samples.
 EXIT_NOT_CONSISTENT = 4
-
-
-def load(result: str, settings: Settings) -> Reference:
-    """The reference of ``--verify`` (InputError: one line)."""
-    return load_reference(result, settings)
 
 
 def run_verify(ref: Reference, samples: Samples, output: Path | None, do_repair: bool, inputs: Sequence[str],

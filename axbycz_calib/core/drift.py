@@ -156,12 +156,8 @@ class DriftWatch:
     (18x18) under `noise` (see the module docstring). Feed the samples in order to
     `update`; `status` and `alarms` say what it found."""
 
-    def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None,
-                 record: bool = False) -> None:
-        """`record`: keep per sample the smallest log p of each hypothesis kind in `history`
-        (benchmarks)."""
+    def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None) -> None:
         self.config = config or DriftConfig()
-        self.history: list[FloatArray] | None = [] if record else None
         self.noise = noise
         self._lags = lags(self.config.max_lag)
         self._log_moved = float(_log_sf(np.array(self.config.moved), 6))
@@ -264,8 +260,6 @@ class DriftWatch:
         lag = int(d[j, lag_i])
         step = steps[j, lag_i, k, h]
         stat = _equivalent(float(top[j]))
-        if self.history is not None:
-            self.history.append(logp.min(axis=(1, 2))[:used])  # log p per hypothesis kind
         self._last = (stat, KEYS[k], step, lag)
         if pending is not None:
             self._pending = pending._replace(transform=KEYS[k], step=step)

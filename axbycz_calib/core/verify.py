@@ -82,19 +82,18 @@ def check_covariance(P: object) -> FloatArray:
 
 class Information(NamedTuple):
     """Sums over samples at one (X, Y, Z): H = sum J^T S^-1 J (18x18), g = sum J^T S^-1 r
-    (18), d2 = sum r^T S^-1 r, and the sample count."""
+    (18), d2 = sum r^T S^-1 r."""
 
     H: FloatArray
     g: FloatArray
     d2: float
-    m: int
 
 
 def information(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses, noise: NoiseModel) -> Information:
     """`Information` of samples (A, B, C) at `poses` (`residuals.normal_equations`)."""
     ne = normal_equations(A, B, C, *poses, noise)
     assert ne.H is not None
-    return Information(ne.H, ne.g, float(ne.d2.sum()), int(A.shape[0]))
+    return Information(ne.H, ne.g, float(ne.d2.sum()))
 
 
 def per_sample_information(
