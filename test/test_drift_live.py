@@ -161,3 +161,23 @@ def test_offline_gives_the_same_alarm_and_exit_codes(run):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert yaml.safe_load((tmp / "b.yaml").read_text())["drift"]["alarms"] == []
+
+
+@pytest.mark.parametrize("case", ["missing", "no_covariance"])
+def test_a_bad_watch_result_stops_the_node_with_one_line(tmp_path, case):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    if case == "missing":
+        result, want = str(tmp_path / "nope.yaml"), "no such result file"
+    else:
+        d = sim.paper_samples(0, 20, "low")
+        res = calibrate(d.A, d.B, d.C, method="paper")
+        write_result(tmp_path / "paper.yaml", from_calibration(res, None))
+        result, want = str(tmp_path / "paper.yaml"), "the result has no covariance"
+    pfile = tmp_path / "p.yaml"
+    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    watch_result: '{result}'\n    samples_file: ''\n")
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file", str(pfile)],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("calibration_node: error: "), lines
+    assert f"watch_result: {result}: {want}" in lines[0], lines

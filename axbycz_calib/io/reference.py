@@ -44,8 +44,9 @@ def load_reference(result: str, settings: Settings, env: Mapping[str, str] | Non
     """The reference a ``RESULT`` argument (a result file, or a calibration name) names."""
     path = named.resolve(result, env)
     if not path.exists():
-        what = "stored calibration" if path == named.named_path(result, env) else "result file"
-        raise InputError(f"{result}: no such {what} ({path})")
+        if path == named.named_path(result, env):
+            raise InputError(f"{result}: no such stored calibration ({path})")
+        raise InputError(f"{result}: no such result file")
     return reference_of(read_result(path), settings, str(path))
 
 
