@@ -77,11 +77,16 @@ def _calibration(rng: np.random.Generator, level: str, m: int = 100) -> tuple[An
     return calibrate(d.A, d.B, d.C, noise=nm), nm
 
 
-def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low")) -> dict[str, Any]:
-    """The detection delays per step and level (see the module docstring)."""
+def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low"),
+           steps: Sequence[str] | None = None) -> dict[str, Any]:
+    """The detection delays per step and level (see the module docstring); `steps`: only
+    these labels (the same trials as in a full run)."""
     out: dict[str, Any] = {}
-    for li, level in enumerate(levels):
+    for level in levels:
+        li = ("high", "low").index(level)
         for si, (label, rot, tra) in enumerate(STEPS):
+            if steps is not None and label not in steps:
+                continue
             dl, named, missed, false, secs, n = [], 0, 0, 0, 0.0, 0
             for t in range(trials):
                 rng = np.random.default_rng([seed, 19, li, si, t])

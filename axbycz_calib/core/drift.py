@@ -143,12 +143,11 @@ def _equivalent(log_p: float) -> float:
     return -2.0 * log_p  # the asymptote's leading term
 
 
-#: The hypotheses per transform: its full 6-dof step, rotation only, translation only,
-#: compared by p-value (measured on 120 000 samples without a change and 40 steps each:
-#: at the same run length the three detect 2 mm and 1 mm steps about 20 % sooner than the
-#: 6-dof one alone, and a pure translation of one transform is not taken for a rotation of
-#: another).
-_PARTS = ((slice(0, 6), 6), (slice(3, 6), 3), (slice(0, 3), 3))
+# The hypotheses per transform: its full 6-dof step, translation only, rotation only,
+# compared by p-value (measured on 120 000 samples without a change and 40 steps each: at
+# the same run length the three detect 2 mm and 1 mm steps about 20 % sooner than the
+# 6-dof one alone, and a pure translation of one transform is not taken for a rotation of
+# another).
 
 
 class DriftWatch:
@@ -231,47 +230,57 @@ class DriftWatch:
         b = gp[..., None] - Hp @ u  # (c, L, 18, 1)
         V = Li[:, None] @ Hp  # L^-1 H_post: F = H_post - V^T V
         L = d.shape[1]
-        parts = _PARTS
-        logp = np.full((c, L, 3, len(parts)), np.inf)  # (row, lag, transform, hypothesis)
-        steps = np.zeros((c, L, 3, len(parts), 6))
-        Fs = []
-        for k in range(3):
-            blk = slice(6 * k, 6 * k + 6)
-            Vk = V[:, :, :, blk]
-            Fk = Hp[:, :, blk, blk] - np.swapaxes(Vk, 2, 3) @ Vk
-            bk = b[:, :, blk]
-            Fs.append(Fk)
-            for h, (part, dof) in enumerate(parts):
-                x = np.linalg.solve(Fk[:, :, part, part], bk[:, :, part])[..., 0]
-                S = np.einsum("cli,cli->cl", bk[:, :, part, 0], x)
-                logp[:, :, k, h] = np.where(valid, _log_sf(S, dof), np.inf)
-                steps[:, :, k, h, part] = -x * s[blk][part]
+        # The 6x6 diagonal blocks of F for the three transforms, and their rotation and
+        # translation 3x3 blocks: one batched solve for each size.
+        M = (Hp - np.swapaxes(V, 2, 3) @ V).reshape(c, L, 3, 6, 3, 6)
+        F6 = np.einsum("clkikj->clkij", M)  # (c, L, 3, 6, 6)
+        b6 = b[:, :, :, 0].reshape(c, L, 3, 6)
+        x6 = np.linalg.solve(F6, b6[..., None])[..., 0]
+        F3 = np.stack([F6[..., 3:, 3:], F6[..., :3, :3]], axis=3)  # (c, L, 3, 2, 3, 3): translation, rotation
+        b3 = np.stack([b6[..., 3:], b6[..., :3]], axis=3)
+        x3 = np.linalg.solve(F3, b3[..., None])[..., 0]
+        S = np.concatenate([np.einsum("clki,clki->clk", b6, x6)[..., None],
+                            np.einsum("clkhi,clkhi->clkh", b3, x3)], axis=3)  # (row, lag, k, hypothesis)
+        S[~valid] = -np.inf
         if pending is not None:  # named at the alarm's change point alone
-            logp[:, :-1] = np.inf
-        flat = logp.reshape(c, -1)
-        best = flat.argmin(axis=1)
-        top = flat[np.arange(c), best]
+            S[:, :-1] = -np.inf
+        # log p is monotone in S for one dof: only each row's largest S per dof needs it.
+        flat6, flat3 = S[..., 0].reshape(c, -1), S[..., 1:].reshape(c, -1)
+        i6, i3 = flat6.argmax(axis=1), flat3.argmax(axis=1)
+        rows = np.arange(c)
+        lp6, lp3 = _log_sf(flat6[rows, i6], 6), _log_sf(flat3[rows, i3], 3)
+        # flat indices into (L, 3, 3) of the better of the two
+        best = np.where(lp6 <= lp3, i6 * 3, (i3 // 2) * 3 + 1 + i3 % 2)
+        top = np.minimum(lp6, lp3)
         hit = np.nonzero(top < self._log_moved)[0] if pending is None else np.zeros(0, dtype=np.intp)
         used = int(hit[0]) + 1 if hit.size else c
         sums.n = n0 + used
         self._seen += used
         j = used - 1
-        lag_i, k, h = (int(x) for x in np.unravel_index(int(best[j]), (L, 3, len(parts))))
+        flat_i = int(best[j])
+        lag_i, k, h = flat_i // 9, (flat_i // 3) % 3, flat_i % 3
         lag = int(d[j, lag_i])
-        step = steps[j, lag_i, k, h]
+        sk = s[6 * k : 6 * k + 6]
+        step = np.zeros(6)  # -F^-1 b of the hypothesis, unscaled: [phi, rho]
+        if h == 0:
+            step[:] = -x6[j, lag_i, k] * sk
+        elif h == 1:
+            step[3:] = -x3[j, lag_i, k, 0] * sk[3:]
+        else:
+            step[:3] = -x3[j, lag_i, k, 1] * sk[:3]
         stat = _equivalent(float(top[j]))
         self._last = (stat, KEYS[k], step, lag)
         if pending is not None:
             self._pending = pending._replace(transform=KEYS[k], step=step)
             if self._seen >= pending.sample + 1 + self.config.confirm:
-                self._finish(Fs[k][j, lag_i], int(k))
+                self._finish(F6[j, lag_i, k], k)
             return used, None
         if not hit.size:
             return used, None
         alarm = Alarm(self._seen - 1, self._seen - lag, KEYS[k], step, stat)
         self._pending = alarm
         if self.config.confirm == 0:
-            self._finish(Fs[k][j, lag_i], int(k))
+            self._finish(F6[j, lag_i, k], k)
         return used, alarm
 
     def _finish(self, Fk: FloatArray, k: int) -> None:
