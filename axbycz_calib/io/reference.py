@@ -65,6 +65,9 @@ def _covariance(record: ResultRecord, where: str) -> FloatArray:
 
 def reference_of(record: ResultRecord, settings: Settings, where: str) -> Reference:
     """`record` as a reference under `settings` (their frames and noise parameters)."""
+    if record.method == "point" or record.extra.get("tracker_type") == "point" or settings.tracker_type == "point":
+        raise InputError(f"{where}: a point tracker's calibration (Z's rotation is not calibrated): the drift "
+                         "watch and the verification need a full-pose tracker (tracker_type pose)")
     frames = frame_names(settings)
     for key in KEYS:
         pa, ch = (frames[n] for n in FRAME_PAIRS[key])
