@@ -1,5 +1,6 @@
-"""The node's drift watch: the services ``~/verify`` and ``~/repair`` and a timer of its own
-that feeds every new sample to the watch (wiring only).
+"""The node's drift watch: the services ``~/verify`` and ``~/repair``, and `DriftServices.poll`
+(called by the node's /diagnostics timer: no timer of its own, one entity less in the
+executor's wait set) that feeds every new sample to the watch (wiring only).
 
 The watch is `data.drift_watch.Watch` (the offline replay's own) against the reference:
 ``watch_result`` (a result file or calibration name, read at start: `io.reference`), else,
@@ -32,10 +33,7 @@ from axbycz_calib.io.result import ResultRecord
 from axbycz_calib.ros.outputs import Outputs
 from axbycz_calib.ros.solve import SolveRunner
 
-__all__ = ["DriftServices", "POLL_PERIOD"]
-
-#: [s] how often the timer looks for new samples.
-POLL_PERIOD = 0.05
+__all__ = ["DriftServices"]
 
 
 class DriftServices:
@@ -61,7 +59,6 @@ class DriftServices:
             node.get_logger().info(f"drift watch: against {self._ref.where if self._ref else ''}")
         node.create_service(Trigger, "~/verify", self._on_verify, callback_group=group)
         node.create_service(Trigger, "~/repair", self._on_repair, callback_group=group)
-        node.create_timer(POLL_PERIOD, self._on_timer, callback_group=group)
 
     def _start(self, ref: Reference, first: int) -> None:
         self._ref = ref
@@ -83,7 +80,8 @@ class DriftServices:
         self._node.get_logger().info(f"drift watch: watching the samples after the latest result "
                                      f"(from sample {len(self._pipeline)})")
 
-    def _on_timer(self) -> None:
+    def poll(self) -> None:
+        """Feed the samples captured since the last call to the watch (one at a time)."""
         if not self._settings().drift_watch:
             return
         self._follow_results()
@@ -158,7 +156,7 @@ class DriftServices:
         return response
 
     async def _on_repair(self, request: Any, response: Any) -> Any:
-        self._on_timer()  # every sample captured so far
+        self.poll()  # every sample captured so far
         got = self._repaired()
         if isinstance(got, str):
             response.success, response.message = False, got

@@ -228,6 +228,7 @@ class CalibrationNode(Node):
         return response
 
     def _on_diagnostics(self) -> None:
+        self._drift.poll()  # the samples captured since the last report through the drift watch
         now = self.get_clock().now().nanoseconds * 1e-9
         counters = self._pipeline.counters()
         report = diagnose(now, counters, self._pipeline.status(), self._settings, self._diag_prev,
