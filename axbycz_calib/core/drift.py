@@ -59,9 +59,9 @@ _HUBER = math.sqrt(chi2_isf(1e-3, 6))
 class DriftConfig:
     """The test's settings: the longest lag searched for the change (samples); the
     thresholds of "suspect" and "moved" as chi-square(6) values (a 3-dof hypothesis at
-    the same tail probability; "moved" set for an average run length above 10 000 samples
-    without a change, measured in docs/BENCHMARK.md); and the samples after an alarm over
-    which the moved transform is named."""
+    the same tail probability; the run length without a change and the delays "moved"
+    gives are measured in docs/BENCHMARK.md); and the samples after an alarm over which
+    the moved transform is named."""
 
     max_lag: int = 400
     suspect: float = 28.0
