@@ -39,6 +39,7 @@ from tqdm import tqdm
 
 from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
+from axbycz_calib.apps.offline_cell import cell_from_bags, first_robot_frames, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -48,6 +49,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings, load_params_file, node_fqn
@@ -99,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
     p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
     p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
+    p.add_argument("--marker-robots", metavar="NAMES", default=None,
+                   help="a cell: the extra marker robots (comma-separated names) besides the params' one, each on "
+                   "/<name>/flange_pose and /tracker/<name>/marker_pose (frame <name>_base); one solve for all, "
+                   "the result one section per robot (--samples: the cell's samples file, version 2)")
     p.add_argument("--samples", metavar="JSONL",
                    help="also write the captured samples to this samples file (the node's format)")
     p.add_argument("--previous", metavar="YAML",
@@ -501,6 +507,15 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
+    if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
+        return run_cell(samples_in, settings, output, args.quiet, out)
+    if args.marker_robots:  # a cell's bags: every marker robot in one solve
+        if samples_in:
+            raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
+        extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
+        cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
+        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
+                                  first_robot_frames(settings))
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
