@@ -3,7 +3,8 @@
 Owns the entry point (`main`: flags checked, exit codes, one-line errors) and bag mode
 (`run_bag`: the bag and its ground-truth YAML, and the summary printed). The flags and
 their translation to `StreamSettings` are `simulate_args`; ``--live`` (rclpy publishing,
-``--record``) is `simulate_live`.
+``--record``) is `simulate_live`; a cell (``--marker-robots N``) live and its truth file
+are `simulate_cell`.
 """
 
 from __future__ import annotations
