@@ -316,7 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "and offsets (calibrate with <stream>_source: tf)")
 
     g.add_argument("--marker-robots", type=_positive_int, default=1, metavar="N",
-                   help="dwell scenario, bag or --live (pose topics, one pass): N marker robots (PUMA 560 arms) around the sensor robot; robot 0 "
+                   help="dwell scenario, bag or --live (pose topics, one pass): N marker robots (PUMA 560 arms) around "
+                   "the sensor robot; robot 0 "
                    "is the one of the flags above, robot k >= 1 publishes /marker_robot_<k>/flange_pose (frame "
                    "marker_robot_<k>_base) and /tracker/marker_robot_<k>/marker_pose; the truth file has one "
                    "section per robot")
