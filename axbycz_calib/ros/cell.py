@@ -82,7 +82,6 @@ class CellNode:
         self._heard = heard
         self._tf_type = tf_type
         self.cell = CellPipelines(settings, names, pipeline)
-        self.names = names
         group = ReentrantCallbackGroup()  # Pipeline.add_pose is thread-safe
         reliability = (ReliabilityPolicy.RELIABLE if settings.qos_reliability == "reliable"
                        else ReliabilityPolicy.BEST_EFFORT)
@@ -94,12 +93,10 @@ class CellNode:
                                      raw=True)
 
         subscribe(settings.topics["A"], 0, "A")
-        self.topics = []
         for k, name in enumerate(names[1:], start=1):
             topic_c, topic_b, _ = robot_streams(name)
             subscribe(topic_c, k, "C")
             subscribe(topic_b, k, "B")
-            self.topics += [topic_c, topic_b]
         self._pose_pubs: dict[str, Any] = {"X": node.create_publisher(PoseWithCovarianceStamped,
                                                                       f"~/{RESULT_TOPICS['X']}", LATCHED)}
         for name in names:
