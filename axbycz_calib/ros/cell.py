@@ -97,6 +97,8 @@ class CellNode:
             topic_c, topic_b, _ = robot_streams(name)
             subscribe(topic_c, k, "C")
             subscribe(topic_b, k, "B")
+        node.get_logger().info("cell: marker robots " + ", ".join(names) + "; " + ", ".join(
+            f"{n} C <- {robot_streams(n)[0]}, B <- {robot_streams(n)[1]}" for n in names[1:]))
         self._pose_pubs: dict[str, Any] = {"X": node.create_publisher(PoseWithCovarianceStamped,
                                                                       f"~/{RESULT_TOPICS['X']}", LATCHED)}
         for name in names:
