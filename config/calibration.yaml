@@ -20,7 +20,7 @@ axbycz_calibration:
     marker_robot_frame_id: ""
     # [dyn] expected header.frame_id of B messages; others are dropped ('' = not checked)
     tracker_frame_id: ""
-    # a cell: the extra marker robots besides the one above (comma-separated names), each with its flange on /<name>/flange_pose (base frame <name>_base) and its marker on /tracker/<name>/marker_pose; ~/calibrate solves X and every robot's Y, Z at once ('' = one marker robot)
+    # a cell: the extra marker robots besides the one above, comma-separated name[:flange_topic[:tracker_topic[:base_frame]]] (defaults /<name>/flange_pose, /tracker/<name>/marker_pose, <name>_base); ~/calibrate solves X and every robot's Y, Z at once ('' = one marker robot)
     marker_robots: ""
 
     # --- Output frame names (X: sensor_hand -> eye, Y: sensor_base -> marker_base, Z: marker_flange -> tool); where a stream comes from tf, the frames it determines default to its chain ends and must equal them

@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
-from axbycz_calib.apps.offline_cell import cell_from_bags, first_robot_frames, run_cell, solve_cell_samples
+from axbycz_calib.apps.offline_cell import cell_frames, cell_from_bags, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -513,10 +513,12 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if args.marker_robots or (settings.marker_robots and not samples_in):  # a cell's bags: one solve
         if samples_in:
             raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
-        extra = marker_robot_names(args.marker_robots or settings.marker_robots)[1:]
+        if args.marker_robots:
+            settings = settings.replace(marker_robots=args.marker_robots)
+        extra = marker_robot_names(settings.marker_robots)[1:]
         cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
         return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
-                                  first_robot_frames(settings))
+                                  cell_frames(settings))
 
     # --- replay ---------------------------------------------------------------------------------
     store = None

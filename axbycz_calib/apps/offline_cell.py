@@ -30,14 +30,14 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.cell_merge import merge_pairs
-from axbycz_calib.data.cell_pairs import FIRST_ROBOT, first_robot_frames, robot_settings, robot_streams
+from axbycz_calib.data.cell_pairs import FIRST_ROBOT, cell_frames, robot_settings, robot_streams
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import CellSamples, read_cell_samples, write_cell_samples
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.cell_result import cell_record, write_cell_result
 
-__all__ = ["run_cell", "cell_from_bags", "solve_cell_samples", "robot_streams", "first_robot_frames"]
+__all__ = ["run_cell", "cell_from_bags", "solve_cell_samples", "robot_streams", "cell_frames"]
 
 _PROG = "axbycz_offline"
 

@@ -22,7 +22,7 @@ from axbycz_calib.data.msgs import PoseInput
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 
-__all__ = ["FIRST_ROBOT", "marker_robot_names", "robot_streams", "robot_settings", "first_robot_frames",
+__all__ = ["FIRST_ROBOT", "marker_robot_names", "robot_streams", "robot_settings", "cell_frames",
            "CellPipelines"]
 
 #: The name of the params' own marker robot in a cell.
@@ -30,38 +30,58 @@ FIRST_ROBOT = "marker_robot"
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 
 
+def _specs(text: str) -> dict[str, tuple[str, ...]]:
+    """name -> its overrides (flange topic, tracker topic, base frame; '' = the default) of
+    ``marker_robots``: comma-separated ``name[:flange_topic[:tracker_topic[:base_frame]]]``."""
+    out: dict[str, tuple[str, ...]] = {}
+    for entry in (e.strip() for e in text.split(",")):
+        if not entry:
+            continue
+        name, *fields = (f.strip() for f in entry.split(":"))
+        if not _NAME.match(name):
+            raise InputError(f"marker_robots: '{name}' is not a robot name (letters, digits, '_'; a letter first)")
+        if len(fields) > 3:
+            raise InputError(f"marker_robots: '{entry}': name[:flange_topic[:tracker_topic[:base_frame]]], "
+                             f"got {len(fields) + 1} fields")
+        if name in out or name == FIRST_ROBOT:
+            raise InputError(f"marker_robots: {name} named twice ('{FIRST_ROBOT}' is the params' own robot)")
+        out[name] = tuple(fields) + ("",) * (3 - len(fields))
+    return out
+
+
 def marker_robot_names(text: str) -> list[str]:
-    """The cell's marker robots: `FIRST_ROBOT`, then the comma-separated names of ``text``;
-    InputError (one line) for a name that cannot be a topic name or is given twice."""
-    extra = [n.strip() for n in text.split(",") if n.strip()]
-    for n in extra:
-        if not _NAME.match(n):
-            raise InputError(f"marker_robots: '{n}' is not a robot name (letters, digits, '_'; a letter first)")
-    names = [FIRST_ROBOT, *extra]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise InputError(f"marker_robots: {', '.join(twice)} named twice ('{FIRST_ROBOT}' is the params' own robot)")
-    return names
+    """The cell's marker robots: `FIRST_ROBOT`, then the robots ``text`` (parameter
+    ``marker_robots``) names; InputError (one line) for a name that cannot be a topic
+    name, one given twice, or an entry with too many fields."""
+    return [FIRST_ROBOT, *_specs(text)]
 
 
-def robot_streams(name: str) -> tuple[str, str, str]:
-    """An extra marker robot's flange topic, tracker topic and base frame:
-    /<name>/flange_pose, /tracker/<name>/marker_pose, <name>_base."""
-    return f"/{name}/flange_pose", f"/tracker/{name}/marker_pose", f"{name}_base"
+def robot_streams(name: str, text: str = "") -> tuple[str, str, str]:
+    """An extra marker robot's flange topic, tracker topic and base frame: those ``text``
+    (parameter ``marker_robots``) gives it, else /<name>/flange_pose,
+    /tracker/<name>/marker_pose, <name>_base."""
+    given = _specs(text).get(name, ("", "", ""))
+    defaults = (f"/{name}/flange_pose", f"/tracker/{name}/marker_pose", f"{name}_base")
+    c, b, base = (g or d for g, d in zip(given, defaults))
+    return c, b, base
 
 
 def robot_settings(settings: Settings, name: str) -> Settings:
     """The params of the pair (sensor robot, extra marker robot ``name``): its own flange
     and tracker topics and base frame, no samples file of its own."""
-    topic_c, topic_b, base = robot_streams(name)
+    topic_c, topic_b, base = robot_streams(name, settings.marker_robots)
     return settings.replace(marker_robot_pose_topic=topic_c, tracker_pose_topic=topic_b, marker_base_frame=base,
                             samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="")
 
 
-def first_robot_frames(settings: Settings) -> dict[str, dict[str, str]]:
-    """The frames of the params' own marker robot (robot 0 of a cell)."""
-    return {FIRST_ROBOT: {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
-                                                            "tool_frame")}}
+def cell_frames(settings: Settings) -> dict[str, dict[str, str]]:
+    """The robots' own frames for the cell result: the params' marker robot's, and each
+    extra robot's base frame (`robot_streams`; its flange and marker frames: the defaults)."""
+    frames = {FIRST_ROBOT: {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
+                                                              "tool_frame")}}
+    for name in marker_robot_names(settings.marker_robots)[1:]:
+        frames[name] = {"marker_base_frame": robot_streams(name, settings.marker_robots)[2]}
+    return frames
 
 
 class CellPipelines:

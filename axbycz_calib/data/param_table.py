@@ -106,10 +106,10 @@ PARAMS: tuple[ParamSpec, ...] = (
        "expected header.frame_id of B messages; others are dropped ('' = not checked)",
        group=_TOPICS),
     _p("marker_robots", "", str,
-       "a cell: the extra marker robots besides the one above (comma-separated names), each with its "
-       "flange on /<name>/flange_pose (base frame <name>_base) and its marker on "
-       "/tracker/<name>/marker_pose; ~/calibrate solves X and every robot's Y, Z at once ('' = one "
-       "marker robot)", dynamic=False, group=_TOPICS),
+       "a cell: the extra marker robots besides the one above, comma-separated "
+       "name[:flange_topic[:tracker_topic[:base_frame]]] (defaults /<name>/flange_pose, "
+       "/tracker/<name>/marker_pose, <name>_base); ~/calibrate solves X and every robot's Y, Z at once "
+       "('' = one marker robot)", dynamic=False, group=_TOPICS),
     # --- output frames ----------------------------------------------------------------
     _p("sensor_base_frame", "sensor_base", str,
        "base frame of the sensor robot (parent of Y; tf source: sensor_robot_tf_parent)",

@@ -35,7 +35,7 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
-from axbycz_calib.data.cell_pairs import CellPipelines, first_robot_frames, marker_robot_names, robot_streams
+from axbycz_calib.data.cell_pairs import CellPipelines, cell_frames, marker_robot_names, robot_streams
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import write_cell_samples
 from axbycz_calib.data.heard_tree import HeardTree
@@ -93,12 +93,12 @@ class CellNode:
                                      raw=True)
 
         subscribe(settings.topics["A"], 0, "A")
-        for k, name in enumerate(names[1:], start=1):
-            topic_c, topic_b, _ = robot_streams(name)
+        streams = {n: robot_streams(n, settings.marker_robots) for n in names[1:]}
+        for k, (topic_c, topic_b, _) in enumerate(streams.values(), start=1):
             subscribe(topic_c, k, "C")
             subscribe(topic_b, k, "B")
         node.get_logger().info("cell: marker robots " + ", ".join(names) + "; " + ", ".join(
-            f"{n} C <- {robot_streams(n)[0]}, B <- {robot_streams(n)[1]}" for n in names[1:]))
+            f"{n} C <- {c}, B <- {b}" for n, (c, b, _) in streams.items()))
         self._pose_pubs: dict[str, Any] = {"X": node.create_publisher(PoseWithCovarianceStamped,
                                                                       f"~/{RESULT_TOPICS['X']}", LATCHED)}
         for name in names:
@@ -145,7 +145,7 @@ class CellNode:
             return False, str(exc) if not advice or advice in str(exc) else f"{exc}: {advice}"
         except CalibrationError as exc:
             return False, f"solver failed: {exc}"
-        record = cell_record(result, s, first_robot_frames(s), source="live",
+        record = cell_record(result, s, cell_frames(s), source="live",
                              inputs=[str(samples_out)] if samples_out else [])
         failure = result.failure_line()
 
