@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from axbycz_calib.apps.simulate_args import PROG, check_outputs, say, truth_target
-from axbycz_calib.apps.simulate_live import _Stop
+from axbycz_calib.apps.simulate_live import Stop, wait_for_subscribers
 from axbycz_calib.core.errors import UsageError
 from axbycz_calib.io.bag_writer import BagWriter
 from axbycz_calib.io.cell_result import CellRecord, write_cell_result
@@ -51,7 +50,7 @@ def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
     """Publish the cell's streams live; see the module docstring."""
     if args.tf or args.loop or args.clock:
         raise UsageError("--live --marker-robots: pose topics, one pass (no --tf, --loop or --clock)")
-    stop = _Stop()
+    stop = Stop()
     record = args.record or args.out
     truth = truth_target(args, record)
     check_outputs(args, record, truth)
@@ -74,19 +73,8 @@ def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
                          else ReliabilityPolicy.BEST_EFFORT),
             durability=DurabilityPolicy.VOLATILE)
         pubs = [node.create_publisher(PoseStamped, t, qos) for t in topics]
-        if args.wait_subscribers > 0:
-            deadline = time.monotonic() + args.wait_timeout
-            while not stop:
-                missing = [t for t, p in zip(topics, pubs) if p.get_subscription_count() < args.wait_subscribers]
-                if not missing:
-                    break
-                if time.monotonic() > deadline:
-                    print(f"{PROG}: error: no {args.wait_subscribers} subscriber(s) on {', '.join(missing)} after "
-                          f"{args.wait_timeout:g} s (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})",
-                          file=sys.stderr)
-                    return 1
-                stop.sleep(0.05)
-            stop.sleep(1.0)  # the subscribers' side of discovery (see simulate_live)
+        if not wait_for_subscribers(args, stop, list(zip(topics, pubs))):
+            return 1
         lead = 0.2  # s: the encoding happens before the first due time
         start_ns = time.time_ns() + int(lead * 1e9)
         t0 = time.monotonic() + lead

@@ -33,10 +33,10 @@ from axbycz_calib.sim.streams import generate, merge_order
 from axbycz_calib.sim.tf_tree import static_message
 from axbycz_calib.sim.truth import write_truth
 
-__all__ = ["run_live"]
+__all__ = ["run_live", "wait_for_subscribers", "Stop"]
 
 
-class _Stop:
+class Stop:
     """SIGINT / SIGTERM set a flag; the publishing loop checks it and finishes cleanly."""
 
     def __init__(self) -> None:
@@ -55,9 +55,32 @@ class _Stop:
             time.sleep(seconds)
 
 
+def wait_for_subscribers(args: argparse.Namespace, stop: Stop, publishers: list[tuple[str, Any]]) -> bool:
+    """With ``--wait-subscribers N``: until every (topic, publisher) has N subscribers; False
+    (said in one line) after ``--wait-timeout``."""
+    if args.wait_subscribers <= 0:
+        return True
+    deadline = time.monotonic() + args.wait_timeout
+    while not stop:
+        missing = sorted({t for t, pb in publishers if pb.get_subscription_count() < args.wait_subscribers})
+        if not missing:
+            break
+        if time.monotonic() > deadline:
+            print(f"{PROG}: error: no {args.wait_subscribers} subscriber(s) on "
+                  f"{', '.join(missing)} after {args.wait_timeout:g} s "
+                  f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})", file=sys.stderr)
+            return False
+        stop.sleep(0.05)
+    # The publisher has matched; let the subscribers' side of discovery finish too, or the
+    # first messages (the first dwell: the stream starts still) are lost and a live node's
+    # first sample differs from the recording's replay (seen once in CI with 0.2 s).
+    stop.sleep(1.0)
+    return True
+
+
 def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
     """Publish the streams with rclpy at ``--rate`` x real time; see the module docstring."""
-    stop = _Stop()  # before rclpy: Ctrl-C during start-up is clean too
+    stop = Stop()  # before rclpy: Ctrl-C during start-up is clean too
     record = args.record or args.out
     truth = truth_target(args, record)
     check_outputs(args, record, truth)
@@ -105,26 +128,11 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
 
             clock_pub = node.create_publisher(Clock, "/clock", 10)
 
-        if args.wait_subscribers > 0:
-            deadline = time.monotonic() + args.wait_timeout
-            while not stop:
-                missing = sorted({topic_names[k] for k, pb in zip(STREAMS, pubs)
-                                  if pb.get_subscription_count() < args.wait_subscribers})
-                if args.tf and static_pub.get_subscription_count() < args.wait_subscribers:
-                    missing.append("/tf_static")
-                if not missing:
-                    break
-                if time.monotonic() > deadline:
-                    print(f"{PROG}: error: no {args.wait_subscribers} subscriber(s) on "
-                          f"{', '.join(missing)} after {args.wait_timeout:g} s "
-                          f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})", file=sys.stderr)
-                    return 1
-                stop.sleep(0.05)
-            # The publisher has matched; let the subscribers' side of discovery finish
-            # too, or the first messages (the first dwell: the stream starts still) are
-            # lost and a live node's first sample differs from the recording's replay
-            # (seen once in CI with 0.2 s).
-            stop.sleep(1.0)
+        waited = [(topic_names[k], pb) for k, pb in zip(STREAMS, pubs)]
+        if args.tf:
+            waited.append(("/tf_static", static_pub))
+        if not wait_for_subscribers(args, stop, waited):
+            return 1
 
         if record:
             recorder = BagWriter(record, args.storage, overwrite=args.force)
