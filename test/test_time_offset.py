@@ -505,9 +505,32 @@ def test_the_offsets_sigma_covers_its_error_on_correlated_samples():
     # the joints: neighbours share their errors. Over 16 recordings the truth must lie
     # within 3 reported sigmas in at least 14 (a sigma 5x too small covers ~45 % of them;
     # the independent-sample figure, without the correlation, covered 11 of 16).
-    inside = []
+    # The warning that a 1-sigma is rough tells recordings apart: not said for most of these
+    # (said for 5 of 16: 24 s of one motion hold about 10 independent looks at the offset).
+    inside, rough = [], []
     for seed in range(16):
         A, B, C, W, delta = _dense_samples(seed, 24.0, 0.1)
         to = calibrate_with_offset(A, B, C, W, estimate_offset=True, max_offset=0.1).time_offset
         inside.append(abs(to.value - delta) <= 3.0 * to.sigma)
+        rough.append("rough figure" in to.note)
     assert sum(inside) >= 14, inside
+    assert sum(rough) <= 7, rough
+
+
+def test_a_short_motion_covers_its_error_or_says_its_sigma_is_rough():
+    # 8 s of one smooth motion (samples every 0.1 s, robot errors a smooth function of the
+    # joints): a few independent looks at the offset only, so the sandwich is short and
+    # uncertain itself. With its small-sample terms the truth lies within 3 reported sigmas
+    # in 21 of 24 (without them 17 of 24); and where the data cannot pin the offset down
+    # that well (a sandwich of fewer than 10 degrees of freedom) the result says so: every
+    # recording here is within 3 sigma or carries the warning that its 1-sigma is rough
+    # (without it, 5 of the 7 outside said nothing).
+    inside, said = [], []
+    for seed in range(24):
+        A, B, C, W, delta = _dense_samples(seed, 8.0, 0.1)
+        res = calibrate_with_offset(A, B, C, W, estimate_offset=True, max_offset=0.1)
+        to = res.time_offset
+        inside.append(abs(to.value - delta) <= 3.0 * to.sigma)
+        said.append("rough figure" in to.note and any("rough figure" in w for w in res.warnings))
+    assert sum(inside) >= 20, inside
+    assert all(i or s for i, s in zip(inside, said)), list(zip(inside, said))

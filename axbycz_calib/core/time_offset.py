@@ -28,10 +28,12 @@ estimate does too).
 Covariance: the inverse normal matrix (scaled a posteriori without a noise model) holds
 for independent samples; the samples of one smooth motion are not (a robot's kinematic
 error, the tracker's smooth error and its interpolation are shared by neighbours), so the
-19x19 covariance is the sandwich H^-1 Omega H^-1 of `correlated_covariance` whenever that
-is larger, and a 1-sigma of delta more than `_WARN_INFLATION` x its independent-sample
-figure is said in a warning (the data hold fewer independent looks at the offset than
-samples). delta is determined by motion only: with no moving sample it stays at the given
+19x19 covariance is the sandwich H^-1 Omega H^-1 of `correlated_covariance` (with its
+small-sample terms: few independent looks make it short and uncertain) whenever that is
+larger, and a 1-sigma of delta more than `_WARN_INFLATION` x its independent-sample figure,
+or a sandwich of fewer than `_WARN_DOF` degrees of freedom, is said in a warning (the data
+hold fewer independent looks at the offset than samples; with very few, the 1-sigma is a
+rough figure). delta is determined by motion only: with no moving sample it stays at the given
 value and is reported unobservable; a motion too slow or too uniform (a constant body rate
 of B is absorbed by Z) raises `DegenerateDataError`, as does a 1-sigma above
 `_MAX_SIGMA_SHARE` of max_time_offset.
@@ -101,8 +103,11 @@ _FLAT_COST = 1e-12
 _DEGENERATE_ADVICE = ("move both robots faster and change speed and direction often during the collection (a slow "
                       "or uniform motion cannot tell a time offset from the poses); or set estimate_time_offset "
                       "to false and give time_offset")
-#: A 1-sigma of delta this many times its independent-sample figure is said in a warning.
+#: A 1-sigma of delta this many times its independent-sample figure is said in a warning...
 _WARN_INFLATION = 2.0
+#: ... as is a sandwich estimated with fewer degrees of freedom than this (few independent
+#: looks at the offset: the 1-sigma itself is then a rough figure).
+_WARN_DOF = 10.0
 
 
 @dataclass(frozen=True)
@@ -387,9 +392,15 @@ def correlated_covariance(H: FloatArray, g: FloatArray) -> tuple[FloatArray, flo
     """The covariance of the fit when neighbouring samples' errors are correlated (one smooth
     motion, a robot's kinematic error, the tracker's interpolation): the sandwich
     H^-1 Omega H^-1 with Omega the Newey-West (Bartlett) estimate of the scores' long-run
-    covariance, g (m, 19) in the samples' time order, its bandwidth from the lag-1
-    autocorrelation of delta's own (efficient) score, Andrews' AR(1) rule. Returns it and the
-    bandwidth (samples)."""
+    covariance, g (m, 19) in the samples' time order, its bandwidth S = lag + 1 from the lag-1
+    autocorrelation of delta's own (efficient) score, Andrews' AR(1) rule.
+
+    Small-sample terms, which matter when the motion holds few independent looks (a few
+    moves between dwells): Omega is estimated from residual scores, which sum to zero, so
+    it falls short by 1 - b + b^2/3 on average (Bartlett, b = S / m; Kiefer and Vogelsang
+    2005), and it is itself estimated with about nu = 1.5 m / S degrees of freedom, so the
+    error over the sandwich's sigma spreads as Student's t_nu, whose 1-sigma is
+    sqrt(nu / (nu - 2)) of it. Both are applied. Returns the covariance and nu."""
     m = g.shape[0]
     Hi = cast(FloatArray, np.linalg.inv(H))
     # delta's efficient score: its score with the part explained by X, Y, Z's removed
@@ -404,8 +415,11 @@ def correlated_covariance(H: FloatArray, g: FloatArray) -> tuple[FloatArray, flo
     for k in range(1, lag + 1):
         G = g[k:].T @ g[:-k]
         omega += (1.0 - k / (lag + 1.0)) * (G + G.T)
-    cov = cast(FloatArray, Hi @ omega @ Hi)
-    return 0.5 * (cov + cov.T), float(lag)
+    b = (lag + 1.0) / max(m, 1)
+    nu = 1.5 / b
+    scale = (nu / (nu - 2.0) if nu > 2.0 else math.inf) / (1.0 - b + b * b / 3.0)
+    cov = cast(FloatArray, Hi @ omega @ Hi) * scale
+    return 0.5 * (cov + cov.T), nu
 
 
 def refine_with_offset(
@@ -447,12 +461,13 @@ def refine_with_offset(
 def estimate(
     A: FloatArray, B: FloatArray, C: FloatArray, win: Windows, X: FloatArray, Y: FloatArray,
     Z: FloatArray, delta0: float, center: float, max_offset: float, noise: NoiseModel | None,
-) -> tuple[Poses, float, FloatArray | None, FloatArray, bool, float]:
+) -> tuple[Poses, float, FloatArray | None, FloatArray, bool, float, float]:
     """Refine (X, Y, Z, delta) from (X, Y, Z, delta0): returns the poses, delta, the 19x19
     covariance (scaled by the a-posteriori variance factor when ``noise`` is None; the
     sandwich of `correlated_covariance` when the samples' correlation makes it larger), the
-    per-sample r^T S^-1 r, whether it converged, and how many times the independent-sample
-    1-sigma of delta its 1-sigma is (>= 1). Raises `DegenerateDataError` when the
+    per-sample r^T S^-1 r, whether it converged, how many times the independent-sample
+    1-sigma of delta its 1-sigma is (>= 1) and the degrees of freedom of the sandwich (inf
+    when the independent-sample figure is used). Raises `DegenerateDataError` when the
     motion does not determine delta, CalibrationError when it leaves [-max, max]."""
     model = noise if noise is not None else DEFAULT_NOISE
     X, Y, Z, delta, H, cost, d2, conv = refine_with_offset(A, B, C, win, X, Y, Z, delta0, model)
@@ -464,17 +479,17 @@ def estimate(
     if cov is not None and noise is None:
         dof = 6 * m - 19
         cov = cov * (cost / dof) if dof > 0 else None
-    inflation = 1.0
+    inflation, nu = 1.0, math.inf
     if cov is not None and cov[18, 18] > 0:
         # Samples of one smooth motion are not independent: the sandwich says what their
         # correlation costs (never less than the independent-sample figure).
         try:
-            hac, _ = correlated_covariance(H, _scores(A, B, C, win, X, Y, Z, delta, model))
+            hac, dof = correlated_covariance(H, _scores(A, B, C, win, X, Y, Z, delta, model))
         except np.linalg.LinAlgError:
             hac = None
         if hac is not None and hac[18, 18] > cov[18, 18]:
             inflation = math.sqrt(float(hac[18, 18] / cov[18, 18]))
-            cov = hac
+            cov, nu = hac, dof
     sigma = math.sqrt(cov[18, 18]) if cov is not None and cov[18, 18] > 0 else math.inf
     # Scale-free too: the share of delta's information left once X, Y, Z are free (1 - R^2
     # of its Jacobian column on the other 18); ~0 when the motion's effect is absorbed.
@@ -497,7 +512,7 @@ def estimate(
             f"the estimated time offset {1e3 * delta:.1f} ms lies outside time_offset +- max_time_offset "
             f"({1e3 * center:g} +- {1e3 * max_offset:g} ms): raise max_time_offset or check the tracker's clock"
         )
-    return (X, Y, Z), delta, cov, d2, conv, inflation
+    return (X, Y, Z), delta, cov, d2, conv, inflation, nu
 
 
 def calibrate_with_offset(
@@ -572,7 +587,7 @@ def calibrate_with_offset(
         res = calibrate(A[keep], shift_b(B[keep], sub, delta), C[keep], **kwargs)
         inl = res.inliers
         X0, Y0, Z0 = (res.X, res.Y, res.Z) if start is None else start
-        start, delta, cov, d2, conv, inflation = estimate(
+        start, delta, cov, d2, conv, inflation, nu = estimate(
             A[keep][inl], B[keep][inl], C[keep][inl], sub.subset(inl), X0, Y0, Z0, delta, time_offset,
             max_offset, noise)
     assert start is not None
@@ -594,12 +609,16 @@ def calibrate_with_offset(
             f"{left} of {A.shape[0]} samples left out of the time-offset fit: their tracker window does not "
             f"interpolate the estimate +- {1e3 * _MARGIN:g} ms (the marker out of view, or the stream's ends)")
     note = ""
-    if inflation > _WARN_INFLATION:
+    if inflation > _WARN_INFLATION or nu < _WARN_DOF:
         # the data hold fewer independent looks at the offset than samples: say how many
         n_fit = int(inl.sum())
         note = (f"the samples' errors are correlated along the motion: the offset's 1-sigma is "
                 f"{inflation:.1f}x what {n_fit} independent samples would give (about "
-                f"{max(1, int(n_fit / inflation**2))} independent ones); more varied motion pins it down better")
+                f"{max(1, int(n_fit / inflation**2))} independent ones)")
+        if nu < _WARN_DOF:
+            note += (f", and it rests on about {nu:.0f} independent looks at the offset, too few for more than a "
+                     "rough figure (its error may well exceed 3 sigma)")
+        note += "; longer, more varied motion pins it down better"
         out.warnings.append(f"time offset: {note}")
     out.time_offset = TimeOffset(delta, math.sqrt(float(cov[18, 18])), True, True, note, grid, cost)
     out.joint_covariance = cov
