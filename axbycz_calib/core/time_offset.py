@@ -484,12 +484,12 @@ def estimate(
         # Samples of one smooth motion are not independent: the sandwich says what their
         # correlation costs (never less than the independent-sample figure).
         try:
-            hac, dof = correlated_covariance(H, _scores(A, B, C, win, X, Y, Z, delta, model))
+            hac, hac_nu = correlated_covariance(H, _scores(A, B, C, win, X, Y, Z, delta, model))
         except np.linalg.LinAlgError:
             hac = None
         if hac is not None and hac[18, 18] > cov[18, 18]:
             inflation = math.sqrt(float(hac[18, 18] / cov[18, 18]))
-            cov, nu = hac, dof
+            cov, nu = hac, hac_nu
     sigma = math.sqrt(cov[18, 18]) if cov is not None and cov[18, 18] > 0 else math.inf
     # Scale-free too: the share of delta's information left once X, Y, Z are free (1 - R^2
     # of its Jacobian column on the other 18); ~0 when the motion's effect is absorbed.
