@@ -131,6 +131,14 @@ axbycz_calibration:
     # YAML file of flange pose pairs the cell can reach with the marker in the tracker's view (docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)
     candidate_poses_file: ""
 
+    # --- Drift watch: is the calibration still true (docs/ROS.md, Drift watch)
+    # [dyn] once there is a calibration, test every new sample for a step in X, Y or Z (the residuals against it, with its own uncertainty allowed for): /diagnostics drift.* and a log line whenever the state (ok, suspect, moved) changes
+    drift_watch: true
+    # the calibration watched and verified: a result file or a calibration name ('' = the node's own latest result)
+    watch_result: ""
+    # [dyn] report: say it (/diagnostics, the log, ~/verify); repair: refit the moved transform alone (as ~/repair) once its predicted 1-sigma is below target_sigma_deg / target_sigma_mm (20 samples after the change when no target is set) (one of report | repair)
+    drift_action: "report"
+
     # --- Deployment: named calibrations, the cell's URDF
     # [dyn] also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)
     calibration_name: ""
@@ -166,3 +174,5 @@ axbycz_calibration:
     tracker_tf_child: "marker_tracked"
     # [s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always) (range [0.1, 3600])
     tf_buffer_s: 10.0
+    # pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) are solved, noise_trans_b_mm is the point's sigma (one of pose | point)
+    tracker_type: "pose"

@@ -12,7 +12,8 @@ is written with `io.result`, `io.result_text`, `io.report` and `io.bag_writer.wr
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
 result, output paths; also a calibration that fails on what a damaged bag left);
-3 not enough or degenerate data (the solver's advice is printed);
+3 not enough or degenerate data (the solver's advice is printed); 4 ``--verify``: the
+stored calibration is not consistent with the samples (`apps.offline_verify`);
 1 an internal error (a bug: set AXBYCZ_DEBUG=1 for the traceback); 130 interrupted.
 Every error is one line on stderr, ``axbycz_offline: error: ...``. docs/OFFLINE.md has
 the user documentation and the result file schema.
@@ -36,7 +37,9 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
+from axbycz_calib.apps.offline_cell import cell_from_bags, first_robot_frames, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -46,6 +49,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings, load_params_file, node_fqn
@@ -55,6 +59,7 @@ from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import write_tf_static
 from axbycz_calib.io.compare import compare, format_comparison
+from axbycz_calib.io.reference import load_reference
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
@@ -81,7 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
             "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
             "robot-robot Y and tool-flange Z transforms."
         ),
-        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data. "
+        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data, "
+        "4 --verify: the calibration is not consistent with the samples. "
         "See docs/OFFLINE.md.",
     )
     p.add_argument("bags", nargs="+", metavar="BAG",
@@ -95,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
     p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
     p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
+    p.add_argument("--marker-robots", metavar="NAMES", default=None,
+                   help="a cell: the extra marker robots (comma-separated names) besides the params' one, each on "
+                   "/<name>/flange_pose and /tracker/<name>/marker_pose (frame <name>_base); one solve for all, "
+                   "the result one section per robot (--samples: the cell's samples file, version 2)")
     p.add_argument("--samples", metavar="JSONL",
                    help="also write the captured samples to this samples file (the node's format)")
     p.add_argument("--previous", metavar="YAML",
@@ -112,6 +122,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--info", action="store_true",
                    help="only list the bags' topics (type, count, rate) and their tf tree (parent -> child, "
                    "static or dynamic, rate), to choose the A, B, C topics or frames")
+    p.add_argument("--verify", metavar="RESULT",
+                   help="score the samples against a stored calibration (a result file or a calibration name) "
+                   "instead of solving: the consistency test and what moved, the drift watch's alarms; exit 0 "
+                   "consistent, 4 not")
+    p.add_argument("--repair", action="store_true",
+                   help="with --verify: refit only the moved transform from the samples after the change, the "
+                   "other two held at RESULT's values (written with --output)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
     p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
     return p
@@ -322,6 +339,9 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
         f"{math.degrees(res.rms_rotation):.4f} deg, {res.rms_translation * 1000:.3f} mm "
         f"(median {math.degrees(res.median_rotation):.4f} deg, {res.median_translation * 1000:.3f} mm)",
     ]
+    if res.method == "point":  # a point tracker: position residuals only
+        lines[-1] = (f"Residual RMS (inliers): {res.rms_translation * 1000:.3f} mm "
+                     f"(median {res.median_translation * 1000:.3f} mm; a point tracker: positions only)")
     to = record.time_offset
     if to and (to.get("sigma") is not None or to.get("value") or to.get("note")):
         lines.append("Tracker time offset (stamps late by it): " + (
@@ -335,7 +355,8 @@ def _result_lines(outcome: Any, record: Any) -> list[str]:
         sig_r = f" +- {math.degrees(t.sigma_rotation):.4f} deg" if t.sigma_rotation is not None else ""
         lines.append(f"{key} {t.description} ({t.parent} -> {t.child}):")
         lines.append(f"    translation [mm]  {p[0]:10.3f} {p[1]:10.3f} {p[2]:10.3f}{sig_t}")
-        lines.append(f"    rpy [deg]         {r[0]:10.4f} {r[1]:10.4f} {r[2]:10.4f}{sig_r}")
+        lines.append(f"    rpy [deg]         {r[0]:10.4f} {r[1]:10.4f} {r[2]:10.4f}{sig_r}"
+                     + ("" if t.rotation_calibrated else "  (not calibrated: a point tracker)"))
     if res.sigma is None:
         lines.append("(no 1-sigma: this method gives no covariance)")
     obs = getattr(res, "observability", None)
@@ -478,15 +499,29 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if report_path is not None and importlib.util.find_spec("matplotlib") is None:
         raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')")
     previous = result_mod.read_result(args.previous) if args.previous else None
+    if args.repair and not args.verify:
+        raise UsageError("--repair needs --verify RESULT (the calibration to repair)")
+    if args.verify and (report_path or tf_path):
+        raise UsageError("--report and --tf-bag need a calibration: not with --verify")
+    reference = load_reference(args.verify, settings) if args.verify else None
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
+    if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
+        return run_cell(samples_in, settings, output, args.quiet, out)
+    if args.marker_robots:  # a cell's bags: every marker robot in one solve
+        if samples_in:
+            raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
+        extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
+        cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
+        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
+                                  first_robot_frames(settings))
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
     poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
-        store = SampleStore(samples_path, settings.max_samples, resume=False)
+        store = SampleStore(samples_path, settings.max_samples, resume=False, point=settings.tracker_type == "point")
     pipeline = Pipeline(settings, store=store, poses=poses)
     if pipeline.tf is not None:  # a chain's lasting problem said at the end, when the whole bag is known
         pipeline.tf.live = False
@@ -532,6 +567,13 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if fault is not None:
         print(f"{PROG}: error: {fault}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+
+    if reference is not None:
+        try:
+            return offline_verify.run_verify(reference, samples, output, args.repair, args.bags, say, console.warn)
+        except NotEnoughSamplesError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+            return EXIT_DATA
 
     # --- solve ---------------------------------------------------------------------------------
     try:

@@ -42,6 +42,7 @@ __all__ = [
     "normal_equations",
     "mahalanobis",
     "fisher_covariance",
+    "lever_arms",
 ]
 
 
@@ -59,10 +60,15 @@ class NoiseModel:
     trans_b: float
     rot_c: float
     trans_c: float
+    #: per-axis 1-sigma (m) of a point tracker's measured position (`core.points`);
+    #: None = trans_b (the position part of a pose tracker's noise)
+    point_b: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c"):
+        for name in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c", "point_b"):
             v = getattr(self, name)
+            if name == "point_b" and v is None:
+                continue
             if not (np.isfinite(v) and v >= 0):
                 raise InputError(f"noise.{name} = {v!r}: must be a finite sigma >= 0")
         if self.rot_a + self.rot_b + self.rot_c <= 0 or self.trans_a + self.trans_b + self.trans_c <= 0:
@@ -517,3 +523,12 @@ def fisher_covariance(
     assert H is not None
     cov = cast(FloatArray, np.linalg.inv(H))
     return cov
+
+
+def lever_arms(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The lever arms (a, c), each (m, 3), of `residual_covariances`: a = R_A (R_X t_B +
+    t_X) from the hand to the marker, c = R_Y R_C t_Z from the flange to the marker, in
+    the sensor base frame (the cell's model couples robots through a)."""
+    return _lever_arms(A, B, C, X, Y, Z)

@@ -78,9 +78,12 @@ _SAMPLES = "Samples, output, housekeeping"
 _GUIDE = "Guidance while collecting: the predicted 1-sigma after every capture, the next-motion hint"
 _OFFSET = "Time offset of the tracker (stamps late by delta: a pose stamped t was measured at t - delta)"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
+_DRIFT = "Drift watch: is the calibration still true (docs/ROS.md, Drift watch)"
 _SOURCES = "Sources of A, B, C: a pose topic (three message types) or the tf tree"
 SOURCES = ("topic", "tf")
 MSG_TYPE_CHOICES = ("auto", "PoseStamped", "TransformStamped", "PoseWithCovarianceStamped")
+#: What the tracker measures: the marker's pose, or only its position.
+TRACKER_TYPES = ("pose", "point")
 
 PARAMS: tuple[ParamSpec, ...] = (
     # --- topics -------------------------------------------------------------------
@@ -234,6 +237,18 @@ PARAMS: tuple[ParamSpec, ...] = (
        "YAML file of flange pose pairs the cell can reach with the marker in the tracker's view "
        "(docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)",
        dynamic=False, group=_GUIDE),
+    # --- drift watch -------------------------------------------------------------------
+    _p("drift_watch", True, bool,
+       "once there is a calibration, test every new sample for a step in X, Y or Z (the residuals "
+       "against it, with its own uncertainty allowed for): /diagnostics drift.* and a log line "
+       "whenever the state (ok, suspect, moved) changes", group=_DRIFT),
+    _p("watch_result", "", str,
+       "the calibration watched and verified: a result file or a calibration name ('' = the "
+       "node's own latest result)", dynamic=False, group=_DRIFT),
+    _p("drift_action", "report", str,
+       "report: say it (/diagnostics, the log, ~/verify); repair: refit the moved transform alone "
+       "(as ~/repair) once its predicted 1-sigma is below target_sigma_deg / target_sigma_mm (20 "
+       "samples after the change when no target is set)", choices=("report", "repair"), group=_DRIFT),
     # --- deployment ----------------------------------------------------------------------
     _p("calibration_name", "", str,
        "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "
@@ -276,6 +291,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("tf_buffer_s", 10.0, float,
        "[s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always)",
        range=(0.1, 3600.0), dynamic=False, group=_SOURCES),
+    _p("tracker_type", "pose", str,
+       "pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's "
+       "retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin "
+       "of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) "
+       "are solved, noise_trans_b_mm is the point's sigma",
+       choices=TRACKER_TYPES, dynamic=False, group=_SOURCES),
 )
 
 PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}

@@ -96,6 +96,10 @@ class StreamSettings:
     start_time: float = 1_700_000_000.0  # s, stamp of t = 0 (epoch seconds)
     seed: int | None = 0
     truth: tuple[np.ndarray, np.ndarray, np.ndarray] = TRUTH_TABLE_I
+    # A calibration that goes stale: from step_time (s after t = 0; 0 = never) on, the
+    # tracker sees the scene of step_truth (X, Y, Z after a bump, a bent tool, ...).
+    step_time: float = 0.0
+    step_truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     view: ViewLimits = field(default_factory=ViewLimits)
     topics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_TOPICS))
     frames: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_FRAMES))
@@ -115,6 +119,14 @@ class StreamSettings:
     # or per `ERROR_INTERVAL`; it varies over about `kinematic_error_scale` rad of joint motion.
     robot_error: str = "time"
     kinematic_error_scale: float = 0.5  # rad
+    # "pose": the tracker publishes the marker's pose (PoseStamped); "point": a point tracker
+    # (laser tracker, one marker) publishes its position only, geometry_msgs/PointStamped
+    tracker_type: str = "pose"
+
+    def msgtype(self, stream: str) -> str:
+        """The message type of a stream's topic."""
+        return "geometry_msgs/msg/PointStamped" if stream == "B" and self.tracker_type == "point" \
+            else "geometry_msgs/msg/PoseStamped"
 
     def frame_id(self, stream: str) -> str:
         return self.frames[_PARENT[stream]]
