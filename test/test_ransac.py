@@ -116,3 +116,29 @@ def test_calibrate_without_noise_estimates_the_scale():
     assert res.inliers[~bad].mean() >= 0.9
     trusted = ransac(d.A, B, d.C, noise=DEFAULT_NOISE, estimate_scale=False, seed=0, max_iterations=60)
     assert trusted.inliers[~bad].mean() < res.inliers[~bad].mean()  # taken literally, it rejects good data
+
+
+@pytest.mark.parametrize("level, kw", [("high", {}), ("low", {"threshold": "fixed"})])
+def test_large_sets_are_scored_on_a_subset_and_classified_once(monkeypatch, level, kw):
+    """Above SCORE_SUBSET samples the search scores its hypotheses on a subset: every
+    sample is evaluated once (the final classification), however many draws it took; the
+    outliers are still found and the good samples kept."""
+    from axbycz_calib.core import ransac as ransac_mod
+
+    m = 4 * ransac_mod.SCORE_SUBSET
+    d, B, bad = _with_outliers(303, m, level, 0.10)
+    rows: list[int] = []
+    name = "residuals" if kw else "mahalanobis"
+    real = getattr(ransac_mod, name)
+
+    def counted(a, *args):
+        rows.append(a.shape[0])
+        return real(a, *args)
+
+    monkeypatch.setattr(ransac_mod, name, counted)
+    out = ransac(d.A, B, d.C, seed=0, **kw)
+    assert out.inliers.shape == (m,) and out.statistic.shape == (m,)
+    assert rows.count(m) == 1, rows.count(m)  # was one per draw (51 here)
+    assert len(rows) > 3 and max(rows[:-1]) == ransac_mod.SCORE_SUBSET
+    assert (~out.inliers[bad]).mean() >= 0.99
+    assert out.inliers[~bad].mean() >= 0.99

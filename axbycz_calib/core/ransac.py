@@ -3,7 +3,9 @@
 Owns the consensus search only; the final fit on the inliers is `solver.calibrate`'s job.
 
 Per draw: a minimal sample of `sample_size` (6, as the paper) distinct samples, a fit with
-`fit.quick_fit`, and one vectorized evaluation of every sample against it. Draws whose
+`fit.quick_fit`, and one vectorized evaluation of the scoring set against it: every sample,
+or above `SCORE_SUBSET` samples a random subset of that size drawn once, so that the
+search costs the same at any m and only the final classification (below) sees all of them. Draws whose
 fit raises or is not finite are skipped (they still count as draws, so the loop ends).
 The number of draws adapts as the paper says: with false-alarm rate eps = 1 - confidence
 (0.01) and the best inlier ratio w so far, N = log(eps) / log(1 - w^s), capped by
@@ -53,11 +55,15 @@ from axbycz_calib.core.residuals import (
 )
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray, Poses
 
-__all__ = ["RansacOutcome", "ransac"]
+__all__ = ["RansacOutcome", "ransac", "SCORE_SUBSET"]
 
 # Draws spent on the least-median-of-squares scale estimate when the noise is unknown:
 # with 30% outliers all 50 miss a clean minimal sample with probability 0.2%.
 _SCALE_PROBE = 50
+#: Above this many samples the hypotheses are scored on a random subset of this size:
+#: its inlier fraction is within about 1 % (one standard error) of the whole set's, which
+#: ranks hypotheses and fixes the scale as well as all samples would.
+SCORE_SUBSET = 2000
 
 
 @dataclass(frozen=True)
@@ -142,25 +148,35 @@ def ransac(
         # the relative weights: its absolute sigmas are a guess, so the scale is estimated.
         estimate_scale = noise is None or noise is DEFAULT_NOISE
     estimate_scale = bool(estimate_scale) and threshold == "chi2"
+    # The scoring set: every sample, or a random subset of SCORE_SUBSET (sorted indices).
+    sub: IntArray | None = np.sort(rng.choice(m, size=SCORE_SUBSET, replace=False)) if m > SCORE_SUBSET else None
+    As, Bs, Cs = (A, B, C) if sub is None else (A[sub], B[sub], C[sub])
+    n = As.shape[0]
     if threshold == "chi2":
         model = DEFAULT_NOISE if noise is None else noise
         q = chi2_6_quantile(chi2_quantile)
 
-        def statistic(X: FloatArray, Y: FloatArray, Z: FloatArray) -> FloatArray:
+        def statistic(hyp: Poses, full: bool = False) -> FloatArray:
             # d^2 / q: inlier iff <= 1 (times the scale factor when it is estimated)
-            return mahalanobis(A, B, C, X, Y, Z, model) / q
+            a, b, c = (A, B, C) if full else (As, Bs, Cs)
+            with np.errstate(all="ignore"):
+                st = mahalanobis(a, b, c, *hyp, model) / q
+            return np.where(np.isfinite(st), st, np.inf)
     else:
         model = None
         q = 1.0
 
-        def statistic(X: FloatArray, Y: FloatArray, Z: FloatArray) -> FloatArray:
-            rot, trans = residuals(A, B, C, X, Y, Z)
-            return np.maximum(rot / rot_threshold, trans / trans_threshold)
+        def statistic(hyp: Poses, full: bool = False) -> FloatArray:
+            a, b, c = (A, B, C) if full else (As, Bs, Cs)
+            with np.errstate(all="ignore"):
+                rot, trans = residuals(a, b, c, *hyp)
+                st = np.maximum(rot / rot_threshold, trans / trans_threshold)
+            return np.where(np.isfinite(st), st, np.inf)
 
     def fit(idx: IntArray) -> Poses | None:
         try:
             with np.errstate(all="ignore"):
-                X, Y, Z = quick_fit(A[idx], B[idx], C[idx])
+                X, Y, Z = quick_fit(As[idx], Bs[idx], Cs[idx])
         except (CalibrationError, np.linalg.LinAlgError, ValueError, FloatingPointError):
             return None
         if not (np.isfinite(X).all() and np.isfinite(Y).all() and np.isfinite(Z).all()):
@@ -173,7 +189,7 @@ def ransac(
         # minimal samples only.
         try:
             with np.errstate(all="ignore"):
-                f = checked_fit(*check_samples(A[mask], B[mask], C[mask]), "joint", "auto", model)[0]
+                f = checked_fit(*check_samples(As[mask], Bs[mask], Cs[mask]), "joint", "auto", model)[0]
         except CalibrationError:
             return None
         return f.X, f.Y, f.Z
@@ -196,17 +212,15 @@ def ransac(
         key = (int(inl.sum()), float(st[inl].sum()))
         if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] < best_key[1]):
             best_key, best_fit, best_stat = key, hyp, st
-            needed = min(needed, max(_required_draws(key[0] / m, s, eps), probe))
+            needed = min(needed, max(_required_draws(key[0] / n, s, eps), probe))
 
     draws = 0
     while draws < needed and draws < max_iterations:
         draws += 1
-        idx = rng.choice(m, size=s, replace=False)
+        idx = rng.choice(n, size=s, replace=False)
         hyp = fit(idx)
         if hyp is not None:
-            with np.errstate(all="ignore"):
-                st = statistic(*hyp)
-            st = np.where(np.isfinite(st), st, np.inf)
+            st = statistic(hyp)
             if np.isfinite(st).any():
                 if scale_known:
                     consider(hyp, st / scale2)
@@ -215,7 +229,7 @@ def ransac(
                     best_med = min(best_med, float(np.median(st)))
         if not scale_known and draws >= probe and probed:
             # d^2 was divided by q; the median of chi2(6) in those units is CHI2_6_MEDIAN / q
-            scale2 = max(best_med / (CHI2_6_MEDIAN / q) * _scale_factor(m, s) ** 2, 1e-300)
+            scale2 = max(best_med / (CHI2_6_MEDIAN / q) * _scale_factor(n, s) ** 2, 1e-300)
             scale_known = True
             for hyp, st in probed:
                 consider(hyp, st / scale2)
@@ -225,22 +239,25 @@ def ransac(
             f"ransac: none of {draws} minimal samples of {s} gave a finite fit",
             advice="the samples do not determine X, Y, Z: vary both robots' orientations about several axes",
         )
-    inliers: BoolArray = best_stat <= 1.0
+    inliers: BoolArray = best_stat <= 1.0  # of the scoring set
+    refitted = False
 
-    # One refit on the consensus and a second classification (see the module doc); with
-    # an estimated scale, the scale is estimated again from the refit's inliers.
+    # One refit on the consensus and a second classification of every sample (see the
+    # module doc); with an estimated scale, the scale is estimated again from the refit's
+    # inliers.
     if inliers.sum() >= s:
         hyp = refit(inliers)
         if hyp is not None:
-            with np.errstate(all="ignore"):
-                raw = statistic(*hyp)
-            raw = np.where(np.isfinite(raw), raw, np.inf)
+            raw = statistic(hyp, full=True)
+            raw_s = raw if sub is None else raw[sub]
             new2 = scale2
-            if estimate_scale and np.isfinite(raw[inliers]).all():
-                new2 = max(float(np.median(raw[inliers])) / (CHI2_6_MEDIAN / q), 1e-300)
-            st = raw / new2
-            if (st <= 1.0).sum() >= inliers.sum() or estimate_scale:
-                best_fit, best_stat, inliers, scale2 = hyp, st, st <= 1.0, new2
+            if estimate_scale and np.isfinite(raw_s[inliers]).all():
+                new2 = max(float(np.median(raw_s[inliers])) / (CHI2_6_MEDIAN / q), 1e-300)
+            if (raw_s / new2 <= 1.0).sum() >= inliers.sum() or estimate_scale:
+                best_fit, best_stat, scale2, refitted = hyp, raw / new2, new2, True
+    if not refitted and sub is not None:  # the best hypothesis, judged on every sample
+        best_stat = statistic(best_fit, full=True) / scale2
+    inliers = best_stat <= 1.0
 
     return RansacOutcome(
         inliers=inliers,
