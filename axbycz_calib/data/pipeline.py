@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -396,10 +396,11 @@ class Pipeline:
         if self.tf is not None:
             self.tf.reset()
 
-    def solve(self) -> Outcome:
+    def solve(self, run: Callable[[Samples, Settings, str | None], Outcome] = solve) -> Outcome:
         """Calibrate from the samples so far (`solve.solve`: raises NotEnoughSamplesError
         below `min_samples`, and whatever the solver raises, its message then also saying
-        the conventions check's warning)."""
+        the conventions check's warning); `run`: what runs `solve.solve` (the node's
+        `solve_process.ProcessSolve`)."""
         with self._lock:
             smp = with_samples(self.store.samples(), self._windows.now())
             s = self.settings
@@ -407,4 +408,4 @@ class Pipeline:
             smp, split = self.tf.split(smp)
             if split:
                 _log.warning(split)
-        return solve(smp, s, lost=self._sync.gap_note())
+        return run(smp, s, self._sync.gap_note())

@@ -11,10 +11,11 @@ the Trigger services ``~/calibrate``, ``~/capture``, ``~/reset``, ``~/save`` and
 ``axbycz_publish``. The program around the node (start-up, spin, a clean stop under any
 number of signals) is `ros.run`.
 
-Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in the
-runner's worker thread and ``~/calibrate`` is a coroutine awaiting it, so message intake
-and the other services keep running while a solve is in progress, and a second
-``~/calibrate`` answers "busy" at once. (rclpy Jazzy's MultiThreadedExecutor took twice
+Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in a
+process of its own (`data.solve_process`: numpy in a thread held the GIL the executor
+needs), waited for by the runner's worker thread, and ``~/calibrate`` is a coroutine
+awaiting it, so message intake and the other services keep running while a solve is in
+progress, and a second ``~/calibrate`` answers "busy" at once. (rclpy Jazzy's MultiThreadedExecutor took twice
 the CPU and lost half of a 1 078 msg/s stream on this 2-core machine, see docs/ROS.md;
 ``--executor multi`` selects it anyway, with the same callback groups.) On a stop the
 running solve is joined before the node's entities are destroyed, and its result dropped.
@@ -48,6 +49,7 @@ from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.solve_process import ProcessSolve
 from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
@@ -80,6 +82,7 @@ class CalibrationNode(Node):
             raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({tf_missing}); "
                              "in a pip venv build the overlay (make overlay; . tools/env.sh)")
         parameters.check_qos_overrides(qos_overrides, Inputs.topics(self, s, tf_type))
+        self._solver = ProcessSolve()  # the solve's own process: the GIL stays with the executor
         self._pipeline = self._make_pipeline(s)
         self._heard = HeardTree()  # other publishers' tf tree: the /tf_static check, y_parent_frame
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
@@ -158,7 +161,7 @@ class CalibrationNode(Node):
         s = self._settings
         self.get_logger().info(f"~/calibrate: solving with {len(self._pipeline)} samples ...")
         try:
-            outcome = self._pipeline.solve()
+            outcome = self._pipeline.solve(self._solver)
         except NotEnoughSamplesError as exc:
             return False, f"too few samples: {exc}"
         except DegenerateDataError as exc:
@@ -241,6 +244,7 @@ class CalibrationNode(Node):
     def close(self) -> None:
         """Wait for a running solve, then flush and close the samples file (every sample is
         fsync'ed when captured)."""
+        self._solver.close()  # a solve still running is abandoned
         # print, not the node's logger: the context is shut down by now and rosout is gone.
         self._runner.join(lambda line: print(f"[INFO] [{NODE_NAME}]: {line}", file=sys.stderr, flush=True))
         self._pipeline.release_waiting()  # moving samples waiting for their tracker window
