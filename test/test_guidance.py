@@ -236,3 +236,34 @@ def test_beyond_full_up_to_the_newest_sample_is_added_at_the_kept_estimate():
     assert np.allclose(g.sigma, fresh.sigma, rtol=2e-3)
     assert np.allclose(g.trans_residuals, fresh.trans_residuals, atol=1e-4)  # 0.1 mm of 2.5 mm
     assert g.d2.shape == (m,) and g.rot_residuals.shape == (m,)
+
+
+def test_beyond_full_up_to_a_removal_takes_the_sample_away_at_the_kept_estimate(monkeypatch):
+    """Past FULL_UP_TO samples, a removal (~/remove_last) takes the newest sample's
+    information away at the estimate kept instead of refitting all samples: the guidance
+    after a capture and its removal is the one before the capture; a second removal goes on
+    from there."""
+    from axbycz_calib.data import guidance as guidance_mod
+
+    m = guidance_mod.FULL_UP_TO + 10  # 510, then 511 (incremental: 511 % 2 == 1)
+    d = paper.paper_samples(np.random.default_rng(22), m + 1, "medium", gaussian=True)
+    s = _settings()
+
+    def smp(n: int) -> Samples:
+        return Samples(d.A[:n], d.B[:n], d.C[:n], np.arange(float(n)))
+
+    guide = Guide()
+    before = guide.update(smp(m), s)
+    guide.update(smp(m + 1), s)
+    fits = []
+    real = guidance_mod.fit
+    monkeypatch.setattr(guidance_mod, "fit", lambda *a, **k: fits.append(1) or real(*a, **k))
+    after = guide.update(smp(m), s)
+    assert fits == []  # was a refit of all samples
+    assert after.estimate[0] is before.estimate[0]
+    assert np.allclose(after.sigma, before.sigma, rtol=1e-9, atol=0)
+    assert np.array_equal(after.d2, before.d2) and after.hint == before.hint
+    again = guide.update(smp(m - 1), s)  # a second removal
+    assert fits == [] and again.d2.shape == (m - 1,)
+    fresh = Guide().update(smp(m - 1), s)
+    assert np.allclose(again.sigma, fresh.sigma, rtol=2e-3)

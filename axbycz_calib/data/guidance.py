@@ -60,7 +60,8 @@ MIN_ESTIMATE = 5
 MIN_POSTERIORI = 10
 #: Up to this many samples the estimate is refined after every capture; beyond, after
 #: every (m // REFIT_EVERY)-th, and in between the newest sample's information is added
-#: at the estimate kept (the cost per capture stays bounded for a long continuous run).
+#: at the estimate kept, or a removed sample's taken away (the cost per capture or
+#: removal stays bounded for a long continuous run).
 FULL_UP_TO = 500
 REFIT_EVERY = 250
 #: The outlier level of a sample's chi-square(6) statistic.
@@ -211,7 +212,8 @@ def _state_words(states: dict[str, core_guidance.RotationState]) -> str:
 @dataclass(frozen=True)
 class _Kept:
     """The estimate of the last update at m samples with noise `model`: X, Y, Z, the
-    information H, and each sample's residuals and chi-square statistic."""
+    information H, each sample's residuals and chi-square statistic, and the newest
+    sample's A, B, C (1, 4, 4) (its information is what a removal takes away)."""
 
     m: int
     model: NoiseModel
@@ -222,6 +224,7 @@ class _Kept:
     rot: np.ndarray
     trans: np.ndarray
     d2: np.ndarray
+    newest: tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 class Guide:
@@ -315,8 +318,8 @@ class Guide:
             return _replace(empty, motion=motion,
                             hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
         kept = self._kept
-        if (m > FULL_UP_TO and m % max(1, m // REFIT_EVERY) and kept is not None and kept.m == m - 1
-                and kept.model == model):
+        between = kept is not None and kept.model == model and m > FULL_UP_TO
+        if between and kept is not None and kept.m == m - 1 and m % max(1, m // REFIT_EVERY):
             # between refits: the newest sample at the estimate kept (its information added)
             X, Y, Z = kept.X, kept.Y, kept.Z
             a, b, c = A[-1:], B[-1:], C[-1:]
@@ -324,6 +327,11 @@ class Guide:
             rot, trans = np.r_[kept.rot, r1], np.r_[kept.trans, t1]
             d2 = np.r_[kept.d2, mahalanobis(a, b, c, X, Y, Z, model)]
             H = kept.H + core_guidance.information(a, b, c, X, Y, Z, model)
+        elif between and kept is not None and kept.m == m + 1:
+            # the newest sample removed: its information taken away at the estimate kept
+            X, Y, Z = kept.X, kept.Y, kept.Z
+            rot, trans, d2 = kept.rot[:m], kept.trans[:m], kept.d2[:m]
+            H = kept.H - core_guidance.information(*kept.newest, X, Y, Z, model)
         else:
             est = self._estimate(A, B, C, model, given is not None)
             if est is None:
@@ -335,7 +343,7 @@ class Guide:
             X, Y, Z, d2 = est
             rot, trans = residuals(A, B, C, X, Y, Z)
             H = core_guidance.information(A, B, C, X, Y, Z, model)
-        self._kept = _Kept(m, model, X, Y, Z, H, rot, trans, d2)
+        self._kept = _Kept(m, model, X, Y, Z, H, rot, trans, d2, (A[-1:].copy(), B[-1:].copy(), C[-1:].copy()))
         # The variance factor of the covariance, and the chi-square scale of the outlier test
         # (as solver._check_consistency: the data's own level when the noise is unknown).
         scale, d2_scale = 1.0, 1.0
