@@ -130,6 +130,8 @@ axbycz_calibration:
     auto_calibrate: false
     # YAML file of flange pose pairs the cell can reach with the marker in the tracker's view (docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)
     candidate_poses_file: ""
+    # [dyn] the samples ~/list_samples lists, a Python slice of their indices: '-20:' the newest 20, '100:200' samples 100 to 199 ('' = every sample)
+    list_samples_range: ""
 
     # --- Deployment: named calibrations, the cell's URDF
     # [dyn] also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME defaults to ~/.ros; written atomically, the previous one kept as <name>.prev.yaml), which `axbycz_publish result:=<name>` publishes at boot ('' = not stored)

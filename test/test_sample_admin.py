@@ -95,3 +95,31 @@ def test_remove_last_on_empty_and_memory_only():
     p.add_sample(Sample(1.0, d.A[0], d.B[0], d.C[0]))
     assert p.remove_last().startswith("removed sample 0") and len(p) == 0
     assert p.guidance().n == 0 and p.guidance().hint == "capture a first sample"
+
+
+def test_paged_list_round_trips_the_samples_file(tmp_path):
+    """~/list_samples by pages (list_samples_range 'first:stop', '-N:' the newest N): the
+    pages put together are the whole list, and their indices and stamps are the samples
+    file's, removal records applied."""
+    from axbycz_calib.data.params import sample_range, validate_param
+
+    d = paper.paper_samples(np.random.default_rng(6), 40, "low", gaussian=True)
+    path = tmp_path / "samples.jsonl"
+    p = Pipeline(Settings.from_params({"samples_file": str(path), **NOISE}), SampleStore(path, 100))
+    for i in range(40):
+        p.add_sample(Sample(0.5 * i, d.A[i], d.B[i], d.C[i]))
+    p.remove_last()  # 39 samples left, the file says so by a removal record
+    whole = p.sample_lines()
+    pages = []
+    for first in range(0, 45, 7):
+        pages += p.sample_lines(sample_range(f"{first}:{first + 7}"))
+    assert pages == whole and len(whole) == 39
+    on_file = read_samples_file(path)
+    parsed = [LINE.match(ln) for ln in pages]
+    assert all(parsed), pages
+    assert [int(m.group(1)) for m in parsed] == list(range(len(on_file)))
+    assert [float(m.group(2)) for m in parsed] == [round(float(t), 3) for t in on_file.stamps]
+    assert p.sample_lines(sample_range("-5:")) == whole[-5:] and whole[-1].startswith("38: t = 19.000 s")
+    assert p.sample_lines(sample_range("100:")) == [] and sample_range("") == slice(None)
+    for bad in ("5", "a:b", "1:2:3", "-"):
+        assert validate_param("list_samples_range", bad).startswith("must be a slice of sample indices"), bad

@@ -14,8 +14,13 @@
    ``axbycz_simulate --live --tf`` publishes them (two 6-joint trees at 500 Hz on /tf,
    fixed links on /tf_static, the marker at 100 Hz): node CPU and /tf messages lost.
 
+4. With --services M: M stored samples (high noise, 10 % outliers): each service's round
+   trip idle, ``~/calibrate`` with robust none and ransac, and every service called while a
+   ransac solve runs (goal: every answer within 100 ms, before the solve's own).
+
 Usage: tools/bench_node.py [--duration 60] [--executor single|multi|both] [--samples 1000]
        tools/bench_node.py --tf [--only-tf] [--duration 60]
+       tools/bench_node.py --services 30000 [--repeats 5]
 (with tools/env.sh sourced so /tf_static can be published; the bench works without too;
 --tf needs it).
 """
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import statistics
 import sys
@@ -35,7 +41,7 @@ import numpy as np
 
 from axbycz_calib import calibrate
 from axbycz_calib.data.params import NODE_NAME, write_params_file
-from axbycz_calib.data.store import Sample, SampleStore
+from axbycz_calib.data.store import FORMAT, VERSION, Sample, SampleStore
 from axbycz_calib.ros import client as ros_client
 from axbycz_calib.ros.client import Proc, RosClient
 from axbycz_calib.ros.domain import claim_domain
@@ -162,6 +168,86 @@ def bench_calibrate(tmp: Path, env: dict, client: RosClient, m: int, repeats: in
         node.stop(15)
 
 
+def _write_samples(path: Path, m: int, outliers: float, seed: int = 4) -> None:
+    """A samples file of `m` high-noise paper samples, `outliers` of them with a gross
+    error on B (written in one go, without the store's fsync per sample)."""
+    rng = np.random.default_rng(seed)
+    d = paper_samples(rng, m, "high")
+    bad = rng.random(m) < outliers
+    d.B[bad, :3, 3] += rng.normal(0.0, 0.05, (int(bad.sum()), 3))
+    lines = [json.dumps({"format": FORMAT, "version": VERSION})]
+    lines += [json.dumps({"index": i, "stamp": float(i), "A": d.A[i].tolist(), "B": d.B[i].tolist(),
+                          "C": d.C[i].tolist()}) for i in range(m)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _ms(times: list[float]) -> str:
+    return (f"median {1000 * statistics.median(times):.0f} ms (min {1000 * min(times):.0f}, "
+            f"max {1000 * max(times):.0f}, {len(times)} calls)")
+
+
+def bench_services(tmp: Path, env: dict, client: RosClient, m: int, repeats: int) -> None:
+    """Section 4: with `m` stored samples (high noise, 10 % outliers): each service's round
+    trip idle, ~/calibrate default and robust ransac, and every service called while a
+    ransac solve runs (answered before the solve's own answer or not)."""
+    path = tmp / "services_samples.jsonl"
+    _write_samples(path, m, 0.10)
+    node = start_node(tmp, {"samples_file": str(path), "resume": True, "max_samples": m + 1000,
+                            "capture_mode": "manual", "output_file": str(tmp / "services_result.yaml")},
+                      env, "single", "services")
+    svc = {k: f"/{NODE}/{k}" for k in ("calibrate", "suggest", "list_samples", "remove_last", "save", "capture")}
+    print(f"services with {m} stored samples (high noise, 10 % outliers on B); load average "
+          f"{os.getloadavg()[0]:.2f} at the start")
+    try:
+        client.wait_for_service(svc["remove_last"], 300, proc=node)
+        for k in svc:
+            client.wait_for_service(svc[k], 60)
+        paged, why = client.set_parameter(f"/{NODE}", "list_samples_range", "-20:")
+        names = ["suggest", "list_samples", "save", "remove_last"]
+        for k in names:
+            times = []
+            for _ in range(repeats):
+                _, msg, dt = timed_call(client, svc[k])
+                times.append(dt)
+            lines = msg.count("\n") + 1
+            print(f"  idle ~/{k}" + (f" ({lines} lines, list_samples_range '-20:')" if k == "list_samples" and paged
+                                       else f" ({lines} lines)" if k == "list_samples" else "") + f": {_ms(times)}")
+        if paged:
+            client.set_parameter(f"/{NODE}", "list_samples_range", "")
+            _, msg, dt = timed_call(client, svc["list_samples"])
+            print(f"  idle ~/list_samples, every sample ({msg.count(chr(10)) + 1} lines): {1000 * dt:.0f} ms")
+        for robust in ("none", "ransac"):
+            client.set_parameter(f"/{NODE}", "robust", robust)
+            times = []
+            for _ in range(repeats):
+                ok, msg, dt = timed_call(client, svc["calibrate"], 600)
+                if not ok:
+                    raise RuntimeError(msg)
+                times.append(dt)
+            print(f"  ~/calibrate robust={robust}: {_ms(times)}; {msg.split(';')[0][:60]}")
+        # every service while a ransac solve runs
+        solving = node.log().count("~/calibrate: solving with")
+        first = client.call_async(svc["calibrate"])
+        t0 = time.perf_counter()
+        while node.log().count("~/calibrate: solving with") <= solving and not first.done():
+            client.spin(0.005)
+        t_start = time.perf_counter() - t0
+        rows = []
+        for k in ["suggest", "list_samples", "save", "remove_last", "capture", "calibrate"]:
+            t = time.perf_counter()
+            r = client.wait_future(client.call_async(svc[k]), 600)
+            rows.append((k, time.perf_counter() - t, first.done(), r.message.split("\n")[0][:50]))
+        client.wait_future(first, 600)
+        t_solve = time.perf_counter() - t0
+        print(f"  during a ransac ~/calibrate (its answer {t_solve:.2f} s after the call, the solve logged at "
+              f"{t_start:.2f} s; load average {os.getloadavg()[0]:.2f}):")
+        for k, dt, late, msg in rows:
+            print(f"    ~/{k:<13} {1000 * dt:7.0f} ms  {'AFTER the solve answered' if late else 'during the solve'}"
+                  f"  ({msg})")
+    finally:
+        node.stop(30)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="intake streaming time, s (default 60)")
@@ -171,6 +257,8 @@ def main() -> int:
     ap.add_argument("--skip-intake", action="store_true")
     ap.add_argument("--tf", action="store_true", help="also the intake with the three streams from tf (issue 8)")
     ap.add_argument("--only-tf", action="store_true", help="only the tf intake")
+    ap.add_argument("--services", type=int, default=0, metavar="M",
+                    help="only section 4: the services with M stored samples (e.g. 30000)")
     a = ap.parse_args()
     domain, _lock = claim_domain(range(102, 150))
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -180,6 +268,9 @@ def main() -> int:
         tmp = Path(tmpdir)
         client = RosClient("axbycz_bench_client")
         try:
+            if a.services:
+                bench_services(tmp, env, client, a.services, a.repeats)
+                return 0
             executors = ("single", "multi") if a.executor == "both" else (a.executor,)
             if not a.skip_intake and not a.only_tf:
                 for ex in executors:

@@ -394,16 +394,20 @@ def _with_time(g: Guidance, seconds: float) -> Guidance:
     return _replace(g, seconds=seconds)
 
 
-def sample_lines(samples: Samples, guidance: Guidance | None) -> list[str]:
-    """``~/list_samples``: one line per sample, index, stamp, rotation / translation residual
-    at the running estimate and its status (ok: within 1 sigma, high, OUTLIER)."""
+def sample_lines(stamps: np.ndarray, guidance: Guidance | None, page: slice = slice(None)) -> list[str]:
+    """``~/list_samples``: one line per sample of `page` (a slice of the sample indices),
+    index, stamp, rotation / translation residual at the running estimate and its status
+    (ok: within 1 sigma, high, OUTLIER); `stamps`: every sample's."""
+    m = len(stamps)
+    known = (guidance is not None and guidance.rot_residuals is not None and guidance.trans_residuals is not None
+             and guidance.n == m)
     out = []
-    for i in range(len(samples)):
-        st = float(samples.stamps[i])
-        if (guidance is None or guidance.rot_residuals is None or guidance.trans_residuals is None
-                or guidance.n != len(samples)):
+    for i in range(*page.indices(m)):
+        st = float(stamps[i])
+        if not known:
             out.append(f"{i}: t = {st:.3f} s, residual n/a (no estimate yet)")
             continue
+        assert guidance is not None and guidance.rot_residuals is not None and guidance.trans_residuals is not None
         status = guidance.status(i)
         out.append(
             f"{i}: t = {st:.3f} s, residual {math.degrees(guidance.rot_residuals[i]):.3f} deg "

@@ -32,6 +32,7 @@ __all__ = [
     "params_yaml",
     "params_markdown",
     "parse_pose7",
+    "sample_range",
 ]
 
 NODE_NAME = "axbycz_calibration"
@@ -234,6 +235,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        "YAML file of flange pose pairs the cell can reach with the marker in the tracker's view "
        "(docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)",
        dynamic=False, group=_GUIDE),
+    _p("list_samples_range", "", str,
+       "the samples ~/list_samples lists, a Python slice of their indices: '-20:' the newest 20, "
+       "'100:200' samples 100 to 199 ('' = every sample)", group=_GUIDE),
     # --- deployment ----------------------------------------------------------------------
     _p("calibration_name", "", str,
        "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "
@@ -323,12 +327,26 @@ def check_value(spec: ParamSpec, value: Any) -> tuple[Any, str | None]:
         return None, "must not be empty"
     if spec.name == "y_parent_transform" and v and _pose7(v) is None:
         return None, _pose7_reason(v)
+    if spec.name == "list_samples_range" and v and sample_range(v) is None:
+        return None, f"must be a slice of sample indices 'first:stop' ('-20:', '100:200'), got {v!r}"
     if spec.name == "calibration_name" and v and not _NAME.match(v):
         return None, (f"must be letters, digits, '_', '-' and '.' (not starting with '.' or '-'), got {v!r}")
     return v, None
 
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+_SLICE = re.compile(r"^\s*(-?\d+)?\s*:\s*(-?\d+)?\s*$")
+
+
+def sample_range(text: str) -> slice | None:
+    """The slice of a list_samples_range value ('' = every sample), or None when it is not
+    'first:stop' (either may be left out, negatives count from the newest)."""
+    if not text.strip():
+        return slice(None)
+    got = _SLICE.match(text)
+    if got is None:
+        return None
+    return slice(*(None if g is None else int(g) for g in got.groups()))
 
 
 def _pose7(text: str) -> list[float] | None:

@@ -37,6 +37,7 @@ from axbycz_calib.data.param_table import (
     params_markdown,
     params_yaml,
     parse_pose7,
+    sample_range,
     suggest,
     validate_param,
     yaml_scalar,
@@ -71,6 +72,7 @@ __all__ = [
     "ransac_kwargs",
     "noise_model",
     "parse_pose7",
+    "sample_range",
 ]
 
 
@@ -141,6 +143,7 @@ class Settings:
     target_sigma_mm: float
     auto_calibrate: bool
     candidate_poses_file: str
+    list_samples_range: str
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str

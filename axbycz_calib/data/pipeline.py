@@ -338,12 +338,13 @@ class Pipeline:
         with self._lock:
             return list(self._guide.rows)
 
-    def sample_lines(self) -> list[str]:
-        """``~/list_samples``: one line per sample (`guidance.sample_lines`)."""
+    def sample_lines(self, page: slice = slice(None)) -> list[str]:
+        """``~/list_samples``: one line per sample of `page`, a slice of the sample indices
+        (`guidance.sample_lines`)."""
         with self._lock:
-            smp = self.store.samples()
+            stamps = self.store.stamps()
             g = self._guide.guidance
-        return sample_lines(smp, g)
+        return sample_lines(stamps, g, page)
 
     def stop_guidance(self) -> None:
         """End the guidance thread (the node's shutdown)."""

@@ -441,6 +441,10 @@ class SampleStore:
         return Sample(float(self._stamps[i]), self._A[i].copy(), self._B[i].copy(), self._C[i].copy(),
                       None if win is None else win.copy(), self._offsets[i])
 
+    def stamps(self) -> np.ndarray:
+        """Every sample's stamp (s), copied."""
+        return self._stamps[: self._n].copy()
+
     def samples(self) -> Samples:
         """Every sample, copied."""
         n = self._n

@@ -3,7 +3,7 @@ timer of its own (at ``diagnostics_period``) that republishes ``~/samples_marker
 ``auto_calibrate``'s solve (wiring only).
 
 ``~/suggest`` answers the latest `data.guidance.Guidance` hint, ``~/list_samples`` the
-pipeline's `sample_lines`, ``~/remove_last`` calls `Pipeline.remove_last` (a removal record
+pipeline's `sample_lines` of the samples in ``list_samples_range``, ``~/remove_last`` calls `Pipeline.remove_last` (a removal record
 in the samples file); the markers are `data.markers.sample_markers` through the node's
 `Outputs`; ``auto_calibrate`` hands the node's solve to its `SolveRunner` once every
 predicted sigma is below its target. The services are in the group given (the node's
@@ -22,7 +22,7 @@ from std_srvs.srv import Trigger
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.data.guidance import Guidance
 from axbycz_calib.data.markers import sample_markers
-from axbycz_calib.data.params import Settings
+from axbycz_calib.data.params import Settings, sample_range
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.ros.outputs import Outputs
 from axbycz_calib.ros.solve import Job, SolveRunner
@@ -56,9 +56,11 @@ class GuidanceServices:
         return response
 
     def _on_list_samples(self, request: Any, response: Any) -> Any:
-        lines = self._pipeline.sample_lines()
+        page = sample_range(self._settings().list_samples_range) or slice(None)  # checked when set
+        lines = self._pipeline.sample_lines(page)
         response.success = True
-        response.message = "\n".join(lines) if lines else "no samples"
+        response.message = "\n".join(lines) if lines else (
+            "no samples" if not len(self._pipeline) else "no samples in list_samples_range")
         return response
 
     def _on_remove_last(self, request: Any, response: Any) -> Any:
