@@ -20,6 +20,7 @@ running then raises `CalibrationError`), and ends with `close` or when its stdin
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import pickle
@@ -98,10 +99,8 @@ class ProcessSolve:
         _reap(proc)
         for f in (proc.stdin, proc.stdout):
             if f is not None:
-                try:
+                with contextlib.suppress(OSError):
                     f.close()
-                except OSError:
-                    pass
 
 
 def _reap(proc: subprocess.Popen[bytes]) -> int | None:
