@@ -5,9 +5,10 @@ timer of its own (at ``diagnostics_period``) that republishes ``~/samples_marker
 ``~/suggest`` answers the latest `data.guidance.Guidance` hint, ``~/list_samples`` the
 pipeline's `sample_lines` of the samples in ``list_samples_range``, ``~/remove_last``
 calls `Pipeline.remove_last` (a removal record in the samples file); the markers are
-`data.markers.sample_markers` through the node's `Outputs`; ``auto_calibrate`` hands the node's solve to its `SolveRunner` once every
-predicted sigma is below its target. The services are in the group given (the node's
-quick-service group), so they answer while a solve runs in its worker thread.
+`data.markers.sample_markers` through the node's `Outputs`; ``auto_calibrate`` hands the
+node's solve to its `SolveRunner` once every predicted sigma is below its target. The
+services are in the group given (the node's quick-service group), so they answer while a
+solve runs in its own process.
 """
 
 from __future__ import annotations
