@@ -443,7 +443,7 @@ class SampleStore:
 
     def stamps(self) -> np.ndarray:
         """Every sample's stamp (s), copied."""
-        return self._stamps[: self._n].copy()
+        return np.array(self._stamps[: self._n], dtype=np.float64)
 
     def samples(self) -> Samples:
         """Every sample, copied."""
