@@ -267,3 +267,33 @@ def test_beyond_full_up_to_a_removal_takes_the_sample_away_at_the_kept_estimate(
     assert fits == [] and again.d2.shape == (m - 1,)
     fresh = Guide().update(smp(m - 1), s)
     assert np.allclose(again.sigma, fresh.sigma, rtol=2e-3)
+
+
+def test_from_step_from_a_refit_is_one_gauss_newton_step_from_the_kept_estimate(monkeypatch):
+    """From STEP_FROM samples on, a refit capture takes one Gauss-Newton step from the kept
+    estimate instead of a full fit: the same estimate and sigmas as a fresh guidance."""
+    from axbycz_calib.data import guidance as guidance_mod
+
+    n = guidance_mod.STEP_FROM  # 2000: 2000 % (2000 // 250) == 0 -> a refit capture
+    assert n % max(1, n // guidance_mod.REFIT_EVERY) == 0
+    d = paper.paper_samples(np.random.default_rng(23), n, "high", gaussian=True)
+    s = _settings()
+
+    def smp(k: int) -> Samples:
+        return Samples(d.A[:k], d.B[:k], d.C[:k], np.arange(float(k)))
+
+    guide = Guide()
+    kept = guide.update(smp(n - 1), s)
+    fits = []
+    real = guidance_mod.fit
+    monkeypatch.setattr(guidance_mod, "fit", lambda *a, **k: fits.append(1) or real(*a, **k))
+    g = guide.update(smp(n), s)
+    assert fits == []  # was a full fit of all samples
+    assert g.estimate[0] is not kept.estimate[0]  # moved by the step
+    monkeypatch.setattr(guidance_mod, "fit", real)
+    fresh = Guide().update(smp(n), s)
+    for T, F in zip(g.estimate, fresh.estimate):
+        assert np.allclose(T, F, rtol=0, atol=1e-8)
+    assert np.allclose(g.sigma, fresh.sigma, rtol=1e-6)
+    assert np.allclose(g.rot_residuals, fresh.rot_residuals, rtol=0, atol=1e-9)
+    assert g.hint == fresh.hint

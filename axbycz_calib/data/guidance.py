@@ -39,12 +39,14 @@ import numpy as np
 from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.fit import fit
+from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import (
     CHI2_6_MEDIAN,
     DEFAULT_NOISE,
     NoiseModel,
     chi2_6_quantile,
     mahalanobis,
+    normal_equations,
     residuals,
 )
 from axbycz_calib.data.candidate_poses import CandidatePoses
@@ -64,6 +66,10 @@ MIN_POSTERIORI = 10
 #: removal stays bounded for a long continuous run).
 FULL_UP_TO = 500
 REFIT_EVERY = 250
+#: From this many samples on, a refit is one Gauss-Newton step from the kept estimate with
+#: the information kept (its gradient from one pass over the samples): a full refit at
+#: 30 000 samples took 170 ms of CPU, the step about a third of it.
+STEP_FROM = 2000
 #: The outlier level of a sample's chi-square(6) statistic.
 OUTLIER_P = 0.999
 _Q_OUT = chi2_6_quantile(OUTLIER_P)
@@ -327,6 +333,15 @@ class Guide:
             rot, trans = np.r_[kept.rot, r1], np.r_[kept.trans, t1]
             d2 = np.r_[kept.d2, mahalanobis(a, b, c, X, Y, Z, model)]
             H = kept.H + core_guidance.information(a, b, c, X, Y, Z, model)
+        elif between and kept is not None and kept.m == m - 1 and m >= STEP_FROM:
+            # a refit at large m: one Gauss-Newton step from the estimate kept
+            a, b, c = A[-1:], B[-1:], C[-1:]
+            H = kept.H + core_guidance.information(a, b, c, kept.X, kept.Y, kept.Z, model)
+            ne = normal_equations(A, B, C, kept.X, kept.Y, kept.Z, model, hessian=False)
+            X, Y, Z = retract(kept.X, kept.Y, kept.Z, np.linalg.solve(H, -ne.g))
+            self._previous = (X, Y, Z)
+            rot, trans = residuals(A, B, C, X, Y, Z)
+            d2 = ne.d2  # at the start of the step, as `fit` gives it
         elif between and kept is not None and kept.m == m + 1:
             # the newest sample removed: its information taken away at the estimate kept
             X, Y, Z = kept.X, kept.Y, kept.Z
