@@ -119,6 +119,74 @@ def test_every_service_answers_while_a_solve_runs(tmp_path, client, ros_env):
     assert rc == 0, node.tail()
 
 
+def test_a_service_storm_during_a_30000_sample_solve_gets_every_answer(tmp_path, client, ros_env):
+    """While ~/calibrate solves 30 000 samples (RANSAC, 10 % outliers) and the three topics
+    stream at 500/500/100 Hz, a storm of every other service, three calls of each sent at
+    once, gets every answer before the solve's own, and each ~/calibrate among them says
+    busy. (With the solve in a thread of the node, its numpy work held the GIL the executor
+    needs, and the answers came only after the solve's.)"""
+    m = 30000
+    rng = np.random.default_rng(9)
+    d = paper_samples(rng, m, "high")
+    bad = rng.random(m) < 0.10
+    d.B[bad, :3, 3] += rng.normal(0.0, 0.05, (int(bad.sum()), 3))
+    path = tmp_path / "samples.jsonl"
+    _write_samples(path, d.A, d.B, d.C)
+    ns = "t_storm"
+    params = {"samples_file": str(path), "resume": True, "max_samples": 50000, "robust": "ransac",
+              "capture_mode": "manual", "output_file": str(tmp_path / "result.yaml"), "qos_depth": 1000,
+              "list_samples_range": "-20:"}
+    node = ros_helpers.start_node(tmp_path, params, ros_env, namespace=ns)
+    # 40 s of stream at the issue's rates (stamps new: the stored samples' stamps are 0..m-1)
+    plan = ros_helpers.dwell_plan(d.A[:40], d.B[:40], d.C[:40], dwell=1.0, robot_rate=500, tracker_rate=100,
+                                  speedup=1.0)
+    pub = None
+    try:
+        client.wait_for_service(_svc(ns, "remove_last"), timeout=120, proc=node)
+        pub = ros_helpers.start_publisher(tmp_path, plan, ros_env, name="pub_storm")
+        pub.wait_for_line("publisher: started")
+        client.spin(1.0)
+        solve = client.call_async(_svc(ns, "calibrate"))
+        end = time.monotonic() + 120
+        while "~/calibrate: solving with" not in node.log() and time.monotonic() < end and not solve.done():
+            client.spin(0.01)
+        names = ["suggest", "list_samples", "save", "remove_last", "capture", "calibrate"] * 3
+        storm = [client.call_async(_svc(ns, name)) for name in names]
+        # Which answers had come when the solve's did (looked at between spins of 10 ms).
+        late: list[str] | None = None
+        t0 = time.monotonic()
+        seen: dict[int, float] = {}
+        end = time.monotonic() + 300
+        while not (solve.done() and all(f.done() for f in storm)) and time.monotonic() < end:
+            client.spin(0.01)
+            for k, f in enumerate([*storm, solve]):
+                if f.done() and k not in seen:
+                    seen[k] = time.monotonic() - t0
+            if late is None and solve.done():
+                late = [n for n, f in zip(names, storm) if not f.done()]
+        print("answers at", [(([*names, "SOLVE"])[k], round(v, 3)) for k, v in sorted(seen.items(), key=lambda kv: kv[1])])
+        answers = [f.result() if f.done() else None for f in storm]
+        assert solve.done() and solve.result().success, solve.result()
+        assert all(a is not None for a in answers), [n for n, a in zip(names, answers) if a is None]
+        assert late == [], f"answered only after the solve's own answer: {late}"
+        got = dict(zip(names, answers))  # the last of each
+        for name, a in zip(names, answers):
+            if name == "calibrate":
+                assert not a.success and a.message.startswith("busy: a calibration started"), a.message
+            elif name == "list_samples":
+                lines = a.message.splitlines()
+                assert a.success and len(lines) == 20 and all(re.match(r"\d+: t = ", ln) for ln in lines), a.message
+            elif name in ("suggest", "save", "remove_last"):
+                assert a.success, (name, a.message)
+        assert got["remove_last"].message.startswith("removed sample "), got["remove_last"].message
+        assert got["capture"].message.startswith(("sample ", "not captured")), got["capture"].message
+    finally:
+        if pub is not None:
+            pub.stop()
+        rc = node.stop()
+    assert rc == 0, node.tail()
+
+
 def test_reset_during_a_solve_drops_its_result(tmp_path, client, ros_env):
     """~/reset while ~/calibrate solves: the result of the forgotten samples is not
     published, not written, and ~/save has no result to write again."""

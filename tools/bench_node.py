@@ -186,7 +186,7 @@ def _ms(times: list[float]) -> str:
             f"max {1000 * max(times):.0f}, {len(times)} calls)")
 
 
-def bench_services(tmp: Path, env: dict, client: RosClient, m: int, repeats: int) -> None:
+def bench_services(tmp: Path, env: dict, client: RosClient, m: int, repeats: int, executor: str = "single") -> None:
     """Section 4: with `m` stored samples (high noise, 10 % outliers): each service's round
     trip idle, ~/calibrate default and robust ransac, and every service called while a
     ransac solve runs (answered before the solve's own answer or not)."""
@@ -194,9 +194,9 @@ def bench_services(tmp: Path, env: dict, client: RosClient, m: int, repeats: int
     _write_samples(path, m, 0.10)
     node = start_node(tmp, {"samples_file": str(path), "resume": True, "max_samples": m + 1000,
                             "capture_mode": "manual", "output_file": str(tmp / "services_result.yaml")},
-                      env, "single", "services")
+                      env, executor, f"services_{executor}")
     svc = {k: f"/{NODE}/{k}" for k in ("calibrate", "suggest", "list_samples", "remove_last", "save", "capture")}
-    print(f"services with {m} stored samples (high noise, 10 % outliers on B); load average "
+    print(f"services, {executor} executor, {m} stored samples (high noise, 10 % outliers on B); load average "
           f"{os.getloadavg()[0]:.2f} at the start")
     try:
         client.wait_for_service(svc["remove_last"], 300, proc=node)
@@ -251,7 +251,8 @@ def bench_services(tmp: Path, env: dict, client: RosClient, m: int, repeats: int
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="intake streaming time, s (default 60)")
-    ap.add_argument("--executor", choices=("single", "multi", "both"), default="single")
+    ap.add_argument("--executor", choices=("single", "multi", "events", "both"), default="single",
+                    help="the node's executor; both: single and events")
     ap.add_argument("--samples", type=int, default=1000, help="stored samples for the latency figure")
     ap.add_argument("--repeats", type=int, default=5, help="~/calibrate calls per setting")
     ap.add_argument("--skip-intake", action="store_true")
@@ -269,9 +270,10 @@ def main() -> int:
         client = RosClient("axbycz_bench_client")
         try:
             if a.services:
-                bench_services(tmp, env, client, a.services, a.repeats)
+                for ex in ("single", "events") if a.executor == "both" else (a.executor,):
+                    bench_services(tmp, env, client, a.services, a.repeats, ex)
                 return 0
-            executors = ("single", "multi") if a.executor == "both" else (a.executor,)
+            executors = ("single", "events") if a.executor == "both" else (a.executor,)
             if not a.skip_intake and not a.only_tf:
                 for ex in executors:
                     bench_intake(tmp, env, client, ex, a.duration)

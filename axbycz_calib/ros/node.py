@@ -11,14 +11,15 @@ the Trigger services ``~/calibrate``, ``~/capture``, ``~/reset``, ``~/save`` and
 ``axbycz_publish``. The program around the node (start-up, spin, a clean stop under any
 number of signals) is `ros.run`.
 
-Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in a
-process of its own (`data.solve_process`: numpy in a thread held the GIL the executor
-needs), waited for by the runner's worker thread, and ``~/calibrate`` is a coroutine
-awaiting it, so message intake and the other services keep running while a solve is in
-progress, and a second ``~/calibrate`` answers "busy" at once. (rclpy Jazzy's MultiThreadedExecutor took twice
-the CPU and lost half of a 1 078 msg/s stream on this 2-core machine, see docs/ROS.md;
-``--executor multi`` selects it anyway, with the same callback groups.) On a stop the
-running solve is joined before the node's entities are destroyed, and its result dropped.
+Threading: the node's callbacks run on one rclpy EventsExecutor (C++; a third of the
+SingleThreadedExecutor's CPU per message: `--executor single` or `multi` select those);
+the solve runs in a process of its own (`data.solve_process`: numpy in a thread of the
+node held the GIL the executor needs), waited for by the runner's worker thread; and
+``~/calibrate`` is a coroutine awaiting it on a helper node with an executor of its own
+(`ros.calibrate_service`: the EventsExecutor cannot serve a coroutine). So message intake
+and the other services go on while a solve runs, and a second ``~/calibrate`` answers
+"busy" at once. On a stop the running solve is abandoned (its process ended) and its
+worker joined before the node's entities are destroyed.
 
 tf2_msgs is optional (a pip venv has it only with the overlay, tools/build_tf2_msgs.sh):
 without it the node warns once and publishes X, Y, Z on the result topics and in the file
@@ -39,7 +40,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -54,6 +55,7 @@ from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
 from axbycz_calib.ros import log_bridge, parameters
+from axbycz_calib.ros.calibrate_service import CalibrateService
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS, Inputs
 from axbycz_calib.ros.messages import tf_message_type
@@ -90,8 +92,8 @@ class CalibrationNode(Node):
         self._runner = SolveRunner(self.get_logger())
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
-        self.create_service(Trigger, "~/calibrate", self._on_calibrate,
-                            callback_group=ReentrantCallbackGroup())  # a second call must answer "busy"
+        # on an executor of its own: a second call must answer "busy" at once, on any executor
+        self._calibrate = CalibrateService(self, self._on_calibrate)
         self.create_service(Trigger, "~/capture", self._on_capture, callback_group=services)
         self.create_service(Trigger, "~/reset", self._on_reset, callback_group=services)
         self.create_service(Trigger, "~/save", self._on_save, callback_group=services)
@@ -148,8 +150,8 @@ class CalibrationNode(Node):
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
 
     # --- the solve ----------------------------------------------------------------------
-    async def _on_calibrate(self, request: Any, response: Any) -> Any:
-        answer = self._runner.start(self._solve, "~/calibrate", self.executor)
+    async def _on_calibrate(self, executor: Any, request: Any, response: Any) -> Any:
+        answer = self._runner.start(self._solve, "~/calibrate", executor)
         if isinstance(answer, str):
             response.success, response.message = False, answer
         else:
@@ -244,6 +246,7 @@ class CalibrationNode(Node):
     def close(self) -> None:
         """Wait for a running solve, then flush and close the samples file (every sample is
         fsync'ed when captured)."""
+        self._calibrate.close()
         self._solver.close()  # a solve still running is abandoned
         # print, not the node's logger: the context is shut down by now and rosout is gone.
         self._runner.join(lambda line: print(f"[INFO] [{NODE_NAME}]: {line}", file=sys.stderr, flush=True))
@@ -262,8 +265,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="calibration_node",
         description="AXB = YCZ calibration node; parameters via --ros-args --params-file FILE (docs/ROS.md)")
-    parser.add_argument("--executor", choices=("single", "multi"), default="single",
-                        help="rclpy executor: single (default, about half the CPU per message) or multi")
+    parser.add_argument("--executor", choices=("events", "single", "multi"), default="events",
+                        help="rclpy executor: events (default: rclpy's C++ EventsExecutor, about a third of "
+                        "single's CPU per message), single or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
     return parser
 

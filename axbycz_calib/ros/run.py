@@ -67,13 +67,25 @@ class _Multi(_SafeDel, MultiThreadedExecutor):
     pass
 
 
+def _executor(options: argparse.Namespace) -> Any:
+    """The executor the options name: single (default), multi or events (rclpy's C++
+    EventsExecutor, `rclpy.experimental`)."""
+    kind = getattr(options, "executor", "single")
+    if kind == "multi":
+        return _Multi(num_threads=options.threads)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return _Single()
+
+
 def _spin(node: Any, options: argparse.Namespace, stop: StopSignals) -> None:
     """Until SIGINT or SIGTERM shut the context down (at once when one already did)."""
-    multi = getattr(options, "executor", "single") == "multi"
     executor = None
     try:
         # Even creating the executor fails once a signal shut the context down.
-        executor = _Multi(num_threads=options.threads) if multi else _Single()
+        executor = _executor(options)
         executor.add_node(node)
         # In slices, not executor.spin(): after a SIGINT, axbycz_publish was seen still waiting
         # in rcl_wait 10 s later (a faulthandler dump; test_publish, about 1 run in 6 on
