@@ -59,7 +59,7 @@ setup(
         "console_scripts": [
             f"calibration_node = {PACKAGE}.ros:main",
             f"axbycz_publish = {PACKAGE}.ros:publish_main",
-            f"axbycz_offline = {PACKAGE}.apps.offline:main",
+            f"axbycz_offline = {PACKAGE}.apps.offline_args:main",
             f"axbycz_simulate = {PACKAGE}.apps.simulate:main",
             f"axbycz_benchmark = {PACKAGE}.apps.benchmark:main",
         ],

@@ -10,8 +10,8 @@ The package logs with `logging` under the logger ``axbycz_calib`` and configures
 """
 
 import logging
+from typing import Any
 
-from axbycz_calib.core.crossval import cross_validate
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -19,12 +19,24 @@ from axbycz_calib.core.errors import (
     InputError,
     NotEnoughSamplesError,
 )
-from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel
-from axbycz_calib.core.solver import CalibrationResult, calibrate
 
 __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
+
+
+def __getattr__(name: str) -> Any:
+    """The math of the public API, loaded when first used: a program that only parses its
+    command line (``axbycz_offline --help``) loads no numpy or scipy."""
+    from axbycz_calib.core import crossval, residuals, solver
+
+    api = {"calibrate": solver, "CalibrationResult": solver, "cross_validate": crossval,
+           "NoiseModel": residuals, "DEFAULT_NOISE": residuals}
+    if name not in api:
+        raise AttributeError(f"module 'axbycz_calib' has no attribute {name!r}")
+    value = getattr(api[name], name)
+    globals()[name] = value
+    return value
 
 
 __all__ = [

@@ -31,6 +31,10 @@ OPTIONAL_TOP = {
 # Package modules that stand for such a dependency: `ros.node` and `ros.publish` import rclpy
 # at their top, and the console scripts load them lazily to say in one line that it is missing.
 OPTIONAL_MODULES = {"axbycz_calib.ros.node", "axbycz_calib.ros.publish"}
+# And the modules loaded only when there is work: the package's public API (its math) on
+# first use, the replay once `axbycz_offline`'s command line is parsed (``--help`` loads no numpy).
+OPTIONAL_MODULES |= {"axbycz_calib.core.crossval", "axbycz_calib.core.residuals", "axbycz_calib.core.solver",
+                     "axbycz_calib.apps.offline"}
 # ROS itself: rclpy and the message packages.
 ROS_TOP = {"rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
            "builtin_interfaces", "std_msgs", "visualization_msgs"}

@@ -30,7 +30,7 @@ PACKAGE = "axbycz_calib"
 CONSOLE_SCRIPTS = {
     "calibration_node": "axbycz_calib.ros",
     "axbycz_publish": "axbycz_calib.ros",
-    "axbycz_offline": "axbycz_calib.apps.offline",
+    "axbycz_offline": "axbycz_calib.apps.offline_args",
     "axbycz_simulate": "axbycz_calib.apps.simulate",
     "axbycz_benchmark": "axbycz_calib.apps.benchmark",
 }

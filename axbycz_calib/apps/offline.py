@@ -37,6 +37,7 @@ import yaml
 from tqdm import tqdm
 
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
+from axbycz_calib.apps.offline_args import EXIT_DATA, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, PROG, build_parser
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -60,61 +61,12 @@ from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
 
-__all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
+__all__ = ["main", "run_args", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
-PROG = "axbycz_offline"
-EXIT_OK = 0
-EXIT_INTERNAL = 1
-EXIT_USAGE = 2
-EXIT_DATA = 3
 
 _LABELS = {"A": "sensor_robot_pose_topic", "B": "tracker_pose_topic", "C": "marker_robot_pose_topic"}
 _STREAM_NAMES = {"A": "A sensor robot", "B": "B tracker", "C": "C marker robot"}
 _MAX_PIPELINE_WARNINGS = 20
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description=(
-            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three pose streams (topics or tf) "
-            "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
-            "robot-robot Y and tool-flange Z transforms."
-        ),
-        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data. "
-        "See docs/OFFLINE.md.",
-    )
-    p.add_argument("bags", nargs="+", metavar="BAG",
-                   help="rosbag2 folder (with metadata.yaml), .mcap or .db3 file; several are merged by log time; "
-                   "or the node's samples files (.jsonl, removal records applied), replayed sample by sample")
-    p.add_argument("--params", metavar="YAML",
-                   help="the node's ROS params file (axbycz_calibration: ros__parameters:): topics, "
-                   "frames, pipeline and solver settings; defaults without it")
-    p.add_argument("--namespace", metavar="NS", help="the node's namespace: which section of a params file with "
-                   "sections for several namespaced nodes applies (as rcl resolves them for /NS/axbycz_calibration)")
-    p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
-    p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
-    p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
-    p.add_argument("--samples", metavar="JSONL",
-                   help="also write the captured samples to this samples file (the node's format)")
-    p.add_argument("--previous", metavar="YAML",
-                   help="a previous result file: report how far X, Y, Z moved since, against their 1-sigma")
-    p.add_argument("--method", choices=("joint", "paper"), help="solver method (overrides the params file)")
-    p.add_argument("--robust", choices=("none", "ransac"), help="outlier rejection (overrides the params file)")
-    p.add_argument("--capture-mode", choices=("auto", "continuous"),
-                   help="which moments become samples (overrides the params file)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override any parameter, e.g. --set min_samples=20 (YAML value syntax; repeatable)")
-    p.add_argument("--start", type=float, metavar="S",
-                   help="skip the first S seconds (log time, from the first message of all bags)")
-    p.add_argument("--end", type=float, metavar="S",
-                   help="stop at S seconds (log time, from the first message of all bags)")
-    p.add_argument("--info", action="store_true",
-                   help="only list the bags' topics (type, count, rate) and their tf tree (parent -> child, "
-                   "static or dynamic, rate), to choose the A, B, C topics or frames")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
-    p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
-    return p
 
 
 class _Console:
@@ -608,7 +560,11 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script entry point; returns the exit code (see the module docstring)."""
-    args = build_parser().parse_args(argv)  # exits 2 itself on bad usage, as promised
+    return run_args(build_parser().parse_args(argv))  # exits 2 itself on bad usage, as promised
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """The program on its parsed command line (`offline_args.main` parses it first)."""
     try:
         return _run(args, sys.stdout)
     except UsageError as exc:
@@ -633,6 +589,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr, flush=True,
         )
         return EXIT_INTERNAL
+
+
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 import rclpy
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
@@ -41,7 +42,8 @@ class CalibrateService:
         async def on_call(request: Any, response: Any) -> Any:
             return await callback(executor, request, response)
 
-        self._node.create_service(Trigger, self.name, on_call)
+        # reentrant: a second call is taken while the first awaits its solve (and says busy)
+        self._node.create_service(Trigger, self.name, on_call, callback_group=ReentrantCallbackGroup())
         self.executor.add_node(self._node)
         self._stop = False
         self._thread = threading.Thread(target=self._spin, name="axbycz_calibrate_service", daemon=True)
