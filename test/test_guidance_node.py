@@ -154,17 +154,11 @@ def test_a_service_storm_during_a_30000_sample_solve_gets_every_answer(tmp_path,
         storm = [client.call_async(_svc(ns, name)) for name in names]
         # Which answers had come when the solve's did (looked at between spins of 10 ms).
         late: list[str] | None = None
-        t0 = time.monotonic()
-        seen: dict[int, float] = {}
         end = time.monotonic() + 300
         while not (solve.done() and all(f.done() for f in storm)) and time.monotonic() < end:
             client.spin(0.01)
-            for k, f in enumerate([*storm, solve]):
-                if f.done() and k not in seen:
-                    seen[k] = time.monotonic() - t0
             if late is None and solve.done():
                 late = [n for n, f in zip(names, storm) if not f.done()]
-        print("answers at", [(([*names, "SOLVE"])[k], round(v, 3)) for k, v in sorted(seen.items(), key=lambda kv: kv[1])])
         answers = [f.result() if f.done() else None for f in storm]
         assert solve.done() and solve.result().success, solve.result()
         assert all(a is not None for a in answers), [n for n, a in zip(names, answers) if a is None]
