@@ -216,6 +216,7 @@ def bench_services(tmp: Path, env: dict, client: RosClient, m: int, repeats: int
             client.set_parameter(f"/{NODE}", "list_samples_range", "")
             _, msg, dt = timed_call(client, svc["list_samples"])
             print(f"  idle ~/list_samples, every sample ({msg.count(chr(10)) + 1} lines): {1000 * dt:.0f} ms")
+            client.set_parameter(f"/{NODE}", "list_samples_range", "-20:")  # paged during the solve
         for robust in ("none", "ransac"):
             client.set_parameter(f"/{NODE}", "robust", robust)
             times = []

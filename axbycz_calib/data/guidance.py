@@ -338,7 +338,8 @@ class Guide:
             a, b, c = A[-1:], B[-1:], C[-1:]
             H = kept.H + core_guidance.information(a, b, c, kept.X, kept.Y, kept.Z, model)
             ne = normal_equations(A, B, C, kept.X, kept.Y, kept.Z, model, hessian=False)
-            X, Y, Z = retract(kept.X, kept.Y, kept.Z, np.linalg.solve(H, -ne.g))
+            step = np.asarray(np.linalg.solve(H, -ne.g), dtype=np.float64)
+            X, Y, Z = retract(kept.X, kept.Y, kept.Z, step)
             self._previous = (X, Y, Z)
             rot, trans = residuals(A, B, C, X, Y, Z)
             d2 = ne.d2  # at the start of the step, as `fit` gives it
