@@ -77,13 +77,14 @@ def sample_markers(samples: Samples, guidance: Guidance | None, sensor_base_fram
     m = len(samples)
     out = [MarkerSpec("", 0, "delete_all", sensor_base_frame, np.zeros((0, 3)), COLORS["n/a"], "")]
     fresh = guidance is not None and guidance.n == m
-    status = [guidance.status(i) if fresh and guidance is not None else "n/a" for i in range(m)]
+    first = max(0, m - MAX_SHOWN)  # the samples shown
+    status = [guidance.status(i) if fresh and guidance is not None else "n/a" for i in range(first, m)]
     for ns, T, frame in (("sensor_hand", samples.A, sensor_base_frame),
                          ("marker_flange", samples.C, marker_base_frame)):
-        first = max(0, m - MAX_SHOWN)
         pts = _axes(T[first:], AXIS_LENGTH)
         for i in range(first, m):
-            out.append(MarkerSpec(ns, i, "axes", frame, pts[i - first], COLORS[status[i]], status[i]))
+            st = status[i - first]
+            out.append(MarkerSpec(ns, i, "axes", frame, pts[i - first], COLORS[st], st))
     if fresh and guidance is not None and guidance.motion is not None and m:
         for k, mo in enumerate(guidance.motion.parts()):  # one arrow per robot that moves
             T = samples.A[-1] if mo.robot == "A" else samples.C[-1]
