@@ -57,10 +57,13 @@ def test_60_s_at_the_cells_rates_loses_nothing_and_equals_the_replay(tmp_path, c
         key = ("tf.messages",) if tf else ("messages.A", "messages.B", "messages.C")
 
         def received() -> int:
-            d = client.diagnostics(1.5)
+            d: dict[str, str] = {}
+            while not d and time.monotonic() < end:  # the next /diagnostics (1 s period)
+                d = client.diagnostics(1.5)
             return sum(int(d.get(k, 0)) for k in key) - (1 if tf else 0)  # tf: the /tf_static message
 
-        got, end = received(), time.monotonic() + 60
+        end = time.monotonic() + 60
+        got = received()
         while got < published and time.monotonic() < end:  # until the node's counters stop short or catch up
             now = received()
             if now == got:
