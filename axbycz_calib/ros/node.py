@@ -247,9 +247,10 @@ class CalibrationNode(Node):
         """Wait for a running solve, then flush and close the samples file (every sample is
         fsync'ed when captured)."""
         self._calibrate.close()
-        self._solver.close()  # a solve still running is abandoned
-        # print, not the node's logger: the context is shut down by now and rosout is gone.
-        self._runner.join(lambda line: print(f"[INFO] [{NODE_NAME}]: {line}", file=sys.stderr, flush=True))
+        # print, not the node's logger: the context is shut down by now and rosout is gone;
+        # a solve still running is abandoned (its process ended).
+        self._runner.join(lambda line: print(f"[INFO] [{NODE_NAME}]: {line}", file=sys.stderr, flush=True),
+                          abandon=self._solver.close)
         self._pipeline.release_waiting()  # moving samples waiting for their tracker window
         store = self._pipeline.store
         n = len(store)

@@ -122,12 +122,17 @@ class SolveRunner:
         with self._out_lock, self._lock:
             self._stopping = True
 
-    def join(self, say: Callable[[str], None]) -> None:
-        """Wait for a running solve to end (after `stop`), saying so with `say` first."""
+    def join(self, say: Callable[[str], None], abandon: Callable[[], None] | None = None) -> None:
+        """Wait for a running solve to end (after `stop`), saying so with `say` first;
+        `abandon` (ends the solve's process) is called once the waiting is said."""
         worker = self._worker
         if worker is None or not worker.is_alive():
+            if abandon is not None:
+                abandon()
             return
         say(f"stopping: waiting for the calibration started {time.monotonic() - self._started:.1f} s ago "
             "to end (its result is dropped)")
+        if abandon is not None:
+            abandon()
         worker.join()
         say("stopping: the calibration ended")
