@@ -5,8 +5,8 @@ Owns: the raw subscription of a stream's topic as PoseStamped, TransformStamped 
 PoseWithCovarianceStamped, each decoded by its `io.cdr` codec into the PoseInput the
 offline replay makes of it (the message path as fallback) and handed to
 `Pipeline.add_pose`; for ``<stream>_msg_type: auto`` following the type the topic's
-publisher offers (the node starts as PoseStamped, says it waits for a publisher, and
-re-subscribes when one offers another pose type); with a tf stream, the raw /tf and the
+publisher offers (the node says it waits for a publisher and subscribes once one shows
+its pose type); with a tf stream, the raw /tf and the
 /tf_static subscriptions into `Pipeline.add_tf`; and always the transforms of other
 publishers into the node's `HeardTree` (the tf-safety check of its /tf_static output).
 The input subscriptions take rclpy's ``qos_overrides`` (`parameters.QOS_OVERRIDES`).
@@ -70,9 +70,12 @@ class Inputs:
         # at 1 kHz); anything but the plain layout goes through the message path. "auto"
         # types start as PoseStamped and follow the type the publisher offers (`_find_types`).
         self._said_type: dict[str, list[str]] = {}
-        self._subs = {stream: self._subscribe(stream, s.msg_types[stream])
-                      for stream in ("A", "B", "C") if s.sources[stream] == "topic"}
-        self.waiting_types = {k for k in self._subs if s.msg_types[k] == "auto"}
+        self._retype: dict[str, str] = {}  # stream -> the pose type to subscribe it as (`resubscribe`)
+        topics = [k for k in ("A", "B", "C") if s.sources[k] == "topic"]
+        # "auto": subscribed once the publisher shows its type (`resubscribe`): rclpy's
+        # EventsExecutor refuses a subscription of another type on a topic it had one on
+        self._subs = {k: self._subscribe(k, s.msg_types[k]) for k in topics if s.msg_types[k] != "auto"}
+        self.waiting_types = {k for k in topics if s.msg_types[k] == "auto"}
         self._type_timer = (node.create_timer(0.2, self._find_types, callback_group=MutuallyExclusiveCallbackGroup())
                             if self.waiting_types else None)
         if tf_type is not None:
@@ -171,13 +174,19 @@ class Inputs:
                                        + ", ".join(POSE_TYPES))
                 continue
             self.waiting_types.discard(stream)
-            name = types[0].rsplit("/", 1)[-1]
-            if name != "PoseStamped":
-                self._node.destroy_subscription(self._subs[stream])
-                self._subs[stream] = self._subscribe(stream, name)
-            self._logger.info(f"{topic} ({stream}): publisher found, type {types[0]}")
+            self._retype[stream] = types[0].rsplit("/", 1)[-1]  # `resubscribe`: not in a callback
         if not self.waiting_types and self._type_timer is not None:
             self._type_timer.cancel()
+
+    def resubscribe(self) -> None:
+        """Subscribe the "auto" streams whose publisher showed its pose type (`_find_types`);
+        called between the executor's spins (rclpy's EventsExecutor refuses a subscription
+        created in a callback: "invalid allocator")."""
+        while self._retype:
+            stream, name = self._retype.popitem()
+            self._subs[stream] = self._subscribe(stream, name)
+            self._logger.info(f"{self._settings.topics[stream]} ({stream}): publisher found, type "
+                              f"geometry_msgs/msg/{name}")
 
     def _on_tf_raw(self, raw: bytes) -> None:
         transforms = tf_transforms_from_cdr(raw)

@@ -112,8 +112,8 @@ class CalibrationNode(Node):
             )
         if self._inputs.waiting_types:
             self.get_logger().info("waiting for a publisher on " + ", ".join(
-                f"{s.topics[k]} ({k})" for k in sorted(self._inputs.waiting_types)) + ": taken as PoseStamped "
-                "until one offers TransformStamped or PoseWithCovarianceStamped (or set <stream>_msg_type)")
+                f"{s.topics[k]} ({k})" for k in sorted(self._inputs.waiting_types)) + ": subscribed once one "
+                "shows its type, PoseStamped, TransformStamped or PoseWithCovarianceStamped (or set <stream>_msg_type)")
         store, t = self._pipeline.store, s.inputs
         self.get_logger().info(
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
@@ -236,6 +236,10 @@ class CalibrationNode(Node):
                           last_answer=self._runner.last_answer, guidance=self._pipeline.guidance())
         self._diag_prev = Snapshot(now, counters)
         self._outputs.publish_diagnostics(report)
+
+    def between_spins(self) -> None:
+        """What must not run in a callback (`ros.run` calls it between spins)."""
+        self._inputs.resubscribe()
 
     # --- shutdown ----------------------------------------------------------------------
     def stop_outputs(self) -> None:

@@ -91,8 +91,11 @@ def _spin(node: Any, options: argparse.Namespace, stop: StopSignals) -> None:
         # in rcl_wait 10 s later (a faulthandler dump; test_publish, about 1 run in 6 on
         # this machine), the wait set never woken; between slices the stop flag and the
         # context are read again, so a lost wake-up costs at most SPIN_SLICE.
+        between = getattr(node, "between_spins", None)  # what must not run in a callback
         while not stop.requested and executor.context.ok():
             executor.spin_once(timeout_sec=SPIN_SLICE)
+            if between is not None:
+                between()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
