@@ -4,6 +4,7 @@ Solves A_i X B_i = Y C_i Z (Wu et al., IEEE T-RO 2016) for X = T_hand_eye,
 Y = T_sensorbase_markerbase and Z = T_flange_tool. Public API::
 
     from axbycz_calib import calibrate, cross_validate, CalibrationError
+    from axbycz_calib import calibrate_points    # a tracker that measures a point: A X [b; 1] = Y C [z; 1]
 
 The package logs with `logging` under the logger ``axbycz_calib`` and configures nothing
 (a NullHandler): the node forwards the records to rclpy, `axbycz_offline` prints them.
@@ -28,10 +29,11 @@ logging.getLogger(__name__).addHandler(logging.NullHandler())
 def __getattr__(name: str) -> Any:
     """The math of the public API, loaded when first used: a program that only parses its
     command line (``axbycz_offline --help``) loads no numpy or scipy."""
-    from axbycz_calib.core import crossval, residuals, solver
+    from axbycz_calib.core import crossval, points, residuals, solver
 
     api = {"calibrate": solver, "CalibrationResult": solver, "cross_validate": crossval,
-           "NoiseModel": residuals, "DEFAULT_NOISE": residuals}
+           "NoiseModel": residuals, "DEFAULT_NOISE": residuals, "calibrate_points": points,
+           "PointCalibrationResult": points}
     if name not in api:
         raise AttributeError(f"module 'axbycz_calib' has no attribute {name!r}")
     value = getattr(api[name], name)
@@ -41,8 +43,10 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "calibrate",
+    "calibrate_points",
     "cross_validate",
     "CalibrationResult",
+    "PointCalibrationResult",
     "NoiseModel",
     "DEFAULT_NOISE",
     "CalibrationError",

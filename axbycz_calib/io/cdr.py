@@ -1,6 +1,7 @@
-"""The geometry_msgs/msg/PoseStamped CDR codec: one parser (to a message twin or straight to
-a `msgs.PoseInput`) and one encoder (one message, or n messages as a numpy array), shared
-by the live node (raw subscriptions), the bag reader, the bag writer and the simulator.
+"""The geometry_msgs/msg/PoseStamped CDR codec (and PointStamped's, a point tracker's): one
+parser (to a message twin or straight to a `msgs.PoseInput`) and one encoder (one message,
+or n messages as a numpy array), shared by the live node (raw subscriptions), the bag
+reader, the bag writer and the simulator.
 
 Layout (CDR, alignment counted from the end of the 4-byte encapsulation header): int32 sec,
 uint32 nanosec, uint32 len, len bytes of frame_id including its NUL, padding to 8, then 7
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from axbycz_calib.data.msgs import PoseInput, Transform
+from axbycz_calib.data.msgs import POINT_STAMPED, PoseInput, Transform
 
 __all__ = [
     "POSE_STAMPED",
@@ -36,6 +37,10 @@ __all__ = [
     "POSE_WITH_COVARIANCE_STAMPED",
     "POSE_TYPES",
     "POSE_INPUT_FROM_CDR",
+    "POINT_STAMPED",
+    "pose_input_from_point_cdr",
+    "encode_point_stamped",
+    "encode_point_stamped_array",
     "pose_input_from_transform_cdr",
     "pose_input_from_pwcs_cdr",
     "tf_transforms_from_cdr",
@@ -188,23 +193,37 @@ def encode_pose_stamped(
     )
 
 
-def encode_pose_stamped_array(
-    stamp_ns: np.ndarray, frame_id: str, position: np.ndarray, quaternion: np.ndarray
-) -> np.ndarray:
-    """`encode_pose_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8,
-    row i the bytes of message i (stamps in ns, positions (n, 3), quaternions (n, 4))."""
+def _stamped_rows(stamp_ns: np.ndarray, frame_id: str, body: int) -> tuple[np.ndarray, int]:
+    """n messages of a Header (one frame_id) + `body` bytes: the (n, size) uint8 rows with
+    the encapsulation and the headers filled in, and the offset of the body."""
     name, pad = _frame_id_field(frame_id)
     n = int(stamp_ns.shape[0])
     off = 16 + len(name) + pad
-    buf = np.zeros((n, off + 56), dtype=np.uint8)
+    buf = np.zeros((n, off + body), dtype=np.uint8)
     buf[:, :4] = np.frombuffer(_CDR_LE, np.uint8)
     sec, nsec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), _NS)
     buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
     buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
     buf[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), np.uint8)
     buf[:, 16 : 16 + len(name)] = np.frombuffer(name, np.uint8)
+    return buf, off
+
+
+def encode_pose_stamped_array(
+    stamp_ns: np.ndarray, frame_id: str, position: np.ndarray, quaternion: np.ndarray
+) -> np.ndarray:
+    """`encode_pose_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8,
+    row i the bytes of message i (stamps in ns, positions (n, 3), quaternions (n, 4))."""
+    buf, off = _stamped_rows(stamp_ns, frame_id, 56)
     vals = np.ascontiguousarray(np.concatenate([position, quaternion], axis=1), dtype="<f8")
-    buf[:, off:] = vals.view(np.uint8).reshape(n, 56)
+    buf[:, off:] = vals.view(np.uint8).reshape(-1, 56)
+    return buf
+
+
+def encode_point_stamped_array(stamp_ns: np.ndarray, frame_id: str, position: np.ndarray) -> np.ndarray:
+    """`encode_point_stamped` of n messages sharing one frame_id, vectorized: (n, size) uint8."""
+    buf, off = _stamped_rows(stamp_ns, frame_id, 24)
+    buf[:, off:] = np.ascontiguousarray(position, dtype="<f8").view(np.uint8).reshape(-1, 24)
     return buf
 
 
@@ -298,11 +317,41 @@ def pose_input_from_pwcs_cdr(raw: bytes | memoryview) -> PoseInput | None:
     return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (qx, qy, qz, qw)))
 
 
-#: Per pose type: its CDR -> PoseInput fast path.
+_POINT_LE, _POINT_BE = struct.Struct("<3d"), struct.Struct(">3d")
+
+
+def pose_input_from_point_cdr(raw: bytes | memoryview) -> PoseInput | None:
+    """`msgs.PoseInput` of a CDR geometry_msgs/PointStamped (a point tracker: Header + 3
+    float64): the point as the position, the identity rotation; None when not the plain
+    layout."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] > 1:
+        return None
+    le = bool(raw[1])
+    u32, tm, body = (_U32_LE, _TIME_LE, _POINT_LE) if le else (_U32_BE, _TIME_BE, _POINT_BE)
+    sec, nanosec = tm.unpack_from(raw, 4)
+    s = _string(raw, 8, u32)
+    if s is None:
+        return None
+    frame_id, pos = s
+    pos += (-pos) % 8
+    if not (4 + pos + 24 <= len(raw) <= 4 + pos + 24 + 3):
+        return None
+    px, py, pz = body.unpack_from(raw, 4 + pos)
+    return _new_tuple(PoseInput, (sec + nanosec * 1e-9, frame_id, (px, py, pz), (0.0, 0.0, 0.0, 1.0)))
+
+
+def encode_point_stamped(sec: int, nanosec: int, frame_id: str, point: Sequence[float]) -> bytes:
+    """CDR little-endian bytes of a PointStamped (what rosbags' serialize_cdr produces)."""
+    name, pad = _frame_id_field(frame_id)
+    return b"".join((_CDR_LE, _HEAD_LE.pack(sec, nanosec, len(name)), name, b"\x00" * pad, _POINT_LE.pack(*point)))
+
+
+#: Per pose type: its CDR -> PoseInput fast path (and PointStamped's, a point tracker's).
 POSE_INPUT_FROM_CDR = {
     POSE_STAMPED: pose_input_from_cdr,
     TRANSFORM_STAMPED: pose_input_from_transform_cdr,
     POSE_WITH_COVARIANCE_STAMPED: pose_input_from_pwcs_cdr,
+    POINT_STAMPED: pose_input_from_point_cdr,
 }
 
 
