@@ -334,10 +334,12 @@ def data_dir(name: str, env: Mapping[str, str] | None = None) -> Path:
 def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
     """Why the node refuses a run-time set of `changes` (name -> value) to `settings`, in one
     line, or None when it may be applied: a name that is not a parameter, one that is read
-    only while the node runs, a bad value, or a cross-parameter rule. ROS built-ins pass."""
+    only while the node runs, a bad value, or a cross-parameter rule. ROS built-ins pass, and
+    so do rclpy's read-only ``qos_overrides.*`` (declared when a subscription is made, which
+    may be after the start: a stream whose type is found from its publisher)."""
     ours = {}
     for name, value in changes.items():
-        if name in ROS_BUILTIN_PARAMS:
+        if name in ROS_BUILTIN_PARAMS or name.startswith("qos_overrides."):
             continue
         spec = PARAMS_BY_NAME.get(name)
         if spec is None:
