@@ -19,6 +19,7 @@ from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -84,7 +85,9 @@ class Inputs:
         self.waiting_types = {k for k in topics if s.msg_types[k] == "auto"}
         # a point tracker's topic (PointStamped): a pose publisher there never matches, so say so
         self._point_topic = "B" in self._subs and s.tracker_type == "point"
-        self._type_timer = (node.create_timer(0.2, self._find_types, callback_group=MutuallyExclusiveCallbackGroup())
+        # on the steady clock: with use_sim_time, /clock may come only once the node subscribes
+        self._type_timer = (node.create_timer(0.2, self._find_types, callback_group=MutuallyExclusiveCallbackGroup(),
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
                             if self.waiting_types or self._point_topic else None)
         if tf_type is not None:
             self._subscribe_tf()
