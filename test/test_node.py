@@ -561,6 +561,11 @@ def test_qos_overrides_are_applied_to_the_inputs(tmp_path, client, ros_env):
     node = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}",
             "--params-file",
                    str(pfile)], tmp_path / "node.log", ros_env, cwd=tmp_path)
+    from geometry_msgs.msg import PoseStamped
+
+    # an "auto" stream is subscribed once a publisher shows its type: one on each topic
+    pubs = [client.node.create_publisher(PoseStamped, topic, 10)
+            for topic in ("/tracker/marker_pose", "/sensor_robot/flange_pose")]
     try:
         node.wait_for_line("ready:")
         end = time.monotonic() + 30
@@ -573,6 +578,8 @@ def test_qos_overrides_are_applied_to_the_inputs(tmp_path, client, ros_env):
             info = {k: v for k, v in info.items() if v}
     finally:
         rc = node.stop()
+        for pub in pubs:
+            client.node.destroy_publisher(pub)
     assert rc == 0, node.tail()
     tracker, robot = info["/tracker/marker_pose"][0], info["/sensor_robot/flange_pose"][0]
     assert tracker.reliability == ReliabilityPolicy.BEST_EFFORT
