@@ -16,7 +16,9 @@ nao (`apps.bench_paper`, `apps.bench_practice`; the trial loop and the configura
 `apps.bench_trials`), offset (comanipulation with the tracker's time offset
 estimated, `apps.bench_offset`), guidance (the time per capture and the samples
 following the hint saves, `apps.bench_guidance`), point (a tracker that measures a point:
-`calibrate_points` against its bound and the full-pose solve, `apps.bench_points`).
+`calibrate_points` against its bound and the full-pose solve, `apps.bench_points`), cell
+(three robots in one solve against the pairwise chain, `apps.bench_cell`), drift (the drift
+watch's detection delays and run length, the verification, the repair, `apps.bench_drift`).
 The real-data section reads ../shared/data/nao (GPL data: read at run time only, never
 copied) and is skipped with a note when the folder is missing.
 """
@@ -35,7 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.apps import bench_guidance, bench_offset, bench_paper, bench_points, bench_practice
+from axbycz_calib.apps import (
+    bench_cell,
+    bench_drift,
+    bench_guidance,
+    bench_offset,
+    bench_paper,
+    bench_points,
+    bench_practice,
+)
 from axbycz_calib.apps.bench_trials import NAO_DIR, SECTIONS, Config, _log
 
 __all__ = ["run", "main"]
@@ -73,6 +83,8 @@ _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
     "offset": bench_offset.section_offset,
     "guidance": bench_guidance.section_guidance,
     "point": bench_points.section_point,
+    "cell": lambda cfg, cache, out: bench_cell.section_cell(cfg),
+    "drift": lambda cfg, cache, out: bench_drift.section_drift(cfg),
 }
 
 

@@ -12,7 +12,8 @@ is written with `io.result`, `io.result_text`, `io.report` and `io.bag_writer.wr
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
 result, output paths; also a calibration that fails on what a damaged bag left);
-3 not enough or degenerate data (the solver's advice is printed);
+3 not enough or degenerate data (the solver's advice is printed); 4 ``--verify``: the
+stored calibration is not consistent with the samples (`apps.offline_verify`);
 1 an internal error (a bug: set AXBYCZ_DEBUG=1 for the traceback); 130 interrupted.
 Every error is one line on stderr, ``axbycz_offline: error: ...``. docs/OFFLINE.md has
 the user documentation and the result file schema.
@@ -36,8 +37,10 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
 from axbycz_calib.apps.offline_args import EXIT_DATA, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, PROG, build_parser
+from axbycz_calib.apps.offline_cell import cell_from_bags, first_robot_frames, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -47,6 +50,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings, load_params_file, node_fqn
@@ -56,6 +60,7 @@ from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import write_tf_static
 from axbycz_calib.io.compare import compare, format_comparison
+from axbycz_calib.io.reference import load_reference
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
@@ -434,9 +439,23 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if report_path is not None and importlib.util.find_spec("matplotlib") is None:
         raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')")
     previous = result_mod.read_result(args.previous) if args.previous else None
+    if args.repair and not args.verify:
+        raise UsageError("--repair needs --verify RESULT (the calibration to repair)")
+    if args.verify and (report_path or tf_path):
+        raise UsageError("--report and --tf-bag need a calibration: not with --verify")
+    reference = load_reference(args.verify, settings) if args.verify else None
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
+    if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
+        return run_cell(samples_in, settings, output, args.quiet, out)
+    if args.marker_robots:  # a cell's bags: every marker robot in one solve
+        if samples_in:
+            raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
+        extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
+        cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
+        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
+                                  first_robot_frames(settings))
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
@@ -488,6 +507,13 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if fault is not None:
         print(f"{PROG}: error: {fault}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+
+    if reference is not None:
+        try:
+            return offline_verify.run_verify(reference, samples, output, args.repair, args.bags, say, console.warn)
+        except NotEnoughSamplesError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+            return EXIT_DATA
 
     # --- solve ---------------------------------------------------------------------------------
     try:

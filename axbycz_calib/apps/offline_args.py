@@ -27,7 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
             "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
             "robot-robot Y and tool-flange Z transforms."
         ),
-        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data. "
+        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data, "
+        "4 --verify: the calibration is not consistent with the samples. "
         "See docs/OFFLINE.md.",
     )
     p.add_argument("bags", nargs="+", metavar="BAG",
@@ -41,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
     p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
     p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
+    p.add_argument("--marker-robots", metavar="NAMES", default=None,
+                   help="a cell: the extra marker robots (comma-separated names) besides the params' one, each on "
+                   "/<name>/flange_pose and /tracker/<name>/marker_pose (frame <name>_base); one solve for all, "
+                   "the result one section per robot (--samples: the cell's samples file, version 2)")
     p.add_argument("--samples", metavar="JSONL",
                    help="also write the captured samples to this samples file (the node's format)")
     p.add_argument("--previous", metavar="YAML",
@@ -58,6 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--info", action="store_true",
                    help="only list the bags' topics (type, count, rate) and their tf tree (parent -> child, "
                    "static or dynamic, rate), to choose the A, B, C topics or frames")
+    p.add_argument("--verify", metavar="RESULT",
+                   help="score the samples against a stored calibration (a result file or a calibration name) "
+                   "instead of solving: the consistency test and what moved, the drift watch's alarms; exit 0 "
+                   "consistent, 4 not")
+    p.add_argument("--repair", action="store_true",
+                   help="with --verify: refit only the moved transform from the samples after the change, the "
+                   "other two held at RESULT's values (written with --output)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
     p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
     return p

@@ -144,6 +144,10 @@ class Settings:
     auto_calibrate: bool
     candidate_poses_file: str
     list_samples_range: str
+    # drift watch
+    drift_watch: bool
+    watch_result: str
+    drift_action: str
     calibration_name: str
     y_parent_frame: str
     y_parent_transform: str

@@ -1,4 +1,5 @@
-"""``~/calibrate`` on a node and an executor of its own, so that the node itself may run on any executor.
+"""``~/calibrate`` (and any other coroutine service, `add`) on a node and an executor of its
+own, so that the node itself may run on any executor.
 
 Owns: a helper node (``<node name>_calibrate`` in the node's namespace, no global
 arguments, no parameter services) serving the node's resolved ``~/calibrate`` name, spun
@@ -43,11 +44,18 @@ class CalibrateService:
             return await callback(executor, request, response)
 
         # reentrant: a second call is taken while the first awaits its solve (and says busy)
-        self._node.create_service(Trigger, self.name, on_call, callback_group=ReentrantCallbackGroup())
+        self._group = ReentrantCallbackGroup()
+        self._parent = node
+        self._node.create_service(Trigger, self.name, on_call, callback_group=self._group)
         self.executor.add_node(self._node)
         self._stop = False
         self._thread = threading.Thread(target=self._spin, name="axbycz_calibrate_service", daemon=True)
         self._thread.start()
+
+    def add(self, name: str, callback: Callable[[Any, Any], Awaitable[Any]]) -> None:
+        """Another coroutine Trigger service of the node (`name` as "~/repair") served here."""
+        self._node.create_service(Trigger, self._parent.resolve_service_name(name), callback,
+                                  callback_group=self._group)
 
     def _spin(self) -> None:
         try:

@@ -40,7 +40,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -56,6 +56,7 @@ from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
 from axbycz_calib.ros import log_bridge, parameters
 from axbycz_calib.ros.calibrate_service import CalibrateService
+from axbycz_calib.ros.drift import DriftServices
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS, Inputs
 from axbycz_calib.ros.messages import tf_message_type
@@ -99,6 +100,8 @@ class CalibrationNode(Node):
         self.create_service(Trigger, "~/save", self._on_save, callback_group=services)
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
+        self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
+                                    ReentrantCallbackGroup(), coroutines=self._calibrate)
         self._diag_prev: Snapshot | None = None
         self.create_timer(s.diagnostics_period, self._on_diagnostics, callback_group=services)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -119,7 +122,7 @@ class CalibrationNode(Node):
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
             f"min_samples {s.min_samples}; samples file {store.path or '(memory only)'} "
             f"({len(store)} samples); services ~/calibrate ~/capture ~/reset ~/save ~/suggest ~/list_samples "
-            "~/remove_last"
+            "~/remove_last ~/verify ~/repair"
         )
 
     def _make_pipeline(self, s: params.Settings) -> Pipeline:
@@ -230,11 +233,13 @@ class CalibrationNode(Node):
         return response
 
     def _on_diagnostics(self) -> None:
+        self._drift.poll()  # the samples captured since the last report through the drift watch
         now = self.get_clock().now().nanoseconds * 1e-9
         counters = self._pipeline.counters()
         report = diagnose(now, counters, self._pipeline.status(), self._settings, self._diag_prev,
                           solving=self._runner.busy, last=self._outputs.last_record,
-                          last_answer=self._runner.last_answer, guidance=self._pipeline.guidance())
+                          last_answer=self._runner.last_answer, guidance=self._pipeline.guidance(),
+                          drift=self._drift.watch if self._settings.drift_watch else None)
         self._diag_prev = Snapshot(now, counters)
         self._outputs.publish_diagnostics(report)
 

@@ -74,6 +74,7 @@ __all__ = [
     "generate",
     "merge_order",
     "to_ns",
+    "error_draw",
 ]
 
 _DEG = math.pi / 180.0
@@ -129,7 +130,7 @@ class Plan:
         return t0, t0 + s.dwell_time
 
 
-def _error_draw(rng: np.random.Generator, n: int, rot_amp: float, trans_amp: float, gaussian: bool):
+def error_draw(rng: np.random.Generator, n: int, rot_amp: float, trans_amp: float, gaussian: bool):
     # paper.add_noise on identity poses gives exactly Table II's error (eq. 67-68) as
     # (rotation vector, translation), which can then be blended along a move.
     E = add_noise(rng, np.broadcast_to(np.eye(4), (n, 4, 4)), rot_amp, trans_amp, gaussian)
@@ -231,7 +232,7 @@ def make_plan(settings: StreamSettings) -> Plan:
     if lv is not None:
         amps = {"A": (lv.rot_a, lv.trans_a), "B": (lv.rot_b, lv.trans_b), "C": (lv.rot_c, lv.trans_c)}
     for key in STREAMS:
-        err_rot[key], err_trans[key] = _error_draw(rng, n, *amps[key], s.gaussian)
+        err_rot[key], err_trans[key] = error_draw(rng, n, *amps[key], s.gaussian)
 
     settle_dir = {}
     for key in ("A", "C"):
@@ -287,7 +288,7 @@ def make_plan(settings: StreamSettings) -> Plan:
         grid = np.arange(ne) * ERROR_INTERVAL
         err_spline = {}
         for key in STREAMS:
-            w, v = _error_draw(rng, ne, *amps[key], s.gaussian)
+            w, v = error_draw(rng, ne, *amps[key], s.gaussian)
             err_spline[key] = CubicSpline(grid, np.concatenate([w, v], axis=1))
     err_field = None
     if s.robot_error == "kinematic":
@@ -454,7 +455,11 @@ def _block(plan: Plan, b: int) -> Block:
     # Tracker: the true relative pose at its own instants, from the arms' actual joint state.
     t = _sample_times(t0, t1, s.tracker_rate, _PHASE["B"])
     n = t.size
-    B = b_from(puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t)), *truth)
+    FA, FC = puma560_fk(joint_state(plan, "A", t)), puma560_fk(joint_state(plan, "C", t))
+    B = b_from(FA, FC, *truth)
+    if s.step_truth is not None and s.step_time > 0 and t.size and t[-1] >= s.step_time:
+        after = t >= s.step_time  # the scene has changed (step_truth)
+        B[after] = b_from(FA[after], FC[after], *(np.asarray(T, dtype=float) for T in s.step_truth))
     k, blend, _, arrived = _locate(plan, t)
     w, v = _error_at(plan, "B", k, blend, t)
     w = w + _jitter(rng, n, s.tracker_jitter_rot)
