@@ -100,8 +100,13 @@ class CalibrationNode(Node):
         self.create_service(Trigger, "~/save", self._on_save, callback_group=services)
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
-        self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
-                                    ReentrantCallbackGroup(), coroutines=self._calibrate)
+        try:
+            self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
+                                        ReentrantCallbackGroup(), coroutines=self._calibrate)
+        except UsageError:  # a bad watch_result: the helper's thread and the solve's process end first
+            self._calibrate.close()
+            self._solver.close()
+            raise
         self._diag_prev: Snapshot | None = None
         self.create_timer(s.diagnostics_period, self._on_diagnostics, callback_group=services)
         self.add_on_set_parameters_callback(self._on_set_parameters)
