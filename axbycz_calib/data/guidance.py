@@ -39,12 +39,14 @@ import numpy as np
 from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.core.fit import fit
+from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import (
     CHI2_6_MEDIAN,
     DEFAULT_NOISE,
     NoiseModel,
     chi2_6_quantile,
     mahalanobis,
+    normal_equations,
     residuals,
 )
 from axbycz_calib.data.candidate_poses import CandidatePoses
@@ -60,9 +62,14 @@ MIN_ESTIMATE = 5
 MIN_POSTERIORI = 10
 #: Up to this many samples the estimate is refined after every capture; beyond, after
 #: every (m // REFIT_EVERY)-th, and in between the newest sample's information is added
-#: at the estimate kept (the cost per capture stays bounded for a long continuous run).
+#: at the estimate kept, or a removed sample's taken away (the cost per capture or
+#: removal stays bounded for a long continuous run).
 FULL_UP_TO = 500
 REFIT_EVERY = 250
+#: From this many samples on, a refit is one Gauss-Newton step from the kept estimate with
+#: the information kept (its gradient from one pass over the samples): a full refit at
+#: 30 000 samples took 170 ms of CPU, the step about a third of it.
+STEP_FROM = 2000
 #: The outlier level of a sample's chi-square(6) statistic.
 OUTLIER_P = 0.999
 _Q_OUT = chi2_6_quantile(OUTLIER_P)
@@ -211,7 +218,8 @@ def state_words(states: dict[str, core_guidance.RotationState]) -> str:
 @dataclass(frozen=True)
 class _Kept:
     """The estimate of the last update at m samples with noise `model`: X, Y, Z, the
-    information H, and each sample's residuals and chi-square statistic."""
+    information H, each sample's residuals and chi-square statistic, and the newest
+    sample's A, B, C (1, 4, 4) (its information is what a removal takes away)."""
 
     m: int
     model: NoiseModel
@@ -222,6 +230,7 @@ class _Kept:
     rot: np.ndarray
     trans: np.ndarray
     d2: np.ndarray
+    newest: tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 class Guide:
@@ -315,8 +324,8 @@ class Guide:
             return _replace(empty, motion=motion,
                             hint=f"{motion.sentence()} (a first estimate needs {MIN_ESTIMATE} samples)")
         kept = self._kept
-        if (m > FULL_UP_TO and m % max(1, m // REFIT_EVERY) and kept is not None and kept.m == m - 1
-                and kept.model == model):
+        between = kept is not None and kept.model == model and m > FULL_UP_TO
+        if between and kept is not None and kept.m == m - 1 and m % max(1, m // REFIT_EVERY):
             # between refits: the newest sample at the estimate kept (its information added)
             X, Y, Z = kept.X, kept.Y, kept.Z
             a, b, c = A[-1:], B[-1:], C[-1:]
@@ -324,6 +333,21 @@ class Guide:
             rot, trans = np.r_[kept.rot, r1], np.r_[kept.trans, t1]
             d2 = np.r_[kept.d2, mahalanobis(a, b, c, X, Y, Z, model)]
             H = kept.H + core_guidance.information(a, b, c, X, Y, Z, model)
+        elif between and kept is not None and kept.m == m - 1 and m >= STEP_FROM:
+            # a refit at large m: one Gauss-Newton step from the estimate kept
+            a, b, c = A[-1:], B[-1:], C[-1:]
+            H = kept.H + core_guidance.information(a, b, c, kept.X, kept.Y, kept.Z, model)
+            ne = normal_equations(A, B, C, kept.X, kept.Y, kept.Z, model, hessian=False)
+            step = np.asarray(np.linalg.solve(H, -ne.g), dtype=np.float64)
+            X, Y, Z = retract(kept.X, kept.Y, kept.Z, step)
+            self._previous = (X, Y, Z)
+            rot, trans = residuals(A, B, C, X, Y, Z)
+            d2 = ne.d2  # at the start of the step, as `fit` gives it
+        elif between and kept is not None and kept.m == m + 1:
+            # the newest sample removed: its information taken away at the estimate kept
+            X, Y, Z = kept.X, kept.Y, kept.Z
+            rot, trans, d2 = kept.rot[:m], kept.trans[:m], kept.d2[:m]
+            H = kept.H - core_guidance.information(*kept.newest, X, Y, Z, model)
         else:
             est = self._estimate(A, B, C, model, given is not None)
             if est is None:
@@ -335,7 +359,7 @@ class Guide:
             X, Y, Z, d2 = est
             rot, trans = residuals(A, B, C, X, Y, Z)
             H = core_guidance.information(A, B, C, X, Y, Z, model)
-        self._kept = _Kept(m, model, X, Y, Z, H, rot, trans, d2)
+        self._kept = _Kept(m, model, X, Y, Z, H, rot, trans, d2, (A[-1:].copy(), B[-1:].copy(), C[-1:].copy()))
         # The variance factor of the covariance, and the chi-square scale of the outlier test
         # (as solver._check_consistency: the data's own level when the noise is unknown).
         scale, d2_scale = 1.0, 1.0
@@ -386,16 +410,20 @@ def _with_time(g: Guidance, seconds: float) -> Guidance:
     return _replace(g, seconds=seconds)
 
 
-def sample_lines(samples: Samples, guidance: Guidance | None) -> list[str]:
-    """``~/list_samples``: one line per sample, index, stamp, rotation / translation residual
-    at the running estimate and its status (ok: within 1 sigma, high, OUTLIER)."""
+def sample_lines(stamps: np.ndarray, guidance: Guidance | None, page: slice = slice(None)) -> list[str]:
+    """``~/list_samples``: one line per sample of `page` (a slice of the sample indices),
+    index, stamp, rotation / translation residual at the running estimate and its status
+    (ok: within 1 sigma, high, OUTLIER); `stamps`: every sample's."""
+    m = len(stamps)
+    known = (guidance is not None and guidance.rot_residuals is not None and guidance.trans_residuals is not None
+             and guidance.n == m)
     out = []
-    for i in range(len(samples)):
-        st = float(samples.stamps[i])
-        if (guidance is None or guidance.rot_residuals is None or guidance.trans_residuals is None
-                or guidance.n != len(samples)):
+    for i in range(*page.indices(m)):
+        st = float(stamps[i])
+        if not known:
             out.append(f"{i}: t = {st:.3f} s, residual n/a (no estimate yet)")
             continue
+        assert guidance is not None and guidance.rot_residuals is not None and guidance.trans_residuals is not None
         status = guidance.status(i)
         out.append(
             f"{i}: t = {st:.3f} s, residual {math.degrees(guidance.rot_residuals[i]):.3f} deg "
