@@ -132,6 +132,8 @@ axbycz_calibration:
     auto_calibrate: false
     # YAML file of flange pose pairs the cell can reach with the marker in the tracker's view (docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)
     candidate_poses_file: ""
+    # [dyn] the samples ~/list_samples lists, a Python slice of their indices: '-20:' the newest 20, '100:200' samples 100 to 199 ('' = every sample)
+    list_samples_range: ""
 
     # --- Drift watch: is the calibration still true (docs/ROS.md, Drift watch)
     # [dyn] once there is a calibration, test every new sample for a step in X, Y or Z (the residuals against it, with its own uncertainty allowed for): /diagnostics drift.* and a log line whenever the state (ok, suspect, moved) changes

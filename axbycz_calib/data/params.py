@@ -37,6 +37,7 @@ from axbycz_calib.data.param_table import (
     params_markdown,
     params_yaml,
     parse_pose7,
+    sample_range,
     suggest,
     validate_param,
     yaml_scalar,
@@ -71,6 +72,7 @@ __all__ = [
     "ransac_kwargs",
     "noise_model",
     "parse_pose7",
+    "sample_range",
 ]
 
 
@@ -142,6 +144,7 @@ class Settings:
     target_sigma_mm: float
     auto_calibrate: bool
     candidate_poses_file: str
+    list_samples_range: str
     # drift watch
     drift_watch: bool
     watch_result: str
@@ -336,10 +339,12 @@ def data_dir(name: str, env: Mapping[str, str] | None = None) -> Path:
 def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
     """Why the node refuses a run-time set of `changes` (name -> value) to `settings`, in one
     line, or None when it may be applied: a name that is not a parameter, one that is read
-    only while the node runs, a bad value, or a cross-parameter rule. ROS built-ins pass."""
+    only while the node runs, a bad value, or a cross-parameter rule. ROS built-ins pass, and
+    so do rclpy's read-only ``qos_overrides.*`` (declared when a subscription is made, which
+    may be after the start: a stream whose type is found from its publisher)."""
     ours = {}
     for name, value in changes.items():
-        if name in ROS_BUILTIN_PARAMS:
+        if name in ROS_BUILTIN_PARAMS or name.startswith("qos_overrides."):
             continue
         spec = PARAMS_BY_NAME.get(name)
         if spec is None:
