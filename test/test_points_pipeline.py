@@ -80,6 +80,36 @@ def test_point_bag_calibrates_offline_and_the_samples_replay_identically(point_b
     assert yaml.safe_load(out2.read_text())["transforms"] == doc["transforms"]
 
 
+def test_point_tracker_from_tf_gives_the_topic_samples_and_the_truth(point_bag, tmp_path, capsys):
+    """`tracker_type: point` with every stream from tf (`axbycz_simulate --tf --tracker point`):
+    the tracker's point is the origin of its tf child frame, whose rotation (published,
+    not measured) takes no part: the very samples of the PointStamped recording."""
+    tf_bag = tmp_path / "point_tf.mcap"
+    assert simulate.main(["--out", str(tf_bag), "--tracker", "point", "--tf", "--configurations", "30",
+                          "--quiet"]) == 0
+    runs = {}
+    for name, bag, extra in (("topic", point_bag, []), ("tf", tf_bag, [
+            f"--set={k}_source=tf" for k in ("sensor_robot", "tracker", "marker_robot")])):
+        out, smp = tmp_path / f"{name}.yaml", tmp_path / f"{name}.jsonl"
+        rc = offline.main([str(bag), "--set", "tracker_type=point", *extra, "--quiet", "--output", str(out),
+                           "--samples", str(smp)])
+        assert rc == 0, capsys.readouterr().err
+        runs[name] = read_samples_file(smp), read_result(out)
+    (s0, r0), (s1, r1) = runs["topic"], runs["tf"]
+    assert len(s1.A) == len(s0.A) >= 25
+    np.testing.assert_array_equal(s1.stamps, s0.stamps)
+    for k in "ABC":
+        assert np.abs(getattr(s1, k) - getattr(s0, k)).max() < 1e-12, k
+    tX, tY, tZ = load_truth(tf_bag.with_name("point_tf_truth.yaml"))
+    for key, T in (("X", tX), ("Y", tY)):
+        rot, tra = pose_error(r1.transforms[key].matrix, T)
+        assert np.degrees(rot) < 0.2 and tra < 2e-3, key
+        assert np.abs(r1.transforms[key].matrix - r0.transforms[key].matrix).max() < 1e-9, key
+    z = r1.transforms["Z"]
+    assert np.linalg.norm(z.matrix[:3, 3] - tZ[:3, 3]) < 2e-3 and not z.rotation_calibrated
+    assert np.abs(z.matrix - r0.transforms["Z"].matrix).max() < 1e-9
+
+
 def test_point_topic_with_tracker_type_pose_is_refused_in_one_line(point_bag, capsys):
     assert offline.main([str(point_bag), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()

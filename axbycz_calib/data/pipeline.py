@@ -100,9 +100,18 @@ class Pipeline:
         """The streams whose source is tf, fed by `add_tf` (None when there are none)."""
         if not s.tf_chains:
             return None
-        return TfStreams(s.tf_chains, self.add_pose, horizon=s.tf_buffer_s,
+        sink = self._add_tracker_origin if s.tracker_type == "point" else self.add_pose
+        return TfStreams(s.tf_chains, sink, horizon=s.tf_buffer_s,
                          max_interpolation_gap=s.max_interpolation_gap, sync_tolerance=s.sync_tolerance,
                          ignore=s.output_edges)
+
+    def _add_tracker_origin(self, stream: str, pose: PoseInput) -> None:
+        """A tf pose with a point tracker: the tracker's is the origin of its child frame
+        (the identity rotation, as a PointStamped gives it), so the samples and the capture
+        decisions are those of the PointStamped topic."""
+        if stream == "B":
+            pose = PoseInput(pose.stamp, pose.frame_id, pose.position, (0.0, 0.0, 0.0, 1.0))
+        self.add_pose(stream, pose)
 
     def add_tf(self, transforms: Any, static: bool = False) -> None:
         """The transforms of one /tf (static: /tf_static) message, as `msgs.Transform`
