@@ -104,6 +104,8 @@ axbycz_calibration:
     noise_rot_c_deg: 0.0
     # [dyn] [mm] translation noise of C (range [0, 10000])
     noise_trans_c_mm: 0.0
+    # [dyn] [mm] noise of the tracker's point b (tracker_type: point, which needs this and the four of A and C, not noise_rot_b_deg or noise_trans_b_mm) (range [0, 10000])
+    noise_point_b_mm: 0.0
 
     # --- Samples, output, housekeeping
     # [dyn] ~/calibrate refuses with fewer captured samples (range [3, 1e+06])
@@ -166,5 +168,5 @@ axbycz_calibration:
     tracker_tf_child: "marker_tracked"
     # [s] tf source: how long each dynamic edge of /tf is kept (static edges: the latest, always) (range [0.1, 3600])
     tf_buffer_s: 10.0
-    # pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) are solved, noise_trans_b_mm is the point's sigma (one of pose | point)
+    # pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) are solved, noise_point_b_mm is the point's sigma (one of pose | point)
     tracker_type: "pose"

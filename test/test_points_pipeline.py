@@ -14,9 +14,11 @@ import yaml
 from axbycz_calib.apps import offline, simulate
 from axbycz_calib.core.lie import pose_error
 from axbycz_calib.core.points import calibrate_points
+from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.data.msgs import POINT_STAMPED, pose_input_from_point_msg
-from axbycz_calib.data.params import ParamsError, Settings
+from axbycz_calib.data.params import ParamsError, Settings, noise_model
 from axbycz_calib.data.point_guidance import PointGuide
+from axbycz_calib.data.solve import solve_points
 from axbycz_calib.data.store import Samples, read_samples_file
 from axbycz_calib.io.cdr import encode_point_stamped, encode_point_stamped_array, pose_input_from_point_cdr, typestore
 from axbycz_calib.io.result import read_result
@@ -44,6 +46,32 @@ def test_tracker_type_is_checked():
     assert Settings.from_params({"tracker_type": "point"}).msg_types["B"] == "PointStamped"
     with pytest.raises(ParamsError, match="tracker_type"):
         Settings.from_params({"tracker_type": "points"})
+
+
+def test_point_noise_needs_the_point_sigma_not_the_tracker_rotation():
+    """tracker_type point: the robots' four sigmas and noise_point_b_mm, all or none; the
+    tracker's rotation (and pose translation) sigma is not asked for, and the point sigma
+    is what the solve uses."""
+    robots = {"noise_rot_a_deg": 0.05, "noise_trans_a_mm": 0.3, "noise_rot_c_deg": 0.05, "noise_trans_c_mm": 0.3}
+    s = Settings.from_params({"tracker_type": "point", **robots, "noise_point_b_mm": 0.025})
+    nm = noise_model(s)
+    assert nm is not None and nm.point_b == pytest.approx(25e-6) and nm.rot_b == 0.0
+    assert nm.trans_a == pytest.approx(3e-4) and nm.rot_c == pytest.approx(np.radians(0.05))
+    with pytest.raises(ParamsError) as e:
+        Settings.from_params({"tracker_type": "point", **robots, "noise_trans_b_mm": 0.025})
+    assert "\n" not in str(e.value) and str(e.value).endswith("zero: noise_point_b_mm")
+    assert "all five or none" in str(e.value)
+    # a pose tracker still needs its six (the point sigma is not one of them)
+    with pytest.raises(ParamsError, match="all six or none .*zero: noise_rot_b_deg, noise_trans_b_mm$"):
+        Settings.from_params({**robots, "noise_point_b_mm": 0.025})
+    # the solve weighs the point by noise_point_b_mm: the covariance of the core solve given that sigma
+    d = point_samples(0, 40, "high", 25e-6)
+    for mm in (0.025, 2.5):
+        r = solve_points(_samples(d), Settings.from_params({"tracker_type": "point", **robots, "noise_point_b_mm": mm}))
+        ref = calibrate_points(d.A, d.b, d.C, noise=NoiseModel(nm.rot_a, nm.trans_a, 0.0, 0.0, nm.rot_c, nm.trans_c,
+                                                                 point_b=mm * 1e-3))
+        np.testing.assert_allclose(r.covariance, ref.covariance, rtol=1e-9, atol=0)
+    assert r.sigma_z > 3 * solve_points(_samples(d), s).sigma_z
 
 
 @pytest.fixture(scope="module")

@@ -204,6 +204,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p("noise_trans_b_mm", 0.0, float, "[mm] translation noise of B", range=(0.0, 1e4), group=_NOISE),
     _p("noise_rot_c_deg", 0.0, float, "[deg] rotation noise of C (marker robot)", range=(0.0, 90.0), group=_NOISE),
     _p("noise_trans_c_mm", 0.0, float, "[mm] translation noise of C", range=(0.0, 1e4), group=_NOISE),
+    _p("noise_point_b_mm", 0.0, float, "[mm] noise of the tracker's point b (tracker_type: point, which needs "
+       "this and the four of A and C, not noise_rot_b_deg or noise_trans_b_mm)", range=(0.0, 1e4), group=_NOISE),
     # --- samples, output ---------------------------------------------------------------
     _p("min_samples", 10, int, "~/calibrate refuses with fewer captured samples",
        range=(3, 1000000), group=_SAMPLES),
@@ -282,7 +284,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        "pose: the tracker measures the marker's pose (B); point: only its position b (a laser tracker's "
        "retro-reflector, one optical marker), geometry_msgs/PointStamped on tracker_pose_topic or the origin "
        "of tracker_tf_child; X, Y and the marker point z (Z's translation; its rotation is not calibrated) "
-       "are solved, noise_trans_b_mm is the point's sigma",
+       "are solved, noise_point_b_mm is the point's sigma",
        choices=TRACKER_TYPES, dynamic=False, group=_SOURCES),
 )
 

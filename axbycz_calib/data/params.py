@@ -129,6 +129,7 @@ class Settings:
     noise_trans_b_mm: float
     noise_rot_c_deg: float
     noise_trans_c_mm: float
+    noise_point_b_mm: float
     min_samples: int
     max_samples: int
     samples_file: str
@@ -181,13 +182,13 @@ class Settings:
             if reason:
                 raise ParamsError(f"{source}: parameter '{key}' {reason}")
             values[key] = v
-        noise = [values[n] for n in _NOISE_NAMES]
+        names = _noise_names(values["tracker_type"])
+        noise = [values[n] for n in names]
         if any(noise) and not all(noise):
-            zero = [n for n in _NOISE_NAMES if not values[n]]
-            raise ParamsError(
-                f"{source}: noise sigmas must be given all six or none (0 = unknown); "
-                f"zero: {', '.join(zero)}"
-            )
+            zero = [n for n in names if not values[n]]
+            rule = ("all five or none (tracker_type point: noise_point_b_mm is the tracker's, "
+                    "noise_rot_b_deg and noise_trans_b_mm are not used)" if len(names) == 5 else "all six or none")
+            raise ParamsError(f"{source}: noise sigmas must be given {rule} (0 = unknown); zero: {', '.join(zero)}")
         if values["estimate_time_offset"] and values["method"] != "joint":
             # the offset is a 19th unknown of the joint maximum-likelihood fit
             raise ParamsError(
@@ -290,6 +291,14 @@ _NOISE_NAMES = (
     "noise_rot_a_deg", "noise_trans_a_mm", "noise_rot_b_deg",
     "noise_trans_b_mm", "noise_rot_c_deg", "noise_trans_c_mm",
 )
+#: A point tracker's: the robots' four and the tracker's point sigma (no tracker rotation).
+_POINT_NOISE_NAMES = ("noise_rot_a_deg", "noise_trans_a_mm", "noise_point_b_mm", "noise_rot_c_deg",
+                      "noise_trans_c_mm")
+
+
+def _noise_names(tracker_type: str) -> tuple[str, ...]:
+    """The noise parameters a tracker of `tracker_type` needs, all given or none."""
+    return _POINT_NOISE_NAMES if tracker_type == "point" else _NOISE_NAMES
 
 
 #: Output frame -> (stream key, end of its tf chain) it must be: Y = T_sensorbase_markerbase,
@@ -354,15 +363,17 @@ def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
 
 
 def noise_model(settings: Settings) -> NoiseModel | None:
-    """`core.residuals.NoiseModel` in rad and m from the six sigmas, or None when they are all 0."""
-    vals = [getattr(settings, n) for n in _NOISE_NAMES]
-    if not any(vals):
+    """`core.residuals.NoiseModel` in rad and m from the sigmas of `noise_names` (a point
+    tracker's: its point sigma as ``point_b``), or None when they are all 0."""
+    if not any(getattr(settings, n) for n in _noise_names(settings.tracker_type)):
         return None
     r = math.radians
+    point = settings.tracker_type == "point"
     return NoiseModel(
         r(settings.noise_rot_a_deg), settings.noise_trans_a_mm * 1e-3,
         r(settings.noise_rot_b_deg), settings.noise_trans_b_mm * 1e-3,
         r(settings.noise_rot_c_deg), settings.noise_trans_c_mm * 1e-3,
+        point_b=settings.noise_point_b_mm * 1e-3 if point else None,
     )
 
 

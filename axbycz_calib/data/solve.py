@@ -85,7 +85,7 @@ def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
 
 def solve_points(smp: Samples, s: Settings) -> PointCalibrationResult:
     """A point tracker's calibration (`tracker_type: point`): b = the tracker stream's
-    positions, `core.points.calibrate_points` with the settings' noise (noise_trans_b_mm the
+    positions, `core.points.calibrate_points` with the settings' noise (noise_point_b_mm the
     point's sigma), robust option and seed; not converged is not a result."""
     kw = solver_kwargs(s)
     result = calibrate_points(smp.A, smp.B[:, :3, 3], smp.C, noise=kw["noise"], robust=kw["robust"], seed=kw["seed"])
