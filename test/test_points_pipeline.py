@@ -184,3 +184,30 @@ def test_point_guidance_predicts_the_15_sigmas_and_says_y_rotation_is_weak_on_th
     d.C[:, :3, :3] = d.C[0, :3, :3]
     g = guide.update(_samples(d), s)
     assert g.degenerate and "marker robot's flange" in g.hint and "marker point z" in g.hint
+
+
+def test_point_report_shows_the_position_residuals_only_and_says_z_rotation_is_not_calibrated(tmp_path):
+    """The report of a point solve: no rotation-residual panels (a point tracker has none),
+    the position residuals |A_i X b_i - Y C_i z| across both residual columns, their RMS and
+    "Z's rotation is not calibrated" in the summary."""
+    from axbycz_calib.io.report import report_figure, write_report
+    from axbycz_calib.io.result import from_calibration
+
+    d = point_samples(0, 40, "high", 25e-6)
+    r = calibrate_points(d.A, d.b, d.C)
+    rec = from_calibration(r, Settings.from_params({"tracker_type": "point"}))
+    fig = report_figure(d.A, d.C, r, record=rec)
+    titles = [ax.get_title() for ax in fig.axes]
+    assert not [t for t in titles if "rotation residual" in t], titles
+    (per_sample,) = [ax for ax in fig.axes if ax.get_title().startswith("position residual per sample")]
+    (hist,) = [ax for ax in fig.axes if ax.get_title() == "position residuals"]
+    np.testing.assert_allclose(per_sample.lines[0].get_ydata(), r.residuals * 1e3, rtol=1e-12)
+    assert sum(p.get_height() for p in hist.patches) == len(r.residuals)
+    axes_panel = next(ax for ax in fig.axes if ax.get_title().startswith("sensor robot: axes"))
+    for ax in (per_sample, hist):  # the two residual columns' width, no empty one beside them
+        assert ax.get_position().width > 1.8 * axes_panel.get_position().width
+    text = "\n".join(t.get_text() for ax in fig.axes for t in ax.texts)
+    assert f"position residual RMS {r.rms * 1e3:.3f} mm (inliers)" in text
+    assert "Z's rotation is not calibrated" in text
+    png = write_report(tmp_path / "r.png", d.A, d.B, d.C, r, record=rec)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -8,6 +8,10 @@ relative rotations make the problem unsolvable (Lemmas 1-4, Remark 1): a cloud o
 spread over the disc means well-conditioned data, axes on one spot mean the robot only
 turned about one axis.
 
+A point tracker's solve (`core.points.PointCalibrationResult`) has position residuals
+|A_i X b_i - Y C_i z| only: their two panels take the width of both residual columns (no
+rotation panels), and the summary says that Z's rotation is not calibrated.
+
 When the tracker's time offset was estimated, a last panel plots the cost of the
 joint fit against the offset delta (the coarse profile, X, Y, Z re-fitted at each delta;
 stamps late by delta: a tracker pose stamped t was measured at t - delta), the estimate
@@ -25,9 +29,10 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.core.lie import log_so3
+from axbycz_calib.core.points import PointCalibrationResult
 from axbycz_calib.io.result import rpy_deg
 
-__all__ = ["relative_axes", "axis_spread", "lemma5_angles", "observability_lines", "write_report"]
+__all__ = ["relative_axes", "axis_spread", "lemma5_angles", "observability_lines", "report_figure", "write_report"]
 
 _INLIER = "#1f77b4"
 _OUTLIER = "#d62728"
@@ -231,6 +236,8 @@ def _summary_lines(record: Any, extra: Sequence[str]) -> list[str]:
                 f"residual RMS {math.degrees(res['rotation_rms']):.3f} deg, "
                 f"{res['translation_rms'] * 1000:.3f} mm (inliers)"
             )
+        elif "translation_rms" in res:  # a point tracker
+            lines.append(f"position residual RMS {res['translation_rms'] * 1000:.3f} mm (inliers)")
         lines.append("")
         for key in ("X", "Y", "Z"):
             t = record.transforms[key]
@@ -247,6 +254,8 @@ def _summary_lines(record: Any, extra: Sequence[str]) -> list[str]:
                          + ("" if t.rotation_calibrated else " (not calibrated)"))
             if sig:
                 lines.append("  " + sig)
+        if not record.transforms["Z"].rotation_calibrated:
+            lines += ["", "Z's rotation is not calibrated: a point", "tracker measures no orientation"]
         to = getattr(record, "time_offset", None)
         if to:
             sig = f" +- {to['sigma'] * 1e3:.3f} ms (1-sigma)" if to.get("sigma") is not None else " (given)"
@@ -285,19 +294,16 @@ def observability_lines(obs: Any) -> list[str]:
     return lines if len(lines) > 1 else []
 
 
-def write_report(
-    path: str | os.PathLike[str],
+def report_figure(
     A: np.ndarray,
-    B: np.ndarray,
     C: np.ndarray,
     result: Any,
     *,
     record: Any = None,
     title: str = "AXB = YCZ calibration",
     extra_lines: Sequence[str] = (),
-) -> Path:
-    """Write the report PNG of a solve: ``result`` is the solver's CalibrationResult,
-    ``record`` the result.ResultRecord of it (for frame names and 1-sigma in the text)."""
+) -> Any:
+    """The report's matplotlib Figure (Agg canvas) of a solve: see `write_report`."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -315,10 +321,15 @@ def write_report(
     else:
         gs = fig.add_gridspec(3, 3, height_ratios=[1, 1, 1.25], hspace=0.42, wspace=0.28)
     fig.suptitle(title, fontsize=14)
-    _residual_panel(fig.add_subplot(gs[0, 0]), rot, inl, "deg", "rotation residual per sample")
-    _residual_panel(fig.add_subplot(gs[0, 1]), trans, inl, "mm", "translation residual per sample")
-    _hist_panel(fig.add_subplot(gs[1, 0]), rot, inl, "rotation residual [deg]", "rotation residuals")
-    _hist_panel(fig.add_subplot(gs[1, 1]), trans, inl, "translation residual [mm]", "translation residuals")
+    if isinstance(result, PointCalibrationResult):
+        _residual_panel(fig.add_subplot(gs[0, 0:2]), trans, inl, "mm",
+                        "position residual per sample |A_i X b_i - Y C_i z|")
+        _hist_panel(fig.add_subplot(gs[1, 0:2]), trans, inl, "position residual [mm]", "position residuals")
+    else:
+        _residual_panel(fig.add_subplot(gs[0, 0]), rot, inl, "deg", "rotation residual per sample")
+        _residual_panel(fig.add_subplot(gs[0, 1]), trans, inl, "mm", "translation residual per sample")
+        _hist_panel(fig.add_subplot(gs[1, 0]), rot, inl, "rotation residual [deg]", "rotation residuals")
+        _hist_panel(fig.add_subplot(gs[1, 1]), trans, inl, "translation residual [mm]", "translation residuals")
 
     text = fig.add_subplot(gs[0:2, 2])
     text.axis("off")
@@ -330,7 +341,24 @@ def write_report(
     _axes_panel(fig.add_subplot(gs[2, 0]), np.asarray(A), "sensor robot: axes of A_i A_0^-1 (base)", "base")
     _axes_panel(fig.add_subplot(gs[2, 1]), np.asarray(C), "marker robot: axes of C_i C_0^-1 (base)", "base")
     _lemma5_panel(fig.add_subplot(gs[2, 2]), np.asarray(A), np.asarray(C), np.asarray(result.Y))
+    return fig
 
+
+def write_report(
+    path: str | os.PathLike[str],
+    A: np.ndarray,
+    B: np.ndarray,
+    C: np.ndarray,
+    result: Any,
+    *,
+    record: Any = None,
+    title: str = "AXB = YCZ calibration",
+    extra_lines: Sequence[str] = (),
+) -> Path:
+    """Write the report PNG of a solve: ``result`` is the solver's CalibrationResult (or a
+    point tracker's PointCalibrationResult), ``record`` the result.ResultRecord of it (for
+    frame names and 1-sigma in the text). ``B`` is not drawn."""
+    fig = report_figure(A, C, result, record=record, title=title, extra_lines=extra_lines)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png")
