@@ -211,3 +211,52 @@ def test_point_report_shows_the_position_residuals_only_and_says_z_rotation_is_n
     assert "Z's rotation is not calibrated" in text
     png = write_report(tmp_path / "r.png", d.A, d.B, d.C, r, record=rec)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_point_guide_ranks_the_candidate_poses_by_the_sigmas_of_the_15_unknowns():
+    """With candidate poses the point guide names one, as the pose guide does: before an
+    estimate the one whose rotations differ most, then the one whose sample most lowers the
+    largest predicted sigma (against its target); its prediction is the covariance of the
+    solve with that sample added, and a pose with a sample is not named again."""
+    from axbycz_calib.data.candidate_poses import CandidatePoses
+    from axbycz_calib.sim.points import point_noise_model
+
+    nm = point_noise_model("high", 25e-6)
+    params = {"tracker_type": "point", "noise_rot_a_deg": np.degrees(nm.rot_a), "noise_trans_a_mm": nm.trans_a * 1e3,
+              "noise_rot_c_deg": np.degrees(nm.rot_c), "noise_trans_c_mm": nm.trans_c * 1e3,
+              "noise_point_b_mm": 25e-3, "target_sigma_deg": 0.01, "target_sigma_mm": 0.2}
+    s = Settings.from_params(params)
+    pool = point_samples(1, 12, "high", 25e-6, 0.3)
+    poses = CandidatePoses(pool.A, pool.C, tuple(f"c{i}" for i in range(12)))
+    d = point_samples(0, 30, "high", 25e-6)
+    guide = PointGuide(poses)
+    g = guide.update(_samples(point_samples(0, 10, "high", 25e-6)), s)
+    assert g.pose is not None and g.hint.startswith(f"go to candidate pose c{g.pose}, the one whose rotations")
+    guide.reset()
+    g = guide.update(_samples(d), s)
+    assert g.pose is not None and g.predicted is not None and g.predicted.shape == (12, 3, 2)
+    assert g.hint.startswith(f"go to candidate pose c{g.pose}: the predicted sigma of ")
+    assert "Y's rotation is weakly determined" in g.hint  # the paper's sphere, said beside the pose
+    # each candidate's prediction: the solve with its sample added (b where the estimate puts it)
+    noise = noise_model(s)
+    X, Y, Z = g.estimate
+    tgt = np.array([np.radians(0.01), 0.2e-3])
+    scores = []
+    for k in range(12):
+        bk = (np.linalg.inv(X) @ np.linalg.inv(pool.A[k]) @ Y @ pool.C[k] @ Z)[:3, 3]
+        r = calibrate_points(np.r_[d.A, pool.A[k:k + 1]], np.r_[d.b, bk[None]], np.r_[d.C, pool.C[k:k + 1]],
+                             noise=noise, init=(X, Y, Z[:3, 3]))
+        sig = r.sigma
+        got = np.array([[sig["X"][0], sig["X"][1]], [sig["Y"][0], sig["Y"][1]], [np.nan, sig["Z"][1]]])
+        np.testing.assert_allclose(g.predicted[k], got, rtol=2e-3)
+        scores.append(np.nanmax(got / tgt))
+    assert g.pose == int(np.argmin(scores)) and min(scores) < 0.9 * np.median(scores)
+    # that pose sampled: not named again
+    best = g.pose
+    more = _samples(d)
+    Bk = np.eye(4)
+    Bk[:3, 3] = pool.b[best]
+    more = Samples(np.r_[more.A, pool.A[best:best + 1]], np.r_[more.B, Bk[None]], np.r_[more.C, pool.C[best:best + 1]],
+                   np.arange(31, dtype=float), None, None)
+    g2 = guide.update(more, s)
+    assert g2.pose is not None and g2.pose != best and g2.predicted.shape == (11, 3, 2)

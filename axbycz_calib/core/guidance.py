@@ -52,6 +52,7 @@ __all__ = [
     "predicted_sigmas",
     "sigmas_with",
     "rank_candidates",
+    "score_candidates",
     "RotationState",
     "rotation_state",
     "rotation_motion",
@@ -285,12 +286,19 @@ def rank_candidates(
     """
     now = predicted_sigmas(H, scale)
     new = sigmas_with(H, J_candidates, scale)
+    return score_candidates(now, new, targets), now, new
+
+
+def score_candidates(now: FloatArray, new: FloatArray, targets: tuple[float, float]) -> FloatArray:
+    """The score (k,) of `rank_candidates` from the sigma now (3, 2) and with each candidate
+    (k, 3, 2); a NaN sigma (not estimated: a point tracker's Z rotation) takes no part."""
     tgt = np.array(targets, dtype=float)[None, :]
     ref = np.where(tgt > 0, tgt, np.where(np.isfinite(now), now, 1.0))
     ref = np.where(ref > 0, ref, 1e-300)
     ratio = new / ref
+    ratio = np.where(np.isnan(ratio), -np.inf, ratio)
     score: FloatArray = ratio.reshape(ratio.shape[0], -1).max(axis=1)
-    return score, now, new
+    return score
 
 
 @dataclass(frozen=True)

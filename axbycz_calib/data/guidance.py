@@ -52,7 +52,7 @@ from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 
 __all__ = ["Guide", "Guidance", "ENOUGH", "MIN_ESTIMATE", "MIN_POSTERIORI", "OUTLIER_P", "WITHIN_1_SIGMA",
-           "sample_lines", "table_lines", "state_words"]
+           "named_quantity", "sample_lines", "table_lines", "state_words"]
 
 #: Samples for the first running estimate (the closed form's minimum, fit.py).
 MIN_ESTIMATE = 5
@@ -258,6 +258,34 @@ class Guide:
                 return f.X, f.Y, f.Z, f.d2
         return None
 
+    def _free_poses(self, A: np.ndarray, C: np.ndarray) -> np.ndarray | None:
+        """Indices of the candidate poses no sample (A, C) was taken at; None when there
+        are no candidate poses or every one has a sample."""
+        poses = self._poses
+        if poses is None:
+            return None
+        free = np.flatnonzero(~core_guidance.visited(poses.A, poses.C, A, C, VISIT_ROT, VISIT_TRANS))
+        return free if free.size else None
+
+    def _farthest(self, empty: Guidance, A: np.ndarray, C: np.ndarray, free: np.ndarray, why: str) -> Guidance:
+        """Before an estimate: the free candidate pose whose rotations differ most from the samples'."""
+        poses = self._poses
+        assert poses is not None
+        i = int(free[int(np.argmax(core_guidance.farthest_rotation(poses.A[free], poses.C[free], A, C)))])
+        return _replace(empty, pose=i, target=(poses.A[i], poses.C[i]),
+                        hint=f"go to candidate pose {poses.names[i]}, the one whose rotations differ most "
+                             f"from the samples' ({why})")
+
+    def _go_to_pose(self, base: Guidance, free: np.ndarray, best: int, j: int, part: int) -> Guidance:
+        """The hint to go to free candidate pose `best` (of the ranked `base.predicted`),
+        naming quantity (j, part) and its predicted sigma now and with that sample."""
+        poses = self._poses
+        assert poses is not None and base.sigma is not None and base.predicted is not None
+        i = int(free[best])
+        hint = _sentence(f"go to candidate pose {poses.names[i]}", j, part, float(base.sigma[j, part]),
+                         float(base.predicted[best, j, part]))
+        return _replace(base, pose=i, target=(poses.A[i], poses.C[i]), hint=hint)
+
     def _assess(self, samples: Samples, s: Settings) -> Guidance:
         m = len(samples)
         A, B, C = samples.A, samples.B, samples.C
@@ -283,19 +311,11 @@ class Guide:
             return core_guidance.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
 
         poses = self._poses
-        free = None  # the candidate poses not visited yet
-        if poses is not None:
-            free = np.flatnonzero(~core_guidance.visited(poses.A, poses.C, A, C, VISIT_ROT, VISIT_TRANS))
-            if free.size == 0:
-                free = None
+        free = self._free_poses(A, C)
 
         def farthest(why: str) -> Guidance:
-            """Before an estimate: the candidate pose whose rotations differ most from the samples'."""
-            assert poses is not None and free is not None
-            i = int(free[int(np.argmax(core_guidance.farthest_rotation(poses.A[free], poses.C[free], A, C)))])
-            return _replace(empty, pose=i, target=(poses.A[i], poses.C[i]),
-                            hint=f"go to candidate pose {poses.names[i]}, the one whose rotations differ most "
-                                 f"from the samples' ({why})")
+            assert free is not None
+            return self._farthest(empty, A, C, free, why)
 
         if degenerate:
             if free is not None:
@@ -359,23 +379,30 @@ class Guide:
                         None, ENOUGH, enough, predicted=new)
         if enough:
             return base
-        best = int(np.argmin(score))
-        if np.any(has_target):
-            # the quantity furthest above its target now
-            rel = np.where(has_target, now / np.where(has_target, tgt, 1.0), -np.inf)
-        else:
-            # no target: the quantity the best motion lowers the most, relatively
-            rel = 1.0 - new[best] / np.where(np.isfinite(now) & (now > 0), now, np.inf)
-        j, part = np.unravel_index(int(np.argmax(rel)), rel.shape)
-        now_jp, new_jp = float(now[j, part]), float(new[best, j, part])
-        if free is not None and poses is not None:
-            i = int(free[best])
-            hint = _sentence(f"go to candidate pose {poses.names[i]}", int(j), int(part), now_jp, new_jp)
-            return _replace(base, pose=i, target=(poses.A[i], poses.C[i]), hint=hint)
-        hint = _sentence(motions[best].sentence(), int(j), int(part), now_jp, new_jp)
+        best, j, part = named_quantity(score, now, new, targets)
+        if free is not None:
+            return self._go_to_pose(base, free, best, j, part)
+        hint = _sentence(motions[best].sentence(), j, part, float(now[j, part]), float(new[best, j, part]))
         if poses is not None:
             hint = f"every candidate pose has a sample; {hint}"
         return _replace(base, motion=motions[best], hint=hint)
+
+
+def named_quantity(score: np.ndarray, now: np.ndarray, new: np.ndarray,
+                   targets: tuple[float, float]) -> tuple[int, int, int]:
+    """(the best candidate, row j, column part) of ranked candidates (`core.guidance.
+    rank_candidates`): with a target, the quantity furthest above its target now, else the
+    one the best candidate lowers the most, relatively; a NaN sigma (not estimated) is
+    never named."""
+    best = int(np.argmin(score))
+    tgt = np.array(targets)[None, :]
+    has_target = tgt > 0
+    if np.any(has_target):
+        rel = np.where(has_target, now / np.where(has_target, tgt, 1.0), -np.inf)
+    else:
+        rel = 1.0 - new[best] / np.where(np.isfinite(now) & (now > 0), now, np.inf)
+    j, part = np.unravel_index(int(np.argmax(np.where(np.isnan(rel), -np.inf, rel))), rel.shape)
+    return best, int(j), int(part)
 
 
 def _replace(g: Guidance, **changes: Any) -> Guidance:

@@ -87,8 +87,8 @@ class Pipeline:
         self._intake = Intake(self._lock, self._sync, _frames(settings), settings.time_offset, self._triplets)
         self._zero_counters()
         self._full_warned = False
-        guide = (PointGuide() if settings.tracker_type == "point"
-                 else Guide(poses if poses is not None else candidate_poses_of(settings)))
+        poses = poses if poses is not None else candidate_poses_of(settings)
+        guide = PointGuide(poses) if settings.tracker_type == "point" else Guide(poses)
         self._guide = GuideRunner(guide, self._lock, self._view, guide_thread)
         self._guide.run(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
         self.tf = self._tf_streams(settings)

@@ -10,7 +10,11 @@ predicted 1-sigma of the 15 unknowns (rows X, Y, Z of ``sigma``: Z's rotation is
 calibrated, NaN) and the hint: the turn a robot still needs, then, while the marker points
 spread over less than `core.points.WEAK_SPREAD`, to move the marker robot's flange over a
 larger volume (Y's rotation is weakly determined from positions), else the motion for the
-unknown furthest above its target.
+unknown furthest above its target. With candidate poses (``candidate_poses_file``) the hint
+names one of them, as the pose guidance does: before an estimate the one whose rotations
+differ most from the samples', then the one whose sample most lowers the largest predicted
+sigma of the 15 unknowns relative to its target (`core.points_guidance`), the weak spread
+said beside it; once every one has a sample, the motions above take over.
 """
 
 from __future__ import annotations
@@ -23,10 +27,13 @@ import numpy as np
 
 from axbycz_calib.core import guidance as core_guidance
 from axbycz_calib.core.errors import CalibrationError
-from axbycz_calib.core.points import WEAK_SPREAD, calibrate_points, chi2_3_quantile
+from axbycz_calib.core.points import WEAK_SPREAD, calibrate_points, chi2_3_quantile, point_normal_equations
 from axbycz_calib.core.points_closed_form import CLOSED_FORM_SAMPLES
+from axbycz_calib.core.points_guidance import point_pose_jacobians, point_sigmas_with
 from axbycz_calib.core.points_observability import marker_spread
-from axbycz_calib.data.guidance import ENOUGH, Guidance, Guide, state_words
+from axbycz_calib.core.residuals import DEFAULT_NOISE
+from axbycz_calib.data.candidate_poses import CandidatePoses
+from axbycz_calib.data.guidance import ENOUGH, Guidance, Guide, named_quantity, state_words
 from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.store import Samples
 
@@ -37,10 +44,11 @@ _MEDIAN = chi2_3_quantile(0.5)
 
 
 class PointGuide(Guide):
-    """`update` after each capture, the previous estimate as the next start."""
+    """`update` after each capture, the previous estimate as the next start; `poses`: the
+    cell's candidate poses, recommended instead of the motions."""
 
-    def __init__(self) -> None:
-        super().__init__(None)
+    def __init__(self, poses: CandidatePoses | None = None) -> None:
+        super().__init__(poses)
         self._start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
@@ -60,12 +68,15 @@ class PointGuide(Guide):
                          words, degenerate, None, "", False)
         if m == 0:
             return _with(empty, hint="capture a first sample", observability="observability: no samples yet")
+        free = self._free_poses(A, C)
         if degenerate:
             robot = next(r for r, st in states.items() if st.degenerate)
-            motion = core_guidance.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
             unknown = "the hand-eye X's translation" if robot == "A" else "the marker point z"
-            return _with(empty, motion=motion, hint=f"{motion.sentence()} ({unknown} needs rotations about two "
-                                                    "or more axes: a point tracker sees no orientation)")
+            why = f"{unknown} needs rotations about two or more axes: a point tracker sees no orientation"
+            if free is not None:
+                return self._farthest(empty, A, C, free, why)
+            motion = core_guidance.rotation_motion((A if robot == "A" else C)[:, :3, :3], robot)
+            return _with(empty, motion=motion, hint=f"{motion.sentence()} ({why})")
         result = None
         if self._start is not None or m >= CLOSED_FORM_SAMPLES:
             for init in ([self._start] if self._start is not None else []) + [None]:
@@ -81,6 +92,8 @@ class PointGuide(Guide):
             motion = core_guidance.rotation_motion((C if m % 2 else A)[:, :3, :3], "C" if m % 2 else "A")
             why = (f"a first estimate from a point tracker needs {CLOSED_FORM_SAMPLES} samples"
                    if m < CLOSED_FORM_SAMPLES else "no estimate from these samples yet")
+            if free is not None:
+                return self._farthest(empty, A, C, free, why)
             return _with(empty, motion=motion, hint=f"{motion.sentence()} ({why})")
         self._start = (result.X, result.Y, result.z)
         cov = result.covariance
@@ -97,12 +110,25 @@ class PointGuide(Guide):
         if (targets > 0).any() and above.max() <= 1.0:
             return _with(base, enough=True)
         spread = marker_spread(C, result.z)
-        if spread < WEAK_SPREAD:
+        weak = (f"the marker points spread over only {spread * 1e3:.0f} mm RMS, so Y's rotation is weakly "
+                f"determined from positions" if spread < WEAK_SPREAD else "")
+        if free is not None and self._poses is not None:
+            # rank the free candidate poses by the sigmas with their sample: H at the noise
+            # model (given, else the default scaled by the a-posteriori variance factor)
+            model = given if given is not None else DEFAULT_NOISE
+            scale = 1.0 if given is not None else float(np.sum(d2)) / (3 * m - 15)
+            H = point_normal_equations(A, b, C, result.X, result.Y, result.z, model).H
+            J = point_pose_jacobians(self._poses.A[free], self._poses.C[free], result.X, result.Y, result.z, model)
+            new = point_sigmas_with(H, J, scale)
+            tgt = (float(targets[0]), float(targets[1]))
+            best, j, part = named_quantity(core_guidance.score_candidates(sigma, new, tgt), sigma, new, tgt)
+            g = self._go_to_pose(_with(base, predicted=new), free, best, j, part)
+            return _with(g, hint=f"{g.hint} ({weak})") if weak else g
+        if weak:
             motion = core_guidance.Motion("C", "move", int(np.argmin(np.ptp(C[:, :3, 3], axis=0))), 0.3)
             return _with(base, motion=motion, hint=(
-                f"move the marker robot's flange over a larger volume (+-0.3 m, e.g. {motion.sentence()}): the marker "
-                f"points spread over only {spread * 1e3:.0f} mm RMS, so Y's rotation is weakly determined from "
-                f"positions (predicted 1-sigma {math.degrees(sig[2]):.3g} deg, t_Y {sig[3] * 1e3:.3g} mm)"))
+                f"move the marker robot's flange over a larger volume (+-0.3 m, e.g. {motion.sentence()}): {weak} "
+                f"(predicted 1-sigma {math.degrees(sig[2]):.3g} deg, t_Y {sig[3] * 1e3:.3g} mm)"))
         rel = above if (targets > 0).any() else np.nan_to_num(sigma, nan=0.0) / np.array([1e-3, 1e-3])
         j = int(np.unravel_index(int(np.argmax(rel)), rel.shape)[0])
         robot = "A" if j == 0 else "C"
