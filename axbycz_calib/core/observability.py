@@ -32,6 +32,7 @@ from axbycz_calib.core.types import FloatArray
 __all__ = [
     "Observability",
     "check_motion",
+    "rotation_fault",
     "rotation_spread",
     "observability",
     "check_observability",
@@ -108,25 +109,35 @@ def rotation_spread(R: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return biggest, spread, axis
 
 
+def rotation_fault(R: FloatArray) -> tuple[int, bool, float] | None:
+    """The first stream of R (s, m, 3, 3) whose rotations are degenerate, as (its index,
+    still: True when it did not rotate, False when all about one axis, its largest change
+    in rad), else None (also with fewer than 2 samples); stream by stream, "did not rotate"
+    before "one axis"."""
+    if R.shape[1] < 2:
+        return None
+    biggest, spread, _ = rotation_spread(R)
+    for s in range(R.shape[0]):
+        if biggest[s] < STILL_TOLERANCE or spread[s] < AXIS_TOLERANCE:
+            return s, bool(biggest[s] < STILL_TOLERANCE), float(biggest[s])
+    return None
+
+
 def check_motion(A: FloatArray, B: FloatArray, C: FloatArray) -> None:
     """Raise DegenerateDataError when a stream's rotations cannot separate X, Y, Z."""
-    if A.shape[0] < 2:
+    fault = rotation_fault(np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]]))
+    if fault is None:
         return
-    biggest, spread, _ = rotation_spread(np.stack([A[:, :3, :3], C[:, :3, :3], B[:, :3, :3]]))
-    for s, name in enumerate("ACB"):
-        who, body, base, mixed, remedy = _STREAMS[name]
-        if biggest[s] < STILL_TOLERANCE:
-            advice = (
-                f"{who} ({name}) did not rotate between samples (largest change "
-                f"{np.degrees(biggest[s]):.2f} deg), so {mixed} cannot be separated: {remedy}"
-            )
-            raise DegenerateDataError(f"degenerate data: {advice}", advice)
-        if spread[s] < AXIS_TOLERANCE:
-            advice = (
-                f"{who}'s rotations between samples ({name}) are all about one axis "
-                f"(fixed in {body}, and so in {base}): add samples rotated about another axis"
-            )
-            raise DegenerateDataError(f"degenerate data (Lemmas 1-4 of Wu et al. 2016): {advice}", advice)
+    s, still, biggest = fault
+    name = "ACB"[s]
+    who, body, base, mixed, remedy = _STREAMS[name]
+    if still:
+        advice = (f"{who} ({name}) did not rotate between samples (largest change "
+                  f"{np.degrees(biggest):.2f} deg), so {mixed} cannot be separated: {remedy}")
+        raise DegenerateDataError(f"degenerate data: {advice}", advice)
+    advice = (f"{who}'s rotations between samples ({name}) are all about one axis "
+              f"(fixed in {body}, and so in {base}): add samples rotated about another axis")
+    raise DegenerateDataError(f"degenerate data (Lemmas 1-4 of Wu et al. 2016): {advice}", advice)
 
 
 def stacked_F(  # noqa: N802 - the paper's F_i

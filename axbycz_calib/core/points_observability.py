@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from axbycz_calib.core.errors import DegenerateDataError
-from axbycz_calib.core.observability import AXIS_TOLERANCE, STILL_TOLERANCE, rotation_spread
+from axbycz_calib.core.observability import rotation_fault
 from axbycz_calib.core.types import FloatArray
 
 __all__ = [
@@ -78,23 +78,19 @@ _ROBOTS = {
 
 def check_point_motion(A: FloatArray, C: FloatArray) -> None:
     """Raise DegenerateDataError when a robot's rotations leave t_X (A) or z (C) undetermined."""
-    if A.shape[0] < 2:
+    fault = rotation_fault(np.stack([A[:, :3, :3], C[:, :3, :3]]))
+    if fault is None:
         return
-    biggest, spread, _ = rotation_spread(np.stack([A[:, :3, :3], C[:, :3, :3]]))
-    for s, name in enumerate("AC"):
-        who, body, unknown, other, remedy = _ROBOTS[name]
-        if biggest[s] < STILL_TOLERANCE:
-            advice = (
-                f"{who} ({name}) did not rotate between samples (largest change {np.degrees(biggest[s]):.2f} deg), "
-                f"so {unknown} cannot be told from {other} (a point tracker sees no orientation): {remedy}"
-            )
-            raise DegenerateDataError(f"degenerate data: {advice}", advice)
-        if spread[s] < AXIS_TOLERANCE:
-            advice = (
-                f"{who}'s rotations between samples ({name}) are all about one axis (fixed in {body}), so "
-                f"{unknown} along that axis cannot be told from {other}: add samples rotated about another axis"
-            )
-            raise DegenerateDataError(f"degenerate data: {advice}", advice)
+    s, still, biggest = fault
+    name = "AC"[s]
+    who, body, unknown, other, remedy = _ROBOTS[name]
+    if still:
+        advice = (f"{who} ({name}) did not rotate between samples (largest change {np.degrees(biggest):.2f} deg), "
+                  f"so {unknown} cannot be told from {other} (a point tracker sees no orientation): {remedy}")
+    else:
+        advice = (f"{who}'s rotations between samples ({name}) are all about one axis (fixed in {body}), so "
+                  f"{unknown} along that axis cannot be told from {other}: add samples rotated about another axis")
+    raise DegenerateDataError(f"degenerate data: {advice}", advice)
 
 
 def information_spectrum(H: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -13,6 +13,7 @@ from axbycz_calib.core.observability import (
     check_motion,
     check_observability,
     observability,
+    rotation_fault,
     rotation_spread,
 )
 from axbycz_calib.core.residuals import b_from
@@ -100,3 +101,31 @@ def test_coaxial_robots_at_three_samples_are_refused():
     C2 = _stream(rng, rng.normal(size=(3, 3)))
     obs2 = observability(A, b_from(A, C2, X, Y, Z), C2, X, Y, Z)
     assert obs2.translation_singular_values[-1] > 1e-3 * obs2.translation_singular_values[0]
+
+
+def test_rotation_fault_names_the_first_degenerate_stream_both_motion_checks_refuse():
+    """The one detection `check_motion` and `core.points_observability.check_point_motion`
+    share: the first stream that did not rotate (with its largest change) or turned about one
+    axis only, stream by stream; the two checks refuse the same stream for the same cause."""
+    from axbycz_calib.core.points_observability import check_point_motion
+
+    rng = np.random.default_rng(4)
+    good = exp_so3(rng.normal(size=(M, 3)))
+    angles = np.radians(np.linspace(0.0, 40.0, M))
+    one_axis = exp_so3(angles[:, None] * np.array([0.0, 0.0, 1.0]))
+    still = exp_so3(np.radians(0.05) * rng.normal(size=(M, 3)) / np.sqrt(3))
+    assert rotation_fault(np.stack([good, good])) is None
+    assert rotation_fault(np.stack([good[:1], still[:1]])) is None  # one sample: nothing to judge
+    s, is_still, biggest = rotation_fault(np.stack([good, one_axis, still]))
+    assert (s, is_still) == (1, False) and np.isclose(np.degrees(biggest), 40.0)
+    s, is_still, biggest = rotation_fault(np.stack([good, still, one_axis]))
+    assert (s, is_still) == (1, True)
+    expect = np.max(np.linalg.norm(rotation_spread(still[None])[0]))
+    assert np.isclose(biggest, expect) and np.degrees(biggest) < 0.5
+    A, C = make_pose(good, np.zeros(3)), make_pose(one_axis, np.zeros(3))
+    with pytest.raises(DegenerateDataError, match=r"the marker robot's rotations between samples \(C\) are all "):
+        check_point_motion(A, C)
+    with pytest.raises(DegenerateDataError, match=r"\(C\) are all about one axis"):
+        check_motion(A, make_pose(good[::-1], np.zeros(3)), C)
+    with pytest.raises(DegenerateDataError, match=r"\(C\) did not rotate between samples \(largest change 0\.\d\d deg"):
+        check_point_motion(A, make_pose(still, np.zeros(3)))
