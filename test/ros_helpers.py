@@ -11,6 +11,8 @@ time.monotonic against absolute due times.
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -154,6 +156,40 @@ def start_node(tmp: Path, params: dict[str, Any], env: dict[str, str] | None = N
     pfile = write_params_file(tmp / f"{name}_params.yaml", params, node=key)
     return client.start_node(pfile, tmp / f"{name}.log", env, cwd=tmp, namespace=namespace,
                              extra_args=extra_args, name=name)
+
+
+def node_env() -> dict[str, str]:
+    """The environment of a test's node and simulator: output unbuffered, DDS discovery on
+    this machine only."""
+    return dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+
+
+def start_live_sim(tmp: Path, env: dict[str, str], *scenario: str) -> Proc:
+    """`axbycz_simulate --live --clock` at 8x with the live tests' quick timing (robots 50 Hz,
+    tracker 30 Hz, short moves, settles and dwells), recording tmp/live.mcap with
+    tmp/truth.yaml and the node's tmp/node_params.yaml; `scenario`: its other flags."""
+    return Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock", *scenario,
+                 "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6", "--max-joint-speed", "1000",
+                 "--settle-time", "0.3", "--dwell-time", "1.2", "--record", str(tmp / "live.mcap"),
+                 "--truth-out", str(tmp / "truth.yaml"), "--params", str(tmp / "node_params.yaml"),
+                 "--wait-subscribers", "1", "--quiet"], tmp / "sim.log", env, cwd=tmp)
+
+
+def spin_until_exit(rc: RosClient, proc: Proc, seconds: float) -> None:
+    """Spin `rc` while `proc` runs (at most `seconds`); it must then exit 0."""
+    end = time.monotonic() + seconds
+    while proc.p.poll() is None and time.monotonic() < end:
+        rc.spin(0.1)
+    assert proc.wait(10) == 0, proc.log()
+
+
+def replay_offline(bag: Path, params: Path, samples: Path, output: Path, env: dict[str, str]) -> None:
+    """`axbycz_offline` of `bag` with the node's `params` (a subprocess), writing `samples`
+    and `output`; it must exit 0."""
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "--quiet", "--params",
+                        str(params), "--samples", str(samples), "--output", str(output)],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def start_publisher(tmp: Path, plan: Plan, env: dict[str, str] | None = None, *, name: str = "pub",

@@ -64,10 +64,7 @@ def client():
 
 
 def _module_env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
+    return ros_helpers.node_env()
 
 
 # --------------------------------------------------------------------------- 1. live simulator
@@ -91,20 +88,13 @@ def sim_run(tmp_path_factory, client):
     out = {"tmp": tmp}
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
-        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock",
-                      "--configurations", "12", "--noise", "medium", "--seed", "7",
-                      "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6",
-                      "--max-joint-speed", "1000", "--settle-time", "0.3", "--dwell-time", "1.2",
-                      "--record", str(tmp / "live.mcap"), "--truth-out", str(tmp / "truth.yaml"),
-                      "--params", str(tmp / "node_params.yaml"), "--wait-subscribers", "1", "--quiet"],
-                     tmp / "sim.log", env, cwd=tmp)
+        sim = ros_helpers.start_live_sim(tmp, env, "--configurations", "12", "--noise", "medium", "--seed", "7")
         diags: list = []  # while the simulator runs
         sub = client.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 50)
-        end = time.monotonic() + 180
-        while sim.p.poll() is None and time.monotonic() < end:
-            client.spin(0.1)
-        client.node.destroy_subscription(sub)
-        assert sim.wait(10) == 0, sim.log()
+        try:
+            ros_helpers.spin_until_exit(client, sim, 180)
+        finally:
+            client.node.destroy_subscription(sub)
         out["wall_at_calibrate"] = time.time()
         out["answer"] = client.call(_svc(ns, "calibrate"))
         out["tf"] = client.latched(TFMessage, "/tf_static", 10)
@@ -114,11 +104,8 @@ def sim_run(tmp_path_factory, client):
     finally:
         out["node_rc"] = node.stop()
         out["node_log"] = node.log()
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp / "live.mcap"), "--quiet",
-                        "--params", str(tmp / "node_params.yaml"), "--samples", str(tmp / "offline_samples.jsonl"),
-                        "--output", str(tmp / "offline_result.yaml")],
-                       capture_output=True, text=True, env=env, timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
+    ros_helpers.replay_offline(tmp / "live.mcap", tmp / "node_params.yaml", tmp / "offline_samples.jsonl",
+                               tmp / "offline_result.yaml", env)
     return out
 
 

@@ -8,10 +8,7 @@ line naming the topic, its type and the parameter.
 from __future__ import annotations
 
 import math
-import os
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +30,6 @@ def _svc(ns: str, name: str) -> str:
     return f"/{ns}/axbycz_calibration/{name}"
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
-
-
 @pytest.fixture(scope="module")
 def client():
     with ros_helpers.RosClient() as c:
@@ -52,7 +42,7 @@ def point_run(tmp_path_factory, client):
 
     tmp = tmp_path_factory.mktemp("point_live")
     ns = "t_point"
-    env = _env()
+    env = ros_helpers.node_env()
     params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=_CONFIGS, use_sim_time=True,
                   tracker_type="point", samples_file=str(tmp / "live_samples.jsonl"),
                   output_file=str(tmp / "live_result.yaml"))
@@ -60,27 +50,16 @@ def point_run(tmp_path_factory, client):
     out: dict = {"tmp": tmp}
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
-        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock",
-                                "--tracker", "point", "--configurations", str(_CONFIGS), "--noise", "low",
-                                "--seed", "3", "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6",
-                                "--max-joint-speed", "1000", "--settle-time", "0.3", "--dwell-time", "1.2",
-                                "--record", str(tmp / "live.mcap"), "--truth-out", str(tmp / "truth.yaml"),
-                                "--params", str(tmp / "node_params.yaml"), "--wait-subscribers", "1", "--quiet"],
-                               tmp / "sim.log", env, cwd=tmp)
-        end = time.monotonic() + 240
-        while sim.p.poll() is None and time.monotonic() < end:
-            client.spin(0.1)
-        assert sim.wait(10) == 0, sim.log()
+        sim = ros_helpers.start_live_sim(tmp, env, "--tracker", "point", "--configurations", str(_CONFIGS),
+                                         "--noise", "low", "--seed", "3")
+        ros_helpers.spin_until_exit(client, sim, 240)
         out["answer"] = client.call(_svc(ns, "calibrate"))
         out["tf"] = client.latched(TFMessage, "/tf_static", 10)
     finally:
         out["node_rc"] = node.stop()
         out["node_log"] = node.log()
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp / "live.mcap"), "--quiet",
-                        "--params", str(tmp / "node_params.yaml"), "--samples", str(tmp / "offline_samples.jsonl"),
-                        "--output", str(tmp / "offline_result.yaml")],
-                       capture_output=True, text=True, env=env, timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
+    ros_helpers.replay_offline(tmp / "live.mcap", tmp / "node_params.yaml", tmp / "offline_samples.jsonl",
+                               tmp / "offline_result.yaml", env)
     return out
 
 
@@ -121,7 +100,8 @@ def test_pose_publisher_on_a_point_trackers_topic_is_refused_in_one_line(tmp_pat
     from geometry_msgs.msg import PoseStamped
 
     ns = "t_point_type"
-    node = ros_helpers.start_node(tmp_path, {"tracker_type": "point"}, _env(), name="node", namespace=ns)
+    node = ros_helpers.start_node(tmp_path, {"tracker_type": "point"}, ros_helpers.node_env(), name="node",
+                                  namespace=ns)
     pub = client.node.create_publisher(PoseStamped, "/tracker/marker_pose", 10)
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)

@@ -7,8 +7,6 @@ sensor topic is found by itself."""
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,7 +35,7 @@ TF_ALL = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_sou
 
 
 def _env() -> dict:
-    return dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return ros_helpers.node_env()
 
 
 def _find(doc, key):
@@ -53,10 +51,7 @@ def _find(doc, key):
 
 def _offline(bag: Path, params: Path, tmp: Path, name: str, env: dict) -> tuple:
     smp, out = tmp / f"{name}_samples.jsonl", tmp / f"{name}_result.yaml"
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "--quiet", "--params",
-                        str(params), "--samples", str(smp), "--output", str(out)],
-                       capture_output=True, text=True, env=env, timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
+    ros_helpers.replay_offline(bag, params, smp, out, env)
     return read_samples_file(smp), result_io.read_result(out)
 
 

@@ -363,7 +363,7 @@ def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
 
 
 def noise_model(settings: Settings) -> NoiseModel | None:
-    """`core.residuals.NoiseModel` in rad and m from the sigmas of `noise_names` (a point
+    """`core.residuals.NoiseModel` in rad and m from the sigmas of `_noise_names` (a point
     tracker's: its point sigma as ``point_b``), or None when they are all 0."""
     if not any(getattr(settings, n) for n in _noise_names(settings.tracker_type)):
         return None
