@@ -12,7 +12,8 @@ is written with `io.result`, `io.result_text`, `io.report` and `io.bag_writer.wr
 
 Exit codes: 0 success; 2 bad usage or unreadable input (bags, params file, previous
 result, output paths; also a calibration that fails on what a damaged bag left);
-3 not enough or degenerate data (the solver's advice is printed);
+3 not enough or degenerate data (the solver's advice is printed); 4 ``--verify``: the
+stored calibration is not consistent with the samples (`apps.offline_verify`);
 1 an internal error (a bug: set AXBYCZ_DEBUG=1 for the traceback); 130 interrupted.
 Every error is one line on stderr, ``axbycz_offline: error: ...``. docs/OFFLINE.md has
 the user documentation and the result file schema.
@@ -36,7 +37,10 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
+from axbycz_calib.apps.offline_args import EXIT_DATA, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, PROG, build_parser
+from axbycz_calib.apps.offline_cell import cell_from_bags, first_robot_frames, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -46,6 +50,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.params import Settings, load_params_file, node_fqn
@@ -55,66 +60,18 @@ from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
 from axbycz_calib.io.bag_writer import write_tf_static
 from axbycz_calib.io.compare import compare, format_comparison
+from axbycz_calib.io.reference import load_reference
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
 
-__all__ = ["main", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
+__all__ = ["main", "run_args", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
-PROG = "axbycz_offline"
-EXIT_OK = 0
-EXIT_INTERNAL = 1
-EXIT_USAGE = 2
-EXIT_DATA = 3
 
 _LABELS = {"A": "sensor_robot_pose_topic", "B": "tracker_pose_topic", "C": "marker_robot_pose_topic"}
 _STREAM_NAMES = {"A": "A sensor robot", "B": "B tracker", "C": "C marker robot"}
 _MAX_PIPELINE_WARNINGS = 20
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description=(
-            "Replay rosbag2 bags (MCAP or sqlite3 .db3) of the three pose streams (topics or tf) "
-            "through the calibration node's pipeline and solve AXB = YCZ for the hand-eye X, "
-            "robot-robot Y and tool-flange Z transforms."
-        ),
-        epilog="Exit codes: 0 success, 2 bad usage or unreadable input, 3 not enough or degenerate data. "
-        "See docs/OFFLINE.md.",
-    )
-    p.add_argument("bags", nargs="+", metavar="BAG",
-                   help="rosbag2 folder (with metadata.yaml), .mcap or .db3 file; several are merged by log time; "
-                   "or the node's samples files (.jsonl, removal records applied), replayed sample by sample")
-    p.add_argument("--params", metavar="YAML",
-                   help="the node's ROS params file (axbycz_calibration: ros__parameters:): topics, "
-                   "frames, pipeline and solver settings; defaults without it")
-    p.add_argument("--namespace", metavar="NS", help="the node's namespace: which section of a params file with "
-                   "sections for several namespaced nodes applies (as rcl resolves them for /NS/axbycz_calibration)")
-    p.add_argument("--output", "-o", metavar="YAML", help="write the result file here")
-    p.add_argument("--report", metavar="PNG", help="write the report figure here (needs matplotlib)")
-    p.add_argument("--tf-bag", metavar="MCAP", help="write X, Y, Z as /tf_static into this MCAP file")
-    p.add_argument("--samples", metavar="JSONL",
-                   help="also write the captured samples to this samples file (the node's format)")
-    p.add_argument("--previous", metavar="YAML",
-                   help="a previous result file: report how far X, Y, Z moved since, against their 1-sigma")
-    p.add_argument("--method", choices=("joint", "paper"), help="solver method (overrides the params file)")
-    p.add_argument("--robust", choices=("none", "ransac"), help="outlier rejection (overrides the params file)")
-    p.add_argument("--capture-mode", choices=("auto", "continuous"),
-                   help="which moments become samples (overrides the params file)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override any parameter, e.g. --set min_samples=20 (YAML value syntax; repeatable)")
-    p.add_argument("--start", type=float, metavar="S",
-                   help="skip the first S seconds (log time, from the first message of all bags)")
-    p.add_argument("--end", type=float, metavar="S",
-                   help="stop at S seconds (log time, from the first message of all bags)")
-    p.add_argument("--info", action="store_true",
-                   help="only list the bags' topics (type, count, rate) and their tf tree (parent -> child, "
-                   "static or dynamic, rate), to choose the A, B, C topics or frames")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary; errors only")
-    p.add_argument("--verbose", "-v", action="store_true", help="also print every captured sample")
-    return p
 
 
 class _Console:
@@ -482,9 +439,23 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if report_path is not None and importlib.util.find_spec("matplotlib") is None:
         raise UsageError("--report needs matplotlib (pip install 'axbycz_calib[report]')")
     previous = result_mod.read_result(args.previous) if args.previous else None
+    if args.repair and not args.verify:
+        raise UsageError("--repair needs --verify RESULT (the calibration to repair)")
+    if args.verify and (report_path or tf_path):
+        raise UsageError("--report and --tf-bag need a calibration: not with --verify")
+    reference = load_reference(args.verify, settings) if args.verify else None
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
+    if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
+        return run_cell(samples_in, settings, output, args.quiet, out)
+    if args.marker_robots:  # a cell's bags: every marker robot in one solve
+        if samples_in:
+            raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
+        extra = [n.strip() for n in args.marker_robots.split(",") if n.strip()]
+        cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
+        return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
+                                  first_robot_frames(settings))
 
     # --- replay ---------------------------------------------------------------------------------
     store = None
@@ -536,6 +507,13 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     if fault is not None:
         print(f"{PROG}: error: {fault}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+
+    if reference is not None:
+        try:
+            return offline_verify.run_verify(reference, samples, output, args.repair, args.bags, say, console.warn)
+        except NotEnoughSamplesError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+            return EXIT_DATA
 
     # --- solve ---------------------------------------------------------------------------------
     try:
@@ -612,7 +590,11 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script entry point; returns the exit code (see the module docstring)."""
-    args = build_parser().parse_args(argv)  # exits 2 itself on bad usage, as promised
+    return run_args(build_parser().parse_args(argv))  # exits 2 itself on bad usage, as promised
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """The program on its parsed command line (`offline_args.main` parses it first)."""
     try:
         return _run(args, sys.stdout)
     except UsageError as exc:
@@ -637,6 +619,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr, flush=True,
         )
         return EXIT_INTERNAL
+
+
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ __all__ = [
     "params_yaml",
     "params_markdown",
     "parse_pose7",
+    "sample_range",
 ]
 
 NODE_NAME = "axbycz_calibration"
@@ -78,6 +79,7 @@ _SAMPLES = "Samples, output, housekeeping"
 _GUIDE = "Guidance while collecting: the predicted 1-sigma after every capture, the next-motion hint"
 _OFFSET = "Time offset of the tracker (stamps late by delta: a pose stamped t was measured at t - delta)"
 _DEPLOY = "Deployment: named calibrations, the cell's URDF"
+_DRIFT = "Drift watch: is the calibration still true (docs/ROS.md, Drift watch)"
 _SOURCES = "Sources of A, B, C: a pose topic (three message types) or the tf tree"
 SOURCES = ("topic", "tf")
 MSG_TYPE_CHOICES = ("auto", "PoseStamped", "TransformStamped", "PoseWithCovarianceStamped")
@@ -238,6 +240,21 @@ PARAMS: tuple[ParamSpec, ...] = (
        "YAML file of flange pose pairs the cell can reach with the marker in the tracker's view "
        "(docs/ROS.md): the hint then names the one to go to next ('' = the hint is a flange motion)",
        dynamic=False, group=_GUIDE),
+    _p("list_samples_range", "", str,
+       "the samples ~/list_samples lists, a Python slice of their indices: '-20:' the newest 20, "
+       "'100:200' samples 100 to 199 ('' = every sample)", group=_GUIDE),
+    # --- drift watch -------------------------------------------------------------------
+    _p("drift_watch", True, bool,
+       "once there is a calibration, test every new sample for a step in X, Y or Z (the residuals "
+       "against it, with its own uncertainty allowed for): /diagnostics drift.* and a log line "
+       "whenever the state (ok, suspect, moved) changes", group=_DRIFT),
+    _p("watch_result", "", str,
+       "the calibration watched and verified: a result file or a calibration name ('' = the "
+       "node's own latest result)", dynamic=False, group=_DRIFT),
+    _p("drift_action", "report", str,
+       "report: say it (/diagnostics, the log, ~/verify); repair: refit the moved transform alone "
+       "(as ~/repair) once its predicted 1-sigma is below target_sigma_deg / target_sigma_mm (20 "
+       "samples after the change when no target is set)", choices=("report", "repair"), group=_DRIFT),
     # --- deployment ----------------------------------------------------------------------
     _p("calibration_name", "", str,
        "also store every successful result as $ROS_HOME/axbycz_calib/<name>.yaml (ROS_HOME "
@@ -333,12 +350,26 @@ def check_value(spec: ParamSpec, value: Any) -> tuple[Any, str | None]:
         return None, "must not be empty"
     if spec.name == "y_parent_transform" and v and _pose7(v) is None:
         return None, _pose7_reason(v)
+    if spec.name == "list_samples_range" and v and sample_range(v) is None:
+        return None, f"must be a slice of sample indices 'first:stop' ('-20:', '100:200'), got {v!r}"
     if spec.name == "calibration_name" and v and not _NAME.match(v):
         return None, (f"must be letters, digits, '_', '-' and '.' (not starting with '.' or '-'), got {v!r}")
     return v, None
 
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+_SLICE = re.compile(r"^\s*(-?\d+)?\s*:\s*(-?\d+)?\s*$")
+
+
+def sample_range(text: str) -> slice | None:
+    """The slice of a list_samples_range value ('' = every sample), or None when it is not
+    'first:stop' (either may be left out, negatives count from the newest)."""
+    if not text.strip():
+        return slice(None)
+    got = _SLICE.match(text)
+    if got is None:
+        return None
+    return slice(*(None if g is None else int(g) for g in got.groups()))
 
 
 def _pose7(text: str) -> list[float] | None:
