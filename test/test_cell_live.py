@@ -8,10 +8,8 @@ while the others are still solved.
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -37,13 +35,6 @@ def _svc(ns: str, name: str) -> str:
     return f"/{ns}/axbycz_calibration/{name}"
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
-
-
 @pytest.fixture(scope="module")
 def client():
     with ros_helpers.RosClient() as c:
@@ -53,7 +44,7 @@ def client():
 def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dict:
     from tf2_msgs.msg import TFMessage
 
-    env = _env()
+    env = ros_helpers.node_env()
     params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=10, marker_robots=marker_robots,
                   samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"))
     node = ros_helpers.start_node(tmp, params, env, name="node", namespace=ns)
@@ -63,10 +54,7 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dic
         sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", *_SIM,
                                 "--record", str(tmp / "live.mcap"), "--truth-out", str(tmp / "truth.yaml"),
                                 "--params", str(tmp / "node_params.yaml")], tmp / "sim.log", env, cwd=tmp)
-        end = time.monotonic() + 240
-        while sim.p.poll() is None and time.monotonic() < end:
-            client.spin(0.1)
-        assert sim.wait(10) == 0, sim.log()
+        ros_helpers.spin_until_exit(client, sim, 240)
         out["answer"] = client.call(_svc(ns, "calibrate"))
         out["suggest"] = client.call(_svc(ns, "suggest"))
         if tf:
@@ -81,11 +69,8 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dic
 def cell_run(tmp_path_factory, client):
     tmp = tmp_path_factory.mktemp("cell_live")
     out = _run(tmp, client, "t_cell", "marker_robot_1")
-    r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.offline", str(tmp / "live.mcap"), "--quiet",
-                        "--params", str(tmp / "node_params.yaml"), "--samples", str(tmp / "offline_samples.jsonl"),
-                        "--output", str(tmp / "offline_result.yaml")],
-                       capture_output=True, text=True, env=_env(), timeout=300)
-    out["offline"] = r
+    ros_helpers.replay_offline(tmp / "live.mcap", tmp / "node_params.yaml", tmp / "offline_samples.jsonl",
+                               tmp / "offline_result.yaml", ros_helpers.node_env())
     return out
 
 
@@ -116,8 +101,6 @@ def test_live_cell_puts_x_and_every_robots_y_and_z_on_tf_static(cell_run):
 
 
 def test_offline_replay_of_the_cell_recording_equals_the_live_node(cell_run):
-    r = cell_run["offline"]
-    assert r.returncode == 0, r.stdout + r.stderr
     tmp = cell_run["tmp"]
     live, off = read_cell_samples(tmp / "live_samples_cell.jsonl"), read_cell_samples(tmp / "offline_samples.jsonl")
     assert live.names == off.names
@@ -148,7 +131,7 @@ def test_bad_marker_robots_is_one_line_and_exit_2(tmp_path, value, needle):
     pfile = tmp_path / "bad.yaml"
     pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    marker_robots: '{value}'\n")
     r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file", str(pfile)],
-                       capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+                       capture_output=True, text=True, env=ros_helpers.node_env(), cwd=tmp_path, timeout=60)
     assert r.returncode == 2
     err = r.stderr.strip()
     assert err.startswith("calibration_node: error: ") and err.endswith(needle) and "\n" not in err, err
@@ -158,7 +141,7 @@ def test_bad_marker_robots_is_one_line_and_exit_2(tmp_path, value, needle):
 @pytest.mark.parametrize("flag", ["--tf", "--loop", "--clock"])
 def test_live_cell_refuses_what_it_does_not_publish_in_one_line(tmp_path, flag):
     r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--marker-robots", "2", flag],
-                       capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+                       capture_output=True, text=True, env=ros_helpers.node_env(), cwd=tmp_path, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip() == ("axbycz_simulate: error: --live --marker-robots: pose topics, one pass "
                                 "(no --tf, --loop or --clock)"), r.stderr
