@@ -125,7 +125,7 @@ class _Sums:
         self.g = np.zeros((self.size, 18))
 
 
-def _log_sf(S: FloatArray, dof: int) -> FloatArray:
+def _log_sf(S: FloatArray, dof: float | FloatArray) -> FloatArray:
     """log P(chi-square(dof) > S), exact while it does not underflow, else its asymptote
     -S/2 + (dof/2 - 1) log(S/2) - log Gamma(dof/2)."""
     half = 0.5 * np.maximum(S, 1e-300)
@@ -134,6 +134,10 @@ def _log_sf(S: FloatArray, dof: int) -> FloatArray:
     asym = -half + (0.5 * dof - 1.0) * np.log(half) - gammaln(0.5 * dof)
     out: FloatArray = np.where(np.isfinite(exact) & (half < 600.0), exact, asym)
     return out
+
+
+#: The degrees of freedom of the two rows [6-dof, 3-dof] `DriftWatch._chunk` passes to `_log_sf`.
+_DOF = np.array([[6.0], [3.0]])
 
 
 def _equivalent(log_p: float) -> float:
@@ -170,7 +174,8 @@ class DriftWatch:
         self.poses = poses
         self.P = P
         self._s = np.sqrt(np.diag(P))
-        self._Pinv = np.linalg.inv(P / np.outer(self._s, self._s))
+        self._ss = np.outer(self._s, self._s)
+        self._Pinv = np.linalg.inv(P / self._ss)
         self._sums = _Sums(self.config.max_lag + _CHUNK + 1)
         self._base = self._seen  # the sample index the sums start at
 
@@ -206,7 +211,7 @@ class DriftWatch:
         Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise)
         # Huber weights: a sample far outside the noise model (an outlier) adds bounded evidence.
         wt = np.minimum(1.0, _HUBER / np.sqrt(np.maximum(d2, 1e-300)))
-        Hi *= np.outer(s, s) * wt[:, None, None]
+        Hi *= self._ss * wt[:, None, None]
         gi *= s * wt[:, None]
         c = Hi.shape[0]
         n0 = sums.n
@@ -217,7 +222,8 @@ class DriftWatch:
         n = n0 + 1 + np.arange(c)
         sums.H[n % sums.size] = Hc
         sums.g[n % sums.size] = gc
-        d = np.broadcast_to(self._lags, (c, self._lags.size))
+        d = np.empty((c, self._lags.size), dtype=np.intp)
+        d[:] = self._lags
         pending = self._pending
         if pending is not None:  # naming a fired alarm: its change point exactly, as one more lag
             d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
@@ -248,7 +254,7 @@ class DriftWatch:
         flat6, flat3 = S[..., 0].reshape(c, -1), S[..., 1:].reshape(c, -1)
         i6, i3 = flat6.argmax(axis=1), flat3.argmax(axis=1)
         rows = np.arange(c)
-        lp6, lp3 = _log_sf(flat6[rows, i6], 6), _log_sf(flat3[rows, i3], 3)
+        lp6, lp3 = _log_sf(np.stack([flat6[rows, i6], flat3[rows, i3]]), _DOF)
         # flat indices into (L, 3, 3) of the better of the two
         best = np.where(lp6 <= lp3, i6 * 3, (i3 // 2) * 3 + 1 + i3 % 2)
         top = np.minimum(lp6, lp3)

@@ -35,6 +35,7 @@ __all__ = [
     "residuals",
     "residual_vectors",
     "residual_covariances",
+    "sample_information",
     "Whitener",
     "whitener",
     "jacobian",
@@ -502,6 +503,19 @@ def normal_equations(
     if not hessian:
         return NormalEquations(None, g, d2, r, whs)
     return NormalEquations(H19[:18, :18].copy(), H19[:18, 18].copy(), d2, r, whs)
+
+
+def sample_information(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """Per sample, [G_i | y_i]^T [G_i | y_i] (m, 19, 19) with G_i = L_i^-1 J_i and
+    y_i = L_i^-1 r_i (the exact Jacobian): H_i = [:18, :18], g_i = [:18, 18],
+    d2_i = [18, 18]; `normal_equations`' terms before the sum, from the same whitened rows."""
+    p = _parts(A, B, C, X, Y, Z)
+    rot, trans = _whitened_rows(p, Whitener(p.a, p.c, noise), True)
+    out: FloatArray = np.einsum("jmi,jmk->mik", trans, trans)
+    out[:, _ROT_COLS[:, None], _ROT_COLS] += np.einsum("jmi,jmk->mik", rot, rot)
+    return out
 
 
 def mahalanobis(

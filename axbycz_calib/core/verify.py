@@ -33,7 +33,7 @@ from scipy.special import gammaincc, gammainccinv
 from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
 from axbycz_calib.core.refine import retract
-from axbycz_calib.core.residuals import NoiseModel, jacobian, normal_equations, residual_vectors, whitener
+from axbycz_calib.core.residuals import NoiseModel, normal_equations, sample_information
 from axbycz_calib.core.types import FloatArray, Poses
 
 __all__ = [
@@ -102,20 +102,13 @@ def per_sample_information(
     """Per sample: H_i = G_i^T G_i (m, 18, 18), g_i = G_i^T y_i (m, 18) and
     d2_i = |y_i|^2 (m,) with y_i = L_i^-1 r_i, G_i = L_i^-1 J_i the whitened residual and
     Jacobian (S_i = L_i L_i^T), block by block."""
-    X, Y, Z = poses
     m = A.shape[0]
     H = np.empty((m, 18, 18))
     g = np.empty((m, 18))
     d2 = np.empty(m)
     for sl in blocks(m, 2048):
-        a, b, c = A[sl], B[sl], C[sl]
-        r = residual_vectors(a, b, c, X, Y, Z)
-        wh = whitener(a, b, c, X, Y, Z, noise)
-        G = wh.apply(jacobian(a, b, c, X, Y, Z, r))
-        y = wh.apply(r)
-        H[sl] = np.einsum("mki,mkj->mij", G, G)
-        g[sl] = np.einsum("mki,mk->mi", G, y)
-        d2[sl] = np.einsum("mk,mk->m", y, y)
+        H19 = sample_information(A[sl], B[sl], C[sl], *poses, noise)
+        H[sl], g[sl], d2[sl] = H19[:, :18, :18], H19[:, :18, 18], H19[:, 18, 18]
     return H, g, d2
 
 
