@@ -41,12 +41,12 @@ from axbycz_calib.apps.bench_practice import NAO_TRIAL_SETS, load_nao
 from axbycz_calib.apps.bench_trials import NAO_DIR
 from axbycz_calib.core.drift import DriftConfig, DriftWatch
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
-from axbycz_calib.core.residuals import NoiseModel, normal_equations
+from axbycz_calib.core.residuals import NoiseModel, mahalanobis, normal_equations, residual_vectors
 from axbycz_calib.core.solver import calibrate
 from axbycz_calib.core.verify import KEYS, repair, verify
 from axbycz_calib.sim import paper as sim
 
-__all__ = ["STEPS", "step_pose", "delays", "arl", "repair_vs_crb", "nao", "run", "section_drift", "main"]
+__all__ = ["STEPS", "step_pose", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise", "nao", "run", "section_drift", "main"]
 
 #: (label, rotation rad, translation m) of the goals' steps.
 STEPS = (("0.5 deg", math.radians(0.5), 0.0), ("2 mm", 0.0, 0.002), ("0.25 deg", math.radians(0.25), 0.0),
@@ -125,6 +125,25 @@ def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low"),
             }
             _log(f"[drift] {key}: median delay {out[key]['median_delay']}, named {out[key]['named_correctly']}, "
                  f"missed {missed}, false {false}, {out[key]['ms_per_sample']:.3f} ms/sample")
+    return out
+
+
+def one_at_a_time(seed: int, samples: int = 500, warm: int = 400, level: str = "high") -> dict[str, Any]:
+    """CPU time of the watch fed one sample at a time (the node's path), after `warm`
+    samples fed at once: median and mean ms per sample over `samples` samples."""
+    rng = np.random.default_rng([seed, 19, 400])
+    res, nm = _calibration(rng, level)
+    d = sim.puma_samples(rng, warm + samples, level)
+    w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+    w.update(d.A[:warm], d.B[:warm], d.C[:warm])
+    secs = np.empty(samples)
+    for i in range(samples):
+        j = warm + i
+        t0 = time.process_time()
+        w.update(d.A[j : j + 1], d.B[j : j + 1], d.C[j : j + 1])
+        secs[i] = time.process_time() - t0
+    out = {"samples": samples, "median_ms": 1e3 * float(np.median(secs)), "mean_ms": 1e3 * float(np.mean(secs))}
+    _log(f"[drift] one at a time: {out}")
     return out
 
 
@@ -219,8 +238,35 @@ def repair_vs_crb(seed: int, trials: int, level: str = "high", after: int = 20) 
     return out
 
 
-def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
-    """The NAO data, k-fold: each fold watched and verified against the other folds' calibration."""
+def residual_noise(A: np.ndarray, B: np.ndarray, C: np.ndarray, res: Any) -> NoiseModel:
+    """The noise of the calibration's own samples from its residuals, rotation and
+    translation apart: the rotation sigmas of the calibration's noise model scaled so that
+    the rotation residuals' mean square is that of 3 dof per sample (less the 9 rotation
+    parameters fitted), then the translation sigmas so that the whole chi-square is
+    6m - 18 (bisection; the result reports one scale for both)."""
+    n = res.noise
+    poses = (res.X, res.Y, res.Z)
+    m = A.shape[0]
+    r = residual_vectors(A, B, C, *poses)
+    fr = math.sqrt(float(np.sum(r[:, :3] ** 2)) / ((n.rot_a**2 + n.rot_b**2 + n.rot_c**2) * (3 * m - 9)))
+
+    def model(ft: float) -> NoiseModel:
+        return NoiseModel(n.rot_a * fr, n.trans_a * ft, n.rot_b * fr, n.trans_b * ft, n.rot_c * fr, n.trans_c * ft)
+
+    lo, hi = -8.0, 8.0  # log of the translation scale
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if float(mahalanobis(A, B, C, *poses, model(math.exp(mid))).sum()) > 6 * m - 18:
+            lo = mid
+        else:
+            hi = mid
+    return model(math.exp(0.5 * (lo + hi)))
+
+
+def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual") -> dict[str, Any]:
+    """The NAO data, k-fold: each fold watched and verified against the other folds'
+    calibration, under the noise model the calibration reports (``noise="reported"``: the
+    default model scaled by one factor) or `residual_noise` of the training folds."""
     data = load_nao(Path(folder))
     if data is None:
         return {"skipped": f"NAO data folder {folder} is missing"}
@@ -229,7 +275,7 @@ def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
     rng = np.random.default_rng([seed, 19, 300])
     fold_of = rng.permutation(np.arange(m) % folds)
     s2, e2 = NAO_TRIAL_SETS[4]
-    alarms_all, states, verdicts = [], [], []
+    alarms_all, states, verdicts, noises = [], [], [], []
     suspect_fix = 0
     fix_n = 0
     for f in range(folds):
@@ -237,7 +283,15 @@ def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
         train = fold_of != f
         res = calibrate(A[train], B[train], C[train])
         assert res.noise is not None and res.covariance is not None
-        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, res.noise)
+        nm = res.noise
+        if noise == "residual":
+            nm = residual_noise(A[train], B[train], C[train], res)
+            res = calibrate(A[train], B[train], C[train], noise=nm)
+            assert res.covariance is not None
+        noises.append({"fold": f, "rotation_deg": [math.degrees(nm.rot_a), math.degrees(nm.rot_b),
+                                                    math.degrees(nm.rot_c)],
+                       "translation_mm": [1e3 * nm.trans_a, 1e3 * nm.trans_b, 1e3 * nm.trans_c]})
+        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
         for i in test:
             for a in w.update(A[i : i + 1], B[i : i + 1], C[i : i + 1]):
                 alarms_all.append({"fold": f, "sample": int(i), "transform": a.transform,
@@ -247,15 +301,15 @@ def nao(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
                 fix_n += 1
                 suspect_fix += st.state != "ok"
             states.append(st.state)
-        v = verify(A[test], B[test], C[test], (res.X, res.Y, res.Z), res.covariance, res.noise)
+        v = verify(A[test], B[test], C[test], (res.X, res.Y, res.Z), res.covariance, nm)
         fix = test[(test >= s2) & (test < e2)]
-        vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, res.noise)
+        vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, nm)
         verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved,
                          "fixC2_consistent": vf.consistent, "fixC2_p_value": vf.p_value, "fixC2_moved": vf.moved})
-    out = {"samples": m, "folds": folds, "alarms": alarms_all, "false_alarms": len(alarms_all),
+    out = {"noise": noise, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all, "false_alarms": len(alarms_all),
            "fixC2_samples": fix_n, "fixC2_not_ok": suspect_fix,
            "not_ok_elsewhere": int(sum(s != "ok" for s in states)) - suspect_fix, "verify": verdicts}
-    _log(f"[drift] NAO: {len(alarms_all)} alarms; fixC2 not ok {suspect_fix}/{fix_n}; verify {verdicts}")
+    _log(f"[drift] NAO ({noise} noise): {len(alarms_all)} alarms; {alarms_all}; fixC2 not ok {suspect_fix}/{fix_n}; verify {verdicts}")
     return out
 
 
