@@ -319,9 +319,11 @@ def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_tri
     r: dict[str, Any] = {"config": {"seed": seed, "trials": trials, "arl_samples": arl_samples,
                                     "repair_trials": repair_trials, "thresholds": DriftConfig().__dict__}}
     r["delays"] = delays(seed, trials)
+    r["one_at_a_time"] = one_at_a_time(seed, 100 if quick else 500)
     r["arl"] = arl(seed, arl_samples)
     r["repair"] = repair_vs_crb(seed, repair_trials)
     r["nao"] = nao(nao_dir or str(NAO_DIR), seed)
+    r["nao_reported_noise"] = nao(nao_dir or str(NAO_DIR), seed, noise="reported")
     return r, markdown(r, quick)
 
 
@@ -356,6 +358,9 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
         md.append(f"| {label} | {level} | {_f(v['median_delay'])} | <= {goal} | {_f(v['p90_delay'])} | "
                   f"{'-' if named is None else f'{100 * named:.1f} %'} | {v['missed']} | {v['false_before_step']} | "
                   f"{v['ms_per_sample']:.3f} |")
+    oa = r["one_at_a_time"]
+    md += ["", f"Fed one sample at a time (the node's path, after 400 samples): {oa['median_ms']:.3f} ms CPU per "
+           f"sample (median; mean {oa['mean_ms']:.3f}) over {oa['samples']} samples (goal <= 1 ms)."]
     md += ["", "| no change | samples (calibrations) | alarms (first run under 1000 samples) | average run "
            "length (goal >= 10 000) | ms/sample |", "| --- | --- | --- | --- | --- |"]
     for key, v in r["arl"].items():
@@ -367,13 +372,20 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
            f"{_f(rp['rms_error_mm'], 3)} mm against the Z-only Cramér-Rao bound {_f(rp['crb_deg'], 4)} deg, "
            f"{_f(rp['crb_mm'], 3)} mm: ratio {rp['ratio_rotation']:.3f} (rotation), {rp['ratio_translation']:.3f} "
            "(translation); goal <= 1.2."]
-    n = r["nao"]
-    if "skipped" in n:
-        md += ["", f"NAO: {n['skipped']}"]
-    else:
+    for key in ("nao", "nao_reported_noise"):
+        n = r[key]
+        if "skipped" in n:
+            md += ["", f"NAO: {n['skipped']}"]
+            break
+        how = ("the noise of the four training folds estimated from their residuals, rotation and translation "
+               "apart" if n["noise"] == "residual" else "the noise the calibration reports: the default model "
+               "scaled by one factor")
         md += ["", f"NAO (298 real triplets, {n['folds']}-fold: each fold watched in sample order against the "
-               f"calibration of the other four): {n['false_alarms']} alarm(s) in {n['samples']} samples "
-               f"(goal <= 1); on set fixC2 (samples 199-248, residuals twice the others') the watch was not ok at "
+               f"calibration of the other four; noise model: {how}): {n['false_alarms']} alarm(s) in "
+               f"{n['samples']} samples (goal <= 1): "
+               + ", ".join(f"{a['sample']} ({a['transform']}, {a['rotation_deg']:.2f} deg, {a['translation_mm']:.2f} mm)"
+                           for a in n["alarms"])
+               + f"; on set fixC2 (samples 199-248, residuals twice the others') the watch was not ok at "
                f"{n['fixC2_not_ok']} of {n['fixC2_samples']} samples, elsewhere at {n['not_ok_elsewhere']}.",
                "", "| fold | verify: consistent | p | moved | fixC2 alone: consistent | p | moved |",
                "| --- | --- | --- | --- | --- | --- | --- |"]

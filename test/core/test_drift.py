@@ -140,3 +140,37 @@ def test_status_ok_before_anything():
     _, poses, P = _calibrated(50)
     w = DriftWatch(poses, P, NM)
     assert w.status.state == OK and w.status.samples == 0
+
+
+def test_per_sample_information_sums_to_the_normal_equations():
+    from axbycz_calib.core.residuals import normal_equations
+    from axbycz_calib.core.verify import per_sample_information
+
+    rng, poses, _ = _calibrated(11)
+    d = sim.puma_samples(rng, 30, "high")
+    Hi, gi, d2 = per_sample_information(d.A, d.B, d.C, poses, NM)
+    ne = normal_equations(d.A, d.B, d.C, *poses, NM)
+    np.testing.assert_allclose(Hi.sum(axis=0), ne.H, rtol=1e-10, atol=1e-6 * np.abs(ne.H).max())
+    np.testing.assert_allclose(gi.sum(axis=0), ne.g, rtol=1e-10, atol=1e-9 * np.abs(ne.g).max())
+    np.testing.assert_allclose(d2, ne.d2, rtol=1e-10)
+    assert np.allclose(Hi, np.swapaxes(Hi, 1, 2))
+
+
+def test_residual_noise_recovers_the_rotation_and_translation_scales():
+    """A calibration without a noise model reports the default model scaled by one factor;
+    `residual_noise` scales rotation and translation apart, near the simulation's."""
+    from axbycz_calib.apps.bench_drift import residual_noise
+
+    rng = np.random.default_rng(12)
+    d = sim.puma_samples(rng, 300, "high")
+    res = calibrate(d.A, d.B, d.C)
+    nm = residual_noise(d.A, d.B, d.C, res)
+
+    def rot(n):
+        return math.sqrt(n.rot_a**2 + n.rot_b**2 + n.rot_c**2)
+
+    def tra(n):
+        return math.sqrt(n.trans_a**2 + n.trans_b**2 + n.trans_c**2)
+
+    assert abs(rot(nm) / rot(NM) - 1) < 0.1
+    assert abs(tra(nm) / tra(NM) - 1) < 0.15  # the one-factor model: 1.26
