@@ -217,8 +217,11 @@ class DriftWatch:
         n0 = sums.n
         # Running sums added in sample order from the last one: the same rounding whether the
         # samples come one at a time or in a chunk.
-        Hc = np.cumsum(np.concatenate([sums.H[n0 % sums.size][None], Hi]), axis=0)[1:]
-        gc = np.cumsum(np.concatenate([sums.g[n0 % sums.size][None], gi]), axis=0)[1:]
+        if c == 1:  # the same one addition as the cumulative sum's
+            Hc, gc = sums.H[n0 % sums.size] + Hi, sums.g[n0 % sums.size] + gi
+        else:
+            Hc = np.cumsum(np.concatenate([sums.H[n0 % sums.size][None], Hi]), axis=0)[1:]
+            gc = np.cumsum(np.concatenate([sums.g[n0 % sums.size][None], gi]), axis=0)[1:]
         n = n0 + 1 + np.arange(c)
         sums.H[n % sums.size] = Hc
         sums.g[n % sums.size] = gc
