@@ -129,8 +129,12 @@ def _log_sf(S: FloatArray, dof: float | FloatArray) -> FloatArray:
     """log P(chi-square(dof) > S), exact while it does not underflow, else its asymptote
     -S/2 + (dof/2 - 1) log(S/2) - log Gamma(dof/2)."""
     half = 0.5 * np.maximum(S, 1e-300)
+    q = gammaincc(0.5 * dof, half)
+    if np.all((q > 0.0) & (half < 600.0)):  # the usual case: no asymptote needed
+        exact: FloatArray = np.log(q)
+        return exact
     with np.errstate(divide="ignore"):
-        exact = np.log(gammaincc(0.5 * dof, half))
+        exact = np.log(q)
     asym = -half + (0.5 * dof - 1.0) * np.log(half) - gammaln(0.5 * dof)
     out: FloatArray = np.where(np.isfinite(exact) & (half < 600.0), exact, asym)
     return out
@@ -250,7 +254,8 @@ class DriftWatch:
         x3 = np.linalg.solve(F3, b3[..., None])[..., 0]
         S = np.concatenate([np.einsum("clki,clki->clk", b6, x6)[..., None],
                             np.einsum("clkhi,clkhi->clkh", b3, x3)], axis=3)  # (row, lag, k, hypothesis)
-        S[~valid] = -np.inf
+        if not valid.all():
+            S[~valid] = -np.inf
         if pending is not None:  # named at the alarm's change point alone
             S[:, :-1] = -np.inf
         # log p is monotone in S for one dof: only each row's largest S per dof needs it.
