@@ -46,7 +46,8 @@ from axbycz_calib.core.solver import calibrate
 from axbycz_calib.core.verify import KEYS, repair, verify
 from axbycz_calib.sim import paper as sim
 
-__all__ = ["STEPS", "step_pose", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise", "nao", "run", "section_drift", "main"]
+__all__ = ["STEPS", "step_pose", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise", "nao", "run",
+           "section_drift", "main"]
 
 #: (label, rotation rad, translation m) of the goals' steps.
 STEPS = (("0.5 deg", math.radians(0.5), 0.0), ("2 mm", 0.0, 0.002), ("0.25 deg", math.radians(0.25), 0.0),
@@ -306,10 +307,12 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual") -> dict
         vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, nm)
         verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved,
                          "fixC2_consistent": vf.consistent, "fixC2_p_value": vf.p_value, "fixC2_moved": vf.moved})
-    out = {"noise": noise, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all, "false_alarms": len(alarms_all),
+    out = {"noise": noise, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all,
+           "false_alarms": len(alarms_all),
            "fixC2_samples": fix_n, "fixC2_not_ok": suspect_fix,
            "not_ok_elsewhere": int(sum(s != "ok" for s in states)) - suspect_fix, "verify": verdicts}
-    _log(f"[drift] NAO ({noise} noise): {len(alarms_all)} alarms; {alarms_all}; fixC2 not ok {suspect_fix}/{fix_n}; verify {verdicts}")
+    _log(f"[drift] NAO ({noise} noise): {len(alarms_all)} alarms; {alarms_all}; fixC2 not ok {suspect_fix}/{fix_n}; "
+         f"verify {verdicts}")
     return out
 
 
@@ -383,8 +386,8 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
         md += ["", f"NAO (298 real triplets, {n['folds']}-fold: each fold watched in sample order against the "
                f"calibration of the other four; noise model: {how}): {n['false_alarms']} alarm(s) in "
                f"{n['samples']} samples (goal <= 1): "
-               + ", ".join(f"{a['sample']} ({a['transform']}, {a['rotation_deg']:.2f} deg, {a['translation_mm']:.2f} mm)"
-                           for a in n["alarms"])
+               + ", ".join(f"{a['sample']} ({a['transform']}, {a['rotation_deg']:.2f} deg, "
+                           f"{a['translation_mm']:.2f} mm)" for a in n["alarms"])
                + f"; on set fixC2 (samples 199-248, residuals twice the others') the watch was not ok at "
                f"{n['fixC2_not_ok']} of {n['fixC2_samples']} samples, elsewhere at {n['not_ok_elsewhere']}.",
                "", "| fold | verify: consistent | p | moved | fixC2 alone: consistent | p | moved |",
