@@ -40,7 +40,7 @@ class DriftServices:
     """The drift watch's services and timer of `node` (see the module docstring)."""
 
     def __init__(self, node: Node, pipeline: Pipeline, outputs: Outputs, runner: SolveRunner,
-                 settings: Callable[[], Settings], group: CallbackGroup) -> None:
+                 settings: Callable[[], Settings], group: CallbackGroup, coroutines: Any = None) -> None:
         self._node = node
         self._pipeline = pipeline
         self._outputs = outputs
@@ -58,7 +58,12 @@ class DriftServices:
                 raise UsageError(f"watch_result: {exc}") from None
             node.get_logger().info(f"drift watch: against {self._ref.where if self._ref else ''}")
         node.create_service(Trigger, "~/verify", self._on_verify, callback_group=group)
-        node.create_service(Trigger, "~/repair", self._on_repair, callback_group=group)
+        if coroutines is not None:  # the EventsExecutor cannot serve a coroutine: `ros.calibrate_service`
+            coroutines.add("~/repair", self._on_repair)
+            self._executor = coroutines.executor
+        else:
+            node.create_service(Trigger, "~/repair", self._on_repair, callback_group=group)
+            self._executor = None
 
     def _start(self, ref: Reference, first: int) -> None:
         self._ref = ref
@@ -161,7 +166,8 @@ class DriftServices:
         if isinstance(got, str):
             response.success, response.message = False, got
             return response
-        answer = self._runner.start(lambda: (lambda: self._put_out(got)), "~/repair", self._node.executor)
+        answer = self._runner.start(lambda: (lambda: self._put_out(got)), "~/repair",
+                                    self._executor or self._node.executor)
         if isinstance(answer, str):
             response.success, response.message = False, answer
         else:

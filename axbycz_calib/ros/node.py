@@ -11,13 +11,15 @@ the Trigger services ``~/calibrate``, ``~/capture``, ``~/reset``, ``~/save`` and
 ``axbycz_publish``. The program around the node (start-up, spin, a clean stop under any
 number of signals) is `ros.run`.
 
-Threading: every callback runs on one SingleThreadedExecutor thread; the solve runs in the
-runner's worker thread and ``~/calibrate`` is a coroutine awaiting it, so message intake
-and the other services keep running while a solve is in progress, and a second
-``~/calibrate`` answers "busy" at once. (rclpy Jazzy's MultiThreadedExecutor took twice
-the CPU and lost half of a 1 078 msg/s stream on this 2-core machine, see docs/ROS.md;
-``--executor multi`` selects it anyway, with the same callback groups.) On a stop the
-running solve is joined before the node's entities are destroyed, and its result dropped.
+Threading: the node's callbacks run on one rclpy EventsExecutor (C++; a third of the
+SingleThreadedExecutor's CPU per message: `--executor single` or `multi` select those);
+the solve runs in a process of its own (`data.solve_process`: numpy in a thread of the
+node held the GIL the executor needs), waited for by the runner's worker thread; and
+``~/calibrate`` is a coroutine awaiting it on a helper node with an executor of its own
+(`ros.calibrate_service`: the EventsExecutor cannot serve a coroutine). So message intake
+and the other services go on while a solve runs, and a second ``~/calibrate`` answers
+"busy" at once. On a stop the running solve is abandoned (its process ended) and its
+worker joined before the node's entities are destroyed.
 
 tf2_msgs is optional (a pip venv has it only with the overlay, tools/build_tf2_msgs.sh):
 without it the node warns once and publishes X, Y, Z on the result topics and in the file
@@ -48,10 +50,12 @@ from axbycz_calib.data.candidate_poses import candidate_poses_of
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.solve_process import ProcessSolve
 from axbycz_calib.data.store import SampleStore
 from axbycz_calib.io.result import ResultRecord, from_calibration
 from axbycz_calib.io.urdf import add_y_parent
 from axbycz_calib.ros import log_bridge, parameters
+from axbycz_calib.ros.calibrate_service import CalibrateService
 from axbycz_calib.ros.drift import DriftServices
 from axbycz_calib.ros.guide import GuidanceServices
 from axbycz_calib.ros.inputs import TF_QOS, TF_STATIC_QOS, Inputs
@@ -81,6 +85,7 @@ class CalibrationNode(Node):
             raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({tf_missing}); "
                              "in a pip venv build the overlay (make overlay; . tools/env.sh)")
         parameters.check_qos_overrides(qos_overrides, Inputs.topics(self, s, tf_type))
+        self._solver = ProcessSolve()  # the solve's own process: the GIL stays with the executor
         self._pipeline = self._make_pipeline(s)
         self._heard = HeardTree()  # other publishers' tf tree: the /tf_static check, y_parent_frame
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
@@ -88,15 +93,20 @@ class CalibrationNode(Node):
         self._runner = SolveRunner(self.get_logger())
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
-        self.create_service(Trigger, "~/calibrate", self._on_calibrate,
-                            callback_group=ReentrantCallbackGroup())  # a second call must answer "busy"
+        # on an executor of its own: a second call must answer "busy" at once, on any executor
+        self._calibrate = CalibrateService(self, self._on_calibrate)
         self.create_service(Trigger, "~/capture", self._on_capture, callback_group=services)
         self.create_service(Trigger, "~/reset", self._on_reset, callback_group=services)
         self.create_service(Trigger, "~/save", self._on_save, callback_group=services)
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
-        self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
-                                    ReentrantCallbackGroup())
+        try:
+            self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
+                                        ReentrantCallbackGroup(), coroutines=self._calibrate)
+        except UsageError:  # a bad watch_result: the helper's thread and the solve's process end first
+            self._calibrate.close()
+            self._solver.close()
+            raise
         self._diag_prev: Snapshot | None = None
         self.create_timer(s.diagnostics_period, self._on_diagnostics, callback_group=services)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -110,8 +120,8 @@ class CalibrationNode(Node):
             )
         if self._inputs.waiting_types:
             self.get_logger().info("waiting for a publisher on " + ", ".join(
-                f"{s.topics[k]} ({k})" for k in sorted(self._inputs.waiting_types)) + ": taken as PoseStamped "
-                "until one offers TransformStamped or PoseWithCovarianceStamped (or set <stream>_msg_type)")
+                f"{s.topics[k]} ({k})" for k in sorted(self._inputs.waiting_types)) + ": subscribed once one "
+                "shows its type, PoseStamped, TransformStamped or PoseWithCovarianceStamped (or set <stream>_msg_type)")
         store, t = self._pipeline.store, s.inputs
         self.get_logger().info(
             f"ready: A <- {t['A']}, C <- {t['C']}, B <- {t['B']}; capture_mode {s.capture_mode}, "
@@ -149,8 +159,8 @@ class CalibrationNode(Node):
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
 
     # --- the solve ----------------------------------------------------------------------
-    async def _on_calibrate(self, request: Any, response: Any) -> Any:
-        answer = self._runner.start(self._solve, "~/calibrate", self.executor)
+    async def _on_calibrate(self, executor: Any, request: Any, response: Any) -> Any:
+        answer = self._runner.start(self._solve, "~/calibrate", executor)
         if isinstance(answer, str):
             response.success, response.message = False, answer
         else:
@@ -162,7 +172,7 @@ class CalibrationNode(Node):
         s = self._settings
         self.get_logger().info(f"~/calibrate: solving with {len(self._pipeline)} samples ...")
         try:
-            outcome = self._pipeline.solve()
+            outcome = self._pipeline.solve(self._solver)
         except NotEnoughSamplesError as exc:
             return False, f"too few samples: {exc}"
         except DegenerateDataError as exc:
@@ -238,6 +248,10 @@ class CalibrationNode(Node):
         self._diag_prev = Snapshot(now, counters)
         self._outputs.publish_diagnostics(report)
 
+    def between_spins(self) -> None:
+        """What must not run in a callback (`ros.run` calls it between spins)."""
+        self._inputs.resubscribe()
+
     # --- shutdown ----------------------------------------------------------------------
     def stop_outputs(self) -> None:
         """From now on a solve still running publishes, writes and answers nothing (its
@@ -247,8 +261,11 @@ class CalibrationNode(Node):
     def close(self) -> None:
         """Wait for a running solve, then flush and close the samples file (every sample is
         fsync'ed when captured)."""
-        # print, not the node's logger: the context is shut down by now and rosout is gone.
-        self._runner.join(lambda line: print(f"[INFO] [{NODE_NAME}]: {line}", file=sys.stderr, flush=True))
+        self._calibrate.close()
+        # print, not the node's logger: the context is shut down by now and rosout is gone;
+        # a solve still running is abandoned (its process ended).
+        self._runner.join(lambda line: print(f"[INFO] [{NODE_NAME}]: {line}", file=sys.stderr, flush=True),
+                          abandon=self._solver.close)
         self._pipeline.release_waiting()  # moving samples waiting for their tracker window
         store = self._pipeline.store
         n = len(store)
@@ -264,8 +281,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="calibration_node",
         description="AXB = YCZ calibration node; parameters via --ros-args --params-file FILE (docs/ROS.md)")
-    parser.add_argument("--executor", choices=("single", "multi"), default="single",
-                        help="rclpy executor: single (default, about half the CPU per message) or multi")
+    parser.add_argument("--executor", choices=("events", "single", "multi"), default="events",
+                        help="rclpy executor: events (default: rclpy's C++ EventsExecutor, about a third of "
+                        "single's CPU per message), single or multi")
     parser.add_argument("--threads", type=int, default=4, help="threads of the multi executor")
     return parser
 
