@@ -65,7 +65,7 @@ class DriftConfig:
 
     max_lag: int = 400
     suspect: float = 28.0
-    moved: float = 37.0
+    moved: float = 37.5
     confirm: int = 10
 
 
