@@ -65,7 +65,7 @@ class DriftConfig:
 
     max_lag: int = 400
     suspect: float = 28.0
-    moved: float = 37.0
+    moved: float = 37.5
     confirm: int = 10
 
 
@@ -125,15 +125,23 @@ class _Sums:
         self.g = np.zeros((self.size, 18))
 
 
-def _log_sf(S: FloatArray, dof: int) -> FloatArray:
+def _log_sf(S: FloatArray, dof: float | FloatArray) -> FloatArray:
     """log P(chi-square(dof) > S), exact while it does not underflow, else its asymptote
     -S/2 + (dof/2 - 1) log(S/2) - log Gamma(dof/2)."""
     half = 0.5 * np.maximum(S, 1e-300)
+    q = gammaincc(0.5 * dof, half)
+    if np.all((q > 0.0) & (half < 600.0)):  # the usual case: no asymptote needed
+        exact: FloatArray = np.log(q)
+        return exact
     with np.errstate(divide="ignore"):
-        exact = np.log(gammaincc(0.5 * dof, half))
+        exact = np.log(q)
     asym = -half + (0.5 * dof - 1.0) * np.log(half) - gammaln(0.5 * dof)
     out: FloatArray = np.where(np.isfinite(exact) & (half < 600.0), exact, asym)
     return out
+
+
+#: The degrees of freedom of the two rows [6-dof, 3-dof] `DriftWatch._chunk` passes to `_log_sf`.
+_DOF = np.array([[6.0], [3.0]])
 
 
 def _equivalent(log_p: float) -> float:
@@ -170,7 +178,8 @@ class DriftWatch:
         self.poses = poses
         self.P = P
         self._s = np.sqrt(np.diag(P))
-        self._Pinv = np.linalg.inv(P / np.outer(self._s, self._s))
+        self._ss = np.outer(self._s, self._s)
+        self._Pinv = np.linalg.inv(P / self._ss)
         self._sums = _Sums(self.config.max_lag + _CHUNK + 1)
         self._base = self._seen  # the sample index the sums start at
 
@@ -206,18 +215,22 @@ class DriftWatch:
         Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise)
         # Huber weights: a sample far outside the noise model (an outlier) adds bounded evidence.
         wt = np.minimum(1.0, _HUBER / np.sqrt(np.maximum(d2, 1e-300)))
-        Hi *= np.outer(s, s) * wt[:, None, None]
+        Hi *= self._ss * wt[:, None, None]
         gi *= s * wt[:, None]
         c = Hi.shape[0]
         n0 = sums.n
         # Running sums added in sample order from the last one: the same rounding whether the
         # samples come one at a time or in a chunk.
-        Hc = np.cumsum(np.concatenate([sums.H[n0 % sums.size][None], Hi]), axis=0)[1:]
-        gc = np.cumsum(np.concatenate([sums.g[n0 % sums.size][None], gi]), axis=0)[1:]
+        if c == 1:  # the same one addition as the cumulative sum's
+            Hc, gc = sums.H[n0 % sums.size] + Hi, sums.g[n0 % sums.size] + gi
+        else:
+            Hc = np.cumsum(np.concatenate([sums.H[n0 % sums.size][None], Hi]), axis=0)[1:]
+            gc = np.cumsum(np.concatenate([sums.g[n0 % sums.size][None], gi]), axis=0)[1:]
         n = n0 + 1 + np.arange(c)
         sums.H[n % sums.size] = Hc
         sums.g[n % sums.size] = gc
-        d = np.broadcast_to(self._lags, (c, self._lags.size))
+        d = np.empty((c, self._lags.size), dtype=np.intp)
+        d[:] = self._lags
         pending = self._pending
         if pending is not None:  # naming a fired alarm: its change point exactly, as one more lag
             d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
@@ -241,14 +254,15 @@ class DriftWatch:
         x3 = np.linalg.solve(F3, b3[..., None])[..., 0]
         S = np.concatenate([np.einsum("clki,clki->clk", b6, x6)[..., None],
                             np.einsum("clkhi,clkhi->clkh", b3, x3)], axis=3)  # (row, lag, k, hypothesis)
-        S[~valid] = -np.inf
+        if not valid.all():
+            S[~valid] = -np.inf
         if pending is not None:  # named at the alarm's change point alone
             S[:, :-1] = -np.inf
         # log p is monotone in S for one dof: only each row's largest S per dof needs it.
         flat6, flat3 = S[..., 0].reshape(c, -1), S[..., 1:].reshape(c, -1)
         i6, i3 = flat6.argmax(axis=1), flat3.argmax(axis=1)
         rows = np.arange(c)
-        lp6, lp3 = _log_sf(flat6[rows, i6], 6), _log_sf(flat3[rows, i3], 3)
+        lp6, lp3 = _log_sf(np.stack([flat6[rows, i6], flat3[rows, i3]]), _DOF)
         # flat indices into (L, 3, 3) of the better of the two
         best = np.where(lp6 <= lp3, i6 * 3, (i3 // 2) * 3 + 1 + i3 % 2)
         top = np.minimum(lp6, lp3)
