@@ -139,3 +139,23 @@ def test_cli_rejects_unknown_section(tmp_path):
     )
     assert p.returncode == 2
     assert "unknown section" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("m", [10, 100])
+def test_paper_reference_recovers_noise_free_data(m):
+    """The yardstick of the `reference` section is the paper's method done right: it
+    recovers X, Y, Z of noise-free data to 1e-9 (closed form on 10 samples, then eq. 25-45)."""
+    from axbycz_calib.apps.bench_reference import paper_reference
+
+    d = sim.paper_samples(np.random.default_rng([5, m]), m, None)
+    X, Y, Z, iterations = paper_reference(d.A, d.B, d.C)
+    for est, true in ((X, d.X), (Y, d.Y), (Z, d.Z)):
+        assert np.abs(est - true).max() < 1e-9
+    assert iterations <= 3
+    # and on noisy data it lands where calibrate(method="paper") does (same method)
+    from axbycz_calib.core.solver import calibrate
+
+    n = sim.paper_samples(np.random.default_rng([6, m]), m, "high")
+    X, Y, Z, _ = paper_reference(n.A, n.B, n.C)
+    r = calibrate(n.A, n.B, n.C, method="paper")
+    assert np.abs(X - r.X).max() < 1e-6 and np.abs(Z - r.Z).max() < 1e-6

@@ -44,7 +44,7 @@ NAO_REFERENCE = {"rotation_deg": 0.674, "translation_mm": 5.11}
 LEVELS = ("low", "medium", "high")
 #: the sections of `axbycz_benchmark`, in the order they run
 SECTIONS = ("table5", "curves", "convergence", "crb", "timing", "ransac", "nao", "offset", "guidance", "point",
-            "cell", "drift")
+            "cell", "drift", "reference")
 #: ../shared/data/nao relative to the repository (override: AXBYCZ_NAO_DIR or --nao-dir).
 NAO_DIR = Path(os.environ.get("AXBYCZ_NAO_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "nao"))
 _SECTION_ID = {name: i for i, name in enumerate(SECTIONS)}
