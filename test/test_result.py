@@ -176,3 +176,19 @@ def test_inverse_is_not_silently_equal():
     m = compare(a, b)[0]
     assert m.rotation == pytest.approx(float(rotation_angle(invert(T)[:3, :3] @ T[:3, :3].T)), abs=1e-12)
     assert m.rotation > 0.1
+
+
+def test_rpy_deg_matches_scipy_and_rebuilds_the_rotation():
+    """rpy_deg without scipy.spatial: scipy's extrinsic xyz angles to 1e-12 deg, and at
+    gimbal lock (pitch +-90 deg) angles that still rebuild the rotation."""
+    from scipy.spatial.transform import Rotation
+
+    from axbycz_calib.io.result import rpy_deg
+
+    rots = Rotation.random(2000, random_state=3)
+    for R, want in zip(rots.as_matrix(), rots.as_euler("xyz", degrees=True)):
+        assert np.abs(rpy_deg(R) - want).max() < 1e-12 * 360
+    for pitch in (90.0, -90.0):
+        R = Rotation.from_euler("xyz", [30.0, pitch, 20.0], degrees=True).as_matrix()
+        back = Rotation.from_euler("xyz", rpy_deg(R), degrees=True).as_matrix()
+        assert np.abs(back - R).max() < 1e-9

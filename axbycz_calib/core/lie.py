@@ -12,7 +12,6 @@ from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.spatial.transform import Rotation
 
 from axbycz_calib.core.types import BoolArray, FloatArray
 
@@ -254,8 +253,20 @@ def _quat_single(R: FloatArray) -> FloatArray:
 def matrix_from_quat_xyzw(q: ArrayLike) -> FloatArray:
     """Rotation matrices of quaternions [x, y, z, w] (normalized here), (..., 4) -> (..., 3, 3)."""
     q = np.asarray(q, dtype=float)
-    shape = q.shape[:-1]
-    R: FloatArray = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(shape + (3, 3))
+    # scipy's Rotation.from_quat(q).as_matrix() operation for operation (bit-identical,
+    # checked in test_lie), without importing scipy.spatial (about 0.5 s at start-up).
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n = np.sqrt(x * x + y * y + z * z + w * w)
+    if np.any(n == 0):
+        raise ValueError("Found zero norm quaternions in `quat`.")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    R: FloatArray = np.stack(
+        [x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw),
+         2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw),
+         2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2], axis=-1,
+    ).reshape(q.shape[:-1] + (3, 3))
     return R
 
 

@@ -61,7 +61,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import pose_from_pq, pq_from_pose
@@ -374,8 +373,12 @@ def _observability(obs: Any) -> dict[str, Any] | None:
 
 def rpy_deg(R: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw in deg about fixed X, Y, Z (R = Rz(yaw) Ry(pitch) Rx(roll)), as URDF."""
-    rpy: np.ndarray = Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3]).as_euler("xyz", degrees=True)
-    return rpy
+    M = np.asarray(R, dtype=float)[:3, :3]
+    c = math.hypot(M[0, 0], M[1, 0])
+    pitch = math.atan2(-M[2, 0], c)
+    if c < 1e-9:  # gimbal lock (pitch +-90 deg): yaw 0, all of the turn in roll (as scipy)
+        return np.degrees([math.atan2(-M[1, 2], M[1, 1]), pitch, 0.0])
+    return np.degrees([math.atan2(M[2, 1], M[2, 2]), pitch, math.atan2(M[1, 0], M[0, 0])])
 
 
 def _transform_dict(rec: TransformRecord) -> dict[str, Any]:

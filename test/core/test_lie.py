@@ -81,3 +81,18 @@ def test_invert_and_slerp():
     for i in range(20):
         ref = Slerp([0.0, 1.0], Rotation.from_quat([q0[i], q1[i]]))(u[i]).as_quat()
         assert abs(abs(float(got[i] @ ref)) - 1.0) < 1e-12
+
+
+def test_matrix_from_quat_is_scipys_bit_for_bit():
+    """Without scipy.spatial at import, the data path still gets scipy's matrices exactly
+    (samples, hence results, unchanged): non-unit, tiny and huge quaternions, any shape."""
+    rng = np.random.default_rng(11)
+    for scale in (1.0, 1e-4, 1e4):
+        q = rng.standard_normal((50_000, 4)) * scale
+        assert np.array_equal(matrix_from_quat_xyzw(q), Rotation.from_quat(q).as_matrix())
+    q = rng.standard_normal((3, 5, 4))
+    want = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(3, 5, 3, 3)
+    assert np.array_equal(matrix_from_quat_xyzw(q), want)
+    assert np.array_equal(matrix_from_quat_xyzw(q[0, 0]), Rotation.from_quat(q[0, 0]).as_matrix())
+    with pytest.raises(ValueError, match="zero norm"):
+        matrix_from_quat_xyzw(np.zeros(4))
