@@ -19,6 +19,11 @@
 
     python tools/bench_replay.py [--messages 300000] [--gb 1.0] [--skip-big] [--workdir DIR]
     python tools/bench_replay.py --tf [--tf-configurations 60] [--only-tf]
+    python tools/bench_replay.py --processes [--before OTHER_CHECKOUT] [--workdir DIR]
+
+``--processes``: only whole processes (CPU time of the child, user + system): a plain
+rosbags read-and-deserialize program against `axbycz_offline` on the same bag, and with
+``--before`` the same command with another checkout's package first on the path.
 
 Bags are written with the simulator (`axbycz_calib.sim.recording`) into --workdir (default: a
 temporary folder, removed afterwards unless --keep).
@@ -157,6 +162,56 @@ def throughput(bag: Path, repeats: int) -> None:
     print(f"  {'axbycz_offline end to end (start, replay, solve)':<56} {n / dt:>10,.0f} msg/s  {dt:6.2f} s")
 
 
+#: The reference of `processes`: a whole plain rosbags read-and-deserialize program.
+_PLAIN_ROSBAGS = """
+import sys
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+topics = set(sys.argv[2:])
+with AnyReader([Path(sys.argv[1])]) as r:
+    conns = [c for c in r.connections if c.topic in topics]
+    deser = r.typestore.deserialize_cdr
+    n = sum(1 for conn, _, raw in r.messages(connections=conns) if deser(raw, conn.msgtype) is not None)
+print(n)
+"""
+
+
+def _cpu_of(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """(user + system CPU s, wall s) of one whole child process."""
+    t = time.perf_counter()
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(p.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"{cmd[:4]} failed (exit {os.waitstatus_to_exitcode(status)})")
+    return usage.ru_utime + usage.ru_stime, time.perf_counter() - t
+
+
+def processes(bag: Path, repeats: int, before: Path | None) -> None:
+    """Whole processes, as a user runs them, interleaved rounds, best of `repeats`: the plain
+    rosbags program against `axbycz_offline` (start-up, imports, replay, solve, summary),
+    and with --before the same command on another checkout (its package first on the path)."""
+    env = dict(os.environ)
+    topics = sorted(set(Settings.from_params({}).topics.values()))
+    runs = {"plain rosbags read + deserialize (reference)": ([sys.executable, "-c", _PLAIN_ROSBAGS, str(bag), *topics], env)}
+    offline = [sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "-q", "--set", "max_samples=1000000"]
+    if before is not None:
+        old = dict(env, PYTHONPATH=os.pathsep.join(filter(None, [str(before), env.get("PYTHONPATH", "")])))
+        runs["axbycz_offline, before"] = (offline, old)
+    runs["axbycz_offline"] = (offline, env)
+    best: dict[str, tuple[float, float]] = {}
+    load0 = os.getloadavg()[0]
+    for _ in range(repeats):
+        for name, (cmd, e) in runs.items():
+            c, w = _cpu_of(cmd, e)
+            old_best = best.get(name)
+            best[name] = (min(c, old_best[0]), min(w, old_best[1])) if old_best else (c, w)
+    ref = best["plain rosbags read + deserialize (reference)"][0]
+    print(f"\nWhole processes on {bag.name}, best of {repeats} interleaved rounds (load average "
+          f"{load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores):")
+    for name, (c, w) in best.items():
+        print(f"  {name:<48} {c:6.2f} s CPU  {w:6.2f} s wall  {c / ref:5.2f}x reference CPU")
+
+
 _RSS_PROBE = """
 import os, subprocess, sys, time
 t = time.perf_counter()
@@ -256,6 +311,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tf", action="store_true", help="also section 3: tf transforms replayed per second")
     ap.add_argument("--only-tf", action="store_true", help="only section 3")
     ap.add_argument("--tf-configurations", type=int, default=60, help="configurations of the tf bag (~4.5 s each)")
+    ap.add_argument("--processes", action="store_true",
+                    help="only the whole-process comparison: plain rosbags program against axbycz_offline")
+    ap.add_argument("--before", type=Path, help="with --processes: also time axbycz_offline of this checkout")
     args = ap.parse_args(argv)
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_replay."))
@@ -269,6 +327,9 @@ def main(argv=None) -> int:
         small = work / f"replay_{args.messages}.mcap"
         if not small.exists():
             make_bag(small, args.messages)
+        if args.processes:
+            processes(small, args.repeats, args.before)
+            return 0
         throughput(small, args.repeats)
 
         print("\nPeak memory (max RSS of the axbycz_offline process):")
