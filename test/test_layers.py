@@ -206,3 +206,16 @@ def test_the_package_says_what_it_owns_not_which_issue_brought_it():
              for n, line in enumerate(p.read_text().splitlines(), 1) if _ISSUE_REF.search(line)]
     assert not found, found
     assert _ISSUE_REF.search("(issue 12)") and not _ISSUE_REF.search("tissue 3D")
+
+
+def test_offline_command_does_not_load_scipy_spatial():
+    """scipy.spatial costs about 0.5 s of start-up: quaternions, matrices and rpy are numpy
+    in core.lie and io.result, so loading the offline command (and the data path) leaves it out."""
+    import subprocess
+    import sys
+
+    code = ("import sys, axbycz_calib.apps.offline, axbycz_calib.data.pipeline, axbycz_calib.io.result; "
+            "print(sorted(m for m in sys.modules if m.startswith('scipy.spatial')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=PACKAGE.parent).stdout.strip()
+    assert out == "[]"

@@ -176,10 +176,11 @@ print(n)
 """
 
 
-def _cpu_of(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
-    """(user + system CPU s, wall s) of one whole child process."""
+def _cpu_of(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[float, float]:
+    """(user + system CPU s, wall s) of one whole child process, started in `cwd` (not the
+    repository: `-c` and `-m` put the working folder first on the path)."""
     t = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
+    p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL)
     _, status, usage = os.wait4(p.pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{cmd[:4]} failed (exit {os.waitstatus_to_exitcode(status)})")
@@ -197,12 +198,13 @@ def processes(bag: Path, repeats: int, before: Path | None) -> None:
     if before is not None:
         old = dict(env, PYTHONPATH=os.pathsep.join(filter(None, [str(before), env.get("PYTHONPATH", "")])))
         runs["axbycz_offline, before"] = (offline, old)
-    runs["axbycz_offline"] = (offline, env)
+    here = str(Path(__file__).resolve().parents[1])  # this checkout's package, also without an install
+    runs["axbycz_offline"] = (offline, dict(env, PYTHONPATH=os.pathsep.join(filter(None, [here, env.get("PYTHONPATH", "")]))))
     best: dict[str, tuple[float, float]] = {}
     load0 = os.getloadavg()[0]
     for _ in range(repeats):
         for name, (cmd, e) in runs.items():
-            c, w = _cpu_of(cmd, e)
+            c, w = _cpu_of(cmd, e, bag.parent)
             old_best = best.get(name)
             best[name] = (min(c, old_best[0]), min(w, old_best[1])) if old_best else (c, w)
     ref = best["plain rosbags read + deserialize (reference)"][0]
