@@ -193,13 +193,16 @@ def processes(bag: Path, repeats: int, before: Path | None) -> None:
     and with --before the same command on another checkout (its package first on the path)."""
     env = dict(os.environ)
     topics = sorted(set(Settings.from_params({}).topics.values()))
-    runs = {"plain rosbags read + deserialize (reference)": ([sys.executable, "-c", _PLAIN_ROSBAGS, str(bag), *topics], env)}
+    plain = [sys.executable, "-c", _PLAIN_ROSBAGS, str(bag), *topics]
+    runs = {"plain rosbags read + deserialize (reference)": (plain, env)}
     offline = [sys.executable, "-m", "axbycz_calib.apps.offline", str(bag), "-q", "--set", "max_samples=1000000"]
+
+    def first_on_path(folder: Path) -> dict[str, str]:
+        return dict(env, PYTHONPATH=os.pathsep.join(filter(None, [str(folder), env.get("PYTHONPATH", "")])))
+
     if before is not None:
-        old = dict(env, PYTHONPATH=os.pathsep.join(filter(None, [str(before), env.get("PYTHONPATH", "")])))
-        runs["axbycz_offline, before"] = (offline, old)
-    here = str(Path(__file__).resolve().parents[1])  # this checkout's package, also without an install
-    runs["axbycz_offline"] = (offline, dict(env, PYTHONPATH=os.pathsep.join(filter(None, [here, env.get("PYTHONPATH", "")]))))
+        runs["axbycz_offline, before"] = (offline, first_on_path(before))
+    runs["axbycz_offline"] = (offline, first_on_path(Path(__file__).resolve().parents[1]))  # this checkout
     best: dict[str, tuple[float, float]] = {}
     load0 = os.getloadavg()[0]
     for _ in range(repeats):
