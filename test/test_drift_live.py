@@ -4,7 +4,8 @@ the paper's high noise with Z moved by 1 deg / 3 mm halfway (`--step-at`, `--ste
 
 Covered: /diagnostics says moved, Z, within the goal's delay (ERROR level); ``~/verify``
 says what moved in one line; ``~/repair`` puts a Z within 0.2 deg / 2 mm of the new truth on
-/tf_static; the node's samples replayed with ``axbycz_offline --verify`` give the same
+/tf_static; with ``drift_action: repair`` the node does so by itself, no service called,
+once 20 samples after the change are in; the node's samples replayed with ``axbycz_offline --verify`` give the same
 alarm and exit 4, the samples before the step exit 0 without an alarm.
 """
 
@@ -27,6 +28,7 @@ from axbycz_calib.apps.bench_drift import step_pose
 from axbycz_calib.core.lie import pose_error
 from axbycz_calib.core.residuals import residuals
 from axbycz_calib.core.solver import calibrate
+from axbycz_calib.data.drift_watch import AUTO_REPAIR_SAMPLES
 from axbycz_calib.data.store import Samples, read_samples_file, write_samples_file
 from axbycz_calib.io.result import from_calibration, write_result
 from axbycz_calib.sim import paper as sim
@@ -43,18 +45,21 @@ NOISE = {"noise_rot_a_deg": math.degrees(NM.rot_a), "noise_trans_a_mm": NM.trans
          "noise_rot_c_deg": math.degrees(NM.rot_c), "noise_trans_c_mm": NM.trans_c * 1e3}
 CONFIGURATIONS = 50
 PERIOD = 0.6 + 0.3 + 1.2  # s of simulated time per configuration: move, settle, dwell
+STEP_AFTER = CONFIGURATIONS // 2  # configurations before Z moves
 
 
 def _svc(name: str) -> str:
     return f"/{NS}/axbycz_calibration/{name}"
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def _stream(tmp, configurations: int, extra: dict, during=None) -> dict:
+    """A calibration from 100 samples written to tmp/cell.yaml, the node watching it
+    (`extra`: more parameters) while the simulator streams `configurations` dwells with Z
+    moved by 1 deg / 3 mm after 25 of them; then `during(client, out)` (the service calls),
+    /tf_static and the node's exit code and log."""
     from diagnostic_msgs.msg import DiagnosticArray
     from tf2_msgs.msg import TFMessage
 
-    tmp = tmp_path_factory.mktemp("drift_live")
     rng = np.random.default_rng(19)
     T = sim.TRUTH_TABLE_I
     cal = sim.puma_samples(rng, 100, "high", gaussian=True)
@@ -65,7 +70,8 @@ def run(tmp_path_factory):
     z6 = ",".join(f"{float(v)!r}" for v in [*(Zn[:3, 3] * 1e3), *rpy])
     env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     params = dict(ros_helpers.FAST_CAPTURE, use_sim_time=True, watch_result=str(tmp / "cell.yaml"),
-                  samples_file=str(tmp / "samples.jsonl"), output_file=str(tmp / "repaired.yaml"), **NOISE)
+                  samples_file=str(tmp / "samples.jsonl"), output_file=str(tmp / "repaired.yaml"), **NOISE,
+                  **extra)
     out: dict = {"tmp": tmp, "Zn": Zn, "res": res}
     with ros_helpers.RosClient() as client:
         node = ros_helpers.start_node(tmp, params, env, namespace=NS)
@@ -73,9 +79,9 @@ def run(tmp_path_factory):
             client.wait_for_service(_svc("repair"), proc=node)
             simp = ros_helpers.Proc(
                 [sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--rate", "8", "--clock",
-                 "--configurations", str(CONFIGURATIONS), "--noise", "high", "--gaussian", "--seed", "19",
+                 "--configurations", str(configurations), "--noise", "high", "--gaussian", "--seed", "19",
                  "--robot-rate", "50", "--tracker-rate", "30", "--move-time", "0.6", "--max-joint-speed", "1000",
-                 "--settle-time", "0.3", "--dwell-time", "1.2", "--step-at", str(PERIOD * CONFIGURATIONS / 2),
+                 "--settle-time", "0.3", "--dwell-time", "1.2", "--step-at", str(PERIOD * STEP_AFTER),
                  f"--step-z={z6}", "--params", str(tmp / "node_params.yaml"), "--wait-subscribers", "1",
                  "--quiet"], tmp / "sim.log", env, cwd=tmp)
             diags: list = []
@@ -88,13 +94,29 @@ def run(tmp_path_factory):
             client.node.destroy_subscription(sub)
             out["diagnostics"] = [ros_helpers.diagnostics_values(a) for a in diags]
             out["levels"] = [a.status[0].level for a in diags if a.status]
-            out["verify"] = client.call(_svc("verify"))
-            out["repair"] = client.call(_svc("repair"))
+            if during is not None:
+                during(client, out)
             out["tf"] = client.latched(TFMessage, "/tf_static", 10)
         finally:
             out["node_rc"] = node.stop()
             out["log"] = node.log()
     return out
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    def calls(client, out: dict) -> None:
+        out["verify"] = client.call(_svc("verify"))
+        out["repair"] = client.call(_svc("repair"))
+
+    return _stream(tmp_path_factory.mktemp("drift_live"), CONFIGURATIONS, {}, calls)
+
+
+@pytest.fixture(scope="module")
+def auto(tmp_path_factory):
+    """drift_action: repair, no target: the node repairs Z by itself, no service called."""
+    return _stream(tmp_path_factory.mktemp("drift_auto"), STEP_AFTER + AUTO_REPAIR_SAMPLES + 15,
+                   {"drift_action": "repair"})
 
 
 def _step_index(smp: Samples, res, Zn) -> int:
@@ -136,13 +158,34 @@ def test_verify_and_repair_put_the_new_z_on_tf_static(run):
     ok, msg = run["repair"]
     assert ok, msg
     assert msg.startswith("repaired Z from ") and "published on /tf_static" in msg, msg
-    (tf,) = run["tf"][-1:]
+    _assert_new_z_on_tf_static(run)
+
+
+def _assert_new_z_on_tf_static(out: dict) -> None:
+    """The last /tf_static has Z within 0.2 deg / 2 mm of the moved truth; the node exited 0."""
+    (tf,) = out["tf"][-1:]
     z = {t.child_frame_id: t for t in tf.transforms}["marker"]
     assert z.header.frame_id == "marker_flange"
     Z = ros_helpers.matrix_of(z.transform.translation, z.transform.rotation)
-    er, et = pose_error(Z, run["Zn"])
+    er, et = pose_error(Z, out["Zn"])
     assert math.degrees(float(er)) < 0.2 and float(et) * 1e3 < 2.0, (math.degrees(float(er)), float(et) * 1e3)
-    assert run["node_rc"] == 0
+    assert out["node_rc"] == 0
+
+
+def test_drift_action_repair_puts_the_new_z_on_tf_static_by_itself(auto):
+    alarm, key = _alarm(auto["log"])
+    assert key == "Z"
+    m = re.search(r"drift_action repair: repaired Z from (\d+) samples \(the other two held\): .*/tf_static",
+                  auto["log"])
+    assert m, auto["log"][-3000:]
+    smp = read_samples_file(auto["tmp"] / "samples.jsonl")
+    k = _step_index(smp, auto["res"], auto["Zn"])
+    # no target set: once 20 samples after the alarm's change point are in (the watch is fed at each
+    # /diagnostics report, a few samples at a time)
+    assert AUTO_REPAIR_SAMPLES <= int(m.group(1)) <= AUTO_REPAIR_SAMPLES + 5, m.group(1)
+    assert 1 <= alarm - k + 1 <= 6, (alarm, k)
+    assert len(re.findall(r"drift_action repair: repaired", auto["log"])) == 1, auto["log"][-3000:]
+    _assert_new_z_on_tf_static(auto)
 
 
 def test_offline_gives_the_same_alarm_and_exit_codes(run):
