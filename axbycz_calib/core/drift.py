@@ -27,6 +27,11 @@ three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
 from the calibration with that step applied (its covariance added to P), so another
 alarm means something else moved.
 
+All of it is written for a `models.Model` (default `models.POSE`): with `models.POINT`
+(a tracker that measures a point) the same over the 15 parameters of X, Y, z, where z
+(3, a translation) has its full hypothesis only (chi-square(3)); "6" and "18" above are
+then a block's and the model's sizes.
+
 Cost: O(lags) 18x18 products per sample, vectorized over chunks of samples (the offline
 replay) or one at a time (the node) with the same running sums, so the same alarms.
 Everything is computed in coordinates scaled by the calibration's 1-sigma (P's
@@ -40,19 +45,16 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import gammaincc, gammaln
 
-from axbycz_calib.core.refine import retract
+from axbycz_calib.core.models import POSE, Model, split_step
 from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.core.types import FloatArray, IntArray, Poses
-from axbycz_calib.core.verify import KEYS, check_covariance, chi2_isf, per_sample_information
+from axbycz_calib.core.verify import check_covariance, chi2_isf, chi2_log_sf, per_sample_information
 
 __all__ = ["DriftConfig", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
-#: Huber's constant on |y_i| (the whitened residual's norm): the 99.9 % point of chi(6).
-_HUBER = math.sqrt(chi2_isf(1e-3, 6))
 
 
 @dataclass(frozen=True)
@@ -80,7 +82,8 @@ def lags(max_lag: int) -> IntArray:
 
 class Alarm(NamedTuple):
     """One alarm: the `sample` index at which it fired, the first sample after the change
-    (`change`), the `transform` named, its `step` [phi, rho] (rad, m), the statistic."""
+    (`change`), the `transform` named, its `step` [phi, rho] (rad, m; a point's z: rho
+    alone), the statistic."""
 
     sample: int
     change: int
@@ -89,21 +92,24 @@ class Alarm(NamedTuple):
     statistic: float
 
     @property
-    def rotation(self) -> float:
-        return float(np.linalg.norm(self.step[:3]))
+    def rotation(self) -> float | None:
+        """The step's rotation (rad); None for a transform whose rotation is not estimated."""
+        rot = split_step(self.step)[0]
+        return None if rot is None else float(np.linalg.norm(rot))
 
     @property
     def translation(self) -> float:
-        return float(np.linalg.norm(self.step[3:]))
+        return float(np.linalg.norm(split_step(self.step)[1]))
 
 
 class DriftStatus(NamedTuple):
     """The watch's state now: ok / suspect / moved, the transform (None when ok), its
-    step's size (rad, m), the samples since the change, the largest statistic."""
+    step's size (rad, m; rotation None for a transform whose rotation is not estimated),
+    the samples since the change, the largest statistic."""
 
     state: str
     transform: str | None
-    rotation: float
+    rotation: float | None
     translation: float
     samples_since_change: int
     statistic: float
@@ -116,32 +122,14 @@ class _Sums:
     over the first q samples."""
 
     size: int
+    dim: int = 18
     H: FloatArray = field(init=False)
     g: FloatArray = field(init=False)
     n: int = 0
 
     def __post_init__(self) -> None:
-        self.H = np.zeros((self.size, 18, 18))
-        self.g = np.zeros((self.size, 18))
-
-
-def _log_sf(S: FloatArray, dof: float | FloatArray) -> FloatArray:
-    """log P(chi-square(dof) > S), exact while it does not underflow, else its asymptote
-    -S/2 + (dof/2 - 1) log(S/2) - log Gamma(dof/2)."""
-    half = 0.5 * np.maximum(S, 1e-300)
-    q = gammaincc(0.5 * dof, half)
-    if np.all((q > 0.0) & (half < 600.0)):  # the usual case: no asymptote needed
-        exact: FloatArray = np.log(q)
-        return exact
-    with np.errstate(divide="ignore"):
-        exact = np.log(q)
-    asym = -half + (0.5 * dof - 1.0) * np.log(half) - gammaln(0.5 * dof)
-    out: FloatArray = np.where(np.isfinite(exact) & (half < 600.0), exact, asym)
-    return out
-
-
-#: The degrees of freedom of the two rows [6-dof, 3-dof] `DriftWatch._chunk` passes to `_log_sf`.
-_DOF = np.array([[6.0], [3.0]])
+        self.H = np.zeros((self.size, self.dim, self.dim))
+        self.g = np.zeros((self.size, self.dim))
 
 
 def _equivalent(log_p: float) -> float:
@@ -158,21 +146,56 @@ def _equivalent(log_p: float) -> float:
 # another).
 
 
+class _Hypothesis(NamedTuple):
+    """A step of block `k` in the parameters `idx` (`within`: their places in its step),
+    tested from `need` samples after the change on (`Model.samples_needed`)."""
+
+    k: int
+    idx: IntArray
+    within: slice
+    need: int
+
+
+def _hypotheses(model: Model) -> list[list[_Hypothesis]]:
+    """The hypotheses grouped by their degrees of freedom, the largest first: every
+    block's full step, then of each 6-parameter block its translation and its rotation
+    (a 3-parameter block's full step is a translation)."""
+    groups: dict[int, list[_Hypothesis]] = {}
+    for k, b in enumerate(model.blocks):
+        groups.setdefault(b.size, []).append(_Hypothesis(k, np.arange(b.start, b.start + b.size), slice(0, b.size),
+                                                         model.samples_needed(b.rotation is not None, True)))
+    for k, b in enumerate(model.blocks):
+        if b.rotation is not None:
+            for part, rot in ((b.translation, False), (b.rotation, True)):
+                groups.setdefault(3, []).append(_Hypothesis(
+                    k, np.arange(b.start + part.start, b.start + part.stop), part, model.samples_needed(rot, not rot)))
+    return [groups[d] for d in sorted(groups, reverse=True)]
+
+
 class DriftWatch:
     """The watch over samples after a calibration `poses` = (X, Y, Z) with covariance `P`
-    (18x18) under `noise` (see the module docstring). Feed the samples in order to
-    `update`; `status` and `alarms` say what it found."""
+    (n x n, the model's) under `noise` (see the module docstring). Feed the samples in
+    order to `update`; `status` and `alarms` say what it found."""
 
-    def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None) -> None:
+    def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None,
+                 model: Model = POSE) -> None:
         self.config = config or DriftConfig()
         self.noise = noise
+        self.model = model
+        self._groups = _hypotheses(model)
+        self._dofs = np.array([[float(g[0].idx.size)] for g in self._groups])
+        #: (group, index in it) of each block's full hypothesis
+        self._full = [next((g, i) for g, grp in enumerate(self._groups) for i, h in enumerate(grp)
+                           if h.k == k and h.idx.size == b.size) for k, b in enumerate(model.blocks)]
+        #: Huber's constant on |y_i| (the whitened residual's norm): chi's 99.9 % point.
+        self._huber = math.sqrt(chi2_isf(1e-3, model.residual_dim))
         self._lags = lags(self.config.max_lag)
-        self._log_moved = float(_log_sf(np.array(self.config.moved), 6))
+        self._log_moved = float(chi2_log_sf(np.array(self.config.moved), 6))
         self._done: list[Alarm] = []
         self._pending: Alarm | None = None  # fired, its transform named over `confirm` samples
         self._seen = 0
         self._last: tuple[float, str | None, FloatArray, int] = (0.0, None, np.zeros(6), 0)
-        self._rebase(poses, check_covariance(P))
+        self._rebase(poses, check_covariance(P, model.dim))
 
     def _rebase(self, poses: Poses, P: FloatArray) -> None:
         self.poses = poses
@@ -180,7 +203,7 @@ class DriftWatch:
         self._s = np.sqrt(np.diag(P))
         self._ss = np.outer(self._s, self._s)
         self._Pinv = np.linalg.inv(P / self._ss)
-        self._sums = _Sums(self.config.max_lag + _CHUNK + 1)
+        self._sums = _Sums(self.config.max_lag + _CHUNK + 1, self.model.dim)
         self._base = self._seen  # the sample index the sums start at
 
     @property
@@ -212,9 +235,9 @@ class DriftWatch:
     def _chunk(self, A: FloatArray, B: FloatArray, C: FloatArray) -> tuple[int, Alarm | None]:
         """Test a chunk; stops after the first alarm: (samples used, the alarm or None)."""
         s, sums = self._s, self._sums
-        Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise)
+        Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise, self.model)
         # Huber weights: a sample far outside the noise model (an outlier) adds bounded evidence.
-        wt = np.minimum(1.0, _HUBER / np.sqrt(np.maximum(d2, 1e-300)))
+        wt = np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
         Hi *= self._ss * wt[:, None, None]
         gi *= s * wt[:, None]
         c = Hi.shape[0]
@@ -236,65 +259,70 @@ class DriftWatch:
             d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
         valid = d <= n[:, None]  # (c, L)
         prev = (n[:, None] - np.minimum(d, n[:, None])) % sums.size
-        Hp = Hc[:, None] - sums.H[prev]  # (c, L, 18, 18): sums over the samples after the change
+        Hp = Hc[:, None] - sums.H[prev]  # (c, L, n, n): sums over the samples after the change
         gp = gc[:, None] - sums.g[prev]
         Li = np.linalg.inv(np.linalg.cholesky(self._Pinv + Hc))  # Om = L L^T, Li = L^-1
-        u = (np.swapaxes(Li, 1, 2) @ (Li @ gc[:, :, None]))[:, None]  # Om^-1 g_all, (c, 1, 18, 1)
-        b = gp[..., None] - Hp @ u  # (c, L, 18, 1)
+        u = (np.swapaxes(Li, 1, 2) @ (Li @ gc[:, :, None]))[:, None]  # Om^-1 g_all, (c, 1, n, 1)
+        b = (gp[..., None] - Hp @ u)[..., 0]  # (c, L, n)
         V = Li[:, None] @ Hp  # L^-1 H_post: F = H_post - V^T V
-        L = d.shape[1]
-        # The 6x6 diagonal blocks of F for the three transforms, and their rotation and
-        # translation 3x3 blocks: one batched solve for each size.
-        M = (Hp - np.swapaxes(V, 2, 3) @ V).reshape(c, L, 3, 6, 3, 6)
-        F6 = np.einsum("clkikj->clkij", M)  # (c, L, 3, 6, 6)
-        b6 = b[:, :, :, 0].reshape(c, L, 3, 6)
-        x6 = np.linalg.solve(F6, b6[..., None])[..., 0]
-        F3 = np.stack([F6[..., 3:, 3:], F6[..., :3, :3]], axis=3)  # (c, L, 3, 2, 3, 3): translation, rotation
-        b3 = np.stack([b6[..., 3:], b6[..., :3]], axis=3)
-        x3 = np.linalg.solve(F3, b3[..., None])[..., 0]
-        S = np.concatenate([np.einsum("clki,clki->clk", b6, x6)[..., None],
-                            np.einsum("clkhi,clkhi->clkh", b3, x3)], axis=3)  # (row, lag, k, hypothesis)
-        if not valid.all():
-            S[~valid] = -np.inf
-        if pending is not None:  # named at the alarm's change point alone
-            S[:, :-1] = -np.inf
-        # log p is monotone in S for one dof: only each row's largest S per dof needs it.
-        flat6, flat3 = S[..., 0].reshape(c, -1), S[..., 1:].reshape(c, -1)
-        i6, i3 = flat6.argmax(axis=1), flat3.argmax(axis=1)
-        rows = np.arange(c)
-        lp6, lp3 = _log_sf(np.stack([flat6[rows, i6], flat3[rows, i3]]), _DOF)
-        # flat indices into (L, 3, 3) of the better of the two
-        best = np.where(lp6 <= lp3, i6 * 3, (i3 // 2) * 3 + 1 + i3 % 2)
-        top = np.minimum(lp6, lp3)
+        M = Hp - np.swapaxes(V, 2, 3) @ V
+        # Per group of hypotheses of one size (6: the 6-parameter blocks; 3: translations and
+        # rotations): their blocks of F and b, one batched solve; S = b^T F^-1 b per
+        # (row, lag, hypothesis).
+        Fs, xs, tops, picks = [], [], [], []
+        for grp in self._groups:
+            idx = np.stack([h.idx for h in grp])  # (h, size)
+            Fg = M[:, :, idx[:, :, None], idx[:, None, :]]  # (c, L, h, size, size)
+            bg = b[:, :, idx]
+            need = np.array([h.need for h in grp])
+            ok = valid[:, :, None] & (d[:, :, None] >= need)  # (c, L, h)
+            if need.max() > 1:  # too few samples after the change to determine the step: not tested
+                Fg[~ok] = np.eye(idx.shape[1])
+            xg = np.linalg.solve(Fg, bg[..., None])[..., 0]
+            Sg = np.einsum("clhi,clhi->clh", bg, xg)
+            if not ok.all():
+                Sg[~ok] = -np.inf
+            if pending is not None:  # named at the alarm's change point alone
+                Sg[:, :-1] = -np.inf
+            # log p is monotone in S for one dof: only each row's largest S per group needs it.
+            flat = Sg.reshape(c, -1)
+            i_g = flat.argmax(axis=1)
+            Fs.append(Fg)
+            xs.append(xg)
+            picks.append(i_g)
+            tops.append(flat[np.arange(c), i_g])
+        lp = chi2_log_sf(np.stack(tops), self._dofs)  # (groups, c)
+        gbest = lp.argmin(axis=0)  # ties: the larger hypothesis
+        top = lp[gbest, np.arange(c)]
         hit = np.nonzero(top < self._log_moved)[0] if pending is None else np.zeros(0, dtype=np.intp)
         used = int(hit[0]) + 1 if hit.size else c
         sums.n = n0 + used
         self._seen += used
         j = used - 1
-        flat_i = int(best[j])
-        lag_i, k, h = flat_i // 9, (flat_i // 3) % 3, flat_i % 3
+        gb = int(gbest[j])
+        grp = self._groups[gb]
+        lag_i, h = divmod(int(picks[gb][j]), len(grp))
+        hyp = grp[h]
+        k = hyp.k
+        blk = self.model.blocks[k]
         lag = int(d[j, lag_i])
-        sk = s[6 * k : 6 * k + 6]
-        step = np.zeros(6)  # -F^-1 b of the hypothesis, unscaled: [phi, rho]
-        if h == 0:
-            step[:] = -x6[j, lag_i, k] * sk
-        elif h == 1:
-            step[3:] = -x3[j, lag_i, k, 0] * sk[3:]
-        else:
-            step[:3] = -x3[j, lag_i, k, 1] * sk[:3]
+        step = np.zeros(blk.size)  # -F^-1 b of the hypothesis, unscaled: [phi, rho] (or rho)
+        step[hyp.within] = -xs[gb][j, lag_i, h] * s[hyp.idx]
         stat = _equivalent(float(top[j]))
-        self._last = (stat, KEYS[k], step, lag)
+        self._last = (stat, blk.name, step, lag)
+        fg, fh = self._full[k]
+        Fk = Fs[fg][j, lag_i, fh]  # F of block k's full hypothesis at this row and lag
         if pending is not None:
-            self._pending = pending._replace(transform=KEYS[k], step=step)
+            self._pending = pending._replace(transform=blk.name, step=step)
             if self._seen >= pending.sample + 1 + self.config.confirm:
-                self._finish(F6[j, lag_i, k], k)
+                self._finish(Fk, k)
             return used, None
         if not hit.size:
             return used, None
-        alarm = Alarm(self._seen - 1, self._seen - lag, KEYS[k], step, stat)
+        alarm = Alarm(self._seen - 1, self._seen - lag, blk.name, step, stat)
         self._pending = alarm
         if self.config.confirm == 0:
-            self._finish(F6[j, lag_i, k], k)
+            self._finish(Fk, k)
         return used, alarm
 
     def _finish(self, Fk: FloatArray, k: int) -> None:
@@ -304,12 +332,12 @@ class DriftWatch:
         assert alarm is not None
         self._done.append(alarm)
         self._pending = None
-        blk = slice(6 * k, 6 * k + 6)
+        blk = self.model.blocks[k].span
         P = self.P.copy()
         P[blk, blk] += np.linalg.inv(Fk) * np.outer(self._s[blk], self._s[blk])
-        full = np.zeros(18)
+        full = np.zeros(self.model.dim)
         full[blk] = alarm.step
-        self._rebase(retract(*self.poses, full), P)
+        self._rebase(self.model.retract(self.poses, full), P)
 
     @property
     def status(self) -> DriftStatus:
@@ -322,5 +350,6 @@ class DriftWatch:
         stat, key, step, lag = self._last
         if key is None or stat <= self.config.suspect:
             return DriftStatus(OK, None, 0.0, 0.0, 0, stat, self._seen)
-        return DriftStatus(SUSPECT, key, float(np.linalg.norm(step[:3])), float(np.linalg.norm(step[3:])), lag,
-                           stat, self._seen)
+        rot, trans = split_step(step)
+        return DriftStatus(SUSPECT, key, None if rot is None else float(np.linalg.norm(rot)),
+                           float(np.linalg.norm(trans)), lag, stat, self._seen)

@@ -58,6 +58,8 @@ __all__ = [
     "point_covariances",
     "point_jacobian",
     "point_normal_equations",
+    "point_sample_information",
+    "point_retract",
     "point_fisher_covariance",
     "point_refine",
     "point_sigma_b",
@@ -274,6 +276,19 @@ def point_normal_equations(
     return PointNormal(0.5 * (H + H.T), g, d2, p.r, W)
 
 
+def point_sample_information(
+    A: FloatArray, b: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """Per sample, [G_i | y_i]^T [G_i | y_i] = [J_i | r_i]^T S_i^-1 [J_i | r_i] (m, 16, 16)
+    with G_i = L_i^-1 J_i, y_i = L_i^-1 r_i (S_i = L_i L_i^T): H_i = [:15, :15],
+    g_i = [:15, 15], d2_i = [15, 15]; `point_normal_equations`' terms before the sum."""
+    p = _parts(A, b, C, X, Y, z)
+    K = np.concatenate([_jacobian(p), p.r[:, :, None]], axis=2)  # (m, 3, 16)
+    WK = np.linalg.solve(_covariances(p, noise), K)
+    out: FloatArray = np.einsum("mki,mkj->mij", K, WK)
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+
 def point_fisher_covariance(
     A: FloatArray, b: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, z: FloatArray, noise: NoiseModel
 ) -> FloatArray:
@@ -287,6 +302,14 @@ def _retract(X: FloatArray, Y: FloatArray, z: FloatArray, d: FloatArray) -> tupl
     Xn = make_pose(exp_so3(d[0:3]) @ X[:3, :3], X[:3, 3] + d[3:6])
     Yn = make_pose(exp_so3(d[6:9]) @ Y[:3, :3], Y[:3, 3] + d[9:12])
     return Xn, Yn, z + d[12:15]
+
+
+def point_retract(
+    X: FloatArray, Y: FloatArray, z: FloatArray, d: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """X, Y, z moved by the 15-vector step d = [phi_X, rho_X, phi_Y, rho_Y, dz] (the
+    refinement's perturbation)."""
+    return _retract(X, Y, z, d)
 
 
 class PointRefinement(NamedTuple):

@@ -31,6 +31,11 @@ AUTO_REPAIR_SAMPLES = 20
 LEVELS = {OK: 0, SUSPECT: 1, MOVED: 2}
 
 
+def _rotation_part(rotation: float | None) -> str:
+    """"0.500 deg, " of a step's rotation; "" when the transform's rotation is not estimated."""
+    return "" if rotation is None else f"{math.degrees(rotation):.3f} deg, "
+
+
 def verdict_line(v: Verification) -> str:
     """A verification in one line (the ``~/verify`` answer, the replay's summary)."""
     head = f"{v.samples} samples against the calibration, p = {v.p_value:.3g}"
@@ -107,7 +112,7 @@ class Watch:
 
     def _alarm_line(self, a: Alarm) -> str:
         at = self.stamps()
-        return (f"drift watch: MOVED: {a.transform} moved by {math.degrees(a.rotation):.3f} deg, "
+        return (f"drift watch: MOVED: {a.transform} moved by {_rotation_part(a.rotation)}"
                 f"{a.translation * 1e3:.2f} mm at sample {self.first + a.change} (alarm at sample "
                 f"{self.first + a.sample}, stamp {at[a.sample]:.3f}): ~/repair refits {a.transform} alone, "
                 "or recalibrate")
@@ -118,7 +123,7 @@ class Watch:
         if st.state == OK:
             return f"drift watch: ok ({st.samples} samples since the calibration)"
         if st.state == SUSPECT:
-            return (f"drift watch: suspect: {st.transform} may have moved ({math.degrees(st.rotation):.3f} deg, "
+            return (f"drift watch: suspect: {st.transform} may have moved ({_rotation_part(st.rotation)}"
                     f"{st.translation * 1e3:.2f} mm over the last {st.samples_since_change} samples; statistic "
                     f"{st.statistic:.1f})")
         return self._alarm_line(self._watch.alarms[-1])
@@ -127,7 +132,7 @@ class Watch:
         """The ``drift.*`` diagnostics key/values."""
         st = self._watch.status
         return [("drift.state", st.state), ("drift.transform", st.transform or ""),
-                ("drift.rotation_deg", f"{math.degrees(st.rotation):.4f}"),
+                ("drift.rotation_deg", "" if st.rotation is None else f"{math.degrees(st.rotation):.4f}"),
                 ("drift.translation_mm", f"{st.translation * 1e3:.3f}"),
                 ("drift.samples_since_change", str(st.samples_since_change)),
                 ("drift.samples", str(st.samples)), ("drift.statistic", f"{st.statistic:.2f}"),

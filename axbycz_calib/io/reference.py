@@ -107,7 +107,7 @@ def drift_section(alarms: Sequence[Alarm], stamps: FloatArray, first: int = 0) -
     its stamp, the transform and the step's size."""
     return {"alarms": [{
         "sample": first + a.sample, "stamp": float(stamps[a.sample]), "transform": a.transform,
-        "rotation_deg": math.degrees(a.rotation), "translation_mm": a.translation * 1e3,
+        "rotation_deg": None if a.rotation is None else math.degrees(a.rotation), "translation_mm": a.translation * 1e3,
         "change_sample": first + a.change,
     } for a in alarms]}
 
