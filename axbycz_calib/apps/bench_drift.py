@@ -39,15 +39,15 @@ import numpy as np
 
 from axbycz_calib.apps.bench_practice import NAO_TRIAL_SETS, load_nao
 from axbycz_calib.apps.bench_trials import NAO_DIR
-from axbycz_calib.core.drift import DriftConfig, DriftWatch
+from axbycz_calib.core.drift import DriftConfig, DriftWatch, fit_tails
 from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 from axbycz_calib.core.residuals import NoiseModel, mahalanobis, normal_equations, residual_vectors
 from axbycz_calib.core.solver import calibrate
 from axbycz_calib.core.verify import KEYS, repair, verify
 from axbycz_calib.sim import paper as sim
 
-__all__ = ["STEPS", "step_pose", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise", "nao", "run",
-           "section_drift", "main"]
+__all__ = ["STEPS", "step_pose", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise", "scaled_noise",
+           "nao", "run", "section_drift", "main"]
 
 #: (label, rotation rad, translation m) of the goals' steps.
 STEPS = (("0.5 deg", math.radians(0.5), 0.0), ("2 mm", 0.0, 0.002), ("0.25 deg", math.radians(0.25), 0.0),
@@ -239,6 +239,14 @@ def repair_vs_crb(seed: int, trials: int, level: str = "high", after: int = 20) 
     return out
 
 
+def scaled_noise(n: NoiseModel, rotation: float, translation: float | None = None) -> NoiseModel:
+    """`n` with its rotation sigmas times `rotation`, its translation sigmas times
+    `translation` (default the same factor)."""
+    ft = rotation if translation is None else translation
+    return NoiseModel(n.rot_a * rotation, n.trans_a * ft, n.rot_b * rotation, n.trans_b * ft, n.rot_c * rotation,
+                      n.trans_c * ft)
+
+
 def residual_noise(A: np.ndarray, B: np.ndarray, C: np.ndarray, res: Any) -> NoiseModel:
     """The noise of the calibration's own samples from its residuals, rotation and
     translation apart: the rotation sigmas of the calibration's noise model scaled so that
@@ -252,7 +260,7 @@ def residual_noise(A: np.ndarray, B: np.ndarray, C: np.ndarray, res: Any) -> Noi
     fr = math.sqrt(float(np.sum(r[:, :3] ** 2)) / ((n.rot_a**2 + n.rot_b**2 + n.rot_c**2) * (3 * m - 9)))
 
     def model(ft: float) -> NoiseModel:
-        return NoiseModel(n.rot_a * fr, n.trans_a * ft, n.rot_b * fr, n.trans_b * ft, n.rot_c * fr, n.trans_c * ft)
+        return scaled_noise(n, fr, ft)
 
     lo, hi = -8.0, 8.0  # log of the translation scale
     for _ in range(60):
@@ -264,10 +272,12 @@ def residual_noise(A: np.ndarray, B: np.ndarray, C: np.ndarray, res: Any) -> Noi
     return model(math.exp(0.5 * (lo + hi)))
 
 
-def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual") -> dict[str, Any]:
+def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: bool = True) -> dict[str, Any]:
     """The NAO data, k-fold: each fold watched and verified against the other folds'
     calibration, under the noise model the calibration reports (``noise="reported"``: the
-    default model scaled by one factor) or `residual_noise` of the training folds."""
+    default model scaled by one factor) or `residual_noise` of the training folds; with
+    `tails`, the watch under Student's t fitted to the training folds' whitened residuals
+    (`drift.fit_tails`; the verification stays Gaussian)."""
     data = load_nao(Path(folder))
     if data is None:
         return {"skipped": f"NAO data folder {folder} is missing"}
@@ -292,7 +302,12 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual") -> dict
         noises.append({"fold": f, "rotation_deg": [math.degrees(nm.rot_a), math.degrees(nm.rot_b),
                                                     math.degrees(nm.rot_c)],
                        "translation_mm": [1e3 * nm.trans_a, 1e3 * nm.trans_b, 1e3 * nm.trans_c]})
-        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
+        config, wnm = DriftConfig(), nm
+        if tails:  # Student's t fitted to the training folds' own whitened residuals
+            nu, kappa = fit_tails(mahalanobis(A[train], B[train], C[train], res.X, res.Y, res.Z, nm), 6, 18)
+            config, wnm = DriftConfig(tail_dof=nu), scaled_noise(nm, math.sqrt(kappa))
+            noises[-1].update(tail_dof=nu, tail_scale=kappa)
+        w = DriftWatch((res.X, res.Y, res.Z), res.covariance, wnm, config)
         for i in test:
             for a in w.update(A[i : i + 1], B[i : i + 1], C[i : i + 1]):
                 alarms_all.append({"fold": f, "sample": int(i), "transform": a.transform,
@@ -307,7 +322,7 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual") -> dict
         vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, nm)
         verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved,
                          "fixC2_consistent": vf.consistent, "fixC2_p_value": vf.p_value, "fixC2_moved": vf.moved})
-    out = {"noise": noise, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all,
+    out = {"noise": noise, "tails": tails, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all,
            "false_alarms": len(alarms_all),
            "fixC2_samples": fix_n, "fixC2_not_ok": suspect_fix,
            "not_ok_elsewhere": int(sum(s != "ok" for s in states)) - suspect_fix, "verify": verdicts}

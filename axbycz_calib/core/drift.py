@@ -48,10 +48,11 @@ import numpy as np
 
 from axbycz_calib.core.models import POSE, Model, split_step
 from axbycz_calib.core.residuals import NoiseModel
+from axbycz_calib.core.still import StillRobots
 from axbycz_calib.core.types import FloatArray, IntArray, Poses
 from axbycz_calib.core.verify import check_covariance, chi2_isf, chi2_log_sf, per_sample_information
 
-__all__ = ["DriftConfig", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
+__all__ = ["DriftConfig", "fit_tails", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
@@ -62,13 +63,18 @@ class DriftConfig:
     """The test's settings: the longest lag searched for the change (samples); the
     thresholds of "suspect" and "moved" as chi-square(6) values (a 3-dof hypothesis at
     the same tail probability; the run length without a change and the delays "moved"
-    gives are measured in docs/BENCHMARK.md); and the samples after an alarm over which
-    the moved transform is named."""
+    gives are measured in docs/BENCHMARK.md); the samples after an alarm over which the
+    moved transform is named; the residuals' tails."""
 
     max_lag: int = 400
     suspect: float = 28.0
     moved: float = 37.5
     confirm: int = 10
+    #: the degrees of freedom nu of Student's t for the whitened residuals (`fit_tails`;
+    #: inf: Gaussian, a sample far outside the noise model then weighted by Huber's rule)
+    tail_dof: float = math.inf
+    #: a robot still from one sample to the next repeats its pose error (`core.still`; pose model)
+    still_robots: bool = True
 
 
 def lags(max_lag: int) -> IntArray:
@@ -78,6 +84,32 @@ def lags(max_lag: int) -> IntArray:
     while out[-1] < max_lag:
         out.append(min(max_lag, max(out[-1] + 1, int(round(out[-1] * 1.15)))))
     return np.array(out, dtype=np.intp)
+
+
+def fit_tails(d2: FloatArray, dim: int, fitted: int = 0, level: float = 1e-3) -> tuple[float, float]:
+    """Student's t for whitened residuals of `dim` components with squared norms `d2`
+    (`fitted` parameters fitted to them, e.g. a calibration's own samples): the
+    maximum-likelihood (nu, kappa) of y ~ t_nu(0, kappa I), kappa scaling the noise
+    model's covariance; (inf, 1.0) -- the noise model as it is -- unless the likelihood
+    ratio rejects the Gaussian at `level` (chi-square(1))."""
+    m = d2.size
+    x = np.asarray(d2, dtype=float) * (dim * m / max(dim * m - fitted, 1))
+    k_g = float(x.mean()) / dim
+    ll_g = -0.5 * m * dim * (math.log(2.0 * math.pi * k_g) + 1.0)
+    nu = np.exp(np.linspace(math.log(0.5), math.log(1000.0), 160))[:, None]
+    k = np.full_like(nu, k_g)
+    for _ in range(200):  # EM for kappa at each nu: kappa = mean(w d2) / dim
+        k_new = (x * (nu + dim) / (nu + x / k)).mean(axis=1, keepdims=True) / dim
+        if np.all(np.abs(k_new - k) <= 1e-12 * k):
+            break
+        k = k_new
+    lgam = np.array([[math.lgamma(0.5 * (v + dim)) - math.lgamma(0.5 * v)] for v in nu[:, 0]])
+    ll = (m * (lgam - 0.5 * dim * np.log(nu * math.pi * k))
+          - 0.5 * (nu + dim) * np.log1p(x / (k * nu)).sum(axis=1, keepdims=True))[:, 0]
+    best = int(np.argmax(ll))
+    if 2.0 * (float(ll[best]) - ll_g) <= chi2_isf(level, 1):
+        return math.inf, 1.0
+    return float(nu[best, 0]), float(k[best, 0])
 
 
 class Alarm(NamedTuple):
@@ -204,6 +236,7 @@ class DriftWatch:
         self._ss = np.outer(self._s, self._s)
         self._Pinv = np.linalg.inv(P / self._ss)
         self._sums = _Sums(self.config.max_lag + _CHUNK + 1, self.model.dim)
+        self._still = StillRobots(poses, self.noise) if self.model is POSE and self.config.still_robots else None
         self._base = self._seen  # the sample index the sums start at
 
     @property
@@ -236,8 +269,13 @@ class DriftWatch:
         """Test a chunk; stops after the first alarm: (samples used, the alarm or None)."""
         s, sums = self._s, self._sums
         Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise, self.model)
-        # Huber weights: a sample far outside the noise model (an outlier) adds bounded evidence.
-        wt = np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
+        if self._still is not None:
+            self._still.apply(A, B, C, Hi, gi, d2)
+        nu = self.config.tail_dof
+        if math.isinf(nu):  # Huber weights: a sample far outside the noise model adds bounded evidence
+            wt = np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
+        else:  # Student's t: the weights of its score, scaled to its Fisher information
+            wt = (nu + self.model.residual_dim + 2.0) / (nu + d2)
         Hi *= self._ss * wt[:, None, None]
         gi *= s * wt[:, None]
         c = Hi.shape[0]
@@ -296,6 +334,8 @@ class DriftWatch:
         top = lp[gbest, np.arange(c)]
         hit = np.nonzero(top < self._log_moved)[0] if pending is None else np.zeros(0, dtype=np.intp)
         used = int(hit[0]) + 1 if hit.size else c
+        if self._still is not None:
+            self._still.commit(used)
         sums.n = n0 + used
         self._seen += used
         j = used - 1

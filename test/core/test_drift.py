@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from axbycz_calib.apps.bench_drift import step_pose
-from axbycz_calib.core.drift import MOVED, OK, DriftWatch
+from axbycz_calib.core.drift import MOVED, OK, DriftConfig, DriftWatch, fit_tails
+from axbycz_calib.core.lie import invert
 from axbycz_calib.core.errors import NotEnoughSamplesError
 from axbycz_calib.core.lie import pose_error
 from axbycz_calib.core.solver import calibrate
@@ -174,3 +175,59 @@ def test_residual_noise_recovers_the_rotation_and_translation_scales():
 
     assert abs(rot(nm) / rot(NM) - 1) < 0.1
     assert abs(tra(nm) / tra(NM) - 1) < 0.15  # the one-factor model: 1.26
+
+
+def _still_c_stream(rng, runs: int, per: int):
+    """Robot C held still for runs of `per` samples, its pose error drawn once per run (a
+    robot's error is a function of its configuration), A and the tracker noisy per sample."""
+    lv = sim.resolve_level("high")
+    d = sim.puma_samples(rng, runs * per, "high", gaussian=True)
+    Ct = np.repeat(d.C_true[::per], per, axis=0)
+    Bt = invert(TRUTH[0]) @ invert(d.A_true) @ TRUTH[1] @ Ct @ TRUTH[2]
+    A = sim.add_noise(rng, d.A_true, lv.rot_a, lv.trans_a, True)
+    B = sim.add_noise(rng, Bt, lv.rot_b, lv.trans_b, True)
+    C = np.repeat(sim.add_noise(rng, d.C_true[::per], lv.rot_c, lv.trans_c, True), per, axis=0)
+    return A, B, C
+
+
+def test_a_still_robot_repeating_its_error_is_not_a_move():
+    # Without the shared error of a still robot modelled, each run's offset looks like a step
+    # of Z: 23 alarms in 10 such streams (seeds 0-9); with it, 1.
+    alarms = {True: 0, False: 0}
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 7])
+        cal = sim.puma_samples(rng, 100, "high", gaussian=True)
+        res = calibrate(cal.A, cal.B, cal.C, noise=NM)
+        A, B, C = _still_c_stream(rng, 5, 60)
+        for still in (True, False):
+            w = DriftWatch((res.X, res.Y, res.Z), res.covariance, NM, DriftConfig(still_robots=still))
+            w.update(A, B, C)
+            alarms[still] += len(w.alarms)
+            single = DriftWatch((res.X, res.Y, res.Z), res.covariance, NM, DriftConfig(still_robots=still))
+            for i in range(0, 300, 7):  # fed in uneven pieces: the same alarms
+                single.update(A[i : i + 7], B[i : i + 7], C[i : i + 7])
+            assert [(a.sample, a.transform) for a in single.alarms] == [(a.sample, a.transform) for a in w.alarms]
+    assert alarms[True] == 0 and alarms[False] >= 4, alarms
+
+
+def test_fit_tails_keeps_gaussian_residuals_gaussian_and_finds_heavy_tails():
+    rng = np.random.default_rng(5)
+    assert fit_tails((rng.standard_normal((300, 6)) ** 2).sum(axis=1), 6, 18) == (math.inf, 1.0)
+    y = rng.standard_normal((300, 6)) * 0.7 / np.sqrt(rng.chisquare(4.0, 300) / 4.0)[:, None]
+    nu, kappa = fit_tails((y**2).sum(axis=1), 6)
+    assert 2.5 <= nu <= 7.0 and kappa == pytest.approx(0.49, rel=0.25), (nu, kappa)
+
+
+def test_student_tails_bound_a_burst_of_large_residuals():
+    # Noise twice the model's for 15 samples: an alarm under the Gaussian watch, none under
+    # Student's t with 5 degrees of freedom (its weights shrink such samples' evidence).
+    rng, poses, P = _calibrated(31)
+    loud = sim.noise_model("high")
+    d = sim.puma_samples(rng, 120, "high", gaussian=True)
+    burst = sim.puma_samples(rng, 15, sim.resolve_level("high").scaled(2.0), gaussian=True)
+    A, B, C = (np.concatenate([a[:60], b, a[60:]]) for a, b in ((d.A, burst.A), (d.B, burst.B), (d.C, burst.C)))
+    gauss = DriftWatch(poses, P, loud)
+    gauss.update(A, B, C)
+    heavy = DriftWatch(poses, P, loud, DriftConfig(tail_dof=5.0))
+    heavy.update(A, B, C)
+    assert gauss.alarms and heavy.alarms == [], ([a.sample for a in gauss.alarms], [a.sample for a in heavy.alarms])
