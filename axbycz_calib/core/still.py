@@ -54,11 +54,16 @@ def noise_jacobians(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses) -
 
 def _still(T0: FloatArray, T: FloatArray, rot: float, trans: float) -> BoolArray:
     """Per pose of T (m, 4, 4): moved less than STILL_SIGMAS sigmas from the one before it
-    (T0 before the first)."""
-    prev = np.concatenate([T0[None], T[:-1]])
-    angle = rotation_angle(np.swapaxes(prev[:, :3, :3], 1, 2) @ T[:, :3, :3])
-    dist = np.linalg.norm(T[:, :3, 3] - prev[:, :3, 3], axis=1)
-    out: BoolArray = (angle < STILL_SIGMAS * rot) & (dist < STILL_SIGMAS * trans)
+    (T0 before the first). The translation first: the rotation only where it is small."""
+    dt = T[:, :3, 3].copy()
+    dt[0] -= T0[:3, 3]
+    dt[1:] -= T[:-1, :3, 3]
+    out: BoolArray = np.einsum("mi,mi->m", dt, dt) < (STILL_SIGMAS * trans) ** 2
+    if out.any():
+        i = np.nonzero(out)[0]
+        prev = T[i - 1, :3, :3]
+        prev[i == 0] = T0[:3, :3]
+        out[i] = rotation_angle(np.swapaxes(prev, 1, 2) @ T[i, :3, :3]) < STILL_SIGMAS * rot
     return out
 
 

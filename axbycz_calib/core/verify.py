@@ -122,6 +122,9 @@ def per_sample_information(
     d2_i = |y_i|^2 (m,) with y_i = L_i^-1 r_i, G_i = L_i^-1 J_i the whitened residual and
     Jacobian (S_i = L_i L_i^T), block by block."""
     m, n = A.shape[0], model.dim
+    if m <= 2048:  # one block: views of it
+        Hn = model.sample_information(A, B, C, poses, noise)
+        return Hn[:, :n, :n], Hn[:, :n, n], Hn[:, n, n]
     H = np.empty((m, n, n))
     g = np.empty((m, n))
     d2 = np.empty(m)

@@ -204,8 +204,8 @@ def test_a_still_robot_repeating_its_error_is_not_a_move():
             w.update(A, B, C)
             alarms[still] += len(w.alarms)
             single = DriftWatch((res.X, res.Y, res.Z), res.covariance, NM, DriftConfig(still_robots=still))
-            for i in range(0, 300, 7):  # fed in uneven pieces: the same alarms
-                single.update(A[i : i + 7], B[i : i + 7], C[i : i + 7])
+            for i in range(300):  # one at a time (the node's path): the same alarms
+                single.update(A[i : i + 1], B[i : i + 1], C[i : i + 1])
             assert [(a.sample, a.transform) for a in single.alarms] == [(a.sample, a.transform) for a in w.alarms]
     assert alarms[True] == 0 and alarms[False] >= 4, alarms
 
