@@ -216,6 +216,10 @@ class DriftWatch:
         self.model = model
         self._groups = _hypotheses(model)
         self._dofs = np.array([[float(g[0].idx.size)] for g in self._groups])
+        #: per group: its hypotheses' parameter rows (h, size), the gather indices of their
+        #: blocks of F, and the samples each needs after the change
+        self._gather = [(idx, idx[:, :, None], idx[:, None, :], np.array([h.need for h in grp]))
+                        for grp in self._groups for idx in [np.stack([h.idx for h in grp])]]
         #: (group, index in it) of each block's full hypothesis
         self._full = [next((g, i) for g, grp in enumerate(self._groups) for i, h in enumerate(grp)
                            if h.k == k and h.idx.size == b.size) for k, b in enumerate(model.blocks)]
@@ -290,11 +294,11 @@ class DriftWatch:
         n = n0 + 1 + np.arange(c)
         sums.H[n % sums.size] = Hc
         sums.g[n % sums.size] = gc
-        d = np.empty((c, self._lags.size), dtype=np.intp)
-        d[:] = self._lags
+        d = np.broadcast_to(self._lags, (c, self._lags.size))
         pending = self._pending
         if pending is not None:  # naming a fired alarm: its change point exactly, as one more lag
             d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
+        every = n0 >= self._lags[-1]  # every lag has its samples
         valid = d <= n[:, None]  # (c, L)
         prev = (n[:, None] - np.minimum(d, n[:, None])) % sums.size
         Hp = Hc[:, None] - sums.H[prev]  # (c, L, n, n): sums over the samples after the change
@@ -308,17 +312,15 @@ class DriftWatch:
         # rotations): their blocks of F and b, one batched solve; S = b^T F^-1 b per
         # (row, lag, hypothesis).
         Fs, xs, tops, picks = [], [], [], []
-        for grp in self._groups:
-            idx = np.stack([h.idx for h in grp])  # (h, size)
-            Fg = M[:, :, idx[:, :, None], idx[:, None, :]]  # (c, L, h, size, size)
+        for idx, rows, cols, need in self._gather:
+            Fg = M[:, :, rows, cols]  # (c, L, h, size, size)
             bg = b[:, :, idx]
-            need = np.array([h.need for h in grp])
-            ok = valid[:, :, None] & (d[:, :, None] >= need)  # (c, L, h)
+            ok = None if every and need.max() == 1 else valid[:, :, None] & (d[:, :, None] >= need)  # (c, L, h)
             if need.max() > 1:  # too few samples after the change to determine the step: not tested
                 Fg[~ok] = np.eye(idx.shape[1])
             xg = np.linalg.solve(Fg, bg[..., None])[..., 0]
             Sg = np.einsum("clhi,clhi->clh", bg, xg)
-            if not ok.all():
+            if ok is not None and not ok.all():
                 Sg[~ok] = -np.inf
             if pending is not None:  # named at the alarm's change point alone
                 Sg[:, :-1] = -np.inf
