@@ -316,7 +316,7 @@ class DriftWatch:
             Fg = M[:, :, rows, cols]  # (c, L, h, size, size)
             bg = b[:, :, idx]
             ok = None if every and need.max() == 1 else valid[:, :, None] & (d[:, :, None] >= need)  # (c, L, h)
-            if need.max() > 1:  # too few samples after the change to determine the step: not tested
+            if ok is not None and need.max() > 1:  # too few samples after the change for the step: not tested
                 Fg[~ok] = np.eye(idx.shape[1])
             xg = np.linalg.solve(Fg, bg[..., None])[..., 0]
             Sg = np.einsum("clhi,clhi->clh", bg, xg)
