@@ -398,6 +398,10 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
         how = ("the noise of the four training folds estimated from their residuals, rotation and translation "
                "apart" if n["noise"] == "residual" else "the noise the calibration reports: the default model "
                "scaled by one factor")
+        if n.get("tails"):
+            nus = [m["tail_dof"] for m in n["noise_models"]]
+            how += (f"; the watch under Student's t fitted to the training folds' whitened residuals (nu "
+                    f"{min(nus):.1f}-{max(nus):.1f})")
         md += ["", f"NAO (298 real triplets, {n['folds']}-fold: each fold watched in sample order against the "
                f"calibration of the other four; noise model: {how}): {n['false_alarms']} alarm(s) in "
                f"{n['samples']} samples (goal <= 1): "
