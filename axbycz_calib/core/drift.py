@@ -20,7 +20,13 @@ g_i = G_i^T y_i: chi-square(6) for one (tau, k) without a change; the same on th
 rotation or the translation part of delta alone (chi-square(3)). The smallest p-value of
 these nine hypotheses, as the chi-square(6) value of that tail probability, is the
 statistic. A sample far outside the noise model enters with Huber's weight (bounded
-evidence from one outlier). The state is "suspect" while the statistic exceeds
+evidence from one outlier); with heavy-tailed residuals (`DriftConfig.tail_dof`: Student's
+t, `fit_tails` of a calibration's own residuals) every sample enters with the t score's
+weight (nu + p + 2) / (nu + |y_i|^2) (p the residual's size; the + 2 makes the statistic's
+scale that of the t's Fisher information, so it stays chi-square without a change). With
+the pose model, a robot that stood still since the sample before repeats its pose error
+(`still.StillRobots`: the samples of a still run enter as the innovations of that shared
+error, so its offset is not taken for a step of X or Z). The state is "suspect" while the statistic exceeds
 `suspect`, "moved" (latched) once it exceeds `moved`. The transform is named over the
 `confirm` samples after the alarm (the first samples after a large step fit any of the
 three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
