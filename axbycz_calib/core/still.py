@@ -55,6 +55,10 @@ def noise_jacobians(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses) -
 def _still(T0: FloatArray, T: FloatArray, rot: float, trans: float) -> BoolArray:
     """Per pose of T (m, 4, 4): moved less than STILL_SIGMAS sigmas from the one before it
     (T0 before the first). The translation first: the rotation only where it is small."""
+    if T.shape[0] == 1:  # the node's path: one sample, most often moved
+        d1 = T[0, :3, 3] - T0[:3, 3]
+        if float(d1 @ d1) >= (STILL_SIGMAS * trans) ** 2:
+            return np.zeros(1, dtype=bool)
     dt = T[:, :3, 3].copy()
     dt[0] -= T0[:3, 3]
     dt[1:] -= T[:-1, :3, 3]
