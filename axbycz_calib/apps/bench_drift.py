@@ -272,12 +272,14 @@ def residual_noise(A: np.ndarray, B: np.ndarray, C: np.ndarray, res: Any) -> Noi
     return model(math.exp(0.5 * (lo + hi)))
 
 
-def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: bool = True) -> dict[str, Any]:
+def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: bool = True,
+        still: bool = True) -> dict[str, Any]:
     """The NAO data, k-fold: each fold watched and verified against the other folds'
     calibration, under the noise model the calibration reports (``noise="reported"``: the
     default model scaled by one factor) or `residual_noise` of the training folds; with
     `tails`, the watch under Student's t fitted to the training folds' whitened residuals
-    (`drift.fit_tails`; the verification stays Gaussian)."""
+    (`drift.fit_tails`; the verification stays Gaussian); `still`: the watch's still-robot
+    model (`DriftConfig.still_robots`)."""
     data = load_nao(Path(folder))
     if data is None:
         return {"skipped": f"NAO data folder {folder} is missing"}
@@ -302,10 +304,10 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: 
         noises.append({"fold": f, "rotation_deg": [math.degrees(nm.rot_a), math.degrees(nm.rot_b),
                                                     math.degrees(nm.rot_c)],
                        "translation_mm": [1e3 * nm.trans_a, 1e3 * nm.trans_b, 1e3 * nm.trans_c]})
-        config, wnm = DriftConfig(), nm
+        config, wnm = DriftConfig(still_robots=still), nm
         if tails:  # Student's t fitted to the training folds' own whitened residuals
             nu, kappa = fit_tails(mahalanobis(A[train], B[train], C[train], res.X, res.Y, res.Z, nm), 6, 18)
-            config, wnm = DriftConfig(tail_dof=nu), scaled_noise(nm, math.sqrt(kappa))
+            config, wnm = DriftConfig(tail_dof=nu, still_robots=still), scaled_noise(nm, math.sqrt(kappa))
             noises[-1].update(tail_dof=nu, tail_scale=kappa)
         w = DriftWatch((res.X, res.Y, res.Z), res.covariance, wnm, config)
         for i in test:
@@ -322,7 +324,7 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: 
         vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, nm)
         verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved,
                          "fixC2_consistent": vf.consistent, "fixC2_p_value": vf.p_value, "fixC2_moved": vf.moved})
-    out = {"noise": noise, "tails": tails, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all,
+    out = {"noise": noise, "tails": tails, "still": still, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all,
            "false_alarms": len(alarms_all),
            "fixC2_samples": fix_n, "fixC2_not_ok": suspect_fix,
            "not_ok_elsewhere": int(sum(s != "ok" for s in states)) - suspect_fix, "verify": verdicts}
