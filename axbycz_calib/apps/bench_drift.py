@@ -324,8 +324,8 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: 
         vf = verify(A[fix], B[fix], C[fix], (res.X, res.Y, res.Z), res.covariance, nm)
         verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved,
                          "fixC2_consistent": vf.consistent, "fixC2_p_value": vf.p_value, "fixC2_moved": vf.moved})
-    out = {"noise": noise, "tails": tails, "still": still, "noise_models": noises, "samples": m, "folds": folds, "alarms": alarms_all,
-           "false_alarms": len(alarms_all),
+    out = {"noise": noise, "tails": tails, "still": still, "noise_models": noises, "samples": m, "folds": folds,
+           "alarms": alarms_all, "false_alarms": len(alarms_all),
            "fixC2_samples": fix_n, "fixC2_not_ok": suspect_fix,
            "not_ok_elsewhere": int(sum(s != "ok" for s in states)) - suspect_fix, "verify": verdicts}
     _log(f"[drift] NAO ({noise} noise): {len(alarms_all)} alarms; {alarms_all}; fixC2 not ok {suspect_fix}/{fix_n}; "
