@@ -1,7 +1,9 @@
 """The drift watch and the verification (core.drift, core.verify) on the PUMA 560 simulation:
 a step in X, Y or Z is found and named, unchanged data give no alarm (also after a poor
-calibration: its own error is allowed for), chunked and one-by-one feeding agree, the
-verification names what moved and the repair lands within its own uncertainty."""
+calibration: its own error is allowed for; also when a robot stands still and repeats its
+pose error; also through a burst of large residuals under Student's tails), chunked and
+one-by-one feeding agree, the verification names what moved and the repair lands within
+its own uncertainty."""
 
 from __future__ import annotations
 
@@ -12,9 +14,8 @@ import pytest
 
 from axbycz_calib.apps.bench_drift import step_pose
 from axbycz_calib.core.drift import MOVED, OK, DriftConfig, DriftWatch, fit_tails
-from axbycz_calib.core.lie import invert
 from axbycz_calib.core.errors import NotEnoughSamplesError
-from axbycz_calib.core.lie import pose_error
+from axbycz_calib.core.lie import invert, pose_error
 from axbycz_calib.core.solver import calibrate
 from axbycz_calib.core.verify import repair, verify
 from axbycz_calib.sim import paper as sim
