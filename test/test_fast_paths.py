@@ -62,6 +62,18 @@ def test_normal_equations_equal_dense_jacobian(off, exact):
         assert np.abs(lean.d2 - d2).max() < 1e-11 * d2.max()
 
 
+def test_one_sample_information_equals_the_batched_rows(off):
+    # One sample (the drift watch fed as samples come) takes a dense 6 x 19 path of its own.
+    A, B, C, X, Y, Z = off
+    nm = noise_model("high")
+    batch = res.sample_information(A[:40], B[:40], C[:40], X, Y, Z, nm)
+    one = np.concatenate([res.sample_information(A[i : i + 1], B[i : i + 1], C[i : i + 1], X, Y, Z, nm)
+                          for i in range(40)])
+    assert np.abs(one - batch).max() < 1e-12 * np.abs(batch).max()
+    H, g, d2 = _dense(A[:40], B[:40], C[:40], X, Y, Z, nm, True)
+    assert np.abs(one[:, :18, :18].sum(axis=0) - H).max() < 1e-12 * np.abs(H).max()
+
+
 def test_whitener_transpose_gives_inverse_covariance(off):
     A, B, C, X, Y, Z = off
     nm = noise_model("medium")

@@ -23,7 +23,7 @@ from scipy.special import gammaincinv
 
 from axbycz_calib.core.batch import blocks
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.lie import exp_so3, invert, log_so3_product, rotation_angle, skew
+from axbycz_calib.core.lie import exp_so3, invert, log_so3, log_so3_product, rotation_angle, skew
 from axbycz_calib.core.types import FloatArray
 
 __all__ = [
@@ -511,10 +511,54 @@ def sample_information(
     """Per sample, [G_i | y_i]^T [G_i | y_i] (m, 19, 19) with G_i = L_i^-1 J_i and
     y_i = L_i^-1 r_i (the exact Jacobian): H_i = [:18, :18], g_i = [:18, 18],
     d2_i = [18, 18]; `normal_equations`' terms before the sum, from the same whitened rows."""
+    if A.shape[0] == 1:
+        return _one_sample_information(A[0], B[0], C[0], X, Y, Z, noise)
     p = _parts(A, B, C, X, Y, Z)
     rot, trans = _whitened_rows(p, Whitener(p.a, p.c, noise), True)
     out: FloatArray = np.einsum("jmi,jmk->mik", trans, trans)
     out[:, _ROT_COLS[:, None], _ROT_COLS] += np.einsum("jmi,jmk->mik", rot, rot)
+    return out
+
+
+def _one_sample_information(
+    A: FloatArray, B: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, Z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """`sample_information` of one sample (4x4 poses), as (1, 19, 19): the same rows as
+    `_whitened_rows` built densely (6 x 19) and whitened by S's Cholesky factor, which is
+    the `Whitener`'s L (the numbers to rounding; a few dozen 2-D operations instead of the
+    batched form's hundred, for a sample fed on its own)."""
+    RA, RX, RY = A[:3, :3], X[:3, :3], Y[:3, :3]
+    YC = RY @ C[:3, :3]
+    u = RA @ (RX @ B[:3, 3])
+    a = u + RA @ X[:3, 3]
+    c = YC @ Z[:3, 3]
+    q = c + RY @ C[:3, 3]
+    v = log_so3((RA @ (RX @ B[:3, :3])) @ (YC @ Z[:3, :3]).T)
+    th2, coef = _jl_coef(v[None])
+    sym = (coef[0] * v[:, None]) * v[None, :] + (1.0 - coef[0] * th2[0]) * np.eye(3)
+    half = 0.5 * skew(v)
+    JRE = sym + half
+    W = np.zeros((6, 19))
+    W[:3, 0:3] = (sym - half) @ RA
+    W[:3, 6:9] = -JRE
+    W[:3, 12:15] = -(JRE @ YC)
+    W[:3, 18] = v
+    W[3:, 0:3] = -(skew(u) @ RA)
+    W[3:, 3:6] = RA
+    W[3:, 6:9] = skew(q)
+    W[3:, 9:12] = -np.eye(3)
+    W[3:, 15:18] = -YC
+    W[3:, 18] = (a + A[:3, 3]) - (q + Y[:3, 3])
+    sa, sc = noise.rot_a**2, noise.rot_c**2
+    b = sa * a + sc * c
+    S = np.empty((6, 6))
+    S[:3, :3] = (sa + noise.rot_b**2 + sc) * np.eye(3)
+    S[:3, 3:] = skew(b)
+    S[3:, :3] = -S[:3, 3:]
+    S[3:, 3:] = (sa * (a @ a) + sc * (c @ c) + noise.trans_a**2 + noise.trans_b**2 + noise.trans_c**2) * np.eye(3) \
+        - sa * np.outer(a, a) - sc * np.outer(c, c)
+    G = np.linalg.solve(np.linalg.cholesky(S), W)
+    out: FloatArray = (G.T @ G)[None]
     return out
 
 
