@@ -406,9 +406,9 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
                     f"{min(nus):.1f}-{max(nus):.1f})")
         md += ["", f"NAO (298 real triplets, {n['folds']}-fold: each fold watched in sample order against the "
                f"calibration of the other four; noise model: {how}): {n['false_alarms']} alarm(s) in "
-               f"{n['samples']} samples (goal <= 1): "
-               + ", ".join(f"{a['sample']} ({a['transform']}, {a['rotation_deg']:.2f} deg, "
-                           f"{a['translation_mm']:.2f} mm)" for a in n["alarms"])
+               f"{n['samples']} samples (goal <= 1)"
+               + "".join((": " if i == 0 else ", ") + f"{a['sample']} ({a['transform']}, {a['rotation_deg']:.2f} deg, "
+                         f"{a['translation_mm']:.2f} mm)" for i, a in enumerate(n["alarms"]))
                + f"; on set fixC2 (samples 199-248, residuals twice the others') the watch was not ok at "
                f"{n['fixC2_not_ok']} of {n['fixC2_samples']} samples, elsewhere at {n['not_ok_elsewhere']}.",
                "", "| fold | verify: consistent | p | moved | fixC2 alone: consistent | p | moved |",
