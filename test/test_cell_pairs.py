@@ -27,8 +27,9 @@ def test_overrides_of_topics_and_base_frame():
         ("/l_arm/ee_pose", "/ndi/left", "l_base_link")
     assert r.samples_file == "" and r.sensor_robot_pose_topic == s.sensor_robot_pose_topic
     frames = cell_frames(s)
-    assert frames["left"] == {"marker_base_frame": "l_base_link"}
-    assert frames["right"] == {"marker_base_frame": "right_base"}
+    assert frames["left"] == {"marker_base_frame": "l_base_link", "marker_flange_frame": "left_flange",
+                              "tool_frame": "left_marker"}
+    assert frames["right"]["marker_base_frame"] == "right_base"
     assert frames["marker_robot"]["marker_base_frame"] == s.marker_base_frame
 
 

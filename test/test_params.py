@@ -50,7 +50,8 @@ def test_every_param_documented_and_valid_default():
 
 
 def test_settings_fields_are_the_params():
-    assert [f.name for f in dataclasses.fields(params.Settings)] == [p.name for p in params.PARAMS]
+    # and a cell's per-robot parameters <robot>.<key>, by robot
+    assert [f.name for f in dataclasses.fields(params.Settings)] == [p.name for p in params.PARAMS] + ["robot_params"]
 
 
 def test_every_method_and_init_choice_solves():

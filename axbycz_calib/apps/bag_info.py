@@ -19,7 +19,7 @@ from axbycz_calib.io.bag_files import Db3Recovery, one_line, storage_files, unli
 from axbycz_calib.io.bag_stream import BagSummary
 from axbycz_calib.io.mcap_read import McapFile
 
-__all__ = ["replay_topics", "info_lines", "TF_KEYS"]
+__all__ = ["replay_topics", "feeder", "info_lines", "TF_KEYS"]
 
 TF_KEYS = {"tf": "/tf", "tf_static": "/tf_static"}
 _LABELS = {"A": "sensor_robot_pose_topic", "B": "tracker_pose_topic", "C": "marker_robot_pose_topic",
@@ -35,6 +35,24 @@ def replay_topics(settings: Any) -> tuple[dict[str, str], dict[str, str], dict[s
         topics.update(TF_KEYS)
         optional.append("tf_static")  # a tree may have no static edge
     return topics, types, {k: _LABELS[k] for k in topics}, optional
+
+
+def feeder(pipeline: Any, topics: Any) -> Callable[[str, Any], None]:
+    """What takes the reader's (key, item) for `pipeline`: /tf and /tf_static to its tf
+    streams (`Pipeline.add_tf`), a pose to `Pipeline.add_pose` (as the node's subscriptions do)."""
+    add_pose, add_tf = pipeline.add_pose, pipeline.add_tf
+    if "tf" not in topics:
+        return add_pose  # type: ignore[no-any-return]
+
+    def mixed(key: str, item: Any) -> None:
+        if key == "tf":
+            add_tf(item)
+        elif key == "tf_static":
+            add_tf(item, True)
+        else:
+            add_pose(key, item)
+
+    return mixed
 
 
 def _rate(count: int, span_ns: int | None) -> str:

@@ -38,7 +38,7 @@ import yaml
 from tqdm import tqdm
 
 from axbycz_calib.apps import offline_verify
-from axbycz_calib.apps.bag_info import info_lines, replay_topics
+from axbycz_calib.apps.bag_info import feeder, info_lines, replay_topics
 from axbycz_calib.apps.offline_args import EXIT_DATA, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, PROG, build_parser
 from axbycz_calib.apps.offline_cell import cell_frames, cell_from_bags, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
@@ -50,7 +50,7 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
-from axbycz_calib.data.cell_pairs import marker_robot_names
+from axbycz_calib.data.cell_pairs import cell_names
 from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
@@ -359,17 +359,7 @@ def _replay(reader: Any, pipeline: Any, console: _Console, quiet: bool) -> None:
     """Every message into the pipeline, one by one, as the node's subscriptions do."""
     bar = _progress(console, reader.expected_count, quiet)
     console.bar = bar
-    add_pose, add_tf = pipeline.add_pose, pipeline.add_tf
-
-    def mixed(key: str, item: Any) -> None:  # /tf and /tf_static go to the tf streams
-        if key == "tf":
-            add_tf(item)
-        elif key == "tf_static":
-            add_tf(item, True)
-        else:
-            add_pose(key, item)
-
-    add = mixed if "tf" in reader.topics else add_pose
+    add = feeder(pipeline, reader.topics)
     try:
         if bar is None:
             for key, pose, _ in reader:
@@ -455,10 +445,13 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
             raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
         if args.marker_robots:
             settings = settings.replace(marker_robots=args.marker_robots)
-        extra = marker_robot_names(settings.marker_robots)[1:]
+        extra = cell_names(settings)[1:]
         cs = cell_from_bags(args.bags, settings, extra, console.warn, args.start, args.end)
         return solve_cell_samples(cs, [str(b) for b in args.bags], settings, output, args.quiet, out, samples_path,
                                   cell_frames(settings))
+
+    if settings.robot_params:  # a <robot>.<key> parameter without a cell: one line
+        cell_names(settings)
 
     # --- replay ---------------------------------------------------------------------------------
     store = None

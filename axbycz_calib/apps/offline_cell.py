@@ -21,13 +21,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from axbycz_calib.apps.bag_info import replay_topics
+from axbycz_calib.apps.bag_info import feeder, replay_topics
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
     DegenerateDataError,
     NotEnoughSamplesError,
-    UsageError,
 )
 from axbycz_calib.data.cell_merge import merge_pairs
 from axbycz_calib.data.cell_pairs import FIRST_ROBOT, cell_frames, robot_settings, robot_streams
@@ -51,24 +50,40 @@ def _pose_line(label: str, T: np.ndarray, sigma: tuple[float, float] | None) -> 
 def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], warn: Any,
                    start: float | None = None, end: float | None = None) -> CellSamples:
     """Each pair's samples from the bags (today's `Pipeline`, once per marker robot: robot 0
-    on the settings' topics, each extra robot on `robot_streams`), merged into the cell's
-    (`cell_merge.merge_pairs`, samples of one still moment within ``settle_time``)."""
-    if any(src != "topic" for src in settings.sources.values()):
-        raise UsageError("--marker-robots: the cell replay reads pose topics only (the *_source parameters: topic)")
+    on the settings' streams, each extra robot on `robot_settings`', topics or tf), merged
+    into the cell's (`cell_merge.merge_pairs`, samples of one still moment within
+    ``settle_time``). A robot's tf stream that made no pose is one line naming it."""
     runs = [settings] + [robot_settings(settings, n) for n in extra]
     pairs = []
-    for s in runs:  # the robots, not the messages
+    for name, s in zip([FIRST_ROBOT, *extra], runs):  # the robots, not the messages
         pipeline = Pipeline(s)
+        if pipeline.tf is not None:  # a chain's lasting problem said at the end, as the offline replay does
+            pipeline.tf.live = False
         topics, types, labels, optional = replay_topics(s)
         with PoseBagReader(bags, topics, labels=labels, start=start, end=end, warn=warn, poses=True, types=types,
                            optional=optional) as reader:
+            add = feeder(pipeline, reader.topics)
             for key, pose, _ in reader:
-                pipeline.add_pose(key, pose)
+                add(key, pose)
             pipeline.release_waiting()
             reader.check_complete()
+        _check_tf(pipeline, name, bags)
         pipeline.flush()
         pairs.append(pipeline.samples())
     return merge_pairs(pairs, [FIRST_ROBOT, *extra], settings.settle_time)
+
+
+def _check_tf(pipeline: Pipeline, name: str, bags: Sequence[str]) -> None:
+    """CalibrationError (one line) for a tf stream of robot ``name``'s pair that made no pose."""
+    tf = pipeline.tf
+    if tf is None:
+        return
+    problems = tf.problems()
+    for key, (parent, child) in tf.chains.items():
+        if tf.poses[key] == 0:
+            why = problems.get(key) or f"every lookup of '{parent}' -> '{child}' was refused"
+            raise CalibrationError(f"{', '.join(str(b) for b in bags)}: marker robot {name}, stream {key} "
+                                   f"(source tf): {why}")
 
 
 def run_cell(paths: Sequence[str], settings: Any, output: Path | None, quiet: bool, out: TextIO) -> int:

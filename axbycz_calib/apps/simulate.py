@@ -99,12 +99,12 @@ def run_cell_bag(args: argparse.Namespace, settings: StreamSettings) -> int:
     check_outputs(args, bag, truth)
     t0 = time.perf_counter()
     plans, robots, path, counts = write_cell_bag(bag, settings, args.marker_robots, args.out_of_view,
-                                                 storage=args.storage, overwrite=args.force)
+                                                 storage=args.storage, overwrite=args.force, tf=args.tf)
     elapsed = time.perf_counter() - t0
     write_cell_truth(truth, settings, robots, str(path))
     say(args, f"bag: {path} ({plans[0].n} configurations, {len(robots)} marker robots, seed {plans[0].seed})")
     for topic, c in counts.items():
-        say(args, f"  {topic}: {c} messages")
+        say(args, f"  {topic}: {c} messages" + (" (as /tf trees)" if args.tf else ""))
     say(args, f"truth: {truth} (one section per marker robot)")
     print(f"{PROG}: wrote {sum(counts.values())} messages in {elapsed:.2f} s to {path}", flush=True)
     return 0
@@ -153,8 +153,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # SIGTERM like Ctrl-C: the partial bag is removed, not left behind.
         signal.signal(signal.SIGTERM, _raise_interrupt)
         if args.marker_robots > 1:
-            if args.tf or args.messages is not None:
-                raise UsageError("--marker-robots: the cell's bag has pose topics only (no --tf, no --messages)")
+            if args.messages is not None:
+                raise UsageError("--marker-robots: the cell's bag is one whole recording (no --messages)")
             return run_cell_bag(args, settings)
         return run_bag(args, settings)
     except (UsageError, CalibrationError, OSError) as err:

@@ -18,11 +18,12 @@ from collections.abc import Sequence
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.data.cell_merge import merge_pairs
 from axbycz_calib.data.cell_store import CellSamples
-from axbycz_calib.data.msgs import PoseInput
+from axbycz_calib.data.errors import ParamsError
+from axbycz_calib.data.msgs import PoseInput, Transform
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 
-__all__ = ["FIRST_ROBOT", "marker_robot_names", "robot_streams", "robot_settings", "cell_frames",
+__all__ = ["FIRST_ROBOT", "marker_robot_names", "cell_names", "robot_streams", "robot_settings", "cell_frames",
            "CellPipelines"]
 
 #: The name of the params' own marker robot in a cell.
@@ -66,22 +67,59 @@ def robot_streams(name: str, text: str = "") -> tuple[str, str, str]:
     return c, b, base
 
 
+def cell_names(settings: Settings) -> list[str]:
+    """`marker_robot_names` of the settings' ``marker_robots``, after checking that every
+    per-robot parameter ``<robot>.<key>`` names one of the extra robots and that each one's
+    streams and frames fit (`robot_settings`); InputError (one line) otherwise."""
+    names = marker_robot_names(settings.marker_robots)
+    for robot, own in settings.robot_params.items():
+        if robot not in names[1:]:
+            raise InputError(f"{robot}.{next(iter(own))}: '{robot}' is not one of marker_robots ("
+                             + (", ".join(names[1:]) or "none") + ")")
+    for name in names[1:]:
+        robot_settings(settings, name)
+    return names
+
+
 def robot_settings(settings: Settings, name: str) -> Settings:
     """The params of the pair (sensor robot, extra marker robot ``name``): its own flange
-    and tracker topics and base frame, no samples file of its own."""
+    and tracker topics and base frame (`robot_streams`), its per-robot parameters
+    ``<name>.<key>`` (a stream's source defaults to the params' own robot's; its tf chain to
+    ``<name>_base`` -> ``<name>_flange`` and tracker_tf_parent -> ``<name>_marker_tracked``;
+    its flange and tool frames to ``<name>_flange``, ``<name>_marker``, or the chain's ends
+    when from tf), no samples file of its own. InputError (one line, naming the robot) when
+    they do not fit."""
     topic_c, topic_b, base = robot_streams(name, settings.marker_robots)
-    return settings.replace(marker_robot_pose_topic=topic_c, tracker_pose_topic=topic_b, marker_base_frame=base,
-                            samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="")
+    given = _specs(settings.marker_robots).get(name, ("", "", ""))[2]
+    own = dict(settings.robot_params.get(name, {}))
+    values = {p: v for p, v in settings.as_params().items() if "." not in p}
+    src_c = own.get("marker_robot_source", settings.marker_robot_source)
+    parent_c = own.get("marker_robot_tf_parent", base)
+    child_c = own.get("marker_robot_tf_child", f"{name}_flange")
+    values.update(
+        marker_robot_pose_topic=topic_c, tracker_pose_topic=topic_b,
+        marker_base_frame=parent_c if src_c == "tf" and not given else base,
+        marker_flange_frame=own.get("marker_flange_frame", child_c if src_c == "tf" else f"{name}_flange"),
+        tool_frame=own.get("tool_frame", f"{name}_marker"),
+        marker_robot_source=src_c, marker_robot_tf_parent=parent_c, marker_robot_tf_child=child_c,
+        tracker_source=own.get("tracker_source", settings.tracker_source),
+        tracker_tf_parent=own.get("tracker_tf_parent", settings.tracker_tf_parent),
+        tracker_tf_child=own.get("tracker_tf_child", f"{name}_marker_tracked"),
+        samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="", marker_robots="",
+        output_file="", calibration_name="")
+    try:
+        return Settings.from_params(values, source=f"marker robot {name}")
+    except ParamsError as exc:
+        raise InputError(str(exc)) from None
 
 
 def cell_frames(settings: Settings) -> dict[str, dict[str, str]]:
-    """The robots' own frames for the cell result: the params' marker robot's, and each
-    extra robot's base frame (`robot_streams`; its flange and marker frames: the defaults)."""
-    frames = {FIRST_ROBOT: {k: getattr(settings, k) for k in ("marker_base_frame", "marker_flange_frame",
-                                                              "tool_frame")}}
-    for name in marker_robot_names(settings.marker_robots)[1:]:
-        frames[name] = {"marker_base_frame": robot_streams(name, settings.marker_robots)[2]}
-    return frames
+    """Every robot's own frames for the cell result: the params' marker robot's, and each
+    extra robot's of `robot_settings`."""
+    keys = ("marker_base_frame", "marker_flange_frame", "tool_frame")
+    names = marker_robot_names(settings.marker_robots)
+    pairs = [settings, *(robot_settings(settings, n) for n in names[1:])]
+    return {n: {k: getattr(s, k) for k in keys} for n, s in zip(names, pairs)}
 
 
 class CellPipelines:
@@ -100,6 +138,16 @@ class CellPipelines:
                 p.add_pose("A", pose)
         else:
             self.extra[robot - 1].add_pose(stream, pose)
+
+    @property
+    def tf(self) -> bool:
+        """Whether an extra robot has a stream from tf (`add_tf` then wanted)."""
+        return any(p.tf is not None for p in self.extra)
+
+    def add_tf(self, transforms: Sequence[Transform], static: bool = False) -> None:
+        """One /tf (static: /tf_static) message for every extra robot with a stream from tf."""
+        for p in self.extra:
+            p.add_tf(transforms, static)
 
     def samples(self) -> CellSamples:
         """Every robot's samples so far, merged by moment (`cell_merge.merge_pairs`)."""

@@ -11,6 +11,7 @@ meant. Cross-parameter rules, the typed `Settings` and the params files are in
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import re
@@ -33,6 +34,9 @@ __all__ = [
     "params_markdown",
     "parse_pose7",
     "sample_range",
+    "ROBOT_KEYS",
+    "robot_param",
+    "spec_of",
 ]
 
 NODE_NAME = "axbycz_calibration"
@@ -312,6 +316,29 @@ PARAMS: tuple[ParamSpec, ...] = (
 
 PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 
+#: The parameters an extra marker robot of ``marker_robots`` has of its own, as
+#: ``<robot>.<key>`` (``arm2.tracker_source``; nested ``arm2: {tracker_source: tf}`` in a
+#: params file): its flange (C) and tracker (B) streams' sources and tf chains, its flange
+#: and tool frames. Checked as ``<key>`` is; read once, when the node starts.
+ROBOT_KEYS = ("marker_robot_source", "marker_robot_tf_parent", "marker_robot_tf_child", "tracker_source",
+              "tracker_tf_parent", "tracker_tf_child", "marker_flange_frame", "tool_frame")
+
+
+def robot_param(name: str) -> tuple[str, str] | None:
+    """(robot, key) of a per-robot parameter name ``<robot>.<key>`` (`ROBOT_KEYS`), else None."""
+    robot, dot, key = name.partition(".")
+    return (robot, key) if dot and robot and key in ROBOT_KEYS else None
+
+
+def spec_of(name: str) -> ParamSpec | None:
+    """The spec of parameter ``name``: a table entry, or a per-robot ``<robot>.<key>`` (the
+    spec of ``<key>`` under that name), else None."""
+    spec = PARAMS_BY_NAME.get(name)
+    if spec is not None:
+        return spec
+    got = robot_param(name)
+    return None if got is None else dataclasses.replace(PARAMS_BY_NAME[got[1]], name=name)
+
 _TYPE_WORD = {str: "a string", int: "an integer", float: "a number", bool: "a boolean (true/false)"}
 
 #: Parameters ROS itself declares on every node; accepted in params files and ignored here.
@@ -407,7 +434,7 @@ def validate_param(name: str, value: Any) -> str | None:
     Checks only this parameter (type, range, choices, run-time changeability is the node's
     business). Cross-parameter rules are checked by `Settings.from_params`.
     """
-    spec = PARAMS_BY_NAME.get(name)
+    spec = spec_of(name)
     if spec is None:
         return f"unknown parameter '{name}'"
     _, reason = check_value(spec, value)
@@ -416,7 +443,9 @@ def validate_param(name: str, value: Any) -> str | None:
 
 def suggest(key: str) -> str:
     """" (did you mean 'name'?)" for the parameter closest to a misspelt `key`, else ""."""
-    close = difflib.get_close_matches(key, PARAMS_BY_NAME, n=1)
+    robot, dot, rest = key.partition(".")
+    names = [f"{robot}.{k}" for k in ROBOT_KEYS] if dot else PARAMS_BY_NAME
+    close = difflib.get_close_matches(key, names, n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 

@@ -37,7 +37,9 @@ from axbycz_calib.data.param_table import (
     params_markdown,
     params_yaml,
     parse_pose7,
+    robot_param,
     sample_range,
+    spec_of,
     suggest,
     validate_param,
     yaml_scalar,
@@ -73,6 +75,8 @@ __all__ = [
     "noise_model",
     "parse_pose7",
     "sample_range",
+    "robot_param",
+    "spec_of",
 ]
 
 
@@ -168,6 +172,9 @@ class Settings:
     tracker_tf_child: str
     tf_buffer_s: float
     tracker_type: str
+    #: A cell's per-robot parameters ``<robot>.<key>`` (`param_table.ROBOT_KEYS`): robot ->
+    #: key -> value (`data.cell_pairs.robot_settings` applies them).
+    robot_params: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any] | None = None, *, source: str = "parameters",
@@ -179,9 +186,10 @@ class Settings:
         a relative samples_file or output_file is under `data_dir` of calibration_name (of
         `node_name` when that is empty).
         """
-        values = {p.name: p.default for p in PARAMS}
+        values: dict[str, Any] = {p.name: p.default for p in PARAMS}
+        robots: dict[str, dict[str, Any]] = {}
         for key, value in (params or {}).items():
-            spec = PARAMS_BY_NAME.get(key)
+            spec = spec_of(key)
             if spec is None:
                 if key in ROS_BUILTIN_PARAMS:
                     continue
@@ -189,7 +197,11 @@ class Settings:
             v, reason = check_value(spec, value)
             if reason:
                 raise ParamsError(f"{source}: parameter '{key}' {reason}")
-            values[key] = v
+            got = robot_param(key)
+            if got is None:
+                values[key] = v
+            else:
+                robots.setdefault(got[0], {})[got[1]] = v
         names = _noise_names(values["tracker_type"])
         noise = [values[n] for n in names]
         if any(noise) and not all(noise):
@@ -211,17 +223,17 @@ class Settings:
         for key in ("samples_file", "output_file"):
             if values[key]:
                 values[key] = str(data_dir(values["calibration_name"] or node_name) / os.path.expanduser(values[key]))
-        return cls(**values)
+        return cls(**values, robot_params=robots)
 
     def replace(self, **changes: Any) -> Settings:
         """A copy with `changes` applied and validated (the node's run-time sets)."""
-        merged = dataclasses.asdict(self)
-        merged.update(changes)
-        return Settings.from_params(merged)
+        return Settings.from_params({**self.as_params(), **changes})
 
     def as_params(self) -> dict[str, Any]:
-        """Parameter name -> value, in PARAMS order."""
-        return {p.name: getattr(self, p.name) for p in PARAMS}
+        """Parameter name -> value, in PARAMS order, then the per-robot ``<robot>.<key>``."""
+        out = {p.name: getattr(self, p.name) for p in PARAMS}
+        out.update({f"{robot}.{k}": v for robot, own in self.robot_params.items() for k, v in own.items()})
+        return out
 
     # --- SI views (the pipeline works in rad, m, s) ---------------------------------
     @property
@@ -355,7 +367,7 @@ def check_change(settings: Settings, changes: Mapping[str, Any]) -> str | None:
     for name, value in changes.items():
         if name in ROS_BUILTIN_PARAMS or name.startswith("qos_overrides."):
             continue
-        spec = PARAMS_BY_NAME.get(name)
+        spec = spec_of(name)
         if spec is None:
             return f"unknown parameter '{name}'"
         if not spec.dynamic:
@@ -522,9 +534,8 @@ def _resolve(doc: Mapping[str, Any], fqn: str, shown: str,
             continue
         applies = True
         own = _names_node(key, name)
-        for pname, value in (section["ros__parameters"] or {}).items():
-            pname = str(pname)
-            spec = PARAMS_BY_NAME.get(pname)
+        for pname, value in _flat(section["ros__parameters"] or {}):
+            spec = spec_of(pname)
             if spec is None:
                 if _is_ros_param(pname):
                     continue
@@ -537,6 +548,20 @@ def _resolve(doc: Mapping[str, Any], fqn: str, shown: str,
                 raise ParamsError(f"{shown}: parameter '{pname}' {reason}")
             out[pname] = v
     return out, foreign, applies
+
+
+def _flat(mapping: Mapping[Any, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """(name, value) of a ``ros__parameters`` mapping, nested mappings joined with '.' as rcl
+    does (``arm2: {tracker_source: tf}`` is ``arm2.tracker_source``); ROS' own
+    ``qos_overrides`` kept whole."""
+    out: list[tuple[str, Any]] = []
+    for k, v in mapping.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict) and not _is_ros_param(name):
+            out += _flat(v, name + ".")
+        else:
+            out.append((name, v))
+    return out
 
 
 def no_section_warning(path: str, fqn: str) -> str:

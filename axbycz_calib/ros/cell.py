@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -35,15 +36,16 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
-from axbycz_calib.data.cell_pairs import CellPipelines, cell_frames, marker_robot_names, robot_streams
+from axbycz_calib.data.cell_pairs import CellPipelines, cell_frames, cell_names
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import write_cell_samples
 from axbycz_calib.data.heard_tree import HeardTree
-from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG
+from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
-from axbycz_calib.io.cdr import pose_input_from_cdr
+from axbycz_calib.io.cdr import pose_input_from_cdr, tf_transforms_from_cdr
 from axbycz_calib.io.cell_result import cell_record, write_cell_result
+from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, TF_STATIC_QOS
 from axbycz_calib.ros.messages import pose_with_covariance, result_transforms
 from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
 from axbycz_calib.ros.solve import Answer
@@ -61,11 +63,9 @@ class CellNode:
         """The cell's marker robots (one: no cell); UsageError (one line) for a bad
         ``marker_robots`` or a cell the node cannot read. Before anything is opened."""
         try:
-            names = marker_robot_names(settings.marker_robots)
+            names = cell_names(settings)
         except InputError as exc:
             raise UsageError(f"parameter {exc}") from None
-        if len(names) > 1 and any(src != "topic" for src in settings.sources.values()):
-            raise UsageError("parameter marker_robots: a cell reads pose topics only (the *_source parameters: topic)")
         if len(names) > 1 and settings.tracker_type != "pose":
             raise UsageError("parameter marker_robots: a cell needs tracker_type pose")
         return names
@@ -92,13 +92,27 @@ class CellNode:
             node.create_subscription(PoseStamped, topic, self._intake(robot, stream), qos, callback_group=group,
                                      raw=True)
 
-        subscribe(settings.topics["A"], 0, "A")
-        streams = {n: robot_streams(n, settings.marker_robots) for n in names[1:]}
-        for k, (topic_c, topic_b, _) in enumerate(streams.values(), start=1):
-            subscribe(topic_c, k, "C")
-            subscribe(topic_b, k, "B")
+        if settings.sources["A"] == "topic":
+            subscribe(settings.topics["A"], 0, "A")
+        for k, pipeline in enumerate(self.cell.extra, start=1):
+            for stream in ("C", "B"):
+                if pipeline.settings.sources[stream] == "topic":
+                    subscribe(pipeline.settings.topics[stream], k, stream)
+        if self.cell.tf:  # an extra robot's stream from tf: /tf and /tf_static into its Pipeline
+            if tf_type is None:
+                raise UsageError("parameter marker_robots: a marker robot's stream comes from tf but tf2_msgs is "
+                                 "not importable; in a pip venv build the overlay (make overlay; . tools/env.sh)")
+            quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
+            tf_qos = QoSProfile(depth=max(settings.qos_depth, TF_INPUT_DEPTH), history=HistoryPolicy.KEEP_LAST,
+                                durability=DurabilityPolicy.VOLATILE, reliability=reliability)
+            tf_group = MutuallyExclusiveCallbackGroup()
+            node.create_subscription(tf_type, "/tf", self._on_tf_raw, tf_qos, callback_group=tf_group,
+                                     event_callbacks=quiet, raw=True)
+            node.create_subscription(tf_type, "/tf_static", self._on_tf_static, TF_STATIC_QOS,
+                                     callback_group=tf_group, event_callbacks=quiet)
         node.get_logger().info("cell: marker robots " + ", ".join(names) + "; " + ", ".join(
-            f"{n} C <- {c}, B <- {b}" for n, (c, b, _) in streams.items()))
+            f"{n} C <- {p.settings.inputs['C']}, B <- {p.settings.inputs['B']}"
+            for n, p in zip(names[1:], self.cell.extra)))
         self._pose_pubs: dict[str, Any] = {"X": node.create_publisher(PoseWithCovarianceStamped,
                                                                       f"~/{RESULT_TOPICS['X']}", LATCHED)}
         for name in names:
@@ -120,6 +134,19 @@ class CellNode:
             add_pose(robot, stream, pose)
 
         return on_raw
+
+    def _on_tf_raw(self, raw: bytes) -> None:
+        transforms = tf_transforms_from_cdr(raw)
+        if transforms is None:
+            try:
+                transforms = tf_transforms_from_msg(deserialize_message(raw, self._tf_type))
+            except Exception:
+                self._node.get_logger().warning("cell: an undecodable /tf message was dropped")
+                return
+        self.cell.add_tf(transforms)
+
+    def _on_tf_static(self, msg: Any) -> None:
+        self.cell.add_tf(tf_transforms_from_msg(msg), True)
 
     def reset(self) -> None:
         self.cell.reset()

@@ -42,10 +42,11 @@ def declare(node: Node) -> dict[str, Any]:
     names = node.list_parameters([], ListParameters.Request.DEPTH_RECURSIVE).names
     given = {}
     for name in names:
-        if name in params.PARAMS_BY_NAME or name.startswith(_QOS_PREFIX):
+        if name in params.PARAMS_BY_NAME or name.startswith(_QOS_PREFIX) or params.robot_param(name):
             given[name] = node.get_parameter(name).value
             node.undeclare_parameter(name)  # as declared from the file, without a descriptor
-    for spec in params.PARAMS:
+    robots = [s for n in given if params.robot_param(n) and (s := params.spec_of(n))]  # a cell's <robot>.<key>
+    for spec in [*params.PARAMS, *robots]:
         try:
             node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
         except InvalidParameterTypeException:
@@ -61,7 +62,7 @@ def declare(node: Node) -> dict[str, Any]:
         raise UsageError(str(exc)) from None
     for warning in warnings:
         node.get_logger().warning(warning)
-    unknown = [n for n in names if n not in params.PARAMS_BY_NAME and n not in params.ROS_BUILTIN_PARAMS
+    unknown = [n for n in names if params.spec_of(n) is None and n not in params.ROS_BUILTIN_PARAMS
                and not n.startswith(_QOS_PREFIX) and n not in foreign]
     if unknown:
         raise UsageError("unknown parameter(s): " + "; ".join(f"'{n}'{params.suggest(n)}" for n in sorted(unknown)))
@@ -71,6 +72,8 @@ def declare(node: Node) -> dict[str, Any]:
 def read_settings(node: Node) -> params.Settings:
     """The Settings of the declared parameters; UsageError (one line) when they do not fit."""
     values = {p.name: node.get_parameter(p.name).value for p in params.PARAMS}
+    names = node.list_parameters([], ListParameters.Request.DEPTH_RECURSIVE).names
+    values.update({n: node.get_parameter(n).value for n in names if params.robot_param(n)})  # a cell's <robot>.<key>
     for name, value in values.items():
         reason = params.validate_param(name, value)
         if reason:

@@ -15,7 +15,9 @@ at the others it is in view at the dwell.
 
 `write_cell_bag` writes every stream into one rosbag2 bag: A, B, C on today's topics,
 each extra robot's C on ``/<name>/flange_pose`` (frame ``<name>_base``) and its B on
-``/tracker/<name>/marker_pose`` (frame the tracker's). Dwell scenario only.
+``/tracker/<name>/marker_pose`` (frame the tracker's); with ``tf`` every stream as
+robot_state_publisher-style trees on /tf instead (`cell_tf_payloads`), the fixed links on
+/tf_static. Dwell scenario only.
 """
 
 from __future__ import annotations
@@ -28,15 +30,17 @@ import numpy as np
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.residuals import b_from
-from axbycz_calib.io.bag_writer import BagWriter
-from axbycz_calib.io.cdr import encode_pose_stamped_array
+from axbycz_calib.io.bag_writer import BagWriter, _qos_static
+from axbycz_calib.io.cdr import TF_MESSAGE, encode_pose_stamped_array
 from axbycz_calib.sim.cell import cell_truth
 from axbycz_calib.sim.paper import in_view
 from axbycz_calib.sim.puma import PUMA560_QLIM, puma560_fk
 from axbycz_calib.sim.settings import StreamSettings
 from axbycz_calib.sim.streams import Plan, StreamArrays, error_draw, generate, make_plan
+from axbycz_calib.sim.tf_tree import MARKER_FRAME, static_message, tf_payloads
 
 __all__ = ["CellRobot", "cell_robots", "robot_plans", "cell_streams", "encode_cell", "write_cell_bag",
+           "tracked_frame", "cell_tf_payloads", "cell_static_message",
            "MAX_MARKER_ROBOTS"]
 
 #: `sim.cell` has the truth of this many marker robots.
@@ -139,12 +143,47 @@ def cell_streams(settings: StreamSettings, n: int, out_of_view: float = 0.2
     return plans, robots, streams
 
 
-def encode_cell(streams: list[tuple[str, str, StreamArrays]], start_ns: int
+def tracked_frame(robot: CellRobot, k: int) -> str:
+    """The tracked marker frame of robot ``k`` in the trees (``--tf``): today's
+    ``marker_tracked`` for robot 0, ``<name>_marker_tracked`` for the others."""
+    return MARKER_FRAME if k == 0 else f"{robot.name}_{MARKER_FRAME}"
+
+
+def _tf_settings(plan: Plan, robot: CellRobot) -> StreamSettings:
+    """The plan's settings with the robot's own frames (its arm's base and flange in the tree)."""
+    return replace(plan.settings, frames={**plan.settings.frames, **robot.frames})
+
+
+def cell_tf_payloads(plans: list[Plan], robots: list[CellRobot], streams: list[tuple[str, str, StreamArrays]],
+                     start_ns: int) -> list[np.ndarray]:
+    """The streams of `cell_streams` (A, then per robot C, B) as robot_state_publisher-style
+    /tf messages (`sim.tf_tree`): robot 0's arm links ``marker_*`` as today, robot k's
+    ``<name>_base_link``, ``<name>_link1..6`` between ``<name>_base`` and ``<name>_flange``,
+    its marker ``tracker -> <name>_marker_tracked``; (n, size) uint8 arrays in that order."""
+    arrays = [a for _, _, a in streams]
+    out: list[np.ndarray] = []
+    for k, (plan, robot) in enumerate(zip(plans, robots)):
+        st = {"A": arrays[0], "C": arrays[1 + 2 * k], "B": arrays[2 + 2 * k]}
+        out += tf_payloads(plan, st, _tf_settings(plan, robot), start_ns, "ACB" if k == 0 else "CB",
+                           None if k == 0 else robot.name, tracked_frame(robot, k))
+    return out
+
+
+def cell_static_message(plans: list[Plan], robots: list[CellRobot], stamp_ns: int) -> bytes:
+    """The one /tf_static message of the cell's trees: every arm's fixed base and flange links."""
+    return static_message(plans[0].settings, stamp_ns,
+                          [(_tf_settings(p, r), r.name) for p, r in zip(plans[1:], robots[1:])])
+
+
+def encode_cell(streams: list[tuple[str, str, StreamArrays]], start_ns: int,
+                tf: tuple[list[Plan], list[CellRobot]] | None = None
                 ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
     """The streams' CDR rows (one (n, size) array per stream) with stamps from ``start_ns``,
-    and the merged log order: log times (ns after the start), stream index, row index."""
-    payloads = [encode_pose_stamped_array(a.stamp_ns + start_ns, frame, a.position, a.quaternion)
-                for _, frame, a in streams]
+    and the merged log order: log times (ns after the start), stream index, row index.
+    ``tf``: (plans, robots): the rows are the trees' /tf messages (`cell_tf_payloads`)."""
+    payloads = (cell_tf_payloads(*tf, streams, start_ns) if tf is not None else
+                [encode_pose_stamped_array(a.stamp_ns + start_ns, frame, a.position, a.quaternion)
+                 for _, frame, a in streams])
     log = np.concatenate([a.log_ns for _, _, a in streams])
     sid = np.concatenate([np.full(len(a), i, dtype=np.int64) for i, (_, _, a) in enumerate(streams)])
     idx = np.concatenate([np.arange(len(a), dtype=np.int64) for _, _, a in streams])
@@ -154,18 +193,26 @@ def encode_cell(streams: list[tuple[str, str, StreamArrays]], start_ns: int
 
 def write_cell_bag(
     path: str | os.PathLike[str], settings: StreamSettings, n: int, out_of_view: float = 0.2,
-    storage: str | None = None, overwrite: bool = False,
+    storage: str | None = None, overwrite: bool = False, tf: bool = False,
 ) -> tuple[list[Plan], list[CellRobot], Path, dict[str, int]]:
     """Simulate the cell and write every stream into one bag (in memory: the sizes of a
-    calibration session). Returns the plans, the robots, the bag's path and the messages
-    per topic."""
+    calibration session); ``tf``: as trees on /tf (`cell_tf_payloads`) after one
+    /tf_static message. Returns the plans, the robots, the bag's path and the messages per
+    topic (per stream's topic name also with ``tf``: what each tree stands for)."""
     plans, robots, streams = cell_streams(settings, n, out_of_view)
     start_ns = int(round(plans[0].settings.start_time * 1e9))
     rec = BagWriter(path, storage, overwrite=overwrite)
     try:
-        connections = [rec.connection(topic) for topic, _, _ in streams]
-        payloads, log, sid, idx = encode_cell(streams, start_ns)
-        rec.write_many(connections, log + start_ns, sid, idx, payloads)
+        payloads, log, sid, idx = encode_cell(streams, start_ns, (plans, robots) if tf else None)
+        if tf:
+            rec.write(rec.connection("/tf_static", TF_MESSAGE, qos=_qos_static()), start_ns - 1,
+                      cell_static_message(plans, robots, start_ns))
+            conn = rec.connection("/tf", TF_MESSAGE)
+            for t, si, ix in zip((log + start_ns).tolist(), sid.tolist(), idx.tolist()):  # one connection
+                rec.write(conn, t, payloads[si][ix].tobytes())
+        else:
+            connections = [rec.connection(topic) for topic, _, _ in streams]
+            rec.write_many(connections, log + start_ns, sid, idx, payloads)
         out = rec.close()
     except BaseException:
         rec.abort()

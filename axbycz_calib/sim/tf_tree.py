@@ -18,7 +18,7 @@ and offsets, as trees instead of pose topics.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -37,20 +37,23 @@ _BASE = {"A": "sensor_base_frame", "C": "marker_base_frame"}
 _FLANGE = {"A": "sensor_hand_frame", "C": "marker_flange_frame"}
 
 
-def arm_frames(settings: StreamSettings, key: str) -> list[str]:
-    """Frames of arm "A" or "C" from base to flange: base, base_link, link1..link6, flange."""
-    arm = _ARM[key]
+def arm_frames(settings: StreamSettings, key: str, arm: str | None = None) -> list[str]:
+    """Frames of arm "A" or "C" from base to flange: base, base_link, link1..link6, flange
+    (``arm``: the links' prefix, "sensor" / "marker" by default)."""
+    arm = arm or _ARM[key]
     return ([settings.frames[_BASE[key]], f"{arm}_base_link"] + [f"{arm}_link{i}" for i in range(1, 7)]
             + [settings.frames[_FLANGE[key]]])
 
 
-def tf_edges(settings: StreamSettings) -> dict[str, list[tuple[str, str]]]:
-    """(parent, child) of the dynamic edges per stream: six joints for A and C, one for B."""
+def tf_edges(settings: StreamSettings, arm: str | None = None,
+             marker: str = MARKER_FRAME) -> dict[str, list[tuple[str, str]]]:
+    """(parent, child) of the dynamic edges per stream: six joints for A and C, one for B
+    (``arm``: the marker robot's link prefix; ``marker``: the tracked marker frame)."""
     out = {}
     for key in ("A", "C"):
-        f = arm_frames(settings, key)
+        f = arm_frames(settings, key, arm if key == "C" else None)
         out[key] = [(f[i], f[i + 1]) for i in range(1, 7)]
-    out["B"] = [(settings.frames["eye_frame"], MARKER_FRAME)]
+    out["B"] = [(settings.frames["eye_frame"], marker)]
     return out
 
 
@@ -101,11 +104,13 @@ def _arm_values(plan: Plan, key: str, arr: StreamArrays) -> np.ndarray:
 
 
 def tf_payloads(plan: Plan, streams: Mapping[str, StreamArrays], settings: StreamSettings,
-                start_ns: int) -> list[np.ndarray]:
-    """The /tf messages of each stream in (A, B, C) order as (n, size) uint8 CDR arrays."""
-    edges = tf_edges(settings)
+                start_ns: int, keys: str = "ABC", arm: str | None = None,
+                marker: str = MARKER_FRAME) -> list[np.ndarray]:
+    """The /tf messages of each stream of ``keys`` (in that order) as (n, size) uint8 CDR
+    arrays (``arm``, ``marker``: as `tf_edges`)."""
+    edges = tf_edges(settings, arm, marker)
     out = []
-    for key in ("A", "B", "C"):
+    for key in keys:
         arr = streams[key]
         if key == "B":
             vals = np.concatenate([arr.position, arr.quaternion], axis=1)[:, None, :]
@@ -115,12 +120,14 @@ def tf_payloads(plan: Plan, streams: Mapping[str, StreamArrays], settings: Strea
     return out
 
 
-def static_message(settings: StreamSettings, stamp_ns: int) -> bytes:
-    """The one /tf_static TFMessage: per arm its fixed base link and fixed flange link."""
+def static_message(settings: StreamSettings, stamp_ns: int, arms: Sequence[tuple[StreamSettings, str]] = ()
+                   ) -> bytes:
+    """The one /tf_static TFMessage: per arm its fixed base link and fixed flange link
+    (``arms``: more marker robots, (their settings, their link prefix), as `tf_edges`)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     items = []
-    for key in ("A", "C"):
-        f = arm_frames(settings, key)
+    for st, key, arm in [(settings, "A", None), (settings, "C", None), *((s, "C", a) for s, a in arms)]:
+        f = arm_frames(st, key, arm)
         F6 = _fixed(6)
         q6 = quat_xyzw_from_matrix(F6[:3, :3])
         items.append((sec, nsec, f[0], f[1], (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)))
