@@ -41,17 +41,24 @@ def client():
         yield c
 
 
-def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dict:
+#: Every robot's streams from tf: the sources once (each extra robot's default), the chains of
+#: `axbycz_simulate --marker-robots 2 --tf`; marker_robot_1's tracker chain given per robot.
+_TF_PARAMS = {"sensor_robot_source": "tf", "marker_robot_source": "tf", "tracker_source": "tf",
+              "marker_robot_1.tracker_tf_child": "marker_robot_1_marker_tracked"}
+
+
+def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True, trees: bool = False) -> dict:
     from tf2_msgs.msg import TFMessage
 
     env = ros_helpers.node_env()
     params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=10, marker_robots=marker_robots,
-                  samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"))
+                  samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"),
+                  **(_TF_PARAMS if trees else {}))
     node = ros_helpers.start_node(tmp, params, env, name="node", namespace=ns)
-    out: dict = {"tmp": tmp}
+    out: dict = {"tmp": tmp, "trees": trees}
     try:
         client.wait_for_service(_svc(ns, "calibrate"), proc=node)
-        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", *_SIM,
+        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", *_SIM, *(["--tf"] if trees else []),
                                 "--record", str(tmp / "live.mcap"), "--truth-out", str(tmp / "truth.yaml"),
                                 "--params", str(tmp / "node_params.yaml")], tmp / "sim.log", env, cwd=tmp)
         ros_helpers.spin_until_exit(client, sim, 240)
@@ -65,16 +72,17 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True) -> dic
     return out
 
 
-@pytest.fixture(scope="module")
-def cell_run(tmp_path_factory, client):
-    tmp = tmp_path_factory.mktemp("cell_live")
-    out = _run(tmp, client, "t_cell", "marker_robot_1")
+@pytest.fixture(scope="module", params=["topics", "tf"])
+def cell_run(request, tmp_path_factory, client):
+    tmp = tmp_path_factory.mktemp(f"cell_live_{request.param}")
+    out = _run(tmp, client, f"t_cell_{request.param}", "marker_robot_1", trees=request.param == "tf")
     ros_helpers.replay_offline(tmp / "live.mcap", tmp / "node_params.yaml", tmp / "offline_samples.jsonl",
                                tmp / "offline_result.yaml", ros_helpers.node_env())
     return out
 
 
 def test_live_cell_puts_x_and_every_robots_y_and_z_on_tf_static(cell_run):
+    """Pose topics, and every robot's streams from tf (the trees of ``--tf``)."""
     ok, message = cell_run["answer"]
     assert ok, message + cell_run["node_log"][-3000:]
     truth = read_cell_result(cell_run["tmp"] / "truth.yaml")
@@ -95,6 +103,9 @@ def test_live_cell_puts_x_and_every_robots_y_and_z_on_tf_static(cell_run):
     seen = live.observed.sum(axis=1)
     assert seen[0] == _CONFIGS and 10 <= seen[1] < _CONFIGS, seen  # robot 1 out of view at some samples
     assert "marker_robot_1: sample 0 captured at t = " in cell_run["node_log"]  # the guidance names the robot
+    if cell_run["trees"]:  # marker_robot_1's streams from its own chains
+        assert ("marker_robot_1 C <- tf 'marker_robot_1_base' -> 'marker_robot_1_flange', "
+                "B <- tf 'tracker' -> 'marker_robot_1_marker_tracked'") in cell_run["node_log"]
     ok, hint = cell_run["suggest"]
     assert ok and hint.startswith("marker_robot: ") and "; marker_robot_1: " in hint, hint
     assert cell_run["node_rc"] == 0
@@ -138,10 +149,10 @@ def test_bad_marker_robots_is_one_line_and_exit_2(tmp_path, value, needle):
     assert not (tmp_path / "axbycz_samples.jsonl").exists()  # nothing started
 
 
-@pytest.mark.parametrize("flag", ["--tf", "--loop", "--clock"])
+@pytest.mark.parametrize("flag", ["--loop", "--clock"])
 def test_live_cell_refuses_what_it_does_not_publish_in_one_line(tmp_path, flag):
     r = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--live", "--marker-robots", "2", flag],
                        capture_output=True, text=True, env=ros_helpers.node_env(), cwd=tmp_path, timeout=60)
     assert r.returncode == 2
-    assert r.stderr.strip() == ("axbycz_simulate: error: --live --marker-robots: pose topics, one pass "
-                                "(no --tf, --loop or --clock)"), r.stderr
+    assert r.stderr.strip() == ("axbycz_simulate: error: --live --marker-robots: one pass "
+                                "(no --loop or --clock)"), r.stderr

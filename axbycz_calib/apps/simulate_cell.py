@@ -3,13 +3,15 @@
 Owns `write_cell_truth` (the simulation truth as a cell result: one section per marker
 robot) and `run_live_cell` (``--live --marker-robots N``): every robot's streams of
 `sim.cell_streams` (A on today's topic, each robot's flange and tracker topics) published
-with rclpy as PoseStamped in one merged time order, paced by time.monotonic against
+with rclpy as PoseStamped in one merged time order (with ``--tf``: every arm as a
+robot_state_publisher tree on /tf, the fixed links on /tf_static first,
+`sim.cell_streams.cell_tf_payloads`), paced by time.monotonic against
 absolute due times at ``--rate`` x real time (stamps: simulated time starting at the wall
 clock, as `simulate_live`'s), after ``--wait-subscribers`` subscribers matched on every
 topic; with ``--record`` (or ``--out``) the published bytes are also written to a bag, at
 their simulated log times (as a recorder on simulated time would: at ``--rate`` > 1 the
 wall clock would drift from the stamps, which a replay takes for damage).
-One pass; no ``--tf``, ``--loop`` or ``--clock`` here.
+One pass; no ``--loop`` or ``--clock`` here.
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ import numpy as np
 from axbycz_calib.apps.simulate_args import PROG, check_outputs, say, truth_target
 from axbycz_calib.apps.simulate_live import Stop, wait_for_subscribers
 from axbycz_calib.core.errors import UsageError
-from axbycz_calib.io.bag_writer import BagWriter
+from axbycz_calib.io.bag_writer import BagWriter, _qos_static
+from axbycz_calib.io.cdr import POSE_STAMPED, TF_MESSAGE
 from axbycz_calib.io.cell_result import CellRecord, write_cell_result
 from axbycz_calib.io.result import from_transforms
-from axbycz_calib.sim.cell_streams import CellRobot, cell_streams, encode_cell
+from axbycz_calib.sim.cell_streams import CellRobot, cell_static_message, cell_streams, encode_cell
 from axbycz_calib.sim.settings import StreamSettings
 
 __all__ = ["write_cell_truth", "run_live_cell"]
@@ -48,14 +51,15 @@ def write_cell_truth(path: Path, settings: StreamSettings, robots: Sequence[Cell
 
 def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
     """Publish the cell's streams live; see the module docstring."""
-    if args.tf or args.loop or args.clock:
-        raise UsageError("--live --marker-robots: pose topics, one pass (no --tf, --loop or --clock)")
+    if args.loop or args.clock:
+        raise UsageError("--live --marker-robots: one pass (no --loop or --clock)")
     stop = Stop()
     record = args.record or args.out
     truth = truth_target(args, record)
     check_outputs(args, record, truth)
     plans, robots, streams = cell_streams(settings, args.marker_robots, args.out_of_view)
-    topics = [topic for topic, _, _ in streams]
+    topics = ["/tf"] * len(streams) if args.tf else [topic for topic, _, _ in streams]
+    trees = (plans, robots) if args.tf else None
 
     import rclpy
     from geometry_msgs.msg import PoseStamped
@@ -72,21 +76,47 @@ def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
             reliability=(ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable"
                          else ReliabilityPolicy.BEST_EFFORT),
             durability=DurabilityPolicy.VOLATILE)
-        pubs = [node.create_publisher(PoseStamped, t, qos) for t in topics]
-        if not wait_for_subscribers(args, stop, list(zip(topics, pubs))):
+        static_pub = None
+        if args.tf:  # every arm's tree on /tf (sim.cell_streams.cell_tf_payloads), the fixed links latched
+            from tf2_msgs.msg import TFMessage
+
+            tf_pub = node.create_publisher(TFMessage, "/tf", qos)
+            pubs = [tf_pub] * len(streams)
+            static_pub = node.create_publisher(TFMessage, "/tf_static", QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            waited = [("/tf", tf_pub), ("/tf_static", static_pub)]
+        else:
+            pubs = [node.create_publisher(PoseStamped, t, qos) for t in topics]
+            waited = list(zip(topics, pubs))
+        if not wait_for_subscribers(args, stop, waited):
             return 1
         lead = 0.2  # s: the encoding happens before the first due time
+        if args.tf:  # six joints per tick take longer: timed once, or the first second goes out in one burst
+            t_enc = time.monotonic()
+            encode_cell(streams, 0, trees)
+            lead += 1.5 * (time.monotonic() - t_enc)
         start_ns = time.time_ns() + int(lead * 1e9)
         t0 = time.monotonic() + lead
-        payloads, log_ns, sid, idx = encode_cell(streams, start_ns)
+        payloads, log_ns, sid, idx = encode_cell(streams, start_ns, trees)
         if record:
             recorder = BagWriter(record, args.storage, overwrite=args.force)
-            conns = [recorder.connection(t) for t in topics]
+            conns = [recorder.connection(t, TF_MESSAGE if args.tf else POSE_STAMPED) for t in topics]
+        if static_pub is not None:
+            # The fixed links first, acknowledged before the first /tf, as a cell's
+            # robot_state_publisher has them out long before anyone calibrates.
+            static = cell_static_message(plans, robots, start_ns)
+            static_pub.publish(static)
+            with contextlib.suppress(Exception):  # best effort, as for the linger below
+                static_pub.wait_for_all_acked(Duration(seconds=2.0))
+            if recorder is not None:
+                recorder.write(recorder.connection("/tf_static", TF_MESSAGE, qos=_qos_static()), start_ns - 1,
+                               static)
         if truth is not None:
             write_cell_truth(truth, settings, robots, record)
         n_msgs = int(log_ns.size)
         say(args, f"live: {n_msgs} messages of {len(robots)} marker robots over {plans[0].duration:.1f} s of "
-                  f"simulated time at {args.rate:g}x; topics {', '.join(topics)}; "
+                  f"simulated time at {args.rate:g}x; topics {', '.join(dict.fromkeys(topics))}; "
                   f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}")
         due = log_ns.astype(np.float64) / (1e9 * args.rate)
         sid_l, idx_l = sid.tolist(), idx.tolist()
