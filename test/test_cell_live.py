@@ -65,7 +65,14 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True, trees:
         out["answer"] = client.call(_svc(ns, "calibrate"))
         out["suggest"] = client.call(_svc(ns, "suggest"))
         if tf:
+            from diagnostic_msgs.msg import DiagnosticArray
+
             out["tf"] = client.latched(TFMessage, "/tf_static", 10)
+            out["diagnostics"] = [ros_helpers.diagnostics_values(a)
+                                  for a in client.collect(DiagnosticArray, "/diagnostics", 2.5)]
+            out["list"] = client.call(_svc(ns, "list_samples"))
+            out["remove"] = client.call(_svc(ns, "remove_last"))
+            out["list_after"] = client.call(_svc(ns, "list_samples"))
     finally:
         out["node_rc"] = node.stop()
         out["node_log"] = node.log()
@@ -122,6 +129,25 @@ def test_offline_replay_of_the_cell_recording_equals_the_live_node(cell_run):
     for name in a.robots:
         for key in "XYZ":
             np.testing.assert_array_equal(a.robots[name].transforms[key].matrix, b.robots[name].transforms[key].matrix)
+
+
+def test_list_samples_remove_last_and_diagnostics_cover_every_robot(cell_run):
+    live = read_cell_samples(cell_run["tmp"] / "live_samples_cell.jsonl")
+    m, seen = live.A.shape[0], live.observed.sum(axis=1)
+    ok, text = cell_run["list"]
+    lines = text.split("\n")
+    assert ok and len(lines) == m, text
+    for i, line in enumerate(lines):  # which robots were observed at each moment
+        assert line.startswith(f"{i}: t = {live.stamps[i]:.3f} s, marker_robot #")
+        assert ("marker_robot_1 not in view" in line) == (not live.observed[1, i]), line
+    ok, line = cell_run["remove"]
+    assert ok and line.startswith(f"removed cell sample {m - 1}: marker_robot's sample {seen[0] - 1}"), line
+    assert line.endswith(f"; {m - 1} cell samples left")
+    assert len(cell_run["list_after"][1].split("\n")) == m - 1
+    diag = [d for d in cell_run["diagnostics"] if "robot marker_robot_1" in d]
+    assert diag, cell_run["diagnostics"]
+    assert diag[-1]["robot marker_robot_1"].startswith(f"{seen[1]} samples, in view at {seen[1]} of {m} cell samples")
+    assert diag[-1]["robot marker_robot"].startswith(f"{seen[0]} samples, in view at {seen[0]} of {m} cell samples")
 
 
 def test_a_robot_never_in_view_is_named_and_the_others_still_solved(tmp_path, client):

@@ -1,6 +1,6 @@
 """The samples of a cell from the samples of its pairs: one moment, every robot in view.
 
-Owns `merge_pairs`: each pair (the sensor robot and marker robot k) captured its own
+Owns `merge_pairs` (and its moments, `merge_groups`): each pair (the sensor robot and marker robot k) captured its own
 samples from the same recording (`pipeline.Pipeline` on A, B_k, C_k); a sample of the
 cell is one still moment of the sensor robot, so the pairs' samples whose stamps lie
 within ``window`` of each other and whose A agree (the same still pose of the sensor
@@ -19,16 +19,16 @@ from axbycz_calib.core.lie import pose_error
 from axbycz_calib.data.cell_store import CellSamples
 from axbycz_calib.data.store import Samples
 
-__all__ = ["A_ROTATION", "A_TRANSLATION", "merge_pairs"]
+__all__ = ["A_ROTATION", "A_TRANSLATION", "merge_groups", "merge_pairs"]
 
 #: Two pairs' samples are of one still pose of the sensor robot when their A differ by less.
 A_ROTATION = np.radians(0.2)
 A_TRANSLATION = 1e-3
 
 
-def merge_pairs(pairs: Sequence[Samples], names: Sequence[str], window: float) -> CellSamples:
-    """One `CellSamples` from the samples of each pair (same order as ``names``)."""
-    K = len(pairs)
+def merge_groups(pairs: Sequence[Samples], window: float) -> list[dict[int, int]]:
+    """The moments of the pairs' samples, in time order: per moment, robot k -> its pair's
+    sample index there (the robots in view)."""
     entries = sorted((float(p.stamps[i]), k, i) for k, p in enumerate(pairs) for i in range(len(p)))
     groups: list[dict[int, int]] = []
     start = -np.inf
@@ -42,6 +42,13 @@ def merge_pairs(pairs: Sequence[Samples], names: Sequence[str], window: float) -
                 continue
         groups.append({k: i})
         start = stamp
+    return groups
+
+
+def merge_pairs(pairs: Sequence[Samples], names: Sequence[str], window: float) -> CellSamples:
+    """One `CellSamples` from the samples of each pair (same order as ``names``)."""
+    K = len(pairs)
+    groups = merge_groups(pairs, window)
     m = len(groups)
     A = np.empty((m, 4, 4))
     B = np.full((K, m, 4, 4), np.nan)

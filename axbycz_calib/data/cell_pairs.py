@@ -14,14 +14,18 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import replace
 
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.data.cell_merge import merge_pairs
+from axbycz_calib.data.cell_merge import merge_groups, merge_pairs
 from axbycz_calib.data.cell_store import CellSamples
 from axbycz_calib.data.errors import ParamsError
+from axbycz_calib.data.guidance import Guidance
+from axbycz_calib.data.markers import MarkerSpec, sample_markers
 from axbycz_calib.data.msgs import PoseInput, Transform
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.store import Samples
 
 __all__ = ["FIRST_ROBOT", "marker_robot_names", "cell_names", "robot_streams", "robot_settings", "cell_frames",
            "CellPipelines"]
@@ -130,6 +134,8 @@ class CellPipelines:
         self.first = first
         self.settings = settings
         self.extra = [Pipeline(robot_settings(settings, n), label=n) for n in self.names[1:]]
+        self._seen_b: dict[str, int] = {}  # robot -> its tracker poses at the last `status_values`
+        self._shown: list[Guidance | None] | None = None  # the guidances `markers` last showed
 
     def add_pose(self, robot: int, stream: str, pose: PoseInput | None) -> None:
         """A pose of extra robot ``robot`` (1-based: robot 0 is `first`'s); A goes to all."""
@@ -149,16 +155,108 @@ class CellPipelines:
         for p in self.extra:
             p.add_tf(transforms, static)
 
+    @property
+    def pipelines(self) -> list[Pipeline]:
+        """Every robot's Pipeline, robot 0 (`first`) first."""
+        return [self.first, *self.extra]
+
     def samples(self) -> CellSamples:
         """Every robot's samples so far, merged by moment (`cell_merge.merge_pairs`)."""
-        pairs = [self.first.samples(), *(p.samples() for p in self.extra)]
-        return merge_pairs(pairs, self.names, self.settings.settle_time)
+        return merge_pairs([p.samples() for p in self.pipelines], self.names, self.settings.settle_time)
+
+    def __len__(self) -> int:
+        """The cell samples so far (moments)."""
+        return len(self._moments()[1])
 
     def suggest(self) -> tuple[bool, str]:
         """``~/suggest`` of the cell: every robot's latest hint, named (success: one has one)."""
-        guides = [p.guidance() for p in (self.first, *self.extra)]
+        guides = [p.guidance() for p in self.pipelines]
         return any(g is not None for g in guides), "; ".join(
             f"{n}: {g.hint if g is not None else 'capture a first sample'}" for n, g in zip(self.names, guides))
+
+    # --- the node's services over every robot --------------------------------------------
+    def capture(self) -> tuple[bool, str]:
+        """``~/capture`` of the cell: a sample of every robot now (`Pipeline.capture`); a
+        robot whose tracker pose is not there (out of view) is named with the reason.
+        Success when robot 0 or any other was captured."""
+        got = [p.capture() for p in self.pipelines]
+        taken = [f"{n} sample {c.index}" for n, c in zip(self.names, got) if c.ok]
+        missed = [f"{n} not captured ({c.reason or 'nothing to capture'})" for n, c in zip(self.names, got) if not c.ok]
+        m = self.samples().A.shape[0]
+        if not taken:
+            return False, "not captured: " + "; ".join(missed) + f" ({m} cell samples so far)"
+        return True, f"cell sample captured: {', '.join(taken)}" + "".join(f"; {x}" for x in missed) + \
+            f" ({m} cell samples in total)"
+
+    def _moments(self) -> tuple[list[Samples], list[dict[int, int]]]:
+        pairs = [p.samples() for p in self.pipelines]
+        return pairs, merge_groups(pairs, self.settings.settle_time)
+
+    def sample_lines(self, page: slice = slice(None)) -> list[str]:
+        """``~/list_samples`` of the cell: one line per cell sample of ``page``: its stamp and
+        per robot its pair's sample and residual status at the running estimate, or not in view."""
+        pairs, groups = self._moments()
+        guides = [p.guidance() for p in self.pipelines]
+        out = []
+        for n in range(*page.indices(len(groups))):
+            g = groups[n]
+            k0 = min(g)
+            parts = []
+            for k, name in enumerate(self.names):
+                if k not in g:
+                    parts.append(f"{name} not in view")
+                    continue
+                gd = guides[k]
+                fresh = gd is not None and gd.n == len(pairs[k]) and gd.rot_residuals is not None
+                parts.append(f"{name} #{g[k]} {gd.status(g[k]) if fresh and gd is not None else 'n/a'}")
+            out.append(f"{n}: t = {float(pairs[k0].stamps[g[k0]]):.3f} s, " + ", ".join(parts))
+        return out
+
+    def remove_last(self) -> tuple[bool, str]:
+        """``~/remove_last`` of the cell: the newest cell sample, i.e. the newest sample of
+        every robot in view at that moment (`Pipeline.remove_last`: a removal record in the
+        samples file of robot 0). CalibrationError when a samples file cannot be written."""
+        _, groups = self._moments()
+        if not groups:
+            return False, "no sample to remove"
+        last = groups[-1]
+        for k in sorted(last):
+            self.pipelines[k].remove_last()
+        left = len(groups) - 1
+        return True, (f"removed cell sample {left}: " + ", ".join(f"{self.names[k]}'s sample {i}"
+                                                               for k, i in sorted(last.items()))
+                      + f"; {left} cell samples left")
+
+    def status_values(self) -> list[tuple[str, str]]:
+        """The ``/diagnostics`` lines of the cell, one per robot: its samples, at how many of
+        the cell's it was in view, and whether its tracker pose is coming (in view) or not,
+        with the tracker poses since the previous call."""
+        pairs, groups = self._moments()
+        out = []
+        for k, (name, p) in enumerate(zip(self.names, self.pipelines)):
+            n_b = p.counters()["messages.B"]
+            new = n_b - self._seen_b.get(name, n_b)
+            self._seen_b[name] = n_b
+            seen = sum(k in g for g in groups)
+            out.append((f"robot {name}", f"{len(pairs[k])} samples, in view at {seen} of {len(groups)} cell samples; "
+                        f"tracker: {'in view' if new else 'NOT in view'} ({new} poses since the last report)"))
+        return out
+
+    def markers(self) -> list[MarkerSpec] | None:
+        """``~/samples_markers`` of every robot (`markers.sample_markers`): robot 0's as for
+        one robot, each other robot's flange axes and next motion in its own base frame,
+        namespaced ``<robot>/...``; None when no robot's guidance changed since the last call."""
+        guides = [p.guidance() for p in self.pipelines]
+        if self._shown is not None and all(a is b for a, b in zip(guides, self._shown)):
+            return None
+        self._shown = guides
+        s = self.settings
+        out = sample_markers(self.first.samples(), guides[0], s.sensor_base_frame, s.marker_base_frame)
+        for name, p, g in zip(self.names[1:], self.extra, guides[1:]):
+            out += [replace(m, ns=f"{name}/{m.ns}") for m in sample_markers(p.samples(), g, s.sensor_base_frame,
+                                                                             p.settings.marker_base_frame)
+                    if m.ns not in ("", "sensor_hand")]
+        return out
 
     def reset(self) -> None:
         for p in self.extra:

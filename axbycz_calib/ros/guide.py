@@ -2,13 +2,14 @@
 timer of its own (at ``diagnostics_period``) that republishes ``~/samples_markers`` when the guidance changed and starts
 ``auto_calibrate``'s solve (wiring only).
 
-``~/suggest`` answers the latest `data.guidance.Guidance` hint (a cell's `suggest`: every
-robot's), ``~/list_samples`` the pipeline's `sample_lines` of the samples in
-``list_samples_range``, ``~/remove_last`` calls `Pipeline.remove_last` (a removal record
-in the samples file); the markers are `data.markers.sample_markers` through the node's
-`Outputs`; ``auto_calibrate`` hands the node's solve to its `SolveRunner` once every
-predicted sigma is below its target. The services are in the group given (the node's
-quick-service group), so they answer while a solve runs in its own process.
+``~/suggest`` answers the latest `data.guidance.Guidance` hint, ``~/list_samples`` the
+pipeline's `sample_lines` of the samples in ``list_samples_range``, ``~/remove_last`` calls
+`Pipeline.remove_last` (a removal record in the samples file); a cell's
+(`data.cell_pairs.CellPipelines`, `cell`) answer over every marker robot; the markers are
+`data.markers.sample_markers` through the node's `Outputs`; ``auto_calibrate`` hands the
+node's solve to its `SolveRunner` once every predicted sigma is below its target. The
+services are in the group given (the node's quick-service group), so they answer while a
+solve runs in its own process.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from axbycz_calib.core.errors import CalibrationError
+from axbycz_calib.data.cell_pairs import CellPipelines
 from axbycz_calib.data.guidance import Guidance
 from axbycz_calib.data.markers import sample_markers
 from axbycz_calib.data.params import Settings, sample_range
@@ -45,15 +47,15 @@ class GuidanceServices:
         self._solve = solve
         self._shown: Guidance | None | bool = False  # the guidance the markers show (False: none published)
         self._auto_n = -1  # the sample count auto_calibrate last calibrated at
-        self.suggest: Callable[[], tuple[bool, str]] | None = None  # a cell's: every marker robot's hint
+        self.cell: CellPipelines | None = None  # a cell's: the services answer over every marker robot
         node.create_service(Trigger, "~/suggest", self._on_suggest, callback_group=group)
         node.create_service(Trigger, "~/list_samples", self._on_list_samples, callback_group=group)
         node.create_service(Trigger, "~/remove_last", self._on_remove_last, callback_group=group)
         node.create_timer(settings().diagnostics_period, self._on_timer, callback_group=group)
 
     def _on_suggest(self, request: Any, response: Any) -> Any:
-        if self.suggest is not None:
-            response.success, response.message = self.suggest()
+        if self.cell is not None:
+            response.success, response.message = self.cell.suggest()
             return response
         g = self._pipeline.guidance()
         response.success = g is not None
@@ -62,16 +64,20 @@ class GuidanceServices:
 
     def _on_list_samples(self, request: Any, response: Any) -> Any:
         page = sample_range(self._settings().list_samples_range) or slice(None)  # checked when set
-        lines = self._pipeline.sample_lines(page)
+        lines = self._pipeline.sample_lines(page) if self.cell is None else self.cell.sample_lines(page)
         response.success = True
         response.message = "\n".join(lines) if lines else (
-            "no samples" if not len(self._pipeline) else "no samples in list_samples_range")
+            "no samples" if not len(self.cell if self.cell is not None else self._pipeline)
+            else "no samples in list_samples_range")
         return response
 
     def _on_remove_last(self, request: Any, response: Any) -> Any:
         try:
-            response.message = self._pipeline.remove_last()
-            response.success = response.message != "no sample to remove"
+            if self.cell is not None:
+                response.success, response.message = self.cell.remove_last()
+            else:
+                response.message = self._pipeline.remove_last()
+                response.success = response.message != "no sample to remove"
         except CalibrationError as exc:
             response.success, response.message = False, f"not removed: {exc}"
         self._publish_markers(self._pipeline.guidance())
@@ -83,7 +89,12 @@ class GuidanceServices:
         self._auto_calibrate(g)
 
     def _publish_markers(self, g: Guidance | None) -> None:
-        """~/samples_markers, when the guidance changed since the last time."""
+        """~/samples_markers, when the guidance changed since the last time (a cell's: any robot's)."""
+        if self.cell is not None:
+            specs = self.cell.markers()
+            if specs is not None:
+                self._outputs.publish_markers(specs)
+            return
         if g is self._shown:
             return
         self._shown = g

@@ -38,6 +38,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
@@ -105,7 +106,7 @@ class CalibrationNode(Node):
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
         if self._cell is not None:
-            self._guidance.suggest = self._cell.cell.suggest
+            self._guidance.cell = self._cell.cell
         try:
             self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
                                         ReentrantCallbackGroup(), coroutines=self._calibrate)
@@ -214,6 +215,9 @@ class CalibrationNode(Node):
 
     # --- the other services -----------------------------------------------------------------
     def _on_capture(self, request: Any, response: Any) -> Any:
+        if self._cell is not None:  # every marker robot in view
+            response.success, response.message = self._cell.cell.capture()
+            return response
         got = self._pipeline.capture()
         n = len(self._pipeline)
         response.success = got.ok
@@ -256,6 +260,8 @@ class CalibrationNode(Node):
                           last_answer=self._runner.last_answer, guidance=self._pipeline.guidance(),
                           drift=self._drift.watch if self._settings.drift_watch else None)
         self._diag_prev = Snapshot(now, counters)
+        if self._cell is not None:  # one line per marker robot
+            report = replace(report, values=report.values + self._cell.cell.status_values())
         self._outputs.publish_diagnostics(report)
 
     def between_spins(self) -> None:
