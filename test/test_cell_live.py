@@ -53,7 +53,8 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True, trees:
     env = ros_helpers.node_env()
     params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=10, marker_robots=marker_robots,
                   samples_file=str(tmp / "live_samples.jsonl"), output_file=str(tmp / "live_result.yaml"),
-                  **(_TF_PARAMS if trees else {}))
+                  **(_TF_PARAMS if trees else {}), **({"calibration_name": "cell_t"} if tf else {}))
+    env["ROS_HOME"] = str(tmp / "ros_home")
     node = ros_helpers.start_node(tmp, params, env, name="node", namespace=ns)
     out: dict = {"tmp": tmp, "trees": trees}
     try:
@@ -64,6 +65,9 @@ def _run(tmp: Path, client, ns: str, marker_robots: str, tf: bool = True, trees:
         ros_helpers.spin_until_exit(client, sim, 240)
         out["answer"] = client.call(_svc(ns, "calibrate"))
         out["suggest"] = client.call(_svc(ns, "suggest"))
+        if tf:  # once more: the named calibration keeps the first as .prev; then ~/save
+            out["answer2"] = client.call(_svc(ns, "calibrate"))
+            out["save"] = client.call(_svc(ns, "save"))
         if tf:
             from diagnostic_msgs.msg import DiagnosticArray
 
@@ -148,6 +152,27 @@ def test_list_samples_remove_last_and_diagnostics_cover_every_robot(cell_run):
     assert diag, cell_run["diagnostics"]
     assert diag[-1]["robot marker_robot_1"].startswith(f"{seen[1]} samples, in view at {seen[1]} of {m} cell samples")
     assert diag[-1]["robot marker_robot"].startswith(f"{seen[0]} samples, in view at {seen[0]} of {m} cell samples")
+
+
+def test_calibration_name_stores_the_cell_result_keeping_the_previous_and_save_writes_it(cell_run):
+    tmp = cell_run["tmp"]
+    store = tmp / "ros_home" / "axbycz_calib"
+    for key in ("answer", "answer2"):
+        ok, message = cell_run[key]
+        assert ok and f"stored as calibration 'cell_t' ({store / 'cell_t.yaml'})" in message, message
+    live = read_cell_result(tmp / "live_result.yaml")
+    for path in (store / "cell_t.yaml", store / "cell_t.prev.yaml"):
+        named = read_cell_result(path)  # a cell result, what axbycz_publish result:=cell_t reads
+        assert list(named.robots) == list(live.robots) == ["marker_robot", "marker_robot_1"]
+        for name in live.robots:
+            for key in "XYZ":
+                np.testing.assert_array_equal(named.robots[name].transforms[key].matrix,
+                                              live.robots[name].transforms[key].matrix)
+    assert (store / "cell_t.xacro").exists() and (store / "cell_t.urdf").exists()
+    ok, message = cell_run["save"]
+    m = read_cell_samples(tmp / "live_samples_cell.jsonl").A.shape[0]
+    assert ok and message == (f"{m} cell samples written to {tmp / 'live_samples_cell.jsonl'}; "
+                              f"cell result written to {tmp / 'live_result.yaml'}"), message
 
 
 def test_a_robot_never_in_view_is_named_and_the_others_still_solved(tmp_path, client):

@@ -8,12 +8,12 @@ every moment) and keeps the one it replaces as ``<name>.prev.yaml``; `resolve` t
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from axbycz_calib.data.params import ros_home
 from axbycz_calib.data.yaml_file import write_text_atomic
-from axbycz_calib.io.result import ResultRecord
 from axbycz_calib.io.urdf import write_result_files
 
 __all__ = ["ros_home", "store_dir", "check_name", "named_path", "store_named", "resolve"]
@@ -38,10 +38,12 @@ def named_path(name: str, env: Mapping[str, str] | None = None) -> Path:
     return store_dir(env) / f"{name}.yaml"
 
 
-def store_named(name: str, record: ResultRecord, env: Mapping[str, str] | None = None) -> Path:
+def store_named(name: str, record: Any, env: Mapping[str, str] | None = None,
+                write: Callable[[Path, Any], list[Path]] = write_result_files) -> Path:
     """Write `record` as calibration `name` (atomically, with its .xacro and .urdf; the
     previous result becomes <name>.prev.yaml). ValueError for a bad name, OSError when it
-    cannot be written."""
+    cannot be written. `write`: what writes the record's files (a cell's:
+    `cell_result.write_cell_result`)."""
     reason = check_name(name)
     if reason:
         raise ValueError(reason)
@@ -50,7 +52,7 @@ def store_named(name: str, record: ResultRecord, env: Mapping[str, str] | None =
     if path.exists():
         # Copied, not moved: <name>.yaml exists at every moment (a boot in between finds it).
         write_text_atomic(path.with_name(f"{name}.prev.yaml"), path.read_text(encoding="utf-8"))
-    return write_result_files(path, record)[0]
+    return write(path, record)[0]
 
 
 def resolve(result: str, env: Mapping[str, str] | None = None) -> Path:

@@ -44,7 +44,8 @@ from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.io.cdr import pose_input_from_cdr, tf_transforms_from_cdr
-from axbycz_calib.io.cell_result import cell_record, write_cell_result
+from axbycz_calib.io.cell_result import CellRecord, cell_record, write_cell_result
+from axbycz_calib.io.named import store_named
 from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, TF_STATIC_QOS
 from axbycz_calib.ros.messages import pose_with_covariance, result_transforms
 from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
@@ -53,6 +54,12 @@ from axbycz_calib.ros.solve import Answer
 __all__ = ["CellNode"]
 
 _FROM_MSG = POSE_INPUT_FROM_MSG["geometry_msgs/msg/PoseStamped"]
+
+
+def _cell_samples(beside: str) -> Path:
+    """The cell's samples file beside ``beside``: ``<stem>_cell.jsonl``."""
+    p = Path(beside)
+    return p.with_name(p.stem + "_cell.jsonl")
 
 
 class CellNode:
@@ -120,6 +127,7 @@ class CellNode:
                 self._pose_pubs[f"{name}/{key}"] = node.create_publisher(
                     PoseWithCovarianceStamped, f"~/{name}/{RESULT_TOPICS[key]}", LATCHED)
         self._tf_pub = node.create_publisher(tf_type, "/tf_static", LATCHED) if tf_type is not None else None
+        self.last_record: CellRecord | None = None  # for ~/save
 
     def _intake(self, robot: int, stream: str) -> Callable[[bytes], None]:
         add_pose = self.cell.add_pose
@@ -149,7 +157,35 @@ class CellNode:
         self.cell.add_tf(tf_transforms_from_msg(msg), True)
 
     def reset(self) -> None:
+        """~/reset: every robot's samples, and the last cell result with them."""
         self.cell.reset()
+        self.last_record = None
+
+    def save(self, s: Settings, samples_path: str | None) -> Answer:
+        """``~/save`` of the cell: the cell's samples (version 2) beside ``samples_file`` as
+        ``<stem>_cell.jsonl`` (else beside ``output_file``), and the last cell result at
+        ``output_file``: (ok, answer)."""
+        cs = self.cell.samples()
+        path = _cell_samples(samples_path or s.output_file or "axbycz_result.yaml")
+        notes, ok = [], True
+        try:
+            write_cell_samples(path, cs)
+            notes.append(f"{cs.A.shape[0]} cell samples written to {os.path.abspath(path)}")
+        except (CalibrationError, OSError) as exc:
+            ok = False
+            notes.append(f"cell samples NOT written to {path}: {exc}")
+        if self.last_record is None:
+            notes.append("no cell result yet (call ~/calibrate)")
+        elif s.output_file:
+            try:
+                written = write_cell_result(s.output_file, self.last_record)[0]
+                notes.append(f"cell result written to {os.path.abspath(written)}")
+            except OSError as exc:
+                ok = False
+                notes.append(f"cell result NOT written to {s.output_file}: {exc.strerror or exc}")
+        else:
+            notes.append("output_file is empty: cell result not written")
+        return ok, "; ".join(notes)
 
     def solve(self, s: Settings, samples_path: str | None) -> Answer | Callable[[], Answer]:
         """The cell's ``~/calibrate`` job (`ros.solve.Job`): a failure answer, or the
@@ -157,8 +193,7 @@ class CellNode:
         cs = self.cell.samples()
         samples_out = None
         if samples_path:
-            p = Path(samples_path)
-            samples_out = p.with_name(p.stem + "_cell.jsonl")
+            samples_out = _cell_samples(samples_path)
             try:
                 write_cell_samples(samples_out, cs)
             except (CalibrationError, OSError) as exc:
@@ -182,6 +217,7 @@ class CellNode:
                      f"{result.iterations} iterations)"]
             if failure is not None:
                 notes.insert(0, failure)
+            self.last_record = record
             stamp = self._node.get_clock().now().to_msg()
             transforms = []
             for i, (name, rec) in enumerate(record.robots.items()):
@@ -197,6 +233,14 @@ class CellNode:
                 except OSError as exc:
                     ok = False
                     notes.append(f"could NOT write {s.output_file}: {exc.strerror or exc}")
+            if s.calibration_name:
+                try:
+                    path = store_named(s.calibration_name, record, write=write_cell_result)
+                    notes.append(f"stored as calibration '{s.calibration_name}' ({path})")
+                except (OSError, ValueError) as exc:
+                    ok = False
+                    notes.append(f"could NOT store calibration '{s.calibration_name}': "
+                                 f"{getattr(exc, 'strerror', None) or exc}")
             if samples_out is not None:
                 notes.append(f"cell samples in {os.path.abspath(samples_out)}")
             if s.publish_tf:

@@ -247,6 +247,9 @@ class CalibrationNode(Node):
         return response
 
     def _on_save(self, request: Any, response: Any) -> Any:
+        if self._cell is not None:  # the cell's samples and result
+            response.success, response.message = self._cell.save(self._settings, self._pipeline.store.path)
+            return response
         response.success, response.message = self._outputs.save(self._settings, self._pipeline.samples(),
                                                                  self._pipeline.store.path)
         return response
