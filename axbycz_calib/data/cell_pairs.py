@@ -1,15 +1,18 @@
 """The marker robots of a cell in the data path: their names, streams and one Pipeline each.
 
 Owns the names of a cell's marker robots (`marker_robot_names`: the params' own robot,
-``marker_robot``, then the ``marker_robots`` parameter's, checked), each extra robot's
-streams (`robot_streams`: the names `axbycz_simulate --marker-robots` gives) and Settings
-(`robot_settings`: the params with that robot's flange and tracker topics and base frame),
-and `CellPipelines`: a `Pipeline` per extra robot, each fed A and its own B and C, whose
-samples and the params' own Pipeline's are merged by moment (`cell_merge.merge_pairs`).
-The live node and the offline replay (`apps.offline_cell`) run these same Pipelines, so
-identical streams give identical cell samples.
+``marker_robot``, then the ``marker_robots`` parameter's, checked; `cell_names` also checks
+the per-robot parameters), each extra robot's streams (`robot_streams`: the names
+`axbycz_simulate --marker-robots` gives) and Settings (`robot_settings`: the params with
+that robot's flange and tracker topics, base frame and its ``<robot>.<key>`` parameters:
+sources, tf chains, frames), and `CellPipelines`: a `Pipeline` per extra robot, each fed A
+and its own B and C (poses, or /tf messages for its tf streams), whose samples and the
+params' own Pipeline's are merged by moment (`cell_merge.merge_pairs`); and what the
+node's services answer over every robot (`CellPipelines.capture`, `sample_lines`,
+`remove_last`, `status_values`, `markers`, `suggest`). The live node and the offline
+replay (`apps.offline_cell`) run these same Pipelines, so identical streams give identical
+cell samples.
 """
-
 from __future__ import annotations
 
 import re

@@ -12,7 +12,8 @@ of its executor (the other services answered 0.5-7.9 s late during a 30 000-samp
 With the solve in a child, the node's interpreter only waits on a pipe.
 
 `ProcessSolve()(smp, settings, lost)` is a drop-in for `solve.solve` (same result, same
-exceptions), one call at a time. The child starts when the `ProcessSolve` is made (its
+exceptions), one call at a time; `ProcessSolve.run(func, *args)` runs another module-level
+solve the same way (a cell's: `cell_solve.solve_cell`). The child starts when the `ProcessSolve` is made (its
 imports overlap the caller's start-up), is started again when it died (the solve that was
 running then raises `CalibrationError`), and ends with `close` or when its stdin closes
 (the caller died).
@@ -29,8 +30,9 @@ import subprocess
 import sys
 import threading
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 from axbycz_calib.core.errors import CalibrationError
 from axbycz_calib.data.params import Settings
@@ -39,6 +41,7 @@ from axbycz_calib.data.store import Samples
 
 __all__ = ["ProcessSolve", "main"]
 
+T = TypeVar("T")
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # the folder holding axbycz_calib/
 
 
@@ -65,6 +68,11 @@ class ProcessSolve:
         return None if self._proc is None else self._proc.pid
 
     def __call__(self, smp: Samples, settings: Settings, lost: str | None = None) -> Outcome:
+        return self.run(solve, smp, settings, lost)
+
+    def run(self, func: Callable[..., T], *args: Any) -> T:
+        """``func(*args)`` in the child: ``func`` a module-level function (pickled by its
+        name), the arguments and the answer pickled; its exceptions raised here."""
         with self._lock:
             if self._closed:
                 raise CalibrationError("the solver process was closed (shutting down): no solve")
@@ -73,7 +81,7 @@ class ProcessSolve:
                 proc = self._start()
             assert proc.stdin is not None and proc.stdout is not None
             try:
-                pickle.dump((smp, settings, lost), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                pickle.dump((func, args), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
                 proc.stdin.flush()
                 kind, value, records = pickle.load(proc.stdout)
             except (OSError, EOFError, pickle.UnpicklingError):
@@ -122,10 +130,11 @@ class _Collect(logging.Handler):
         self.records.append((record.name, record.levelno, record.getMessage()))
 
 
-def _answer(request: tuple[Samples, Settings, str | None], collect: _Collect) -> tuple[str, Any, list[Any]]:
+def _answer(request: tuple[Callable[..., Any], tuple[Any, ...]], collect: _Collect) -> tuple[str, Any, list[Any]]:
     collect.records = []
+    func, args = request
     try:
-        return "ok", solve(*request), collect.records
+        return "ok", func(*args), collect.records
     except CalibrationError as exc:
         return "error", exc, collect.records
     except Exception as exc:  # a bug: its traceback, as text

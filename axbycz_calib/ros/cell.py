@@ -1,19 +1,21 @@
 """The node's cell: the extra marker robots of parameter ``marker_robots`` (wiring only).
 
 Owns, when ``marker_robots`` names extra robots: the subscriptions of each one's flange
-and tracker topics (`data.cell_pairs.robot_streams`) and of A once more, into
-`data.cell_pairs.CellPipelines` (a Pipeline per extra robot beside the node's own); and
-the cell's ``~/calibrate`` job: the robots' samples merged by moment, one solve
-(`data.cell_solve.solve_cell`), then X, every Y_k and Z_k on ``/tf_static`` (after the
-`HeardTree` check over all of them: no second parent, no loop) and on the latched topics
-``~/hand_eye``, ``~/<robot>/robot_robot``, ``~/<robot>/tool_flange`` (as `axbycz_publish`
-of a cell result), the cell result file at ``output_file`` (`io.cell_result`) and the
-cell's samples (version 2, `data.cell_store`) beside ``samples_file`` as
-``<stem>_cell.jsonl`` -- what ``axbycz_offline`` reads and writes for the same cell. A
-robot not solved (never in view, fewer than ``min_samples``) is named in the answer, which
-then fails; the others are still solved and put out.
+and tracker streams -- its topics, or /tf and /tf_static when its ``<robot>.*_source`` is
+tf (`data.cell_pairs.robot_settings`) -- and of A once more, into
+`data.cell_pairs.CellPipelines` (a Pipeline per extra robot beside the node's own); the
+cell's ``~/save`` (`save`: its samples and last result) and ``~/reset``; and the cell's
+``~/calibrate`` job: the robots' samples merged by moment, one solve
+(`data.cell_solve.solve_cell`, in the node's solve process), then X, every Y_k and Z_k on
+``/tf_static`` (after the `HeardTree` check over all of them: no second parent, no loop)
+and on the latched topics ``~/hand_eye``, ``~/<robot>/robot_robot``, ``~/<robot>/tool_flange``
+(as `axbycz_publish` of a cell result), the cell result file at ``output_file``
+(`io.cell_result`), the named calibration of ``calibration_name`` (`io.named`, the previous
+kept as .prev) and the cell's samples (version 2, `data.cell_store`) beside
+``samples_file`` as ``<stem>_cell.jsonl`` -- what ``axbycz_offline`` reads and writes for
+the same cell. A robot not solved (never in view, fewer than ``min_samples``) is named in
+the answer, which then fails; the others are still solved and put out.
 """
-
 from __future__ import annotations
 
 import os
@@ -43,6 +45,7 @@ from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.solve_process import ProcessSolve
 from axbycz_calib.io.cdr import pose_input_from_cdr, tf_transforms_from_cdr
 from axbycz_calib.io.cell_result import CellRecord, cell_record, write_cell_result
 from axbycz_calib.io.named import store_named
@@ -79,13 +82,14 @@ class CellNode:
 
     @classmethod
     def of(cls, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
-           tf_type: Any) -> CellNode | None:
+           tf_type: Any, solver: ProcessSolve) -> CellNode | None:
         """The cell of `names_of`'s robots; None for one robot (today's node)."""
-        return cls(node, settings, names, pipeline, heard, tf_type) if len(names) > 1 else None
+        return cls(node, settings, names, pipeline, heard, tf_type, solver) if len(names) > 1 else None
 
     def __init__(self, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
-                 tf_type: Any) -> None:
+                 tf_type: Any, solver: ProcessSolve) -> None:
         self._node = node
+        self._solver = solver
         self._heard = heard
         self._tf_type = tf_type
         self.cell = CellPipelines(settings, names, pipeline)
@@ -201,7 +205,7 @@ class CellNode:
         seen = ", ".join(f"{n} in view at {int(cs.observed[k].sum())}" for k, n in enumerate(cs.names))
         self._node.get_logger().info(f"~/calibrate: solving the cell with {cs.A.shape[0]} samples ({seen}) ...")
         try:
-            result = solve_cell(cs, s)
+            result = self._solver.run(solve_cell, cs, s)  # in the solve's own process, as one robot's
         except (NotEnoughSamplesError, DegenerateDataError, ConvergenceError) as exc:
             advice = getattr(exc, "advice", "")
             return False, str(exc) if not advice or advice in str(exc) else f"{exc}: {advice}"

@@ -95,7 +95,8 @@ class CalibrationNode(Node):
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
         self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
         self._runner = SolveRunner(self.get_logger())
-        self._cell = CellNode.of(self, s, cell_names, self._pipeline, self._heard, tf_type)  # None: one robot
+        self._cell = CellNode.of(self, s, cell_names, self._pipeline, self._heard, tf_type,
+                                 self._solver)  # None: one robot
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
         # on an executor of its own: a second call must answer "busy" at once, on any executor
