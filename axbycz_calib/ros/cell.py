@@ -46,11 +46,11 @@ from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.solve_process import ProcessSolve
-from axbycz_calib.io.cdr import pose_input_from_cdr, tf_transforms_from_cdr
+from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.cell_result import CellRecord, cell_record, write_cell_result
 from axbycz_calib.io.named import store_named
 from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, TF_STATIC_QOS
-from axbycz_calib.ros.messages import pose_with_covariance, result_transforms
+from axbycz_calib.ros.messages import pose_with_covariance, result_transforms, tf_transforms_of_raw
 from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
 from axbycz_calib.ros.solve import Answer
 
@@ -148,13 +148,10 @@ class CellNode:
         return on_raw
 
     def _on_tf_raw(self, raw: bytes) -> None:
-        transforms = tf_transforms_from_cdr(raw)
+        transforms = tf_transforms_of_raw(raw, self._tf_type)
         if transforms is None:
-            try:
-                transforms = tf_transforms_from_msg(deserialize_message(raw, self._tf_type))
-            except Exception:
-                self._node.get_logger().warning("cell: an undecodable /tf message was dropped")
-                return
+            self._node.get_logger().warning("cell: an undecodable /tf message was dropped")
+            return
         self.cell.add_tf(transforms)
 
     def _on_tf_static(self, msg: Any) -> None:

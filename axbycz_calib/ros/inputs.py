@@ -35,8 +35,8 @@ from axbycz_calib.io.cdr import (
     POSE_INPUT_FROM_CDR,
     POSE_TYPES,
     pose_input_from_cdr,
-    tf_transforms_from_cdr,
 )
+from axbycz_calib.ros.messages import tf_transforms_of_raw
 from axbycz_calib.ros.parameters import QOS_OVERRIDES
 
 __all__ = ["Inputs", "TF_INPUT_DEPTH", "TF_QOS", "TF_STATIC_QOS"]
@@ -211,13 +211,10 @@ class Inputs:
                               f"geometry_msgs/msg/{name}")
 
     def _on_tf_raw(self, raw: bytes) -> None:
-        transforms = tf_transforms_from_cdr(raw)
+        transforms = tf_transforms_of_raw(raw, self._tf_type)
         if transforms is None:
-            try:
-                transforms = tf_transforms_from_msg(deserialize_message(raw, self._tf_type))
-            except Exception:
-                self._logger.warning("an undecodable /tf message was dropped")
-                return
+            self._logger.warning("an undecodable /tf message was dropped")
+            return
         self._heard.add_tuples(transforms, "/tf")
         self._pipeline.add_tf(transforms)
 

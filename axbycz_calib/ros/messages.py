@@ -1,6 +1,7 @@
 """Our records as ROS messages: a result's X, Y, Z as the PoseWithCovarianceStamped of the
 node's result topics and the TransformStamped of ``/tf_static``, and a `ParamSpec` as the
-ParameterDescriptor the node declares it with; tf2_msgs' TFMessage where it is importable.
+ParameterDescriptor the node declares it with; tf2_msgs' TFMessage where it is importable,
+and a raw /tf message's transforms (`tf_transforms_of_raw`).
 
 ROS PoseWithCovariance orders its 6x6 covariance [x, y, z, rx, ry, rz]; a result's block is
 [r, t] (both perturbations in the parent frame: R -> Exp(phi) R, t -> t + rho), so the
@@ -16,8 +17,11 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.serialization import deserialize_message
 
+from axbycz_calib.data.msgs import Transform, tf_transforms_from_msg
 from axbycz_calib.data.params import ParamSpec
+from axbycz_calib.io.cdr import tf_transforms_from_cdr
 from axbycz_calib.io.result import ResultRecord, TransformRecord
 
 __all__ = [
@@ -29,6 +33,7 @@ __all__ = [
     "result_transforms",
     "parameter_descriptor",
     "tf_message_type",
+    "tf_transforms_of_raw",
 ]
 
 #: Index of the result block's row/column for each row/column of the ROS covariance.
@@ -111,3 +116,15 @@ def tf_message_type() -> tuple[Any, str | None]:
         return TFMessage, None
     except Exception as exc:  # ImportError, or the overlay's C library not on LD_LIBRARY_PATH
         return None, f"{type(exc).__name__}: {exc}"
+
+
+def tf_transforms_of_raw(raw: bytes, tf_type: Any) -> list[Transform] | None:
+    """The transforms of a raw /tf message (`io.cdr`'s decoder, the message path as
+    fallback), or None when its bytes do not decode."""
+    transforms = tf_transforms_from_cdr(raw)
+    if transforms is not None:
+        return transforms
+    try:
+        return tf_transforms_from_msg(deserialize_message(raw, tf_type))
+    except Exception:
+        return None
