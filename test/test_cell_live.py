@@ -7,9 +7,11 @@ while the others are still solved.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -207,3 +209,64 @@ def test_live_cell_refuses_what_it_does_not_publish_in_one_line(tmp_path, flag):
     assert r.returncode == 2
     assert r.stderr.strip() == ("axbycz_simulate: error: --live --marker-robots: one pass "
                                 "(no --loop or --clock)"), r.stderr
+
+
+def test_services_answer_while_the_cells_solve_runs(tmp_path, client):
+    """The cell's solve in the node's solve process: ~/list_samples, ~/suggest and ~/capture
+    answer while it runs, a second ~/calibrate answers busy (~/save, which writes the cell's
+    20 000 samples, after it). Robot 0's 20 000 samples
+    reloaded (resume; RANSAC over 40 % gross outliers), marker_robot_1 never in view."""
+    from axbycz_calib.data.store import FORMAT, VERSION
+    from axbycz_calib.sim.paper import paper_samples
+
+    m = 20000
+    rng = np.random.default_rng(4)
+    d = paper_samples(rng, m, "medium", gaussian=True)
+    bad = rng.random(m) < 0.4
+    d.B[bad, :3, 3] += rng.normal(0.0, 0.05, (int(bad.sum()), 3))
+    path = tmp_path / "samples.jsonl"
+    path.write_text("\n".join([json.dumps({"format": FORMAT, "version": VERSION})] + [
+        json.dumps({"index": i, "stamp": float(i), "A": d.A[i].tolist(), "B": d.B[i].tolist(), "C": d.C[i].tolist()})
+        for i in range(m)]) + "\n")
+    ns = "t_cell_busy"
+    params = {"samples_file": str(path), "resume": True, "max_samples": 50000, "robust": "ransac",
+              "capture_mode": "manual", "marker_robots": "marker_robot_1", "output_file": str(tmp_path / "r.yaml")}
+    node = ros_helpers.start_node(tmp_path, params, ros_helpers.node_env(), namespace=ns)
+    try:
+        client.wait_for_service(_svc(ns, "remove_last"), timeout=120, proc=node)
+        pending = ["list_samples", "suggest", "capture", "calibrate"]
+        answers: dict[str, tuple[bool, str]] = {}
+        waited: dict[str, float] = {}  # s from the call to the answer, during the solve (printed)
+        rounds = 0
+        while pending and rounds < 6:
+            rounds += 1
+            first = client.call_async(_svc(ns, "calibrate"))
+            end = time.monotonic() + 60
+            while node.log().count("~/calibrate: solving the cell with") < rounds and time.monotonic() < end:
+                client.spin(0.02)
+            while pending and not first.done():
+                t_call = time.monotonic()
+                r = client.wait_future(client.call_async(_svc(ns, pending[0])), 60)
+                if first.done():
+                    break  # the solve may have ended before this answer: ask again in the next one
+                waited[pending[0]] = time.monotonic() - t_call
+                answers[pending.pop(0)] = (bool(r.success), str(r.message))
+            r1 = client.wait_future(first, 300)
+            assert not r1.success and r1.message.startswith("marker_robot_1 not solved: "), r1.message
+        assert not pending, f"not answered during the cell's solve: {pending} ({rounds} solves)"
+        print(f"the four services answered during {rounds} cell solve(s) of {m} samples, in "
+              + ", ".join(f"{k} {v:.3f} s" for k, v in waited.items()))
+        answers["save"] = client.call(_svc(ns, "save"))
+        lines = answers["list_samples"][1].splitlines()
+        assert len(lines) == m and lines[-1].startswith(f"{m - 1}: t = {m - 1:.3f} s, marker_robot #{m - 1} ")
+        assert lines[-1].endswith("marker_robot_1 not in view")
+        assert answers["suggest"][1].startswith("marker_robot: ") and "; marker_robot_1: " in answers["suggest"][1]
+        assert answers["capture"] == (False, "not captured: marker_robot not captured (capture refused: no "
+                                      "synchronized triplet yet); marker_robot_1 not captured (capture refused: no "
+                                      f"synchronized triplet yet) ({m} cell samples so far)")
+        assert answers["save"][0] and answers["save"][1].startswith(f"{m} cell samples written to ")
+        ok, msg = answers["calibrate"]
+        assert not ok and msg.startswith("busy: a calibration started"), msg
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
