@@ -106,3 +106,13 @@ def test_capture_takes_every_robot_in_view_and_names_the_one_that_is_not(bag):
     values = dict(cell.status_values())
     assert values["robot marker_robot_3"] == (f"0 samples, in view at 0 of {len(cell)} cell samples; "
                                               "tracker: NOT in view (0 poses since the last report)")
+
+
+def test_a_run_time_parameter_change_reaches_every_robots_pipeline():
+    cell = _cell("marker_robot_1")
+    s = cell.settings.replace(min_rotation_deg=25.0, settle_time=2.0)
+    cell.update_settings(s)
+    p = cell.extra[0].settings
+    assert (p.min_rotation_deg, p.settle_time) == (25.0, 2.0)
+    assert p.tf_chains["C"] == ("marker_robot_1_base", "marker_robot_1_flange")  # its own streams kept
+    assert cell.settings.settle_time == 2.0  # the merge window

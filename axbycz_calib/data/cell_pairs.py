@@ -261,6 +261,13 @@ class CellPipelines:
                     if m.ns not in ("", "sensor_hand")]
         return out
 
+    def update_settings(self, settings: Settings) -> None:
+        """A run-time parameter change, to every extra robot's Pipeline as to robot 0's (each
+        with its own streams and frames, `robot_settings`)."""
+        self.settings = settings
+        for name, p in zip(self.names[1:], self.extra):
+            p.update_settings(robot_settings(settings, name))
+
     def reset(self) -> None:
         for p in self.extra:
             p.reset()

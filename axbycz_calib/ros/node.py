@@ -164,6 +164,8 @@ class CalibrationNode(Node):
             return
         self._settings = self._settings.replace(**changes)
         self._pipeline.update_settings(self._settings)
+        if self._cell is not None:  # every marker robot's Pipeline
+            self._cell.cell.update_settings(self._settings)
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
 
     # --- the solve ----------------------------------------------------------------------
