@@ -13,6 +13,7 @@ node's services answer over every robot (`CellPipelines.capture`, `sample_lines`
 replay (`apps.offline_cell`) run these same Pipelines, so identical streams give identical
 cell samples.
 """
+
 from __future__ import annotations
 
 import re
@@ -98,7 +99,7 @@ def robot_settings(settings: Settings, name: str) -> Settings:
     they do not fit."""
     topic_c, topic_b, base = robot_streams(name, settings.marker_robots)
     given = _specs(settings.marker_robots).get(name, ("", "", ""))[2]
-    own = dict(settings.robot_params.get(name, {}))
+    own = settings.robot_params.get(name, {})
     values = {p: v for p, v in settings.as_params().items() if "." not in p}
     src_c = own.get("marker_robot_source", settings.marker_robot_source)
     parent_c = own.get("marker_robot_tf_parent", base)

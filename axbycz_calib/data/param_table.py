@@ -443,7 +443,7 @@ def validate_param(name: str, value: Any) -> str | None:
 
 def suggest(key: str) -> str:
     """" (did you mean 'name'?)" for the parameter closest to a misspelt `key`, else ""."""
-    robot, dot, rest = key.partition(".")
+    robot, dot, _ = key.partition(".")
     names = [f"{robot}.{k}" for k in ROBOT_KEYS] if dot else PARAMS_BY_NAME
     close = difflib.get_close_matches(key, names, n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""

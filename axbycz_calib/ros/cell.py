@@ -16,6 +16,7 @@ kept as .prev) and the cell's samples (version 2, `data.cell_store`) beside
 the same cell. A robot not solved (never in view, fewer than ``min_samples``) is named in
 the answer, which then fails; the others are still solved and put out.
 """
+
 from __future__ import annotations
 
 import os
