@@ -187,13 +187,18 @@ def test_a_robot_never_in_view_is_named_and_the_others_still_solved(tmp_path, cl
     assert list(res.robots) == ["marker_robot", "marker_robot_1"] and "marker_robot_2" in res.not_solved
 
 
-@pytest.mark.parametrize("value, needle", [
-    ("left, 2right", "parameter marker_robots: '2right' is not a robot name (letters, digits, '_'; a letter first)"),
-    ("left, left", "parameter marker_robots: left named twice ('marker_robot' is the params' own robot)"),
+@pytest.mark.parametrize("value, more, needle", [
+    ("left, 2right", "", "parameter marker_robots: '2right' is not a robot name (letters, digits, '_'; a letter "
+                         "first)"),
+    ("left, left", "", "parameter marker_robots: left named twice ('marker_robot' is the params' own robot)"),
+    ("left", "    right:\n      tracker_source: tf\n",
+     "parameter right.tracker_source: 'right' is not one of marker_robots (left)"),
+    ("left", "    left.tracker_source: tf\n    left.tracker_tf_child: tracker\n",
+     "parameter marker robot left: tracker_tf_parent and tracker_tf_child are both 'tracker': a pose needs two frames"),
 ])
-def test_bad_marker_robots_is_one_line_and_exit_2(tmp_path, value, needle):
+def test_bad_marker_robots_is_one_line_and_exit_2(tmp_path, value, more, needle):
     pfile = tmp_path / "bad.yaml"
-    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    marker_robots: '{value}'\n")
+    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    marker_robots: '{value}'\n{more}")
     r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file", str(pfile)],
                        capture_output=True, text=True, env=ros_helpers.node_env(), cwd=tmp_path, timeout=60)
     assert r.returncode == 2
