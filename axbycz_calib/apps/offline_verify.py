@@ -12,6 +12,7 @@ two held at RESULT's values), and the exit code: 0 consistent, 4 not.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ def run_verify(ref: Reference, samples: Samples, output: Path | None, do_repair:
     (RESULT's record with the verdict, or the repaired one) to `output`; the exit code."""
     if len(samples) == 0:
         raise NotEnoughSamplesError("no samples captured: nothing to verify the calibration on")
-    watch = Watch(ref.poses, ref.covariance, ref.noise)
+    watch = Watch(ref.poses, ref.covariance, ref.noise, model=ref.model)
     lines = watch.add(samples.A, samples.B, samples.C, samples.stamps)
     v = watch.verify()
     alarms = watch.alarms
@@ -53,13 +54,15 @@ def run_verify(ref: Reference, samples: Samples, output: Path | None, do_repair:
             rep = got.repair
             record = repaired_record(ref, rep, got.residuals, "repair",
                                      {"repair_inputs": [str(b) for b in inputs], "first_sample": got.first})
-            j = "XYZ".index(rep.key)
-            t = record.transforms[rep.key]
-            say([f"Repaired {rep.key} from the {rep.samples} samples from sample {got.first} on (X, Y, Z but "
-                 f"{rep.key} held at {ref.where}'s values): translation [mm] "
-                 + " ".join(f"{x * 1e3:.3f}" for x in rep.poses[j][:3, 3])
-                 + f" +- {(t.sigma_translation or 0.0) * 1e3:.3f} mm, rotation 1-sigma "
-                 f"{(t.sigma_rotation or 0.0) * 57.29577951308232:.4f} deg"])
+            key = ref.model.block(rep.key).key
+            t = record.transforms[key]
+            others = ", ".join(n for n in ref.model.names if n != rep.key)
+            rot = ("" if t.sigma_rotation is None or not t.rotation_calibrated
+                   else f", rotation 1-sigma {math.degrees(t.sigma_rotation):.4f} deg")
+            say([f"Repaired {rep.key} from the {rep.samples} samples from sample {got.first} on ({others} held at "
+                 f"{ref.where}'s values): translation [mm] "
+                 + " ".join(f"{x * 1e3:.3f}" for x in rep.poses["XYZ".index(key)][:3, 3])
+                 + f" +- {(t.sigma_translation or 0.0) * 1e3:.3f} mm{rot}"])
             written = True
     record.verify = verify_section(v)
     record.drift = drift_section(alarms, watch.stamps())

@@ -21,9 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from axbycz_calib.core.lie import make_pose
-from axbycz_calib.core.points import point_normal_equations, point_retract, point_sample_information
+from axbycz_calib.core.points import (
+    point_normal_equations,
+    point_residual_vectors,
+    point_retract,
+    point_sample_information,
+)
 from axbycz_calib.core.refine import retract
-from axbycz_calib.core.residuals import NoiseModel, normal_equations, sample_information
+from axbycz_calib.core.residuals import NoiseModel, normal_equations, residuals, sample_information
 from axbycz_calib.core.types import FloatArray, Poses
 
 __all__ = ["Block", "Model", "POSE", "POINT", "model_of", "split_step"]
@@ -70,7 +75,8 @@ class Model:
     (H, g, d2), the retraction of an n-vector step, and `min_samples`: the samples whose
     equations determine a block's step (translation only, rotation only, both) given the
     others (a pose: one each; a point: 1, 2, 3 -- a rotation about one point's lever arm,
-    or about the line through two points, is left free)."""
+    or about the line through two points, is left free); `residual_sizes`: per sample the
+    residual's rotation (rad; None for a point) and translation (m)."""
 
     name: str
     blocks: tuple[Block, ...]
@@ -79,6 +85,7 @@ class Model:
     normal_equations: NormalSums
     retract: Callable[[Poses, FloatArray], Poses]
     min_samples: tuple[int, int, int]
+    residual_sizes: Callable[[FloatArray, FloatArray, FloatArray, Poses], tuple[FloatArray | None, FloatArray]]
 
     @property
     def dim(self) -> int:
@@ -108,6 +115,10 @@ def _pose_sums(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses,
     return ne.H, ne.g, float(ne.d2.sum())
 
 
+def _pose_sizes(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses) -> tuple[FloatArray | None, FloatArray]:
+    return residuals(A, B, C, *poses)
+
+
 def _pose_retract(poses: Poses, d: FloatArray) -> Poses:
     return retract(*poses, d)
 
@@ -124,15 +135,23 @@ def _point_sums(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses,
     return ne.H, ne.g, float(ne.d2.sum())
 
 
+def _point_sizes(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses) -> tuple[FloatArray | None, FloatArray]:
+    X, Y, Z = poses
+    r: FloatArray = np.linalg.norm(point_residual_vectors(A, B[:, :3, 3], C, X, Y, Z[:3, 3]), axis=1)
+    return None, r
+
+
 def _point_retract(poses: Poses, d: FloatArray) -> Poses:
     X, Y, z = point_retract(poses[0], poses[1], poses[2][:3, 3], d)
     return X, Y, make_pose(np.eye(3), z)
 
 
 POSE = Model("pose", (Block("X", "X", 0, 6), Block("Y", "Y", 6, 6), Block("Z", "Z", 12, 6)), 6,
-             _pose_information, _pose_sums, _pose_retract, (1, 1, 1))
+             _pose_information, _pose_sums, _pose_retract, (1, 1, 1),
+             _pose_sizes)
 POINT = Model("point", (Block("X", "X", 0, 6), Block("Y", "Y", 6, 6), Block("z", "Z", 12, 3)), 3,
-              _point_information, _point_sums, _point_retract, (1, 2, 3))
+              _point_information, _point_sums, _point_retract, (1, 2, 3),
+              _point_sizes)
 
 
 def model_of(tracker_type: str) -> Model:

@@ -91,7 +91,9 @@ class PointCalibrationResult:
     """What `calibrate_points` returns. ``residuals``: |A_i X [b_i; 1] - Y C_i [z; 1]| (m)
     of every sample; ``d2``: r_i^T S_i^-1 r_i (chi-square(3) for inliers); ``covariance``:
     15 x 15 of [phi_X, rho_X, phi_Y, rho_Y, z] (left perturbation, rad and m) or None;
-    ``information``: the eigenvalues of the normalized information matrix (observability)."""
+    ``information``: the eigenvalues of the normalized information matrix (observability);
+    ``noise``: the noise model the covariance stands for (the given one, or with
+    ``noise=None`` the default scaled by the a-posteriori variance factor's square root)."""
 
     X: FloatArray
     Y: FloatArray
@@ -105,6 +107,7 @@ class PointCalibrationResult:
     init: str
     covariance: FloatArray | None = None
     warnings: list[str] = field(default_factory=list)
+    noise: NoiseModel | None = None
 
     @property
     def Z(self) -> FloatArray:  # noqa: N802 - the pose solver's name
@@ -575,4 +578,17 @@ def calibrate_points(
     return PointCalibrationResult(
         X=f.X, Y=f.Y, z=f.z, iterations=f.iterations, converged=f.converged, residuals=res, d2=full.d2,
         inliers=inliers, information=information, init="given" if start is not None else "closed_form",
-        covariance=covariance, warnings=warnings)
+        covariance=covariance, warnings=warnings,
+        noise=None if covariance is None else _effective_noise(noise, f.normal.d2))
+
+
+def _effective_noise(noise: NoiseModel | None, d2: FloatArray) -> NoiseModel:
+    """The noise model behind the covariance: `noise` when given, else `DEFAULT_NOISE`
+    scaled by the square root of the a-posteriori variance factor (as `_fit` scales it)."""
+    if noise is not None:
+        return noise
+    dof = 3 * d2.size - 15
+    f = math.sqrt(float(d2.sum()) / dof) if dof > 0 else 1.0
+    n = DEFAULT_NOISE
+    return NoiseModel(n.rot_a * f, n.trans_a * f, n.rot_b * f, n.trans_b * f, n.rot_c * f, n.trans_c * f,
+                      point_b=point_sigma_b(n) * f)

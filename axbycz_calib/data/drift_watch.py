@@ -19,9 +19,10 @@ import numpy as np
 
 from axbycz_calib.core.drift import MOVED, OK, SUSPECT, Alarm, DriftConfig, DriftStatus, DriftWatch
 from axbycz_calib.core.errors import CalibrationError, NotEnoughSamplesError
-from axbycz_calib.core.residuals import NoiseModel, residuals
+from axbycz_calib.core.models import POSE, Model
+from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.core.types import FloatArray, Poses
-from axbycz_calib.core.verify import MIN_REPAIR_SAMPLES, Repair, Verification, repair, verify
+from axbycz_calib.core.verify import Repair, Verification, min_repair_samples, repair, verify
 
 __all__ = ["Watch", "Repaired", "AUTO_REPAIR_SAMPLES", "LEVELS", "verdict_line"]
 
@@ -43,29 +44,31 @@ def verdict_line(v: Verification) -> str:
         return f"consistent: {head}"
     if v.moved == "several":
         return f"NOT consistent ({head}): more than one transform moved: recalibrate"
-    assert v.rotation is not None and v.translation is not None
-    return (f"NOT consistent ({head}): {v.moved} moved by {math.degrees(v.rotation):.3f} +- "
-            f"{math.degrees(v.rotation_sigma or 0.0):.3f} deg, {v.translation * 1e3:.2f} +- "
+    assert v.translation is not None
+    rot = "" if v.rotation is None else (f"{math.degrees(v.rotation):.3f} +- "
+                                         f"{math.degrees(v.rotation_sigma or 0.0):.3f} deg, ")
+    return (f"NOT consistent ({head}): {v.moved} moved by {rot}{v.translation * 1e3:.2f} +- "
             f"{(v.translation_sigma or 0.0) * 1e3:.2f} mm (1-sigma); the repair refits {v.moved} alone")
 
 
 class Repaired(NamedTuple):
-    """A repair: the core's answer, the residuals (rad, m) of the samples it used at the
-    repaired poses, and the store index of the first of them."""
+    """A repair: the core's answer, the residuals (rad, m; rotation None for a point
+    tracker) of the samples it used at the repaired poses, and the store index of the
+    first of them."""
 
     repair: Repair
-    residuals: tuple[FloatArray, FloatArray]
+    residuals: tuple[FloatArray | None, FloatArray]
     first: int
 
 
 class Watch:
     """The watch over the samples captured from store index `first` on, against `poses`
-    (X, Y, Z) with covariance `P` under `noise`."""
+    (X, Y, Z) with covariance `P` under `noise` and the measurement `model`."""
 
     def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, first: int = 0,
-                 config: DriftConfig | None = None) -> None:
-        self.poses, self.P, self.noise, self.first = poses, P, noise, first
-        self._watch = DriftWatch(poses, P, noise, config)
+                 config: DriftConfig | None = None, model: Model = POSE) -> None:
+        self.poses, self.P, self.noise, self.first, self.model = poses, P, noise, first, model
+        self._watch = DriftWatch(poses, P, noise, config, model)
         self._A: list[FloatArray] = []
         self._B: list[FloatArray] = []
         self._C: list[FloatArray] = []
@@ -149,12 +152,12 @@ class Watch:
         A, B, C = self._samples()
         if A.shape[0] == 0:
             raise NotEnoughSamplesError("no samples captured since the calibration to verify it on")
-        v = verify(A, B, C, self.poses, self.P, self.noise)
+        v = verify(A, B, C, self.poses, self.P, self.noise, model=self.model)
         alarms = self._watch.alarms
         if v.consistent or not alarms or alarms[0].change == 0:
             return v
         after = verify(A[alarms[0].change:], B[alarms[0].change:], C[alarms[0].change:], self.poses, self.P,
-                       self.noise)
+                       self.noise, model=self.model)
         if after.consistent:
             return v
         return replace(after, consistent=False, p_value=v.p_value, samples=v.samples, statistic=v.statistic,
@@ -169,7 +172,7 @@ class Watch:
         if v.consistent:
             raise CalibrationError(f"nothing moved (verification of {v.samples} samples: consistent, "
                                    f"p = {v.p_value:.3g}): nothing to repair")
-        if v.moved not in ("X", "Y", "Z"):
+        if v.moved not in self.model.names:
             raise CalibrationError("more than one transform moved: recalibrate (a repair refits one)")
         return v.moved, 0
 
@@ -179,11 +182,12 @@ class Watch:
         when nothing or several moved, NotEnoughSamplesError with the samples missing."""
         key, start = self._what_to_repair()
         A, B, C = self._samples(start)
-        if A.shape[0] < MIN_REPAIR_SAMPLES:
+        need = min_repair_samples(self.model, key)
+        if A.shape[0] < need:
             raise NotEnoughSamplesError(
-                f"{A.shape[0]} samples since {key} moved: {MIN_REPAIR_SAMPLES - A.shape[0]} more needed to refit it")
-        rep = repair(A, B, C, self.poses, self.P, self.noise, key)
-        return Repaired(rep, residuals(A, B, C, *rep.poses), self.first + start)
+                f"{A.shape[0]} samples since {key} moved: {need - A.shape[0]} more needed to refit it")
+        rep = repair(A, B, C, self.poses, self.P, self.noise, key, self.model)
+        return Repaired(rep, self.model.residual_sizes(A, B, C, rep.poses), self.first + start)
 
     def ready_to_repair(self, target_deg: float, target_mm: float) -> bool:
         """``drift_action: repair``: moved, and the repaired transform's predicted 1-sigma
@@ -193,14 +197,14 @@ class Watch:
             return False
         if target_deg <= 0 and target_mm <= 0:
             return st.samples_since_change >= AUTO_REPAIR_SAMPLES
-        if st.samples_since_change < MIN_REPAIR_SAMPLES:
+        blk = self.model.block(st.transform or "X")
+        if st.samples_since_change < min_repair_samples(self.model, blk.name):
             return False
         try:
-            cov = self.repair().repair.covariance
+            cov = self.repair().repair.covariance[blk.span, blk.span]
         except CalibrationError:
             return False
-        j = "XYZ".index(st.transform or "X")
-        blk = cov[6 * j : 6 * j + 6, 6 * j : 6 * j + 6]
-        ok_r = target_deg <= 0 or math.degrees(math.sqrt(np.trace(blk[:3, :3]))) <= target_deg
-        ok_t = target_mm <= 0 or math.sqrt(np.trace(blk[3:, 3:])) * 1e3 <= target_mm
+        r, t = blk.rotation, blk.translation
+        ok_r = target_deg <= 0 or r is None or math.degrees(math.sqrt(np.trace(cov[r, r]))) <= target_deg
+        ok_t = target_mm <= 0 or math.sqrt(np.trace(cov[t, t])) * 1e3 <= target_mm
         return ok_r and ok_t

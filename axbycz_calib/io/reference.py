@@ -1,10 +1,12 @@
 """A stored calibration as the reference of a verification, a drift watch and a repair.
 
-Owns: `Reference` (X, Y, Z, their 18x18 covariance and the noise model it is of, from a
-result file or a calibration name: `load_reference`), the checks that make a result
-usable as one -- each a one-line `InputError`: missing or unreadable, frames of another
-cell, no covariance, no noise model --, the result file's ``verify:`` and
-``drift: alarms:`` sections, and the record of a repaired calibration.
+Owns: `Reference` (X, Y, Z, their covariance, the noise model it is of and the
+measurement model -- `core.models.POSE`, or `POINT` for a point tracker's result, whose Z
+is [I, z] --, from a result file or a calibration name: `load_reference`), the checks
+that make a result usable as one -- each a one-line `InputError`: missing or unreadable,
+of the other tracker type, frames of another cell, no covariance, no noise model --, the
+result file's ``verify:`` and ``drift: alarms:`` sections, and the record of a repaired
+calibration.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 
 from axbycz_calib.core.drift import Alarm
 from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.models import POINT, POSE, Model
 from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.core.types import FloatArray, Poses
 from axbycz_calib.core.verify import Repair, Verification
@@ -31,13 +34,15 @@ __all__ = ["Reference", "load_reference", "reference_of", "verify_section", "dri
 
 class Reference(NamedTuple):
     """A calibration to score new samples against: its record, where it came from, the
-    poses (X, Y, Z), the 18x18 covariance and the noise model."""
+    poses (X, Y, Z), the covariance (the model's n x n), the noise model and the
+    measurement model."""
 
     record: ResultRecord
     where: str
     poses: Poses
     covariance: FloatArray
     noise: NoiseModel
+    model: Model = POSE
 
 
 def load_reference(result: str, settings: Settings, env: Mapping[str, str] | None = None) -> Reference:
@@ -50,9 +55,16 @@ def load_reference(result: str, settings: Settings, env: Mapping[str, str] | Non
     return reference_of(read_result(path), settings, str(path))
 
 
-def _covariance(record: ResultRecord, where: str) -> FloatArray:
+def _covariance(record: ResultRecord, where: str, model: Model) -> FloatArray:
     if record.covariance is not None:
-        return np.array(record.covariance, dtype=float)
+        P = np.array(record.covariance, dtype=float)
+        if P.shape != (model.dim, model.dim):
+            raise InputError(f"{where}: joint_covariance is {P.shape[0]}x{P.shape[1]}, a {model.name} tracker's "
+                             f"calibration has {model.dim}x{model.dim}")
+        return P
+    if model is POINT:
+        raise InputError(f"{where}: the result has no joint_covariance (written by an older version): a point "
+                         "tracker's calibration can be verified only against its 15x15 covariance; calibrate again")
     blocks = [record.transforms[k].covariance for k in KEYS]
     if any(b is None for b in blocks):
         raise InputError(f"{where}: the result has no covariance (method paper, or a truth file): a calibration "
@@ -64,10 +76,13 @@ def _covariance(record: ResultRecord, where: str) -> FloatArray:
 
 
 def reference_of(record: ResultRecord, settings: Settings, where: str) -> Reference:
-    """`record` as a reference under `settings` (their frames and noise parameters)."""
-    if record.method == "point" or record.extra.get("tracker_type") == "point" or settings.tracker_type == "point":
-        raise InputError(f"{where}: a point tracker's calibration (Z's rotation is not calibrated): the drift "
-                         "watch and the verification need a full-pose tracker (tracker_type pose)")
+    """`record` as a reference under `settings` (their frames, tracker type and noise
+    parameters)."""
+    kind = "point" if record.method == "point" or record.extra.get("tracker_type") == "point" else "pose"
+    if kind != settings.tracker_type:
+        raise InputError(f"{where}: a {kind} tracker's calibration (tracker_type {kind}), but these samples are of "
+                         f"tracker_type {settings.tracker_type}: verify it on samples of the same tracker")
+    model = POINT if kind == "point" else POSE
     frames = frame_names(settings)
     for key in KEYS:
         pa, ch = (frames[n] for n in FRAME_PAIRS[key])
@@ -76,16 +91,16 @@ def reference_of(record: ResultRecord, settings: Settings, where: str) -> Refere
             raise InputError(
                 f"{where}: a calibration of other frames: {key} is {t.parent} -> {t.child} there, {pa} -> {ch} "
                 f"here ({FRAME_PAIRS[key][0]}, {FRAME_PAIRS[key][1]}): not this cell's calibration")
-    P = _covariance(record, where)
+    P = _covariance(record, where, model)
     nm = noise_model(settings)
     if nm is None:
         if record.noise is None:
             raise InputError(f"{where}: the result has no noise model (written by an older version): set the "
                              "noise_* parameters to verify against it")
-        nm = NoiseModel(*(float(record.noise[k]) for k in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c",
-                                                            "trans_c")))
+        sigmas = {k: float(record.noise[k]) for k in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c")}
+        nm = NoiseModel(**sigmas, point_b=record.noise.get("point_b"))
     poses = (record.transforms["X"].matrix, record.transforms["Y"].matrix, record.transforms["Z"].matrix)
-    return Reference(record, where, poses, P, nm)
+    return Reference(record, where, poses, P, nm, model)
 
 
 def verify_section(v: Verification) -> dict[str, Any]:
@@ -112,25 +127,31 @@ def drift_section(alarms: Sequence[Alarm], stamps: FloatArray, first: int = 0) -
     } for a in alarms]}
 
 
-def repaired_record(ref: Reference, rep: Repair, residuals: tuple[FloatArray, FloatArray], source: str,
+def repaired_record(ref: Reference, rep: Repair, residuals: tuple[FloatArray | None, FloatArray], source: str,
                     extra: Mapping[str, Any] | None = None) -> ResultRecord:
     """The reference's record with transform `rep.key` refitted: its pose, sigma and
-    covariance (the joint covariance replaced), the residuals of the samples it used."""
+    covariance (the joint covariance replaced), the residuals of the samples it used
+    (rotation None: a point tracker's, positions only)."""
     rec = copy.deepcopy(ref.record)
-    j = KEYS.index(rep.key)
-    t = rec.transforms[rep.key]
+    blk = ref.model.block(rep.key)
+    j = KEYS.index(blk.key)
+    t = rec.transforms[blk.key]
     t.matrix = np.array(rep.poses[j], dtype=float)
-    blk = rep.covariance[6 * j : 6 * j + 6, 6 * j : 6 * j + 6]
-    t.covariance = blk.copy()
-    t.sigma_rotation = float(np.sqrt(np.trace(blk[:3, :3])))
-    t.sigma_translation = float(np.sqrt(np.trace(blk[3:, 3:])))
+    cov = rep.covariance[blk.span, blk.span]
+    r, tr = blk.rotation, blk.translation
+    if r is not None:
+        t.covariance = cov.copy()
+        t.sigma_rotation = float(np.sqrt(np.trace(cov[r, r])))
+    t.sigma_translation = float(np.sqrt(np.trace(cov[tr, tr])))
     rec.covariance = rep.covariance.copy()
-    if rep.key == "Y":
+    if blk.key == "Y":
         rec.transforms.pop(Y_PARENT, None)  # it was of the old Y
     rot, trans = residuals
-    rec.residuals = {"rotation_rms": float(np.sqrt(np.mean(rot**2))), "rotation_median": float(np.median(rot)),
-                     "rotation_max": float(rot.max()), "translation_rms": float(np.sqrt(np.mean(trans**2))),
-                     "translation_median": float(np.median(trans)), "translation_max": float(trans.max())}
+    rec.residuals = {} if rot is None else {
+        "rotation_rms": float(np.sqrt(np.mean(rot**2))), "rotation_median": float(np.median(rot)),
+        "rotation_max": float(rot.max())}
+    rec.residuals.update({"translation_rms": float(np.sqrt(np.mean(trans**2))),
+                          "translation_median": float(np.median(trans)), "translation_max": float(trans.max())})
     rec.source = source
     rec.samples_used = rec.inliers = rep.samples
     rec.created = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")

@@ -40,8 +40,10 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
       Z: ...                              # tool-flange, T_marker_flange_tool
       Y_parent: ...                       # only with y_parent_frame: T_yparent_marker_base
     joint_covariance: 18x18 | null        # X, Y, Z blocks of [rx, ry, rz, tx, ty, tz] with their
-                                          #   correlations (what a verification needs)
+                                          #   correlations (what a verification needs); a point
+                                          #   tracker's: 15x15, X, Y and z = [tx, ty, tz] of Z
     noise: {rot_a_deg, trans_a_mm, ..., estimated}   # the noise model the covariance is of
+                                          #   (a point tracker's also point_b_mm)
     verify: {...} | drift: {alarms: [...]}  # only in a verification's file (`io.reference`)
 
 Inside the program everything is SI (m, rad); mm and deg appear only in the file's
@@ -193,7 +195,8 @@ class ResultRecord:
     #: the tracker's time offset: {"value": s, "sigma": s | None, "estimated": bool, "observable": bool,
     #: "note": str}, the tracker's stamps late by value; None when the solve knew of none.
     time_offset: dict[str, Any] | None = None
-    #: the 18x18 covariance of [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z] (None: unknown)
+    #: the 18x18 covariance of [phi_X, rho_X, phi_Y, rho_Y, phi_Z, rho_Z] (a point tracker's:
+    #: 15x15 of [phi_X, rho_X, phi_Y, rho_Y, z]; None: unknown)
     covariance: np.ndarray | None = None
     #: the noise model that covariance is of: the six sigmas (rad, m) keyed as NoiseModel's
     #: fields, and "estimated" (scaled by the residuals: no noise was given)
@@ -214,6 +217,8 @@ def _noise_of(result: Any, given: bool) -> dict[str, Any] | None:
     if nm is None:
         return None
     out: dict[str, Any] = {k: float(getattr(nm, k)) for k in _NOISE_FIELDS}
+    if getattr(nm, "point_b", None) is not None:  # a point tracker's point sigma
+        out["point_b"] = float(nm.point_b)
     out["estimated"] = not given
     return out
 
@@ -359,7 +364,8 @@ def from_calibration(
         input_bags=[str(b) for b in input_bags],
         extra={**({"tracker_type": "point"} if point else {}), **dict(extra or {})},
         time_offset=_time_offset_of(result),
-        covariance=None if cov is None or np.shape(cov) != (18, 18) else np.array(cov, dtype=float),
+        covariance=None if cov is None or np.shape(cov) != ((15, 15) if point else (18, 18))
+        else np.array(cov, dtype=float),
         noise=_noise_of(result, noise_given),
     )
 
@@ -448,6 +454,8 @@ def to_dict(record: ResultRecord) -> dict[str, Any]:
         doc["joint_covariance"] = _plain(record.covariance)
     if record.noise is not None:
         doc["noise"] = {fkey: float(record.noise[k]) * f for k, (fkey, f) in _NOISE_FIELDS.items()}
+        if record.noise.get("point_b") is not None:
+            doc["noise"]["point_b_mm"] = float(record.noise["point_b"]) * 1e3
         doc["noise"]["estimated"] = bool(record.noise.get("estimated", False))
     for key in ("verify", "drift"):
         if getattr(record, key) is not None:
@@ -464,6 +472,11 @@ def _noise_from(value: Any, where: str) -> dict[str, Any] | None:
         out: dict[str, Any] = {k: float(value[fkey]) / f for k, (fkey, f) in _NOISE_FIELDS.items()}
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{where}: noise needs {', '.join(k for k, _ in _NOISE_FIELDS.values())}") from None
+    if value.get("point_b_mm") is not None:
+        try:
+            out["point_b"] = float(value["point_b_mm"]) / 1e3
+        except (TypeError, ValueError):
+            raise InputError(f"{where}: noise.point_b_mm must be a number") from None
     if not all(math.isfinite(v) and v >= 0 for v in out.values()):
         raise InputError(f"{where}: noise sigmas must be finite and >= 0")
     out["estimated"] = bool(value.get("estimated", False))
@@ -477,8 +490,9 @@ def _joint_covariance_from(value: Any, where: str) -> np.ndarray | None:
         c = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise InputError(f"{where}: joint_covariance must be an 18x18 matrix of numbers") from None
-    if c.shape != (18, 18) or not np.all(np.isfinite(c)):
-        raise InputError(f"{where}: joint_covariance must be a finite 18x18 matrix, got shape {c.shape}")
+    if c.shape not in ((18, 18), (15, 15)) or not np.all(np.isfinite(c)):
+        raise InputError(f"{where}: joint_covariance must be a finite 18x18 (a point tracker's: 15x15) matrix, "
+                         f"got shape {c.shape}")
     return c
 
 
