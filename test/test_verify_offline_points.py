@@ -7,7 +7,6 @@ reverse) one line and exit 2."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import yaml
