@@ -124,7 +124,7 @@ def test_verify_and_repair_put_the_new_tool_point_on_tf_static(run):
     assert ok and msg.startswith("NOT consistent") and "z moved by" in msg and " deg" not in msg, msg
     ok, msg = run["repair"]
     assert ok, msg + run["log"][-3000:]
-    assert msg.startswith("repaired z from ") and "published on /tf_static" in msg, msg
+    assert msg.startswith("repaired z from ") and "published on /tf_static" in msg and "nan" not in msg, msg
     (tf,) = run["tf"][-1:]
     z = {t.child_frame_id: t for t in tf.transforms}["marker"]
     assert z.header.frame_id == "marker_flange"

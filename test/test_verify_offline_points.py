@@ -13,6 +13,7 @@ import yaml
 
 from axbycz_calib.apps import offline, simulate
 from axbycz_calib.io.result import read_result
+from axbycz_calib.io.result_text import summary_line
 from axbycz_calib.sim.truth import load_truth
 
 #: The simulator's default noise (Table II medium, uniform: sigma = amplitude / sqrt(3)),
@@ -78,6 +79,7 @@ def test_z_moved_3mm_exits_4_names_z_and_repairs_it(rec, capsys):
         np.testing.assert_array_equal(out.transforms[key].matrix, old.transforms[key].matrix)
     assert out.covariance is not None and out.covariance.shape == (15, 15)
     assert out.extra["repair"]["transform"] == "z" and "rotation_rms_deg" not in doc["residuals"]
+    assert "nan" not in summary_line(out) and "residual RMS " in summary_line(out)  # the ~/repair answer
     # the repaired result is a reference of its own: the samples after the step agree with it
     assert offline.main([str(d / "moved.mcap"), "--start", str(STEP_AT + 15), "--verify", str(new), "-q",
                          *POINT, *NOISE]) == 0

@@ -72,10 +72,8 @@ def summary_line(record: Any) -> str:
             f"rpy {_fmt3(rpy, '.3f')} deg{sig}"
         )
     res = record.residuals
-    rms = (
-        f"residual RMS {math.degrees(res.get('rotation_rms', float('nan'))):.3f} deg, "
-        f"{res.get('translation_rms', float('nan')) * 1000:.2f} mm"
-    )
+    rot = "" if "rotation_rms" not in res else f"{math.degrees(res['rotation_rms']):.3f} deg, "  # a point: none
+    rms = f"residual RMS {rot}{res.get('translation_rms', float('nan')) * 1000:.2f} mm"
     return (
         f"calibrated: {'; '.join(parts)}; {rms}; inliers {record.inliers}/{record.samples_used}"
         + _time_offset_text(getattr(record, "time_offset", None))
