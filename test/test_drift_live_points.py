@@ -144,3 +144,21 @@ def test_offline_gives_the_same_alarm_and_exit_4(run):
     assert r.returncode == 4, r.stdout + r.stderr
     alarms = yaml.safe_load((tmp / "v.yaml").read_text())["drift"]["alarms"]
     assert [(a["sample"], a["transform"]) for a in alarms[:1]] == [_alarm(run["log"])]
+
+
+def test_a_pose_watch_result_stops_a_point_node_with_one_line(tmp_path):
+    from axbycz_calib.core.solver import calibrate
+
+    d = sim.paper_samples(0, 30, "low")
+    write_result(tmp_path / "pose.yaml", from_calibration(calibrate(d.A, d.B, d.C, noise=sim.noise_model("low")),
+                                                          None, noise_given=True))
+    pfile = tmp_path / "p.yaml"
+    pfile.write_text(f"axbycz_calibration:\n  ros__parameters:\n    tracker_type: point\n    watch_result: "
+                     f"'{tmp_path / 'pose.yaml'}'\n    samples_file: ''\n")
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file", str(pfile)],
+                       capture_output=True, text=True, env=ros_helpers.node_env(), cwd=tmp_path, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("calibration_node: error: ") and "watch_result: " in lines[0], lines
+    assert ("a pose tracker's calibration (tracker_type pose), but tracker_type is point here"
+            in lines[0]), lines

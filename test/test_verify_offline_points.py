@@ -103,10 +103,10 @@ def test_other_tracker_types_result_is_one_line_and_exit_2(rec, capsys, case):
     d = rec["dir"]
     if case == "pose_result_point_samples":
         args = [str(d / "same.mcap"), "--verify", str(d / "pose.yaml"), *POINT]
-        want = "a pose tracker's calibration (tracker_type pose), but these samples are of tracker_type point"
+        want = "a pose tracker's calibration (tracker_type pose), but tracker_type is point here"
     else:
         args = [str(d / "pose.mcap"), "--verify", str(d / "res.yaml")]
-        want = "a point tracker's calibration (tracker_type point), but these samples are of tracker_type pose"
+        want = "a point tracker's calibration (tracker_type point), but tracker_type is pose here"
     rc = offline.main(args)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2

@@ -80,8 +80,8 @@ def reference_of(record: ResultRecord, settings: Settings, where: str) -> Refere
     parameters)."""
     kind = "point" if record.method == "point" or record.extra.get("tracker_type") == "point" else "pose"
     if kind != settings.tracker_type:
-        raise InputError(f"{where}: a {kind} tracker's calibration (tracker_type {kind}), but these samples are of "
-                         f"tracker_type {settings.tracker_type}: verify it on samples of the same tracker")
+        raise InputError(f"{where}: a {kind} tracker's calibration (tracker_type {kind}), but tracker_type is "
+                         f"{settings.tracker_type} here: verify it on samples of the same tracker")
     model = POINT if kind == "point" else POSE
     frames = frame_names(settings)
     for key in KEYS:
