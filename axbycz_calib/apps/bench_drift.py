@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from axbycz_calib.apps import bench_drift_points
 from axbycz_calib.apps.bench_practice import NAO_TRIAL_SETS, load_nao
 from axbycz_calib.apps.bench_trials import NAO_DIR
 from axbycz_calib.core.drift import DriftConfig, DriftWatch
@@ -329,6 +328,8 @@ def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_tri
     r["repair"] = repair_vs_crb(seed, repair_trials)
     r["nao"] = nao(nao_dir or str(NAO_DIR), seed)
     r["nao_reported_noise"] = nao(nao_dir or str(NAO_DIR), seed, noise="reported")
+    from axbycz_calib.apps import bench_drift_points  # it builds on this module's steps
+
     r["points"] = bench_drift_points.run(seed, trials, max(20_000, arl_samples // 4))
     return r, markdown(r, quick)
 
@@ -399,6 +400,8 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
             md.append(f"| {v['fold']} | {v['consistent']} | {v['p_value']:.3g} | {v['moved']} | "
                       f"{v['fixC2_consistent']} | {v['fixC2_p_value']:.3g} | {v['fixC2_moved']} |")
     if "points" in r:
+        from axbycz_calib.apps import bench_drift_points
+
         md += ["", bench_drift_points.markdown(r["points"])]
     return "\n".join(md)
 

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from axbycz_calib.apps.bench_drift import step_pose
 from axbycz_calib.core.drift import DriftWatch
-from axbycz_calib.core.lie import exp_so3, make_pose
 from axbycz_calib.core.models import POINT
 from axbycz_calib.core.points import calibrate_points
 from axbycz_calib.sim.paper import TRUTH_TABLE_I
@@ -43,11 +43,6 @@ NM = point_noise_model("high", SIGMA)
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def _unit(rng: np.random.Generator) -> np.ndarray:
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v)
 
 
 def _samples(rng: np.random.Generator, m: int, truth: Any = TRUTH_TABLE_I) -> tuple[np.ndarray, ...]:
@@ -73,13 +68,11 @@ def delays(seed: int, trials: int) -> dict[str, Any]:
         for t in range(trials):
             rng = np.random.default_rng([seed, 21, si, t])
             w = _watch(rng)
-            X, Y, Z = TRUTH_TABLE_I
-            if key == "z":
-                Z = make_pose(Z[:3, :3], Z[:3, 3] + tra * _unit(rng))
-            else:
-                X = make_pose(exp_so3(rot * _unit(rng)) @ X[:3, :3], X[:3, 3])
+            truth = list(TRUTH_TABLE_I)
+            k = "XYz".index(key)
+            truth[k] = step_pose(truth[k], rot, tra, rng)  # z: Z's translation
             before = int(rng.integers(20, 201))
-            pre, post = _samples(rng, before), _samples(rng, _MAX_AFTER, (X, Y, Z))
+            pre, post = _samples(rng, before), _samples(rng, _MAX_AFTER, tuple(truth))
             A, B, C = (np.concatenate([p, q]) for p, q in zip(pre, post))
             t0 = time.process_time()
             w.update(A, B, C)
