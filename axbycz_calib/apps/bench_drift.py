@@ -20,7 +20,6 @@ given), then samples at random reachable configurations with a step at a random 
 * ``nao``: the real NAO data (../shared/data/nao, read at run time only): 5-fold, each fold
   watched (in sample order) and verified against the calibration of the other four; the
   false alarms over all 298 samples and what the watch says on set fixC2 (samples 199-248).
-* ``points``: the same watch over a point tracker's calibration (`apps.bench_drift_points`).
 
 Timing (ms per sample of the watch) is printed, never asserted.
 """
@@ -328,9 +327,6 @@ def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_tri
     r["repair"] = repair_vs_crb(seed, repair_trials)
     r["nao"] = nao(nao_dir or str(NAO_DIR), seed)
     r["nao_reported_noise"] = nao(nao_dir or str(NAO_DIR), seed, noise="reported")
-    from axbycz_calib.apps import bench_drift_points  # it builds on this module's steps
-
-    r["points"] = bench_drift_points.run(seed, trials, max(20_000, arl_samples // 4))
     return r, markdown(r, quick)
 
 
@@ -399,10 +395,6 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
         for v in n["verify"]:
             md.append(f"| {v['fold']} | {v['consistent']} | {v['p_value']:.3g} | {v['moved']} | "
                       f"{v['fixC2_consistent']} | {v['fixC2_p_value']:.3g} | {v['fixC2_moved']} |")
-    if "points" in r:
-        from axbycz_calib.apps import bench_drift_points
-
-        md += ["", bench_drift_points.markdown(r["points"])]
     return "\n".join(md)
 
 

@@ -1,6 +1,7 @@
 """The drift benchmark's rows for a tracker that measures a point (`core.models.POINT`).
 
     python -m axbycz_calib.apps.bench_drift_points [--trials 100] [--arl 50000] [--seed 0]
+    axbycz_benchmark --sections drift       (after `apps.bench_drift`'s rows)
 
 The PUMA 560 pair of `sim.points` (the paper's configurations, robots at Table II high
 noise, the tracker's point at 25 um per axis), a point calibration from 100 samples
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from axbycz_calib.apps import bench_drift
 from axbycz_calib.apps.bench_drift import step_pose
 from axbycz_calib.core.drift import DriftWatch
 from axbycz_calib.core.models import POINT
@@ -31,7 +33,7 @@ from axbycz_calib.core.points import calibrate_points
 from axbycz_calib.sim.paper import TRUTH_TABLE_I
 from axbycz_calib.sim.points import point_noise_model, point_samples
 
-__all__ = ["SIGMA", "STEPS", "delays", "arl", "run", "markdown", "main"]
+__all__ = ["SIGMA", "STEPS", "delays", "arl", "run", "markdown", "section_drift", "main"]
 
 #: The tracker's point sigma (m per axis): a laser tracker.
 SIGMA = 25e-6
@@ -130,6 +132,14 @@ def run(seed: int = 0, trials: int = 100, arl_samples: int = 50_000) -> dict[str
     """Both parts."""
     return {"config": {"seed": seed, "trials": trials, "arl_samples": arl_samples, "point_sigma_m": SIGMA},
             "delays": delays(seed, trials), "arl": arl(seed, arl_samples)}
+
+
+def section_drift(cfg: Any) -> tuple[dict[str, Any], str]:
+    """The ``drift`` section of `apps.benchmark`: `bench_drift.section_drift` and these rows
+    (``points``; quick: 4 trials, 20 000 samples without a change)."""
+    r, md = bench_drift.section_drift(cfg)
+    r["points"] = run(cfg.seed, 4 if cfg.quick else 100, 20_000 if cfg.quick else 50_000)
+    return r, md + "\n\n" + markdown(r["points"])
 
 
 def _f(v: Any) -> str:

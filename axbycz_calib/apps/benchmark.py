@@ -18,7 +18,8 @@ estimated, `apps.bench_offset`), guidance (the time per capture and the samples
 following the hint saves, `apps.bench_guidance`), point (a tracker that measures a point:
 `calibrate_points` against its bound and the full-pose solve, `apps.bench_points`), cell
 (three robots in one solve against the pairwise chain, `apps.bench_cell`), drift (the drift
-watch's detection delays and run length, the verification, the repair, `apps.bench_drift`),
+watch's detection delays and run length, the verification, the repair, `apps.bench_drift`;
+a point tracker's rows: `apps.bench_drift_points`),
 reference (`calibrate` against a plain numpy implementation of the paper's method: CPU time
 at m = 100 and 10 000, Cramér-Rao ratios, `apps.bench_reference`).
 The real-data section reads ../shared/data/nao (GPL data: read at run time only, never
@@ -41,7 +42,7 @@ import numpy as np
 
 from axbycz_calib.apps import (
     bench_cell,
-    bench_drift,
+    bench_drift_points,
     bench_guidance,
     bench_offset,
     bench_paper,
@@ -87,7 +88,7 @@ _SECTIONS: dict[str, Callable[[Config, dict, Path], tuple[dict, str]]] = {
     "guidance": bench_guidance.section_guidance,
     "point": bench_points.section_point,
     "cell": lambda cfg, cache, out: bench_cell.section_cell(cfg),
-    "drift": lambda cfg, cache, out: bench_drift.section_drift(cfg),
+    "drift": lambda cfg, cache, out: bench_drift_points.section_drift(cfg),
     "reference": lambda cfg, cache, out: bench_reference.section_reference(cfg),
 }
 

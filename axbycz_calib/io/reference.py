@@ -21,7 +21,7 @@ import numpy as np
 
 from axbycz_calib.core.drift import Alarm
 from axbycz_calib.core.errors import InputError
-from axbycz_calib.core.models import POINT, POSE, Model
+from axbycz_calib.core.models import POINT, POSE, Model, model_of
 from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.core.types import FloatArray, Poses
 from axbycz_calib.core.verify import Repair, Verification
@@ -82,7 +82,7 @@ def reference_of(record: ResultRecord, settings: Settings, where: str) -> Refere
     if kind != settings.tracker_type:
         raise InputError(f"{where}: a {kind} tracker's calibration (tracker_type {kind}), but tracker_type is "
                          f"{settings.tracker_type} here: verify it on samples of the same tracker")
-    model = POINT if kind == "point" else POSE
+    model = model_of(kind)
     frames = frame_names(settings)
     for key in KEYS:
         pa, ch = (frames[n] for n in FRAME_PAIRS[key])
