@@ -1,17 +1,20 @@
 """The node's cell: the extra marker robots of parameter ``marker_robots`` (wiring only).
 
 Owns, when ``marker_robots`` names extra robots: the subscriptions of each one's flange
-and tracker topics (`data.cell_pairs.robot_streams`) and of A once more, into
-`data.cell_pairs.CellPipelines` (a Pipeline per extra robot beside the node's own); and
-the cell's ``~/calibrate`` job: the robots' samples merged by moment, one solve
-(`data.cell_solve.solve_cell`), then X, every Y_k and Z_k on ``/tf_static`` (after the
-`HeardTree` check over all of them: no second parent, no loop) and on the latched topics
-``~/hand_eye``, ``~/<robot>/robot_robot``, ``~/<robot>/tool_flange`` (as `axbycz_publish`
-of a cell result), the cell result file at ``output_file`` (`io.cell_result`) and the
-cell's samples (version 2, `data.cell_store`) beside ``samples_file`` as
-``<stem>_cell.jsonl`` -- what ``axbycz_offline`` reads and writes for the same cell. A
-robot not solved (never in view, fewer than ``min_samples``) is named in the answer, which
-then fails; the others are still solved and put out.
+and tracker streams -- its topics, or /tf and /tf_static when its ``<robot>.*_source`` is
+tf (`data.cell_pairs.robot_settings`) -- and of A once more, into
+`data.cell_pairs.CellPipelines` (a Pipeline per extra robot beside the node's own); the
+cell's ``~/save`` (`save`: its samples and last result) and ``~/reset``; and the cell's
+``~/calibrate`` job: the robots' samples merged by moment, one solve
+(`data.cell_solve.solve_cell`, in the node's solve process), then X, every Y_k and Z_k on
+``/tf_static`` (after the `HeardTree` check over all of them: no second parent, no loop)
+and on the latched topics ``~/hand_eye``, ``~/<robot>/robot_robot``, ``~/<robot>/tool_flange``
+(as `axbycz_publish` of a cell result), the cell result file at ``output_file``
+(`io.cell_result`), the named calibration of ``calibration_name`` (`io.named`, the previous
+kept as .prev) and the cell's samples (version 2, `data.cell_store`) beside
+``samples_file`` as ``<stem>_cell.jsonl`` -- what ``axbycz_offline`` reads and writes for
+the same cell. A robot not solved (never in view, fewer than ``min_samples``) is named in
+the answer, which then fails; the others are still solved and put out.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -35,22 +39,31 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
-from axbycz_calib.data.cell_pairs import CellPipelines, cell_frames, marker_robot_names, robot_streams
+from axbycz_calib.data.cell_pairs import CellPipelines, cell_frames, cell_names
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import write_cell_samples
 from axbycz_calib.data.heard_tree import HeardTree
-from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG
+from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
+from axbycz_calib.data.solve_process import ProcessSolve
 from axbycz_calib.io.cdr import pose_input_from_cdr
-from axbycz_calib.io.cell_result import cell_record, write_cell_result
-from axbycz_calib.ros.messages import pose_with_covariance, result_transforms
+from axbycz_calib.io.cell_result import CellRecord, cell_record, write_cell_result
+from axbycz_calib.io.named import store_named
+from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, TF_STATIC_QOS
+from axbycz_calib.ros.messages import pose_with_covariance, result_transforms, tf_transforms_of_raw
 from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
 from axbycz_calib.ros.solve import Answer
 
 __all__ = ["CellNode"]
 
 _FROM_MSG = POSE_INPUT_FROM_MSG["geometry_msgs/msg/PoseStamped"]
+
+
+def _cell_samples(beside: str) -> Path:
+    """The cell's samples file beside ``beside``: ``<stem>_cell.jsonl``."""
+    p = Path(beside)
+    return p.with_name(p.stem + "_cell.jsonl")
 
 
 class CellNode:
@@ -61,24 +74,23 @@ class CellNode:
         """The cell's marker robots (one: no cell); UsageError (one line) for a bad
         ``marker_robots`` or a cell the node cannot read. Before anything is opened."""
         try:
-            names = marker_robot_names(settings.marker_robots)
+            names = cell_names(settings)
         except InputError as exc:
             raise UsageError(f"parameter {exc}") from None
-        if len(names) > 1 and any(src != "topic" for src in settings.sources.values()):
-            raise UsageError("parameter marker_robots: a cell reads pose topics only (the *_source parameters: topic)")
         if len(names) > 1 and settings.tracker_type != "pose":
             raise UsageError("parameter marker_robots: a cell needs tracker_type pose")
         return names
 
     @classmethod
     def of(cls, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
-           tf_type: Any) -> CellNode | None:
+           tf_type: Any, solver: ProcessSolve) -> CellNode | None:
         """The cell of `names_of`'s robots; None for one robot (today's node)."""
-        return cls(node, settings, names, pipeline, heard, tf_type) if len(names) > 1 else None
+        return cls(node, settings, names, pipeline, heard, tf_type, solver) if len(names) > 1 else None
 
     def __init__(self, node: Node, settings: Settings, names: list[str], pipeline: Pipeline, heard: HeardTree,
-                 tf_type: Any) -> None:
+                 tf_type: Any, solver: ProcessSolve) -> None:
         self._node = node
+        self._solver = solver
         self._heard = heard
         self._tf_type = tf_type
         self.cell = CellPipelines(settings, names, pipeline)
@@ -92,13 +104,27 @@ class CellNode:
             node.create_subscription(PoseStamped, topic, self._intake(robot, stream), qos, callback_group=group,
                                      raw=True)
 
-        subscribe(settings.topics["A"], 0, "A")
-        streams = {n: robot_streams(n, settings.marker_robots) for n in names[1:]}
-        for k, (topic_c, topic_b, _) in enumerate(streams.values(), start=1):
-            subscribe(topic_c, k, "C")
-            subscribe(topic_b, k, "B")
+        if settings.sources["A"] == "topic":
+            subscribe(settings.topics["A"], 0, "A")
+        for k, pipeline in enumerate(self.cell.extra, start=1):
+            for stream in ("C", "B"):
+                if pipeline.settings.sources[stream] == "topic":
+                    subscribe(pipeline.settings.topics[stream], k, stream)
+        if self.cell.tf:  # an extra robot's stream from tf: /tf and /tf_static into its Pipeline
+            if tf_type is None:
+                raise UsageError("parameter marker_robots: a marker robot's stream comes from tf but tf2_msgs is "
+                                 "not importable; in a pip venv build the overlay (make overlay; . tools/env.sh)")
+            quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
+            tf_qos = QoSProfile(depth=max(settings.qos_depth, TF_INPUT_DEPTH), history=HistoryPolicy.KEEP_LAST,
+                                durability=DurabilityPolicy.VOLATILE, reliability=reliability)
+            tf_group = MutuallyExclusiveCallbackGroup()
+            node.create_subscription(tf_type, "/tf", self._on_tf_raw, tf_qos, callback_group=tf_group,
+                                     event_callbacks=quiet, raw=True)
+            node.create_subscription(tf_type, "/tf_static", self._on_tf_static, TF_STATIC_QOS,
+                                     callback_group=tf_group, event_callbacks=quiet)
         node.get_logger().info("cell: marker robots " + ", ".join(names) + "; " + ", ".join(
-            f"{n} C <- {c}, B <- {b}" for n, (c, b, _) in streams.items()))
+            f"{n} C <- {p.settings.inputs['C']}, B <- {p.settings.inputs['B']}"
+            for n, p in zip(names[1:], self.cell.extra)))
         self._pose_pubs: dict[str, Any] = {"X": node.create_publisher(PoseWithCovarianceStamped,
                                                                       f"~/{RESULT_TOPICS['X']}", LATCHED)}
         for name in names:
@@ -106,6 +132,7 @@ class CellNode:
                 self._pose_pubs[f"{name}/{key}"] = node.create_publisher(
                     PoseWithCovarianceStamped, f"~/{name}/{RESULT_TOPICS[key]}", LATCHED)
         self._tf_pub = node.create_publisher(tf_type, "/tf_static", LATCHED) if tf_type is not None else None
+        self.last_record: CellRecord | None = None  # for ~/save
 
     def _intake(self, robot: int, stream: str) -> Callable[[bytes], None]:
         add_pose = self.cell.add_pose
@@ -121,8 +148,46 @@ class CellNode:
 
         return on_raw
 
+    def _on_tf_raw(self, raw: bytes) -> None:
+        transforms = tf_transforms_of_raw(raw, self._tf_type)
+        if transforms is None:
+            self._node.get_logger().warning("cell: an undecodable /tf message was dropped")
+            return
+        self.cell.add_tf(transforms)
+
+    def _on_tf_static(self, msg: Any) -> None:
+        self.cell.add_tf(tf_transforms_from_msg(msg), True)
+
     def reset(self) -> None:
+        """~/reset: every robot's samples, and the last cell result with them."""
         self.cell.reset()
+        self.last_record = None
+
+    def save(self, s: Settings, samples_path: str | None) -> Answer:
+        """``~/save`` of the cell: the cell's samples (version 2) beside ``samples_file`` as
+        ``<stem>_cell.jsonl`` (else beside ``output_file``), and the last cell result at
+        ``output_file``: (ok, answer)."""
+        cs = self.cell.samples()
+        path = _cell_samples(samples_path or s.output_file or "axbycz_result.yaml")
+        notes, ok = [], True
+        try:
+            write_cell_samples(path, cs)
+            notes.append(f"{cs.A.shape[0]} cell samples written to {os.path.abspath(path)}")
+        except (CalibrationError, OSError) as exc:
+            ok = False
+            notes.append(f"cell samples NOT written to {path}: {exc}")
+        if self.last_record is None:
+            notes.append("no cell result yet (call ~/calibrate)")
+        elif s.output_file:
+            try:
+                written = write_cell_result(s.output_file, self.last_record)[0]
+                notes.append(f"cell result written to {os.path.abspath(written)}")
+            except OSError as exc:
+                ok = False
+                notes.append(f"cell result NOT written to {s.output_file}: {exc.strerror or exc}")
+        else:
+            notes.append("output_file is empty: cell result not written")
+        return ok, "; ".join(notes)
 
     def solve(self, s: Settings, samples_path: str | None) -> Answer | Callable[[], Answer]:
         """The cell's ``~/calibrate`` job (`ros.solve.Job`): a failure answer, or the
@@ -130,8 +195,7 @@ class CellNode:
         cs = self.cell.samples()
         samples_out = None
         if samples_path:
-            p = Path(samples_path)
-            samples_out = p.with_name(p.stem + "_cell.jsonl")
+            samples_out = _cell_samples(samples_path)
             try:
                 write_cell_samples(samples_out, cs)
             except (CalibrationError, OSError) as exc:
@@ -139,7 +203,7 @@ class CellNode:
         seen = ", ".join(f"{n} in view at {int(cs.observed[k].sum())}" for k, n in enumerate(cs.names))
         self._node.get_logger().info(f"~/calibrate: solving the cell with {cs.A.shape[0]} samples ({seen}) ...")
         try:
-            result = solve_cell(cs, s)
+            result = self._solver.run(solve_cell, cs, s)  # in the solve's own process, as one robot's
         except (NotEnoughSamplesError, DegenerateDataError, ConvergenceError) as exc:
             advice = getattr(exc, "advice", "")
             return False, str(exc) if not advice or advice in str(exc) else f"{exc}: {advice}"
@@ -155,6 +219,7 @@ class CellNode:
                      f"{result.iterations} iterations)"]
             if failure is not None:
                 notes.insert(0, failure)
+            self.last_record = record
             stamp = self._node.get_clock().now().to_msg()
             transforms = []
             for i, (name, rec) in enumerate(record.robots.items()):
@@ -170,6 +235,14 @@ class CellNode:
                 except OSError as exc:
                     ok = False
                     notes.append(f"could NOT write {s.output_file}: {exc.strerror or exc}")
+            if s.calibration_name:
+                try:
+                    path = store_named(s.calibration_name, record, write=write_cell_result)
+                    notes.append(f"stored as calibration '{s.calibration_name}' ({path})")
+                except (OSError, ValueError) as exc:
+                    ok = False
+                    notes.append(f"could NOT store calibration '{s.calibration_name}': "
+                                 f"{getattr(exc, 'strerror', None) or exc}")
             if samples_out is not None:
                 notes.append(f"cell samples in {os.path.abspath(samples_out)}")
             if s.publish_tf:

@@ -38,6 +38,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
@@ -94,7 +95,8 @@ class CalibrationNode(Node):
         self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
         self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
         self._runner = SolveRunner(self.get_logger())
-        self._cell = CellNode.of(self, s, cell_names, self._pipeline, self._heard, tf_type)  # None: one robot
+        self._cell = CellNode.of(self, s, cell_names, self._pipeline, self._heard, tf_type,
+                                 self._solver)  # None: one robot
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
         # on an executor of its own: a second call must answer "busy" at once, on any executor
@@ -105,7 +107,7 @@ class CalibrationNode(Node):
         self._guidance = GuidanceServices(self, self._pipeline, self._outputs, self._runner,
                                           lambda: self._settings, self._solve, services)
         if self._cell is not None:
-            self._guidance.suggest = self._cell.cell.suggest
+            self._guidance.cell = self._cell.cell
         try:
             self._drift = DriftServices(self, self._pipeline, self._outputs, self._runner, lambda: self._settings,
                                         ReentrantCallbackGroup(), coroutines=self._calibrate)
@@ -162,6 +164,8 @@ class CalibrationNode(Node):
             return
         self._settings = self._settings.replace(**changes)
         self._pipeline.update_settings(self._settings)
+        if self._cell is not None:  # every marker robot's Pipeline
+            self._cell.cell.update_settings(self._settings)
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
 
     # --- the solve ----------------------------------------------------------------------
@@ -214,6 +218,9 @@ class CalibrationNode(Node):
 
     # --- the other services -----------------------------------------------------------------
     def _on_capture(self, request: Any, response: Any) -> Any:
+        if self._cell is not None:  # every marker robot in view
+            response.success, response.message = self._cell.cell.capture()
+            return response
         got = self._pipeline.capture()
         n = len(self._pipeline)
         response.success = got.ok
@@ -243,6 +250,9 @@ class CalibrationNode(Node):
         return response
 
     def _on_save(self, request: Any, response: Any) -> Any:
+        if self._cell is not None:  # the cell's samples and result
+            response.success, response.message = self._cell.save(self._settings, self._pipeline.store.path)
+            return response
         response.success, response.message = self._outputs.save(self._settings, self._pipeline.samples(),
                                                                  self._pipeline.store.path)
         return response
@@ -256,6 +266,8 @@ class CalibrationNode(Node):
                           last_answer=self._runner.last_answer, guidance=self._pipeline.guidance(),
                           drift=self._drift.watch if self._settings.drift_watch else None)
         self._diag_prev = Snapshot(now, counters)
+        if self._cell is not None:  # one line per marker robot
+            report = replace(report, values=report.values + self._cell.cell.status_values())
         self._outputs.publish_diagnostics(report)
 
     def between_spins(self) -> None:
