@@ -18,7 +18,9 @@ replace `verify.per_sample_information`'s for the samples after the first of a r
 a still robot's error is not taken for a step of X (A still) or Z (C still). Samples
 where both robots moved are left as they are (no work). A robot is still when its pose
 moved less than `STILL_SIGMAS` of its noise's per-axis sigmas (rotation angle and
-translation distance).
+translation distance). A change in the middle of a still run is tested with these
+innovations too: its statistic is still chi-square without a change, but its step comes
+out too large (the run's earlier samples already fixed u; measured in docs/BENCHMARK.md).
 """
 
 from __future__ import annotations

@@ -16,7 +16,9 @@ from axbycz_calib.apps.bench_drift import step_pose
 from axbycz_calib.core.drift import MOVED, OK, DriftConfig, DriftWatch, fit_tails
 from axbycz_calib.core.errors import NotEnoughSamplesError
 from axbycz_calib.core.lie import invert, pose_error
+from axbycz_calib.core.residuals import residual_covariances
 from axbycz_calib.core.solver import calibrate
+from axbycz_calib.core.still import noise_jacobians
 from axbycz_calib.core.verify import repair, verify
 from axbycz_calib.sim import paper as sim
 
@@ -232,3 +234,13 @@ def test_student_tails_bound_a_burst_of_large_residuals():
     heavy = DriftWatch(poses, P, loud, DriftConfig(tail_dof=5.0))
     heavy.update(A, B, C)
     assert gauss.alarms and heavy.alarms == [], ([a.sample for a in gauss.alarms], [a.sample for a in heavy.alarms])
+
+
+def test_noise_jacobians_carry_the_robots_part_of_the_residual_covariance():
+    # S_i = K_i Sigma_AC K_i^T + the tracker's own (rot_b^2 I, trans_b^2 I): what a still run shares.
+    d = sim.puma_samples(np.random.default_rng(0), 5, "high")
+    K = noise_jacobians(d.A, d.B, d.C, (d.X, d.Y, d.Z))
+    sig = np.diag([NM.rot_a] * 3 + [NM.trans_a] * 3 + [NM.rot_c] * 3 + [NM.trans_c] * 3) ** 2
+    S = residual_covariances(d.A, d.B, d.C, d.X, d.Y, d.Z, NM)
+    rest = S - K @ sig @ np.swapaxes(K, 1, 2)
+    assert np.abs(rest - np.diag([NM.rot_b**2] * 3 + [NM.trans_b**2] * 3)).max() < 1e-12 * np.abs(S).max()
