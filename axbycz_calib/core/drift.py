@@ -27,9 +27,9 @@ scale that of the t's Fisher information, so it stays chi-square without a chang
 the pose model, a robot that stood still since the sample before repeats its pose error
 (`still.StillRobots`: the samples of a still run enter as the innovations of that shared
 error, so its offset is not taken for a step of X or Z). The state is "suspect" while
-the statistic exceeds `suspect`, "moved" (latched) once it exceeds `moved`. The transform is named over the
-`confirm` samples after the alarm (the first samples after a large step fit any of the
-three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
+the statistic exceeds `suspect`, "moved" (latched) once it exceeds `moved`. The
+transform is named over the `confirm` samples after the alarm (the first samples after a
+large step fit any of the three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
 from the calibration with that step applied (its covariance added to P), so another
 alarm means something else moved.
 
