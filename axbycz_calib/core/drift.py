@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import gammaincc, gammaln
 
+from axbycz_calib.core.chi2 import gammaincc, gammaln
 from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.core.types import FloatArray, IntArray, Poses

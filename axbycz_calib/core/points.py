@@ -35,8 +35,8 @@ from typing import NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.special import gammaincinv
 
+from axbycz_calib.core.chi2 import chi2_quantile
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, make_pose, project_to_so3, skew
 from axbycz_calib.core.points_closed_form import CLOSED_FORM_SAMPLES, point_closed_form
@@ -72,7 +72,7 @@ WEAK_SPREAD = 0.15
 
 def chi2_3_quantile(p: float) -> float:
     """Quantile of chi-square(3), the law of r_i^T S_i^-1 r_i for inliers."""
-    return float(2.0 * gammaincinv(1.5, p))
+    return chi2_quantile(p, 3)
 
 
 _CHI2_3_MEDIAN = chi2_3_quantile(0.5)

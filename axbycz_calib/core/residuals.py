@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from typing import NamedTuple, cast
 
 import numpy as np
-from scipy.special import gammaincinv
 
 from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.chi2 import chi2_quantile
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.lie import exp_so3, invert, log_so3_product, rotation_angle, skew
 from axbycz_calib.core.types import FloatArray
@@ -85,10 +85,8 @@ DEFAULT_NOISE = NoiseModel(
 
 
 def chi2_6_quantile(p: float) -> float:
-    """Quantile of chi-square(6), the law of `mahalanobis` for inliers: 2 P^-1(3, p) with
-    P the regularized lower incomplete gamma function (what scipy.stats.chi2.ppf computes,
-    bit for bit, without scipy.stats' import time and per-call cost)."""
-    return float(2.0 * gammaincinv(3.0, p))
+    """Quantile of chi-square(6), the law of `mahalanobis` for inliers (`chi2.chi2_quantile`)."""
+    return chi2_quantile(p, 6)
 
 
 #: The median of chi-square(6).

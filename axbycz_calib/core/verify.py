@@ -28,9 +28,9 @@ from dataclasses import dataclass
 from typing import NamedTuple, cast
 
 import numpy as np
-from scipy.special import gammaincc, gammainccinv
 
 from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.chi2 import chi2_isf, chi2_sf
 from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
 from axbycz_calib.core.refine import retract
 from axbycz_calib.core.residuals import NoiseModel, normal_equations, sample_information
@@ -56,16 +56,6 @@ __all__ = [
 LEVEL = 0.999
 KEYS = ("X", "Y", "Z")
 _GN_ITER = 20
-
-
-def chi2_sf(x: float, dof: int) -> float:
-    """P(chi-square(dof) > x) (scipy.stats.chi2.sf without scipy.stats' import time)."""
-    return float(gammaincc(dof / 2.0, max(x, 0.0) / 2.0))
-
-
-def chi2_isf(p: float, dof: int) -> float:
-    """x with P(chi-square(dof) > x) = p."""
-    return float(2.0 * gammainccinv(dof / 2.0, p))
 
 
 def check_covariance(P: object) -> FloatArray:
