@@ -19,11 +19,12 @@
 
     python tools/bench_replay.py [--messages 300000] [--gb 1.0] [--skip-big] [--workdir DIR]
     python tools/bench_replay.py --tf [--tf-configurations 60] [--only-tf]
-    python tools/bench_replay.py --processes [--before OTHER_CHECKOUT] [--workdir DIR]
+    python tools/bench_replay.py --processes [--before OTHER_CHECKOUT] [--no-bytecode-cache] [--workdir DIR]
 
 ``--processes``: only whole processes (CPU time of the child, user + system): a plain
 rosbags read-and-deserialize program against `axbycz_offline` on the same bag, and with
-``--before`` the same command with another checkout's package first on the path.
+``--before`` the same command with another checkout's package first on the path; the
+children's bytecode cached as an installed package has it (``--no-bytecode-cache``: not).
 
 Bags are written with the simulator (`axbycz_calib.sim.recording`) into --workdir (default: a
 temporary folder, removed afterwards unless --keep).
@@ -187,11 +188,22 @@ def _cpu_of(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[float, floa
     return usage.ru_utime + usage.ru_stime, time.perf_counter() - t
 
 
-def processes(bag: Path, repeats: int, before: Path | None) -> None:
-    """Whole processes, as a user runs them, interleaved rounds, best of `repeats`: the plain
-    rosbags program against `axbycz_offline` (start-up, imports, replay, solve, summary),
-    and with --before the same command on another checkout (its package first on the path)."""
+def processes(bag: Path, repeats: int, before: Path | None, bytecode: bool = True) -> None:
+    """Whole processes, as a user runs them, interleaved rounds, min and max of `repeats`: the
+    plain rosbags program against `axbycz_offline` (start-up, imports, replay, solve, summary),
+    and with --before the same command on another checkout (its package first on the path).
+
+    `bytecode`: the children run as an installed package does (pip and colcon byte-compile it):
+    with PYTHONDONTWRITEBYTECODE removed and a bytecode cache of their own (PYTHONPYCACHEPREFIX,
+    a temporary folder), filled by one warm-up round that is not counted. Else they run as
+    this environment has it (PYTHONDONTWRITEBYTECODE=1 here: every module of an editable
+    checkout compiled from source in every process, about 0.1-0.2 s)."""
     env = dict(os.environ)
+    cache = None
+    if bytecode:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        cache = tempfile.mkdtemp(prefix="bench_replay_pyc.")
+        env["PYTHONPYCACHEPREFIX"] = cache
     topics = sorted(set(Settings.from_params({}).topics.values()))
     plain = [sys.executable, "-c", _PLAIN_ROSBAGS, str(bag), *topics]
     runs = {"plain rosbags read + deserialize (reference)": (plain, env)}
@@ -203,18 +215,25 @@ def processes(bag: Path, repeats: int, before: Path | None) -> None:
     if before is not None:
         runs["axbycz_offline, before"] = (offline, first_on_path(before))
     runs["axbycz_offline"] = (offline, first_on_path(Path(__file__).resolve().parents[1]))  # this checkout
-    best: dict[str, tuple[float, float]] = {}
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in runs}
     load0 = os.getloadavg()[0]
-    for _ in range(repeats):
-        for name, (cmd, e) in runs.items():
-            c, w = _cpu_of(cmd, e, bag.parent)
-            old_best = best.get(name)
-            best[name] = (min(c, old_best[0]), min(w, old_best[1])) if old_best else (c, w)
-    ref = best["plain rosbags read + deserialize (reference)"][0]
-    print(f"\nWhole processes on {bag.name}, best of {repeats} interleaved rounds (load average "
-          f"{load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores):")
-    for name, (c, w) in best.items():
-        print(f"  {name:<48} {c:6.2f} s CPU  {w:6.2f} s wall  {c / ref:5.2f}x reference CPU")
+    try:
+        for r in range(repeats + bytecode):
+            for name, (cmd, e) in runs.items():
+                c, w = _cpu_of(cmd, e, bag.parent)
+                if r or not bytecode:  # the warm-up round fills the cache
+                    times[name].append((c, w))
+    finally:
+        if cache is not None:
+            shutil.rmtree(cache, ignore_errors=True)
+    ref = min(c for c, _ in times["plain rosbags read + deserialize (reference)"])
+    how = "bytecode cached as installed" if bytecode else "as this environment runs them (no bytecode cache)"
+    print(f"\nWhole processes on {bag.name}, {how}; {repeats} interleaved rounds (load average "
+          f"{load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores), CPU min-max, wall min:")
+    for name, ts in times.items():
+        cs = [c for c, _ in ts]
+        print(f"  {name:<48} {min(cs):6.2f}-{max(cs):5.2f} s CPU  {min(w for _, w in ts):6.2f} s wall  "
+              f"{min(cs) / ref:5.2f}x reference CPU")
 
 
 _RSS_PROBE = """
@@ -319,6 +338,8 @@ def main(argv=None) -> int:
     ap.add_argument("--processes", action="store_true",
                     help="only the whole-process comparison: plain rosbags program against axbycz_offline")
     ap.add_argument("--before", type=Path, help="with --processes: also time axbycz_offline of this checkout")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="with --processes: run the children as this environment has it (no bytecode cache)")
     args = ap.parse_args(argv)
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_replay."))
@@ -333,7 +354,7 @@ def main(argv=None) -> int:
         if not small.exists():
             make_bag(small, args.messages)
         if args.processes:
-            processes(small, args.repeats, args.before)
+            processes(small, args.repeats, args.before, not args.no_bytecode_cache)
             return 0
         throughput(small, args.repeats)
 

@@ -35,12 +35,9 @@ from typing import Any, TextIO
 
 import numpy as np
 import yaml
-from tqdm import tqdm
 
-from axbycz_calib.apps import offline_verify
 from axbycz_calib.apps.bag_info import info_lines, replay_topics
 from axbycz_calib.apps.offline_args import EXIT_DATA, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, PROG, build_parser
-from axbycz_calib.apps.offline_cell import cell_frames, cell_from_bags, run_cell, solve_cell_samples
 from axbycz_calib.core.errors import (
     CalibrationError,
     ConvergenceError,
@@ -50,7 +47,6 @@ from axbycz_calib.core.errors import (
     UsageError,
 )
 from axbycz_calib.data.candidate_poses import candidate_poses_of
-from axbycz_calib.data.cell_pairs import marker_robot_names
 from axbycz_calib.data.cell_store import CELL_VERSION, samples_file_version
 from axbycz_calib.data.guidance import table_lines
 from axbycz_calib.data.heard_tree import HeardTree
@@ -59,14 +55,13 @@ from axbycz_calib.data.pipeline import DROP_REASONS, Pipeline
 from axbycz_calib.data.store import SampleStore, read_samples_file
 from axbycz_calib.io import result as result_mod
 from axbycz_calib.io.bag import PoseBagReader
-from axbycz_calib.io.bag_writer import write_tf_static
-from axbycz_calib.io.compare import compare, format_comparison
-from axbycz_calib.io.reference import load_reference
 from axbycz_calib.io.report import observability_lines, write_report
 from axbycz_calib.io.result import rpy_deg
 from axbycz_calib.io.result_text import static_transform_publisher_command, urdf_joint_snippet
 from axbycz_calib.io.urdf import add_y_parent, write_result_files
 
+# What only --verify, a cell, --previous, --tf-bag or a progress bar on a terminal needs is
+# imported where it is used: a plain replay's start-up does not pay for it.
 __all__ = ["main", "run_args", "build_parser", "EXIT_OK", "EXIT_USAGE", "EXIT_DATA", "EXIT_INTERNAL"]
 
 
@@ -351,6 +346,8 @@ def _write_result_files(output: Path, record: Any) -> str:
 def _progress(console: _Console, total: int | None, quiet: bool) -> Any:
     if quiet or not sys.stderr.isatty():
         return None
+    from tqdm import tqdm
+
     return tqdm(total=total, unit="msg", unit_scale=True, file=sys.stderr, dynamic_ncols=True,
                 desc="replay", leave=False)
 
@@ -444,13 +441,22 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         raise UsageError("--repair needs --verify RESULT (the calibration to repair)")
     if args.verify and (report_path or tf_path):
         raise UsageError("--report and --tf-bag need a calibration: not with --verify")
-    reference = load_reference(args.verify, settings) if args.verify else None
+    reference = None
+    if args.verify:
+        from axbycz_calib.io.reference import load_reference
+
+        reference = load_reference(args.verify, settings)
     samples_in = [b for b in args.bags if str(b).endswith(".jsonl")]
     if samples_in and len(samples_in) != len(args.bags):
         raise UsageError("give either bags or samples files (.jsonl), not both")
     if any(samples_file_version(p) == CELL_VERSION for p in samples_in):  # a cell: K marker robots
+        from axbycz_calib.apps.offline_cell import run_cell
+
         return run_cell(samples_in, settings, output, args.quiet, out)
     if args.marker_robots or (settings.marker_robots and not samples_in):  # a cell's bags: one solve
+        from axbycz_calib.apps.offline_cell import cell_frames, cell_from_bags, solve_cell_samples
+        from axbycz_calib.data.cell_pairs import marker_robot_names
+
         if samples_in:
             raise UsageError("--marker-robots is for bags; a cell samples file names its robots itself")
         if args.marker_robots:
@@ -512,6 +518,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         return EXIT_USAGE
 
     if reference is not None:
+        from axbycz_calib.apps import offline_verify
+
         try:
             return offline_verify.run_verify(reference, samples, output, args.repair, args.bags, say, console.warn)
         except NotEnoughSamplesError as exc:
@@ -562,6 +570,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         console.warn(outcome.convention_warning)
 
     if previous is not None:
+        from axbycz_calib.io.compare import compare, format_comparison
+
         say([""] + format_comparison(compare(previous, record), str(args.previous)))
     say(_paste_lines(record))
 
@@ -577,6 +587,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
             write_report(report_path, samples.A, samples.B, samples.C, outcome.result, record=record, title=title)
             written.append(f"report {report_path}")
         if tf_path is not None:
+            from axbycz_calib.io.bag_writer import write_tf_static
+
             stamp = (reader.start_ns or 0) if reader is not None else 0
             write_tf_static(tf_path, [record.transforms[k] for k in ("Y", "X", "Z")], stamp)
             written.append(f"tf bag {tf_path}")
