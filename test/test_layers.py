@@ -35,6 +35,13 @@ OPTIONAL_MODULES = {"axbycz_calib.ros.node", "axbycz_calib.ros.publish"}
 # first use, the replay once `axbycz_offline`'s command line is parsed (``--help`` loads no numpy).
 OPTIONAL_MODULES |= {"axbycz_calib.core.cell", "axbycz_calib.core.crossval", "axbycz_calib.core.points",
                      "axbycz_calib.core.residuals", "axbycz_calib.core.solver", "axbycz_calib.apps.offline"}
+# And what a plain replay's start-up leaves out (`axbycz_offline` on a bag, the solve, its
+# summary): scipy.special (about 0.3 s; `core.chi2` loads it for a level outside its table),
+# tqdm (a progress bar on a terminal), xml.sax.saxutils (it loads urllib and ssl: a xacro file
+# written), and the code of --verify, a cell, --previous and --tf-bag.
+OPTIONAL_MODULES |= {"scipy.special", "tqdm", "xml.sax.saxutils", "axbycz_calib.apps.offline_verify",
+                     "axbycz_calib.apps.offline_cell", "axbycz_calib.data.cell_pairs", "axbycz_calib.io.compare",
+                     "axbycz_calib.io.bag_writer", "axbycz_calib.io.reference"}
 # ROS itself: rclpy and the message packages.
 ROS_TOP = {"rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
            "builtin_interfaces", "std_msgs", "visualization_msgs"}
@@ -114,10 +121,11 @@ def _lazy_imports(tree: ast.AST) -> list[str]:
             continue
         for node in ast.walk(fn):
             if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
+                names = ["rclpy" if a.name in OPTIONAL_MODULES else a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
                 base = "." if node.level else (node.module or "")
-                names = [base if f"{base}.{a.name}" not in OPTIONAL_MODULES else "rclpy" for a in node.names]
+                names = ["rclpy" if base in OPTIONAL_MODULES or f"{base}.{a.name}" in OPTIONAL_MODULES else base
+                         for a in node.names]
             else:
                 continue
             lazy.update(f"line {node.lineno}: {n}" for n in names if n.split(".")[0] not in OPTIONAL_TOP)
@@ -208,14 +216,15 @@ def test_the_package_says_what_it_owns_not_which_issue_brought_it():
     assert _ISSUE_REF.search("(issue 12)") and not _ISSUE_REF.search("tissue 3D")
 
 
-def test_offline_command_does_not_load_scipy_spatial():
-    """scipy.spatial costs about 0.5 s of start-up: quaternions, matrices and rpy are numpy
-    in core.lie and io.result, so loading the offline command (and the data path) leaves it out."""
+def test_offline_command_does_not_load_scipy_spatial_or_special():
+    """scipy.spatial costs about 0.5 s of start-up, scipy.special about 0.3 s: quaternions,
+    matrices and rpy are numpy in core.lie and io.result, the chi-square levels come from
+    core.chi2's table, so loading the offline command (and the data path) leaves both out."""
     import subprocess
     import sys
 
     code = ("import sys, axbycz_calib.apps.offline, axbycz_calib.data.pipeline, axbycz_calib.io.result; "
-            "print(sorted(m for m in sys.modules if m.startswith('scipy.spatial')))")
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy.spatial', 'scipy.special'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=PACKAGE.parent).stdout.strip()
     assert out == "[]"

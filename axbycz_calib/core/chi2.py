@@ -12,7 +12,6 @@ so a plain solve never loads scipy.special.
 
 from __future__ import annotations
 
-import importlib
 import math
 from types import ModuleType
 from typing import cast
@@ -33,7 +32,10 @@ _KNOWN: dict[tuple[str, float, int], float] = {
 
 
 def _special() -> ModuleType:
-    return importlib.import_module("scipy.special")
+    import scipy.special
+
+    module: ModuleType = scipy.special
+    return module
 
 
 def chi2_quantile(p: float, dof: int) -> float:
