@@ -51,6 +51,14 @@ from axbycz_calib.io.mcap_read import McapFile
 from axbycz_calib.io.pose_checks import PayloadChecks
 
 
+class _DefaultTypestore:
+    """The ROS 2 Jazzy typestore (`cdr.typestore`) as AnyReader's default, built only when
+    a bag without type definitions needs it (building it takes ~0.1 s)."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(typestore(), name)
+
+
 def _metadata_problem(err: BaseException) -> bool:
     """Whether rosbags failed on a bag folder's metadata.yaml (not on its storage files)."""
     text = str(err)
@@ -208,7 +216,7 @@ class PoseBagReader(PoseStreams):
 
     def open(self) -> None:
         """Open every bag and check it has the topics, right types and messages."""
-        default_store = typestore()
+        default_store: Any = _DefaultTypestore()  # a Typestore to AnyReader
         try:
             sources = [s for p in self.paths for s in storage_sources(p, self._warn)]
             while sources:

@@ -29,6 +29,7 @@ from axbycz_calib.io.cdr import (
     pose_input_from_cdr,
     same_input,
     same_pose,
+    standard_rihs01,
     tf_transforms_from_cdr,
     typestore,
 )
@@ -430,7 +431,7 @@ def _checked(store: Any, typ: str, fast: Callable[[bytes], Any], reference: Call
     """The struct decoder `fast` when the bag's `typ` is the standard one (else `reference`,
     rosbags' deserializer), checked once per topic: it must give what `reference` gives."""
     try:
-        standard = typestore().hash_rihs01(typ) == store.hash_rihs01(typ)
+        standard = standard_rihs01(typ) == store.hash_rihs01(typ)
     except Exception:  # a type missing from the store: no fast path
         standard = False
     if not standard:

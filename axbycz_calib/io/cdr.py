@@ -27,6 +27,7 @@ __all__ = [
     "TF_MESSAGE_TYPES",
     "PoseStamped",
     "typestore",
+    "standard_rihs01",
     "decode_pose_stamped",
     "pose_input_from_cdr",
     "encode_pose_stamped",
@@ -60,6 +61,25 @@ TF_MESSAGE_TYPES = (TF_MESSAGE, "tf/msg/tfMessage")
 def typestore() -> Any:
     """The ROS 2 Jazzy typestore (built once: it takes ~0.1 s)."""
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+#: The RIHS01 hashes of the standard (ROS 2 Jazzy) definitions of the types the struct codecs
+#: decode: what ``typestore().hash_rihs01`` gives (test/io/test_typestore.py checks it), without
+#: building that store, so that a replay of a bag with its own type definitions never does.
+_STANDARD_RIHS01 = {
+    "geometry_msgs/msg/PoseStamped": "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
+    "geometry_msgs/msg/TransformStamped": "RIHS01_0a241f87d04668d94099cbb5ba11691d5ad32c2f29682e4eb5653424bd275206",
+    "geometry_msgs/msg/PoseWithCovarianceStamped":
+        "RIHS01_26432f9803e43727d3c8f668d1fdb3c630f548af631e2f4e31382371bfea3b6e",
+    "geometry_msgs/msg/PointStamped": "RIHS01_4c0296af86e01e562e9e0405d138a01537247580076c58ea38d7923ac1045897",
+    "tf2_msgs/msg/TFMessage": "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
+}
+
+
+def standard_rihs01(typ: str) -> str:
+    """The RIHS01 hash of the standard (ROS 2 Jazzy) definition of `typ` (KeyError: no such type)."""
+    known = _STANDARD_RIHS01.get(typ)
+    return known if known is not None else str(typestore().hash_rihs01(typ))
 
 
 class _Obj:
