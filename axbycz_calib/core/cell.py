@@ -41,6 +41,7 @@ from axbycz_calib.core.cell_model import cell_equations, cell_retract, n_params,
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.fit import check_samples, initial_rotations
 from axbycz_calib.core.lie import invert, log_so3, skew
+from axbycz_calib.core.lm import levenberg_marquardt
 from axbycz_calib.core.refine import retract, solve_translations
 from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel, residuals
 from axbycz_calib.core.solver import CalibrationResult, calibrate
@@ -262,30 +263,15 @@ def _joint(
     a-posteriori remaining error s_k^2 / s_(k-1) is below 1e-9, taken without a further
     pass. Returns X, Y, Z, iterations, converged, H and the cost at the last point
     evaluated, the residual blocks used."""
-    ne = cell_equations(A, B, C, X, Y, Z, noises, use)
-    lam, it, converged, prev = 1e-6, 0, False, None
-    while it < max_iter:
-        it += 1
-        Hd = np.diag(np.diag(ne.H))
-        while True:
-            step = cast(FloatArray, np.linalg.solve(ne.H + lam * Hd, -ne.g))
-            if not np.all(np.isfinite(step)):
-                raise ConvergenceError("the cell's joint refinement produced non-finite values")
-            size = float(np.abs(step).max())
-            Xn, Yn, Zn = cell_retract(X, Y, Z, step)
-            undamped = lam <= 1e-4
-            if undamped and (size < 1e-10 or (prev is not None and size < prev and size * size / prev < 1e-9)):
-                return Xn, Yn, Zn, it, True, ne.H, ne.cost, ne.n_blocks
-            ne_n = cell_equations(A, B, C, Xn, Yn, Zn, noises, use)
-            if ne.cost_of(ne_n.r) <= ne.cost or lam > 1e8:
-                break
-            lam *= 10.0
-        if ne.cost_of(ne_n.r) > ne.cost:
-            break  # no descent direction: not converged
-        X, Y, Z, ne = Xn, Yn, Zn, ne_n
-        prev = size if undamped else None
-        lam = max(lam * 0.1, 1e-12)
-    return X, Y, Z, it, converged, ne.H, ne.cost, ne.n_blocks
+    def final(size: float, prev: float | None) -> bool:
+        return size < 1e-10 or (prev is not None and size < prev and size * size / prev < 1e-9)
+
+    fit = levenberg_marquardt(
+        (X, Y, Z), lambda x: cell_equations(A, B, C, *x, noises, use), lambda ne: ne.cost,
+        lambda ne, new: ne.cost_of(new.r), lambda x, d: cell_retract(*x, d), "the cell's joint refinement",
+        max_iter, final)
+    (X, Y, Z), ne = fit.point, fit.equations
+    return X, Y, Z, fit.iterations, fit.converged, ne.H, ne.cost, ne.n_blocks
 
 
 def calibrate_cell(

@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike
 from axbycz_calib.core.chi2 import chi2_quantile
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, make_pose, project_to_so3, skew
+from axbycz_calib.core.lm import levenberg_marquardt
 from axbycz_calib.core.points_closed_form import CLOSED_FORM_SAMPLES, point_closed_form
 from axbycz_calib.core.points_observability import (
     MIN_POINT_SAMPLES,
@@ -307,35 +308,16 @@ def point_refine(
 ) -> PointRefinement:
     """Levenberg-Marquardt on sum r_i^T S_i^-1 r_i (module docstring): a step is judged with
     the weights of the point it starts from, the weights re-evaluated at the accepted point;
-    converged when an undamped step is below ``tol`` (rad or m)."""
-    lam = 1e-6
-    ne = point_normal_equations(A, b, C, X, Y, z, noise)
-    cost = float(ne.d2.sum())
-    it = 0
-    converged = False
-    while it < max_iter:
-        it += 1
-        Hd = np.diag(np.diag(ne.H))
-        while True:
-            step = cast(FloatArray, np.linalg.solve(ne.H + lam * Hd, -ne.g))
-            if not np.all(np.isfinite(step)):
-                raise ConvergenceError("the point refinement produced non-finite values")
-            size = float(np.abs(step).max())
-            Xn, Yn, zn = _retract(X, Y, z, step)
-            ne_n = point_normal_equations(A, b, C, Xn, Yn, zn, noise)
-            cost_n = float(np.einsum("mi,mij,mj->", ne_n.r, ne.W, ne_n.r))
-            if cost_n <= cost or size < tol or lam > 1e8:
-                break
-            lam *= 10.0
-        if cost_n > cost and size >= tol:
-            break  # no descent direction: not converged
-        undamped = lam <= 1e-4
-        X, Y, z, ne = Xn, Yn, zn, ne_n
-        cost = float(ne.d2.sum())
-        lam = max(lam * 0.1, 1e-12)
-        if undamped and size < tol:
-            converged = True
-            break
+    converged when an undamped step is below ``tol`` (rad or m) (`lm.levenberg_marquardt`)."""
+    def equations(x: tuple[FloatArray, FloatArray, FloatArray]) -> PointNormal:
+        return point_normal_equations(A, b, C, *x, noise)
+
+    def judged(ne: PointNormal, new: PointNormal) -> float:
+        return float(np.einsum("mi,mij,mj->", new.r, ne.W, new.r))
+
+    fit = levenberg_marquardt((X, Y, z), equations, lambda ne: float(ne.d2.sum()), judged,
+                              lambda x, d: _retract(*x, d), "the point refinement", max_iter, tol=tol)
+    (X, Y, z), it, converged, ne = fit.point, fit.iterations, fit.converged, fit.equations
     return PointRefinement(X, Y, z, it, converged, ne)
 
 
