@@ -48,6 +48,7 @@ from axbycz_calib.core.points_observability import (
     marker_spread,
 )
 from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel
+from axbycz_calib.core.result_stats import ResidualStats
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 from axbycz_calib.core.validate import check_pose_array
 
@@ -86,11 +87,12 @@ def point_sigma_b(noise: NoiseModel) -> float:
 
 
 @dataclass
-class PointCalibrationResult:
+class PointCalibrationResult(ResidualStats):
     """What `calibrate_points` returns. ``residuals``: |A_i X [b_i; 1] - Y C_i [z; 1]| (m)
     of every sample; ``d2``: r_i^T S_i^-1 r_i (chi-square(3) for inliers); ``covariance``:
     15 x 15 of [phi_X, rho_X, phi_Y, rho_Y, z] (left perturbation, rad and m) or None;
-    ``information``: the eigenvalues of the normalized information matrix (observability)."""
+    ``information``: the eigenvalues of the normalized information matrix (observability);
+    n_samples, n_inliers, rms_translation and median_translation from `ResidualStats`."""
 
     X: FloatArray
     Y: FloatArray
@@ -111,20 +113,12 @@ class PointCalibrationResult:
         return make_pose(np.eye(3), self.z)
 
     @property
-    def n_samples(self) -> int:
-        return int(self.inliers.size)
-
-    @property
-    def n_inliers(self) -> int:
-        return int(self.inliers.sum())
-
-    @property
     def rms(self) -> float:
-        return float(np.sqrt(np.mean(self.residuals[self.inliers] ** 2)))
+        return self.rms_translation
 
     @property
     def median(self) -> float:
-        return float(np.median(self.residuals[self.inliers]))
+        return self.median_translation
 
     @property
     def sigma(self) -> dict[str, tuple[float | None, float]] | None:
@@ -151,14 +145,6 @@ class PointCalibrationResult:
     def rotation_residuals(self) -> FloatArray:
         """A point tracker has no rotation residual: zeros."""
         return np.zeros(self.residuals.shape)
-
-    @property
-    def rms_translation(self) -> float:
-        return self.rms
-
-    @property
-    def median_translation(self) -> float:
-        return self.median
 
     @property
     def rms_rotation(self) -> float:

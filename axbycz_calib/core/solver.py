@@ -42,6 +42,7 @@ from axbycz_calib.core.fit import METHODS, Init, check_samples, checked_fit, fit
 from axbycz_calib.core.lie import make_pose
 from axbycz_calib.core.ransac import ransac
 from axbycz_calib.core.residuals import CHI2_6_MEDIAN, DEFAULT_NOISE, NoiseModel, chi2_6_quantile, residuals
+from axbycz_calib.core.result_stats import ResidualStats
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 
 if TYPE_CHECKING:
@@ -60,8 +61,9 @@ _SCREEN_FROM = 30
 
 
 @dataclass
-class CalibrationResult:
-    """What `calibrate` returns. Residuals are of E_i = (A_i X B_i)(Y C_i Z)^-1 (eq. 71-73)."""
+class CalibrationResult(ResidualStats):
+    """What `calibrate` returns. Residuals are of E_i = (A_i X B_i)(Y C_i Z)^-1 (eq. 71-73);
+    n_samples, n_inliers, rms_* and median_* from `ResidualStats`."""
 
     X: FloatArray
     Y: FloatArray
@@ -83,30 +85,6 @@ class CalibrationResult:
     #: the noise model the covariance stands for: the given one, or (noise=None, joint) the
     #: default one scaled by the a-posteriori variance factor; None for the paper method.
     noise: NoiseModel | None = None
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.inliers.size)
-
-    @property
-    def n_inliers(self) -> int:
-        return int(self.inliers.sum())
-
-    @property
-    def rms_rotation(self) -> float:
-        return float(np.sqrt(np.mean(self.rotation_residuals[self.inliers] ** 2)))
-
-    @property
-    def rms_translation(self) -> float:
-        return float(np.sqrt(np.mean(self.translation_residuals[self.inliers] ** 2)))
-
-    @property
-    def median_rotation(self) -> float:
-        return float(np.median(self.rotation_residuals[self.inliers]))
-
-    @property
-    def median_translation(self) -> float:
-        return float(np.median(self.translation_residuals[self.inliers]))
 
     @property
     def sigma(self) -> dict[str, tuple[float, float]] | None:
