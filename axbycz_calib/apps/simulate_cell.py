@@ -115,10 +115,7 @@ def run_live_cell(args: argparse.Namespace, settings: StreamSettings) -> int:
               + (f"; recorded to {record}" if record else ""), flush=True)
         return 0
     finally:
-        if recorder is not None:
-            try:
-                recorder.close()
-            except Exception:
-                recorder.abort()
+        if recorder is not None:  # interrupted or failed mid-way: keep what was published
+            recorder.close_or_abort()
         node.destroy_node()
         rclpy.try_shutdown()

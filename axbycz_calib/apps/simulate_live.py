@@ -263,11 +263,7 @@ def run_live(args: argparse.Namespace, settings: StreamSettings) -> int:
               + (f"; recorded to {record}" if record else ""), flush=True)
         return 0
     finally:
-        if recorder is not None:
-            # Interrupted or failed mid-way: keep what was published (a valid bag).
-            try:
-                recorder.close()
-            except Exception:
-                recorder.abort()
+        if recorder is not None:  # interrupted or failed mid-way: keep what was published
+            recorder.close_or_abort()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -280,6 +280,14 @@ class BagWriter:
         shutil.rmtree(self.tmpdir, ignore_errors=True)
         return self.path
 
+    def close_or_abort(self) -> None:
+        """The end of a recording cut short (interrupted, or failed mid-way): finish the bag,
+        which keeps what was written (a valid bag), or, when even that fails, `abort`."""
+        try:
+            self.close()
+        except Exception:
+            self.abort()
+
     def abort(self) -> None:
         """Stop writing and remove the partial output."""
         if not self._closed:
