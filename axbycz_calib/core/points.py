@@ -60,6 +60,8 @@ __all__ = [
     "point_covariances",
     "point_jacobian",
     "point_normal_equations",
+    "point_sample_information",
+    "point_retract",
     "point_fisher_covariance",
     "point_refine",
     "point_sigma_b",
@@ -92,6 +94,8 @@ class PointCalibrationResult(ResidualStats):
     of every sample; ``d2``: r_i^T S_i^-1 r_i (chi-square(3) for inliers); ``covariance``:
     15 x 15 of [phi_X, rho_X, phi_Y, rho_Y, z] (left perturbation, rad and m) or None;
     ``information``: the eigenvalues of the normalized information matrix (observability);
+    ``noise``: the noise model the covariance stands for (the given one, or with
+    ``noise=None`` the default scaled by the a-posteriori variance factor's square root);
     n_samples, n_inliers, rms_translation and median_translation from `ResidualStats`."""
 
     X: FloatArray
@@ -106,6 +110,7 @@ class PointCalibrationResult(ResidualStats):
     init: str
     covariance: FloatArray | None = None
     warnings: list[str] = field(default_factory=list)
+    noise: NoiseModel | None = None
 
     @property
     def Z(self) -> FloatArray:  # noqa: N802 - the pose solver's name
@@ -261,6 +266,19 @@ def point_normal_equations(
     return PointNormal(0.5 * (H + H.T), g, d2, p.r, W)
 
 
+def point_sample_information(
+    A: FloatArray, b: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, z: FloatArray, noise: NoiseModel
+) -> FloatArray:
+    """Per sample, [G_i | y_i]^T [G_i | y_i] = [J_i | r_i]^T S_i^-1 [J_i | r_i] (m, 16, 16)
+    with G_i = L_i^-1 J_i, y_i = L_i^-1 r_i (S_i = L_i L_i^T): H_i = [:15, :15],
+    g_i = [:15, 15], d2_i = [15, 15]; `point_normal_equations`' terms before the sum."""
+    p = _parts(A, b, C, X, Y, z)
+    K = np.concatenate([_jacobian(p), p.r[:, :, None]], axis=2)  # (m, 3, 16)
+    WK = np.linalg.solve(_covariances(p, noise), K)
+    out: FloatArray = np.einsum("mki,mkj->mij", K, WK)
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+
 def point_fisher_covariance(
     A: FloatArray, b: FloatArray, C: FloatArray, X: FloatArray, Y: FloatArray, z: FloatArray, noise: NoiseModel
 ) -> FloatArray:
@@ -274,6 +292,14 @@ def _retract(X: FloatArray, Y: FloatArray, z: FloatArray, d: FloatArray) -> tupl
     Xn = make_pose(exp_so3(d[0:3]) @ X[:3, :3], X[:3, 3] + d[3:6])
     Yn = make_pose(exp_so3(d[6:9]) @ Y[:3, :3], Y[:3, 3] + d[9:12])
     return Xn, Yn, z + d[12:15]
+
+
+def point_retract(
+    X: FloatArray, Y: FloatArray, z: FloatArray, d: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """X, Y, z moved by the 15-vector step d = [phi_X, rho_X, phi_Y, rho_Y, dz] (the
+    refinement's perturbation)."""
+    return _retract(X, Y, z, d)
 
 
 class PointRefinement(NamedTuple):
@@ -520,4 +546,17 @@ def calibrate_points(
     return PointCalibrationResult(
         X=f.X, Y=f.Y, z=f.z, iterations=f.iterations, converged=f.converged, residuals=res, d2=full.d2,
         inliers=inliers, information=information, init="given" if start is not None else "closed_form",
-        covariance=covariance, warnings=warnings)
+        covariance=covariance, warnings=warnings,
+        noise=None if covariance is None else _effective_noise(noise, f.normal.d2))
+
+
+def _effective_noise(noise: NoiseModel | None, d2: FloatArray) -> NoiseModel:
+    """The noise model behind the covariance: `noise` when given, else `DEFAULT_NOISE`
+    scaled by the square root of the a-posteriori variance factor (as `_fit` scales it)."""
+    if noise is not None:
+        return noise
+    dof = 3 * d2.size - 15
+    f = math.sqrt(float(d2.sum()) / dof) if dof > 0 else 1.0
+    n = DEFAULT_NOISE
+    return NoiseModel(n.rot_a * f, n.trans_a * f, n.rot_b * f, n.trans_b * f, n.rot_c * f, n.trans_c * f,
+                      point_b=point_sigma_b(n) * f)
