@@ -40,7 +40,7 @@ OPTIONAL_MODULES |= {"axbycz_calib.core.cell", "axbycz_calib.core.crossval", "ax
 # tqdm (a progress bar on a terminal), xml.sax.saxutils (it loads urllib and ssl: a xacro file
 # written), and the code of --verify, a cell, --previous and --tf-bag.
 OPTIONAL_MODULES |= {"scipy.special", "tqdm", "xml.sax.saxutils", "axbycz_calib.apps.offline_verify",
-                     "axbycz_calib.apps.offline_cell", "axbycz_calib.data.cell_pairs", "axbycz_calib.io.compare",
+                     "axbycz_calib.apps.offline_cell", "axbycz_calib.io.compare",
                      "axbycz_calib.io.bag_writer", "axbycz_calib.io.reference"}
 # ROS itself: rclpy and the message packages.
 ROS_TOP = {"rclpy", "tf2_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs",
