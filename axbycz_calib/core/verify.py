@@ -31,9 +31,9 @@ from dataclasses import dataclass
 from typing import NamedTuple, cast
 
 import numpy as np
-from scipy.special import gammaincc, gammainccinv, gammaln
 
 from axbycz_calib.core.batch import blocks
+from axbycz_calib.core.chi2 import chi2_isf, chi2_sf, gammaincc, gammaln
 from axbycz_calib.core.errors import InputError, NotEnoughSamplesError
 from axbycz_calib.core.models import POSE, Model, split_step
 from axbycz_calib.core.residuals import NoiseModel
@@ -61,16 +61,6 @@ __all__ = [
 LEVEL = 0.999
 KEYS = POSE.names
 _GN_ITER = 20
-
-
-def chi2_sf(x: float, dof: int) -> float:
-    """P(chi-square(dof) > x) (scipy.stats.chi2.sf without scipy.stats' import time)."""
-    return float(gammaincc(dof / 2.0, max(x, 0.0) / 2.0))
-
-
-def chi2_isf(p: float, dof: int) -> float:
-    """x with P(chi-square(dof) > x) = p."""
-    return float(2.0 * gammainccinv(dof / 2.0, p))
 
 
 def chi2_log_sf(S: FloatArray, dof: float | FloatArray) -> FloatArray:
