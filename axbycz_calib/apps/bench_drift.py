@@ -333,6 +333,61 @@ def nao(folder: str, seed: int, folds: int = 5, noise: str = "residual", tails: 
     return out
 
 
+def nao_product(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
+    """The NAO data, k-fold, through the product's path: each fold's calibration by the
+    product's solve (`data.solve.solve`, default settings: the noise model estimated, the
+    tails fitted to its own residuals), written to a result file and read back as the
+    reference (`io.reference.load_reference`), the fold watched one sample at a time and
+    verified (`data.drift_watch.Watch`), as ``axbycz_offline --verify`` and the node do."""
+    import tempfile
+
+    from axbycz_calib.data.drift_watch import Watch
+    from axbycz_calib.data.params import Settings
+    from axbycz_calib.data.solve import solve
+    from axbycz_calib.data.store import Samples
+    from axbycz_calib.io.reference import load_reference
+    from axbycz_calib.io.result import from_calibration, write_result
+
+    data = load_nao(Path(folder))
+    if data is None:
+        return {"skipped": f"NAO data folder {folder} is missing"}
+    A, B, C = data
+    m = A.shape[0]
+    fold_of = np.random.default_rng([seed, 19, 300]).permutation(np.arange(m) % folds)
+    s2, e2 = NAO_TRIAL_SETS[4]
+    settings = Settings.from_params({})
+    alarms_all: list[dict[str, Any]] = []
+    tails, verdicts, not_ok, fix_not_ok, fix_n = [], [], 0, 0, 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in range(folds):
+            test = np.nonzero(fold_of == f)[0]
+            train = fold_of != f
+            smp = Samples(A[train], B[train], C[train], np.arange(int(train.sum()), dtype=float))
+            out = solve(smp, settings)
+            path = write_result(Path(tmp) / f"fold{f}.yaml", from_calibration(out.result, settings, tails=out.tails))
+            ref = load_reference(str(path), settings)
+            tails.append({"fold": f, "tail_dof": ref.drift.tail_dof, "tail_scale": ref.drift.tail_scale})
+            w = Watch(ref.poses, ref.covariance, ref.noise, config=ref.drift, model=ref.model)
+            for i in test:
+                before = len(w.alarms)
+                w.add(A[i : i + 1], B[i : i + 1], C[i : i + 1], np.array([float(i)]))
+                alarms_all += [{"fold": f, "sample": int(i), "transform": a.transform,
+                                "rotation_deg": math.degrees(a.rotation or 0.0), "translation_mm": 1e3 * a.translation}
+                               for a in w.alarms[before:]]
+                bad = w.status.state != "ok"
+                fix = s2 <= i < e2
+                fix_n += fix
+                fix_not_ok += bad and fix
+                not_ok += bad and not fix
+            v = w.verify()
+            verdicts.append({"fold": f, "consistent": v.consistent, "p_value": v.p_value, "moved": v.moved})
+    out_d = {"samples": m, "folds": folds, "tails": tails, "alarms": alarms_all, "false_alarms": len(alarms_all),
+             "fixC2_samples": fix_n, "fixC2_not_ok": fix_not_ok, "not_ok_elsewhere": not_ok, "verify": verdicts}
+    _log(f"[drift] NAO (product path): {len(alarms_all)} alarms; {alarms_all}; tails {tails}; fixC2 not ok "
+         f"{fix_not_ok}/{fix_n}; verify {verdicts}")
+    return out_d
+
+
 def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_trials: int = 100,
         nao_dir: str | None = None, quick: bool = False) -> tuple[dict[str, Any], str]:
     """Every part; (figures, markdown)."""

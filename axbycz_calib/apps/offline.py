@@ -555,7 +555,7 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     }
     record = result_mod.from_calibration(
         outcome.result, settings, source="offline", input_bags=[str(b) for b in args.bags],
-        convention_warning=outcome.convention_warning, robust=robust, extra=extra,
+        convention_warning=outcome.convention_warning, robust=robust, extra=extra, tails=outcome.tails,
     )
     _add_y_parent(record, settings, console, tf_static)
     say(_result_lines(outcome, record))

@@ -36,7 +36,7 @@ def run_verify(ref: Reference, samples: Samples, output: Path | None, do_repair:
     (RESULT's record with the verdict, or the repaired one) to `output`; the exit code."""
     if len(samples) == 0:
         raise NotEnoughSamplesError("no samples captured: nothing to verify the calibration on")
-    watch = Watch(ref.poses, ref.covariance, ref.noise, model=ref.model)
+    watch = Watch(ref.poses, ref.covariance, ref.noise, config=ref.drift, model=ref.model)
     lines = watch.add(samples.A, samples.B, samples.C, samples.stamps)
     v = watch.verify()
     alarms = watch.alarms

@@ -46,6 +46,7 @@ diagonal), where the 18x18 systems are well conditioned.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -58,7 +59,7 @@ from axbycz_calib.core.still import StillRobots
 from axbycz_calib.core.types import FloatArray, IntArray, Poses
 from axbycz_calib.core.verify import check_covariance, chi2_isf, chi2_log_sf, per_sample_information
 
-__all__ = ["DriftConfig", "fit_tails", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
+__all__ = ["DriftConfig", "fit_tails", "calibration_tails", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
@@ -79,6 +80,8 @@ class DriftConfig:
     #: the degrees of freedom nu of Student's t for the whitened residuals (`fit_tails`;
     #: inf: Gaussian, a sample far outside the noise model then weighted by Huber's rule)
     tail_dof: float = math.inf
+    #: the t's scale kappa: the noise model's covariance times kappa (`fit_tails`)
+    tail_scale: float = 1.0
     #: a robot still from one sample to the next repeats its pose error (`core.still`; pose model)
     still_robots: bool = True
 
@@ -116,6 +119,22 @@ def fit_tails(d2: FloatArray, dim: int, fitted: int = 0, level: float = 1e-3) ->
     if 2.0 * (float(ll[best]) - ll_g) <= chi2_isf(level, 1):
         return math.inf, 1.0
     return float(nu[best, 0]), float(k[best, 0])
+
+
+def calibration_tails(A: FloatArray, B: FloatArray, C: FloatArray, poses: Poses, noise: NoiseModel,
+                      model: Model = POSE) -> tuple[float, float]:
+    """`fit_tails` of a calibration's own samples (the ones it used) at its poses under
+    the noise model its covariance is of, allowing for the model's fitted parameters."""
+    d2 = per_sample_information(A, B, C, poses, noise, model)[2]
+    return fit_tails(d2, model.residual_dim, model.dim)
+
+
+def _scaled(noise: NoiseModel, f: float) -> NoiseModel:
+    """`noise` with every sigma times `f`."""
+    if f == 1.0:
+        return noise
+    return dataclasses.replace(noise, **{k.name: None if getattr(noise, k.name) is None else getattr(noise, k.name) * f
+                                         for k in dataclasses.fields(noise)})
 
 
 class Alarm(NamedTuple):
@@ -218,7 +237,8 @@ class DriftWatch:
     def __init__(self, poses: Poses, P: FloatArray, noise: NoiseModel, config: DriftConfig | None = None,
                  model: Model = POSE) -> None:
         self.config = config or DriftConfig()
-        self.noise = noise
+        #: the noise model of the watch's residuals: `noise`, its covariance times the t's scale
+        self.noise = _scaled(noise, math.sqrt(self.config.tail_scale))
         self.model = model
         self._groups = _hypotheses(model)
         self._dofs = np.array([[float(g[0].idx.size)] for g in self._groups])

@@ -4,7 +4,8 @@ Owns: the "not enough samples" message and its advice per capture mode, the conv
 check run before the solve (its sentence is returned with the result, and added to the
 message of a solve that failed), and the call of `core.time_offset.calibrate_with_offset`
 with the settings' solver, RANSAC and time-offset options; with `tracker_type: point`, the
-call of `core.points.calibrate_points` instead.
+call of `core.points.calibrate_points` instead; the tails of the calibration's own
+whitened residuals (`tails_of`), which its result file keeps for the drift watch.
 """
 
 from __future__ import annotations
@@ -13,7 +14,11 @@ import copy
 import logging
 from typing import NamedTuple
 
+import numpy as np
+
+from axbycz_calib.core.drift import calibration_tails
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError
+from axbycz_calib.core.models import POINT, POSE
 from axbycz_calib.core.points import PointCalibrationResult, calibrate_points
 from axbycz_calib.core.solver import CalibrationResult, require_converged
 from axbycz_calib.core.time_offset import calibrate_with_offset
@@ -21,17 +26,38 @@ from axbycz_calib.data import conventions
 from axbycz_calib.data.params import Settings, ransac_kwargs, solver_kwargs
 from axbycz_calib.data.store import Samples
 
-__all__ = ["Outcome", "solve", "solve_points"]
+__all__ = ["Outcome", "Tails", "tails_of", "solve", "solve_points"]
 
 _log = logging.getLogger(__name__)
 
 
 class Outcome(NamedTuple):
-    """What `solve` returns: the solver's result, and the conventions check's sentence when
-    A, B or C look inverted (else None)."""
+    """What `solve` returns: the solver's result, the conventions check's sentence when
+    A, B or C look inverted (else None), and the tails of its own samples' whitened
+    residuals (`tails_of`)."""
 
     result: CalibrationResult | PointCalibrationResult
     convention_warning: str | None
+    tails: Tails | None = None
+
+
+class Tails(NamedTuple):
+    """Student's t of a calibration's whitened residuals (`core.drift.fit_tails`): its
+    degrees of freedom (inf: Gaussian) and its scale of the noise model's covariance."""
+
+    dof: float
+    scale: float
+
+
+def tails_of(smp: Samples, result: CalibrationResult | PointCalibrationResult) -> Tails | None:
+    """The tails of `result`'s inliers' whitened residuals under the noise model its
+    covariance is of (None without one): what the drift watch allows for."""
+    if result.noise is None or result.covariance is None:
+        return None
+    inl = np.asarray(result.inliers, dtype=bool)
+    model = POINT if isinstance(result, PointCalibrationResult) else POSE
+    return Tails(*calibration_tails(smp.A[inl], smp.B[inl], smp.C[inl], (result.X, result.Y, result.Z),
+                                    result.noise, model))
 
 
 def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
@@ -58,7 +84,8 @@ def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
         hint = f": {lost}" if lost else hint
         raise NotEnoughSamplesError(f"{m} samples captured, at least {s.min_samples} needed (min_samples){hint}")
     if s.tracker_type == "point":
-        return Outcome(solve_points(smp, s), None)
+        res = solve_points(smp, s)
+        return Outcome(res, None, tails_of(smp, res))
     kwargs = solver_kwargs(s)
     warning = None
     if s.check_conventions:
@@ -80,7 +107,7 @@ def solve(smp: Samples, s: Settings, lost: str | None = None) -> Outcome:
         if warning:
             raise _with_warning(exc, warning) from exc
         raise
-    return Outcome(result, warning)
+    return Outcome(result, warning, tails_of(smp, result))
 
 
 def solve_points(smp: Samples, s: Settings) -> PointCalibrationResult:

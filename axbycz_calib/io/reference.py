@@ -1,8 +1,8 @@
 """A stored calibration as the reference of a verification, a drift watch and a repair.
 
-Owns: `Reference` (X, Y, Z, their covariance, the noise model it is of and the
+Owns: `Reference` (X, Y, Z, their covariance, the noise model it is of, the
 measurement model -- `core.models.POSE`, or `POINT` for a point tracker's result, whose Z
-is [I, z] --, from a result file or a calibration name: `load_reference`), the checks
+is [I, z] -- and the drift watch's settings of its residuals' tails, from a result file or a calibration name: `load_reference`), the checks
 that make a result usable as one -- each a one-line `InputError`: missing or unreadable,
 of the other tracker type, frames of another cell, no covariance, no noise model --, the
 result file's ``verify:`` and ``drift: alarms:`` sections, and the record of a repaired
@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from axbycz_calib.core.drift import Alarm
+from axbycz_calib.core.drift import Alarm, DriftConfig
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.models import POINT, POSE, Model, model_of
 from axbycz_calib.core.residuals import NoiseModel
@@ -43,6 +43,8 @@ class Reference(NamedTuple):
     covariance: FloatArray
     noise: NoiseModel
     model: Model = POSE
+    #: the drift watch's settings: the tails the result keeps (Gaussian without them)
+    drift: DriftConfig = DriftConfig()
 
 
 def load_reference(result: str, settings: Settings, env: Mapping[str, str] | None = None) -> Reference:
@@ -100,7 +102,19 @@ def reference_of(record: ResultRecord, settings: Settings, where: str) -> Refere
         sigmas = {k: float(record.noise[k]) for k in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c", "trans_c")}
         nm = NoiseModel(**sigmas, point_b=record.noise.get("point_b"))
     poses = (record.transforms["X"].matrix, record.transforms["Y"].matrix, record.transforms["Z"].matrix)
-    return Reference(record, where, poses, P, nm, model)
+    return Reference(record, where, poses, P, nm, model, _drift_config(record, nm))
+
+
+def _drift_config(record: ResultRecord, nm: NoiseModel) -> DriftConfig:
+    """The watch under the tails the result keeps (`noise: tail_dof, tail_scale`), when it
+    is watched under the noise model they are of; else Gaussian."""
+    rn = record.noise
+    if rn is None or "tail_scale" not in rn or any(not math.isclose(float(rn[k]), getattr(nm, k), rel_tol=1e-9)
+                                                    for k in ("rot_a", "trans_a", "rot_b", "trans_b", "rot_c",
+                                                              "trans_c")):
+        return DriftConfig()
+    dof = rn["tail_dof"]
+    return DriftConfig(tail_dof=math.inf if dof is None else float(dof), tail_scale=float(rn["tail_scale"]))
 
 
 def verify_section(v: Verification) -> dict[str, Any]:

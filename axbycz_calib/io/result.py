@@ -43,7 +43,9 @@ Schema (version 1), documented for users in docs/OFFLINE.md::
                                           #   correlations (what a verification needs); a point
                                           #   tracker's: 15x15, X, Y and z = [tx, ty, tz] of Z
     noise: {rot_a_deg, trans_a_mm, ..., estimated}   # the noise model the covariance is of
-                                          #   (a point tracker's also point_b_mm)
+                                          #   (a point tracker's also point_b_mm; tail_dof,
+                                          #   tail_scale: Student's t of the calibration's own
+                                          #   whitened residuals, tail_dof null = Gaussian)
     verify: {...} | drift: {alarms: [...]}  # only in a verification's file (`io.reference`)
 
 Inside the program everything is SI (m, rad); mm and deg appear only in the file's
@@ -212,7 +214,7 @@ _NOISE_FIELDS = {"rot_a": ("rot_a_deg", 180.0 / math.pi), "trans_a": ("trans_a_m
                  "rot_c": ("rot_c_deg", 180.0 / math.pi), "trans_c": ("trans_c_mm", 1000.0)}
 
 
-def _noise_of(result: Any, given: bool) -> dict[str, Any] | None:
+def _noise_of(result: Any, given: bool, tails: Any = None) -> dict[str, Any] | None:
     nm = getattr(result, "noise", None)
     if nm is None:
         return None
@@ -220,6 +222,9 @@ def _noise_of(result: Any, given: bool) -> dict[str, Any] | None:
     if getattr(nm, "point_b", None) is not None:  # a point tracker's point sigma
         out["point_b"] = float(nm.point_b)
     out["estimated"] = not given
+    if tails is not None:  # Student's t of the calibration's whitened residuals (dof None: Gaussian)
+        out["tail_dof"] = None if math.isinf(tails.dof) else float(tails.dof)
+        out["tail_scale"] = float(tails.scale)
     return out
 
 
@@ -313,10 +318,11 @@ def from_calibration(
     robust: str | None = None,
     extra: Mapping[str, Any] | None = None,
     noise_given: bool | None = None,
+    tails: Any = None,
 ) -> ResultRecord:
     """Record of a solver CalibrationResult, with frame names from the params' Settings
     (`noise_given`: the solve was given its noise model, else it was estimated; None: as
-    the settings say)."""
+    the settings say; `tails`: the `data.solve.Tails` of its residuals, kept with the noise)."""
     if noise_given is None:
         noise_given = isinstance(settings, Settings) and noise_model(settings) is not None
     transforms = _transforms(result.X, result.Y, result.Z, frame_names(settings))
@@ -366,7 +372,7 @@ def from_calibration(
         time_offset=_time_offset_of(result),
         covariance=None if cov is None or np.shape(cov) != ((15, 15) if point else (18, 18))
         else np.array(cov, dtype=float),
-        noise=_noise_of(result, noise_given),
+        noise=_noise_of(result, noise_given, tails),
     )
 
 
@@ -457,6 +463,9 @@ def to_dict(record: ResultRecord) -> dict[str, Any]:
         if record.noise.get("point_b") is not None:
             doc["noise"]["point_b_mm"] = float(record.noise["point_b"]) * 1e3
         doc["noise"]["estimated"] = bool(record.noise.get("estimated", False))
+        if "tail_scale" in record.noise:
+            doc["noise"]["tail_dof"] = record.noise["tail_dof"]
+            doc["noise"]["tail_scale"] = float(record.noise["tail_scale"])
     for key in ("verify", "drift"):
         if getattr(record, key) is not None:
             doc[key] = _plain(getattr(record, key))
@@ -480,6 +489,16 @@ def _noise_from(value: Any, where: str) -> dict[str, Any] | None:
     if not all(math.isfinite(v) and v >= 0 for v in out.values()):
         raise InputError(f"{where}: noise sigmas must be finite and >= 0")
     out["estimated"] = bool(value.get("estimated", False))
+    if value.get("tail_scale") is not None:
+        try:
+            dof = value.get("tail_dof")
+            out["tail_dof"] = None if dof is None else float(dof)
+            out["tail_scale"] = float(value["tail_scale"])
+        except (TypeError, ValueError):
+            raise InputError(f"{where}: noise.tail_dof must be a number or null, noise.tail_scale a number") from None
+        if not (out["tail_scale"] > 0 and math.isfinite(out["tail_scale"])) or (
+                out["tail_dof"] is not None and not out["tail_dof"] > 0):
+            raise InputError(f"{where}: noise.tail_dof must be > 0 (null: Gaussian), noise.tail_scale finite and > 0")
     return out
 
 

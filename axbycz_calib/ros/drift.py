@@ -67,7 +67,7 @@ class DriftServices:
 
     def _start(self, ref: Reference, first: int) -> None:
         self._ref = ref
-        self.watch = Watch(ref.poses, ref.covariance, ref.noise, first, model=ref.model)
+        self.watch = Watch(ref.poses, ref.covariance, ref.noise, first, ref.drift, ref.model)
         self._repaired_alarms = 0
 
     def _follow_results(self) -> None:

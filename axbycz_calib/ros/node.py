@@ -195,7 +195,7 @@ class CalibrationNode(Node):
         except CalibrationError as exc:
             return False, f"solver failed: {exc}"
         record = from_calibration(
-            outcome.result, s, source="live", convention_warning=outcome.convention_warning,
+            outcome.result, s, source="live", convention_warning=outcome.convention_warning, tails=outcome.tails,
             robust=None if s.robust == "none" else s.robust,
             extra={"node": self.get_fully_qualified_name(),
                    "samples_file": os.path.abspath(s.samples_file) if s.samples_file else None},
