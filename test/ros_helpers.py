@@ -183,6 +183,21 @@ def spin_until_exit(rc: RosClient, proc: Proc, seconds: float) -> None:
     assert proc.wait(10) == 0, proc.log()
 
 
+def diagnostics_until_exit(rc: RosClient, proc: Proc, seconds: float, out: dict) -> None:
+    """`spin_until_exit` hearing /diagnostics, and 1 s more (the last samples through the
+    node and one more report): out["diagnostics"] their key/values, out["levels"] their
+    first status's level."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diags: list = []
+    sub = rc.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
+    spin_until_exit(rc, proc, seconds)
+    rc.spin(1.0)
+    rc.node.destroy_subscription(sub)
+    out["diagnostics"] = [diagnostics_values(a) for a in diags]
+    out["levels"] = [a.status[0].level for a in diags if a.status]
+
+
 def replay_offline(bag: Path, params: Path, samples: Path, output: Path, env: dict[str, str]) -> None:
     """`axbycz_offline` of `bag` with the node's `params` (a subprocess), writing `samples`
     and `output`; it must exit 0."""

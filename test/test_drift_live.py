@@ -16,7 +16,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +56,6 @@ def _stream(tmp, configurations: int, extra: dict, during=None) -> dict:
     (`extra`: more parameters) while the simulator streams `configurations` dwells with Z
     moved by 1 deg / 3 mm after 25 of them; then `during(client, out)` (the service calls),
     /tf_static and the node's exit code and log."""
-    from diagnostic_msgs.msg import DiagnosticArray
     from tf2_msgs.msg import TFMessage
 
     rng = np.random.default_rng(19)
@@ -84,16 +82,7 @@ def _stream(tmp, configurations: int, extra: dict, during=None) -> dict:
                  "--settle-time", "0.3", "--dwell-time", "1.2", "--step-at", str(PERIOD * STEP_AFTER),
                  f"--step-z={z6}", "--params", str(tmp / "node_params.yaml"), "--wait-subscribers", "1",
                  "--quiet"], tmp / "sim.log", env, cwd=tmp)
-            diags: list = []
-            sub = client.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
-            end = time.monotonic() + 240
-            while simp.p.poll() is None and time.monotonic() < end:
-                client.spin(0.1)
-            assert simp.wait(10) == 0, simp.log()
-            client.spin(1.0)  # the last samples through the watch and one more report
-            client.node.destroy_subscription(sub)
-            out["diagnostics"] = [ros_helpers.diagnostics_values(a) for a in diags]
-            out["levels"] = [a.status[0].level for a in diags if a.status]
+            ros_helpers.diagnostics_until_exit(client, simp, 240, out)
             if during is not None:
                 during(client, out)
             out["tf"] = client.latched(TFMessage, "/tf_static", 10)

@@ -50,7 +50,6 @@ def _svc(name: str) -> str:
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from diagnostic_msgs.msg import DiagnosticArray
     from tf2_msgs.msg import TFMessage
 
     tmp = tmp_path_factory.mktemp("pdrift_live")
@@ -73,13 +72,7 @@ def run(tmp_path_factory):
             simp = ros_helpers.start_live_sim(
                 tmp, env, "--tracker", "point", "--configurations", str(CONFIGURATIONS), "--noise", "high",
                 "--gaussian", "--seed", "19", "--step-at", str(PERIOD * CONFIGURATIONS / 2), f"--step-z={z6}")
-            diags: list = []
-            sub = client.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
-            ros_helpers.spin_until_exit(client, simp, 240)
-            client.spin(1.0)  # the last samples through the watch and one more report
-            client.node.destroy_subscription(sub)
-            out["diagnostics"] = [ros_helpers.diagnostics_values(a) for a in diags]
-            out["levels"] = [a.status[0].level for a in diags if a.status]
+            ros_helpers.diagnostics_until_exit(client, simp, 240, out)
             out["verify"] = client.call(_svc("verify"))
             out["repair"] = client.call(_svc("repair"))
             out["tf"] = client.latched(TFMessage, "/tf_static", 10)

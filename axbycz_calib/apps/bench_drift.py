@@ -30,6 +30,7 @@ import argparse
 import json
 import math
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -44,10 +45,16 @@ from axbycz_calib.core.lie import exp_so3, make_pose, pose_error
 from axbycz_calib.core.residuals import NoiseModel, mahalanobis, normal_equations, residual_vectors
 from axbycz_calib.core.solver import calibrate
 from axbycz_calib.core.verify import KEYS, repair, verify
+from axbycz_calib.data.drift_watch import Watch
+from axbycz_calib.data.params import Settings
+from axbycz_calib.data.solve import solve
+from axbycz_calib.data.store import Samples
+from axbycz_calib.io.reference import load_reference
+from axbycz_calib.io.result import from_calibration, write_result
 from axbycz_calib.sim import paper as sim
 
-__all__ = ["STEPS", "step_pose", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise", "scaled_noise",
-           "nao", "run", "section_drift", "main"]
+__all__ = ["STEPS", "step_pose", "Tally", "delays", "one_at_a_time", "arl", "repair_vs_crb", "residual_noise",
+           "scaled_noise", "nao", "nao_product", "run", "section_drift", "main"]
 
 #: (label, rotation rad, translation m) of the goals' steps.
 STEPS = (("0.5 deg", math.radians(0.5), 0.0), ("2 mm", 0.0, 0.002), ("0.25 deg", math.radians(0.25), 0.0),
@@ -78,6 +85,37 @@ def _calibration(rng: np.random.Generator, level: str, m: int = 100) -> tuple[An
     return calibrate(d.A, d.B, d.C, noise=nm), nm
 
 
+class Tally:
+    """The delays of a row of step trials: `score` each trial's watch, then `summary`."""
+
+    def __init__(self) -> None:
+        self.delays: list[int] = []
+        self.named = self.missed = self.false = self.samples = 0
+        self.secs = 0.0
+
+    def score(self, w: DriftWatch, A: np.ndarray, B: np.ndarray, C: np.ndarray, before: int, key: str) -> None:
+        """Watch one trial's samples (the step in transform `key` from sample `before` on)."""
+        t0 = time.process_time()
+        w.update(A, B, C)
+        self.secs += time.process_time() - t0
+        self.samples += w.samples
+        self.false += any(a.sample < before for a in w.alarms)
+        after = [a for a in w.alarms if a.sample >= before]
+        if not after:
+            self.missed += 1
+            return
+        self.delays.append(after[0].sample - before + 1)
+        self.named += after[0].transform == key
+
+    def summary(self, trials: int) -> dict[str, Any]:
+        dl, det = self.delays, len(self.delays)
+        return {"median_delay": float(np.median(dl)) if dl else None,
+                "p90_delay": float(np.percentile(dl, 90)) if dl else None,
+                "named_correctly": self.named / det if det else None,
+                "detected": det, "missed": self.missed, "false_before_step": self.false, "trials": trials,
+                "ms_per_sample": 1e3 * self.secs / max(self.samples, 1)}
+
+
 def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low"),
            steps: Sequence[str] | None = None) -> dict[str, Any]:
     """The detection delays per step and level (see the module docstring); `steps`: only
@@ -88,7 +126,7 @@ def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low"),
         for si, (label, rot, tra) in enumerate(STEPS):
             if steps is not None and label not in steps:
                 continue
-            dl, named, missed, false, secs, n = [], 0, 0, 0, 0.0, 0
+            tally = Tally()
             for t in range(trials):
                 rng = np.random.default_rng([seed, 19, li, si, t])
                 res, nm = _calibration(rng, level)
@@ -103,29 +141,11 @@ def delays(seed: int, trials: int, levels: Sequence[str] = ("high", "low"),
                 A = np.concatenate([pre.A, post.A])
                 B = np.concatenate([pre.B, post.B])
                 C = np.concatenate([pre.C, post.C])
-                w = DriftWatch((res.X, res.Y, res.Z), res.covariance, nm)
-                t0 = time.process_time()
-                w.update(A, B, C)
-                secs += time.process_time() - t0
-                n += w.samples
-                false += any(a.sample < before for a in w.alarms)
-                after = [a for a in w.alarms if a.sample >= before]
-                if not after:
-                    missed += 1
-                    continue
-                dl.append(after[0].sample - before + 1)
-                named += after[0].transform == KEYS[k]
+                tally.score(DriftWatch((res.X, res.Y, res.Z), res.covariance, nm), A, B, C, before, KEYS[k])
             key = f"{level} {label}"
-            det = len(dl)
-            out[key] = {
-                "median_delay": float(np.median(dl)) if dl else None,
-                "p90_delay": float(np.percentile(dl, 90)) if dl else None,
-                "named_correctly": named / det if det else None,
-                "detected": det, "missed": missed, "false_before_step": false, "trials": trials,
-                "ms_per_sample": 1e3 * secs / max(n, 1),
-            }
+            out[key] = tally.summary(trials)
             _log(f"[drift] {key}: median delay {out[key]['median_delay']}, named {out[key]['named_correctly']}, "
-                 f"missed {missed}, false {false}, {out[key]['ms_per_sample']:.3f} ms/sample")
+                 f"missed {tally.missed}, false {tally.false}, {out[key]['ms_per_sample']:.3f} ms/sample")
     return out
 
 
@@ -339,15 +359,6 @@ def nao_product(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
     tails fitted to its own residuals), written to a result file and read back as the
     reference (`io.reference.load_reference`), the fold watched one sample at a time and
     verified (`data.drift_watch.Watch`), as ``axbycz_offline --verify`` and the node do."""
-    import tempfile
-
-    from axbycz_calib.data.drift_watch import Watch
-    from axbycz_calib.data.params import Settings
-    from axbycz_calib.data.solve import solve
-    from axbycz_calib.data.store import Samples
-    from axbycz_calib.io.reference import load_reference
-    from axbycz_calib.io.result import from_calibration, write_result
-
     data = load_nao(Path(folder))
     if data is None:
         return {"skipped": f"NAO data folder {folder} is missing"}

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from axbycz_calib.apps import bench_drift
-from axbycz_calib.apps.bench_drift import step_pose
+from axbycz_calib.apps.bench_drift import Tally, step_pose
 from axbycz_calib.core.drift import DriftWatch
 from axbycz_calib.core.models import POINT
 from axbycz_calib.core.points import calibrate_points
@@ -66,7 +66,7 @@ def delays(seed: int, trials: int) -> dict[str, Any]:
     """The detection delays per step (see the module docstring)."""
     out: dict[str, Any] = {}
     for si, (label, key, rot, tra) in enumerate(STEPS):
-        dl, named, missed, false, secs, n = [], 0, 0, 0, 0.0, 0
+        tally = Tally()
         for t in range(trials):
             rng = np.random.default_rng([seed, 21, si, t])
             w = _watch(rng)
@@ -75,25 +75,8 @@ def delays(seed: int, trials: int) -> dict[str, Any]:
             truth[k] = step_pose(truth[k], rot, tra, rng)  # z: Z's translation
             before = int(rng.integers(20, 201))
             pre, post = _samples(rng, before), _samples(rng, _MAX_AFTER, tuple(truth))
-            A, B, C = (np.concatenate([p, q]) for p, q in zip(pre, post))
-            t0 = time.process_time()
-            w.update(A, B, C)
-            secs += time.process_time() - t0
-            n += w.samples
-            false += any(a.sample < before for a in w.alarms)
-            after = [a for a in w.alarms if a.sample >= before]
-            if not after:
-                missed += 1
-                continue
-            dl.append(after[0].sample - before + 1)
-            named += after[0].transform == key
-        det = len(dl)
-        out[f"{label} {key}"] = {
-            "median_delay": float(np.median(dl)) if dl else None,
-            "p90_delay": float(np.percentile(dl, 90)) if dl else None,
-            "named_correctly": named / det if det else None,
-            "detected": det, "missed": missed, "false_before_step": false, "trials": trials,
-            "ms_per_sample": 1e3 * secs / max(n, 1)}
+            tally.score(w, *(np.concatenate([p, q]) for p, q in zip(pre, post)), before, key)
+        out[f"{label} {key}"] = tally.summary(trials)
         _log(f"[drift points] {label} {key}: {out[f'{label} {key}']}")
     return out
 

@@ -46,7 +46,6 @@ diagonal), where the 18x18 systems are well conditioned.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -59,7 +58,8 @@ from axbycz_calib.core.still import StillRobots
 from axbycz_calib.core.types import FloatArray, IntArray, Poses
 from axbycz_calib.core.verify import check_covariance, chi2_isf, chi2_log_sf, per_sample_information
 
-__all__ = ["DriftConfig", "fit_tails", "calibration_tails", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
+__all__ = ["DriftConfig", "fit_tails", "calibration_tails", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK",
+           "SUSPECT", "MOVED"]
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
@@ -133,8 +133,8 @@ def _scaled(noise: NoiseModel, f: float) -> NoiseModel:
     """`noise` with every sigma times `f`."""
     if f == 1.0:
         return noise
-    return dataclasses.replace(noise, **{k.name: None if getattr(noise, k.name) is None else getattr(noise, k.name) * f
-                                         for k in dataclasses.fields(noise)})
+    return NoiseModel(noise.rot_a * f, noise.trans_a * f, noise.rot_b * f, noise.trans_b * f, noise.rot_c * f,
+                      noise.trans_c * f, None if noise.point_b is None else noise.point_b * f)
 
 
 class Alarm(NamedTuple):

@@ -2,11 +2,11 @@
 
 Owns: `Reference` (X, Y, Z, their covariance, the noise model it is of, the
 measurement model -- `core.models.POSE`, or `POINT` for a point tracker's result, whose Z
-is [I, z] -- and the drift watch's settings of its residuals' tails, from a result file or a calibration name: `load_reference`), the checks
-that make a result usable as one -- each a one-line `InputError`: missing or unreadable,
-of the other tracker type, frames of another cell, no covariance, no noise model --, the
-result file's ``verify:`` and ``drift: alarms:`` sections, and the record of a repaired
-calibration.
+is [I, z] -- and the drift watch's settings of its residuals' tails, from a result file
+or a calibration name: `load_reference`), the checks that make a result usable as one --
+each a one-line `InputError`: missing or unreadable, of the other tracker type, frames of
+another cell, no covariance, no noise model --, the result file's ``verify:`` and
+``drift: alarms:`` sections, and the record of a repaired calibration.
 """
 
 from __future__ import annotations
