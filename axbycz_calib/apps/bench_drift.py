@@ -408,6 +408,7 @@ def run(seed: int = 0, trials: int = 200, arl_samples: int = 200_000, repair_tri
     r["one_at_a_time"] = one_at_a_time(seed, 100 if quick else 500)
     r["arl"] = arl(seed, arl_samples)
     r["repair"] = repair_vs_crb(seed, repair_trials)
+    r["nao_product"] = nao_product(nao_dir or str(NAO_DIR), seed)
     r["nao"] = nao(nao_dir or str(NAO_DIR), seed)
     r["nao_reported_noise"] = nao(nao_dir or str(NAO_DIR), seed, noise="reported")
     return r, markdown(r, quick)
@@ -458,6 +459,21 @@ def markdown(r: dict[str, Any], quick: bool = False) -> str:
            f"{_f(rp['rms_error_mm'], 3)} mm against the Z-only Cramér-Rao bound {_f(rp['crb_deg'], 4)} deg, "
            f"{_f(rp['crb_mm'], 3)} mm: ratio {rp['ratio_rotation']:.3f} (rotation), {rp['ratio_translation']:.3f} "
            "(translation); goal <= 1.2."]
+    n = r["nao_product"]
+    if "skipped" not in n:
+        nus = [t["tail_dof"] for t in n["tails"]]
+        md += ["", f"NAO through the product's path (298 real triplets, {n['folds']}-fold: each fold's calibration by "
+               "the product's solve with default settings -- the noise model estimated, Student's t fitted to its own "
+               f"whitened residuals (nu {min(nus):.1f}-{max(nus):.1f}) --, written to a result file and read back as "
+               "the reference, the fold watched one sample at a time and verified as `axbycz_offline --verify` and the "
+               f"node do): {n['false_alarms']} alarm(s) in {n['samples']} samples (goal <= 1)"
+               + "".join((": " if i == 0 else ", ") + f"{a['sample']} ({a['transform']}, {a['rotation_deg']:.2f} deg, "
+                         f"{a['translation_mm']:.2f} mm)" for i, a in enumerate(n["alarms"]))
+               + f"; on set fixC2 the watch was not ok at {n['fixC2_not_ok']} of {n['fixC2_samples']} samples, "
+               f"elsewhere at {n['not_ok_elsewhere']}; verify: "
+               + ", ".join(f"fold {v['fold']} {'consistent' if v['consistent'] else 'NOT consistent'} "
+                           f"(p {v['p_value']:.3g}{'' if v['moved'] is None else ', ' + v['moved']})"
+                           for v in n["verify"]) + "."]
     for key in ("nao", "nao_reported_noise"):
         n = r[key]
         if "skipped" in n:

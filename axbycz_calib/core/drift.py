@@ -63,6 +63,8 @@ __all__ = ["DriftConfig", "fit_tails", "calibration_tails", "Alarm", "DriftStatu
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
+#: The naming re-estimates the change point within this many samples of the alarm's.
+_WINDOW = 5
 
 
 @dataclass(frozen=True)
@@ -255,6 +257,7 @@ class DriftWatch:
         self._log_moved = float(chi2_log_sf(np.array(self.config.moved), 6))
         self._done: list[Alarm] = []
         self._pending: Alarm | None = None  # fired, its transform named over `confirm` samples
+        self._window = np.zeros(0, dtype=np.intp)
         self._seen = 0
         self._last: tuple[float, str | None, FloatArray, int] = (0.0, None, np.zeros(6), 0)
         self._rebase(poses, check_covariance(P, model.dim))
@@ -322,8 +325,8 @@ class DriftWatch:
         sums.g[n % sums.size] = gc
         d = np.broadcast_to(self._lags, (c, self._lags.size))
         pending = self._pending
-        if pending is not None:  # naming a fired alarm: its change point exactly, as one more lag
-            d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
+        if pending is not None:  # naming a fired alarm: the change points near the alarm's, as more lags
+            d = np.concatenate([d, n[:, None] - (self._window[None] - self._base)], axis=1)
         every = n0 >= self._lags[-1]  # every lag has its samples
         valid = d <= n[:, None]  # (c, L)
         prev = (n[:, None] - np.minimum(d, n[:, None])) % sums.size
@@ -348,8 +351,8 @@ class DriftWatch:
             Sg = np.einsum("clhi,clhi->clh", bg, xg)
             if ok is not None and not ok.all():
                 Sg[~ok] = -np.inf
-            if pending is not None:  # named at the alarm's change point alone
-                Sg[:, :-1] = -np.inf
+            if pending is not None:  # named at a change point near the alarm's alone
+                Sg[:, : self._lags.size] = -np.inf
             # log p is monotone in S for one dof: only each row's largest S per group needs it.
             flat = Sg.reshape(c, -1)
             i_g = flat.argmax(axis=1)
@@ -381,31 +384,41 @@ class DriftWatch:
         fg, fh = self._full[k]
         Fk = Fs[fg][j, lag_i, fh]  # F of block k's full hypothesis at this row and lag
         if pending is not None:
-            self._pending = pending._replace(transform=blk.name, step=step)
+            self._pending = pending._replace(change=self._seen - lag, transform=blk.name, step=step)
             if self._seen >= pending.sample + 1 + self.config.confirm:
-                self._finish(Fk, k)
+                self._finish(k, Hc[j], gc[j], Hp[j, lag_i], gp[j, lag_i])
             return used, None
         if not hit.size:
             return used, None
         alarm = Alarm(self._seen - 1, self._seen - lag, blk.name, step, stat)
         self._pending = alarm
+        #: the change points the naming searches: the alarm's give or take WINDOW, up to the alarm
+        self._window = np.arange(max(self._base, alarm.change - _WINDOW), min(alarm.sample, alarm.change + _WINDOW) + 1)
         if self.config.confirm == 0:
-            self._finish(Fk, k)
+            self._finish(k, Hc[j], gc[j], Hp[j, lag_i], gp[j, lag_i])
         return used, alarm
 
-    def _finish(self, Fk: FloatArray, k: int) -> None:
-        """The pending alarm named: go on from the calibration with its step applied, its
-        uncertainty (F^-1 of its 6-dof hypothesis) added to P."""
+    def _finish(self, k: int, H_all: FloatArray, g_all: FloatArray, H_post: FloatArray, g_post: FloatArray) -> None:
+        """The pending alarm named: go on from what every sample so far says of the poses
+        after the change, X, Y, Z with block `k` stepped at the change point: the mean and
+        covariance of e + E_k delta under the joint information of (e, delta) -- the prior
+        P^-1 and the sums over all samples (`H_all`, `g_all`) and over those after the
+        change (`H_post`, `g_post`; scaled coordinates). The step's own uncertainty and its
+        correlation with the calibration's error are carried; the samples' sums restart."""
         alarm = self._pending
         assert alarm is not None
         self._done.append(alarm)
         self._pending = None
-        blk = self.model.blocks[k].span
-        P = self.P.copy()
-        P[blk, blk] += np.linalg.inv(Fk) * np.outer(self._s[blk], self._s[blk])
-        full = np.zeros(self.model.dim)
-        full[blk] = alarm.step
-        self._rebase(self.model.retract(self.poses, full), P)
+        n, blk = self.model.dim, self.model.blocks[k].span
+        info = np.zeros((n + 6, n + 6))[: n + (blk.stop - blk.start), : n + (blk.stop - blk.start)]
+        info[:n, :n] = self._Pinv + H_all
+        info[:n, n:] = H_post[:, blk]
+        info[n:, :n] = H_post[blk, :]
+        info[n:, n:] = H_post[blk, blk]
+        T = np.hstack([np.eye(n), np.eye(n)[:, blk]])  # e + E_k delta
+        cov = T @ np.linalg.solve(info, T.T)
+        mean = -T @ np.linalg.solve(info, np.concatenate([g_all, g_post[blk]]))
+        self._rebase(self.model.retract(self.poses, mean * self._s), 0.5 * (cov + cov.T) * self._ss)
 
     @property
     def status(self) -> DriftStatus:
