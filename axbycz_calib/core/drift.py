@@ -29,9 +29,13 @@ the pose model, a robot that stood still since the sample before repeats its pos
 error, so its offset is not taken for a step of X or Z). The state is "suspect" while
 the statistic exceeds `suspect`, "moved" (latched) once it exceeds `moved`. The
 transform is named over the `confirm` samples after the alarm (the first samples after a
-large step fit any of the three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
-from the calibration with that step applied (its covariance added to P), so another
-alarm means something else moved.
+large step fit any of the three), with the change point re-estimated within `_WINDOW`
+samples of the alarm's (an alarm one sample after a change places it poorly); the step
+is -F^-1 b. Then the watch goes on from what all samples so far say of the poses after
+the change: the mean and covariance of e + E_k delta under the joint information of
+(e, delta) (the step's uncertainty and its correlation with the calibration's error
+carried), so another alarm means something else moved. The tails are the calibration's
+own (`calibration_tails`: a result file keeps them, `data.solve.tails_of`).
 
 All of it is written for a `models.Model` (default `models.POSE`): with `models.POINT`
 (a tracker that measures a point) the same over the 15 parameters of X, Y, z, where z
