@@ -93,6 +93,11 @@ class CellResult:
     observability: list[obs_mod.Observability | None]
     failed: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    #: per robot, the noise model its covariance stands for: the given one, or (noise=None)
+    #: the default one scaled by the a-posteriori variance factor; None where unknown
+    noise: list[NoiseModel | None] = field(default_factory=list)
+    #: whether the noise was given (else its scale was estimated from the residuals)
+    noise_given: bool = False
 
     @property
     def K(self) -> int:  # noqa: N802 - the number of marker robots, as in the docs
@@ -150,6 +155,7 @@ class CellResult:
             translation_residuals=self.translation_residuals[k][seen],
             inliers=self.inliers[k][seen], observability=obs, covariance=cov,
             warnings=[] if pair is None else list(pair.warnings),
+            noise=self.noise[k] if self.noise else None,
         )
 
 
@@ -365,6 +371,7 @@ def calibrate_cell(
     Z = np.stack([nan if p is None else p.Z for p in starts])
     P = n_params(K)
     cov: FloatArray | None = np.zeros((P, P))
+    used: list[NoiseModel | None] = [None] * K  # the noise each robot's covariance stands for
     if method == "pairwise" or len(solved) == 1:
         pfirst = cast(CalibrationResult, first.result)
         X, iterations = pfirst.X, pfirst.iterations
@@ -374,6 +381,7 @@ def calibrate_cell(
             if pk.covariance is None or cov is None:
                 cov = None
                 continue
+            used[k] = pk.noise
             keep = slice(0, 18) if k == solved[0] else slice(6, 18)
             cols = robot_columns(k)[keep]
             cov[np.ix_(cols, cols)] = pk.covariance[keep, keep]
@@ -399,6 +407,8 @@ def calibrate_cell(
         else:
             if noise is None:  # scaled by the a-posteriori variance factor (unknown without dof)
                 sub_cov = sub_cov * (cost / dof) if dof > 0 else None
+            for k in solved:
+                used[k] = model[k] if noise is not None else DEFAULT_NOISE.scaled(cost / dof) if dof > 0 else None
             cols = np.concatenate([np.arange(6)] + [robot_columns(k)[6:] for k in solved])
             cov = None if sub_cov is None else np.zeros((P, P))
             if cov is not None:
@@ -420,5 +430,5 @@ def calibrate_cell(
     return CellResult(
         X=X, Y=Y, Z=Z, names=robot_names, method=method, iterations=iterations, converged=converged,
         covariance=cov, rotation_residuals=rot, translation_residuals=trans, inliers=inliers, observed=seen,
-        pairs=pairs, observability=obs, failed=failed, warnings=warnings,
+        pairs=pairs, observability=obs, failed=failed, warnings=warnings, noise=used, noise_given=noise is not None,
     )

@@ -75,6 +75,12 @@ class NoiseModel:
         if self.rot_a + self.rot_b + self.rot_c <= 0 or self.trans_a + self.trans_b + self.trans_c <= 0:
             raise InputError("noise: at least one rotation and one translation sigma must be > 0")
 
+    def scaled(self, variance_factor: float) -> NoiseModel:
+        """The six pose sigmas times the square root of ``variance_factor``."""
+        f = float(np.sqrt(variance_factor))
+        return NoiseModel(self.rot_a * f, self.trans_a * f, self.rot_b * f, self.trans_b * f, self.rot_c * f,
+                          self.trans_c * f)
+
 
 #: Used when ``noise=None``: only the ratios matter then (the covariance is rescaled by
 #: the residuals). Robots: 0.05 deg, 0.3 mm; tracker: 0.1 deg, 0.5 mm per axis.

@@ -28,7 +28,6 @@ Initial values (``init``) and the minimum sample counts of Section II-D: see `fi
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -269,6 +268,4 @@ def _effective_noise(noise: NoiseModel | None, d2: FloatArray) -> NoiseModel:
     if noise is not None:
         return noise
     dof = 6 * d2.size - 18
-    f = math.sqrt(float(d2.sum()) / dof) if dof > 0 else 1.0
-    n = DEFAULT_NOISE
-    return NoiseModel(n.rot_a * f, n.trans_a * f, n.rot_b * f, n.trans_b * f, n.rot_c * f, n.trans_c * f)
+    return DEFAULT_NOISE.scaled(float(d2.sum()) / dof if dof > 0 else 1.0)

@@ -5,9 +5,10 @@ Owns the names of a cell's marker robots (`marker_robot_names`: the params' own 
 the per-robot parameters), each extra robot's streams (`robot_streams`: the names
 `axbycz_simulate --marker-robots` gives) and Settings (`robot_settings`: the params with
 that robot's flange and tracker topics, base frame and its ``<robot>.<key>`` parameters:
-sources, tf chains, frames), and `CellPipelines`: a `Pipeline` per extra robot, each fed A
-and its own B and C (poses, or /tf messages for its tf streams), whose samples and the
-params' own Pipeline's are merged by moment (`cell_merge.merge_pairs`); and what the
+sources, tf chains, frames, B and C noise), the robots' noise models (`cell_noises`),
+and `CellPipelines`: a `Pipeline` per extra robot, each fed A and its own B and C
+(poses, or /tf messages for its tf streams), whose samples and the params' own
+Pipeline's are merged by moment (`cell_merge.merge_pairs`); and what the
 node's services answer over every robot (`CellPipelines.capture`, `sample_lines`,
 `remove_last`, `status_values`, `markers`, `suggest`). The live node and the offline
 replay (`apps.offline_cell`) run these same Pipelines, so identical streams give identical
@@ -19,20 +20,22 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import cast
 
 from axbycz_calib.core.errors import InputError
+from axbycz_calib.core.residuals import NoiseModel
 from axbycz_calib.data.cell_merge import merge_groups, merge_pairs
 from axbycz_calib.data.cell_store import CellSamples
 from axbycz_calib.data.errors import ParamsError
 from axbycz_calib.data.guidance import Guidance
 from axbycz_calib.data.markers import MarkerSpec, sample_markers
 from axbycz_calib.data.msgs import PoseInput, Transform
-from axbycz_calib.data.params import Settings
+from axbycz_calib.data.params import Settings, noise_model
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import Samples
 
-__all__ = ["FIRST_ROBOT", "marker_robot_names", "cell_names", "robot_streams", "robot_settings", "cell_frames",
-           "CellPipelines"]
+__all__ = ["FIRST_ROBOT", "marker_robot_names", "cell_names", "robot_streams", "robot_settings", "cell_noises",
+           "cell_frames", "CellPipelines"]
 
 #: The name of the params' own marker robot in a cell.
 FIRST_ROBOT = "marker_robot"
@@ -95,8 +98,8 @@ def robot_settings(settings: Settings, name: str) -> Settings:
     ``<name>.<key>`` (a stream's source defaults to the params' own robot's; its tf chain to
     ``<name>_base`` -> ``<name>_flange`` and tracker_tf_parent -> ``<name>_marker_tracked``;
     its flange and tool frames to ``<name>_flange``, ``<name>_marker``, or the chain's ends
-    when from tf), no samples file of its own. InputError (one line, naming the robot) when
-    they do not fit."""
+    when from tf; its B and C noise to the params' own), no samples file of its own.
+    InputError (one line, naming the robot) when they do not fit."""
     topic_c, topic_b, base = robot_streams(name, settings.marker_robots)
     given = _specs(settings.marker_robots).get(name, ("", "", ""))[2]
     own = settings.robot_params.get(name, {})
@@ -115,10 +118,26 @@ def robot_settings(settings: Settings, name: str) -> Settings:
         tracker_tf_child=own.get("tracker_tf_child", f"{name}_marker_tracked"),
         samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="", marker_robots="",
         output_file="", calibration_name="")
+    values.update({k: v for k, v in own.items() if k.startswith("noise_")})
     try:
         return Settings.from_params(values, source=f"marker robot {name}")
     except ParamsError as exc:
         raise InputError(str(exc)) from None
+
+
+def cell_noises(settings: Settings, names: Sequence[str]) -> list[NoiseModel] | None:
+    """The noise model of each robot of ``names`` (`params.noise_model`: A's the sensor
+    robot's, B's and C's the robot's own ``<name>.noise_*``, else the params'), or None
+    when no noise is given (the solve then estimates its scale). InputError (one line,
+    naming the robot) when a robot's sigmas do not fit or a ``<robot>.<key>`` names no robot
+    of ``names``."""
+    for robot, keys in settings.robot_params.items():
+        if robot not in names:
+            raise InputError(f"{robot}.{next(iter(keys))}: '{robot}' is not one of the cell's marker robots ("
+                             + ", ".join(names) + ")")
+    models = [noise_model(settings if n not in settings.robot_params else robot_settings(settings, n))
+              for n in names]  # all given or none: a robot's sigmas are all six or none, as the params'
+    return None if models[0] is None else cast(list[NoiseModel], models)
 
 
 def cell_frames(settings: Settings) -> dict[str, dict[str, str]]:

@@ -11,7 +11,8 @@ Schema (version 1)::
     marker_robots: [left, right]
     robots:
       left:  {...}     # the `io.result` document of the pair (sensor robot, left): X, Y_left, Z_left
-      right: {...}     #   with their 1-sigma, residuals of its samples in view, observability
+      right: {...}     #   with their 1-sigma, residuals of its samples in view, observability,
+                       #   and the robot's own noise model (A's shared, B's and C's its own)
     not_solved: {}     # robot name -> the one line saying why it was not solved
     between:           # T_basej_basek = Y_j^-1 Y_k of every solved pair j before k, with covariance
       left->right: {parent_frame, child_frame, translation, quaternion, rpy_deg, sigma, covariance}
@@ -92,7 +93,8 @@ def cell_record(
     all_frames = {n: robot_frames(n, settings, (frames or {}).get(n)) for n in result.names}
     for k in result.solved:
         name = result.names[k]
-        robots[name] = from_calibration(result.robot(k), all_frames[name], source=source, input_bags=inputs)
+        robots[name] = from_calibration(result.robot(k), all_frames[name], source=source, input_bags=inputs,
+                                        noise_given=bool(getattr(result, "noise_given", False)))
     between: dict[str, TransformRecord] = {}
     solved = result.solved
     for a in solved:
