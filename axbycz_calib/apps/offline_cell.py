@@ -52,7 +52,9 @@ def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], war
     """Each pair's samples from the bags (today's `Pipeline`, once per marker robot: robot 0
     on the settings' streams, each extra robot on `robot_settings`', topics or tf), merged
     into the cell's (`cell_merge.merge_pairs`, samples of one still moment within
-    ``settle_time``). A robot's tf stream that made no pose is one line naming it."""
+    ``settle_time``). Each robot's topics take the types robot 0's do (PoseStamped,
+    TransformStamped, PoseWithCovarianceStamped); a topic that is missing or of another
+    type, and a robot's tf stream that made no pose, are one line naming the robot."""
     runs = [settings] + [robot_settings(settings, n) for n in extra]
     pairs = []
     for name, s in zip([FIRST_ROBOT, *extra], runs):  # the robots, not the messages
@@ -60,6 +62,8 @@ def cell_from_bags(bags: Sequence[str], settings: Any, extra: Sequence[str], war
         if pipeline.tf is not None:  # a chain's lasting problem said at the end, as the offline replay does
             pipeline.tf.live = False
         topics, types, labels, optional = replay_topics(s)
+        if name != FIRST_ROBOT:  # its topics' lines name the robot
+            labels = {k: f"{v} of marker robot {name}" if k in ("B", "C") else v for k, v in labels.items()}
         with PoseBagReader(bags, topics, labels=labels, start=start, end=end, warn=warn, poses=True, types=types,
                            optional=optional) as reader:
             add = feeder(pipeline, reader.topics)
