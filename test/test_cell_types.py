@@ -5,6 +5,7 @@ topic of another type is one line naming the topic, its type and the robot."""
 from __future__ import annotations
 
 import os
+import time
 import subprocess
 import sys
 from pathlib import Path
@@ -88,3 +89,63 @@ def test_offline_an_extra_robots_topic_of_another_type_is_one_line_naming_the_ro
     line = error_line(stderr)
     assert (f"topic /tracker/{EXTRA}/marker_pose (tracker_pose_topic of marker robot {EXTRA}) has type "
             f"{POINT_STAMPED}, expected geometry_msgs/msg/PoseStamped or ") in line, line
+
+
+@pytest.mark.ros
+def test_live_an_extra_robots_other_pose_types_are_taken_and_a_wrong_one_is_one_line(tmp_path):
+    """The node with two extra robots over real DDS: arm2's flange as TransformStamped and
+    its tracker pose as PoseWithCovarianceStamped make its sample; arm3's tracker topic as
+    PointStamped is one line naming the topic, its type and the robot."""
+    import ros_helpers
+    from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, TransformStamped
+
+    params = dict(ros_helpers.FAST_CAPTURE, capture_mode="manual", marker_robots="arm2, arm3", samples_file="",
+                  output_file="")
+    node = ros_helpers.start_node(tmp_path, params, ros_helpers.node_env(), namespace="t_cell_types")
+    wrong = ("topic /tracker/arm3/marker_pose (B, marker robot arm3) has type geometry_msgs/msg/PointStamped; "
+             "expected one of ")
+    try:
+        with ros_helpers.RosClient() as c:
+            capture = "/t_cell_types/axbycz_calibration/capture"
+            c.wait_for_service(capture, proc=node)
+            kinds = {"/sensor_robot/flange_pose": PoseStamped, "/arm2/flange_pose": TransformStamped,
+                     "/tracker/arm2/marker_pose": PoseWithCovarianceStamped, "/tracker/arm3/marker_pose": PointStamped}
+            pubs = {t: (cls, c.node.create_publisher(cls, t, 50)) for t, cls in kinds.items()}
+
+            def tick() -> None:  # every robot still: the same poses, stamped now
+                stamp = c.node.get_clock().now().to_msg()
+                for topic, (cls, pub) in pubs.items():
+                    m = cls()
+                    m.header.stamp = stamp
+                    if cls is TransformStamped:
+                        m.transform.translation.x, m.transform.rotation.w = 0.4, 1.0
+                    elif cls is PoseWithCovarianceStamped:
+                        m.pose.pose.position.z, m.pose.pose.orientation.w = 1.2, 1.0
+                    elif cls is PoseStamped:
+                        m.pose.position.y, m.pose.orientation.w = 0.3, 1.0
+                    pub.publish(m)
+
+            c.node.create_timer(0.02, tick)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 30 and not (wrong in node.log() and time.monotonic() - t0 > 2.0):
+                c.spin(0.2)
+            c.spin(1.0)  # still for longer than settle_time since arm2's subscriptions matched
+            ok, answer = c.call(capture)
+    finally:
+        node.stop()
+    log = node.log()
+    assert "/arm2/flange_pose (C, marker robot arm2): publisher found, type geometry_msgs/msg/TransformStamped" in log
+    assert ok and "arm2 sample 0" in answer, answer
+    assert "arm3 not captured" in answer, answer
+    lines = [ln for ln in log.splitlines() if wrong in ln]
+    assert len(lines) == 1, log
+
+
+def test_an_extra_robots_types_follow_robot_0s_or_its_own_pinned_types():
+    from axbycz_calib.data.cell_pairs import robot_settings
+    from axbycz_calib.data.params import Settings
+
+    s = Settings.from_params({"marker_robots": "arm2, arm3", "tracker_msg_type": "PoseStamped",
+                              "arm2.marker_robot_msg_type": "TransformStamped"})
+    assert robot_settings(s, "arm2").msg_types == {"A": "auto", "B": "PoseStamped", "C": "TransformStamped"}
+    assert robot_settings(s, "arm3").msg_types == {"A": "auto", "B": "PoseStamped", "C": "auto"}

@@ -7,7 +7,8 @@ the per-robot parameters), each extra robot's streams (`robot_streams`: the name
 that robot's flange and tracker topics, base frame and its ``<robot>.<key>`` parameters:
 sources, tf chains, frames, B and C noise), the robots' noise models (`cell_noises`),
 and `CellPipelines`: a `Pipeline` per extra robot, each fed A and its own B and C
-(poses, or /tf messages for its tf streams), whose samples and the params' own
+(poses, or /tf messages for its tf streams; `CellIntake`: A from the node's own
+subscription to every robot), whose samples and the params' own
 Pipeline's are merged by moment (`cell_merge.merge_pairs`); and what the
 node's services answer over every robot (`CellPipelines.capture`, `sample_lines`,
 `remove_last`, `status_values`, `markers`, `suggest`). The live node and the offline
@@ -20,7 +21,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from dataclasses import replace
-from typing import cast
+from typing import Any, cast
 
 from axbycz_calib.core.errors import InputError
 from axbycz_calib.core.residuals import NoiseModel
@@ -35,7 +36,7 @@ from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.store import Samples
 
 __all__ = ["FIRST_ROBOT", "marker_robot_names", "cell_names", "robot_streams", "robot_settings", "cell_noises",
-           "cell_frames", "CellPipelines"]
+           "cell_frames", "CellIntake", "CellPipelines"]
 
 #: The name of the params' own marker robot in a cell.
 FIRST_ROBOT = "marker_robot"
@@ -98,7 +99,8 @@ def robot_settings(settings: Settings, name: str) -> Settings:
     ``<name>.<key>`` (a stream's source defaults to the params' own robot's; its tf chain to
     ``<name>_base`` -> ``<name>_flange`` and tracker_tf_parent -> ``<name>_marker_tracked``;
     its flange and tool frames to ``<name>_flange``, ``<name>_marker``, or the chain's ends
-    when from tf; its B and C noise to the params' own), no samples file of its own.
+    when from tf; its B and C message types and noise to the params' own), no samples file
+    of its own.
     InputError (one line, naming the robot) when they do not fit."""
     topic_c, topic_b, base = robot_streams(name, settings.marker_robots)
     given = _specs(settings.marker_robots).get(name, ("", "", ""))[2]
@@ -118,7 +120,7 @@ def robot_settings(settings: Settings, name: str) -> Settings:
         tracker_tf_child=own.get("tracker_tf_child", f"{name}_marker_tracked"),
         samples_file="", resume=False, marker_robot_frame_id="", candidate_poses_file="", marker_robots="",
         output_file="", calibration_name="")
-    values.update({k: v for k, v in own.items() if k.startswith("noise_")})
+    values.update({k: v for k, v in own.items() if k.startswith("noise_") or k.endswith("_msg_type")})
     try:
         return Settings.from_params(values, source=f"marker robot {name}")
     except ParamsError as exc:
@@ -149,6 +151,27 @@ def cell_frames(settings: Settings) -> dict[str, dict[str, str]]:
     return {n: {k: getattr(s, k) for k in keys} for n, s in zip(names, pairs)}
 
 
+class CellIntake:
+    """What the node's own subscriptions feed in a cell, as they feed a `Pipeline`: A into
+    every robot's Pipeline, B, C and /tf into robot 0's (the extra robots' B, C and /tf
+    come in through their own subscriptions)."""
+
+    def __init__(self, first: Pipeline, extra: Sequence[Pipeline]) -> None:
+        self._first = first
+        self._all = [first, *extra]
+
+    def add_pose(self, stream: str, pose: PoseInput | None) -> None:
+        for p in self._all if stream == "A" else (self._first,):
+            p.add_pose(stream, pose)
+
+    def add_msg(self, stream: str, msg: Any) -> None:
+        for p in self._all if stream == "A" else (self._first,):
+            p.add_msg(stream, msg)
+
+    def add_tf(self, transforms: Sequence[Transform], static: bool = False) -> None:
+        self._first.add_tf(transforms, static)
+
+
 class CellPipelines:
     """A Pipeline per extra marker robot (``names[1:]``) beside ``first``, the params' own."""
 
@@ -160,13 +183,10 @@ class CellPipelines:
         self._seen_b: dict[str, int] = {}  # robot -> its tracker poses at the last `status_values`
         self._shown: list[Guidance | None] | None = None  # the guidances `markers` last showed
 
-    def add_pose(self, robot: int, stream: str, pose: PoseInput | None) -> None:
-        """A pose of extra robot ``robot`` (1-based: robot 0 is `first`'s); A goes to all."""
-        if stream == "A":
-            for p in self.extra:
-                p.add_pose("A", pose)
-        else:
-            self.extra[robot - 1].add_pose(stream, pose)
+    @property
+    def intake(self) -> CellIntake:
+        """Where the node's own subscriptions (robot 0's and A) go in a cell."""
+        return CellIntake(self.first, self.extra)
 
     @property
     def tf(self) -> bool:

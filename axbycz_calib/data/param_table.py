@@ -318,12 +318,13 @@ PARAMS_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 
 #: The parameters an extra marker robot of ``marker_robots`` has of its own, as
 #: ``<robot>.<key>`` (``arm2.tracker_source``; nested ``arm2: {tracker_source: tf}`` in a
-#: params file): its flange (C) and tracker (B) streams' sources and tf chains, its flange
-#: and tool frames, and the noise of its tracker pose (B) and flange pose (C) (A's is the
-#: sensor robot's, one for the cell). Checked as ``<key>`` is; read once, when the node starts.
-ROBOT_KEYS = ("marker_robot_source", "marker_robot_tf_parent", "marker_robot_tf_child", "tracker_source",
-              "tracker_tf_parent", "tracker_tf_child", "marker_flange_frame", "tool_frame",
-              "noise_rot_b_deg", "noise_trans_b_mm", "noise_rot_c_deg", "noise_trans_c_mm")
+#: params file): its flange (C) and tracker (B) streams' sources, message types and tf
+#: chains, its flange and tool frames, and the noise of its tracker pose (B) and flange pose
+#: (C) (A's is the sensor robot's, one for the cell). Checked as ``<key>`` is; read once,
+#: when the node starts.
+ROBOT_KEYS = ("marker_robot_source", "marker_robot_msg_type", "marker_robot_tf_parent", "marker_robot_tf_child",
+              "tracker_source", "tracker_msg_type", "tracker_tf_parent", "tracker_tf_child", "marker_flange_frame",
+              "tool_frame", "noise_rot_b_deg", "noise_trans_b_mm", "noise_rot_c_deg", "noise_trans_c_mm")
 
 
 def robot_param(name: str) -> tuple[str, str] | None:

@@ -1,9 +1,10 @@
 """The node's cell: the extra marker robots of parameter ``marker_robots`` (wiring only).
 
 Owns, when ``marker_robots`` names extra robots: the subscriptions of each one's flange
-and tracker streams -- its topics, or /tf and /tf_static when its ``<robot>.*_source`` is
-tf (`data.cell_pairs.robot_settings`) -- and of A once more, into
-`data.cell_pairs.CellPipelines` (a Pipeline per extra robot beside the node's own); the
+and tracker streams -- its topics, of the types robot 0's take (`ros.inputs.Inputs`, one
+per robot), or /tf and /tf_static when its ``<robot>.*_source`` is tf
+(`data.cell_pairs.robot_settings`) -- into `data.cell_pairs.CellPipelines` (a Pipeline
+per extra robot beside the node's own; A from the node's own subscription, `intake`); the
 cell's ``~/save`` (`save`: its samples and last result) and ``~/reset``; and the cell's
 ``~/calibrate`` job: the robots' samples merged by moment, one solve
 (`data.cell_solve.solve_cell`, in the node's solve process), then X, every Y_k and Z_k on
@@ -24,12 +25,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 
 from axbycz_calib.core.errors import (
     CalibrationError,
@@ -39,26 +39,22 @@ from axbycz_calib.core.errors import (
     NotEnoughSamplesError,
     UsageError,
 )
-from axbycz_calib.data.cell_pairs import CellPipelines, cell_frames, cell_names
+from axbycz_calib.data.cell_pairs import CellIntake, CellPipelines, cell_frames, cell_names
 from axbycz_calib.data.cell_solve import solve_cell
 from axbycz_calib.data.cell_store import write_cell_samples
 from axbycz_calib.data.heard_tree import HeardTree
-from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
+from axbycz_calib.data.msgs import tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
 from axbycz_calib.data.pipeline import Pipeline
 from axbycz_calib.data.solve_process import ProcessSolve
-from axbycz_calib.io.cdr import pose_input_from_cdr
 from axbycz_calib.io.cell_result import CellRecord, cell_record, write_cell_result
 from axbycz_calib.io.named import store_named
-from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, TF_STATIC_QOS
+from axbycz_calib.ros.inputs import TF_INPUT_DEPTH, TF_STATIC_QOS, Inputs
 from axbycz_calib.ros.messages import pose_with_covariance, result_transforms, tf_transforms_of_raw
 from axbycz_calib.ros.outputs import LATCHED, RESULT_TOPICS
 from axbycz_calib.ros.solve import Answer
 
 __all__ = ["CellNode"]
-
-_FROM_MSG = POSE_INPUT_FROM_MSG["geometry_msgs/msg/PoseStamped"]
-
 
 def _cell_samples(beside: str) -> Path:
     """The cell's samples file beside ``beside``: ``<stem>_cell.jsonl``."""
@@ -94,22 +90,14 @@ class CellNode:
         self._heard = heard
         self._tf_type = tf_type
         self.cell = CellPipelines(settings, names, pipeline)
-        group = ReentrantCallbackGroup()  # Pipeline.add_pose is thread-safe
         reliability = (ReliabilityPolicy.RELIABLE if settings.qos_reliability == "reliable"
                        else ReliabilityPolicy.BEST_EFFORT)
 
-        def subscribe(topic: str, robot: int, stream: str) -> None:
-            qos = QoSProfile(depth=settings.qos_depth, history=HistoryPolicy.KEEP_LAST,
-                             durability=DurabilityPolicy.VOLATILE, reliability=reliability)
-            node.create_subscription(PoseStamped, topic, self._intake(robot, stream), qos, callback_group=group,
-                                     raw=True)
-
-        if settings.sources["A"] == "topic":
-            subscribe(settings.topics["A"], 0, "A")
-        for k, pipeline in enumerate(self.cell.extra, start=1):
-            for stream in ("C", "B"):
-                if pipeline.settings.sources[stream] == "topic":
-                    subscribe(pipeline.settings.topics[stream], k, stream)
+        # each extra robot's flange and tracker topics as robot 0's (the types they take, "auto"
+        # following the publisher's, a wrong one said naming the robot); A comes through
+        # robot 0's subscription (`intake`)
+        self._inputs = [Inputs(node, p, p.settings, heard, None, streams=("C", "B"), robot=n, overrides=False)
+                        for n, p in zip(names[1:], self.cell.extra)]
         if self.cell.tf:  # an extra robot's stream from tf: /tf and /tf_static into its Pipeline
             if tf_type is None:
                 raise UsageError("parameter marker_robots: a marker robot's stream comes from tf but tf2_msgs is "
@@ -134,19 +122,15 @@ class CellNode:
         self._tf_pub = node.create_publisher(tf_type, "/tf_static", LATCHED) if tf_type is not None else None
         self.last_record: CellRecord | None = None  # for ~/save
 
-    def _intake(self, robot: int, stream: str) -> Callable[[bytes], None]:
-        add_pose = self.cell.add_pose
+    @property
+    def intake(self) -> CellIntake:
+        """What the node's own subscriptions feed (`ros.inputs.Inputs`): A to every robot."""
+        return self.cell.intake
 
-        def on_raw(raw: bytes) -> None:
-            pose = pose_input_from_cdr(raw)
-            if pose is None:
-                try:
-                    pose = _FROM_MSG(deserialize_message(raw, PoseStamped))
-                except Exception:  # undecodable bytes: counted as malformed
-                    pose = None
-            add_pose(robot, stream, pose)
-
-        return on_raw
+    def resubscribe(self) -> None:
+        """The extra robots' "auto" topics whose publisher showed its type (between spins)."""
+        for inputs in self._inputs:
+            inputs.resubscribe()
 
     def _on_tf_raw(self, raw: bytes) -> None:
         transforms = tf_transforms_of_raw(raw, self._tf_type)

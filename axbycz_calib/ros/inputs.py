@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 
+from axbycz_calib.data.cell_pairs import CellIntake
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.msgs import POSE_INPUT_FROM_MSG, tf_transforms_from_msg
 from axbycz_calib.data.params import Settings
@@ -56,11 +57,16 @@ _CLASSES = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCov
 
 class Inputs:
     """The subscriptions of `node` (see the module docstring); `tf_type` is tf2_msgs'
-    TFMessage, or None where it is not importable (no tf input then)."""
+    TFMessage, or None where it is not importable (no tf input then). A cell's extra marker
+    robot (`ros.cell`) has its own: ``streams`` ("B", "C"), ``robot`` (its name, in the lines
+    about its topics), without tf (None) and without qos_overrides (``overrides``)."""
 
-    def __init__(self, node: Node, pipeline: Pipeline, settings: Settings, heard: HeardTree,
-                 tf_type: Any) -> None:
+    def __init__(self, node: Node, pipeline: Pipeline | CellIntake, settings: Settings, heard: HeardTree,
+                 tf_type: Any, *, streams: tuple[str, ...] = ("A", "B", "C"), robot: str = "",
+                 overrides: bool = True) -> None:
         self._node = node
+        self._of = f", marker robot {robot}" if robot else ""  # in the lines about its topics
+        self._overrides = overrides
         self._pipeline = pipeline
         self._settings = settings
         self._heard = heard
@@ -78,7 +84,7 @@ class Inputs:
         # types are subscribed as the type the publisher offers (`_find_types`).
         self._said_type: dict[str, list[str]] = {}
         self._retype: dict[str, str] = {}  # stream -> the pose type to subscribe it as (`resubscribe`)
-        topics = [k for k in ("A", "B", "C") if s.sources[k] == "topic"]
+        topics = [k for k in streams if s.sources[k] == "topic"]
         # "auto": subscribed once the publisher shows its type (`resubscribe`): rclpy's
         # EventsExecutor refuses a subscription of another type on a topic it had one on
         self._subs = {k: self._subscribe(k, s.msg_types[k]) for k in topics if s.msg_types[k] != "auto"}
@@ -109,7 +115,8 @@ class Inputs:
         """A subscription taking the qos_overrides of its topic (checked beforehand:
         `parameters.check_qos_overrides` of `topics`)."""
         return self._node.create_subscription(cls, topic, cb, qos, callback_group=group,
-                                              qos_overriding_options=QOS_OVERRIDES, **kwargs)
+                                              qos_overriding_options=QOS_OVERRIDES if self._overrides else None,
+                                              **kwargs)
 
     def _subscribe(self, stream: str, msg_type: str) -> Subscription:
         """A raw subscription of the stream's topic as `msg_type` ("auto": PoseStamped)."""
@@ -181,8 +188,8 @@ class Inputs:
             wrong = [t for t in offered if t != POINT_STAMPED]
             if wrong and self._said_type.get("B") != wrong:
                 self._said_type["B"] = wrong
-                self._logger.error(f"topic {topic} (B) has type {', '.join(wrong)}, but tracker_type is point "
-                                   f"(expected {POINT_STAMPED}): set tracker_type: pose for a pose tracker")
+                self._logger.error(f"topic {topic} (B{self._of}) has type {', '.join(wrong)}, but tracker_type is "
+                                   f"point (expected {POINT_STAMPED}): set tracker_type: pose for a pose tracker")
         for stream in sorted(self.waiting_types):
             topic = self._settings.topics[stream]
             offered = sorted({i.topic_type for i in self._node.get_publishers_info_by_topic(topic)})
@@ -192,7 +199,8 @@ class Inputs:
                     self._said_type[stream] = offered
                     hint = (" (a tracker that measures a point: set tracker_type: point)"
                             if stream == "B" and POINT_STAMPED in offered else "")
-                    self._logger.error(f"topic {topic} ({stream}) has type {', '.join(offered)}; expected one of "
+                    self._logger.error(f"topic {topic} ({stream}{self._of}) has type {', '.join(offered)}; expected "
+                                       "one of "
                                        + ", ".join(POSE_TYPES) + hint)
                 continue
             self.waiting_types.discard(stream)
@@ -207,7 +215,7 @@ class Inputs:
         while self._retype:
             stream, name = self._retype.popitem()
             self._subs[stream] = self._subscribe(stream, name)
-            self._logger.info(f"{self._settings.topics[stream]} ({stream}): publisher found, type "
+            self._logger.info(f"{self._settings.topics[stream]} ({stream}{self._of}): publisher found, type "
                               f"geometry_msgs/msg/{name}")
 
     def _on_tf_raw(self, raw: bytes) -> None:

@@ -92,11 +92,12 @@ class CalibrationNode(Node):
         self._solver = ProcessSolve()  # the solve's own process: the GIL stays with the executor
         self._pipeline = self._make_pipeline(s)
         self._heard = HeardTree()  # other publishers' tf tree: the /tf_static check, y_parent_frame
-        self._inputs = Inputs(self, self._pipeline, s, self._heard, tf_type)
-        self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
-        self._runner = SolveRunner(self.get_logger())
         self._cell = CellNode.of(self, s, cell_names, self._pipeline, self._heard, tf_type,
                                  self._solver)  # None: one robot
+        self._inputs = Inputs(self, self._pipeline if self._cell is None else self._cell.intake, s, self._heard,
+                              tf_type)
+        self._outputs = Outputs(self, self._heard, tf_type, tf_missing)
+        self._runner = SolveRunner(self.get_logger())
 
         services = MutuallyExclusiveCallbackGroup()  # quick services and timers
         # on an executor of its own: a second call must answer "busy" at once, on any executor
@@ -273,6 +274,8 @@ class CalibrationNode(Node):
     def between_spins(self) -> None:
         """What must not run in a callback (`ros.run` calls it between spins)."""
         self._inputs.resubscribe()
+        if self._cell is not None:
+            self._cell.resubscribe()
 
     # --- shutdown ----------------------------------------------------------------------
     def stop_outputs(self) -> None:
