@@ -116,3 +116,23 @@ def test_a_run_time_parameter_change_reaches_every_robots_pipeline():
     assert (p.min_rotation_deg, p.settle_time) == (25.0, 2.0)
     assert p.tf_chains["C"] == ("marker_robot_1_base", "marker_robot_1_flange")  # its own streams kept
     assert cell.settings.settle_time == 2.0  # the merge window
+
+
+def test_auto_calibrate_waits_for_every_robot_in_view_and_names_those_not_ready(bag):
+    """Robot 0 and marker_robot_1 in view (robot 1 at fewer moments), marker_robot_3 never:
+    ready once both in view are; min_samples between their counts holds robot 1 back, named."""
+    loose = {"target_sigma_deg": 5.0, "target_sigma_mm": 50.0}
+    cell = _cell("marker_robot_1, marker_robot_3", **loose, min_samples=4)
+    _feed(cell, bag)
+    n0, n1 = len(cell.first), len(cell.extra[0])
+    assert 4 <= n1 < n0 and len(cell.extra[1]) == 0
+    assert cell.auto_ready() == (True, "every marker robot in view has its predicted sigmas below their targets: "
+                                       f"marker_robot ({n0} samples), marker_robot_1 ({n1} samples); "
+                                       "marker_robot_3 never in view")
+    cell.update_settings(cell.settings.replace(min_samples=n1 + 1))
+    assert cell.auto_ready() == (False, f"ready: marker_robot ({n0} samples); not ready: marker_robot_1 ({n1} "
+                                        f"samples, min_samples {n1 + 1}); marker_robot_3 never in view")
+    tight = _cell("marker_robot_1", target_sigma_deg=1e-6, target_sigma_mm=1e-6, min_samples=4)
+    _feed(tight, bag)
+    ready, line = tight.auto_ready()
+    assert not ready and line.startswith("not ready: marker_robot (") and "a predicted sigma above its target" in line

@@ -11,7 +11,7 @@ and `CellPipelines`: a `Pipeline` per extra robot, each fed A and its own B and 
 subscription to every robot), whose samples and the params' own
 Pipeline's are merged by moment (`cell_merge.merge_pairs`); and what the
 node's services answer over every robot (`CellPipelines.capture`, `sample_lines`,
-`remove_last`, `status_values`, `markers`, `suggest`). The live node and the offline
+`remove_last`, `status_values`, `markers`, `suggest`, `auto_ready`). The live node and the offline
 replay (`apps.offline_cell`) run these same Pipelines, so identical streams give identical
 cell samples.
 """
@@ -216,6 +216,31 @@ class CellPipelines:
         guides = [p.guidance() for p in self.pipelines]
         return any(g is not None for g in guides), "; ".join(
             f"{n}: {g.hint if g is not None else 'capture a first sample'}" for n, g in zip(self.names, guides))
+
+    def auto_ready(self) -> tuple[bool, str]:
+        """``auto_calibrate`` of the cell: whether to solve now, and the line saying why not
+        (which robots are not ready) or on what. Ready when at least one robot has samples
+        and every robot that has been in view has ``min_samples`` and its own predicted
+        sigmas below their targets (`Guidance.enough`); a robot never in view does not hold
+        the others back (the solve names it)."""
+        need = self.settings.min_samples
+        ready, waiting, never = [], [], []
+        for name, p in zip(self.names, self.pipelines):
+            n, g = len(p), p.guidance()
+            if n == 0:
+                never.append(f"{name} never in view")
+            elif n < need:
+                waiting.append(f"{name} ({n} samples, min_samples {need})")
+            elif g is None or not g.enough:
+                waiting.append(f"{name} ({n} samples, a predicted sigma above its target)")
+            else:
+                ready.append(f"{name} ({n} samples)")
+        tail = "".join(f"; {x}" for x in never)
+        if ready and not waiting:
+            return True, "every marker robot in view has its predicted sigmas below their targets: " + \
+                ", ".join(ready) + tail
+        return False, ("ready: " + ", ".join(ready) + "; " if ready else "") + "not ready: " + \
+            ", ".join(waiting or ["no robot has samples"]) + tail
 
     # --- the node's services over every robot --------------------------------------------
     def capture(self) -> tuple[bool, str]:

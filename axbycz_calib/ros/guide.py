@@ -47,6 +47,7 @@ class GuidanceServices:
         self._solve = solve
         self._shown: Guidance | None | bool = False  # the guidance the markers show (False: none published)
         self._auto_n = -1  # the sample count auto_calibrate last calibrated at
+        self._auto_said = ""  # a cell's: the robots auto_calibrate last said it waits for
         self.cell: CellPipelines | None = None  # a cell's: the services answer over every marker robot
         node.create_service(Trigger, "~/suggest", self._on_suggest, callback_group=group)
         node.create_service(Trigger, "~/list_samples", self._on_list_samples, callback_group=group)
@@ -103,12 +104,21 @@ class GuidanceServices:
                                                      s.marker_base_frame))
 
     def _auto_calibrate(self, g: Guidance | None) -> None:
-        """auto_calibrate: solve by itself once every predicted sigma is below its target."""
-        if not (self._settings().auto_calibrate and g is not None and g.enough and g.n != self._auto_n):
+        """auto_calibrate: solve by itself once every predicted sigma is below its target (a
+        cell's: of every robot in view, `CellPipelines.auto_ready`, saying which are not)."""
+        if not self._settings().auto_calibrate:
             return
-        if self._runner.busy:
+        if self.cell is not None:
+            ready, why = self.cell.auto_ready()
+            n = len(self.cell)
+            if not ready and why.startswith("ready: ") and why != self._auto_said:
+                self._auto_said = why  # once per change: which robots hold the solve back
+                self._node.get_logger().info(f"auto_calibrate: waiting: {why}")
+        else:
+            ready, n = g is not None and g.enough, -1 if g is None else g.n
+            why = f"every predicted sigma is below its target with {n} samples"
+        if not ready or n == self._auto_n or self._runner.busy:
             return
-        self._node.get_logger().info(
-            f"auto_calibrate: every predicted sigma is below its target with {g.n} samples: calibrating")
+        self._node.get_logger().info(f"auto_calibrate: {why}: calibrating")
         if not isinstance(self._runner.start(self._solve, "auto_calibrate"), str):
-            self._auto_n = g.n
+            self._auto_n = n
