@@ -7,6 +7,7 @@ the node's subscriptions feed it."""
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 import sys
@@ -136,3 +137,15 @@ def test_auto_calibrate_waits_for_every_robot_in_view_and_names_those_not_ready(
     _feed(tight, bag)
     ready, line = tight.auto_ready()
     assert not ready and line.startswith("not ready: marker_robot (") and "a predicted sigma above its target" in line
+
+
+def test_a_robots_live_chain_error_names_the_robot(bag, caplog):
+    cell = _cell("marker_robot_1, marker_robot_3")  # robot 3's chains are in no tree of the bag
+    with caplog.at_level(logging.INFO, logger="axbycz_calib.data.tf_streams"):
+        _feed(cell, bag)
+    lines = [r.getMessage() for r in caplog.records if r.name == "axbycz_calib.data.tf_streams"]
+    assert any(ln.startswith("marker robot marker_robot_3, stream C: no transform from 'marker_robot_3_base' to "
+                             "'marker_robot_3_flange' in /tf: ") for ln in lines), lines
+    assert any(ln.startswith("marker robot marker_robot_1, stream B from tf: ") for ln in lines), lines
+    named = [ln for ln in lines if "marker_robot_3" in ln or "marker_robot_1" in ln]
+    assert named and all(ln.startswith("marker robot ") for ln in named), named

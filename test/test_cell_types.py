@@ -5,9 +5,9 @@ topic of another type is one line naming the topic, its type and the robot."""
 from __future__ import annotations
 
 import os
-import time
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -114,7 +114,7 @@ def test_live_an_extra_robots_other_pose_types_are_taken_and_a_wrong_one_is_one_
 
             def tick() -> None:  # every robot still: the same poses, stamped now
                 stamp = c.node.get_clock().now().to_msg()
-                for topic, (cls, pub) in pubs.items():
+                for cls, pub in pubs.values():
                     m = cls()
                     m.header.stamp = stamp
                     if cls is TransformStamped:

@@ -74,8 +74,8 @@ class Pipeline:
     ) -> None:
         """`guide_thread`: guide in a thread of its own (the node) rather than in line (the
         replay); `poses`: the candidate_poses_file read already (before the samples file
-        is opened), else read from the settings; `label`: the name its capture log lines
-        start with (a cell's marker robot)."""
+        is opened), else read from the settings; `label`: the name its capture and tf
+        chain log lines give (a cell's marker robot)."""
         self._lock = threading.Lock()
         self.settings = settings
         self.store = store if store is not None else SampleStore(None, settings.max_samples)
@@ -91,6 +91,7 @@ class Pipeline:
         self._full_warned = False
         poses = poses if poses is not None else candidate_poses_of(settings)
         guide = PointGuide(poses) if settings.tracker_type == "point" else Guide(poses)
+        self._label = label
         self._guide = GuideRunner(guide, self._lock, self._view, guide_thread, label)
         self._guide.run(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
         self.tf = self._tf_streams(settings)
@@ -105,7 +106,7 @@ class Pipeline:
         sink = self._add_tracker_origin if s.tracker_type == "point" else self.add_pose
         return TfStreams(s.tf_chains, sink, horizon=s.tf_buffer_s,
                          max_interpolation_gap=s.max_interpolation_gap, sync_tolerance=s.sync_tolerance,
-                         ignore=s.output_edges)
+                         ignore=s.output_edges, label=self._label)
 
     def _add_tracker_origin(self, stream: str, pose: PoseInput) -> None:
         """A tf pose with a point tracker: the tracker's is the origin of its child frame

@@ -82,8 +82,10 @@ class TfStreams:
         max_interpolation_gap: float = 0.05,
         sync_tolerance: float = 0.01,
         ignore: Iterable[tuple[str, str]] = (),
+        label: str = "",
     ) -> None:
         self._lock = threading.Lock()
+        self._who = f"marker robot {label}, " if label else ""  # a cell's marker robot: its lines name it
         self._sink = sink
         self.buffer = TfBuffer(horizon, max_interpolation_gap, sync_tolerance, ignore=ignore)
         self.chains = {k: (p.lstrip("/"), c.lstrip("/")) for k, (p, c) in chains.items()}
@@ -240,7 +242,7 @@ class TfStreams:
         lost = max(0, before - len(held))
         kept = (f"the {len(held)} held since t = {held[0]:.3f} s are looked up now" if held
                 else "none was held")
-        _log.warning(f"stream {key}: {chain.describe()} could not be looked up from t = {since:.3f} s until "
+        _log.warning(f"{self._who}stream {key}: {chain.describe()} could not be looked up from t = {since:.3f} s until "
                      f"{names} came late, at t = {came:.3f} s ({came - since:.1f} s later; the newest /tf stamp "
                      f"then): {lost} of the chain's {before} stamps before it made no pose (they waited "
                      f"{WAIT:g} s at most), {kept}")
@@ -251,7 +253,7 @@ class TfStreams:
         since = self._failing_since.setdefault(key, stamp)
         if self.live and stamp - since >= 1.0 and self._said.get(key + "!") != line:
             self._said[key + "!"] = line
-            _log.error(f"stream {key}: {line}")
+            _log.error(f"{self._who}stream {key}: {line}")
 
     def _resolve(self, key: str) -> TfChain | None:
         parent, child = self.chains[key]
@@ -270,7 +272,7 @@ class TfStreams:
         self._problem[key] = None
         if self._said.get(key) != chain.describe():
             self._said[key] = chain.describe()
-            _log.info(f"stream {key} from tf: {chain.describe()}")
+            _log.info(f"{self._who}stream {key} from tf: {chain.describe()}")
         return chain
 
     def _emit(self, key: str, chain: TfChain, waiting: list[float]) -> None:
