@@ -20,10 +20,16 @@ g_i = G_i^T y_i: chi-square(6) for one (tau, k) without a change; the same on th
 rotation or the translation part of delta alone (chi-square(3)). The smallest p-value of
 these nine hypotheses, as the chi-square(6) value of that tail probability, is the
 statistic. A sample far outside the noise model enters with Huber's weight (bounded
-evidence from one outlier). The state is "suspect" while the statistic exceeds
-`suspect`, "moved" (latched) once it exceeds `moved`. The transform is named over the
-`confirm` samples after the alarm (the first samples after a large step fit any of the
-three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
+evidence from one outlier); with heavy-tailed residuals (`DriftConfig.tail_dof`: Student's
+t, `fit_tails` of a calibration's own residuals) every sample enters with the t score's
+weight (nu + p + 2) / (nu + |y_i|^2) (p the residual's size; the + 2 makes the statistic's
+scale that of the t's Fisher information, so it stays chi-square without a change). With
+the pose model, a robot that stood still since the sample before repeats its pose error
+(`still.StillRobots`: the samples of a still run enter as the innovations of that shared
+error, so its offset is not taken for a step of X or Z). The state is "suspect" while
+the statistic exceeds `suspect`, "moved" (latched) once it exceeds `moved`. The
+transform is named over the `confirm` samples after the alarm (the first samples after a
+large step fit any of the three), at the alarm's change point; the step is -F^-1 b. Then the watch goes on
 from the calibration with that step applied (its covariance added to P), so another
 alarm means something else moved.
 
@@ -48,10 +54,11 @@ import numpy as np
 
 from axbycz_calib.core.models import POSE, Model, split_step
 from axbycz_calib.core.residuals import NoiseModel
+from axbycz_calib.core.still import StillRobots
 from axbycz_calib.core.types import FloatArray, IntArray, Poses
 from axbycz_calib.core.verify import check_covariance, chi2_isf, chi2_log_sf, per_sample_information
 
-__all__ = ["DriftConfig", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
+__all__ = ["DriftConfig", "fit_tails", "Alarm", "DriftStatus", "DriftWatch", "lags", "OK", "SUSPECT", "MOVED"]
 
 OK, SUSPECT, MOVED = "ok", "suspect", "moved"
 _CHUNK = 64
@@ -62,13 +69,18 @@ class DriftConfig:
     """The test's settings: the longest lag searched for the change (samples); the
     thresholds of "suspect" and "moved" as chi-square(6) values (a 3-dof hypothesis at
     the same tail probability; the run length without a change and the delays "moved"
-    gives are measured in docs/BENCHMARK.md); and the samples after an alarm over which
-    the moved transform is named."""
+    gives are measured in docs/BENCHMARK.md); the samples after an alarm over which the
+    moved transform is named; the residuals' tails."""
 
     max_lag: int = 400
     suspect: float = 28.0
     moved: float = 37.5
     confirm: int = 10
+    #: the degrees of freedom nu of Student's t for the whitened residuals (`fit_tails`;
+    #: inf: Gaussian, a sample far outside the noise model then weighted by Huber's rule)
+    tail_dof: float = math.inf
+    #: a robot still from one sample to the next repeats its pose error (`core.still`; pose model)
+    still_robots: bool = True
 
 
 def lags(max_lag: int) -> IntArray:
@@ -78,6 +90,32 @@ def lags(max_lag: int) -> IntArray:
     while out[-1] < max_lag:
         out.append(min(max_lag, max(out[-1] + 1, int(round(out[-1] * 1.15)))))
     return np.array(out, dtype=np.intp)
+
+
+def fit_tails(d2: FloatArray, dim: int, fitted: int = 0, level: float = 1e-3) -> tuple[float, float]:
+    """Student's t for whitened residuals of `dim` components with squared norms `d2`
+    (`fitted` parameters fitted to them, e.g. a calibration's own samples): the
+    maximum-likelihood (nu, kappa) of y ~ t_nu(0, kappa I), kappa scaling the noise
+    model's covariance; (inf, 1.0) -- the noise model as it is -- unless the likelihood
+    ratio rejects the Gaussian at `level` (chi-square(1))."""
+    m = d2.size
+    x = np.asarray(d2, dtype=float) * (dim * m / max(dim * m - fitted, 1))
+    k_g = float(x.mean()) / dim
+    ll_g = -0.5 * m * dim * (math.log(2.0 * math.pi * k_g) + 1.0)
+    nu = np.exp(np.linspace(math.log(0.5), math.log(1000.0), 160))[:, None]
+    k = np.full_like(nu, k_g)
+    for _ in range(200):  # EM for kappa at each nu: kappa = mean(w d2) / dim
+        k_new = (x * (nu + dim) / (nu + x / k)).mean(axis=1, keepdims=True) / dim
+        if np.all(np.abs(k_new - k) <= 1e-12 * k):
+            break
+        k = k_new
+    lgam = np.array([[math.lgamma(0.5 * (v + dim)) - math.lgamma(0.5 * v)] for v in nu[:, 0]])
+    ll = (m * (lgam - 0.5 * dim * np.log(nu * math.pi * k))
+          - 0.5 * (nu + dim) * np.log1p(x / (k * nu)).sum(axis=1, keepdims=True))[:, 0]
+    best = int(np.argmax(ll))
+    if 2.0 * (float(ll[best]) - ll_g) <= chi2_isf(level, 1):
+        return math.inf, 1.0
+    return float(nu[best, 0]), float(k[best, 0])
 
 
 class Alarm(NamedTuple):
@@ -184,6 +222,10 @@ class DriftWatch:
         self.model = model
         self._groups = _hypotheses(model)
         self._dofs = np.array([[float(g[0].idx.size)] for g in self._groups])
+        #: per group: its hypotheses' parameter rows (h, size), the gather indices of their
+        #: blocks of F, and the samples each needs after the change
+        self._gather = [(idx, idx[:, :, None], idx[:, None, :], np.array([h.need for h in grp]))
+                        for grp in self._groups for idx in [np.stack([h.idx for h in grp])]]
         #: (group, index in it) of each block's full hypothesis
         self._full = [next((g, i) for g, grp in enumerate(self._groups) for i, h in enumerate(grp)
                            if h.k == k and h.idx.size == b.size) for k, b in enumerate(model.blocks)]
@@ -204,6 +246,7 @@ class DriftWatch:
         self._ss = np.outer(self._s, self._s)
         self._Pinv = np.linalg.inv(P / self._ss)
         self._sums = _Sums(self.config.max_lag + _CHUNK + 1, self.model.dim)
+        self._still = StillRobots(poses, self.noise) if self.model is POSE and self.config.still_robots else None
         self._base = self._seen  # the sample index the sums start at
 
     @property
@@ -236,8 +279,13 @@ class DriftWatch:
         """Test a chunk; stops after the first alarm: (samples used, the alarm or None)."""
         s, sums = self._s, self._sums
         Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise, self.model)
-        # Huber weights: a sample far outside the noise model (an outlier) adds bounded evidence.
-        wt = np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
+        if self._still is not None:
+            self._still.apply(A, B, C, Hi, gi, d2)
+        nu = self.config.tail_dof
+        if math.isinf(nu):  # Huber weights: a sample far outside the noise model adds bounded evidence
+            wt = np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
+        else:  # Student's t: the weights of its score, scaled to its Fisher information
+            wt = (nu + self.model.residual_dim + 2.0) / (nu + d2)
         Hi *= self._ss * wt[:, None, None]
         gi *= s * wt[:, None]
         c = Hi.shape[0]
@@ -252,11 +300,11 @@ class DriftWatch:
         n = n0 + 1 + np.arange(c)
         sums.H[n % sums.size] = Hc
         sums.g[n % sums.size] = gc
-        d = np.empty((c, self._lags.size), dtype=np.intp)
-        d[:] = self._lags
+        d = np.broadcast_to(self._lags, (c, self._lags.size))
         pending = self._pending
         if pending is not None:  # naming a fired alarm: its change point exactly, as one more lag
             d = np.concatenate([d, (n - (pending.change - self._base))[:, None]], axis=1)
+        every = n0 >= self._lags[-1]  # every lag has its samples
         valid = d <= n[:, None]  # (c, L)
         prev = (n[:, None] - np.minimum(d, n[:, None])) % sums.size
         Hp = Hc[:, None] - sums.H[prev]  # (c, L, n, n): sums over the samples after the change
@@ -270,17 +318,15 @@ class DriftWatch:
         # rotations): their blocks of F and b, one batched solve; S = b^T F^-1 b per
         # (row, lag, hypothesis).
         Fs, xs, tops, picks = [], [], [], []
-        for grp in self._groups:
-            idx = np.stack([h.idx for h in grp])  # (h, size)
-            Fg = M[:, :, idx[:, :, None], idx[:, None, :]]  # (c, L, h, size, size)
+        for idx, rows, cols, need in self._gather:
+            Fg = M[:, :, rows, cols]  # (c, L, h, size, size)
             bg = b[:, :, idx]
-            need = np.array([h.need for h in grp])
-            ok = valid[:, :, None] & (d[:, :, None] >= need)  # (c, L, h)
-            if need.max() > 1:  # too few samples after the change to determine the step: not tested
+            ok = None if every and need.max() == 1 else valid[:, :, None] & (d[:, :, None] >= need)  # (c, L, h)
+            if ok is not None and need.max() > 1:  # too few samples after the change for the step: not tested
                 Fg[~ok] = np.eye(idx.shape[1])
             xg = np.linalg.solve(Fg, bg[..., None])[..., 0]
             Sg = np.einsum("clhi,clhi->clh", bg, xg)
-            if not ok.all():
+            if ok is not None and not ok.all():
                 Sg[~ok] = -np.inf
             if pending is not None:  # named at the alarm's change point alone
                 Sg[:, :-1] = -np.inf
@@ -296,6 +342,8 @@ class DriftWatch:
         top = lp[gbest, np.arange(c)]
         hit = np.nonzero(top < self._log_moved)[0] if pending is None else np.zeros(0, dtype=np.intp)
         used = int(hit[0]) + 1 if hit.size else c
+        if self._still is not None:
+            self._still.commit(used)
         sums.n = n0 + used
         self._seen += used
         j = used - 1

@@ -35,10 +35,11 @@ from typing import NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.special import gammaincinv
 
+from axbycz_calib.core.chi2 import chi2_quantile
 from axbycz_calib.core.errors import CalibrationError, ConvergenceError, InputError, NotEnoughSamplesError
 from axbycz_calib.core.lie import exp_so3, make_pose, project_to_so3, skew
+from axbycz_calib.core.lm import levenberg_marquardt
 from axbycz_calib.core.points_closed_form import CLOSED_FORM_SAMPLES, point_closed_form
 from axbycz_calib.core.points_observability import (
     MIN_POINT_SAMPLES,
@@ -47,6 +48,7 @@ from axbycz_calib.core.points_observability import (
     marker_spread,
 )
 from axbycz_calib.core.residuals import DEFAULT_NOISE, NoiseModel
+from axbycz_calib.core.result_stats import ResidualStats
 from axbycz_calib.core.types import BoolArray, FloatArray, IntArray
 from axbycz_calib.core.validate import check_pose_array
 
@@ -74,7 +76,7 @@ WEAK_SPREAD = 0.15
 
 def chi2_3_quantile(p: float) -> float:
     """Quantile of chi-square(3), the law of r_i^T S_i^-1 r_i for inliers."""
-    return float(2.0 * gammaincinv(1.5, p))
+    return chi2_quantile(p, 3)
 
 
 _CHI2_3_MEDIAN = chi2_3_quantile(0.5)
@@ -87,13 +89,14 @@ def point_sigma_b(noise: NoiseModel) -> float:
 
 
 @dataclass
-class PointCalibrationResult:
+class PointCalibrationResult(ResidualStats):
     """What `calibrate_points` returns. ``residuals``: |A_i X [b_i; 1] - Y C_i [z; 1]| (m)
     of every sample; ``d2``: r_i^T S_i^-1 r_i (chi-square(3) for inliers); ``covariance``:
     15 x 15 of [phi_X, rho_X, phi_Y, rho_Y, z] (left perturbation, rad and m) or None;
     ``information``: the eigenvalues of the normalized information matrix (observability);
     ``noise``: the noise model the covariance stands for (the given one, or with
-    ``noise=None`` the default scaled by the a-posteriori variance factor's square root)."""
+    ``noise=None`` the default scaled by the a-posteriori variance factor's square root);
+    n_samples, n_inliers, rms_translation and median_translation from `ResidualStats`."""
 
     X: FloatArray
     Y: FloatArray
@@ -115,20 +118,12 @@ class PointCalibrationResult:
         return make_pose(np.eye(3), self.z)
 
     @property
-    def n_samples(self) -> int:
-        return int(self.inliers.size)
-
-    @property
-    def n_inliers(self) -> int:
-        return int(self.inliers.sum())
-
-    @property
     def rms(self) -> float:
-        return float(np.sqrt(np.mean(self.residuals[self.inliers] ** 2)))
+        return self.rms_translation
 
     @property
     def median(self) -> float:
-        return float(np.median(self.residuals[self.inliers]))
+        return self.median_translation
 
     @property
     def sigma(self) -> dict[str, tuple[float | None, float]] | None:
@@ -155,14 +150,6 @@ class PointCalibrationResult:
     def rotation_residuals(self) -> FloatArray:
         """A point tracker has no rotation residual: zeros."""
         return np.zeros(self.residuals.shape)
-
-    @property
-    def rms_translation(self) -> float:
-        return self.rms
-
-    @property
-    def median_translation(self) -> float:
-        return self.median
 
     @property
     def rms_rotation(self) -> float:
@@ -333,35 +320,16 @@ def point_refine(
 ) -> PointRefinement:
     """Levenberg-Marquardt on sum r_i^T S_i^-1 r_i (module docstring): a step is judged with
     the weights of the point it starts from, the weights re-evaluated at the accepted point;
-    converged when an undamped step is below ``tol`` (rad or m)."""
-    lam = 1e-6
-    ne = point_normal_equations(A, b, C, X, Y, z, noise)
-    cost = float(ne.d2.sum())
-    it = 0
-    converged = False
-    while it < max_iter:
-        it += 1
-        Hd = np.diag(np.diag(ne.H))
-        while True:
-            step = cast(FloatArray, np.linalg.solve(ne.H + lam * Hd, -ne.g))
-            if not np.all(np.isfinite(step)):
-                raise ConvergenceError("the point refinement produced non-finite values")
-            size = float(np.abs(step).max())
-            Xn, Yn, zn = _retract(X, Y, z, step)
-            ne_n = point_normal_equations(A, b, C, Xn, Yn, zn, noise)
-            cost_n = float(np.einsum("mi,mij,mj->", ne_n.r, ne.W, ne_n.r))
-            if cost_n <= cost or size < tol or lam > 1e8:
-                break
-            lam *= 10.0
-        if cost_n > cost and size >= tol:
-            break  # no descent direction: not converged
-        undamped = lam <= 1e-4
-        X, Y, z, ne = Xn, Yn, zn, ne_n
-        cost = float(ne.d2.sum())
-        lam = max(lam * 0.1, 1e-12)
-        if undamped and size < tol:
-            converged = True
-            break
+    converged when an undamped step is below ``tol`` (rad or m) (`lm.levenberg_marquardt`)."""
+    def equations(x: tuple[FloatArray, FloatArray, FloatArray]) -> PointNormal:
+        return point_normal_equations(A, b, C, *x, noise)
+
+    def judged(ne: PointNormal, new: PointNormal) -> float:
+        return float(np.einsum("mi,mij,mj->", new.r, ne.W, new.r))
+
+    fit = levenberg_marquardt((X, Y, z), equations, lambda ne: float(ne.d2.sum()), judged,
+                              lambda x, d: _retract(*x, d), "the point refinement", max_iter, tol=tol)
+    (X, Y, z), it, converged, ne = fit.point, fit.iterations, fit.converged, fit.equations
     return PointRefinement(X, Y, z, it, converged, ne)
 
 

@@ -1,7 +1,9 @@
 """The drift watch and the verification (core.drift, core.verify) on the PUMA 560 simulation:
 a step in X, Y or Z is found and named, unchanged data give no alarm (also after a poor
-calibration: its own error is allowed for), chunked and one-by-one feeding agree, the
-verification names what moved and the repair lands within its own uncertainty."""
+calibration: its own error is allowed for; also when a robot stands still and repeats its
+pose error; also through a burst of large residuals under Student's tails), chunked and
+one-by-one feeding agree, the verification names what moved and the repair lands within
+its own uncertainty."""
 
 from __future__ import annotations
 
@@ -11,10 +13,12 @@ import numpy as np
 import pytest
 
 from axbycz_calib.apps.bench_drift import step_pose
-from axbycz_calib.core.drift import MOVED, OK, DriftWatch
+from axbycz_calib.core.drift import MOVED, OK, DriftConfig, DriftWatch, fit_tails
 from axbycz_calib.core.errors import NotEnoughSamplesError
-from axbycz_calib.core.lie import pose_error
+from axbycz_calib.core.lie import invert, pose_error
+from axbycz_calib.core.residuals import residual_covariances
 from axbycz_calib.core.solver import calibrate
+from axbycz_calib.core.still import noise_jacobians
 from axbycz_calib.core.verify import repair, verify
 from axbycz_calib.sim import paper as sim
 
@@ -174,3 +178,69 @@ def test_residual_noise_recovers_the_rotation_and_translation_scales():
 
     assert abs(rot(nm) / rot(NM) - 1) < 0.1
     assert abs(tra(nm) / tra(NM) - 1) < 0.15  # the one-factor model: 1.26
+
+
+def _still_c_stream(rng, runs: int, per: int):
+    """Robot C held still for runs of `per` samples, its pose error drawn once per run (a
+    robot's error is a function of its configuration), A and the tracker noisy per sample."""
+    lv = sim.resolve_level("high")
+    d = sim.puma_samples(rng, runs * per, "high", gaussian=True)
+    Ct = np.repeat(d.C_true[::per], per, axis=0)
+    Bt = invert(TRUTH[0]) @ invert(d.A_true) @ TRUTH[1] @ Ct @ TRUTH[2]
+    A = sim.add_noise(rng, d.A_true, lv.rot_a, lv.trans_a, True)
+    B = sim.add_noise(rng, Bt, lv.rot_b, lv.trans_b, True)
+    C = np.repeat(sim.add_noise(rng, d.C_true[::per], lv.rot_c, lv.trans_c, True), per, axis=0)
+    return A, B, C
+
+
+def test_a_still_robot_repeating_its_error_is_not_a_move():
+    # Without the shared error of a still robot modelled, each run's offset looks like a step
+    # of Z: 23 alarms in 10 such streams (seeds 0-9); with it, 1.
+    alarms = {True: 0, False: 0}
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 7])
+        cal = sim.puma_samples(rng, 100, "high", gaussian=True)
+        res = calibrate(cal.A, cal.B, cal.C, noise=NM)
+        A, B, C = _still_c_stream(rng, 5, 60)
+        for still in (True, False):
+            w = DriftWatch((res.X, res.Y, res.Z), res.covariance, NM, DriftConfig(still_robots=still))
+            w.update(A, B, C)
+            alarms[still] += len(w.alarms)
+            single = DriftWatch((res.X, res.Y, res.Z), res.covariance, NM, DriftConfig(still_robots=still))
+            for i in range(300):  # one at a time (the node's path): the same alarms
+                single.update(A[i : i + 1], B[i : i + 1], C[i : i + 1])
+            assert [(a.sample, a.transform) for a in single.alarms] == [(a.sample, a.transform) for a in w.alarms]
+    assert alarms[True] == 0 and alarms[False] >= 4, alarms
+
+
+def test_fit_tails_keeps_gaussian_residuals_gaussian_and_finds_heavy_tails():
+    rng = np.random.default_rng(5)
+    assert fit_tails((rng.standard_normal((300, 6)) ** 2).sum(axis=1), 6, 18) == (math.inf, 1.0)
+    y = rng.standard_normal((300, 6)) * 0.7 / np.sqrt(rng.chisquare(4.0, 300) / 4.0)[:, None]
+    nu, kappa = fit_tails((y**2).sum(axis=1), 6)
+    assert 2.5 <= nu <= 7.0 and kappa == pytest.approx(0.49, rel=0.25), (nu, kappa)
+
+
+def test_student_tails_bound_a_burst_of_large_residuals():
+    # Noise twice the model's for 15 samples: an alarm under the Gaussian watch, none under
+    # Student's t with 5 degrees of freedom (its weights shrink such samples' evidence).
+    rng, poses, P = _calibrated(31)
+    loud = sim.noise_model("high")
+    d = sim.puma_samples(rng, 120, "high", gaussian=True)
+    burst = sim.puma_samples(rng, 15, sim.resolve_level("high").scaled(2.0), gaussian=True)
+    A, B, C = (np.concatenate([a[:60], b, a[60:]]) for a, b in ((d.A, burst.A), (d.B, burst.B), (d.C, burst.C)))
+    gauss = DriftWatch(poses, P, loud)
+    gauss.update(A, B, C)
+    heavy = DriftWatch(poses, P, loud, DriftConfig(tail_dof=5.0))
+    heavy.update(A, B, C)
+    assert gauss.alarms and heavy.alarms == [], ([a.sample for a in gauss.alarms], [a.sample for a in heavy.alarms])
+
+
+def test_noise_jacobians_carry_the_robots_part_of_the_residual_covariance():
+    # S_i = K_i Sigma_AC K_i^T + the tracker's own (rot_b^2 I, trans_b^2 I): what a still run shares.
+    d = sim.puma_samples(np.random.default_rng(0), 5, "high")
+    K = noise_jacobians(d.A, d.B, d.C, (d.X, d.Y, d.Z))
+    sig = np.diag([NM.rot_a] * 3 + [NM.trans_a] * 3 + [NM.rot_c] * 3 + [NM.trans_c] * 3) ** 2
+    S = residual_covariances(d.A, d.B, d.C, d.X, d.Y, d.Z, NM)
+    rest = S - K @ sig @ np.swapaxes(K, 1, 2)
+    assert np.abs(rest - np.diag([NM.rot_b**2] * 3 + [NM.trans_b**2] * 3)).max() < 1e-12 * np.abs(S).max()
