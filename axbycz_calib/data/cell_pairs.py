@@ -8,10 +8,10 @@ that robot's flange and tracker topics, base frame and its ``<robot>.<key>`` par
 sources, tf chains, frames, B and C noise), the robots' noise models (`cell_noises`),
 and `CellPipelines`: a `Pipeline` per extra robot, each fed A and its own B and C
 (poses, or /tf messages for its tf streams; `CellIntake`: A from the node's own
-subscription to every robot), whose samples and the params' own
-Pipeline's are merged by moment (`cell_merge.merge_pairs`); and what the
-node's services answer over every robot (`CellPipelines.capture`, `sample_lines`,
-`remove_last`, `status_values`, `markers`, `suggest`, `auto_ready`). The live node and the offline
+subscription to every robot), whose samples and the params' own Pipeline's are merged by
+moment (`cell_merge.merge_pairs`); and what the node's services answer over every robot
+(`CellPipelines.capture`, `sample_lines`, `remove_last`, `status_values`, `markers`,
+`suggest`, `auto_ready`). The live node and the offline
 replay (`apps.offline_cell`) run these same Pipelines, so identical streams give identical
 cell samples.
 """
@@ -100,8 +100,7 @@ def robot_settings(settings: Settings, name: str) -> Settings:
     ``<name>_base`` -> ``<name>_flange`` and tracker_tf_parent -> ``<name>_marker_tracked``;
     its flange and tool frames to ``<name>_flange``, ``<name>_marker``, or the chain's ends
     when from tf; its B and C message types and noise to the params' own), no samples file
-    of its own.
-    InputError (one line, naming the robot) when they do not fit."""
+    of its own. InputError (one line, naming the robot) when they do not fit."""
     topic_c, topic_b, base = robot_streams(name, settings.marker_robots)
     given = _specs(settings.marker_robots).get(name, ("", "", ""))[2]
     own = settings.robot_params.get(name, {})
