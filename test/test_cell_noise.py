@@ -110,3 +110,26 @@ def test_the_offline_replay_and_the_cell_result_file_carry_each_robots_noise(tmp
     pfile.write_text(pfile.read_text() + "    arm3.noise_rot_b_deg: 1.0\n")
     code, _, stderr = run_cli(path, "--params", pfile)
     assert code != 0 and "'arm3' is not one of the cell's marker robots" in error_line(stderr)
+
+
+def test_the_replay_of_a_cells_bag_carries_each_robots_noise(tmp_path):
+    """`axbycz_offline BAG --marker-robots` with the per-robot noise nested in the params file."""
+    import os
+    import subprocess
+
+    bag = tmp_path / "cell.mcap"
+    p = subprocess.run([sys.executable, "-m", "axbycz_calib.apps.simulate", "--out", str(bag), "--marker-robots", "2",
+                        "--configurations", "14", "--seed", "5", "--noise", "medium", "--quiet"],
+                       capture_output=True, text=True, env=dict(os.environ), timeout=300)
+    assert p.returncode == 0, p.stderr
+    pfile = tmp_path / "p.yaml"
+    pfile.write_text("axbycz_calibration:\n  ros__parameters:\n"
+                     + "".join(f"    {k}: {v!r}\n" for k, v in SHARED.items())
+                     + "    marker_robot_1:\n      noise_trans_b_mm: 2.5\n      noise_rot_b_deg: 0.5\n")
+    out = tmp_path / "r.yaml"
+    code, _, stderr = run_cli(bag, "--marker-robots", "marker_robot_1", "--params", pfile, "-o", out)
+    assert code == 0, stderr
+    rec = read_cell_result(out)
+    assert rec.robots["marker_robot_1"].noise["trans_b"] == pytest.approx(2.5e-3)
+    assert rec.robots["marker_robot_1"].noise["rot_b"] == pytest.approx(math.radians(0.5))
+    assert rec.robots["marker_robot"].noise["trans_b"] == pytest.approx(_NM.trans_b)
