@@ -275,3 +275,35 @@ def test_services_answer_while_the_cells_solve_runs(tmp_path, client):
     finally:
         rc = node.stop()
     assert rc == 0, node.tail()
+
+
+def test_auto_calibrate_solves_the_cell_once_every_robot_in_view_is_ready(tmp_path, client):
+    """auto_calibrate in a cell: the solve starts once robot 0 and marker_robot_1 each have
+    min_samples and their own predicted sigmas below the targets (robot 0 alone no longer
+    decides), and solves both."""
+    env = ros_helpers.node_env()
+    params = dict(ros_helpers.FAST_CAPTURE, settle_time=0.5, min_samples=10, marker_robots="marker_robot_1",
+                  auto_calibrate=True, target_sigma_deg=5.0, target_sigma_mm=50.0, diagnostics_period=0.5,
+                  samples_file=str(tmp_path / "live_samples.jsonl"), output_file=str(tmp_path / "live_result.yaml"))
+    env["ROS_HOME"] = str(tmp_path / "ros_home")
+    ns = "t_cell_auto"
+    node = ros_helpers.start_node(tmp_path, params, env, name="node", namespace=ns)
+    try:
+        client.wait_for_service(_svc(ns, "calibrate"), proc=node)
+        sim = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.apps.simulate", *_SIM], tmp_path / "sim.log", env,
+                               cwd=tmp_path)
+        ros_helpers.spin_until_exit(client, sim, 240)
+        end = time.monotonic() + 60
+        while time.monotonic() < end and "auto_calibrate: cell of 2 marker robots solved" not in node.log():
+            client.spin(0.2)
+    finally:
+        node.stop()
+    log = node.log()
+    start = [ln for ln in log.splitlines() if "auto_calibrate: every marker robot in view has its predicted sigmas "
+             "below their targets: marker_robot (" in ln]
+    assert start and "), marker_robot_1 (" in start[0] and start[0].endswith("samples): calibrating"), log
+    n0, n1 = (int(part.split("(")[1].split()[0]) for part in start[0].split(": ")[-2].split(", "))
+    assert min(n0, n1) >= 10, start[0]
+    assert "auto_calibrate: cell of 2 marker robots solved (marker_robot, marker_robot_1" in log, log
+    res = read_cell_result(tmp_path / "live_result.yaml")
+    assert list(res.robots) == ["marker_robot", "marker_robot_1"] and not res.not_solved
