@@ -252,9 +252,6 @@ class DriftWatch:
         #: blocks of F, and the samples each needs after the change
         self._gather = [(idx, idx[:, :, None], idx[:, None, :], np.array([h.need for h in grp]))
                         for grp in self._groups for idx in [np.stack([h.idx for h in grp])]]
-        #: (group, index in it) of each block's full hypothesis
-        self._full = [next((g, i) for g, grp in enumerate(self._groups) for i, h in enumerate(grp)
-                           if h.k == k and h.idx.size == b.size) for k, b in enumerate(model.blocks)]
         #: Huber's constant on |y_i| (the whitened residual's norm): chi's 99.9 % point.
         self._huber = math.sqrt(chi2_isf(1e-3, model.residual_dim))
         self._lags = lags(self.config.max_lag)
@@ -344,7 +341,7 @@ class DriftWatch:
         # Per group of hypotheses of one size (6: the 6-parameter blocks; 3: translations and
         # rotations): their blocks of F and b, one batched solve; S = b^T F^-1 b per
         # (row, lag, hypothesis).
-        Fs, xs, tops, picks = [], [], [], []
+        xs, tops, picks = [], [], []
         for idx, rows, cols, need in self._gather:
             Fg = M[:, :, rows, cols]  # (c, L, h, size, size)
             bg = b[:, :, idx]
@@ -360,7 +357,6 @@ class DriftWatch:
             # log p is monotone in S for one dof: only each row's largest S per group needs it.
             flat = Sg.reshape(c, -1)
             i_g = flat.argmax(axis=1)
-            Fs.append(Fg)
             xs.append(xg)
             picks.append(i_g)
             tops.append(flat[np.arange(c), i_g])
@@ -385,8 +381,6 @@ class DriftWatch:
         step[hyp.within] = -xs[gb][j, lag_i, h] * s[hyp.idx]
         stat = _equivalent(float(top[j]))
         self._last = (stat, blk.name, step, lag)
-        fg, fh = self._full[k]
-        Fk = Fs[fg][j, lag_i, fh]  # F of block k's full hypothesis at this row and lag
         if pending is not None:
             self._pending = pending._replace(change=self._seen - lag, transform=blk.name, step=step)
             if self._seen >= pending.sample + 1 + self.config.confirm:
