@@ -386,7 +386,7 @@ def nao_product(folder: str, seed: int, folds: int = 5) -> dict[str, Any]:
                                 "rotation_deg": math.degrees(a.rotation or 0.0), "translation_mm": 1e3 * a.translation}
                                for a in w.alarms[before:]]
                 bad = w.status.state != "ok"
-                fix = s2 <= i < e2
+                fix = bool(s2 <= i < e2)
                 fix_n += fix
                 fix_not_ok += bad and fix
                 not_ok += bad and not fix
