@@ -149,3 +149,52 @@ def test_an_extra_robots_types_follow_robot_0s_or_its_own_pinned_types():
                               "arm2.marker_robot_msg_type": "TransformStamped"})
     assert robot_settings(s, "arm2").msg_types == {"A": "auto", "B": "PoseStamped", "C": "TransformStamped"}
     assert robot_settings(s, "arm3").msg_types == {"A": "auto", "B": "PoseStamped", "C": "auto"}
+
+
+def test_live_an_extra_robots_topics_take_qos_overrides(tmp_path):
+    """rclpy's qos_overrides.<topic>.subscription.<policy> for an extra robot's tracker topic
+    set that subscription's QoS (as another process sees it), the other robots' untouched;
+    one for a topic no robot of the cell has is still refused in one line."""
+    import ros_helpers
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import ReliabilityPolicy
+
+    def params_file(topic: str) -> Path:
+        pfile = tmp_path / "qos.yaml"
+        pfile.write_text("/**/axbycz_calibration:\n  ros__parameters:\n    marker_robots: 'arm2'\n"
+                         "    samples_file: ''\n    output_file: ''\n    qos_overrides:\n"
+                         f"      {topic}:\n        subscription:\n          reliability: best_effort\n")
+        return pfile
+
+    ns = "t_cell_qos"
+    node = ros_helpers.Proc([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "-r", f"__ns:=/{ns}",
+                             "--params-file", str(params_file("/tracker/arm2/marker_pose"))],
+                            tmp_path / "node.log", ros_helpers.node_env(), cwd=tmp_path)
+    topics = ("/tracker/arm2/marker_pose", "/tracker/marker_pose", "/arm2/flange_pose")
+    info: dict = {}
+    try:
+        with ros_helpers.RosClient() as c:
+            # an "auto" stream is subscribed once a publisher shows its type: one on each topic
+            pubs = [c.node.create_publisher(PoseStamped, t, 10) for t in topics]
+            node.wait_for_line("ready:")
+            end = time.monotonic() + 30
+            while len(info) < len(topics) and time.monotonic() < end:
+                c.spin(0.1)
+                info = {t: [e.qos_profile for e in c.node.get_subscriptions_info_by_topic(t)
+                            if e.node_namespace == f"/{ns}"] for t in topics}
+                info = {k: v for k, v in info.items() if v}
+            for pub in pubs:
+                c.node.destroy_publisher(pub)
+    finally:
+        rc = node.stop()
+    assert rc == 0, node.tail()
+    assert info["/tracker/arm2/marker_pose"][0].reliability == ReliabilityPolicy.BEST_EFFORT
+    assert info["/tracker/marker_pose"][0].reliability == ReliabilityPolicy.RELIABLE
+    assert info["/arm2/flange_pose"][0].reliability == ReliabilityPolicy.RELIABLE
+
+    r = subprocess.run([sys.executable, "-m", "axbycz_calib.ros", "--ros-args", "--params-file",
+                        str(params_file("/tracker/arm9/marker_pose"))], capture_output=True, text=True,
+                       env=ros_helpers.node_env(), timeout=60, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "/tracker/arm9/marker_pose" in err[0] and "/tracker/arm2/marker_pose" in err[0], err

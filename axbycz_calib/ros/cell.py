@@ -96,7 +96,7 @@ class CellNode:
         # each extra robot's flange and tracker topics as robot 0's (the types they take, "auto"
         # following the publisher's, a wrong one said naming the robot); A comes through
         # robot 0's subscription (`intake`)
-        self._inputs = [Inputs(node, p, p.settings, heard, None, streams=("C", "B"), robot=n, overrides=False)
+        self._inputs = [Inputs(node, p, p.settings, heard, None, streams=("C", "B"), robot=n)
                         for n, p in zip(names[1:], self.cell.extra)]
         if self.cell.tf:  # an extra robot's stream from tf: /tf and /tf_static into its Pipeline
             if tf_type is None:

@@ -59,14 +59,12 @@ class Inputs:
     """The subscriptions of `node` (see the module docstring); `tf_type` is tf2_msgs'
     TFMessage, or None where it is not importable (no tf input then). A cell's extra marker
     robot (`ros.cell`) has its own: ``streams`` ("B", "C"), ``robot`` (its name, in the lines
-    about its topics), without tf (None) and without qos_overrides (``overrides``)."""
+    about its topics), without tf (None)."""
 
     def __init__(self, node: Node, pipeline: Pipeline | CellIntake, settings: Settings, heard: HeardTree,
-                 tf_type: Any, *, streams: tuple[str, ...] = ("A", "B", "C"), robot: str = "",
-                 overrides: bool = True) -> None:
+                 tf_type: Any, *, streams: tuple[str, ...] = ("A", "B", "C"), robot: str = "") -> None:
         self._node = node
         self._of = f", marker robot {robot}" if robot else ""  # in the lines about its topics
-        self._overrides = overrides
         self._pipeline = pipeline
         self._settings = settings
         self._heard = heard
@@ -99,9 +97,9 @@ class Inputs:
             self._subscribe_tf()
 
     @staticmethod
-    def topics(node: Node, settings: Settings, tf_type: Any) -> list[str]:
+    def topics(node: Node, settings: Settings, tf_type: Any, streams: tuple[str, ...] = ("A", "B", "C")) -> list[str]:
         """The fully qualified topics of the subscriptions that take qos_overrides."""
-        topics = [node.resolve_topic_name(settings.topics[k]) for k in ("A", "B", "C")
+        topics = [node.resolve_topic_name(settings.topics[k]) for k in streams
                   if settings.sources[k] == "topic"]
         return topics + (["/tf"] if tf_type is not None and settings.tf_chains else [])
 
@@ -115,7 +113,7 @@ class Inputs:
         """A subscription taking the qos_overrides of its topic (checked beforehand:
         `parameters.check_qos_overrides` of `topics`)."""
         return self._node.create_subscription(cls, topic, cb, qos, callback_group=group,
-                                              qos_overriding_options=QOS_OVERRIDES if self._overrides else None,
+                                              qos_overriding_options=QOS_OVERRIDES,
                                               **kwargs)
 
     def _subscribe(self, stream: str, msg_type: str) -> Subscription:

@@ -49,6 +49,7 @@ from std_srvs.srv import Trigger
 from axbycz_calib.core.errors import CalibrationError, DegenerateDataError, NotEnoughSamplesError, UsageError
 from axbycz_calib.data import params
 from axbycz_calib.data.candidate_poses import candidate_poses_of
+from axbycz_calib.data.cell_pairs import robot_settings
 from axbycz_calib.data.diagnostics import Snapshot, diagnose
 from axbycz_calib.data.heard_tree import HeardTree
 from axbycz_calib.data.pipeline import Pipeline
@@ -88,7 +89,8 @@ class CalibrationNode(Node):
         if tf_type is None and s.tf_chains:
             raise UsageError(f"a stream's source is tf but tf2_msgs is not importable ({tf_missing}); "
                              "in a pip venv build the overlay (make overlay; . tools/env.sh)")
-        parameters.check_qos_overrides(qos_overrides, Inputs.topics(self, s, tf_type))
+        parameters.check_qos_overrides(qos_overrides, Inputs.topics(self, s, tf_type) + [
+            t for n in cell_names[1:] for t in Inputs.topics(self, robot_settings(s, n), None, ("C", "B"))])
         self._solver = ProcessSolve()  # the solve's own process: the GIL stays with the executor
         self._pipeline = self._make_pipeline(s)
         self._heard = HeardTree()  # other publishers' tf tree: the /tf_static check, y_parent_frame
