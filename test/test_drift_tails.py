@@ -12,10 +12,14 @@ import pytest
 import yaml
 
 from axbycz_calib.apps import offline
+from axbycz_calib.core.points import calibrate_points
 from axbycz_calib.data.params import Settings
+from axbycz_calib.data.solve import tails_of
 from axbycz_calib.data.store import Samples, write_samples_file
-from axbycz_calib.io.reference import load_reference
+from axbycz_calib.io.reference import load_reference, reference_of
+from axbycz_calib.io.result import from_calibration, write_result
 from axbycz_calib.sim import paper as sim
+from axbycz_calib.sim.points import point_noise_model, point_samples
 
 NM = sim.noise_model("high")
 NOISE = [f"--set=noise_{k}={v!r}" for k, v in (
@@ -76,3 +80,30 @@ def test_verify_watches_under_the_references_tails(files, tmp_path):
     gauss.write_text(yaml.safe_dump(doc))
     assert _alarms(files["stream"], res, tmp_path, "t") == 0
     assert _alarms(files["stream"], gauss, tmp_path, "g") >= 1
+
+
+def test_a_point_calibrations_tails(files):
+    """`data.solve.tails_of` of a point tracker's calibration: Gaussian for Gaussian
+    samples, finite for a scale mixture; the node's in-memory record and the file read
+    back give the watch the same settings."""
+    rng = np.random.default_rng(3)
+    nm = point_noise_model("high", 25e-6)
+    lv = sim.resolve_level("high")
+    assert lv is not None
+    out = {}
+    for name, parts in (("gauss", [point_samples(rng, 300, "high", 25e-6)]),
+                        ("heavy", [point_samples(rng, 255, "high", 25e-6),
+                                   point_samples(rng, 45, lv.scaled(4.0), 4 * 25e-6)])):
+        A, b, C = (np.concatenate([getattr(p, k) for p in parts]) for k in ("A", "b", "C"))
+        B = np.tile(np.eye(4), (A.shape[0], 1, 1))
+        B[:, :3, 3] = b
+        res = calibrate_points(A, b, C, noise=nm)
+        out[name] = (res, tails_of(Samples(A, B, C, np.arange(A.shape[0], dtype=float)), res))
+    assert out["gauss"][1] == (math.inf, 1.0)
+    res, tails = out["heavy"]
+    assert tails is not None and 1.0 < tails.dof < 30.0
+    settings = Settings.from_params({"tracker_type": "point"})
+    rec = from_calibration(res, settings, noise_given=True, tails=tails)
+    path = write_result(files["dir"] / "point.yaml", rec)
+    live, offline_ref = reference_of(rec, settings, "memory").drift, load_reference(str(path), settings).drift
+    assert live == offline_ref and live.tail_dof == tails.dof
