@@ -408,7 +408,7 @@ class DriftWatch:
         self._done.append(alarm)
         self._pending = None
         n, blk = self.model.dim, self.model.blocks[k].span
-        info = np.zeros((n + 6, n + 6))[: n + (blk.stop - blk.start), : n + (blk.stop - blk.start)]
+        info = np.zeros((n + self.model.blocks[k].size,) * 2)
         info[:n, :n] = self._Pinv + H_all
         info[:n, n:] = H_post[:, blk]
         info[n:, :n] = H_post[blk, :]
