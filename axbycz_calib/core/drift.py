@@ -34,7 +34,9 @@ samples of the alarm's (an alarm one sample after a change places it poorly); th
 is -F^-1 b. Then the watch goes on from what all samples so far say of the poses after
 the change: the mean and covariance of e + E_k delta under the joint information of
 (e, delta) (the step's uncertainty and its correlation with the calibration's error
-carried), so another alarm means something else moved. The tails are the calibration's
+carried; inside a still run delta's information from `still.StillRobots.replay` of the
+samples since the change, and the alarm's step that one), so another alarm means
+something else moved. The tails are the calibration's
 own (`calibration_tails`: a result file keeps them, `data.solve.tails_of`).
 
 All of it is written for a `models.Model` (default `models.POSE`): with `models.POINT`
@@ -270,7 +272,9 @@ class DriftWatch:
         self._ss = np.outer(self._s, self._s)
         self._Pinv = np.linalg.inv(P / self._ss)
         self._sums = _Sums(self.config.max_lag + _CHUNK + 1, self.model.dim)
-        self._still = StillRobots(poses, self.noise) if self.model is POSE and self.config.still_robots else None
+        still = self.model is POSE and self.config.still_robots
+        self._still = StillRobots(poses, self.noise, self._sums.size) if still else None
+        self._raw = np.zeros((3, self._sums.size, 4, 4)) if self._still is not None else None  # A, B, C by sample
         self._base = self._seen  # the sample index the sums start at
 
     @property
@@ -305,11 +309,7 @@ class DriftWatch:
         Hi, gi, d2 = per_sample_information(A, B, C, self.poses, self.noise, self.model)
         if self._still is not None:
             self._still.apply(A, B, C, Hi, gi, d2)
-        nu = self.config.tail_dof
-        if math.isinf(nu):  # Huber weights: a sample far outside the noise model adds bounded evidence
-            wt = np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
-        else:  # Student's t: the weights of its score, scaled to its Fisher information
-            wt = (nu + self.model.residual_dim + 2.0) / (nu + d2)
+        wt = self._weights(d2)
         Hi *= self._ss * wt[:, None, None]
         gi *= s * wt[:, None]
         c = Hi.shape[0]
@@ -365,8 +365,10 @@ class DriftWatch:
         top = lp[gbest, np.arange(c)]
         hit = np.nonzero(top < self._log_moved)[0] if pending is None else np.zeros(0, dtype=np.intp)
         used = int(hit[0]) + 1 if hit.size else c
-        if self._still is not None:
+        if self._still is not None and self._raw is not None:
             self._still.commit(used)
+            slots = (n0 + np.arange(used)) % sums.size
+            self._raw[0, slots], self._raw[1, slots], self._raw[2, slots] = A[:used], B[:used], C[:used]
         sums.n = n0 + used
         self._seen += used
         j = used - 1
@@ -396,6 +398,37 @@ class DriftWatch:
             self._finish(k, Hc[j], gc[j], Hp[j, lag_i], gp[j, lag_i])
         return used, alarm
 
+    def _weights(self, d2: FloatArray) -> FloatArray:
+        """The samples' weights: Huber's (a sample far outside the noise model adds bounded
+        evidence), or with `tail_dof` Student's t score's, scaled to its Fisher information."""
+        nu = self.config.tail_dof
+        if math.isinf(nu):
+            return np.minimum(1.0, self._huber / np.sqrt(np.maximum(d2, 1e-300)))
+        return (nu + self.model.residual_dim + 2.0) / (nu + d2)
+
+    def _still_step(self, change: int, blk: slice, H_post: FloatArray, g_post: FloatArray
+                    ) -> tuple[FloatArray, FloatArray, bool]:
+        """(H_post, g_post) over (e, delta) of block `blk` for a step from watch sample
+        `change` on: the samples since then replayed through the still-robot filter with
+        the step's own regressor (its part of the filter's M from zero at the change; the
+        sums' H_post[:, blk] carry M since each run's start, too small inside a still run)."""
+        n = self.model.dim
+        T = np.hstack([np.eye(n), np.eye(n)[:, blk]])
+        ext = (T.T @ H_post @ T, T.T @ g_post)
+        if self._still is None or self._raw is None:
+            return (*ext, False)
+        q0, q1 = change - self._base, self._seen - self._base
+        size = self._sums.size
+        idx = np.arange(q0, q1) % size
+        A, B, C = self._raw[0, idx], self._raw[1, idx], self._raw[2, idx]
+        before = None if q0 == 0 else tuple(self._raw[j, (q0 - 1) % size] for j in range(3))
+        Hr, gr, d2, still = self._still.replay(A, B, C, before, self._still.state_after(q0 - 1), T)
+        if not still:
+            return (*ext, False)
+        sx = T.T @ self._s
+        wt = self._weights(d2)
+        return (Hr * wt[:, None, None]).sum(axis=0) * np.outer(sx, sx), (gr * wt[:, None]).sum(axis=0) * sx, True
+
     def _finish(self, k: int, H_all: FloatArray, g_all: FloatArray, H_post: FloatArray, g_post: FloatArray) -> None:
         """The pending alarm named: go on from what every sample so far says of the poses
         after the change, X, Y, Z with block `k` stepped at the change point: the mean and
@@ -408,14 +441,15 @@ class DriftWatch:
         self._done.append(alarm)
         self._pending = None
         n, blk = self.model.dim, self.model.blocks[k].span
-        info = np.zeros((n + self.model.blocks[k].size,) * 2)
+        He, ge, replayed = self._still_step(alarm.change, blk, H_post, g_post)
+        info = He.copy()
         info[:n, :n] = self._Pinv + H_all
-        info[:n, n:] = H_post[:, blk]
-        info[n:, :n] = H_post[blk, :]
-        info[n:, n:] = H_post[blk, blk]
         T = np.hstack([np.eye(n), np.eye(n)[:, blk]])  # e + E_k delta
         cov = T @ np.linalg.solve(info, T.T)
-        mean = -T @ np.linalg.solve(info, np.concatenate([g_all, g_post[blk]]))
+        x = -np.linalg.solve(info, np.concatenate([g_all, ge[n:]]))
+        mean = T @ x
+        if replayed:  # inside a still run: the step of the replay
+            self._done[-1] = alarm._replace(step=x[n:] * self._s[blk])
         self._rebase(self.model.retract(self.poses, mean * self._s), 0.5 * (cov + cov.T) * self._ss)
 
     @property

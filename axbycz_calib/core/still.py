@@ -19,8 +19,10 @@ a still robot's error is not taken for a step of X (A still) or Z (C still). Sam
 where both robots moved are left as they are (no work). A robot is still when its pose
 moved less than `STILL_SIGMAS` of its noise's per-axis sigmas (rotation angle and
 translation distance). A change in the middle of a still run is tested with these
-innovations too: its statistic is still chi-square without a change, but its step comes
-out too large (the run's earlier samples already fixed u; measured in docs/BENCHMARK.md).
+innovations too (its statistic is still chi-square without a change); its step's own
+regressor differs, as the run's samples before the change did not see it: `replay`
+gives the samples after a change point over (theta, delta) with delta's part of M started
+at zero there (from the states `state_after` keeps), which sizes the step.
 """
 
 from __future__ import annotations
@@ -78,9 +80,12 @@ class StillRobots:
     at calibration `poses` under `noise`: `apply` to a chunk, then `commit` the samples
     of it that were taken."""
 
-    def __init__(self, poses: Poses, noise: NoiseModel) -> None:
+    def __init__(self, poses: Poses, noise: NoiseModel, history: int = 0) -> None:
         self.poses = poses
         self.noise = noise
+        self._history = history  # the states after the last `history` samples are kept (`state_after`)
+        self._kept: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._count = 0  # samples committed
         self._sigma = np.diag(np.array([noise.rot_a] * 3 + [noise.trans_a] * 3 + [noise.rot_c] * 3
                                        + [noise.trans_c] * 3) ** 2)
         self._last: tuple[FloatArray, FloatArray, FloatArray] | None = None  # the last sample (A, B, C)
@@ -89,17 +94,20 @@ class StillRobots:
         self._states: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}  # of the last apply, by index
         self._chunk: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros((0, 4, 4)),) * 3
 
-    def _prior(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        return np.zeros(12), np.zeros((12, 18)), self._sigma.copy()
+    def _prior(self, width: int = 18) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return np.zeros(12), np.zeros((12, width)), self._sigma.copy()
 
     def _innovation(self, A: FloatArray, B: FloatArray, C: FloatArray,
-                    state: tuple[FloatArray, FloatArray, FloatArray]
+                    state: tuple[FloatArray, FloatArray, FloatArray], T: FloatArray | None = None
                     ) -> tuple[FloatArray, FloatArray, float, tuple[FloatArray, FloatArray, FloatArray]]:
-        """One sample (1, 4, 4 each): (H_i, g_i, d2_i) of its innovation and the state after it."""
+        """One sample (1, 4, 4 each): (H_i, g_i, d2_i) of its innovation and the state after it
+        (`T`: the parameters' regressor is J_i T)."""
         a, M, Q = state
         X, Y, Z = self.poses
         r = residual_vectors(A, B, C, X, Y, Z)
         J = jacobian(A, B, C, X, Y, Z, r)[0]
+        if T is not None:
+            J = J @ T
         K = noise_jacobians(A, B, C, self.poses)[0]
         T = residual_covariances(A, B, C, X, Y, Z, self.noise)[0] - K @ (self._sigma - Q) @ K.T
         L = np.linalg.cholesky(0.5 * (T + T.T))
@@ -143,9 +151,57 @@ class StillRobots:
         self._chunk = (A, B, C)
         return int(idx.size)
 
+    def state_after(self, i: int) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """The state after committed sample `i` (of the last `history`) when a robot was still
+        at it, else None."""
+        return self._kept.get(i)
+
+    def replay(self, A: FloatArray, B: FloatArray, C: FloatArray, before: tuple[FloatArray, ...] | None,
+               state: tuple[FloatArray, FloatArray, FloatArray] | None, T: FloatArray
+               ) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+        """The information of samples A, B, C (in order; `before`: the sample before them,
+        `state`: the state after it, None when no robot was still at it) over parameters
+        whose regressor is J_i T from these samples on and J_i [I 0] before (a step that
+        starts here: its part of the filter's M starts at zero): per sample (H, g, d2), and
+        the samples at which a robot was still."""
+        m, w = A.shape[0], T.shape[1]
+        H, g, d2 = np.empty((m, w, w)), np.empty((m, w)), np.empty(m)
+        if state is None and before is not None:
+            state = self._innovation(before[0][None], before[1][None], before[2][None], self._prior())[3]
+        if state is not None:
+            state = (state[0], np.hstack([state[1], np.zeros((12, w - state[1].shape[1]))]), state[2])
+        n = self.noise
+        still = 0
+        for i in range(m):
+            if i == 0 and before is None:
+                sa = sc = False
+            else:
+                pa, pc = (before[0], before[2]) if i == 0 else (A[i - 1], C[i - 1])  # type: ignore[index]
+                sa = bool(_still(pa, A[i : i + 1], n.rot_a, n.trans_a)[0])
+                sc = bool(_still(pc, C[i : i + 1], n.rot_c, n.trans_c)[0])
+            if (sa or sc) and state is not None:
+                a, M, Q = (x.copy() for x in state)
+                for part, st in ((slice(0, 6), sa), (slice(6, 12), sc)):
+                    if not st:
+                        a[part], M[part] = 0.0, 0.0
+                        Q[part, :], Q[:, part] = 0.0, 0.0
+                        Q[part, part] = self._sigma[part, part]
+                still += 1
+            else:  # no robot still: the plain residual (the prior's innovation)
+                a, M, Q = self._prior(w)
+            H[i], g[i], d2[i], state = self._innovation(A[i : i + 1], B[i : i + 1], C[i : i + 1], (a, M, Q), T)
+        return H, g, d2, still
+
     def commit(self, used: int) -> None:
         """The first `used` samples of the last `apply` are taken (the others come again)."""
         A, B, C = self._chunk
+        if self._history:
+            for i, st in self._states.items():
+                if i < used:
+                    self._kept[self._count + i] = st
+            self._count += used
+            for i in [i for i in self._kept if i < self._count - self._history]:
+                del self._kept[i]
         self._state = self._states.get(used - 1)
         self._carry = self._state is not None
         self._last = (A[used - 1], B[used - 1], C[used - 1])
