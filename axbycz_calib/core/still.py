@@ -199,9 +199,9 @@ class StillRobots:
             for i, st in self._states.items():
                 if i < used:
                     self._kept[self._count + i] = st
+            for i in range(self._count - self._history, self._count + used - self._history):
+                self._kept.pop(i, None)
             self._count += used
-            for i in [i for i in self._kept if i < self._count - self._history]:
-                del self._kept[i]
         self._state = self._states.get(used - 1)
         self._carry = self._state is not None
         self._last = (A[used - 1], B[used - 1], C[used - 1])
