@@ -98,16 +98,16 @@ class StillRobots:
         return np.zeros(12), np.zeros((12, width)), self._sigma.copy()
 
     def _innovation(self, A: FloatArray, B: FloatArray, C: FloatArray,
-                    state: tuple[FloatArray, FloatArray, FloatArray], T: FloatArray | None = None
+                    state: tuple[FloatArray, FloatArray, FloatArray], cols: FloatArray | None = None
                     ) -> tuple[FloatArray, FloatArray, float, tuple[FloatArray, FloatArray, FloatArray]]:
         """One sample (1, 4, 4 each): (H_i, g_i, d2_i) of its innovation and the state after it
-        (`T`: the parameters' regressor is J_i T)."""
+        (`cols`: the parameters' regressor is J_i cols)."""
         a, M, Q = state
         X, Y, Z = self.poses
         r = residual_vectors(A, B, C, X, Y, Z)
         J = jacobian(A, B, C, X, Y, Z, r)[0]
-        if T is not None:
-            J = J @ T
+        if cols is not None:
+            J = J @ cols
         K = noise_jacobians(A, B, C, self.poses)[0]
         T = residual_covariances(A, B, C, X, Y, Z, self.noise)[0] - K @ (self._sigma - Q) @ K.T
         L = np.linalg.cholesky(0.5 * (T + T.T))
