@@ -464,7 +464,8 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
         store = SampleStore(samples_path, settings.max_samples, resume=False, point=settings.tracker_type == "point")
-    pipeline = Pipeline(settings, store=store, poses=poses)
+    # the captures' guidance is the summary's table (and --verbose's capture lines, in line)
+    pipeline = Pipeline(settings, store=store, poses=poses, guide_later=not (args.verbose and not args.quiet))
     if pipeline.tf is not None:  # a chain's lasting problem said at the end, when the whole bag is known
         pipeline.tf.live = False
     t0 = time.perf_counter()
@@ -500,7 +501,7 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
         say(_intake_summary(reader, settings, counters, elapsed))
     else:
         say([f"Read {len(samples)} samples from {', '.join(str(p) for p in samples_in)} (removal records applied)"])
-    rows = pipeline.guidance_rows()
+    rows = [] if args.quiet else pipeline.guidance_rows()  # quiet: never guided
     if rows:
         say(["Guidance per capture (predicted 1-sigma of X, Y, Z; the hint for the next sample):"]
             + ["  " + ln for ln in table_lines(rows)])

@@ -69,11 +69,15 @@ class Pipeline:
         store: SampleStore | None = None,
         *,
         guide_thread: bool = False,
+        guide_later: bool = False,
         poses: CandidatePoses | None = None,
         label: str = "",
     ) -> None:
         """`guide_thread`: guide in a thread of its own (the node) rather than in line (the
-        replay); `poses`: the candidate_poses_file read already (before the samples file
+        replay); `guide_later`: guide each capture only when the guidance is asked for
+        (`guidance_rows`, `guidance`, `sample_lines`; a replay that does not log its
+        captures as it goes: the same rows and lines, none of the cost if never asked);
+        `poses`: the candidate_poses_file read already (before the samples file
         is opened), else read from the settings; `label`: the name its capture and tf
         chain log lines give (a cell's marker robot)."""
         self._lock = threading.Lock()
@@ -92,12 +96,12 @@ class Pipeline:
         poses = poses if poses is not None else candidate_poses_of(settings)
         guide = PointGuide(poses) if settings.tracker_type == "point" else Guide(poses)
         self._label = label
-        self._guide = GuideRunner(guide, self._lock, self._view, guide_thread, label)
+        self._guide = GuideRunner(guide, self._lock, self._view, guide_thread, label, guide_later)
         self._guide.run(self.store.samples(), settings, row=False)  # of the reloaded samples, if any
         self.tf = self._tf_streams(settings)
 
-    def _view(self) -> tuple[Samples, Settings]:
-        return self.store.samples(), self.settings
+    def _view(self, n: int | None) -> tuple[Samples, Settings]:
+        return self.store.samples(n), self.settings
 
     def _tf_streams(self, s: Settings) -> TfStreams | None:
         """The streams whose source is tf, fed by `add_tf` (None when there are none)."""
@@ -344,17 +348,20 @@ class Pipeline:
     # --- guidance and sample management ------------------------------------------------------
     def guidance(self) -> Guidance | None:
         """The guidance after the newest capture or removal (None before the first)."""
+        self._guide.settle()
         with self._lock:
             return self._guide.guidance
 
     def guidance_rows(self) -> list[dict[str, Any]]:
         """One `Guidance.row` per capture or removal, in order (the offline table)."""
+        self._guide.settle()
         with self._lock:
             return list(self._guide.rows)
 
     def sample_lines(self, page: slice = slice(None)) -> list[str]:
         """``~/list_samples``: one line per sample of `page`, a slice of the sample indices
         (`guidance.sample_lines`)."""
+        self._guide.settle()
         with self._lock:
             stamps = self.store.stamps()
             g = self._guide.guidance
@@ -367,6 +374,7 @@ class Pipeline:
     def remove_last(self) -> str:
         """Remove the newest sample (persisted as a removal record); one line saying what
         was done. Raises CalibrationError when the samples file cannot be written."""
+        self._guide.settle()  # guided later: each capture on the samples it had
         with self._guide.lock:
             with self._lock:
                 n = len(self.store)
@@ -388,6 +396,7 @@ class Pipeline:
     # --- control -----------------------------------------------------------------------------
     def update_settings(self, settings: Settings) -> None:
         """Apply run-time changes (the dynamic parameters); state is kept where it stays valid."""
+        self._guide.settle()  # guided later: each capture with the settings it had
         with self._lock:
             self.settings = settings
             self._sync.configure(settings.reference_stream, settings.max_interpolation_gap, settings.sync_tolerance)
@@ -400,6 +409,7 @@ class Pipeline:
 
     def reset(self) -> None:
         """Forget every sample (the file is moved to .bak), window and counter."""
+        self._guide.settle()  # guided later: the captures' lines logged as in line
         with self._guide.lock, self._lock:  # the guidance thread's order: guide, then data
             self.store.clear()
             self._windows.clear()

@@ -462,9 +462,9 @@ class SampleStore:
         """Every sample's stamp (s), copied."""
         return np.array(self._stamps[: self._n], dtype=np.float64)
 
-    def samples(self) -> Samples:
-        """Every sample, copied."""
-        n = self._n
+    def samples(self, n: int | None = None) -> Samples:
+        """Every sample (with `n`: the first n), copied."""
+        n = self._n if n is None else min(n, self._n)
         return Samples(self._A[:n].copy(), self._B[:n].copy(), self._C[:n].copy(), self._stamps[:n].copy(),
                        *_extras(self._tracker[:n], self._offsets[:n]))
 
