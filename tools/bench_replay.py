@@ -6,9 +6,10 @@
    them (the reference the replay is compared against); io.bag.PoseBagReader alone; the full
    replay (reader -> msgs.PoseInput -> pipeline.Pipeline.add_pose), once with io.cdr's
    struct decoder (what axbycz_offline does) and once with rosbags' deserializer plus
-   msgs.pose_input_from_msg; the Pipeline alone; and the CLI end to end (process start,
-   replay, solve, summary). Target: the full replay adds under 30% on
-   top of rosbags' read-and-deserialize time.
+   msgs.pose_input_from_msg; the Pipeline alone (its captures guided later, as
+   axbycz_offline has it); the guidance of every capture (the summary's table, not with
+   -q); and the CLI end to end (process start, replay, solve, summary). Target: the
+   full replay adds under 30% on top of rosbags' read-and-deserialize time.
 2. Peak memory (max RSS of the `axbycz_offline` process) replaying a small bag and a
    ~1 GB one: memory must stay flat (target: under 300 MB for the 1 GB bag).
 3. With --tf (issue 8): tf transforms replayed per second from a simulated tf-tree MCAP
@@ -118,7 +119,7 @@ def throughput(bag: Path, repeats: int) -> None:
         # fast: what axbycz_offline does (PoseInput straight from the bytes, checked);
         # else: rosbags' message objects through msgs.pose_input_from_msg.
         def run():
-            pipe = Pipeline(settings)
+            pipe = Pipeline(settings, guide_later=True)  # as axbycz_offline: guided when the summary asks
             add = pipe.add_pose
             with PoseBagReader([bag], topics, fast_decode=fast, poses=True) as r:
                 for key, pose, _ in r:
@@ -127,10 +128,16 @@ def throughput(bag: Path, repeats: int) -> None:
         return run
 
     def pipeline_only():
-        pipe = Pipeline(settings)
+        pipe = Pipeline(settings, guide_later=True)
         add = pipe.add_pose
         for key, pose in poses:
             add(key, pose)
+
+    def guidance_of_captures():  # what the summary's table costs on top (not with -q)
+        pipe = Pipeline(settings, guide_later=True)
+        for smp in stored:
+            pipe.add_sample(smp)
+        pipe.guidance_rows()
 
     rows = [
         ("rosbags: read raw messages", rosbags_raw),
@@ -140,9 +147,16 @@ def throughput(bag: Path, repeats: int) -> None:
         ("full replay (reader + Pipeline), struct decoder", replay(True)),
         ("full replay (reader + Pipeline), rosbags deserializer", replay(False)),
         ("Pipeline.add_pose alone (PoseInputs in memory)", pipeline_only),
+        ("guidance of every capture (the summary's table)", guidance_of_captures),
     ]
     with PoseBagReader([bag], topics, poses=True) as r:
         poses = [(key, pose) for key, pose, _ in r]
+    pipe = Pipeline(settings, guide_later=True)
+    for key, pose in poses:
+        pipe.add_pose(key, pose)
+    pipe.release_waiting()
+    got = pipe.samples()
+    stored = [got.sample(i) for i in range(len(got))]
     load0 = os.getloadavg()[0]
     times = measure(rows, repeats)
     n = counted["deser"]
