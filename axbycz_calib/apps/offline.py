@@ -464,7 +464,7 @@ def _run_with(args: argparse.Namespace, out: TextIO, console: _Console) -> int:
     poses = candidate_poses_of(settings)  # before the samples file is opened
     if samples_path is not None:
         store = SampleStore(samples_path, settings.max_samples, resume=False, point=settings.tracker_type == "point")
-    # the captures' guidance is the summary's table (and --verbose's capture lines, in line)
+    # the captures' guidance is for the summary's table: run when it asks (--verbose: in line, for its lines)
     pipeline = Pipeline(settings, store=store, poses=poses, guide_later=not (args.verbose and not args.quiet))
     if pipeline.tf is not None:  # a chain's lasting problem said at the end, when the whole bag is known
         pipeline.tf.live = False

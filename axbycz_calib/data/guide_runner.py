@@ -69,7 +69,7 @@ class GuideRunner:
         if self._later is not None:
             with self._data_lock:
                 new, self.new = self.new, []
-            if new:  # stored last under the data lock: the store then held new[-1]'s index + 1
+            if new:  # the batch's newest was stored last: the store then held its index + 1 samples
                 self._later.append((new, new[-1][0] + 1))
             return
         self._guide_new()

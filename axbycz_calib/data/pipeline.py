@@ -6,9 +6,9 @@ Owns: the one lock and the order of the steps. `Pipeline.add_pose` (and `add_msg
 samples it takes in the `store.SampleStore` (flushed to disk before they count) -- a
 sample taken while moving after its tracker window is complete
 (`tracker_windows.TrackerWindows`). After every capture (and `remove_last`) the
-`guide_runner.GuideRunner` runs the guidance outside the lock and logs the capture with
-its result. `Pipeline.capture` takes a sample on request and says why not when it cannot
-(`Capture`). `Pipeline.solve` copies the samples under the lock, then outside it runs
+`guide_runner.GuideRunner` runs the guidance outside the lock (or later, when asked) and
+logs the capture with its result. `Pipeline.capture` takes a sample on request and says
+why not when it cannot (`Capture`). `Pipeline.solve` copies the samples under the lock, then outside it runs
 `solve.solve`. Every public method is thread-safe, so the node may take messages on one
 thread while a solve runs on another. Messages go to `logging` (logger
 ``axbycz_calib.data.*``).
