@@ -5,7 +5,7 @@ Owns `chi2_quantile` (P^-1), `chi2_isf` (Q^-1) and `chi2_sf` (Q) of chi-square(d
 function and log Gamma on arrays. All are scipy.special's (what scipy.stats.chi2
 computes, without scipy.stats' import time and per-call cost), but scipy.special costs
 about 0.3 s of start-up: it is imported on the first call that needs it. The levels the
-modules fix at import time (the median, 99.9 %, 1 sigma) are answered from `_KNOWN`, a
+modules fix (the median, 99.9 %, 1 sigma, the tails' 0.1 % test) are answered from `_KNOWN`, a
 table of scipy's own values (test/core/test_chi2.py checks every entry against scipy),
 so a plain solve never loads scipy.special.
 """
@@ -28,6 +28,7 @@ _KNOWN: dict[tuple[str, float, int], float] = {
     ("quantile", 0.5, 3): 2.3659738843753377,
     ("quantile", 0.999, 3): 16.26623619623813,
     ("isf", 1e-3, 6): 22.457744484825323,
+    ("isf", 1e-3, 1): 10.827566170662733,
 }
 
 
