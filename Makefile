@@ -65,7 +65,11 @@ ros2-tools: venv
 	@if [ -f "$(ROS2_TOOLS)/install.sh" ]; then bash "$(ROS2_TOOLS)/install.sh" $(AXBYCZ_VENV) $(ROS2_TOOLS_PREFIX); \
 	  else echo "== $(ROS2_TOOLS) absent: the ros2 launch tests will skip"; fi
 
-LINT ?= 1
+# LINT=0 skips ruff and mypy in `make test`. (GNU make predefines LINT as `lint`, the C
+# checker: `?=` would keep that, so the default is set when LINT is make's own.)
+ifeq ($(origin LINT),default)
+LINT := 1
+endif
 # test, demo and bench run next to other people's: their DDS discovery never leaves this host
 # (tools/env.sh leaves it to ROS' default, for the user's own nodes).
 LOCAL_DDS := export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST

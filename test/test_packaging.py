@@ -408,6 +408,23 @@ def test_env_sh_leaves_dds_discovery_to_ros_and_make_keeps_its_own_runs_local(re
         assert "; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST;" in line, (target, line)
 
 
+def test_make_test_runs_ruff_and_mypy_unless_lint_0(repo_root: Path) -> None:
+    """`make test` runs `make lint` (ruff over the tree, mypy strict over core, data, io)
+    before pytest, whatever make predefines; LINT=0 skips it."""
+    def commands(*extra: str) -> list[str]:
+        r = subprocess.run(["make", "-n", "-o", "venv", "-o", "overlay", "-o", "ros2-tools", "test", *extra],
+                           cwd=repo_root, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.splitlines()
+
+    lines = commands()
+    ruff = next(i for i, ln in enumerate(lines) if "/ruff check axbycz_calib test tools" in ln)
+    mypy = next(i for i, ln in enumerate(lines) if "/mypy axbycz_calib/core axbycz_calib/data axbycz_calib/io" in ln)
+    pytest_line = next(i for i, ln in enumerate(lines) if " -m pytest " in ln)
+    assert ruff < pytest_line and mypy < pytest_line
+    assert not [ln for ln in commands("LINT=0") if "ruff check" in ln or "/mypy " in ln]
+
+
 PROGRAMS = ("calibration_node", "axbycz_offline", "axbycz_simulate", "axbycz_publish", "axbycz_benchmark")
 
 
